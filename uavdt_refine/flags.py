@@ -1,0 +1,122 @@
+"""The discrepancy flags table: the contract between scan, review and export.
+
+One row per (frame, box) that the scan thinks is wrong. Columns and dtypes are fixed
+(``FLAG_DTYPES``); scripts depend on them, so add columns only at the end.
+
+==============  ==========  ================================================================
+column          dtype       meaning
+==============  ==========  ================================================================
+flag_id         int64       unique within the file; the journal refers to flags by it
+sequence        string      e.g. ``M0101``
+frame           int64       1-based frame
+kind            string      ``missing`` | ``out_of_span`` | ``spurious`` | ``gap`` | ``drift``
+left .. height  float64     missing/gap: the box to add; out_of_span/spurious: the GT box to
+                            remove; drift: the proposed corrected box
+gt_id           int64       the GT track concerned (-1 if none, e.g. a whole missing track)
+proposal_id     int64       the tracker proposal supporting the flag (-1 if none)
+group           int64       rows that belong together (one missing stretch, one track end);
+                            unique within the file, so ``group`` alone identifies a group
+score           float64     0..1, how sure the scan is that this is a real error
+category        int64       UAVDT category of the box (1 car, 2 truck, 3 bus; -1 unknown)
+evidence        string      JSON object: detection score, IoU to nearest GT, track length, ...
+==============  ==========  ================================================================
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sftrack.io import InputError, atomic_write_text
+
+FLAG_KINDS = ("missing", "out_of_span", "spurious", "gap", "drift")
+ADDING_KINDS = ("missing", "gap")
+REMOVING_KINDS = ("out_of_span", "spurious")
+FLAG_DTYPES = {
+    "flag_id": "int64",
+    "sequence": "string",
+    "frame": "int64",
+    "kind": "string",
+    "left": "float64",
+    "top": "float64",
+    "width": "float64",
+    "height": "float64",
+    "gt_id": "int64",
+    "proposal_id": "int64",
+    "group": "int64",
+    "score": "float64",
+    "category": "int64",
+    "evidence": "string",
+}
+FLAG_COLUMNS = tuple(FLAG_DTYPES)
+
+
+def empty_flags() -> pd.DataFrame:
+    return pd.DataFrame({name: pd.Series([], dtype=dtype) for name, dtype in FLAG_DTYPES.items()})
+
+
+def normalise_flags(table: pd.DataFrame) -> pd.DataFrame:
+    """Return ``table`` with exactly the flag columns, in order, with the fixed dtypes.
+
+    A missing ``flag_id`` is filled with the row number; a missing ``evidence`` with ``{}``,
+    a missing ``category`` with -1. Raises ValueError naming the problem otherwise.
+    """
+    table = table.copy()
+    if "flag_id" not in table:
+        table["flag_id"] = np.arange(len(table), dtype=np.int64)
+    if "evidence" not in table:
+        table["evidence"] = "{}"
+    if "category" not in table:
+        table["category"] = -1
+    missing = [name for name in FLAG_COLUMNS if name not in table]
+    if missing:
+        raise ValueError(f"flags table lacks columns: {', '.join(missing)}")
+    table = table[list(FLAG_COLUMNS)].astype(FLAG_DTYPES)
+    unknown = sorted(set(table["kind"].unique()) - set(FLAG_KINDS))
+    if unknown:
+        raise ValueError(f"unknown flag kinds: {', '.join(map(str, unknown))}")
+    if table["flag_id"].duplicated().any():
+        duplicate = int(table.loc[table["flag_id"].duplicated(), "flag_id"].iloc[0])
+        raise ValueError(f"duplicate flag_id {duplicate}")
+    scores = table["score"].to_numpy()
+    if len(scores) and (np.isnan(scores).any() or scores.min() < 0 or scores.max() > 1):
+        raise ValueError("flag scores must lie in [0, 1]")
+    return table.reset_index(drop=True)
+
+
+def write_flags(table: pd.DataFrame, out_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """Write ``flags.parquet`` and ``flags.csv`` into ``out_dir`` (atomically, each)."""
+    table = normalise_flags(table)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    parquet_path = out_dir / "flags.parquet"
+    temporary = out_dir / ".flags.parquet.tmp"
+    table.to_parquet(temporary, index=False)
+    os.replace(temporary, parquet_path)
+    csv_path = out_dir / "flags.csv"
+    atomic_write_text(csv_path, table.to_csv(index=False, lineterminator="\n"))
+    return parquet_path, csv_path
+
+
+def read_flags(path: str | os.PathLike) -> pd.DataFrame:
+    """Read a flags table (``.parquet`` or ``.csv``), checking its columns and values."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, "flags file not found")
+    try:
+        table = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
+    except Exception as error:  # noqa: BLE001 - any reader failure is a bad input file
+        raise InputError(path, None, f"cannot read flags table: {error}") from None
+    try:
+        return normalise_flags(table)
+    except ValueError as error:
+        raise InputError(path, None, str(error)) from None
+
+
+def evidence_of(row: pd.Series) -> dict:
+    """The evidence of one flag row as a dict."""
+    return json.loads(row["evidence"] or "{}")
