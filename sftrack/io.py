@@ -48,7 +48,6 @@ def read_numeric_rows(path: str | os.PathLike, min_columns: int, max_columns: in
     try:
         frame = pd.read_csv(
             path, header=None, dtype=np.float64, skip_blank_lines=False, engine="c",
-            float_precision="round_trip",
         )
         values = frame.to_numpy(dtype=np.float64)
     except (ValueError, pd.errors.ParserError):
@@ -143,12 +142,20 @@ def format_rows(columns: Sequence[np.ndarray]) -> str:
     return buffer.getvalue()
 
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file in the same folder and an atomic rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        # mkstemp makes the file private (0600); give it the permissions a plain open() would.
+        os.chmod(temporary, 0o666 & ~_current_umask())
         with os.fdopen(handle, "w", encoding="utf-8", newline="") as stream:
             stream.write(text)
             stream.flush()

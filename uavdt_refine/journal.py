@@ -1,0 +1,475 @@
+"""The review journal: every reviewer decision, crash-safe, in one SQLite file.
+
+The journal is the only state of a review session. The browser app writes a decision here and
+shows it as saved only after the commit returned; a restarted server, a second browser tab or a
+second reviewer's server reads the same file and so sees the same state. The export step reads
+:meth:`Journal.effective_decisions` to build the refined ground truth.
+
+Storage:
+
+* ``decisions``: append-only (triggers refuse UPDATE and DELETE). One row per action, with the
+  reviewer, the UTC time and a JSON payload. Conflicting decisions (two reviewers deciding the
+  same flag differently) are both kept; the later one is the effective one.
+* ``current_state``: a view of the effective decisions (see :meth:`Journal.effective_decisions`).
+* ``meta``: the checksums of the flags file and of the dataset's ground truth the journal was made
+  for. Reopening with other inputs is refused (:class:`JournalMismatchError`), because flag ids
+  and GT box ids would silently point at different things.
+
+SQLite runs in WAL mode with ``synchronous=FULL``: a committed decision survives a killed process
+or a power cut, and readers (the other servers polling :meth:`Journal.latest_decision_id`) never
+block the writer.
+
+Actions and their payloads (keys in brackets are optional):
+
+==========  =========  ===================================================================
+action      flag_id    payload
+==========  =========  ===================================================================
+accept      required   [any extra context]; the flag is right, apply it as proposed
+reject      required   [any extra context]; the flag is wrong, keep the GT as it is
+edit        required   left, top, width, height [id, category, out_of_view, occlusion]:
+                       the flag is right but with this box (and/or track id)
+add         optional   frame, left, top, width, height [id, category, out_of_view,
+                       occlusion]: a box the scan missed; no id -> export picks a fresh one
+delete      optional   frame, id: remove that GT box
+modify      optional   frame, id and any of left, top, width, height, new_id: change a GT box
+note        optional   text
+undo        (copied)   decision_id: that decision no longer counts (the undo row takes the
+                       target's flag_id and sequence)
+==========  =========  ===================================================================
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sqlite3
+import threading
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from uavdt_refine.layout import check_sequence_name
+
+SCHEMA_VERSION = 1
+ACTIONS = ("accept", "reject", "edit", "add", "delete", "modify", "note", "undo")
+FLAG_ACTIONS = ("accept", "reject", "edit")
+GT_ACTIONS = ("add", "delete", "modify")
+BOX_KEYS = ("left", "top", "width", "height")
+BUSY_TIMEOUT_MS = 30_000
+HISTORY_COLUMNS = ("decision_id", "flag_id", "sequence", "action", "payload", "reviewer",
+                   "decided_at", "undone")
+EFFECTIVE_COLUMNS = ("decision_id", "flag_id", "sequence", "action", "payload", "reviewer",
+                     "decided_at")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS decisions (
+    decision_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    flag_id     INTEGER,
+    sequence    TEXT NOT NULL,
+    action      TEXT NOT NULL,
+    payload     TEXT NOT NULL,
+    reviewer    TEXT NOT NULL,
+    decided_at  TEXT NOT NULL,
+    undoes      INTEGER REFERENCES decisions(decision_id)
+);
+CREATE INDEX IF NOT EXISTS decisions_flag ON decisions(flag_id);
+CREATE INDEX IF NOT EXISTS decisions_undoes ON decisions(undoes);
+CREATE TRIGGER IF NOT EXISTS decisions_no_update BEFORE UPDATE ON decisions
+BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END;
+CREATE TRIGGER IF NOT EXISTS decisions_no_delete BEFORE DELETE ON decisions
+BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END;
+CREATE VIEW IF NOT EXISTS live_decisions AS
+    SELECT d.* FROM decisions d
+    WHERE d.action NOT IN ('undo', 'note')
+      AND NOT EXISTS (SELECT 1 FROM decisions u WHERE u.undoes = d.decision_id);
+CREATE VIEW IF NOT EXISTS current_state AS
+    SELECT decision_id, flag_id, sequence, action, payload, reviewer, decided_at
+    FROM live_decisions l
+    WHERE l.action IN ('add', 'delete', 'modify')
+       OR l.decision_id = (SELECT max(o.decision_id) FROM live_decisions o
+                           WHERE o.flag_id = l.flag_id
+                             AND o.action IN ('accept', 'reject', 'edit'))
+    ORDER BY decision_id;
+"""
+
+
+class JournalError(ValueError):
+    """A journal that cannot be used: not a journal, wrong place, bad decision."""
+
+
+class JournalMismatchError(JournalError):
+    """The journal was made for other flags or another dataset's ground truth."""
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One validated decision, ready to be appended."""
+
+    action: str
+    sequence: str
+    flag_id: int | None
+    payload: dict[str, Any]
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="microseconds")
+
+
+def _number(payload: Mapping[str, Any], key: str, action: str) -> float:
+    value = payload[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise JournalError(f"{action}: {key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _integer(payload: Mapping[str, Any], key: str, action: str, minimum: int) -> int:
+    value = payload[key]
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise JournalError(f"{action}: {key} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _check_keys(payload: Mapping[str, Any], action: str, required: Iterable[str],
+                optional: Iterable[str]) -> None:
+    required, allowed = set(required), set(required) | set(optional)
+    missing = sorted(required - set(payload))
+    if missing:
+        raise JournalError(f"{action}: payload lacks {', '.join(missing)}")
+    unknown = sorted(set(payload) - allowed)
+    if unknown:
+        raise JournalError(f"{action}: unknown payload keys {', '.join(unknown)}")
+
+
+def _clean_box(payload: Mapping[str, Any], action: str, keys: Iterable[str]) -> dict[str, float]:
+    box = {key: _number(payload, key, action) for key in keys if key in payload}
+    for key in ("width", "height"):
+        if key in box and box[key] <= 0:
+            raise JournalError(f"{action}: {key} must be > 0, got {box[key]:g}")
+    return box
+
+
+_ATTRIBUTE_LIMITS = {"category": -1, "out_of_view": 0, "occlusion": 0}
+
+
+def validate_decision(action: str, *, sequence: str, flag_id: int | None = None,
+                      payload: Mapping[str, Any] | None = None) -> Decision:
+    """Check one decision and return it normalised (numbers as float/int, no unknown keys).
+
+    Raises :class:`JournalError` with a sentence naming the problem.
+    """
+    if action not in ACTIONS:
+        raise JournalError(f"unknown action {action!r}; expected one of {', '.join(ACTIONS)}")
+    try:
+        check_sequence_name(sequence)
+    except ValueError as error:
+        raise JournalError(str(error)) from None
+    if flag_id is not None:
+        if isinstance(flag_id, bool) or not isinstance(flag_id, int) or flag_id < 0:
+            raise JournalError(f"{action}: flag_id must be an integer >= 0, got {flag_id!r}")
+        flag_id = int(flag_id)
+    payload = dict(payload or {})
+    attributes = tuple(_ATTRIBUTE_LIMITS)
+    clean: dict[str, Any]
+    if action in ("accept", "reject"):
+        if flag_id is None:
+            raise JournalError(f"{action} needs a flag_id")
+        try:
+            json.dumps(payload)
+        except (TypeError, ValueError):
+            raise JournalError(f"{action}: payload is not JSON-serialisable") from None
+        clean = payload
+    elif action == "edit":
+        if flag_id is None:
+            raise JournalError("edit needs a flag_id")
+        _check_keys(payload, action, BOX_KEYS, ("id",) + attributes)
+        clean = _clean_box(payload, action, BOX_KEYS)
+        if "id" in payload:
+            clean["id"] = _integer(payload, "id", action, 1)
+    elif action == "add":
+        _check_keys(payload, action, ("frame",) + BOX_KEYS, ("id",) + attributes)
+        clean = {"frame": _integer(payload, "frame", action, 1),
+                 **_clean_box(payload, action, BOX_KEYS)}
+        if payload.get("id") is not None:
+            clean["id"] = _integer(payload, "id", action, 1)
+    elif action == "delete":
+        _check_keys(payload, action, ("frame", "id"), ())
+        clean = {"frame": _integer(payload, "frame", action, 1),
+                 "id": _integer(payload, "id", action, 1)}
+    elif action == "modify":
+        _check_keys(payload, action, ("frame", "id"), BOX_KEYS + ("new_id",))
+        clean = {"frame": _integer(payload, "frame", action, 1),
+                 "id": _integer(payload, "id", action, 1),
+                 **_clean_box(payload, action, BOX_KEYS)}
+        if "new_id" in payload:
+            clean["new_id"] = _integer(payload, "new_id", action, 1)
+        if len(clean) == 2:
+            raise JournalError("modify: give at least one of left, top, width, height, new_id")
+    elif action == "note":
+        _check_keys(payload, action, ("text",), ())
+        if not isinstance(payload["text"], str) or not payload["text"].strip():
+            raise JournalError("note: text must be a non-empty string")
+        clean = {"text": payload["text"]}
+    else:  # undo
+        _check_keys(payload, action, ("decision_id",), ())
+        clean = {"decision_id": _integer(payload, "decision_id", action, 1)}
+    if action in ("edit", "add"):
+        for key, minimum in _ATTRIBUTE_LIMITS.items():
+            if payload.get(key) is not None:
+                clean[key] = _integer(payload, key, action, minimum)
+    return Decision(action=action, sequence=sequence, flag_id=flag_id, payload=clean)
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    try:
+        path.relative_to(folder)
+    except ValueError:
+        return False
+    return True
+
+
+class Journal:
+    """An open review journal. Build it with :meth:`Journal.open`; safe to share between threads
+    (one connection behind a lock) and between processes (SQLite locking, WAL)."""
+
+    def __init__(self, path: Path, connection: sqlite3.Connection):
+        self.path = path
+        self._connection = connection
+        self._lock = threading.Lock()
+
+    # --- opening -----------------------------------------------------------------------------
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, *, flags_path: str | os.PathLike, flags_sha256: str,
+             gt_sha256: str, dataset_root: str | os.PathLike) -> Journal:
+        """Create the journal at ``path``, or reopen it if it exists.
+
+        A new journal records the checksums; an existing one must have been made for the same
+        flags content (``flags_sha256``) and the same ground truth (``gt_sha256``), else
+        :class:`JournalMismatchError` says which differs. The journal must not lie inside
+        ``dataset_root``: the source dataset is never written.
+        """
+        path = Path(path).expanduser().resolve()
+        root = Path(dataset_root).expanduser().resolve()
+        if _inside(path, root):
+            raise JournalError(
+                f"{path}: the journal must not be inside the source dataset {root}; "
+                "put it next to the flags instead")
+        if path.is_dir():
+            raise JournalError(f"{path}: is a folder, not a journal file")
+        if not path.parent.is_dir():
+            raise JournalError(f"{path.parent}: no such folder for the journal")
+        existed = path.exists() and path.stat().st_size > 0
+        if existed:
+            with open(path, "rb") as handle:
+                if handle.read(16) != b"SQLite format 3\x00":
+                    raise JournalError(f"{path}: not a review journal (not an SQLite file)")
+        connection = sqlite3.connect(path, timeout=BUSY_TIMEOUT_MS / 1000,
+                                     isolation_level=None, check_same_thread=False)
+        try:
+            connection.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+            mode = connection.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+            if mode.lower() != "wal":
+                raise JournalError(f"{path}: cannot switch SQLite to WAL mode (got {mode})")
+            connection.execute("PRAGMA synchronous = FULL")
+            connection.execute("PRAGMA foreign_keys = ON")
+            journal = cls(path, connection)
+            journal._initialise(flags_path=Path(flags_path).expanduser().resolve(),
+                                flags_sha256=flags_sha256, gt_sha256=gt_sha256,
+                                dataset_root=root, existed=existed)
+        except BaseException:
+            connection.close()
+            raise
+        return journal
+
+    @classmethod
+    def open_for(cls, path: str | os.PathLike, *, flags_path: str | os.PathLike,
+                 dataset_root: str | os.PathLike) -> Journal:
+        """:meth:`open`, computing the checksums of the flags file and the dataset's GT folder."""
+        from uavdt_refine.checksums import file_sha256, gt_digest
+        from uavdt_refine.layout import open_dataset
+
+        dataset = open_dataset(dataset_root)
+        return cls.open(path, flags_path=flags_path, flags_sha256=file_sha256(flags_path),
+                        gt_sha256=gt_digest(dataset.gt_dir), dataset_root=dataset.root)
+
+    def _initialise(self, *, flags_path: Path, flags_sha256: str, gt_sha256: str,
+                    dataset_root: Path, existed: bool) -> None:
+        with self._transaction() as cursor:
+            tables = {row[0] for row in cursor.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if existed and "meta" not in tables:
+                raise JournalError(f"{self.path}: an SQLite file but not a review journal")
+            for statement in _SCHEMA.split(";\n"):
+                if statement.strip():
+                    cursor.execute(statement)
+            meta = dict(cursor.execute("SELECT key, value FROM meta"))
+            if not meta:
+                wanted = {"schema": str(SCHEMA_VERSION), "flags_path": str(flags_path),
+                          "flags_sha256": flags_sha256, "gt_sha256": gt_sha256,
+                          "dataset_root": str(dataset_root), "created_at": _now()}
+                cursor.executemany("INSERT INTO meta (key, value) VALUES (?, ?)", wanted.items())
+                return
+        if meta.get("schema") != str(SCHEMA_VERSION):
+            raise JournalError(f"{self.path}: journal schema {meta.get('schema')!r}, "
+                               f"this version reads schema {SCHEMA_VERSION}")
+        if meta["flags_sha256"] != flags_sha256:
+            raise JournalMismatchError(
+                f"{self.path}: this journal was made for other flags: flags checksum differs "
+                f"(journal {meta['flags_sha256'][:12]}… from {meta['flags_path']}, "
+                f"given {flags_sha256[:12]}… from {flags_path})")
+        if meta["gt_sha256"] != gt_sha256:
+            raise JournalMismatchError(
+                f"{self.path}: this journal was made for another dataset: ground-truth checksum "
+                f"differs (journal {meta['gt_sha256'][:12]}… for {meta['dataset_root']}, "
+                f"given {gt_sha256[:12]}… for {dataset_root})")
+
+    def close(self) -> None:
+        with self._lock:
+            self._connection.close()
+
+    def __enter__(self) -> Journal:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    # --- writing -----------------------------------------------------------------------------
+
+    class _Transaction:
+        def __init__(self, journal: Journal):
+            self.journal = journal
+
+        def __enter__(self) -> sqlite3.Cursor:
+            self.journal._lock.acquire()
+            try:
+                self.cursor = self.journal._connection.cursor()
+                # IMMEDIATE takes the write lock up front, so the checks made inside the
+                # transaction (undo targets) cannot be invalidated by another process.
+                self.cursor.execute("BEGIN IMMEDIATE")
+            except BaseException:
+                self.journal._lock.release()
+                raise
+            return self.cursor
+
+        def __exit__(self, exc_type: object, *rest: object) -> None:
+            try:
+                self.cursor.execute("COMMIT" if exc_type is None else "ROLLBACK")
+            finally:
+                self.cursor.close()
+                self.journal._lock.release()
+
+    def _transaction(self) -> Journal._Transaction:
+        return Journal._Transaction(self)
+
+    def record(self, action: str, *, reviewer: str, sequence: str, flag_id: int | None = None,
+               payload: Mapping[str, Any] | None = None) -> int:
+        """Append one decision and return its ``decision_id``; it is committed (on disk) when
+        this returns. Raises :class:`JournalError` for an invalid decision."""
+        return self.record_many([{"action": action, "sequence": sequence, "flag_id": flag_id,
+                                  "payload": payload}], reviewer=reviewer)[0]
+
+    def record_many(self, decisions: Iterable[Mapping[str, Any]], *, reviewer: str) -> list[int]:
+        """Append several decisions in one transaction (all or none), e.g. accepting a whole
+        group. Each item has keys ``action``, ``sequence`` and optionally ``flag_id``,
+        ``payload``. Returns the decision ids in order."""
+        if not isinstance(reviewer, str) or not reviewer.strip():
+            raise JournalError("reviewer must be a non-empty name")
+        checked = []
+        for item in decisions:
+            unknown = set(item) - {"action", "sequence", "flag_id", "payload"}
+            if unknown:
+                raise JournalError(f"unknown decision fields: {', '.join(sorted(unknown))}")
+            checked.append(validate_decision(item["action"], sequence=item["sequence"],
+                                             flag_id=item.get("flag_id"),
+                                             payload=item.get("payload")))
+        if not checked:
+            return []
+        ids = []
+        with self._transaction() as cursor:
+            for decision in checked:
+                flag_id, undoes = decision.flag_id, None
+                if decision.action == "undo":
+                    undoes = decision.payload["decision_id"]
+                    target = cursor.execute(
+                        "SELECT action, flag_id, sequence FROM decisions WHERE decision_id = ?",
+                        (undoes,)).fetchone()
+                    if target is None:
+                        raise JournalError(f"undo: no decision {undoes}")
+                    if target[0] == "undo":
+                        raise JournalError(
+                            f"undo: decision {undoes} is itself an undo; record the decision "
+                            "again instead")
+                    if target[2] != decision.sequence:
+                        raise JournalError(f"undo: decision {undoes} is for sequence "
+                                           f"{target[2]}, not {decision.sequence}")
+                    flag_id = target[1]
+                cursor.execute(
+                    "INSERT INTO decisions (flag_id, sequence, action, payload, reviewer, "
+                    "decided_at, undoes) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    (flag_id, decision.sequence, decision.action,
+                     json.dumps(decision.payload, sort_keys=True), reviewer.strip(), _now(),
+                     undoes))
+                ids.append(int(cursor.lastrowid))
+        return ids
+
+    # --- reading -----------------------------------------------------------------------------
+
+    def _query(self, sql: str, parameters: tuple = ()) -> list[tuple]:
+        with self._lock:
+            return self._connection.execute(sql, parameters).fetchall()
+
+    def latest_decision_id(self) -> int:
+        """The newest decision id (0 for an empty journal): a cheap check for news."""
+        return int(self._query("SELECT coalesce(max(decision_id), 0) FROM decisions")[0][0])
+
+    def meta(self) -> dict[str, Any]:
+        """flags_path, flags_sha256, gt_sha256, dataset_root, created_at, schema."""
+        meta: dict[str, Any] = dict(self._query("SELECT key, value FROM meta"))
+        meta["schema"] = int(meta["schema"])
+        return meta
+
+    def history(self, flag_id: int | None = None, *, since: int = 0) -> pd.DataFrame:
+        """Every decision (of one flag, if given; after decision ``since``, if given) in order,
+        undos and notes included; ``undone`` tells whether a later undo cancelled it."""
+        sql = ("SELECT d.decision_id, d.flag_id, d.sequence, d.action, d.payload, d.reviewer, "
+               "d.decided_at, EXISTS (SELECT 1 FROM decisions u WHERE u.undoes = d.decision_id) "
+               "FROM decisions d WHERE d.decision_id > ?")
+        parameters: tuple = (since,)
+        if flag_id is not None:
+            sql += " AND d.flag_id = ?"
+            parameters += (int(flag_id),)
+        rows = self._query(sql + " ORDER BY d.decision_id", parameters)
+        table = _decisions_table(rows, HISTORY_COLUMNS)
+        table["undone"] = table["undone"].astype(bool)
+        return table
+
+    def effective_decisions(self) -> pd.DataFrame:
+        """The current state: per flag the latest not-undone accept / reject / edit, plus every
+        not-undone add / delete / modify, in decision order (notes and undos excluded).
+        ``flag_id`` is -1 where a decision has none."""
+        rows = self._query("SELECT * FROM current_state")
+        return _decisions_table(rows, EFFECTIVE_COLUMNS)
+
+    def flag_status(self) -> dict[int, str]:
+        """flag_id -> effective action (accept / reject / edit) for every decided flag."""
+        rows = self._query("SELECT flag_id, action FROM current_state "
+                           "WHERE action IN ('accept', 'reject', 'edit')")
+        return {int(flag_id): action for flag_id, action in rows}
+
+
+def _decisions_table(rows: list[tuple], columns: tuple[str, ...]) -> pd.DataFrame:
+    table = pd.DataFrame(rows, columns=list(columns))
+    table["decision_id"] = table["decision_id"].astype("int64")
+    table["flag_id"] = table["flag_id"].fillna(-1).astype("int64")
+    table["payload"] = [json.loads(text) for text in table["payload"]]
+    for name in ("sequence", "action", "reviewer", "decided_at"):
+        table[name] = table[name].astype("string")
+    return table
