@@ -221,8 +221,6 @@ def test_every_committed_decision_survives_sigkill(tmp_path):
 
 
 def test_two_processes_writing_at_once_lose_nothing(tmp_path):
-    open_journal(tmp_path).close()
-    (tmp_path / "review.db").unlink()
     writers = [run_writer(tmp_path, name, 60, kill=False) for name in ("ana", "bo")]
     printed = {name: [int(line) for line in w.stdout] for name, w in zip(("ana", "bo"), writers,
                                                                          strict=True)}

@@ -96,13 +96,245 @@ def manifest_verify(
 # --- synth and demo (issue 2) ---
 
 
+@app.command()
+def synth(
+    out: Path = typer.Argument(..., help="Folder to create (must not exist or be empty). It "
+                               "appears only when complete."),
+    sequences: int = typer.Option(2, "--sequences", "-n", min=1, help="Number of synthetic "
+                                  "sequences (named S0101, S0102, ...)."),
+    frames: int = typer.Option(150, "--frames", "-f", min=2, help="Frames per sequence."),
+    seed: int = typer.Option(0, "--seed", help="Random seed; the same options and seed give "
+                             "the same bytes."),
+    fast_fraction: float = typer.Option(0.5, "--fast-fraction", min=0.0, max=1.0, help="Share "
+                                        "of sequences with a fast camera (quick pans, strong "
+                                        "rotation and zoom, more shake), spread evenly."),
+    images: bool = typer.Option(True, "--images/--no-images", help="Render the JPEG frames "
+                                "(--no-images: GT, detections and truth only, much faster)."),
+    jpeg_quality: int = typer.Option(90, "--jpeg-quality", min=1, max=100, help="JPEG quality "
+                                     "of the rendered frames."),
+    from_gt: Path | None = typer.Option(None, "--from-gt", help="Semi-real mode: take this "
+                                        "real UAVDT GT folder as the truth instead of "
+                                        "simulating a world (no images; --sequences, --frames "
+                                        "and --fast-fraction are then ignored)."),
+    split: str = typer.Option("all", "--split", help="With --from-gt: use the UAVDT 'train' "
+                              "or 'test' sequences, or 'all' sequences found in the folder."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the output folder."),
+) -> None:
+    """Write a dataset in the UAVDT layout with known, injected annotation errors.
+
+    Without --from-gt: rendered 1024x540 frames of a simulated aerial traffic scene, published
+    GT with injected errors (missing boxes and tracks, early starts, late ends, spurious tracks,
+    gaps), simulated detections in RES_DET/det_synth/, attributes in M_attr/, and OUT/truth/
+    (clean GT, injected.csv, camera_motion.csv, detection_sources.csv, README.txt). With
+    --from-gt: the same from real ground truth, without images.
+    """
+    with exit_on_input_error():
+        from uavdt_refine.synth import build_semireal, synthesize_dataset
+
+        progress = None if quiet else (lambda message: typer.echo(message, err=True))
+        if from_gt is None:
+            if split != "all":
+                raise ValueError("--split only applies with --from-gt")
+            path = synthesize_dataset(out, sequences=sequences, frames=frames, seed=seed,
+                                      fast_fraction=fast_fraction, images=images,
+                                      jpeg_quality=jpeg_quality, progress=progress)
+        else:
+            from uavdt_refine.synth import semireal_selection
+
+            names, frame_counts = semireal_selection(from_gt, split)
+            path = build_semireal(from_gt, out, names, seed, frame_counts=frame_counts,
+                                  progress=progress)
+        typer.echo(str(path))
+
+
 # --- scan (issue 5) ---
+
+
+@app.command()
+def scan(
+    root: Path = typer.Argument(..., help="Dataset root in the UAVDT layout (or a GT folder)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Folder for flags.parquet, flags.csv, "
+                             "proposals.parquet, summary.json and report.html (created if needed)."),
+    detections: str | None = typer.Option(
+        None, "--detections", help="Folder with one SEQ.txt per sequence (UAVDT RES_DET or "
+        "MOTChallenge det rows), or the NAME of the root's RES_DET/det_NAME folder. Default: the "
+        "root's only detection set."),
+    sequences: str | None = typer.Option(
+        None, "--sequences", help="Comma-separated sequences to scan, e.g. M0101,M0203 "
+        "(default: all with ground truth)."),
+    no_images: bool = typer.Option(
+        False, "--no-images", help="Track on detections only (motion cues), even where frames "
+        "exist: much faster, no appearance or camera-motion cues, no report thumbnails."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Sequences scanned in parallel "
+                             "(worker processes; memory grows with one sequence per worker)."),
+    config: Path | None = typer.Option(
+        None, "--config", help="TOML or JSON file with proposals, rules and scan sections (tables) "
+        "overriding the default settings (see uavdt_refine/scan.py)."),
+    gt: str | None = typer.Option(
+        None, "--gt", help="Ground truth to check: 'gt' (SEQ_gt.txt, the evaluation boxes; the "
+        "default) or 'whole' (SEQ_gt_whole.txt). Overrides the config file's scan.gt_kind."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+) -> None:
+    """Find where the ground truth disagrees with the tracker and detections: missing boxes and
+    tracks, gaps, track ends with no support (out_of_span) and unsupported (spurious) tracks.
+
+    Writes OUT/flags.parquet and flags.csv (one row per flagged box, scored 0..1), proposals,
+    summary.json and a self-contained report.html. Exit code 1 if some sequence failed (the
+    others are still written), 2 on bad input.
+    """
+    with exit_on_input_error():
+        import dataclasses
+
+        from uavdt_refine.scan import ScanConfig, load_config, run_scan
+
+        settings = load_config(config) if config is not None else ScanConfig()
+        if gt is not None and gt != settings.gt_kind:
+            settings = dataclasses.replace(settings, gt_kind=gt)
+        selected = [s.strip() for s in sequences.split(",") if s.strip()] if sequences else None
+        summary = run_scan(root, out, detections=detections, sequences=selected,
+                           use_images=not no_images, jobs=jobs, config=settings,
+                           progress=not quiet)
+        counts = ", ".join(f"{n} {k}" for k, n in summary["counts"]["boxes"].items() if n)
+        typer.echo(f"{len(summary['per_sequence'])} sequences scanned in {summary['seconds']:.1f} s: "
+                   f"{counts or 'no flags'} -> {Path(out) / 'flags.parquet'}")
+        if summary["failed"]:
+            for sequence, error in summary["failed"].items():
+                typer.echo(f"error: {sequence}: {error.splitlines()[0]}", err=True)
+            raise typer.Exit(1)
 
 
 # --- review (issue 6) ---
 
 
+@app.command()
+def review(
+    root: Path = typer.Argument(..., help="Dataset root in the UAVDT layout (frames are optional: "
+                                "without them the boxes are drawn on a blank canvas)."),
+    flags: Path = typer.Option(..., "--flags", help="The scan's flags.parquet (or flags.csv); a "
+                               "proposals.parquet next to it is drawn too."),
+    journal: Path = typer.Option(..., "--journal", help="Review journal (SQLite) to create or "
+                                 "resume; must be outside the dataset. A journal made for other "
+                                 "flags or another GT is refused."),
+    reviewer: str | None = typer.Option(None, "--reviewer", help="Name recorded with each "
+                                        "decision (default: the login name)."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on. Anything but "
+                             "a loopback address needs --allow-remote."),
+    port: int = typer.Option(8080, "--port", help="Port to listen on; if taken, the next free "
+                             "one is used and printed."),
+    allow_remote: bool = typer.Option(False, "--allow-remote", help="Allow a non-loopback "
+                                      "--host. The app has no login: anyone who reaches it can "
+                                      "see the data and write decisions."),
+    display_width: int = typer.Option(1024, "--display-width", help="Frames wider than this "
+                                      "are downscaled for the browser (smaller: faster on slow "
+                                      "links)."),
+    jpeg_quality: int = typer.Option(80, "--jpeg-quality", help="JPEG quality of the frames sent "
+                                     "to the browser, 1-100."),
+) -> None:
+    """Review the scan's flags in a browser: accept, reject or edit each, add, delete or re-id GT
+    boxes, with every decision committed to a crash-safe journal (resumable, shareable by several
+    tabs and reviewers). The source dataset is never written; export applies the journal."""
+    with exit_on_input_error():
+        from uavdt_refine.review import (
+            FrameConfig,
+            ReviewConfig,
+            open_review,
+            print_start,
+            serve_forever,
+        )
+        from uavdt_refine.review.app import default_reviewer
+
+        config = ReviewConfig(host=host, port=port, allow_remote=allow_remote,
+                              reviewer=reviewer or default_reviewer(),
+                              frames=FrameConfig(display_width=display_width,
+                                                 jpeg_quality=jpeg_quality))
+        server = open_review(root, flags, journal, config).start()
+        print_start(server, typer.echo)
+    serve_forever(server)
+
+
 # --- export and diff (issue 7) ---
+
+
+@app.command()
+def export(
+    root: Path = typer.Argument(..., help="Source dataset root in the UAVDT layout (or its GT "
+                                "folder). It is only read, never written."),
+    journal: Path = typer.Option(..., "--journal", help="Review journal (SQLite file written by "
+                                 "'uavdt-refine review'). It names the flags file it was made "
+                                 "for; with --flags it is created if it does not exist."),
+    out: Path = typer.Option(..., "--out", help="Folder to create: OUT/GT/SEQ_gt*.txt for every "
+                             "sequence, PROVENANCE.json, diff.json and diff.md. Must lie outside "
+                             "ROOT."),
+    flags: Path | None = typer.Option(None, "--flags", help="Flags file (flags.parquet or "
+                                      "flags.csv from 'uavdt-refine scan'). Needed to create a "
+                                      "journal for batch mode; otherwise overrides where the "
+                                      "journal's flags file is (its checksum must still match)."),
+    auto_accept: float | None = typer.Option(None, "--auto-accept", min=0.0, max=1.0,
+                                             help="Before exporting, accept every flag with score "
+                                             ">= SCORE (0..1) that has no decision yet; recorded "
+                                             "in the journal as reviewer 'auto-accept', so the "
+                                             "batch can be reviewed or undone later."),
+    force: bool = typer.Option(False, "--force", help="Replace OUT if it exists (only an empty "
+                               "folder or an earlier export holding PROVENANCE.json)."),
+) -> None:
+    """Write the Refined UAVDT files: apply the journal's effective decisions (accepted flags,
+    edits, added / deleted / modified boxes) to ROOT's ground truth.
+
+    Sequences without decisions are copied byte for byte. The export is built in a hidden sibling
+    folder and renamed into place, so an interrupted export leaves no half-written OUT.
+    """
+    with exit_on_input_error():
+        from uavdt_refine.diff import format_diff_text
+        from uavdt_refine.export import (
+            DIFF_JSON_FILE,
+            DIFF_MARKDOWN_FILE,
+            PROVENANCE_FILE,
+            export_from_journal,
+        )
+
+        result = export_from_journal(root, journal, out, flags_path=flags,
+                                     auto_accept_score=auto_accept, force=force)
+        auto = result.provenance.get("auto_accept")
+        if auto:
+            typer.echo(f"auto-accepted {auto['decisions_recorded']:,} flags with score >= "
+                       f"{auto['min_score']:g} (journaled as reviewer 'auto-accept')")
+        skipped = result.provenance["decisions_skipped"]
+        typer.echo(f"applied {result.provenance['decisions_applied']:,} decisions to "
+                   f"{len(result.changed_sequences)} sequences"
+                   + (f"; skipped {skipped:,} (reasons in {PROVENANCE_FILE})" if skipped else ""))
+        typer.echo(format_diff_text(result.diff), nl=False)
+        typer.echo(f"refined ground truth: {result.out_dir / 'GT'}")
+        for name in (PROVENANCE_FILE, DIFF_JSON_FILE, DIFF_MARKDOWN_FILE):
+            typer.echo(f"{name}: {result.out_dir / name}")
+
+
+@app.command()
+def diff(
+    original: Path = typer.Argument(..., help="Original GT folder (or a dataset root / a folder "
+                                    "holding GT/)."),
+    refined: Path = typer.Argument(..., help="Refined GT folder (or an export's OUT folder)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON for scripts (keys "
+                                 "boxes_before, boxes_after, boxes_added, boxes_removed, "
+                                 "boxes_moved, tracks_before, tracks_after, frames_touched, "
+                                 "sequences_changed, per_sequence)."),
+    kind: str = typer.Option("gt", "--kind", help="Which files to compare: 'gt' (SEQ_gt.txt, the "
+                             "evaluation boxes; default) or 'whole' (SEQ_gt_whole.txt, all "
+                             "boxes)."),
+    iou_threshold: float = typer.Option(0.5, "--iou", min=0.0, max=1.0,
+                                        help="Minimum IoU for two boxes of a frame to count as "
+                                        "the same object (moved rather than removed + added)."),
+) -> None:
+    """Statistics of what a refinement changed: boxes before / after / added / removed / moved,
+    tracks, frames touched, per sequence and in total.
+
+    Boxes are matched per frame (identical boxes first, then Hungarian on IoU), never by id, since
+    refinements renumber track ids.
+    """
+    with exit_on_input_error():
+        from uavdt_refine.diff import diff_gt_dirs, format_diff_text
+
+        result = diff_gt_dirs(original, refined, kind=kind, iou_threshold=iou_threshold)
+        typer.echo(result.to_json() if as_json else format_diff_text(result), nl=False)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,112 @@
+"""Constant-velocity Kalman filter on (cx, cy, aspect, h), batched over all tracks.
+
+This is the ByteTrack / BoT-SORT filter: the state is (cx, cy, a, h, vcx, vcy, va, vh), the
+measurement is the box (cx, cy, a, h), and the process and measurement noise scale with the box
+height, so a 20-pixel car and a 200-pixel bus are equally "surprised" by a one-height jump.
+Every function takes and returns stacked arrays, ``mean`` of shape (N, 8) and ``covariance`` of
+shape (N, 8, 8), so one call moves every track at once.
+
+Because F, H, Q and R never mix coordinates, the four (position, velocity) pairs stay
+independent until camera-motion compensation with a rotation couples cx and cy; the code keeps
+full 8x8 covariances so that coupling is represented exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+STATE_SIZE = 8
+MEASUREMENT_SIZE = 4
+
+# x_k = F x_{k-1}: position += velocity (one frame per step).
+_MOTION = np.eye(STATE_SIZE)
+_MOTION[:4, 4:] = np.eye(4)
+_MOTION_T = _MOTION.T.copy()
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Noise model of the filter, as fractions of the box height.
+
+    ``position_weight`` (ByteTrack: 1/20): standard deviation of the position noise per frame;
+    raising it lets tracks follow erratic motion but makes them easier to steal.
+    ``velocity_weight`` (ByteTrack: 1/160): standard deviation of the velocity noise per frame;
+    raising it lets velocity estimates change faster (fast, jerky camera motion) at the cost of
+    noisier predictions through missed frames.
+    """
+
+    position_weight: float = 1.0 / 20.0
+    velocity_weight: float = 1.0 / 160.0
+
+    def __post_init__(self) -> None:
+        for name in ("position_weight", "velocity_weight"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"KalmanConfig.{name} must be a positive number, got {value!r}")
+
+
+def initiate(measurements: np.ndarray, config: KalmanConfig = KalmanConfig()
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Start tracks at (N, 4) xyah measurements with zero velocity and height-scaled uncertainty."""
+    z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
+    n = len(z)
+    mean = np.zeros((n, STATE_SIZE))
+    mean[:, :4] = z
+    h = z[:, 3]
+    wp, wv = config.position_weight, config.velocity_weight
+    std = np.empty((n, STATE_SIZE))
+    std[:, 0] = std[:, 1] = std[:, 3] = 2 * wp * h
+    std[:, 2] = 1e-2
+    std[:, 4] = std[:, 5] = std[:, 7] = 10 * wv * h
+    std[:, 6] = 1e-5
+    covariance = np.zeros((n, STATE_SIZE, STATE_SIZE))
+    diagonal = np.arange(STATE_SIZE)
+    covariance[:, diagonal, diagonal] = std**2
+    return mean, covariance
+
+
+def predict(mean: np.ndarray, covariance: np.ndarray, config: KalmanConfig = KalmanConfig(),
+            freeze_height: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One constant-velocity step for every track.
+
+    ``freeze_height`` (bool, N): tracks whose height velocity is zeroed first (ByteTrack does this
+    for lost tracks, so a box that was shrinking does not vanish while nobody sees it).
+    """
+    mean = mean.copy()
+    if freeze_height is not None and freeze_height.any():
+        mean[freeze_height, 7] = 0.0
+    h = mean[:, 3]
+    wp, wv = config.position_weight, config.velocity_weight
+    variance = np.empty_like(mean)
+    variance[:, 0] = variance[:, 1] = variance[:, 3] = (wp * h) ** 2
+    variance[:, 2] = 1e-4
+    variance[:, 4] = variance[:, 5] = variance[:, 7] = (wv * h) ** 2
+    variance[:, 6] = 1e-10
+    mean[:, :4] += mean[:, 4:]
+    covariance = _MOTION @ covariance @ _MOTION_T
+    diagonal = np.arange(STATE_SIZE)
+    covariance[:, diagonal, diagonal] += variance
+    return mean, covariance
+
+
+def update(mean: np.ndarray, covariance: np.ndarray, measurements: np.ndarray,
+           config: KalmanConfig = KalmanConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Correct N predicted tracks with their N matched (N, 4) xyah measurements."""
+    z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
+    h = mean[:, 3]
+    wp = config.position_weight
+    noise = np.empty((len(mean), 4))
+    noise[:, 0] = noise[:, 1] = noise[:, 3] = (wp * h) ** 2
+    noise[:, 2] = 1e-2
+    innovation_cov = covariance[:, :4, :4].copy()
+    diagonal = np.arange(4)
+    innovation_cov[:, diagonal, diagonal] += noise
+    # K = P H^T S^-1; S is symmetric, so K^T = S^-1 (H P) and one batched solve gives the gain.
+    cross = covariance[:, :4, :]                                   # H P, shape (N, 4, 8)
+    gain = np.linalg.solve(innovation_cov, cross).transpose(0, 2, 1)  # (N, 8, 4)
+    innovation = z - mean[:, :4]
+    new_mean = mean + np.einsum("nij,nj->ni", gain, innovation)
+    new_covariance = covariance - gain @ cross
+    return new_mean, new_covariance

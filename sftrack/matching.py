@@ -1,0 +1,294 @@
+"""Same-frame box pairs and per-frame one-to-one matching, vectorised across frames.
+
+Two tables of boxes (ground truth and results, two versions of an annotation, tracks and
+detections) are compared frame by frame. Doing that with one Python loop per frame and a dense
+IoU matrix per frame is slow; here every same-frame pair of the whole sequence is generated at
+once with a frame-grouped cross join (sort both sides by frame, then for each box of ``a`` the
+boxes of ``b`` in its frame form one contiguous run), pruned by horizontal overlap, and scored
+with one vectorised IoU.
+
+Matching is the classic CLEAR-MOT assignment: among pairs whose IoU reaches the threshold, take
+as many one-to-one matches as possible and, among those, the ones with the largest total IoU
+(equivalently: the smallest total distance ``1 - IoU``), exactly as py-motmetrics' Hungarian step
+does. The bipartite graph of admissible pairs falls apart into small connected components
+(almost always one box facing one box); those trivial components are matched without any solver,
+and the Hungarian algorithm (``scipy.optimize.linear_sum_assignment``) runs only on the few
+components where boxes compete.
+
+Boxes are ``tlwh`` = (left, top, width, height). The admissibility test is written as
+``1 - IoU <= 1 - threshold`` (py-motmetrics' "distance <= max distance"), which agrees with
+``IoU >= threshold`` except within one rounding unit of the threshold, so results agree with
+py-motmetrics bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+# Pairs scored per vectorised block: bounds the temporary arrays (a few hundred MB at most)
+# whatever the number of boxes per frame.
+_PAIRS_PER_BLOCK = 4_000_000
+
+
+def frame_pair_ious(
+    frames_a: np.ndarray,
+    boxes_a: np.ndarray,
+    frames_b: np.ndarray,
+    boxes_b: np.ndarray,
+    min_iou: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every same-frame pair of boxes with IoU > ``min_iou``.
+
+    ``frames_a`` (N,) and ``boxes_a`` (N, 4) tlwh describe one set, ``frames_b`` (M,) and
+    ``boxes_b`` (M, 4) the other; neither needs to be sorted. Returns ``(index_a, index_b, iou)``:
+    row positions into the inputs and the pair's IoU, ordered by frame, then ``index_a``, then
+    ``index_b``. Zero-area boxes overlap nothing. IoU is computed as in
+    :func:`sftrack.boxes.iou_matrix` (and py-motmetrics): from (x1, y1, x2, y2) corners.
+    """
+    if not min_iou >= 0.0:
+        raise ValueError(f"min_iou must be >= 0 (pairs are pruned by overlap), got {min_iou!r}")
+    return _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, _pair_iou, min_iou)
+
+
+def frame_pair_coverage(
+    frames_a: np.ndarray,
+    boxes_a: np.ndarray,
+    frames_b: np.ndarray,
+    regions_b: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every same-frame pair where region ``b`` covers part of box ``a``.
+
+    Returns ``(index_a, index_b, coverage)`` with coverage = area(a ∩ b) / area(a) > 0, ordered
+    like :func:`frame_pair_ious`. Used for ignore regions ("is this box mostly inside one?").
+    """
+    return _frame_pairs(frames_a, boxes_a, frames_b, regions_b, _pair_coverage, 0.0)
+
+
+def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, measure, minimum):
+    frames_a, xa = _frames_and_corners(frames_a, boxes_a, "a")
+    frames_b, xb = _frames_and_corners(frames_b, boxes_b, "b")
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64))
+    if len(frames_a) == 0 or len(frames_b) == 0:
+        return empty
+
+    # Two boxes of one frame overlap horizontally iff one starts inside the other: either
+    # a.x1 <= b.x1 < a.x2, or b.x1 < a.x1 < b.x2. With both sides sorted by (frame, x1) each case
+    # is one contiguous run per box, found by binary search on a single key
+    # frame rank * span + x1 (span exceeds any x range, so frames never mix). The key's rounding
+    # is covered by a margin far smaller than the gap between frames; the exact inequalities are
+    # re-checked on the coordinates.
+    all_frames = np.unique(np.concatenate([frames_a, frames_b]))
+    low = min(xa[:, 0].min(), xb[:, 0].min())
+    high = max(xa[:, 2].max(), xb[:, 2].max())
+    span = 2.0 * (high - low) + 16.0
+    base_a = np.searchsorted(all_frames, frames_a) * span - low
+    base_b = np.searchsorted(all_frames, frames_b) * span - low
+    margin = 16 * np.finfo(np.float64).eps * (len(all_frames) + 1) * span + 1e-12
+    order_a = np.argsort(base_a + xa[:, 0], kind="stable")
+    order_b = np.argsort(base_b + xb[:, 0], kind="stable")
+    start_a = (base_a + xa[:, 0])[order_a]
+    start_b = (base_b + xb[:, 0])[order_b]
+
+    found_a, found_b = [], []
+    # Case 1: b starts inside a (runs over sorted b, one per a).
+    b_x1 = xb[order_b, 0]
+    first = np.searchsorted(start_b, base_a + xa[:, 0] - margin, side="left")
+    last = np.searchsorted(start_b, base_a + xa[:, 2] + margin, side="left")
+    for rows_a, positions in _expand_runs(first, last):
+        x1 = b_x1[positions]
+        exact = (x1 >= xa[rows_a, 0]) & (x1 < xa[rows_a, 2])
+        found_a.append(rows_a[exact])
+        found_b.append(order_b[positions[exact]])
+    # Case 2: a starts strictly inside b (runs over sorted a, one per b).
+    a_x1 = xa[order_a, 0]
+    first = np.searchsorted(start_a, base_b + xb[:, 0] - margin, side="left")
+    last = np.searchsorted(start_a, base_b + xb[:, 2] + margin, side="left")
+    for rows_b, positions in _expand_runs(first, last):
+        x1 = a_x1[positions]
+        exact = (x1 > xb[rows_b, 0]) & (x1 < xb[rows_b, 2])
+        found_a.append(order_a[positions[exact]])
+        found_b.append(rows_b[exact])
+
+    index_a = np.concatenate(found_a) if found_a else np.zeros(0, np.int64)
+    index_b = np.concatenate(found_b) if found_b else np.zeros(0, np.int64)
+    value = measure(xa[index_a], xb[index_b])
+    keep = value > minimum
+    index_a, index_b, value = index_a[keep], index_b[keep], value[keep]
+    order = np.lexsort((index_b, index_a, frames_a[index_a]))
+    return index_a[order].astype(np.int64), index_b[order].astype(np.int64), value[order]
+
+
+def _expand_runs(first: np.ndarray, last: np.ndarray):
+    """Yield (owner, position) arrays listing every position in [first[i], last[i]) for each
+    owner i, in blocks of at most ``_PAIRS_PER_BLOCK`` pairs (at least one owner per block)."""
+    counts = np.maximum(last - first, 0)
+    cumulative = np.cumsum(counts)
+    begin = 0
+    while begin < len(counts):
+        budget_end = (cumulative[begin - 1] if begin else 0) + _PAIRS_PER_BLOCK
+        end = max(int(np.searchsorted(cumulative, budget_end, side="right")), begin + 1)
+        block = counts[begin:end]
+        total = int(block.sum())
+        if total:
+            owners = np.repeat(np.arange(begin, end), block)
+            run_starts = np.repeat(np.cumsum(block) - block, block)
+            yield owners, first[owners] + (np.arange(total) - run_starts)
+        begin = end
+
+
+def match_boxes_per_frame(
+    frames_a: np.ndarray,
+    boxes_a: np.ndarray,
+    frames_b: np.ndarray,
+    boxes_b: np.ndarray,
+    iou_threshold: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One-to-one matching of ``a`` to ``b`` within each frame, keeping pairs with IoU >= threshold.
+
+    Per frame: the largest number of matches, and among those the largest total IoU (the
+    Hungarian assignment of py-motmetrics and of the MOTChallenge devkit). Returns
+    ``(index_a, index_b, iou)`` of the matched pairs, ordered by frame then ``index_a``.
+    Unmatched boxes of either side are simply absent from the result.
+    """
+    check_iou_threshold(iou_threshold)
+    index_a, index_b, iou = frame_pair_ious(
+        frames_a, boxes_a, frames_b, boxes_b, min_iou=_prefilter(iou_threshold)
+    )
+    admissible = admissible_pairs(iou, iou_threshold)
+    index_a, index_b, iou = index_a[admissible], index_b[admissible], iou[admissible]
+    chosen = assign_pairs(index_a, index_b, 1.0 - iou)
+    return index_a[chosen], index_b[chosen], iou[chosen]
+
+
+def check_iou_threshold(iou_threshold: float) -> None:
+    """Raise ValueError unless 0 < ``iou_threshold`` <= 1."""
+    if not (0.0 < float(iou_threshold) <= 1.0):
+        raise ValueError(f"iou_threshold must be in (0, 1], got {iou_threshold!r}")
+
+
+def admissible_pairs(iou: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Mask of pairs that may be matched: ``1 - IoU <= 1 - threshold`` (py-motmetrics' rule)."""
+    return (1.0 - iou) <= (1.0 - float(iou_threshold))
+
+
+def assign_pairs(index_a: np.ndarray, index_b: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """Choose a maximum-cardinality, then minimum-cost, one-to-one subset of candidate pairs.
+
+    ``index_a``/``index_b`` name the two endpoints of each candidate pair (node ids; pairs of
+    different frames must use different node ids, as row positions do). Returns a boolean mask
+    over the pairs. Connected components with one pair are taken directly; the others are
+    solved with the Hungarian algorithm, each as a small dense problem.
+    """
+    index_a = np.asarray(index_a, dtype=np.int64)
+    index_b = np.asarray(index_b, dtype=np.int64)
+    cost = np.asarray(cost, dtype=np.float64)
+    chosen = np.zeros(len(index_a), dtype=bool)
+    if len(index_a) == 0:
+        return chosen
+    _, local_a, degree_a = np.unique(index_a, return_inverse=True, return_counts=True)
+    _, local_b, degree_b = np.unique(index_b, return_inverse=True, return_counts=True)
+    alone = (degree_a[local_a] == 1) & (degree_b[local_b] == 1)
+    chosen[alone] = True
+    contested = np.flatnonzero(~alone)
+    if len(contested) == 0:
+        return chosen
+    for pairs in contested_components(local_a[contested], local_b[contested]):
+        pairs = contested[pairs]
+        rows, row_of = np.unique(local_a[pairs], return_inverse=True)
+        cols, col_of = np.unique(local_b[pairs], return_inverse=True)
+        dense = np.full((len(rows), len(cols)), np.nan)
+        dense[row_of, col_of] = cost[pairs]
+        picked_rows, picked_cols = solve_assignment(dense)
+        lookup = np.full((len(rows), len(cols)), -1, dtype=np.int64)
+        lookup[row_of, col_of] = pairs
+        chosen[lookup[picked_rows, picked_cols]] = True
+    return chosen
+
+
+def contested_components(nodes_a: np.ndarray, nodes_b: np.ndarray) -> list[np.ndarray]:
+    """Group pairs into the connected components of their bipartite graph.
+
+    Returns one array of pair positions per component, components ordered by their smallest
+    pair position and positions ascending within each.
+    """
+    _, a = np.unique(nodes_a, return_inverse=True)
+    _, b = np.unique(nodes_b, return_inverse=True)
+    count_a = int(a.max()) + 1
+    count = count_a + int(b.max()) + 1
+    graph = coo_matrix((np.ones(len(a)), (a, b + count_a)), shape=(count, count))
+    _, label = connected_components(graph, directed=False)
+    pair_label = label[a]
+    order = np.argsort(pair_label, kind="stable")
+    sorted_labels = pair_label[order]
+    bounds = np.flatnonzero(np.diff(sorted_labels)) + 1
+    groups = np.split(order, bounds)
+    groups.sort(key=lambda group: int(group[0]))
+    return groups
+
+
+def solve_assignment(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hungarian assignment on a dense cost matrix where NaN/inf marks forbidden pairs.
+
+    Maximises the number of assigned pairs first, then minimises their total cost: forbidden
+    entries get a constant so large that using one is always worse (py-motmetrics' trick, kept
+    identical so that ties resolve the same way). Returns (rows, cols) of allowed pairs only.
+    """
+    costs = np.asarray(costs, dtype=np.float64)
+    if costs.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    valid = np.isfinite(costs)
+    if not valid.any():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if valid.all():
+        finite = costs
+    else:
+        largest = np.abs(costs[valid]).max() + 1
+        finite = np.where(valid, costs, 2 * min(costs.shape) * largest + 1)
+    rows, cols = linear_sum_assignment(finite)
+    keep = valid[rows, cols]
+    return rows[keep].astype(np.int64), cols[keep].astype(np.int64)
+
+
+def _prefilter(iou_threshold: float) -> float:
+    # Strictly below the threshold by more than any rounding difference between the two forms
+    # of the admissibility test; admissible_pairs() then applies the exact rule.
+    return max(float(iou_threshold) - 1e-9, 0.0)
+
+
+def _frames_and_corners(frames: np.ndarray, boxes: np.ndarray, name: str):
+    frames = np.asarray(frames).reshape(-1)
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    if len(frames) != len(boxes):
+        raise ValueError(
+            f"frames_{name} has {len(frames)} entries but boxes_{name} has {len(boxes)} rows"
+        )
+    if frames.dtype.kind not in "iuf":
+        raise ValueError(f"frames_{name} must be numeric, got dtype {frames.dtype}")
+    corners = boxes.copy()
+    corners[:, 2:] += boxes[:, :2]
+    return frames, corners
+
+
+def _pair_coverage(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Fraction of each row of ``a`` covered by the same row of ``b`` (xyxy), 0 for empty boxes."""
+    width = np.maximum(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0.0)
+    height = np.maximum(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0.0)
+    intersection = width * height
+    area_a = np.maximum(a[:, 2] - a[:, 0], 0.0) * np.maximum(a[:, 3] - a[:, 1], 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(intersection > 0, intersection / area_a, 0.0)
+
+
+def _pair_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of row-aligned (K, 4) xyxy arrays, with the operation order of py-motmetrics."""
+    width = np.maximum(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0.0)
+    height = np.maximum(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0.0)
+    intersection = width * height
+    area_a = np.maximum(a[:, 2] - a[:, 0], 0.0) * np.maximum(a[:, 3] - a[:, 1], 0.0)
+    area_b = np.maximum(b[:, 2] - b[:, 0], 0.0) * np.maximum(b[:, 3] - b[:, 1], 0.0)
+    union = area_a + area_b - intersection
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(intersection > 0, intersection / union, 0.0)

@@ -1,0 +1,314 @@
+"""The review app in a real headless Chromium: render, step, decide, crash, reconnect, conflict.
+
+Each test starts a fresh server (viser keeps state across browser sessions) on a free port; the
+crash test runs it as a subprocess so it can be SIGKILLed. Frames come from the review sample,
+whose top-left patch encodes the frame number, so "the frame is on screen" is checked on the
+image's pixels, not just on the DOM.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from uavdt_refine.journal import Journal
+from uavdt_refine.review import ReviewConfig, open_review
+from uavdt_refine.review.sample import ReviewSample, frame_code_colour, write_review_sample
+from uavdt_refine.review.state import ReviewData
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = os.environ.get("CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+REPO = Path(__file__).resolve().parents[1]
+TIMEOUT_MS = 20_000
+
+FRAME_ON_SCREEN = """([frame, flag, colour]) => {
+  const root = document.querySelector('.review-frame');
+  if (!root || root.dataset.frame !== String(frame)) return false;
+  if (flag !== null && !root.querySelector(`rect[data-role="current"][data-flag="${flag}"]`))
+    return false;
+  const img = root.querySelector('img.review-image');
+  if (!img.complete || !img.naturalWidth) return false;
+  const canvas = document.createElement('canvas');
+  canvas.width = 4; canvas.height = 4;
+  const context = canvas.getContext('2d');
+  context.drawImage(img, 0, 0, 12, 12, 0, 0, 4, 4);
+  const pixel = context.getImageData(2, 2, 1, 1).data;
+  return [0, 1, 2].every(i => Math.abs(pixel[i] - colour[i]) < 32);
+}"""
+SAVED_IDS = r"Saved #(\d+)(?:-#(\d+))?"
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).is_file():
+        pytest.skip(f"no Chromium at {CHROMIUM} (install Debian's chromium, or set CHROMIUM)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                             args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser):
+    context = browser.new_context(viewport={"width": 1700, "height": 1000})
+    page = context.new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    yield page
+    context.close()
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory) -> ReviewSample:
+    return write_review_sample(tmp_path_factory.mktemp("review") / "sample", frames=20)
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@contextmanager
+def review_server(sample: ReviewSample, journal: Path, **settings) -> Iterator:
+    config = ReviewConfig(port=free_port(), reviewer=settings.pop("reviewer", "ana"), **settings)
+    server = open_review(sample.root, sample.flags_path, journal, config).start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def open_app(page, url: str) -> None:
+    page.goto(url)
+    page.get_by_role("button", name="Accept", exact=True).wait_for()
+
+
+def wait_for_flag(page, data: ReviewData, position: int) -> None:
+    flag = data.flag(position)
+    page.wait_for_function(FRAME_ON_SCREEN, arg=[int(flag["frame"]), int(flag["flag_id"]),
+                                                 list(frame_code_colour(int(flag["frame"])))])
+
+
+def click_and_wait_saved(page, button: str, after: int) -> list[int]:
+    """Click a decision button and wait until the page says it was saved; the saved ids."""
+    page.get_by_role("button", name=button, exact=True).click()
+    page.wait_for_function(
+        """([pattern, after]) => { const m = document.body.innerText.match(new RegExp(pattern));
+           return m && Number(m[2] || m[1]) > after; }""", arg=[SAVED_IDS, after])
+    first, last = re.search(SAVED_IDS, page.inner_text("body")).groups()
+    return list(range(int(first), int(last or first) + 1))
+
+
+def dismiss_webgl_notice(page) -> None:
+    notice = page.get_by_role("alert").filter(has_text="Software WebGL")
+    if notice.count():
+        notice.get_by_role("button").first.click()
+
+
+def test_render_step_accept_reject_edit_lands_in_the_journal(page, sample, tmp_path):
+    data = ReviewData.load(sample.root, sample.flags_path)
+    with review_server(sample, tmp_path / "review.db") as server:
+        open_app(page, server.url)
+        wait_for_flag(page, data, 0)
+        page.get_by_role("button", name="Next", exact=True).click()
+        wait_for_flag(page, data, 1)
+        page.get_by_role("button", name="Previous", exact=True).click()
+        wait_for_flag(page, data, 0)
+
+        assert click_and_wait_saved(page, "Accept", 0) == [1]
+        wait_for_flag(page, data, 1)  # advanced to the next undecided flag
+        assert click_and_wait_saved(page, "Reject", 1) == [2]
+        wait_for_flag(page, data, 2)
+        left = page.get_by_label("Left", exact=True)
+        left.fill("123.4")
+        left.press("Enter")
+        page.wait_for_selector('rect[data-role="draft"]')  # the server has the edited field
+        assert click_and_wait_saved(page, "Save edit", 2) == [3]
+        wait_for_flag(page, data, 3)
+        page.get_by_text(f"Reviewed 3 / {len(data)}").wait_for()
+
+        # back to the accepted flag: drawn in the accepted style, its history on the page
+        page.get_by_label("Status", exact=True).select_option("all")
+        page.get_by_role("button", name="Previous", exact=True).click()
+        wait_for_flag(page, data, 2)
+        page.get_by_text(re.compile(r"#3 edit by ana")).wait_for()
+        dismiss_webgl_notice(page)
+        (REPO / "artifacts").mkdir(exist_ok=True)
+        page.screenshot(path=str(REPO / "artifacts" / "review-app.png"))
+
+        history = server.journal.history()
+    assert list(history["action"]) == ["accept", "reject", "edit"]
+    assert list(history["flag_id"]) == [int(data.flag_ids[p]) for p in (0, 1, 2)]
+    assert set(history["reviewer"]) == {"ana"}
+    edit = history.iloc[2]["payload"]
+    flag = data.flag(2)
+    assert edit["left"] == pytest.approx(123.4)
+    assert edit["width"] == pytest.approx(round(float(flag["width"]), 1))
+    assert not (sample.root / "review.db").exists()
+
+
+def test_keyboard_shortcuts_and_a_dataset_without_images(page, tmp_path):
+    sample = write_review_sample(tmp_path / "gt-only", frames=12, images=False, proposals=False)
+    data = ReviewData.load(sample.root, sample.flags_path)
+    with review_server(sample, tmp_path / "review.db") as server:
+        open_app(page, server.url)
+        first = int(data.flag_ids[0])
+        page.wait_for_selector(f'.review-frame[data-kind="blank"] '
+                               f'rect[data-role="current"][data-flag="{first}"]')
+        page.mouse.click(5, 990)  # focus the page, not an input
+        page.keyboard.press("a")
+        page.get_by_text("Saved #1").wait_for()
+        page.keyboard.press("r")
+        page.get_by_text("Saved #2").wait_for()
+        page.keyboard.press("u")
+        page.get_by_text("Saved #3").wait_for()
+        page.keyboard.press("p")
+        page.wait_for_selector(f'rect[data-role="current"][data-flag="{data.flag_ids[1]}"]')
+        history = server.journal.history()
+        assert server.journal.flag_status() == {first: "accept"}
+    assert list(history["action"]) == ["accept", "reject", "undo"]
+    assert history.iloc[2]["payload"] == {"decision_id": 2}
+
+
+def test_shift_drag_on_the_canvas_fills_the_box_fields(page, sample, tmp_path):
+    with review_server(sample, tmp_path / "review.db") as server:
+        open_app(page, server.url)
+        page.wait_for_selector('.review-frame rect[data-role="current"]')
+        page.get_by_text("Draw on canvas").click()
+        page.wait_for_timeout(800)  # the frame panel folds away, the canvas gets the frame
+        canvas = max(page.locator("canvas").all(),
+                     key=lambda c: (c.bounding_box() or {"width": 0})["width"])
+        box = canvas.bounding_box()
+        start = (box["x"] + 0.25 * box["width"], box["y"] + 0.25 * box["height"])
+        end = (box["x"] + 0.5 * box["width"], box["y"] + 0.5 * box["height"])
+        page.keyboard.down("Shift")
+        page.mouse.move(*start)
+        page.mouse.down()
+        page.mouse.move(*end, steps=8)
+        page.mouse.up()
+        page.keyboard.up("Shift")
+        width, height = server.frames.source_size(server.data.sequences[0])
+        left = page.get_by_label("Left", exact=True)
+        for _ in range(100):  # the fields change once the server handled the gesture
+            if abs(float(left.input_value()) - 0.25 * width) < 8:
+                break
+            page.wait_for_timeout(100)
+        values = [float(page.get_by_label(name, exact=True).input_value())
+                  for name in ("Left", "Top", "Width", "Height")]
+    assert values == pytest.approx([0.25 * width, 0.25 * height, 0.25 * width, 0.25 * height],
+                                   abs=8)
+
+
+def test_two_reviewers_on_two_servers_see_each_other_and_conflicts_are_kept(browser, sample,
+                                                                             tmp_path):
+    data = ReviewData.load(sample.root, sample.flags_path)
+    journal = tmp_path / "shared.db"
+    context = browser.new_context(viewport={"width": 1700, "height": 1000})
+    try:
+        with review_server(sample, journal, reviewer="ana") as one, \
+                review_server(sample, journal, reviewer="bo") as two:
+            page_a, page_b = context.new_page(), context.new_page()
+            for page, server in ((page_a, one), (page_b, two)):
+                page.set_default_timeout(TIMEOUT_MS)
+                open_app(page, server.url)
+                wait_for_flag(page, data, 0)
+                page.get_by_text("Advance after deciding").click()
+            flag_id = int(data.flag_ids[0])
+            assert click_and_wait_saved(page_a, "Accept", 0) == [1]
+            # B sees A's decision live, on the flag it is looking at
+            page_b.get_by_text(f"Live: ana accepted flag {flag_id} (#1)").wait_for()
+            page_b.get_by_text(f"Reviewed 1 / {len(data)}").wait_for()
+            assert click_and_wait_saved(page_b, "Reject", 1) == [2]
+            page_a.get_by_text(f"Live: bo rejected flag {flag_id} (#2)").wait_for()
+            page_a.wait_for_selector(f'rect[data-role="current"][data-flag="{flag_id}"]')
+            page_a.get_by_text(re.compile(r"flag .*rejected")).first.wait_for()
+    finally:
+        context.close()
+    with Journal.open_for(journal, flags_path=sample.flags_path, dataset_root=sample.root) as j:
+        history = j.history(flag_id)
+        assert list(zip(history["action"], history["reviewer"], strict=True)) == [
+            ("accept", "ana"), ("reject", "bo")]
+        assert j.flag_status() == {flag_id: "reject"}
+
+
+def start_subprocess_server(sample: ReviewSample, journal: Path, port: int) -> tuple:
+    process = subprocess.Popen(
+        [sys.executable, "-m", "uavdt_refine.cli", "review", str(sample.root), "--flags",
+         str(sample.flags_path), "--journal", str(journal), "--port", str(port),
+         "--reviewer", "kim"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    found: dict[str, str] = {}
+    ready = threading.Event()
+
+    def read() -> None:
+        for line in process.stdout:
+            match = re.search(r"Review app at (http://\S+)", line)
+            if match:
+                found["url"] = match.group(1)
+                ready.set()
+        ready.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    if not ready.wait(60) or "url" not in found:
+        process.kill()
+        raise AssertionError("the review server did not print its URL")
+    return process, found["url"]
+
+
+def test_sigkill_mid_session_loses_no_decision_shown_as_saved(page, sample, tmp_path):
+    journal, port = tmp_path / "review.db", free_port()
+    process, url = start_subprocess_server(sample, journal, port)
+    shown: list[int] = []
+    try:
+        open_app(page, url)
+        page.wait_for_selector('.review-frame rect[data-role="current"]')
+        for button in ("Accept", "Reject", "Accept group", "Accept", "Add box"):
+            shown += click_and_wait_saved(page, button, max(shown, default=0))
+        page.get_by_label("Note", exact=True).fill("dust on the lens")
+        page.get_by_label("Note", exact=True).press("Enter")
+        shown += click_and_wait_saved(page, "Save note", max(shown))
+        page.get_by_role("button", name="Reject", exact=True).click()  # in flight when killed
+        os.kill(process.pid, signal.SIGKILL)
+        assert process.wait(10) == -signal.SIGKILL
+
+        with Journal.open_for(journal, flags_path=sample.flags_path,
+                              dataset_root=sample.root) as j:
+            history = j.history()
+            reviewed = len(j.flag_status())
+        assert set(shown) <= set(history["decision_id"])
+        assert history.set_index("decision_id").loc[shown[:2], "action"].tolist() == [
+            "accept", "reject"]
+
+        # same port: the page reconnects by itself (a new tab session: nothing saved in it
+        # yet) and shows the journal's state
+        process, url = start_subprocess_server(sample, journal, port)
+        page.get_by_text("Nothing saved in this tab yet.").wait_for(timeout=30_000)
+        page.get_by_text(f"Reviewed {reviewed} / {len(ReviewData.load(sample.root, sample.flags_path))}").wait_for()
+        after = click_and_wait_saved(page, "Accept", int(history["decision_id"].max()))
+        assert after[0] > max(history["decision_id"])
+    finally:
+        process.kill()
+        process.wait(10)
+    with Journal.open_for(journal, flags_path=sample.flags_path, dataset_root=sample.root) as j:
+        assert set(shown + after) <= set(j.history()["decision_id"])
+    # the dataset is only read: nothing was written into it
+    assert sorted(p.name for p in sample.root.iterdir()) == [
+        "UAV-benchmark-M", "UAV-benchmark-MOTD_v1.0"]

@@ -1,0 +1,80 @@
+"""Proposal tracks: tracker output cleaned into evidence (detections only, holes filled)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uavdt_refine.proposals import ProposalConfig, build_proposals, proposals_from_tracks
+
+
+def linear_detections(frames, left0=100.0, vx=2.0, score=0.8) -> pd.DataFrame:
+    frames = np.asarray(list(frames))
+    return pd.DataFrame({"frame": frames, "left": left0 + vx * (frames - 1), "top": 200.0,
+                         "width": 30.0, "height": 20.0, "score": score, "category": 1})
+
+
+def tracks_for(detections: pd.DataFrame, track_id: int, predicted_frames=()) -> pd.DataFrame:
+    table = detections.assign(track_id=track_id, detection_index=np.arange(len(detections)))
+    if predicted_frames:
+        extra = pd.DataFrame({"frame": list(predicted_frames), "track_id": track_id, "left": 0.0,
+                              "top": 0.0, "width": 5.0, "height": 5.0, "score": 0.0,
+                              "category": 1, "detection_index": -1})
+        table = pd.concat([table, extra], ignore_index=True)
+    return table
+
+
+def test_holes_are_filled_by_interpolation_and_predictions_dropped():
+    frames = [f for f in range(1, 31) if not 10 <= f <= 14]
+    detections = linear_detections(frames)
+    tracks = tracks_for(detections, 5, predicted_frames=range(31, 40))
+    proposals = proposals_from_tracks(tracks, detections, ProposalConfig(smooth_window=1))
+    assert list(proposals["frame"]) == list(range(1, 31))
+    assert proposals["track_id"].nunique() == 1
+    filled = proposals[~proposals["detected"]]
+    assert list(filled["frame"]) == [10, 11, 12, 13, 14]
+    assert (filled["score"] == 0).all()
+    np.testing.assert_allclose(proposals["left"], 100.0 + 2.0 * (proposals["frame"] - 1))
+
+
+def test_long_holes_cut_a_track_and_short_segments_are_dropped():
+    frames = list(range(1, 21)) + list(range(60, 63)) + list(range(100, 120))
+    detections = linear_detections(frames)
+    config = ProposalConfig(max_fill_gap=10, min_detections=5)
+    proposals = proposals_from_tracks(tracks_for(detections, 1), detections, config)
+    assert proposals["track_id"].nunique() == 2
+    spans = proposals.groupby("track_id")["frame"].agg(["min", "max"]).to_numpy().tolist()
+    assert spans == [[1, 20], [100, 119]]
+
+
+def test_smoothing_keeps_straight_motion_and_removes_jitter():
+    detections = linear_detections(range(1, 41))
+    jitter = np.random.default_rng(0).normal(0, 2.0, len(detections))
+    noisy = detections.assign(left=detections["left"] + jitter)
+    smooth = proposals_from_tracks(tracks_for(noisy, 1), noisy, ProposalConfig(smooth_window=5))
+    truth = 100.0 + 2.0 * (smooth["frame"] - 1)
+    assert np.abs(smooth["left"] - truth).mean() < np.abs(jitter).mean()
+    clean = proposals_from_tracks(tracks_for(detections, 1), detections, ProposalConfig())
+    np.testing.assert_allclose(clean["left"], 100.0 + 2.0 * (clean["frame"] - 1))
+
+
+@pytest.mark.parametrize("changes", [{"min_detections": 0}, {"smooth_window": 4},
+                                     {"max_fill_gap": -1}, {"tracker_preset": ""}])
+def test_bad_proposal_settings_are_rejected(changes):
+    with pytest.raises(ValueError, match="proposals setting"):
+        ProposalConfig(**changes)
+
+
+def test_real_tracker_follows_a_low_score_object_through_misses():
+    # Small objects score below the tracker's high threshold and the detector misses frames:
+    # the proposals must still cover the object's whole life.
+    frames = [f for f in range(1, 81) if f % 7 != 0]
+    detections = linear_detections(frames, score=0.35)
+    strong = linear_detections(range(1, 81), left0=600.0, vx=-1.0, score=0.9)
+    both = pd.concat([detections, strong.assign(top=400.0)], ignore_index=True)
+    proposals = build_proposals(both, ProposalConfig())
+    weak = proposals[proposals["top"] < 300]
+    assert weak["track_id"].nunique() == 1
+    assert weak["frame"].max() - weak["frame"].min() >= 70
+    assert (~weak["detected"]).sum() >= 5

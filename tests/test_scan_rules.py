@@ -1,0 +1,183 @@
+"""The discrepancy rules on hand-built tables: what each rule flags, where, with which box."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sftrack.boxes import iou_matrix
+from uavdt_refine.rules import (
+    RulesConfig,
+    best_overlap,
+    find_discrepancies,
+    find_missing,
+    find_removals,
+)
+
+
+def track(ident: int, frames, left0: float, top0: float, vx: float = 1.0, vy: float = 0.0,
+          w: float = 30.0, h: float = 20.0) -> pd.DataFrame:
+    frames = np.asarray(list(frames), dtype=np.int64)
+    k = frames - frames[0]
+    return pd.DataFrame({"frame": frames, "id": ident, "left": left0 + vx * k,
+                         "top": top0 + vy * k, "width": w, "height": h})
+
+
+def as_proposal(table: pd.DataFrame, track_id: int, dx: float = 0.0, score: float = 0.6):
+    out = table.rename(columns={"id": "track_id"}).copy()
+    out["track_id"] = track_id
+    out["left"] += dx
+    out["score"] = score
+    out["category"] = 1
+    out["detected"] = True
+    return out
+
+
+def as_detections(table: pd.DataFrame, score: float = 0.6) -> pd.DataFrame:
+    out = table.drop(columns="id").copy()
+    out["score"] = score
+    out["category"] = 1
+    return out
+
+
+def empty_detections() -> pd.DataFrame:
+    return pd.DataFrame({c: np.zeros(0) for c in ("frame", "left", "top", "width", "height",
+                                                   "score", "category")})
+
+
+def test_best_overlap_equals_brute_force_per_frame_even_in_small_chunks():
+    rng = np.random.default_rng(3)
+    frames_a = rng.integers(1, 6, 60)
+    frames_b = rng.integers(1, 7, 45)
+    boxes_a = np.c_[rng.uniform(0, 80, (60, 2)), rng.uniform(5, 30, (60, 2))]
+    boxes_b = np.c_[rng.uniform(0, 80, (45, 2)), rng.uniform(5, 30, (45, 2))]
+    for chunk in (7, 1_000_000):
+        value, index = best_overlap(frames_a, boxes_a, frames_b, boxes_b, chunk_pairs=chunk)
+        for i in range(60):
+            same = np.flatnonzero(frames_b == frames_a[i])
+            if len(same) == 0:
+                assert value[i] == 0 and index[i] == -1
+                continue
+            ious = iou_matrix(boxes_a[i:i + 1], boxes_b[same])[0]
+            assert value[i] == pytest.approx(ious.max())
+            assert frames_b[index[i]] == frames_a[i]
+            assert ious[same.tolist().index(index[i])] == pytest.approx(ious.max())
+
+
+def test_hole_in_a_gt_track_bridged_by_a_proposal_is_a_gap_with_the_gt_style_box():
+    full = track(7, range(1, 41), 100, 100)
+    gt = full[(full["frame"] < 15) | (full["frame"] > 19)]
+    # The proposal sits 3 px right of the annotation: the box to add must be the annotator's.
+    proposals = as_proposal(full, track_id=1, dx=3.0)
+    flags = find_missing(gt, proposals, None, RulesConfig())
+    assert list(flags["frame"]) == [15, 16, 17, 18, 19]
+    assert set(flags["kind"]) == {"gap"}
+    assert set(flags["gt_id"]) == {7}
+    assert flags["group"].nunique() == 1
+    expected = full.set_index("frame").loc[15:19, ["left", "top", "width", "height"]].to_numpy()
+    np.testing.assert_allclose(flags[["left", "top", "width", "height"]].to_numpy(), expected)
+
+
+def test_proposal_with_no_gt_is_a_whole_missing_track_unless_inside_an_ignore_region():
+    gt = track(1, range(1, 61), 50, 50)
+    unannotated = track(99, range(1, 61), 400, 300, vx=2.0)
+    proposals = pd.concat([as_proposal(gt, 1), as_proposal(unannotated, 2, score=0.8)])
+    flags = find_missing(gt, proposals, None, RulesConfig())
+    assert len(flags) == 60
+    assert set(flags["kind"]) == {"missing"} and set(flags["gt_id"]) == {-1}
+    assert set(flags["proposal_id"]) == {2}
+    assert flags["score"].between(0, 1).all()
+    ignore = pd.DataFrame({"frame": np.arange(1, 61), "id": 1, "left": 380.0, "top": 280.0,
+                           "width": 300.0, "height": 100.0})
+    assert len(find_missing(gt, proposals, ignore, RulesConfig())) == 0
+
+
+def test_proposal_that_outlives_its_gt_track_flags_the_missing_end_of_that_track():
+    full = track(4, range(1, 51), 200, 200)
+    gt = full[full["frame"] <= 40]
+    flags = find_missing(gt, as_proposal(full, 1), None, RulesConfig())
+    assert list(flags["frame"]) == list(range(41, 51))
+    assert set(flags["kind"]) == {"missing"} and set(flags["gt_id"]) == {4}
+
+
+def test_proposal_that_leaves_its_gt_track_is_not_attached_to_it():
+    gt = track(4, range(1, 51), 200, 200)
+    wanderer = pd.concat([gt[gt["frame"] <= 25], track(4, range(26, 51), 600, 400)])
+    flags = find_missing(gt, as_proposal(wanderer, 1), None, RulesConfig())
+    assert list(flags["frame"]) == list(range(26, 51))
+    assert set(flags["gt_id"]) == {-1}
+
+
+def test_short_unlinked_proposal_stretches_are_not_flagged():
+    gt = track(1, range(1, 61), 50, 50)
+    blip = track(9, range(10, 14), 500, 300)
+    config = RulesConfig(min_whole_track_length=8)
+    assert len(find_missing(gt, as_proposal(blip, 3, score=0.9), None, config)) == 0
+
+
+def test_track_end_without_detections_is_out_of_span_and_surer_further_from_support():
+    real = track(3, range(1, 61), 100, 100)
+    extension = track(3, range(61, 81), 160, 100)
+    gt = pd.concat([real, extension], ignore_index=True)
+    flags = find_removals(gt, as_detections(real), pd.DataFrame(columns=["frame"] + list("ab")),
+                          RulesConfig(min_removal_score=0.0))
+    assert list(flags["frame"]) == list(range(61, 81))
+    assert set(flags["kind"]) == {"out_of_span"} and set(flags["gt_id"]) == {3}
+    assert flags["group"].nunique() == 1
+    assert np.all(np.diff(flags["score"].to_numpy()) > 0)
+    evidence = json.loads(flags["evidence"].iloc[0])
+    assert evidence["distance_to_support"] == 1 and evidence["supported"] is False
+
+
+def test_fully_detected_track_gives_no_removal_flags():
+    gt = track(3, range(1, 61), 100, 100)
+    assert len(find_removals(gt, as_detections(gt), as_detections(gt).iloc[:0], RulesConfig())) == 0
+
+
+def test_track_nothing_supports_is_spurious_as_a_whole():
+    seen = track(1, range(1, 61), 100, 100)
+    ghost = track(2, range(5, 45), 600, 300)
+    gt = pd.concat([seen, ghost], ignore_index=True)
+    flags = find_removals(gt, as_detections(seen), as_detections(seen).iloc[:0], RulesConfig())
+    assert set(flags["kind"]) == {"spurious"}
+    assert len(flags) == 40 and set(flags["gt_id"]) == {2} and flags["group"].nunique() == 1
+
+
+def test_boxes_mostly_outside_the_image_count_as_unsupported_even_when_detected():
+    inside = track(5, range(1, 41), 900, 100, vx=2.0)
+    leaving = track(5, range(41, 51), 1010, 100, vx=2.0)
+    gt = pd.concat([inside, leaving], ignore_index=True)
+    detections = as_detections(gt)
+    flags = find_removals(gt, detections, detections.iloc[:0], RulesConfig())
+    assert list(flags["frame"]) == list(range(41, 51))
+    assert (flags["score"] >= 0.95).all()
+
+
+def test_find_discrepancies_numbers_groups_uniquely_across_kinds():
+    full = track(7, range(1, 41), 100, 100)
+    gt = pd.concat([full[(full["frame"] < 15) | (full["frame"] > 19)],
+                    track(8, range(1, 30), 600, 300)], ignore_index=True)
+    flags = find_discrepancies(gt, as_detections(full), as_proposal(full, 1))
+    assert set(flags["kind"]) == {"gap", "spurious"}
+    gap_groups = set(flags.loc[flags["kind"] == "gap", "group"])
+    spurious_groups = set(flags.loc[flags["kind"] == "spurious", "group"])
+    assert not gap_groups & spurious_groups
+
+
+@pytest.mark.parametrize("changes, name", [
+    ({"cover_iou": 1.5}, "cover_iou"),
+    ({"min_whole_track_length": 0}, "min_whole_track_length"),
+    ({"prior_miss_persistence": 1.0}, "prior_miss_persistence"),
+    ({"whole_track_weights": (1.0,)}, "whole_track_weights"),
+])
+def test_bad_rules_settings_fail_with_their_name(changes, name):
+    with pytest.raises(ValueError, match=name):
+        RulesConfig(**changes)
+
+
+def test_unknown_rules_setting_is_rejected():
+    with pytest.raises(ValueError, match="cover_iuo"):
+        RulesConfig.from_dict({"cover_iuo": 0.3})

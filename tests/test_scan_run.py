@@ -1,0 +1,166 @@
+"""The scan end to end on a small hand-built dataset: outputs, failures, parallelism, CLI."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from uavdt_refine.cli import app
+from uavdt_refine.flags import read_flags
+from uavdt_refine.formats import write_detections, write_gt
+from uavdt_refine.scan import ScanConfig, load_config, run_scan
+
+FRAMES = 60
+
+
+def _gt_table(rows: list[tuple[int, int, float, float]]) -> pd.DataFrame:
+    table = pd.DataFrame(rows, columns=["frame", "id", "left", "top"])
+    table["width"], table["height"] = 30.0, 20.0
+    table["flag"], table["flag2"], table["flag3"] = 1, 1, -1
+    return table.sort_values(["id", "frame"], ignore_index=True)
+
+
+def make_root(base: Path, sequences=("S0001", "S0002"), images: bool = False) -> Path:
+    """Three objects per sequence, all detected; the published GT lacks object 3 (a missing
+    track) and holds a track nothing supports (id 9, spurious)."""
+    root = base / "root"
+    gt_dir = root / "UAV-benchmark-MOTD_v1.0" / "GT"
+    det_dir = root / "UAV-benchmark-MOTD_v1.0" / "RES_DET" / "det_test"
+    gt_dir.mkdir(parents=True)
+    det_dir.mkdir(parents=True)
+    rng = np.random.default_rng(1)
+    for number, sequence in enumerate(sequences):
+        truth = [(f, i, 100.0 + 150 * i + (1.5 + number) * f, 80.0 + 100 * i)
+                 for i in (1, 2, 3) for f in range(1, FRAMES + 1)]
+        published = [r for r in truth if r[1] != 3]
+        published += [(f, 9, 700.0, 450.0) for f in range(10, 50)]
+        write_gt(_gt_table(published), gt_dir / f"{sequence}_gt.txt", "gt")
+        write_gt(_gt_table([])[:0], gt_dir / f"{sequence}_gt_ignore.txt", "ignore")
+        detections = pd.DataFrame(truth, columns=["frame", "id", "left", "top"])
+        detections["left"] += rng.normal(0, 0.5, len(detections))
+        detections["width"], detections["height"] = 30.0, 20.0
+        detections["score"] = rng.uniform(0.6, 0.9, len(detections)).round(3)
+        detections["category"] = 1
+        write_detections(detections.sort_values("frame", kind="stable"), det_dir / f"{sequence}.txt")
+        if images:
+            import cv2
+
+            folder = root / "UAV-benchmark-M" / sequence
+            folder.mkdir(parents=True)
+            for frame in range(1, FRAMES + 1):
+                image = np.full((540, 1024, 3), 90, dtype=np.uint8)
+                for _, ident, left, top in [r for r in truth if r[0] == frame]:
+                    cv2.rectangle(image, (int(left), int(top)), (int(left) + 30, int(top) + 20),
+                                  (40 * ident, 200, 255 - 40 * ident), -1)
+                cv2.imwrite(str(folder / f"img{frame:06d}.jpg"), image)
+    return root
+
+
+@pytest.fixture
+def root(tmp_path: Path) -> Path:
+    return make_root(tmp_path)
+
+
+def test_scan_writes_every_output_and_finds_the_missing_and_spurious_tracks(root, tmp_path):
+    out = tmp_path / "out"
+    summary = run_scan(root, out, progress=False)
+    flags = read_flags(out / "flags.parquet")
+    assert flags.equals(read_flags(out / "flags.csv"))
+    for sequence in ("S0001", "S0002"):
+        rows = flags[flags["sequence"] == sequence]
+        missing = rows[rows["kind"] == "missing"]
+        # object 3 lives at top 380 for all 60 frames
+        assert (missing["top"].between(370, 390)).sum() >= 55
+        spurious = rows[rows["kind"] == "spurious"]
+        assert set(spurious["gt_id"]) == {9} and len(spurious) == 40
+    assert flags["group"].is_unique is False
+    assert not flags.groupby("group")["sequence"].nunique().gt(1).any()
+    assert list(flags["flag_id"]) == list(range(len(flags)))
+    assert summary["counts"]["boxes"]["missing"] == int((flags["kind"] == "missing").sum())
+    assert summary["failed"] == {}
+    assert summary["inputs"]["gt_sha256"] and summary["version"]
+    assert json.loads((out / "summary.json").read_text()) == summary
+    proposals = pd.read_parquet(out / "proposals.parquet")
+    assert {"sequence", "frame", "track_id", "left", "top", "width", "height", "score",
+            "category"} <= set(proposals.columns)
+    assert set(proposals["sequence"]) == {"S0001", "S0002"}
+    report = (out / "report.html").read_text()
+    assert "<svg" in report and "S0002" in report
+    assert not re.search(r"(src|href)=[\"']https?:", report)
+
+
+def test_a_failing_sequence_is_reported_and_the_others_are_still_written(root, tmp_path):
+    bad = root / "UAV-benchmark-MOTD_v1.0" / "RES_DET" / "det_test" / "S0002.txt"
+    lines = bad.read_text().splitlines()
+    lines[4] = "5,-1,10,oops,3,3,0.5,1,-1"
+    bad.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["scan", str(root), "--out", str(out), "--quiet"])
+    assert result.exit_code == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary["failed"]) == ["S0002"]
+    assert "S0002.txt:5" in summary["failed"]["S0002"] and "oops" in summary["failed"]["S0002"]
+    flags = read_flags(out / "flags.parquet")
+    assert set(flags["sequence"]) == {"S0001"}
+    assert "S0002" in (out / "report.html").read_text()
+
+
+def test_parallel_scan_gives_the_same_flags_as_a_serial_one(root, tmp_path):
+    run_scan(root, tmp_path / "serial", progress=False, report=False)
+    run_scan(root, tmp_path / "parallel", jobs=2, progress=False, report=False)
+    serial = read_flags(tmp_path / "serial" / "flags.parquet")
+    parallel = read_flags(tmp_path / "parallel" / "flags.parquet")
+    pd.testing.assert_frame_equal(serial, parallel)
+
+
+def test_sequence_selection_and_gt_whole_option(root, tmp_path):
+    gt_dir = root / "UAV-benchmark-MOTD_v1.0" / "GT"
+    whole = pd.read_csv(gt_dir / "S0001_gt.txt", header=None)
+    whole[8] = 1
+    whole.to_csv(gt_dir / "S0001_gt_whole.txt", header=False, index=False)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["scan", str(root), "--out", str(out), "--quiet",
+                                      "--sequences", "S0001", "--gt", "whole"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sequences"] == ["S0001"] and summary["gt_kind"] == "whole"
+    assert set(read_flags(out / "flags.parquet")["category"]) >= {1}
+
+
+def test_cli_reports_bad_input_in_one_line_with_exit_code_two(root, tmp_path):
+    runner = CliRunner()
+    result = runner.invoke(app, ["scan", str(root), "--out", str(tmp_path / "o"),
+                                 "--sequences", "NOPE"])
+    assert result.exit_code == 2 and "NOPE" in result.output
+    config = tmp_path / "bad.toml"
+    config.write_text("[rules]\ncover_iou = 3\n")
+    result = runner.invoke(app, ["scan", str(root), "--out", str(tmp_path / "o"),
+                                 "--config", str(config)])
+    assert result.exit_code == 2 and "cover_iou" in result.output
+
+
+def test_config_file_sections_override_defaults(tmp_path):
+    path = tmp_path / "scan.toml"
+    path.write_text('[proposals]\nmin_detections = 7\n[proposals.tracker_overrides]\n'
+                    'high_threshold = 0.6\n[rules]\nmin_missing_score = 0.2\n'
+                    '[scan]\ngt_kind = "whole"\n')
+    config = load_config(path)
+    assert config.proposals.min_detections == 7
+    assert dict(config.proposals.tracker_overrides) == {"high_threshold": 0.6}
+    assert config.rules.min_missing_score == 0.2 and config.gt_kind == "whole"
+    assert ScanConfig.from_dict(config.as_dict()) == config
+
+
+def test_report_has_thumbnails_when_frames_exist(tmp_path):
+    root = make_root(tmp_path, sequences=("S0001",), images=True)
+    out = tmp_path / "out"
+    summary = run_scan(root, out, progress=False)
+    assert summary["per_sequence"]["S0001"]["images_used"] is True
+    report = (out / "report.html").read_text()
+    assert report.count("data:image/jpeg;base64,") >= 2

@@ -1,0 +1,196 @@
+"""Error injection on real UAVDT ground truth (the M0208 fixture, and all 50 sequences when the
+shared copy is available), and the semi-real builder."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uavdt_refine.formats import empty_gt, format_gt, read_detections, read_gt, sort_gt
+from uavdt_refine.layout import open_dataset
+from uavdt_refine.synth import (
+    ADDED_KINDS,
+    INJECTED_COLUMNS,
+    INJECTED_KINDS,
+    REMOVED_KINDS,
+    InjectionConfig,
+    apply_injection,
+    build_semireal,
+    inject_errors,
+    read_injected,
+)
+
+
+def keys(table):
+    return set(zip(table["frame"].astype(int), table["id"].astype(int), strict=True))
+
+
+def boxes(table):
+    return set(map(tuple, table[["frame", "id", "left", "top", "width", "height"]].to_numpy().tolist()))
+
+
+def check_consistent(clean_whole, clean_gt, published_whole, published_gt, injected):
+    removed = injected[injected["kind"].isin(REMOVED_KINDS)]
+    added = injected[injected["kind"].isin(ADDED_KINDS)]
+    assert boxes(removed) <= boxes(clean_whole)
+    assert not (keys(added) & keys(clean_whole))
+    assert boxes(published_whole) == (boxes(clean_whole) - boxes(removed)) | boxes(added)
+    assert boxes(published_gt) == (boxes(clean_gt) - boxes(removed)) | boxes(added)
+    assert boxes(published_gt) <= boxes(published_whole)
+    assert not published_whole.duplicated(["frame", "id"]).any()
+    assert published_whole.equals(sort_gt(published_whole))
+
+
+@pytest.fixture
+def m0208(fixture_gt_dir):
+    return (read_gt(fixture_gt_dir / "M0208_gt_whole.txt"), read_gt(fixture_gt_dir / "M0208_gt.txt"),
+            read_gt(fixture_gt_dir / "M0208_gt_ignore.txt"))
+
+
+def test_every_error_kind_is_injected_into_real_gt_consistently(m0208):
+    whole, gt, ignore = m0208
+    published, injected = inject_errors(whole, seed=1, sequence="M0208", ignore=ignore)
+    assert list(injected.columns) == list(INJECTED_COLUMNS)
+    assert set(injected["kind"]) == set(INJECTED_KINDS)
+    assert (injected["sequence"] == "M0208").all()
+    check_consistent(whole, gt, published, apply_injection(gt, injected, "gt"), injected)
+    # Same dtypes, and the published table writes back in the original integer style.
+    assert published.dtypes.equals(whole.dtypes)
+    assert ".0," not in format_gt(published, "whole")
+
+
+def test_extensions_continue_the_track_just_before_its_start_or_after_its_end(m0208):
+    whole, _, _ = m0208
+    _, injected = inject_errors(whole, seed=2, sequence="M0208")
+    first, last = whole.groupby("id")["frame"].min(), whole.groupby("id")["frame"].max()
+    for kind, rows in injected[injected["kind"].isin(["early_start", "late_end"])].groupby(["kind", "id"]):
+        frames = np.sort(rows["frame"].to_numpy())
+        assert 5 <= len(frames) <= 40 and (np.diff(frames) == 1).all()
+        if kind[0] == "early_start":
+            assert frames[-1] == first[kind[1]] - 1 and frames[0] >= 1
+        else:
+            assert frames[0] == last[kind[1]] + 1 and frames[-1] <= whole["frame"].max()
+        assert (rows["left"] >= 0).all() and (rows["left"] + rows["width"] <= 1024).all()
+        assert (rows["top"] >= 0).all() and (rows["top"] + rows["height"] <= 540).all()
+
+
+def test_spurious_tracks_sit_where_there_is_nothing_and_have_fresh_ids(m0208):
+    whole, _, ignore = m0208
+    _, injected = inject_errors(whole, seed=3, sequence="M0208", ignore=ignore,
+                                config=InjectionConfig(spurious_track_rate=0.3))
+    spurious = injected[injected["kind"] == "spurious_track"]
+    assert spurious["id"].nunique() >= 2
+    assert not set(spurious["id"]) & set(whole["id"])
+    from sftrack.boxes import iou_matrix, intersection_over_area
+
+    for frame, rows in spurious.groupby("frame"):
+        box = rows[["left", "top", "width", "height"]].to_numpy()
+        others = whole[whole["frame"] == frame][["left", "top", "width", "height"]].to_numpy()
+        regions = ignore[ignore["frame"] == frame][["left", "top", "width", "height"]].to_numpy()
+        assert iou_matrix(box, others).max(initial=0) == 0
+        assert intersection_over_area(box, regions).max(initial=0) == 0
+
+
+def test_gaps_are_holes_inside_tracks_and_missing_tracks_are_whole_tracks(m0208):
+    whole, _, _ = m0208
+    _, injected = inject_errors(whole, seed=4, sequence="M0208")
+    for track, rows in injected[injected["kind"] == "gap"].groupby("id"):
+        frames = whole[whole["id"] == track]["frame"]
+        assert frames.min() < rows["frame"].min() and rows["frame"].max() < frames.max()
+        assert 5 <= len(rows) <= 20
+    for track, rows in injected[injected["kind"] == "missing_track"].groupby("id"):
+        assert keys(rows) == keys(whole[whole["id"] == track])
+    missing = injected[injected["kind"] == "missing_box"]
+    assert missing.groupby("id").size().max() <= 3 * len(missing)
+    track_kinds = injected[injected["kind"] != "missing_box"].groupby("id")["kind"].nunique()
+    assert (track_kinds == 1).all()
+
+
+def test_injection_is_deterministic_and_depends_on_seed_and_sequence(m0208):
+    whole, _, _ = m0208
+    first = inject_errors(whole, seed=5, sequence="M0208")[1]
+    assert first.equals(inject_errors(whole, seed=5, sequence="M0208")[1])
+    assert not first.equals(inject_errors(whole, seed=6, sequence="M0208")[1])
+
+
+def test_an_empty_table_gets_no_errors():
+    published, injected = inject_errors(empty_gt("whole"), seed=0, sequence="X")
+    assert published.empty and injected.empty
+    assert list(injected.columns) == list(INJECTED_COLUMNS)
+
+
+def test_bad_injection_settings_are_refused_by_name():
+    with pytest.raises(ValueError, match="gap_length"):
+        InjectionConfig(gap_length=(10, 2))
+    with pytest.raises(ValueError, match="missing_box_rate"):
+        InjectionConfig(missing_box_rate=2.0)
+
+
+def tree_digest(folder: Path) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(folder.rglob("*")):
+        if path.is_file():
+            digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+def test_semireal_root_from_the_real_fixture(tmp_path, fixture_gt_dir):
+    before = tree_digest(fixture_gt_dir)
+    out = build_semireal(fixture_gt_dir, tmp_path / "semi", seed=1, frame_counts={"M0208": 300})
+    assert tree_digest(fixture_gt_dir) == before
+    root = open_dataset(out)
+    assert root.sequences == ("M0208",) and not root.has_images("M0208") and root.unavailable_cues("M0208")
+    for kind in ("gt", "whole", "ignore"):
+        name = f"M0208_gt{'' if kind == 'gt' else '_' + kind}.txt"
+        assert (out / "truth" / "GT" / name).read_bytes() == (fixture_gt_dir / name).read_bytes()
+    assert (root.gt_path("M0208", "ignore")).read_bytes() == (fixture_gt_dir / "M0208_gt_ignore.txt").read_bytes()
+    injected = read_injected(out / "truth" / "injected.csv")
+    check_consistent(read_gt(fixture_gt_dir / "M0208_gt_whole.txt"), read_gt(fixture_gt_dir / "M0208_gt.txt"),
+                     read_gt(root.gt_path("M0208", "whole")), read_gt(root.gt_path("M0208", "gt")), injected)
+    detections = read_detections(root.detections_dir("synth") / "M0208.txt")
+    sources = pd.read_csv(out / "truth" / "detection_sources.csv")
+    assert len(sources) == len(detections) and detections["frame"].max() <= 300
+    assert set(sources["source"]) & set(read_gt(fixture_gt_dir / "M0208_gt_whole.txt")["id"])
+    assert (sources["source"] <= -2).any()
+    motion = pd.read_csv(out / "truth" / "camera_motion.csv")
+    assert len(motion) == 300
+    second = build_semireal(fixture_gt_dir, tmp_path / "again", seed=1, frame_counts={"M0208": 300})
+    assert tree_digest(second) == tree_digest(out)
+
+
+@pytest.mark.realdata
+def test_injection_is_consistent_on_all_real_sequences(shared_gt_dir):
+    sequences = sorted(p.name[:-len("_gt.txt")] for p in shared_gt_dir.glob("*_gt.txt"))
+    assert len(sequences) == 50
+    for sequence in sequences:
+        whole = read_gt(shared_gt_dir / f"{sequence}_gt_whole.txt")
+        gt = read_gt(shared_gt_dir / f"{sequence}_gt.txt")
+        ignore = read_gt(shared_gt_dir / f"{sequence}_gt_ignore.txt")
+        published, injected = inject_errors(whole, seed=0, sequence=sequence, ignore=ignore)
+        assert set(injected["kind"]) == set(INJECTED_KINDS), sequence
+        check_consistent(whole, gt, published, apply_injection(gt, injected, "gt"), injected)
+
+
+@pytest.mark.realdata
+def test_semireal_cli_on_two_real_sequences(tmp_path, shared_gt_dir):
+    from typer.testing import CliRunner
+
+    from uavdt_refine.cli import app
+
+    gt = tmp_path / "GT"
+    gt.mkdir()
+    for sequence in ("M0203", "M0101"):
+        for suffix in ("_gt.txt", "_gt_whole.txt", "_gt_ignore.txt"):
+            (gt / f"{sequence}{suffix}").write_bytes((shared_gt_dir / f"{sequence}{suffix}").read_bytes())
+    result = CliRunner().invoke(app, ["synth", str(tmp_path / "out"), "--from-gt", str(gt), "--split", "test", "-q"])
+    assert result.exit_code == 0, result.output
+    root = open_dataset(tmp_path / "out")
+    assert root.sequences == ("M0203",)
+    motion = pd.read_csv(tmp_path / "out" / "truth" / "camera_motion.csv")
+    assert len(motion) == 1007  # the manifest's frame count, not the last annotated frame
+    del os

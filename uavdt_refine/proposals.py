@@ -1,0 +1,201 @@
+"""Proposal tracks: what the tracker believes is in a sequence, cleaned up for the rules.
+
+The tracker (:func:`sftrack.tracker.track_detections`) follows objects through a sequence's
+detections, low-confidence ones included. Its raw output is turned into proposals in four
+steps, each undoing a known weakness of using tracker output as evidence:
+
+1. Only boxes backed by a detection are kept. A tracker coasts on predictions after an object
+   is lost; those boxes say where the object would be, not that it is there.
+2. Each track is cut where it goes more than ``max_fill_gap`` frames without a detection, and
+   the shorter holes are filled by linear interpolation: bursty detector misses are what the
+   tracker bridges, and the filled boxes are what lets the scan find boxes that single frames
+   cannot show.
+3. Segments with fewer than ``min_detections`` detections are dropped: random false positives
+   rarely chain up that long.
+4. The boxes are smoothed with a short centred moving average, which removes per-frame detector
+   jitter without the lag of a causal filter.
+
+The result has one row per (segment, frame): ``frame, track_id, left, top, width, height,
+score, category, detected`` where ``score`` is the detection's score (0 for filled boxes) and
+``detected`` tells detected from filled boxes. ``track_id`` numbers the segments from 1.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+import pandas as pd
+
+PROPOSAL_COLUMNS = ("frame", "track_id", "left", "top", "width", "height", "score", "category",
+                    "detected")
+
+
+@dataclass(frozen=True)
+class ProposalConfig:
+    """How tracker output becomes proposals (see the module docstring for the steps).
+
+    Raising ``min_detections`` removes more false-positive chains but also short real objects;
+    raising ``max_fill_gap`` bridges longer detector misses but risks joining two objects.
+    """
+
+    tracker_preset: str = "sftrack"
+    """Tracker preset (``sftrack.tracker.preset_config``). The default starts tracks from
+    low-score detections and lets them continue lost tracks, which is where small, unannotated
+    cars hide (they rarely score above 0.5)."""
+    tracker_overrides: tuple[tuple[str, object], ...] = ()
+    """(name, value) pairs replacing fields of the preset's TrackerConfig (``camera.downscale``
+    style keys reach nested settings)."""
+    min_detections: int = 5
+    """Segments with fewer detection-backed boxes are dropped."""
+    max_fill_gap: int = 30
+    """Holes of up to this many frames without a detection are filled; longer ones cut."""
+    smooth_window: int = 5
+    """Width (frames, odd) of the centred moving average over boxes; 1 disables smoothing."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.tracker_preset, str) or not self.tracker_preset:
+            raise ValueError("proposals setting tracker_preset must be a preset name")
+        for name, minimum in (("min_detections", 1), ("max_fill_gap", 0), ("smooth_window", 1)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < minimum:
+                raise ValueError(f"proposals setting {name} must be an integer >= {minimum}, "
+                                 f"got {value!r}")
+        if self.smooth_window % 2 == 0:
+            raise ValueError(f"proposals setting smooth_window must be odd, got {self.smooth_window}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> ProposalConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown proposals settings: {', '.join(unknown)}")
+        values = dict(values)
+        overrides = values.get("tracker_overrides", ())
+        if isinstance(overrides, dict):
+            overrides = tuple(sorted(overrides.items()))
+        values["tracker_overrides"] = tuple(tuple(item) for item in overrides)
+        return cls(**values)
+
+    def as_dict(self) -> dict:
+        values = asdict(self)
+        values["tracker_overrides"] = dict(self.tracker_overrides)
+        return values
+
+
+def tracker_config(config: ProposalConfig):
+    """The TrackerConfig the proposals use: the preset with the overrides applied."""
+    from sftrack.tracker import config_with_overrides, preset_config
+
+    return config_with_overrides(preset_config(config.tracker_preset),
+                                 dict(config.tracker_overrides))
+
+
+def empty_proposals() -> pd.DataFrame:
+    return pd.DataFrame({
+        "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
+        **{c: np.zeros(0) for c in ("left", "top", "width", "height", "score")},
+        "category": np.zeros(0, np.int64), "detected": np.zeros(0, bool),
+    })
+
+
+def build_proposals(detections: pd.DataFrame, config: ProposalConfig | None = None,
+                    frame_rate: float = 30,
+                    images: Callable[[int], np.ndarray | None] | None = None,
+                    progress: Callable[[int], None] | None = None) -> pd.DataFrame:
+    """Track ``detections`` (columns frame, left, top, width, height, score, category) and turn
+    the tracks into proposals. ``images(frame)`` gives BGR frames for the appearance and camera
+    motion cues (None: motion only); ``progress`` is passed on to the tracker."""
+    from sftrack.tracker import track_detections
+
+    config = config or ProposalConfig()
+    if len(detections) == 0:
+        return empty_proposals()
+    tracks = track_detections(detections, tracker_config(config), frame_rate=frame_rate,
+                              images=images, progress=progress)
+    return proposals_from_tracks(tracks, detections, config)
+
+
+def proposals_from_tracks(tracks: pd.DataFrame, detections: pd.DataFrame,
+                          config: ProposalConfig | None = None) -> pd.DataFrame:
+    """Steps 1-4 of the module docstring on a tracker output table (columns frame, track_id,
+    left, top, width, height, score, category, detection_index)."""
+    config = config or ProposalConfig()
+    index = tracks["detection_index"].to_numpy(dtype=np.int64)
+    kept = tracks[index >= 0]
+    if len(kept) == 0:
+        return empty_proposals()
+    detection_rows = kept["detection_index"].to_numpy(dtype=np.int64)
+    table = pd.DataFrame({
+        "frame": kept["frame"].to_numpy(dtype=np.int64),
+        "track": kept["track_id"].to_numpy(dtype=np.int64),
+        # The detection's own box and score: the evidence, not the filter's belief.
+        **{c: detections[c].to_numpy(dtype=np.float64)[detection_rows]
+           for c in ("left", "top", "width", "height", "score")},
+        "category": kept["category"].to_numpy(dtype=np.int64),
+    }).sort_values(["track", "frame"], kind="stable", ignore_index=True)
+    # A track may hold two rows for one frame only through a tracker bug; keep the first.
+    table = table.drop_duplicates(["track", "frame"], keep="first", ignore_index=True)
+
+    frame = table["frame"].to_numpy()
+    track = table["track"].to_numpy()
+    step = np.diff(frame)
+    new_segment = np.ones(len(table), dtype=bool)
+    new_segment[1:] = (track[1:] != track[:-1]) | (step > config.max_fill_gap + 1)
+    segment = np.cumsum(new_segment) - 1
+    hits = np.bincount(segment)
+    keep = hits[segment] >= config.min_detections
+    table, segment, new_segment = table[keep], segment[keep], new_segment[keep]
+    if len(table) == 0:
+        return empty_proposals()
+    _, segment = np.unique(segment, return_inverse=True)
+
+    # Fill holes: every segment covers every frame from its first to its last detection.
+    frame = table["frame"].to_numpy()
+    first = pd.Series(frame).groupby(segment).transform("min").to_numpy()
+    last = pd.Series(frame).groupby(segment).transform("max").to_numpy()
+    starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
+    span = (last - first + 1)[starts]
+    full_segment = np.repeat(np.arange(len(starts)), span)
+    full_frame = np.repeat(first[starts], span) + (np.arange(span.sum())
+                                                   - np.repeat(np.cumsum(span) - span, span))
+    key_known = segment.astype(np.int64) * (1 << 32) + frame
+    key_full = full_segment.astype(np.int64) * (1 << 32) + full_frame
+    position = np.searchsorted(key_known, key_full)
+    detected = key_known[np.minimum(position, len(key_known) - 1)] == key_full
+    # Interpolate between the detections on either side of each filled frame.
+    after = np.minimum(position, len(key_known) - 1)
+    before = np.where(detected, position, position - 1)
+    f0 = frame[before].astype(np.float64)
+    f1 = frame[after].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(f1 > f0, (full_frame - f0) / (f1 - f0), 0.0)[:, None]
+    boxes = table[["left", "top", "width", "height"]].to_numpy()
+    full_boxes = boxes[before] * (1 - t) + boxes[after] * t
+    full_boxes = _smooth(full_boxes, full_segment, config.smooth_window)
+    score = np.where(detected, table["score"].to_numpy()[np.minimum(position, len(table) - 1)], 0.0)
+    category = table["category"].to_numpy()[before]
+    return pd.DataFrame({
+        "frame": full_frame.astype(np.int64), "track_id": full_segment.astype(np.int64) + 1,
+        "left": full_boxes[:, 0], "top": full_boxes[:, 1],
+        "width": full_boxes[:, 2], "height": full_boxes[:, 3],
+        "score": score, "category": category.astype(np.int64), "detected": detected,
+    })
+
+
+def _smooth(boxes: np.ndarray, segment: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average of ``window`` rows within each segment (rows consecutive per
+    segment); near a segment's ends the window shrinks symmetrically."""
+    if window <= 1 or len(boxes) == 0:
+        return boxes
+    half = window // 2
+    starts = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1]])
+    ends = np.r_[starts[1:], len(segment)]
+    row = np.arange(len(segment))
+    seg_start = np.repeat(starts, ends - starts)
+    seg_end = np.repeat(ends, ends - starts)
+    reach = np.minimum(np.minimum(row - seg_start, seg_end - 1 - row), half)
+    cumulative = np.vstack([np.zeros((1, 4)), np.cumsum(boxes, axis=0)])
+    total = cumulative[row + reach + 1] - cumulative[row - reach]
+    return total / (2 * reach + 1)[:, None]

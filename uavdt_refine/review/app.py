@@ -1,0 +1,788 @@
+"""The browser review app: one viser server, one :class:`Session` per browser tab.
+
+Layout: the frame with its overlay sits in a wide panel docked left (an HTML ``<img>`` + SVG
+layer: measured ~50 ms from click to pixels here, against ~150-250 ms for an image on viser's
+3D scene canvas); the controls are docked right. The scene canvas is used only while drawing a
+box, because viser's rectangle-select gesture (shift-drag) lives there.
+
+State: every decision goes to the :class:`~uavdt_refine.journal.Journal` first and is shown as
+saved only after the commit returned. A poller thread watches the journal (a cheap
+``max(decision_id)`` query a few times a second) and pushes news to every tab, so two tabs, two
+servers or two reviewers on one journal see each other's decisions live. What a tab is looking
+at (current flag, filters) is per tab and ephemeral; everything that matters is in the journal,
+so a restarted server resumes exactly.
+"""
+
+from __future__ import annotations
+
+import getpass
+import html
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import viser
+
+from uavdt_refine.flags import ADDING_KINDS
+from uavdt_refine.formats import CATEGORY_NAMES
+from uavdt_refine.journal import Journal, JournalError
+from uavdt_refine.layout import DatasetError, check_sequence_name
+from uavdt_refine.review.frames import FrameConfig, FrameSource
+from uavdt_refine.review.overlay import OverlayBox, draw_boxes, legend_html, overlay_html
+from uavdt_refine.review.state import STATUS_FILTERS, ReviewData, ReviewState, next_position
+
+LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
+CATEGORY_CHOICES = tuple(CATEGORY_NAMES.values()) + ("unknown",)
+STATUS_WORDS = {"accept": "accepted", "reject": "rejected", "edit": "edited",
+                "undecided": "undecided"}
+ACTION_WORDS = {"accept": "accepted", "reject": "rejected", "edit": "edited", "add": "added a box",
+                "delete": "deleted a GT box", "modify": "changed a GT box", "note": "noted",
+                "undo": "undid"}
+
+
+def default_reviewer() -> str:
+    try:
+        return getpass.getuser() or "reviewer"
+    except (KeyError, OSError):
+        return "reviewer"
+
+
+@dataclass(frozen=True)
+class ReviewConfig:
+    """Settings of a review server.
+
+    host / allow_remote: the viewer has no login, so anything but a loopback address must be
+        asked for explicitly with ``allow_remote=True``.
+    port: viser binds the next free port when this one is taken; read :attr:`ReviewServer.url`.
+    reviewer: the default name written with each decision (each tab can change it).
+    poll_interval: seconds between checks for other processes' decisions; lower is livelier and
+        costs one tiny query per tick.
+    prefetch_flags: how many upcoming flags' frames are prepared ahead of the reviewer.
+    play_fps: frame rate of the Play button.
+    frames: display size, JPEG quality and cache size of the frames.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    allow_remote: bool = False
+    reviewer: str = field(default_factory=default_reviewer)
+    poll_interval: float = 0.3
+    prefetch_flags: int = 6
+    play_fps: float = 10.0
+    frames: FrameConfig = field(default_factory=FrameConfig)
+
+    def __post_init__(self) -> None:
+        if self.host not in LOCAL_HOSTS and not self.allow_remote:
+            raise ValueError(f"host {self.host!r} would expose the review app (it has no login) "
+                             "to other machines; pass --allow-remote if that is intended")
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be 0..65535, got {self.port}")
+        if not self.reviewer.strip():
+            raise ValueError("reviewer must be a non-empty name")
+        if not 0.05 <= self.poll_interval <= 10:
+            raise ValueError(f"poll_interval must be 0.05..10 seconds, got {self.poll_interval}")
+        if not 0 <= self.prefetch_flags <= 64:
+            raise ValueError(f"prefetch_flags must be 0..64, got {self.prefetch_flags}")
+        if not 0.5 <= self.play_fps <= 60:
+            raise ValueError(f"play_fps must be 0.5..60, got {self.play_fps}")
+
+
+class ReviewServer:
+    """A running review app: viser server, journal poller, player. Use :meth:`start`/:meth:`stop`
+    or ``with ReviewServer(...) as server:``."""
+
+    def __init__(self, data: ReviewData, journal: Journal, config: ReviewConfig | None = None):
+        self.data = data
+        self.journal = journal
+        self.config = config or ReviewConfig()
+        self.state = ReviewState(data, journal)
+        self.frames = FrameSource(data.dataset, self.config.frames)
+        self.sessions: dict[int, Session] = {}
+        self._sessions_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.server: viser.ViserServer | None = None
+
+    @property
+    def url(self) -> str:
+        assert self.server is not None, "start() the server first"
+        host = self.config.host
+        shown = f"[{host}]" if ":" in host else host
+        return f"http://{shown}:{self.server.get_port()}"
+
+    def start(self) -> ReviewServer:
+        self.server = viser.ViserServer(host=self.config.host, port=self.config.port,
+                                        verbose=False)
+        self.server.scene.world_axes.visible = False
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+        for target, name in ((self._poll, "journal-poller"), (self._play, "player")):
+            thread = threading.Thread(target=target, name=name, daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        for thread in self._threads:
+            thread.join(timeout=5)
+        if self.server is not None:
+            self.server.stop()
+        self.frames.close()
+
+    def __enter__(self) -> ReviewServer:
+        return self.start()
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        session = Session(self, client)
+        with self._sessions_lock:
+            self.sessions[client.client_id] = session
+        session.build()
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        with self._sessions_lock:
+            self.sessions.pop(client.client_id, None)
+
+    def _all_sessions(self) -> list[Session]:
+        with self._sessions_lock:
+            return list(self.sessions.values())
+
+    def news_arrived(self) -> None:
+        """Ask the poller to push the journal's news to every tab now."""
+        self._wake.set()
+
+    def _poll(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(self.config.poll_interval)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            try:
+                self.state.refresh()
+                for session in self._all_sessions():
+                    if session.seen_version < self.state.version:
+                        session.catch_up()
+            except Exception as error:  # noqa: BLE001 - keep polling; show what went wrong
+                print(f"review: journal poll failed: {error}", flush=True)
+
+    def _play(self) -> None:
+        while not self._stop.wait(1.0 / self.config.play_fps):
+            for session in self._all_sessions():
+                if session.ready and session.playing:
+                    try:
+                        session.step_frame(+1, wrap=True)
+                    except Exception as error:  # noqa: BLE001 - a closed tab must not stop play
+                        print(f"review: play failed: {error}", flush=True)
+
+
+class Session:
+    """One browser tab: what it shows (sequence, frame, current flag, filters) and its controls.
+    Every GUI callback runs under the session's lock, so a tab's view changes one at a time."""
+
+    def __init__(self, app: ReviewServer, client: viser.ClientHandle):
+        self.app = app
+        self.client = client
+        self.data = app.data
+        self.state = app.state
+        self.lock = threading.RLock()
+        self.position: int | None = None
+        self.sequence = self.data.sequences[0]
+        self.frame = 1
+        self.seen_version = 0
+        self.undo_stack: list[tuple[int, str]] = []
+        self.ready = False
+        self.drawing = False
+
+    # --- building the page -----------------------------------------------------------------
+
+    def build(self) -> None:
+        gui = self.client.gui
+        with self.lock:
+            gui.configure_theme(control_width="large", show_share_button=False)
+            gui.set_panel_label("UAVDT review")
+            self.frame_panel = gui.add_panel()
+            with self.frame_panel.add_tab("Frame"):
+                self.frame_html = gui.add_html("")
+                gui.add_html(legend_html())
+            self.frame_panel.dock_left()
+            self.frame_panel.set_width(self.app.config.frames.display_width + 24)
+            gui.main_panel.dock_right()
+
+            self.saved = gui.add_markdown("Nothing saved in this tab yet.")
+            self.live = gui.add_markdown("")
+            self.reviewer = gui.add_text("Reviewer", self.app.config.reviewer,
+                                         hint="Name written with every decision of this tab.")
+            with gui.add_folder("Queue"):
+                self.sequence_choice = gui.add_dropdown(
+                    "Sequence", ("all",) + self.data.sequences,
+                    hint="Review one sequence, or the queue of all of them.")
+                kinds = tuple(dict.fromkeys(self.data.kinds.tolist()))
+                self.kind_choice = gui.add_dropdown("Kind", ("all",) + kinds,
+                                                    hint="Show only flags of this kind.")
+                self.status_choice = gui.add_dropdown(
+                    "Status", STATUS_FILTERS, initial_value="undecided",
+                    hint="Show only flags with this review status.")
+                self.position_text = gui.add_markdown("")
+                self.previous_button = gui.add_button("Previous", hint="Previous flag (P)")
+                self.next_button = gui.add_button("Next", hint="Next flag in the queue (N)")
+            with gui.add_folder("Decide"):
+                self.accept_button = gui.add_button("Accept", color="green",
+                                                    hint="The flag is right (A)")
+                self.reject_button = gui.add_button("Reject", color="red",
+                                                    hint="The flag is wrong (R)")
+                self.group_button = gui.add_button(
+                    "Accept group", hint="Accept every flag of this group, e.g. a whole missing "
+                    "track, in one transaction (G)")
+                self.undo_button = gui.add_button("Undo", hint="Undo this tab's last decision, "
+                                                  "or the current flag's decision (U)")
+                self.advance = gui.add_checkbox("Advance after deciding", True)
+            with gui.add_folder("Box"):
+                self.box_fields = [gui.add_number(name, 0.0, step=0.1)
+                                   for name in ("Left", "Top", "Width", "Height")]
+                self.track_id = gui.add_number("Track id", 0, min=0, step=1,
+                                               hint="GT track id for the box; 0: a new id")
+                self.category = gui.add_dropdown("Category", CATEGORY_CHOICES)
+                self.edit_button = gui.add_button(
+                    "Save edit", hint="Accept the flag with the box and track id above (E)")
+                self.add_button = gui.add_button(
+                    "Add box", hint="Add the box above to the GT on the frame shown")
+                self.draw = gui.add_checkbox(
+                    "Draw on canvas", False,
+                    hint="Shows the frame on the scene canvas: shift-drag a rectangle there to "
+                    "fill the box fields")
+            with gui.add_folder("GT box on this frame"):
+                self.gt_choice = gui.add_dropdown("GT id", ("none",))
+                self.new_id = gui.add_number("New id", 1, min=1, step=1)
+                self.delete_button = gui.add_button("Delete GT box", color="red")
+                self.reassign_button = gui.add_button(
+                    "Reassign id", hint="Give this GT box the new id (this frame only)")
+                self.move_button = gui.add_button(
+                    "Move GT box", hint="Set this GT box to the box fields above")
+            with gui.add_folder("Note"):
+                self.note = gui.add_text("Note", "")
+                self.note_button = gui.add_button("Save note")
+            with gui.add_folder("View"):
+                self.frame_slider = gui.add_slider("Frame", 1, 2, 1, 1)
+                self.play = gui.add_checkbox("Play", False)
+                self.show_proposals = gui.add_checkbox("Show proposals", True)
+            with gui.add_folder("Progress"):
+                self.counts_text = gui.add_markdown("")
+            with gui.add_folder("History of this flag"):
+                self.history_text = gui.add_markdown("")
+            self._bind()
+            self._bind_hotkeys()
+            self.seen_version = self.state.version
+            self.goto(next_position(self._mask(), None, +1))
+            self.ready = True
+
+    def _bind(self) -> None:
+        def user(handler: Callable[[], None]) -> Callable[[viser.GuiEvent], None]:
+            # viser also calls update callbacks when the server itself assigns a value; only
+            # a person's action (an event with a client) should do anything.
+            def callback(event: viser.GuiEvent) -> None:
+                if event.client is None:
+                    return
+                with self.lock:
+                    handler()
+            return callback
+
+        self.next_button.on_click(user(lambda: self.step_flag(+1)))
+        self.previous_button.on_click(user(lambda: self.step_flag(-1)))
+        self.accept_button.on_click(user(lambda: self.decide_flag("accept")))
+        self.reject_button.on_click(user(lambda: self.decide_flag("reject")))
+        self.edit_button.on_click(user(self.save_edit))
+        self.group_button.on_click(user(self.accept_group))
+        self.undo_button.on_click(user(self.undo))
+        self.add_button.on_click(user(self.add_box))
+        self.delete_button.on_click(user(self.delete_gt))
+        self.reassign_button.on_click(user(self.reassign_gt))
+        self.move_button.on_click(user(self.move_gt))
+        self.note_button.on_click(user(self.save_note))
+        self.sequence_choice.on_update(user(self.sequence_changed))
+        self.kind_choice.on_update(user(self.filters_changed))
+        self.status_choice.on_update(user(self.filters_changed))
+        self.frame_slider.on_update(user(lambda: self.show_frame(int(self.frame_slider.value))))
+        self.show_proposals.on_update(user(self.render))
+        self.draw.on_update(user(self.draw_changed))
+        for handle in (*self.box_fields, self.track_id):
+            handle.on_update(user(self.render))
+
+        @self.client.scene.on_rect_select(modifier="shift")
+        def _(event: viser.SceneRectSelectEvent) -> None:
+            with self.lock:
+                if self.drawing:
+                    self.rectangle_drawn(event.screen_min, event.screen_max)
+
+    def _bind_hotkeys(self) -> None:
+        """Keyboard shortcuts through viser's command palette (Ctrl/Cmd+K lists them)."""
+        shortcuts = (("Accept flag", "A", lambda: self.decide_flag("accept")),
+                     ("Reject flag", "R", lambda: self.decide_flag("reject")),
+                     ("Next flag", "N", lambda: self.step_flag(+1)),
+                     ("Previous flag", "P", lambda: self.step_flag(-1)),
+                     ("Save edit", "E", self.save_edit),
+                     ("Accept group", "G", self.accept_group),
+                     ("Undo", "U", self.undo))
+        for label, key, handler in shortcuts:
+            command = self.client.gui.add_command(label, hotkey=key)
+
+            def triggered(_event: object, handler: Callable[[], None] = handler) -> None:
+                with self.lock:
+                    handler()
+            command.on_trigger(triggered)
+
+    # --- what is shown -----------------------------------------------------------------------
+
+    @property
+    def playing(self) -> bool:
+        return bool(self.play.value)
+
+    def _mask(self) -> np.ndarray:
+        return self.state.queue_mask(self.kind_choice.value, self.status_choice.value,
+                                     self.sequence_choice.value)
+
+    def _flag(self):
+        return None if self.position is None else self.data.flag(self.position)
+
+    def goto(self, position: int | None) -> None:
+        """Show a flag (or, with None, keep the current frame with no flag selected)."""
+        self.position = position
+        flag = self._flag()
+        if flag is not None:
+            self.sequence, self.frame = str(flag["sequence"]), int(flag["frame"])
+            decided = self.state.effective_for(int(flag["flag_id"]))
+            box = (decided["payload"] if decided is not None and decided["action"] == "edit"
+                   else flag)
+            for handle, name in zip(self.box_fields, ("left", "top", "width", "height"),
+                                    strict=True):
+                handle.value = round(float(box[name]), 1)
+            track = int(box["id"]) if box is not flag and "id" in box else int(flag["gt_id"])
+            self.track_id.value = max(0, track)
+            self.category.value = CATEGORY_NAMES.get(int(flag["category"]), "unknown")
+        self.render()
+        self._sync_slider()
+        self._prefetch()
+
+    def step_flag(self, step: int) -> None:
+        position = next_position(self._mask(), self.position, step)
+        if position is None:
+            self._say_live("No " + ("further" if step > 0 else "earlier") +
+                           " flag in this filter.")
+            return
+        self.goto(position)
+
+    def show_frame(self, frame: int) -> None:
+        self.frame = int(np.clip(frame, 1, self.data.frame_count(self.sequence)))
+        self.render()
+        count = self.data.frame_count(self.sequence)
+        ahead = [(self.sequence, f) for f in range(self.frame + 1, min(self.frame + 8, count) + 1)]
+        self.app.frames.prefetch(ahead)
+
+    def step_frame(self, step: int, wrap: bool = False) -> None:
+        with self.lock:
+            count = self.data.frame_count(self.sequence)
+            frame = self.frame + step
+            if frame > count:
+                frame = 1 if wrap else count
+            self.show_frame(frame)
+            self.frame_slider.value = self.frame
+
+    def sequence_changed(self) -> None:
+        choice = self.sequence_choice.value
+        if choice != "all":
+            check_sequence_name(choice)
+            if choice not in self.data.sequences:
+                raise DatasetError(f"unknown sequence {choice!r}")
+        position = next_position(self._mask(), None, +1)
+        if position is None and choice != "all":
+            self.position, self.sequence, self.frame = None, choice, 1
+            self.render()
+            self._sync_slider()
+            return
+        self.goto(position)
+
+    def filters_changed(self) -> None:
+        mask = self._mask()
+        if self.position is not None and mask[self.position]:
+            self.render()
+            return
+        position = next_position(mask, self.position, +1)
+        if position is None:
+            position = next_position(mask, None, +1)
+        self.goto(position)
+
+    def _sync_slider(self) -> None:
+        count = self.data.frame_count(self.sequence)
+        if self.frame_slider.max != count:
+            self.frame_slider.max = count
+        self.frame_slider.value = self.frame
+
+    def _prefetch(self) -> None:
+        wanted, mask, position = [], self._mask(), self.position
+        for _ in range(self.app.config.prefetch_flags):
+            position = next_position(mask, position, +1)
+            if position is None:
+                break
+            flag = self.data.flag(position)
+            wanted.append((str(flag["sequence"]), int(flag["frame"])))
+        previous = next_position(mask, self.position, -1) if self.position is not None else None
+        if previous is not None:
+            flag = self.data.flag(previous)
+            wanted.append((str(flag["sequence"]), int(flag["frame"])))
+        self.app.frames.prefetch(wanted)
+
+    def _boxes(self) -> list[OverlayBox]:
+        sequence, frame, data, state = self.sequence, self.frame, self.data, self.state
+        boxes = [OverlayBox(r.left, r.top, r.width, r.height, "ignore")
+                 for r in data.gt(sequence, "ignore").rows(frame).itertuples()]
+        edits = state.gt_edits_at(sequence, frame)
+        deleted = {e["payload"]["id"] for e in edits if e["action"] == "delete"}
+        modified = {e["payload"]["id"]: e["payload"] for e in edits if e["action"] == "modify"}
+        for row in data.gt(sequence).rows(frame).itertuples():
+            box = [row.left, row.top, row.width, row.height]
+            if row.id in deleted:
+                boxes.append(OverlayBox(*box, "gt_deleted", f"{row.id} deleted"))
+            elif row.id in modified:
+                change = modified[row.id]
+                box = [change.get(k, v) for k, v in zip(("left", "top", "width", "height"), box,
+                                                         strict=True)]
+                label = f"{row.id}->{change['new_id']}" if "new_id" in change else str(row.id)
+                boxes.append(OverlayBox(*box, "gt_modified", label))
+            else:
+                boxes.append(OverlayBox(*box, "gt", str(row.id)))
+        for edit in edits:
+            if edit["action"] == "add":
+                p = edit["payload"]
+                boxes.append(OverlayBox(p["left"], p["top"], p["width"], p["height"], "gt_added",
+                                        f"+{p.get('id', 'new')}"))
+        proposals = data.proposals_at(sequence, frame) if self.show_proposals.value else None
+        if proposals is not None:
+            boxes += [OverlayBox(r.left, r.top, r.width, r.height, "proposal", f"p{r.track_id}")
+                      for r in proposals.itertuples()]
+        current = self._flag()
+        current_id = -1 if current is None else int(current["flag_id"])
+        for position in data.flags_at(sequence, frame):
+            flag = data.flag(int(position))
+            flag_id = int(flag["flag_id"])
+            decided = state.effective_for(flag_id)
+            box = flag
+            if decided is not None and decided["action"] == "edit":
+                box = decided["payload"]
+            style = "flag" if decided is None else f"flag_{decided['action']}"
+            label = f"f{flag_id}"
+            if flag_id == current_id:
+                style = "current"
+                label = f"flag {flag_id} {flag['kind']}"
+                if decided is not None:
+                    label += f" ({STATUS_WORDS[decided['action']]})"
+            boxes.append(OverlayBox(float(box["left"]), float(box["top"]), float(box["width"]),
+                                    float(box["height"]), style, label, flag_id))
+        draft = [float(handle.value) for handle in self.box_fields]
+        if draft[2] > 0 and draft[3] > 0 and not self._draft_matches_flag(draft):
+            boxes.append(OverlayBox(*draft, "draft", "draft"))
+        return boxes
+
+    def _draft_matches_flag(self, draft: list[float]) -> bool:
+        flag = self._flag()
+        if flag is None or str(flag["sequence"]) != self.sequence or \
+                int(flag["frame"]) != self.frame:
+            return False
+        decided = self.state.effective_for(int(flag["flag_id"]))
+        box = decided["payload"] if decided is not None and decided["action"] == "edit" else flag
+        reference = [float(box[k]) for k in ("left", "top", "width", "height")]
+        return bool(np.allclose(draft, reference, atol=0.051))
+
+    def _caption(self) -> str:
+        count = self.data.frame_count(self.sequence)
+        text = f"{self.sequence} frame {self.frame}/{count}"
+        flag = self._flag()
+        if flag is None:
+            return text + " - no flag selected"
+        status = self.state.status_of(self.position)
+        text += (f" - flag {int(flag['flag_id'])}: {flag['kind']}, score {flag['score']:.2f}, "
+                 f"group {int(flag['group'])}, GT id {int(flag['gt_id'])}, "
+                 f"{STATUS_WORDS[status]}")
+        if str(flag["sequence"]) != self.sequence or int(flag["frame"]) != self.frame:
+            text += f" (the flag is on {flag['sequence']} frame {int(flag['frame'])})"
+        return text
+
+    def render(self) -> None:
+        """Redraw the frame, its overlay and the texts that depend on the state."""
+        frame = self.app.frames.get(self.sequence, self.frame)
+        boxes = self._boxes()
+        self.frame_html.content = overlay_html(frame, boxes, self._caption())
+        if self.drawing:
+            self.client.scene.set_background_image(
+                draw_boxes(frame.rgb(), boxes, frame.source_width, frame.source_height),
+                format="jpeg", jpeg_quality=self.app.config.frames.jpeg_quality)
+        self._render_texts()
+
+    def _render_texts(self) -> None:
+        mask = self._mask()
+        if self.position is None:
+            where = "no flag selected"
+        else:
+            flag = self._flag()
+            rank = int(mask[: self.position + 1].sum()) if mask[self.position] else None
+            where = (f"flag {int(flag['flag_id'])}: " +
+                     (f"{rank} of {int(mask.sum())} in this filter" if rank is not None
+                      else f"not in this filter ({int(mask.sum())} flags are)"))
+        self.position_text.content = where
+        counts = self.state.counts()
+        lines = [f"**Reviewed {counts.reviewed} / {counts.total}**", "",
+                 "| sequence | reviewed | flags |", "|---|---|---|"]
+        lines += [f"| {r.sequence} | {r.reviewed} | {r.total} |"
+                  for r in counts.per_sequence.itertuples()]
+        self.counts_text.content = "\n".join(lines)
+        self._render_history()
+        gt_ids = self.data.gt(self.sequence).rows(self.frame)["id"].astype(int).tolist()
+        options = tuple(str(i) for i in sorted(set(gt_ids))) or ("none",)
+        if tuple(self.gt_choice.options) != options:
+            self.gt_choice.options = options
+        flag = self._flag()
+        if flag is not None and str(int(flag["gt_id"])) in options:
+            self.gt_choice.value = str(int(flag["gt_id"]))
+
+    def _render_history(self) -> None:
+        flag = self._flag()
+        if flag is None:
+            self.history_text.content = ""
+            return
+        history = self.app.journal.history(int(flag["flag_id"]))
+        if not len(history):
+            self.history_text.content = "No decisions yet."
+            return
+        lines = []
+        for row in history.itertuples():
+            text = (f"#{row.decision_id} {row.action} by {html.escape(str(row.reviewer))} at "
+                    f"{str(row.decided_at)[:19].replace('T', ' ')} UTC")
+            if row.action == "undo":
+                text += f" (of #{row.payload['decision_id']})"
+            lines.append(f"- ~~{text}~~" if row.undone else f"- {text}")
+        self.history_text.content = "\n".join(lines)
+
+    def _say_saved(self, ids: list[int], what: str) -> None:
+        span = f"#{ids[0]}" if len(ids) == 1 else f"#{ids[0]}-#{ids[-1]}"
+        self.saved.content = f"**Saved {span}**: {html.escape(what)}"
+
+    def _say_live(self, text: str) -> None:
+        self.live.content = html.escape(text)
+
+    def catch_up(self) -> None:
+        """Show decisions that arrived through the journal (other tabs, servers, reviewers)."""
+        with self.lock:
+            news = self.app.journal.history(since=self.seen_version)
+            self.seen_version = self.state.version
+            own = {decision_id for decision_id, _ in self.undo_stack}
+            others = news[~news["decision_id"].isin(own)]
+            if len(others):
+                last = others.iloc[-1]
+                target = f" flag {int(last['flag_id'])}" if last["flag_id"] >= 0 else ""
+                self._say_live(f"Live: {last['reviewer']} {ACTION_WORDS[last['action']]}"
+                               f"{target} (#{int(last['decision_id'])})"
+                               + (f" and {len(others) - 1} more" if len(others) > 1 else ""))
+            self.render()
+
+    # --- decisions ---------------------------------------------------------------------------
+
+    def _record(self, decisions: list[dict], what: str) -> list[int] | None:
+        """Commit decisions; report them as saved only once the journal returned."""
+        self.saved.content = "Saving..."
+        try:
+            ids = self.app.journal.record_many(decisions, reviewer=self.reviewer.value.strip())
+        except JournalError as error:
+            self.saved.content = f"**Not saved**: {html.escape(str(error))}"
+            return None
+        self.undo_stack += [(decision_id, what) for decision_id in ids]
+        self.state.refresh()
+        self._say_saved(ids, what)
+        self.app.news_arrived()
+        return ids
+
+    def _after_decision(self) -> None:
+        self.seen_version = max(self.seen_version, self.state.version)
+        if self.advance.value and self.position is not None:
+            position = next_position(self._mask(), self.position, +1)
+            if position is not None:
+                self.goto(position)
+                return
+        self.render()
+
+    def decide_flag(self, action: str) -> None:
+        flag = self._flag()
+        if flag is None:
+            self._say_live("Select a flag first.")
+            return
+        flag_id = int(flag["flag_id"])
+        if self._record([{"action": action, "sequence": str(flag["sequence"]),
+                          "flag_id": flag_id}], f"{action} flag {flag_id}"):
+            self._after_decision()
+
+    def _box_payload(self) -> dict:
+        payload = dict(zip(("left", "top", "width", "height"),
+                           (float(h.value) for h in self.box_fields), strict=True))
+        if int(self.track_id.value) > 0:
+            payload["id"] = int(self.track_id.value)
+        if self.category.value != "unknown":
+            payload["category"] = CATEGORY_CHOICES.index(self.category.value) + 1
+        return payload
+
+    def save_edit(self) -> None:
+        flag = self._flag()
+        if flag is None:
+            self._say_live("Select a flag first.")
+            return
+        if flag["kind"] not in ADDING_KINDS + ("drift",):
+            self.saved.content = (f"**Not saved**: a {flag['kind']} flag removes a GT box; "
+                                  "accept or reject it, or change the GT box below")
+            return
+        flag_id = int(flag["flag_id"])
+        if self._record([{"action": "edit", "sequence": str(flag["sequence"]),
+                          "flag_id": flag_id, "payload": self._box_payload()}],
+                        f"edit flag {flag_id}"):
+            self._after_decision()
+
+    def accept_group(self) -> None:
+        flag = self._flag()
+        if flag is None:
+            self._say_live("Select a flag first.")
+            return
+        positions = self.data.group_positions(int(flag["group"]))
+        todo = [int(p) for p in positions if self.state.status_of(int(p)) != "accept"]
+        if not todo:
+            self._say_live(f"Group {int(flag['group'])} is already accepted.")
+            return
+        decisions = [{"action": "accept", "sequence": str(self.data.flag(p)["sequence"]),
+                      "flag_id": int(self.data.flag_ids[p])} for p in todo]
+        if self._record(decisions, f"accept group {int(flag['group'])} ({len(todo)} flags)"):
+            self._after_decision()
+
+    def undo(self) -> None:
+        history = self.app.journal.history()
+        undone = set(history.loc[history["undone"], "decision_id"])
+        while self.undo_stack and self.undo_stack[-1][0] in undone:
+            self.undo_stack.pop()
+        target = None
+        if self.undo_stack:
+            target = self.undo_stack[-1]
+        elif self.position is not None:
+            decided = self.state.effective_for(int(self.data.flag_ids[self.position]))
+            if decided is not None:
+                target = (int(decided["decision_id"]), f"{decided['action']} flag "
+                          f"{int(decided['flag_id'])}")
+        if target is None:
+            self._say_live("Nothing to undo.")
+            return
+        row = history.loc[history["decision_id"] == target[0]].iloc[0]
+        if self._record([{"action": "undo", "sequence": str(row["sequence"]),
+                          "payload": {"decision_id": target[0]}}],
+                        f"undo #{target[0]} ({target[1]})"):
+            self.undo_stack = [item for item in self.undo_stack if item[0] != target[0]]
+            self.undo_stack.pop()  # the undo itself is not undoable from the stack
+            self.seen_version = max(self.seen_version, self.state.version)
+            self.render()
+
+    def add_box(self) -> None:
+        payload = {"frame": self.frame, **self._box_payload()}
+        if self._record([{"action": "add", "sequence": self.sequence, "payload": payload}],
+                        f"add box on {self.sequence} frame {self.frame}"):
+            self.seen_version = max(self.seen_version, self.state.version)
+            self.render()
+
+    def _chosen_gt(self) -> int | None:
+        choice = self.gt_choice.value
+        if choice == "none":
+            self._say_live("No GT box on this frame.")
+            return None
+        return int(choice)
+
+    def _gt_decision(self, payload: dict, what: str, action: str) -> None:
+        if self._record([{"action": action, "sequence": self.sequence,
+                          "payload": {"frame": self.frame, **payload}}], what):
+            self.seen_version = max(self.seen_version, self.state.version)
+            self.render()
+
+    def delete_gt(self) -> None:
+        gt_id = self._chosen_gt()
+        if gt_id is not None:
+            self._gt_decision({"id": gt_id}, f"delete GT {gt_id} on frame {self.frame}",
+                              "delete")
+
+    def reassign_gt(self) -> None:
+        gt_id = self._chosen_gt()
+        if gt_id is not None:
+            new_id = int(self.new_id.value)
+            self._gt_decision({"id": gt_id, "new_id": new_id},
+                              f"GT {gt_id} -> id {new_id} on frame {self.frame}", "modify")
+
+    def move_gt(self) -> None:
+        gt_id = self._chosen_gt()
+        if gt_id is not None:
+            box = {k: v for k, v in self._box_payload().items()
+                   if k in ("left", "top", "width", "height")}
+            self._gt_decision({"id": gt_id, **box}, f"move GT {gt_id} on frame {self.frame}",
+                              "modify")
+
+    def save_note(self) -> None:
+        text = self.note.value.strip()
+        if not text:
+            self._say_live("Write a note first.")
+            return
+        flag = self._flag()
+        flag_id = None if flag is None else int(flag["flag_id"])
+        sequence = self.sequence if flag is None else str(flag["sequence"])
+        if self._record([{"action": "note", "sequence": sequence, "flag_id": flag_id,
+                          "payload": {"text": text}}], "note"):
+            self.note.value = ""
+            self.seen_version = max(self.seen_version, self.state.version)
+            self._render_history()
+
+    # --- drawing on the scene canvas ---------------------------------------------------------
+
+    def draw_changed(self) -> None:
+        self.drawing = bool(self.draw.value)
+        if self.drawing:
+            self.frame_panel.minimize()
+            self.render()
+        else:
+            self.client.scene.set_background_image(None)
+            self.frame_panel.expand()
+
+    def rectangle_drawn(self, low: tuple[float, float], high: tuple[float, float]) -> None:
+        """A shift-drag on the canvas (corners as fractions of the canvas, which the background
+        image fills exactly) becomes the box in the edit fields."""
+        width, height = self.app.frames.source_size(self.sequence)
+        left, top = min(low[0], high[0]) * width, min(low[1], high[1]) * height
+        right, bottom = max(low[0], high[0]) * width, max(low[1], high[1]) * height
+        if right - left < 1 or bottom - top < 1:
+            return
+        for handle, value in zip(self.box_fields, (left, top, right - left, bottom - top),
+                                 strict=True):
+            handle.value = round(float(value), 1)
+        self.render()
+
+
+def print_start(server: ReviewServer, echo: Callable[[str], None] = print) -> None:
+    """Tell the user where the app is, and warn when it is reachable from other machines."""
+    counts = server.state.counts()
+    if server.config.host not in LOCAL_HOSTS:
+        echo(f"WARNING: the review app listens on {server.config.host}: anyone who can reach "
+             "this machine can see the dataset and write decisions (there is no login).")
+    echo(f"Review app at {server.url}  ({counts.total} flags, {counts.reviewed} reviewed; "
+         f"journal {server.journal.path})")
+
+
+def serve_forever(server: ReviewServer) -> None:
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()

@@ -1,0 +1,139 @@
+"""Drawing boxes over a frame: an SVG layer for the browser, and a raster version for the canvas.
+
+The browser view is one HTML element: the frame as a JPEG ``<img>`` and an ``<svg>`` on top whose
+``viewBox`` is the source image's pixel grid, so boxes are given in dataset coordinates whatever
+size the frame is displayed at, stay sharp, and cost a few hundred bytes instead of a re-encoded
+JPEG. Both arrive in one GUI update, so frame and overlay are always drawn together.
+
+The raster version (:func:`draw_boxes`) burns the same boxes into pixels for viser's scene-canvas
+background, which is where the rectangle-select gesture works.
+"""
+
+from __future__ import annotations
+
+import html
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from uavdt_refine.review.frames import DisplayFrame
+
+
+@dataclass(frozen=True)
+class BoxStyle:
+    colour: str  # CSS hex colour
+    stroke_width: float
+    dash: str | None = None
+    fill: str = "none"
+    legend: str = ""
+
+
+STYLES: dict[str, BoxStyle] = {
+    "ignore": BoxStyle("#d1d5db", 0.0, None, "rgba(209,213,219,0.22)", "ignore region"),
+    "gt": BoxStyle("#22c55e", 1.5, None, "none", "GT box (id)"),
+    "gt_added": BoxStyle("#22c55e", 2.0, "6 3", "none", "GT box added in review"),
+    "gt_modified": BoxStyle("#a3e635", 2.0, None, "none", "GT box changed in review"),
+    "gt_deleted": BoxStyle("#ef4444", 1.5, "3 3", "none", "GT box deleted in review"),
+    "proposal": BoxStyle("#38bdf8", 1.2, "2 2", "none", "tracker proposal (p id)"),
+    "flag": BoxStyle("#f59e0b", 1.8, "5 3", "none", "other flag (f id)"),
+    "flag_accept": BoxStyle("#f59e0b", 1.8, None, "none", "accepted flag"),
+    "flag_edit": BoxStyle("#f59e0b", 1.8, None, "none", "edited flag"),
+    "flag_reject": BoxStyle("#9ca3af", 1.2, "2 4", "none", "rejected flag"),
+    "current": BoxStyle("#ff2bd6", 3.0, None, "none", "current flag"),
+    "draft": BoxStyle("#ffffff", 2.0, "4 2", "none", "box in the edit fields"),
+}
+
+
+@dataclass(frozen=True)
+class OverlayBox:
+    """A box to draw, in source-image pixels, with a style name from :data:`STYLES`."""
+
+    left: float
+    top: float
+    width: float
+    height: float
+    style: str
+    label: str = ""
+    flag_id: int = -1
+
+
+def overlay_html(frame: DisplayFrame, boxes: list[OverlayBox], caption: str = "") -> str:
+    """The frame with its boxes as one HTML fragment (image + SVG layer + caption).
+
+    The outer element carries ``data-sequence``/``data-frame`` and each box ``data-role`` and
+    ``data-flag``, so tests and the latency benchmark can check what is on screen.
+    """
+    width, height = frame.source_width, frame.source_height
+    font = max(10.0, height / 40)
+    shapes = []
+    for box in boxes:
+        style = STYLES[box.style]
+        dash = f' stroke-dasharray="{style.dash}"' if style.dash else ""
+        stroke = (f' stroke="{style.colour}" stroke-width="{style.stroke_width}"'
+                  if style.stroke_width > 0 else ' stroke="none"')
+        shapes.append(
+            f'<rect data-role="{box.style}" data-flag="{box.flag_id}" x="{box.left:.1f}" '
+            f'y="{box.top:.1f}" width="{box.width:.1f}" height="{box.height:.1f}" '
+            f'fill="{style.fill}"{stroke}{dash} vector-effect="non-scaling-stroke"/>')
+        if box.label:
+            above = box.top - 3 if box.top > font + 2 else box.top + box.height + font
+            shapes.append(
+                f'<text x="{box.left:.1f}" y="{above:.1f}" fill="{style.colour}" '
+                f'font-size="{font:.0f}" font-family="sans-serif" stroke="#000" '
+                f'stroke-width="3" paint-order="stroke">{html.escape(box.label)}</text>')
+    caption_html = (f'<div style="font:13px sans-serif;padding:4px 2px;color:#333">'
+                    f'{html.escape(caption)}</div>') if caption else ""
+    return (
+        f'<div class="review-frame" data-sequence="{html.escape(frame.sequence)}" '
+        f'data-frame="{frame.frame}" data-kind="{frame.kind}">'
+        f'<div style="position:relative;line-height:0">'
+        f'<img class="review-image" src="{frame.data_uri}" width="{frame.width}" '
+        f'height="{frame.height}" style="width:100%;height:auto;display:block" alt="frame">'
+        f'<svg class="review-overlay" viewBox="0 0 {width} {height}" '
+        f'preserveAspectRatio="none" style="position:absolute;left:0;top:0;width:100%;'
+        f'height:100%;pointer-events:none">{"".join(shapes)}</svg></div>{caption_html}</div>')
+
+
+def legend_html(styles: tuple[str, ...] = ("current", "flag", "flag_accept", "flag_reject",
+                                           "gt", "gt_added", "gt_deleted", "proposal",
+                                           "ignore")) -> str:
+    """A one-line legend of the box colours."""
+    items = []
+    for name in styles:
+        style = STYLES[name]
+        border = "dashed" if style.dash else "solid"
+        colour = style.colour if style.stroke_width > 0 else "transparent"
+        items.append(
+            f'<span style="display:inline-block;margin-right:10px;white-space:nowrap">'
+            f'<span style="display:inline-block;width:14px;height:10px;vertical-align:middle;'
+            f'border:2px {border} {colour};background:{style.fill};margin-right:4px"></span>'
+            f'{html.escape(style.legend)}</span>')
+    return f'<div style="font:12px sans-serif;color:#444">{"".join(items)}</div>'
+
+
+def _bgr(colour: str) -> tuple[int, int, int]:
+    value = int(colour.lstrip("#"), 16)
+    return value & 0xFF, (value >> 8) & 0xFF, value >> 16
+
+
+def draw_boxes(image_rgb: np.ndarray, boxes: list[OverlayBox], source_width: int,
+               source_height: int) -> np.ndarray:
+    """A copy of ``image_rgb`` (the display frame) with the boxes burned in."""
+    out = np.ascontiguousarray(image_rgb[:, :, ::-1]).copy()
+    scale_x = out.shape[1] / source_width
+    scale_y = out.shape[0] / source_height
+    for box in boxes:
+        style = STYLES[box.style]
+        first = (round(box.left * scale_x), round(box.top * scale_y))
+        second = (round((box.left + box.width) * scale_x), round((box.top + box.height) * scale_y))
+        colour = _bgr(style.colour)
+        if style.stroke_width <= 0:
+            region = out[max(first[1], 0):max(second[1], 0), max(first[0], 0):max(second[0], 0)]
+            region[:] = (0.78 * region + 0.22 * np.array(colour)).astype(np.uint8)
+            continue
+        cv2.rectangle(out, first, second, colour, max(1, round(style.stroke_width)), cv2.LINE_AA)
+        if box.label:
+            cv2.putText(out, box.label, (first[0], max(12, first[1] - 3)),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
+    return out[:, :, ::-1]

@@ -1,0 +1,255 @@
+"""What the review app knows: the inputs (read-only) and the review state (from the journal).
+
+:class:`ReviewData` holds the dataset's ground truth, the flags in queue order and the optional
+tracker proposals, indexed by frame so that drawing one frame is a binary search, not a scan.
+:class:`ReviewState` mirrors the journal: each flag's effective status and the effective GT
+edits. It is rebuilt from the journal whenever the journal has news, so every server process and
+every browser tab converges on the same state, and a restarted server resumes exactly.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sftrack.io import InputError
+from uavdt_refine.flags import read_flags
+from uavdt_refine.formats import empty_gt, read_gt
+from uavdt_refine.journal import FLAG_ACTIONS, GT_ACTIONS, Journal
+from uavdt_refine.layout import DatasetRoot, open_dataset
+
+PROPOSAL_COLUMNS = ("sequence", "frame", "track_id", "left", "top", "width", "height", "score",
+                    "category")
+STATUSES = ("undecided",) + FLAG_ACTIONS
+STATUS_FILTERS = ("all", "undecided", "decided", "accept", "reject", "edit")
+
+
+class FrameIndex:
+    """The rows of a table for one frame, found by binary search on the frame column."""
+
+    def __init__(self, table: pd.DataFrame):
+        self.table = table.sort_values("frame", kind="stable", ignore_index=True)
+        self._frames = self.table["frame"].to_numpy()
+
+    def rows(self, frame: int) -> pd.DataFrame:
+        start, stop = np.searchsorted(self._frames, [frame, frame + 1])
+        return self.table.iloc[start:stop]
+
+    @property
+    def last_frame(self) -> int:
+        return int(self._frames[-1]) if len(self._frames) else 0
+
+
+def read_proposals(path: str | os.PathLike) -> pd.DataFrame:
+    """Read the scan's ``proposals.parquet`` (tracker boxes that support flags)."""
+    path = Path(path)
+    try:
+        table = pd.read_parquet(path)
+    except Exception as error:  # noqa: BLE001 - any reader failure is a bad input file
+        raise InputError(path, None, f"cannot read proposals table: {error}") from None
+    missing = [name for name in PROPOSAL_COLUMNS if name not in table]
+    if missing:
+        raise InputError(path, None, f"proposals table lacks columns: {', '.join(missing)}")
+    table = table[list(PROPOSAL_COLUMNS)].copy()
+    table["sequence"] = table["sequence"].astype("string")
+    return table
+
+
+class ReviewData:
+    """The read-only inputs of a review: dataset, flags (in queue order), proposals."""
+
+    def __init__(self, dataset: DatasetRoot, flags: pd.DataFrame, flags_path: Path,
+                 proposals: pd.DataFrame | None = None):
+        self.dataset = dataset
+        self.flags_path = flags_path
+        unknown = sorted(set(flags["sequence"].unique()) - set(dataset.sequences))
+        if unknown:
+            raise InputError(flags_path, None, f"flags name sequences that {dataset.gt_dir} has "
+                             f"no ground truth for: {', '.join(map(str, unknown))}")
+        # Queue order: the most certain errors first, so a reviewer's first hour removes most
+        # of the damage; ties in a stable, reproducible order.
+        self.flags = flags.sort_values(["score", "sequence", "frame", "flag_id"],
+                                       ascending=[False, True, True, True], kind="stable",
+                                       ignore_index=True)
+        self.flag_ids = self.flags["flag_id"].to_numpy()
+        self._position = pd.Series(np.arange(len(self.flags)), index=self.flag_ids)
+        self.sequences = dataset.sequences
+        self.sequence_codes = pd.Categorical(self.flags["sequence"].astype(str),
+                                             categories=list(self.sequences)).codes
+        self.kinds = self.flags["kind"].to_numpy(dtype=object)
+        self.groups = self.flags["group"].to_numpy()
+        positions = self.flags.assign(position=np.arange(len(self.flags)))
+        self._flags_by_sequence = {str(name): FrameIndex(part)
+                                   for name, part in positions.groupby("sequence", sort=False)}
+        self._proposals = {}
+        if proposals is not None:
+            self._proposals = {str(name): FrameIndex(part)
+                               for name, part in proposals.groupby("sequence", sort=False)}
+        self._gt: dict[tuple[str, str], FrameIndex] = {}
+        self._lock = threading.Lock()
+
+    @classmethod
+    def load(cls, root: str | os.PathLike, flags_path: str | os.PathLike) -> ReviewData:
+        """Open the dataset and read the flags, and ``proposals.parquet`` next to the flags
+        when the scan wrote one."""
+        dataset = open_dataset(root)
+        flags_path = Path(flags_path).expanduser().resolve()
+        flags = read_flags(flags_path)
+        proposals_path = flags_path.parent / "proposals.parquet"
+        proposals = read_proposals(proposals_path) if proposals_path.is_file() else None
+        return cls(dataset, flags, flags_path, proposals)
+
+    def __len__(self) -> int:
+        return len(self.flags)
+
+    def position(self, flag_id: int) -> int:
+        """Queue position of a flag id (KeyError if unknown)."""
+        return int(self._position[int(flag_id)])
+
+    def flag(self, position: int) -> pd.Series:
+        return self.flags.iloc[position]
+
+    def gt(self, sequence: str, kind: str = "gt") -> FrameIndex:
+        """A sequence's GT boxes (``kind`` 'gt' or 'ignore'), read once; missing file: empty."""
+        key = (sequence, kind)
+        with self._lock:
+            if key not in self._gt:
+                path = self.dataset.gt_path(sequence, kind)
+                table = read_gt(path, kind) if path.is_file() else empty_gt(kind)
+                self._gt[key] = FrameIndex(table)
+            return self._gt[key]
+
+    def flags_at(self, sequence: str, frame: int) -> np.ndarray:
+        """Queue positions of the flags on one frame."""
+        index = self._flags_by_sequence.get(sequence)
+        if index is None:
+            return np.zeros(0, dtype=np.int64)
+        return index.rows(frame)["position"].to_numpy()
+
+    def proposals_at(self, sequence: str, frame: int) -> pd.DataFrame | None:
+        index = self._proposals.get(sequence)
+        return None if index is None else index.rows(frame)
+
+    def has_proposals(self) -> bool:
+        return bool(self._proposals)
+
+    def group_positions(self, group: int) -> np.ndarray:
+        return np.flatnonzero(self.groups == group)
+
+    def frame_count(self, sequence: str) -> int:
+        """Frames to offer on the slider: images, GT and flags, whichever reaches furthest."""
+        flags = self._flags_by_sequence.get(sequence)
+        return max(1, self.dataset.image_frame_count(sequence), self.gt(sequence).last_frame,
+                   flags.last_frame if flags is not None else 0)
+
+
+@dataclass(frozen=True)
+class Counts:
+    reviewed: int
+    total: int
+    per_sequence: pd.DataFrame  # sequence, reviewed, total (only sequences with flags)
+
+
+class ReviewState:
+    """Each flag's effective status and the effective GT edits, as the journal says.
+
+    :meth:`refresh` is cheap when nothing changed (one ``max(decision_id)`` query), so servers
+    call it a few times a second to see other processes' decisions.
+    """
+
+    def __init__(self, data: ReviewData, journal: Journal):
+        self.data = data
+        self.journal = journal
+        self.status = np.zeros(len(data), dtype=np.int8)  # index into STATUSES
+        self.version = 0
+        self._effective_flag: dict[int, dict] = {}
+        self._gt_edits: dict[tuple[str, int], list[dict]] = {}
+        self._lock = threading.Lock()
+        self._no_news = journal.history(since=2**62)
+        self.refresh()
+
+    def refresh(self) -> pd.DataFrame:
+        """Catch up with the journal; returns the decisions that are new to this state."""
+        with self._lock:
+            latest = self.journal.latest_decision_id()
+            if latest <= self.version:
+                return self._no_news
+            news = self.journal.history(since=self.version)
+            effective = self.journal.effective_decisions()
+            status = np.zeros(len(self.data), dtype=np.int8)
+            effective_flag, gt_edits = {}, {}
+            known = self.data._position
+            for row in effective.itertuples(index=False):
+                record = {"decision_id": row.decision_id, "flag_id": row.flag_id,
+                          "action": row.action, "payload": row.payload,
+                          "reviewer": row.reviewer, "decided_at": row.decided_at}
+                if row.action in FLAG_ACTIONS:
+                    if row.flag_id in known.index:
+                        status[known[row.flag_id]] = STATUSES.index(row.action)
+                        effective_flag[int(row.flag_id)] = record
+                elif row.action in GT_ACTIONS:
+                    gt_edits.setdefault((str(row.sequence), int(row.payload["frame"])),
+                                        []).append(record)
+            self.status, self._effective_flag, self._gt_edits = status, effective_flag, gt_edits
+            self.version = int(news["decision_id"].max()) if len(news) else latest
+            return news
+
+    def status_of(self, position: int) -> str:
+        return STATUSES[int(self.status[position])]
+
+    def effective_for(self, flag_id: int) -> dict | None:
+        """The effective accept / reject / edit of a flag (None if undecided)."""
+        return self._effective_flag.get(int(flag_id))
+
+    def gt_edits_at(self, sequence: str, frame: int) -> list[dict]:
+        """Effective add / delete / modify decisions on one frame, in decision order."""
+        return list(self._gt_edits.get((sequence, int(frame)), ()))
+
+    def queue_mask(self, kind: str = "all", status: str = "all",
+                   sequence: str = "all") -> np.ndarray:
+        """Which queue positions pass the filters (kind, status filter, sequence)."""
+        if status not in STATUS_FILTERS:
+            raise ValueError(f"unknown status filter {status!r}")
+        mask = np.ones(len(self.data), dtype=bool)
+        if kind != "all":
+            mask &= self.data.kinds == kind
+        if sequence != "all":
+            mask &= self.data.sequence_codes == self.data.sequences.index(sequence)
+        current = self.status
+        if status == "undecided":
+            mask &= current == 0
+        elif status == "decided":
+            mask &= current != 0
+        elif status != "all":
+            mask &= current == STATUSES.index(status)
+        return mask
+
+    def counts(self) -> Counts:
+        codes, decided = self.data.sequence_codes, self.status != 0
+        bins = len(self.data.sequences)
+        total = np.bincount(codes, minlength=bins)
+        reviewed = np.bincount(codes, weights=decided, minlength=bins).astype(np.int64)
+        present = total > 0
+        per_sequence = pd.DataFrame({"sequence": np.asarray(self.data.sequences)[present],
+                                     "reviewed": reviewed[present], "total": total[present]})
+        return Counts(int(decided.sum()), len(self.data), per_sequence)
+
+
+def next_position(mask: np.ndarray, current: int | None, step: int) -> int | None:
+    """The next (step=+1) or previous (step=-1) queue position passing ``mask`` after
+    ``current``; from the start (or end) when ``current`` is None; None when there is none."""
+    candidates = np.flatnonzero(mask)
+    if not len(candidates):
+        return None
+    if current is None:
+        return int(candidates[0] if step > 0 else candidates[-1])
+    if step > 0:
+        later = candidates[candidates > current]
+        return int(later[0]) if len(later) else None
+    earlier = candidates[candidates < current]
+    return int(earlier[-1]) if len(earlier) else None

@@ -1,0 +1,606 @@
+"""The discrepancy rules: where the ground truth disagrees with the detections and the tracker.
+
+Three tables meet here, all for one sequence: the ground truth (``frame, id, left, top, width,
+height``), the raw detections (``frame, left, top, width, height, score``) and the proposal
+tracks that :mod:`uavdt_refine.proposals` built from them (``frame, track_id, left, top, width,
+height, score, category, detected``; ``detected`` is False for boxes filled in between two
+detections). The rules turn their disagreements into flag rows (see :mod:`uavdt_refine.flags`):
+
+``missing``
+    A proposal box that no GT box covers (IoU below ``cover_iou``) and that lies outside the
+    ignore regions. Contiguous uncovered boxes of one proposal form a group. When the proposal
+    matches a GT track right before or after the stretch, and that track has no box in the
+    stretch, the stretch is a missing part of that track (``gt_id`` set, the box shifted by the
+    proposal-to-GT offset seen at the boundary so that it fits the annotation style); otherwise
+    it is (part of) a whole missing track.
+``gap``
+    The same, for a stretch that a GT track surrounds on both sides: a hole inside the track
+    that the tracker bridges. The box to add interpolates the boundary offsets.
+``out_of_span``
+    GT boxes at the start or the end of a track that no detection or proposal supports: the
+    track starts before its object appears or goes on after it left. Boxes lying mostly outside
+    the image count as unsupported. Scored per box by how unlikely a detector miss run that long
+    is, given the miss statistics inside this sequence's tracks.
+``spurious``
+    A whole GT track that (almost) nothing supports.
+
+Every rule is vectorised over boxes: boxes of two tables are paired frame by frame
+(:func:`best_overlap`), never in Python loops over pairs. Each flag carries ``score`` in [0, 1]
+(how sure the rule is that this is a real error; :class:`RulesConfig` holds the weights) and an
+``evidence`` JSON object with the numbers behind it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+
+import numpy as np
+import pandas as pd
+
+from uavdt_refine.formats import IMAGE_HEIGHT, IMAGE_WIDTH
+
+FLAG_ROW_COLUMNS = (
+    "frame", "kind", "left", "top", "width", "height", "gt_id", "proposal_id", "group", "score",
+    "category", "evidence",
+)
+
+
+@dataclass(frozen=True)
+class RulesConfig:
+    """Thresholds and score weights of the discrepancy rules.
+
+    Overlaps are IoU unless named otherwise. Raising ``cover_iou`` flags proposals that sit
+    loosely on a GT box as missing (more recall on sloppy boxes, more duplicates); lowering
+    ``support_iou`` lets looser detections keep a GT box alive (fewer out-of-span flags).
+    """
+
+    cover_iou: float = 0.3
+    """A proposal box overlapping some GT box at least this much counts as annotated."""
+    attach_iou: float = 0.5
+    """A proposal box overlapping GT track g at least this much links the proposal to g."""
+    support_iou: float = 0.3
+    """A detection or proposal box overlapping a GT box at least this much supports it."""
+    ignore_overlap: float = 0.5
+    """Proposal boxes with at least this fraction of their area inside an ignore region are
+    out of scope (UAVDT does not annotate inside ignore regions)."""
+    outside_fraction: float = 0.5
+    """GT boxes with more than this fraction of their area outside the image are unsupported."""
+    min_whole_track_length: int = 8
+    """Proposal stretches not linked to any GT track need at least this many boxes."""
+    max_spurious_support: float = 0.2
+    """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
+    min_missing_score: float = 0.5
+    """Missing / gap flags scoring below this are not written (the default operating point)."""
+    min_removal_score: float = 0.5
+    """Out-of-span / spurious flags scoring below this are not written."""
+    prior_miss_rate: float = 0.3
+    """Prior for the detector's per-frame miss rate inside tracks (blended with the sequence's)."""
+    prior_miss_persistence: float = 0.7
+    """Prior for P(miss at k+1 | miss at k) inside tracks: how bursty misses are."""
+    prior_weight: float = 20.0
+    """How many observed frames the two priors above are worth."""
+    whole_track_weights: tuple[float, ...] = (-3.0, 4.0, 2.5, 1.2, -2.0, -1.5)
+    """Logistic weights for a whole missing track: bias, hit rate, mean detection score,
+    log10(length), static-with-the-scene fraction, size outlier (|log area ratio| to the GT)."""
+    attached_weights: tuple[float, ...] = (1.0, 2.0, 2.0, 0.5)
+    """Logistic weights for a missing stretch of a GT track: bias, hit rate in the stretch,
+    mean detection score of the proposal, log10(proposal length)."""
+    static_speed: float = 0.3
+    """A proposal moving less than this many pixels per frame relative to the scene is static."""
+    image_width: int = IMAGE_WIDTH
+    image_height: int = IMAGE_HEIGHT
+
+    def __post_init__(self) -> None:
+        for name in ("cover_iou", "attach_iou", "support_iou", "ignore_overlap",
+                     "outside_fraction", "max_spurious_support", "min_missing_score",
+                     "min_removal_score", "prior_miss_rate", "prior_miss_persistence"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
+        if self.prior_miss_persistence >= 1.0:
+            raise ValueError("rules setting prior_miss_persistence must be below 1")
+        if not isinstance(self.min_whole_track_length, int) or self.min_whole_track_length < 1:
+            raise ValueError("rules setting min_whole_track_length must be an integer >= 1, "
+                             f"got {self.min_whole_track_length!r}")
+        if self.prior_weight < 0 or self.static_speed < 0:
+            raise ValueError("rules settings prior_weight and static_speed must be >= 0")
+        if len(self.whole_track_weights) != 6:
+            raise ValueError("rules setting whole_track_weights needs 6 numbers")
+        if len(self.attached_weights) != 4:
+            raise ValueError("rules setting attached_weights needs 4 numbers")
+        if self.image_width < 1 or self.image_height < 1:
+            raise ValueError("rules settings image_width and image_height must be >= 1")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> RulesConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown rules settings: {', '.join(unknown)}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+        return cls(**values)
+
+
+# ---------------------------------------------------------------------------------------------
+# Box pairing, frame by frame
+
+
+def _boxes(table: pd.DataFrame) -> np.ndarray:
+    return table[["left", "top", "width", "height"]].to_numpy(dtype=np.float64).reshape(-1, 4)
+
+
+def frame_pairs(frames_a: np.ndarray, frames_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All index pairs (i, j) with ``frames_a[i] == frames_b[j]``, grouped by i in order."""
+    frames_b = np.asarray(frames_b)
+    order_b = np.argsort(frames_b, kind="stable")
+    return _pairs_sorted(np.asarray(frames_a), frames_b[order_b], order_b)
+
+
+def _pairs_sorted(frames_a: np.ndarray, sorted_b: np.ndarray,
+                  order_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    start = np.searchsorted(sorted_b, frames_a, side="left")
+    counts = np.searchsorted(sorted_b, frames_a, side="right") - start
+    total = int(counts.sum())
+    index_a = np.repeat(np.arange(len(frames_a)), counts)
+    offsets = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+    return index_a, order_b[np.repeat(start, counts) + offsets]
+
+
+def _pair_overlap(a: np.ndarray, b: np.ndarray, measure: str) -> np.ndarray:
+    """Elementwise IoU (or intersection over the area of ``a``) of two (K, 4) tlwh arrays."""
+    width = (np.minimum(a[:, 0] + a[:, 2], b[:, 0] + b[:, 2]) - np.maximum(a[:, 0], b[:, 0]))
+    height = (np.minimum(a[:, 1] + a[:, 3], b[:, 1] + b[:, 3]) - np.maximum(a[:, 1], b[:, 1]))
+    intersection = np.clip(width, 0, None) * np.clip(height, 0, None)
+    area_a = a[:, 2] * a[:, 3]
+    denominator = area_a if measure == "ioa" else area_a + b[:, 2] * b[:, 3] - intersection
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(denominator > 0, intersection / denominator, 0.0)
+
+
+def best_overlap(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np.ndarray,
+                 boxes_b: np.ndarray, measure: str = "iou",
+                 chunk_pairs: int = 1_000_000) -> tuple[np.ndarray, np.ndarray]:
+    """For every box of ``a``, its largest overlap with a box of ``b`` in the same frame.
+
+    Returns ``(value, index)``: value 0 and index -1 where the frame has no ``b`` box.
+    ``measure`` is ``"iou"`` or ``"ioa"`` (intersection over the area of the ``a`` box). Work is
+    done in chunks of about ``chunk_pairs`` box pairs, so memory stays bounded on crowded
+    sequences.
+    """
+    if measure not in ("iou", "ioa"):
+        raise ValueError(f"unknown overlap measure {measure!r}")
+    frames_a = np.asarray(frames_a, dtype=np.int64)
+    frames_b = np.asarray(frames_b, dtype=np.int64)
+    boxes_a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
+    boxes_b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
+    value = np.zeros(len(frames_a), dtype=np.float64)
+    index = np.full(len(frames_a), -1, dtype=np.int64)
+    if len(frames_a) == 0 or len(frames_b) == 0:
+        return value, index
+    order_b = np.argsort(frames_b, kind="stable")
+    sorted_b = frames_b[order_b]
+    counts = np.searchsorted(sorted_b, frames_a, "right") - np.searchsorted(sorted_b, frames_a)
+    cumulative = np.cumsum(counts)
+    begin = 0
+    while begin < len(frames_a):
+        done = int(cumulative[begin - 1]) if begin else 0
+        end = max(int(np.searchsorted(cumulative, done + chunk_pairs, side="right")), begin + 1)
+        pa, pb = _pairs_sorted(frames_a[begin:end], sorted_b, order_b)
+        if len(pa):
+            overlap = _pair_overlap(boxes_a[begin + pa], boxes_b[pb], measure)
+            # Sort pairs by (a, overlap descending): the first pair of each a is its best.
+            order = np.lexsort((-overlap, pa))
+            first = np.ones(len(order), dtype=bool)
+            first[1:] = pa[order][1:] != pa[order][:-1]
+            best = order[first]
+            value[begin + pa[best]] = overlap[best]
+            index[begin + pa[best]] = pb[best]
+        begin = end
+    return value, index
+
+
+def _run_starts(*keys: np.ndarray) -> np.ndarray:
+    """Boolean array: True where a new run starts (any key differs from the previous row)."""
+    count = len(keys[0])
+    start = np.ones(count, dtype=bool)
+    for key in keys:
+        start[1:] &= key[1:] == key[:-1]
+    start[1:] = ~start[1:]
+    start[0] = True
+    return start
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def outside_fraction(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Fraction of each tlwh box's area that lies outside a ``width`` x ``height`` image."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    inside_w = np.clip(boxes[:, 0] + boxes[:, 2], 0, width) - np.clip(boxes[:, 0], 0, width)
+    inside_h = np.clip(boxes[:, 1] + boxes[:, 3], 0, height) - np.clip(boxes[:, 1], 0, height)
+    area = boxes[:, 2] * boxes[:, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(area > 0, 1.0 - inside_w * inside_h / area, 1.0)
+
+
+def _evidence_strings(columns: dict[str, np.ndarray]) -> list[str]:
+    """One compact JSON object per row from equal-length columns (floats rounded to 4 places)."""
+    names = list(columns)
+    values = []
+    for name in names:
+        column = np.asarray(columns[name])
+        if column.dtype.kind == "f":
+            values.append(np.round(column, 4).tolist())
+        elif column.dtype.kind == "b":
+            values.append(column.astype(bool).tolist())
+        else:
+            values.append(column.tolist())
+    return [json.dumps(dict(zip(names, row, strict=True)), separators=(",", ":"))
+            for row in zip(*values, strict=True)]
+
+
+def _empty_rows() -> pd.DataFrame:
+    return pd.DataFrame({
+        "frame": np.zeros(0, np.int64), "kind": pd.Series([], dtype="string"),
+        **{c: np.zeros(0) for c in ("left", "top", "width", "height")},
+        "gt_id": np.zeros(0, np.int64), "proposal_id": np.zeros(0, np.int64),
+        "group": np.zeros(0, np.int64), "score": np.zeros(0),
+        "category": np.zeros(0, np.int64), "evidence": pd.Series([], dtype="string"),
+    })
+
+
+# ---------------------------------------------------------------------------------------------
+# Scene motion
+
+
+def scene_motion(gt: pd.DataFrame, proposals: pd.DataFrame) -> pd.DataFrame:
+    """Per-frame translation of the scene (pixels, frame k-1 -> k), estimated without images.
+
+    Every track (GT and proposal) votes with its centre displacement; the scene moves with
+    whatever does not move by itself (parked cars, buildings, world-fixed false detections), so
+    the estimate is the median of the slowest half of the votes. Returns columns frame, dx, dy
+    (0 where no track spans the frame pair).
+    """
+    parts = []
+    for table, key in ((gt, "id"), (proposals, "track_id")):
+        if len(table) == 0:
+            continue
+        ordered = table.sort_values([key, "frame"], kind="stable")
+        ident = ordered[key].to_numpy()
+        frame = ordered["frame"].to_numpy(dtype=np.int64)
+        cx = ordered["left"].to_numpy() + ordered["width"].to_numpy() / 2
+        cy = ordered["top"].to_numpy() + ordered["height"].to_numpy() / 2
+        valid = (ident[1:] == ident[:-1]) & (frame[1:] == frame[:-1] + 1)
+        parts.append(pd.DataFrame({"frame": frame[1:][valid], "dx": np.diff(cx)[valid],
+                                   "dy": np.diff(cy)[valid]}))
+    if not parts:
+        return pd.DataFrame({"frame": np.zeros(0, np.int64), "dx": np.zeros(0), "dy": np.zeros(0)})
+    votes = pd.concat(parts, ignore_index=True)
+    votes["speed"] = np.hypot(votes["dx"], votes["dy"])
+    votes = votes.sort_values(["frame", "speed"], kind="stable")
+    rank = votes.groupby("frame").cumcount().to_numpy()
+    size = votes.groupby("frame")["speed"].transform("size").to_numpy()
+    slow = votes[rank <= (size - 1) // 2]
+    return slow.groupby("frame", as_index=False)[["dx", "dy"]].median()
+
+
+def static_fraction(proposals: pd.DataFrame, motion: pd.DataFrame, speed: float) -> pd.Series:
+    """Per proposal track: fraction of its frame steps in which it moves with the scene (its
+    displacement differs from the scene's by less than ``speed`` pixels)."""
+    ordered = proposals.sort_values(["track_id", "frame"], kind="stable")
+    ident = ordered["track_id"].to_numpy()
+    frame = ordered["frame"].to_numpy(dtype=np.int64)
+    cx = ordered["left"].to_numpy() + ordered["width"].to_numpy() / 2
+    cy = ordered["top"].to_numpy() + ordered["height"].to_numpy() / 2
+    valid = (ident[1:] == ident[:-1]) & (frame[1:] == frame[:-1] + 1)
+    step = pd.DataFrame({"track_id": ident[1:][valid], "frame": frame[1:][valid],
+                         "dx": np.diff(cx)[valid], "dy": np.diff(cy)[valid]})
+    step = step.merge(motion, on="frame", how="left", suffixes=("", "_scene")).fillna(0.0)
+    residual = np.hypot(step["dx"] - step["dx_scene"], step["dy"] - step["dy_scene"])
+    # A smoothed residual: single-step jitter of detections should not make a box "move".
+    step["static"] = residual.to_numpy() < speed * 3
+    return step.groupby("track_id")["static"].mean()
+
+
+# ---------------------------------------------------------------------------------------------
+# Missing boxes and gaps
+
+
+def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame | None,
+                 config: RulesConfig) -> pd.DataFrame:
+    """Missing and gap flag rows (without flag_id / sequence), groups numbered from 0."""
+    if len(proposals) == 0:
+        return _empty_rows()
+    props = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
+    frame = props["frame"].to_numpy(dtype=np.int64)
+    track = props["track_id"].to_numpy(dtype=np.int64)
+    boxes = _boxes(props)
+    detected = props["detected"].to_numpy(dtype=bool)
+    det_score = props["score"].to_numpy(dtype=np.float64)
+    gt_frame = gt["frame"].to_numpy(dtype=np.int64)
+    gt_ids = gt["id"].to_numpy(dtype=np.int64)
+    gt_boxes = _boxes(gt)
+
+    iou, gt_row = best_overlap(frame, boxes, gt_frame, gt_boxes)
+    attached_id = np.where((iou >= config.attach_iou) & (gt_row >= 0), gt_ids[gt_row], -1)
+    in_ignore = np.zeros(len(props), dtype=bool)
+    if ignore is not None and len(ignore):
+        ioa, _ = best_overlap(frame, boxes, ignore["frame"].to_numpy(), _boxes(ignore), "ioa")
+        in_ignore = ioa >= config.ignore_overlap
+    outside = outside_fraction(boxes, config.image_width, config.image_height)
+    candidate = (iou < config.cover_iou) & ~in_ignore & (outside < 0.5)
+
+    # Nearest linked row before / after each row, within the same track (forward/backward fill).
+    positions = np.arange(len(props))
+    linked = attached_id >= 0
+    before = np.maximum.accumulate(np.where(linked, positions, -1))
+    before = np.where((before >= 0) & (track[np.maximum(before, 0)] == track), before, -1)
+    after = np.minimum.accumulate(np.where(linked, positions, len(props))[::-1])[::-1]
+    after = np.where((after < len(props)) & (track[np.minimum(after, len(props) - 1)] == track),
+                     after, -1)
+
+    rows = np.flatnonzero(candidate)
+    if len(rows) == 0:
+        return _empty_rows()
+    # Runs of consecutive candidate rows of one track.
+    new_run = np.ones(len(rows), dtype=bool)
+    new_run[1:] = (rows[1:] != rows[:-1] + 1) | (track[rows[1:]] != track[rows[:-1]])
+    run = np.cumsum(new_run) - 1
+    run_first = rows[new_run]
+    run_last = rows[np.append(np.flatnonzero(new_run)[1:] - 1, len(rows) - 1)]
+    run_before = before[run_first]
+    run_after = after[run_last]
+    before_id = np.where(run_before >= 0, attached_id[np.maximum(run_before, 0)], -1)
+    after_id = np.where(run_after >= 0, attached_id[np.maximum(run_after, 0)], -1)
+
+    # A GT track can only have lost a stretch if it has no box in any frame of the stretch.
+    gt_keys = np.unique(gt_ids * 1_000_000 + gt_frame)
+
+    def absent_throughout(candidate_id: np.ndarray) -> np.ndarray:
+        per_row = candidate_id[run]
+        present = np.isin(per_row * 1_000_000 + frame[rows], gt_keys) & (per_row >= 0)
+        return (candidate_id >= 0) & (np.bincount(run, present, minlength=len(run_first)) == 0)
+
+    before_ok = absent_throughout(before_id)
+    after_ok = absent_throughout(after_id)
+    is_gap = before_ok & after_ok & (before_id == after_id)
+    # The nearer side wins for an extension; a gap uses both.
+    use_before = before_ok & (~after_ok | (frame[run_first] - frame[np.maximum(run_before, 0)]
+                                          <= frame[np.maximum(run_after, 0)] - frame[run_last]))
+    link_id = np.where(is_gap | use_before, before_id, np.where(after_ok, after_id, -1))
+
+    # Box to add: the proposal box plus the proposal->GT offset at the boundary (interpolated
+    # across a gap), so the added box matches how the annotators drew this object.
+    offset = np.zeros((len(props), 4))
+    offset[linked] = gt_boxes[gt_row[linked]] - boxes[linked]
+    run_of_row = run
+    off_before = offset[np.maximum(run_before, 0)][run_of_row]
+    off_after = offset[np.maximum(run_after, 0)][run_of_row]
+    f_before = frame[np.maximum(run_before, 0)][run_of_row].astype(np.float64)
+    f_after = frame[np.maximum(run_after, 0)][run_of_row].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip((frame[rows] - f_before) / np.maximum(f_after - f_before, 1), 0, 1)[:, None]
+    row_gap = is_gap[run_of_row][:, None]
+    row_before = use_before[run_of_row][:, None]
+    row_after = (~use_before & after_ok)[run_of_row][:, None]
+    row_offset = np.where(row_gap, off_before * (1 - t) + off_after * t,
+                          np.where(row_before, off_before, np.where(row_after, off_after, 0.0)))
+    out_boxes = boxes[rows] + row_offset
+    out_boxes[:, 2:] = np.maximum(out_boxes[:, 2:], 1.0)
+
+    # Per-run and per-track statistics for the score.
+    run_length = np.bincount(run).astype(np.float64)
+    run_hits = np.bincount(run, detected[rows]).astype(np.float64)
+    track_stats = pd.DataFrame({"track": track, "detected": detected,
+                                "score": np.where(detected, det_score, np.nan),
+                                "area": boxes[:, 2] * boxes[:, 3]}).groupby("track").agg(
+        length=("detected", "size"), hits=("detected", "sum"), mean_score=("score", "mean"),
+        area=("area", "median"))
+    run_track = track[run_first]
+    stats = track_stats.loc[run_track]
+    track_length = stats["length"].to_numpy(dtype=np.float64)
+    track_hit_rate = stats["hits"].to_numpy(dtype=np.float64) / np.maximum(track_length, 1)
+    track_mean_score = np.nan_to_num(stats["mean_score"].to_numpy(dtype=np.float64))
+    run_hit_rate = run_hits / run_length
+
+    motion = scene_motion(gt, props)
+    static = static_fraction(props, motion, config.static_speed)
+    track_static = static.reindex(run_track).fillna(0.0).to_numpy()
+    gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else float("nan")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        size_outlier = np.abs(np.log(stats["area"].to_numpy() / gt_area))
+    size_outlier = np.nan_to_num(size_outlier, nan=0.0, posinf=0.0)
+
+    weights = np.asarray(config.attached_weights)
+    attached_logit = (weights[0] + weights[1] * run_hit_rate + weights[2] * track_mean_score
+                      + weights[3] * np.log10(np.maximum(track_length, 1)))
+    whole = np.asarray(config.whole_track_weights)
+    whole_logit = (whole[0] + whole[1] * track_hit_rate + whole[2] * track_mean_score
+                   + whole[3] * np.log10(np.maximum(run_length, 1)) + whole[4] * track_static
+                   + whole[5] * size_outlier)
+    run_score = np.where(link_id >= 0, _sigmoid(attached_logit), _sigmoid(whole_logit))
+    keep_run = (run_score >= config.min_missing_score) & (
+        (link_id >= 0) | (run_length >= config.min_whole_track_length))
+
+    keep_row = keep_run[run]
+    kinds = np.where(is_gap, "gap", "missing")
+    evidence = _evidence_strings({
+        "detected": detected[rows], "detection_score": np.where(detected[rows], det_score[rows], 0.0),
+        "iou_nearest_gt": iou[rows], "run_length": run_length[run].astype(np.int64),
+        "run_hit_rate": run_hit_rate[run], "track_length": track_length[run].astype(np.int64),
+        "track_hit_rate": track_hit_rate[run], "track_mean_score": track_mean_score[run],
+        "static_fraction": track_static[run], "size_outlier": size_outlier[run],
+        "linked_gt_id": link_id[run],
+    })
+    result = pd.DataFrame({
+        "frame": frame[rows], "kind": kinds[run],
+        "left": out_boxes[:, 0], "top": out_boxes[:, 1],
+        "width": out_boxes[:, 2], "height": out_boxes[:, 3],
+        "gt_id": link_id[run], "proposal_id": track[rows], "group": run,
+        "score": run_score[run],
+        "category": props["category"].to_numpy(dtype=np.int64)[rows],
+        "evidence": evidence,
+    })
+    result = result[keep_row].reset_index(drop=True)
+    result["kind"] = result["kind"].astype("string")
+    result["evidence"] = result["evidence"].astype("string")
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+# Out-of-span ends and spurious tracks
+
+
+def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
+               config: RulesConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per GT row (in ``gt``'s order): (supported, detected, best detection IoU, its score).
+
+    A GT box is detected when a detection overlaps it by at least ``support_iou``; supported
+    when it is detected or a proposal box (including boxes the tracker filled between
+    detections) overlaps it that much. Boxes lying mostly outside the image are neither.
+    """
+    frame = gt["frame"].to_numpy(dtype=np.int64)
+    boxes = _boxes(gt)
+    det_iou, det_row = best_overlap(frame, boxes, detections["frame"].to_numpy(), _boxes(detections))
+    det_score = np.where(det_row >= 0,
+                         detections["score"].to_numpy(dtype=np.float64)[np.maximum(det_row, 0)]
+                         if len(detections) else 0.0, 0.0)
+    prop_iou = np.zeros(len(gt))
+    if len(proposals):
+        prop_iou, _ = best_overlap(frame, boxes, proposals["frame"].to_numpy(), _boxes(proposals))
+    inside = outside_fraction(boxes, config.image_width, config.image_height) <= config.outside_fraction
+    detected = (det_iou >= config.support_iou) & inside
+    supported = detected | ((prop_iou >= config.support_iou) & inside)
+    return supported, detected, det_iou, det_score
+
+
+def miss_statistics(gt_sorted: pd.DataFrame, detected: np.ndarray,
+                    config: RulesConfig) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The detector's miss behaviour inside each GT track: per row (rate, persistence) of its
+    track, and the sequence's pooled (rate, persistence).
+
+    ``detected`` is per-row detector support (detections only: proposals are filled between
+    detections, so they would hide exactly the misses measured here). Only rows between a
+    track's first and last detected box count, so the numbers describe the detector on real
+    objects, not the end runs under test. ``rate`` = P(miss); ``persistence`` = P(miss at k+1 |
+    miss at k), i.e. how bursty the misses are. The sequence's figures are blended with the
+    configured priors, each track's with the sequence's (``prior_weight`` frames' worth).
+    """
+    ident = gt_sorted["id"].to_numpy()
+    position = np.arange(len(ident))
+    big = np.iinfo(np.int64).max
+    first = pd.Series(np.where(detected, position, big)).groupby(ident).transform("min").to_numpy()
+    last = pd.Series(np.where(detected, position, -1)).groupby(ident).transform("max").to_numpy()
+    interior = (position > first) & (position < last)
+    miss = ~detected & interior
+    pair = np.zeros(len(ident), dtype=bool)  # row k and k+1 both interior, same track
+    pair[:-1] = interior[1:] & interior[:-1] & (ident[1:] == ident[:-1])
+    from_miss = miss & pair
+    stays = np.zeros(len(ident), dtype=bool)
+    stays[:-1] = from_miss[:-1] & miss[1:]
+    weight = config.prior_weight
+    sums = pd.DataFrame({"id": ident, "interior": interior, "miss": miss, "from_miss": from_miss,
+                         "stays": stays}).groupby("id").sum()
+    rate = (sums["miss"].sum() + weight * config.prior_miss_rate) / (sums["interior"].sum() + weight)
+    persistence = (sums["stays"].sum() + weight * config.prior_miss_persistence) / (
+        sums["from_miss"].sum() + weight)
+    track_rate = (sums["miss"] + weight * rate) / (sums["interior"] + weight)
+    track_persistence = (sums["stays"] + weight * persistence) / (sums["from_miss"] + weight)
+    row_rate = track_rate.reindex(ident).to_numpy()
+    row_persistence = np.minimum(track_persistence.reindex(ident).to_numpy(), 0.995)
+    return row_rate, row_persistence, float(rate), float(min(persistence, 0.995))
+
+
+def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
+                  config: RulesConfig) -> pd.DataFrame:
+    """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0."""
+    if len(gt) == 0:
+        return _empty_rows()
+    gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config)
+    rate, persistence, sequence_rate, sequence_persistence = miss_statistics(
+        gt_sorted, detected, config)
+    ident = gt_sorted["id"].to_numpy(dtype=np.int64)
+    frame = gt_sorted["frame"].to_numpy(dtype=np.int64)
+    boxes = _boxes(gt_sorted)
+    position = np.arange(len(gt_sorted))
+    grouped = pd.Series(supported).groupby(ident)
+    support_fraction = grouped.transform("mean").to_numpy()
+    track_length = grouped.transform("size").to_numpy()
+    big = np.iinfo(np.int64).max
+    first_supported = pd.Series(np.where(supported, position, big)).groupby(ident).transform("min").to_numpy()
+    last_supported = pd.Series(np.where(supported, position, -1)).groupby(ident).transform("max").to_numpy()
+
+    spurious = support_fraction <= config.max_spurious_support
+    leading = ~spurious & (position < first_supported)
+    trailing = ~spurious & (position > last_supported)
+    # Distance (in boxes) from the supported part of the track: the k-th unsupported box beyond
+    # it is legitimate only if the detector missed k frames in a row.
+    distance = np.where(leading, first_supported - position, np.where(trailing, position - last_supported, 0))
+    chance = rate * persistence ** np.maximum(distance - 1, 0)
+    outside = outside_fraction(boxes, config.image_width, config.image_height) > config.outside_fraction
+    end_score = np.where(outside, np.maximum(1.0 - chance, 0.95), 1.0 - chance)
+
+    # Spurious: nothing sees the track; long tracks with no support are surer.
+    unsupported_run = track_length * (1.0 - support_fraction)
+    spurious_score = (1.0 - support_fraction / max(config.max_spurious_support, 1e-9) * 0.5) * (
+        1.0 - rate * persistence ** np.maximum(unsupported_run - 1, 0))
+
+    kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
+    score = np.where(spurious, spurious_score, end_score)
+    keep = (kind != "") & ~(spurious & supported) & (score >= config.min_removal_score)
+    # Group ids: one per spurious track, one per (track, end).
+    end_code = np.where(spurious, 0, np.where(leading, 1, 2))
+    group_key = ident * 3 + end_code
+    _, group = np.unique(group_key, return_inverse=True)
+    evidence = _evidence_strings({
+        "detection_iou": det_iou, "detection_score": det_score, "supported": supported,
+        "track_length": track_length.astype(np.int64), "support_fraction": support_fraction,
+        "distance_to_support": distance.astype(np.int64), "mostly_outside_image": outside,
+        "track_miss_rate": rate, "track_miss_persistence": persistence,
+        "sequence_miss_rate": np.full(len(gt_sorted), sequence_rate),
+    })
+    result = pd.DataFrame({
+        "frame": frame, "kind": kind, "left": boxes[:, 0], "top": boxes[:, 1],
+        "width": boxes[:, 2], "height": boxes[:, 3], "gt_id": ident,
+        "proposal_id": np.full(len(gt_sorted), -1, dtype=np.int64), "group": group,
+        "score": np.clip(score, 0.0, 1.0),
+        "category": (gt_sorted["category"].to_numpy(dtype=np.int64)
+                     if "category" in gt_sorted else np.full(len(gt_sorted), -1, dtype=np.int64)),
+        "evidence": evidence,
+    })
+    result = result[keep].reset_index(drop=True)
+    result["kind"] = result["kind"].astype("string")
+    result["evidence"] = result["evidence"].astype("string")
+    return result
+
+
+def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
+                       ignore: pd.DataFrame | None = None,
+                       config: RulesConfig | None = None) -> pd.DataFrame:
+    """All flag rows of one sequence: missing, gap, out_of_span and spurious.
+
+    Columns: ``FLAG_ROW_COLUMNS`` (the flags table without ``flag_id`` and ``sequence``); groups
+    are numbered from 0 within the sequence, missing/gap groups first. Rows are ordered by
+    group, then frame.
+    """
+    config = config or RulesConfig()
+    missing = find_missing(gt, proposals, ignore, config)
+    removals = find_removals(gt, detections, proposals, config)
+    if len(missing):
+        _, missing_group = np.unique(missing["group"].to_numpy(), return_inverse=True)
+        missing["group"] = missing_group
+        offset = int(missing_group.max()) + 1
+    else:
+        offset = 0
+    if len(removals):
+        _, removal_group = np.unique(removals["group"].to_numpy(), return_inverse=True)
+        removals["group"] = removal_group + offset
+    parts = [p for p in (missing, removals) if len(p)]
+    if not parts:
+        return _empty_rows()
+    result = pd.concat(parts, ignore_index=True)
+    return result.sort_values(["group", "frame"], kind="stable", ignore_index=True)
+

@@ -1,0 +1,475 @@
+"""The discrepancy scan over a dataset: proposals and rules per sequence, outputs for the whole.
+
+``run_scan`` reads a UAVDT-layout root, and for every selected sequence (independently, in a
+process pool with ``jobs`` workers, so memory is bounded by one sequence per worker):
+
+1. reads the ground truth (``SEQ_gt.txt``, or ``SEQ_gt_whole.txt`` with ``gt_kind="whole"``),
+   the ignore regions and the detections;
+2. builds proposal tracks (:mod:`uavdt_refine.proposals`), with the frames as the tracker's
+   appearance and camera-motion cues when the images exist and are wanted;
+3. applies the rules (:mod:`uavdt_refine.rules`).
+
+A sequence that fails is reported (in ``summary.json`` and on the terminal) while the others
+finish. Then it writes into ``OUT``: ``flags.parquet`` and ``flags.csv`` (the flags contract,
+:mod:`uavdt_refine.flags`), ``proposals.parquet`` (sequence, frame, track_id, left, top, width,
+height, score, category, detected: for drawing proposal boxes), ``summary.json`` (counts per
+sequence and kind, settings, tool version, input checksums, failures) and ``report.html``
+(:mod:`uavdt_refine.report`). Every file is written atomically; the dataset is only read.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import json
+import multiprocessing
+import os
+import queue
+import sys
+import time
+import tomllib
+import traceback
+from dataclasses import asdict, dataclass, field, fields
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sftrack.io import InputError, atomic_write_text
+from uavdt_refine import __version__
+from uavdt_refine.checksums import file_sha256, files_digest, gt_digest
+from uavdt_refine.flags import FLAG_KINDS, empty_flags, normalise_flags, write_flags
+from uavdt_refine.layout import DatasetRoot, check_sequence_name, open_dataset
+from uavdt_refine.proposals import ProposalConfig, empty_proposals
+from uavdt_refine.rules import RulesConfig
+
+PROPOSAL_FILE_COLUMNS = ("sequence", "frame", "track_id", "left", "top", "width", "height",
+                         "score", "category", "detected")
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    """Everything that decides a scan's result. Load one from a file with :func:`load_config`."""
+
+    proposals: ProposalConfig = field(default_factory=ProposalConfig)
+    rules: RulesConfig = field(default_factory=RulesConfig)
+    gt_kind: str = "gt"
+    """Which ground truth to check: ``gt`` (the evaluation boxes) or ``whole``."""
+    frame_rate: float = 30.0
+    """Frame rate of the sequences (UAVDT: 30); scales the tracker's lost-track buffer."""
+    thumbnails_per_sequence: int = 4
+    """How many of a sequence's top flag groups get a thumbnail in the report (with images)."""
+
+    def __post_init__(self) -> None:
+        if self.gt_kind not in ("gt", "whole"):
+            raise ValueError(f"scan setting gt_kind must be 'gt' or 'whole', got {self.gt_kind!r}")
+        if not self.frame_rate > 0:
+            raise ValueError(f"scan setting frame_rate must be > 0, got {self.frame_rate!r}")
+        if not isinstance(self.thumbnails_per_sequence, int) or self.thumbnails_per_sequence < 0:
+            raise ValueError("scan setting thumbnails_per_sequence must be an integer >= 0")
+
+    def as_dict(self) -> dict:
+        return {
+            "proposals": self.proposals.as_dict(),
+            "rules": asdict(self.rules),
+            "scan": {"gt_kind": self.gt_kind, "frame_rate": self.frame_rate,
+                     "thumbnails_per_sequence": self.thumbnails_per_sequence},
+        }
+
+    @classmethod
+    def from_dict(cls, values: dict) -> ScanConfig:
+        unknown = sorted(set(values) - {"proposals", "rules", "scan"})
+        if unknown:
+            raise ValueError(f"unknown config sections: {', '.join(unknown)} "
+                             "(expected proposals, rules, scan)")
+        scan = dict(values.get("scan", {}))
+        known = {f.name for f in fields(cls)} - {"proposals", "rules"}
+        if set(scan) - known:
+            raise ValueError(f"unknown scan settings: {', '.join(sorted(set(scan) - known))}")
+        return cls(proposals=ProposalConfig.from_dict(values.get("proposals", {})),
+                   rules=RulesConfig.from_dict(values.get("rules", {})), **scan)
+
+
+def load_config(path: str | os.PathLike) -> ScanConfig:
+    """Read a scan config from JSON (``.json``) or TOML (anything else) with the optional
+    sections ``[proposals]``, ``[rules]`` and ``[scan]``; unset values keep their defaults."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(path, None, "config file not found") from None
+    try:
+        values = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as error:
+        line = getattr(error, "lineno", None)
+        raise InputError(path, line, f"cannot parse config: {error}") from None
+    if not isinstance(values, dict):
+        raise InputError(path, None, "config must be a table of sections")
+    try:
+        return ScanConfig.from_dict(values)
+    except (TypeError, ValueError) as error:
+        raise InputError(path, None, str(error)) from None
+
+
+@dataclass
+class SequenceResult:
+    """What one sequence's scan produced (``error`` set and tables empty when it failed)."""
+
+    sequence: str
+    flags: pd.DataFrame
+    proposals: pd.DataFrame
+    stats: dict
+    error: str | None = None
+
+
+def _read_ignore(dataset: DatasetRoot, sequence: str) -> pd.DataFrame | None:
+    from uavdt_refine.formats import read_gt
+
+    path = dataset.gt_path(sequence, "ignore")
+    return read_gt(path, "ignore") if path.is_file() else None
+
+
+def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os.PathLike,
+                  config: ScanConfig, use_images: bool = True,
+                  progress=None) -> SequenceResult:
+    """Scan one sequence. ``progress(frames_done, frames_total)`` is called now and then."""
+    from uavdt_refine.formats import read_detections, read_gt
+    from uavdt_refine.proposals import build_proposals
+    from uavdt_refine.rules import find_discrepancies
+
+    started = time.perf_counter()
+    check_sequence_name(sequence)
+    gt_path = dataset.gt_path(sequence, config.gt_kind)
+    gt = read_gt(gt_path, config.gt_kind)
+    ignore = _read_ignore(dataset, sequence)
+    detections = read_detections(detections_path)
+    frames = int(max(gt["frame"].max() if len(gt) else 0,
+                     detections["frame"].max() if len(detections) else 0,
+                     dataset.image_frame_count(sequence) if use_images else 0))
+    images = None
+    with_images = bool(use_images and dataset.has_images(sequence))
+    if with_images:
+        import cv2
+
+        def images(frame: int) -> np.ndarray | None:
+            path = dataset.image_path(sequence, frame)
+            return None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
+
+    tracker_progress = None
+    if progress is not None:
+        progress(0, frames)
+
+        processed = [0]
+
+        def tracker_progress(count: int) -> None:
+            processed[0] += int(count)
+            progress(min(processed[0], frames), frames)
+
+    loaded = time.perf_counter()
+    proposals = build_proposals(detections, config.proposals, frame_rate=config.frame_rate,
+                                images=images, progress=tracker_progress)
+    tracked = time.perf_counter()
+    flags = find_discrepancies(gt, detections, proposals, ignore, config.rules)
+    flags.insert(0, "sequence", sequence)
+    if progress is not None:
+        progress(frames, frames)
+    finished = time.perf_counter()
+    counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
+    groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
+    stats = {
+        "frames": frames,
+        "gt_boxes": len(gt), "gt_tracks": int(gt["id"].nunique()),
+        "detections": len(detections),
+        "proposal_tracks": int(proposals["track_id"].nunique()), "proposal_boxes": len(proposals),
+        "images_used": with_images,
+        "unavailable_cues": list(dataset.unavailable_cues(sequence)) if not with_images else [],
+        "flags": counts, "flag_groups": groups,
+        "gt_sha256": file_sha256(gt_path),
+        "detections_sha256": file_sha256(detections_path),
+        "seconds": {"load": round(loaded - started, 3), "track": round(tracked - loaded, 3),
+                    "rules": round(finished - tracked, 3), "total": round(finished - started, 3)},
+    }
+    return SequenceResult(sequence, flags, proposals, stats)
+
+
+def _worker(root: str, sequence: str, detections_path: str, config: ScanConfig,
+            use_images: bool, updates) -> SequenceResult:
+    """Process-pool entry point: never raises, so one sequence's failure stays its own."""
+    last = [0.0]
+
+    def progress(done: int, total: int) -> None:
+        now = time.monotonic()
+        if updates is not None and (now - last[0] > 0.2 or done >= total):
+            last[0] = now
+            updates.put((sequence, done, total))
+
+    try:
+        dataset = open_dataset(root)
+        return scan_sequence(dataset, sequence, detections_path, config, use_images, progress)
+    except Exception as error:  # noqa: BLE001 - reported per sequence, the scan goes on
+        message = str(error) if isinstance(error, InputError | ValueError) else (
+            f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=6)}")
+        return SequenceResult(sequence, empty_flags(), empty_proposals(), {}, message.strip())
+
+
+class ProgressBar:
+    """A one-line progress bar over sequences and frames on a terminal; plain lines otherwise."""
+
+    def __init__(self, sequences: list[str], stream=None, enabled: bool = True):
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.total_sequences = len(sequences)
+        self.frames: dict[str, tuple[int, int]] = {}
+        self.finished = 0
+        self.started = time.monotonic()
+
+    def update(self, sequence: str, done: int, total: int) -> None:
+        self.frames[sequence] = (done, total)
+        self._draw()
+
+    def finish_sequence(self, result: SequenceResult) -> None:
+        self.finished += 1
+        if result.error is None:
+            total = result.stats.get("frames", 0)
+            self.frames[result.sequence] = (total, total)
+        if not self.enabled:
+            return
+        if self.tty:
+            self.stream.write("\r\033[K")
+        if result.error is None:
+            counts = ", ".join(f"{n} {k}" for k, n in result.stats["flags"].items() if n)
+            line = (f"{result.sequence}: {result.stats['frames']} frames, "
+                    f"{counts or 'no flags'} ({result.stats['seconds']['total']:.1f} s)")
+        else:
+            line = f"{result.sequence}: FAILED: {result.error.splitlines()[0]}"
+        self.stream.write(line + "\n")
+        self._draw()
+
+    def _draw(self) -> None:
+        if not self.tty:
+            return
+        done = sum(d for d, _ in self.frames.values())
+        known = sum(t for _, t in self.frames.values())
+        fraction = self.finished / max(self.total_sequences, 1)
+        if known:
+            running = self.total_sequences - self.finished
+            fraction = (self.finished + (done - sum(
+                t for s, (d, t) in self.frames.items() if d >= t)) / max(known, 1) * running) / max(
+                self.total_sequences, 1)
+        width = 30
+        filled = int(round(min(fraction, 1.0) * width))
+        elapsed = time.monotonic() - self.started
+        self.stream.write(f"\r\033[K[{'#' * filled}{'.' * (width - filled)}] "
+                          f"{self.finished}/{self.total_sequences} sequences, "
+                          f"{done}/{known} frames, {elapsed:.1f} s")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\r\033[K")
+            self.stream.flush()
+
+
+def resolve_detections(dataset: DatasetRoot, detections: str | os.PathLike | None) -> Path:
+    """The folder of ``SEQ.txt`` detection files: ``detections`` as a path, or as the NAME of a
+    ``RES_DET/det_NAME`` folder of the root; by default the root's only detection set."""
+    if detections is not None:
+        path = Path(detections).expanduser()
+        if path.is_dir():
+            return path.resolve()
+        if str(detections) in dataset.detections_dirs:
+            return dataset.detections_dirs[str(detections)]
+        raise InputError(path, None, "detections folder not found")
+    found = dataset.detections_dir()
+    if found is None:
+        raise InputError(dataset.root, None, "no detections: the root has no RES_DET/det_* "
+                         "folder; pass --detections DIR")
+    return found
+
+
+def select_sequences(dataset: DatasetRoot, sequences: list[str] | None) -> list[str]:
+    if not sequences:
+        return list(dataset.sequences)
+    unknown = [s for s in sequences if s not in dataset.sequences]
+    if unknown:
+        raise InputError(dataset.gt_dir, None, "no ground truth for sequences", ", ".join(unknown))
+    return list(dict.fromkeys(sequences))
+
+
+def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
+             detections: str | os.PathLike | None = None, sequences: list[str] | None = None,
+             use_images: bool = True, jobs: int = 1, config: ScanConfig | None = None,
+             progress: bool = True, report: bool = True) -> dict:
+    """Scan a dataset and write the outputs into ``out``; returns the summary dict.
+
+    ``jobs`` > 1 runs sequences in that many worker processes. Sequences that fail are listed
+    under ``failed`` in the summary; the outputs hold the others.
+    """
+    config = config or ScanConfig()
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    started = time.perf_counter()
+    dataset = open_dataset(root)
+    detections_dir = resolve_detections(dataset, detections)
+    selected = select_sequences(dataset, sequences)
+    out = Path(out).expanduser().resolve()
+    if out == dataset.gt_dir or dataset.gt_dir in out.parents:
+        raise ValueError(f"refusing to write scan outputs inside the ground-truth folder {out}")
+    out.mkdir(parents=True, exist_ok=True)
+
+    def detections_path(sequence: str) -> Path:
+        return detections_dir / f"{sequence}.txt"
+
+    # Biggest sequences first, so the pool does not end waiting on one long straggler.
+    def size(sequence: str) -> int:
+        path = detections_path(sequence)
+        return path.stat().st_size if path.is_file() else 0
+
+    order = sorted(selected, key=size, reverse=True)
+    bar = ProgressBar(selected, enabled=progress)
+    results: dict[str, SequenceResult] = {}
+    if jobs == 1 or len(order) == 1:
+        for sequence in order:
+            results[sequence] = _worker(str(dataset.root), sequence, str(detections_path(sequence)),
+                                        config, use_images, None)
+            bar.finish_sequence(results[sequence])
+    else:
+        context = multiprocessing.get_context("spawn")
+        with context.Manager() as manager:
+            updates = manager.Queue()
+            with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+                pending = {pool.submit(_worker, str(dataset.root), sequence,
+                                       str(detections_path(sequence)), config, use_images,
+                                       updates): sequence for sequence in order}
+                while pending:
+                    done, _ = futures.wait(pending, timeout=0.25,
+                                           return_when=futures.FIRST_COMPLETED)
+                    _drain(updates, bar)
+                    for future in done:
+                        sequence = pending.pop(future)
+                        try:
+                            results[sequence] = future.result()
+                        except Exception as error:  # noqa: BLE001 - a worker died
+                            results[sequence] = SequenceResult(
+                                sequence, empty_flags(), empty_proposals(), {},
+                                f"worker failed: {type(error).__name__}: {error}")
+                        bar.finish_sequence(results[sequence])
+    bar.close()
+
+    ordered = [results[s] for s in selected]
+    flags = assemble_flags(ordered)
+    proposals = assemble_proposals(ordered)
+    write_flags(flags, out)
+    _write_parquet(proposals, out / "proposals.parquet")
+    summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
+                            jobs, time.perf_counter() - started)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    if report:
+        from uavdt_refine.report import write_report
+
+        write_report(out / "report.html", flags, summary, proposals=proposals,
+                     dataset=dataset if use_images else None, gt_kind=config.gt_kind,
+                     thumbnails_per_sequence=config.thumbnails_per_sequence)
+    return summary
+
+
+def _drain(updates, bar: ProgressBar) -> None:
+    while True:
+        try:
+            sequence, done, total = updates.get_nowait()
+        except queue.Empty:
+            return
+        bar.update(sequence, done, total)
+
+
+def assemble_flags(results: list[SequenceResult]) -> pd.DataFrame:
+    """One flags table from per-sequence rows: groups renumbered to be unique across the file,
+    rows ordered by sequence, group and frame, ``flag_id`` = row number."""
+    parts = []
+    offset = 0
+    for result in results:
+        rows = result.flags
+        if result.error is not None or len(rows) == 0:
+            continue
+        rows = rows.copy()
+        _, local = np.unique(rows["group"].to_numpy(), return_inverse=True)
+        rows["group"] = local + offset
+        offset += int(local.max()) + 1
+        parts.append(rows)
+    if not parts:
+        return empty_flags()
+    table = pd.concat(parts, ignore_index=True)
+    table = table.sort_values(["group", "frame"], kind="stable", ignore_index=True)
+    table["flag_id"] = np.arange(len(table), dtype=np.int64)
+    return normalise_flags(table)
+
+
+def assemble_proposals(results: list[SequenceResult]) -> pd.DataFrame:
+    parts = [r.proposals.assign(sequence=r.sequence) for r in results
+             if r.error is None and len(r.proposals)]
+    if not parts:
+        table = empty_proposals().assign(sequence=pd.Series([], dtype="string"))
+    else:
+        table = pd.concat(parts, ignore_index=True)
+    table = table[list(PROPOSAL_FILE_COLUMNS)]
+    return table.astype({"sequence": "string", "frame": "int64", "track_id": "int64",
+                         "score": "float64", "category": "int64", "detected": "bool"})
+
+
+def _write_parquet(table: pd.DataFrame, path: Path) -> None:
+    temporary = path.with_name(f".{path.name}.tmp")
+    table.to_parquet(temporary, index=False)
+    os.replace(temporary, path)
+
+
+def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
+                  results: list[SequenceResult], flags: pd.DataFrame, config: ScanConfig,
+                  use_images: bool, jobs: int, seconds: float) -> dict:
+    """The ``summary.json`` content: counts, settings, tool version, input checksums, failures."""
+    from uavdt_refine.proposals import tracker_config
+
+    try:
+        tracker = _jsonable(asdict(tracker_config(config.proposals)))
+    except Exception as error:  # noqa: BLE001 - the summary must not fail on a bad preset
+        tracker = {"error": str(error)}
+    counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
+    groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
+    detection_files = [detections_dir / f"{s}.txt" for s in selected
+                       if (detections_dir / f"{s}.txt").is_file()]
+    return {
+        "tool": "uavdt-refine scan",
+        "version": __version__,
+        "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
+        "dataset_root": str(dataset.root),
+        "gt_kind": config.gt_kind,
+        "detections_dir": str(detections_dir),
+        "use_images": use_images,
+        "jobs": jobs,
+        "seconds": round(seconds, 3),
+        "sequences": selected,
+        "failed": {r.sequence: r.error for r in results if r.error is not None},
+        "counts": {"boxes": counts, "groups": groups,
+                   "per_sequence": {r.sequence: r.stats["flags"] for r in results
+                                    if r.error is None}},
+        "per_sequence": {r.sequence: r.stats for r in results if r.error is None},
+        "inputs": {
+            "gt_sha256": gt_digest(dataset.gt_dir),
+            "detections_sha256": files_digest(detection_files),
+        },
+        "settings": _jsonable({**config.as_dict(), "tracker": tracker}),
+        "outputs": {"flags": "flags.parquet", "flags_csv": "flags.csv",
+                    "proposals": "proposals.parquet", "report": "report.html"},
+    }
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, str | int | float | bool) or value is None:
+        return value
+    return str(value)
