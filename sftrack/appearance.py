@@ -214,7 +214,7 @@ class ColourGradientEmbedder:
 
     def _gradients(self, patches: np.ndarray) -> np.ndarray:
         n = len(patches)
-        grey = patches.astype(np.float64).mean(axis=3)
+        grey = patches.astype(np.float32).mean(axis=3)
         gx = np.zeros_like(grey)
         gy = np.zeros_like(grey)
         gx[:, :, 1:-1] = grey[:, :, 2:] - grey[:, :, :-2]
@@ -229,7 +229,7 @@ class ColourGradientEmbedder:
         codes = (cell_index[None] * bins + index) + (np.arange(n) * self.cells**2 * bins)[:, None, None]
         length = n * self.cells**2 * bins
         histogram = np.bincount(codes.ravel(), weights=magnitude.ravel(), minlength=length)
-        return histogram.reshape(n, -1)
+        return histogram.reshape(n, -1).astype(np.float64)
 
 
 class OnnxEmbedder:

@@ -37,9 +37,14 @@ COMPENSATION_MODES = ("none", "affine", "uav")
 class CameraMotionConfig:
     """How camera motion is measured.
 
+    Defaults were chosen by measuring against the true motion of fast-camera synthetic sequences
+    (tools/bench_tracker_speed.py): downscale 4, 500 corners, an 11-pixel flow window and a
+    0.5-pixel RANSAC threshold give about 0.08 px mean error in ~2.5 ms a frame, where BoT-SORT's
+    settings (downscale 2, 1000 corners, 21-pixel window, threshold 3) take ~10 ms for ~0.4 px.
+
     ``downscale``: the grey frame is shrunk by this factor before corner detection and flow
-    (BoT-SORT: 2). Larger is much faster; accuracy on textured aerial footage stays sub-pixel up
-    to about 4 (see tools/bench_tracker_speed.py, which measures both).
+    (BoT-SORT: 2). Larger is much faster; beyond about 4 small cars start to dominate the
+    texture and accuracy drops.
     ``max_corners`` (BoT-SORT: 1000): corners followed per frame; fewer is faster, more is more
     robust when much of the image moves on its own (traffic).
     ``quality_level``, ``min_distance``, ``block_size``: Shi-Tomasi corner parameters (BoT-SORT:
@@ -47,7 +52,8 @@ class CameraMotionConfig:
     ``flow_window``, ``flow_levels``: Lucas-Kanade window (pixels of the small image) and pyramid
     levels; the largest followable motion is about ``flow_window / 2 * 2**flow_levels`` small
     pixels per frame.
-    ``ransac_threshold``: inlier distance in small-image pixels.
+    ``ransac_threshold``: inlier distance in small-image pixels (BoT-SORT: OpenCV's default 3);
+    a tight threshold keeps points on moving vehicles out of the fit.
     ``min_points``: below this many followed corners the estimate is the identity.
     ``min_inlier_ratio``: below this share of RANSAC inliers among the followed corners the frame
     is treated as a scene cut (identity).
@@ -55,13 +61,13 @@ class CameraMotionConfig:
     """
 
     downscale: float = 4.0
-    max_corners: int = 300
+    max_corners: int = 500
     quality_level: float = 0.01
     min_distance: float = 1.0
     block_size: int = 3
-    flow_window: int = 21
+    flow_window: int = 11
     flow_levels: int = 3
-    ransac_threshold: float = 1.0
+    ransac_threshold: float = 0.5
     min_points: int = 10
     min_inlier_ratio: float = 0.3
     max_scale_change: float = 1.5

@@ -185,6 +185,73 @@ def _frame_loader(folder: Path, pattern: str) -> _FrameLoader:
 
 # --- eval (issue 4) ---
 
+#: Class numbers of the vehicle categories (UAVDT / VisDrone-vehicle numbering).
+_CATEGORIES = {"car": 1, "truck": 2, "bus": 3}
+
+
+@app.command("eval")
+def evaluate_command(
+    gt: Annotated[Path, typer.Option(
+        "--gt", help="Ground truth: one MOTChallenge-style file (frame, id, left, top, width, "
+        "height, ...; e.g. UAVDT SEQ_gt.txt) or a folder of SEQ_gt.txt files.")],
+    results: Annotated[Path, typer.Option(
+        "--results", help="Tracking results: one MOTChallenge file (frame, id, left, top, width, "
+        "height, score, class, -1, -1) or a folder holding SEQ.txt or SEQ_gt.txt per GT "
+        "sequence.")],
+    ignore: Annotated[str, typer.Option(
+        "--ignore", help="Ignore regions: 'auto' uses SEQ_gt_ignore.txt next to each GT file if "
+        "present; 'none' disables them; or a file (single sequence) or folder of "
+        "SEQ_gt_ignore.txt. Unmatched predictions at least half inside a region are dropped.")]
+    = "auto",
+    output_format: Annotated[str, typer.Option(
+        "--format", help="table: the paper's columns (MOTA, IDF1, IDs, FP, FN, MT, ML, HOTA) per "
+        "sequence and combined; json or csv: every metric.")] = "table",
+    iou: Annotated[float, typer.Option(
+        "--iou", help="IoU a predicted box needs with a GT box to match it (CLEAR MOT and "
+        "IDF1).", min=0.0, max=1.0)] = 0.5,
+    category: Annotated[str, typer.Option(
+        "--category", help="Score one class only: car, truck, bus (or its class number); 'all' "
+        "scores every box. GT classes come from SEQ_gt_whole.txt beside SEQ_gt.txt.")] = "all",
+    hota: Annotated[bool, typer.Option(
+        "--hota/--no-hota", help="Also compute HOTA, DetA and AssA (TrackEval definition).")]
+    = True,
+    output: Annotated[Path | None, typer.Option(
+        "--output", help="Write the report to this file (atomically) instead of stdout.")]
+    = None,
+) -> None:
+    """Score tracking results against ground truth: CLEAR MOT, IDF1, MT/ML and HOTA."""
+    with exit_on_input_error():
+        from sftrack.eval_files import FORMATS, iter_sequences, pair_sequences, render_results
+        from sftrack.io import atomic_write_text
+        from sftrack.metrics import EvalConfig, evaluate
+
+        if output_format not in FORMATS:
+            raise ValueError(f"--format must be one of {', '.join(FORMATS)}, got {output_format!r}")
+        class_number = _category_number(category)
+        pairs = pair_sequences(gt, results, ignore)
+        table = evaluate(iter_sequences(pairs, need_category=class_number is not None),
+                         iou_threshold=iou, category=class_number,
+                         config=EvalConfig(hota=hota))
+        settings = {"gt": str(gt), "results": str(results), "ignore": ignore, "iou": iou,
+                    "category": category, "hota": hota}
+        text = render_results(table, output_format, settings)
+        if output is None:
+            typer.echo(text, nl=False)
+        else:
+            atomic_write_text(output, text)
+
+
+def _category_number(category: str) -> int | None:
+    name = category.strip().lower()
+    if name == "all":
+        return None
+    if name in _CATEGORIES:
+        return _CATEGORIES[name]
+    if name.isdigit() and int(name) > 0:
+        return int(name)
+    raise ValueError(f"--category must be all, {', '.join(_CATEGORIES)} or a class number, "
+                     f"got {category!r}")
+
 
 if __name__ == "__main__":
     app()

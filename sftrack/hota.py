@@ -147,24 +147,31 @@ def max_weight_matching(rows: np.ndarray, cols: np.ndarray, weight: np.ndarray) 
     cols = np.asarray(cols, dtype=np.int64)
     weight = np.asarray(weight, dtype=np.float64)
     chosen = np.zeros(len(rows), dtype=bool)
-    active = np.flatnonzero(weight > 0)
-    row_taken = np.zeros(int(rows.max()) + 1 if len(rows) else 0, dtype=bool)
-    col_taken = np.zeros(int(cols.max()) + 1 if len(cols) else 0, dtype=bool)
-    while len(active):
-        w = weight[active]
-        other_row = _best_competitor(rows[active], w)
-        other_col = _best_competitor(cols[active], w)
-        dominant = w > other_row + other_col
+    active = weight > 0
+    if not active.any():
+        return chosen
+    # Pair positions grouped by row and by column, sorted once; each round filters them.
+    by_row = np.argsort(rows, kind="stable")
+    by_col = np.argsort(cols, kind="stable")
+    row_taken = np.zeros(int(rows.max()) + 1, dtype=bool)
+    col_taken = np.zeros(int(cols.max()) + 1, dtype=bool)
+    while True:
+        by_row = by_row[active[by_row]]
+        by_col = by_col[active[by_col]]
+        if len(by_row) == 0:
+            break
+        competitor = _best_competitor(rows, weight, by_row) + _best_competitor(cols, weight, by_col)
+        dominant = active & (weight > competitor)
         if not dominant.any():
             break
-        fixed = active[dominant]
-        chosen[fixed] = True
-        row_taken[rows[fixed]] = True
-        col_taken[cols[fixed]] = True
-        active = active[~(row_taken[rows[active]] | col_taken[cols[active]])]
-    if len(active):
-        for group in contested_components(rows[active], cols[active]):
-            pairs = active[group]
+        chosen |= dominant
+        row_taken[rows[dominant]] = True
+        col_taken[cols[dominant]] = True
+        active &= ~(row_taken[rows] | col_taken[cols])
+    remaining = np.flatnonzero(active)
+    if len(remaining):
+        for group in contested_components(rows[remaining], cols[remaining]):
+            pairs = remaining[group]
             row_nodes, r = np.unique(rows[pairs], return_inverse=True)
             col_nodes, c = np.unique(cols[pairs], return_inverse=True)
             dense = np.zeros((len(row_nodes), len(col_nodes)))
@@ -177,25 +184,24 @@ def max_weight_matching(rows: np.ndarray, cols: np.ndarray, weight: np.ndarray) 
     return chosen
 
 
-def _best_competitor(node: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """For each pair, the largest weight among the other pairs sharing its node (0 if none)."""
-    order = np.lexsort((-weight, node))
-    sorted_node = node[order]
-    sorted_weight = weight[order]
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = sorted_node[1:] != sorted_node[:-1]
-    group = np.cumsum(first) - 1
-    starts = np.flatnonzero(first)
-    best = sorted_weight[starts]
-    size = np.diff(np.append(starts, len(order)))
-    second = np.zeros(len(starts))
-    has_second = size > 1
-    second[has_second] = sorted_weight[starts[has_second] + 1]
-    is_first = np.zeros(len(order), dtype=bool)
-    is_first[starts] = True
-    competitor_sorted = np.where(is_first, second[group], best[group])
-    competitor = np.empty(len(order))
-    competitor[order] = competitor_sorted
+def _best_competitor(node: np.ndarray, weight: np.ndarray, grouped: np.ndarray) -> np.ndarray:
+    """For each pair in ``grouped`` (pair positions, grouped by node), the largest weight among
+    the other pairs of its node (0 if none), scattered into a full-length array."""
+    node_sorted = node[grouped]
+    w = weight[grouped]
+    starts = np.flatnonzero(np.r_[True, node_sorted[1:] != node_sorted[:-1]])
+    group = np.cumsum(np.r_[True, node_sorted[1:] != node_sorted[:-1]]) - 1
+    best = np.maximum.reduceat(w, starts)
+    # The first pair holding its group's best stands aside; the best of the rest is the runner-up.
+    at_best = np.flatnonzero(w == best[group])
+    leader = at_best[np.r_[True, group[at_best][1:] != group[at_best][:-1]]]
+    rest = w.copy()
+    rest[leader] = 0.0
+    runner_up = np.maximum.reduceat(rest, starts)
+    competitor_sorted = best[group]
+    competitor_sorted[leader] = runner_up[group[leader]]
+    competitor = np.zeros(len(weight))
+    competitor[grouped] = competitor_sorted
     return competitor
 
 

@@ -89,36 +89,81 @@ def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, measure, minimum):
     margin = 16 * np.finfo(np.float64).eps * (len(all_frames) + 1) * span + 1e-12
     order_a = np.argsort(base_a + xa[:, 0], kind="stable")
     order_b = np.argsort(base_b + xb[:, 0], kind="stable")
-    start_a = (base_a + xa[:, 0])[order_a]
-    start_b = (base_b + xb[:, 0])[order_b]
+    # Work in sorted order (binary searches with sorted queries are cache friendly), with one
+    # contiguous array per coordinate (gathers of single columns are the cheapest).
+    a = _Corners(xa[order_a])
+    b = _Corners(xb[order_b])
+    base_a, base_b = base_a[order_a], base_b[order_b]
+    start_a = base_a + a.x1
+    start_b = base_b + b.x1
 
     found_a, found_b = [], []
     # Case 1: b starts inside a (runs over sorted b, one per a).
-    b_x1 = xb[order_b, 0]
-    first = np.searchsorted(start_b, base_a + xa[:, 0] - margin, side="left")
-    last = np.searchsorted(start_b, base_a + xa[:, 2] + margin, side="left")
-    for rows_a, positions in _expand_runs(first, last):
-        x1 = b_x1[positions]
-        exact = (x1 >= xa[rows_a, 0]) & (x1 < xa[rows_a, 2])
+    first = np.searchsorted(start_b, start_a - margin, side="left")
+    last = np.searchsorted(start_b, base_a + a.x2 + margin, side="left")
+    for rows_a, rows_b in _expand_runs(first, last):
+        x1 = b.x1[rows_b]
+        exact = (x1 >= a.x1[rows_a]) & (x1 < a.x2[rows_a])
         found_a.append(rows_a[exact])
-        found_b.append(order_b[positions[exact]])
+        found_b.append(rows_b[exact])
     # Case 2: a starts strictly inside b (runs over sorted a, one per b).
-    a_x1 = xa[order_a, 0]
-    first = np.searchsorted(start_a, base_b + xb[:, 0] - margin, side="left")
-    last = np.searchsorted(start_a, base_b + xb[:, 2] + margin, side="left")
-    for rows_b, positions in _expand_runs(first, last):
-        x1 = a_x1[positions]
-        exact = (x1 > xb[rows_b, 0]) & (x1 < xb[rows_b, 2])
-        found_a.append(order_a[positions[exact]])
+    first = np.searchsorted(start_a, start_b - margin, side="left")
+    last = np.searchsorted(start_a, base_b + b.x2 + margin, side="left")
+    for rows_b, rows_a in _expand_runs(first, last):
+        x1 = a.x1[rows_a]
+        exact = (x1 > b.x1[rows_b]) & (x1 < b.x2[rows_b])
+        found_a.append(rows_a[exact])
         found_b.append(rows_b[exact])
 
-    index_a = np.concatenate(found_a) if found_a else np.zeros(0, np.int64)
-    index_b = np.concatenate(found_b) if found_b else np.zeros(0, np.int64)
-    value = measure(xa[index_a], xb[index_b])
+    sorted_a = np.concatenate(found_a) if found_a else np.zeros(0, np.int64)
+    sorted_b = np.concatenate(found_b) if found_b else np.zeros(0, np.int64)
+    value = measure(a, sorted_a, b, sorted_b)
     keep = value > minimum
-    index_a, index_b, value = index_a[keep], index_b[keep], value[keep]
+    index_a = order_a[sorted_a[keep]]
+    index_b = order_b[sorted_b[keep]]
+    value = value[keep]
     order = np.lexsort((index_b, index_a, frames_a[index_a]))
     return index_a[order].astype(np.int64), index_b[order].astype(np.int64), value[order]
+
+
+class _Corners:
+    """Boxes as separate contiguous x1, y1, x2, y2 arrays plus their areas."""
+
+    def __init__(self, xyxy: np.ndarray):
+        self.x1 = np.ascontiguousarray(xyxy[:, 0])
+        self.y1 = np.ascontiguousarray(xyxy[:, 1])
+        self.x2 = np.ascontiguousarray(xyxy[:, 2])
+        self.y2 = np.ascontiguousarray(xyxy[:, 3])
+        self.area = np.maximum(self.x2 - self.x1, 0.0) * np.maximum(self.y2 - self.y1, 0.0)
+
+
+def _intersection(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
+    width = np.minimum(a.x2[rows_a], b.x2[rows_b])
+    width -= np.maximum(a.x1[rows_a], b.x1[rows_b])
+    np.maximum(width, 0.0, out=width)
+    height = np.minimum(a.y2[rows_a], b.y2[rows_b])
+    height -= np.maximum(a.y1[rows_a], b.y1[rows_b])
+    np.maximum(height, 0.0, out=height)
+    width *= height
+    return width
+
+
+def _pair_iou(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
+    """IoU of box pairs, with the operation order of py-motmetrics (bit-identical values)."""
+    intersection = _intersection(a, rows_a, b, rows_b)
+    union = a.area[rows_a] + b.area[rows_b]
+    union -= intersection
+    out = np.zeros_like(intersection)
+    np.divide(intersection, union, out=out, where=intersection > 0)
+    return out
+
+
+def _pair_coverage(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
+    """Fraction of each box ``a`` covered by its paired ``b`` (0 for empty boxes)."""
+    intersection = _intersection(a, rows_a, b, rows_b)
+    out = np.zeros_like(intersection)
+    np.divide(intersection, a.area[rows_a], out=out, where=intersection > 0)
+    return out
 
 
 def _expand_runs(first: np.ndarray, last: np.ndarray):
@@ -270,25 +315,3 @@ def _frames_and_corners(frames: np.ndarray, boxes: np.ndarray, name: str):
     corners = boxes.copy()
     corners[:, 2:] += boxes[:, :2]
     return frames, corners
-
-
-def _pair_coverage(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Fraction of each row of ``a`` covered by the same row of ``b`` (xyxy), 0 for empty boxes."""
-    width = np.maximum(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0.0)
-    height = np.maximum(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0.0)
-    intersection = width * height
-    area_a = np.maximum(a[:, 2] - a[:, 0], 0.0) * np.maximum(a[:, 3] - a[:, 1], 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(intersection > 0, intersection / area_a, 0.0)
-
-
-def _pair_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of row-aligned (K, 4) xyxy arrays, with the operation order of py-motmetrics."""
-    width = np.maximum(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0.0)
-    height = np.maximum(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0.0)
-    intersection = width * height
-    area_a = np.maximum(a[:, 2] - a[:, 0], 0.0) * np.maximum(a[:, 3] - a[:, 1], 0.0)
-    area_b = np.maximum(b[:, 2] - b[:, 0], 0.0) * np.maximum(b[:, 3] - b[:, 1], 0.0)
-    union = area_a + area_b - intersection
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(intersection > 0, intersection / union, 0.0)

@@ -315,6 +315,9 @@ def _clear_assignment(gt_frame, gt_code, pred_frame, pred_code, pair_g, pair_p, 
     order = np.argsort(fixed_key, kind="stable")
     fixed_key = fixed_key[order]
     fixed_pred = pred_code[pair_p[alone]][order]
+    # A sentinel key (-1, below every real key and of no GT id) keeps the lookups below simple.
+    fixed_key = np.concatenate([[-1], fixed_key])
+    fixed_pred = np.concatenate([[-1], fixed_pred])
     # Latest match made while replaying frames, per GT id code: frame rank and predicted id code.
     replay_rank = np.full(int(gt_code.max()) + 1, -1, dtype=np.int64)
     replay_pred = np.full(int(gt_code.max()) + 1, -1, dtype=np.int64)
@@ -338,7 +341,7 @@ def _clear_assignment(gt_frame, gt_code, pred_frame, pred_code, pair_g, pair_p, 
 
         # Last matched prediction id of each GT before this frame (-1: never matched).
         codes = gt_code[rows]
-        position = np.maximum(np.searchsorted(fixed_key, codes * span + rank, "left") - 1, 0)
+        position = np.searchsorted(fixed_key, codes * span + rank, "left") - 1
         known = fixed_key[position] // span == codes
         previous = np.where(known, fixed_pred[position], -1)
         newer = replay_rank[codes] > np.where(known, fixed_key[position] % span, -1)
@@ -452,17 +455,22 @@ def _identity_true_positives(gt_ids: np.ndarray, pred_ids: np.ndarray) -> int:
 def _outside_ignore_regions(pred: _Boxes, regions, pairs, iou_threshold: float,
                             coverage_needed: float) -> np.ndarray:
     """Mask of predictions to keep: matched ones, and unmatched ones not inside an ignore region."""
-    gt_row, pred_row, iou = pairs
-    admissible = admissible_pairs(iou, iou_threshold)
-    chosen = assign_pairs(gt_row[admissible], pred_row[admissible], 1.0 - iou[admissible])
-    matched = np.zeros(len(pred.frames), dtype=bool)
-    matched[pred_row[admissible][chosen]] = True
     region_frames, region_boxes = regions
     box_row, _, coverage = frame_pair_coverage(pred.frames, pred.boxes, region_frames,
                                                region_boxes)
     best = np.zeros(len(pred.frames))
     np.maximum.at(best, box_row, coverage)
-    return matched | (best < coverage_needed)
+    inside = best >= coverage_needed
+    if not inside.any():
+        return np.ones(len(pred.frames), dtype=bool)
+    # Matching decomposes by frame: only frames holding a candidate for removal need it.
+    gt_row, pred_row, iou = pairs
+    relevant = admissible_pairs(iou, iou_threshold) & np.isin(
+        pred.frames[pred_row], np.unique(pred.frames[inside]))
+    chosen = assign_pairs(gt_row[relevant], pred_row[relevant], 1.0 - iou[relevant])
+    matched = np.zeros(len(pred.frames), dtype=bool)
+    matched[pred_row[relevant][chosen]] = True
+    return matched | ~inside
 
 
 def _drop_predictions(pred: _Boxes, pairs, keep: np.ndarray):

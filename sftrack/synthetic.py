@@ -34,15 +34,27 @@ import pandas as pd
 
 CATEGORIES = (1, 2, 3)  # car, truck, bus
 # Footprint (length, width) ranges in world pixels; 1 world pixel is about 0.25 m, so a car is
-# 4-5 m long. At the camera zooms used (0.5-1.8 image px per world px) cars are 8-36 px.
+# 4-5 m long. At the default zooms (0.7-2.2 image px per world px, times the zoom oscillation)
+# a car box is about 8-45 px long.
 _FOOTPRINT = {
     1: ((16.0, 20.0), (8.0, 9.5)),
     2: ((26.0, 36.0), (9.5, 10.5)),
     3: ((40.0, 48.0), (10.0, 11.0)),
 }
-_BODY_COLOURS = np.array([  # BGR: white, silver, black, dark grey, red, blue, green, yellow, beige
-    (235, 235, 235), (190, 192, 195), (30, 30, 32), (90, 90, 95), (40, 40, 190),
-    (170, 90, 40), (60, 120, 50), (40, 200, 230), (150, 190, 210)], dtype=np.float64)
+_BODY_COLOURS = np.array(
+    [  # BGR: white, silver, black, dark grey, red, blue, green, yellow, beige
+        (235, 235, 235),
+        (190, 192, 195),
+        (30, 30, 32),
+        (90, 90, 95),
+        (40, 40, 190),
+        (170, 90, 40),
+        (60, 120, 50),
+        (40, 200, 230),
+        (150, 190, 210),
+    ],
+    dtype=np.float64,
+)
 _LANE_WIDTH = 11.0
 _TRUTH_COLUMNS = ("frame", "id", "left", "top", "width", "height", "category", "visibility")
 
@@ -55,10 +67,14 @@ def _check(condition: bool, message: str) -> None:
 def _check_range(config: object, name: str, low: float, high: float | None = None) -> None:
     """Validate a (min, max) pair field lying within [low, high]."""
     value = getattr(config, name)
-    _check(len(value) == 2 and value[0] <= value[1],
-           f"{name} must be a (min, max) pair with min <= max, got {value!r}")
-    _check(value[0] >= low and (high is None or value[1] <= high),
-           f"{name} must lie within [{low}, {high if high is not None else 'inf'}], got {value!r}")
+    _check(
+        len(value) == 2 and value[0] <= value[1],
+        f"{name} must be a (min, max) pair with min <= max, got {value!r}",
+    )
+    _check(
+        value[0] >= low and (high is None or value[1] <= high),
+        f"{name} must lie within [{low}, {high if high is not None else 'inf'}], got {value!r}",
+    )
 
 
 @dataclass(frozen=True)
@@ -104,28 +120,48 @@ class SceneConfig:
     """Boxes less visible than this are not annotated (e.g. a car under a bridge)."""
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.frames, int) and self.frames >= 2, f"frames must be an integer >= 2, got {self.frames!r}")
-        _check(self.image_width >= 64 and self.image_height >= 64,
-               f"image size must be at least 64x64, got {self.image_width}x{self.image_height}")
+        _check(
+            isinstance(self.frames, int) and self.frames >= 2,
+            f"frames must be an integer >= 2, got {self.frames!r}",
+        )
+        _check(
+            self.image_width >= 64 and self.image_height >= 64,
+            f"image size must be at least 64x64, got {self.image_width}x{self.image_height}",
+        )
         _check_range(self, "zoom", 0.1, 10.0)
         _check_range(self, "vehicles_in_view", 0.0)
-        for name in ("pan_speed", "fast_pan_speed", "rotation_amplitude", "fast_rotation_amplitude",
-                     "zoom_amplitude", "fast_zoom_amplitude"):
+        for name in (
+            "pan_speed",
+            "fast_pan_speed",
+            "rotation_amplitude",
+            "fast_rotation_amplitude",
+            "zoom_amplitude",
+            "fast_zoom_amplitude",
+        ):
             _check_range(self, name, 0.0)
         weights = self.category_weights
-        _check(len(weights) == 3 and min(weights) >= 0 and sum(weights) > 0,
-               f"category_weights must be three non-negative shares, got {weights!r}")
-        for name in ("slow_lane_probability", "bridge_probability", "parking_lot_probability",
-                     "min_visibility"):
+        _check(
+            len(weights) == 3 and min(weights) >= 0 and sum(weights) > 0,
+            f"category_weights must be three non-negative shares, got {weights!r}",
+        )
+        for name in (
+            "slow_lane_probability",
+            "bridge_probability",
+            "parking_lot_probability",
+            "min_visibility",
+        ):
             value = getattr(self, name)
             _check(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
         _check(self.jitter >= 0 and self.fast_jitter >= 0, "jitter must be >= 0")
-        _check(isinstance(self.decoys, int) and self.decoys >= 0, f"decoys must be an integer >= 0, got {self.decoys!r}")
+        _check(
+            isinstance(self.decoys, int) and self.decoys >= 0,
+            f"decoys must be an integer >= 0, got {self.decoys!r}",
+        )
 
 
 @dataclass
 class Scene:
-    """One simulated sequence. Build it with :func:`simulate_scene`; draw it with :func:`render_frame`.
+    """One simulated sequence: build it with :func:`simulate_scene`, draw with :func:`render_frame`.
 
     Tables (image coordinates, 1-based frames; boxes are the full object extent clipped to the
     image):
@@ -155,6 +191,15 @@ class Scene:
     @property
     def frames(self) -> int:
         return self.config.frames
+
+    def annotated(self, max_out_of_view: float = 0.5) -> pd.DataFrame:
+        """The truth rows an annotator labels: at most ``max_out_of_view`` of the box outside the
+        image and at least ``config.min_visibility`` of the vehicle visible (UAVDT's rules)."""
+        truth = self.truth
+        keep = (truth["in_view"].to_numpy() >= 1.0 - max_out_of_view) & (
+            truth["occlusion_visibility"].to_numpy() >= self.config.min_visibility
+        )
+        return truth[keep].reset_index(drop=True)
 
     @property
     def camera_motion(self) -> np.ndarray:
@@ -208,11 +253,15 @@ def _camera_poses(config: SceneConfig, rng: np.random.Generator) -> tuple[np.nda
     zoom0 = math.exp(rng.uniform(math.log(low), math.log(high)))
     zoom_amp = rng.uniform(*(config.fast_zoom_amplitude if fast else config.zoom_amplitude))
     zoom_period = rng.uniform(150, 400) if fast else rng.uniform(300, 900)
-    zoom = zoom0 * np.exp(zoom_amp * np.sin(2 * np.pi * frames / zoom_period + rng.uniform(0, 2 * np.pi)))
+    zoom = zoom0 * np.exp(
+        zoom_amp * np.sin(2 * np.pi * frames / zoom_period + rng.uniform(0, 2 * np.pi))
+    )
 
     rot_amp = rng.uniform(*(config.fast_rotation_amplitude if fast else config.rotation_amplitude))
     rot_period = rng.uniform(150, 450) if fast else rng.uniform(400, 1200)
-    angle = rng.uniform(0, 2 * np.pi) + rot_amp * np.sin(2 * np.pi * frames / rot_period + rng.uniform(0, 2 * np.pi))
+    angle = rng.uniform(0, 2 * np.pi) + rot_amp * np.sin(
+        2 * np.pi * frames / rot_period + rng.uniform(0, 2 * np.pi)
+    )
 
     speed = rng.uniform(*(config.fast_pan_speed if fast else config.pan_speed)) / zoom0
     centre = np.zeros((config.frames, 2))
@@ -223,9 +272,13 @@ def _camera_poses(config: SceneConfig, rng: np.random.Generator) -> tuple[np.nda
         amplitude = speed / omega * rng.uniform(0.6, 1.0)
         centre[:, axis] = amplitude * np.sin(omega * frames + rng.uniform(0, 2 * np.pi))
 
-    jitter = (config.fast_jitter if fast else config.jitter) * rng.standard_normal((config.frames, 2))
+    jitter = (config.fast_jitter if fast else config.jitter) * rng.standard_normal(
+        (config.frames, 2)
+    )
     cos, sin = np.cos(angle), np.sin(angle)
-    linear = np.stack([np.stack([cos, -sin], -1), np.stack([sin, cos], -1)], -2) * zoom[:, None, None]
+    linear = (
+        np.stack([np.stack([cos, -sin], -1), np.stack([sin, cos], -1)], -2) * zoom[:, None, None]
+    )
     image_centre = np.array([config.image_width / 2, config.image_height / 2])
     translation = image_centre + jitter - np.einsum("fij,fj->fi", linear, centre)
     return np.concatenate([linear, translation[:, :, None]], axis=2), zoom0
@@ -263,7 +316,10 @@ def _unit(angle: float) -> np.ndarray:
 def _make_roads(rng: np.random.Generator, centre: np.ndarray, extent: float) -> list[_Road]:
     base = rng.uniform(0, np.pi)
     roads = []
-    for angle, count in ((base, int(rng.integers(2, 4))), (base + np.pi / 2, int(rng.integers(1, 3)))):
+    for angle, count in (
+        (base, int(rng.integers(2, 4))),
+        (base + np.pi / 2, int(rng.integers(1, 3))),
+    ):
         direction = _unit(angle)
         normal = np.array([-direction[1], direction[0]])
         offsets = np.cumsum(rng.uniform(280, 650, count))
@@ -285,8 +341,12 @@ def _distance_to_roads(points: np.ndarray, roads: list[_Road]) -> np.ndarray:
     return np.abs(np.einsum("nrk,rk->nr", points[:, None, :] - anchors[None], normals))
 
 
-def _noise(rng: np.random.Generator, shape: tuple[int, int], cell: int, amplitude: float) -> np.ndarray:
-    small = rng.standard_normal((max(2, shape[0] // cell + 2), max(2, shape[1] // cell + 2))).astype(np.float32)
+def _noise(
+    rng: np.random.Generator, shape: tuple[int, int], cell: int, amplitude: float
+) -> np.ndarray:
+    small = rng.standard_normal(
+        (max(2, shape[0] // cell + 2), max(2, shape[1] // cell + 2))
+    ).astype(np.float32)
     return cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC) * amplitude
 
 
@@ -298,19 +358,37 @@ def _poly(points: np.ndarray) -> np.ndarray:
 def _rect(centre: np.ndarray, direction: np.ndarray, length: float, width: float) -> np.ndarray:
     normal = np.array([-direction[1], direction[0]])
     half_l, half_w = direction * length / 2, normal * width / 2
-    return np.array([centre + half_l + half_w, centre + half_l - half_w,
-                     centre - half_l - half_w, centre - half_l + half_w])
+    return np.array(
+        [
+            centre + half_l + half_w,
+            centre + half_l - half_w,
+            centre - half_l - half_w,
+            centre - half_l + half_w,
+        ]
+    )
 
 
 def _fill(image: np.ndarray, polygon: np.ndarray, colour) -> None:
     cv2.fillConvexPoly(image, _poly(polygon), tuple(float(c) for c in colour), cv2.LINE_AA, 4)
 
 
-def _paint_ground(rng: np.random.Generator, size: tuple[int, int], roads: list[_Road]) -> np.ndarray:
+def _paint_ground(
+    rng: np.random.Generator, size: tuple[int, int], roads: list[_Road]
+) -> np.ndarray:
     height, width = size
     # Fields: a blocky patchwork (many straight edges and corners for optical flow) with texture.
-    field_colours = np.array([(60, 110, 80), (70, 130, 110), (80, 140, 150), (60, 100, 120),
-                              (90, 150, 130), (110, 150, 160), (50, 90, 70)], dtype=np.float32)
+    field_colours = np.array(
+        [
+            (60, 110, 80),
+            (70, 130, 110),
+            (80, 140, 150),
+            (60, 100, 120),
+            (90, 150, 130),
+            (110, 150, 160),
+            (50, 90, 70),
+        ],
+        dtype=np.float32,
+    )
     cells = rng.integers(0, len(field_colours), (height // 90 + 2, width // 130 + 2))
     patch = field_colours[cells] + rng.uniform(-12, 12, (*cells.shape, 3)).astype(np.float32)
     ground = cv2.resize(patch, (width, height), interpolation=cv2.INTER_NEAREST)
@@ -323,35 +401,82 @@ def _paint_ground(rng: np.random.Generator, size: tuple[int, int], roads: list[_
     dims = rng.uniform([30, 20], [90, 60], (count, 2))
     clearance = _distance_to_roads(centres, roads) - np.array([r.half_width for r in roads])[None]
     keep = (clearance.min(axis=1) if roads else np.full(count, np.inf)) > dims.max(axis=1) * 0.6 + 8
-    roof_colours = np.array([(70, 70, 150), (150, 150, 150), (60, 80, 110), (200, 200, 205),
-                             (90, 110, 130)], dtype=np.float64)
+    roof_colours = np.array(
+        [(70, 70, 150), (150, 150, 150), (60, 80, 110), (200, 200, 205), (90, 110, 130)],
+        dtype=np.float64,
+    )
     for centre, (length, breadth), angle, colour in zip(
-            centres[keep], dims[keep], rng.uniform(0, np.pi, count)[keep],
-            roof_colours[rng.integers(0, len(roof_colours), count)][keep], strict=True):
+        centres[keep],
+        dims[keep],
+        rng.uniform(0, np.pi, count)[keep],
+        roof_colours[rng.integers(0, len(roof_colours), count)][keep],
+        strict=True,
+    ):
         direction = _unit(angle)
         _fill(ground, _rect(centre, direction, length + 4, breadth + 4), (40, 40, 45))
         _fill(ground, _rect(centre, direction, length, breadth), colour)
-        _fill(ground, _rect(centre + np.array([-direction[1], direction[0]]) * breadth / 4, direction,
-                            length, breadth / 2), colour * 0.8)
+        _fill(
+            ground,
+            _rect(
+                centre + np.array([-direction[1], direction[0]]) * breadth / 4,
+                direction,
+                length,
+                breadth / 2,
+            ),
+            colour * 0.8,
+        )
     # Roads: asphalt, edge lines, dashed lane lines, a solid centre line.
     reach = float(np.hypot(width, height))
     for road in roads:
         d, n = road.direction, road.normal
         start, end = road.point - d * reach, road.point + d * reach
-        _fill(ground, np.array([start + n * road.half_width, end + n * road.half_width,
-                                end - n * road.half_width, start - n * road.half_width]), (88, 90, 92))
+        _fill(
+            ground,
+            np.array(
+                [
+                    start + n * road.half_width,
+                    end + n * road.half_width,
+                    end - n * road.half_width,
+                    start - n * road.half_width,
+                ]
+            ),
+            (88, 90, 92),
+        )
         for side in (-1, 1):
             offset = n * side * (road.half_width - 1.5)
-            cv2.line(ground, tuple(_poly(start + offset).ravel()), tuple(_poly(end + offset).ravel()),
-                     (215, 215, 215), 1, cv2.LINE_AA, 4)
-        cv2.line(ground, tuple(_poly(start).ravel()), tuple(_poly(end).ravel()), (60, 200, 230), 1, cv2.LINE_AA, 4)
+            cv2.line(
+                ground,
+                tuple(_poly(start + offset).ravel()),
+                tuple(_poly(end + offset).ravel()),
+                (215, 215, 215),
+                1,
+                cv2.LINE_AA,
+                4,
+            )
+        cv2.line(
+            ground,
+            tuple(_poly(start).ravel()),
+            tuple(_poly(end).ravel()),
+            (60, 200, 230),
+            1,
+            cv2.LINE_AA,
+            4,
+        )
         if road.lanes > 1:
             marks = np.arange(-reach, reach, 24.0)
             for side in (-1, 1):
                 offset = n * side * _LANE_WIDTH
                 for s in marks:
                     a, b = road.point + d * s + offset, road.point + d * (s + 10) + offset
-                    cv2.line(ground, tuple(_poly(a).ravel()), tuple(_poly(b).ravel()), (225, 225, 225), 1, cv2.LINE_AA, 4)
+                    cv2.line(
+                        ground,
+                        tuple(_poly(a).ravel()),
+                        tuple(_poly(b).ravel()),
+                        (225, 225, 225),
+                        1,
+                        cv2.LINE_AA,
+                        4,
+                    )
     return ground
 
 
@@ -359,16 +484,21 @@ def _paint_ground(rng: np.random.Generator, size: tuple[int, int], roads: list[_
 # traffic
 
 
-def _lane_distance(frames: np.ndarray, speed: float, wave: float, period: float, phase: float) -> np.ndarray:
+def _lane_distance(
+    frames: np.ndarray, speed: float, wave: float, period: float, phase: float
+) -> np.ndarray:
     """Distance driven by frame ``t`` when the lane's speed is speed * (1 + wave * sin(...))."""
     omega = 2 * np.pi / period
     return speed * (frames + wave / omega * (np.cos(phase) - np.cos(omega * frames + phase)))
 
 
-def _simulate_traffic(rng, config: SceneConfig, roads: list[_Road], poses: np.ndarray, reach: float):
+def _simulate_traffic(
+    rng, config: SceneConfig, roads: list[_Road], poses: np.ndarray, reach: float
+):
     """Per-vehicle static attributes and per-(vehicle, frame) world poses of the moving traffic."""
     frames = np.arange(config.frames, dtype=np.float64)
-    middle = poses[config.frames // 2]
+    # Lane length in view, averaged over a few frames, sets the headway for the target density.
+    probes = poses[np.linspace(0, config.frames - 1, 5).round().astype(int)]
     lanes = []
     for road in roads:
         speed_forward, speed_backward = rng.uniform(1.0, 3.5, 2)
@@ -378,13 +508,22 @@ def _simulate_traffic(rng, config: SceneConfig, roads: list[_Road], poses: np.nd
                 offset = road.normal * side * (lane + 0.5) * _LANE_WIDTH
                 slow = rng.random() < config.slow_lane_probability
                 speed = rng.uniform(0.1, 0.5) if slow else base_speed * rng.uniform(0.85, 1.1)
-                travel = _lane_distance(frames, speed, rng.uniform(0.05, 0.2), rng.uniform(150, 500),
-                                        rng.uniform(0, 2 * np.pi))
+                travel = _lane_distance(
+                    frames,
+                    speed,
+                    rng.uniform(0.05, 0.2),
+                    rng.uniform(150, 500),
+                    rng.uniform(0, 2 * np.pi),
+                )
                 samples = road.point + offset + direction * np.arange(-reach, reach, 8.0)[:, None]
-                image = _apply(middle, samples)
-                inside = ((image[:, 0] >= 0) & (image[:, 0] < config.image_width)
-                          & (image[:, 1] >= 0) & (image[:, 1] < config.image_height))
-                lanes.append((road.point + offset, direction, travel, 8.0 * inside.sum()))
+                image = _apply(probes[:, None], samples[None])
+                inside = (
+                    (image[..., 0] >= 0)
+                    & (image[..., 0] < config.image_width)
+                    & (image[..., 1] >= 0)
+                    & (image[..., 1] < config.image_height)
+                )
+                lanes.append((road.point + offset, direction, travel, 8.0 * inside.sum() / 5))
     in_view = sum(lane[3] for lane in lanes)
     target = rng.uniform(*config.vehicles_in_view)
     headway = in_view / max(target, 1e-6)
@@ -402,9 +541,13 @@ def _simulate_traffic(rng, config: SceneConfig, roads: list[_Road], poses: np.nd
         gaps = minimum + rng.exponential(max(headway - minimum.mean(), 1.0), count)
         positions = start + np.cumsum(gaps)
         keep = positions < reach
-        colours = _BODY_COLOURS[rng.integers(0, len(_BODY_COLOURS), count)] * rng.uniform(0.85, 1.1, (count, 1))
+        colours = _BODY_COLOURS[rng.integers(0, len(_BODY_COLOURS), count)] * rng.uniform(
+            0.85, 1.1, (count, 1)
+        )
         for index in np.flatnonzero(keep):
-            records.append((categories[index], lengths[index], widths[index], *np.clip(colours[index], 0, 255)))
+            records.append(
+                (categories[index], lengths[index], widths[index], *np.clip(colours[index], 0, 255))
+            )
             paths.append((anchor, direction, positions[index], travel))
     vehicles = pd.DataFrame(records, columns=["category", "length", "width", "b", "g", "r"])
     count = len(paths)
@@ -428,8 +571,15 @@ def _footprint_corners(centres, directions, lengths, widths) -> np.ndarray:
     normals = np.stack([-directions[:, 1], directions[:, 0]], -1)
     half_l = directions * (lengths / 2)[:, None]
     half_w = normals * (widths / 2)[:, None]
-    return np.stack([centres + half_l + half_w, centres + half_l - half_w,
-                     centres - half_l - half_w, centres - half_l + half_w], axis=1)
+    return np.stack(
+        [
+            centres + half_l + half_w,
+            centres + half_l - half_w,
+            centres - half_l - half_w,
+            centres - half_l + half_w,
+        ],
+        axis=1,
+    )
 
 
 def _image_boxes(corners_image: np.ndarray, width: int, height: int):
@@ -451,11 +601,16 @@ def _lookup(mask: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def _sample_points(centres, directions, lengths, widths) -> np.ndarray:
     normals = np.stack([-directions[:, 1], directions[:, 0]], -1)
-    return (centres[:, None] + directions[:, None] * (_SAMPLE_U[None] * lengths[:, None])[..., None]
-            + normals[:, None] * (_SAMPLE_V[None] * widths[:, None])[..., None])
+    return (
+        centres[:, None]
+        + directions[:, None] * (_SAMPLE_U[None] * lengths[:, None])[..., None]
+        + normals[:, None] * (_SAMPLE_V[None] * widths[:, None])[..., None]
+    )
 
 
-def _vehicle_cover(frames, boxes_xyxy, order, centres, directions, lengths, widths, points) -> np.ndarray:
+def _vehicle_cover(
+    frames, boxes_xyxy, order, centres, directions, lengths, widths, points
+) -> np.ndarray:
     """(rows, samples) True where a sample point of a row is under a vehicle drawn after it."""
     covered = np.zeros(points.shape[:2], dtype=bool)
     boundaries = np.flatnonzero(np.diff(frames)) + 1
@@ -464,8 +619,13 @@ def _vehicle_cover(frames, boxes_xyxy, order, centres, directions, lengths, widt
         if len(rows) < 2:
             continue
         box = boxes_xyxy[rows]
-        overlap = ((np.minimum(box[:, None, 2], box[None, :, 2]) > np.maximum(box[:, None, 0], box[None, :, 0]))
-                   & (np.minimum(box[:, None, 3], box[None, :, 3]) > np.maximum(box[:, None, 1], box[None, :, 1])))
+        overlap = (
+            np.minimum(box[:, None, 2], box[None, :, 2])
+            > np.maximum(box[:, None, 0], box[None, :, 0])
+        ) & (
+            np.minimum(box[:, None, 3], box[None, :, 3])
+            > np.maximum(box[:, None, 1], box[None, :, 1])
+        )
         overlap &= order[rows][None, :] > order[rows][:, None]
         i, j = np.nonzero(overlap)
         pairs_i.append(rows[i])
@@ -522,23 +682,40 @@ def simulate_scene(config: SceneConfig | None = None, seed: int = 0) -> Scene:
     dense = _dense_area_boxes(config, poses, lots)
     decoys = _add_decoys(rng, config, texture, poses, roads)
     starts = np.searchsorted(draw["frame"].to_numpy(), np.arange(1, config.frames + 2))
-    return Scene(config=config, texture=texture, occluder_mask=occluders, world_to_image=poses,
-                 truth=truth, parked=parked, dense_areas=dense, decoys=decoys, zoom=zoom0,
-                 _draw=draw, _draw_starts=starts)
+    return Scene(
+        config=config,
+        texture=texture,
+        occluder_mask=occluders,
+        world_to_image=poses,
+        truth=truth,
+        parked=parked,
+        dense_areas=dense,
+        decoys=decoys,
+        zoom=zoom0,
+        _draw=draw,
+        _draw_starts=starts,
+    )
 
 
 def _moving_truth(config, poses, vehicles, centres, directions, occluders):
     width, height = config.image_width, config.image_height
     count = len(vehicles)
     if count == 0:
-        empty = pd.DataFrame({name: np.zeros(0) for name in (*_TRUTH_COLUMNS, "occlusion_visibility", "in_view")})
-        return empty.astype({"frame": np.int32, "id": np.int32, "category": np.int16}), _empty_draw()
-    frame_index = np.broadcast_to(np.arange(config.frames)[None], (count, config.frames))
+        empty = pd.DataFrame(
+            {name: np.zeros(0) for name in (*_TRUTH_COLUMNS, "occlusion_visibility", "in_view")}
+        )
+        return empty.astype(
+            {"frame": np.int32, "id": np.int32, "category": np.int16}
+        ), _empty_draw()
     image_centres = _apply(poses[None], centres)
     zoom = np.sqrt(np.abs(np.linalg.det(poses[:, :, :2])))
     reach = zoom[None] * vehicles["length"].to_numpy()[:, None]
-    near = ((image_centres[..., 0] > -reach) & (image_centres[..., 0] < width + reach)
-            & (image_centres[..., 1] > -reach) & (image_centres[..., 1] < height + reach))
+    near = (
+        (image_centres[..., 0] > -reach)
+        & (image_centres[..., 0] < width + reach)
+        & (image_centres[..., 1] > -reach)
+        & (image_centres[..., 1] < height + reach)
+    )
     vehicle, frame = np.nonzero(near)
     order = np.lexsort((vehicle, frame))
     vehicle, frame = vehicle[order], frame[order]
@@ -555,7 +732,6 @@ def _moving_truth(config, poses, vehicles, centres, directions, occluders):
     xyxy = np.concatenate([boxes[:, :2], boxes[:, :2] + boxes[:, 2:]], 1)
     hidden |= _vehicle_cover(frame, xyxy, vehicle, world_centres, dirs, lengths, widths, points)
     occlusion_visibility = 1.0 - hidden.mean(axis=1)
-    del frame_index
 
     draw = pd.DataFrame({"frame": frame + 1, "vehicle": vehicle})
     for axis in range(4):
@@ -571,30 +747,53 @@ def _moving_truth(config, poses, vehicles, centres, directions, occluders):
     keep = touching
     first_frame = pd.Series(frame[keep]).groupby(vehicle[keep]).min()
     first_left = pd.Series(boxes[keep, 0]).groupby(vehicle[keep]).first()
-    ranking = pd.DataFrame({"first": first_frame, "left": first_left}).sort_values(["first", "left"], kind="stable")
+    ranking = pd.DataFrame({"first": first_frame, "left": first_left}).sort_values(
+        ["first", "left"], kind="stable"
+    )
     new_id = np.zeros(count, dtype=np.int32)
     new_id[ranking.index.to_numpy()] = np.arange(1, len(ranking) + 1)
-    truth = pd.DataFrame({
-        "frame": (frame[keep] + 1).astype(np.int32),
-        "id": new_id[vehicle[keep]],
-        "left": boxes[keep, 0], "top": boxes[keep, 1], "width": boxes[keep, 2], "height": boxes[keep, 3],
-        "category": vehicles["category"].to_numpy()[vehicle[keep]].astype(np.int16),
-        "visibility": occlusion_visibility[keep] * in_view[keep],
-        "occlusion_visibility": occlusion_visibility[keep],
-        "in_view": in_view[keep],
-    })
+    truth = pd.DataFrame(
+        {
+            "frame": (frame[keep] + 1).astype(np.int32),
+            "id": new_id[vehicle[keep]],
+            "left": boxes[keep, 0],
+            "top": boxes[keep, 1],
+            "width": boxes[keep, 2],
+            "height": boxes[keep, 3],
+            "category": vehicles["category"].to_numpy()[vehicle[keep]].astype(np.int16),
+            "visibility": occlusion_visibility[keep] * in_view[keep],
+            "occlusion_visibility": occlusion_visibility[keep],
+            "in_view": in_view[keep],
+        }
+    )
     draw["id"] = new_id[draw["vehicle"].to_numpy()]
     truth = truth.sort_values(["frame", "id"], kind="stable", ignore_index=True)
     return truth, draw
 
 
 def _empty_draw() -> pd.DataFrame:
-    columns = ["frame", "vehicle", *[f"{a}{i}" for i in range(4) for a in "xy"], "dx", "dy", "length",
-               "width", "b", "g", "r", "category", "id"]
-    return pd.DataFrame({name: np.zeros(0, dtype=np.int64 if name == "frame" else np.float64) for name in columns})
+    columns = [
+        "frame",
+        "vehicle",
+        *[f"{a}{i}" for i in range(4) for a in "xy"],
+        "dx",
+        "dy",
+        "length",
+        "width",
+        "b",
+        "g",
+        "r",
+        "category",
+        "id",
+    ]
+    return pd.DataFrame(
+        {name: np.zeros(0, dtype=np.int64 if name == "frame" else np.float64) for name in columns}
+    )
 
 
-def _add_parking_lots(rng, config: SceneConfig, texture, roads, world_size) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
+def _add_parking_lots(
+    rng, config: SceneConfig, texture, roads, world_size
+) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
     """Paint parking lots next to roads; returns (centre, direction, length, depth) per lot."""
     lots = []
     if not roads or rng.random() >= config.parking_lot_probability:
@@ -606,7 +805,11 @@ def _add_parking_lots(rng, config: SceneConfig, texture, roads, world_size) -> l
             length, depth = rng.uniform(110, 220), rng.uniform(55, 80)
             side = rng.choice([-1.0, 1.0])
             along = rng.uniform(-0.3, 0.3) * min(width, height)
-            lot_centre = road.point + road.direction * along + road.normal * side * (road.half_width + 6 + depth / 2)
+            lot_centre = (
+                road.point
+                + road.direction * along
+                + road.normal * side * (road.half_width + 6 + depth / 2)
+            )
             corners = _rect(lot_centre, road.direction, length, depth)
             others = [r for r in roads if r is not road]
             if not (0 < lot_centre[0] < width and 0 < lot_centre[1] < height):
@@ -621,7 +824,15 @@ def _add_parking_lots(rng, config: SceneConfig, texture, roads, world_size) -> l
                 for row in (-1, 1):
                     base = lot_centre + road.direction * s + road.normal * row * depth / 4
                     a, b = base - road.normal * depth / 5, base + road.normal * depth / 5
-                    cv2.line(texture, tuple(_poly(a).ravel()), tuple(_poly(b).ravel()), (220, 220, 220), 1, cv2.LINE_AA, 4)
+                    cv2.line(
+                        texture,
+                        tuple(_poly(a).ravel()),
+                        tuple(_poly(b).ravel()),
+                        (220, 220, 220),
+                        1,
+                        cv2.LINE_AA,
+                        4,
+                    )
             lots.append((lot_centre, road.direction.copy(), length, depth))
             break
     return lots
@@ -636,13 +847,27 @@ def _park_vehicles(rng, texture, lots) -> pd.DataFrame:
             for row in (-1, 1):
                 if rng.random() > 0.85:
                     continue
-                car_length, car_width = rng.uniform(*_FOOTPRINT[1][0]), rng.uniform(*_FOOTPRINT[1][1])
-                car_centre = centre + direction * s + normal * row * depth / 4 + rng.normal(0, 0.8, 2)
+                car_length, car_width = (
+                    rng.uniform(*_FOOTPRINT[1][0]),
+                    rng.uniform(*_FOOTPRINT[1][1]),
+                )
+                car_centre = (
+                    centre + direction * s + normal * row * depth / 4 + rng.normal(0, 0.8, 2)
+                )
                 heading = normal if rng.random() < 0.5 else -normal
                 colour = _BODY_COLOURS[rng.integers(0, len(_BODY_COLOURS))]
-                _draw_vehicle(texture, _rect(car_centre, heading, car_length, car_width),
-                              _rect(car_centre + heading * car_length * 0.22, heading, car_length * 0.18, car_width * 0.8),
-                              colour, np.array([1.5, 1.5]))
+                _draw_vehicle(
+                    texture,
+                    _rect(car_centre, heading, car_length, car_width),
+                    _rect(
+                        car_centre + heading * car_length * 0.22,
+                        heading,
+                        car_length * 0.18,
+                        car_width * 0.8,
+                    ),
+                    colour,
+                    np.array([1.5, 1.5]),
+                )
                 records.append((*car_centre, *heading, car_length, car_width))
     return pd.DataFrame(records, columns=["cx", "cy", "dx", "dy", "length", "width"])
 
@@ -656,18 +881,48 @@ def _add_occluders(rng, config: SceneConfig, texture, occluders, roads, world_si
         along = rng.uniform(-reach, reach, count)
         side = rng.choice([-1.0, 1.0], count)
         offset = road.half_width + rng.uniform(-4, 18, count)
-        tree_centres.append(road.point + road.direction * along[:, None] + road.normal * (side * offset)[:, None])
+        tree_centres.append(
+            road.point + road.direction * along[:, None] + road.normal * (side * offset)[:, None]
+        )
     centres = np.vstack(tree_centres)
-    inside = (centres[:, 0] > -20) & (centres[:, 0] < width + 20) & (centres[:, 1] > -20) & (centres[:, 1] < height + 20)
+    inside = (
+        (centres[:, 0] > -20)
+        & (centres[:, 0] < width + 20)
+        & (centres[:, 1] > -20)
+        & (centres[:, 1] < height + 20)
+    )
     centres = centres[inside]
     radii = rng.uniform(5, 13, len(centres))
     shades = rng.uniform(0.7, 1.2, len(centres))
     for (x, y), radius, shade in zip(centres, radii, shades, strict=True):
         point = (int(round(x * 16)), int(round(y * 16)))
-        cv2.circle(texture, (point[0] + 40, point[1] + 40), int(radius * 16), (30, 45, 35), -1, cv2.LINE_AA, 4)
-        cv2.circle(texture, point, int(radius * 16), (40 * shade, 95 * shade, 55 * shade), -1, cv2.LINE_AA, 4)
-        cv2.circle(texture, (point[0] - int(radius * 5), point[1] - int(radius * 5)), int(radius * 7),
-                   (60 * shade, 130 * shade, 80 * shade), -1, cv2.LINE_AA, 4)
+        cv2.circle(
+            texture,
+            (point[0] + 40, point[1] + 40),
+            int(radius * 16),
+            (30, 45, 35),
+            -1,
+            cv2.LINE_AA,
+            4,
+        )
+        cv2.circle(
+            texture,
+            point,
+            int(radius * 16),
+            (40 * shade, 95 * shade, 55 * shade),
+            -1,
+            cv2.LINE_AA,
+            4,
+        )
+        cv2.circle(
+            texture,
+            (point[0] - int(radius * 5), point[1] - int(radius * 5)),
+            int(radius * 7),
+            (60 * shade, 130 * shade, 80 * shade),
+            -1,
+            cv2.LINE_AA,
+            4,
+        )
         cv2.circle(occluders, point, int(radius * 16), 1, -1, cv2.LINE_8, 4)
     if roads and rng.random() < config.bridge_probability:
         road = roads[int(rng.integers(0, len(roads)))]
@@ -676,12 +931,27 @@ def _add_occluders(rng, config: SceneConfig, texture, occluders, roads, world_si
         span = road.half_width * 2 + 70
         breadth = rng.uniform(22, 40)
         corners = _rect(bridge_centre, road.normal, span, breadth)
-        _fill(texture, _rect(bridge_centre + np.array([3, 3]), road.normal, span, breadth), (40, 40, 45))
+        _fill(
+            texture,
+            _rect(bridge_centre + np.array([3, 3]), road.normal, span, breadth),
+            (40, 40, 45),
+        )
         _fill(texture, corners, (165, 170, 172))
         for side in (-1, 1):
             edge = road.direction * side * (breadth / 2 - 2)
-            a, b = bridge_centre - road.normal * span / 2 + edge, bridge_centre + road.normal * span / 2 + edge
-            cv2.line(texture, tuple(_poly(a).ravel()), tuple(_poly(b).ravel()), (90, 95, 100), 2, cv2.LINE_AA, 4)
+            a, b = (
+                bridge_centre - road.normal * span / 2 + edge,
+                bridge_centre + road.normal * span / 2 + edge,
+            )
+            cv2.line(
+                texture,
+                tuple(_poly(a).ravel()),
+                tuple(_poly(b).ravel()),
+                (90, 95, 100),
+                2,
+                cv2.LINE_AA,
+                4,
+            )
         cv2.fillConvexPoly(occluders, _poly(corners), 1, cv2.LINE_8, 4)
 
 
@@ -690,23 +960,32 @@ def _static_truth(config, poses, parked: pd.DataFrame, occluders) -> pd.DataFram
     columns = (*_TRUTH_COLUMNS, "occlusion_visibility", "in_view")
     if parked.empty:
         return pd.DataFrame({name: np.zeros(0) for name in columns}).astype(
-            {"frame": np.int32, "id": np.int32, "category": np.int16})
+            {"frame": np.int32, "id": np.int32, "category": np.int16}
+        )
     centres = parked[["cx", "cy"]].to_numpy()
     dirs = parked[["dx", "dy"]].to_numpy()
     lengths, widths = parked["length"].to_numpy(), parked["width"].to_numpy()
     corners = _footprint_corners(centres, dirs, lengths, widths)
     corners_image = _apply(poses[:, None, None], corners[None])  # (frames, cars, 4, 2)
     boxes, in_view = _image_boxes(corners_image, config.image_width, config.image_height)
-    occlusion = 1.0 - _lookup(occluders, _sample_points(centres, dirs, lengths, widths)).mean(axis=1)
+    occlusion = 1.0 - _lookup(occluders, _sample_points(centres, dirs, lengths, widths)).mean(
+        axis=1
+    )
     frame, car = np.nonzero(in_view > 0)
-    return pd.DataFrame({
-        "frame": (frame + 1).astype(np.int32), "id": (1_000_001 + car).astype(np.int32),
-        "left": boxes[frame, car, 0], "top": boxes[frame, car, 1],
-        "width": boxes[frame, car, 2], "height": boxes[frame, car, 3],
-        "category": np.ones(len(frame), dtype=np.int16),
-        "visibility": occlusion[car] * in_view[frame, car],
-        "occlusion_visibility": occlusion[car], "in_view": in_view[frame, car],
-    })
+    return pd.DataFrame(
+        {
+            "frame": (frame + 1).astype(np.int32),
+            "id": (1_000_001 + car).astype(np.int32),
+            "left": boxes[frame, car, 0],
+            "top": boxes[frame, car, 1],
+            "width": boxes[frame, car, 2],
+            "height": boxes[frame, car, 3],
+            "category": np.ones(len(frame), dtype=np.int16),
+            "visibility": occlusion[car] * in_view[frame, car],
+            "occlusion_visibility": occlusion[car],
+            "in_view": in_view[frame, car],
+        }
+    )
 
 
 def _dense_area_boxes(config, poses, lots) -> pd.DataFrame:
@@ -714,28 +993,30 @@ def _dense_area_boxes(config, poses, lots) -> pd.DataFrame:
     for region, (centre, direction, length, depth) in enumerate(lots, start=1):
         corners = _apply(poses[:, None], _rect(centre, direction, length, depth)[None])
         boxes, in_view = _image_boxes(corners, config.image_width, config.image_height)
-        for frame in np.flatnonzero((in_view > 0) & (boxes[:, 2] >= 4) & (boxes[:, 3] >= 4)):
-            records.append((frame + 1, region, *boxes[frame]))
-    table = pd.DataFrame(records, columns=["frame", "region", "left", "top", "width", "height"])
-    table = table.astype({"frame": np.int32, "region": np.int32})
-    return table.sort_values(["frame", "region"], kind="stable", ignore_index=True)
+        frames = np.flatnonzero((in_view > 0) & (boxes[:, 2] >= 4) & (boxes[:, 3] >= 4))
+        records.append(_box_table(frames + 1, region, boxes[frames], "region"))
+    return _sorted_boxes(records, "region")
 
 
 def _add_decoys(rng, config: SceneConfig, texture, poses, roads) -> pd.DataFrame:
     """Paint vehicle-like marks at world places that stay in view for long; returns their boxes."""
-    columns = ["frame", "decoy", "left", "top", "width", "height"]
     if config.decoys == 0:
-        return pd.DataFrame({name: np.zeros(0, dtype=np.int32 if name in ("frame", "decoy") else np.float64)
-                             for name in columns})
+        return _sorted_boxes([], "decoy")
     width, height = config.image_width, config.image_height
     candidates = 40 * config.decoys
     anchor_frames = rng.integers(0, config.frames, candidates)
-    image_points = rng.uniform([0.1 * width, 0.1 * height], [0.9 * width, 0.9 * height], (candidates, 2))
+    image_points = rng.uniform(
+        [0.1 * width, 0.1 * height], [0.9 * width, 0.9 * height], (candidates, 2)
+    )
     inverse = np.linalg.inv(_to3(poses))[:, :2, :]
     world = _apply(inverse[anchor_frames], image_points)
     projected = _apply(poses[:, None], world[None])  # (frames, candidates, 2)
-    inside = ((projected[..., 0] > 20) & (projected[..., 0] < width - 20)
-              & (projected[..., 1] > 20) & (projected[..., 1] < height - 20))
+    inside = (
+        (projected[..., 0] > 20)
+        & (projected[..., 0] < width - 20)
+        & (projected[..., 1] > 20)
+        & (projected[..., 1] < height - 20)
+    )
     visible_frames = inside.sum(axis=0)
     chosen = np.argsort(-visible_frames, kind="stable")[: config.decoys]
     records = []
@@ -744,14 +1025,40 @@ def _add_decoys(rng, config: SceneConfig, texture, poses, roads) -> pd.DataFrame
         length, breadth = rng.uniform(15, 22), rng.uniform(7, 10)
         body = _rect(world[index], direction, length, breadth)
         colour = np.array((200, 200, 200)) if rng.random() < 0.5 else np.array((60, 60, 120))
-        _draw_vehicle(texture, body, _rect(world[index] + direction * length * 0.2, direction, length * 0.18,
-                                           breadth * 0.8), colour, np.array([1.0, 1.0]))
+        _draw_vehicle(
+            texture,
+            body,
+            _rect(world[index] + direction * length * 0.2, direction, length * 0.18, breadth * 0.8),
+            colour,
+            np.array([1.0, 1.0]),
+        )
         corners = _apply(poses[:, None], body[None])
         boxes, in_view = _image_boxes(corners, width, height)
-        for frame in np.flatnonzero(in_view > 0.5):
-            records.append((frame + 1, decoy, *boxes[frame]))
-    table = pd.DataFrame(records, columns=columns).astype({"frame": np.int32, "decoy": np.int32})
-    return table.sort_values(["frame", "decoy"], kind="stable", ignore_index=True)
+        frames = np.flatnonzero(in_view > 0.5)
+        records.append(_box_table(frames + 1, decoy, boxes[frames], "decoy"))
+    return _sorted_boxes(records, "decoy")
+
+
+def _box_table(frames: np.ndarray, number: int, boxes: np.ndarray, name: str) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "frame": frames.astype(np.int32),
+            name: np.full(len(frames), number, dtype=np.int32),
+            "left": boxes[:, 0],
+            "top": boxes[:, 1],
+            "width": boxes[:, 2],
+            "height": boxes[:, 3],
+        }
+    )
+
+
+def _sorted_boxes(parts: list[pd.DataFrame], name: str) -> pd.DataFrame:
+    table = (
+        pd.concat(parts, ignore_index=True)
+        if parts
+        else _box_table(np.zeros(0), 0, np.zeros((0, 4)), name)
+    )
+    return table.sort_values(["frame", name], kind="stable", ignore_index=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -772,8 +1079,10 @@ def render_frame(scene: Scene, frame: int) -> np.ndarray:
         raise ValueError(f"frame must lie in 1..{config.frames}, got {frame}")
     size = (config.image_width, config.image_height)
     pose = scene.world_to_image[frame - 1]
-    image = cv2.warpAffine(scene.texture, pose, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    rows = scene._draw.iloc[scene._draw_starts[frame - 1]: scene._draw_starts[frame]]
+    image = cv2.warpAffine(
+        scene.texture, pose, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+    )
+    rows = scene._draw.iloc[scene._draw_starts[frame - 1] : scene._draw_starts[frame]]
     if rows.empty:
         return image
     background = image.copy()
@@ -782,12 +1091,20 @@ def render_frame(scene: Scene, frame: int) -> np.ndarray:
     directions = rows[["dx", "dy"]].to_numpy()
     lengths = rows["length"].to_numpy()
     centres_world = values.mean(axis=1)
-    fronts_world = _footprint_corners(centres_world + directions * (lengths * 0.22)[:, None], directions,
-                                      lengths * 0.18, rows["width"].to_numpy() * 0.8)
+    fronts_world = _footprint_corners(
+        centres_world + directions * (lengths * 0.22)[:, None],
+        directions,
+        lengths * 0.18,
+        rows["width"].to_numpy() * 0.8,
+    )
     fronts = _apply(pose[None, None], fronts_world)
     cargo = rows["category"].to_numpy() > 1
-    backs_world = _footprint_corners(centres_world - directions * (lengths * 0.12)[:, None], directions,
-                                     lengths * 0.6, rows["width"].to_numpy() * 0.85)
+    backs_world = _footprint_corners(
+        centres_world - directions * (lengths * 0.12)[:, None],
+        directions,
+        lengths * 0.6,
+        rows["width"].to_numpy() * 0.85,
+    )
     backs = _apply(pose[None, None], backs_world)
     shadow = pose[:, :2] @ np.array([1.5, 1.5])
     colours = rows[["b", "g", "r"]].to_numpy()
@@ -805,7 +1122,9 @@ def render_frame(scene: Scene, frame: int) -> np.ndarray:
             continue
         shifted = pose.copy()
         shifted[:, 2] -= (x1, y1)
-        mask = cv2.warpAffine(scene.occluder_mask, shifted, (int(x2 - x1), int(y2 - y1)), flags=cv2.INTER_NEAREST)
+        mask = cv2.warpAffine(
+            scene.occluder_mask, shifted, (int(x2 - x1), int(y2 - y1)), flags=cv2.INTER_NEAREST
+        )
         if mask.any():
             patch = image[y1:y2, x1:x2]
             np.copyto(patch, background[y1:y2, x1:x2], where=mask[:, :, None] > 0)
@@ -869,22 +1188,45 @@ class DetectionConfig:
     """Range of each false source's mean score."""
 
     def __post_init__(self) -> None:
-        for name in ("recall_max", "recall_visibility_mid", "score_floor", "score_max", "visibility_weight",
-                     "category_confusion", "source_fire_rate"):
+        for name in (
+            "recall_max",
+            "recall_visibility_mid",
+            "score_floor",
+            "score_max",
+            "visibility_weight",
+            "category_confusion",
+            "source_fire_rate",
+        ):
             value = getattr(self, name)
             _check(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
         for name in ("recall_size_scale", "recall_visibility_scale", "score_size_scale"):
             _check(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("score_track_sd", "score_frame_sd", "centre_noise", "size_noise", "false_positives_per_frame"):
+        for name in (
+            "score_track_sd",
+            "score_frame_sd",
+            "centre_noise",
+            "size_noise",
+            "false_positives_per_frame",
+        ):
             _check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
-        _check(self.mean_miss_run >= 1.0, f"mean_miss_run must be >= 1 frame, got {self.mean_miss_run!r}")
+        _check(
+            self.mean_miss_run >= 1.0,
+            f"mean_miss_run must be >= 1 frame, got {self.mean_miss_run!r}",
+        )
         _check(self.score_floor <= self.score_max, "score_floor must not exceed score_max")
         _check(min(self.false_positive_score) > 0, "false_positive_score parameters must be > 0")
-        _check(isinstance(self.false_sources, int) and self.false_sources >= 0, "false_sources must be an integer >= 0")
-        _check(self.source_frames[0] >= 1 and self.source_frames[0] <= self.source_frames[1],
-               f"source_frames must be (min, max) with 1 <= min <= max, got {self.source_frames!r}")
-        _check(0.0 <= self.source_score[0] <= self.source_score[1] <= 1.0,
-               f"source_score must be (min, max) within [0, 1], got {self.source_score!r}")
+        _check(
+            isinstance(self.false_sources, int) and self.false_sources >= 0,
+            "false_sources must be an integer >= 0",
+        )
+        _check(
+            self.source_frames[0] >= 1 and self.source_frames[0] <= self.source_frames[1],
+            f"source_frames must be (min, max) with 1 <= min <= max, got {self.source_frames!r}",
+        )
+        _check(
+            0.0 <= self.source_score[0] <= self.source_score[1] <= 1.0,
+            f"source_score must be (min, max) within [0, 1], got {self.source_score!r}",
+        )
 
     def replace(self, **changes) -> DetectionConfig:
         values = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -896,8 +1238,13 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-x))
 
 
-def _markov_on(frames: np.ndarray, tracks: np.ndarray, stationary: np.ndarray, mean_off: float,
-               uniforms: np.ndarray) -> np.ndarray:
+def _markov_on(
+    frames: np.ndarray,
+    tracks: np.ndarray,
+    stationary: np.ndarray,
+    mean_off: float,
+    uniforms: np.ndarray,
+) -> np.ndarray:
     """Bursty on/off states for rows sorted by (track, frame).
 
     Each track is a two-state Markov chain whose per-row stationary probability of being on is
@@ -917,10 +1264,10 @@ def _markov_on(frames: np.ndarray, tracks: np.ndarray, stationary: np.ndarray, m
     step = np.arange(len(frames)) - run_start
     order = np.argsort(step, kind="stable")
     boundaries = np.searchsorted(step[order], np.arange(step.max() + 2))
-    first = order[boundaries[0]:boundaries[1]]
+    first = order[boundaries[0] : boundaries[1]]
     on[first] = uniforms[first] < p[first]
     for k in range(1, step.max() + 1):
-        rows = order[boundaries[k]:boundaries[k + 1]]
+        rows = order[boundaries[k] : boundaries[k + 1]]
         previous = on[rows - 1]
         on[rows] = np.where(previous, uniforms[rows] >= sleep[rows], uniforms[rows] < wake)
     return on
@@ -934,7 +1281,11 @@ def camera_motion_array(camera_motion, frames: int) -> np.ndarray:
         return out
     if isinstance(camera_motion, pd.DataFrame):
         table = camera_motion
-        values = table[["a00", "a01", "a02", "a10", "a11", "a12"]].to_numpy(dtype=np.float64).reshape(-1, 2, 3)
+        values = (
+            table[["a00", "a01", "a02", "a10", "a11", "a12"]]
+            .to_numpy(dtype=np.float64)
+            .reshape(-1, 2, 3)
+        )
         index = table["frame"].to_numpy(dtype=np.int64) - 1
         ok = (index >= 0) & (index < frames)
         out[index[ok]] = values[ok]
@@ -959,11 +1310,16 @@ def scene_motion_from_tracks(truth: pd.DataFrame, frames: int | None = None) -> 
     motion = camera_motion_array(None, frames)
     if truth.empty:
         return motion
-    table = pd.DataFrame({
-        "frame": truth["frame"].to_numpy(dtype=np.int64), "id": truth["id"].to_numpy(dtype=np.int64),
-        "cx": truth["left"].to_numpy(dtype=np.float64) + truth["width"].to_numpy(dtype=np.float64) / 2,
-        "cy": truth["top"].to_numpy(dtype=np.float64) + truth["height"].to_numpy(dtype=np.float64) / 2,
-    })
+    table = pd.DataFrame(
+        {
+            "frame": truth["frame"].to_numpy(dtype=np.int64),
+            "id": truth["id"].to_numpy(dtype=np.int64),
+            "cx": truth["left"].to_numpy(dtype=np.float64)
+            + truth["width"].to_numpy(dtype=np.float64) / 2,
+            "cy": truth["top"].to_numpy(dtype=np.float64)
+            + truth["height"].to_numpy(dtype=np.float64) / 2,
+        }
+    )
     previous = table.assign(frame=table["frame"] + 1)
     pairs = table.merge(previous, on=["frame", "id"], suffixes=("", "_prev"))
     pairs["dx"] = pairs["cx"] - pairs["cx_prev"]
@@ -976,10 +1332,16 @@ def scene_motion_from_tracks(truth: pd.DataFrame, frames: int | None = None) -> 
     return motion
 
 
-def simulate_detections(truth: pd.DataFrame, config: DetectionConfig | None = None, seed: int = 0,
-                        image_size: tuple[int, int] = (1024, 540), camera_motion=None, *,
-                        frames: int | None = None,
-                        false_source_boxes: pd.DataFrame | None = None) -> pd.DataFrame:
+def simulate_detections(
+    truth: pd.DataFrame,
+    config: DetectionConfig | None = None,
+    seed: int = 0,
+    image_size: tuple[int, int] = (1024, 540),
+    camera_motion=None,
+    *,
+    frames: int | None = None,
+    false_source_boxes: pd.DataFrame | None = None,
+) -> pd.DataFrame:
     """Simulated detector output for ``truth``.
 
     ``truth``: columns frame, id, left, top, width, height, category and optionally visibility
@@ -998,69 +1360,109 @@ def simulate_detections(truth: pd.DataFrame, config: DetectionConfig | None = No
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDE7]))
     width, height = image_size
     frames = int(frames if frames is not None else (truth["frame"].max() if len(truth) else 1))
-    parts = [_true_detections(truth, config, rng, image_size),
-             _random_false_positives(truth, config, rng, image_size, frames)]
+    parts = [
+        _true_detections(truth, config, rng),
+        _random_false_positives(truth, config, rng, image_size, frames),
+    ]
     if false_source_boxes is not None:
-        parts.append(_decoy_sources(false_source_boxes, config, rng, truth))
+        parts.append(_decoy_sources(false_source_boxes, config, rng))
     else:
         parts.append(_scene_sources(truth, config, rng, image_size, frames, camera_motion))
-    table = pd.concat([p for p in parts if len(p)], ignore_index=True) if any(len(p) for p in parts) else parts[0]
+    table = (
+        pd.concat([p for p in parts if len(p)], ignore_index=True)
+        if any(len(p) for p in parts)
+        else parts[0]
+    )
     left = np.clip(table["left"].to_numpy(), 0, width - 1)
     top = np.clip(table["top"].to_numpy(), 0, height - 1)
     right = np.clip(table["left"].to_numpy() + table["width"].to_numpy(), left + 1, width)
     bottom = np.clip(table["top"].to_numpy() + table["height"].to_numpy(), top + 1, height)
-    out = pd.DataFrame({
-        "frame": table["frame"].to_numpy(dtype=np.int32),
-        "left": np.round(left, 2), "top": np.round(top, 2),
-        "width": np.round(right - left, 2), "height": np.round(bottom - top, 2),
-        "score": np.round(np.clip(table["score"].to_numpy(), 0.01, 0.99), 4),
-        "category": table["category"].to_numpy(dtype=np.int16),
-        "source": table["source"].to_numpy(dtype=np.int64),
-    })
-    keep = (out["frame"] >= 1) & (out["frame"] <= frames) & (out["width"] >= 1) & (out["height"] >= 1)
+    out = pd.DataFrame(
+        {
+            "frame": table["frame"].to_numpy(dtype=np.int32),
+            "left": np.round(left, 2),
+            "top": np.round(top, 2),
+            "width": np.round(right - left, 2),
+            "height": np.round(bottom - top, 2),
+            "score": np.round(np.clip(table["score"].to_numpy(), 0.01, 0.99), 4),
+            "category": table["category"].to_numpy(dtype=np.int16),
+            "source": table["source"].to_numpy(dtype=np.int64),
+        }
+    )
+    keep = (
+        (out["frame"] >= 1) & (out["frame"] <= frames) & (out["width"] >= 1) & (out["height"] >= 1)
+    )
     out = out[keep.to_numpy()]
-    order = np.lexsort((out["source"].to_numpy(), -out["score"].to_numpy(), out["frame"].to_numpy()))
+    order = np.lexsort(
+        (out["source"].to_numpy(), -out["score"].to_numpy(), out["frame"].to_numpy())
+    )
     return out.iloc[order].reset_index(drop=True)
 
 
 def _detection_frame(frame, left, top, width, height, score, category, source) -> pd.DataFrame:
-    return pd.DataFrame({"frame": frame, "left": left, "top": top, "width": width, "height": height,
-                         "score": score, "category": category, "source": source})
+    return pd.DataFrame(
+        {
+            "frame": frame,
+            "left": left,
+            "top": top,
+            "width": width,
+            "height": height,
+            "score": score,
+            "category": category,
+            "source": source,
+        }
+    )
 
 
-def _true_detections(truth, config: DetectionConfig, rng, image_size) -> pd.DataFrame:
+def _true_detections(truth, config: DetectionConfig, rng) -> pd.DataFrame:
     table = truth.sort_values(["id", "frame"], kind="stable")
     count = len(table)
-    uniforms = rng.random((count, 6))
+    uniforms = rng.random((count, 3))
     normals = rng.standard_normal((count, 5))
     if count == 0:
         return _detection_frame(*([np.zeros(0)] * 8))
     frames = table["frame"].to_numpy(dtype=np.int64)
     ids = table["id"].to_numpy(dtype=np.int64)
     box = table[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
-    visibility = (table["visibility"].to_numpy(dtype=np.float64) if "visibility" in table
-                  else np.ones(count))
-    category = table["category"].to_numpy(dtype=np.int64) if "category" in table else np.ones(count, dtype=np.int64)
+    visibility = (
+        table["visibility"].to_numpy(dtype=np.float64) if "visibility" in table else np.ones(count)
+    )
+    category = (
+        table["category"].to_numpy(dtype=np.int64)
+        if "category" in table
+        else np.ones(count, dtype=np.int64)
+    )
     size = np.sqrt(np.maximum(box[:, 2] * box[:, 3], 0.0))
-    recall = (config.recall_max * _sigmoid((size - config.recall_size_mid) / config.recall_size_scale)
-              * _sigmoid((visibility - config.recall_visibility_mid) / config.recall_visibility_scale))
+    recall = (
+        config.recall_max
+        * _sigmoid((size - config.recall_size_mid) / config.recall_size_scale)
+        * _sigmoid((visibility - config.recall_visibility_mid) / config.recall_visibility_scale)
+    )
     on = _markov_on(frames, ids, recall, config.mean_miss_run, uniforms[:, 0])
 
     _, track_index = np.unique(ids, return_inverse=True)
     track_offset = rng.standard_normal(track_index.max() + 1)[track_index] * config.score_track_sd
     quality = config.score_floor + (config.score_max - config.score_floor) * _sigmoid(
-        (size - config.score_size_mid) / config.score_size_scale)
+        (size - config.score_size_mid) / config.score_size_scale
+    )
     quality *= 1.0 - config.visibility_weight + config.visibility_weight * visibility
     score = quality + track_offset + normals[:, 0] * config.score_frame_sd
 
     centre = box[:, :2] + box[:, 2:] / 2 + normals[:, 1:3] * config.centre_noise * size[:, None]
     dims = box[:, 2:] * np.exp(normals[:, 3:5] * config.size_noise)
     confused = uniforms[:, 1] < config.category_confusion
-    shifted = (category - 1 + 1 + (uniforms[:, 2] < 0.5)) % 3 + 1
+    shifted = (category + (uniforms[:, 2] < 0.5)) % 3 + 1  # one of the two other categories
     category = np.where(confused & np.isin(category, CATEGORIES), shifted, category)
-    del image_size
-    return _detection_frame(frames[on], (centre[:, 0] - dims[:, 0] / 2)[on], (centre[:, 1] - dims[:, 1] / 2)[on],
-                            dims[on, 0], dims[on, 1], score[on], category[on], ids[on])
+    return _detection_frame(
+        frames[on],
+        (centre[:, 0] - dims[:, 0] / 2)[on],
+        (centre[:, 1] - dims[:, 1] / 2)[on],
+        dims[on, 0],
+        dims[on, 1],
+        score[on],
+        category[on],
+        ids[on],
+    )
 
 
 def _size_model(truth) -> tuple[float, float, float]:
@@ -1070,10 +1472,16 @@ def _size_model(truth) -> tuple[float, float, float]:
     w = np.maximum(truth["width"].to_numpy(dtype=np.float64), 1.0)
     h = np.maximum(truth["height"].to_numpy(dtype=np.float64), 1.0)
     log_size = 0.5 * np.log(w * h)
-    return float(np.median(log_size)), float(max(np.std(log_size), 0.1)), float(np.median(np.log(w / h)))
+    return (
+        float(np.median(log_size)),
+        float(max(np.std(log_size), 0.1)),
+        float(np.median(np.log(w / h))),
+    )
 
 
-def _random_false_positives(truth, config: DetectionConfig, rng, image_size, frames: int) -> pd.DataFrame:
+def _random_false_positives(
+    truth, config: DetectionConfig, rng, image_size, frames: int
+) -> pd.DataFrame:
     width, height = image_size
     counts = rng.poisson(config.false_positives_per_frame, frames)
     total = int(counts.sum())
@@ -1101,11 +1509,21 @@ def _fire_sources(frame, source, config: DetectionConfig, rng, base_boxes) -> pd
     centre = base_boxes[:, :2] + base_boxes[:, 2:] / 2 + jitter[:, :2] * size[:, None]
     dims = base_boxes[:, 2:] * np.exp(jitter[:, 2:])
     category = np.ones(count, dtype=np.int64)
-    return _detection_frame(frame[on], (centre[:, 0] - dims[:, 0] / 2)[on], (centre[:, 1] - dims[:, 1] / 2)[on],
-                            dims[on, 0], dims[on, 1], score[on], category[on], source[on])
+    return _detection_frame(
+        frame[on],
+        (centre[:, 0] - dims[:, 0] / 2)[on],
+        (centre[:, 1] - dims[:, 1] / 2)[on],
+        dims[on, 0],
+        dims[on, 1],
+        score[on],
+        category[on],
+        source[on],
+    )
 
 
-def _lifetimes(run_start: np.ndarray, run_length: np.ndarray, config: DetectionConfig, rng) -> tuple[np.ndarray, np.ndarray]:
+def _lifetimes(
+    run_start: np.ndarray, run_length: np.ndarray, config: DetectionConfig, rng
+) -> tuple[np.ndarray, np.ndarray]:
     """A window of each source's in-view run: source_frames long, or the whole run if shorter."""
     low, high = config.source_frames
     duration = np.minimum(rng.integers(low, high + 1, len(run_length)), run_length)
@@ -1116,7 +1534,9 @@ def _lifetimes(run_start: np.ndarray, run_length: np.ndarray, config: DetectionC
 def _longest_runs(inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start index and length of the longest run of True in each column of (frames, N)."""
     frames, count = inside.shape
-    padded = np.vstack([np.zeros((1, count), bool), inside, np.zeros((1, count), bool)]).astype(np.int8)
+    padded = np.vstack([np.zeros((1, count), bool), inside, np.zeros((1, count), bool)]).astype(
+        np.int8
+    )
     change = np.diff(padded, axis=0)
     starts_out, lengths_out = np.zeros(count, dtype=np.int64), np.zeros(count, dtype=np.int64)
     for column in range(count):
@@ -1128,18 +1548,27 @@ def _longest_runs(inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return starts_out, lengths_out
 
 
-def _scene_sources(truth, config: DetectionConfig, rng, image_size, frames: int, camera_motion) -> pd.DataFrame:
+def _scene_sources(
+    truth, config: DetectionConfig, rng, image_size, frames: int, camera_motion
+) -> pd.DataFrame:
     if config.false_sources == 0:
         return _detection_frame(*([np.zeros(0)] * 8))
     width, height = image_size
     motion = cumulative_motion(camera_motion_array(camera_motion, frames))  # frame 1 -> frame k
     candidates = 30 * config.false_sources
     anchor = rng.integers(0, frames, candidates)
-    points = rng.uniform([0.05 * width, 0.05 * height], [0.95 * width, 0.95 * height], (candidates, 2))
+    points = rng.uniform(
+        [0.05 * width, 0.05 * height], [0.95 * width, 0.95 * height], (candidates, 2)
+    )
     to_first = np.linalg.inv(motion[anchor])[:, :2, :]
     first = _apply(to_first, points)
     tracks = _apply(motion[:, None, :2, :], first[None])  # (frames, candidates, 2)
-    inside = ((tracks[..., 0] > 10) & (tracks[..., 0] < width - 10) & (tracks[..., 1] > 10) & (tracks[..., 1] < height - 10))
+    inside = (
+        (tracks[..., 0] > 10)
+        & (tracks[..., 0] < width - 10)
+        & (tracks[..., 1] > 10)
+        & (tracks[..., 1] < height - 10)
+    )
     run_start, run_length = _longest_runs(inside)
     chosen = np.argsort(-run_length, kind="stable")[: config.false_sources]
     chosen = chosen[run_length[chosen] > 0]
@@ -1159,12 +1588,16 @@ def _scene_sources(truth, config: DetectionConfig, rng, image_size, frames: int,
         box_parts.append(np.stack([centre[:, 0] - w / 2, centre[:, 1] - h / 2, w, h], -1))
     if not frame_parts:
         return _detection_frame(*([np.zeros(0)] * 8))
-    return _fire_sources(np.concatenate(frame_parts), np.concatenate(source_parts), config, rng,
-                         np.concatenate(box_parts))
+    return _fire_sources(
+        np.concatenate(frame_parts),
+        np.concatenate(source_parts),
+        config,
+        rng,
+        np.concatenate(box_parts),
+    )
 
 
-def _decoy_sources(boxes: pd.DataFrame, config: DetectionConfig, rng, truth) -> pd.DataFrame:
-    del truth
+def _decoy_sources(boxes: pd.DataFrame, config: DetectionConfig, rng) -> pd.DataFrame:
     if config.false_sources == 0 or boxes.empty:
         return _detection_frame(*([np.zeros(0)] * 8))
     table = boxes.sort_values(["decoy", "frame"], kind="stable")
@@ -1181,5 +1614,10 @@ def _decoy_sources(boxes: pd.DataFrame, config: DetectionConfig, rng, truth) -> 
         frame_parts.append(frames[keep])
         source_parts.append(np.full(int(keep.sum()), -2 - number))
         box_parts.append(rows[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)[keep])
-    return _fire_sources(np.concatenate(frame_parts), np.concatenate(source_parts), config, rng,
-                         np.concatenate(box_parts))
+    return _fire_sources(
+        np.concatenate(frame_parts),
+        np.concatenate(source_parts),
+        config,
+        rng,
+        np.concatenate(box_parts),
+    )

@@ -56,7 +56,7 @@ from sftrack.appearance import (
     scaled_images,
 )
 from sftrack.association import assign, box_areas, class_compatible, iou_xyxy
-from sftrack.boxes import tlwh_to_xyah, tlwh_to_xyxy, xyah_to_tlwh
+from sftrack.boxes import tlwh_to_xyxy, xyah_to_tlwh
 from sftrack.camera_motion import (
     COMPENSATION_MODES,
     CameraMotionConfig,
@@ -261,44 +261,63 @@ class FrameTracks:
         return len(self.track_id)
 
 
+class _Column:
+    """A named column (or block of columns) of one of ``_Tracks``' 2-D stores, as a view."""
+
+    def __init__(self, store: str, index: int | slice):
+        self.store = store
+        self.index = index
+
+    def __get__(self, obj: _Tracks, objtype: type | None = None) -> np.ndarray:
+        return getattr(obj, self.store)[:, self.index]
+
+    def __set__(self, obj: _Tracks, value: np.ndarray) -> None:
+        getattr(obj, self.store)[:, self.index] = value
+
+
 class _Tracks:
-    """Struct-of-arrays track table: row i of every array describes one track."""
+    """Struct-of-arrays track table: row i of every array describes one track.
 
-    FIELDS = ("key", "public_id", "mean", "covariance", "tracked", "activated", "category",
-              "score", "start", "end", "hits", "required", "embedding", "has_embedding",
-              "last_box")
+    Columns of the same dtype share one 2-D store, so dropping and appending tracks costs a few
+    array copies per frame however many fields there are.
+    """
 
-    def __init__(self, embedding_dim: int = 0):
-        self.key = np.zeros(0, dtype=np.int64)
-        self.public_id = np.zeros(0, dtype=np.int64)
-        self.mean = np.zeros((0, 8))
-        self.covariance = np.zeros((0, 8, 8))
-        self.tracked = np.zeros(0, dtype=bool)      # False: lost
-        self.activated = np.zeros(0, dtype=bool)    # False: unconfirmed
-        self.category = np.zeros(0, dtype=np.int64)
-        self.score = np.zeros(0)
-        self.start = np.zeros(0, dtype=np.int64)
-        self.end = np.zeros(0, dtype=np.int64)      # frame of the last match
-        self.hits = np.zeros(0, dtype=np.int64)     # consecutive matched frames while unconfirmed
-        self.required = np.zeros(0, dtype=np.int64)  # hits needed to confirm
-        self.embedding = np.zeros((0, embedding_dim))
-        self.has_embedding = np.zeros(0, dtype=bool)
-        self.last_box = np.zeros((0, 4))            # tlwh after the last match
+    mean = _Column("floats", slice(0, 8))          # Kalman state (cx, cy, a, h, velocities)
+    last_box = _Column("floats", slice(8, 12))     # tlwh after the last match
+    score = _Column("floats", 12)                  # score of the last matched detection
+    key = _Column("ints", 0)                       # internal, unique, never reused
+    public_id = _Column("ints", 1)                 # reported id; -1 until confirmed
+    category = _Column("ints", 2)
+    start = _Column("ints", 3)                     # frame of birth
+    end = _Column("ints", 4)                       # frame of the last match
+    hits = _Column("ints", 5)                      # matched frames while unconfirmed
+    required = _Column("ints", 6)                  # hits needed to confirm
+    tracked = _Column("flags", 0)                  # False: lost
+    activated = _Column("flags", 1)                # False: unconfirmed
+    has_embedding = _Column("flags", 2)
+    STORES = ("floats", "ints", "flags", "covariance", "embedding")
+
+    def __init__(self, rows: int = 0, embedding_dim: int = 0):
+        self.floats = np.zeros((rows, 13))
+        self.ints = np.zeros((rows, 7), dtype=np.int64)
+        self.flags = np.zeros((rows, 3), dtype=bool)
+        self.covariance = np.zeros((rows, 8, 8))
+        self.embedding = np.zeros((rows, embedding_dim))
 
     def __len__(self) -> int:
-        return len(self.key)
+        return len(self.floats)
 
-    def rebuild(self, keep: np.ndarray | None, new: dict[str, np.ndarray] | None) -> None:
-        """Drop rows where ``keep`` is False and append ``new`` rows, in one pass per array."""
-        for name in self.FIELDS:
+    def rebuild(self, keep: np.ndarray | None, new: _Tracks | None) -> None:
+        """Drop rows where ``keep`` is False and append the rows of ``new``."""
+        if new is not None and new.embedding.shape[1] != self.embedding.shape[1]:
+            # Tracks born without images have no embedding: widen to the new dimension.
+            width = max(new.embedding.shape[1], self.embedding.shape[1])
+            self.embedding = _widen(self.embedding, width)
+            new.embedding = _widen(new.embedding, width)
+        for name in self.STORES:
             current = getattr(self, name)
-            if name == "embedding" and new is not None and new[name].shape[1] != current.shape[1]:
-                # Tracks born without images have no embedding: widen to the new dimension.
-                width = max(current.shape[1], new[name].shape[1])
-                current = _widen(current, width)
-                new = {**new, name: _widen(new[name], width)}
             kept = current if keep is None else current[keep]
-            setattr(self, name, kept if new is None else np.concatenate([kept, new[name]]))
+            setattr(self, name, kept if new is None else np.concatenate([kept, getattr(new, name)]))
 
 
 class SFTrack:
@@ -444,7 +463,7 @@ class SFTrack:
             detection_index[matched_rows] = matched_dets
             tracks.mean[matched_rows], tracks.covariance[matched_rows] = kalman.update(
                 tracks.mean[matched_rows], tracks.covariance[matched_rows],
-                tlwh_to_xyah(boxes[matched_dets]), config.kalman)
+                _measurements(boxes[matched_dets]), config.kalman)
             tracks.score[matched_rows] = scores[matched_dets]
             tracks.end[matched_rows] = frame
             tracks.last_box[matched_rows] = xyah_to_tlwh(tracks.mean[matched_rows, :4])
@@ -465,33 +484,26 @@ class SFTrack:
 
         new = self._new_tracks(high, low, det_free, boxes, scores, classes, embeddings,
                                predicted, matched_rows, frame)
-        current_box = xyah_to_tlwh(tracks.mean[:, :4])
-        keep &= ~self._duplicates(current_box, keep)
+        keep &= ~self._duplicates(xyah_to_tlwh(tracks.mean[:, :4]), keep)
         self._previous_image = image
 
-        # Report, then compact the table (dropping and appending rows in one pass).
-        report = keep & tracks.tracked & tracks.activated
-        tentative = keep & tracks.tracked & ~tracks.activated & (detection_index >= 0)
-        output = FrameTracks(tracks.public_id[report], current_box[report], tracks.score[report],
-                             tracks.category[report], detection_index[report])
-        tentative_rows = FrameTracks(tracks.key[tentative], current_box[tentative],
-                                     tracks.score[tentative], tracks.category[tentative],
-                                     detection_index[tentative])
-        if new is not None or not keep.all():
-            tracks.rebuild(None if keep.all() else keep, new)
+        # Compact the table (dropping and appending rows in one pass), then report.
         if new is not None:
-            born_active = new["activated"]
-            newborn = FrameTracks(new["public_id"][born_active], new["last_box"][born_active],
-                                  new["score"][born_active], new["category"][born_active],
-                                  new["detection_index"][born_active])
-            output = _concat_frame_tracks(output, newborn)
-            born_waiting = ~born_active
-            tentative_rows = _concat_frame_tracks(tentative_rows, FrameTracks(
-                new["key"][born_waiting], new["last_box"][born_waiting],
-                new["score"][born_waiting], new["category"][born_waiting],
-                new["detection_index"][born_waiting]))
-        self.last_tentative = tentative_rows
-        return output
+            tracks.rebuild(None if keep.all() else keep, new[0])
+            detection_index = np.concatenate([detection_index[keep], new[1]])
+        elif not keep.all():
+            tracks.rebuild(keep, None)
+            detection_index = detection_index[keep]
+        box = xyah_to_tlwh(tracks.mean[:, :4])
+        tracked = tracks.tracked
+        activated = tracks.activated
+        report = tracked & activated
+        tentative = tracked & ~activated & (detection_index >= 0)
+        self.last_tentative = FrameTracks(tracks.key[tentative], box[tentative],
+                                          tracks.score[tentative], tracks.category[tentative],
+                                          detection_index[tentative])
+        return FrameTracks(tracks.public_id[report], box[report], tracks.score[report],
+                           tracks.category[report], detection_index[report])
 
     # ------------------------------------------------------------------ steps
 
@@ -541,7 +553,7 @@ class SFTrack:
     def _new_tracks(self, high: np.ndarray, low: np.ndarray, det_free: np.ndarray,
                     boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray,
                     embeddings: _Embeddings | None, predicted: np.ndarray,
-                    matched_rows: np.ndarray, frame: int) -> dict[str, np.ndarray] | None:
+                    matched_rows: np.ndarray, frame: int) -> tuple[_Tracks, np.ndarray] | None:
         config = self.config
         born_high = high[det_free[high] & (scores[high] >= config.new_track_threshold)]
         born_low = np.zeros(0, dtype=np.int64)
@@ -561,33 +573,36 @@ class SFTrack:
         if len(born) == 0:
             return None
         n = len(born)
-        mean, covariance = kalman.initiate(tlwh_to_xyah(boxes[born]), config.kalman)
+        new = _Tracks(n, self._tracks.embedding.shape[1] if embeddings is None else 0)
+        new.mean, new.covariance = kalman.initiate(_measurements(boxes[born]), config.kalman)
         from_low = np.zeros(n, dtype=bool)
         from_low[len(born_high):] = True
-        required = np.where(from_low, 2 if embeddings is not None else config.motion_only_init_frames, 2)
+        low_hits = 2 if embeddings is not None else config.motion_only_init_frames
+        new.required = np.where(from_low, low_hits, 2)
         # ByteTrack confirms tracks born on the very first frame at once (nothing to wait for).
         activated = ~from_low & (self._updates == 1)
         keys = np.arange(self._next_key, self._next_key + n)
         self._next_key += n
-        public = np.full(n, -1, dtype=np.int64)
-        public[activated] = np.arange(self._next_public, self._next_public + int(activated.sum()))
-        self._next_public += int(activated.sum())
-        self.public_ids_by_key.update(zip(keys[activated].tolist(), public[activated].tolist(),
-                                          strict=True))
+        new.key = keys
+        new.public_id = -1
+        if activated.any():
+            count = int(activated.sum())
+            public = np.arange(self._next_public, self._next_public + count)
+            self._next_public += count
+            new.public_id[activated] = public
+            self.public_ids_by_key.update(zip(keys[activated].tolist(), public.tolist(),
+                                              strict=True))
         if embeddings is not None:
-            embedding, has_embedding = embeddings.for_detections(born)
-        else:
-            embedding = np.zeros((n, self._tracks.embedding.shape[1]))
-            has_embedding = np.zeros(n, dtype=bool)
-        return {
-            "key": keys, "public_id": public, "mean": mean, "covariance": covariance,
-            "tracked": np.ones(n, dtype=bool), "activated": activated,
-            "category": classes[born], "score": scores[born],
-            "start": np.full(n, frame, dtype=np.int64), "end": np.full(n, frame, dtype=np.int64),
-            "hits": np.ones(n, dtype=np.int64), "required": required.astype(np.int64),
-            "embedding": embedding, "has_embedding": has_embedding,
-            "last_box": boxes[born].copy(), "detection_index": born,
-        }
+            new.embedding, new.has_embedding = embeddings.for_detections(born)
+        new.tracked = True
+        new.activated = activated
+        new.category = classes[born]
+        new.score = scores[born]
+        new.start = frame
+        new.end = frame
+        new.hits = 1
+        new.last_box = boxes[born]
+        return new, born
 
     def _duplicates(self, current_box: np.ndarray, alive: np.ndarray) -> np.ndarray:
         """Rows to drop: of a tracked/lost pair overlapping > duplicate_iou, the younger one."""
@@ -606,6 +621,16 @@ class SFTrack:
         drop[lost[q[age_tracked > age_lost]]] = True
         drop[tracked[p[age_tracked <= age_lost]]] = True
         return drop
+
+
+def _measurements(tlwh: np.ndarray) -> np.ndarray:
+    """tlwh -> (cx, cy, a, h) like ``sftrack.boxes.tlwh_to_xyah``, without its error-state
+    bookkeeping (called several times per frame); zero-height boxes get aspect 0."""
+    out = tlwh.copy()
+    out[:, :2] += tlwh[:, 2:] / 2
+    height = tlwh[:, 3]
+    out[:, 2] = tlwh[:, 2] / np.where(height > 0, height, np.inf)
+    return out
 
 
 def _iou_tlwh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -722,15 +747,6 @@ def _widen(features: np.ndarray, width: int) -> np.ndarray:
 def _empty_frame_tracks() -> FrameTracks:
     return FrameTracks(np.zeros(0, dtype=np.int64), np.zeros((0, 4)), np.zeros(0),
                        np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-
-
-def _concat_frame_tracks(a: FrameTracks, b: FrameTracks) -> FrameTracks:
-    if len(b) == 0:
-        return a
-    if len(a) == 0:
-        return b
-    return FrameTracks(*(np.concatenate([getattr(a, f.name), getattr(b, f.name)])
-                         for f in dataclasses.fields(FrameTracks)))
 
 
 RESULT_COLUMNS = ("frame", "track_id", "left", "top", "width", "height", "score", "category",

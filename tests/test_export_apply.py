@@ -328,3 +328,44 @@ def test_config_is_validated():
         ExportConfig(default_occlusion=7)
     with pytest.raises(ValueError, match="default_category"):
         ExportConfig(default_category=0)
+
+
+@pytest.mark.realdata
+def test_empty_export_of_all_real_sequences_is_byte_identical(shared_gt_dir, tmp_path):
+    root = tmp_path / "root"
+    shutil.copytree(shared_gt_dir, root / GT_SUBDIR)
+    export_dataset(root, tmp_path / "out", empty_flags(), make_decisions([]).iloc[:0])
+    names = sorted(p.name for p in shared_gt_dir.glob("*.txt"))
+    assert len(names) == 150
+    assert sorted(p.name for p in (tmp_path / "out" / "GT").iterdir()) == names
+    match, mismatch, errors = filecmp.cmpfiles(shared_gt_dir, tmp_path / "out" / "GT", names,
+                                               shallow=False)
+    assert (len(match), mismatch, errors) == (150, [], [])
+
+
+@pytest.mark.realdata
+def test_real_train_and_test_relations_survive_refinement(shared_gt_dir):
+    for sequence, relation in (("M0101", "all"), ("M0203", "in_view")):
+        gt = read_gt(shared_gt_dir / f"{sequence}_gt.txt")
+        whole = read_gt(shared_gt_dir / f"{sequence}_gt_whole.txt")
+        assert gt_relation(gt, whole) == relation
+        rows = whole.iloc[[3, 40, 200]]
+        decisions = make_decisions([
+            {"sequence": sequence, "action": "delete",
+             "payload": {"frame": int(rows.iloc[0].frame), "id": int(rows.iloc[0].id)}},
+            {"sequence": sequence, "action": "modify",
+             "payload": {"frame": int(rows.iloc[1].frame), "id": int(rows.iloc[1].id),
+                         "left": 1.0}},
+            {"sequence": sequence, "action": "add", "payload": {
+                "frame": 5, "left": 3.0, "top": 3.0, "width": 9.0, "height": 9.0,
+                "out_of_view": 3}},
+            {"sequence": sequence, "action": "add", "payload": {
+                "frame": 6, "left": 3.0, "top": 3.0, "width": 9.0, "height": 9.0}},
+        ])
+        result = refine_sequence(sequence, gt, whole, empty_flags(), decisions)
+        assert len(result.applied) == 4
+        assert gt_relation(result.gt, result.whole) == relation
+        assert len(result.whole) == len(whole) + 1
+        deleted_from_gt = relation == "all" or rows.iloc[0].out_of_view == 1
+        out_of_view_box_in_gt = relation == "all"
+        assert len(result.gt) == len(gt) - deleted_from_gt + out_of_view_box_in_gt + 1

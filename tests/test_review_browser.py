@@ -116,10 +116,24 @@ def click_and_wait_saved(page, button: str, after: int) -> list[int]:
     return list(range(int(first), int(last or first) + 1))
 
 
+def text_field(page, label: str):
+    """A viser text input by its label (its <label for> does not point at the input)."""
+    row = page.locator("div.mantine-Flex-root").filter(
+        has=page.locator(f'label:text-is("{label}")'))
+    return row.locator("input, textarea").last
+
+
+def choose(page, label: str, option: str) -> None:
+    """Pick an option of a viser dropdown (a Mantine combobox, not a <select>)."""
+    page.get_by_label(label, exact=True).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
 def dismiss_webgl_notice(page) -> None:
-    notice = page.get_by_role("alert").filter(has_text="Software WebGL")
+    notice = page.locator(".mantine-Notification-root").filter(has_text="Software WebGL")
     if notice.count():
-        notice.get_by_role("button").first.click()
+        notice.locator("button").first.click()
+        notice.wait_for(state="detached")
 
 
 def test_render_step_accept_reject_edit_lands_in_the_journal(page, sample, tmp_path):
@@ -143,15 +157,16 @@ def test_render_step_accept_reject_edit_lands_in_the_journal(page, sample, tmp_p
         assert click_and_wait_saved(page, "Save edit", 2) == [3]
         wait_for_flag(page, data, 3)
         page.get_by_text(f"Reviewed 3 / {len(data)}").wait_for()
-
-        # back to the accepted flag: drawn in the accepted style, its history on the page
-        page.get_by_label("Status", exact=True).select_option("all")
-        page.get_by_role("button", name="Previous", exact=True).click()
-        wait_for_flag(page, data, 2)
-        page.get_by_text(re.compile(r"#3 edit by ana")).wait_for()
         dismiss_webgl_notice(page)
         (REPO / "artifacts").mkdir(exist_ok=True)
         page.screenshot(path=str(REPO / "artifacts" / "review-app.png"))
+
+        # back to the accepted flag: drawn in the accepted style, its history on the page
+        choose(page, "Status", "all")
+        page.get_by_role("button", name="Previous", exact=True).click()
+        wait_for_flag(page, data, 2)
+        page.get_by_text(re.compile(r"#3 edit by ana")).wait_for()
+        page.wait_for_selector(f'rect[data-role="current"][data-flag="{data.flag_ids[2]}"]')
 
         history = server.journal.history()
     assert list(history["action"]) == ["accept", "reject", "edit"]
@@ -282,8 +297,9 @@ def test_sigkill_mid_session_loses_no_decision_shown_as_saved(page, sample, tmp_
         page.wait_for_selector('.review-frame rect[data-role="current"]')
         for button in ("Accept", "Reject", "Accept group", "Accept", "Add box"):
             shown += click_and_wait_saved(page, button, max(shown, default=0))
-        page.get_by_label("Note", exact=True).fill("dust on the lens")
-        page.get_by_label("Note", exact=True).press("Enter")
+        note = text_field(page, "Note")
+        note.fill("dust on the lens")
+        note.press("Enter")
         shown += click_and_wait_saved(page, "Save note", max(shown))
         page.get_by_role("button", name="Reject", exact=True).click()  # in flight when killed
         os.kill(process.pid, signal.SIGKILL)
@@ -301,7 +317,8 @@ def test_sigkill_mid_session_loses_no_decision_shown_as_saved(page, sample, tmp_
         # yet) and shows the journal's state
         process, url = start_subprocess_server(sample, journal, port)
         page.get_by_text("Nothing saved in this tab yet.").wait_for(timeout=30_000)
-        page.get_by_text(f"Reviewed {reviewed} / {len(ReviewData.load(sample.root, sample.flags_path))}").wait_for()
+        total = len(ReviewData.load(sample.root, sample.flags_path))
+        page.get_by_text(f"Reviewed {reviewed} / {total}").wait_for()
         after = click_and_wait_saved(page, "Accept", int(history["decision_id"].max()))
         assert after[0] > max(history["decision_id"])
     finally:

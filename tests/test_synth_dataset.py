@@ -41,7 +41,9 @@ def digest_tree(root):
 
 
 def box_set(table):
-    return set(map(tuple, table[["frame", "id", "left", "top", "width", "height"]].to_numpy().tolist()))
+    return set(
+        map(tuple, table[["frame", "id", "left", "top", "width", "height"]].to_numpy().tolist())
+    )
 
 
 def test_root_opens_in_the_uavdt_layout_and_every_file_reads_back(dataset):
@@ -80,7 +82,14 @@ def test_published_gt_is_clean_minus_removed_plus_added_box_for_box(dataset):
         removed = box_set(rows[rows["kind"].isin(REMOVED_KINDS)])
         added = box_set(rows[rows["kind"].isin(ADDED_KINDS)])
         for kind in ("whole", "gt"):
-            clean = box_set(read_gt(dataset / "truth" / "GT" / f"{sequence}_gt{'_whole' if kind == 'whole' else ''}.txt"))
+            clean = box_set(
+                read_gt(
+                    dataset
+                    / "truth"
+                    / "GT"
+                    / f"{sequence}_gt{'_whole' if kind == 'whole' else ''}.txt"
+                )
+            )
             published = box_set(read_gt(root.gt_path(sequence, kind)))
             if kind == "whole":
                 assert removed <= clean and not (added & clean)
@@ -107,24 +116,33 @@ def test_typical_density_sizes_and_categories(dataset):
     assert sides.min() >= 4 and np.median(sides) <= 45
 
 
+def warp_error(previous, current, affine):
+    """Mean absolute difference between ``current`` and ``previous`` warped by ``affine``, away
+    from the borders (where the warp has no source pixels)."""
+    warped = cv2.warpAffine(previous, affine, (1024, 540), flags=cv2.INTER_LINEAR)
+    return np.mean(np.abs(warped - current)[60:480, 60:964])
+
+
 def test_camera_motion_csv_matches_the_rendered_frames(dataset):
     root = open_dataset(dataset)
     for sequence in root.sequences:
         motion = read_camera_motion(dataset / "truth" / "camera_motion.csv", sequence, FRAMES)
         assert np.allclose(motion[0], [[1, 0, 0], [0, 1, 0]])
         frame = FRAMES // 2
-        previous = cv2.imread(str(root.image_path(sequence, frame - 1)), cv2.IMREAD_GRAYSCALE).astype(np.float32)
-        current = cv2.imread(str(root.image_path(sequence, frame)), cv2.IMREAD_GRAYSCALE).astype(np.float32)
-        inner = (slice(60, 480), slice(60, 964))
-
-        def error(affine):
-            warped = cv2.warpAffine(previous, affine, (1024, 540), flags=cv2.INTER_LINEAR)
-            return np.mean(np.abs(warped - current)[inner])
-
+        previous = cv2.imread(
+            str(root.image_path(sequence, frame - 1)), cv2.IMREAD_GRAYSCALE
+        ).astype(np.float32)
+        current = cv2.imread(str(root.image_path(sequence, frame)), cv2.IMREAD_GRAYSCALE).astype(
+            np.float32
+        )
         true = motion[frame - 1]
         off_by_one_pixel = true + np.array([[0, 0, 1.0], [0, 0, 0.0]])
-        assert error(true) < 0.8 * error(off_by_one_pixel)
-        assert error(true) < 0.5 * error(np.eye(2, 3))
+        assert warp_error(previous, current, true) < 0.8 * warp_error(
+            previous, current, off_by_one_pixel
+        )
+        assert warp_error(previous, current, true) < 0.5 * warp_error(
+            previous, current, np.eye(2, 3)
+        )
 
 
 def test_render_draws_vehicles_where_the_truth_says():
@@ -134,15 +152,25 @@ def test_render_draws_vehicles_where_the_truth_says():
     truth = scene.truth[(scene.truth["frame"] == 3) & (scene.truth["occlusion_visibility"] > 0.9)]
     assert len(truth) > 5
     changed = np.abs(image - empty).max(axis=2) > 20
-    inside = [changed[int(r.top):int(r.top + r.height) + 1, int(r.left):int(r.left + r.width) + 1].mean()
-              for r in truth.itertuples()]
+    inside = [
+        changed[
+            int(r.top) : int(r.top + r.height) + 1, int(r.left) : int(r.left + r.width) + 1
+        ].mean()
+        for r in truth.itertuples()
+    ]
     assert np.median(inside) > 0.2
     mask = np.zeros(changed.shape, bool)
     for r in truth.itertuples():
-        mask[max(int(r.top) - 3, 0):int(r.top + r.height) + 4, max(int(r.left) - 3, 0):int(r.left + r.width) + 4] = True
+        mask[
+            max(int(r.top) - 3, 0) : int(r.top + r.height) + 4,
+            max(int(r.left) - 3, 0) : int(r.left + r.width) + 4,
+        ] = True
     hidden = scene.truth[scene.truth["frame"] == 3]
     for r in hidden.itertuples():
-        mask[max(int(r.top) - 3, 0):int(r.top + r.height) + 4, max(int(r.left) - 3, 0):int(r.left + r.width) + 4] = True
+        mask[
+            max(int(r.top) - 3, 0) : int(r.top + r.height) + 4,
+            max(int(r.left) - 3, 0) : int(r.left + r.width) + 4,
+        ] = True
     assert changed[~mask].mean() < 0.01
 
 
@@ -163,8 +191,21 @@ def test_a_failed_build_leaves_nothing_behind(tmp_path):
 
 def test_cli_synth_without_images(tmp_path):
     out = tmp_path / "cli"
-    result = CliRunner().invoke(app, ["synth", str(out), "--sequences", "1", "--frames", "20",
-                                      "--no-images", "--seed", "2", "--quiet"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "synth",
+            str(out),
+            "--sequences",
+            "1",
+            "--frames",
+            "20",
+            "--no-images",
+            "--seed",
+            "2",
+            "--quiet",
+        ],
+    )
     assert result.exit_code == 0, result.output
     root = open_dataset(out)
     assert root.sequences == ("S0101",) and not root.has_images("S0101")

@@ -24,7 +24,9 @@ def static_truth(frames: int, sizes, visibility=1.0) -> pd.DataFrame:
         left, top = 20 + (track % 20) * 48, 20 + (track // 20) * 48
         for frame in range(1, frames + 1):
             rows.append((frame, track, left, top, size, size, 1, visibility))
-    return pd.DataFrame(rows, columns=["frame", "id", "left", "top", "width", "height", "category", "visibility"])
+    return pd.DataFrame(
+        rows, columns=["frame", "id", "left", "top", "width", "height", "category", "visibility"]
+    )
 
 
 def true_part(detections):
@@ -54,7 +56,9 @@ def miss_runs(detections, truth):
     found = set(zip(detections["frame"], detections["source"], strict=True))
     runs = []
     for _, rows in truth.groupby("id"):
-        missed = np.array([(f, i) not in found for f, i in zip(rows["frame"], rows["id"], strict=True)])
+        missed = np.array(
+            [(f, i) not in found for f, i in zip(rows["frame"], rows["id"], strict=True)]
+        )
         edges = np.diff(np.r_[0, missed.astype(int), 0])
         runs.extend(np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1))
     return np.array(runs)
@@ -108,7 +112,9 @@ def test_without_camera_motion_false_sources_stay_put():
 def test_rendered_decoys_become_false_sources():
     scene = simulate_scene(SceneConfig(frames=120, decoys=2), seed=7)
     config = DetectionConfig(source_frames=(100, 120))
-    detections = simulate_detections(scene.truth, config, seed=7, frames=120, false_source_boxes=scene.decoys)
+    detections = simulate_detections(
+        scene.truth, config, seed=7, frames=120, false_source_boxes=scene.decoys
+    )
     sources = detections[detections["source"] <= -2]
     assert sources["source"].nunique() == 2
     first = sources[sources["source"] == -2]
@@ -123,7 +129,16 @@ def test_same_seed_same_detections_and_output_shape():
     first = simulate_detections(truth, seed=8)
     assert first.equals(simulate_detections(truth, seed=8))
     assert not first.equals(simulate_detections(truth, seed=9))
-    assert list(first.columns) == ["frame", "left", "top", "width", "height", "score", "category", "source"]
+    assert list(first.columns) == [
+        "frame",
+        "left",
+        "top",
+        "width",
+        "height",
+        "score",
+        "category",
+        "source",
+    ]
     assert first["frame"].is_monotonic_increasing
     assert first["score"].between(0, 1).all()
     assert (first["left"] >= 0).all() and (first["left"] + first["width"] <= 1024 + 1e-9).all()
@@ -135,17 +150,29 @@ def test_scene_motion_from_tracks_recovers_a_common_translation():
     motion = scene_motion_from_tracks(truth, 30)
     assert motion.shape == (30, 2, 3)
     assert np.allclose(motion[1:, 0, 2], 2.0) and np.allclose(motion[1:, 1, 2], 0.0)
-    table = pd.DataFrame({"frame": [2], "a00": [1.0], "a01": [0.0], "a02": [3.0], "a10": [0.0],
-                          "a11": [1.0], "a12": [0.0]})
+    table = pd.DataFrame(
+        {
+            "frame": [2],
+            "a00": [1.0],
+            "a01": [0.0],
+            "a02": [3.0],
+            "a10": [0.0],
+            "a11": [1.0],
+            "a12": [0.0],
+        }
+    )
     assert camera_motion_array(table, 3)[1, 0, 2] == 3.0
 
 
-@pytest.mark.parametrize("change, name", [
-    ({"recall_max": 1.5}, "recall_max"),
-    ({"mean_miss_run": 0.5}, "mean_miss_run"),
-    ({"source_frames": (50, 10)}, "source_frames"),
-    ({"false_sources": -1}, "false_sources"),
-])
+@pytest.mark.parametrize(
+    "change, name",
+    [
+        ({"recall_max": 1.5}, "recall_max"),
+        ({"mean_miss_run": 0.5}, "mean_miss_run"),
+        ({"source_frames": (50, 10)}, "source_frames"),
+        ({"false_sources": -1}, "false_sources"),
+    ],
+)
 def test_bad_detector_settings_are_refused_by_name(change, name):
     with pytest.raises(ValueError, match=name):
         DetectionConfig(**change)

@@ -5,7 +5,7 @@ decision set that touches every sequence (the worst case for export: nothing can
 per sequence, accepted missing stretches (new tracks), out-of-span removals, drift moves, edits,
 and add / delete / modify decisions. Then times, on one thread:
 
-* ``export``: :func:`uavdt_refine.export.export_dataset` (refine, write 150 files, diff, provenance);
+* ``export``: :func:`uavdt_refine.export.export_dataset` (refine, write, diff, provenance);
 * ``diff``: :func:`uavdt_refine.diff.diff_gt_dirs` of the source against the export;
 
 and, as baselines measured in the same run: the floor of reading and rewriting every GT file
@@ -127,11 +127,13 @@ def naive_diff(original: Path, refined: Path, sequences: list[str]) -> tuple[int
 
 
 def timed(label: str, function, *args):
-    start = time.perf_counter()
+    """Run once; print wall-clock and CPU seconds (CPU time is what "one core" means when other
+    processes share the machine). Returns (value, cpu seconds)."""
+    start, start_cpu = time.perf_counter(), time.process_time()
     value = function(*args)
-    elapsed = time.perf_counter() - start
-    print(f"{label:<44} {elapsed:7.2f} s")
-    return value, elapsed
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+    print(f"{label:<50} {elapsed:7.2f} s wall {cpu:7.2f} s cpu")
+    return value, cpu
 
 
 def main() -> int:
@@ -171,7 +173,7 @@ def main() -> int:
         print(f"decisions applied {result.provenance['decisions_applied']:,}, skipped {skipped:,}")
         agrees = naive == (total.boxes_added, total.boxes_removed)
         print(f"naive diff agrees on added/removed: {agrees}")
-        print(f"export + diff: {export_time + diff_time:.2f} s (target <= 10 s; floor "
+        print(f"export + diff: {export_time + diff_time:.2f} s cpu (target <= 10 s; floor "
               f"{floor:.2f} s; diff {naive_time / max(diff_time, 1e-9):.1f}x faster than naive)")
     return 0
 

@@ -233,17 +233,28 @@ class _SequenceState:
         self.base = unified
         self.columns = list(unified.columns)
         self.arrays = {name: unified[name].to_numpy() for name in self.columns}
-        self.frames = unified["frame"].to_numpy()
-        keys = zip(self.frames.tolist(), unified["id"].to_numpy().tolist(), strict=True)
-        self.index = dict(zip(keys, range(len(unified)), strict=True))
+        self.frames = self.arrays["frame"]
+        packed = _row_keys(unified)
+        self._order = np.argsort(packed, kind="stable")
+        self._sorted_keys = packed[self._order]
+        self._positions: dict[tuple[int, int], int | None] = {}
         self.overlay: dict[tuple[int, int], dict[str, Any] | None] = {}
         self._frame_rows: dict[int, np.ndarray] | None = None
+
+    def position(self, key: tuple[int, int]) -> int | None:
+        """Row of ``key`` in the base table (None if absent), looked up once and cached."""
+        if key not in self._positions:
+            packed = (key[0] << 32) | (key[1] & 0xFFFFFFFF)
+            slot = int(np.searchsorted(self._sorted_keys, packed))
+            found = slot < len(self._sorted_keys) and self._sorted_keys[slot] == packed
+            self._positions[key] = int(self._order[slot]) if found else None
+        return self._positions[key]
 
     def get(self, key: tuple[int, int]) -> dict[str, Any] | None:
         if key in self.overlay:
             row = self.overlay[key]
             return None if row is None else dict(row)
-        position = self.index.get(key)
+        position = self.position(key)
         if position is None:
             return None
         return {name: values[position].item() for name, values in self.arrays.items()}
@@ -259,13 +270,13 @@ class _SequenceState:
                                 for chunk in np.split(order, split) if len(chunk)}
         ids = self.arrays["id"]
         keys = [(frame, int(ids[i])) for i in self._frame_rows.get(frame, ())]
-        keys += [key for key in self.overlay if key[0] == frame and key not in self.index]
+        keys += [key for key in self.overlay if key[0] == frame and self.position(key) is None]
         return [key for key in keys if self.get(key) is not None]
 
     def table(self) -> pd.DataFrame:
         touched = np.zeros(len(self.base), dtype=bool)
         for key in self.overlay:
-            position = self.index.get(key)
+            position = self.position(key)
             if position is not None:
                 touched[position] = True
         rows = [row for row in self.overlay.values() if row is not None]
@@ -274,6 +285,14 @@ class _SequenceState:
             return kept.reset_index(drop=True)
         added = pd.DataFrame(rows, columns=self.columns).astype(self.base.dtypes.to_dict())
         return pd.concat([kept, added], ignore_index=True)
+
+
+def _records(table: pd.DataFrame) -> list[dict[str, Any]]:
+    """Rows as dicts of plain Python values (much faster than ``to_dict('records')`` on
+    Arrow-backed string columns)."""
+    columns = list(table.columns)
+    return [dict(zip(columns, values, strict=True))
+            for values in zip(*(table[name].tolist() for name in columns), strict=True)]
 
 
 def _flag_box(flag: Mapping[str, Any]) -> dict[str, float]:
@@ -297,8 +316,8 @@ def _track_categories(whole: pd.DataFrame) -> dict[int, int]:
     return dict(zip(best["id"].astype(int), best["category"].astype(int), strict=True))
 
 
-def _operations(sequence: str, flags: pd.DataFrame, decisions: pd.DataFrame,
-                whole: pd.DataFrame, gt: pd.DataFrame, config: ExportConfig,
+def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFrame,
+                gt: pd.DataFrame, config: ExportConfig,
                 skipped: list[dict[str, Any]]) -> list[_Operation]:
     """Turn the sequence's effective decisions into operations, ids resolved.
 
@@ -306,12 +325,12 @@ def _operations(sequence: str, flags: pd.DataFrame, decisions: pd.DataFrame,
     gets one id for all its boxes, assigned in group order, then ``add`` decisions without an id
     get one each, in decision order.
     """
-    flag_rows = {int(row["flag_id"]): row for row in flags.to_dict("records")}
+    flag_rows = {int(row["flag_id"]): row for row in _records(flags)}
     categories = _track_categories(whole)
     pending: list[tuple[str, Any, _Operation]] = []
     explicit_ids: set[int] = set()
 
-    for decision in decisions.to_dict("records"):
+    for decision in _records(decisions):
         action, payload = str(decision["action"]), dict(decision["payload"] or {})
         decision_id, flag_id = int(decision["decision_id"]), int(decision["flag_id"])
         if action == "reject":
@@ -319,7 +338,8 @@ def _operations(sequence: str, flags: pd.DataFrame, decisions: pd.DataFrame,
         if action in ("accept", "edit"):
             flag = flag_rows.get(flag_id)
             if flag is None:
-                skipped.append({"decision_id": decision_id, "flag_id": flag_id,
+                skipped.append({"decision_id": decision_id, "action": action,
+                                "flag_id": flag_id,
                                 "reason": "flag not in the flags table of this sequence"})
                 continue
             kind, frame, gt_id = str(flag["kind"]), int(flag["frame"]), int(flag["gt_id"])
@@ -376,7 +396,7 @@ def _operations(sequence: str, flags: pd.DataFrame, decisions: pd.DataFrame,
                 "change", decision_id, int(payload["frame"]), id=int(payload["id"]),
                 box=_payload_box(payload), new_id=new_id)))
         else:
-            skipped.append({"decision_id": decision_id, "flag_id": flag_id,
+            skipped.append({"decision_id": decision_id, "action": action, "flag_id": flag_id,
                             "reason": f"action {action!r} does not change boxes"})
 
     used = [int(whole["id"].max()) if len(whole) else 0, int(gt["id"].max()) if len(gt) else 0,
@@ -471,11 +491,11 @@ def refine_sequence(sequence: str, gt: pd.DataFrame, whole: pd.DataFrame, flags:
     flags = flags[flags["flag_id"].isin(decisions["flag_id"].to_numpy())]
     flags = flags[flags["sequence"] == sequence]
     flag_kinds = dict(zip(flags["flag_id"].astype(int), flags["kind"].astype(str), strict=True))
-    operations = _operations(sequence, flags, decisions, whole, gt, config, skipped)
+    operations = _operations(flags, decisions, whole, gt, config, skipped)
     gt_flags = tuple(int(gt[name].iat[0]) for name in GT_FLAG_COLUMNS) if len(gt) \
         else GT_FLAG_DEFAULTS
     state = _SequenceState(_unify(gt, whole, sequence))
-    by_decision = {int(row["decision_id"]): row for row in decisions.to_dict("records")}
+    by_decision = {int(row["decision_id"]): row for row in _records(decisions)}
     for operation in operations:
         problem = _apply(state, operation, relation, gt_flags, config)
         decision = by_decision[operation.decision_id]
@@ -643,6 +663,10 @@ def export_dataset(dataset_root: str | os.PathLike, out_dir: str | os.PathLike,
 
     building = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
+        # mkdtemp makes a private (0700) folder; the published export gets ordinary permissions.
+        umask = os.umask(0)
+        os.umask(umask)
+        building.chmod(0o777 & ~umask)
         gt_out = building / OUTPUT_GT_FOLDER
         gt_out.mkdir()
         refinements: dict[str, SequenceRefinement] = {}

@@ -16,8 +16,9 @@ steps, each undoing a known weakness of using tracker output as evidence:
    jitter without the lag of a causal filter.
 
 The result has one row per (segment, frame): ``frame, track_id, left, top, width, height,
-score, category, detected`` where ``score`` is the detection's score (0 for filled boxes) and
-``detected`` tells detected from filled boxes. ``track_id`` numbers the segments from 1.
+score, category, detected, detection_index`` where ``score`` is the detection's score (0 for
+filled boxes), ``detected`` tells detected from filled boxes and ``detection_index`` is the row of
+the detection in the input table (-1 for filled boxes). ``track_id`` numbers the segments from 1.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 PROPOSAL_COLUMNS = ("frame", "track_id", "left", "top", "width", "height", "score", "category",
-                    "detected")
+                    "detected", "detection_index")
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,7 @@ def empty_proposals() -> pd.DataFrame:
         "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
         **{c: np.zeros(0) for c in ("left", "top", "width", "height", "score")},
         "category": np.zeros(0, np.int64), "detected": np.zeros(0, bool),
+        "detection_index": np.zeros(0, np.int64),
     })
 
 
@@ -134,6 +136,7 @@ def proposals_from_tracks(tracks: pd.DataFrame, detections: pd.DataFrame,
         **{c: detections[c].to_numpy(dtype=np.float64)[detection_rows]
            for c in ("left", "top", "width", "height", "score")},
         "category": kept["category"].to_numpy(dtype=np.int64),
+        "detection_index": detection_rows,
     }).sort_values(["track", "frame"], kind="stable", ignore_index=True)
     # A track may hold two rows for one frame only through a tracker bug; keep the first.
     table = table.drop_duplicates(["track", "frame"], keep="first", ignore_index=True)
@@ -176,11 +179,14 @@ def proposals_from_tracks(tracks: pd.DataFrame, detections: pd.DataFrame,
     full_boxes = _smooth(full_boxes, full_segment, config.smooth_window)
     score = np.where(detected, table["score"].to_numpy()[np.minimum(position, len(table) - 1)], 0.0)
     category = table["category"].to_numpy()[before]
+    source_row = np.where(detected, table["detection_index"].to_numpy()[
+        np.minimum(position, len(table) - 1)], -1)
     return pd.DataFrame({
         "frame": full_frame.astype(np.int64), "track_id": full_segment.astype(np.int64) + 1,
         "left": full_boxes[:, 0], "top": full_boxes[:, 1],
         "width": full_boxes[:, 2], "height": full_boxes[:, 3],
         "score": score, "category": category.astype(np.int64), "detected": detected,
+        "detection_index": source_row.astype(np.int64),
     })
 
 

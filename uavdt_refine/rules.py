@@ -40,6 +40,8 @@ import pandas as pd
 
 from uavdt_refine.formats import IMAGE_HEIGHT, IMAGE_WIDTH
 
+WHOLE_TRACK_FEATURES = ("bias", "log_length", "static_fraction", "score_residual",
+                        "hit_rate_residual", "log_jitter_ratio", "size_outlier", "mean_score")
 FLAG_ROW_COLUMNS = (
     "frame", "kind", "left", "top", "width", "height", "gt_id", "proposal_id", "group", "score",
     "category", "evidence",
@@ -80,21 +82,34 @@ class RulesConfig:
     """Prior for P(miss at k+1 | miss at k) inside tracks: how bursty misses are."""
     prior_weight: float = 20.0
     """How many observed frames the two priors above are worth."""
-    whole_track_weights: tuple[float, ...] = (-3.0, 4.0, 2.5, 1.2, -2.0, -1.5)
-    """Logistic weights for a whole missing track: bias, hit rate, mean detection score,
-    log10(length), static-with-the-scene fraction, size outlier (|log area ratio| to the GT)."""
+    prior_end_error: float = 0.05
+    """Prior share of GT track ends that go on past their object (or start before it)."""
+    prior_spurious: float = 0.03
+    """Prior share of GT tracks with no object at all."""
+    whole_track_weights: tuple[float, ...] = (0.0, 1.0, -1.0, -5.0, 3.0, 3.0, -1.0, 1.0)
+    """Logistic weights scoring a proposal stretch linked to no GT track (a whole missing
+    track, or a persistent false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
+    bias, log10(length), moves-with-the-scene fraction, |score - expected score for its size|,
+    hit rate - expected recall for its size, log(jitter / annotated objects' jitter), size
+    outlier (|log area ratio| to the GT median), mean detection score. The expectations come
+    from the detections that match GT boxes in the same sequence: a false source does not look
+    to the detector like the annotated vehicles do."""
     attached_weights: tuple[float, ...] = (1.0, 2.0, 2.0, 0.5)
-    """Logistic weights for a missing stretch of a GT track: bias, hit rate in the stretch,
-    mean detection score of the proposal, log10(proposal length)."""
+    """Logistic weights for a gap (a hole inside a GT track that the proposal bridges): bias,
+    hit rate in the stretch, mean detection score in it, log10(proposal length)."""
+    extension_bonus: float = 1.0
+    """Added to the whole-track logit of a stretch that continues a GT track past its end."""
     static_speed: float = 0.3
-    """A proposal moving less than this many pixels per frame relative to the scene is static."""
+    """A stretch whose motion differs from the scene's by less than this many pixels per frame
+    (over 5-frame steps) moves with the scene."""
     image_width: int = IMAGE_WIDTH
     image_height: int = IMAGE_HEIGHT
 
     def __post_init__(self) -> None:
         for name in ("cover_iou", "attach_iou", "support_iou", "ignore_overlap",
                      "outside_fraction", "max_spurious_support", "min_missing_score",
-                     "min_removal_score", "prior_miss_rate", "prior_miss_persistence"):
+                     "min_removal_score", "prior_miss_rate", "prior_miss_persistence",
+                     "prior_end_error", "prior_spurious"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
@@ -105,8 +120,9 @@ class RulesConfig:
                              f"got {self.min_whole_track_length!r}")
         if self.prior_weight < 0 or self.static_speed < 0:
             raise ValueError("rules settings prior_weight and static_speed must be >= 0")
-        if len(self.whole_track_weights) != 6:
-            raise ValueError("rules setting whole_track_weights needs 6 numbers")
+        if len(self.whole_track_weights) != len(WHOLE_TRACK_FEATURES):
+            raise ValueError(f"rules setting whole_track_weights needs {len(WHOLE_TRACK_FEATURES)} "
+                             f"numbers ({', '.join(WHOLE_TRACK_FEATURES)})")
         if len(self.attached_weights) != 4:
             raise ValueError("rules setting attached_weights needs 4 numbers")
         if self.image_width < 1 or self.image_height < 1:
@@ -255,64 +271,169 @@ def _empty_rows() -> pd.DataFrame:
 # Scene motion
 
 
-def scene_motion(gt: pd.DataFrame, proposals: pd.DataFrame) -> pd.DataFrame:
-    """Per-frame translation of the scene (pixels, frame k-1 -> k), estimated without images.
+def scene_motion(gt: pd.DataFrame, frames: int) -> np.ndarray:
+    """Cumulative translation of the scene, shape (frames + 1, 2): row k is where a world-fixed
+    point seen at (0, 0) in frame 0 appears in frame k (row 0 is unused, zero).
 
-    Every track (GT and proposal) votes with its centre displacement; the scene moves with
-    whatever does not move by itself (parked cars, buildings, world-fixed false detections), so
-    the estimate is the median of the slowest half of the votes. Returns columns frame, dx, dy
-    (0 where no track spans the frame pair).
+    Without images the scene motion is read off the annotations: per frame, the median
+    displacement of the GT box centres of tracks present in both frames. Where traffic goes
+    both ways or stands still, the median follows the ground. Frames with no such pair add 0.
     """
-    parts = []
-    for table, key in ((gt, "id"), (proposals, "track_id")):
-        if len(table) == 0:
-            continue
-        ordered = table.sort_values([key, "frame"], kind="stable")
-        ident = ordered[key].to_numpy()
+    step = np.zeros((frames + 1, 2))
+    if len(gt) > 1:
+        ordered = gt.sort_values(["id", "frame"], kind="stable")
+        ident = ordered["id"].to_numpy()
         frame = ordered["frame"].to_numpy(dtype=np.int64)
-        cx = ordered["left"].to_numpy() + ordered["width"].to_numpy() / 2
-        cy = ordered["top"].to_numpy() + ordered["height"].to_numpy() / 2
+        centre = _boxes(ordered)
+        centre = centre[:, :2] + centre[:, 2:] / 2
         valid = (ident[1:] == ident[:-1]) & (frame[1:] == frame[:-1] + 1)
-        parts.append(pd.DataFrame({"frame": frame[1:][valid], "dx": np.diff(cx)[valid],
-                                   "dy": np.diff(cy)[valid]}))
-    if not parts:
-        return pd.DataFrame({"frame": np.zeros(0, np.int64), "dx": np.zeros(0), "dy": np.zeros(0)})
-    votes = pd.concat(parts, ignore_index=True)
-    votes["speed"] = np.hypot(votes["dx"], votes["dy"])
-    votes = votes.sort_values(["frame", "speed"], kind="stable")
-    rank = votes.groupby("frame").cumcount().to_numpy()
-    size = votes.groupby("frame")["speed"].transform("size").to_numpy()
-    slow = votes[rank <= (size - 1) // 2]
-    return slow.groupby("frame", as_index=False)[["dx", "dy"]].median()
+        moves = pd.DataFrame({"frame": frame[1:][valid], "dx": np.diff(centre[:, 0])[valid],
+                              "dy": np.diff(centre[:, 1])[valid]})
+        median = moves.groupby("frame")[["dx", "dy"]].median()
+        index = median.index.to_numpy()
+        inside = index <= frames
+        step[index[inside]] = median.to_numpy()[inside]
+    return np.cumsum(step, axis=0)
 
 
-def static_fraction(proposals: pd.DataFrame, motion: pd.DataFrame, speed: float) -> pd.Series:
-    """Per proposal track: fraction of its frame steps in which it moves with the scene (its
-    displacement differs from the scene's by less than ``speed`` pixels)."""
-    ordered = proposals.sort_values(["track_id", "frame"], kind="stable")
-    ident = ordered["track_id"].to_numpy()
+@dataclass(frozen=True)
+class DetectorProfile:
+    """How the detector sees the annotated objects of one sequence, by box size.
+
+    Built from the detections that match GT boxes: the median score and the recall (share of
+    GT boxes detected) per size bin, and the typical frame-to-frame jitter of a matched
+    detection's centre relative to its size. A proposal that scores, fires or jitters unlike
+    these is unlike the annotated vehicles.
+    """
+
+    sizes: np.ndarray
+    scores: np.ndarray
+    recalls: np.ndarray
+    jitter: float
+
+    def expected_score(self, size: np.ndarray) -> np.ndarray:
+        return np.interp(np.log(np.maximum(size, 1.0)), self.sizes, self.scores)
+
+    def expected_recall(self, size: np.ndarray) -> np.ndarray:
+        return np.interp(np.log(np.maximum(size, 1.0)), self.sizes, self.recalls)
+
+
+def _second_difference_jitter(ident: np.ndarray, frame: np.ndarray, centre: np.ndarray,
+                              size: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Per row k: |c[k-1] - 2 c[k] + c[k+1]| / size[k] where rows k-1, k, k+1 are consecutive
+    frames of one track and all valid; NaN elsewhere. (Smooth motion cancels; noise stays.)"""
+    out = np.full(len(ident), np.nan)
+    if len(ident) < 3:
+        return out
+    ok = ((ident[2:] == ident[:-2]) & (frame[2:] == frame[:-2] + 2) & (frame[1:-1] == frame[:-2] + 1)
+          & valid[2:] & valid[1:-1] & valid[:-2])
+    second = centre[:-2] - 2 * centre[1:-1] + centre[2:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        value = np.hypot(second[:, 0], second[:, 1]) / np.maximum(size[1:-1], 1.0)
+    out[1:-1] = np.where(ok, value, np.nan)
+    return out
+
+
+def detector_profile(gt: pd.DataFrame, detections: pd.DataFrame, config: RulesConfig,
+                     bins: int = 8) -> DetectorProfile:
+    """The :class:`DetectorProfile` of one sequence (neutral defaults when there is no data)."""
+    default = DetectorProfile(np.array([0.0, 1.0]), np.array([0.5, 0.5]), np.array([0.8, 0.8]),
+                              0.1)
+    if len(gt) < 10 or len(detections) == 0:
+        return default
+    ordered = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    boxes = _boxes(ordered)
     frame = ordered["frame"].to_numpy(dtype=np.int64)
-    cx = ordered["left"].to_numpy() + ordered["width"].to_numpy() / 2
-    cy = ordered["top"].to_numpy() + ordered["height"].to_numpy() / 2
-    valid = (ident[1:] == ident[:-1]) & (frame[1:] == frame[:-1] + 1)
-    step = pd.DataFrame({"track_id": ident[1:][valid], "frame": frame[1:][valid],
-                         "dx": np.diff(cx)[valid], "dy": np.diff(cy)[valid]})
-    step = step.merge(motion, on="frame", how="left", suffixes=("", "_scene")).fillna(0.0)
-    residual = np.hypot(step["dx"] - step["dx_scene"], step["dy"] - step["dy_scene"])
-    # A smoothed residual: single-step jitter of detections should not make a box "move".
-    step["static"] = residual.to_numpy() < speed * 3
-    return step.groupby("track_id")["static"].mean()
+    iou, row = best_overlap(frame, boxes, detections["frame"].to_numpy(), _boxes(detections))
+    detected = iou >= config.support_iou
+    matched = iou >= 0.5
+    size = np.sqrt(np.maximum(boxes[:, 2] * boxes[:, 3], 1.0))
+    log_size = np.log(size)
+    edges = np.unique(np.quantile(log_size, np.linspace(0, 1, bins + 1)))
+    if len(edges) < 2:
+        edges = np.array([log_size.min() - 0.5, log_size.min() + 0.5])
+    which = np.clip(np.searchsorted(edges, log_size, side="right") - 1, 0, len(edges) - 2)
+    centres = (edges[:-1] + edges[1:]) / 2
+    det_scores = detections["score"].to_numpy(dtype=np.float64)
+    score_of_row = np.where(matched, det_scores[np.maximum(row, 0)], np.nan)
+    table = pd.DataFrame({"bin": which, "detected": detected, "score": score_of_row})
+    per_bin = table.groupby("bin").agg(recall=("detected", "mean"), score=("score", "median"))
+    per_bin = per_bin.reindex(np.arange(len(centres)))
+    recall = per_bin["recall"].to_numpy()
+    score = per_bin["score"].to_numpy()
+    known = ~np.isnan(score) & ~np.isnan(recall)
+    if not known.any():
+        return default
+    det_boxes = _boxes(detections)[np.maximum(row, 0)]
+    det_centre = det_boxes[:, :2] + det_boxes[:, 2:] / 2
+    jitter = _second_difference_jitter(ordered["id"].to_numpy(), frame, det_centre, size, matched)
+    typical = float(np.nanmedian(jitter)) if np.isfinite(jitter).any() else default.jitter
+    return DetectorProfile(centres[known], score[known], recall[known], max(typical, 1e-3))
 
 
 # ---------------------------------------------------------------------------------------------
 # Missing boxes and gaps
 
 
+def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_length,
+                          run_hit_rate, run_mean_score, run_size, gt, gt_boxes, props,
+                          detections, profile: DetectorProfile, config: RulesConfig) -> np.ndarray:
+    """(runs, len(WHOLE_TRACK_FEATURES)) feature matrix of candidate stretches."""
+    count = len(run_length)
+    row_frame = frame[rows]
+    # Moves with the scene: compare 5-frame displacements with the scene's over the same frames.
+    last_frame = int(frame.max()) if len(frame) else 1
+    scene = scene_motion(gt, last_frame)
+    centre = boxes[rows, :2] + boxes[rows, 2:] / 2
+    lag = 5
+    static = np.full(count, 0.0)
+    if len(rows) > lag:
+        same = (run[lag:] == run[:-lag]) & (row_frame[lag:] == row_frame[:-lag] + lag)
+        own = centre[lag:] - centre[:-lag]
+        ground = scene[row_frame[lag:]] - scene[row_frame[:-lag]]
+        residual = np.hypot(*(own - ground).T) / lag
+        steps = np.bincount(run[lag:][same], minlength=count)
+        still = np.bincount(run[lag:][same], residual[same] < config.static_speed, minlength=count)
+        static = np.where(steps > 0, still / np.maximum(steps, 1), 0.0)
+
+    jitter_ratio = np.ones(count)
+    if detections is not None and len(detections) and "detection_index" in props:
+        index = props["detection_index"].to_numpy(dtype=np.int64)[rows]
+        raw = _boxes(detections)[np.maximum(index, 0)]
+        raw_centre = raw[:, :2] + raw[:, 2:] / 2
+        jitter = _second_difference_jitter(run, row_frame, raw_centre, size[rows],
+                                           detected[rows] & (index >= 0))
+        per_run = pd.Series(jitter).groupby(run).agg(["median", "count"]).reindex(range(count))
+        enough = per_run["count"].fillna(0).to_numpy() >= 5
+        jitter_ratio = np.where(enough, per_run["median"].to_numpy() / profile.jitter, 1.0)
+
+    gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else 0.0
+    size_outlier = np.abs(np.log(run_size ** 2 / gt_area)) if gt_area > 0 else np.zeros(count)
+    score_residual = np.abs(run_mean_score - profile.expected_score(run_size))
+    hit_residual = run_hit_rate - profile.expected_recall(run_size)
+    return np.column_stack([
+        np.ones(count), np.log10(np.maximum(run_length, 1)), static, score_residual,
+        hit_residual, np.log(np.clip(jitter_ratio, 0.05, 20.0)), size_outlier, run_mean_score,
+    ])
+
+
 def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame | None,
-                 config: RulesConfig) -> pd.DataFrame:
-    """Missing and gap flag rows (without flag_id / sequence), groups numbered from 0."""
+                 config: RulesConfig, detections: pd.DataFrame | None = None,
+                 also_annotated: pd.DataFrame | None = None,
+                 profile: DetectorProfile | None = None) -> pd.DataFrame:
+    """Missing and gap flag rows (without flag_id / sequence), groups numbered from 0.
+
+    ``detections`` (the table the proposals were built from; needed for the jitter cue, via the
+    proposals' ``detection_index``) and ``profile`` feed the score of unlinked stretches.
+    ``also_annotated``: boxes annotated elsewhere that the checked GT leaves out on purpose
+    (e.g. the partly out-of-view boxes of ``SEQ_gt_whole.txt`` that ``SEQ_gt.txt`` omits); a
+    proposal they cover is not missing.
+    """
     if len(proposals) == 0:
         return _empty_rows()
+    if profile is None:
+        profile = detector_profile(gt, detections if detections is not None else gt.iloc[:0],
+                                   config)
     props = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
     frame = props["frame"].to_numpy(dtype=np.int64)
     track = props["track_id"].to_numpy(dtype=np.int64)
@@ -329,6 +450,10 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     if ignore is not None and len(ignore):
         ioa, _ = best_overlap(frame, boxes, ignore["frame"].to_numpy(), _boxes(ignore), "ioa")
         in_ignore = ioa >= config.ignore_overlap
+    if also_annotated is not None and len(also_annotated):
+        other, _ = best_overlap(frame, boxes, also_annotated["frame"].to_numpy(),
+                                _boxes(also_annotated))
+        in_ignore |= other >= config.cover_iou
     outside = outside_fraction(boxes, config.image_width, config.image_height)
     candidate = (iou < config.cover_iou) & ~in_ignore & (outside < 0.5)
 
@@ -390,49 +515,45 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     out_boxes = boxes[rows] + row_offset
     out_boxes[:, 2:] = np.maximum(out_boxes[:, 2:], 1.0)
 
-    # Per-run and per-track statistics for the score.
+    # Per-run statistics for the score.
     run_length = np.bincount(run).astype(np.float64)
-    run_hits = np.bincount(run, detected[rows]).astype(np.float64)
-    track_stats = pd.DataFrame({"track": track, "detected": detected,
-                                "score": np.where(detected, det_score, np.nan),
-                                "area": boxes[:, 2] * boxes[:, 3]}).groupby("track").agg(
-        length=("detected", "size"), hits=("detected", "sum"), mean_score=("score", "mean"),
-        area=("area", "median"))
-    run_track = track[run_first]
-    stats = track_stats.loc[run_track]
-    track_length = stats["length"].to_numpy(dtype=np.float64)
-    track_hit_rate = stats["hits"].to_numpy(dtype=np.float64) / np.maximum(track_length, 1)
-    track_mean_score = np.nan_to_num(stats["mean_score"].to_numpy(dtype=np.float64))
+    row_detected = detected[rows]
+    run_hits = np.bincount(run, row_detected).astype(np.float64)
     run_hit_rate = run_hits / run_length
-
-    motion = scene_motion(gt, props)
-    static = static_fraction(props, motion, config.static_speed)
-    track_static = static.reindex(run_track).fillna(0.0).to_numpy()
-    gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else float("nan")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        size_outlier = np.abs(np.log(stats["area"].to_numpy() / gt_area))
-    size_outlier = np.nan_to_num(size_outlier, nan=0.0, posinf=0.0)
+    run_mean_score = (np.bincount(run, np.where(row_detected, det_score[rows], 0.0))
+                      / np.maximum(run_hits, 1))
+    size = np.sqrt(np.maximum(boxes[:, 2] * boxes[:, 3], 1.0))
+    run_size = pd.Series(size[rows]).groupby(run).median().to_numpy()
+    track_length = np.bincount(track - track.min())[track[run_first] - track.min()].astype(float)
+    features = _whole_track_features(run, rows, frame, track, boxes, size, detected, run_length,
+                                     run_hit_rate, run_mean_score, run_size, gt, gt_boxes,
+                                     props, detections, profile, config)
 
     weights = np.asarray(config.attached_weights)
-    attached_logit = (weights[0] + weights[1] * run_hit_rate + weights[2] * track_mean_score
+    attached_logit = (weights[0] + weights[1] * run_hit_rate + weights[2] * run_mean_score
                       + weights[3] * np.log10(np.maximum(track_length, 1)))
-    whole = np.asarray(config.whole_track_weights)
-    whole_logit = (whole[0] + whole[1] * track_hit_rate + whole[2] * track_mean_score
-                   + whole[3] * np.log10(np.maximum(run_length, 1)) + whole[4] * track_static
-                   + whole[5] * size_outlier)
-    run_score = np.where(link_id >= 0, _sigmoid(attached_logit), _sigmoid(whole_logit))
+    whole_logit = features @ np.asarray(config.whole_track_weights)
+    # A hole both sides of which the tracker ties to one GT track is very likely a real gap;
+    # a stretch continuing a GT track on one side only must also look like a real object (a
+    # tracker can drift from a vehicle onto a false source), so it gets the whole-track score
+    # with a bonus for the continuation.
+    extension = (link_id >= 0) & ~is_gap
+    run_score = np.where(is_gap, _sigmoid(attached_logit),
+                         _sigmoid(whole_logit + np.where(extension, config.extension_bonus, 0.0)))
     keep_run = (run_score >= config.min_missing_score) & (
         (link_id >= 0) | (run_length >= config.min_whole_track_length))
 
     keep_row = keep_run[run]
     kinds = np.where(is_gap, "gap", "missing")
     evidence = _evidence_strings({
-        "detected": detected[rows], "detection_score": np.where(detected[rows], det_score[rows], 0.0),
+        "detected": row_detected,
+        "detection_score": np.where(row_detected, det_score[rows], 0.0),
         "iou_nearest_gt": iou[rows], "run_length": run_length[run].astype(np.int64),
-        "run_hit_rate": run_hit_rate[run], "track_length": track_length[run].astype(np.int64),
-        "track_hit_rate": track_hit_rate[run], "track_mean_score": track_mean_score[run],
-        "static_fraction": track_static[run], "size_outlier": size_outlier[run],
+        "run_hit_rate": run_hit_rate[run], "run_mean_score": run_mean_score[run],
+        "track_length": track_length[run].astype(np.int64),
         "linked_gt_id": link_id[run],
+        **{name: features[run, column] for column, name in enumerate(WHOLE_TRACK_FEATURES)
+           if name not in ("bias", "mean_score")},
     })
     result = pd.DataFrame({
         "frame": frame[rows], "kind": kinds[run],
@@ -513,15 +634,67 @@ def miss_statistics(gt_sorted: pd.DataFrame, detected: np.ndarray,
     return row_rate, row_persistence, float(rate), float(min(persistence, 0.995))
 
 
+def visibility_class(gt_sorted: pd.DataFrame, attributes: pd.DataFrame | None) -> np.ndarray:
+    """Per GT row: 0 for a box annotated as fully in view and not occluded (or without
+    attributes), else ``10 * occlusion + out_of_view`` from the whole file's attributes."""
+    if attributes is None or len(attributes) == 0 or "occlusion" not in attributes:
+        return np.zeros(len(gt_sorted), dtype=np.int64)
+    code = attributes["occlusion"].to_numpy(dtype=np.int64) * 10 + attributes[
+        "out_of_view"].to_numpy(dtype=np.int64)
+    lookup = pd.Series(code, index=pd.MultiIndex.from_arrays(
+        [attributes["frame"].to_numpy(np.int64), attributes["id"].to_numpy(np.int64)]))
+    lookup = lookup[~lookup.index.duplicated()]
+    found = lookup.reindex(pd.MultiIndex.from_arrays([gt_sorted["frame"].to_numpy(np.int64),
+                                                      gt_sorted["id"].to_numpy(np.int64)]))
+    code = found.fillna(11).to_numpy(dtype=np.int64)
+    return np.where(code == 11, 0, code)
+
+
+def box_miss_probability(gt_sorted: pd.DataFrame, detected: np.ndarray, classes: np.ndarray,
+                         track_rate: np.ndarray, profile: DetectorProfile,
+                         config: RulesConfig) -> np.ndarray:
+    """Per GT row: how likely the detector misses this box if the object is really there.
+
+    The larger of the track's own miss rate and what the box's size and annotated visibility
+    predict: 1 - expected recall for the size x the recall ratio of its visibility class (e.g.
+    boxes annotated as heavily occluded are found less often, measured in this sequence).
+    """
+    size = np.sqrt(np.maximum(gt_sorted["width"].to_numpy() * gt_sorted["height"].to_numpy(), 1.0))
+    clear = classes == 0
+    clear_recall = detected[clear].mean() if clear.any() else detected.mean() if len(detected) else 1.0
+    clear_recall = max(float(clear_recall), 1e-3)
+    counts = pd.DataFrame({"c": classes, "d": detected}).groupby("c")["d"].agg(["sum", "size"])
+    weight = config.prior_weight
+    ratio = ((counts["sum"] + weight * clear_recall) / (counts["size"] + weight)) / clear_recall
+    ratio = np.minimum(ratio.reindex(classes).fillna(1.0).to_numpy(), 1.0)
+    ratio[clear] = 1.0
+    expected = profile.expected_recall(size) * ratio
+    return np.clip(np.maximum(track_rate, 1.0 - expected), 1e-4, 0.999)
+
+
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
-                  config: RulesConfig) -> pd.DataFrame:
-    """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0."""
+                  config: RulesConfig, attributes: pd.DataFrame | None = None,
+                  profile: DetectorProfile | None = None) -> pd.DataFrame:
+    """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
+
+    Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
+    detector missed the real object k frames running. Its chance under the sequence's miss
+    model is ``q_1 q_2 ... q_k`` with ``q_1`` the box's miss probability
+    (:func:`box_miss_probability`) and later factors at least the miss persistence (misses come
+    in bursts). The score is the posterior share of errors, ``prior / (prior + (1 - prior) x
+    chance)``, with the configured prior rate of wrong track ends (spurious tracks: their own
+    prior, the chance over the whole track). ``attributes`` (frame, id, occlusion, out_of_view:
+    the whole file) let annotated occlusion explain misses.
+    """
     if len(gt) == 0:
         return _empty_rows()
     gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    if profile is None:
+        profile = detector_profile(gt_sorted, detections, config)
     supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config)
-    rate, persistence, sequence_rate, sequence_persistence = miss_statistics(
-        gt_sorted, detected, config)
+    rate, persistence, sequence_rate, _ = miss_statistics(gt_sorted, detected, config)
+    classes = visibility_class(gt_sorted, attributes)
+    miss = box_miss_probability(gt_sorted, detected, classes, rate, profile, config)
     ident = gt_sorted["id"].to_numpy(dtype=np.int64)
     frame = gt_sorted["frame"].to_numpy(dtype=np.int64)
     boxes = _boxes(gt_sorted)
@@ -530,36 +703,52 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     support_fraction = grouped.transform("mean").to_numpy()
     track_length = grouped.transform("size").to_numpy()
     big = np.iinfo(np.int64).max
-    first_supported = pd.Series(np.where(supported, position, big)).groupby(ident).transform("min").to_numpy()
-    last_supported = pd.Series(np.where(supported, position, -1)).groupby(ident).transform("max").to_numpy()
+    first_supported = (pd.Series(np.where(supported, position, big)).groupby(ident)
+                       .transform("min").to_numpy())
+    last_supported = (pd.Series(np.where(supported, position, -1)).groupby(ident)
+                      .transform("max").to_numpy())
 
     spurious = support_fraction <= config.max_spurious_support
     leading = ~spurious & (position < first_supported)
     trailing = ~spurious & (position > last_supported)
-    # Distance (in boxes) from the supported part of the track: the k-th unsupported box beyond
-    # it is legitimate only if the detector missed k frames in a row.
-    distance = np.where(leading, first_supported - position, np.where(trailing, position - last_supported, 0))
-    chance = rate * persistence ** np.maximum(distance - 1, 0)
-    outside = outside_fraction(boxes, config.image_width, config.image_height) > config.outside_fraction
-    end_score = np.where(outside, np.maximum(1.0 - chance, 0.95), 1.0 - chance)
-
-    # Spurious: nothing sees the track; long tracks with no support are surer.
-    unsupported_run = track_length * (1.0 - support_fraction)
-    spurious_score = (1.0 - support_fraction / max(config.max_spurious_support, 1e-9) * 0.5) * (
-        1.0 - rate * persistence ** np.maximum(unsupported_run - 1, 0))
-
-    kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
-    score = np.where(spurious, spurious_score, end_score)
-    keep = (kind != "") & ~(spurious & supported) & (score >= config.min_removal_score)
-    # Group ids: one per spurious track, one per (track, end).
+    distance = np.where(leading, first_supported - position,
+                        np.where(trailing, position - last_supported, 0))
+    # Spurious tracks: one run over all the track's unsupported boxes, in frame order.
+    spurious_rank = (pd.Series(~supported & spurious).groupby(ident).cumsum().to_numpy())
+    distance = np.where(spurious, np.where(supported, 0, spurious_rank), distance)
     end_code = np.where(spurious, 0, np.where(leading, 1, 2))
     group_key = ident * 3 + end_code
+
+    factor = np.where(distance == 1, miss, np.maximum(miss, persistence))
+    log_chance = np.zeros(len(gt_sorted))
+    in_run = distance > 0
+    rows = np.flatnonzero(in_run)
+    if len(rows):
+        order = rows[np.lexsort((distance[rows], group_key[rows]))]
+        logs = np.cumsum(np.log(factor[order]))
+        starts = np.r_[True, group_key[order][1:] != group_key[order][:-1]]
+        base = np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))
+        offset = np.r_[0.0, logs][base]
+        log_chance[order] = logs - offset
+    chance = np.exp(log_chance)
+    # A spurious track's score uses the chance over the whole track (its last unsupported box).
+    whole_chance = pd.Series(np.where(spurious & in_run, log_chance, 0.0)).groupby(ident).transform("min")
+    chance = np.where(spurious, np.exp(whole_chance.to_numpy()), chance)
+
+    prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
+    score = prior / (prior + (1.0 - prior) * chance)
+    outside = outside_fraction(boxes, config.image_width, config.image_height) > config.outside_fraction
+    score = np.where(outside & (leading | trailing), np.maximum(score, 0.95), score)
+
+    kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
+    keep = (kind != "") & ~(spurious & supported) & (score >= config.min_removal_score)
     _, group = np.unique(group_key, return_inverse=True)
     evidence = _evidence_strings({
         "detection_iou": det_iou, "detection_score": det_score, "supported": supported,
         "track_length": track_length.astype(np.int64), "support_fraction": support_fraction,
         "distance_to_support": distance.astype(np.int64), "mostly_outside_image": outside,
-        "track_miss_rate": rate, "track_miss_persistence": persistence,
+        "miss_probability": miss, "chance_if_real": chance, "visibility_class": classes,
+        "track_miss_rate": rate, "miss_persistence": persistence,
         "sequence_miss_rate": np.full(len(gt_sorted), sequence_rate),
     })
     result = pd.DataFrame({
@@ -578,8 +767,9 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
 
 
 def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
-                       ignore: pd.DataFrame | None = None,
-                       config: RulesConfig | None = None) -> pd.DataFrame:
+                       ignore: pd.DataFrame | None = None, config: RulesConfig | None = None,
+                       also_annotated: pd.DataFrame | None = None,
+                       attributes: pd.DataFrame | None = None) -> pd.DataFrame:
     """All flag rows of one sequence: missing, gap, out_of_span and spurious.
 
     Columns: ``FLAG_ROW_COLUMNS`` (the flags table without ``flag_id`` and ``sequence``); groups
@@ -587,8 +777,9 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
     group, then frame.
     """
     config = config or RulesConfig()
-    missing = find_missing(gt, proposals, ignore, config)
-    removals = find_removals(gt, detections, proposals, config)
+    profile = detector_profile(gt, detections, config)
+    missing = find_missing(gt, proposals, ignore, config, detections, also_annotated, profile)
+    removals = find_removals(gt, detections, proposals, config, attributes, profile)
     if len(missing):
         _, missing_group = np.unique(missing["group"].to_numpy(), return_inverse=True)
         missing["group"] = missing_group

@@ -59,6 +59,10 @@ class ScanConfig:
     """Frame rate of the sequences (UAVDT: 30); scales the tracker's lost-track buffer."""
     thumbnails_per_sequence: int = 4
     """How many of a sequence's top flag groups get a thumbnail in the report (with images)."""
+    cover_with_whole: bool = True
+    """When checking ``SEQ_gt.txt``: proposals covered by a box of ``SEQ_gt_whole.txt`` are not
+    missing (the whole file annotates them; the evaluation file leaves partly out-of-view boxes
+    out on purpose)."""
 
     def __post_init__(self) -> None:
         if self.gt_kind not in ("gt", "whole"):
@@ -73,7 +77,8 @@ class ScanConfig:
             "proposals": self.proposals.as_dict(),
             "rules": asdict(self.rules),
             "scan": {"gt_kind": self.gt_kind, "frame_rate": self.frame_rate,
-                     "thumbnails_per_sequence": self.thumbnails_per_sequence},
+                     "thumbnails_per_sequence": self.thumbnails_per_sequence,
+                     "cover_with_whole": self.cover_with_whole},
         }
 
     @classmethod
@@ -142,6 +147,17 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     gt_path = dataset.gt_path(sequence, config.gt_kind)
     gt = read_gt(gt_path, config.gt_kind)
     ignore = _read_ignore(dataset, sequence)
+    also_annotated = None
+    attributes = gt if config.gt_kind == "whole" else None
+    whole_path = dataset.gt_path(sequence, "whole")
+    if config.gt_kind == "gt" and whole_path.is_file():
+        # The whole file's occlusion / out-of-view attributes explain detector misses, and its
+        # boxes that the evaluation file leaves out are known objects, not missing ones.
+        attributes = read_gt(whole_path, "whole")
+        if config.cover_with_whole:
+            in_gt = pd.MultiIndex.from_arrays([gt["frame"], gt["id"]])
+            also_annotated = attributes[~pd.MultiIndex.from_arrays(
+                [attributes["frame"], attributes["id"]]).isin(in_gt)]
     detections = read_detections(detections_path)
     frames = int(max(gt["frame"].max() if len(gt) else 0,
                      detections["frame"].max() if len(detections) else 0,
@@ -169,7 +185,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     proposals = build_proposals(detections, config.proposals, frame_rate=config.frame_rate,
                                 images=images, progress=tracker_progress)
     tracked = time.perf_counter()
-    flags = find_discrepancies(gt, detections, proposals, ignore, config.rules)
+    flags = find_discrepancies(gt, detections, proposals, ignore, config.rules, also_annotated,
+                               attributes)
     flags.insert(0, "sequence", sequence)
     if progress is not None:
         progress(frames, frames)

@@ -65,7 +65,14 @@ DETECTOR_NAME = "synth"
 TRUTH_FOLDER = "truth"
 REMOVED_KINDS = ("missing_box", "missing_track", "gap")
 ADDED_KINDS = ("early_start", "late_end", "spurious_track")
-INJECTED_KINDS = ("missing_box", "missing_track", "early_start", "late_end", "spurious_track", "gap")
+INJECTED_KINDS = (
+    "missing_box",
+    "missing_track",
+    "early_start",
+    "late_end",
+    "spurious_track",
+    "gap",
+)
 INJECTED_COLUMNS = ("sequence", "kind", "frame", "id", "left", "top", "width", "height")
 MOTION_COLUMNS = ("a00", "a01", "a02", "a10", "a11", "a12")
 
@@ -76,8 +83,10 @@ def _check(condition: bool, message: str) -> None:
 
 
 def _check_pair(name: str, value: tuple[int, int], low: int = 1) -> None:
-    _check(len(value) == 2 and low <= value[0] <= value[1],
-           f"{name} must be a (min, max) pair with {low} <= min <= max, got {value!r}")
+    _check(
+        len(value) == 2 and low <= value[0] <= value[1],
+        f"{name} must be a (min, max) pair with {low} <= min <= max, got {value!r}",
+    )
 
 
 @dataclass(frozen=True)
@@ -97,7 +106,8 @@ class InjectionConfig:
     early_start_rate: float = 0.05
     late_end_rate: float = 0.05
     extension: tuple[int, int] = (5, 40)
-    """Frames an early start or late end adds (the motion extrapolated from the track's end)."""
+    """Frames an early start or late end adds: the track's motion extrapolated while the box
+    stays in view, then held still (see ``_extension``)."""
     spurious_track_rate: float = 0.03
     spurious_length: tuple[int, int] = (10, 60)
     gap_rate: float = 0.05
@@ -105,22 +115,37 @@ class InjectionConfig:
     min_each: int = 1
     min_track_length: int = 20
     """Tracks with fewer boxes are left alone by the track-level errors."""
-    min_inside: float = 0.75
-    """Share of an added box that must lie inside the image (extensions stop at the border)."""
+    min_inside: float = 0.5
+    """Share of an extrapolated box that must lie inside the image; beyond it the box holds."""
 
     def __post_init__(self) -> None:
-        for name in ("missing_box_rate", "missing_track_rate", "early_start_rate", "late_end_rate",
-                     "spurious_track_rate", "gap_rate", "min_inside"):
+        for name in (
+            "missing_box_rate",
+            "missing_track_rate",
+            "early_start_rate",
+            "late_end_rate",
+            "spurious_track_rate",
+            "gap_rate",
+            "min_inside",
+        ):
             value = getattr(self, name)
             _check(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
         for name in ("missing_box_run", "extension", "spurious_length", "gap_length"):
             _check_pair(name, getattr(self, name))
-        _check(isinstance(self.min_each, int) and self.min_each >= 0, f"min_each must be an integer >= 0, got {self.min_each!r}")
-        _check(self.min_track_length >= 3, f"min_track_length must be >= 3, got {self.min_track_length!r}")
+        _check(
+            isinstance(self.min_each, int) and self.min_each >= 0,
+            f"min_each must be an integer >= 0, got {self.min_each!r}",
+        )
+        _check(
+            self.min_track_length >= 3,
+            f"min_track_length must be >= 3, got {self.min_track_length!r}",
+        )
 
 
 def _sequence_rng(seed: int, sequence: str, salt: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(sequence.encode()), salt]))
+    return np.random.default_rng(
+        np.random.SeedSequence([int(seed), zlib.crc32(sequence.encode()), salt])
+    )
 
 
 def _kind_of_table(table: pd.DataFrame) -> str:
@@ -146,9 +171,23 @@ def _clip_boxes(boxes: np.ndarray, image_size: tuple[int, int], integral: bool) 
     return np.stack([x1, y1, np.maximum(x2 - x1, 1), np.maximum(y2 - y1, 1)], -1)
 
 
-def _extension(track: pd.DataFrame, backwards: bool, length: int, frame_count: int,
-               image_size: tuple[int, int], min_inside: float, integral: bool) -> np.ndarray | None:
-    """Boxes (frame, left, top, width, height) extrapolating a track past its start or end."""
+def _extension(
+    track: pd.DataFrame,
+    backwards: bool,
+    length: int,
+    frame_count: int,
+    image_size: tuple[int, int],
+    min_inside: float,
+    integral: bool,
+    minimum: int = 1,
+) -> np.ndarray | None:
+    """Boxes (frame, left, top, width, height) continuing a track past its start or end.
+
+    The box follows the track's motion (a line fitted to its first or last five boxes) while at
+    least ``min_inside`` of it stays in the image, then holds still, the way an annotator drags
+    a box to the border and keeps it there. At most ``length`` frames (fewer where the sequence
+    begins or ends), None if fewer than ``minimum`` are available.
+    """
     rows = track.iloc[:5] if backwards else track.iloc[-5:]
     frames = rows["frame"].to_numpy(dtype=np.float64)
     boxes = rows[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
@@ -158,23 +197,30 @@ def _extension(track: pd.DataFrame, backwards: bool, length: int, frame_count: i
         velocity = np.zeros(2)
     anchor_frame = frames[0] if backwards else frames[-1]
     anchor = boxes[0] if backwards else boxes[-1]
+    # Shorten to the frames the sequence has; None if not even ``minimum`` remain.
+    room = int(anchor_frame - 1) if backwards else int(frame_count - anchor_frame)
+    length = min(length, room)
+    if length < minimum:
+        return None
     steps = np.arange(1, length + 1)
     new_frames = anchor_frame - steps if backwards else anchor_frame + steps
-    ok = (new_frames >= 1) & (new_frames <= frame_count)
     extended = np.tile(anchor, (length, 1))
     extended[:, :2] += velocity[None] * (new_frames - anchor_frame)[:, None]
-    ok &= _inside_share(extended, image_size) >= min_inside
-    # Keep only the run that touches the track: an annotation cannot skip back into view.
-    stop = int(np.argmin(ok)) if not ok.all() else length
-    if stop == 0:
-        return None
-    boxes_out = _clip_boxes(extended[:stop], image_size, integral)
-    out = np.column_stack([new_frames[:stop], boxes_out])
+    inside = _inside_share(extended, image_size) >= min_inside
+    moving = int(np.argmin(inside)) if not inside.all() else length
+    # Hold the last position that was still inside (or the anchor box itself).
+    extended[moving:] = extended[moving - 1] if moving else anchor
+    out = np.column_stack([new_frames, _clip_boxes(extended, image_size, integral)])
     return out[::-1] if backwards else out
 
 
-def _added_rows(kind: str, frames: np.ndarray, track_id: int, boxes: np.ndarray,
-                attributes: tuple[int, int, int]) -> pd.DataFrame:
+def _added_rows(
+    kind: str,
+    frames: np.ndarray,
+    track_id: int,
+    boxes: np.ndarray,
+    attributes: tuple[int, int, int],
+) -> pd.DataFrame:
     count = len(frames)
     names = gt_columns(kind)
     data = {"frame": frames.astype(np.int32), "id": np.full(count, track_id, dtype=np.int32)}
@@ -189,10 +235,16 @@ def _attributes_for(kind: str, category: int) -> tuple[int, int, int]:
     return (1, 1, int(category)) if kind == "whole" else (1, 1, -1)
 
 
-def inject_errors(clean_gt: pd.DataFrame, seed: int = 0, config: InjectionConfig | None = None, *,
-                  sequence: str = "", frame_count: int | None = None,
-                  image_size: tuple[int, int] = (IMAGE_WIDTH, IMAGE_HEIGHT),
-                  ignore: pd.DataFrame | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+def inject_errors(
+    clean_gt: pd.DataFrame,
+    seed: int = 0,
+    config: InjectionConfig | None = None,
+    *,
+    sequence: str = "",
+    frame_count: int | None = None,
+    image_size: tuple[int, int] = (IMAGE_WIDTH, IMAGE_HEIGHT),
+    ignore: pd.DataFrame | None = None,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Inject annotation errors into one sequence's ground truth.
 
     ``clean_gt`` is a 'whole' or 'gt' table (see :mod:`uavdt_refine.formats`); real UAVDT GT works
@@ -219,24 +271,41 @@ def inject_errors(clean_gt: pd.DataFrame, seed: int = 0, config: InjectionConfig
     ends = np.r_[starts[1:], len(clean)]
     lengths = ends - starts
     track_ids = ids[starts]
-    categories = (clean["category"].to_numpy()[starts] if kind == "whole" else np.ones(len(starts), dtype=int))
-    evaluable = (clean["out_of_view"].to_numpy() == 1) if kind == "whole" else np.ones(len(clean), dtype=bool)
+    categories = (
+        clean["category"].to_numpy()[starts] if kind == "whole" else np.ones(len(starts), dtype=int)
+    )
+    evaluable = (
+        (clean["out_of_view"].to_numpy() == 1)
+        if kind == "whole"
+        else np.ones(len(clean), dtype=bool)
+    )
 
     removed_rows: list[np.ndarray] = []
     injected: list[pd.DataFrame] = []
     added: list[pd.DataFrame] = []
 
     def record(kind_name: str, frames: np.ndarray, track_id: int, boxes: np.ndarray) -> None:
-        injected.append(pd.DataFrame({
-            "sequence": sequence, "kind": kind_name, "frame": frames.astype(np.int64),
-            "id": np.full(len(frames), track_id, dtype=np.int64),
-            **{name: boxes[:, i].astype(np.float64) for i, name in enumerate(("left", "top", "width", "height"))},
-        }))
+        injected.append(
+            pd.DataFrame(
+                {
+                    "sequence": sequence,
+                    "kind": kind_name,
+                    "frame": frames.astype(np.int64),
+                    "id": np.full(len(frames), track_id, dtype=np.int64),
+                    **{
+                        name: boxes[:, i].astype(np.float64)
+                        for i, name in enumerate(("left", "top", "width", "height"))
+                    },
+                }
+            )
+        )
 
     def count_for(rate: float, population: int) -> int:
         return max(config.min_each, int(round(rate * population))) if population else 0
 
-    long_tracks = [int(t) for t in rng.permutation(np.flatnonzero(lengths >= config.min_track_length))]
+    long_tracks = [
+        int(t) for t in rng.permutation(np.flatnonzero(lengths >= config.min_track_length))
+    ]
     used: set[int] = set()
 
     def take(count: int, accept: Callable[[int], bool]) -> None:
@@ -255,21 +324,40 @@ def inject_errors(clean_gt: pd.DataFrame, seed: int = 0, config: InjectionConfig
         record(kind_name, clean["frame"].to_numpy()[rows], int(track_ids[track]), box_values[rows])
 
     n_tracks = len(starts)
-    take(count_for(config.missing_track_rate, n_tracks),
-         lambda t: (remove("missing_track", t, np.arange(starts[t], ends[t])), True)[1])
+    take(
+        count_for(config.missing_track_rate, n_tracks),
+        lambda t: (remove("missing_track", t, np.arange(starts[t], ends[t])), True)[1],
+    )
 
     def extend(kind_name: str, backwards: bool) -> Callable[[int], bool]:
         def accept(track: int) -> bool:
-            rows = clean.iloc[starts[track]:ends[track]]
+            rows = clean.iloc[starts[track] : ends[track]]
             length = int(rng.integers(config.extension[0], config.extension[1] + 1))
-            out = _extension(rows, backwards, length, frame_count, image_size, config.min_inside, integral)
-            if out is None or len(out) < config.extension[0]:
+            out = _extension(
+                rows,
+                backwards,
+                length,
+                frame_count,
+                image_size,
+                config.min_inside,
+                integral,
+                config.extension[0],
+            )
+            if out is None:
                 return False
             frames, boxes = out[:, 0].astype(np.int64), out[:, 1:]
             record(kind_name, frames, int(track_ids[track]), boxes)
-            added.append(_added_rows(kind, frames, int(track_ids[track]), boxes,
-                                     _attributes_for(kind, categories[track])))
+            added.append(
+                _added_rows(
+                    kind,
+                    frames,
+                    int(track_ids[track]),
+                    boxes,
+                    _attributes_for(kind, categories[track]),
+                )
+            )
             return True
+
         return accept
 
     take(count_for(config.early_start_rate, n_tracks), extend("early_start", True))
@@ -295,7 +383,15 @@ def inject_errors(clean_gt: pd.DataFrame, seed: int = 0, config: InjectionConfig
     spoken = np.zeros(len(clean), dtype=bool)
     for rows in removed_rows:
         spoken[rows] = True
-    free = np.array([t for t in range(n_tracks) if t not in used and lengths[t] >= 2 * config.missing_box_run[1] + 4])
+    # Extended tracks may also lose a box inside; tracks already missing or gapped may not.
+    holed = {track for track in used if spoken[starts[track] : ends[track]].any()}
+    free = np.array(
+        [
+            t
+            for t in range(n_tracks)
+            if t not in holed and lengths[t] >= 2 * config.missing_box_run[1] + 4
+        ]
+    )
     if len(free):
         weights = lengths[free] / lengths[free].sum()
         for _attempt in range(wanted * 20):
@@ -305,7 +401,9 @@ def inject_errors(clean_gt: pd.DataFrame, seed: int = 0, config: InjectionConfig
             run = int(rng.integers(config.missing_box_run[0], config.missing_box_run[1] + 1))
             first = starts[track] + 2 + int(rng.integers(0, lengths[track] - run - 3))
             rows = np.arange(first, first + run)
-            neighbourhood = np.arange(max(first - 2, starts[track]), min(first + run + 2, ends[track]))
+            neighbourhood = np.arange(
+                max(first - 2, starts[track]), min(first + run + 2, ends[track])
+            )
             if spoken[neighbourhood].any() or not evaluable[rows].all():
                 continue
             spoken[rows] = True
@@ -313,15 +411,23 @@ def inject_errors(clean_gt: pd.DataFrame, seed: int = 0, config: InjectionConfig
             wanted -= 1
 
     next_id = int(clean["id"].max()) + 1
-    spurious = _spurious_tracks(clean, rng, config, count_for(config.spurious_track_rate, n_tracks),
-                                frame_count, image_size, ignore, integral)
+    spurious = _spurious_tracks(
+        clean,
+        rng,
+        config,
+        count_for(config.spurious_track_rate, n_tracks),
+        frame_count,
+        image_size,
+        ignore,
+        integral,
+    )
     for frames, boxes in spurious:
         category = int(rng.choice([1, 2, 3], p=[0.9, 0.06, 0.04]))
         record("spurious_track", frames, next_id, boxes)
         added.append(_added_rows(kind, frames, next_id, boxes, _attributes_for(kind, category)))
         next_id += 1
 
-    injected_table = (pd.concat(injected, ignore_index=True) if injected else _empty_injected())
+    injected_table = pd.concat(injected, ignore_index=True) if injected else _empty_injected()
     injected_table = _normalise_injected(injected_table)
     removed = np.concatenate(removed_rows) if removed_rows else np.zeros(0, dtype=np.int64)
     keep = np.ones(len(clean), dtype=bool)
@@ -335,17 +441,22 @@ def _empty_injected() -> pd.DataFrame:
 
 
 def _normalise_injected(table: pd.DataFrame) -> pd.DataFrame:
-    out = pd.DataFrame({
-        "sequence": table["sequence"].astype("string"),
-        "kind": table["kind"].astype("string"),
-        "frame": table["frame"].astype(np.int64),
-        "id": table["id"].astype(np.int64),
-        **{name: table[name].astype(np.float64) for name in ("left", "top", "width", "height")},
-    })
+    out = pd.DataFrame(
+        {
+            "sequence": table["sequence"].astype("string"),
+            "kind": table["kind"].astype("string"),
+            "frame": table["frame"].astype(np.int64),
+            "id": table["id"].astype(np.int64),
+            **{name: table[name].astype(np.float64) for name in ("left", "top", "width", "height")},
+        }
+    )
     order = {kind: index for index, kind in enumerate(INJECTED_KINDS)}
     rank = out["kind"].map(order).astype(np.int64)
-    return out.assign(_rank=rank).sort_values(["sequence", "_rank", "id", "frame"], kind="stable",
-                                             ignore_index=True).drop(columns="_rank")
+    return (
+        out.assign(_rank=rank)
+        .sort_values(["sequence", "_rank", "id", "frame"], kind="stable", ignore_index=True)
+        .drop(columns="_rank")
+    )
 
 
 def _scene_translation(clean: pd.DataFrame, frame_count: int) -> np.ndarray:
@@ -356,7 +467,9 @@ def _scene_translation(clean: pd.DataFrame, frame_count: int) -> np.ndarray:
     return np.vstack([np.zeros((1, 2)), np.cumsum(motion[:, :, 2], axis=0)])
 
 
-def _overlaps(frames: np.ndarray, boxes: np.ndarray, table_frames: np.ndarray, table_boxes: np.ndarray) -> bool:
+def _overlaps(
+    frames: np.ndarray, boxes: np.ndarray, table_frames: np.ndarray, table_boxes: np.ndarray
+) -> bool:
     """Whether any box of a track (one per frame of ``frames``, consecutive) touches a box of the
     same frame in a frame-sorted table."""
     low, high = np.searchsorted(table_frames, [frames[0], frames[-1] + 1])
@@ -364,8 +477,12 @@ def _overlaps(frames: np.ndarray, boxes: np.ndarray, table_frames: np.ndarray, t
         return False
     other = table_boxes[low:high]
     mine = boxes[table_frames[low:high] - frames[0]]
-    width = np.minimum(mine[:, 0] + mine[:, 2], other[:, 0] + other[:, 2]) - np.maximum(mine[:, 0], other[:, 0])
-    height = np.minimum(mine[:, 1] + mine[:, 3], other[:, 1] + other[:, 3]) - np.maximum(mine[:, 1], other[:, 1])
+    width = np.minimum(mine[:, 0] + mine[:, 2], other[:, 0] + other[:, 2]) - np.maximum(
+        mine[:, 0], other[:, 0]
+    )
+    height = np.minimum(mine[:, 1] + mine[:, 3], other[:, 1] + other[:, 3]) - np.maximum(
+        mine[:, 1], other[:, 1]
+    )
     return bool(((width > 0) & (height > 0)).any())
 
 
@@ -373,12 +490,22 @@ def _frame_sorted(table: pd.DataFrame | None) -> tuple[np.ndarray, np.ndarray]:
     if table is None or table.empty:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 4))
     table = table.sort_values("frame", kind="stable")
-    return (table["frame"].to_numpy(dtype=np.int64),
-            table[["left", "top", "width", "height"]].to_numpy(dtype=np.float64))
+    return (
+        table["frame"].to_numpy(dtype=np.int64),
+        table[["left", "top", "width", "height"]].to_numpy(dtype=np.float64),
+    )
 
 
-def _spurious_tracks(clean, rng, config: InjectionConfig, count: int, frame_count: int,
-                     image_size: tuple[int, int], ignore: pd.DataFrame | None, integral: bool):
+def _spurious_tracks(
+    clean,
+    rng,
+    config: InjectionConfig,
+    count: int,
+    frame_count: int,
+    image_size: tuple[int, int],
+    ignore: pd.DataFrame | None,
+    integral: bool,
+):
     """Tracks that move with the scene where nothing is: they touch no clean box, no ignore
     region and no other spurious track in any of their frames."""
     if count == 0:
@@ -391,7 +518,9 @@ def _spurious_tracks(clean, rng, config: InjectionConfig, count: int, frame_coun
     for _attempt in range(count * 40):
         if len(made) >= count:
             break
-        length = min(int(rng.integers(config.spurious_length[0], config.spurious_length[1] + 1)), frame_count)
+        length = min(
+            int(rng.integers(config.spurious_length[0], config.spurious_length[1] + 1)), frame_count
+        )
         first = int(rng.integers(1, frame_count - length + 2))
         frames = np.arange(first, first + length)
         w, h = sizes[int(rng.integers(0, len(sizes)))]
@@ -409,7 +538,9 @@ def _spurious_tracks(clean, rng, config: InjectionConfig, count: int, frame_coun
     return made
 
 
-def apply_injection(clean: pd.DataFrame, injected: pd.DataFrame, kind: str | None = None) -> pd.DataFrame:
+def apply_injection(
+    clean: pd.DataFrame, injected: pd.DataFrame, kind: str | None = None
+) -> pd.DataFrame:
     """The published version of another GT table of the same sequence, given ``injected``.
 
     Removed kinds drop the (frame, id) rows they name (if present); added kinds add their boxes
@@ -418,14 +549,27 @@ def apply_injection(clean: pd.DataFrame, injected: pd.DataFrame, kind: str | Non
     """
     kind = kind or _kind_of_table(clean)
     removed = injected[injected["kind"].isin(REMOVED_KINDS)]
-    key = pd.MultiIndex.from_arrays([clean["frame"].to_numpy(np.int64), clean["id"].to_numpy(np.int64)])
-    drop = key.isin(pd.MultiIndex.from_arrays([removed["frame"].to_numpy(np.int64), removed["id"].to_numpy(np.int64)]))
+    key = pd.MultiIndex.from_arrays(
+        [clean["frame"].to_numpy(np.int64), clean["id"].to_numpy(np.int64)]
+    )
+    drop = key.isin(
+        pd.MultiIndex.from_arrays(
+            [removed["frame"].to_numpy(np.int64), removed["id"].to_numpy(np.int64)]
+        )
+    )
     parts = [clean[~drop]]
-    categories = (clean.groupby("id")["category"].first().to_dict() if kind == "whole" else {})
+    categories = clean.groupby("id")["category"].first().to_dict() if kind == "whole" else {}
     for track_id, rows in injected[injected["kind"].isin(ADDED_KINDS)].groupby("id", sort=True):
         boxes = rows[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
-        parts.append(_added_rows(kind, rows["frame"].to_numpy(), int(track_id), boxes,
-                                 _attributes_for(kind, categories.get(track_id, 1))))
+        parts.append(
+            _added_rows(
+                kind,
+                rows["frame"].to_numpy(),
+                int(track_id),
+                boxes,
+                _attributes_for(kind, categories.get(track_id, 1)),
+            )
+        )
     return sort_gt(pd.concat(parts, ignore_index=True))
 
 
@@ -444,9 +588,13 @@ class _Staging:
     def __init__(self, out: str | os.PathLike):
         self.out = Path(out).expanduser().resolve()
         if self.out.exists() and (not self.out.is_dir() or any(self.out.iterdir())):
-            raise ValueError(f"{self.out} already exists and is not an empty folder; choose a new output folder")
+            raise ValueError(
+                f"{self.out} already exists and is not an empty folder; choose a new output folder"
+            )
         self.out.parent.mkdir(parents=True, exist_ok=True)
-        self.path = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=self.out.parent))
+        self.path = Path(
+            tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=self.out.parent)
+        )
 
     def __enter__(self) -> Path:
         return self.path
@@ -470,13 +618,17 @@ def _write_csv(table: pd.DataFrame, path: Path) -> None:
 
 def _motion_table(sequence: str, motion: np.ndarray) -> pd.DataFrame:
     flat = motion.reshape(len(motion), 6)
-    table = pd.DataFrame({"sequence": sequence, "frame": np.arange(1, len(motion) + 1, dtype=np.int64)})
+    table = pd.DataFrame(
+        {"sequence": sequence, "frame": np.arange(1, len(motion) + 1, dtype=np.int64)}
+    )
     for index, name in enumerate(MOTION_COLUMNS):
         table[name] = flat[:, index]
     return table
 
 
-def read_camera_motion(path: str | os.PathLike, sequence: str, frames: int | None = None) -> np.ndarray:
+def read_camera_motion(
+    path: str | os.PathLike, sequence: str, frames: int | None = None
+) -> np.ndarray:
     """The (frames, 2, 3) camera motion of ``sequence`` from a truth ``camera_motion.csv``."""
     from sftrack.synthetic import camera_motion_array
 
@@ -499,9 +651,10 @@ injected.csv  (sequence, kind, frame, id, left, top, width, height)
     missing_box, missing_track, gap: boxes of the clean truth that the published GT lacks
         (single boxes or short runs; a whole track; a hole of 5-20 frames inside a track).
     early_start, late_end: boxes the published GT adds before a track's true start or after its
-        true end (the track's motion extrapolated), with the track's id.
+        true end, with the track's id (its motion extrapolated; held at the image border).
     spurious_track: boxes of a track the published GT adds where there is no object (a fresh id).
-    published = clean - (missing_box + missing_track + gap) + (early_start + late_end + spurious_track),
+    published = clean - (missing_box + missing_track + gap)
+                      + (early_start + late_end + spurious_track),
     box for box, in SEQ_gt_whole.txt; SEQ_gt.txt holds the same change restricted to its boxes.
 
 camera_motion.csv  (sequence, frame, a00, a01, a02, a10, a11, a12)
@@ -511,14 +664,19 @@ camera_motion.csv  (sequence, frame, a00, a01, a02, a10, a11, a12)
 
 detection_sources.csv  (sequence, line, source)
     For each line (1-based) of RES_DET/det_{detector}/SEQ.txt, where the detection came from:
-    a GT id (a true object), {parked}-1 (a random false positive) or -2, -3, ... (one persistent
-    false source each: a place fixed in the scene that the detector keeps firing on).
+    a GT id (a true object), -1 (a random false positive) or -2, -3, ... (one persistent
+    false source each: a place fixed in the scene that the detector keeps firing on).{parked}
 """
 
 
 def _sources_table(sequence: str, detections: pd.DataFrame) -> pd.DataFrame:
-    return pd.DataFrame({"sequence": sequence, "line": np.arange(1, len(detections) + 1, dtype=np.int64),
-                         "source": detections["source"].to_numpy(dtype=np.int64)})
+    return pd.DataFrame(
+        {
+            "sequence": sequence,
+            "line": np.arange(1, len(detections) + 1, dtype=np.int64),
+            "source": detections["source"].to_numpy(dtype=np.int64),
+        }
+    )
 
 
 @dataclass(frozen=True)
@@ -528,20 +686,32 @@ class _SequenceResult:
     sources: pd.DataFrame
 
 
-def _gt_from_truth(truth: pd.DataFrame, min_visibility: float) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Clean 'whole' and 'gt' tables from a scene's truth, with the UAVDT annotation rules:
-    boxes more than half out of view or hidden are not annotated; gt keeps the fully-in-view ones."""
-    keep = (truth["in_view"].to_numpy() >= 0.5) & (truth["occlusion_visibility"].to_numpy() >= min_visibility)
-    rows = truth[keep]
+def _gt_from_truth(annotated: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Clean 'whole' and 'gt' tables from a scene's annotated truth (``Scene.annotated()``):
+    integer boxes, UAVDT out-of-view and occlusion levels; gt keeps the fully-in-view boxes."""
+    rows = annotated
     x1, y1 = np.round(rows["left"].to_numpy()), np.round(rows["top"].to_numpy())
     x2 = np.round(rows["left"].to_numpy() + rows["width"].to_numpy())
     y2 = np.round(rows["top"].to_numpy() + rows["height"].to_numpy())
     out = 1.0 - rows["in_view"].to_numpy()
     out_of_view = np.where(out <= 0.01, 1, np.where(out <= 0.3, 3, 2))
     visible = rows["occlusion_visibility"].to_numpy()
-    occlusion = np.where(visible >= 0.99, 1, np.where(visible >= 0.7, 4, np.where(visible >= 0.3, 3, 2)))
-    values = np.column_stack([rows["frame"], rows["id"], x1, y1, np.maximum(x2 - x1, 1), np.maximum(y2 - y1, 1),
-                              out_of_view, occlusion, rows["category"]])
+    occlusion = np.where(
+        visible >= 0.99, 1, np.where(visible >= 0.7, 4, np.where(visible >= 0.3, 3, 2))
+    )
+    values = np.column_stack(
+        [
+            rows["frame"],
+            rows["id"],
+            x1,
+            y1,
+            np.maximum(x2 - x1, 1),
+            np.maximum(y2 - y1, 1),
+            out_of_view,
+            occlusion,
+            rows["category"],
+        ]
+    )
     whole = sort_gt(_table(values, "whole"))
     in_gt = whole["out_of_view"].to_numpy() == 1
     gt_values = whole.to_numpy(dtype=np.float64)[in_gt]
@@ -553,7 +723,9 @@ def _table(values: np.ndarray, kind: str) -> pd.DataFrame:
     values = np.asarray(values, dtype=np.float64).reshape(-1, 9)
     table = empty_gt(kind)
     names = gt_columns(kind)
-    return pd.DataFrame({name: values[:, i].astype(table[name].dtype) for i, name in enumerate(names)})
+    return pd.DataFrame(
+        {name: values[:, i].astype(table[name].dtype) for i, name in enumerate(names)}
+    )
 
 
 def _ignore_from_areas(areas: pd.DataFrame) -> pd.DataFrame:
@@ -563,8 +735,19 @@ def _ignore_from_areas(areas: pd.DataFrame) -> pd.DataFrame:
     x2 = np.round(areas["left"].to_numpy() + areas["width"].to_numpy())
     y2 = np.round(areas["top"].to_numpy() + areas["height"].to_numpy())
     count = len(areas)
-    values = np.column_stack([areas["frame"], areas["region"], x1, y1, np.maximum(x2 - x1, 1),
-                              np.maximum(y2 - y1, 1), np.ones(count), -np.ones(count), -np.ones(count)])
+    values = np.column_stack(
+        [
+            areas["frame"],
+            areas["region"],
+            x1,
+            y1,
+            np.maximum(x2 - x1, 1),
+            np.maximum(y2 - y1, 1),
+            np.ones(count),
+            -np.ones(count),
+            -np.ones(count),
+        ]
+    )
     return sort_gt(_table(values, "ignore"))
 
 
@@ -578,12 +761,21 @@ def _is_fast(index: int, fast_fraction: float) -> bool:
     return math.floor((index + 1) * fast_fraction + 1e-9) > math.floor(index * fast_fraction + 1e-9)
 
 
-def synthesize_dataset(out: str | os.PathLike, sequences: int = 2, frames: int = 150, seed: int = 0, *,
-                       fast_fraction: float = 0.5, images: bool = True, jpeg_quality: int = 90,
-                       scene_config=None, detection_config=None,
-                       injection_config: InjectionConfig | None = None,
-                       workers: int | None = None,
-                       progress: Callable[[str], None] | None = None) -> Path:
+def synthesize_dataset(
+    out: str | os.PathLike,
+    sequences: int = 2,
+    frames: int = 150,
+    seed: int = 0,
+    *,
+    fast_fraction: float = 0.5,
+    images: bool = True,
+    jpeg_quality: int = 90,
+    scene_config=None,
+    detection_config=None,
+    injection_config: InjectionConfig | None = None,
+    workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Path:
     """Write a synthetic UAVDT-layout dataset root at ``out`` (which must not exist or be empty).
 
     Per sequence (S0101, S0102, ...): rendered frames ``UAV-benchmark-M/SEQ/img000001.jpg``
@@ -600,8 +792,13 @@ def synthesize_dataset(out: str | os.PathLike, sequences: int = 2, frames: int =
 
     from sftrack.synthetic import SceneConfig
 
-    _check(isinstance(sequences, int) and 1 <= sequences <= 99 * 99, f"sequences must be 1..9801, got {sequences!r}")
-    _check(isinstance(frames, int) and frames >= 2, f"frames must be an integer >= 2, got {frames!r}")
+    _check(
+        isinstance(sequences, int) and 1 <= sequences <= 99 * 99,
+        f"sequences must be 1..9801, got {sequences!r}",
+    )
+    _check(
+        isinstance(frames, int) and frames >= 2, f"frames must be an integer >= 2, got {frames!r}"
+    )
     _check(0.0 <= fast_fraction <= 1.0, f"fast_fraction must lie in [0, 1], got {fast_fraction!r}")
     _check(1 <= jpeg_quality <= 100, f"jpeg_quality must lie in 1..100, got {jpeg_quality!r}")
     base = scene_config or SceneConfig()
@@ -613,40 +810,87 @@ def synthesize_dataset(out: str | os.PathLike, sequences: int = 2, frames: int =
             if progress:
                 progress(f"{name}: simulating")
             config = replace(base, frames=frames, fast=_is_fast(index, fast_fraction))
-            results.append(_synthesize_sequence(root, name, index, seed, config, detection_config,
-                                                injection_config, images, jpeg_quality, workers, progress))
-        _write_truth_tables(root, results, "a synthetic dataset rendered by sftrack.synthetic",
-                            "The true camera motion used to render the frames.", "1000001 and up (a parked "
-                            "vehicle in a dense area, not annotated: see SEQ_gt_ignore.txt), ")
+            results.append(
+                _synthesize_sequence(
+                    root,
+                    name,
+                    index,
+                    seed,
+                    config,
+                    detection_config,
+                    injection_config,
+                    images,
+                    jpeg_quality,
+                    workers,
+                    progress,
+                )
+            )
+        _write_truth_tables(
+            root,
+            results,
+            "a synthetic dataset rendered by sftrack.synthetic",
+            "The true camera motion used to render the frames.",
+            "\n    Ids from 1000001 are "
+            "parked vehicles in the dense areas (not annotated; see SEQ_gt_ignore.txt).",
+        )
     return staging.out
 
 
-def _synthesize_sequence(root: Path, name: str, index: int, seed: int, config, detection_config,
-                         injection_config, images: bool, jpeg_quality: int, workers, progress) -> _SequenceResult:
+def _synthesize_sequence(
+    root: Path,
+    name: str,
+    index: int,
+    seed: int,
+    config,
+    detection_config,
+    injection_config,
+    images: bool,
+    jpeg_quality: int,
+    workers,
+    progress,
+) -> _SequenceResult:
     from sftrack.synthetic import render_frame, simulate_detections, simulate_scene
 
     sequence_seed = int(np.random.SeedSequence([int(seed), index]).generate_state(1)[0])
     scene = simulate_scene(config, sequence_seed)
-    whole, gt = _gt_from_truth(scene.truth, config.min_visibility)
+    whole, gt = _gt_from_truth(scene.annotated())
     ignore = _ignore_from_areas(scene.dense_areas)
     image_size = (config.image_width, config.image_height)
-    published_whole, injected = inject_errors(whole, seed, injection_config, sequence=name,
-                                              frame_count=config.frames, image_size=image_size, ignore=ignore)
+    published_whole, injected = inject_errors(
+        whole,
+        seed,
+        injection_config,
+        sequence=name,
+        frame_count=config.frames,
+        image_size=image_size,
+        ignore=ignore,
+    )
     published_gt = apply_injection(gt, injected, "gt")
 
     detector_truth = pd.concat([scene.truth, scene.parked], ignore_index=True)
-    detections = simulate_detections(detector_truth, detection_config, sequence_seed, image_size,
-                                     scene.camera_motion, frames=config.frames,
-                                     false_source_boxes=scene.decoys)
+    detections = simulate_detections(
+        detector_truth,
+        detection_config,
+        sequence_seed,
+        image_size,
+        scene.camera_motion,
+        frames=config.frames,
+        false_source_boxes=scene.decoys,
+    )
 
     gt_dir, truth_gt = _gt_dir(root), root / TRUTH_FOLDER / GT_FOLDER
     for table, kind in ((published_whole, "whole"), (published_gt, "gt"), (ignore, "ignore")):
         write_gt(table, gt_dir / gt_file_name(name, kind), kind)
     for table, kind in ((whole, "whole"), (gt, "gt"), (ignore, "ignore")):
         write_gt(table, truth_gt / gt_file_name(name, kind), kind)
-    write_detections(detections, root / MOTD_FOLDER / DETECTIONS_FOLDER / f"det_{DETECTOR_NAME}" / f"{name}.txt")
+    write_detections(
+        detections, root / MOTD_FOLDER / DETECTIONS_FOLDER / f"det_{DETECTOR_NAME}" / f"{name}.txt"
+    )
     split = "train" if index % 2 == 0 else "test"
-    write_attributes(_attributes(scene.zoom, config.frames), root / ATTRIBUTES_FOLDER / split / f"{name}_attr.txt")
+    write_attributes(
+        _attributes(scene.zoom, config.frames),
+        root / ATTRIBUTES_FOLDER / split / f"{name}_attr.txt",
+    )
 
     if images:
         if progress:
@@ -665,18 +909,28 @@ def _synthesize_sequence(root: Path, name: str, index: int, seed: int, config, d
 
         with ThreadPoolExecutor(max_workers=workers or min(4, os.cpu_count() or 1)) as pool:
             list(pool.map(write, range(1, config.frames + 1)))
-    return _SequenceResult(injected, _motion_table(name, scene.camera_motion), _sources_table(name, detections))
+    return _SequenceResult(
+        injected, _motion_table(name, scene.camera_motion), _sources_table(name, detections)
+    )
 
 
-def _write_truth_tables(root: Path, results: Iterable[_SequenceResult], what: str, motion: str, parked: str) -> None:
+def _write_truth_tables(
+    root: Path, results: Iterable[_SequenceResult], what: str, motion: str, parked: str
+) -> None:
     results = list(results)
     truth = root / TRUTH_FOLDER
     injected = pd.concat([r.injected for r in results], ignore_index=True)
     _write_csv(injected, truth / "injected.csv")
-    _write_csv(pd.concat([r.motion for r in results], ignore_index=True), truth / "camera_motion.csv")
-    _write_csv(pd.concat([r.sources for r in results], ignore_index=True), truth / "detection_sources.csv")
-    atomic_write_text(truth / "README.txt", _TRUTH_README.format(what=what, motion=motion, parked=parked,
-                                                                detector=DETECTOR_NAME))
+    _write_csv(
+        pd.concat([r.motion for r in results], ignore_index=True), truth / "camera_motion.csv"
+    )
+    _write_csv(
+        pd.concat([r.sources for r in results], ignore_index=True), truth / "detection_sources.csv"
+    )
+    atomic_write_text(
+        truth / "README.txt",
+        _TRUTH_README.format(what=what, motion=motion, parked=parked, detector=DETECTOR_NAME),
+    )
 
 
 def read_injected(path: str | os.PathLike) -> pd.DataFrame:
@@ -698,18 +952,41 @@ def detector_truth_from_whole(whole: pd.DataFrame) -> pd.DataFrame:
     GT table: the occlusion and out-of-view levels become a visibility."""
     occlusion = whole["occlusion"].map(_OCCLUSION_VISIBILITY).fillna(1.0).to_numpy(dtype=np.float64)
     in_view = whole["out_of_view"].map(_OUT_OF_VIEW_SHARE).fillna(1.0).to_numpy(dtype=np.float64)
-    return pd.DataFrame({
-        "frame": whole["frame"].to_numpy(), "id": whole["id"].to_numpy(),
-        "left": whole["left"].to_numpy(), "top": whole["top"].to_numpy(),
-        "width": whole["width"].to_numpy(), "height": whole["height"].to_numpy(),
-        "category": whole["category"].to_numpy(), "visibility": occlusion * in_view,
-    }).sort_values(["frame", "id"], kind="stable", ignore_index=True)
+    return pd.DataFrame(
+        {
+            "frame": whole["frame"].to_numpy(),
+            "id": whole["id"].to_numpy(),
+            "left": whole["left"].to_numpy(),
+            "top": whole["top"].to_numpy(),
+            "width": whole["width"].to_numpy(),
+            "height": whole["height"].to_numpy(),
+            "category": whole["category"].to_numpy(),
+            "visibility": occlusion * in_view,
+        }
+    ).sort_values(["frame", "id"], kind="stable", ignore_index=True)
 
 
-def build_semireal(gt_dir: str | os.PathLike, out: str | os.PathLike, sequences: Iterable[str] | None = None,
-                   seed: int = 0, *, frame_counts: dict[str, int] | None = None,
-                   detection_config=None, injection_config: InjectionConfig | None = None,
-                   progress: Callable[[str], None] | None = None) -> Path:
+def _find_gt_files(path: str | os.PathLike) -> tuple[Path, tuple[str, ...]]:
+    """The GT folder and its sequences: a dataset root, a GT folder, or any folder of
+    ``SEQ_gt.txt`` files (such as a test fixture)."""
+    folder = Path(path).expanduser().resolve()
+    if folder.is_dir() and any(folder.glob("*_gt.txt")):
+        return folder, tuple(sorted(p.name[: -len("_gt.txt")] for p in folder.glob("*_gt.txt")))
+    dataset = open_dataset(folder)
+    return dataset.gt_dir, dataset.sequences
+
+
+def build_semireal(
+    gt_dir: str | os.PathLike,
+    out: str | os.PathLike,
+    sequences: Iterable[str] | None = None,
+    seed: int = 0,
+    *,
+    frame_counts: dict[str, int] | None = None,
+    detection_config=None,
+    injection_config: InjectionConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Path:
     """Write a UAVDT-layout root without images from real ground truth taken as the truth.
 
     ``gt_dir``: a GT folder or dataset root with ``SEQ_gt*.txt`` (never modified). ``sequences``:
@@ -721,38 +998,50 @@ def build_semireal(gt_dir: str | os.PathLike, out: str | os.PathLike, sequences:
     """
     from sftrack.synthetic import scene_motion_from_tracks, simulate_detections
 
-    source = open_dataset(gt_dir)
-    names = list(sequences) if sequences is not None else list(source.sequences)
+    source_dir, present = _find_gt_files(gt_dir)
+    names = list(sequences) if sequences is not None else list(present)
     _check(len(names) > 0, "no sequences to build")
     for name in names:
         check_sequence_name(name)
-        if name not in source.sequences:
-            raise ValueError(f"{source.gt_dir}: no ground truth for sequence {name!r}")
+        if name not in present:
+            raise ValueError(f"{source_dir}: no ground truth for sequence {name!r}")
     staging = _Staging(out)
     results = []
     with staging as root:
         for name in names:
             if progress:
                 progress(f"{name}: injecting errors and simulating detections")
-            whole = read_gt(source.gt_path(name, "whole"), "whole")
-            gt = read_gt(source.gt_path(name, "gt"), "gt")
-            ignore_path = source.gt_path(name, "ignore")
+            whole = read_gt(source_dir / gt_file_name(name, "whole"), "whole")
+            gt = read_gt(source_dir / gt_file_name(name, "gt"), "gt")
+            ignore_path = source_dir / gt_file_name(name, "ignore")
             ignore = read_gt(ignore_path, "ignore") if ignore_path.is_file() else empty_gt("ignore")
-            last = max(int(whole["frame"].max()) if len(whole) else 1, int(ignore["frame"].max()) if len(ignore) else 1)
+            last = max(
+                int(whole["frame"].max()) if len(whole) else 1,
+                int(ignore["frame"].max()) if len(ignore) else 1,
+            )
             frame_count = int((frame_counts or {}).get(name, last))
-            published_whole, injected = inject_errors(whole, seed, injection_config, sequence=name,
-                                                      frame_count=frame_count, ignore=ignore)
+            published_whole, injected = inject_errors(
+                whole, seed, injection_config, sequence=name, frame_count=frame_count, ignore=ignore
+            )
             published_gt = apply_injection(gt, injected, "gt")
             motion = scene_motion_from_tracks(whole, frame_count)
-            sequence_seed = int(np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]).generate_state(1)[0])
-            detections = simulate_detections(detector_truth_from_whole(whole), detection_config, sequence_seed,
-                                             (IMAGE_WIDTH, IMAGE_HEIGHT), motion, frames=frame_count)
+            sequence_seed = int(
+                np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]).generate_state(1)[0]
+            )
+            detections = simulate_detections(
+                detector_truth_from_whole(whole),
+                detection_config,
+                sequence_seed,
+                (IMAGE_WIDTH, IMAGE_HEIGHT),
+                motion,
+                frames=frame_count,
+            )
             gt_out, truth_gt = _gt_dir(root), root / TRUTH_FOLDER / GT_FOLDER
             write_gt(published_whole, gt_out / gt_file_name(name, "whole"), "whole")
             write_gt(published_gt, gt_out / gt_file_name(name, "gt"), "gt")
             truth_gt.mkdir(parents=True, exist_ok=True)
             for kind in ("whole", "gt", "ignore"):
-                path = source.gt_path(name, kind)
+                path = source_dir / gt_file_name(name, kind)
                 if path.is_file():
                     shutil.copyfile(path, truth_gt / path.name)
                     if kind == "ignore":
@@ -760,27 +1049,45 @@ def build_semireal(gt_dir: str | os.PathLike, out: str | os.PathLike, sequences:
                 elif kind == "ignore":
                     write_gt(ignore, gt_out / gt_file_name(name, "ignore"), "ignore")
                     write_gt(ignore, truth_gt / gt_file_name(name, "ignore"), "ignore")
-            write_detections(detections, root / MOTD_FOLDER / DETECTIONS_FOLDER / f"det_{DETECTOR_NAME}" / f"{name}.txt")
-            results.append(_SequenceResult(injected, _motion_table(name, motion), _sources_table(name, detections)))
-        _write_truth_tables(root, results, f"a semi-real dataset: real ground truth from {source.gt_dir} as the "
-                            "truth, no images",
-                            "Estimated, not measured: translation only, the median frame-to-frame "
-                            "displacement of the GT boxes (there are no images). It moves the false sources.", "")
+            write_detections(
+                detections,
+                root / MOTD_FOLDER / DETECTIONS_FOLDER / f"det_{DETECTOR_NAME}" / f"{name}.txt",
+            )
+            results.append(
+                _SequenceResult(
+                    injected, _motion_table(name, motion), _sources_table(name, detections)
+                )
+            )
+        _write_truth_tables(
+            root,
+            results,
+            f"a semi-real dataset: real ground truth from {source_dir} as the truth, no images",
+            "Estimated, not measured: translation only, the median frame-to-frame "
+            "displacement of the GT boxes (there are no images). It moves the false sources.",
+            "",
+        )
     return staging.out
 
 
-def semireal_selection(gt_dir: str | os.PathLike, split: str = "all") -> tuple[list[str], dict[str, int]]:
+def semireal_selection(
+    gt_dir: str | os.PathLike, split: str = "all"
+) -> tuple[list[str], dict[str, int]]:
     """Sequences of ``gt_dir`` in a UAVDT split ('train', 'test' or 'all') and their frame
     counts from the shipped manifest (sequences the manifest does not know keep their GT length).
     """
     from uavdt_refine.manifest import load_manifest
 
-    _check(split in ("train", "test", "all"), f"split must be 'train', 'test' or 'all', got {split!r}")
+    _check(
+        split in ("train", "test", "all"), f"split must be 'train', 'test' or 'all', got {split!r}"
+    )
     manifest = load_manifest()
     known = manifest["sequences"]
-    present = open_dataset(gt_dir).sequences
-    names = [name for name in present
-             if split == "all" or (name in known and known[name]["split"] == split)]
+    present = _find_gt_files(gt_dir)[1]
+    names = [
+        name
+        for name in present
+        if split == "all" or (name in known and known[name]["split"] == split)
+    ]
     if not names:
         raise ValueError(f"{gt_dir}: no {split} sequences found")
     return names, {name: int(known[name]["frames"]) for name in names if name in known}

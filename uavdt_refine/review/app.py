@@ -35,6 +35,8 @@ from uavdt_refine.review.state import STATUS_FILTERS, ReviewData, ReviewState, n
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 CATEGORY_CHOICES = tuple(CATEGORY_NAMES.values()) + ("unknown",)
+CATEGORY_CODES = {name: code for code, name in CATEGORY_NAMES.items()}
+MAX_REVIEWER_LENGTH = 64
 STATUS_WORDS = {"accept": "accepted", "reject": "rejected", "edit": "edited",
                 "undecided": "undecided"}
 ACTION_WORDS = {"accept": "accepted", "reject": "rejected", "edit": "edited", "add": "added a box",
@@ -167,7 +169,7 @@ class ReviewServer:
             try:
                 self.state.refresh()
                 for session in self._all_sessions():
-                    if session.seen_version < self.state.version:
+                    if session.ready and session.seen_version < self.state.version:
                         session.catch_up()
             except Exception as error:  # noqa: BLE001 - keep polling; show what went wrong
                 print(f"review: journal poll failed: {error}", flush=True)
@@ -197,6 +199,7 @@ class Session:
         self.frame = 1
         self.seen_version = 0
         self.undo_stack: list[tuple[int, str]] = []
+        self.own_ids: set[int] = set()  # decisions made in this tab: not announced as "live"
         self.ready = False
         self.drawing = False
 
@@ -289,8 +292,7 @@ class Session:
             def callback(event: viser.GuiEvent) -> None:
                 if event.client is None:
                     return
-                with self.lock:
-                    handler()
+                self.guarded(handler)
             return callback
 
         self.next_button.on_click(user(lambda: self.step_flag(+1)))
@@ -333,9 +335,17 @@ class Session:
             command = self.client.gui.add_command(label, hotkey=key)
 
             def triggered(_event: object, handler: Callable[[], None] = handler) -> None:
-                with self.lock:
-                    handler()
+                self.guarded(handler)
             command.on_trigger(triggered)
+
+    def guarded(self, handler: Callable[[], None]) -> None:
+        """Run a user action under the tab's lock; a bad value from the browser (a forged
+        sequence name, an unparsable id) is reported on the page instead of crashing."""
+        with self.lock:
+            try:
+                handler()
+            except (ValueError, KeyError) as error:
+                self.saved.content = f"**Not done**: {html.escape(str(error))}"
 
     # --- what is shown -----------------------------------------------------------------------
 
@@ -441,6 +451,10 @@ class Session:
         sequence, frame, data, state = self.sequence, self.frame, self.data, self.state
         boxes = [OverlayBox(r.left, r.top, r.width, r.height, "ignore")
                  for r in data.gt(sequence, "ignore").rows(frame).itertuples()]
+        proposals = data.proposals_at(sequence, frame) if self.show_proposals.value else None
+        if proposals is not None:
+            boxes += [OverlayBox(r.left, r.top, r.width, r.height, "proposal", f"p{r.track_id}")
+                      for r in proposals.itertuples()]
         edits = state.gt_edits_at(sequence, frame)
         deleted = {e["payload"]["id"] for e in edits if e["action"] == "delete"}
         modified = {e["payload"]["id"]: e["payload"] for e in edits if e["action"] == "modify"}
@@ -461,10 +475,6 @@ class Session:
                 p = edit["payload"]
                 boxes.append(OverlayBox(p["left"], p["top"], p["width"], p["height"], "gt_added",
                                         f"+{p.get('id', 'new')}"))
-        proposals = data.proposals_at(sequence, frame) if self.show_proposals.value else None
-        if proposals is not None:
-            boxes += [OverlayBox(r.left, r.top, r.width, r.height, "proposal", f"p{r.track_id}")
-                      for r in proposals.itertuples()]
         current = self._flag()
         current_id = -1 if current is None else int(current["flag_id"])
         for position in data.flags_at(sequence, frame):
@@ -578,27 +588,33 @@ class Session:
         """Show decisions that arrived through the journal (other tabs, servers, reviewers)."""
         with self.lock:
             news = self.app.journal.history(since=self.seen_version)
-            self.seen_version = self.state.version
-            own = {decision_id for decision_id, _ in self.undo_stack}
-            others = news[~news["decision_id"].isin(own)]
-            if len(others):
-                last = others.iloc[-1]
-                target = f" flag {int(last['flag_id'])}" if last["flag_id"] >= 0 else ""
-                self._say_live(f"Live: {last['reviewer']} {ACTION_WORDS[last['action']]}"
-                               f"{target} (#{int(last['decision_id'])})"
-                               + (f" and {len(others) - 1} more" if len(others) > 1 else ""))
+            self.seen_version = max(self.state.version, int(news["decision_id"].max())
+                                    if len(news) else 0)
+            others = news[~news["decision_id"].isin(self.own_ids)]
+            if not len(others):
+                return  # this tab's own decisions: already drawn when they were saved
+            last = others.iloc[-1]
+            target = f" flag {int(last['flag_id'])}" if last["flag_id"] >= 0 else ""
+            self._say_live(f"Live: {last['reviewer']} {ACTION_WORDS[last['action']]}"
+                           f"{target} (#{int(last['decision_id'])})"
+                           + (f" and {len(others) - 1} more" if len(others) > 1 else ""))
             self.render()
 
     # --- decisions ---------------------------------------------------------------------------
 
     def _record(self, decisions: list[dict], what: str) -> list[int] | None:
         """Commit decisions; report them as saved only once the journal returned."""
+        reviewer = self.reviewer.value.strip()
+        if len(reviewer) > MAX_REVIEWER_LENGTH:
+            self.saved.content = f"**Not saved**: reviewer name longer than {MAX_REVIEWER_LENGTH}"
+            return None
         self.saved.content = "Saving..."
         try:
-            ids = self.app.journal.record_many(decisions, reviewer=self.reviewer.value.strip())
+            ids = self.app.journal.record_many(decisions, reviewer=reviewer)
         except JournalError as error:
             self.saved.content = f"**Not saved**: {html.escape(str(error))}"
             return None
+        self.own_ids.update(ids)
         self.undo_stack += [(decision_id, what) for decision_id in ids]
         self.state.refresh()
         self._say_saved(ids, what)
@@ -606,7 +622,6 @@ class Session:
         return ids
 
     def _after_decision(self) -> None:
-        self.seen_version = max(self.seen_version, self.state.version)
         if self.advance.value and self.position is not None:
             position = next_position(self._mask(), self.position, +1)
             if position is not None:
@@ -629,8 +644,8 @@ class Session:
                            (float(h.value) for h in self.box_fields), strict=True))
         if int(self.track_id.value) > 0:
             payload["id"] = int(self.track_id.value)
-        if self.category.value != "unknown":
-            payload["category"] = CATEGORY_CHOICES.index(self.category.value) + 1
+        if self.category.value in CATEGORY_CODES:
+            payload["category"] = CATEGORY_CODES[self.category.value]
         return payload
 
     def save_edit(self) -> None:
@@ -685,14 +700,12 @@ class Session:
                         f"undo #{target[0]} ({target[1]})"):
             self.undo_stack = [item for item in self.undo_stack if item[0] != target[0]]
             self.undo_stack.pop()  # the undo itself is not undoable from the stack
-            self.seen_version = max(self.seen_version, self.state.version)
             self.render()
 
     def add_box(self) -> None:
         payload = {"frame": self.frame, **self._box_payload()}
         if self._record([{"action": "add", "sequence": self.sequence, "payload": payload}],
                         f"add box on {self.sequence} frame {self.frame}"):
-            self.seen_version = max(self.seen_version, self.state.version)
             self.render()
 
     def _chosen_gt(self) -> int | None:
@@ -705,7 +718,6 @@ class Session:
     def _gt_decision(self, payload: dict, what: str, action: str) -> None:
         if self._record([{"action": action, "sequence": self.sequence,
                           "payload": {"frame": self.frame, **payload}}], what):
-            self.seen_version = max(self.seen_version, self.state.version)
             self.render()
 
     def delete_gt(self) -> None:
@@ -740,7 +752,6 @@ class Session:
         if self._record([{"action": "note", "sequence": sequence, "flag_id": flag_id,
                           "payload": {"text": text}}], "note"):
             self.note.value = ""
-            self.seen_version = max(self.seen_version, self.state.version)
             self._render_history()
 
     # --- drawing on the scene canvas ---------------------------------------------------------

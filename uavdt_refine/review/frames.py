@@ -121,7 +121,7 @@ class FrameSource:
             self.misses += 1
         if pending is not None:
             return pending.result()
-        prepared = self._prepare(*key)
+        prepared = self.prepare(*key)
         self._store(prepared)
         return prepared
 
@@ -138,7 +138,7 @@ class FrameSource:
             with self._lock:
                 if key in self._cache or key in self._pending:
                     continue
-                future = self._executor.submit(self._prepare, *key)
+                future = self._executor.submit(self.prepare, *key)
                 self._pending[key] = future
             future.add_done_callback(lambda done, key=key: self._prefetched(key, done))
 
@@ -162,7 +162,8 @@ class FrameSource:
         with self._lock:
             return len(self._cache)
 
-    def _prepare(self, sequence: str, frame: int) -> DisplayFrame:
+    def prepare(self, sequence: str, frame: int) -> DisplayFrame:
+        """Decode, downscale and encode one frame now (no cache involved)."""
         source_width, source_height = self.source_size(sequence)
         path = self.dataset.image_path(sequence, frame)
         image, kind = None, "blank"

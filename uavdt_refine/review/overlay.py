@@ -27,6 +27,7 @@ class BoxStyle:
     dash: str | None = None
     fill: str = "none"
     legend: str = ""
+    label_below: bool = False  # proposals label below the box, so GT ids above stay readable
 
 
 STYLES: dict[str, BoxStyle] = {
@@ -35,7 +36,7 @@ STYLES: dict[str, BoxStyle] = {
     "gt_added": BoxStyle("#22c55e", 2.0, "6 3", "none", "GT box added in review"),
     "gt_modified": BoxStyle("#a3e635", 2.0, None, "none", "GT box changed in review"),
     "gt_deleted": BoxStyle("#ef4444", 1.5, "3 3", "none", "GT box deleted in review"),
-    "proposal": BoxStyle("#38bdf8", 1.2, "2 2", "none", "tracker proposal (p id)"),
+    "proposal": BoxStyle("#38bdf8", 1.2, "2 2", "none", "tracker proposal (p id)", True),
     "flag": BoxStyle("#f59e0b", 1.8, "5 3", "none", "other flag (f id)"),
     "flag_accept": BoxStyle("#f59e0b", 1.8, None, "none", "accepted flag"),
     "flag_edit": BoxStyle("#f59e0b", 1.8, None, "none", "edited flag"),
@@ -77,7 +78,8 @@ def overlay_html(frame: DisplayFrame, boxes: list[OverlayBox], caption: str = ""
             f'y="{box.top:.1f}" width="{box.width:.1f}" height="{box.height:.1f}" '
             f'fill="{style.fill}"{stroke}{dash} vector-effect="non-scaling-stroke"/>')
         if box.label:
-            above = box.top - 3 if box.top > font + 2 else box.top + box.height + font
+            below = style.label_below or box.top <= font + 2
+            above = box.top + box.height + font if below else box.top - 3
             shapes.append(
                 f'<text x="{box.left:.1f}" y="{above:.1f}" fill="{style.colour}" '
                 f'font-size="{font:.0f}" font-family="sans-serif" stroke="#000" '

@@ -63,8 +63,13 @@ def _box(track: dict, frame: int) -> tuple[float, float, float, float]:
 
 def write_review_sample(out: str | os.PathLike, *, sequences: tuple[str, ...] = ("M0101", "M0102"),
                         frames: int = 30, images: bool = True, width: int = 1024,
-                        height: int = 540, proposals: bool = True, seed: int = 0) -> ReviewSample:
-    """Write OUT/dataset (UAVDT layout) and OUT/scan/flags.parquet (+ proposals.parquet)."""
+                        height: int = 540, proposals: bool = True, detail: float = 0.0,
+                        seed: int = 0) -> ReviewSample:
+    """Write OUT/dataset (UAVDT layout) and OUT/scan/flags.parquet (+ proposals.parquet).
+
+    ``detail`` adds per-pixel noise of that amplitude (grey levels) to the road, so the JPEGs
+    weigh about what real aerial frames do (10 gives ~150 kB JPEGs at 1024x540).
+    """
     if frames < 12:
         raise ValueError(f"frames must be >= 12 for the sample's error stretches, got {frames}")
     out = Path(out)
@@ -126,7 +131,7 @@ def write_review_sample(out: str | os.PathLike, *, sequences: tuple[str, ...] = 
                 })
         if images:
             _write_frames(root / IMAGES_FOLDER / sequence, tracks, on_screen, leaves, frames,
-                          width, height, rng)
+                          width, height, detail, rng)
     flags = pd.DataFrame(flag_rows)
     flags.insert(0, "flag_id", np.arange(len(flags), dtype=np.int64))
     scan = out / "scan"
@@ -142,10 +147,16 @@ def write_review_sample(out: str | os.PathLike, *, sequences: tuple[str, ...] = 
 
 
 def _write_frames(folder: Path, tracks: list[dict], on_screen: set[int], leaves: int,
-                  frames: int, width: int, height: int, rng: np.random.Generator) -> None:
+                  frames: int, width: int, height: int, detail: float,
+                  rng: np.random.Generator) -> None:
     folder.mkdir(parents=True, exist_ok=True)
-    small = rng.integers(70, 150, (height // 8, width // 8, 3), dtype=np.uint8)
-    background = cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
+    # grey asphalt with soft blotches, lighter lane markings
+    small = rng.integers(95, 125, (height // 24, width // 24, 1), dtype=np.uint8)
+    background = cv2.resize(np.repeat(small, 3, axis=2), (width, height),
+                            interpolation=cv2.INTER_LINEAR)
+    if detail > 0:
+        noise = rng.normal(0, detail, (height, width, 1))
+        background = np.clip(background + noise, 0, 255).astype(np.uint8)
     for lane in range(60, height, 120):
         cv2.line(background, (0, lane), (width, lane), (200, 200, 200), 2)
     colours = {track["id"]: tuple(int(c) for c in rng.integers(0, 255, 3)) for track in tracks}

@@ -1,0 +1,228 @@
+"""Review app latency: "Next flag" click -> new frame and overlay visibly drawn, in the browser.
+
+Runs the review app on a synthetic 1024x540 sample, drives headless Chromium with real mouse
+clicks (Playwright), and measures inside the page from the click event to the first animation
+frame on which the new flag's frame is on screen (the image decoded and its frame-code pixels
+read back through a 2D canvas) together with its overlay (the current flag's SVG box), plus one
+more animation frame for the paint. Reported as p50 / p95 over the measured steps, after
+warm-up steps (the first interactions after page load are slower).
+
+Same-run comparisons:
+  * the app with prefetch and cache disabled (every frame decoded and encoded on demand);
+  * the platform floor: a bare viser app whose button changes a markdown text.
+
+    .venv/bin/python tools/bench_review_latency.py            # 120 steps
+    .venv/bin/python tools/bench_review_latency.py --quick    # 50 steps, < 1 min
+
+Timing is noisy when other work shares the machine; compare figures from one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+
+# Arms a one-shot watcher: t0 at the click event (capture phase), t1 one animation frame after
+# the predicate first holds.
+WATCH = """([frame, flag, colour]) => {
+  window.__result = undefined;
+  let t0 = null;
+  const canvas = document.createElement('canvas');
+  canvas.width = 4; canvas.height = 4;
+  const context = canvas.getContext('2d', {willReadFrequently: true});
+  const shown = () => {
+    const root = document.querySelector('.review-frame');
+    if (!root || root.dataset.frame !== String(frame)) return false;
+    if (flag !== null &&
+        !root.querySelector(`rect[data-role="current"][data-flag="${flag}"]`)) return false;
+    const img = root.querySelector('img.review-image');
+    if (!img.complete || !img.naturalWidth) return false;
+    context.drawImage(img, 0, 0, 12, 12, 0, 0, 4, 4);
+    const pixel = context.getImageData(2, 2, 1, 1).data;
+    return [0, 1, 2].every(i => Math.abs(pixel[i] - colour[i]) < 32);
+  };
+  const tick = () => {
+    if (t0 !== null && shown()) {
+      requestAnimationFrame(() => { window.__result = performance.now() - t0; });
+      return;
+    }
+    if (t0 !== null && performance.now() - t0 > 10000) { window.__result = -1; return; }
+    requestAnimationFrame(tick);
+  };
+  document.addEventListener("click", () => { t0 = performance.now(); },
+                            {capture: true, once: true});
+  requestAnimationFrame(tick);
+}"""
+
+WATCH_TEXT = """(text) => {
+  window.__result = undefined;
+  let t0 = null;
+  const tick = () => {
+    if (t0 !== null && document.body.innerText.includes(text)) {
+      requestAnimationFrame(() => { window.__result = performance.now() - t0; });
+      return;
+    }
+    requestAnimationFrame(tick);
+  };
+  document.addEventListener("click", () => { t0 = performance.now(); },
+                            {capture: true, once: true});
+  requestAnimationFrame(tick);
+}"""
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def summary(name: str, times: list[float]) -> str:
+    values = np.array(times)
+    failed = int((values < 0).sum())
+    values = values[values >= 0]
+    return (f"{name:<44} n={len(values):3d}  p50 {np.percentile(values, 50):6.1f} ms  "
+            f"p95 {np.percentile(values, 95):6.1f} ms  max {values.max():6.1f} ms"
+            + (f"  ({failed} timed out)" if failed else ""))
+
+
+def measure_app(browser, sample, steps: int, warmup: int, prefetch: bool) -> tuple[list, dict]:
+    from uavdt_refine.review import FrameConfig, ReviewConfig, open_review
+    from uavdt_refine.review.sample import frame_code_colour
+
+    frames = FrameConfig() if prefetch else FrameConfig(cache_frames=1)
+    config = ReviewConfig(port=free_port(), reviewer="bench", frames=frames,
+                          prefetch_flags=6 if prefetch else 0)
+    with tempfile.TemporaryDirectory() as journal_dir:
+        server = open_review(sample.root, sample.flags_path, Path(journal_dir) / "bench.db",
+                             config).start()
+        try:
+            page = browser.new_page(viewport={"width": 1700, "height": 1000})
+            page.goto(server.url)
+            next_button = page.get_by_role("button", name="Next", exact=True)
+            next_button.wait_for()
+            page.wait_for_selector('.review-frame rect[data-role="current"]')
+            data = server.data
+            times = []
+            for step in range(1, warmup + steps + 1):
+                flag = data.flag(step)
+                frame = int(flag["frame"])
+                page.evaluate(WATCH, [frame, int(flag["flag_id"]),
+                                      list(frame_code_colour(frame))])
+                next_button.click()
+                page.wait_for_function("() => window.__result !== undefined", timeout=15000)
+                if step > warmup:
+                    times.append(page.evaluate("window.__result"))
+            stats = {"cache_entries": len(server.frames), "cache_limit": frames.cache_frames,
+                     "hits": server.frames.hits, "misses": server.frames.misses}
+            page.close()
+        finally:
+            server.stop()
+    return times, stats
+
+
+def measure_floor(browser, steps: int, warmup: int) -> list[float]:
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    counter = {"n": 0}
+    text = server.gui.add_markdown("count 0")
+    button = server.gui.add_button("Tick")
+
+    @button.on_click
+    def _(_event) -> None:
+        counter["n"] += 1
+        text.content = f"count {counter['n']}"
+
+    try:
+        page = browser.new_page(viewport={"width": 1700, "height": 1000})
+        page.goto(f"http://127.0.0.1:{server.get_port()}")
+        tick = page.get_by_role("button", name="Tick", exact=True)
+        tick.wait_for()
+        times = []
+        for step in range(1, warmup + steps + 1):
+            page.evaluate(WATCH_TEXT, f"count {step}")
+            tick.click()
+            page.wait_for_function("() => window.__result !== undefined", timeout=15000)
+            if step > warmup:
+                times.append(page.evaluate("window.__result"))
+        page.close()
+    finally:
+        server.stop()
+    return times
+
+
+def server_side(sample) -> str:
+    """Server work per step, without the browser: cold frame preparation and the overlay."""
+    from uavdt_refine.review.frames import FrameConfig, FrameSource
+    from uavdt_refine.review.overlay import OverlayBox, overlay_html
+    from uavdt_refine.review.state import ReviewData
+
+    data = ReviewData.load(sample.root, sample.flags_path)
+    source = FrameSource(data.dataset, FrameConfig())
+    prepare, overlay = [], []
+    for position in range(min(40, len(data))):
+        flag = data.flag(position)
+        start = time.perf_counter()
+        frame = source.prepare(str(flag["sequence"]), int(flag["frame"]))  # uncached
+        prepare.append(time.perf_counter() - start)
+        boxes = [OverlayBox(r.left, r.top, r.width, r.height, "gt", str(r.id))
+                 for r in data.gt(str(flag["sequence"])).rows(int(flag["frame"])).itertuples()]
+        start = time.perf_counter()
+        overlay_html(frame, boxes, "caption")
+        overlay.append(time.perf_counter() - start)
+    source.close()
+    size = len(frame.data_uri) / 1024
+    return (f"server side: frame decode+encode (cold) p50 {np.median(prepare) * 1000:.1f} ms, "
+            f"overlay HTML p50 {np.median(overlay) * 1000:.2f} ms, one frame {size:.0f} kB "
+            f"as data URI at {frame.width}x{frame.height}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="50 steps per figure (< 1 min)")
+    parser.add_argument("--steps", type=int, default=None, help="measured steps per figure")
+    args = parser.parse_args()
+    steps = args.steps or (50 if args.quick else 120)
+    warmup = 10
+    from playwright.sync_api import sync_playwright
+
+    from uavdt_refine.review.sample import write_review_sample
+
+    with tempfile.TemporaryDirectory() as folder:
+        sequences = ("M0101", "M0102", "M0103", "M0104")[: 2 if args.quick else 4]
+        frames = 40  # ~40 flags per sequence
+        sample = write_review_sample(Path(folder) / "sample", sequences=sequences,
+                                     frames=int(frames), detail=10.0)
+        print(f"sample: {len(sequences)} sequences x {int(frames)} frames at 1024x540, "
+              f"{steps} measured steps after {warmup} warm-up steps")
+        print(server_side(sample))
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True,
+                                                 args=CHROMIUM_ARGS)
+            app, stats = measure_app(browser, sample, steps, warmup, prefetch=True)
+            cold, _ = measure_app(browser, sample, steps, warmup, prefetch=False)
+            floor = measure_floor(browser, steps, warmup)
+            browser.close()
+    print(summary("review app, Next -> frame+overlay on screen", app))
+    print(summary("  same, prefetch and cache off (baseline)", cold))
+    print(summary("  bare viser: click -> markdown text (floor)", floor))
+    print(f"frame cache: {stats['cache_entries']} of at most {stats['cache_limit']} entries, "
+          f"{stats['hits']} hits / {stats['misses']} misses")
+    target = np.percentile([t for t in app if t >= 0], 95)
+    print(f"target p95 <= 150 ms: {'met' if target <= 150 else 'NOT met'} ({target:.0f} ms)")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,319 @@
+"""How well the scan finds injected annotation errors: recall, precision, AP and PR curves.
+
+    .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
+
+Datasets (built once under --work, reused on later runs):
+
+- semi-real: the real UAVDT GT (``$UAVDT_SHARED_GT`` or /work/shared/data/uavdt/GT) as the
+  truth, errors injected into a copy, detections simulated from the truth (size-dependent bursty
+  misses, low scores for small objects, random false positives, persistent false sources moving
+  with the scene), no images (``uavdt_refine.synth.build_semireal``). Train split (30 sequences,
+  for tuning) and test split (20 sequences) are reported separately.
+- synthetic: rendered sequences with images (``uavdt_refine.synth.synthesize_dataset``), several
+  seeds, scanned with images and without.
+
+Scoring is box-level against ``truth/injected.csv``:
+
+- additions (``missing`` + ``gap`` flags) against the injected ``missing_box``,
+  ``missing_track`` and ``gap`` boxes that the clean ``SEQ_gt.txt`` holds: an injected box is
+  found when a flag of the same frame overlaps it with IoU >= 0.5; a flag is correct when it
+  overlaps an injected box so. Flags on boxes that the clean whole file holds but the clean gt
+  file leaves out (partly out of view) count neither way.
+- removals (``out_of_span`` + ``spurious`` flags, which name GT boxes exactly) against the
+  injected ``early_start``, ``late_end`` and ``spurious_track`` boxes, by (frame, id).
+
+The scan runs with the score floors at 0, so the whole precision/recall curve is known; "at the
+default operating point" means the flags scoring at least the default ``min_missing_score`` /
+``min_removal_score``. AP is the area under the box-level precision/recall curve with flags
+ranked by score. ``--fit`` fits the whole-missing-track score weights by logistic regression on
+the train datasets only (semi-real train split and the synthetic seeds) and prints them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from uavdt_refine.flags import read_flags
+from uavdt_refine.formats import read_gt
+from uavdt_refine.rules import WHOLE_TRACK_FEATURES, RulesConfig, best_overlap
+from uavdt_refine.scan import ScanConfig, run_scan
+from uavdt_refine.synth import (
+    ADDED_KINDS,
+    REMOVED_KINDS,
+    build_semireal,
+    read_injected,
+    semireal_selection,
+    synthesize_dataset,
+)
+
+BOX = ["left", "top", "width", "height"]
+THRESHOLDS = np.round(np.arange(0.0, 1.0, 0.05), 2)
+DEFAULT_GT = "/work/shared/data/uavdt/GT"
+
+
+def frame_keys(sequence: pd.Series, frame: pd.Series, codes: dict[str, int]) -> np.ndarray:
+    return sequence.map(codes).to_numpy(dtype=np.int64) * 1_000_000 + frame.to_numpy(dtype=np.int64)
+
+
+def neutral_boxes(root: Path, sequences: list[str]) -> pd.DataFrame:
+    """Clean whole-file boxes the clean gt file leaves out (partly out of view)."""
+    parts = []
+    truth = root / "truth" / "GT"
+    for sequence in sequences:
+        whole_path = truth / f"{sequence}_gt_whole.txt"
+        gt_path = truth / f"{sequence}_gt.txt"
+        if not whole_path.is_file():
+            continue
+        whole, gt = read_gt(whole_path, "whole"), read_gt(gt_path, "gt")
+        keep = ~pd.MultiIndex.from_arrays([whole["frame"], whole["id"]]).isin(
+            pd.MultiIndex.from_arrays([gt["frame"], gt["id"]]))
+        parts.append(whole.loc[keep, ["frame", "id", *BOX]].assign(sequence=sequence))
+    if not parts:
+        return pd.DataFrame(columns=["sequence", "frame", "id", *BOX])
+    return pd.concat(parts, ignore_index=True)
+
+
+def clean_gt_keys(root: Path, sequences: list[str]) -> pd.MultiIndex:
+    parts = []
+    for sequence in sequences:
+        gt = read_gt(root / "truth" / "GT" / f"{sequence}_gt.txt", "gt")
+        parts.append(pd.DataFrame({"sequence": sequence, "frame": gt["frame"], "id": gt["id"]}))
+    table = pd.concat(parts, ignore_index=True)
+    return pd.MultiIndex.from_frame(table[["sequence", "frame", "id"]].astype({"sequence": str}))
+
+
+def match_additions(flags: pd.DataFrame, injected: pd.DataFrame, neutral: pd.DataFrame,
+                    codes: dict[str, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(flag is correct, flag is neutral, best flag score of each injected box or -1)."""
+    flag_keys = frame_keys(flags["sequence"], flags["frame"], codes)
+    injected_keys = frame_keys(injected["sequence"], injected["frame"], codes)
+    flag_boxes = flags[BOX].to_numpy(dtype=np.float64)
+    iou, _ = best_overlap(flag_keys, flag_boxes, injected_keys, injected[BOX].to_numpy(np.float64))
+    correct = iou >= 0.5
+    neutral_hit = np.zeros(len(flags), dtype=bool)
+    if len(neutral):
+        other, _ = best_overlap(flag_keys, flag_boxes, frame_keys(neutral["sequence"],
+                                neutral["frame"], codes), neutral[BOX].to_numpy(np.float64))
+        neutral_hit = ~correct & (other >= 0.5)
+    # For the curve: each injected box is found at the score of its best-overlapping flag.
+    back, row = best_overlap(injected_keys, injected[BOX].to_numpy(np.float64), flag_keys, flag_boxes)
+    found_at = np.where(back >= 0.5, flags["score"].to_numpy()[np.maximum(row, 0)], -1.0)
+    return correct, neutral_hit, found_at
+
+
+def match_removals(flags: pd.DataFrame, injected: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    flag_index = pd.MultiIndex.from_arrays([flags["sequence"].astype(str), flags["frame"],
+                                            flags["gt_id"]])
+    injected_index = pd.MultiIndex.from_arrays([injected["sequence"].astype(str),
+                                                injected["frame"], injected["id"]])
+    correct = flag_index.isin(injected_index)
+    scores = pd.Series(flags["score"].to_numpy(), index=flag_index)
+    scores = scores[~scores.index.duplicated()]
+    found_at = scores.reindex(injected_index).fillna(-1.0).to_numpy()
+    return np.asarray(correct), found_at
+
+
+def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict:
+    """Precision/recall at each threshold, and AP (flags ranked by score)."""
+    total = len(found_at)
+    points = []
+    for threshold in THRESHOLDS:
+        chosen = scores >= threshold
+        flagged = int(chosen.sum())
+        points.append({"threshold": float(threshold), "flags": flagged,
+                       "precision": float(correct[chosen].mean()) if flagged else float("nan"),
+                       "recall": float((found_at >= threshold).mean()) if total else float("nan")})
+    order = np.argsort(-scores, kind="stable")
+    hits = np.cumsum(correct[order])
+    precision = hits / np.arange(1, len(order) + 1)
+    ranked_scores = scores[order]
+    # Recall after the k-th flag: injected boxes found at a score >= that flag's score.
+    found_sorted = np.sort(found_at[found_at >= 0])
+    recall = (len(found_sorted) - np.searchsorted(found_sorted, ranked_scores, side="left")) / max(total, 1)
+    recall = np.maximum.accumulate(recall) if len(recall) else recall
+    previous = np.r_[0.0, recall[:-1]]
+    ap = float(np.sum((recall - previous) * precision)) if len(order) else float("nan")
+    return {"ap": ap, "points": points}
+
+
+def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
+    """Score one scanned dataset (see the module docstring)."""
+    flags = read_flags(out / "flags.parquet")
+    injected = read_injected(root / "truth" / "injected.csv")
+    sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
+    codes = {name: index for index, name in enumerate(sequences)}
+    in_clean_gt = clean_gt_keys(root, sequences)
+    removed = injected[injected["kind"].isin(REMOVED_KINDS)]
+    removed = removed[pd.MultiIndex.from_arrays([removed["sequence"].astype(str), removed["frame"],
+                                                 removed["id"]]).isin(in_clean_gt)]
+    added = injected[injected["kind"].isin(ADDED_KINDS)]
+    neutral = neutral_boxes(root, sequences)
+    result = {}
+    for name, kinds, threshold in (("missing", ("missing", "gap"), defaults.min_missing_score),
+                                   ("removal", ("out_of_span", "spurious"), defaults.min_removal_score)):
+        rows = flags[flags["kind"].isin(kinds)].reset_index(drop=True)
+        truth = removed if name == "missing" else added
+        truth = truth.reset_index(drop=True)
+        if name == "missing":
+            correct, neutral_hit, found_at = match_additions(rows, truth, neutral, codes)
+        else:
+            correct, found_at = match_removals(rows, truth)
+            neutral_hit = np.zeros(len(rows), dtype=bool)
+        keep = ~neutral_hit
+        scores = rows["score"].to_numpy()[keep]
+        correct_kept = correct[keep]
+        at_default = scores >= threshold
+        per_kind_recall = {str(kind): float((found_at[truth["kind"].to_numpy() == kind] >= threshold).mean())
+                           for kind in sorted(set(truth["kind"].astype(str)))}
+        flag_kinds = rows["kind"].to_numpy()[keep]
+        per_kind_precision = {str(kind): float(correct_kept[(flag_kinds == kind) & at_default].mean())
+                              for kind in kinds if ((flag_kinds == kind) & at_default).any()}
+        result[name] = {
+            "injected_boxes": len(truth), "flags": int(at_default.sum()),
+            "neutral_flags": int((neutral_hit & (rows["score"].to_numpy() >= threshold)).sum()),
+            "recall": float((found_at >= threshold).mean()) if len(truth) else float("nan"),
+            "precision": float(correct_kept[at_default].mean()) if at_default.any() else float("nan"),
+            "recall_by_injected_kind": per_kind_recall,
+            "precision_by_flag_kind": per_kind_precision,
+            **curve(scores, correct_kept, found_at),
+        }
+    return result
+
+
+def scan_config(base: ScanConfig) -> ScanConfig:
+    """The configuration to scan with: the defaults, score floors at 0 (for the curve)."""
+    return dataclasses.replace(base, rules=dataclasses.replace(base.rules, min_missing_score=0.0,
+                                                               min_removal_score=0.0))
+
+
+def group_features(root: Path, out: Path) -> pd.DataFrame:
+    """Unlinked missing stretches with their features and label (share of correct boxes)."""
+    flags = read_flags(out / "flags.parquet")
+    injected = read_injected(root / "truth" / "injected.csv")
+    sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
+    codes = {name: index for index, name in enumerate(sequences)}
+    rows = flags[(flags["kind"] == "missing") & (flags["gt_id"] == -1)].reset_index(drop=True)
+    removed = injected[injected["kind"].isin(REMOVED_KINDS)].reset_index(drop=True)
+    correct, _, _ = match_additions(rows, removed, neutral_boxes(root, sequences), codes)
+    rows["correct"] = correct
+    first = rows.groupby("group").head(1)
+    evidence = pd.DataFrame([json.loads(e) for e in first["evidence"]], index=first.index)
+    table = pd.DataFrame({name: evidence[name] for name in WHOLE_TRACK_FEATURES
+                          if name in evidence})
+    table["bias"] = 1.0
+    table["mean_score"] = evidence["run_mean_score"]
+    table["label"] = rows.groupby("group")["correct"].mean().reindex(first["group"]).to_numpy()
+    table["boxes"] = rows.groupby("group").size().reindex(first["group"]).to_numpy()
+    return table[[*WHOLE_TRACK_FEATURES, "label", "boxes"]]
+
+
+def fit_logistic(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
+                 l2: float = 1e-2, iterations: int = 50) -> np.ndarray:
+    """Weighted logistic regression by Newton's method (IRLS), small ridge on all but the bias."""
+    beta = np.zeros(features.shape[1])
+    ridge = np.full(features.shape[1], l2)
+    ridge[0] = 0.0
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-(features @ beta)))
+        gradient = features.T @ (weights * (p - labels)) + ridge * beta
+        hessian = (features * (weights * p * (1 - p))[:, None]).T @ features + np.diag(ridge)
+        step = np.linalg.solve(hessian + 1e-9 * np.eye(len(beta)), gradient)
+        beta -= step
+        if np.abs(step).max() < 1e-8:
+            break
+    return beta
+
+
+def prepare(work: Path, quick: bool, gt_dir: Path) -> list[tuple[str, str, Path, bool]]:
+    """Build (or reuse) the datasets: (name, split, root, scan with images)."""
+    work.mkdir(parents=True, exist_ok=True)
+    datasets = []
+    for split in ("train", "test"):
+        names, frames = semireal_selection(gt_dir, split)
+        if quick:
+            names = names[:4] if split == "train" else names[:3]
+        root = work / f"semireal_{split}{'_quick' if quick else ''}"
+        if not root.exists():
+            print(f"building {root.name} ({len(names)} sequences)", file=sys.stderr)
+            build_semireal(gt_dir, root, names, seed=0, frame_counts=frames)
+        datasets.append((f"semi-real {split}", split, root, False))
+    seeds = (0,) if quick else (0, 1, 2)
+    for seed in seeds:
+        root = work / f"synthetic_s{seed}{'_quick' if quick else ''}"
+        if not root.exists():
+            print(f"building {root.name}", file=sys.stderr)
+            synthesize_dataset(root, sequences=2 if quick else 4, frames=150 if quick else 300,
+                               seed=seed)
+        datasets.append((f"synthetic seed {seed} images", "train", root, True))
+        datasets.append((f"synthetic seed {seed} no images", "train", root, False))
+    return datasets
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="small datasets (< 1 min once built)")
+    parser.add_argument("--work", type=Path, default=Path("artifacts/bench_scan"),
+                        help="folder for the datasets and scan outputs (reused)")
+    parser.add_argument("--gt", type=Path, default=Path(os.environ.get("UAVDT_SHARED_GT", DEFAULT_GT)),
+                        help="real UAVDT GT folder for the semi-real sets")
+    parser.add_argument("--jobs", type=int, default=2, help="scan worker processes")
+    parser.add_argument("--json", type=Path, help="also write all figures to this JSON file")
+    parser.add_argument("--fit", action="store_true",
+                        help="fit the whole-track score weights on the train datasets and print them")
+    parser.add_argument("--curves", action="store_true", help="print the full PR curves")
+    args = parser.parse_args(argv)
+
+    defaults = ScanConfig()
+    results = {}
+    training = []
+    for name, split, root, images in prepare(args.work, args.quick, args.gt):
+        out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
+        started = time.perf_counter()
+        run_scan(root, out, use_images=images, jobs=args.jobs, config=scan_config(defaults),
+                 progress=False, report=False)
+        seconds = time.perf_counter() - started
+        figures = evaluate(root, out, defaults.rules)
+        figures["seconds"] = round(seconds, 1)
+        results[name] = figures
+        if args.fit and split == "train":
+            training.append(group_features(root, out))
+        m, r = figures["missing"], figures["removal"]
+        print(f"{name:32s} missing R {m['recall']:.3f} P {m['precision']:.3f} AP {m['ap']:.3f} "
+              f"({m['injected_boxes']} inj, {m['flags']} flags) | removal R {r['recall']:.3f} "
+              f"P {r['precision']:.3f} AP {r['ap']:.3f} ({r['injected_boxes']} inj, "
+              f"{r['flags']} flags) | {seconds:.1f} s")
+        for part in ("missing", "removal"):
+            recall = ", ".join(f"{k} {v:.3f}" for k, v in figures[part]["recall_by_injected_kind"].items())
+            precision = ", ".join(f"{k} {v:.3f}" for k, v in figures[part]["precision_by_flag_kind"].items())
+            print(f"    {part}: recall by kind: {recall}; precision by flag kind: {precision}")
+            if args.curves:
+                for point in figures[part]["points"]:
+                    print(f"      score >= {point['threshold']:.2f}: P {point['precision']:.3f} "
+                          f"R {point['recall']:.3f} ({point['flags']} flags)")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    if args.fit and training:
+        table = pd.concat(training, ignore_index=True).dropna()
+        features = table[list(WHOLE_TRACK_FEATURES)].to_numpy(dtype=np.float64)
+        labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
+        weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
+        beta = fit_logistic(features, labels, weights)
+        print(f"fitted on {len(table)} unlinked stretches ({int(labels.sum())} real):")
+        print("whole_track_weights = (" + ", ".join(f"{b:.3f}" for b in beta) + ")")
+        for name, value in zip(WHOLE_TRACK_FEATURES, beta, strict=True):
+            print(f"    {name:20s} {value:+.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
