@@ -50,7 +50,8 @@ def _crops(image: np.ndarray, windows: np.ndarray) -> tuple[list[np.ndarray], np
 def colour_histograms(image: np.ndarray, boxes_tlwh: np.ndarray, bins: int = 8) -> np.ndarray:
     """Joint (B, G, R) histograms of the crops, shape (N, bins**3), as pixel counts.
 
-    Bin index is ``(b // step) * bins**2 + (g // step) * bins + r // step`` with ``step = 256 // bins``,
+    Bin index is ``(b // step) * bins**2 + (g // step) * bins + r // step`` with
+    ``step = 256 // bins``,
     the layout of ``cv2.calcHist([crop], [0, 1, 2], None, [bins] * 3, [0, 256] * 3).ravel()``.
     All crops go through one ``bincount``, so the cost is one pass over their pixels.
     """
@@ -174,7 +175,8 @@ class ColourGradientEmbedder:
             raise ValueError(f"ColourGradientEmbedder.size must be >= 4 and a multiple of cells, "
                              f"got {self.size}")
         if 256 % self.colour_bins:
-            raise ValueError(f"ColourGradientEmbedder.colour_bins must divide 256, got {self.colour_bins}")
+            raise ValueError(f"ColourGradientEmbedder.colour_bins must divide 256, "
+                             f"got {self.colour_bins}")
         if self.orientation_bins < 2:
             raise ValueError(f"ColourGradientEmbedder.orientation_bins must be >= 2, "
                              f"got {self.orientation_bins}")
@@ -226,7 +228,8 @@ class ColourGradientEmbedder:
         cell = self.size // self.cells
         rows = np.arange(self.size) // cell
         cell_index = rows[:, None] * self.cells + rows[None, :]           # (size, size)
-        codes = (cell_index[None] * bins + index) + (np.arange(n) * self.cells**2 * bins)[:, None, None]
+        owner = (np.arange(n) * self.cells**2 * bins)[:, None, None]
+        codes = cell_index[None] * bins + index + owner
         length = n * self.cells**2 * bins
         histogram = np.bincount(codes.ravel(), weights=magnitude.ravel(), minlength=length)
         return histogram.reshape(n, -1).astype(np.float64)
@@ -247,7 +250,8 @@ class OnnxEmbedder:
         try:
             import onnxruntime
         except ImportError as error:  # pragma: no cover - depends on the environment
-            raise ImportError("OnnxEmbedder needs onnxruntime: pip install 'uavdt-refine[onnx]'") from error
+            raise ImportError("OnnxEmbedder needs onnxruntime: "
+                              "pip install 'uavdt-refine[onnx]'") from error
         if not os.path.exists(model_path):
             raise FileNotFoundError(f"ONNX model not found: {model_path}")
         options = onnxruntime.SessionOptions()
@@ -261,7 +265,8 @@ class OnnxEmbedder:
         shape = model_input.shape
         if input_size is None:
             if not (isinstance(shape[2], int) and isinstance(shape[3], int)):
-                raise ValueError("the ONNX model has a dynamic input size; pass input_size=(width, height)")
+                raise ValueError("the ONNX model has a dynamic input size; "
+                                 "pass input_size=(width, height)")
             input_size = (shape[3], shape[2])
         self.input_size = input_size
         self._fixed_batch = shape[0] if isinstance(shape[0], int) else None

@@ -75,7 +75,8 @@ class CameraMotionConfig:
     def __post_init__(self) -> None:
         def need(condition: bool, name: str, rule: str) -> None:
             if not condition:
-                raise ValueError(f"CameraMotionConfig.{name} must be {rule}, got {getattr(self, name)!r}")
+                raise ValueError(f"CameraMotionConfig.{name} must be {rule}, "
+                                 f"got {getattr(self, name)!r}")
 
         need(self.downscale >= 1, "downscale", ">= 1")
         need(self.max_corners >= 3, "max_corners", ">= 3")
@@ -123,7 +124,8 @@ class CameraMotionEstimator:
     def _prepare(self, frame: np.ndarray) -> np.ndarray:
         frame = np.asarray(frame)
         if frame.ndim == 3:
-            grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY if frame.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+            code = cv2.COLOR_BGR2GRAY if frame.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+            grey = cv2.cvtColor(frame, code)
         elif frame.ndim == 2:
             grey = frame
         else:
@@ -175,7 +177,8 @@ class CameraMotionEstimator:
             return self._identity("no affine fit", count)
         inliers = int(inlier_mask.sum())
         if inliers < max(self.config.min_points, self.config.min_inlier_ratio * count):
-            return self._identity(f"only {inliers} of {count} points agree (scene cut?)", count, inliers)
+            return self._identity(f"only {inliers} of {count} points agree (scene cut?)",
+                                  count, inliers)
         scale = float(np.sqrt(abs(np.linalg.det(matrix[:, :2]))))
         limit = self.config.max_scale_change
         if not (1 / limit <= scale <= limit):
@@ -216,12 +219,13 @@ def uav_linear_scale(matrix: np.ndarray) -> float:
 
 def compensate(mean: np.ndarray, covariance: np.ndarray, matrix: np.ndarray, mode: str
                ) -> tuple[np.ndarray, np.ndarray]:
-    """Move predicted (N, 8) xyah Kalman states and their (N, 8, 8) covariances by the camera motion.
+    """Move predicted (N, 8) xyah Kalman states and (N, 8, 8) covariances by the camera motion.
 
     ``mode`` is "uav" (uniform scale, aspect kept), "affine" (BoT-SORT's full 2x2) or "none".
     """
     if mode not in COMPENSATION_MODES:
-        raise ValueError(f"camera motion mode must be one of {', '.join(COMPENSATION_MODES)}, got {mode!r}")
+        raise ValueError(f"camera motion mode must be one of {', '.join(COMPENSATION_MODES)}, "
+                         f"got {mode!r}")
     matrix = np.asarray(matrix, dtype=np.float64)
     if mode == "none" or len(mean) == 0:
         return mean, covariance

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from sftrack.matching import contested_components, frame_pair_ious
+from sftrack.matching import contested_components, frame_pair_ious, order_by
 
 #: TrackEval's alpha grid, built the same way so the floats are identical.
 ALPHAS = np.arange(0.05, 0.99, 0.05)
@@ -151,8 +151,8 @@ def max_weight_matching(rows: np.ndarray, cols: np.ndarray, weight: np.ndarray) 
     if not active.any():
         return chosen
     # Pair positions grouped by row and by column, sorted once; each round filters them.
-    by_row = np.argsort(rows, kind="stable")
-    by_col = np.argsort(cols, kind="stable")
+    by_row = order_by(rows)
+    by_col = order_by(cols)
     row_taken = np.zeros(int(rows.max()) + 1, dtype=bool)
     col_taken = np.zeros(int(cols.max()) + 1, dtype=bool)
     while True:

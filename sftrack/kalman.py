@@ -20,10 +20,7 @@ import numpy as np
 STATE_SIZE = 8
 MEASUREMENT_SIZE = 4
 
-# x_k = F x_{k-1}: position += velocity (one frame per step).
-_MOTION = np.eye(STATE_SIZE)
-_MOTION[:4, 4:] = np.eye(4)
-_MOTION_T = _MOTION.T.copy()
+_DIAGONAL = np.arange(STATE_SIZE)
 
 
 @dataclass(frozen=True)
@@ -62,8 +59,7 @@ def initiate(measurements: np.ndarray, config: KalmanConfig = KalmanConfig()
     std[:, 4] = std[:, 5] = std[:, 7] = 10 * wv * h
     std[:, 6] = 1e-5
     covariance = np.zeros((n, STATE_SIZE, STATE_SIZE))
-    diagonal = np.arange(STATE_SIZE)
-    covariance[:, diagonal, diagonal] = std**2
+    covariance[:, _DIAGONAL, _DIAGONAL] = std**2
     return mean, covariance
 
 
@@ -85,9 +81,12 @@ def predict(mean: np.ndarray, covariance: np.ndarray, config: KalmanConfig = Kal
     variance[:, 4] = variance[:, 5] = variance[:, 7] = (wv * h) ** 2
     variance[:, 6] = 1e-10
     mean[:, :4] += mean[:, 4:]
-    covariance = _MOTION @ covariance @ _MOTION_T
-    diagonal = np.arange(STATE_SIZE)
-    covariance[:, diagonal, diagonal] += variance
+    # F P F^T with F = [[I, I], [0, I]] is "add the velocity rows to the position rows, then the
+    # velocity columns to the position columns": two in-place block additions, no matrix product.
+    covariance = covariance.copy()
+    covariance[:, :4, :] += covariance[:, 4:, :]
+    covariance[:, :, :4] += covariance[:, :, 4:]
+    covariance[:, _DIAGONAL, _DIAGONAL] += variance
     return mean, covariance
 
 

@@ -87,8 +87,9 @@ def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, measure, minimum):
     base_a = np.searchsorted(all_frames, frames_a) * span - low
     base_b = np.searchsorted(all_frames, frames_b) * span - low
     margin = 16 * np.finfo(np.float64).eps * (len(all_frames) + 1) * span + 1e-12
-    order_a = np.argsort(base_a + xa[:, 0], kind="stable")
-    order_b = np.argsort(base_b + xb[:, 0], kind="stable")
+    # Ties in the key need no particular order: the result is sorted at the end.
+    order_a = np.argsort(base_a + xa[:, 0])
+    order_b = np.argsort(base_b + xb[:, 0])
     # Work in sorted order (binary searches with sorted queries are cache friendly), with one
     # contiguous array per coordinate (gathers of single columns are the cheapest).
     a = _Corners(xa[order_a])
@@ -122,8 +123,32 @@ def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, measure, minimum):
     index_a = order_a[sorted_a[keep]]
     index_b = order_b[sorted_b[keep]]
     value = value[keep]
-    order = np.lexsort((index_b, index_a, frames_a[index_a]))
+    order = order_by(frames_a[index_a], index_a, index_b, unique=True)
     return index_a[order].astype(np.int64), index_b[order].astype(np.int64), value[order]
+
+
+def order_by(*keys: np.ndarray, unique: bool = False) -> np.ndarray:
+    """Indices that sort rows by integer ``keys[0]``, then ``keys[1]``, ...; ties keep input order.
+
+    Same result as ``np.lexsort(keys[::-1])``, but when the key ranges allow, the keys (and the
+    row position, unless the caller promises the key tuples are ``unique``) are packed into one
+    int64 and sorted once, which is several times faster than a multi-key stable sort.
+    """
+    keys = [np.asarray(k, dtype=np.int64) for k in keys]
+    n = len(keys[0])
+    if n < 2:
+        return np.arange(n)
+    if not unique:
+        keys.append(np.arange(n, dtype=np.int64))
+    lows = [int(k.min()) for k in keys]
+    spans = [int(k.max()) - low + 1 for k, low in zip(keys, lows, strict=True)]
+    if np.prod([float(x) for x in spans]) >= 2.0**62:
+        return np.lexsort(keys[::-1])
+    packed = np.zeros(n, dtype=np.int64)
+    for key, low, span in zip(keys, lows, spans, strict=True):
+        packed *= span
+        packed += key - low
+    return np.argsort(packed)
 
 
 class _Corners:
@@ -266,7 +291,7 @@ def contested_components(nodes_a: np.ndarray, nodes_b: np.ndarray) -> list[np.nd
     graph = coo_matrix((np.ones(len(a)), (a, b + count_a)), shape=(count, count))
     _, label = connected_components(graph, directed=False)
     pair_label = label[a]
-    order = np.argsort(pair_label, kind="stable")
+    order = order_by(pair_label)
     sorted_labels = pair_label[order]
     bounds = np.flatnonzero(np.diff(sorted_labels)) + 1
     groups = np.split(order, bounds)

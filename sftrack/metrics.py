@@ -59,6 +59,7 @@ from sftrack.matching import (
     check_iou_threshold,
     frame_pair_coverage,
     frame_pair_ious,
+    order_by,
     solve_assignment,
 )
 
@@ -312,7 +313,7 @@ def _clear_assignment(gt_frame, gt_code, pred_frame, pred_code, pair_g, pair_p, 
     span = len(all_frames) + 1
     # History of the unconditional matches: key = GT id code * span + frame rank, sorted.
     fixed_key = gt_code[pair_g[alone]] * span + np.searchsorted(all_frames, gt_frame[pair_g[alone]])
-    order = np.argsort(fixed_key, kind="stable")
+    order = np.argsort(fixed_key)  # keys are unique: one match per GT row
     fixed_key = fixed_key[order]
     fixed_pred = pred_code[pair_p[alone]][order]
     # A sentinel key (-1, below every real key and of no GT id) keeps the lookups below simple.
@@ -322,9 +323,9 @@ def _clear_assignment(gt_frame, gt_code, pred_frame, pred_code, pair_g, pair_p, 
     replay_rank = np.full(int(gt_code.max()) + 1, -1, dtype=np.int64)
     replay_pred = np.full(int(gt_code.max()) + 1, -1, dtype=np.int64)
 
-    gt_by_frame = np.argsort(gt_frame, kind="stable")
+    gt_by_frame = order_by(gt_frame)
     gt_sorted_frames = gt_frame[gt_by_frame]
-    pred_by_frame = np.argsort(pred_frame, kind="stable")
+    pred_by_frame = order_by(pred_frame)
     pred_sorted_frames = pred_frame[pred_by_frame]
     pair_frames = gt_frame[pair_g]
     for frame in np.unique(gt_frame[pair_g[~alone]]):
@@ -389,7 +390,7 @@ def _identity_events(gt_frame, gt_code, pred_code, match) -> dict[str, int]:
     gt_id = gt_code[rows]
     pred_id = pred_code[match[rows]]
 
-    by_gt = np.lexsort((frame, gt_id))
+    by_gt = order_by(gt_id, frame, unique=True)
     same_gt = np.zeros(len(rows), dtype=bool)
     same_gt[1:] = gt_id[by_gt][1:] == gt_id[by_gt][:-1]
     previous_pred = np.full(len(rows), -1, dtype=np.int64)
@@ -403,14 +404,14 @@ def _identity_events(gt_frame, gt_code, pred_code, match) -> dict[str, int]:
     first_of_gt = np.empty(len(rows), dtype=bool)
     first_of_gt[by_gt] = ~same_gt
 
-    by_pred = np.lexsort((frame, pred_id))
+    by_pred = order_by(pred_id, frame, unique=True)
     first_of_pred_sorted = np.ones(len(rows), dtype=bool)
     first_of_pred_sorted[1:] = pred_id[by_pred][1:] != pred_id[by_pred][:-1]
     first_of_pred = np.empty(len(rows), dtype=bool)
     first_of_pred[by_pred] = first_of_pred_sorted
 
     hungarian = np.flatnonzero(~continued)
-    order = hungarian[np.lexsort((frame[hungarian], pred_id[hungarian]))]
+    order = hungarian[order_by(pred_id[hungarian], frame[hungarian], unique=True)]
     transfer_sorted = np.zeros(len(order), dtype=bool)
     transfer_sorted[1:] = (pred_id[order][1:] == pred_id[order][:-1]) & (
         gt_id[order][1:] != gt_id[order][:-1])
@@ -428,7 +429,7 @@ def _fragmentations(gt_frame, gt_code, matched) -> int:
     """Runs of misses between a GT track's first and last matched box, summed over tracks."""
     if len(gt_frame) == 0:
         return 0
-    order = np.lexsort((gt_frame, gt_code))
+    order = order_by(gt_code, gt_frame, unique=True)
     track = gt_code[order]
     tracked = matched[order]
     position = np.arange(len(order))
@@ -562,7 +563,7 @@ def _integers(values: np.ndarray, what: str) -> np.ndarray:
 def _check_unique(frames: np.ndarray, ids: np.ndarray, name: str) -> None:
     if len(frames) < 2:
         return
-    order = np.lexsort((ids, frames))
+    order = order_by(frames, ids)
     repeated = (frames[order][1:] == frames[order][:-1]) & (ids[order][1:] == ids[order][:-1])
     if repeated.any():
         row = int(order[1:][repeated][0])

@@ -67,7 +67,7 @@ def write_results(tracks: pd.DataFrame, path: str | os.PathLike, decimals: int |
 
 
 def read_results(path: str | os.PathLike) -> pd.DataFrame:
-    """Read MOTChallenge results back: frame, track_id, left, top, width, height, score, category."""
+    """Read MOTChallenge results: frame, track_id, left, top, width, height, score, category."""
     values = read_numeric_rows(path, 7, None)
     frames = check_integral(path, values, 0, "frame", minimum=1)
     ids = check_integral(path, values, 1, "id")

@@ -1152,8 +1152,8 @@ class DetectionConfig:
 
     Score: ``score_floor + (score_max - score_floor) * sigmoid((size - score_size_mid) /
     score_size_scale)``, times ``(1 - visibility_weight + visibility_weight * visibility)``, plus
-    a per-track offset and per-frame noise. With the defaults a 12 px box scores about 0.3 and a
-    30 px box about 0.8, so small or occluded objects mostly fall below 0.5.
+    a per-track offset and per-frame noise. With the defaults a 12 px box scores about 0.25, a
+    22 px box 0.5 and a 35 px box about 0.85, so small or occluded objects mostly fall below 0.5.
     """
 
     recall_max: float = 0.97
@@ -1164,7 +1164,7 @@ class DetectionConfig:
     mean_miss_run: float = 4.0
     score_floor: float = 0.12
     score_max: float = 0.95
-    score_size_mid: float = 20.0
+    score_size_mid: float = 22.0
     score_size_scale: float = 6.0
     visibility_weight: float = 0.6
     score_track_sd: float = 0.08

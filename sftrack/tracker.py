@@ -139,7 +139,8 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         def need(condition: bool, name: str, rule: str) -> None:
             if not condition:
-                raise ValueError(f"TrackerConfig.{name} must be {rule}, got {getattr(self, name)!r}")
+                raise ValueError(f"TrackerConfig.{name} must be {rule}, "
+                                 f"got {getattr(self, name)!r}")
 
         need(0 <= self.low_threshold < 1, "low_threshold", "in [0, 1)")
         need(self.low_threshold <= self.high_threshold <= 1, "high_threshold",
@@ -214,7 +215,8 @@ def _replace_parsed(obj, changes: dict[str, object], nested: dict[str, dict[str,
     parsed: dict[str, object] = {}
     for key, value in changes.items():
         if key not in fields:
-            raise ValueError(f"unknown {type(obj).__name__} setting {key!r}; known: {', '.join(fields)}")
+            raise ValueError(f"unknown {type(obj).__name__} setting {key!r}; "
+                             f"known: {', '.join(fields)}")
         parsed[key] = _parse_like(getattr(obj, key), value, key)
     for key, sub in nested.items():
         current = getattr(obj, key, None) if key in fields else None
@@ -240,7 +242,8 @@ def _parse_like(current: object, value: object, key: str) -> object:
         if isinstance(current, float):
             return float(text)
     except ValueError:
-        raise ValueError(f"setting {key}: cannot read {value!r} as {type(current).__name__}") from None
+        raise ValueError(f"setting {key}: cannot read {value!r} "
+                         f"as {type(current).__name__}") from None
     return text
 
 
@@ -510,8 +513,8 @@ class SFTrack:
     def _assign(self, similarity: np.ndarray, track_rows: np.ndarray, det_rows: np.ndarray,
                 classes: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray]:
         if self.config.class_aware and not self._overlap.classes_separated:
-            similarity = np.where(
-                class_compatible(self._tracks.category[track_rows], classes[det_rows]), similarity, 0.0)
+            allowed = class_compatible(self._tracks.category[track_rows], classes[det_rows])
+            similarity = np.where(allowed, similarity, 0.0)
         rows, cols, _ = assign(1.0 - similarity, max_cost)
         return rows, cols
 
@@ -641,7 +644,7 @@ def _iou_tlwh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class _FrameOverlap:
     """IoU between this frame's predicted track boxes and its detections, on demand.
 
-    Corners and areas are computed once per frame. When every class is known, boxes of
+    The full matrix is computed once per frame, on first use. When every class is known, boxes of
     different classes are moved 10^5 pixels apart per class id, so they can never overlap and
     class-aware association needs no separate mask (``classes_separated``).
     """
@@ -657,12 +660,15 @@ class _FrameOverlap:
         if self.classes_separated:
             self.tracks[:, [0, 2]] += (track_classes * self.SEPARATION)[:, None]
             self.detections[:, [0, 2]] += (det_classes * self.SEPARATION)[:, None]
-        self.track_area = box_areas(self.tracks)
-        self.det_area = box_areas(self.detections)
+        self._full: np.ndarray | None = None
 
     def __call__(self, track_rows: np.ndarray, det_rows: np.ndarray) -> np.ndarray:
-        return iou_xyxy(self.tracks[track_rows], self.detections[det_rows],
-                        self.track_area[track_rows], self.det_area[det_rows])
+        # One (tracks x detections) matrix per frame, sliced per association step: for the few
+        # dozen boxes of a frame, numpy's per-call cost dominates, not the arithmetic.
+        if self._full is None:
+            self._full = iou_xyxy(self.tracks, self.detections, box_areas(self.tracks),
+                                  box_areas(self.detections))
+        return self._full[track_rows][:, det_rows]
 
 
 class _Embeddings:
@@ -697,7 +703,8 @@ class _Embeddings:
         if track_features.shape[1] != detections.shape[1]:
             return np.ones((len(track_rows), len(det_rows)))
         factor = np.clip(cosine_similarity(track_features, detections), 0.0, None)
-        known = tracks.has_embedding[track_rows][:, None] & (np.abs(detections).sum(axis=1) > 0)[None, :]
+        det_known = np.abs(detections).sum(axis=1) > 0
+        known = tracks.has_embedding[track_rows][:, None] & det_known[None, :]
         return np.where(known, factor, 1.0)
 
     def looks_like_high(self, candidates: np.ndarray, high: np.ndarray,
@@ -707,11 +714,14 @@ class _Embeddings:
         if len(high) == 0:
             return np.zeros(len(candidates), dtype=bool)
         similarity = cosine_similarity(self.of(candidates), self.of(high))
-        same = class_compatible(classes[candidates], classes[high]) if self.tracker.config.class_aware \
-            else np.ones(similarity.shape, dtype=bool)
+        if self.tracker.config.class_aware:
+            same = class_compatible(classes[candidates], classes[high])
+        else:
+            same = np.ones(similarity.shape, dtype=bool)
         count = same.sum(axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(count > 0, (similarity * same).sum(axis=1) / np.maximum(count, 1), -np.inf)
+            mean = np.where(count > 0, (similarity * same).sum(axis=1) / np.maximum(count, 1),
+                            -np.inf)
         return mean >= self.tracker.config.low_init_similarity
 
     def for_detections(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -774,7 +784,8 @@ def track_detections(detections: pd.DataFrame, config: TrackerConfig | None = No
     Returns columns ``RESULT_COLUMNS``; ``detection_index`` is the row position in
     ``detections`` of the matched detection (-1 for none).
     """
-    missing = [c for c in ("frame", "left", "top", "width", "height", "score") if c not in detections]
+    needed = ("frame", "left", "top", "width", "height", "score")
+    missing = [c for c in needed if c not in detections]
     if missing:
         raise ValueError(f"detections table lacks column(s) {', '.join(missing)}")
     tracker = SFTrack(config, frame_rate=frame_rate, embedder=embedder)
@@ -796,8 +807,8 @@ def track_detections(detections: pd.DataFrame, config: TrackerConfig | None = No
     starts = np.searchsorted(sorted_frames, np.arange(first, last + 2))
     boxes, scores, classes = boxes[order], scores[order], classes[order]
 
-    outputs: list[tuple[int, FrameTracks]] = []
-    tentative: list[tuple[int, FrameTracks]] = []
+    outputs: list[tuple[int, int, FrameTracks]] = []
+    tentative: list[tuple[int, int, FrameTracks]] = []
     pending_progress = 0
     for position, frame in enumerate(range(first, last + 1)):
         # The tracker counts frames itself; skip the frames before the first one.
@@ -806,9 +817,9 @@ def track_detections(detections: pd.DataFrame, config: TrackerConfig | None = No
         image = images(frame) if images is not None else None
         result = tracker.update(boxes[lo:hi], scores[lo:hi], classes[lo:hi], image)
         if len(result):
-            outputs.append((frame, _with_global_index(result, order, lo)))
+            outputs.append((frame, lo, result))
         if report_from_first_frame and len(tracker.last_tentative):
-            tentative.append((frame, _with_global_index(tracker.last_tentative, order, lo)))
+            tentative.append((frame, lo, tracker.last_tentative))
         if progress is not None:
             pending_progress += 1
             if pending_progress >= 100:
@@ -817,12 +828,13 @@ def track_detections(detections: pd.DataFrame, config: TrackerConfig | None = No
     if progress is not None and pending_progress:
         progress(pending_progress)
 
-    table = _frames_to_table(outputs)
+    table = _frames_to_table(outputs, order)
     if tentative:
-        early = _frames_to_table(tentative)
+        early = _frames_to_table(tentative, order)
         lookup = tracker.public_ids_by_key
         keys = early["track_id"].to_numpy()
-        ids = np.fromiter((lookup.get(k, -1) for k in keys.tolist()), dtype=np.int64, count=len(keys))
+        ids = np.fromiter((lookup.get(k, -1) for k in keys.tolist()), dtype=np.int64,
+                          count=len(keys))
         early["track_id"] = ids.astype(np.int32)
         early = early[ids >= 0]
         if len(early):
@@ -831,15 +843,9 @@ def track_detections(detections: pd.DataFrame, config: TrackerConfig | None = No
     return table
 
 
-def _with_global_index(result: FrameTracks, order: np.ndarray, offset: int) -> FrameTracks:
-    index = result.detection_index
-    global_index = np.full(len(index), -1, dtype=np.int64)
-    matched = index >= 0
-    global_index[matched] = order[offset + index[matched]]
-    return dataclasses.replace(result, detection_index=global_index)
-
-
-def _frames_to_table(parts: list[tuple[int, FrameTracks]]) -> pd.DataFrame:
+def _frames_to_table(parts: list[tuple[int, int, FrameTracks]], order: np.ndarray) -> pd.DataFrame:
+    """One table from per-frame results; detection indices become rows of the input table
+    (each frame's index plus the frame's first row in frame order, through ``order``)."""
     if not parts:
         return pd.DataFrame({
             "frame": np.zeros(0, dtype=np.int32), "track_id": np.zeros(0, dtype=np.int32),
@@ -847,13 +853,18 @@ def _frames_to_table(parts: list[tuple[int, FrameTracks]]) -> pd.DataFrame:
             "score": np.zeros(0), "category": np.zeros(0, dtype=np.int16),
             "detection_index": np.zeros(0, dtype=np.int64),
         })
-    counts = [len(p) for _, p in parts]
-    boxes = np.concatenate([p.boxes_tlwh for _, p in parts])
+    counts = [len(p) for _, _, p in parts]
+    boxes = np.concatenate([p.boxes_tlwh for _, _, p in parts])
+    local = np.concatenate([p.detection_index for _, _, p in parts]).astype(np.int64)
+    first_row = np.repeat(np.array([lo for _, lo, _ in parts], dtype=np.int64), counts)
+    matched = local >= 0
+    detection_index = np.full(len(local), -1, dtype=np.int64)
+    detection_index[matched] = order[first_row[matched] + local[matched]]
     return pd.DataFrame({
-        "frame": np.repeat(np.array([f for f, _ in parts], dtype=np.int32), counts),
-        "track_id": np.concatenate([p.track_id for _, p in parts]).astype(np.int32),
+        "frame": np.repeat(np.array([f for f, _, _ in parts], dtype=np.int32), counts),
+        "track_id": np.concatenate([p.track_id for _, _, p in parts]).astype(np.int32),
         "left": boxes[:, 0], "top": boxes[:, 1], "width": boxes[:, 2], "height": boxes[:, 3],
-        "score": np.concatenate([p.score for _, p in parts]),
-        "category": np.concatenate([p.category for _, p in parts]).astype(np.int16),
-        "detection_index": np.concatenate([p.detection_index for _, p in parts]).astype(np.int64),
+        "score": np.concatenate([p.score for _, _, p in parts]),
+        "category": np.concatenate([p.category for _, _, p in parts]).astype(np.int16),
+        "detection_index": detection_index,
     })

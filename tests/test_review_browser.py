@@ -157,9 +157,6 @@ def test_render_step_accept_reject_edit_lands_in_the_journal(page, sample, tmp_p
         assert click_and_wait_saved(page, "Save edit", 2) == [3]
         wait_for_flag(page, data, 3)
         page.get_by_text(f"Reviewed 3 / {len(data)}").wait_for()
-        dismiss_webgl_notice(page)
-        (REPO / "artifacts").mkdir(exist_ok=True)
-        page.screenshot(path=str(REPO / "artifacts" / "review-app.png"))
 
         # back to the accepted flag: drawn in the accepted style, its history on the page
         choose(page, "Status", "all")
@@ -177,6 +174,36 @@ def test_render_step_accept_reject_edit_lands_in_the_journal(page, sample, tmp_p
     assert edit["left"] == pytest.approx(123.4)
     assert edit["width"] == pytest.approx(round(float(flag["width"]), 1))
     assert not (sample.root / "review.db").exists()
+
+
+def test_a_scanned_synthetic_dataset_is_reviewed_a_group_at_a_time(page, tmp_path):
+    """The real pipeline: synthesised UAVDT-layout data, the scan's flags and proposals."""
+    from uavdt_refine.scan import run_scan
+    from uavdt_refine.synth import synthesize_dataset
+
+    synthesize_dataset(tmp_path / "data", sequences=1, frames=40, seed=1)
+    run_scan(tmp_path / "data", tmp_path / "scan", progress=False, report=False)
+    sample = ReviewSample(root=tmp_path / "data", flags_path=tmp_path / "scan" / "flags.parquet",
+                          truth=None)
+    data = ReviewData.load(sample.root, sample.flags_path)
+    assert data.has_proposals() and len(data) > 0
+    first = data.flag(0)
+    group = data.flags.loc[data.flags["group"] == first["group"], "flag_id"]
+    with review_server(sample, tmp_path / "review.db") as server:
+        open_app(page, server.url)
+        page.wait_for_selector(f'.review-frame[data-frame="{int(first["frame"])}"] '
+                               f'rect[data-role="current"][data-flag="{int(first["flag_id"])}"]')
+        page.wait_for_function("() => { const i = document.querySelector('img.review-image');"
+                               " return i && i.complete && i.naturalWidth > 0; }")
+        page.wait_for_selector('rect[data-role="proposal"]', state="attached")
+        dismiss_webgl_notice(page)
+        (REPO / "artifacts").mkdir(exist_ok=True)
+        page.screenshot(path=str(REPO / "artifacts" / "review-app.png"))
+        ids = click_and_wait_saved(page, "Accept group", 0)
+        history = server.journal.history()
+    assert len(ids) == len(group)
+    assert sorted(history["flag_id"]) == sorted(group)
+    assert set(history["action"]) == {"accept"}
 
 
 def test_keyboard_shortcuts_and_a_dataset_without_images(page, tmp_path):

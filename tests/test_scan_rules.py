@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sftrack.boxes import iou_matrix
+from sftrack.boxes import intersection_over_area, iou_matrix
 from uavdt_refine.rules import (
     RulesConfig,
     best_overlap,
@@ -48,23 +48,26 @@ def empty_detections() -> pd.DataFrame:
                                                    "score", "category")})
 
 
-def test_best_overlap_equals_brute_force_per_frame_even_in_small_chunks():
+@pytest.mark.parametrize("measure", ["iou", "ioa"])
+def test_best_overlap_equals_brute_force_per_frame_even_in_small_chunks(measure):
+    # Boxes spread over several grid cells (and off the image), some of them large.
     rng = np.random.default_rng(3)
-    frames_a = rng.integers(1, 6, 60)
-    frames_b = rng.integers(1, 7, 45)
-    boxes_a = np.c_[rng.uniform(0, 80, (60, 2)), rng.uniform(5, 30, (60, 2))]
-    boxes_b = np.c_[rng.uniform(0, 80, (45, 2)), rng.uniform(5, 30, (45, 2))]
+    frames_a = rng.integers(1, 6, 300)
+    frames_b = rng.integers(1, 7, 200)
+    boxes_a = np.c_[rng.uniform(-50, 600, (300, 2)), rng.uniform(5, 60, (300, 2))]
+    boxes_b = np.c_[rng.uniform(-50, 600, (200, 2)), rng.uniform(5, 300, (200, 2))]
     for chunk in (7, 1_000_000):
-        value, index = best_overlap(frames_a, boxes_a, frames_b, boxes_b, chunk_pairs=chunk)
-        for i in range(60):
+        value, index = best_overlap(frames_a, boxes_a, frames_b, boxes_b, measure, chunk)
+        for i in range(300):
             same = np.flatnonzero(frames_b == frames_a[i])
-            if len(same) == 0:
+            overlaps = (iou_matrix(boxes_a[i:i + 1], boxes_b[same])[0] if measure == "iou"
+                        else intersection_over_area(boxes_a[i:i + 1], boxes_b[same])[0])
+            if len(same) == 0 or overlaps.max() == 0:
                 assert value[i] == 0 and index[i] == -1
                 continue
-            ious = iou_matrix(boxes_a[i:i + 1], boxes_b[same])[0]
-            assert value[i] == pytest.approx(ious.max())
+            assert value[i] == pytest.approx(overlaps.max())
             assert frames_b[index[i]] == frames_a[i]
-            assert ious[same.tolist().index(index[i])] == pytest.approx(ious.max())
+            assert overlaps[same.tolist().index(index[i])] == pytest.approx(overlaps.max())
 
 
 def test_hole_in_a_gt_track_bridged_by_a_proposal_is_a_gap_with_the_gt_style_box():

@@ -132,7 +132,8 @@ def _tiny_onnx_model(path, size=8, batch=None):
         [helper.make_node("GlobalAveragePool", ["input"], ["pooled"]),
          helper.make_node("Flatten", ["pooled"], ["embedding"], axis=1)],
         "mean-colour",
-        [helper.make_tensor_value_info("input", TensorProto.FLOAT, [batch or "batch", 3, size, size])],
+        [helper.make_tensor_value_info("input", TensorProto.FLOAT,
+                                       [batch or "batch", 3, size, size])],
         [helper.make_tensor_value_info("embedding", TensorProto.FLOAT, [batch or "batch", 3])],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])

@@ -46,7 +46,8 @@ def test_track_with_images_and_config_overrides(tmp_path):
     folder.mkdir()
     rng = np.random.default_rng(0)
     for f in range(1, 9):
-        cv2.imwrite(str(folder / f"img{f:06d}.jpg"), rng.integers(0, 255, (300, 500, 3), dtype=np.uint8))
+        noise = rng.integers(0, 255, (300, 500, 3), dtype=np.uint8)
+        cv2.imwrite(str(folder / f"img{f:06d}.jpg"), noise)
     overrides = tmp_path / "settings.json"
     overrides.write_text('{"high_threshold": 0.6, "camera": {"downscale": 2}}')
     out = tmp_path / "result.txt"
@@ -68,5 +69,6 @@ def test_track_reports_bad_input_on_one_line(tmp_path):
 
     good = _write_detections(tmp_path / "good.txt", frames=3)
     for args in (["--preset", "sort"], ["--config", "high_threshold=2"], ["--config", "nope=1"]):
-        result = runner.invoke(app, ["track", "-d", str(good), "-o", str(tmp_path / "r.txt"), *args])
+        result = runner.invoke(app, ["track", "-d", str(good), "-o", str(tmp_path / "r.txt"),
+                                     *args])
         assert result.exit_code == 2 and result.output.startswith("error: "), args

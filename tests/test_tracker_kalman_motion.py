@@ -59,7 +59,8 @@ def _textbook_update(mean, cov, z):
 
 def test_batched_update_matches_the_textbook_formula_track_by_track():
     rng = np.random.default_rng(1)
-    mean, cov = kalman.initiate(np.column_stack([rng.uniform(0, 500, (5, 2)), rng.uniform(0.3, 3, 5),
+    mean, cov = kalman.initiate(np.column_stack([rng.uniform(0, 500, (5, 2)),
+                                                 rng.uniform(0.3, 3, 5),
                                                  rng.uniform(10, 80, 5)]))
     mean[:, 4:] = rng.normal(0, 2, (5, 4))
     for _ in range(3):
@@ -114,7 +115,8 @@ def test_pure_zoom_scales_positions_sizes_and_velocities(mode):
     s = 1.1
     matrix = np.array([[s, 0, 4.0], [0, s, 6.0]])
     new_mean, new_cov = compensate(mean, cov, matrix, mode)
-    np.testing.assert_allclose(new_mean[0], [s * 100 + 4, s * 50 + 6, 0.5, s * 20, s * 2, s * 1, 0, s * 0.5])
+    np.testing.assert_allclose(new_mean[0], [s * 100 + 4, s * 50 + 6, 0.5, s * 20,
+                                             s * 2, s * 1, 0, s * 0.5])
     d = np.array([s, s, 1, s, s, s, 1, s])
     np.testing.assert_allclose(new_cov[0], cov[0] * np.outer(d, d), rtol=1e-9, atol=1e-12)
 

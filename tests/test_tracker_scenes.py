@@ -31,7 +31,8 @@ def _object(frames, start, velocity, size=(30, 20), score=0.9, category=1, skip=
 
 def _table(*objects):
     rows = [row for rows in objects for row in rows]
-    return pd.DataFrame(rows, columns=["frame", "left", "top", "width", "height", "score", "category"])
+    columns = ["frame", "left", "top", "width", "height", "score", "category"]
+    return pd.DataFrame(rows, columns=columns)
 
 
 def _ids_by_truth(result, detections, truth_of_row):
@@ -84,7 +85,8 @@ def test_low_confidence_only_object_is_tracked_by_sftrack_not_bytetrack():
     faint = _object(frames, (500, 300), (-2, 1), size=(16, 10), score=0.3)
     detections = _table(confident, faint)
     faint_rows = np.arange(len(confident), len(detections))
-    for preset, expected in (("bytetrack", 0), ("uav-mc-lowinit", len(faint)), ("sftrack", len(faint))):
+    expectations = (("bytetrack", 0), ("uav-mc-lowinit", len(faint)), ("sftrack", len(faint)))
+    for preset, expected in expectations:
         result = track_detections(detections, preset_config(preset))
         taken = np.isin(result["detection_index"], faint_rows).sum()
         assert taken == expected, preset
@@ -116,7 +118,8 @@ def test_low_detections_reattach_lost_tracks_without_images():
     result = track_detections(detections, preset_config("sftrack"))
     assert result["track_id"].nunique() == 1 and len(result) == 60
     plain = track_detections(detections, preset_config("bytetrack"))
-    assert plain["track_id"].nunique() == 1    # ByteTrack keeps it too: it was tracked when it faded
+    # ByteTrack keeps it too: it was being tracked when it faded.
+    assert plain["track_id"].nunique() == 1
 
 
 @pytest.mark.parametrize("gap, same_id", [(25, True), (30, True), (31, False)])
@@ -163,7 +166,8 @@ def test_online_update_reports_confirmed_tracks_only():
 def test_empty_input_and_empty_frames():
     empty = _table()
     assert len(track_detections(empty, preset_config("sftrack"))) == 0
-    detections = _table(_object(range(1, 11), (10, 10), (1, 1)), _object(range(20, 31), (10, 10), (1, 1)))
+    detections = _table(_object(range(1, 11), (10, 10), (1, 1)),
+                        _object(range(20, 31), (10, 10), (1, 1)))
     result = track_detections(detections, preset_config("bytetrack"))
     assert set(result["frame"]) == set(range(1, 11)) | set(range(20, 31))
 
@@ -177,13 +181,14 @@ def test_config_validation_names_the_setting():
         preset_config("deepsort")
     with pytest.raises(ValueError, match="cannot read"):
         config_with_overrides(TrackerConfig(), {"track_buffer": "long"})
-    nested = config_with_overrides(TrackerConfig(), {"camera.downscale": "2", "class_aware": "false"})
+    nested = config_with_overrides(TrackerConfig(),
+                                   {"camera.downscale": "2", "class_aware": "false"})
     assert nested.camera.downscale == 2.0 and nested.class_aware is False
 
 
 def test_presets_switch_exactly_the_ablation_rows():
     rows = [preset_config(name) for name in PRESETS]
-    assert [r.appearance_in_first_association for r in rows] == [False, True, True, True, True, True]
+    assert [r.appearance_in_first_association for r in rows] == [False] + [True] * 5
     assert [r.camera_motion for r in rows] == ["none", "none", "affine", "uav", "uav", "uav"]
     assert [r.low_confidence_init for r in rows] == [False] * 4 + [True] * 2
     assert [r.traditional_second_association for r in rows] == [False] * 5 + [True]
@@ -245,7 +250,8 @@ def test_with_images_sftrack_tracks_a_faint_car_through_camera_pan():
 
 def test_camera_motion_compensation_keeps_tracks_through_a_fast_pan():
     # 14 px/frame pan with small 14x10 cars: without compensation the predicted boxes miss.
-    objects = [((200 + 60 * i, 150 + 25 * i), (0.0, 0.0), (14, 10), (40, 200, 40)) for i in range(4)]
+    objects = [((200 + 60 * i, 150 + 25 * i), (0.0, 0.0), (14, 10), (40, 200, 40))
+               for i in range(4)]
     images, boxes = _render(30, objects, shift=(14.0, 3.0), seed=4)
     rows = [(f, *box, 0.9, 1) for f, frame_boxes in enumerate(boxes, start=1) for box in frame_boxes
             if box[0] > 0 and box[0] + box[2] < 640]

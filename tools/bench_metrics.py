@@ -145,12 +145,48 @@ def _ours(data, *, hota: bool, ignore: bool) -> pd.DataFrame:
 
 
 def _timed(function, *args, repeat: int = 1, **kwargs):
-    best, result = float("inf"), None
+    """Best wall-clock and CPU (process) seconds over ``repeat`` runs, and the last result.
+
+    CPU time is the steadier figure on a shared machine: other processes inflate wall time.
+    """
+    best_wall, best_cpu, result = float("inf"), float("inf"), None
     for _ in range(repeat):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         result = function(*args, **kwargs)
-        best = min(best, time.perf_counter() - start)
-    return best, result
+        best_wall = min(best_wall, time.perf_counter() - wall)
+        best_cpu = min(best_cpu, time.process_time() - cpu)
+    return best_wall, best_cpu, result
+
+
+def _from_files(data, folder: Path) -> tuple[float, float, int, int]:
+    """Write the result files, then evaluate them as ``sftrack eval`` does (lazily, one sequence
+    at a time). Returns wall and CPU seconds, and traced peak memory (bytes) for the whole set
+    and for its largest sequence alone."""
+    import tracemalloc
+
+    from sftrack.eval_files import iter_sequences, pair_sequences
+    from sftrack.io import atomic_write_text, format_rows
+    from sftrack.metrics import evaluate
+
+    gt_dir, result_dir = folder / "gt", folder / "results"
+    gt_dir.mkdir()
+    result_dir.mkdir()
+    for name, gt, pred, ignore in data:
+        atomic_write_text(gt_dir / f"{name}_gt.txt", format_rows(list(gt.T)))
+        atomic_write_text(gt_dir / f"{name}_gt_ignore.txt", format_rows(list(ignore.T)))
+        atomic_write_text(result_dir / f"{name}.txt", format_rows(list(np.round(pred, 2).T)))
+    pairs = pair_sequences(gt_dir, result_dir)
+    wall, cpu, _ = _timed(lambda: evaluate(iter_sequences(pairs)), repeat=2)
+
+    def traced_peak(selected) -> int:
+        tracemalloc.start()
+        evaluate(iter_sequences(selected))
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        return peak
+
+    largest = max(pairs, key=lambda p: p.gt.stat().st_size)
+    return wall, cpu, traced_peak(pairs), traced_peak([largest])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,35 +203,48 @@ def main(argv: list[str] | None = None) -> int:
     boxes = sum(len(gt) for _, gt, _, _ in data)
     predictions = sum(len(pred) for _, _, pred, _ in data)
     print(f"{len(data)} sequences, {boxes:,} GT boxes, {predictions:,} predicted boxes")
+    print("times: best of 3, wall-clock / CPU seconds (CPU is steadier on a busy machine)")
 
     repeat = 3
-    t_clear, ours = _timed(_ours, data, hota=False, ignore=False, repeat=repeat)
-    t_hota, ours_hota = _timed(_ours, data, hota=True, ignore=False, repeat=repeat)
-    t_full, ours_full = _timed(_ours, data, hota=True, ignore=True, repeat=repeat)
-    print(f"sftrack.metrics, CLEAR+ID+MT/ML      : {t_clear:7.3f} s (best of {repeat})")
-    print(f"sftrack.metrics, + HOTA              : {t_hota:7.3f} s")
-    print(f"sftrack.metrics, + HOTA + ignore     : {t_full:7.3f} s "
+    w_clear, c_clear, ours = _timed(_ours, data, hota=False, ignore=False, repeat=repeat)
+    w_hota, c_hota, ours_hota = _timed(_ours, data, hota=True, ignore=False, repeat=repeat)
+    w_full, c_full, ours_full = _timed(_ours, data, hota=True, ignore=True, repeat=repeat)
+    print(f"sftrack.metrics, CLEAR+ID+MT/ML      : {w_clear:7.3f} / {c_clear:7.3f}")
+    print(f"sftrack.metrics, + HOTA              : {w_hota:7.3f} / {c_hota:7.3f}")
+    print(f"sftrack.metrics, + HOTA + ignore     : {w_full:7.3f} / {c_full:7.3f} "
           f"({int(ours_full.loc['COMBINED', 'ignored_predictions']):,} predictions ignored)")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        w_files, c_files, peak_all, peak_one = _from_files(data, Path(folder))
+    print(f"from files (read + all of the above) : {w_files:7.3f} / {c_files:7.3f}")
+    print(f"traced peak memory, all sequences    : {peak_all / 2**20:7.1f} MB "
+          f"(largest sequence alone: {peak_one / 2**20:.1f} MB)")
     if not args.skip_baseline:
-        t_ref, reference = _timed(_motmetrics, data)
-        print(f"py-motmetrics 1.4 (baseline)         : {t_ref:7.3f} s")
-        print(f"speed-up, same metrics               : {t_ref / t_clear:7.1f} x")
-        print(f"speed-up, with HOTA added            : {t_ref / t_hota:7.1f} x")
+        w_ref, c_ref, reference = _timed(_motmetrics, data)
+        print(f"py-motmetrics 1.4 (baseline)         : {w_ref:7.3f} / {c_ref:7.3f}")
+        print(f"speed-up, same metrics               : {w_ref / w_clear:7.1f} x wall, "
+              f"{c_ref / c_clear:.1f} x CPU")
+        print(f"speed-up, with HOTA added            : {w_ref / w_hota:7.1f} x wall, "
+              f"{c_ref / c_hota:.1f} x CPU")
+        reference = reference.rename(index={"OVERALL": "COMBINED"})
         pairs = {"mota": "mota", "idf1": "idf1", "id_switches": "num_switches",
                  "fp": "num_false_positives", "fn": "num_misses", "mt": "mostly_tracked",
-                 "ml": "mostly_lost", "motp": "motp", "fragmentations": "num_fragmentations"}
-        reference = reference.rename(index={"OVERALL": "COMBINED"})
+                 "ml": "mostly_lost", "motp": "motp", "fragmentations": "num_fragmentations",
+                 "idp": "idp", "idr": "idr", "pt": "partially_tracked"}
         worst = 0.0
         for ours_key, ref_key in pairs.items():
             a = ours[ours_key].to_numpy(dtype=float)
             b = reference.loc[ours.index, ref_key].to_numpy(dtype=float)
             worst = max(worst, float(np.max(np.abs(a - b))))
-        print(f"largest difference to py-motmetrics  : {worst:.3g}")
+        print(f"largest difference to py-motmetrics  : {worst:.3g} (all rows, "
+              f"{len(pairs)} metrics)")
     row = ours_hota.loc["COMBINED"]
-    print(f"COMBINED: MOTA {row.mota:.4f} IDF1 {row.idf1:.4f} IDs {row.id_switches} "
-          f"FP {row.fp} FN {row.fn} MT {row.mt} ML {row.ml} HOTA {row.hota:.4f}")
+    print(f"COMBINED: MOTA {row['mota']:.4f} IDF1 {row['idf1']:.4f} "
+          f"IDs {int(row['id_switches'])} FP {int(row['fp'])} FN {int(row['fn'])} "
+          f"MT {int(row['mt'])} ML {int(row['ml'])} HOTA {row['hota']:.4f}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"peak resident memory of this process : {peak:.0f} MB")
+    print(f"peak resident memory of this process : {peak:.0f} MB (includes py-motmetrics)")
     return 0
 
 

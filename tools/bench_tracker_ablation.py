@@ -53,7 +53,8 @@ def _score(parts: list[dict]) -> dict:
 
 
 def _pred(result: pd.DataFrame) -> pd.DataFrame:
-    return result.rename(columns={"track_id": "id"})[["frame", "id", "left", "top", "width", "height"]]
+    columns = ["frame", "id", "left", "top", "width", "height"]
+    return result.rename(columns={"track_id": "id"})[columns]
 
 
 # ----------------------------------------------------------------- synthetic
@@ -88,7 +89,8 @@ def run_synthetic(seeds: int, frames: int) -> dict[str, dict]:
 # ----------------------------------------------------------------- semi-real
 
 
-def semireal_sequences(gt_dir: Path, names: list[str], seed: int = 0, max_frames: int | None = None):
+def semireal_sequences(gt_dir: Path, names: list[str], seed: int = 0,
+                       max_frames: int | None = None):
     from uavdt_refine.formats import read_gt
     from uavdt_refine.synth import detector_truth_from_whole
 
@@ -103,7 +105,8 @@ def semireal_sequences(gt_dir: Path, names: list[str], seed: int = 0, max_frames
             ignore = ignore[ignore["frame"] <= max_frames] if ignore is not None else None
         frames = int(whole["frame"].max())
         motion = scene_motion_from_tracks(whole, frames)
-        sequence_seed = int(np.random.SeedSequence([seed, zlib.crc32(name.encode())]).generate_state(1)[0])
+        entropy = [seed, zlib.crc32(name.encode())]
+        sequence_seed = int(np.random.SeedSequence(entropy).generate_state(1)[0])
         detections = simulate_detections(detector_truth_from_whole(whole), None, sequence_seed,
                                          (1024, 540), motion, frames=frames)
         yield name, gt, detections, ignore

@@ -115,7 +115,8 @@ def bench_load(name: str, target: float, frames: int, repeats: int) -> None:
 
 
 def bench_camera_motion(frames: int) -> None:
-    scenes = [simulate_scene(SceneConfig(frames=frames, fast=True), seed=seed) for seed in (101, 102)]
+    scenes = [simulate_scene(SceneConfig(frames=frames, fast=True), seed=seed)
+              for seed in (101, 102)]
     images = [render_frame(s, f) for s in scenes for f in range(1, frames + 1)]
     truth = np.concatenate([s.camera_motion for s in scenes])
     grid = np.array([[x, y] for x in np.linspace(50, 974, 8) for y in np.linspace(50, 490, 5)])
@@ -143,7 +144,8 @@ def bench_camera_motion(frames: int) -> None:
             true = grid @ t[:, :2].T + t[:, 2]
             errors.append(np.linalg.norm(moved - true, axis=1).mean())
         chosen = " <- default" if config == default else ""
-        print(f"  {downscale:9.0f} {corners:8d} {1000 * elapsed / len(images):9.2f} {np.mean(errors):8.3f} "
+        print(f"  {downscale:9.0f} {corners:8d} {1000 * elapsed / len(images):9.2f} "
+              f"{np.mean(errors):8.3f} "
               f"{np.percentile(errors, 95):7.3f} {fallbacks:8d}  {note}{chosen}")
 
 

@@ -147,6 +147,48 @@ def synth(
         typer.echo(str(path))
 
 
+@app.command()
+def demo(
+    out: Path = typer.Argument(Path("demo-output"), help="Folder for every output (must not "
+                               "exist or be empty)."),
+    sequences: int = typer.Option(2, "--sequences", "-n", min=1, help="Synthetic sequences."),
+    frames: int = typer.Option(150, "--frames", "-f", min=10, help="Frames per sequence."),
+    seed: int = typer.Option(0, "--seed", help="Random seed of the synthetic data."),
+    auto_accept: float = typer.Option(0.5, "--auto-accept", min=0.0, max=1.0, help="Flags "
+                                      "scored at or above this are accepted for the export."),
+    jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Worker processes for the scan."),
+) -> None:
+    """Run the whole workflow on built-in demo data: synthesise a small UAVDT-layout dataset
+    with known annotation errors, scan it with SFTrack, write the report, export the refined GT
+    with high-scoring flags auto-accepted, and diff it against the published GT and the truth.
+    Prints where each output is and how to open the review app."""
+    with exit_on_input_error():
+        from uavdt_refine.demo import run_demo
+
+        result = run_demo(out, sequences=sequences, frames=frames, seed=seed,
+                          auto_accept=auto_accept, jobs=jobs, say=typer.echo)
+        counts = result.summary.get("counts", {})
+        typer.echo("")
+        typer.echo(f"dataset (UAVDT layout):  {result.dataset}")
+        typer.echo(f"  injected errors:       {result.dataset / 'truth' / 'injected.csv'}")
+        typer.echo(f"flags:                   {result.scan / 'flags.parquet'} "
+                   f"(also flags.csv) {counts}")
+        typer.echo(f"report (open in a browser): {result.scan / 'report.html'}")
+        typer.echo(f"journal:                 {result.journal}")
+        typer.echo(f"refined GT:              {result.refined / 'GT'}")
+        typer.echo(f"  provenance and diff:   {result.refined / 'PROVENANCE.json'}, "
+                   f"{result.refined / 'diff.md'}")
+        typer.echo("")
+        typer.echo("published GT -> refined GT:")
+        typer.echo(result.diff_vs_published)
+        typer.echo(f"annotation errors against the synthetic truth: before {result.errors_before}, "
+                   f"after {result.errors_after}")
+        typer.echo("")
+        typer.echo("review the flags in a browser:")
+        typer.echo(f"  uavdt-refine review {result.dataset} --flags {result.scan / 'flags.parquet'}"
+                   f" --journal {result.journal}")
+
+
 # --- scan (issue 5) ---
 
 

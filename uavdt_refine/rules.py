@@ -174,15 +174,36 @@ def _pair_overlap(a: np.ndarray, b: np.ndarray, measure: str) -> np.ndarray:
         return np.where(denominator > 0, intersection / denominator, 0.0)
 
 
+GRID_CELL = 128.0
+"""Side (pixels) of the grid cells that box pairing uses to skip pairs that cannot overlap."""
+
+
+def _grid_cells(frames: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(key, owner): one entry per (box, grid cell it touches); key encodes (frame, cell)."""
+    x0 = np.floor(boxes[:, 0] / GRID_CELL).astype(np.int64)
+    y0 = np.floor(boxes[:, 1] / GRID_CELL).astype(np.int64)
+    x1 = np.floor((boxes[:, 0] + np.maximum(boxes[:, 2], 0)) / GRID_CELL).astype(np.int64)
+    y1 = np.floor((boxes[:, 1] + np.maximum(boxes[:, 3], 0)) / GRID_CELL).astype(np.int64)
+    nx, ny = x1 - x0 + 1, y1 - y0 + 1
+    count = nx * ny
+    owner = np.repeat(np.arange(len(frames)), count)
+    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    row_nx = np.repeat(nx, count)
+    cx = np.clip(np.repeat(x0, count) + k % row_nx + 2048, 0, 4095)
+    cy = np.clip(np.repeat(y0, count) + k // row_nx + 2048, 0, 4095)
+    return (frames[owner] * 4096 + cx) * 4096 + cy, owner
+
+
 def best_overlap(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np.ndarray,
                  boxes_b: np.ndarray, measure: str = "iou",
                  chunk_pairs: int = 1_000_000) -> tuple[np.ndarray, np.ndarray]:
     """For every box of ``a``, its largest overlap with a box of ``b`` in the same frame.
 
-    Returns ``(value, index)``: value 0 and index -1 where the frame has no ``b`` box.
-    ``measure`` is ``"iou"`` or ``"ioa"`` (intersection over the area of the ``a`` box). Work is
-    done in chunks of about ``chunk_pairs`` box pairs, so memory stays bounded on crowded
-    sequences.
+    Returns ``(value, index)``: value 0 and index -1 where no ``b`` box of the frame overlaps.
+    ``measure`` is ``"iou"`` or ``"ioa"`` (intersection over the area of the ``a`` box). Boxes
+    are bucketed by (frame, grid cell) so only boxes sharing a cell are compared, and the work
+    is done in chunks of about ``chunk_pairs`` pairs, so memory stays bounded on crowded
+    sequences. ``frames`` may be any integer keys (e.g. sequence and frame combined).
     """
     if measure not in ("iou", "ioa"):
         raise ValueError(f"unknown overlap measure {measure!r}")
@@ -194,24 +215,40 @@ def best_overlap(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np.ndarray
     index = np.full(len(frames_a), -1, dtype=np.int64)
     if len(frames_a) == 0 or len(frames_b) == 0:
         return value, index
-    order_b = np.argsort(frames_b, kind="stable")
-    sorted_b = frames_b[order_b]
-    counts = np.searchsorted(sorted_b, frames_a, "right") - np.searchsorted(sorted_b, frames_a)
+    key_a, owner_a = _grid_cells(frames_a, boxes_a)
+    key_b, owner_b = _grid_cells(frames_b, boxes_b)
+    order_b = np.argsort(key_b, kind="stable")
+    sorted_b = key_b[order_b]
+    owner_b = owner_b[order_b]
+    start = np.searchsorted(sorted_b, key_a, side="left")
+    counts = np.searchsorted(sorted_b, key_a, side="right") - start
     cumulative = np.cumsum(counts)
+    # Chunk boundaries fall between boxes of a (never inside one box's cells).
+    owner_start = np.r_[True, owner_a[1:] != owner_a[:-1]]
     begin = 0
-    while begin < len(frames_a):
+    while begin < len(key_a):
         done = int(cumulative[begin - 1]) if begin else 0
         end = max(int(np.searchsorted(cumulative, done + chunk_pairs, side="right")), begin + 1)
-        pa, pb = _pairs_sorted(frames_a[begin:end], sorted_b, order_b)
+        while end < len(key_a) and not owner_start[end]:
+            end += 1
+        entry_counts = counts[begin:end]
+        entry = np.repeat(np.arange(begin, end), entry_counts)
+        offsets = np.arange(len(entry)) - np.repeat(np.cumsum(entry_counts) - entry_counts,
+                                                    entry_counts)
+        pb = owner_b[np.repeat(start[begin:end], entry_counts) + offsets]
+        pa = owner_a[entry]
         if len(pa):
-            overlap = _pair_overlap(boxes_a[begin + pa], boxes_b[pb], measure)
-            # Sort pairs by (a, overlap descending): the first pair of each a is its best.
-            order = np.lexsort((-overlap, pa))
-            first = np.ones(len(order), dtype=bool)
-            first[1:] = pa[order][1:] != pa[order][:-1]
-            best = order[first]
-            value[begin + pa[best]] = overlap[best]
-            index[begin + pa[best]] = pb[best]
+            overlap = _pair_overlap(boxes_a[pa], boxes_b[pb], measure)
+            # Pairs come grouped by a: the best of each group by a segmented max, then the first
+            # pair reaching it.
+            starts = np.flatnonzero(np.r_[True, pa[1:] != pa[:-1]])
+            best_value = np.maximum.reduceat(overlap, starts)
+            sizes = np.diff(np.r_[starts, len(pa)])
+            reaching = np.flatnonzero(overlap == np.repeat(best_value, sizes))
+            first = reaching[np.r_[True, pa[reaching][1:] != pa[reaching][:-1]]]
+            touching = overlap[first] > 0
+            value[pa[first[touching]]] = overlap[first[touching]]
+            index[pa[first[touching]]] = pb[first[touching]]
         begin = end
     return value, index
 
@@ -242,19 +279,12 @@ def outside_fraction(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def _evidence_strings(columns: dict[str, np.ndarray]) -> list[str]:
-    """One compact JSON object per row from equal-length columns (floats rounded to 4 places)."""
-    names = list(columns)
-    values = []
-    for name in names:
-        column = np.asarray(columns[name])
-        if column.dtype.kind == "f":
-            values.append(np.round(column, 4).tolist())
-        elif column.dtype.kind == "b":
-            values.append(column.astype(bool).tolist())
-        else:
-            values.append(column.tolist())
-    return [json.dumps(dict(zip(names, row, strict=True)), separators=(",", ":"))
-            for row in zip(*values, strict=True)]
+    """One compact JSON object per row from equal-length columns (floats to 4 decimals)."""
+    table = pd.DataFrame({name: np.asarray(values) for name, values in columns.items()})
+    if len(table) == 0:
+        return []
+    text = table.to_json(orient="records", lines=True, double_precision=4)
+    return text.rstrip("\n").split("\n")
 
 
 def _empty_rows() -> pd.DataFrame:
