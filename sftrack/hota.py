@@ -50,7 +50,8 @@ def hota_sequence(
     """HOTA family for one sequence: a dict of per-alpha arrays (keys :data:`ALPHA_FIELDS`).
 
     Boxes are tlwh; ids may be any integers (one box per id per frame). ``pairs`` may pass
-    precomputed ``frame_pair_ious(gt, pred, min_iou=0)`` output to avoid recomputing it.
+    precomputed ``frame_pair_ious(gt, pred, min_iou=0)`` output (every overlapping pair) to
+    avoid recomputing it.
     Use :func:`hota_summary` for the scalar means.
     """
     gt_frames = np.asarray(gt_frames).reshape(-1)
@@ -77,8 +78,8 @@ def hota_sequence(
     row_sum = np.bincount(gt_row, weights=similarity, minlength=n_gt)
     col_sum = np.bincount(pred_row, weights=similarity, minlength=n_pred)
     denominator = row_sum[gt_row] + col_sum[pred_row] - similarity
-    soft = np.where(denominator > 0 + _EPS, similarity / np.where(denominator > 0, denominator, 1),
-                    0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):  # denominator >= IoU > 0 in practice
+        soft = np.where(denominator > 0 + _EPS, similarity / denominator, 0.0)
     id_pair = gt_code[gt_row].astype(np.int64) * n_pred_ids + pred_code[pred_row]
     unique_pairs, pair_of = np.unique(id_pair, return_inverse=True)
     potential = np.bincount(pair_of, weights=soft, minlength=len(unique_pairs))

@@ -2,10 +2,12 @@
 
 Two tables of boxes (ground truth and results, two versions of an annotation, tracks and
 detections) are compared frame by frame. Doing that with one Python loop per frame and a dense
-IoU matrix per frame is slow; here every same-frame pair of the whole sequence is generated at
-once with a frame-grouped cross join (sort both sides by frame, then for each box of ``a`` the
-boxes of ``b`` in its frame form one contiguous run), pruned by horizontal overlap, and scored
-with one vectorised IoU.
+IoU matrix per frame is slow; here every overlapping same-frame pair of the whole sequence is
+generated at once by a frame-grouped cross join: both sides are sorted by (frame, x1), and since
+two boxes overlap horizontally only if one starts inside the other, each box's partners form two
+contiguous runs found by binary search. The runs are expanded with ``np.repeat`` (no Python loop
+over boxes or pairs) and scored with one vectorised IoU; only horizontally overlapping pairs are
+ever scored (about 3 per real overlap on UAVDT).
 
 Matching is the classic CLEAR-MOT assignment: among pairs whose IoU reaches the threshold, take
 as many one-to-one matches as possible and, among those, the ones with the largest total IoU
@@ -28,8 +30,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-# Pairs scored per vectorised block: bounds the temporary arrays (a few hundred MB at most)
-# whatever the number of boxes per frame.
+# Candidate pairs expanded per vectorised block: bounds the temporary arrays (a few hundred MB
+# at most) whatever the number of boxes per frame.
 _PAIRS_PER_BLOCK = 4_000_000
 
 

@@ -172,7 +172,10 @@ def evaluate_sequence(
 def combine(results: Iterable[Mapping]) -> dict:
     """Combine per-sequence results into overall metrics, as py-motmetrics' ``OVERALL`` row and
     TrackEval's ``COMBINED_SEQ`` do: counts add up, ratios are recomputed from the sums, MOTP is
-    weighted by matched pairs and HOTA's association terms by HOTA TPs."""
+    weighted by matched pairs and HOTA's association terms by HOTA TPs.
+
+    One deliberate difference: a sequence without any match has MOTP NaN, and py-motmetrics
+    lets that NaN poison the overall MOTP; here such sequences carry no weight instead."""
     results = list(results)
     total = {key: int(sum(r[key] for r in results)) for key in COUNT_COLUMNS}
     detections = total["detections"]
@@ -233,15 +236,11 @@ def _clear_and_identity(gt: _Boxes, pred: _Boxes, pairs, iou_threshold: float,
     gt_code = gt_code.astype(np.int64)
     pred_code = pred_code.astype(np.int64)
 
-    match = _clear_assignment(gt.frames, gt_code, pred.frames, pred_code, pair_g, pair_p, pair_d)
-    matched = match >= 0
-    distance = np.full(n_gt, np.nan)
-    if len(pair_g):
-        # Each matched (gt, pred) is one admissible pair; look its distance up by pair key.
-        key = pair_g * max(n_pred, 1) + pair_p
-        order = np.argsort(key)
-        wanted = np.flatnonzero(matched) * max(n_pred, 1) + match[matched]
-        distance[matched] = pair_d[order[np.searchsorted(key[order], wanted)]]
+    matched_pair = _clear_assignment(gt.frames, gt_code, pred.frames, pred_code,
+                                     pair_g, pair_p, pair_d)
+    matched = matched_pair >= 0
+    match = np.full(n_gt, -1, dtype=np.int64)
+    match[matched] = pair_p[matched_pair[matched]]
 
     events = _identity_events(gt.frames, gt_code, pred_code, match)
     detections = int(matched.sum())
@@ -259,7 +258,7 @@ def _clear_and_identity(gt: _Boxes, pred: _Boxes, pairs, iou_threshold: float,
         "migrates": events["migrates"],
         "fp": n_pred - detections,
         "fn": n_gt - detections,
-        "motp": _divide(float(distance[matched].sum()), detections),
+        "motp": _divide(float(pair_d[matched_pair[matched]].sum()), detections),
     }
     result["motp_iou"] = 1.0 - result["motp"]
 
@@ -291,7 +290,8 @@ def _ratios(result: dict) -> None:
 
 
 def _clear_assignment(gt_frame, gt_code, pred_frame, pred_code, pair_g, pair_p, pair_d):
-    """Matched prediction row per GT row (-1: missed), as MOTAccumulator.update decides them.
+    """Per GT row, the admissible pair it is matched through (-1: missed), as
+    ``MOTAccumulator.update`` decides the matches.
 
     A pair that is the only admissible pair of both its boxes is matched whatever the history
     (if not continued in step 1, the max-cardinality Hungarian step takes it). Only frames with
@@ -305,7 +305,7 @@ def _clear_assignment(gt_frame, gt_code, pred_frame, pred_code, pair_g, pair_p, 
     degree_g = np.bincount(pair_g, minlength=n_gt)
     degree_p = np.bincount(pair_p, minlength=n_pred)
     alone = (degree_g[pair_g] == 1) & (degree_p[pair_p] == 1)
-    match[pair_g[alone]] = pair_p[alone]
+    match[pair_g[alone]] = np.flatnonzero(alone)
     if alone.all():
         return match
 
@@ -335,9 +335,12 @@ def _clear_assignment(gt_frame, gt_code, pred_frame, pred_code, pair_g, pair_p, 
                              np.searchsorted(pred_sorted_frames, frame, "right")]
         first = np.searchsorted(pair_frames, frame, "left")
         last = np.searchsorted(pair_frames, frame, "right")
+        local_rows = np.searchsorted(rows, pair_g[first:last])
+        local_cols = np.searchsorted(cols, pair_p[first:last])
         distances = np.full((len(rows), len(cols)), np.nan)
-        distances[np.searchsorted(rows, pair_g[first:last]),
-                  np.searchsorted(cols, pair_p[first:last])] = pair_d[first:last]
+        distances[local_rows, local_cols] = pair_d[first:last]
+        pair_at = np.full((len(rows), len(cols)), -1, dtype=np.int64)
+        pair_at[local_rows, local_cols] = np.arange(first, last)
         rank = int(np.searchsorted(all_frames, frame))
 
         # Last matched prediction id of each GT before this frame (-1: never matched).
@@ -369,7 +372,7 @@ def _clear_assignment(gt_frame, gt_code, pred_frame, pred_code, pair_g, pair_p, 
         chosen_col[picked_rows] = picked_cols
 
         hit = chosen_col >= 0
-        match[rows] = np.where(hit, cols[np.maximum(chosen_col, 0)], -1)
+        match[rows] = np.where(hit, pair_at[np.arange(len(rows)), np.maximum(chosen_col, 0)], -1)
         replay_rank[codes[hit]] = rank
         replay_pred[codes[hit]] = col_codes[chosen_col[hit]]
     return match

@@ -18,8 +18,11 @@ Per frame (see DESIGN.md): split detections at ``high_threshold`` (tau); predict
 the Kalman filter and move it by the camera motion; first association (tracked + lost tracks vs
 high detections, cost = 1 - IoU x appearance, max ``first_match_max_cost``); second association
 (still-unmatched tracked tracks vs low detections, cost = 1 - IoU x histogram x scaled-image
-similarity, max ``second_match_max_cost``); unconfirmed tracks vs the remaining detections; new
-tracks; removal of tracks lost for longer than the buffer. Association is within class.
+similarity, max ``second_match_max_cost``); unconfirmed tracks vs the remaining high detections
+and, with low-detection initiation, the remaining low ones (IoU); new tracks (high detections
+scoring >= tau + margin; low ones whose mean embedding similarity to the frame's high detections
+of their class is >= rho); removal of tracks lost for longer than the buffer and of duplicates.
+Association is within class.
 
 **Motion-only mode.** Without an image for a frame, appearance terms are 1 and camera motion is
 off. SFTrack's low-detection initiation then has no appearance to check, so it uses persistence
@@ -349,6 +352,7 @@ class SFTrack:
         self._said_motion_only = False
         self.public_ids_by_key: dict[int, int] = {}
         self.last_tentative = _empty_frame_tracks()
+        #: The camera-motion estimate of the last frame (None when compensation is off).
         self.last_camera_motion = None
 
     # ------------------------------------------------------------------ public
@@ -450,10 +454,12 @@ class SFTrack:
                                           config.unconfirmed_match_max_cost)
                 take(unconfirmed[rows], high_left[cols])
             if config.low_confidence_init:
+                # IoU alone: a low-born track's appearance was checked when it was born, and the
+                # histogram cues of tiny crops are too noisy to confirm it a second time.
                 waiting = unconfirmed[track_free[unconfirmed]]
                 low_left = low[det_free[low]]
                 if len(waiting) and len(low_left):
-                    similarity = self._second_similarity(waiting, low_left, boxes, image)
+                    similarity = self._overlap(waiting, low_left)
                     rows, cols = self._assign(similarity, waiting, low_left, classes,
                                               config.second_match_max_cost)
                     take(waiting[rows], low_left[cols])
@@ -486,7 +492,7 @@ class SFTrack:
         keep &= tracks.tracked | (frame - tracks.end <= self.max_time_lost)
 
         new = self._new_tracks(high, low, det_free, boxes, scores, classes, embeddings,
-                               predicted, matched_rows, frame)
+                               matched_rows, frame)
         keep &= ~self._duplicates(xyah_to_tlwh(tracks.mean[:, :4]), keep)
         self._previous_image = image
 
@@ -555,8 +561,9 @@ class SFTrack:
 
     def _new_tracks(self, high: np.ndarray, low: np.ndarray, det_free: np.ndarray,
                     boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray,
-                    embeddings: _Embeddings | None, predicted: np.ndarray,
-                    matched_rows: np.ndarray, frame: int) -> tuple[_Tracks, np.ndarray] | None:
+                    embeddings: _Embeddings | None, matched_rows: np.ndarray,
+                    frame: int) -> tuple[_Tracks, np.ndarray] | None:
+        """The tracks born this frame and the detections they were born from (None: none)."""
         config = self.config
         born_high = high[det_free[high] & (scores[high] >= config.new_track_threshold)]
         born_low = np.zeros(0, dtype=np.int64)

@@ -283,6 +283,47 @@ def test_evaluate_table_has_sequences_and_combined_row():
     assert table["id_switches"].dtype == np.int64
 
 
+def _brute_force_kept(gt, pred, regions, iou_threshold=0.5, coverage=0.5):
+    """The documented ignore rule, frame by frame with dense matrices."""
+    from sftrack.boxes import intersection_over_area, iou_matrix
+    from sftrack.matching import solve_assignment
+
+    keep = np.ones(len(pred), dtype=bool)
+    for frame in np.unique(pred[:, 0]):
+        rows = np.flatnonzero(pred[:, 0] == frame)
+        in_regions = regions[regions[:, 0] == frame, 2:6]
+        if len(in_regions) == 0:
+            continue
+        gt_boxes = gt[gt[:, 0] == frame, 2:6]
+        distance = 1 - iou_matrix(gt_boxes, pred[rows, 2:6])
+        distance[distance > 1 - iou_threshold] = np.nan
+        matched = np.zeros(len(rows), dtype=bool)
+        matched[solve_assignment(distance)[1]] = True
+        covered = intersection_over_area(pred[rows, 2:6], in_regions).max(axis=1) >= coverage
+        keep[rows[~matched & covered]] = False
+    return keep
+
+
+def test_ignore_rule_equals_a_brute_force_implementation(fixture_gt_dir):
+    from sftrack.io import read_numeric_rows
+
+    gt = read_numeric_rows(fixture_gt_dir / "M0208_gt.txt", 6)[:, :6]
+    regions = read_numeric_rows(fixture_gt_dir / "M0208_gt_ignore.txt", 6)
+    pred = _perturb()(gt, seed=5)[:, :6]
+    # False positives in and around the ignore regions: some wholly inside, some straddling.
+    rng = np.random.default_rng(5)
+    chosen = regions[rng.choice(len(regions), 80, replace=False)]
+    size = rng.uniform(8, 30, (80, 2))
+    offset = rng.uniform(-0.8, 1.0, (80, 2)) * chosen[:, 4:6]
+    extra = np.column_stack([chosen[:, 0], 5000 + np.arange(80), chosen[:, 2:4] + offset, size])
+    pred = np.vstack([pred, extra])
+    keep = _brute_force_kept(gt, pred, regions)
+    ours = evaluate_sequence(gt, pred, regions)
+    assert 10 < ours["ignored_predictions"] == (~keep).sum() < 80
+    assert_same_as_motmetrics(ours, motmetrics_summary(gt, pred[keep]))
+    assert_same_as_trackeval(ours["hota_alpha"], trackeval_hota(gt, pred[keep]))
+
+
 # --- real UAVDT ground truth -------------------------------------------------------------------
 
 

@@ -258,7 +258,7 @@ def test_shift_drag_on_the_canvas_fills_the_box_fields(page, sample, tmp_path):
                                    abs=8)
 
 
-def test_two_reviewers_on_two_servers_see_each_other_and_conflicts_are_kept(browser, sample,
+def test_two_reviewers_and_two_tabs_see_each_other_and_conflicts_are_kept(browser, sample,
                                                                              tmp_path):
     data = ReviewData.load(sample.root, sample.flags_path)
     journal = tmp_path / "shared.db"
@@ -266,8 +266,9 @@ def test_two_reviewers_on_two_servers_see_each_other_and_conflicts_are_kept(brow
     try:
         with review_server(sample, journal, reviewer="ana") as one, \
                 review_server(sample, journal, reviewer="bo") as two:
-            page_a, page_b = context.new_page(), context.new_page()
-            for page, server in ((page_a, one), (page_b, two)):
+            # A and C: two tabs of one server; B: another server process's view of the journal
+            page_a, page_b, page_c = (context.new_page() for _ in range(3))
+            for page, server in ((page_a, one), (page_b, two), (page_c, one)):
                 page.set_default_timeout(TIMEOUT_MS)
                 open_app(page, server.url)
                 wait_for_flag(page, data, 0)
@@ -279,6 +280,7 @@ def test_two_reviewers_on_two_servers_see_each_other_and_conflicts_are_kept(brow
             page_b.get_by_text(f"Reviewed 1 / {len(data)}").wait_for()
             assert click_and_wait_saved(page_b, "Reject", 1) == [2]
             page_a.get_by_text(f"Live: bo rejected flag {flag_id} (#2)").wait_for()
+            page_c.get_by_text(f"Live: bo rejected flag {flag_id} (#2)").wait_for()
             page_a.wait_for_selector(f'rect[data-role="current"][data-flag="{flag_id}"]')
             page_a.get_by_text(re.compile(r"flag .*rejected")).first.wait_for()
     finally:

@@ -49,25 +49,24 @@ def empty_detections() -> pd.DataFrame:
 
 
 @pytest.mark.parametrize("measure", ["iou", "ioa"])
-def test_best_overlap_equals_brute_force_per_frame_even_in_small_chunks(measure):
+def test_best_overlap_equals_brute_force_per_frame(measure):
     # Boxes spread over several grid cells (and off the image), some of them large.
     rng = np.random.default_rng(3)
     frames_a = rng.integers(1, 6, 300)
     frames_b = rng.integers(1, 7, 200)
     boxes_a = np.c_[rng.uniform(-50, 600, (300, 2)), rng.uniform(5, 60, (300, 2))]
     boxes_b = np.c_[rng.uniform(-50, 600, (200, 2)), rng.uniform(5, 300, (200, 2))]
-    for chunk in (7, 1_000_000):
-        value, index = best_overlap(frames_a, boxes_a, frames_b, boxes_b, measure, chunk)
-        for i in range(300):
-            same = np.flatnonzero(frames_b == frames_a[i])
-            overlaps = (iou_matrix(boxes_a[i:i + 1], boxes_b[same])[0] if measure == "iou"
-                        else intersection_over_area(boxes_a[i:i + 1], boxes_b[same])[0])
-            if len(same) == 0 or overlaps.max() == 0:
-                assert value[i] == 0 and index[i] == -1
-                continue
-            assert value[i] == pytest.approx(overlaps.max())
-            assert frames_b[index[i]] == frames_a[i]
-            assert overlaps[same.tolist().index(index[i])] == pytest.approx(overlaps.max())
+    value, index = best_overlap(frames_a, boxes_a, frames_b, boxes_b, measure)
+    for i in range(300):
+        same = np.flatnonzero(frames_b == frames_a[i])
+        overlaps = (iou_matrix(boxes_a[i:i + 1], boxes_b[same])[0] if measure == "iou"
+                    else intersection_over_area(boxes_a[i:i + 1], boxes_b[same])[0])
+        if len(same) == 0 or overlaps.max() == 0:
+            assert value[i] == 0 and index[i] == -1
+            continue
+        assert value[i] == pytest.approx(overlaps.max())
+        assert frames_b[index[i]] == frames_a[i]
+        assert overlaps[same.tolist().index(index[i])] == pytest.approx(overlaps.max())
 
 
 def test_hole_in_a_gt_track_bridged_by_a_proposal_is_a_gap_with_the_gt_style_box():

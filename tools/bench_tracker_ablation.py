@@ -158,7 +158,7 @@ def _print_table(title: str, scores: dict[str, dict]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 short synthetic seeds and 3+3 "
-                        "semi-real sequences cut to 300 frames (under a minute)")
+                        "semi-real sequences (about a minute)")
     parser.add_argument("--seeds", type=int, default=4, help="synthetic sequences")
     parser.add_argument("--frames", type=int, default=300, help="frames per synthetic sequence")
     parser.add_argument("--gt-dir", type=Path, default=os.environ.get("UAVDT_SHARED_GT"),
@@ -188,7 +188,9 @@ def main() -> None:
         test = [n for n in names if n in TEST_SEQUENCES]
         max_frames = None
         if args.quick:
-            train, test, max_frames = train[:3], test[:3], 300
+            # Whole sequences: low-detection initiation pays off over a sequence's length, while
+            # the simulator's persistent false sources live 100-600 frames, so clips mislead.
+            train, test = train[:3], test[:3]
         started = time.perf_counter()
         train_data = list(semireal_sequences(gt_dir, train, max_frames=max_frames))
         test_data = list(semireal_sequences(gt_dir, test, max_frames=max_frames))

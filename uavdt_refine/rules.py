@@ -146,110 +146,40 @@ def _boxes(table: pd.DataFrame) -> np.ndarray:
     return table[["left", "top", "width", "height"]].to_numpy(dtype=np.float64).reshape(-1, 4)
 
 
-def frame_pairs(frames_a: np.ndarray, frames_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All index pairs (i, j) with ``frames_a[i] == frames_b[j]``, grouped by i in order."""
-    frames_b = np.asarray(frames_b)
-    order_b = np.argsort(frames_b, kind="stable")
-    return _pairs_sorted(np.asarray(frames_a), frames_b[order_b], order_b)
-
-
-def _pairs_sorted(frames_a: np.ndarray, sorted_b: np.ndarray,
-                  order_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    start = np.searchsorted(sorted_b, frames_a, side="left")
-    counts = np.searchsorted(sorted_b, frames_a, side="right") - start
-    total = int(counts.sum())
-    index_a = np.repeat(np.arange(len(frames_a)), counts)
-    offsets = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
-    return index_a, order_b[np.repeat(start, counts) + offsets]
-
-
-def _pair_overlap(a: np.ndarray, b: np.ndarray, measure: str) -> np.ndarray:
-    """Elementwise IoU (or intersection over the area of ``a``) of two (K, 4) tlwh arrays."""
-    width = (np.minimum(a[:, 0] + a[:, 2], b[:, 0] + b[:, 2]) - np.maximum(a[:, 0], b[:, 0]))
-    height = (np.minimum(a[:, 1] + a[:, 3], b[:, 1] + b[:, 3]) - np.maximum(a[:, 1], b[:, 1]))
-    intersection = np.clip(width, 0, None) * np.clip(height, 0, None)
-    area_a = a[:, 2] * a[:, 3]
-    denominator = area_a if measure == "ioa" else area_a + b[:, 2] * b[:, 3] - intersection
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(denominator > 0, intersection / denominator, 0.0)
-
-
-GRID_CELL = 128.0
-"""Side (pixels) of the grid cells that box pairing uses to skip pairs that cannot overlap."""
-
-
-def _grid_cells(frames: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(key, owner): one entry per (box, grid cell it touches); key encodes (frame, cell)."""
-    x0 = np.floor(boxes[:, 0] / GRID_CELL).astype(np.int64)
-    y0 = np.floor(boxes[:, 1] / GRID_CELL).astype(np.int64)
-    x1 = np.floor((boxes[:, 0] + np.maximum(boxes[:, 2], 0)) / GRID_CELL).astype(np.int64)
-    y1 = np.floor((boxes[:, 1] + np.maximum(boxes[:, 3], 0)) / GRID_CELL).astype(np.int64)
-    nx, ny = x1 - x0 + 1, y1 - y0 + 1
-    count = nx * ny
-    owner = np.repeat(np.arange(len(frames)), count)
-    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-    row_nx = np.repeat(nx, count)
-    cx = np.clip(np.repeat(x0, count) + k % row_nx + 2048, 0, 4095)
-    cy = np.clip(np.repeat(y0, count) + k // row_nx + 2048, 0, 4095)
-    return (frames[owner] * 4096 + cx) * 4096 + cy, owner
-
-
 def best_overlap(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np.ndarray,
-                 boxes_b: np.ndarray, measure: str = "iou",
-                 chunk_pairs: int = 1_000_000) -> tuple[np.ndarray, np.ndarray]:
+                 boxes_b: np.ndarray, measure: str = "iou") -> tuple[np.ndarray, np.ndarray]:
     """For every box of ``a``, its largest overlap with a box of ``b`` in the same frame.
 
     Returns ``(value, index)``: value 0 and index -1 where no ``b`` box of the frame overlaps.
-    ``measure`` is ``"iou"`` or ``"ioa"`` (intersection over the area of the ``a`` box). Boxes
-    are bucketed by (frame, grid cell) so only boxes sharing a cell are compared, and the work
-    is done in chunks of about ``chunk_pairs`` pairs, so memory stays bounded on crowded
-    sequences. ``frames`` may be any integer keys (e.g. sequence and frame combined).
+    ``measure`` is ``"iou"`` or ``"ioa"`` (intersection over the area of the ``a`` box).
+    ``frames`` may be any integer keys (e.g. sequence and frame combined). The same-frame pairs
+    come from :mod:`sftrack.matching` (a sweep over sorted boxes: no pair that cannot overlap
+    is ever formed).
     """
+    from sftrack.matching import frame_pair_coverage, frame_pair_ious
+
     if measure not in ("iou", "ioa"):
         raise ValueError(f"unknown overlap measure {measure!r}")
     frames_a = np.asarray(frames_a, dtype=np.int64)
-    frames_b = np.asarray(frames_b, dtype=np.int64)
     boxes_a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
-    boxes_b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
     value = np.zeros(len(frames_a), dtype=np.float64)
     index = np.full(len(frames_a), -1, dtype=np.int64)
     if len(frames_a) == 0 or len(frames_b) == 0:
         return value, index
-    key_a, owner_a = _grid_cells(frames_a, boxes_a)
-    key_b, owner_b = _grid_cells(frames_b, boxes_b)
-    order_b = np.argsort(key_b, kind="stable")
-    sorted_b = key_b[order_b]
-    owner_b = owner_b[order_b]
-    start = np.searchsorted(sorted_b, key_a, side="left")
-    counts = np.searchsorted(sorted_b, key_a, side="right") - start
-    cumulative = np.cumsum(counts)
-    # Chunk boundaries fall between boxes of a (never inside one box's cells).
-    owner_start = np.r_[True, owner_a[1:] != owner_a[:-1]]
-    begin = 0
-    while begin < len(key_a):
-        done = int(cumulative[begin - 1]) if begin else 0
-        end = max(int(np.searchsorted(cumulative, done + chunk_pairs, side="right")), begin + 1)
-        while end < len(key_a) and not owner_start[end]:
-            end += 1
-        entry_counts = counts[begin:end]
-        entry = np.repeat(np.arange(begin, end), entry_counts)
-        offsets = np.arange(len(entry)) - np.repeat(np.cumsum(entry_counts) - entry_counts,
-                                                    entry_counts)
-        pb = owner_b[np.repeat(start[begin:end], entry_counts) + offsets]
-        pa = owner_a[entry]
-        if len(pa):
-            overlap = _pair_overlap(boxes_a[pa], boxes_b[pb], measure)
-            # Pairs come grouped by a: the best of each group by a segmented max, then the first
-            # pair reaching it.
-            starts = np.flatnonzero(np.r_[True, pa[1:] != pa[:-1]])
-            best_value = np.maximum.reduceat(overlap, starts)
-            sizes = np.diff(np.r_[starts, len(pa)])
-            reaching = np.flatnonzero(overlap == np.repeat(best_value, sizes))
-            first = reaching[np.r_[True, pa[reaching][1:] != pa[reaching][:-1]]]
-            touching = overlap[first] > 0
-            value[pa[first[touching]]] = overlap[first[touching]]
-            index[pa[first[touching]]] = pb[first[touching]]
-        begin = end
+    boxes_b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
+    pair = frame_pair_ious if measure == "iou" else frame_pair_coverage
+    pa, pb, overlap = pair(frames_a, boxes_a, np.asarray(frames_b, dtype=np.int64), boxes_b)
+    if len(pa) == 0:
+        return value, index
+    # Pairs come grouped by a (ordered by frame, then a): the best of each group by a
+    # segmented max, then the first pair reaching it.
+    starts = np.flatnonzero(np.r_[True, pa[1:] != pa[:-1]])
+    best_value = np.maximum.reduceat(overlap, starts)
+    sizes = np.diff(np.r_[starts, len(pa)])
+    reaching = np.flatnonzero(overlap == np.repeat(best_value, sizes))
+    first = reaching[np.r_[True, pa[reaching][1:] != pa[reaching][:-1]]]
+    value[pa[first]] = overlap[first]
+    index[pa[first]] = pb[first]
     return value, index
 
 
@@ -365,8 +295,12 @@ def _second_difference_jitter(ident: np.ndarray, frame: np.ndarray, centre: np.n
 
 
 def detector_profile(gt: pd.DataFrame, detections: pd.DataFrame, config: RulesConfig,
-                     bins: int = 8) -> DetectorProfile:
-    """The :class:`DetectorProfile` of one sequence (neutral defaults when there is no data)."""
+                     bins: int = 8,
+                     match: tuple[np.ndarray, np.ndarray] | None = None) -> DetectorProfile:
+    """The :class:`DetectorProfile` of one sequence (neutral defaults when there is no data).
+
+    ``match``: :func:`owned_overlap` of ``gt`` sorted by (id, frame) and ``detections``, if
+    already known."""
     default = DetectorProfile(np.array([0.0, 1.0]), np.array([0.5, 0.5]), np.array([0.8, 0.8]),
                               0.1)
     if len(gt) < 10 or len(detections) == 0:
@@ -374,7 +308,7 @@ def detector_profile(gt: pd.DataFrame, detections: pd.DataFrame, config: RulesCo
     ordered = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     boxes = _boxes(ordered)
     frame = ordered["frame"].to_numpy(dtype=np.int64)
-    iou, row = best_overlap(frame, boxes, detections["frame"].to_numpy(), _boxes(detections))
+    iou, row = match if match is not None else owned_overlap(ordered, detections)
     detected = iou >= config.support_iou
     matched = iou >= 0.5
     size = np.sqrt(np.maximum(boxes[:, 2] * boxes[:, 3], 1.0))
@@ -604,23 +538,44 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
 # Out-of-span ends and spurious tracks
 
 
+def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Per GT row: the largest IoU with a box of ``other`` (detections, proposals) that belongs
+    to this GT box, i.e. overlaps no other GT box of its frame more; and that box's row (-1).
+
+    Ownership keeps one object's detections from vouching for its neighbour: a car driving
+    into the place where an over-long GT track of another car goes on does not support it.
+    """
+    value = np.zeros(len(gt))
+    row = np.full(len(gt), -1, dtype=np.int64)
+    if len(gt) == 0 or len(other) == 0:
+        return value, row
+    iou, owner = best_overlap(other["frame"].to_numpy(), _boxes(other), gt["frame"].to_numpy(),
+                              _boxes(gt))
+    valid = np.flatnonzero(owner >= 0)
+    if len(valid):
+        order = valid[np.lexsort((-iou[valid], owner[valid]))]
+        first = order[np.r_[True, owner[order][1:] != owner[order][:-1]]]
+        value[owner[first]] = iou[first]
+        row[owner[first]] = first
+    return value, row
+
+
 def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
-               config: RulesConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               config: RulesConfig, match: tuple[np.ndarray, np.ndarray] | None = None,
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per GT row (in ``gt``'s order): (supported, detected, best detection IoU, its score).
 
-    A GT box is detected when a detection overlaps it by at least ``support_iou``; supported
-    when it is detected or a proposal box (including boxes the tracker filled between
-    detections) overlaps it that much. Boxes lying mostly outside the image are neither.
+    A GT box is detected when a detection it owns (:func:`owned_overlap`) overlaps it by at
+    least ``support_iou``; supported when it is detected or an owned proposal box (including
+    boxes the tracker filled between detections) overlaps it that much. Boxes lying mostly
+    outside the image are neither. ``match``: ``owned_overlap(gt, detections)`` if known.
     """
-    frame = gt["frame"].to_numpy(dtype=np.int64)
     boxes = _boxes(gt)
-    det_iou, det_row = best_overlap(frame, boxes, detections["frame"].to_numpy(), _boxes(detections))
+    det_iou, det_row = match if match is not None else owned_overlap(gt, detections)
     det_score = np.where(det_row >= 0,
                          detections["score"].to_numpy(dtype=np.float64)[np.maximum(det_row, 0)]
                          if len(detections) else 0.0, 0.0)
-    prop_iou = np.zeros(len(gt))
-    if len(proposals):
-        prop_iou, _ = best_overlap(frame, boxes, proposals["frame"].to_numpy(), _boxes(proposals))
+    prop_iou, _ = owned_overlap(gt, proposals)
     inside = outside_fraction(boxes, config.image_width, config.image_height) <= config.outside_fraction
     detected = (det_iou >= config.support_iou) & inside
     supported = detected | ((prop_iou >= config.support_iou) & inside)
@@ -704,7 +659,8 @@ def box_miss_probability(gt_sorted: pd.DataFrame, detected: np.ndarray, classes:
 
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
-                  profile: DetectorProfile | None = None) -> pd.DataFrame:
+                  profile: DetectorProfile | None = None,
+                  match: tuple[np.ndarray, np.ndarray] | None = None) -> pd.DataFrame:
     """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
 
     Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
@@ -719,9 +675,12 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     if len(gt) == 0:
         return _empty_rows()
     gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    if match is None:
+        match = owned_overlap(gt_sorted, detections)
     if profile is None:
-        profile = detector_profile(gt_sorted, detections, config)
-    supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config)
+        profile = detector_profile(gt_sorted, detections, config, match=match)
+    supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
+                                                         match)
     rate, persistence, sequence_rate, _ = miss_statistics(gt_sorted, detected, config)
     classes = visibility_class(gt_sorted, attributes)
     miss = box_miss_probability(gt_sorted, detected, classes, rate, profile, config)
@@ -807,9 +766,11 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
     group, then frame.
     """
     config = config or RulesConfig()
-    profile = detector_profile(gt, detections, config)
+    gt = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    match = owned_overlap(gt, detections)
+    profile = detector_profile(gt, detections, config, match=match)
     missing = find_missing(gt, proposals, ignore, config, detections, also_annotated, profile)
-    removals = find_removals(gt, detections, proposals, config, attributes, profile)
+    removals = find_removals(gt, detections, proposals, config, attributes, profile, match)
     if len(missing):
         _, missing_group = np.unique(missing["group"].to_numpy(), return_inverse=True)
         missing["group"] = missing_group

@@ -91,6 +91,7 @@ class ReviewData:
             self._proposals = {str(name): FrameIndex(part)
                                for name, part in proposals.groupby("sequence", sort=False)}
         self._gt: dict[tuple[str, str], FrameIndex] = {}
+        self._frame_counts: dict[str, int] = {}
         self._lock = threading.Lock()
 
     @classmethod
@@ -142,10 +143,14 @@ class ReviewData:
         return np.flatnonzero(self.groups == group)
 
     def frame_count(self, sequence: str) -> int:
-        """Frames to offer on the slider: images, GT and flags, whichever reaches furthest."""
-        flags = self._flags_by_sequence.get(sequence)
-        return max(1, self.dataset.image_frame_count(sequence), self.gt(sequence).last_frame,
-                   flags.last_frame if flags is not None else 0)
+        """Frames to offer on the slider: images, GT and flags, whichever reaches furthest
+        (counted once: listing an image folder on every step would cost milliseconds)."""
+        if sequence not in self._frame_counts:
+            flags = self._flags_by_sequence.get(sequence)
+            self._frame_counts[sequence] = max(
+                1, self.dataset.image_frame_count(sequence), self.gt(sequence).last_frame,
+                flags.last_frame if flags is not None else 0)
+        return self._frame_counts[sequence]
 
 
 @dataclass(frozen=True)
