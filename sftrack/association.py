@@ -15,6 +15,12 @@ from scipy.optimize import linear_sum_assignment
 _EMPTY = np.zeros(0, dtype=np.int64)
 
 
+def mask_indices(mask: np.ndarray) -> np.ndarray:
+    """Positions of the True entries of a 1-D mask (``np.flatnonzero`` without its wrappers,
+    which cost more than the work on a frame's few dozen boxes)."""
+    return mask.nonzero()[0]
+
+
 def assign(cost: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Minimum-cost matching of rows to columns among entries with ``cost <= max_cost``.
 
@@ -27,10 +33,10 @@ def assign(cost: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray, n
         return _EMPTY, _EMPTY, admissible
     row_degree = admissible.sum(axis=1)
     col_degree = admissible.sum(axis=0)
-    rows = np.flatnonzero(row_degree)
+    rows = mask_indices(row_degree)
     if len(rows) == 0:
         return _EMPTY, _EMPTY, admissible
-    cols = np.flatnonzero(col_degree)
+    cols = mask_indices(col_degree)
     if (row_degree[rows] == 1).all() and (col_degree[cols] == 1).all():
         # Each candidate has exactly one admissible partner: the matching is forced.
         return rows, admissible[rows].argmax(axis=1), admissible

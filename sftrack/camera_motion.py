@@ -17,6 +17,11 @@ Compensation of the tracks, two modes:
   box (w, h) as BoT-SORT does on its (cx, cy, w, h) state; the aspect ratio may change.
 - ``"uav"`` (SFTrack): the linear part is replaced by ``s * I`` with ``s = max(M00, M11)``, so
   boxes zoom with the camera but keep their aspect ratio exactly; translation is applied as is.
+  This drops the camera's rotation from the motion of box centres too, which costs accuracy when
+  the camera turns (a point 500 px from the image origin moves 5 px per 0.01 rad).
+- ``"similarity"`` (this project's variant, in no preset): centres and their velocities move with
+  the full 2x2 part (rotation and zoom), box sizes scale by the zoom ``sqrt(|det M|)``: aspect
+  ratios are kept exactly as in "uav", and rotation is not lost.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ import numpy as np
 LOG = logging.getLogger(__name__)
 
 IDENTITY = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-COMPENSATION_MODES = ("none", "affine", "uav")
+COMPENSATION_MODES = ("none", "affine", "uav", "similarity")
 
 
 @dataclass(frozen=True)
@@ -221,7 +226,8 @@ def compensate(mean: np.ndarray, covariance: np.ndarray, matrix: np.ndarray, mod
                ) -> tuple[np.ndarray, np.ndarray]:
     """Move predicted (N, 8) xyah Kalman states and (N, 8, 8) covariances by the camera motion.
 
-    ``mode`` is "uav" (uniform scale, aspect kept), "affine" (BoT-SORT's full 2x2) or "none".
+    ``mode`` is "uav" (uniform scale, aspect kept), "affine" (BoT-SORT's full 2x2),
+    "similarity" (full 2x2 for centres, uniform zoom for sizes) or "none".
     """
     if mode not in COMPENSATION_MODES:
         raise ValueError(f"camera motion mode must be one of {', '.join(COMPENSATION_MODES)}, "
@@ -236,6 +242,16 @@ def compensate(mean: np.ndarray, covariance: np.ndarray, matrix: np.ndarray, mod
         mean = mean * factors
         mean[:, :2] += translation
         return mean, covariance * np.outer(factors, factors)
+    if mode == "similarity":
+        linear = matrix[:, :2]
+        zoom = float(np.sqrt(abs(np.linalg.det(linear))))
+        transform = np.eye(8)
+        transform[:2, :2] = linear          # centre
+        transform[4:6, 4:6] = linear        # centre velocity
+        transform[3, 3] = transform[7, 7] = zoom   # height and its velocity; aspect untouched
+        mean = mean @ transform.T
+        mean[:, :2] += translation
+        return mean, transform @ covariance @ transform.T
     return _compensate_affine(mean, covariance, matrix[:, :2], translation)
 
 

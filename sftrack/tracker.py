@@ -58,7 +58,7 @@ from sftrack.appearance import (
     normalise_rows,
     scaled_images,
 )
-from sftrack.association import assign, box_areas, class_compatible, iou_xyxy
+from sftrack.association import assign, box_areas, class_compatible, iou_xyxy, mask_indices
 from sftrack.boxes import tlwh_to_xyxy, xyah_to_tlwh
 from sftrack.camera_motion import (
     COMPENSATION_MODES,
@@ -96,7 +96,8 @@ class TrackerConfig:
       duplicates; the younger one is dropped (ByteTrack).
     Ablation switches:
       ``appearance_in_first_association``, ``camera_motion`` ("none", "affine" = BoT-SORT,
-      "uav" = SFTrack), ``low_confidence_init``, ``traditional_second_association``.
+      "uav" = SFTrack, "similarity" = this project's rotation-aware variant of "uav", see
+      ``sftrack.camera_motion``), ``low_confidence_init``, ``traditional_second_association``.
     Initiation from low detections (when ``low_confidence_init``):
       ``low_init_similarity`` (rho, 0.75): minimum mean appearance cosine similarity of a low
       detection to the frame's high detections of its class; lower admits more (and more false)
@@ -389,8 +390,8 @@ class SFTrack:
 
         tracks = self._tracks
         n_tracks = len(tracks)
-        high = np.flatnonzero(scores > config.high_threshold)
-        low = np.flatnonzero((scores > config.low_threshold) & (scores <= config.high_threshold))
+        high = mask_indices(scores > config.high_threshold)
+        low = mask_indices((scores > config.low_threshold) & (scores <= config.high_threshold))
 
         # Predict, then move by the camera.
         if n_tracks:
@@ -409,7 +410,9 @@ class SFTrack:
         iou = _FrameOverlap(predicted, tracks.category, boxes, classes, config.class_aware)
         self._overlap = iou
 
-        embeddings = _Embeddings(self, image, boxes) if has_image else None
+        # Embeddings are computed lazily, and only when a switch uses them.
+        uses_embedding = config.appearance_in_first_association or config.low_confidence_init
+        embeddings = _Embeddings(self, image, boxes) if has_image and uses_embedding else None
         match_track: list[np.ndarray] = []
         match_det: list[np.ndarray] = []
         track_free = np.ones(n_tracks, dtype=bool)
@@ -422,7 +425,7 @@ class SFTrack:
             det_free[cols] = False
 
         # 1. First association: confirmed tracks (tracked and lost) with high detections.
-        pool = np.flatnonzero(tracks.activated)
+        pool = mask_indices(tracks.activated)
         if len(pool) and len(high):
             similarity = iou(pool, high)
             if embeddings is not None and config.appearance_in_first_association:
@@ -435,7 +438,7 @@ class SFTrack:
             alive = tracks.activated & track_free
             if has_image or not config.motion_only_reattach_lost:
                 alive &= tracks.tracked
-            candidates = np.flatnonzero(alive)
+            candidates = mask_indices(alive)
             if len(candidates):
                 similarity = self._second_similarity(candidates, low, boxes, image)
                 rows, cols = self._assign(similarity, candidates, low, classes,
@@ -443,7 +446,7 @@ class SFTrack:
                 take(candidates[rows], low[cols])
 
         # 3. Unconfirmed tracks with what is left: high detections, then (SFTrack) low ones.
-        unconfirmed = np.flatnonzero(~tracks.activated & track_free)
+        unconfirmed = mask_indices(~tracks.activated & track_free)
         if len(unconfirmed):
             high_left = high[det_free[high]]
             if len(high_left):
@@ -534,7 +537,7 @@ class SFTrack:
             return similarity
         # Only rows that overlap something can match; their cues are computed against every
         # low detection so that the top-k rule sees the same candidates as the reference.
-        rows = np.flatnonzero(similarity.max(axis=1) > 0)
+        rows = mask_indices(similarity.max(axis=1) > 0)
         if len(rows) == 0:
             return similarity
         config = self.config
@@ -618,8 +621,8 @@ class SFTrack:
         """Rows to drop: of a tracked/lost pair overlapping > duplicate_iou, the younger one."""
         tracks = self._tracks
         drop = np.zeros(len(tracks), dtype=bool)
-        tracked = np.flatnonzero(alive & tracks.tracked)
-        lost = np.flatnonzero(alive & ~tracks.tracked)
+        tracked = mask_indices(alive & tracks.tracked)
+        lost = mask_indices(alive & ~tracks.tracked)
         if len(tracked) == 0 or len(lost) == 0:
             return drop
         overlap = _iou_tlwh(current_box[tracked], current_box[lost]) > self.config.duplicate_iou

@@ -83,18 +83,51 @@ def test_hole_in_a_gt_track_bridged_by_a_proposal_is_a_gap_with_the_gt_style_box
     np.testing.assert_allclose(flags[["left", "top", "width", "height"]].to_numpy(), expected)
 
 
+def jittered(table: pd.DataFrame, seed: int, share: float = 0.04) -> pd.DataFrame:
+    """Detector-like noise on the box centres (a share of the box size)."""
+    rng = np.random.default_rng(seed)
+    out = table.copy()
+    out["left"] += rng.normal(0, share * 25, len(out))
+    out["top"] += rng.normal(0, share * 25, len(out))
+    return out
+
+
 def test_proposal_with_no_gt_is_a_whole_missing_track_unless_inside_an_ignore_region():
-    gt = track(1, range(1, 61), 50, 50)
-    unannotated = track(99, range(1, 61), 400, 300, vx=2.0)
-    proposals = pd.concat([as_proposal(gt, 1), as_proposal(unannotated, 2, score=0.8)])
-    flags = find_missing(gt, proposals, None, RulesConfig())
+    # The unannotated object looks to the detector like the annotated one does: same score,
+    # same jitter, so it is a real missing track, not a false source.
+    gt = pd.concat([track(i, range(1, 61), 50 + 100 * i, 50) for i in (1, 2, 3)])
+    unannotated = jittered(track(99, range(1, 61), 400, 300, vx=2.0), seed=1)
+    seen = jittered(gt, seed=2)
+    detections = as_detections(pd.concat([seen, unannotated]), score=0.8)
+    detections["detection_index"] = np.arange(len(detections))
+    proposals = pd.concat([as_proposal(seen, 1, score=0.8),
+                           as_proposal(unannotated, 2, score=0.8)], ignore_index=True)
+    proposals["detection_index"] = np.arange(len(proposals))
+    flags = find_missing(gt, proposals, None, RulesConfig(), detections)
     assert len(flags) == 60
     assert set(flags["kind"]) == {"missing"} and set(flags["gt_id"]) == {-1}
     assert set(flags["proposal_id"]) == {2}
     assert flags["score"].between(0, 1).all()
     ignore = pd.DataFrame({"frame": np.arange(1, 61), "id": 1, "left": 380.0, "top": 280.0,
                            "width": 300.0, "height": 100.0})
-    assert len(find_missing(gt, proposals, ignore, RulesConfig())) == 0
+    assert len(find_missing(gt, proposals, ignore, RulesConfig(), detections)) == 0
+
+
+def test_a_too_steady_unannotated_proposal_scores_low_like_a_false_source():
+    # Same setting, but the unannotated boxes do not jitter and score unlike the annotated
+    # objects: what a persistent false detection looks like.
+    gt = pd.concat([track(i, range(1, 61), 50 + 100 * i, 50) for i in (1, 2, 3)])
+    seen = jittered(gt, seed=2)
+    steady = track(99, range(1, 61), 400, 300, vx=0.0)
+    detections = pd.concat([as_detections(seen, score=0.8), as_detections(steady, score=0.35)])
+    detections["detection_index"] = np.arange(len(detections))
+    proposals = pd.concat([as_proposal(seen, 1, score=0.8), as_proposal(steady, 2, score=0.35)],
+                          ignore_index=True)
+    proposals["detection_index"] = np.arange(len(proposals))
+    config = RulesConfig(min_missing_score=0.0)
+    flags = find_missing(gt, proposals, None, config, detections)
+    assert set(flags["proposal_id"]) == {2}
+    assert flags["score"].max() < 0.2
 
 
 def test_proposal_that_outlives_its_gt_track_flags_the_missing_end_of_that_track():
@@ -183,3 +216,39 @@ def test_bad_rules_settings_fail_with_their_name(changes, name):
 def test_unknown_rules_setting_is_rejected():
     with pytest.raises(ValueError, match="cover_iuo"):
         RulesConfig.from_dict({"cover_iuo": 0.3})
+
+
+def test_boxes_annotated_elsewhere_are_not_missing():
+    # SEQ_gt.txt leaves partly out-of-view boxes out on purpose; the whole file has them.
+    gt = track(1, range(1, 61), 50, 50)
+    whole_only = track(2, range(1, 61), 400, 300)
+    proposals = pd.concat([as_proposal(gt, 1), as_proposal(whole_only, 2)], ignore_index=True)
+    config = RulesConfig(min_missing_score=0.0)
+    assert set(find_missing(gt, proposals, None, config)["proposal_id"]) == {2}
+    assert len(find_missing(gt, proposals, None, config, also_annotated=whole_only)) == 0
+
+
+def test_annotated_occlusion_explains_an_undetected_track_end():
+    real = track(3, range(1, 61), 100, 100)
+    end = track(3, range(61, 71), 160, 100)
+    gt = pd.concat([real, end], ignore_index=True)
+    others = pd.concat([track(10 + i, range(1, 71), 300 + 60 * i, 300) for i in range(4)])
+    everything = pd.concat([gt, others], ignore_index=True)
+    detections = as_detections(pd.concat([real, others]))
+    config = RulesConfig(min_removal_score=0.0)
+    clear = find_removals(everything, detections, detections.iloc[:0], config)
+    attributes = everything.assign(occlusion=1, out_of_view=1)
+    hidden = attributes["frame"].gt(60) & attributes["id"].eq(3)
+    attributes.loc[hidden, "occlusion"] = 2
+    occluded = find_removals(everything, detections, detections.iloc[:0], config, attributes)
+    assert len(clear) == len(occluded) == 10
+    # Occlusion is evidence the object is there but hard to see: every box scores lower.
+    assert (occluded["score"].to_numpy() < clear["score"].to_numpy()).all()
+
+
+def test_a_sequence_with_empty_ground_truth_flags_every_proposal_as_missing():
+    gt = track(1, range(1, 3), 50, 50).iloc[:0]
+    proposals = as_proposal(track(2, range(1, 41), 300, 300), 1)
+    flags = find_discrepancies(gt, as_detections(track(2, range(1, 41), 300, 300)), proposals,
+                               config=RulesConfig(min_missing_score=0.0))
+    assert len(flags) == 40 and set(flags["kind"]) == {"missing"}

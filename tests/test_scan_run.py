@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 from uavdt_refine.cli import app
 from uavdt_refine.flags import read_flags
 from uavdt_refine.formats import write_detections, write_gt
+from uavdt_refine.proposals import ProposalConfig
 from uavdt_refine.scan import ScanConfig, load_config, run_scan
 
 FRAMES = 60
@@ -47,7 +48,8 @@ def make_root(base: Path, sequences=("S0001", "S0002"), images: bool = False) ->
         detections["width"], detections["height"] = 30.0, 20.0
         detections["score"] = rng.uniform(0.6, 0.9, len(detections)).round(3)
         detections["category"] = 1
-        write_detections(detections.sort_values("frame", kind="stable"), det_dir / f"{sequence}.txt")
+        write_detections(detections.sort_values("frame", kind="stable"),
+                         det_dir / f"{sequence}.txt")
         if images:
             import cv2
 
@@ -152,7 +154,10 @@ def test_config_file_sections_override_defaults(tmp_path):
                     '[scan]\ngt_kind = "whole"\n')
     config = load_config(path)
     assert config.proposals.min_detections == 7
-    assert dict(config.proposals.tracker_overrides) == {"high_threshold": 0.6}
+    overrides = dict(config.proposals.tracker_overrides)
+    assert overrides["high_threshold"] == 0.6
+    assert overrides["first_match_max_cost"] == dict(ProposalConfig.tracker_overrides)[
+        "first_match_max_cost"]
     assert config.rules.min_missing_score == 0.2 and config.gt_kind == "whole"
     assert ScanConfig.from_dict(config.as_dict()) == config
 

@@ -97,7 +97,7 @@ def _states(boxes_xyah, velocity=(0.0, 0.0, 0.0, 0.0)):
     return mean, cov
 
 
-@pytest.mark.parametrize("mode", ["uav", "affine"])
+@pytest.mark.parametrize("mode", ["uav", "affine", "similarity"])
 def test_pure_translation_moves_centres_only(mode):
     mean, cov = _states([[100, 50, 0.5, 20], [300, 200, 2.0, 10]], velocity=(1, 2, 0, 0))
     matrix = np.array([[1.0, 0, 7.5], [0, 1.0, -3.0]])
@@ -109,7 +109,7 @@ def test_pure_translation_moves_centres_only(mode):
     np.testing.assert_allclose(new_cov, cov, atol=1e-12)
 
 
-@pytest.mark.parametrize("mode", ["uav", "affine"])
+@pytest.mark.parametrize("mode", ["uav", "affine", "similarity"])
 def test_pure_zoom_scales_positions_sizes_and_velocities(mode):
     mean, cov = _states([[100, 50, 0.5, 20]], velocity=(2, 1, 0, 0.5))
     s = 1.1
@@ -131,6 +131,19 @@ def test_uav_mode_keeps_aspect_exactly_under_rotation_and_zoom():
     assert np.array_equal(new_mean[:, 2], mean[:, 2])
     np.testing.assert_allclose(new_mean[:, 3], s * mean[:, 3])
     np.testing.assert_allclose(new_mean[:, :2], s * mean[:, :2] + [5.0, -2.0])
+
+
+def test_similarity_mode_rotates_centres_and_keeps_aspect():
+    angle, zoom = np.deg2rad(10), 1.05
+    linear = zoom * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    matrix = np.column_stack([linear, [5.0, -2.0]])
+    mean, cov = _states([[100, 50, 0.5, 20]], velocity=(2, 1, 0, 0.5))
+    new_mean, new_cov = compensate(mean, cov, matrix, "similarity")
+    np.testing.assert_allclose(new_mean[0, :2], linear @ [100, 50] + [5.0, -2.0])
+    np.testing.assert_allclose(new_mean[0, 4:6], linear @ [2, 1])
+    assert new_mean[0, 2] == 0.5
+    np.testing.assert_allclose(new_mean[0, [3, 7]], [zoom * 20, zoom * 0.5])
+    assert np.allclose(new_cov, new_cov.transpose(0, 2, 1))
 
 
 def test_affine_mode_reshapes_boxes_like_botsort():

@@ -105,7 +105,8 @@ def match_additions(flags: pd.DataFrame, injected: pd.DataFrame, neutral: pd.Dat
                                 neutral["frame"], codes), neutral[BOX].to_numpy(np.float64))
         neutral_hit = ~correct & (other >= 0.5)
     # For the curve: each injected box is found at the score of its best-overlapping flag.
-    back, row = best_overlap(injected_keys, injected[BOX].to_numpy(np.float64), flag_keys, flag_boxes)
+    back, row = best_overlap(injected_keys, injected[BOX].to_numpy(np.float64), flag_keys,
+                             flag_boxes)
     found_at = np.where(back >= 0.5, flags["score"].to_numpy()[np.maximum(row, 0)], -1.0)
     return correct, neutral_hit, found_at
 
@@ -138,7 +139,8 @@ def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict
     ranked_scores = scores[order]
     # Recall after the k-th flag: injected boxes found at a score >= that flag's score.
     found_sorted = np.sort(found_at[found_at >= 0])
-    recall = (len(found_sorted) - np.searchsorted(found_sorted, ranked_scores, side="left")) / max(total, 1)
+    found_by_rank = len(found_sorted) - np.searchsorted(found_sorted, ranked_scores, side="left")
+    recall = found_by_rank / max(total, 1)
     recall = np.maximum.accumulate(recall) if len(recall) else recall
     previous = np.r_[0.0, recall[:-1]]
     ap = float(np.sum((recall - previous) * precision)) if len(order) else float("nan")
@@ -158,8 +160,9 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
     added = injected[injected["kind"].isin(ADDED_KINDS)]
     neutral = neutral_boxes(root, sequences)
     result = {}
-    for name, kinds, threshold in (("missing", ("missing", "gap"), defaults.min_missing_score),
-                                   ("removal", ("out_of_span", "spurious"), defaults.min_removal_score)):
+    parts = (("missing", ("missing", "gap"), defaults.min_missing_score),
+             ("removal", ("out_of_span", "spurious"), defaults.min_removal_score))
+    for name, kinds, threshold in parts:
         rows = flags[flags["kind"].isin(kinds)].reset_index(drop=True)
         truth = removed if name == "missing" else added
         truth = truth.reset_index(drop=True)
@@ -172,16 +175,19 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
         scores = rows["score"].to_numpy()[keep]
         correct_kept = correct[keep]
         at_default = scores >= threshold
-        per_kind_recall = {str(kind): float((found_at[truth["kind"].to_numpy() == kind] >= threshold).mean())
+        truth_kinds = truth["kind"].to_numpy()
+        per_kind_recall = {str(kind): float((found_at[truth_kinds == kind] >= threshold).mean())
                            for kind in sorted(set(truth["kind"].astype(str)))}
         flag_kinds = rows["kind"].to_numpy()[keep]
-        per_kind_precision = {str(kind): float(correct_kept[(flag_kinds == kind) & at_default].mean())
-                              for kind in kinds if ((flag_kinds == kind) & at_default).any()}
+        per_kind_precision = {
+            str(kind): float(correct_kept[(flag_kinds == kind) & at_default].mean())
+            for kind in kinds if ((flag_kinds == kind) & at_default).any()}
         result[name] = {
             "injected_boxes": len(truth), "flags": int(at_default.sum()),
             "neutral_flags": int((neutral_hit & (rows["score"].to_numpy() >= threshold)).sum()),
             "recall": float((found_at >= threshold).mean()) if len(truth) else float("nan"),
-            "precision": float(correct_kept[at_default].mean()) if at_default.any() else float("nan"),
+            "precision": (float(correct_kept[at_default].mean()) if at_default.any()
+                          else float("nan")),
             "recall_by_injected_kind": per_kind_recall,
             "precision_by_flag_kind": per_kind_precision,
             **curve(scores, correct_kept, found_at),
@@ -195,25 +201,37 @@ def scan_config(base: ScanConfig) -> ScanConfig:
                                                                min_removal_score=0.0))
 
 
-def group_features(root: Path, out: Path) -> pd.DataFrame:
-    """Unlinked missing stretches with their features and label (share of correct boxes)."""
+GAP_FEATURES = ("bias", "run_hit_rate", "run_mean_score", "log_track_length")
+
+
+def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame:
+    """Flag groups with their score features and label (share of correct boxes): unlinked
+    missing stretches (``kind="missing"``, WHOLE_TRACK_FEATURES) or gaps (GAP_FEATURES)."""
     flags = read_flags(out / "flags.parquet")
     injected = read_injected(root / "truth" / "injected.csv")
     sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
     codes = {name: index for index, name in enumerate(sequences)}
-    rows = flags[(flags["kind"] == "missing") & (flags["gt_id"] == -1)].reset_index(drop=True)
+    if kind == "missing":
+        rows = flags[(flags["kind"] == "missing") & (flags["gt_id"] == -1)].reset_index(drop=True)
+    else:
+        rows = flags[flags["kind"] == "gap"].reset_index(drop=True)
     removed = injected[injected["kind"].isin(REMOVED_KINDS)].reset_index(drop=True)
     correct, _, _ = match_additions(rows, removed, neutral_boxes(root, sequences), codes)
     rows["correct"] = correct
     first = rows.groupby("group").head(1)
     evidence = pd.DataFrame([json.loads(e) for e in first["evidence"]], index=first.index)
-    table = pd.DataFrame({name: evidence[name] for name in WHOLE_TRACK_FEATURES
-                          if name in evidence})
+    if kind == "missing":
+        names = WHOLE_TRACK_FEATURES
+        table = pd.DataFrame({name: evidence[name] for name in names if name in evidence})
+        table["mean_score"] = evidence["run_mean_score"]
+    else:
+        names = GAP_FEATURES
+        table = evidence[["run_hit_rate", "run_mean_score"]].copy()
+        table["log_track_length"] = np.log10(np.maximum(evidence["track_length"], 1))
     table["bias"] = 1.0
-    table["mean_score"] = evidence["run_mean_score"]
     table["label"] = rows.groupby("group")["correct"].mean().reindex(first["group"]).to_numpy()
     table["boxes"] = rows.groupby("group").size().reindex(first["group"]).to_numpy()
-    return table[[*WHOLE_TRACK_FEATURES, "label", "boxes"]]
+    return table[[*names, "label", "boxes"]]
 
 
 def fit_logistic(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
@@ -263,12 +281,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="small datasets (< 1 min once built)")
     parser.add_argument("--work", type=Path, default=Path("artifacts/bench_scan"),
                         help="folder for the datasets and scan outputs (reused)")
-    parser.add_argument("--gt", type=Path, default=Path(os.environ.get("UAVDT_SHARED_GT", DEFAULT_GT)),
+    parser.add_argument("--gt", type=Path,
+                        default=Path(os.environ.get("UAVDT_SHARED_GT", DEFAULT_GT)),
                         help="real UAVDT GT folder for the semi-real sets")
     parser.add_argument("--jobs", type=int, default=2, help="scan worker processes")
     parser.add_argument("--json", type=Path, help="also write all figures to this JSON file")
     parser.add_argument("--fit", action="store_true",
-                        help="fit the whole-track score weights on the train datasets and print them")
+                        help="fit the score weights on the train datasets and print them")
     parser.add_argument("--curves", action="store_true", help="print the full PR curves")
     args = parser.parse_args(argv)
 
@@ -285,15 +304,18 @@ def main(argv: list[str] | None = None) -> int:
         figures["seconds"] = round(seconds, 1)
         results[name] = figures
         if args.fit and split == "train":
-            training.append(group_features(root, out))
+            training.append((group_features(root, out), group_features(root, out, "gap")))
         m, r = figures["missing"], figures["removal"]
         print(f"{name:32s} missing R {m['recall']:.3f} P {m['precision']:.3f} AP {m['ap']:.3f} "
               f"({m['injected_boxes']} inj, {m['flags']} flags) | removal R {r['recall']:.3f} "
               f"P {r['precision']:.3f} AP {r['ap']:.3f} ({r['injected_boxes']} inj, "
               f"{r['flags']} flags) | {seconds:.1f} s")
         for part in ("missing", "removal"):
-            recall = ", ".join(f"{k} {v:.3f}" for k, v in figures[part]["recall_by_injected_kind"].items())
-            precision = ", ".join(f"{k} {v:.3f}" for k, v in figures[part]["precision_by_flag_kind"].items())
+            by_kind = figures[part]
+            recall = ", ".join(f"{k} {v:.3f}"
+                               for k, v in by_kind["recall_by_injected_kind"].items())
+            precision = ", ".join(f"{k} {v:.3f}"
+                                  for k, v in by_kind["precision_by_flag_kind"].items())
             print(f"    {part}: recall by kind: {recall}; precision by flag kind: {precision}")
             if args.curves:
                 for point in figures[part]["points"]:
@@ -303,15 +325,18 @@ def main(argv: list[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     if args.fit and training:
-        table = pd.concat(training, ignore_index=True).dropna()
-        features = table[list(WHOLE_TRACK_FEATURES)].to_numpy(dtype=np.float64)
-        labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
-        weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
-        beta = fit_logistic(features, labels, weights)
-        print(f"fitted on {len(table)} unlinked stretches ({int(labels.sum())} real):")
-        print("whole_track_weights = (" + ", ".join(f"{b:.3f}" for b in beta) + ")")
-        for name, value in zip(WHOLE_TRACK_FEATURES, beta, strict=True):
-            print(f"    {name:20s} {value:+.3f}")
+        for index, (setting, names, what) in enumerate((
+                ("whole_track_weights", WHOLE_TRACK_FEATURES, "unlinked stretches"),
+                ("attached_weights", GAP_FEATURES, "gaps"))):
+            table = pd.concat([t[index] for t in training], ignore_index=True).dropna()
+            features = table[list(names)].to_numpy(dtype=np.float64)
+            labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
+            weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
+            beta = fit_logistic(features, labels, weights)
+            print(f"fitted on {len(table)} {what} ({int(labels.sum())} real):")
+            print(f"{setting} = (" + ", ".join(f"{b:.3f}" for b in beta) + ")")
+            for name, value in zip(names, beta, strict=True):
+                print(f"    {name:20s} {value:+.3f}")
     return 0
 
 

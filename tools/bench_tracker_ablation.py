@@ -73,17 +73,26 @@ def synthetic_sequences(seeds: int, frames: int):
         yield f"synthetic-{seed}", truth, detections, ignore, images
 
 
+def synthetic_configs() -> dict[str, object]:
+    """The preset rows, plus SFTrack with this project's rotation-aware "similarity" camera-motion
+    compensation (not a paper row: the synthetic camera turns much more than UAVDT's)."""
+    configs = {preset: preset_config(preset) for preset in PRESETS}
+    configs["sftrack, similarity MC"] = preset_config("sftrack").replace(camera_motion="similarity")
+    return configs
+
+
 def run_synthetic(seeds: int, frames: int) -> dict[str, dict]:
-    parts: dict[str, list[dict]] = {name: [] for name in PRESETS}
+    configs = synthetic_configs()
+    parts: dict[str, list[dict]] = {label: [] for label in configs}
     for name, truth, detections, ignore, images in synthetic_sequences(seeds, frames):
         print(f"  {name}: {len(truth)} truth boxes, {len(detections)} detections "
               f"({(detections['score'] > 0.5).mean():.0%} above 0.5)", flush=True)
-        for preset in PRESETS:
-            result = track_detections(detections, preset_config(preset),
+        for label, config in configs.items():
+            result = track_detections(detections, config,
                                       images=lambda f, images=images: images[f - 1],
                                       last_frame=frames)
-            parts[preset].append(evaluate_sequence(truth, _pred(result), ignore, config=EVAL))
-    return {preset: _score(p) for preset, p in parts.items()}
+            parts[label].append(evaluate_sequence(truth, _pred(result), ignore, config=EVAL))
+    return {label: _score(p) for label, p in parts.items()}
 
 
 # ----------------------------------------------------------------- semi-real

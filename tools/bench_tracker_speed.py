@@ -51,7 +51,7 @@ REFERENCE = {"M1101-like": (56, 70, 1600), "M0701-like": (30, 48, 600)}
 def make_load(target: float, frames: int, seed: int = 7):
     """A fast-camera scene whose simulated detector gives about ``target`` detections a frame."""
     best = None
-    for vehicles in (10, 16, 24, 34, 46, 60):
+    for vehicles in range(10, 80, 6):
         scene = simulate_scene(SceneConfig(frames=frames, fast=True,
                                            vehicles_in_view=(vehicles, vehicles)), seed=seed)
         detections = simulate_detections(scene.truth, None, seed, (1024, 540), scene.camera_motion,

@@ -45,9 +45,17 @@ class ProposalConfig:
     """Tracker preset (``sftrack.tracker.preset_config``). The default starts tracks from
     low-score detections and lets them continue lost tracks, which is where small, unannotated
     cars hide (they rarely score above 0.5)."""
-    tracker_overrides: tuple[tuple[str, object], ...] = ()
+    tracker_overrides: tuple[tuple[str, object], ...] = (
+        ("first_match_max_cost", 0.9), ("high_threshold", 0.25), ("new_track_margin", 0.05),
+        ("second_match_max_cost", 0.8))
     """(name, value) pairs replacing fields of the preset's TrackerConfig (``camera.downscale``
-    style keys reach nested settings)."""
+    style keys reach nested settings). The defaults suit evidence gathering rather than
+    benchmark tracking: small UAV objects score about 0.3, so a lower high threshold lets them
+    start and keep tracks, and looser association costs keep small, fast boxes (whose IoU
+    with their prediction is low) attached. Measured on the synthetic and semi-real sets."""
+    stabilize_without_images: bool = True
+    """Without images (no camera-motion cue), track in coordinates where the scene stands
+    still, using the scene motion read off the ground truth (:func:`scene_motion_from_gt`)."""
     min_detections: int = 5
     """Segments with fewer detection-backed boxes are dropped."""
     max_fill_gap: int = 30
@@ -64,7 +72,8 @@ class ProposalConfig:
                 raise ValueError(f"proposals setting {name} must be an integer >= {minimum}, "
                                  f"got {value!r}")
         if self.smooth_window % 2 == 0:
-            raise ValueError(f"proposals setting smooth_window must be odd, got {self.smooth_window}")
+            raise ValueError("proposals setting smooth_window must be odd, got "
+                             f"{self.smooth_window}")
 
     @classmethod
     def from_dict(cls, values: dict) -> ProposalConfig:
@@ -73,10 +82,11 @@ class ProposalConfig:
         if unknown:
             raise ValueError(f"unknown proposals settings: {', '.join(unknown)}")
         values = dict(values)
-        overrides = values.get("tracker_overrides", ())
-        if isinstance(overrides, dict):
-            overrides = tuple(sorted(overrides.items()))
-        values["tracker_overrides"] = tuple(tuple(item) for item in overrides)
+        # Overrides given in a file add to (or replace single entries of) the default ones.
+        overrides = dict(cls.tracker_overrides)
+        given = values.get("tracker_overrides", {})
+        overrides.update(given if isinstance(given, dict) else dict(tuple(i) for i in given))
+        values["tracker_overrides"] = tuple(sorted(overrides.items()))
         return cls(**values)
 
     def as_dict(self) -> dict:
@@ -93,6 +103,99 @@ def tracker_config(config: ProposalConfig):
                                  dict(config.tracker_overrides))
 
 
+@dataclass(frozen=True)
+class SceneMotion:
+    """Per-frame similarity transforms from a reference frame to each frame, as complex
+    numbers: a point ``z = x + iy`` of the reference appears at ``scale[k] * z + shift[k]`` in
+    frame k (index = frame number; entries beyond the known frames are the identity)."""
+
+    scale: np.ndarray
+    shift: np.ndarray
+
+    def _at(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        frames = np.clip(np.asarray(frames, dtype=np.int64), 0, len(self.scale) - 1)
+        return self.scale[frames], self.shift[frames]
+
+    def to_reference(self, boxes: pd.DataFrame) -> pd.DataFrame:
+        """Boxes (frame, left, top, width, height, ...) moved into reference coordinates; box
+        sizes follow the zoom (boxes stay axis-aligned)."""
+        scale, shift = self._at(boxes["frame"].to_numpy())
+        return _move_boxes(boxes, lambda z: (z - shift) / scale, 1.0 / np.abs(scale))
+
+    def to_image(self, boxes: pd.DataFrame) -> pd.DataFrame:
+        scale, shift = self._at(boxes["frame"].to_numpy())
+        return _move_boxes(boxes, lambda z: scale * z + shift, np.abs(scale))
+
+
+def _move_boxes(boxes: pd.DataFrame, move, zoom: np.ndarray) -> pd.DataFrame:
+    width = boxes["width"].to_numpy(dtype=np.float64)
+    height = boxes["height"].to_numpy(dtype=np.float64)
+    centre = (boxes["left"].to_numpy(dtype=np.float64) + width / 2
+              + 1j * (boxes["top"].to_numpy(dtype=np.float64) + height / 2))
+    moved = move(centre)
+    out = boxes.copy()
+    out["width"], out["height"] = width * zoom, height * zoom
+    out["left"] = moved.real - out["width"].to_numpy() / 2
+    out["top"] = moved.imag - out["height"].to_numpy() / 2
+    return out
+
+
+def scene_motion_from_gt(gt: pd.DataFrame, frames: int, max_zoom_step: float = 0.1) -> SceneMotion:
+    """The scene's motion read off the annotation, for tracking without images.
+
+    For each frame, the least-squares similarity (zoom, rotation, shift) taking the centres of
+    the GT tracks present in the previous frame to their centres now, refitted once without
+    the boxes that disagree most (vehicles moving on their own); frames with one track get a
+    shift only, frames with none the identity. A few wrong GT tracks barely move the fit.
+    """
+    step_scale = np.ones(frames + 1, dtype=np.complex128)
+    step_shift = np.zeros(frames + 1, dtype=np.complex128)
+    if len(gt) > 1:
+        ordered = gt.sort_values(["id", "frame"], kind="stable")
+        ident = ordered["id"].to_numpy()
+        frame = ordered["frame"].to_numpy(dtype=np.int64)
+        width = ordered["width"].to_numpy(dtype=np.float64)
+        height = ordered["height"].to_numpy(dtype=np.float64)
+        centre = ((ordered["left"].to_numpy() + width / 2)
+                  + 1j * (ordered["top"].to_numpy() + height / 2))
+        pair = (ident[1:] == ident[:-1]) & (frame[1:] == frame[:-1] + 1) & (frame[1:] <= frames)
+        k = frame[1:][pair]
+        before, after = centre[:-1][pair], centre[1:][pair]
+        weight = np.ones(len(k))
+        for _ in range(2):
+            total = np.bincount(k, weight, minlength=frames + 1)
+            safe = np.maximum(total, 1e-12)
+            mean_before = (np.bincount(k, weight * before.real, frames + 1)
+                           + 1j * np.bincount(k, weight * before.imag, frames + 1)) / safe
+            mean_after = (np.bincount(k, weight * after.real, frames + 1)
+                          + 1j * np.bincount(k, weight * after.imag, frames + 1)) / safe
+            b = before - mean_before[k]
+            a = after - mean_after[k]
+            cross = np.conj(b) * a * weight
+            numerator = (np.bincount(k, cross.real, frames + 1)
+                         + 1j * np.bincount(k, cross.imag, frames + 1))
+            energy = np.bincount(k, weight * np.abs(b) ** 2, frames + 1)
+            enough = (np.bincount(k, weight > 0, frames + 1) >= 2) & (energy > 1.0)
+            scale = np.where(enough, numerator / np.maximum(energy, 1e-12), 1.0 + 0j)
+            magnitude = np.abs(scale)
+            scale = np.where(np.abs(magnitude - 1) > max_zoom_step,
+                             scale / np.maximum(magnitude, 1e-12)
+                             * np.clip(magnitude, 1 - max_zoom_step, 1 + max_zoom_step), scale)
+            shift = np.where(total > 0, mean_after - scale * mean_before, 0.0)
+            residual = np.abs(after - (scale[k] * before + shift[k]))
+            median = pd.Series(residual).groupby(k).median().reindex(k).to_numpy()
+            weight = (residual <= np.maximum(3.0 * median, 2.0)).astype(np.float64)
+        step_scale, step_shift = scale, shift
+        step_scale[0], step_shift[0] = 1.0, 0.0
+    # Compose: frame k = step_k(frame k-1), starting from frame 0 as the reference.
+    cumulative_scale = np.cumprod(step_scale)
+    cumulative_shift = np.zeros(frames + 1, dtype=np.complex128)
+    for index in range(1, frames + 1):
+        cumulative_shift[index] = (step_scale[index] * cumulative_shift[index - 1]
+                                   + step_shift[index])
+    return SceneMotion(cumulative_scale, cumulative_shift)
+
+
 def empty_proposals() -> pd.DataFrame:
     return pd.DataFrame({
         "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
@@ -105,18 +208,27 @@ def empty_proposals() -> pd.DataFrame:
 def build_proposals(detections: pd.DataFrame, config: ProposalConfig | None = None,
                     frame_rate: float = 30,
                     images: Callable[[int], np.ndarray | None] | None = None,
-                    progress: Callable[[int], None] | None = None) -> pd.DataFrame:
+                    progress: Callable[[int], None] | None = None,
+                    scene: SceneMotion | None = None) -> pd.DataFrame:
     """Track ``detections`` (columns frame, left, top, width, height, score, category) and turn
     the tracks into proposals. ``images(frame)`` gives BGR frames for the appearance and camera
-    motion cues (None: motion only); ``progress`` is passed on to the tracker."""
+    motion cues (None: motion only); ``progress`` is passed on to the tracker. ``scene``: track
+    in scene-stabilised coordinates (only without images, where the tracker has no camera
+    motion of its own); the proposals come back in image coordinates."""
     from sftrack.tracker import track_detections
 
     config = config or ProposalConfig()
     if len(detections) == 0:
         return empty_proposals()
-    tracks = track_detections(detections, tracker_config(config), frame_rate=frame_rate,
+    tracked_on = detections
+    if scene is not None and images is None:
+        tracked_on = scene.to_reference(detections)
+    tracks = track_detections(tracked_on, tracker_config(config), frame_rate=frame_rate,
                               images=images, progress=progress)
-    return proposals_from_tracks(tracks, detections, config)
+    proposals = proposals_from_tracks(tracks, tracked_on, config)
+    if tracked_on is not detections:
+        proposals = scene.to_image(proposals)
+    return proposals
 
 
 def proposals_from_tracks(tracks: pd.DataFrame, detections: pd.DataFrame,

@@ -27,7 +27,8 @@ FLAG_BGR = (40, 40, 230)
 THUMBNAIL_SIZE = 220
 
 STYLE = """
-body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;margin:24px;color:#222;max-width:1100px}
+body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;margin:24px;color:#222;
+max-width:1100px}
 h1{font-size:22px} h2{font-size:18px;margin-top:32px;border-bottom:1px solid #ddd}
 table{border-collapse:collapse;font-size:13px;margin:8px 0}
 td,th{border:1px solid #ddd;padding:3px 8px;text-align:right}
@@ -108,7 +109,8 @@ def thumbnail(image: np.ndarray, box: np.ndarray, gt_boxes: np.ndarray,
     x1, y1 = int(min(x0 + side, width)), int(min(y0 + side, height))
     crop = np.ascontiguousarray(image[y0:y1, x0:x1])
     scale = size / max(crop.shape[0], crop.shape[1], 1)
-    crop = cv2.resize(crop, (max(int(crop.shape[1] * scale), 1), max(int(crop.shape[0] * scale), 1)),
+    size_out = (max(int(crop.shape[1] * scale), 1), max(int(crop.shape[0] * scale), 1))
+    crop = cv2.resize(crop, size_out,
                       interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
     canvas = np.full((size, size, 3), 255, dtype=np.uint8)
     canvas[:crop.shape[0], :crop.shape[1]] = crop
@@ -198,14 +200,17 @@ def render_report(flags: pd.DataFrame, summary: dict, proposals: pd.DataFrame | 
         counts = stats.get("flags", {})
         for kind in kinds:
             totals[kind] += counts.get(kind, 0)
-        out.append(f"<tr><td class='l'><a href='#seq-{escape(sequence)}'>{escape(sequence)}</a></td>"
+        link = f"<a href='#seq-{escape(sequence)}'>{escape(sequence)}</a>"
+        out.append(f"<tr><td class='l'>{link}</td>"
                    f"<td>{stats.get('frames', 0)}</td><td>{stats.get('gt_boxes', 0)}</td>"
-                   f"<td>{stats.get('detections', 0)}</td><td>{stats.get('proposal_tracks', 0)}</td>"
+                   f"<td>{stats.get('detections', 0)}</td>"
+                   f"<td>{stats.get('proposal_tracks', 0)}</td>"
                    + "".join(f"<td>{counts.get(k, 0)}</td>" for k in kinds)
                    + f"<td>{'yes' if stats.get('images_used') else 'no'}</td>"
                    f"<td>{stats.get('seconds', {}).get('total', 0):.1f}</td></tr>")
     out.append("<tr><th class='l'>all</th><th></th><th></th><th></th><th></th>"
-               + "".join(f"<th>{totals[k]}</th>" for k in kinds) + "<th></th><th></th></tr></table>")
+               + "".join(f"<th>{totals[k]}</th>" for k in kinds)
+               + "<th></th><th></th></tr></table>")
     out.append("<p>Counts are flagged boxes. Scores rank flags by how sure the scan is that they "
                "are real errors; review from the top.</p>")
 

@@ -32,7 +32,6 @@ Every rule is vectorised over boxes: boxes of two tables are paired frame by fra
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -72,8 +71,9 @@ class RulesConfig:
     """Proposal stretches not linked to any GT track need at least this many boxes."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
-    min_missing_score: float = 0.5
-    """Missing / gap flags scoring below this are not written (the default operating point)."""
+    min_missing_score: float = 0.4
+    """Missing / gap flags scoring below this are not written (the default operating point,
+    chosen on the train sets: on semi-real train, precision 0.99 at recall 0.99)."""
     min_removal_score: float = 0.5
     """Out-of-span / spurious flags scoring below this are not written."""
     prior_miss_rate: float = 0.3
@@ -86,7 +86,8 @@ class RulesConfig:
     """Prior share of GT track ends that go on past their object (or start before it)."""
     prior_spurious: float = 0.03
     """Prior share of GT tracks with no object at all."""
-    whole_track_weights: tuple[float, ...] = (0.0, 1.0, -1.0, -5.0, 3.0, 3.0, -1.0, 1.0)
+    whole_track_weights: tuple[float, ...] = (-2.009, 0.671, -0.100, -17.390, -1.955, 8.820, 1.324,
+                                              5.309)
     """Logistic weights scoring a proposal stretch linked to no GT track (a whole missing
     track, or a persistent false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
     bias, log10(length), moves-with-the-scene fraction, |score - expected score for its size|,
@@ -94,7 +95,7 @@ class RulesConfig:
     outlier (|log area ratio| to the GT median), mean detection score. The expectations come
     from the detections that match GT boxes in the same sequence: a false source does not look
     to the detector like the annotated vehicles do."""
-    attached_weights: tuple[float, ...] = (1.0, 2.0, 2.0, 0.5)
+    attached_weights: tuple[float, ...] = (-4.141, 5.131, 0.204, 1.670)
     """Logistic weights for a gap (a hole inside a GT track that the proposal bridges): bias,
     hit rate in the stretch, mean detection score in it, log10(proposal length)."""
     extension_bonus: float = 1.0
@@ -285,8 +286,8 @@ def _second_difference_jitter(ident: np.ndarray, frame: np.ndarray, centre: np.n
     out = np.full(len(ident), np.nan)
     if len(ident) < 3:
         return out
-    ok = ((ident[2:] == ident[:-2]) & (frame[2:] == frame[:-2] + 2) & (frame[1:-1] == frame[:-2] + 1)
-          & valid[2:] & valid[1:-1] & valid[:-2])
+    ok = ((ident[2:] == ident[:-2]) & (frame[2:] == frame[:-2] + 2)
+          & (frame[1:-1] == frame[:-2] + 1) & valid[2:] & valid[1:-1] & valid[:-2])
     second = centre[:-2] - 2 * centre[1:-1] + centre[2:]
     with np.errstate(divide="ignore", invalid="ignore"):
         value = np.hypot(second[:, 0], second[:, 1]) / np.maximum(size[1:-1], 1.0)
@@ -409,7 +410,9 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     gt_boxes = _boxes(gt)
 
     iou, gt_row = best_overlap(frame, boxes, gt_frame, gt_boxes)
-    attached_id = np.where((iou >= config.attach_iou) & (gt_row >= 0), gt_ids[gt_row], -1)
+    attached_id = np.full(len(props), -1, dtype=np.int64)
+    linked_rows = (iou >= config.attach_iou) & (gt_row >= 0)
+    attached_id[linked_rows] = gt_ids[gt_row[linked_rows]]
     in_ignore = np.zeros(len(props), dtype=bool)
     if ignore is not None and len(ignore):
         ioa, _ = best_overlap(frame, boxes, ignore["frame"].to_numpy(), _boxes(ignore), "ioa")
@@ -509,26 +512,28 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
 
     keep_row = keep_run[run]
     kinds = np.where(is_gap, "gap", "missing")
+    kept = np.flatnonzero(keep_row)
+    kept_run = run[kept]
+    kept_rows = rows[kept]
     evidence = _evidence_strings({
-        "detected": row_detected,
-        "detection_score": np.where(row_detected, det_score[rows], 0.0),
-        "iou_nearest_gt": iou[rows], "run_length": run_length[run].astype(np.int64),
-        "run_hit_rate": run_hit_rate[run], "run_mean_score": run_mean_score[run],
-        "track_length": track_length[run].astype(np.int64),
-        "linked_gt_id": link_id[run],
-        **{name: features[run, column] for column, name in enumerate(WHOLE_TRACK_FEATURES)
+        "detected": row_detected[kept],
+        "detection_score": np.where(row_detected[kept], det_score[kept_rows], 0.0),
+        "iou_nearest_gt": iou[kept_rows], "run_length": run_length[kept_run].astype(np.int64),
+        "run_hit_rate": run_hit_rate[kept_run], "run_mean_score": run_mean_score[kept_run],
+        "track_length": track_length[kept_run].astype(np.int64),
+        "linked_gt_id": link_id[kept_run],
+        **{name: features[kept_run, column] for column, name in enumerate(WHOLE_TRACK_FEATURES)
            if name not in ("bias", "mean_score")},
     })
     result = pd.DataFrame({
-        "frame": frame[rows], "kind": kinds[run],
-        "left": out_boxes[:, 0], "top": out_boxes[:, 1],
-        "width": out_boxes[:, 2], "height": out_boxes[:, 3],
-        "gt_id": link_id[run], "proposal_id": track[rows], "group": run,
-        "score": run_score[run],
-        "category": props["category"].to_numpy(dtype=np.int64)[rows],
+        "frame": frame[kept_rows], "kind": kinds[kept_run],
+        "left": out_boxes[kept, 0], "top": out_boxes[kept, 1],
+        "width": out_boxes[kept, 2], "height": out_boxes[kept, 3],
+        "gt_id": link_id[kept_run], "proposal_id": track[kept_rows], "group": kept_run,
+        "score": run_score[kept_run],
+        "category": props["category"].to_numpy(dtype=np.int64)[kept_rows],
         "evidence": evidence,
     })
-    result = result[keep_row].reset_index(drop=True)
     result["kind"] = result["kind"].astype("string")
     result["evidence"] = result["evidence"].astype("string")
     return result
@@ -538,26 +543,55 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
 # Out-of-span ends and spurious tracks
 
 
-def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame,
+                  same_object_iou: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Per GT row: the largest IoU with a box of ``other`` (detections, proposals) that belongs
-    to this GT box, i.e. overlaps no other GT box of its frame more; and that box's row (-1).
+    to this GT box, and that box's row (-1 if none).
 
-    Ownership keeps one object's detections from vouching for its neighbour: a car driving
-    into the place where an over-long GT track of another car goes on does not support it.
+    A box belongs to the GT box it overlaps most in its frame, or to any GT box that overlaps
+    that one by ``same_object_iou`` (two annotations of one object). Ownership keeps one
+    object's detections from vouching for a neighbour: a car driving into the place where an
+    over-long GT track of another car goes on does not support it.
     """
+    from sftrack.matching import frame_pair_ious
+
     value = np.zeros(len(gt))
     row = np.full(len(gt), -1, dtype=np.int64)
     if len(gt) == 0 or len(other) == 0:
         return value, row
-    iou, owner = best_overlap(other["frame"].to_numpy(), _boxes(other), gt["frame"].to_numpy(),
-                              _boxes(gt))
-    valid = np.flatnonzero(owner >= 0)
-    if len(valid):
-        order = valid[np.lexsort((-iou[valid], owner[valid]))]
-        first = order[np.r_[True, owner[order][1:] != owner[order][:-1]]]
-        value[owner[first]] = iou[first]
-        row[owner[first]] = first
+    gt_boxes, other_boxes = _boxes(gt), _boxes(other)
+    gt_frames, other_frames = gt["frame"].to_numpy(), other["frame"].to_numpy()
+    pa, pb, iou = frame_pair_ious(gt_frames, gt_boxes, other_frames, other_boxes)
+    if len(pa) == 0:
+        return value, row
+    # Each other box's owner: its best-overlapping GT box (first pair of each b, by IoU).
+    by_b = np.lexsort((-iou, pb))
+    first_of_b = by_b[np.r_[True, pb[by_b][1:] != pb[by_b][:-1]]]
+    owner = np.full(len(other), -1, dtype=np.int64)
+    owner[pb[first_of_b]] = pa[first_of_b]
+    owner_of_pair = owner[pb]
+    own = owner_of_pair == pa
+    shared = ~own & (owner_of_pair >= 0)
+    if shared.any():
+        twin = iou_matrix_pairs(gt_boxes[pa[shared]], gt_boxes[owner_of_pair[shared]])
+        own[np.flatnonzero(shared)[twin >= same_object_iou]] = True
+    keep = np.flatnonzero(own)
+    if len(keep):
+        order = keep[np.lexsort((-iou[keep], pa[keep]))]
+        first = order[np.r_[True, pa[order][1:] != pa[order][:-1]]]
+        value[pa[first]] = iou[first]
+        row[pa[first]] = pb[first]
     return value, row
+
+
+def iou_matrix_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Elementwise IoU of two (K, 4) tlwh arrays (row k of ``a`` with row k of ``b``)."""
+    width = np.minimum(a[:, 0] + a[:, 2], b[:, 0] + b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
+    height = np.minimum(a[:, 1] + a[:, 3], b[:, 1] + b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
+    intersection = np.clip(width, 0, None) * np.clip(height, 0, None)
+    union = a[:, 2] * a[:, 3] + b[:, 2] * b[:, 3] - intersection
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(union > 0, intersection / union, 0.0)
 
 
 def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
@@ -576,7 +610,8 @@ def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFra
                          detections["score"].to_numpy(dtype=np.float64)[np.maximum(det_row, 0)]
                          if len(detections) else 0.0, 0.0)
     prop_iou, _ = owned_overlap(gt, proposals)
-    inside = outside_fraction(boxes, config.image_width, config.image_height) <= config.outside_fraction
+    outside = outside_fraction(boxes, config.image_width, config.image_height)
+    inside = outside <= config.outside_fraction
     detected = (det_iou >= config.support_iou) & inside
     supported = detected | ((prop_iou >= config.support_iou) & inside)
     return supported, detected, det_iou, det_score
@@ -609,7 +644,8 @@ def miss_statistics(gt_sorted: pd.DataFrame, detected: np.ndarray,
     weight = config.prior_weight
     sums = pd.DataFrame({"id": ident, "interior": interior, "miss": miss, "from_miss": from_miss,
                          "stays": stays}).groupby("id").sum()
-    rate = (sums["miss"].sum() + weight * config.prior_miss_rate) / (sums["interior"].sum() + weight)
+    rate = ((sums["miss"].sum() + weight * config.prior_miss_rate)
+            / (sums["interior"].sum() + weight))
     persistence = (sums["stays"].sum() + weight * config.prior_miss_persistence) / (
         sums["from_miss"].sum() + weight)
     track_rate = (sums["miss"] + weight * rate) / (sums["interior"] + weight)
@@ -646,7 +682,10 @@ def box_miss_probability(gt_sorted: pd.DataFrame, detected: np.ndarray, classes:
     """
     size = np.sqrt(np.maximum(gt_sorted["width"].to_numpy() * gt_sorted["height"].to_numpy(), 1.0))
     clear = classes == 0
-    clear_recall = detected[clear].mean() if clear.any() else detected.mean() if len(detected) else 1.0
+    if clear.any():
+        clear_recall = detected[clear].mean()
+    else:
+        clear_recall = detected.mean() if len(detected) else 1.0
     clear_recall = max(float(clear_recall), 1e-3)
     counts = pd.DataFrame({"c": classes, "d": detected}).groupby("c")["d"].agg(["sum", "size"])
     weight = config.prior_weight
@@ -655,6 +694,37 @@ def box_miss_probability(gt_sorted: pd.DataFrame, detected: np.ndarray, classes:
     ratio[clear] = 1.0
     expected = profile.expected_recall(size) * ratio
     return np.clip(np.maximum(track_rate, 1.0 - expected), 1e-4, 0.999)
+
+
+def miss_hazard(ident: np.ndarray, detected: np.ndarray, det_score: np.ndarray,
+                first_supported: np.ndarray, last_supported: np.ndarray, config: RulesConfig,
+                bins: int = 6):
+    """P(the next box is missed | this box was detected with score s), as a function of s,
+    from consecutive box pairs inside the tracks of one sequence (binned by score quantiles,
+    each bin blended with the overall rate by ``prior_weight`` pairs)."""
+    position = np.arange(len(ident))
+    interior = (position >= first_supported) & (position <= last_supported)
+    pair = np.zeros(len(ident), dtype=bool)
+    pair[:-1] = detected[:-1] & interior[:-1] & interior[1:] & (ident[1:] == ident[:-1])
+    if pair.sum() < 10:
+        return lambda score: np.full(np.shape(score), config.prior_miss_rate)
+    rows = np.flatnonzero(pair)
+    scores = det_score[rows]
+    missed = ~detected[rows + 1]
+    overall = float(missed.mean())
+    edges = np.unique(np.quantile(scores, np.linspace(0, 1, bins + 1)))
+    if len(edges) < 3:
+        return lambda score: np.full(np.shape(score), overall)
+    which = np.clip(np.searchsorted(edges, scores, side="right") - 1, 0, len(edges) - 2)
+    count = np.bincount(which, minlength=len(edges) - 1)
+    misses = np.bincount(which, missed, minlength=len(edges) - 1)
+    rate = (misses + config.prior_weight * overall) / (count + config.prior_weight)
+    centres = (edges[:-1] + edges[1:]) / 2
+
+    def hazard(score: np.ndarray) -> np.ndarray:
+        return np.interp(score, centres, rate)
+
+    return hazard
 
 
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
@@ -708,7 +778,16 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     end_code = np.where(spurious, 0, np.where(leading, 1, 2))
     group_key = ident * 3 + end_code
 
-    factor = np.where(distance == 1, miss, np.maximum(miss, persistence))
+    # The first miss of a run is likelier right after a weak detection (the object fading out
+    # of the detector's reach): the miss hazard after the boundary detection's score, measured
+    # inside this sequence's tracks.
+    hazard = miss_hazard(ident, detected, det_score, first_supported, last_supported, config)
+    boundary = np.where(leading, first_supported, np.where(trailing, last_supported, position))
+    boundary = np.clip(boundary, 0, len(gt_sorted) - 1)
+    boundary_score = np.where(detected[boundary], det_score[boundary], 0.0)
+    first_miss = np.maximum(miss, hazard(boundary_score))
+    factor = np.where(distance == 1, np.where(spurious, miss, first_miss),
+                      np.maximum(miss, persistence))
     log_chance = np.zeros(len(gt_sorted))
     in_run = distance > 0
     rows = np.flatnonzero(in_run)
@@ -720,36 +799,46 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         offset = np.r_[0.0, logs][base]
         log_chance[order] = logs - offset
     chance = np.exp(log_chance)
-    # A spurious track's score uses the chance over the whole track (its last unsupported box).
-    whole_chance = pd.Series(np.where(spurious & in_run, log_chance, 0.0)).groupby(ident).transform("min")
-    chance = np.where(spurious, np.exp(whole_chance.to_numpy()), chance)
+    # A spurious track: how likely is so little support for a real object this detector would
+    # find at the recall its boxes predict? Misses come in bursts, so the track's boxes count as
+    # fewer independent trials (one per expected burst length); binomial tail.
+    from scipy.stats import binom
+
+    trials = np.maximum(track_length * (1.0 - persistence), 1.0)
+    expected_recall = pd.Series(1.0 - miss).groupby(ident).transform("mean").to_numpy()
+    seen = np.floor(support_fraction * trials + 1e-9)
+    track_chance = binom.cdf(seen, np.round(trials), np.clip(expected_recall, 1e-6, 1.0))
+    chance = np.where(spurious, track_chance, chance)
 
     prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
     score = prior / (prior + (1.0 - prior) * chance)
-    outside = outside_fraction(boxes, config.image_width, config.image_height) > config.outside_fraction
+    outside = (outside_fraction(boxes, config.image_width, config.image_height)
+               > config.outside_fraction)
     score = np.where(outside & (leading | trailing), np.maximum(score, 0.95), score)
 
     kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
     keep = (kind != "") & ~(spurious & supported) & (score >= config.min_removal_score)
     _, group = np.unique(group_key, return_inverse=True)
+    kept = np.flatnonzero(keep)
     evidence = _evidence_strings({
-        "detection_iou": det_iou, "detection_score": det_score, "supported": supported,
-        "track_length": track_length.astype(np.int64), "support_fraction": support_fraction,
-        "distance_to_support": distance.astype(np.int64), "mostly_outside_image": outside,
-        "miss_probability": miss, "chance_if_real": chance, "visibility_class": classes,
-        "track_miss_rate": rate, "miss_persistence": persistence,
-        "sequence_miss_rate": np.full(len(gt_sorted), sequence_rate),
+        "detection_iou": det_iou[kept], "detection_score": det_score[kept],
+        "supported": supported[kept], "track_length": track_length[kept].astype(np.int64),
+        "support_fraction": support_fraction[kept],
+        "distance_to_support": distance[kept].astype(np.int64),
+        "mostly_outside_image": outside[kept], "miss_probability": miss[kept],
+        "chance_if_real": chance[kept], "visibility_class": classes[kept],
+        "track_miss_rate": rate[kept], "miss_persistence": persistence[kept],
+        "sequence_miss_rate": np.full(len(kept), sequence_rate),
     })
+    category = (gt_sorted["category"].to_numpy(dtype=np.int64) if "category" in gt_sorted
+                else np.full(len(gt_sorted), -1, dtype=np.int64))
     result = pd.DataFrame({
-        "frame": frame, "kind": kind, "left": boxes[:, 0], "top": boxes[:, 1],
-        "width": boxes[:, 2], "height": boxes[:, 3], "gt_id": ident,
-        "proposal_id": np.full(len(gt_sorted), -1, dtype=np.int64), "group": group,
-        "score": np.clip(score, 0.0, 1.0),
-        "category": (gt_sorted["category"].to_numpy(dtype=np.int64)
-                     if "category" in gt_sorted else np.full(len(gt_sorted), -1, dtype=np.int64)),
+        "frame": frame[kept], "kind": kind[kept], "left": boxes[kept, 0], "top": boxes[kept, 1],
+        "width": boxes[kept, 2], "height": boxes[kept, 3], "gt_id": ident[kept],
+        "proposal_id": np.full(len(kept), -1, dtype=np.int64), "group": group[kept],
+        "score": np.clip(score[kept], 0.0, 1.0), "category": category[kept],
         "evidence": evidence,
     })
-    result = result[keep].reset_index(drop=True)
     result["kind"] = result["kind"].astype("string")
     result["evidence"] = result["evidence"].astype("string")
     return result

@@ -181,9 +181,14 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
             processed[0] += int(count)
             progress(min(processed[0], frames), frames)
 
+    scene = None
+    if not with_images and config.proposals.stabilize_without_images:
+        from uavdt_refine.proposals import scene_motion_from_gt
+
+        scene = scene_motion_from_gt(gt, frames)
     loaded = time.perf_counter()
     proposals = build_proposals(detections, config.proposals, frame_rate=config.frame_rate,
-                                images=images, progress=tracker_progress)
+                                images=images, progress=tracker_progress, scene=scene)
     tracked = time.perf_counter()
     flags = find_discrepancies(gt, detections, proposals, ignore, config.rules, also_annotated,
                                attributes)

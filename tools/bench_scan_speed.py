@@ -1,0 +1,92 @@
+"""How fast the scan runs in detections-only mode, against a baseline measured in the same run.
+
+    .venv/bin/python tools/bench_scan_speed.py [--quick] [--work DIR] [--jobs 2]
+
+Builds (once, under --work) a semi-real UAVDT-layout root from the real ground truth of all 50
+sequences (``$UAVDT_SHARED_GT`` or /work/shared/data/uavdt/GT; simulated detections, no
+images), then times ``uavdt-refine scan --no-images`` over it:
+
+- baseline: the same scan with one worker (``--jobs 1``);
+- measured: ``--jobs N`` (default 2), the target being all 50 sequences (40,735 frames) in
+  <= 20 s on 2 cores.
+
+Also prints where the time goes (loading, tracking, rules; summed over sequences) from the
+summary. ``--quick`` uses 6 sequences (< 1 min once built).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from uavdt_refine.scan import ScanConfig, run_scan
+from uavdt_refine.synth import build_semireal, semireal_selection
+
+DEFAULT_GT = "/work/shared/data/uavdt/GT"
+
+
+def timed_scan(root: Path, out: Path, jobs: int) -> tuple[float, dict]:
+    started = time.perf_counter()
+    summary = run_scan(root, out, use_images=False, jobs=jobs, config=ScanConfig(), progress=False)
+    return time.perf_counter() - started, summary
+
+
+def stage_totals(summary: dict) -> dict[str, float]:
+    totals = {"load": 0.0, "track": 0.0, "rules": 0.0}
+    for stats in summary["per_sequence"].values():
+        for stage in totals:
+            totals[stage] += stats["seconds"][stage]
+    return totals
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="6 sequences instead of all 50")
+    parser.add_argument("--work", type=Path, default=Path("artifacts/bench_scan_speed"),
+                        help="folder for the dataset and the scan outputs (reused)")
+    parser.add_argument("--gt", type=Path,
+                        default=Path(os.environ.get("UAVDT_SHARED_GT", DEFAULT_GT)),
+                        help="real UAVDT GT folder")
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes for the measured run")
+    parser.add_argument("--skip-baseline", action="store_true", help="only the measured run")
+    args = parser.parse_args(argv)
+
+    names, frame_counts = semireal_selection(args.gt, "all")
+    if args.quick:
+        names = names[::9][:6]
+    root = args.work / ("semireal_quick" if args.quick else "semireal_all")
+    if not root.exists():
+        print(f"building {root} ({len(names)} sequences)", file=sys.stderr)
+        build_semireal(args.gt, root, names, seed=0, frame_counts=frame_counts)
+    frames = sum(frame_counts.get(name, 0) for name in names)
+
+    runs = []
+    if not args.skip_baseline:
+        runs.append(("baseline --jobs 1", 1))
+    runs.append((f"measured --jobs {args.jobs}", args.jobs))
+    results = {}
+    for label, jobs in runs:
+        seconds, summary = timed_scan(root, args.work / f"out_jobs{jobs}", jobs)
+        results[label] = seconds
+        stages = stage_totals(summary)
+        failed = len(summary["failed"])
+        print(f"{label:22s} {len(names)} sequences, {frames} frames: {seconds:6.1f} s "
+              f"({frames / seconds:,.0f} frames/s); per-sequence sums: "
+              f"load {stages['load']:.1f} s, "
+              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s"
+              + (f"; {failed} FAILED" if failed else ""))
+    if len(results) == 2:
+        baseline, measured = results.values()
+        print(f"speed-up over the one-worker baseline: {baseline / measured:.2f}x")
+    if not args.quick:
+        measured = list(results.values())[-1]
+        verdict = "meets" if measured <= 20.0 else "misses"
+        print(f"target: all 50 sequences <= 20 s with --jobs 2: {verdict} ({measured:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
