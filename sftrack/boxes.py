@@ -42,6 +42,16 @@ def xyah_to_tlwh(states: np.ndarray) -> np.ndarray:
     return out
 
 
+def _intersections_and_areas(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Pairwise intersection areas (N, M) of xyxy boxes, and each side's own areas."""
+    width = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    height = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    intersection = np.clip(width, 0, None) * np.clip(height, 0, None)
+    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    return intersection, area_a, area_b
+
+
 def iou_matrix_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Pairwise intersection over union of (N, 4) and (M, 4) xyxy boxes, shape (N, M).
 
@@ -51,11 +61,7 @@ def iou_matrix_xyxy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
     if len(a) == 0 or len(b) == 0:
         return np.zeros((len(a), len(b)), dtype=np.float64)
-    width = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    height = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    intersection = np.clip(width, 0, None) * np.clip(height, 0, None)
-    area_a = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
-    area_b = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
+    intersection, area_a, area_b = _intersections_and_areas(a, b)
     union = area_a[:, None] + area_b[None, :] - intersection
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(union > 0, intersection / union, 0.0)
@@ -72,9 +78,6 @@ def intersection_over_area(a_tlwh: np.ndarray, regions_tlwh: np.ndarray) -> np.n
     b = tlwh_to_xyxy(regions_tlwh)
     if len(a) == 0 or len(b) == 0:
         return np.zeros((len(a), len(b)), dtype=np.float64)
-    width = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
-    height = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
-    intersection = np.clip(width, 0, None) * np.clip(height, 0, None)
-    area = np.clip(a[:, 2] - a[:, 0], 0, None) * np.clip(a[:, 3] - a[:, 1], 0, None)
+    intersection, area, _ = _intersections_and_areas(a, b)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(area[:, None] > 0, intersection / area[:, None], 0.0)
