@@ -16,6 +16,7 @@ app = typer.Typer(
     help="SFTrack multi-object tracker for small, fast objects seen from UAVs, and MOT metrics.",
     no_args_is_help=True,
     add_completion=False,
+    rich_markup_mode="markdown",
 )
 
 

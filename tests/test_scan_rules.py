@@ -133,7 +133,7 @@ def test_a_too_steady_unannotated_proposal_scores_low_like_a_false_source():
 def test_proposal_that_outlives_its_gt_track_flags_the_missing_end_of_that_track():
     full = track(4, range(1, 51), 200, 200)
     gt = full[full["frame"] <= 40]
-    flags = find_missing(gt, as_proposal(full, 1), None, RulesConfig())
+    flags = find_missing(gt, as_proposal(full, 1), None, RulesConfig(min_missing_score=0.0))
     assert list(flags["frame"]) == list(range(41, 51))
     assert set(flags["kind"]) == {"missing"} and set(flags["gt_id"]) == {4}
 
@@ -141,7 +141,7 @@ def test_proposal_that_outlives_its_gt_track_flags_the_missing_end_of_that_track
 def test_proposal_that_leaves_its_gt_track_is_not_attached_to_it():
     gt = track(4, range(1, 51), 200, 200)
     wanderer = pd.concat([gt[gt["frame"] <= 25], track(4, range(26, 51), 600, 400)])
-    flags = find_missing(gt, as_proposal(wanderer, 1), None, RulesConfig())
+    flags = find_missing(gt, as_proposal(wanderer, 1), None, RulesConfig(min_missing_score=0.0))
     assert list(flags["frame"]) == list(range(26, 51))
     assert set(flags["gt_id"]) == {-1}
 

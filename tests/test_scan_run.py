@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -169,3 +170,48 @@ def test_report_has_thumbnails_when_frames_exist(tmp_path):
     assert summary["per_sequence"]["S0001"]["images_used"] is True
     report = (out / "report.html").read_text()
     assert report.count("data:image/jpeg;base64,") >= 2
+
+
+def test_with_frames_linked_flags_carry_appearance_evidence(tmp_path):
+    root = make_root(tmp_path, sequences=("S0001",), images=True)
+    gt_file = root / "UAV-benchmark-MOTD_v1.0" / "GT" / "S0001_gt.txt"
+    lines = gt_file.read_text().splitlines()
+    # Punch a hole into GT track 1 (frames 20-24): a gap the tracker bridges.
+    kept = [line for line in lines if not (line.split(",")[1] == "1"
+                                            and 20 <= int(line.split(",")[0]) <= 24)]
+    gt_file.write_text("\n".join(kept) + "\n")
+    out = tmp_path / "out"
+    run_scan(root, out, progress=False)
+    flags = read_flags(out / "flags.parquet")
+    gap = flags[flags["kind"] == "gap"]
+    assert list(gap["frame"]) == [20, 21, 22, 23, 24]
+    similarity = [json.loads(e)["appearance_similarity"] for e in gap["evidence"]]
+    # The bridged boxes show the same painted car as the rest of its track.
+    assert min(similarity) > 0.8
+
+
+def test_with_frames_an_over_long_track_on_background_scores_higher(tmp_path):
+    root = make_root(tmp_path, sequences=("S0001",), images=True)
+    gt_file = root / "UAV-benchmark-MOTD_v1.0" / "GT" / "S0001_gt.txt"
+    # The last 8 boxes of track 2 sit on empty ground (where no car is painted or detected).
+    rows = [line.split(",") for line in gt_file.read_text().splitlines()]
+    for row in rows:
+        if row[1] == "2" and int(row[0]) > FRAMES - 8:
+            row[3] = "480"
+            row[2] = "700"
+    gt_file.write_text("\n".join(",".join(row) for row in rows) + "\n")
+    scores = {}
+    defaults = ScanConfig()
+    config = dataclasses.replace(defaults, rules=dataclasses.replace(defaults.rules,
+                                                                     min_removal_score=0.0))
+    for images in (True, False):
+        out = tmp_path / f"out_{images}"
+        run_scan(root, out, use_images=images, progress=False, report=False, config=config)
+        flags = read_flags(out / "flags.parquet")
+        end = flags[(flags["kind"] == "out_of_span") & (flags["gt_id"] == 2)]
+        assert list(end["frame"]) == list(range(FRAMES - 7, FRAMES + 1))
+        scores[images] = end["score"].to_numpy()
+        if images:
+            similarity = json.loads(end["evidence"].iloc[0])["appearance_similarity"]
+            assert similarity < 0.5
+    assert (scores[True] > scores[False]).all()

@@ -12,6 +12,7 @@ app = typer.Typer(
     help="Find and fix annotation errors in UAVDT multi-object-tracking ground truth.",
     no_args_is_help=True,
     add_completion=False,
+    rich_markup_mode="markdown",
 )
 manifest_app = typer.Typer(help="Check a UAVDT copy against the shipped manifest.", no_args_is_help=True)
 app.add_typer(manifest_app, name="manifest")
@@ -196,7 +197,8 @@ def demo(
 def scan(
     root: Path = typer.Argument(..., help="Dataset root in the UAVDT layout (or a GT folder)."),
     out: Path = typer.Option(..., "--out", "-o", help="Folder for flags.parquet, flags.csv, "
-                             "proposals.parquet, summary.json and report.html (created if needed)."),
+                             "proposals.parquet, summary.json and report.html (created if "
+                             "needed)."),
     detections: str | None = typer.Option(
         None, "--detections", help="Folder with one SEQ.txt per sequence (UAVDT RES_DET or "
         "MOTChallenge det rows), or the NAME of the root's RES_DET/det_NAME folder. Default: the "
@@ -237,8 +239,9 @@ def scan(
                            use_images=not no_images, jobs=jobs, config=settings,
                            progress=not quiet)
         counts = ", ".join(f"{n} {k}" for k, n in summary["counts"]["boxes"].items() if n)
-        typer.echo(f"{len(summary['per_sequence'])} sequences scanned in {summary['seconds']:.1f} s: "
-                   f"{counts or 'no flags'} -> {Path(out) / 'flags.parquet'}")
+        typer.echo(f"{len(summary['per_sequence'])} sequences scanned in "
+                   f"{summary['seconds']:.1f} s: {counts or 'no flags'} -> "
+                   f"{Path(out) / 'flags.parquet'}")
         if summary["failed"]:
             for sequence, error in summary["failed"].items():
                 typer.echo(f"error: {sequence}: {error.splitlines()[0]}", err=True)

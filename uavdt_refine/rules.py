@@ -24,14 +24,27 @@ detections). The rules turn their disagreements into flag rows (see :mod:`uavdt_
 ``spurious``
     A whole GT track that (almost) nothing supports.
 
+Scores (``score`` in [0, 1], how sure the rule is that this is a real error):
+
+- gaps: logistic in the stretch's hit rate and scores (``attached_weights``);
+- unlinked stretches and one-sided extensions: logistic in features that ask whether the
+  stretch looks to the detector like the annotated vehicles do (:class:`DetectorProfile`: score
+  for its size, hit rate, jitter, moving with the scene, size; ``whole_track_weights``). This
+  is what tells a persistent false detection from an unannotated car. The weights were fitted
+  with ``tools/bench_scan_quality.py --fit`` on the train sets only;
+- out-of-span / spurious: the posterior share of errors given how unlikely the detector's miss
+  run would be for a real object (:func:`find_removals`);
+- with images, :func:`add_appearance_evidence` adds the colour-histogram similarity of the
+  flagged box to its GT track elsewhere, and moves gap and removal scores with it.
+
 Every rule is vectorised over boxes: boxes of two tables are paired frame by frame
-(:func:`best_overlap`), never in Python loops over pairs. Each flag carries ``score`` in [0, 1]
-(how sure the rule is that this is a real error; :class:`RulesConfig` holds the weights) and an
-``evidence`` JSON object with the numbers behind it.
+(:func:`best_overlap`), never in Python loops over pairs. Each flag carries an ``evidence``
+JSON object with the numbers behind its score.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -71,9 +84,9 @@ class RulesConfig:
     """Proposal stretches not linked to any GT track need at least this many boxes."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
-    min_missing_score: float = 0.4
+    min_missing_score: float = 0.3
     """Missing / gap flags scoring below this are not written (the default operating point,
-    chosen on the train sets: on semi-real train, precision 0.99 at recall 0.99)."""
+    chosen on the train sets: semi-real train precision 0.99 at recall 0.98)."""
     min_removal_score: float = 0.5
     """Out-of-span / spurious flags scoring below this are not written."""
     prior_miss_rate: float = 0.3
@@ -86,8 +99,8 @@ class RulesConfig:
     """Prior share of GT track ends that go on past their object (or start before it)."""
     prior_spurious: float = 0.03
     """Prior share of GT tracks with no object at all."""
-    whole_track_weights: tuple[float, ...] = (-2.009, 0.671, -0.100, -17.390, -1.955, 8.820, 1.324,
-                                              5.309)
+    whole_track_weights: tuple[float, ...] = (-2.003, 0.854, -2.993, -17.117, -1.654, 9.174, 1.176,
+                                              5.370)
     """Logistic weights scoring a proposal stretch linked to no GT track (a whole missing
     track, or a persistent false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
     bias, log10(length), moves-with-the-scene fraction, |score - expected score for its size|,
@@ -103,6 +116,16 @@ class RulesConfig:
     static_speed: float = 0.3
     """A stretch whose motion differs from the scene's by less than this many pixels per frame
     (over 5-frame steps) moves with the scene."""
+    appearance_pivot: float = 0.7
+    """With images: the colour-histogram similarity (flagged box vs. its GT track elsewhere) at
+    which appearance is neutral evidence."""
+    appearance_weight_missing: float = 4.0
+    """Logit change per unit of similarity above the pivot for gap flags (a bridged hole that
+    looks like its track is likelier real)."""
+    appearance_weight_removal: float = -12.0
+    """The same for out-of-span / spurious flags (a box that looks like its track's object is
+    likelier right; one showing background likelier wrong). Measured on the synthetic sets:
+    injected out-of-span boxes have median similarity 0.1-0.26, real ones 0.76-0.84."""
     image_width: int = IMAGE_WIDTH
     image_height: int = IMAGE_HEIGHT
 
@@ -229,32 +252,7 @@ def _empty_rows() -> pd.DataFrame:
 
 
 # ---------------------------------------------------------------------------------------------
-# Scene motion
-
-
-def scene_motion(gt: pd.DataFrame, frames: int) -> np.ndarray:
-    """Cumulative translation of the scene, shape (frames + 1, 2): row k is where a world-fixed
-    point seen at (0, 0) in frame 0 appears in frame k (row 0 is unused, zero).
-
-    Without images the scene motion is read off the annotations: per frame, the median
-    displacement of the GT box centres of tracks present in both frames. Where traffic goes
-    both ways or stands still, the median follows the ground. Frames with no such pair add 0.
-    """
-    step = np.zeros((frames + 1, 2))
-    if len(gt) > 1:
-        ordered = gt.sort_values(["id", "frame"], kind="stable")
-        ident = ordered["id"].to_numpy()
-        frame = ordered["frame"].to_numpy(dtype=np.int64)
-        centre = _boxes(ordered)
-        centre = centre[:, :2] + centre[:, 2:] / 2
-        valid = (ident[1:] == ident[:-1]) & (frame[1:] == frame[:-1] + 1)
-        moves = pd.DataFrame({"frame": frame[1:][valid], "dx": np.diff(centre[:, 0])[valid],
-                              "dy": np.diff(centre[:, 1])[valid]})
-        median = moves.groupby("frame")[["dx", "dy"]].median()
-        index = median.index.to_numpy()
-        inside = index <= frames
-        step[index[inside]] = median.to_numpy()[inside]
-    return np.cumsum(step, axis=0)
+# How the detector sees annotated objects
 
 
 @dataclass(frozen=True)
@@ -348,15 +346,19 @@ def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_le
     row_frame = frame[rows]
     # Moves with the scene: compare 5-frame displacements with the scene's over the same frames.
     last_frame = int(frame.max()) if len(frame) else 1
-    scene = scene_motion(gt, last_frame)
-    centre = boxes[rows, :2] + boxes[rows, 2:] / 2
+    from uavdt_refine.proposals import scene_motion_from_gt
+
+    scene = scene_motion_from_gt(gt, last_frame)
+    centre = boxes[rows, 0] + boxes[rows, 2] / 2 + 1j * (boxes[rows, 1] + boxes[rows, 3] / 2)
     lag = 5
     static = np.full(count, 0.0)
     if len(rows) > lag:
         same = (run[lag:] == run[:-lag]) & (row_frame[lag:] == row_frame[:-lag] + lag)
-        own = centre[lag:] - centre[:-lag]
-        ground = scene[row_frame[lag:]] - scene[row_frame[:-lag]]
-        residual = np.hypot(*(own - ground).T) / lag
+        # Where a point fixed in the scene, seen at the earlier centre, would be now.
+        scale_then, shift_then = scene.scale[row_frame[:-lag]], scene.shift[row_frame[:-lag]]
+        scale_now, shift_now = scene.scale[row_frame[lag:]], scene.shift[row_frame[lag:]]
+        carried = scale_now * (centre[:-lag] - shift_then) / scale_then + shift_now
+        residual = np.abs(centre[lag:] - carried) / lag
         steps = np.bincount(run[lag:][same], minlength=count)
         still = np.bincount(run[lag:][same], residual[same] < config.static_speed, minlength=count)
         static = np.where(steps > 0, still / np.maximum(steps, 1), 0.0)
@@ -875,3 +877,87 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
     result = pd.concat(parts, ignore_index=True)
     return result.sort_values(["group", "frame"], kind="stable", ignore_index=True)
 
+
+
+def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
+                            image_of: Callable[[int], np.ndarray | None],
+                            config: RulesConfig | None = None,
+                            max_groups: int = 1000) -> pd.DataFrame:
+    """With images: add ``appearance_similarity`` to the evidence of flags tied to a GT track,
+    and let it move their score.
+
+    For each group (the ``max_groups`` best-scored ones), the colour-histogram similarity
+    (1 - Bhattacharyya distance, :mod:`sftrack.appearance`) between the flagged box at the
+    group's middle frame and the nearest box of the same GT track outside the group: a missing
+    stretch that looks like its track is likelier real; an out-of-span box that looks unlike
+    the track's object is likelier empty background. The score's logit moves by
+    ``appearance_weight_* x (similarity - appearance_pivot)``. Each frame is read once.
+    """
+    config = config or RulesConfig()
+    from sftrack.appearance import bhattacharyya_similarity, colour_histograms
+
+    if len(flags) == 0 or len(gt) == 0:
+        return flags
+    linked = flags[flags["gt_id"] >= 0]
+    if len(linked) == 0:
+        return flags
+    best = linked.groupby("group")["score"].max().sort_values(ascending=False).head(max_groups)
+    chosen = linked[linked["group"].isin(best.index)].sort_values(["group", "frame"])
+    position = chosen.groupby("group").cumcount().to_numpy()
+    size = chosen.groupby("group")["frame"].transform("size").to_numpy()
+    middle = chosen[position == size // 2]
+    flagged_frames = {ident: rows["frame"].to_numpy()
+                      for ident, rows in linked.groupby("gt_id")}
+    by_track = {ident: rows for ident, rows in gt.groupby("id")}
+    requests = []  # (group, role, frame, box)
+    for row in middle.itertuples():
+        rows = by_track.get(row.gt_id)
+        if rows is None:
+            continue
+        frames = rows["frame"].to_numpy()
+        outside = ~np.isin(frames, flagged_frames[row.gt_id])
+        if not outside.any():
+            continue
+        nearest = np.flatnonzero(outside)[np.argmin(np.abs(frames[outside] - row.frame))]
+        reference = rows.iloc[nearest]
+        requests.append((row.group, 0, int(row.frame),
+                         (row.left, row.top, row.width, row.height)))
+        requests.append((row.group, 1, int(reference["frame"]),
+                         tuple(reference[["left", "top", "width", "height"]])))
+    if not requests:
+        return flags
+    table = pd.DataFrame(requests, columns=["group", "role", "frame", "box"])
+    histograms = {}
+    for frame, rows in table.groupby("frame"):
+        image = image_of(int(frame))
+        if image is None:
+            continue
+        values = colour_histograms(image, np.array(rows["box"].tolist(), dtype=np.float64))
+        for (group, role), histogram in zip(zip(rows["group"], rows["role"], strict=True),
+                                            values, strict=True):
+            histograms[(group, role)] = histogram
+    similarity = {}
+    for group in table["group"].unique():
+        if (group, 0) in histograms and (group, 1) in histograms:
+            similarity[group] = float(bhattacharyya_similarity(
+                histograms[(group, 0)][None], histograms[(group, 1)][None])[0, 0])
+    if not similarity:
+        return flags
+    flags = flags.copy()
+    value = flags["group"].map(similarity)
+    has = value.notna().to_numpy()
+    # A one-sided extension may continue a different object than its GT track (the tracker
+    # can switch), so its appearance is evidence only, not part of its score.
+    kind = flags["kind"].to_numpy()
+    weight = np.select([kind == "gap", kind == "missing"],
+                       [config.appearance_weight_missing, 0.0], config.appearance_weight_removal)
+    score = np.clip(flags["score"].to_numpy(dtype=np.float64), 1e-6, 1 - 1e-6)
+    shifted = _sigmoid(np.log(score / (1 - score))
+                       + weight * (value.fillna(config.appearance_pivot).to_numpy()
+                                   - config.appearance_pivot))
+    flags["score"] = np.where(has, shifted, flags["score"].to_numpy())
+    text = flags["evidence"].astype(str)
+    appended = (text.str[:-1] + ',"appearance_similarity":' + value.round(4).astype(str) + "}")
+    flags["evidence"] = pd.Series(np.where(has, appended, text), index=flags.index,
+                                  dtype="string")
+    return flags

@@ -6,8 +6,10 @@ process pool with ``jobs`` workers, so memory is bounded by one sequence per wor
 1. reads the ground truth (``SEQ_gt.txt``, or ``SEQ_gt_whole.txt`` with ``gt_kind="whole"``),
    the ignore regions and the detections;
 2. builds proposal tracks (:mod:`uavdt_refine.proposals`), with the frames as the tracker's
-   appearance and camera-motion cues when the images exist and are wanted;
-3. applies the rules (:mod:`uavdt_refine.rules`).
+   appearance and camera-motion cues when the images exist and are wanted (without them, the
+   tracker works in scene-stabilised coordinates, the scene motion read off the GT);
+3. applies the rules (:mod:`uavdt_refine.rules`), with the whole file's boxes and attributes
+   when checking ``SEQ_gt.txt``, and with images adds appearance evidence to the flags.
 
 A sequence that fails is reported (in ``summary.json`` and on the terminal) while the others
 finish. Then it writes into ``OUT``: ``flags.parquet`` and ``flags.csv`` (the flags contract,
@@ -190,8 +192,24 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     proposals = build_proposals(detections, config.proposals, frame_rate=config.frame_rate,
                                 images=images, progress=tracker_progress, scene=scene)
     tracked = time.perf_counter()
-    flags = find_discrepancies(gt, detections, proposals, ignore, config.rules, also_annotated,
-                               attributes)
+    if images is None:
+        flags = find_discrepancies(gt, detections, proposals, ignore, config.rules,
+                                   also_annotated, attributes)
+    else:
+        # Appearance can lift a flag over the score floor or drop it below: score everything
+        # first, then apply the floors.
+        import dataclasses
+
+        from uavdt_refine.rules import add_appearance_evidence
+
+        unfloored = dataclasses.replace(config.rules, min_missing_score=0.0,
+                                        min_removal_score=0.0)
+        flags = find_discrepancies(gt, detections, proposals, ignore, unfloored,
+                                   also_annotated, attributes)
+        flags = add_appearance_evidence(flags, gt, images, config.rules)
+        floor = np.where(flags["kind"].isin(["missing", "gap"]), config.rules.min_missing_score,
+                         config.rules.min_removal_score)
+        flags = flags[flags["score"].to_numpy() >= floor].reset_index(drop=True)
     flags.insert(0, "sequence", sequence)
     if progress is not None:
         progress(frames, frames)
@@ -273,14 +291,11 @@ class ProgressBar:
             return
         done = sum(d for d, _ in self.frames.values())
         known = sum(t for _, t in self.frames.values())
-        fraction = self.finished / max(self.total_sequences, 1)
-        if known:
-            running = self.total_sequences - self.finished
-            fraction = (self.finished + (done - sum(
-                t for s, (d, t) in self.frames.items() if d >= t)) / max(known, 1) * running) / max(
-                self.total_sequences, 1)
+        # Finished sequences count whole; running ones by their share of frames done.
+        running = sum(d / t for d, t in self.frames.values() if 0 < t and d < t)
+        fraction = min((self.finished + running) / max(self.total_sequences, 1), 1.0)
         width = 30
-        filled = int(round(min(fraction, 1.0) * width))
+        filled = int(round(fraction * width))
         elapsed = time.monotonic() - self.started
         self.stream.write(f"\r\033[K[{'#' * filled}{'.' * (width - filled)}] "
                           f"{self.finished}/{self.total_sequences} sequences, "
