@@ -21,7 +21,9 @@ import pandas as pd
 class InputError(ValueError):
     """A malformed input file: names the file, the 1-based line and the offending value."""
 
-    def __init__(self, path: str | os.PathLike, line: int | None, message: str, value: object = None):
+    def __init__(
+        self, path: str | os.PathLike, line: int | None, message: str, value: object = None
+    ):
         self.path = str(path)
         self.line = line
         self.message = message
@@ -31,7 +33,9 @@ class InputError(ValueError):
         super().__init__(f"{where}: {message}{shown}")
 
 
-def read_numeric_rows(path: str | os.PathLike, min_columns: int, max_columns: int | None = None) -> np.ndarray:
+def read_numeric_rows(
+    path: str | os.PathLike, min_columns: int, max_columns: int | None = None
+) -> np.ndarray:
     """Read a comma-separated file of numbers into a float64 array of shape (rows, columns).
 
     Every line must have the same number of columns, between ``min_columns`` and ``max_columns``
@@ -47,13 +51,19 @@ def read_numeric_rows(path: str | os.PathLike, min_columns: int, max_columns: in
         return np.zeros((0, min_columns), dtype=np.float64)
     try:
         frame = pd.read_csv(
-            path, header=None, dtype=np.float64, skip_blank_lines=False, engine="c",
+            path,
+            header=None,
+            dtype=np.float64,
+            skip_blank_lines=False,
+            engine="c",
         )
         values = frame.to_numpy(dtype=np.float64)
     except (ValueError, pd.errors.ParserError):
         values = None
-    if values is None or np.isnan(values).any() or not (
-        min_columns <= values.shape[1] <= (max_columns or values.shape[1])
+    if (
+        values is None
+        or np.isnan(values).any()
+        or not (min_columns <= values.shape[1] <= (max_columns or values.shape[1]))
     ):
         _raise_first_bad_line(path, min_columns, max_columns)
         raise InputError(path, None, "could not parse file")  # pragma: no cover - defensive
@@ -69,17 +79,24 @@ def _raise_first_bad_line(path: Path, min_columns: int, max_columns: int | None)
                 raise InputError(path, number, "empty line", line)
             fields = line.split(",")
             if expected_columns is None:
-                if len(fields) < min_columns or (max_columns is not None and len(fields) > max_columns):
+                if len(fields) < min_columns or (
+                    max_columns is not None and len(fields) > max_columns
+                ):
                     wanted = (
-                        f"{min_columns}" if max_columns == min_columns
+                        f"{min_columns}"
+                        if max_columns == min_columns
                         else f"{min_columns} to {max_columns or 'any'}"
                     )
-                    raise InputError(path, number, f"expected {wanted} columns, found {len(fields)}", line)
+                    raise InputError(
+                        path, number, f"expected {wanted} columns, found {len(fields)}", line
+                    )
                 expected_columns = len(fields)
             elif len(fields) != expected_columns:
                 raise InputError(
-                    path, number,
-                    f"expected {expected_columns} columns like line 1, found {len(fields)}", line,
+                    path,
+                    number,
+                    f"expected {expected_columns} columns like line 1, found {len(fields)}",
+                    line,
                 )
             for field in fields:
                 try:
@@ -90,8 +107,13 @@ def _raise_first_bad_line(path: Path, min_columns: int, max_columns: int | None)
                     raise InputError(path, number, "not a finite number", field)
 
 
-def check_integral(path: str | os.PathLike, values: np.ndarray, column: int, name: str,
-                   minimum: float | None = None) -> np.ndarray:
+def check_integral(
+    path: str | os.PathLike,
+    values: np.ndarray,
+    column: int,
+    name: str,
+    minimum: float | None = None,
+) -> np.ndarray:
     """Return ``values[:, column]`` as int64, raising InputError at the first non-integral or
     too-small value."""
     data = values[:, column]

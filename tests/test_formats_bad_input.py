@@ -67,14 +67,17 @@ def test_duplicates_and_far_outside_boxes_are_data_problems(tmp_path):
     path = tmp_path / "GT" / "M0101_gt_whole.txt"
     path.write_text(
         "1,1,10,20,30,40,1,1,1\n"
-        "1,1,12,20,30,40,1,1,1\n"      # duplicate (frame, id)
+        "1,1,12,20,30,40,1,1,1\n"  # duplicate (frame, id)
         "2,1,1010,500,100,100,1,1,1\n"  # mostly outside 1024x540
-        "3,1,10,20,0,40,1,1,1\n"       # zero width
+        "3,1,10,20,0,40,1,1,1\n"  # zero width
     )
     problems = find_data_problems(read_gt(path), path)
     assert problems["line"].tolist() == [2, 3, 4]
     assert problems["problem"].tolist() == [
-        "duplicate (frame, id)", "box mostly outside the image", "zero-size box"]
+        "duplicate (frame, id)",
+        "box mostly outside the image",
+        "zero-size box",
+    ]
     result = CliRunner().invoke(app, ["check", str(tmp_path)])
     assert result.exit_code == 0, result.output
     assert "3 data problems" in result.output

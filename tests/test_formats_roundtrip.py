@@ -30,8 +30,17 @@ def test_all_150_real_files_round_trip_exactly(shared_gt_dir):
 
 def test_tables_have_fixed_dtypes(fixture_gt_dir):
     whole = read_gt(fixture_gt_dir / "M0208_gt_whole.txt")
-    assert list(whole.columns) == ["frame", "id", "left", "top", "width", "height",
-                                   "out_of_view", "occlusion", "category"]
+    assert list(whole.columns) == [
+        "frame",
+        "id",
+        "left",
+        "top",
+        "width",
+        "height",
+        "out_of_view",
+        "occlusion",
+        "category",
+    ]
     assert str(whole["frame"].dtype) == "int32" and str(whole["left"].dtype) == "float64"
     assert str(whole["category"].dtype) == "int16"
 

@@ -23,8 +23,12 @@ def main() -> None:
     args = parser.parse_args()
     manifest = build_manifest(args.gt_dir, args.frames_tsv)
     atomic_write_text(args.out, json.dumps(manifest, indent=1, sort_keys=True) + "\n")
-    boxes = sum(f["boxes"] for s in manifest["sequences"].values() for n, f in s["files"].items()
-                if n.endswith("_gt.txt"))
+    boxes = sum(
+        f["boxes"]
+        for s in manifest["sequences"].values()
+        for n, f in s["files"].items()
+        if n.endswith("_gt.txt")
+    )
     print(f"{args.out}: {len(manifest['sequences'])} sequences, {boxes} evaluation boxes")
 
 

@@ -14,7 +14,9 @@ app = typer.Typer(
     add_completion=False,
     rich_markup_mode="markdown",
 )
-manifest_app = typer.Typer(help="Check a UAVDT copy against the shipped manifest.", no_args_is_help=True)
+manifest_app = typer.Typer(
+    help="Check a UAVDT copy against the shipped manifest.", no_args_is_help=True
+)
 app.add_typer(manifest_app, name="manifest")
 
 
@@ -52,7 +54,9 @@ def check(
                     found = find_data_problems(table, path)
                     data_problems += len(found)
                     for row in found.head(20).itertuples():
-                        typer.echo(f"data problem: {row.file}:{row.line}: {row.problem} ({row.value})")
+                        typer.echo(
+                            f"data problem: {row.file}:{row.line}: {row.problem} ({row.value})"
+                        )
                     if len(found) > 20:
                         typer.echo(f"data problem: {path}: {len(found) - 20} more")
             for folder in dataset.detections_dirs.values():
@@ -62,18 +66,23 @@ def check(
         if without_images:
             from uavdt_refine.layout import UNAVAILABLE_WITHOUT_IMAGES
 
-            typer.echo(f"no images for {len(without_images)} of {len(dataset.sequences)} sequences; "
+            typer.echo(f"no images for {len(without_images)} of {len(dataset.sequences)} "
+                       "sequences; "
                        f"unavailable there: {'; '.join(UNAVAILABLE_WITHOUT_IMAGES)}")
         for problem in problems:
             typer.echo(f"layout: {problem}")
-        typer.echo(f"all files well-formed; {len(problems)} layout and {data_problems} data problems")
+        typer.echo(
+            f"all files well-formed; {len(problems)} layout and {data_problems} data problems"
+        )
 
 
 @manifest_app.command("verify")
 def manifest_verify(
     root: Path = typer.Argument(..., help="Dataset root in the UAVDT layout (or a GT folder)."),
     manifest: Path | None = typer.Option(
-        None, help="Manifest JSON to check against (default: the shipped data_manifests/uavdt.json)."),
+        None,
+        help="Manifest JSON to check against (default: the shipped data_manifests/uavdt.json).",
+    ),
 ) -> None:
     """Check a UAVDT copy against the manifest: report missing, extra and altered GT files (by
     sha256, with box and track counts) and frame counts where images exist. Exit code 1 if
@@ -88,7 +97,8 @@ def manifest_verify(
             typer.echo(line)
         if not report.ok:
             typer.echo(f"FAILED: {len(report.missing)} missing, {len(report.extra)} extra, "
-                       f"{len(report.altered)} altered files, {len(report.frame_counts)} frame-count "
+                       f"{len(report.altered)} altered files, "
+                       f"{len(report.frame_counts)} frame-count "
                        f"mismatches ({report.checked_files} files checked)")
             raise typer.Exit(1)
         typer.echo(f"OK: {report.checked_files} files match the manifest")

@@ -24,9 +24,16 @@ class DemoOutputs:
     errors_after: dict
 
 
-def run_demo(out: str | os.PathLike, *, sequences: int = 2, frames: int = 150, seed: int = 0,
-             auto_accept: float = 0.5, jobs: int = 2,
-             say: Callable[[str], None] = print) -> DemoOutputs:
+def run_demo(
+    out: str | os.PathLike,
+    *,
+    sequences: int = 2,
+    frames: int = 150,
+    seed: int = 0,
+    auto_accept: float = 0.5,
+    jobs: int = 2,
+    say: Callable[[str], None] = print,
+) -> DemoOutputs:
     """Run every stage into ``out`` (which must not exist yet, or be empty)."""
     from uavdt_refine.diff import diff_gt_dirs, format_diff_text
     from uavdt_refine.export import export_from_journal
@@ -46,18 +53,34 @@ def run_demo(out: str | os.PathLike, *, sequences: int = 2, frames: int = 150, s
     say("2/4 scanning with SFTrack proposals ...")
     summary = run_scan(dataset, scan_dir, jobs=jobs)
     say(f"3/4 exporting with every flag scored >= {auto_accept} accepted ...")
-    export_from_journal(dataset, journal, refined, flags_path=scan_dir / "flags.parquet",
-                        auto_accept_score=auto_accept)
+    export_from_journal(
+        dataset,
+        journal,
+        refined,
+        flags_path=scan_dir / "flags.parquet",
+        auto_accept_score=auto_accept,
+    )
     say("4/4 comparing ...")
     published = diff_gt_dirs(dataset, refined)
     before = diff_gt_dirs(dataset / "truth", dataset).total()
     after = diff_gt_dirs(dataset / "truth", refined).total()
-    return DemoOutputs(dataset, scan_dir, journal, refined, summary,
-                       format_diff_text(published), _errors(before), _errors(after))
+    return DemoOutputs(
+        dataset,
+        scan_dir,
+        journal,
+        refined,
+        summary,
+        format_diff_text(published),
+        _errors(before),
+        _errors(after),
+    )
 
 
 def _errors(versus_truth) -> dict:
     """Annotation errors left, from a diff truth -> annotation: boxes the annotation lacks,
     boxes it has that the truth does not, and boxes it places differently."""
-    return {"missing": versus_truth.boxes_removed, "extra": versus_truth.boxes_added,
-            "misplaced": versus_truth.boxes_moved}
+    return {
+        "missing": versus_truth.boxes_removed,
+        "extra": versus_truth.boxes_added,
+        "misplaced": versus_truth.boxes_moved,
+    }

@@ -56,15 +56,25 @@ GT_FILE_SUFFIX = {"gt": "_gt.txt", "whole": "_gt_whole.txt", "ignore": "_gt_igno
 DETECTION_COLUMNS = ("frame", "left", "top", "width", "height", "score", "category")
 
 ATTRIBUTE_NAMES = (
-    "daylight", "night", "fog", "low_alt", "medium_alt", "high_alt",
-    "front_view", "side_view", "bird_view", "long_term",
+    "daylight",
+    "night",
+    "fog",
+    "low_alt",
+    "medium_alt",
+    "high_alt",
+    "front_view",
+    "side_view",
+    "bird_view",
+    "long_term",
 )
 
 
 def gt_columns(kind: str) -> tuple[str, ...]:
     """Column names of a ground-truth table of ``kind`` ('gt', 'whole' or 'ignore')."""
     if kind not in GT_ATTRIBUTE_COLUMNS:
-        raise ValueError(f"unknown ground-truth kind {kind!r}; expected one of {', '.join(GT_KINDS)}")
+        raise ValueError(
+            f"unknown ground-truth kind {kind!r}; expected one of {', '.join(GT_KINDS)}"
+        )
     return ("frame", "id", *BOX_COLUMNS, *GT_ATTRIBUTE_COLUMNS[kind])
 
 
@@ -74,8 +84,12 @@ def gt_kind_of(path: str | os.PathLike) -> str:
     for kind in ("whole", "ignore", "gt"):
         if name.endswith(GT_FILE_SUFFIX[kind]):
             return kind
-    raise InputError(path, None, "not a UAVDT ground-truth file name (SEQ_gt.txt, SEQ_gt_whole.txt "
-                     "or SEQ_gt_ignore.txt)", name)
+    raise InputError(
+        path,
+        None,
+        "not a UAVDT ground-truth file name (SEQ_gt.txt, SEQ_gt_whole.txt or SEQ_gt_ignore.txt)",
+        name,
+    )
 
 
 def gt_file_name(sequence: str, kind: str) -> str:
@@ -146,21 +160,33 @@ def read_detections(path: str | os.PathLike) -> pd.DataFrame:
         category = np.where(np.isin(raw, list(CATEGORY_NAMES)), raw, -1).astype(np.int16)
     else:
         category = np.full(len(values), -1, dtype=np.int16)
-    return pd.DataFrame({
-        "frame": frames.astype(np.int32),
-        "left": values[:, 2], "top": values[:, 3],
-        "width": values[:, 4], "height": values[:, 5],
-        "score": scores.astype(np.float64),
-        "category": category,
-    })
+    return pd.DataFrame(
+        {
+            "frame": frames.astype(np.int32),
+            "left": values[:, 2],
+            "top": values[:, 3],
+            "width": values[:, 4],
+            "height": values[:, 5],
+            "score": scores.astype(np.float64),
+            "category": category,
+        }
+    )
 
 
 def empty_detections() -> pd.DataFrame:
-    return pd.DataFrame({
-        name: np.zeros(0, dtype=np.int32 if name == "frame" else np.int16 if name == "category"
-                       else np.float64)
-        for name in DETECTION_COLUMNS
-    })
+    return pd.DataFrame(
+        {
+            name: np.zeros(
+                0,
+                dtype=np.int32
+                if name == "frame"
+                else np.int16
+                if name == "category"
+                else np.float64,
+            )
+            for name in DETECTION_COLUMNS
+        }
+    )
 
 
 def format_detections(table: pd.DataFrame) -> str:
@@ -168,11 +194,16 @@ def format_detections(table: pd.DataFrame) -> str:
     count = len(table)
     minus_one = np.full(count, -1, dtype=np.int64)
     scores = np.round(table["score"].to_numpy(dtype=np.float64), 4)
-    return format_rows([
-        table["frame"].to_numpy(), minus_one,
-        *(np.round(table[name].to_numpy(dtype=np.float64), 2) for name in BOX_COLUMNS),
-        scores, table["category"].to_numpy(), minus_one,
-    ])
+    return format_rows(
+        [
+            table["frame"].to_numpy(),
+            minus_one,
+            *(np.round(table[name].to_numpy(dtype=np.float64), 2) for name in BOX_COLUMNS),
+            scores,
+            table["category"].to_numpy(),
+            minus_one,
+        ]
+    )
 
 
 def write_detections(table: pd.DataFrame, path: str | os.PathLike) -> None:
@@ -190,7 +221,9 @@ class Attributes:
 
     def __post_init__(self) -> None:
         if len(self.flags) != len(ATTRIBUTE_NAMES) or any(f not in (0, 1) for f in self.flags):
-            raise ValueError(f"attributes need {len(ATTRIBUTE_NAMES)} flags of 0 or 1, got {self.flags}")
+            raise ValueError(
+                f"attributes need {len(ATTRIBUTE_NAMES)} flags of 0 or 1, got {self.flags}"
+            )
 
     def as_dict(self) -> dict[str, bool]:
         return {name: bool(flag) for name, flag in zip(ATTRIBUTE_NAMES, self.flags, strict=True)}
@@ -208,14 +241,22 @@ def read_attributes(path: str | os.PathLike) -> Attributes:
     lines = text.splitlines()
     content = [number for number, line in enumerate(lines, start=1) if line.strip()]
     if len(content) != 1:
-        raise InputError(path, content[1] if len(content) > 1 else None,
-                         f"expected one line of {len(ATTRIBUTE_NAMES)} flags, found {len(content)} lines")
+        raise InputError(
+            path,
+            content[1] if len(content) > 1 else None,
+            f"expected one line of {len(ATTRIBUTE_NAMES)} flags, found {len(content)} lines",
+        )
     number = content[0]
     line = lines[number - 1]
     fields = _ATTRIBUTE_SEPARATOR.split(line.strip())
     if len(fields) != len(ATTRIBUTE_NAMES):
-        raise InputError(path, number, f"expected {len(ATTRIBUTE_NAMES)} flags "
-                         f"({', '.join(ATTRIBUTE_NAMES)}), found {len(fields)}", line)
+        raise InputError(
+            path,
+            number,
+            f"expected {len(ATTRIBUTE_NAMES)} flags "
+            f"({', '.join(ATTRIBUTE_NAMES)}), found {len(fields)}",
+            line,
+        )
     for field in fields:
         if field not in ("0", "1"):
             raise InputError(path, number, "attribute flag must be 0 or 1", field)
@@ -223,8 +264,12 @@ def read_attributes(path: str | os.PathLike) -> Attributes:
     attributes = Attributes(tuple(int(f) for f in fields), separator, text.endswith("\n"))
     if format_attributes(attributes) != text:
         # Keep unusual spacing out of the model, but say so rather than silently normalising.
-        raise InputError(path, number, "unusual spacing in attribute line; expected flags joined "
-                         "by one separator", line)
+        raise InputError(
+            path,
+            number,
+            "unusual spacing in attribute line; expected flags joined by one separator",
+            line,
+        )
     return attributes
 
 
@@ -237,9 +282,12 @@ def write_attributes(attributes: Attributes, path: str | os.PathLike) -> None:
     atomic_write_text(path, format_attributes(attributes))
 
 
-def find_data_problems(table: pd.DataFrame, path: str | os.PathLike = "",
-                       image_size: tuple[int, int] = (IMAGE_WIDTH, IMAGE_HEIGHT),
-                       far_outside: float = 0.5) -> pd.DataFrame:
+def find_data_problems(
+    table: pd.DataFrame,
+    path: str | os.PathLike = "",
+    image_size: tuple[int, int] = (IMAGE_WIDTH, IMAGE_HEIGHT),
+    far_outside: float = 0.5,
+) -> pd.DataFrame:
     """Problems in a well-formed ground-truth table that are data issues, not format errors.
 
     Returns a table (file, line, frame, id, problem, value): duplicate (frame, id) pairs, zero-size
@@ -251,9 +299,13 @@ def find_data_problems(table: pd.DataFrame, path: str | os.PathLike = "",
     width, height = table["width"].to_numpy(), table["height"].to_numpy()
     problems = []
 
-    duplicated = pd.DataFrame({"frame": frame_numbers, "id": ids}).duplicated(keep="first").to_numpy()
+    duplicated = (
+        pd.DataFrame({"frame": frame_numbers, "id": ids}).duplicated(keep="first").to_numpy()
+    )
     for row in np.flatnonzero(duplicated):
-        problems.append((row, "duplicate (frame, id)", f"frame {frame_numbers[row]}, id {ids[row]}"))
+        problems.append(
+            (row, "duplicate (frame, id)", f"frame {frame_numbers[row]}, id {ids[row]}")
+        )
 
     for row in np.flatnonzero((width == 0) | (height == 0)):
         problems.append((row, "zero-size box", f"{width[row]:g}x{height[row]:g}"))
@@ -265,15 +317,22 @@ def find_data_problems(table: pd.DataFrame, path: str | os.PathLike = "",
     with np.errstate(divide="ignore", invalid="ignore"):
         outside = 1.0 - np.where(area > 0, inside_w * inside_h / area, 1.0)
     for row in np.flatnonzero(outside > far_outside):
-        problems.append((row, "box mostly outside the image",
-                         f"{left[row]:g},{top[row]:g},{width[row]:g},{height[row]:g}"))
+        problems.append(
+            (
+                row,
+                "box mostly outside the image",
+                f"{left[row]:g},{top[row]:g},{width[row]:g},{height[row]:g}",
+            )
+        )
 
     problems.sort()
-    return pd.DataFrame({
-        "file": [str(path)] * len(problems),
-        "line": np.array([p[0] + 1 for p in problems], dtype=np.int64),
-        "frame": np.array([frame_numbers[p[0]] for p in problems], dtype=np.int64),
-        "id": np.array([ids[p[0]] for p in problems], dtype=np.int64),
-        "problem": [p[1] for p in problems],
-        "value": [p[2] for p in problems],
-    })
+    return pd.DataFrame(
+        {
+            "file": [str(path)] * len(problems),
+            "line": np.array([p[0] + 1 for p in problems], dtype=np.int64),
+            "frame": np.array([frame_numbers[p[0]] for p in problems], dtype=np.int64),
+            "id": np.array([ids[p[0]] for p in problems], dtype=np.int64),
+            "problem": [p[1] for p in problems],
+            "value": [p[2] for p in problems],
+        }
+    )

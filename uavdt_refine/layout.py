@@ -5,7 +5,7 @@ The full layout::
     ROOT/
       UAV-benchmark-M/SEQ/img000001.jpg ...          frames (optional)
       UAV-benchmark-MOTD_v1.0/GT/SEQ_gt.txt ...      ground truth (required)
-      UAV-benchmark-MOTD_v1.0/RES_DET/det_NAME/SEQ.txt   detections (optional, one folder a detector)
+      UAV-benchmark-MOTD_v1.0/RES_DET/det_NAME/SEQ.txt   detections (optional; a folder each)
       M_attr/{train,test}/SEQ_attr.txt               sequence attributes (optional)
 
 A folder holding ``GT/`` directly, or a ``GT`` folder itself, is accepted too (that is how the
@@ -83,22 +83,29 @@ class DatasetRoot:
         folder = self.sequence_images_dir(sequence)
         if folder is None:
             return 0
-        return sum(1 for entry in os.scandir(folder) if entry.name.startswith("img")
-                   and entry.name.endswith(".jpg"))
+        return sum(
+            1
+            for entry in os.scandir(folder)
+            if entry.name.startswith("img") and entry.name.endswith(".jpg")
+        )
 
     def detections_dir(self, name: str | None = None) -> Path | None:
         """The ``det_NAME`` folder; without a name, the only one (None if there are none)."""
         if name is not None:
             if name not in self.detections_dirs:
                 known = ", ".join(sorted(self.detections_dirs)) or "none"
-                raise DatasetError(f"no detections named {name!r} under {self.root} (found: {known})")
+                raise DatasetError(
+                    f"no detections named {name!r} under {self.root} (found: {known})"
+                )
             return self.detections_dirs[name]
         if not self.detections_dirs:
             return None
         if len(self.detections_dirs) > 1:
             raise DatasetError(
-                f"{self.root} has several detection sets ({', '.join(sorted(self.detections_dirs))}); "
-                "choose one with --detections")
+                f"{self.root} has several detection sets "
+                f"({', '.join(sorted(self.detections_dirs))}); "
+                "choose one with --detections"
+            )
         return next(iter(self.detections_dirs.values()))
 
     def attributes_path(self, sequence: str) -> Path | None:
@@ -125,11 +132,12 @@ def _find_gt_dir(path: Path) -> tuple[Path, Path]:
         return root, path
     raise DatasetError(
         f"{path}: no ground truth found; expected {MOTD_FOLDER}/{GT_FOLDER}/ (UAVDT layout), "
-        f"{GT_FOLDER}/, or a {GT_FOLDER} folder holding SEQ_gt.txt files")
+        f"{GT_FOLDER}/, or a {GT_FOLDER} folder holding SEQ_gt.txt files"
+    )
 
 
 def open_dataset(path: str | os.PathLike) -> DatasetRoot:
-    """Discover a UAVDT-layout dataset root. Raises DatasetError with the reason if it is not one."""
+    """Discover a UAVDT-layout dataset root; raises DatasetError with the reason if it is not."""
     path = Path(path).expanduser().resolve()
     if not path.exists():
         raise DatasetError(f"{path}: no such folder")
@@ -149,7 +157,9 @@ def open_dataset(path: str | os.PathLike) -> DatasetRoot:
     detections_dirs = {}
     if detections_root.is_dir():
         detections_dirs = {
-            entry.name[len("det_"):] if entry.name.startswith("det_") else entry.name: Path(entry.path)
+            entry.name[len("det_") :] if entry.name.startswith("det_") else entry.name: Path(
+                entry.path
+            )
             for entry in sorted(os.scandir(detections_root), key=lambda e: e.name)
             if entry.is_dir()
         }
@@ -184,5 +194,7 @@ def validate_dataset(dataset: DatasetRoot) -> list[str]:
             if sequence not in present:
                 problems.append(f"det_{name}: no detections for {sequence}")
         for extra in sorted(present - known):
-            problems.append(f"det_{name}/{extra}.txt: detections for a sequence without ground truth")
+            problems.append(
+                f"det_{name}/{extra}.txt: detections for a sequence without ground truth"
+            )
     return problems

@@ -30,19 +30,26 @@ def describe_gt_file(path: str | os.PathLike) -> dict:
     }
 
 
-def build_manifest(gt_dir: str | os.PathLike, frames_tsv: str | os.PathLike,
-                   test_sequences: tuple[str, ...] | list[str] = TEST_SEQUENCES) -> dict:
+def build_manifest(
+    gt_dir: str | os.PathLike,
+    frames_tsv: str | os.PathLike,
+    test_sequences: tuple[str, ...] | list[str] = TEST_SEQUENCES,
+) -> dict:
     """The manifest of a pristine copy: every sequence in ``frames_tsv`` with its GT files."""
     gt_dir = Path(gt_dir)
     with open(frames_tsv, newline="", encoding="utf-8") as handle:
-        frames = {row["sequence"]: int(row["frames"]) for row in csv.DictReader(handle, delimiter="\t")}
+        frames = {
+            row["sequence"]: int(row["frames"]) for row in csv.DictReader(handle, delimiter="\t")
+        }
     sequences = {}
     for sequence in sorted(frames):
         sequences[sequence] = {
             "split": "test" if sequence in test_sequences else "train",
             "frames": frames[sequence],
             "files": {
-                gt_file_name(sequence, kind): describe_gt_file(gt_dir / gt_file_name(sequence, kind))
+                gt_file_name(sequence, kind): describe_gt_file(
+                    gt_dir / gt_file_name(sequence, kind)
+                )
                 for kind in GT_KINDS
             },
         }
@@ -85,8 +92,12 @@ class VerifyReport:
 
     def lines(self) -> list[str]:
         out = []
-        for title, items in (("missing", self.missing), ("extra", self.extra),
-                             ("altered", self.altered), ("frame count", self.frame_counts)):
+        for title, items in (
+            ("missing", self.missing),
+            ("extra", self.extra),
+            ("altered", self.altered),
+            ("frame count", self.frame_counts),
+        ):
             out.extend(f"{title}: {item}" for item in items)
         return out
 
@@ -112,8 +123,10 @@ def verify_dataset(dataset: DatasetRoot, manifest: dict) -> VerifyReport:
             continue
         try:
             actual = describe_gt_file(path)
-            detail = (f"boxes {info['boxes']} -> {actual['boxes']}, "
-                      f"tracks {info['tracks']} -> {actual['tracks']}")
+            detail = (
+                f"boxes {info['boxes']} -> {actual['boxes']}, "
+                f"tracks {info['tracks']} -> {actual['tracks']}"
+            )
         except ValueError as error:
             detail = f"unreadable: {error}"
         report.altered.append(f"{path} (sha256 differs; {detail})")
@@ -123,5 +136,7 @@ def verify_dataset(dataset: DatasetRoot, manifest: dict) -> VerifyReport:
                 continue
             count = dataset.image_frame_count(sequence)
             if count != entry["frames"]:
-                report.frame_counts.append(f"{sequence}: {count} frames, manifest says {entry['frames']}")
+                report.frame_counts.append(
+                    f"{sequence}: {count} frames, manifest says {entry['frames']}"
+                )
     return report
