@@ -63,7 +63,7 @@ def _pred(result: pd.DataFrame) -> pd.DataFrame:
 def synthetic_sequences(seeds: int, frames: int):
     for seed in range(seeds):
         scene = simulate_scene(SceneConfig(frames=frames, fast=True), seed=100 + seed)
-        truth = scene.truth[scene.truth["visibility"] >= scene.config.min_visibility]
+        truth = scene.annotated()
         detector_truth = pd.concat([scene.truth, scene.parked], ignore_index=True)
         detections = simulate_detections(detector_truth, None, 100 + seed, (1024, 540),
                                          scene.camera_motion, frames=frames,
