@@ -108,6 +108,17 @@ class TrackerConfig:
       track needs before it is confirmed; more is safer against false-positive chains.
       ``motion_only_reattach_lost`` (True): without images, low detections may also continue
       lost tracks in the second association.
+      ``low_init_persistence_with_images`` (False, not in the paper; no preset sets it): with
+      images, a low detection that fails the appearance test above may still start a track,
+      confirmed like a motion-only one after ``motion_only_init_frames`` consecutive matches.
+      On tiny-object scenes there are few high detections to compare with, so the appearance
+      test alone admits almost nothing; persistence over frames is the other evidence an
+      object is real. Meant for evidence gathering (the annotation scan), not benchmarks.
+      ``low_reattach_lost_with_images`` (False, not in the paper; no preset sets it): with
+      images, low detections may also continue lost tracks in the second association (as
+      ``motion_only_reattach_lost`` does without images), matched by IoU alone since a lost
+      track's last crop is stale. Tiny objects miss the high threshold for long runs; without
+      this a track lost in a detector burst can come back only through a high detection.
     Appearance:
       ``embedding_momentum`` (0.9): track embeddings are an exponential moving average (BoT-SORT);
       higher forgets slower.
@@ -133,6 +144,8 @@ class TrackerConfig:
     low_init_max_iou: float = 0.5
     motion_only_init_frames: int = 3
     motion_only_reattach_lost: bool = True
+    low_init_persistence_with_images: bool = False
+    low_reattach_lost_with_images: bool = False
     embedding_momentum: float = 0.9
     appearance_top_k: int = 3
     histogram_bins: int = 8
@@ -169,7 +182,8 @@ class TrackerConfig:
         need(isinstance(self.scaled_image_size, int) and self.scaled_image_size >= 2,
              "scaled_image_size", "an integer >= 2")
         for name in ("class_aware", "appearance_in_first_association", "low_confidence_init",
-                     "traditional_second_association", "motion_only_reattach_lost"):
+                     "traditional_second_association", "motion_only_reattach_lost",
+                     "low_init_persistence_with_images", "low_reattach_lost_with_images"):
             need(isinstance(getattr(self, name), bool), name, "true or false")
         need(isinstance(self.kalman, KalmanConfig), "kalman", "a KalmanConfig")
         need(isinstance(self.camera, CameraMotionConfig), "camera", "a CameraMotionConfig")
@@ -436,11 +450,18 @@ class SFTrack:
         # 2. Second association: still-unmatched tracked tracks with low detections.
         if len(low):
             alive = tracks.activated & track_free
-            if has_image or not config.motion_only_reattach_lost:
+            reattach = config.motion_only_reattach_lost and (
+                not has_image or config.low_reattach_lost_with_images)
+            if not reattach:
                 alive &= tracks.tracked
             candidates = mask_indices(alive)
             if len(candidates):
                 similarity = self._second_similarity(candidates, low, boxes, image)
+                if has_image and reattach:
+                    # Lost tracks' crops are stale: IoU with the prediction alone for them.
+                    lost = ~tracks.tracked[candidates]
+                    if lost.any():
+                        similarity[lost] = self._overlap(candidates[lost], low)
                 rows, cols = self._assign(similarity, candidates, low, classes,
                                           config.second_match_max_cost)
                 take(candidates[rows], low[cols])
@@ -570,6 +591,7 @@ class SFTrack:
         config = self.config
         born_high = high[det_free[high] & (scores[high] >= config.new_track_threshold)]
         born_low = np.zeros(0, dtype=np.int64)
+        looks = np.zeros(0, dtype=bool)
         if config.low_confidence_init:
             candidates = low[det_free[low]]
             if len(candidates):
@@ -579,8 +601,11 @@ class SFTrack:
                 if len(occupied):
                     overlap = _iou_tlwh(boxes[candidates], occupied).max(axis=1)
                     candidates = candidates[overlap <= config.low_init_max_iou]
+            looks = np.ones(len(candidates), dtype=bool)
             if len(candidates) and embeddings is not None:
-                candidates = candidates[embeddings.looks_like_high(candidates, high, classes)]
+                looks = embeddings.looks_like_high(candidates, high, classes)
+                if not config.low_init_persistence_with_images:
+                    candidates, looks = candidates[looks], looks[looks]
             born_low = candidates
         born = np.concatenate([born_high, born_low])
         if len(born) == 0:
@@ -590,7 +615,11 @@ class SFTrack:
         new.mean, new.covariance = kalman.initiate(_measurements(boxes[born]), config.kalman)
         from_low = np.zeros(n, dtype=bool)
         from_low[len(born_high):] = True
-        low_hits = 2 if embeddings is not None else config.motion_only_init_frames
+        # Appearance-vouched low tracks confirm like high ones; the rest (motion only, or the
+        # persistence option with images) must prove themselves over consecutive frames.
+        low_hits = np.full(n, config.motion_only_init_frames, dtype=np.int64)
+        if embeddings is not None:
+            low_hits[len(born_high):] = np.where(looks, 2, config.motion_only_init_frames)
         new.required = np.where(from_low, low_hits, 2)
         # ByteTrack confirms tracks born on the very first frame at once (nothing to wait for).
         activated = ~from_low & (self._updates == 1)

@@ -78,3 +78,32 @@ def test_real_tracker_follows_a_low_score_object_through_misses():
     assert weak["track_id"].nunique() == 1
     assert weak["frame"].max() - weak["frame"].min() >= 70
     assert (~weak["detected"]).sum() >= 5
+
+
+def test_scene_motion_from_matrices_composes_camera_steps():
+    from uavdt_refine.proposals import scene_motion_from_matrices
+
+    angle, zoom = 0.01, 1.002
+    rotation = zoom * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    step = np.concatenate([rotation, [[2.0], [-1.0]]], axis=1)
+    matrices = np.tile(step, (21, 1, 1))
+    scene = scene_motion_from_matrices(matrices)
+    point = np.array([300.0, 200.0])
+    expected = point.copy()
+    for _ in range(20):
+        expected = rotation @ expected + step[:, 2]
+    z = scene.scale[20] * (point[0] + 1j * point[1]) + scene.shift[20]
+    assert abs(z.real - expected[0]) < 1e-6 and abs(z.imag - expected[1]) < 1e-6
+    boxes = pd.DataFrame({"frame": [20], "left": [expected[0] - 5], "top": [expected[1] - 5],
+                          "width": [10.0], "height": [10.0]})
+    back = scene.to_reference(boxes)
+    assert np.allclose([back["left"][0] + back["width"][0] / 2,
+                        back["top"][0] + back["height"][0] / 2], point)
+
+
+def test_scan_proposals_enable_the_persistence_options_with_images():
+    from uavdt_refine.proposals import tracker_config
+
+    config = tracker_config(ProposalConfig())
+    assert config.low_init_persistence_with_images and config.low_reattach_lost_with_images
+    assert config.camera_motion == "similarity"

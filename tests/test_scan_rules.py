@@ -252,3 +252,59 @@ def test_a_sequence_with_empty_ground_truth_flags_every_proposal_as_missing():
     flags = find_discrepancies(gt, as_detections(track(2, range(1, 41), 300, 300)), proposals,
                                config=RulesConfig(min_missing_score=0.0))
     assert len(flags) == 40 and set(flags["kind"]) == {"missing"}
+
+
+def test_a_stray_detection_on_an_over_long_start_does_not_end_the_unsupported_run():
+    # Frames 1-20 are an over-long start; one stray detection (a neighbour passing by) touches
+    # frame 8. The run still reaches back to frame 1, and the stray box itself scores low.
+    real = track(3, range(21, 81), 100, 100)
+    early = track(3, range(1, 21), 80, 100)
+    gt = pd.concat([early, real], ignore_index=True)
+    detections = pd.concat([as_detections(real), as_detections(early[early["frame"] == 8])])
+    none = pd.DataFrame(columns=["frame"] + list("ab"))
+    flags = find_removals(gt, detections, none, RulesConfig(min_removal_score=0.0))
+    assert list(flags["frame"]) == list(range(1, 21))
+    scores = flags.set_index("frame")["score"]
+    assert scores[8] == scores.min() and scores[8] < scores[9]
+    first_round = find_removals(gt, detections, none,
+                                RulesConfig(min_removal_score=0.0, min_support_boxes=1))
+    # The first round's rule: the stray detection bounds the track, frames 9-20 go unflagged.
+    assert list(first_round["frame"]) == list(range(1, 8))
+
+
+def test_an_extension_leaving_through_the_image_edge_is_not_missing():
+    # The proposal follows the object out of the left edge after its GT track stops: the
+    # annotation convention, not a missing box. Away from the edge the same extension is flagged.
+    # Left edge at frame 41: 5 px, then 0, -5, -10 (a third outside), then mostly outside.
+    full = track(4, range(1, 51), 205, 200, vx=-5.0)
+    gt = full[full["frame"] <= 40]
+    flags = find_missing(gt, as_proposal(full, 1), None, RulesConfig(min_missing_score=0.0))
+    assert list(flags["frame"]) == [41]
+    flags = find_missing(gt, as_proposal(full, 1), None,
+                         RulesConfig(min_missing_score=0.0, border_margin=-1.0))
+    assert list(flags["frame"]) == [41, 42, 43, 44]
+    inside = track(4, range(1, 51), 600, 200, vx=-5.0)
+    flags = find_missing(inside[inside["frame"] <= 40], as_proposal(inside, 1), None,
+                         RulesConfig(min_missing_score=0.0))
+    assert list(flags["frame"]) == list(range(41, 51))
+
+
+def test_image_measured_scene_motion_marks_a_world_fixed_source_as_static():
+    # The camera pans 3 px/frame; a false source fixed in the world moves with it, an
+    # unannotated car drives against it. With the image-measured motion the source is static.
+    from uavdt_refine.proposals import scene_motion_from_matrices
+
+    frames = range(1, 61)
+    step = np.tile(np.array([[1.0, 0.0, 3.0], [0.0, 1.0, 0.0]]), (61, 1, 1))
+    scene = scene_motion_from_matrices(step)
+    gt = pd.concat([track(i, frames, 50 + 100 * i, 50, vx=3.0 + i) for i in (1, 2, 3)])
+    source = track(98, frames, 100, 300, vx=3.0)
+    car = track(99, frames, 100, 420, vx=-2.0)
+    proposals = pd.concat([as_proposal(source, 1), as_proposal(car, 2)], ignore_index=True)
+    flags = find_missing(gt, proposals, None, RulesConfig(min_missing_score=0.0),
+                         scene=scene, images_used=True)
+    static = {int(p): json.loads(e)["static_fraction"]
+              for p, e in zip(flags["proposal_id"], flags["evidence"], strict=True)}
+    assert static[1] == 1.0 and static[2] == 0.0
+    score = flags.groupby("proposal_id")["score"].max()
+    assert score[1] < score[2]

@@ -56,8 +56,12 @@ def make_root(base: Path, sequences=("S0001", "S0002"), images: bool = False) ->
 
             folder = root / "UAV-benchmark-M" / sequence
             folder.mkdir(parents=True)
+            # A textured, still ground: the scan measures the camera's motion from the frames
+            # (on a flat background only the cars, all moving alike, would give it corners).
+            ground = cv2.resize(rng.uniform(40, 140, (54, 102, 3)).astype(np.float32),
+                                (1024, 540), interpolation=cv2.INTER_CUBIC).astype(np.uint8)
             for frame in range(1, FRAMES + 1):
-                image = np.full((540, 1024, 3), 90, dtype=np.uint8)
+                image = ground.copy()
                 for _, ident, left, top in [r for r in truth if r[0] == frame]:
                     cv2.rectangle(image, (int(left), int(top)), (int(left) + 30, int(top) + 20),
                                   (40 * ident, 200, 255 - 40 * ident), -1)

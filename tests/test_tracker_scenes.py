@@ -267,3 +267,28 @@ def test_camera_motion_compensation_keeps_tracks_through_a_fast_pan():
     assert with_mc["track_id"].nunique() == 4
     assert (with_mc["detection_index"] >= 0).sum() == len(detections)
     assert (without["detection_index"] >= 0).sum() < 0.8 * len(detections)
+
+
+def test_persistence_option_starts_low_tracks_with_images_when_appearance_cannot_vouch():
+    # One faint car and nothing confident to compare it with: the paper's appearance test
+    # admits nothing; the scan's option lets persistence start the track, and a blip that never
+    # stays in one place still starts nothing.
+    images, boxes = _render(30, [((200, 150), (2, 1), (20, 12), (40, 40, 220))], shift=(3.0, 1.0))
+    rows = [(f, *frame_boxes[0], 0.3, 1) for f, frame_boxes in enumerate(boxes, start=1)]
+    rows += [(f, 20.0 + 19 * f, 300.0, 12, 8, 0.3, 1) for f in range(1, 31)]
+    detections = _table(rows)
+    car_rows = np.arange(30)
+
+    def images_of(frame):
+        return images[frame - 1]
+
+    paper = preset_config("sftrack")
+    assert not paper.low_init_persistence_with_images
+    assert len(track_detections(detections, paper, images=images_of)) == 0
+    option = paper.replace(low_init_persistence_with_images=True)
+    result = track_detections(detections, option, images=images_of)
+    assert result["track_id"].nunique() == 1
+    assert np.isin(result["detection_index"], car_rows).sum() >= 28
+    assert not np.isin(result["detection_index"], np.arange(30, 60)).any()
+    with pytest.raises(ValueError, match="low_init_persistence_with_images"):
+        TrackerConfig(low_init_persistence_with_images="yes")

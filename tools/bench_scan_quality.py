@@ -201,7 +201,7 @@ def scan_config(base: ScanConfig) -> ScanConfig:
                                                                min_removal_score=0.0))
 
 
-GAP_FEATURES = ("bias", "run_hit_rate", "run_mean_score", "log_track_length")
+GAP_FEATURES = ("bias", "run_hit_rate", "run_mean_score", "log_track_length", "hit_rate_drop")
 
 
 def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame:
@@ -228,6 +228,8 @@ def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame
         names = GAP_FEATURES
         table = evidence[["run_hit_rate", "run_mean_score"]].copy()
         table["log_track_length"] = np.log10(np.maximum(evidence["track_length"], 1))
+        table["hit_rate_drop"] = np.maximum(evidence["track_hit_rate"]
+                                            - evidence["run_hit_rate"], 0.0)
     table["bias"] = 1.0
     table["label"] = rows.groupby("group")["correct"].mean().reindex(first["group"]).to_numpy()
     table["boxes"] = rows.groupby("group").size().reindex(first["group"]).to_numpy()

@@ -12,6 +12,10 @@ images), then times ``uavdt-refine scan --no-images`` over it:
 
 Also prints where the time goes (loading, tracking, rules; summed over sequences) from the
 summary. ``--quick`` uses 6 sequences (< 1 min once built).
+
+``--images`` also times the scan with images (all cues: appearance, camera motion) on the demo's
+synthetic dataset (2 sequences x 150 frames, built once under --work), against the same scan
+with ``--no-images`` in the same run.
 """
 
 from __future__ import annotations
@@ -28,10 +32,27 @@ from uavdt_refine.synth import build_semireal, semireal_selection
 DEFAULT_GT = "/work/shared/data/uavdt/GT"
 
 
-def timed_scan(root: Path, out: Path, jobs: int) -> tuple[float, dict]:
+def timed_scan(root: Path, out: Path, jobs: int, images: bool = False) -> tuple[float, dict]:
     started = time.perf_counter()
-    summary = run_scan(root, out, use_images=False, jobs=jobs, config=ScanConfig(), progress=False)
+    summary = run_scan(root, out, use_images=images, jobs=jobs, config=ScanConfig(),
+                       progress=False)
     return time.perf_counter() - started, summary
+
+
+def images_figures(work: Path, jobs: int) -> None:
+    """The demo's dataset with and without images (see the module docstring)."""
+    from uavdt_refine.synth import synthesize_dataset
+
+    root = work / "synthetic_demo"
+    if not root.exists():
+        print(f"building {root}", file=sys.stderr)
+        synthesize_dataset(root, sequences=2, frames=150, seed=0)
+    for label, images in (("no images (baseline)", False), ("with images", True)):
+        seconds, summary = timed_scan(root, work / f"out_demo_{int(images)}", jobs, images)
+        stages = stage_totals(summary)
+        print(f"synthetic 2 x 150, {label:20s} --jobs {jobs}: {seconds:5.1f} s "
+              f"({300 / seconds:,.0f} frames/s); per-sequence sums: load {stages['load']:.1f} s, "
+              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s")
 
 
 def stage_totals(summary: dict) -> dict[str, float]:
@@ -52,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="real UAVDT GT folder")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes for the measured run")
     parser.add_argument("--skip-baseline", action="store_true", help="only the measured run")
+    parser.add_argument("--images", action="store_true",
+                        help="also time the scan with images on the demo's synthetic dataset")
     args = parser.parse_args(argv)
 
     names, frame_counts = semireal_selection(args.gt, "all")
@@ -85,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         measured = list(results.values())[-1]
         verdict = "meets" if measured <= 20.0 else "misses"
         print(f"target: all 50 sequences <= 20 s with --jobs 2: {verdict} ({measured:.1f} s)")
+    if args.images:
+        images_figures(args.work, args.jobs)
     return 0
 
 

@@ -46,13 +46,20 @@ class ProposalConfig:
     low-score detections and lets them continue lost tracks, which is where small, unannotated
     cars hide (they rarely score above 0.5)."""
     tracker_overrides: tuple[tuple[str, object], ...] = (
-        ("first_match_max_cost", 0.9), ("high_threshold", 0.25), ("new_track_margin", 0.05),
+        ("camera_motion", "similarity"), ("first_match_max_cost", 0.9), ("high_threshold", 0.25),
+        ("low_init_persistence_with_images", True), ("low_reattach_lost_with_images", True),
+        ("new_track_margin", 0.05),
         ("second_match_max_cost", 0.8))
     """(name, value) pairs replacing fields of the preset's TrackerConfig (``camera.downscale``
     style keys reach nested settings). The defaults suit evidence gathering rather than
     benchmark tracking: small UAV objects score about 0.3, so a lower high threshold lets them
     start and keep tracks, and looser association costs keep small, fast boxes (whose IoU
-    with their prediction is low) attached. Measured on the synthetic and semi-real sets."""
+    with their prediction is low) attached. With images, low-score detections that the
+    appearance test cannot vouch for may still start tracks by persistence
+    (``low_init_persistence_with_images``: on tiny-object scenes the paper's rule alone
+    covered 0.19 of the GT), and continue lost tracks (``low_reattach_lost_with_images``);
+    camera motion compensation keeps rotation (``similarity``: the synthetic fast camera
+    rotates). Measured on the synthetic and semi-real sets."""
     stabilize_without_images: bool = True
     """Without images (no camera-motion cue), track in coordinates where the scene stands
     still, using the scene motion read off the ground truth (:func:`scene_motion_from_gt`)."""
@@ -187,13 +194,31 @@ def scene_motion_from_gt(gt: pd.DataFrame, frames: int, max_zoom_step: float = 0
             weight = (residual <= np.maximum(3.0 * median, 2.0)).astype(np.float64)
         step_scale, step_shift = scale, shift
         step_scale[0], step_shift[0] = 1.0, 0.0
-    # Compose: frame k = step_k(frame k-1), starting from frame 0 as the reference.
+    return scene_motion_from_steps(step_scale, step_shift)
+
+
+def scene_motion_from_steps(step_scale: np.ndarray, step_shift: np.ndarray) -> SceneMotion:
+    """Compose per-frame steps (frame k = ``step_scale[k] * z + step_shift[k]`` of frame k-1,
+    as complex numbers; index 0 is the reference) into a :class:`SceneMotion`."""
+    step_scale = np.asarray(step_scale, dtype=np.complex128)
+    step_shift = np.asarray(step_shift, dtype=np.complex128)
     cumulative_scale = np.cumprod(step_scale)
-    cumulative_shift = np.zeros(frames + 1, dtype=np.complex128)
-    for index in range(1, frames + 1):
-        cumulative_shift[index] = (step_scale[index] * cumulative_shift[index - 1]
-                                   + step_shift[index])
+    # shift_k = a_k shift_{k-1} + t_k  =>  shift_k = S_k * sum_{j<=k} t_j / S_j (S = cumprod a).
+    cumulative_shift = cumulative_scale * np.cumsum(step_shift / cumulative_scale)
     return SceneMotion(cumulative_scale, cumulative_shift)
+
+
+def scene_motion_from_matrices(matrices: np.ndarray) -> SceneMotion:
+    """The scene motion measured from the images: ``matrices[k]`` is the camera-motion estimate
+    (2x3 affine, frame k-1 -> frame k, :mod:`sftrack.camera_motion`), index 0 unused. The
+    similarity part (zoom, rotation, shift) is kept; the estimator fits a partial affine, so
+    nothing else is lost."""
+    matrices = np.asarray(matrices, dtype=np.float64).reshape(-1, 2, 3)
+    step_scale = (matrices[:, 0, 0] + matrices[:, 1, 1]) / 2 + 1j * (
+        matrices[:, 1, 0] - matrices[:, 0, 1]) / 2
+    step_shift = matrices[:, 0, 2] + 1j * matrices[:, 1, 2]
+    step_scale[0], step_shift[0] = 1.0, 0.0
+    return scene_motion_from_steps(step_scale, step_shift)
 
 
 def empty_proposals() -> pd.DataFrame:

@@ -26,7 +26,8 @@ detections). The rules turn their disagreements into flag rows (see :mod:`uavdt_
 
 Scores (``score`` in [0, 1], how sure the rule is that this is a real error):
 
-- gaps: logistic in the stretch's hit rate and scores (``attached_weights``);
+- gaps: logistic in the stretch's hit rate and scores, and how far its hit rate falls below
+  the rest of the proposal's (``attached_weights``);
 - unlinked stretches and one-sided extensions: logistic in features that ask whether the
   stretch looks to the detector like the annotated vehicles do (:class:`DetectorProfile`: score
   for its size, hit rate, jitter, moving with the scene, size; ``whole_track_weights``). This
@@ -80,8 +81,22 @@ class RulesConfig:
     out of scope (UAVDT does not annotate inside ignore regions)."""
     outside_fraction: float = 0.5
     """GT boxes with more than this fraction of their area outside the image are unsupported."""
+    border_margin: float = 1.0
+    """A stretch that continues a GT track past its end is not flagged in frames where its box
+    reaches within this many pixels of the image edge (or beyond): there the object is leaving
+    (or entering) the view, and the annotation stops by convention once most of it is outside,
+    which a clipped detection box cannot show. Negative disables the rule."""
     min_whole_track_length: int = 8
     """Proposal stretches not linked to any GT track need at least this many boxes."""
+    support_window: int = 2
+    """Rows either side of a supported GT box in which its support must be confirmed."""
+    min_support_boxes: int = 3
+    """Supported boxes (itself included) needed within ``support_window`` rows either side for
+    a box to bound a track's supported part (see :func:`find_removals`); 1 disables."""
+    stray_support_rate: float = 0.05
+    """How often a box with no object behind it still gets a supporting detection (a neighbour
+    or a false positive): a supported box in an end run counts (1 - miss) / this in favour of a
+    real object."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
     min_missing_score: float = 0.3
@@ -108,9 +123,22 @@ class RulesConfig:
     outlier (|log area ratio| to the GT median), mean detection score. The expectations come
     from the detections that match GT boxes in the same sequence: a false source does not look
     to the detector like the annotated vehicles do."""
-    attached_weights: tuple[float, ...] = (-4.141, 5.131, 0.204, 1.670)
+    whole_track_weights_images: tuple[float, ...] = (1.227, 2.346, -9.196, -10.302, 5.466, 2.742,
+                                                     -0.973, -1.452)
+    """The same weights for scans with images, where moving with the scene is measured from the
+    frames (camera-motion estimate) rather than read off the GT under review, so it is a far
+    stronger cue: a false source fixed in the world keeps still in the stabilised frame. Fitted
+    on the synthetic train seeds scanned with images."""
+    attached_weights: tuple[float, ...] = (-4.692, 5.658, 0.061, 1.679, 0.534)
     """Logistic weights for a gap (a hole inside a GT track that the proposal bridges): bias,
-    hit rate in the stretch, mean detection score in it, log10(proposal length)."""
+    hit rate in the stretch, mean detection score in it, log10(proposal length), and the drop
+    of the hit rate in the stretch below the proposal's hit rate elsewhere (a hole the tracker
+    bridges over an occlusion, which the annotation leaves out, is detected far less often than
+    the rest of the track; a box the annotators forgot is not)."""
+    attached_weights_images: tuple[float, ...] = (-0.334, 4.793, 0.015, -0.403, -0.679)
+    """The same for scans with images, fitted on the synthetic train seeds scanned with images
+    (there the tracker bridges occlusions that the annotation leaves out, so a hole's own hit
+    rate matters more than the track's length)."""
     extension_bonus: float = 1.0
     """Added to the whole-track logit of a stretch that continues a GT track past its end."""
     static_speed: float = 0.3
@@ -131,14 +159,22 @@ class RulesConfig:
 
     def __post_init__(self) -> None:
         for name in ("cover_iou", "attach_iou", "support_iou", "ignore_overlap",
-                     "outside_fraction", "max_spurious_support", "min_missing_score",
+                     "outside_fraction", "max_spurious_support", "stray_support_rate",
+                     "min_missing_score",
                      "min_removal_score", "prior_miss_rate", "prior_miss_persistence",
                      "prior_end_error", "prior_spurious"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
+        if self.stray_support_rate <= 0.0:
+            raise ValueError("rules setting stray_support_rate must be above 0")
         if self.prior_miss_persistence >= 1.0:
             raise ValueError("rules setting prior_miss_persistence must be below 1")
+        for name in ("support_window", "min_support_boxes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < (0 if name == "support_window" else 1):
+                raise ValueError(f"rules setting {name} must be a non-negative integer "
+                                 f"(min_support_boxes >= 1), got {value!r}")
         if not isinstance(self.min_whole_track_length, int) or self.min_whole_track_length < 1:
             raise ValueError("rules setting min_whole_track_length must be an integer >= 1, "
                              f"got {self.min_whole_track_length!r}")
@@ -147,8 +183,12 @@ class RulesConfig:
         if len(self.whole_track_weights) != len(WHOLE_TRACK_FEATURES):
             raise ValueError(f"rules setting whole_track_weights needs {len(WHOLE_TRACK_FEATURES)} "
                              f"numbers ({', '.join(WHOLE_TRACK_FEATURES)})")
-        if len(self.attached_weights) != 4:
-            raise ValueError("rules setting attached_weights needs 4 numbers")
+        if len(self.whole_track_weights_images) != len(WHOLE_TRACK_FEATURES):
+            raise ValueError("rules setting whole_track_weights_images needs "
+                             f"{len(WHOLE_TRACK_FEATURES)} numbers")
+        if len(self.attached_weights) != 5 or len(self.attached_weights_images) != 5:
+            raise ValueError("rules settings attached_weights and attached_weights_images need "
+                             "5 numbers each")
         if self.image_width < 1 or self.image_height < 1:
             raise ValueError("rules settings image_width and image_height must be >= 1")
 
@@ -340,17 +380,23 @@ def detector_profile(gt: pd.DataFrame, detections: pd.DataFrame, config: RulesCo
 
 def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_length,
                           run_hit_rate, run_mean_score, run_size, gt, gt_boxes, props,
-                          detections, profile: DetectorProfile, config: RulesConfig) -> np.ndarray:
-    """(runs, len(WHOLE_TRACK_FEATURES)) feature matrix of candidate stretches."""
+                          detections, profile: DetectorProfile, config: RulesConfig,
+                          scene=None, images_used: bool = False) -> np.ndarray:
+    """(runs, len(WHOLE_TRACK_FEATURES)) feature matrix of candidate stretches. ``scene``: the
+    scene motion (:class:`uavdt_refine.proposals.SceneMotion`; measured from the images when
+    there are any), else it is read off the GT."""
     count = len(run_length)
     row_frame = frame[rows]
-    # Moves with the scene: compare 5-frame displacements with the scene's over the same frames.
+    # Moves with the scene: compare displacements over `lag` frames with the scene's. With the
+    # image-measured scene motion, 10 frames (long enough that detector jitter on a fixed false
+    # source averages below static_speed); with the GT-fitted one, 5 (its weights' setting).
     last_frame = int(frame.max()) if len(frame) else 1
-    from uavdt_refine.proposals import scene_motion_from_gt
+    if scene is None or len(scene.scale) <= last_frame:
+        from uavdt_refine.proposals import scene_motion_from_gt
 
-    scene = scene_motion_from_gt(gt, last_frame)
+        scene = scene_motion_from_gt(gt, last_frame)
     centre = boxes[rows, 0] + boxes[rows, 2] / 2 + 1j * (boxes[rows, 1] + boxes[rows, 3] / 2)
-    lag = 5
+    lag = 10 if images_used else 5
     static = np.full(count, 0.0)
     if len(rows) > lag:
         same = (run[lag:] == run[:-lag]) & (row_frame[lag:] == row_frame[:-lag] + lag)
@@ -387,7 +433,8 @@ def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_le
 def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame | None,
                  config: RulesConfig, detections: pd.DataFrame | None = None,
                  also_annotated: pd.DataFrame | None = None,
-                 profile: DetectorProfile | None = None) -> pd.DataFrame:
+                 profile: DetectorProfile | None = None, scene=None,
+                 images_used: bool = False) -> pd.DataFrame:
     """Missing and gap flag rows (without flag_id / sequence), groups numbered from 0.
 
     ``detections`` (the table the proposals were built from; needed for the jitter cue, via the
@@ -496,12 +543,20 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     track_length = np.bincount(track - track.min())[track[run_first] - track.min()].astype(float)
     features = _whole_track_features(run, rows, frame, track, boxes, size, detected, run_length,
                                      run_hit_rate, run_mean_score, run_size, gt, gt_boxes,
-                                     props, detections, profile, config)
+                                     props, detections, profile, config, scene, images_used)
 
-    weights = np.asarray(config.attached_weights)
+    track_hits = np.bincount(track - track.min(), detected)[track[run_first] - track.min()]
+    elsewhere = track_length - run_length
+    track_hit_rate = np.where(elsewhere > 0, (track_hits - run_hits) / np.maximum(elsewhere, 1),
+                              run_hit_rate)
+    hit_rate_drop = np.maximum(track_hit_rate - run_hit_rate, 0.0)
+    weights = np.asarray(config.attached_weights_images if images_used
+                         else config.attached_weights)
     attached_logit = (weights[0] + weights[1] * run_hit_rate + weights[2] * run_mean_score
-                      + weights[3] * np.log10(np.maximum(track_length, 1)))
-    whole_logit = features @ np.asarray(config.whole_track_weights)
+                      + weights[3] * np.log10(np.maximum(track_length, 1))
+                      + weights[4] * hit_rate_drop)
+    whole_logit = features @ np.asarray(config.whole_track_weights_images if images_used
+                                        else config.whole_track_weights)
     # A hole both sides of which the tracker ties to one GT track is very likely a real gap;
     # a stretch continuing a GT track on one side only must also look like a real object (a
     # tracker can drift from a vehicle onto a false source), so it gets the whole-track score
@@ -513,6 +568,12 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
         (link_id >= 0) | (run_length >= config.min_whole_track_length))
 
     keep_row = keep_run[run]
+    if config.border_margin >= 0:
+        margin = config.border_margin
+        at_border = ((out_boxes[:, 0] <= margin) | (out_boxes[:, 1] <= margin)
+                     | (out_boxes[:, 0] + out_boxes[:, 2] >= config.image_width - margin)
+                     | (out_boxes[:, 1] + out_boxes[:, 3] >= config.image_height - margin))
+        keep_row &= ~(at_border & extension[run])
     kinds = np.where(is_gap, "gap", "missing")
     kept = np.flatnonzero(keep_row)
     kept_run = run[kept]
@@ -523,6 +584,7 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
         "iou_nearest_gt": iou[kept_rows], "run_length": run_length[kept_run].astype(np.int64),
         "run_hit_rate": run_hit_rate[kept_run], "run_mean_score": run_mean_score[kept_run],
         "track_length": track_length[kept_run].astype(np.int64),
+        "track_hit_rate": track_hit_rate[kept_run],
         "linked_gt_id": link_id[kept_run],
         **{name: features[kept_run, column] for column, name in enumerate(WHOLE_TRACK_FEATURES)
            if name not in ("bias", "mean_score")},
@@ -729,6 +791,19 @@ def miss_hazard(ident: np.ndarray, detected: np.ndarray, det_score: np.ndarray,
     return hazard
 
 
+def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarray:
+    """Per row (rows sorted by track): how many rows of the same track within ``half`` rows
+    either side (the row included) have ``flag`` set."""
+    count = len(flag)
+    padded = np.r_[0, np.cumsum(flag.astype(np.int64))]
+    position = np.arange(count)
+    start = pd.Series(position).groupby(ident).transform("min").to_numpy()
+    stop = pd.Series(position).groupby(ident).transform("max").to_numpy()
+    lo = np.maximum(position - half, start)
+    hi = np.minimum(position + half, stop)
+    return padded[hi + 1] - padded[lo]
+
+
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
                   profile: DetectorProfile | None = None,
@@ -764,9 +839,16 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     support_fraction = grouped.transform("mean").to_numpy()
     track_length = grouped.transform("size").to_numpy()
     big = np.iinfo(np.int64).max
-    first_supported = (pd.Series(np.where(supported, position, big)).groupby(ident)
+    # A track's supported part starts (ends) at the first (last) box whose support is solid:
+    # at least ``min_support_boxes`` supported boxes among it and its neighbours within
+    # ``support_window`` rows of the same track. A stray detection of a neighbour or a false
+    # positive touching an over-long end does not end the unsupported run there.
+    solid = supported & (_windowed_count(ident, supported, config.support_window)
+                         >= config.min_support_boxes)
+    solid |= supported & ~pd.Series(solid).groupby(ident).transform("any").to_numpy()
+    first_supported = (pd.Series(np.where(solid, position, big)).groupby(ident)
                        .transform("min").to_numpy())
-    last_supported = (pd.Series(np.where(supported, position, -1)).groupby(ident)
+    last_supported = (pd.Series(np.where(solid, position, -1)).groupby(ident)
                       .transform("max").to_numpy())
 
     spurious = support_fraction <= config.max_spurious_support
@@ -790,6 +872,10 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     first_miss = np.maximum(miss, hazard(boundary_score))
     factor = np.where(distance == 1, np.where(spurious, miss, first_miss),
                       np.maximum(miss, persistence))
+    # A supported box inside an end run (support too sparse to bound the track) is evidence
+    # for a real object: its likelihood ratio (1 - miss) / stray_support_rate enters the chance.
+    factor = np.where(supported & ~spurious & (leading | trailing),
+                      (1.0 - miss) / config.stray_support_rate, factor)
     log_chance = np.zeros(len(gt_sorted))
     in_run = distance > 0
     rows = np.flatnonzero(in_run)
@@ -849,8 +935,14 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
 def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                        ignore: pd.DataFrame | None = None, config: RulesConfig | None = None,
                        also_annotated: pd.DataFrame | None = None,
-                       attributes: pd.DataFrame | None = None) -> pd.DataFrame:
+                       attributes: pd.DataFrame | None = None, scene=None,
+                       images_used: bool = False) -> pd.DataFrame:
     """All flag rows of one sequence: missing, gap, out_of_span and spurious.
+
+    ``scene``: the scene motion (:class:`uavdt_refine.proposals.SceneMotion`) that tells a
+    world-fixed false source from a vehicle; measure it from the images when there are any
+    (``scene_motion_from_matrices``), else it is fitted to the GT. ``images_used``: the scene
+    motion was measured from images (selects ``whole_track_weights_images``).
 
     Columns: ``FLAG_ROW_COLUMNS`` (the flags table without ``flag_id`` and ``sequence``); groups
     are numbered from 0 within the sequence, missing/gap groups first. Rows are ordered by
@@ -860,7 +952,8 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
     gt = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     match = owned_overlap(gt, detections)
     profile = detector_profile(gt, detections, config, match=match)
-    missing = find_missing(gt, proposals, ignore, config, detections, also_annotated, profile)
+    missing = find_missing(gt, proposals, ignore, config, detections, also_annotated, profile,
+                           scene, images_used)
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match)
     if len(missing):
         _, missing_group = np.unique(missing["group"].to_numpy(), return_inverse=True)

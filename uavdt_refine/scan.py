@@ -7,9 +7,12 @@ process pool with ``jobs`` workers, so memory is bounded by one sequence per wor
    the ignore regions and the detections;
 2. builds proposal tracks (:mod:`uavdt_refine.proposals`), with the frames as the tracker's
    appearance and camera-motion cues when the images exist and are wanted (without them, the
-   tracker works in scene-stabilised coordinates, the scene motion read off the GT);
+   tracker works in scene-stabilised coordinates, the scene motion read off the GT); with
+   images the camera's motion is also measured on the frames as the tracker reads them;
 3. applies the rules (:mod:`uavdt_refine.rules`), with the whole file's boxes and attributes
-   when checking ``SEQ_gt.txt``, and with images adds appearance evidence to the flags.
+   when checking ``SEQ_gt.txt``, the scene motion (measured from the frames when there are
+   any: it tells a world-fixed false source from a vehicle) and with images adds appearance
+   evidence to the flags.
 
 A sequence that fails is reported (in ``summary.json`` and on the terminal) while the others
 finish. Then it writes into ``OUT``: ``flags.parquet`` and ``flags.csv`` (the flags contract,
@@ -169,9 +172,26 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     if with_images:
         import cv2
 
+        from sftrack.camera_motion import CameraMotionEstimator
+        from uavdt_refine.proposals import tracker_config
+
+        # The scene's motion, measured on the frames as the tracker reads them (in order): the
+        # rules test whether a proposal stays fixed in the world (a false source) with it.
+        estimator = CameraMotionEstimator(tracker_config(config.proposals).camera)
+        matrices = np.tile(np.eye(2, 3), (frames + 2, 1, 1))
+        previous = [0]
+
         def images(frame: int) -> np.ndarray | None:
             path = dataset.image_path(sequence, frame)
-            return None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
+            image = None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if image is None or frame != previous[0] + 1:
+                estimator.reset()
+            if image is not None:
+                estimate = estimator.update(image)
+                if estimate.measured and frame < len(matrices):
+                    matrices[frame] = estimate.matrix
+            previous[0] = frame if image is not None else -1
+            return image
 
     tracker_progress = None
     if progress is not None:
@@ -192,9 +212,13 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     proposals = build_proposals(detections, config.proposals, frame_rate=config.frame_rate,
                                 images=images, progress=tracker_progress, scene=scene)
     tracked = time.perf_counter()
+    if images is not None:
+        from uavdt_refine.proposals import scene_motion_from_matrices
+
+        scene = scene_motion_from_matrices(matrices)
     if images is None:
         flags = find_discrepancies(gt, detections, proposals, ignore, config.rules,
-                                   also_annotated, attributes)
+                                   also_annotated, attributes, scene)
     else:
         # Appearance can lift a flag over the score floor or drop it below: score everything
         # first, then apply the floors.
@@ -205,7 +229,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         unfloored = dataclasses.replace(config.rules, min_missing_score=0.0,
                                         min_removal_score=0.0)
         flags = find_discrepancies(gt, detections, proposals, ignore, unfloored,
-                                   also_annotated, attributes)
+                                   also_annotated, attributes, scene, images_used=True)
         flags = add_appearance_evidence(flags, gt, images, config.rules)
         floor = np.where(flags["kind"].isin(["missing", "gap"]), config.rules.min_missing_score,
                          config.rules.min_removal_score)
