@@ -178,12 +178,13 @@ def demo(
 
         result = run_demo(out, sequences=sequences, frames=frames, seed=seed,
                           auto_accept=auto_accept, jobs=jobs, say=typer.echo)
-        counts = result.summary.get("counts", {})
+        boxes = result.summary["counts"]["boxes"]
+        counts = ", ".join(f"{n} {kind}" for kind, n in boxes.items() if n) or "no flags"
         typer.echo("")
         typer.echo(f"dataset (UAVDT layout):  {result.dataset}")
         typer.echo(f"  injected errors:       {result.dataset / 'truth' / 'injected.csv'}")
         typer.echo(f"flags:                   {result.scan / 'flags.parquet'} "
-                   f"(also flags.csv) {counts}")
+                   f"(also flags.csv): {counts} boxes")
         typer.echo(f"report (open in a browser): {result.scan / 'report.html'}")
         typer.echo(f"journal:                 {result.journal}")
         typer.echo(f"refined GT:              {result.refined / 'GT'}")
@@ -192,8 +193,11 @@ def demo(
         typer.echo("")
         typer.echo("published GT -> refined GT:")
         typer.echo(result.diff_vs_published)
-        typer.echo(f"annotation errors against the synthetic truth: before {result.errors_before}, "
-                   f"after {result.errors_after}")
+        before, after = result.errors_before, result.errors_after
+        typer.echo(f"against the synthetic truth: {before['missing']} boxes missing and "
+                   f"{before['extra']} extra before the refinement; {after['missing']} missing "
+                   f"and {after['extra']} extra after it, plus {after['misplaced']} added boxes "
+                   "placed where the tracker saw them (IoU >= 0.5 with the truth, not identical)")
         typer.echo("")
         typer.echo("review the flags in a browser:")
         typer.echo(f"  uavdt-refine review {result.dataset} --flags {result.scan / 'flags.parquet'}"
