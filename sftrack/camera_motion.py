@@ -28,9 +28,12 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from functools import partial
 
 import cv2
 import numpy as np
+
+from sftrack.config import require_field
 
 LOG = logging.getLogger(__name__)
 
@@ -78,11 +81,7 @@ class CameraMotionConfig:
     max_scale_change: float = 1.5
 
     def __post_init__(self) -> None:
-        def need(condition: bool, name: str, rule: str) -> None:
-            if not condition:
-                raise ValueError(f"CameraMotionConfig.{name} must be {rule}, "
-                                 f"got {getattr(self, name)!r}")
-
+        need = partial(require_field, self)
         need(self.downscale >= 1, "downscale", ">= 1")
         need(self.max_corners >= 3, "max_corners", ">= 3")
         need(0 < self.quality_level < 1, "quality_level", "between 0 and 1")

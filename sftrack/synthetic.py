@@ -32,6 +32,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from sftrack.config import require
+
 CATEGORIES = (1, 2, 3)  # car, truck, bus
 # Footprint (length, width) ranges in world pixels; 1 world pixel is about 0.25 m, so a car is
 # 4-5 m long. At the default zooms (0.7-2.2 image px per world px, times the zoom oscillation)
@@ -59,19 +61,14 @@ _LANE_WIDTH = 11.0
 _TRUTH_COLUMNS = ("frame", "id", "left", "top", "width", "height", "category", "visibility")
 
 
-def _check(condition: bool, message: str) -> None:
-    if not condition:
-        raise ValueError(message)
-
-
 def _check_range(config: object, name: str, low: float, high: float | None = None) -> None:
     """Validate a (min, max) pair field lying within [low, high]."""
     value = getattr(config, name)
-    _check(
+    require(
         len(value) == 2 and value[0] <= value[1],
         f"{name} must be a (min, max) pair with min <= max, got {value!r}",
     )
-    _check(
+    require(
         value[0] >= low and (high is None or value[1] <= high),
         f"{name} must lie within [{low}, {high if high is not None else 'inf'}], got {value!r}",
     )
@@ -120,11 +117,11 @@ class SceneConfig:
     """Boxes less visible than this are not annotated (e.g. a car under a bridge)."""
 
     def __post_init__(self) -> None:
-        _check(
+        require(
             isinstance(self.frames, int) and self.frames >= 2,
             f"frames must be an integer >= 2, got {self.frames!r}",
         )
-        _check(
+        require(
             self.image_width >= 64 and self.image_height >= 64,
             f"image size must be at least 64x64, got {self.image_width}x{self.image_height}",
         )
@@ -140,7 +137,7 @@ class SceneConfig:
         ):
             _check_range(self, name, 0.0)
         weights = self.category_weights
-        _check(
+        require(
             len(weights) == 3 and min(weights) >= 0 and sum(weights) > 0,
             f"category_weights must be three non-negative shares, got {weights!r}",
         )
@@ -151,9 +148,9 @@ class SceneConfig:
             "min_visibility",
         ):
             value = getattr(self, name)
-            _check(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
-        _check(self.jitter >= 0 and self.fast_jitter >= 0, "jitter must be >= 0")
-        _check(
+            require(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
+        require(self.jitter >= 0 and self.fast_jitter >= 0, "jitter must be >= 0")
+        require(
             isinstance(self.decoys, int) and self.decoys >= 0,
             f"decoys must be an integer >= 0, got {self.decoys!r}",
         )
@@ -1198,9 +1195,9 @@ class DetectionConfig:
             "source_fire_rate",
         ):
             value = getattr(self, name)
-            _check(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
+            require(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
         for name in ("recall_size_scale", "recall_visibility_scale", "score_size_scale"):
-            _check(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
+            require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
         for name in (
             "score_track_sd",
             "score_frame_sd",
@@ -1208,22 +1205,22 @@ class DetectionConfig:
             "size_noise",
             "false_positives_per_frame",
         ):
-            _check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
-        _check(
+            require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
+        require(
             self.mean_miss_run >= 1.0,
             f"mean_miss_run must be >= 1 frame, got {self.mean_miss_run!r}",
         )
-        _check(self.score_floor <= self.score_max, "score_floor must not exceed score_max")
-        _check(min(self.false_positive_score) > 0, "false_positive_score parameters must be > 0")
-        _check(
+        require(self.score_floor <= self.score_max, "score_floor must not exceed score_max")
+        require(min(self.false_positive_score) > 0, "false_positive_score parameters must be > 0")
+        require(
             isinstance(self.false_sources, int) and self.false_sources >= 0,
             "false_sources must be an integer >= 0",
         )
-        _check(
+        require(
             self.source_frames[0] >= 1 and self.source_frames[0] <= self.source_frames[1],
             f"source_frames must be (min, max) with 1 <= min <= max, got {self.source_frames!r}",
         )
-        _check(
+        require(
             0.0 <= self.source_score[0] <= self.source_score[1] <= 1.0,
             f"source_score must be (min, max) within [0, 1], got {self.source_score!r}",
         )

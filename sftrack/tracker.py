@@ -42,6 +42,7 @@ import dataclasses
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import pandas as pd
@@ -66,6 +67,7 @@ from sftrack.camera_motion import (
     CameraMotionEstimator,
     compensate,
 )
+from sftrack.config import require_field
 from sftrack.kalman import KalmanConfig
 
 LOG = logging.getLogger(__name__)
@@ -154,11 +156,7 @@ class TrackerConfig:
     camera: CameraMotionConfig = field(default_factory=CameraMotionConfig)
 
     def __post_init__(self) -> None:
-        def need(condition: bool, name: str, rule: str) -> None:
-            if not condition:
-                raise ValueError(f"TrackerConfig.{name} must be {rule}, "
-                                 f"got {getattr(self, name)!r}")
-
+        need = partial(require_field, self)
         need(0 <= self.low_threshold < 1, "low_threshold", "in [0, 1)")
         need(self.low_threshold <= self.high_threshold <= 1, "high_threshold",
              "between low_threshold and 1")

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from sftrack.config import require
 from sftrack.io import atomic_write_text
 from uavdt_refine.formats import (
     IMAGE_HEIGHT,
@@ -77,13 +78,8 @@ INJECTED_COLUMNS = ("sequence", "kind", "frame", "id", "left", "top", "width", "
 MOTION_COLUMNS = ("a00", "a01", "a02", "a10", "a11", "a12")
 
 
-def _check(condition: bool, message: str) -> None:
-    if not condition:
-        raise ValueError(message)
-
-
 def _check_pair(name: str, value: tuple[int, int], low: int = 1) -> None:
-    _check(
+    require(
         len(value) == 2 and low <= value[0] <= value[1],
         f"{name} must be a (min, max) pair with {low} <= min <= max, got {value!r}",
     )
@@ -129,14 +125,14 @@ class InjectionConfig:
             "min_inside",
         ):
             value = getattr(self, name)
-            _check(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
+            require(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
         for name in ("missing_box_run", "extension", "spurious_length", "gap_length"):
             _check_pair(name, getattr(self, name))
-        _check(
+        require(
             isinstance(self.min_each, int) and self.min_each >= 0,
             f"min_each must be an integer >= 0, got {self.min_each!r}",
         )
-        _check(
+        require(
             self.min_track_length >= 3,
             f"min_track_length must be >= 3, got {self.min_track_length!r}",
         )
@@ -792,17 +788,17 @@ def synthesize_dataset(
 
     from sftrack.synthetic import SceneConfig
 
-    _check(
+    require(
         isinstance(sequences, int) and 1 <= sequences <= 99 * 99,
         f"sequences must be 1..9801, got {sequences!r}",
     )
-    _check(
+    require(
         isinstance(frames, int) and frames >= 2, f"frames must be an integer >= 2, got {frames!r}"
     )
-    _check(0.0 <= fast_fraction <= 1.0, f"fast_fraction must lie in [0, 1], got {fast_fraction!r}")
-    _check(1 <= jpeg_quality <= 100, f"jpeg_quality must lie in 1..100, got {jpeg_quality!r}")
+    require(0.0 <= fast_fraction <= 1.0, f"fast_fraction must lie in [0, 1], got {fast_fraction!r}")
+    require(1 <= jpeg_quality <= 100, f"jpeg_quality must lie in 1..100, got {jpeg_quality!r}")
     base = scene_config or SceneConfig()
-    _check(isinstance(base, SceneConfig), "scene_config must be a sftrack.synthetic.SceneConfig")
+    require(isinstance(base, SceneConfig), "scene_config must be a sftrack.synthetic.SceneConfig")
     staging = _Staging(out)
     results = []
     with staging as root:
@@ -1000,7 +996,7 @@ def build_semireal(
 
     source_dir, present = _find_gt_files(gt_dir)
     names = list(sequences) if sequences is not None else list(present)
-    _check(len(names) > 0, "no sequences to build")
+    require(len(names) > 0, "no sequences to build")
     for name in names:
         check_sequence_name(name)
         if name not in present:
@@ -1077,7 +1073,7 @@ def semireal_selection(
     """
     from uavdt_refine.manifest import load_manifest
 
-    _check(
+    require(
         split in ("train", "test", "all"), f"split must be 'train', 'test' or 'all', got {split!r}"
     )
     manifest = load_manifest()
