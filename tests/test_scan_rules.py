@@ -206,6 +206,8 @@ def test_find_discrepancies_numbers_groups_uniquely_across_kinds():
     ({"cover_iou": 1.5}, "cover_iou"),
     ({"min_whole_track_length": 0}, "min_whole_track_length"),
     ({"prior_miss_persistence": 1.0}, "prior_miss_persistence"),
+    ({"end_onset_decay": 1.0}, "end_onset_decay"),
+    ({"hidden_miss_probability": 1.5}, "hidden_miss_probability"),
     ({"whole_track_weights": (1.0,)}, "whole_track_weights"),
 ])
 def test_bad_rules_settings_fail_with_their_name(changes, name):
@@ -265,7 +267,10 @@ def test_a_stray_detection_on_an_over_long_start_does_not_end_the_unsupported_ru
     flags = find_removals(gt, detections, none, RulesConfig(min_removal_score=0.0))
     assert list(flags["frame"]) == list(range(1, 21))
     scores = flags.set_index("frame")["score"]
-    assert scores[8] == scores.min() and scores[8] < scores[9]
+    # An over-long end is one contiguous error: if frame 9 is wrong, so is frame 8 beyond it,
+    # stray detection or not, so scores never fall going outward from the support.
+    assert np.all(np.diff(scores.sort_index().to_numpy()) <= 1e-12)
+    assert scores[8] >= scores[9]
     first_round = find_removals(gt, detections, none,
                                 RulesConfig(min_removal_score=0.0, min_support_boxes=1))
     # The first round's rule: the stray detection bounds the track, frames 9-20 go unflagged.
@@ -308,3 +313,43 @@ def test_image_measured_scene_motion_marks_a_world_fixed_source_as_static():
     assert static[1] == 1.0 and static[2] == 0.0
     score = flags.groupby("proposal_id")["score"].max()
     assert score[1] < score[2]
+
+
+def _track_with_end(extra: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """A detected track of 60 frames plus ``extra`` undetected boxes after it, among four
+    fully detected neighbours (so the sequence's miss statistics are well defined)."""
+    real = track(3, range(1, 61), 100, 100)
+    end = track(3, range(61, 61 + extra), 160, 100)
+    others = pd.concat([track(10 + i, range(1, 61 + extra), 300 + 60 * i, 300)
+                        for i in range(4)])
+    gt = pd.concat([real, end, others], ignore_index=True)
+    return gt, as_detections(pd.concat([real, others]))
+
+
+def test_the_whole_unsupported_run_is_evidence_for_its_first_box():
+    # One miss right after the last detection is common for a real object; twenty-five in a
+    # row are not, and then the first box of the run is as suspect as the run itself.
+    config = RulesConfig(min_removal_score=0.0)
+    first_scores = {}
+    for extra in (2, 25):
+        gt, detections = _track_with_end(extra)
+        flags = find_removals(gt, detections, detections.iloc[:0], config)
+        assert list(flags["frame"]) == list(range(61, 61 + extra))
+        first_scores[extra] = float(flags["score"].iloc[0])
+        assert np.all(np.diff(flags["score"].to_numpy()) > 0)
+    assert first_scores[25] > first_scores[2] + 0.2
+    assert first_scores[25] >= RulesConfig().min_removal_score
+
+
+def test_boxes_annotated_as_hidden_have_a_high_miss_probability():
+    gt, detections = _track_with_end(10)
+    attributes = gt.assign(occlusion=1, out_of_view=1)
+    end = attributes["frame"].gt(60) & attributes["id"].eq(3)
+    attributes.loc[end, "out_of_view"] = 2  # partly out of view, as the annotators marked it
+    config = RulesConfig(min_removal_score=0.0)
+    flags = find_removals(gt, detections, detections.iloc[:0], config, attributes)
+    evidence = [json.loads(e) for e in flags["evidence"]]
+    assert all(e["miss_probability"] >= config.hidden_miss_probability for e in evidence)
+    assert (flags["score"] < RulesConfig().min_removal_score).all()
+    clear = find_removals(gt, detections, detections.iloc[:0], config)
+    assert (clear["score"] >= RulesConfig().min_removal_score).any()

@@ -34,7 +34,7 @@ Scores (``score`` in [0, 1], how sure the rule is that this is a real error):
   is what tells a persistent false detection from an unannotated car. The weights were fitted
   with ``tools/bench_scan_quality.py --fit`` on the train sets only;
 - out-of-span / spurious: the posterior share of errors given how unlikely the detector's miss
-  run would be for a real object (:func:`find_removals`);
+  run would be for a real object, each end run taken as a whole (:func:`find_removals`);
 - with images, :func:`add_appearance_evidence` adds the colour-histogram similarity of the
   flagged box to its GT track elsewhere, and moves gap and removal scores with it.
 
@@ -112,8 +112,17 @@ class RulesConfig:
     """How many observed frames the two priors above are worth."""
     prior_end_error: float = 0.05
     """Prior share of GT track ends that go on past their object (or start before it)."""
-    prior_spurious: float = 0.03
+    prior_spurious: float = 0.06
     """Prior share of GT tracks with no object at all."""
+    hidden_miss_probability: float = 0.9
+    """Least miss probability of a box whose whole-file attributes mark it occluded or partly
+    out of view (the annotators judged it hidden, so a detector miss there says little)."""
+    end_onset_decay: float = 0.85
+    """How an over-long end's first wrong box is spread over the unsupported run: it lies j
+    boxes beyond the last solid support with prior weight ``(1 - decay) * decay ** j`` (the
+    detector may also miss a real object's last frames). Every box of the run is then scored
+    with the whole run as evidence (see :func:`find_removals`); 0 puts the onset right at the
+    support, values near 1 spread it evenly."""
     whole_track_weights: tuple[float, ...] = (-2.003, 0.854, -2.993, -17.117, -1.654, 9.174, 1.176,
                                               5.370)
     """Logistic weights scoring a proposal stretch linked to no GT track (a whole missing
@@ -162,12 +171,15 @@ class RulesConfig:
                      "outside_fraction", "max_spurious_support", "stray_support_rate",
                      "min_missing_score",
                      "min_removal_score", "prior_miss_rate", "prior_miss_persistence",
-                     "prior_end_error", "prior_spurious"):
+                     "prior_end_error", "prior_spurious", "end_onset_decay",
+                     "hidden_miss_probability"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
         if self.stray_support_rate <= 0.0:
             raise ValueError("rules setting stray_support_rate must be above 0")
+        if self.end_onset_decay >= 1.0:
+            raise ValueError("rules setting end_onset_decay must be below 1")
         if self.prior_miss_persistence >= 1.0:
             raise ValueError("rules setting prior_miss_persistence must be below 1")
         for name in ("support_window", "min_support_boxes"):
@@ -757,7 +769,10 @@ def box_miss_probability(gt_sorted: pd.DataFrame, detected: np.ndarray, classes:
     ratio = np.minimum(ratio.reindex(classes).fillna(1.0).to_numpy(), 1.0)
     ratio[clear] = 1.0
     expected = profile.expected_recall(size) * ratio
-    return np.clip(np.maximum(track_rate, 1.0 - expected), 1e-4, 0.999)
+    # A box the annotators marked as occluded or partly out of view was looked at and judged
+    # hidden: its miss is no evidence against the object, whatever the class's pooled recall.
+    floor = np.where(clear, 0.0, config.hidden_miss_probability)
+    return np.clip(np.maximum.reduce([track_rate, 1.0 - expected, floor]), 1e-4, 0.999)
 
 
 def miss_hazard(ident: np.ndarray, detected: np.ndarray, det_score: np.ndarray,
@@ -804,6 +819,44 @@ def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarra
     return padded[hi + 1] - padded[lo]
 
 
+def _end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
+                       config: RulesConfig) -> np.ndarray:
+    """Per box of unsupported end runs (concatenated, each in order of distance from the
+    support, ``starts`` marking each run's first box; ``log_chance`` = log C_k, the likelihood
+    ratio real / wrong of the run's first k boxes): P(box k is wrong | the whole run).
+
+    Hypotheses: the object really ends j boxes into the run (0 <= j < D, prior
+    ``prior_end_error * (1 - decay) * decay ** j``; boxes beyond j are wrong), or the whole run
+    of D boxes is real and missed (prior ``1 - prior_end_error``). Their likelihood ratios are
+    C_j (C_0 = 1), so box k is wrong with probability ``sum_{j<k} pi_j C_j / sum_j pi_j C_j``.
+    Pooling the run matters: the first box beyond the support is not suspicious on its own (one
+    miss is common), but it is when twenty more misses follow it.
+    """
+    count = len(log_chance)
+    run = np.cumsum(starts) - 1
+    first = np.flatnonzero(starts)
+    index = np.arange(count) - first[run]  # k - 1
+    # log C_{k-1}: the chance of the boxes before this one (0 for the run's first box).
+    previous = np.where(starts, 0.0, np.r_[0.0, log_chance[:-1]])
+    decay = config.end_onset_decay
+    with np.errstate(divide="ignore", invalid="ignore"):  # decay 0: onsets beyond j = 0 weigh 0
+        log_decay = np.log(decay)
+    log_onset = (np.log(config.prior_end_error) + np.log1p(-decay)
+                     + np.where(index == 0, 0.0, index * log_decay))
+    log_term = np.where(index == 0, log_onset, log_onset + previous)  # pi_{k-1} C_{k-1}
+    last = np.r_[first[1:], count] - 1
+    log_all_real = np.log1p(-config.prior_end_error) + log_chance[last]
+    # Normalise per run in log space (shift by the run's largest term) to avoid underflow.
+    peak = np.maximum(pd.Series(log_term).groupby(run).transform("max").to_numpy(),
+                      log_all_real[run])
+    terms = np.exp(log_term - peak)
+    cumulative = np.cumsum(terms)
+    before = np.r_[0.0, cumulative][first][run]
+    numerator = cumulative - before
+    total = numerator[last][run] + np.exp(log_all_real[run] - peak)
+    return numerator / total
+
+
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
                   profile: DetectorProfile | None = None,
@@ -812,12 +865,14 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
 
     Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
     detector missed the real object k frames running. Its chance under the sequence's miss
-    model is ``q_1 q_2 ... q_k`` with ``q_1`` the box's miss probability
+    model is ``C_k = q_1 q_2 ... q_k`` with ``q_1`` the box's miss probability
     (:func:`box_miss_probability`) and later factors at least the miss persistence (misses come
-    in bursts). The score is the posterior share of errors, ``prior / (prior + (1 - prior) x
-    chance)``, with the configured prior rate of wrong track ends (spurious tracks: their own
-    prior, the chance over the whole track). ``attributes`` (frame, id, occlusion, out_of_view:
-    the whole file) let annotated occlusion explain misses.
+    in bursts). An end run's boxes are scored together (:func:`_end_run_posterior`): box k is
+    wrong when the object really stopped before it, which the misses of the boxes beyond k
+    make likelier too, so a long run lifts its first boxes (one miss after the last detection
+    is common; twenty are not). Spurious tracks: ``prior / (prior + (1 - prior) x chance)`` with
+    their own prior and the chance over the whole track. ``attributes`` (frame, id, occlusion,
+    out_of_view: the whole file) let annotated occlusion explain misses.
     """
     if len(gt) == 0:
         return _empty_rows()
@@ -877,6 +932,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     factor = np.where(supported & ~spurious & (leading | trailing),
                       (1.0 - miss) / config.stray_support_rate, factor)
     log_chance = np.zeros(len(gt_sorted))
+    end_score = np.zeros(len(gt_sorted))
     in_run = distance > 0
     rows = np.flatnonzero(in_run)
     if len(rows):
@@ -886,6 +942,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         base = np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))
         offset = np.r_[0.0, logs][base]
         log_chance[order] = logs - offset
+        end_score[order] = _end_run_posterior(log_chance[order], starts, config)
     chance = np.exp(log_chance)
     # A spurious track: how likely is so little support for a real object this detector would
     # find at the recall its boxes predict? Misses come in bursts, so the track's boxes count as
@@ -899,7 +956,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     chance = np.where(spurious, track_chance, chance)
 
     prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
-    score = prior / (prior + (1.0 - prior) * chance)
+    score = np.where(spurious, prior / (prior + (1.0 - prior) * chance), end_score)
     outside = (outside_fraction(boxes, config.image_width, config.image_height)
                > config.outside_fraction)
     score = np.where(outside & (leading | trailing), np.maximum(score, 0.95), score)
