@@ -1450,16 +1450,14 @@ def _true_detections(truth, config: DetectionConfig, rng) -> pd.DataFrame:
     confused = uniforms[:, 1] < config.category_confusion
     shifted = (category + (uniforms[:, 2] < 0.5)) % 3 + 1  # one of the two other categories
     category = np.where(confused & np.isin(category, CATEGORIES), shifted, category)
-    return _detection_frame(
-        frames[on],
-        (centre[:, 0] - dims[:, 0] / 2)[on],
-        (centre[:, 1] - dims[:, 1] / 2)[on],
-        dims[on, 0],
-        dims[on, 1],
-        score[on],
-        category[on],
-        ids[on],
-    )
+    return _centred_detections(frames, centre, dims, score, category, ids, on)
+
+
+def _centred_detections(frame, centre, dims, score, category, source, keep) -> pd.DataFrame:
+    """The detection table of the rows in ``keep``, from box centres and sizes."""
+    left_top = centre - dims / 2
+    return _detection_frame(frame[keep], left_top[keep, 0], left_top[keep, 1], dims[keep, 0],
+                            dims[keep, 1], score[keep], category[keep], source[keep])
 
 
 def _size_model(truth) -> tuple[float, float, float]:
@@ -1506,16 +1504,7 @@ def _fire_sources(frame, source, config: DetectionConfig, rng, base_boxes) -> pd
     centre = base_boxes[:, :2] + base_boxes[:, 2:] / 2 + jitter[:, :2] * size[:, None]
     dims = base_boxes[:, 2:] * np.exp(jitter[:, 2:])
     category = np.ones(count, dtype=np.int64)
-    return _detection_frame(
-        frame[on],
-        (centre[:, 0] - dims[:, 0] / 2)[on],
-        (centre[:, 1] - dims[:, 1] / 2)[on],
-        dims[on, 0],
-        dims[on, 1],
-        score[on],
-        category[on],
-        source[on],
-    )
+    return _centred_detections(frame, centre, dims, score, category, source, on)
 
 
 def _lifetimes(
