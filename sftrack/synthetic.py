@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from sftrack.config import require
+from sftrack.config import require, require_fractions
 
 CATEGORIES = (1, 2, 3)  # car, truck, bus
 # Footprint (length, width) ranges in world pixels; 1 world pixel is about 0.25 m, so a car is
@@ -141,14 +141,12 @@ class SceneConfig:
             len(weights) == 3 and min(weights) >= 0 and sum(weights) > 0,
             f"category_weights must be three non-negative shares, got {weights!r}",
         )
-        for name in (
+        require_fractions(self, (
             "slow_lane_probability",
             "bridge_probability",
             "parking_lot_probability",
             "min_visibility",
-        ):
-            value = getattr(self, name)
-            require(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
+        ))
         require(self.jitter >= 0 and self.fast_jitter >= 0, "jitter must be >= 0")
         require(
             isinstance(self.decoys, int) and self.decoys >= 0,
@@ -1185,7 +1183,7 @@ class DetectionConfig:
     """Range of each false source's mean score."""
 
     def __post_init__(self) -> None:
-        for name in (
+        require_fractions(self, (
             "recall_max",
             "recall_visibility_mid",
             "score_floor",
@@ -1193,9 +1191,7 @@ class DetectionConfig:
             "visibility_weight",
             "category_confusion",
             "source_fire_rate",
-        ):
-            value = getattr(self, name)
-            require(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
+        ))
         for name in ("recall_size_scale", "recall_visibility_scale", "score_size_scale"):
             require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
         for name in (

@@ -99,10 +99,12 @@ def gt_file_name(sequence: str, kind: str) -> str:
 
 def empty_gt(kind: str) -> pd.DataFrame:
     """An empty ground-truth table with the fixed dtypes."""
-    return _gt_frame(np.zeros((0, 9)), kind)
+    return gt_table_from_values(np.zeros((0, 9)), kind)
 
 
-def _gt_frame(values: np.ndarray, kind: str) -> pd.DataFrame:
+def gt_table_from_values(values: np.ndarray, kind: str) -> pd.DataFrame:
+    """A ground-truth table of ``kind`` from an (N, 9) array in file column order."""
+    values = np.asarray(values, dtype=np.float64).reshape(-1, 9)
     names = gt_columns(kind)
     data = {
         "frame": values[:, 0].astype(np.int32),
@@ -130,7 +132,7 @@ def read_gt(path: str | os.PathLike, kind: str | None = None) -> pd.DataFrame:
     check_non_negative(path, values, 5, "height")
     for column, name in zip(range(6, 9), GT_ATTRIBUTE_COLUMNS[kind], strict=True):
         check_integral(path, values, column, name)
-    return _gt_frame(values, kind)
+    return gt_table_from_values(values, kind)
 
 
 def format_gt(table: pd.DataFrame, kind: str) -> str:

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from sftrack.config import require
+from sftrack.config import require, require_fractions
 from sftrack.io import atomic_write_text
 from uavdt_refine.formats import (
     IMAGE_HEIGHT,
@@ -45,6 +45,7 @@ from uavdt_refine.formats import (
     empty_gt,
     gt_columns,
     gt_file_name,
+    gt_table_from_values,
     read_gt,
     sort_gt,
     write_attributes,
@@ -115,7 +116,7 @@ class InjectionConfig:
     """Share of an extrapolated box that must lie inside the image; beyond it the box holds."""
 
     def __post_init__(self) -> None:
-        for name in (
+        require_fractions(self, (
             "missing_box_rate",
             "missing_track_rate",
             "early_start_rate",
@@ -123,9 +124,7 @@ class InjectionConfig:
             "spurious_track_rate",
             "gap_rate",
             "min_inside",
-        ):
-            value = getattr(self, name)
-            require(0.0 <= value <= 1.0, f"{name} must lie in [0, 1], got {value!r}")
+        ))
         for name in ("missing_box_run", "extension", "spurious_length", "gap_length"):
             _check_pair(name, getattr(self, name))
         require(
@@ -686,9 +685,6 @@ def _gt_from_truth(annotated: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]
     """Clean 'whole' and 'gt' tables from a scene's annotated truth (``Scene.annotated()``):
     integer boxes, UAVDT out-of-view and occlusion levels; gt keeps the fully-in-view boxes."""
     rows = annotated
-    x1, y1 = np.round(rows["left"].to_numpy()), np.round(rows["top"].to_numpy())
-    x2 = np.round(rows["left"].to_numpy() + rows["width"].to_numpy())
-    y2 = np.round(rows["top"].to_numpy() + rows["height"].to_numpy())
     out = 1.0 - rows["in_view"].to_numpy()
     out_of_view = np.where(out <= 0.01, 1, np.where(out <= 0.3, 3, 2))
     visible = rows["occlusion_visibility"].to_numpy()
@@ -699,52 +695,43 @@ def _gt_from_truth(annotated: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]
         [
             rows["frame"],
             rows["id"],
-            x1,
-            y1,
-            np.maximum(x2 - x1, 1),
-            np.maximum(y2 - y1, 1),
+            *_integral_boxes(rows),
             out_of_view,
             occlusion,
             rows["category"],
         ]
     )
-    whole = sort_gt(_table(values, "whole"))
+    whole = sort_gt(gt_table_from_values(values, "whole"))
     in_gt = whole["out_of_view"].to_numpy() == 1
     gt_values = whole.to_numpy(dtype=np.float64)[in_gt]
     gt_values[:, 6:] = (1, 1, -1)
-    return whole, sort_gt(_table(gt_values, "gt"))
+    return whole, sort_gt(gt_table_from_values(gt_values, "gt"))
 
 
-def _table(values: np.ndarray, kind: str) -> pd.DataFrame:
-    values = np.asarray(values, dtype=np.float64).reshape(-1, 9)
-    table = empty_gt(kind)
-    names = gt_columns(kind)
-    return pd.DataFrame(
-        {name: values[:, i].astype(table[name].dtype) for i, name in enumerate(names)}
-    )
+def _integral_boxes(rows: pd.DataFrame) -> tuple[np.ndarray, ...]:
+    """(left, top, width, height) rounded the way an annotation tool snaps a box to pixels:
+    both corners rounded, at least 1 px wide and high."""
+    x1, y1 = np.round(rows["left"].to_numpy()), np.round(rows["top"].to_numpy())
+    x2 = np.round(rows["left"].to_numpy() + rows["width"].to_numpy())
+    y2 = np.round(rows["top"].to_numpy() + rows["height"].to_numpy())
+    return x1, y1, np.maximum(x2 - x1, 1), np.maximum(y2 - y1, 1)
 
 
 def _ignore_from_areas(areas: pd.DataFrame) -> pd.DataFrame:
     if areas.empty:
         return empty_gt("ignore")
-    x1, y1 = np.round(areas["left"].to_numpy()), np.round(areas["top"].to_numpy())
-    x2 = np.round(areas["left"].to_numpy() + areas["width"].to_numpy())
-    y2 = np.round(areas["top"].to_numpy() + areas["height"].to_numpy())
     count = len(areas)
     values = np.column_stack(
         [
             areas["frame"],
             areas["region"],
-            x1,
-            y1,
-            np.maximum(x2 - x1, 1),
-            np.maximum(y2 - y1, 1),
+            *_integral_boxes(areas),
             np.ones(count),
             -np.ones(count),
             -np.ones(count),
         ]
     )
-    return sort_gt(_table(values, "ignore"))
+    return sort_gt(gt_table_from_values(values, "ignore"))
 
 
 def _attributes(zoom: float, frames: int) -> Attributes:
