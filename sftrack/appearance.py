@@ -119,6 +119,41 @@ def mse_similarity(a: np.ndarray, a_valid: np.ndarray, b: np.ndarray, b_valid: n
     return np.where(a_valid[:, None] & b_valid[None, :], similarity, 0.0)
 
 
+def grey_template(image: np.ndarray, box_tlwh: np.ndarray, min_side: int = 3,
+                  min_contrast: float = 2.0) -> np.ndarray | None:
+    """The grey patch under one box (rounded to pixels) to search for elsewhere, or None if the
+    box is smaller than ``min_side`` px, not wholly inside the image, or flat (grey-level
+    standard deviation below ``min_contrast``: a flat patch matches anywhere)."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    left, top = int(round(box_tlwh[0])), int(round(box_tlwh[1]))
+    width, height = int(round(box_tlwh[2])), int(round(box_tlwh[3]))
+    if (width < min_side or height < min_side or left < 0 or top < 0
+            or left + width > image.shape[1] or top + height > image.shape[0]):
+        return None
+    patch = image[top:top + height, left:left + width]
+    return patch.copy() if float(patch.std()) >= min_contrast else None
+
+
+def best_template_match(image: np.ndarray, template: np.ndarray, centre: tuple[float, float],
+                        radius: float) -> tuple[float, float, float] | None:
+    """Best normalised cross-correlation (``cv2.TM_CCOEFF_NORMED``) of ``template`` placed with
+    its centre within ``radius`` px of ``centre`` (x, y) in ``image``: (score, x, y) of the
+    best placement's centre, or None where the window left inside the image is too small."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    height, width = template.shape
+    x0 = max(int(np.floor(centre[0] - width / 2 - radius)), 0)
+    y0 = max(int(np.floor(centre[1] - height / 2 - radius)), 0)
+    x1 = min(int(np.ceil(centre[0] + width / 2 + radius)), image.shape[1])
+    y1 = min(int(np.ceil(centre[1] + height / 2 + radius)), image.shape[0])
+    if x1 - x0 < width or y1 - y0 < height:
+        return None
+    response = cv2.matchTemplate(image[y0:y1, x0:x1], template, cv2.TM_CCOEFF_NORMED)
+    _, best, _, (dx, dy) = cv2.minMaxLoc(response)
+    return float(best), x0 + dx + width / 2, y0 + dy + height / 2
+
+
 def keep_top_k(similarity: np.ndarray, k: int, worst: float = 0.0) -> np.ndarray:
     """Keep each row's ``k`` largest entries; set the rest to ``worst`` (the reference's rule)."""
     if similarity.shape[1] <= k:

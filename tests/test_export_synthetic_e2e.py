@@ -19,7 +19,7 @@ from uavdt_refine.synth import read_injected, synthesize_dataset
 
 FLAG_KIND = {"missing_box": "missing", "missing_track": "missing", "gap": "gap",
              "early_start": "out_of_span", "late_end": "out_of_span",
-             "spurious_track": "spurious"}
+             "spurious_track": "spurious", "drift": "drift"}
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +31,10 @@ def synthetic(tmp_path_factory) -> Path:
 def flags_for_injected(root: Path) -> pd.DataFrame:
     """One flag per injected box, as a perfect scan would raise them: removed truth boxes become
     missing / gap flags (a whole missing track has no GT id: one group for the track), added
-    boxes become out_of_span / spurious flags on their GT track."""
+    boxes become out_of_span / spurious flags on their GT track, drifted boxes drift flags with
+    the true box."""
     injected = read_injected(root / "truth" / "injected.csv")
+    injected = injected[injected["kind"] != "drifted"]
     truth_whole = {}
     for sequence in injected["sequence"].unique():
         truth_whole[sequence] = read_gt(root / "truth" / "GT" / f"{sequence}_gt_whole.txt")
@@ -100,13 +102,16 @@ def test_accepting_exactly_the_injected_errors_restores_the_truth(synthetic, tmp
         assert (total.boxes_added, total.boxes_removed, total.boxes_moved,
                 total.frames_touched) == (0, 0, 0, 0), kind
         assert total.tracks_before == total.tracks_after, kind
-    # The published-vs-export diff is the injected errors, box for box.
+    # The published-vs-export diff is the injected errors, box for box; a drifted box counts as
+    # moved where it still overlaps its true box by IoU >= 0.5, else as removed and added.
     injected = read_injected(root / "truth" / "injected.csv")
+    far = int((drift_overlap(injected) < 0.5).sum())
     restored = diff_gt_dirs(root, out, kind="whole").total()
     assert restored.boxes_added == int(injected["kind"].isin(
-        ["missing_box", "missing_track", "gap"]).sum())
+        ["missing_box", "missing_track", "gap"]).sum()) + far
     assert restored.boxes_removed == int(injected["kind"].isin(
-        ["early_start", "late_end", "spurious_track"]).sum())
+        ["early_start", "late_end", "spurious_track"]).sum()) + far
+    assert restored.boxes_moved == int((injected["kind"] == "drift").sum()) - far > 0
     # Whole attributes are restored too, not just the boxes.
     for sequence, whole in truth.items():
         exported = read_gt(out / "GT" / f"{sequence}_gt_whole.txt")
@@ -115,6 +120,17 @@ def test_accepting_exactly_the_injected_errors_restores_the_truth(synthetic, tmp
         assert len(merged) == len(whole)
         for name in ("out_of_view", "occlusion", "category"):
             assert np.array_equal(merged[name], merged[f"{name}_truth"]), (sequence, name)
+
+
+def drift_overlap(injected: pd.DataFrame) -> np.ndarray:
+    """IoU of each injected drift box (true) with its published (drifted) box."""
+    from uavdt_refine.rules import iou_matrix_pairs
+
+    boxes = ["left", "top", "width", "height"]
+    true = injected[injected["kind"] == "drift"]
+    shown = injected[injected["kind"] == "drifted"].set_index(["sequence", "frame", "id"])
+    shown = shown.loc[list(zip(true["sequence"], true["frame"], true["id"], strict=True)), boxes]
+    return iou_matrix_pairs(true[boxes].to_numpy(float), shown.to_numpy(float))
 
 
 def test_auto_accept_batch_export_from_scan_free_flags(synthetic, tmp_path):
@@ -175,10 +191,19 @@ def test_scan_then_accept_the_flags_that_match_injected_errors(synthetic, tmp_pa
                                       "id": int(error["id"]),
                                       **{k: int(source[k])
                                          for k in ("out_of_view", "occlusion", "category")}}})
+    # Drift: a flag on a drifted (frame, id) is corrected to the true box.
+    moved = injected[injected["kind"] == "drift"]
+    drift_hits = flags[flags["kind"] == "drift"].merge(
+        moved, left_on=["sequence", "frame", "gt_id"], right_on=["sequence", "frame", "id"],
+        suffixes=("", "_true"))
+    decisions += [{"action": "edit", "sequence": row.sequence, "flag_id": int(row.flag_id),
+                   "payload": {k: float(getattr(row, f"{k}_true")) for k in boxes}}
+                  for row in drift_hits.itertuples()]
     decided = {d["flag_id"] for d in decisions}
     decisions += [{"action": "reject", "sequence": row.sequence, "flag_id": int(row.flag_id)}
                   for row in flags.itertuples() if int(row.flag_id) not in decided]
     assert len(hits) and len(index_a), "the scan should find some of the injected errors"
+    assert len(drift_hits), "the scan should find some of the drifted boxes"
     journal_path = tmp_path / "review.db"
     with Journal.open_for(journal_path, flags_path=flags_path, dataset_root=synthetic) as journal:
         journal.record_many(decisions, reviewer="tester")
@@ -189,6 +214,13 @@ def test_scan_then_accept_the_flags_that_match_injected_errors(synthetic, tmp_pa
     assert result.exit_code == 0, result.output
     assert "skipped" not in result.output
     remaining = diff_gt_dirs(out, synthetic / "truth" / "GT", kind="whole").total()
-    assert remaining.boxes_moved == 0
-    assert remaining.boxes_added == len(removed_kinds) - len(index_a)
-    assert remaining.boxes_removed == len(added_kinds) - len(hits)
+    # What is left is exactly the errors not corrected: the unflagged additions and removals,
+    # and the drifted boxes without a drift flag (moved if they still overlap the truth by
+    # IoU >= 0.5, else one box added and one removed).
+    fixed = pd.MultiIndex.from_frame(drift_hits[["sequence", "frame", "gt_id"]])
+    left = ~pd.MultiIndex.from_frame(moved[["sequence", "frame", "id"]]).isin(fixed)
+    overlap = drift_overlap(injected)
+    assert remaining.boxes_moved == int((left & (overlap >= 0.5)).sum())
+    far = int((left & (overlap < 0.5)).sum())
+    assert remaining.boxes_added == len(removed_kinds) - len(index_a) + far
+    assert remaining.boxes_removed == len(added_kinds) - len(hits) + far

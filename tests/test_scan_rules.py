@@ -11,7 +11,9 @@ import pytest
 from sftrack.boxes import intersection_over_area, iou_matrix
 from uavdt_refine.rules import (
     RulesConfig,
+    add_appearance_evidence,
     best_overlap,
+    crop_pair_similarities,
     find_discrepancies,
     find_missing,
     find_removals,
@@ -209,6 +211,9 @@ def test_find_discrepancies_numbers_groups_uniquely_across_kinds():
     ({"end_onset_decay": 1.0}, "end_onset_decay"),
     ({"hidden_miss_probability": 1.5}, "hidden_miss_probability"),
     ({"whole_track_weights": (1.0,)}, "whole_track_weights"),
+    ({"clipped_extent_ratio": -0.1}, "clipped_extent_ratio"),
+    ({"appearance_pivot_removal": 1.5}, "appearance_pivot_removal"),
+    ({"scaled_image_pivot_removal": -1.0}, "scaled_image_pivot_removal"),
 ])
 def test_bad_rules_settings_fail_with_their_name(changes, name):
     with pytest.raises(ValueError, match=name):
@@ -353,3 +358,143 @@ def test_boxes_annotated_as_hidden_have_a_high_miss_probability():
     assert (flags["score"] < RulesConfig().min_removal_score).all()
     clear = find_removals(gt, detections, detections.iloc[:0], config)
     assert (clear["score"] >= RulesConfig().min_removal_score).any()
+
+
+def _parked_at_the_right_edge(moving: bool) -> pd.DataFrame:
+    """Track 4 drives right into the edge (x = 1024); from frame 41 its last 10 boxes are cut to
+    12 of their 30 pixels, held still (the annotator parked the box) or still moving."""
+    inside = track(4, range(1, 41), 950, 100, vx=1.0)
+    cut = track(4, range(41, 51), 1012, 100, vx=0.0, w=12.0)
+    if moving:
+        cut["top"] += np.arange(10) * 0.5
+    return pd.concat([inside, cut], ignore_index=True)
+
+
+def test_a_box_parked_at_the_image_edge_is_out_of_view_even_when_detected():
+    for moving in (False, True):
+        gt = _parked_at_the_right_edge(moving)
+        detections = as_detections(gt)  # the detector still sees the visible part
+        flags = find_removals(gt, detections, detections.iloc[:0], RulesConfig())
+        if moving:  # a real box cut by the edge changes from frame to frame: left alone
+            assert len(flags) == 0
+        else:
+            assert list(flags["frame"]) == list(range(41, 51))
+            assert (flags["score"] >= 0.95).all()
+            assert all(json.loads(e)["mostly_outside_image"] for e in flags["evidence"])
+    gt = _parked_at_the_right_edge(False)
+    off = find_removals(gt, as_detections(gt), as_detections(gt).iloc[:0],
+                        RulesConfig(clipped_extent_ratio=0.0))
+    assert len(off) == 0
+
+
+def _painted_frames(car_frames: set[int], car_box: tuple[int, int, int, int]):
+    """Frames of textured grey ground with a red car painted at ``car_box`` in ``car_frames``."""
+    rng = np.random.default_rng(0)
+    ground = rng.integers(90, 140, size=(540, 1024, 3), dtype=np.uint8)
+    left, top, width, height = car_box
+
+    def image_of(frame: int) -> np.ndarray:
+        image = ground.copy()
+        if frame in car_frames:
+            image[top:top + height, left:left + width] = (30, 40, 200)
+            image[top + 5:top + 9, left + 4:left + width - 4] = (220, 220, 220)
+        return image
+
+    return image_of
+
+
+def test_removal_appearance_is_judged_box_by_box():
+    # A still car (frames 1-48) whose track end runs on 12 frames past it: the detector missed
+    # the car in frames 41-48, and in frames 49-60 the box shows bare ground.
+    gt = track(3, range(1, 61), 400, 200, vx=0.0)
+    image_of = _painted_frames(set(range(1, 49)), (400, 200, 30, 20))
+    detections = as_detections(gt[gt["frame"] <= 40])
+    flags = find_removals(gt, detections, detections.iloc[:0], RulesConfig(min_removal_score=0.0))
+    assert list(flags["frame"]) == list(range(41, 61)) and flags["group"].nunique() == 1
+    judged = add_appearance_evidence(flags, gt, image_of)
+    evidence = [json.loads(e) for e in judged["evidence"]]
+    similarity = np.array([e["appearance_similarity"] for e in evidence])
+    scaled = np.array([e["scaled_image_similarity"] for e in evidence])
+    car = judged["frame"].to_numpy() <= 48
+    assert similarity[car].min() > 0.9 and similarity[~car].max() < 0.5
+    assert scaled[car].min() > scaled[~car].max()
+    before, after = flags["score"].to_numpy(), judged["score"].to_numpy()
+    # One run, two verdicts: the car's boxes fall below the floor, the bare ones rise above it.
+    assert (after[car] < before[car]).all() and (after[car] < 0.5).all()
+    assert (after[~car] > before[~car]).all() and (after[~car] >= 0.5).all()
+
+
+def test_crop_pair_similarities_equal_the_pairwise_cues():
+    from sftrack.appearance import (
+        bhattacharyya_similarity,
+        colour_histograms,
+        mse_similarity,
+        scaled_images,
+    )
+
+    rng = np.random.default_rng(1)
+    frames = {f: rng.integers(0, 256, size=(120, 200, 3), dtype=np.uint8) for f in (1, 2, 3)}
+    pairs = pd.DataFrame({"frame": [1, 1, 2, 3], "left": [10, 50, 0, 190],
+                          "top": [10, 20, 100, 5], "width": [30, 20, 40, 30],
+                          "height": [20, 20, 30, 10], "ref_frame": [2, 3, 2, 1],
+                          "ref_left": [12, 60, 0, 40], "ref_top": [8, 30, 100, 50],
+                          "ref_width": [30, 25, 40, 16], "ref_height": [20, 15, 30, 12]})
+    histogram, scaled, _ = crop_pair_similarities(pairs, frames.get)
+    for k, row in pairs.iterrows():
+        a = np.array([[row.left, row.top, row.width, row.height]], dtype=float)
+        b = np.array([[row.ref_left, row.ref_top, row.ref_width, row.ref_height]], dtype=float)
+        ia, ib = frames[row.frame], frames[row.ref_frame]
+        expected = bhattacharyya_similarity(colour_histograms(ia, a), colour_histograms(ib, b))
+        assert histogram[k] == pytest.approx(expected[0, 0], abs=1e-9)
+        sa, va = scaled_images(ia, a)
+        sb, vb = scaled_images(ib, b)
+        assert scaled[k] == pytest.approx(mse_similarity(sa, va, sb, vb)[0, 0], abs=1e-6)
+    missing, _, _ = crop_pair_similarities(pairs.assign(frame=9), frames.get)
+    assert np.isnan(missing).all()
+
+
+def test_template_cue_finds_the_reference_patch_near_the_box():
+    rng = np.random.default_rng(4)
+    first = rng.integers(0, 256, size=(120, 200, 3), dtype=np.uint8)
+    second = rng.integers(0, 256, size=(120, 200, 3), dtype=np.uint8)
+    # The patch at (40, 30) in frame 1 reappears 3 px right and 2 px down of (90, 50) in frame 2.
+    second[52:64, 93:109] = first[30:42, 40:56]
+    frames = {1: first, 2: second}
+    pairs = pd.DataFrame({"frame": [2, 2], "left": [90, 10], "top": [50, 10], "width": [16, 16],
+                          "height": [12, 12], "ref_frame": [1, 1], "ref_left": [40, 40],
+                          "ref_top": [30, 30], "ref_width": [16, 16], "ref_height": [12, 12]})
+    cues = crop_pair_similarities(pairs, frames.get)
+    assert cues.template[0] == pytest.approx(1.0, abs=1e-4)
+    assert cues.template[1] < 0.6
+    # Placed farther than the search radius (0.3 x 16 px, at least 4), the patch is not found.
+    far = crop_pair_similarities(pairs.assign(left=[80, 10]), frames.get)
+    assert far.template[0] < 0.6
+    flat = {1: np.full_like(first, 100), 2: second}
+    assert np.isnan(crop_pair_similarities(pairs, flat.get).template).all()
+
+
+def test_a_gap_where_the_tracks_patch_is_seen_scores_higher_than_one_where_it_is_not():
+    # A still car annotated in frames 1-40 but for 19-22; the proposal bridges the hole. In one
+    # film the car is there in the hole (a forgotten box), in the other it is hidden.
+    full = track(5, range(1, 41), 400, 200, vx=0.0)
+    gt = full[~full["frame"].between(19, 22)].reset_index(drop=True)
+    proposals = as_proposal(full, 1)
+    proposals.loc[proposals["frame"].between(19, 22), "detected"] = False
+    config = RulesConfig(min_missing_score=0.0)
+    flags = find_missing(gt, proposals, None, config)
+    assert set(flags["kind"]) == {"gap"} and list(flags["frame"]) == [19, 20, 21, 22]
+    seen = _painted_frames(set(range(1, 41)), (400, 200, 30, 20))
+    hidden = _painted_frames(set(range(1, 41)) - set(range(19, 23)), (400, 200, 30, 20))
+    scores = {}
+    for name, images in (("seen", seen), ("hidden", hidden)):
+        for weight in (0.0, 4.0):
+            judged = add_appearance_evidence(
+                flags, gt, images, RulesConfig(min_missing_score=0.0,
+                                               template_weight_missing=weight))
+            scores[name, weight] = judged["score"].to_numpy()
+            template = json.loads(judged["evidence"].iloc[0])["template_similarity"]
+            assert (template > 0.99) if name == "seen" else (template < 0.5)
+    # The template cue lifts the gap where the car is seen and lowers the one where it is not.
+    assert (scores["seen", 4.0] > scores["seen", 0.0]).all()
+    assert (scores["hidden", 4.0] < scores["hidden", 0.0]).all()
+    assert (scores["seen", 4.0] > scores["hidden", 4.0]).all()

@@ -16,6 +16,7 @@ from uavdt_refine.formats import read_attributes, read_detections, read_gt
 from uavdt_refine.layout import open_dataset, validate_dataset
 from uavdt_refine.synth import (
     ADDED_KINDS,
+    MOVED_KINDS,
     REMOVED_KINDS,
     read_camera_motion,
     read_injected,
@@ -76,11 +77,12 @@ def test_same_seed_gives_the_same_bytes_and_another_seed_does_not(tmp_path):
 def test_published_gt_is_clean_minus_removed_plus_added_box_for_box(dataset):
     root = open_dataset(dataset)
     injected = read_injected(dataset / "truth" / "injected.csv")
-    assert set(injected["kind"]) == set(REMOVED_KINDS + ADDED_KINDS)
+    assert set(injected["kind"]) == set(REMOVED_KINDS + ADDED_KINDS + MOVED_KINDS)
     for sequence in root.sequences:
         rows = injected[injected["sequence"] == sequence]
-        removed = box_set(rows[rows["kind"].isin(REMOVED_KINDS)])
-        added = box_set(rows[rows["kind"].isin(ADDED_KINDS)])
+        # A drifted box: its true box ("drift") is replaced by the published one ("drifted").
+        removed = box_set(rows[rows["kind"].isin(REMOVED_KINDS + ("drift",))])
+        added = box_set(rows[rows["kind"].isin(ADDED_KINDS + ("drifted",))])
         for kind in ("whole", "gt"):
             clean = box_set(
                 read_gt(

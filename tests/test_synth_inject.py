@@ -16,6 +16,7 @@ from uavdt_refine.synth import (
     ADDED_KINDS,
     INJECTED_COLUMNS,
     INJECTED_KINDS,
+    MOVED_KINDS,
     REMOVED_KINDS,
     InjectionConfig,
     apply_injection,
@@ -36,10 +37,13 @@ def boxes(table):
 
 
 def check_consistent(clean_whole, clean_gt, published_whole, published_gt, injected):
-    removed = injected[injected["kind"].isin(REMOVED_KINDS)]
-    added = injected[injected["kind"].isin(ADDED_KINDS)]
+    """published = clean - (removed + drift) + (added + drifted), box for box, in both files."""
+    true, shown = (injected[injected["kind"] == kind] for kind in MOVED_KINDS)
+    removed = pd.concat([injected[injected["kind"].isin(REMOVED_KINDS)], true])
+    added = pd.concat([injected[injected["kind"].isin(ADDED_KINDS)], shown])
+    assert boxes(true) <= boxes(clean_gt) and keys(true) == keys(shown)
     assert boxes(removed) <= boxes(clean_whole)
-    assert not (keys(added) & keys(clean_whole))
+    assert not (keys(added) & keys(clean_whole) - keys(shown))
     assert boxes(published_whole) == (boxes(clean_whole) - boxes(removed)) | boxes(added)
     assert boxes(published_gt) == (boxes(clean_gt) - boxes(removed)) | boxes(added)
     assert boxes(published_gt) <= boxes(published_whole)
@@ -118,8 +122,8 @@ def test_gaps_are_holes_inside_tracks_and_missing_tracks_are_whole_tracks(m0208)
         assert keys(rows) == keys(whole[whole["id"] == track])
     missing = injected[injected["kind"] == "missing_box"]
     assert missing.groupby("id").size().max() <= 3 * len(missing)
-    track_kinds = injected[injected["kind"] != "missing_box"].groupby("id")["kind"].nunique()
-    assert (track_kinds == 1).all()
+    track_level = injected[~injected["kind"].isin(["missing_box", "drifted"])]
+    assert (track_level.groupby("id")["kind"].nunique() == 1).all()
 
 
 def test_injection_is_deterministic_and_depends_on_seed_and_sequence(m0208):
@@ -140,6 +144,62 @@ def test_bad_injection_settings_are_refused_by_name():
         InjectionConfig(gap_length=(10, 2))
     with pytest.raises(ValueError, match="missing_box_rate"):
         InjectionConfig(missing_box_rate=2.0)
+    with pytest.raises(ValueError, match="drift_rate"):
+        InjectionConfig(drift_rate=-0.1)
+    with pytest.raises(ValueError, match="drift_length"):
+        InjectionConfig(drift_length=(40, 8))
+    with pytest.raises(ValueError, match="drift_peak"):
+        InjectionConfig(drift_peak=(0.0, 1.0))
+
+
+def iou_rows(a: pd.DataFrame, b: pd.DataFrame) -> np.ndarray:
+    from uavdt_refine.rules import iou_matrix_pairs
+
+    columns = ["left", "top", "width", "height"]
+    return iou_matrix_pairs(a[columns].to_numpy(float), b[columns].to_numpy(float))
+
+
+def test_drift_slides_a_stretch_of_a_clean_track_away_and_back(m0208):
+    whole, gt, ignore = m0208
+    config = InjectionConfig(drift_rate=0.3)
+    published, injected = inject_errors(whole, seed=2, sequence="M0208", ignore=ignore,
+                                        config=config)
+    check_consistent(whole, gt, published, apply_injection(gt, injected, "gt"), injected)
+    true = injected[injected["kind"] == "drift"].reset_index(drop=True)
+    shown = injected[injected["kind"] == "drifted"].reset_index(drop=True)
+    assert true["id"].nunique() >= 2
+    # The true boxes are the clean ones; the drifted ones are what the published GT shows.
+    assert boxes(true) <= boxes(whole) and boxes(shown) <= boxes(published)
+    assert keys(true) == keys(shown) and not (boxes(true) & boxes(shown))
+    track_level = injected[injected["kind"].isin(["missing_track", "early_start", "late_end",
+                                                  "gap"])]
+    missing = injected[injected["kind"] == "missing_box"]
+    for track, rows in true.groupby("id"):
+        # No other error on a drifted track, but for missing boxes clear of the stretch.
+        assert track not in set(track_level["id"])
+        lost = missing[missing["id"] == track]["frame"].to_numpy()
+        assert not ((lost >= rows["frame"].min() - 3) & (lost <= rows["frame"].max() + 3)).any()
+        frames = whole[whole["id"] == track]["frame"].sort_values().to_numpy()
+        stretch = np.sort(rows["frame"].to_numpy())
+        assert stretch[0] > frames[2] and stretch[-1] < frames[-3]
+        assert stretch[-1] - stretch[0] + 1 <= 40 and (np.diff(stretch) >= 1).all()
+        iou = iou_rows(rows.sort_values("frame"), shown[shown["id"] == track].sort_values("frame"))
+        assert iou.min() < 0.3  # the worst box has left the object
+        assert iou[0] > 0.6 and iou[-1] > 0.6  # the ends are nearly right
+        # Every box of a drifted track is in the evaluation file, so it can be scored.
+        assert keys(rows) <= keys(gt)
+
+
+def test_drift_leaves_the_other_injected_errors_as_they_were(m0208):
+    whole, _, ignore = m0208
+    _, fewer = inject_errors(whole, seed=4, sequence="M0208", ignore=ignore)
+    _, more = inject_errors(whole, seed=4, sequence="M0208", ignore=ignore,
+                            config=InjectionConfig(drift_rate=0.4, drift_length=(8, 12)))
+    assert (more["kind"] == "drift").sum() > (fewer["kind"] == "drift").sum()
+    others = [t[~t["kind"].isin(MOVED_KINDS)].reset_index(drop=True) for t in (fewer, more)]
+    assert others[0].equals(others[1])
+    again = inject_errors(whole, seed=4, sequence="M0208", ignore=ignore)[1]
+    assert again.equals(fewer)
 
 
 def tree_digest(folder: Path) -> str:
@@ -167,6 +227,7 @@ def test_semireal_root_from_the_real_fixture(tmp_path, fixture_gt_dir):
         fixture_gt_dir / "M0208_gt_ignore.txt"
     ).read_bytes()
     injected = read_injected(out / "truth" / "injected.csv")
+    assert (injected["kind"] == "drift").any()
     check_consistent(
         read_gt(fixture_gt_dir / "M0208_gt_whole.txt"),
         read_gt(fixture_gt_dir / "M0208_gt.txt"),

@@ -1,6 +1,9 @@
 """How well the scan finds injected annotation errors: recall, precision, AP and PR curves.
 
     .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
+        [--seeds 0,1,2] [--splits train,test]
+
+(the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``)
 
 Datasets (built once under --work, reused on later runs):
 
@@ -21,6 +24,13 @@ Scoring is box-level against ``truth/injected.csv``:
   file leaves out (partly out of view) count neither way.
 - removals (``out_of_span`` + ``spurious`` flags, which name GT boxes exactly) against the
   injected ``early_start``, ``late_end`` and ``spurious_track`` boxes, by (frame, id).
+- drift (``drift`` flags) against the injected ``drift`` boxes (the true boxes of drifted
+  annotations), by (frame, id): a flag is correct when it sits on a drifted (frame, id) and its
+  box overlaps the true box with IoU >= 0.5. Recall counts the drifted boxes that are wrong by
+  the same measure (published box IoU < 0.5 with the true box); the barely moved boxes at the
+  ends of a stretch count only for precision. A missing flag on a drifted box's true place, or
+  a removal flag on a drifted GT box, is an error of the other kind seen from the wrong side:
+  it counts neither way for missing / removals (``neutral_flags``).
 
 The scan runs with the score floors at 0, so the whole precision/recall curve is known; "at the
 default operating point" means the flags scoring at least the default ``min_missing_score`` /
@@ -44,7 +54,7 @@ import pandas as pd
 
 from uavdt_refine.flags import read_flags
 from uavdt_refine.formats import read_gt
-from uavdt_refine.rules import WHOLE_TRACK_FEATURES, RulesConfig, best_overlap
+from uavdt_refine.rules import WHOLE_TRACK_FEATURES, RulesConfig, best_overlap, iou_matrix_pairs
 from uavdt_refine.scan import ScanConfig, run_scan
 from uavdt_refine.synth import (
     ADDED_KINDS,
@@ -158,19 +168,29 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
     removed = removed[pd.MultiIndex.from_arrays([removed["sequence"].astype(str), removed["frame"],
                                                  removed["id"]]).isin(in_clean_gt)]
     added = injected[injected["kind"].isin(ADDED_KINDS)]
-    neutral = neutral_boxes(root, sequences)
+    drifted = drift_truth(root, injected)
+    neutral = pd.concat([neutral_boxes(root, sequences),
+                         drifted[["sequence", "frame", "id", *BOX]]], ignore_index=True)
+    drifted_keys = pd.MultiIndex.from_arrays([drifted["sequence"].astype(str), drifted["frame"],
+                                              drifted["id"]])
     result = {}
     parts = (("missing", ("missing", "gap"), defaults.min_missing_score),
-             ("removal", ("out_of_span", "spurious"), defaults.min_removal_score))
+             ("removal", ("out_of_span", "spurious"), defaults.min_removal_score),
+             ("drift", ("drift",), defaults.min_drift_score))
     for name, kinds, threshold in parts:
         rows = flags[flags["kind"].isin(kinds)].reset_index(drop=True)
-        truth = removed if name == "missing" else added
+        truth = {"missing": removed, "removal": added, "drift": drifted}[name]
         truth = truth.reset_index(drop=True)
         if name == "missing":
             correct, neutral_hit, found_at = match_additions(rows, truth, neutral, codes)
-        else:
+        elif name == "removal":
             correct, found_at = match_removals(rows, truth)
+            neutral_hit = ~correct & pd.MultiIndex.from_arrays(
+                [rows["sequence"].astype(str), rows["frame"], rows["gt_id"]]).isin(drifted_keys)
+        else:
+            correct, found_at = match_drift(rows, truth)
             neutral_hit = np.zeros(len(rows), dtype=bool)
+            truth = truth[truth["wrong"]].reset_index(drop=True)
         keep = ~neutral_hit
         scores = rows["score"].to_numpy()[keep]
         correct_kept = correct[keep]
@@ -195,10 +215,36 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
     return result
 
 
+def drift_truth(root: Path, injected: pd.DataFrame) -> pd.DataFrame:
+    """The injected drift boxes (true boxes) with ``wrong``: the published box overlaps the true
+    one with IoU < 0.5."""
+    true = injected[injected["kind"] == "drift"].reset_index(drop=True)
+    shown = injected[injected["kind"] == "drifted"].set_index(["sequence", "frame", "id"])[BOX]
+    key = pd.MultiIndex.from_frame(true[["sequence", "frame", "id"]])
+    published = shown.reindex(key).to_numpy(dtype=np.float64)
+    iou = iou_matrix_pairs(true[BOX].to_numpy(dtype=np.float64), published)
+    return true.assign(wrong=np.nan_to_num(iou, nan=0.0) < 0.5)
+
+
+def match_drift(flags: pd.DataFrame, truth: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """(flag is correct, best correct flag score of each wrong drifted box or -1)."""
+    index = pd.MultiIndex.from_arrays([truth["sequence"].astype(str), truth["frame"],
+                                       truth["id"]])
+    flag_index = pd.MultiIndex.from_arrays([flags["sequence"].astype(str), flags["frame"],
+                                            flags["gt_id"]])
+    where = index.get_indexer(flag_index)
+    true_boxes = truth[BOX].to_numpy(dtype=np.float64)[np.maximum(where, 0)]
+    correct = (where >= 0) & (iou_matrix_pairs(flags[BOX].to_numpy(dtype=np.float64),
+                                               true_boxes) >= 0.5)
+    best = np.full(len(truth), -1.0)
+    np.maximum.at(best, where[correct], flags["score"].to_numpy()[correct])
+    return correct, best[truth["wrong"].to_numpy()]
+
+
 def scan_config(base: ScanConfig) -> ScanConfig:
     """The configuration to scan with: the defaults, score floors at 0 (for the curve)."""
-    return dataclasses.replace(base, rules=dataclasses.replace(base.rules, min_missing_score=0.0,
-                                                               min_removal_score=0.0))
+    return dataclasses.replace(base, rules=dataclasses.replace(
+        base.rules, min_missing_score=0.0, min_removal_score=0.0, min_drift_score=0.0))
 
 
 GAP_FEATURES = ("bias", "run_hit_rate", "run_mean_score", "log_track_length", "hit_rate_drop")
@@ -253,11 +299,12 @@ def fit_logistic(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
     return beta
 
 
-def prepare(work: Path, quick: bool, gt_dir: Path) -> list[tuple[str, str, Path, bool]]:
+def prepare(work: Path, quick: bool, gt_dir: Path, seeds: tuple[int, ...] | None = None,
+            splits: tuple[str, ...] = ("train", "test")) -> list[tuple[str, str, Path, bool]]:
     """Build (or reuse) the datasets: (name, split, root, scan with images)."""
     work.mkdir(parents=True, exist_ok=True)
     datasets = []
-    for split in ("train", "test"):
+    for split in splits:
         names, frames = semireal_selection(gt_dir, split)
         if quick:
             names = names[:4] if split == "train" else names[:3]
@@ -266,7 +313,8 @@ def prepare(work: Path, quick: bool, gt_dir: Path) -> list[tuple[str, str, Path,
             print(f"building {root.name} ({len(names)} sequences)", file=sys.stderr)
             build_semireal(gt_dir, root, names, seed=0, frame_counts=frames)
         datasets.append((f"semi-real {split}", split, root, False))
-    seeds = (0,) if quick else (0, 1, 2)
+    if seeds is None:
+        seeds = (0,) if quick else (0, 1, 2)
     for seed in seeds:
         root = work / f"synthetic_s{seed}{'_quick' if quick else ''}"
         if not root.exists():
@@ -291,12 +339,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fit", action="store_true",
                         help="fit the score weights on the train datasets and print them")
     parser.add_argument("--curves", action="store_true", help="print the full PR curves")
+    parser.add_argument("--seeds", type=lambda text: tuple(int(v) for v in text.split(",")),
+                        help="synthetic seeds, comma-separated (default 0,1,2; 3 is held out)")
+    parser.add_argument("--splits", type=lambda text: tuple(text.split(",")),
+                        default=("train", "test"),
+                        help="semi-real splits, comma-separated (default train,test; '' none)")
     args = parser.parse_args(argv)
 
     defaults = ScanConfig()
     results = {}
     training = []
-    for name, split, root, images in prepare(args.work, args.quick, args.gt):
+    splits = tuple(split for split in args.splits if split)
+    for name, split, root, images in prepare(args.work, args.quick, args.gt, args.seeds, splits):
         out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
         started = time.perf_counter()
         run_scan(root, out, use_images=images, jobs=args.jobs, config=scan_config(defaults),
@@ -307,12 +361,14 @@ def main(argv: list[str] | None = None) -> int:
         results[name] = figures
         if args.fit and split == "train":
             training.append((group_features(root, out), group_features(root, out, "gap")))
-        m, r = figures["missing"], figures["removal"]
+        m, r, d = figures["missing"], figures["removal"], figures["drift"]
         print(f"{name:32s} missing R {m['recall']:.3f} P {m['precision']:.3f} AP {m['ap']:.3f} "
               f"({m['injected_boxes']} inj, {m['flags']} flags) | removal R {r['recall']:.3f} "
               f"P {r['precision']:.3f} AP {r['ap']:.3f} ({r['injected_boxes']} inj, "
-              f"{r['flags']} flags) | {seconds:.1f} s")
-        for part in ("missing", "removal"):
+              f"{r['flags']} flags) | drift R {d['recall']:.3f} P {d['precision']:.3f} "
+              f"AP {d['ap']:.3f} ({d['injected_boxes']} inj, {d['flags']} flags) | "
+              f"{seconds:.1f} s")
+        for part in ("missing", "removal", "drift"):
             by_kind = figures[part]
             recall = ", ".join(f"{k} {v:.3f}"
                                for k, v in by_kind["recall_by_injected_kind"].items())

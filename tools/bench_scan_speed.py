@@ -15,12 +15,14 @@ summary. ``--quick`` uses 6 sequences (< 1 min once built).
 
 ``--images`` also times the scan with images (all cues: appearance, camera motion) on the demo's
 synthetic dataset (2 sequences x 150 frames, built once under --work), against the same scan
-with ``--no-images`` in the same run.
+with ``--no-images`` and with images but without following proposals by template matching
+(``image_extension_frames=0``) in the same run.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -32,9 +34,10 @@ from uavdt_refine.synth import build_semireal, semireal_selection
 DEFAULT_GT = "/work/shared/data/uavdt/GT"
 
 
-def timed_scan(root: Path, out: Path, jobs: int, images: bool = False) -> tuple[float, dict]:
+def timed_scan(root: Path, out: Path, jobs: int, images: bool = False,
+               config: ScanConfig | None = None) -> tuple[float, dict]:
     started = time.perf_counter()
-    summary = run_scan(root, out, use_images=images, jobs=jobs, config=ScanConfig(),
+    summary = run_scan(root, out, use_images=images, jobs=jobs, config=config or ScanConfig(),
                        progress=False)
     return time.perf_counter() - started, summary
 
@@ -47,8 +50,14 @@ def images_figures(work: Path, jobs: int) -> None:
     if not root.exists():
         print(f"building {root}", file=sys.stderr)
         synthesize_dataset(root, sequences=2, frames=150, seed=0)
-    for label, images in (("no images (baseline)", False), ("with images", True)):
-        seconds, summary = timed_scan(root, work / f"out_demo_{int(images)}", jobs, images)
+    default = ScanConfig()
+    no_extension = dataclasses.replace(default, proposals=dataclasses.replace(
+        default.proposals, image_extension_frames=0))
+    for name, label, images, config in (
+            ("no_images", "no images (baseline)", False, default),
+            ("no_extension", "images, no extension", True, no_extension),
+            ("images", "with images", True, default)):
+        seconds, summary = timed_scan(root, work / f"out_demo_{name}", jobs, images, config)
         stages = stage_totals(summary)
         print(f"synthetic 2 x 150, {label:20s} --jobs {jobs}: {seconds:5.1f} s "
               f"({300 / seconds:,.0f} frames/s); per-sequence sums: load {stages['load']:.1f} s, "

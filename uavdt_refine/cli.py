@@ -135,9 +135,9 @@ def synth(
 
     Without --from-gt: rendered 1024x540 frames of a simulated aerial traffic scene, published
     GT with injected errors (missing boxes and tracks, early starts, late ends, spurious tracks,
-    gaps), simulated detections in RES_DET/det_synth/, attributes in M_attr/, and OUT/truth/
-    (clean GT, injected.csv, camera_motion.csv, detection_sources.csv, README.txt). With
-    --from-gt: the same from real ground truth, without images.
+    gaps, drifting boxes), simulated detections in RES_DET/det_synth/, attributes in M_attr/,
+    and OUT/truth/ (clean GT, injected.csv, camera_motion.csv, detection_sources.csv,
+    README.txt). With --from-gt: the same from real ground truth, without images.
     """
     with exit_on_input_error():
         from uavdt_refine.synth import build_semireal, synthesize_dataset
@@ -234,7 +234,8 @@ def scan(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
 ) -> None:
     """Find where the ground truth disagrees with the tracker and detections: missing boxes and
-    tracks, gaps, track ends with no support (out_of_span) and unsupported (spurious) tracks.
+    tracks, gaps, track ends with no support (out_of_span), unsupported (spurious) tracks and
+    GT boxes that drift off the object the tracker follows (drift).
 
     Writes OUT/flags.parquet and flags.csv (one row per flagged box, scored 0..1), proposals,
     summary.json and a self-contained report.html. Exit code 1 if some sequence failed (the

@@ -14,11 +14,15 @@ steps, each undoing a known weakness of using tracker output as evidence:
    rarely chain up that long.
 4. The boxes are smoothed with a short centred moving average, which removes per-frame detector
    jitter without the lag of a causal filter.
+5. With images, each segment is followed past both of its ends by template matching
+   (:func:`extend_with_images`): the detector often misses a small vehicle for longer than the
+   tracker can coast, but the frames still show it.
 
 The result has one row per (segment, frame): ``frame, track_id, left, top, width, height,
-score, category, detected, detection_index`` where ``score`` is the detection's score (0 for
-filled boxes), ``detected`` tells detected from filled boxes and ``detection_index`` is the row of
-the detection in the input table (-1 for filled boxes). ``track_id`` numbers the segments from 1.
+score, category, detected, detection_index, image_matched`` where ``score`` is the detection's
+score (0 for filled boxes), ``detected`` tells detected from filled boxes, ``detection_index`` is
+the row of the detection in the input table (-1 for filled boxes) and ``image_matched`` marks the
+boxes step 5 found in the images. ``track_id`` numbers the segments from 1.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 PROPOSAL_COLUMNS = ("frame", "track_id", "left", "top", "width", "height", "score", "category",
-                    "detected", "detection_index")
+                    "detected", "detection_index", "image_matched")
 
 
 @dataclass(frozen=True)
@@ -69,15 +73,34 @@ class ProposalConfig:
     """Holes of up to this many frames without a detection are filled; longer ones cut."""
     smooth_window: int = 5
     """Width (frames, odd) of the centred moving average over boxes; 1 disables smoothing."""
+    image_extension_frames: int = 30
+    """With images: how many frames a segment may be followed past each end by template
+    matching (step 5); 0 disables."""
+    image_extension_similarity: float = 0.8
+    """Least normalised cross-correlation of the segment's end patch with the frame for the
+    extension to go on."""
+    image_extension_search: float = 0.75
+    """Search radius around the predicted position, in box sizes (the larger side, at least
+    8 px)."""
+    image_extension_velocity_frames: int = 10
+    """The segment's motion is measured over this many frames at the end it is followed from."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.tracker_preset, str) or not self.tracker_preset:
             raise ValueError("proposals setting tracker_preset must be a preset name")
-        for name, minimum in (("min_detections", 1), ("max_fill_gap", 0), ("smooth_window", 1)):
+        for name, minimum in (("min_detections", 1), ("max_fill_gap", 0), ("smooth_window", 1),
+                              ("image_extension_frames", 0),
+                              ("image_extension_velocity_frames", 2)):
             value = getattr(self, name)
             if not isinstance(value, int) or value < minimum:
                 raise ValueError(f"proposals setting {name} must be an integer >= {minimum}, "
                                  f"got {value!r}")
+        if not 0.0 < self.image_extension_similarity <= 1.0:
+            raise ValueError("proposals setting image_extension_similarity must lie in (0, 1], "
+                             f"got {self.image_extension_similarity!r}")
+        if not self.image_extension_search > 0:
+            raise ValueError("proposals setting image_extension_search must be above 0, got "
+                             f"{self.image_extension_search!r}")
         if self.smooth_window % 2 == 0:
             raise ValueError("proposals setting smooth_window must be odd, got "
                              f"{self.smooth_window}")
@@ -122,6 +145,11 @@ class SceneMotion:
     def _at(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         frames = np.clip(np.asarray(frames, dtype=np.int64), 0, len(self.scale) - 1)
         return self.scale[frames], self.shift[frames]
+
+    def at(self, frame: int) -> tuple[complex, complex]:
+        """(scale, shift) of one frame: reference point z appears at ``scale * z + shift``."""
+        scale, shift = self._at(np.array([frame]))
+        return complex(scale[0]), complex(shift[0])
 
     def to_reference(self, boxes: pd.DataFrame) -> pd.DataFrame:
         """Boxes (frame, left, top, width, height, ...) moved into reference coordinates; box
@@ -226,7 +254,7 @@ def empty_proposals() -> pd.DataFrame:
         "frame": np.zeros(0, np.int64), "track_id": np.zeros(0, np.int64),
         **{c: np.zeros(0) for c in ("left", "top", "width", "height", "score")},
         "category": np.zeros(0, np.int64), "detected": np.zeros(0, bool),
-        "detection_index": np.zeros(0, np.int64),
+        "detection_index": np.zeros(0, np.int64), "image_matched": np.zeros(0, bool),
     })
 
 
@@ -323,7 +351,7 @@ def proposals_from_tracks(tracks: pd.DataFrame, detections: pd.DataFrame,
         "left": full_boxes[:, 0], "top": full_boxes[:, 1],
         "width": full_boxes[:, 2], "height": full_boxes[:, 3],
         "score": score, "category": category.astype(np.int64), "detected": detected,
-        "detection_index": source_row.astype(np.int64),
+        "detection_index": source_row.astype(np.int64), "image_matched": False,
     })
 
 
@@ -342,3 +370,152 @@ def _smooth(boxes: np.ndarray, segment: np.ndarray, window: int) -> np.ndarray:
     cumulative = np.vstack([np.zeros((1, 4)), np.cumsum(boxes, axis=0)])
     total = cumulative[row + reach + 1] - cumulative[row - reach]
     return total / (2 * reach + 1)[:, None]
+
+
+def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.ndarray | None],
+                       scene: SceneMotion, frames: int,
+                       config: ProposalConfig | None = None) -> pd.DataFrame:
+    """Step 5: follow each segment past both of its ends by template matching in the frames.
+
+    From a segment's last (first) box, the grey patch under it is searched for in the next
+    (previous) frame, in a window around where the segment's own motion puts it: motion is
+    measured in scene-stabilised coordinates (``scene``: the camera motion measured on the
+    frames) over its last ``image_extension_velocity_frames`` frames. Then the next frame, from
+    the box found, and so on. The extension stops at the first frame whose best normalised
+    cross-correlation is below ``image_extension_similarity`` (the object left, is hidden, or
+    the patch no longer matches), where its box runs into another proposal's box (that
+    proposal already covers the object), or after ``image_extension_frames`` frames. The
+    template is never updated, so the extension cannot creep onto the background.
+
+    ``read_frame(frame)`` returns the frame (BGR or grey) or None; each frame is read at most
+    once per direction. Added rows have ``detected`` False, score 0, ``detection_index`` -1 and
+    ``image_matched`` True.
+    """
+    config = config or ProposalConfig()
+    if config.image_extension_frames == 0 or len(proposals) == 0:
+        return proposals
+    props = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
+    track = props["track_id"].to_numpy(dtype=np.int64)
+    frame = props["frame"].to_numpy(dtype=np.int64)
+    boxes = props[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
+    category = props["category"].to_numpy(dtype=np.int64)
+    reference = scene.to_reference(props)
+    centre = (reference["left"].to_numpy() + reference["width"].to_numpy() / 2
+              + 1j * (reference["top"].to_numpy() + reference["height"].to_numpy() / 2))
+    firsts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
+    lasts = np.r_[firsts[1:] - 1, len(props) - 1]
+    by_frame = {int(f): rows for f, rows in pd.Series(np.arange(len(props))).groupby(frame)}
+    found: list[tuple[int, int, np.ndarray, int]] = []
+    reach = config.image_extension_velocity_frames - 1
+    for direction, anchors in ((1, lasts), (-1, firsts)):
+        # Per-frame displacement in the direction of travel, in stabilised coordinates.
+        other = np.clip(anchors - direction * reach, firsts, lasts)
+        steps = np.maximum(np.abs(frame[anchors] - frame[other]), 1)
+        step = (centre[anchors] - centre[other]) / steps
+        starting = pd.Series(np.arange(len(anchors))).groupby(frame[anchors]).agg(list).to_dict()
+        active: list[_Follower] = []
+        sweep = sorted(starting, reverse=direction < 0)
+        at = sweep[0]
+        limit = frames if direction > 0 else 1
+        while direction * (limit - at) >= 0 and (active or direction * (sweep[-1] - at) >= 0):
+            if active or at in starting:
+                image = _grey(read_frame(at))
+                survivors = []
+                for follower in active:
+                    box = follower.match(image, at, scene, config)
+                    if box is None or _runs_into(box, at, follower.track, by_frame, boxes,
+                                                 track):
+                        continue
+                    found.append((at, follower.track, box, follower.category))
+                    follower.moved_to(box, at, scene)
+                    if follower.steps < config.image_extension_frames:
+                        survivors.append(follower)
+                active = survivors
+                for k in starting.get(at, ()):
+                    row = anchors[k]
+                    follower = _Follower.start(image, boxes[row], centre[row], step[k],
+                                               int(track[row]), int(category[row]), at, scene)
+                    if follower is not None:
+                        active.append(follower)
+            at += direction
+    if not found:
+        return props
+    added = pd.DataFrame({
+        "frame": np.array([f for f, _, _, _ in found], dtype=np.int64),
+        "track_id": np.array([t for _, t, _, _ in found], dtype=np.int64),
+        **dict(zip(("left", "top", "width", "height"),
+                   np.array([b for _, _, b, _ in found], dtype=np.float64).T, strict=True)),
+        "score": 0.0, "category": np.array([c for _, _, _, c in found], dtype=np.int64),
+        "detected": False, "detection_index": np.int64(-1), "image_matched": True,
+    })
+    return pd.concat([props, added], ignore_index=True).sort_values(
+        ["track_id", "frame"], kind="stable", ignore_index=True)
+
+
+def _grey(image: np.ndarray | None) -> np.ndarray | None:
+    import cv2
+
+    if image is None or image.ndim == 2:
+        return image
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def _runs_into(box: np.ndarray, at: int, own_track: int, by_frame: dict, boxes: np.ndarray,
+               track: np.ndarray) -> bool:
+    """Does ``box`` overlap (IoU >= 0.5) a box of another proposal in frame ``at``?"""
+    rows = by_frame.get(at)
+    if rows is None:
+        return False
+    from sftrack.boxes import iou_matrix
+
+    rows = np.asarray(rows)
+    rows = rows[track[rows] != own_track]
+    return bool(len(rows)) and bool((iou_matrix(box[None], boxes[rows]) >= 0.5).any())
+
+
+@dataclass
+class _Follower:
+    """One segment end being followed through the frames by template matching."""
+
+    template: np.ndarray
+    centre: complex        # stabilised coordinates, where the object was last found
+    step: complex          # stabilised displacement per frame in the direction of travel
+    size: np.ndarray       # (width, height) in stabilised coordinates
+    track: int
+    category: int
+    steps: int = 0
+
+    @classmethod
+    def start(cls, image: np.ndarray | None, box: np.ndarray, centre: complex, step: complex,
+              track: int, category: int, at: int, scene: SceneMotion) -> _Follower | None:
+        from sftrack.appearance import grey_template
+
+        template = None if image is None else grey_template(image, box)
+        if template is None:
+            return None
+        return cls(template, complex(centre), complex(step), box[2:] / abs(scene.at(at)[0]),
+                   track, category)
+
+    def match(self, image: np.ndarray | None, at: int, scene: SceneMotion,
+              config: ProposalConfig) -> np.ndarray | None:
+        """The box where the template best matches near the prediction in frame ``at``."""
+        from sftrack.appearance import best_template_match
+
+        if image is None:
+            return None
+        scale, shift = scene.at(at)
+        predicted = scale * (self.centre + self.step) + shift
+        size = self.size * abs(scale)
+        radius = config.image_extension_search * max(*self.template.shape, 8)
+        found = best_template_match(image, self.template, (predicted.real, predicted.imag),
+                                    radius)
+        if found is None or not found[0] >= config.image_extension_similarity:
+            return None
+        _, cx, cy = found
+        return np.array([cx - size[0] / 2, cy - size[1] / 2, size[0], size[1]])
+
+    def moved_to(self, box: np.ndarray, at: int, scene: SceneMotion) -> None:
+        scale, shift = scene.at(at)
+        found = complex(box[0] + box[2] / 2, box[1] + box[3] / 2)
+        self.centre = (found - shift) / scale
+        self.steps += 1

@@ -3,16 +3,17 @@
 Three tables meet here, all for one sequence: the ground truth (``frame, id, left, top, width,
 height``), the raw detections (``frame, left, top, width, height, score``) and the proposal
 tracks that :mod:`uavdt_refine.proposals` built from them (``frame, track_id, left, top, width,
-height, score, category, detected``; ``detected`` is False for boxes filled in between two
-detections). The rules turn their disagreements into flag rows (see :mod:`uavdt_refine.flags`):
+height, score, category, detected, image_matched``; ``detected`` is False for boxes filled in
+between two detections or found in the frames by template matching, ``image_matched`` marks
+the latter). The rules turn their disagreements into flag rows (see :mod:`uavdt_refine.flags`):
 
 ``missing``
     A proposal box that no GT box covers (IoU below ``cover_iou``) and that lies outside the
     ignore regions. Contiguous uncovered boxes of one proposal form a group. When the proposal
     matches a GT track right before or after the stretch, and that track has no box in the
     stretch, the stretch is a missing part of that track (``gt_id`` set, the box shifted by the
-    proposal-to-GT offset seen at the boundary so that it fits the annotation style); otherwise
-    it is (part of) a whole missing track.
+    proposal-to-GT offset seen over the last ``offset_rows`` linked boxes at the boundary, so
+    that it fits the annotation style); otherwise it is (part of) a whole missing track.
 ``gap``
     The same, for a stretch that a GT track surrounds on both sides: a hole inside the track
     that the tracker bridges. The box to add interpolates the boundary offsets.
@@ -23,6 +24,10 @@ detections). The rules turn their disagreements into flag rows (see :mod:`uavdt_
     is, given the miss statistics inside this sequence's tracks.
 ``spurious``
     A whole GT track that (almost) nothing supports.
+``drift``
+    A stretch of a GT track whose box slid off a detector-backed proposal that the track agrees
+    with around it (:mod:`uavdt_refine.drift`). It claims that proposal's boxes first, so they
+    are not flagged as missing too.
 
 Scores (``score`` in [0, 1], how sure the rule is that this is a real error):
 
@@ -36,7 +41,9 @@ Scores (``score`` in [0, 1], how sure the rule is that this is a real error):
 - out-of-span / spurious: the posterior share of errors given how unlikely the detector's miss
   run would be for a real object, each end run taken as a whole (:func:`find_removals`);
 - with images, :func:`add_appearance_evidence` adds the colour-histogram similarity of the
-  flagged box to its GT track elsewhere, and moves gap and removal scores with it.
+  flagged box to its GT track elsewhere, and moves gap, extension (upwards only) and removal
+  scores with it (removal boxes one by one, with the scaled-image similarity as a second cue;
+  gaps with the template match of the track's grey patch near the box as a second cue).
 
 Every rule is vectorised over boxes: boxes of two tables are paired frame by frame
 (:func:`best_overlap`), never in Python loops over pairs. Each flag carries an ``evidence``
@@ -47,6 +54,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -81,11 +89,21 @@ class RulesConfig:
     out of scope (UAVDT does not annotate inside ignore regions)."""
     outside_fraction: float = 0.5
     """GT boxes with more than this fraction of their area outside the image are unsupported."""
+    clipped_extent_ratio: float = 0.55
+    """A GT box held still at the image edge whose extent across that edge is below this share
+    of its track's nearest box clear of the edges shows about half of its object or less: it
+    counts as out of view like the boxes above (unsupported; an end of such boxes is flagged;
+    see :func:`mostly_out_of_view`). 0 disables. Raising it to 0.6 finds more over-long ends on
+    the synthetic sets but costs semi-real precision (real UAVDT keeps such boxes)."""
     border_margin: float = 1.0
-    """A stretch that continues a GT track past its end is not flagged in frames where its box
-    reaches within this many pixels of the image edge (or beyond): there the object is leaving
-    (or entering) the view, and the annotation stops by convention once most of it is outside,
-    which a clipped detection box cannot show. Negative disables the rule."""
+    """A stretch that continues a GT track past its end, or fills a hole inside it, is not
+    flagged in frames where its box reaches within this many pixels of the image edge (or
+    beyond): there the object is leaving (or entering, or skirting) the view, and the
+    annotation stops by convention once most of it is outside, which a clipped detection box
+    cannot show. Negative disables the rule."""
+    offset_rows: int = 5
+    """Linked boxes whose proposal-to-GT offset is averaged to place a box to add (1: the
+    boundary box alone)."""
     min_whole_track_length: int = 8
     """Proposal stretches not linked to any GT track need at least this many boxes."""
     support_window: int = 2
@@ -153,26 +171,85 @@ class RulesConfig:
     static_speed: float = 0.3
     """A stretch whose motion differs from the scene's by less than this many pixels per frame
     (over 5-frame steps) moves with the scene."""
-    appearance_pivot: float = 0.7
+    appearance_pivot: float = 0.75
     """With images: the colour-histogram similarity (flagged box vs. its GT track elsewhere) at
-    which appearance is neutral evidence."""
-    appearance_weight_missing: float = 4.0
-    """Logit change per unit of similarity above the pivot for gap flags (a bridged hole that
-    looks like its track is likelier real)."""
+    which appearance is neutral evidence for gaps and extensions."""
+    appearance_weight_missing: float = 12.0
+    """Logit change per unit of similarity above the pivot for gap flags: a bridged hole that
+    looks like its track is likelier a forgotten box, one that does not likelier a stretch
+    where the object is hidden and the annotation rightly leaves it out (the detector may still
+    fire on it now and then). On the synthetic train seeds real gaps have median similarity
+    0.81, false ones 0.62."""
+    template_pivot: float = 0.8
+    """With images: the template match (the GT track's grey patch searched for near the flagged
+    box, best normalised cross-correlation) at which it is neutral evidence for a gap."""
+    template_weight_missing: float = 4.0
+    """Logit change per unit of template match above ``template_pivot`` for gap flags. The
+    colour histogram of a 12-px box is noisy; whether the track's very patch is there is a
+    second opinion (on the synthetic train seeds: real gaps median 0.93, false ones 0.77)."""
+    appearance_weight_extension: float = 4.0
+    """The same for a stretch continuing a GT track past its end, upwards only: one that looks
+    like the track's object is likelier the object still there; one that does not may be the
+    tracker having switched onto something else, a false source or an unannotated vehicle."""
     appearance_weight_removal: float = -12.0
-    """The same for out-of-span / spurious flags (a box that looks like its track's object is
-    likelier right; one showing background likelier wrong). Measured on the synthetic sets:
-    injected out-of-span boxes have median similarity 0.1-0.26, real ones 0.76-0.84."""
+    """The same for out-of-span / spurious boxes, each box against its track's nearest
+    supported box (a box that looks like its track's object is likelier right; one showing
+    background likelier wrong), around ``appearance_pivot_removal``. Measured on the synthetic
+    train seeds: injected out-of-span boxes have median similarity 0.13, real ones 0.76."""
+    appearance_pivot_removal: float = 0.6
+    """With images: the colour-histogram similarity at which it is neutral for a removal box."""
+    scaled_image_weight_removal: float = -120.0
+    """Logit change per unit of scaled-image similarity (1 - MSE / 255^2 of the two crops at
+    64 x 64, SFTrack's second cue) above ``scaled_image_pivot_removal`` for a removal box. The
+    cue spans little (median 0.94 for injected boxes, 0.99 for real ones), hence the weight."""
+    scaled_image_pivot_removal: float = 0.98
+    """The scaled-image similarity at which it is neutral for a removal box."""
+    drift_iou: float = 0.3
+    """Drift (:mod:`uavdt_refine.drift`): a GT box overlapping its track's proposal (moved by
+    the annotation's offset) less than this is far from it. Lower asks for grosser drift."""
+    drift_agree_iou: float = 0.7
+    """A GT box and a proposal box overlapping at least this much agree: they anchor a drift
+    stretch and give the annotation's offset. Below ``attach_iou`` this would take the first
+    boxes of a slow drift for agreement; near 1 only exact detections would anchor."""
+    drift_min_far: int = 2
+    """Far GT boxes facing a detected proposal box that a drift stretch needs. Fewer are
+    detector noise on small boxes, or a turn that the proposal interpolated across."""
+    drift_min_hit_rate: float = 0.25
+    """Share of the proposal's boxes in a drift stretch that detections must back (the rest are
+    interpolated); raising it trusts only well-detected proposals but loses drifts across
+    bursts of detector misses."""
+    drift_min_agree_run: int = 2
+    """Consecutive agreeing boxes needed before agreement anchors a drift stretch: a drifting
+    box that passes over another vehicle's proposal for a frame or two does not end it."""
+    drift_anchor_boxes: int = 5
+    """A stretch anchored on one side only (the GT track or the proposal ends) needs this many
+    boxes there where GT and proposal agree (and no agreement with another proposal on the
+    other side)."""
+    drift_offset_boxes: int = 5
+    """Agreeing boxes each side over which the proposal-to-GT offset (the annotation's style)
+    is averaged."""
+    min_drift_score: float = 0.5
+    """Drift flags scoring below this are not written."""
+    drift_weights: tuple[float, ...] = (-2.36, 0.05, 4.73, 1.50, 1.67)
+    """Logistic weights of a drift stretch's score over ``DRIFT_FEATURES`` of
+    :mod:`uavdt_refine.drift`: bias, the proposal's detection hit rate in the stretch,
+    log10(far boxes facing a detection), depth (1 - the lowest IoU) and anchored on both sides.
+    Fitted (ridge 1) on the 178 candidate stretches with at least one far box facing a
+    detection in the train sets (semi-real train, synthetic seeds 0-2 with and without
+    images). Once the far boxes face detections, the hit rate adds nothing."""
     image_width: int = IMAGE_WIDTH
     image_height: int = IMAGE_HEIGHT
 
     def __post_init__(self) -> None:
         for name in ("cover_iou", "attach_iou", "support_iou", "ignore_overlap",
-                     "outside_fraction", "max_spurious_support", "stray_support_rate",
-                     "min_missing_score",
+                     "outside_fraction", "clipped_extent_ratio", "max_spurious_support",
+                     "stray_support_rate", "min_missing_score",
                      "min_removal_score", "prior_miss_rate", "prior_miss_persistence",
                      "prior_end_error", "prior_spurious", "end_onset_decay",
-                     "hidden_miss_probability"):
+                     "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
+                     "scaled_image_pivot_removal", "drift_iou", "drift_agree_iou",
+                     "drift_min_hit_rate",
+                     "min_drift_score"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
@@ -182,11 +259,11 @@ class RulesConfig:
             raise ValueError("rules setting end_onset_decay must be below 1")
         if self.prior_miss_persistence >= 1.0:
             raise ValueError("rules setting prior_miss_persistence must be below 1")
-        for name in ("support_window", "min_support_boxes"):
+        for name in ("support_window", "min_support_boxes", "offset_rows"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < (0 if name == "support_window" else 1):
                 raise ValueError(f"rules setting {name} must be a non-negative integer "
-                                 f"(min_support_boxes >= 1), got {value!r}")
+                                 f"(min_support_boxes, offset_rows >= 1), got {value!r}")
         if not isinstance(self.min_whole_track_length, int) or self.min_whole_track_length < 1:
             raise ValueError("rules setting min_whole_track_length must be an integer >= 1, "
                              f"got {self.min_whole_track_length!r}")
@@ -203,6 +280,14 @@ class RulesConfig:
                              "5 numbers each")
         if self.image_width < 1 or self.image_height < 1:
             raise ValueError("rules settings image_width and image_height must be >= 1")
+        for name in ("drift_min_far", "drift_min_agree_run", "drift_anchor_boxes",
+                     "drift_offset_boxes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"rules setting {name} must be an integer >= 1, got {value!r}")
+        if len(self.drift_weights) != 5:
+            raise ValueError("rules setting drift_weights needs 5 numbers (bias, hit_rate, "
+                             "log_far_boxes, depth, both_sides)")
 
     @classmethod
     def from_dict(cls, values: dict) -> RulesConfig:
@@ -442,6 +527,33 @@ def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_le
     ])
 
 
+def _boundary_offsets(track: np.ndarray, linked: np.ndarray, offsets: np.ndarray,
+                      rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """The proposal-to-GT offset to carry from each linked row into a stretch after it (the
+    mean over it and up to ``rows - 1`` linked rows before it, same track) and into a stretch
+    before it (it and the ones after). One row's offset carries that frame's detector jitter;
+    a few rows' mean carries how the annotators drew the object. ``track`` is sorted, rows of
+    a track in frame order; ``offsets`` holds one row per linked row."""
+    before = np.zeros((len(track), 4))
+    after = np.zeros((len(track), 4))
+    positions = np.flatnonzero(linked)
+    if len(positions) == 0:
+        return before, after
+    owner = track[positions]
+    rank = np.arange(len(positions))
+    first = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    last = np.r_[first[1:] - 1, len(positions) - 1]
+    counts = last - first + 1
+    track_first = np.repeat(first, counts)
+    track_last = np.repeat(last, counts)
+    total = np.vstack([np.zeros((1, 4)), np.cumsum(offsets, axis=0)])
+    low = np.maximum(rank - rows + 1, track_first)
+    high = np.minimum(rank + rows - 1, track_last)
+    before[positions] = (total[rank + 1] - total[low]) / (rank + 1 - low)[:, None]
+    after[positions] = (total[high + 1] - total[rank]) / (high + 1 - rank)[:, None]
+    return before, after
+
+
 def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame | None,
                  config: RulesConfig, detections: pd.DataFrame | None = None,
                  also_annotated: pd.DataFrame | None = None,
@@ -526,11 +638,11 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
 
     # Box to add: the proposal box plus the proposal->GT offset at the boundary (interpolated
     # across a gap), so the added box matches how the annotators drew this object.
-    offset = np.zeros((len(props), 4))
-    offset[linked] = gt_boxes[gt_row[linked]] - boxes[linked]
+    offset_before, offset_after = _boundary_offsets(
+        track, linked, gt_boxes[gt_row[linked]] - boxes[linked], config.offset_rows)
     run_of_row = run
-    off_before = offset[np.maximum(run_before, 0)][run_of_row]
-    off_after = offset[np.maximum(run_after, 0)][run_of_row]
+    off_before = offset_before[np.maximum(run_before, 0)][run_of_row]
+    off_after = offset_after[np.maximum(run_after, 0)][run_of_row]
     f_before = frame[np.maximum(run_before, 0)][run_of_row].astype(np.float64)
     f_after = frame[np.maximum(run_after, 0)][run_of_row].astype(np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -585,7 +697,7 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
         at_border = ((out_boxes[:, 0] <= margin) | (out_boxes[:, 1] <= margin)
                      | (out_boxes[:, 0] + out_boxes[:, 2] >= config.image_width - margin)
                      | (out_boxes[:, 1] + out_boxes[:, 3] >= config.image_height - margin))
-        keep_row &= ~(at_border & extension[run])
+        keep_row &= ~(at_border & (extension | is_gap)[run])
     kinds = np.where(is_gap, "gap", "missing")
     kept = np.flatnonzero(keep_row)
     kept_run = run[kept]
@@ -677,20 +789,65 @@ def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFra
 
     A GT box is detected when a detection it owns (:func:`owned_overlap`) overlaps it by at
     least ``support_iou``; supported when it is detected or an owned proposal box (including
-    boxes the tracker filled between detections) overlaps it that much. Boxes lying mostly
-    outside the image are neither. ``match``: ``owned_overlap(gt, detections)`` if known.
+    boxes the tracker filled between detections) overlaps it that much. Boxes that show less
+    than half of their object (:func:`mostly_out_of_view`; ``gt`` sorted by id, frame) are
+    neither. ``match``: ``owned_overlap(gt, detections)`` if known.
     """
-    boxes = _boxes(gt)
     det_iou, det_row = match if match is not None else owned_overlap(gt, detections)
     det_score = np.where(det_row >= 0,
                          detections["score"].to_numpy(dtype=np.float64)[np.maximum(det_row, 0)]
                          if len(detections) else 0.0, 0.0)
     prop_iou, _ = owned_overlap(gt, proposals)
-    outside = outside_fraction(boxes, config.image_width, config.image_height)
-    inside = outside <= config.outside_fraction
+    inside = ~mostly_out_of_view(gt, config)
     detected = (det_iou >= config.support_iou) & inside
     supported = detected | ((prop_iou >= config.support_iou) & inside)
     return supported, detected, det_iou, det_score
+
+
+def mostly_out_of_view(gt_sorted: pd.DataFrame, config: RulesConfig) -> np.ndarray:
+    """Per GT row (sorted by id, frame): the box shows about half of its object or less, by
+    convention an out-of-view box that the evaluation file should not hold.
+
+    Either more than ``outside_fraction`` of the box lies outside the image, or the box is
+    parked at the image edge: it touches the edge, its extent across that edge is below
+    ``clipped_extent_ratio`` of the same extent of the nearest box of its track clear of the
+    edges, and it is held still (the same box as in an adjacent frame: a real box cut by the
+    edge changes from frame to frame as its object moves across the edge). That is the box
+    of an annotator who dragged it to the border and kept it there after the object left; a
+    detector that still sees the visible part of the leaving vehicle cannot tell it from a real
+    box. In the real UAVDT GT (50 sequences), 359 track-end boxes are cut below 0.55 of their
+    object's extent, and 6 of them are held.
+    """
+    boxes = _boxes(gt_sorted)
+    width, height = config.image_width, config.image_height
+    outside = outside_fraction(boxes, width, height) > config.outside_fraction
+    if config.clipped_extent_ratio <= 0 or len(gt_sorted) == 0:
+        return outside
+    margin = 1.0  # a box within a pixel of the edge touches it (boxes snap to the pixel grid)
+    cut_x = (boxes[:, 0] <= margin) | (boxes[:, 0] + boxes[:, 2] >= width - margin)
+    cut_y = (boxes[:, 1] <= margin) | (boxes[:, 1] + boxes[:, 3] >= height - margin)
+    clear = ~(cut_x | cut_y)
+    ident = gt_sorted["id"].to_numpy()
+    frame = gt_sorted["frame"].to_numpy(dtype=np.int64)
+    position = np.arange(len(boxes))
+    # The nearest clear box of the same track, before and after (forward / backward fill).
+    before = np.maximum.accumulate(np.where(clear, position, -1))
+    before = np.where((before >= 0) & (ident[np.maximum(before, 0)] == ident), before, -1)
+    after = np.minimum.accumulate(np.where(clear, position, len(boxes))[::-1])[::-1]
+    after = np.where((after < len(boxes)) & (ident[np.minimum(after, len(boxes) - 1)] == ident),
+                     after, -1)
+    gap_before = np.where(before >= 0, frame - frame[np.maximum(before, 0)], np.inf)
+    gap_after = np.where(after >= 0, frame[np.maximum(after, 0)] - frame, np.inf)
+    reference = np.where(gap_before <= gap_after, before, after)
+    known = reference >= 0
+    full = boxes[np.maximum(reference, 0), 2:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.minimum(np.where(cut_x, boxes[:, 2] / full[:, 0], np.inf),
+                           np.where(cut_y, boxes[:, 3] / full[:, 1], np.inf))
+    same = (ident[1:] == ident[:-1]) & (frame[1:] == frame[:-1] + 1) & np.all(
+        boxes[1:] == boxes[:-1], axis=1)
+    held = np.r_[False, same] | np.r_[same, False]
+    return outside | (known & held & (ratio < config.clipped_extent_ratio))
 
 
 def miss_statistics(gt_sorted: pd.DataFrame, detected: np.ndarray,
@@ -957,8 +1114,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
 
     prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
     score = np.where(spurious, prior / (prior + (1.0 - prior) * chance), end_score)
-    outside = (outside_fraction(boxes, config.image_width, config.image_height)
-               > config.outside_fraction)
+    outside = mostly_out_of_view(gt_sorted, config)
     score = np.where(outside & (leading | trailing), np.maximum(score, 0.95), score)
 
     kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
@@ -994,7 +1150,7 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
                        also_annotated: pd.DataFrame | None = None,
                        attributes: pd.DataFrame | None = None, scene=None,
                        images_used: bool = False) -> pd.DataFrame:
-    """All flag rows of one sequence: missing, gap, out_of_span and spurious.
+    """All flag rows of one sequence: missing, gap, out_of_span, spurious and drift.
 
     ``scene``: the scene motion (:class:`uavdt_refine.proposals.SceneMotion`) that tells a
     world-fixed false source from a vehicle; measure it from the images when there are any
@@ -1002,16 +1158,26 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
     motion was measured from images (selects ``whole_track_weights_images``).
 
     Columns: ``FLAG_ROW_COLUMNS`` (the flags table without ``flag_id`` and ``sequence``); groups
-    are numbered from 0 within the sequence, missing/gap groups first. Rows are ordered by
-    group, then frame.
+    are numbered from 0 within the sequence, missing/gap groups first, then removals, then
+    drift. Rows are ordered by group, then frame.
     """
+    from uavdt_refine.drift import find_drift
+
     config = config or RulesConfig()
     gt = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     match = owned_overlap(gt, detections)
     profile = detector_profile(gt, detections, config, match=match)
-    missing = find_missing(gt, proposals, ignore, config, detections, also_annotated, profile,
-                           scene, images_used)
+    # Drift claims its proposal boxes first: where a GT box slid off its object, the object's
+    # proposal is left uncovered, and find_missing would flag it again as a missing box. Every
+    # drift candidate claims, whatever its score, so the floor does not change the other kinds.
+    drift = find_drift(gt, proposals, config)
+    claimed = drift[["frame", "left", "top", "width", "height"]]
+    if also_annotated is not None and len(also_annotated):
+        claimed = pd.concat([also_annotated, claimed], ignore_index=True)
+    missing = find_missing(gt, proposals, ignore, config, detections,
+                           claimed if len(claimed) else None, profile, scene, images_used)
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match)
+    drift = drift[drift["score"].to_numpy() >= config.min_drift_score].reset_index(drop=True)
     if len(missing):
         _, missing_group = np.unique(missing["group"].to_numpy(), return_inverse=True)
         missing["group"] = missing_group
@@ -1021,7 +1187,11 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
     if len(removals):
         _, removal_group = np.unique(removals["group"].to_numpy(), return_inverse=True)
         removals["group"] = removal_group + offset
-    parts = [p for p in (missing, removals) if len(p)]
+        offset += int(removal_group.max()) + 1
+    if len(drift):
+        _, drift_group = np.unique(drift["group"].to_numpy(), return_inverse=True)
+        drift["group"] = drift_group + offset
+    parts = [p for p in (missing, removals, drift) if len(p)]
     if not parts:
         return _empty_rows()
     result = pd.concat(parts, ignore_index=True)
@@ -1036,78 +1206,237 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     """With images: add ``appearance_similarity`` to the evidence of flags tied to a GT track,
     and let it move their score.
 
-    For each group (the ``max_groups`` best-scored ones), the colour-histogram similarity
-    (1 - Bhattacharyya distance, :mod:`sftrack.appearance`) between the flagged box at the
-    group's middle frame and the nearest box of the same GT track outside the group: a missing
-    stretch that looks like its track is likelier real; an out-of-span box that looks unlike
-    the track's object is likelier empty background. The score's logit moves by
-    ``appearance_weight_* x (similarity - appearance_pivot)``. Each frame is read once.
+    Gap and missing groups (the ``max_groups`` best-scored ones): the colour-histogram
+    similarity (1 - Bhattacharyya distance, :mod:`sftrack.appearance`) between the flagged box
+    at the group's middle frame and the nearest box of the same GT track outside the group; a
+    bridged hole that looks like its track is likelier real. The logit of a gap moves by
+    ``appearance_weight_missing x (similarity - appearance_pivot)`` plus ``template_weight_missing
+    x (template match - template_pivot)``; that of an extension by
+    ``appearance_weight_extension x (similarity - appearance_pivot)`` when positive.
+
+    Out-of-span and spurious boxes are judged one by one (:func:`removal_appearance_logit`): an end
+    run often holds real boxes the detector missed next to the over-long ones, so one
+    similarity per run would pull both the same way. Each frame is read once.
     """
     config = config or RulesConfig()
-    from sftrack.appearance import bhattacharyya_similarity, colour_histograms
-
     if len(flags) == 0 or len(gt) == 0:
         return flags
-    linked = flags[flags["gt_id"] >= 0]
-    if len(linked) == 0:
-        return flags
-    best = linked.groupby("group")["score"].max().sort_values(ascending=False).head(max_groups)
-    chosen = linked[linked["group"].isin(best.index)].sort_values(["group", "frame"])
-    position = chosen.groupby("group").cumcount().to_numpy()
-    size = chosen.groupby("group")["frame"].transform("size").to_numpy()
-    middle = chosen[position == size // 2]
-    flagged_frames = {ident: rows["frame"].to_numpy()
-                      for ident, rows in linked.groupby("gt_id")}
-    by_track = {ident: rows for ident, rows in gt.groupby("id")}
-    requests = []  # (group, role, frame, box)
-    for row in middle.itertuples():
-        rows = by_track.get(row.gt_id)
-        if rows is None:
-            continue
-        frames = rows["frame"].to_numpy()
-        outside = ~np.isin(frames, flagged_frames[row.gt_id])
-        if not outside.any():
-            continue
-        nearest = np.flatnonzero(outside)[np.argmin(np.abs(frames[outside] - row.frame))]
-        reference = rows.iloc[nearest]
-        requests.append((row.group, 0, int(row.frame),
-                         (row.left, row.top, row.width, row.height)))
-        requests.append((row.group, 1, int(reference["frame"]),
-                         tuple(reference[["left", "top", "width", "height"]])))
-    if not requests:
-        return flags
-    table = pd.DataFrame(requests, columns=["group", "role", "frame", "box"])
-    histograms = {}
-    for frame, rows in table.groupby("frame"):
-        image = image_of(int(frame))
-        if image is None:
-            continue
-        values = colour_histograms(image, np.array(rows["box"].tolist(), dtype=np.float64))
-        for (group, role), histogram in zip(zip(rows["group"], rows["role"], strict=True),
-                                            values, strict=True):
-            histograms[(group, role)] = histogram
-    similarity = {}
-    for group in table["group"].unique():
-        if (group, 0) in histograms and (group, 1) in histograms:
-            similarity[group] = float(bhattacharyya_similarity(
-                histograms[(group, 0)][None], histograms[(group, 1)][None])[0, 0])
-    if not similarity:
-        return flags
-    flags = flags.copy()
-    value = flags["group"].map(similarity)
-    has = value.notna().to_numpy()
-    # A one-sided extension may continue a different object than its GT track (the tracker
-    # can switch), so its appearance is evidence only, not part of its score.
     kind = flags["kind"].to_numpy()
-    weight = np.select([kind == "gap", kind == "missing"],
-                       [config.appearance_weight_missing, 0.0], config.appearance_weight_removal)
+    linked = flags["gt_id"].to_numpy() >= 0
+    removal = np.isin(kind, ("out_of_span", "spurious")) & linked
+    pairs = [_group_middle_pairs(flags[linked & ~removal], flags[linked], gt, max_groups),
+             _removal_pairs(flags, removal, gt)]
+    pairs = pd.concat([p for p in pairs if len(p)], ignore_index=True) if any(
+        len(p) for p in pairs) else None
+    if pairs is None:
+        return flags
+    histogram, scaled, template = crop_pair_similarities(pairs, image_of)
+    cues = pairs.assign(histogram=histogram, scaled=scaled,
+                        template=template).dropna(subset=["histogram"])
+    by_group = cues[cues["role"] == "group"].set_index("key")["histogram"]
+    group_template = flags["group"].map(
+        cues[cues["role"] == "group"].set_index("key")["template"]).to_numpy(dtype=np.float64)
+    by_row = cues[cues["role"] == "box"].set_index("key")
+    flags = flags.copy()
+    group_value = flags["group"].map(by_group).to_numpy(dtype=np.float64)
+    row_value = pd.Series(np.arange(len(flags))).map(by_row["histogram"]).to_numpy(np.float64)
+    row_scaled = pd.Series(np.arange(len(flags))).map(by_row["scaled"]).to_numpy(np.float64)
+    value = np.where(removal, row_value, group_value)
+    has = ~np.isnan(value)
+    # A drift flag's box is its proposal's, which looks like the track's object whether the
+    # annotation drifted or not: its similarity is evidence only.
+    weight = np.select([kind == "gap", kind == "missing", kind == "drift"],
+                       [config.appearance_weight_missing, config.appearance_weight_extension,
+                        0.0], config.appearance_weight_removal)
     score = np.clip(flags["score"].to_numpy(dtype=np.float64), 1e-6, 1 - 1e-6)
-    shifted = _sigmoid(np.log(score / (1 - score))
-                       + weight * (value.fillna(config.appearance_pivot).to_numpy()
-                                   - config.appearance_pivot))
-    flags["score"] = np.where(has, shifted, flags["score"].to_numpy())
-    text = flags["evidence"].astype(str)
-    appended = (text.str[:-1] + ',"appearance_similarity":' + value.round(4).astype(str) + "}")
+    lift = weight * (np.nan_to_num(value, nan=config.appearance_pivot) - config.appearance_pivot)
+    # An extension that does not look like its track's object may still be a real one: the
+    # tracker can switch from an annotated vehicle onto an unannotated one.
+    lift = np.where(kind == "missing", np.maximum(lift, 0.0), lift)
+    lift += np.where(kind == "gap", config.template_weight_missing * (
+        np.nan_to_num(group_template, nan=config.template_pivot) - config.template_pivot), 0.0)
+    shift = np.where(removal, removal_appearance_logit(row_value, row_scaled, config), lift)
+    flags["score"] = np.where(has, _sigmoid(np.log(score / (1 - score)) + shift),
+                              flags["score"].to_numpy())
+    text = pd.Series(flags["evidence"].astype(str).to_numpy())
+    appended = text.str[:-1] + ',"appearance_similarity":' + pd.Series(np.round(value, 4)).astype(
+        str)
+    scaled_text = ',"scaled_image_similarity":' + pd.Series(np.round(row_scaled, 4)).astype(str)
+    template_text = ',"template_similarity":' + pd.Series(np.round(group_template, 4)).astype(str)
+    appended = (appended + scaled_text.where(removal & has, "")
+                + template_text.where((kind == "gap") & ~np.isnan(group_template), "") + "}")
     flags["evidence"] = pd.Series(np.where(has, appended, text), index=flags.index,
                                   dtype="string")
     return flags
+
+
+def removal_appearance_logit(histogram: np.ndarray, scaled: np.ndarray,
+                             config: RulesConfig) -> np.ndarray:
+    """Logit change of an out-of-span / spurious box from how it looks next to its track's
+    object: ``appearance_weight_removal x (histogram - appearance_pivot_removal) +
+    scaled_image_weight_removal x (scaled - scaled_image_pivot_removal)``, 0 where unknown.
+
+    The two cues fail differently: the colour histogram ignores layout (a grey road patch and
+    a grey car share colours), the scaled-image MSE ignores nothing but is easily moved by a
+    slightly shifted box, so together they separate an empty box from the object better."""
+    histogram = np.nan_to_num(np.asarray(histogram, dtype=np.float64),
+                              nan=config.appearance_pivot_removal)
+    scaled = np.nan_to_num(np.asarray(scaled, dtype=np.float64),
+                           nan=config.scaled_image_pivot_removal)
+    return (config.appearance_weight_removal * (histogram - config.appearance_pivot_removal)
+            + config.scaled_image_weight_removal * (scaled - config.scaled_image_pivot_removal))
+
+
+def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataFrame,
+                        max_groups: int) -> pd.DataFrame:
+    """(key=group, frame, box, reference frame and box) for the middle box of each of the
+    ``max_groups`` best-scored groups against the nearest box of its GT track outside every
+    flag linked to that track."""
+    if len(chosen) == 0:
+        return _pair_table([], [], [], [], [], "group")
+    best = chosen.groupby("group")["score"].max().sort_values(ascending=False).head(max_groups)
+    chosen = chosen[chosen["group"].isin(best.index)].sort_values(["group", "frame"])
+    position = chosen.groupby("group").cumcount().to_numpy()
+    size = chosen.groupby("group")["frame"].transform("size").to_numpy()
+    middle = chosen[position == size // 2]
+    reference = _nearest_unflagged(middle, linked, gt)
+    return _pair_table(middle["group"].to_numpy(), middle["frame"].to_numpy(), _boxes(middle),
+                       reference["ref_frame"].to_numpy(), reference[["ref_left", "ref_top",
+                       "ref_width", "ref_height"]].to_numpy(np.float64), "group")
+
+
+def _removal_pairs(flags: pd.DataFrame, removal: np.ndarray, gt: pd.DataFrame) -> pd.DataFrame:
+    """(key=row of ``flags``, frame, box, reference) for every out-of-span / spurious box: the
+    reference is the nearest box of its GT track that no removal flag names (a box of the
+    track's supported part, so its object is there)."""
+    rows = flags[removal]
+    if len(rows) == 0:
+        return _pair_table([], [], [], [], [], "box")
+    keys = np.flatnonzero(removal)
+    reference = _nearest_unflagged(rows.assign(_key=keys), rows, gt)
+    return _pair_table(reference["_key"].to_numpy(), reference["frame"].to_numpy(),
+                       _boxes(reference),
+                       reference["ref_frame"].to_numpy(),
+                       reference[["ref_left", "ref_top", "ref_width", "ref_height"]]
+                       .to_numpy(np.float64), "box")
+
+
+def _nearest_unflagged(rows: pd.DataFrame, flagged: pd.DataFrame,
+                       gt: pd.DataFrame) -> pd.DataFrame:
+    """``rows`` (with gt_id, frame) joined with the nearest-in-time box of the same GT track
+    whose frame no row of ``flagged`` for that track names (``ref_*`` columns); rows whose
+    track has no such box are dropped."""
+    named = pd.MultiIndex.from_arrays([flagged["gt_id"].to_numpy(np.int64),
+                                       flagged["frame"].to_numpy(np.int64)])
+    clean = gt[~pd.MultiIndex.from_arrays([gt["id"].to_numpy(np.int64),
+                                           gt["frame"].to_numpy(np.int64)]).isin(named)]
+    clean = pd.DataFrame({"gt_id": clean["id"].to_numpy(np.int64),
+                          "ref_frame": clean["frame"].to_numpy(np.int64),
+                          **{f"ref_{c}": clean[c].to_numpy(np.float64)
+                             for c in ("left", "top", "width", "height")}})
+    query = rows.assign(gt_id=rows["gt_id"].to_numpy(np.int64),
+                        frame=rows["frame"].to_numpy(np.int64))
+    query = query.assign(_order=np.arange(len(query))).sort_values("frame", kind="stable")
+    joined = pd.merge_asof(query, clean.sort_values("ref_frame", kind="stable"),
+                           left_on="frame", right_on="ref_frame", by="gt_id",
+                           direction="nearest")
+    joined = joined.dropna(subset=["ref_frame"]).sort_values("_order", kind="stable")
+    return joined.astype({"ref_frame": np.int64}).drop(columns="_order").reset_index(drop=True)
+
+
+def _pair_table(key, frame, box, ref_frame, ref_box, role: str) -> pd.DataFrame:
+    box = np.asarray(box, dtype=np.float64).reshape(-1, 4)
+    ref_box = np.asarray(ref_box, dtype=np.float64).reshape(-1, 4)
+    return pd.DataFrame({"key": np.asarray(key, dtype=np.int64), "role": role,
+                         "frame": np.asarray(frame, dtype=np.int64),
+                         **{c: box[:, i] for i, c in enumerate(("left", "top", "width",
+                                                                "height"))},
+                         "ref_frame": np.asarray(ref_frame, dtype=np.int64),
+                         **{f"ref_{c}": ref_box[:, i] for i, c in enumerate(
+                             ("left", "top", "width", "height"))}})
+
+
+class PairCues(NamedTuple):
+    """Per crop pair: how alike the two crops look, by three cues (NaN where unknown)."""
+
+    histogram: np.ndarray
+    """Colour-histogram similarity (1 - Bhattacharyya distance)."""
+    scaled: np.ndarray
+    """Scaled-image similarity (1 - MSE of the 64 x 64 resized crops / 255^2)."""
+    template: np.ndarray
+    """Best normalised cross-correlation of the reference crop's grey patch placed near the
+    box (within ``template_radius`` of its size): is that very object there, give or take a
+    few pixels? Unlike the other two it is blind to a slightly misplaced box. NaN where the
+    reference patch is flat or not wholly inside its frame."""
+
+
+def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.ndarray | None],
+                           scaled_size: int = 64, template_radius: float = 0.3) -> PairCues:
+    """Per pair (``frame`` + tlwh box against ``ref_frame`` + ``ref_`` box): the colour-histogram
+    and the scaled-image similarity (SFTrack's two second-association cues,
+    :mod:`sftrack.appearance`) and the template match (:class:`PairCues`); NaN where a frame
+    cannot be read. Every frame is read once and each distinct crop is measured once (a
+    track's reference box serves its whole run)."""
+    import cv2
+
+    from sftrack.appearance import (
+        best_template_match,
+        colour_histograms,
+        grey_template,
+        scaled_images,
+    )
+
+    count = len(pairs)
+    sides = pd.DataFrame({
+        "frame": np.r_[pairs["frame"].to_numpy(), pairs["ref_frame"].to_numpy()],
+        **{c: np.r_[pairs[c].to_numpy(), pairs[f"ref_{c}"].to_numpy()]
+           for c in ("left", "top", "width", "height")}})
+    crops = sides.drop_duplicates(ignore_index=True)
+    crop_of = pd.MultiIndex.from_frame(crops).get_indexer(pd.MultiIndex.from_frame(sides))
+    histograms = np.zeros((len(crops), 512))
+    scaled = np.zeros((len(crops), scaled_size * scaled_size * 3), dtype=np.uint8)
+    valid = np.zeros(len(crops), dtype=bool)
+    readable = np.zeros(len(crops), dtype=bool)
+    crop_boxes = _boxes(crops)
+    radius = np.maximum(template_radius * crop_boxes[:, 2:].max(axis=1), 4.0)
+    templates: dict[int, np.ndarray | None] = {}
+    windows: dict[int, tuple[np.ndarray, int, int]] = {}
+    for frame, rows in crops.groupby("frame").indices.items():
+        image = image_of(int(frame))
+        if image is None:
+            continue
+        boxes = crop_boxes[rows]
+        histograms[rows] = colour_histograms(image, boxes)
+        scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size)
+        readable[rows] = True
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+        for row, box in zip(rows, boxes, strict=True):
+            templates[row] = grey_template(grey, box)
+            x0 = max(int(np.floor(box[0] - radius[row])), 0)
+            y0 = max(int(np.floor(box[1] - radius[row])), 0)
+            x1 = int(np.ceil(box[0] + box[2] + radius[row]))
+            y1 = int(np.ceil(box[1] + box[3] + radius[row]))
+            windows[row] = (grey[y0:y1, x0:x1], x0, y0)
+    a, b = crop_of[:count], crop_of[count:]
+    template = np.full(count, np.nan)
+    for k in range(count):
+        patch = templates.get(b[k])
+        if patch is None or a[k] not in windows:
+            continue
+        window, x0, y0 = windows[a[k]]
+        box = crop_boxes[a[k]]
+        found = best_template_match(window, patch, (box[0] + box[2] / 2 - x0,
+                                                    box[1] + box[3] / 2 - y0), radius[a[k]])
+        if found is not None:
+            template[k] = found[0]
+    ok = readable[a] & readable[b]
+    # Row-wise forms of bhattacharyya_similarity and mse_similarity (pair k with pair k only).
+    coefficient = np.sqrt(histograms[a] * histograms[b]).sum(axis=1)
+    mass = np.sqrt(histograms[a].sum(axis=1) * histograms[b].sum(axis=1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        coefficient = np.where(mass > np.finfo(float).eps, coefficient / mass, 0.0)
+    histogram = 1.0 - np.sqrt(np.clip(1.0 - coefficient, 0.0, None))
+    difference = scaled[a].astype(np.float32) - scaled[b].astype(np.float32)
+    mse = 1.0 - (difference * difference).mean(axis=1) / 255.0**2
+    mse = np.where(valid[a] & valid[b], mse, 0.0)
+    return PairCues(np.where(ok, histogram, np.nan), np.where(ok, mse, np.nan), template)

@@ -17,9 +17,10 @@ process pool with ``jobs`` workers, so memory is bounded by one sequence per wor
 A sequence that fails is reported (in ``summary.json`` and on the terminal) while the others
 finish. Then it writes into ``OUT``: ``flags.parquet`` and ``flags.csv`` (the flags contract,
 :mod:`uavdt_refine.flags`), ``proposals.parquet`` (sequence, frame, track_id, left, top, width,
-height, score, category, detected: for drawing proposal boxes), ``summary.json`` (counts per
-sequence and kind, settings, tool version, input checksums, failures) and ``report.html``
-(:mod:`uavdt_refine.report`). Every file is written atomically; the dataset is only read.
+height, score, category, detected, image_matched: for drawing proposal boxes), ``summary.json``
+(counts per sequence and kind, settings, tool version, input checksums, failures) and
+``report.html`` (:mod:`uavdt_refine.report`). Every file is written atomically; the dataset is
+only read.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ from uavdt_refine.proposals import ProposalConfig, empty_proposals
 from uavdt_refine.rules import RulesConfig
 
 PROPOSAL_FILE_COLUMNS = ("sequence", "frame", "track_id", "left", "top", "width", "height",
-                         "score", "category", "detected")
+                         "score", "category", "detected", "image_matched")
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,16 @@ def _read_ignore(dataset: DatasetRoot, sequence: str) -> pd.DataFrame | None:
     return read_gt(path, "ignore") if path.is_file() else None
 
 
+def _read_frame(dataset: DatasetRoot, sequence: str, frame: int,
+                mode: int | None = None) -> np.ndarray | None:
+    """One frame (BGR, or as ``mode`` says: a ``cv2.IMREAD_*`` flag), None if unreadable."""
+    import cv2
+
+    path = dataset.image_path(sequence, frame)
+    return None if path is None else cv2.imread(
+        str(path), cv2.IMREAD_COLOR if mode is None else mode)
+
+
 def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os.PathLike,
                   config: ScanConfig, use_images: bool = True,
                   progress=None) -> SequenceResult:
@@ -211,11 +222,14 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     loaded = time.perf_counter()
     proposals = build_proposals(detections, config.proposals, frame_rate=config.frame_rate,
                                 images=images, progress=tracker_progress, scene=scene)
-    tracked = time.perf_counter()
     if images is not None:
-        from uavdt_refine.proposals import scene_motion_from_matrices
+        from uavdt_refine.proposals import extend_with_images, scene_motion_from_matrices
 
         scene = scene_motion_from_matrices(matrices)
+        proposals = extend_with_images(
+            proposals, lambda frame: _read_frame(dataset, sequence, frame, cv2.IMREAD_GRAYSCALE),
+            scene, frames, config.proposals)
+    tracked = time.perf_counter()
     if images is None:
         flags = find_discrepancies(gt, detections, proposals, ignore, config.rules,
                                    also_annotated, attributes, scene)
@@ -227,12 +241,16 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         from uavdt_refine.rules import add_appearance_evidence
 
         unfloored = dataclasses.replace(config.rules, min_missing_score=0.0,
-                                        min_removal_score=0.0)
+                                        min_removal_score=0.0, min_drift_score=0.0)
         flags = find_discrepancies(gt, detections, proposals, ignore, unfloored,
                                    also_annotated, attributes, scene, images_used=True)
-        flags = add_appearance_evidence(flags, gt, images, config.rules)
-        floor = np.where(flags["kind"].isin(["missing", "gap"]), config.rules.min_missing_score,
-                         config.rules.min_removal_score)
+        # Read the frames again without the camera-motion estimator (the tracker is done).
+        flags = add_appearance_evidence(flags, gt, lambda frame: _read_frame(dataset, sequence,
+                                                                             frame), config.rules)
+        kind = flags["kind"]
+        floor = np.select([kind.isin(["missing", "gap"]).to_numpy(), (kind == "drift").to_numpy()],
+                          [config.rules.min_missing_score, config.rules.min_drift_score],
+                          config.rules.min_removal_score)
         flags = flags[flags["score"].to_numpy() >= floor].reset_index(drop=True)
     flags.insert(0, "sequence", sequence)
     if progress is not None:
@@ -475,7 +493,8 @@ def assemble_proposals(results: list[SequenceResult]) -> pd.DataFrame:
         table = pd.concat(parts, ignore_index=True)
     table = table[list(PROPOSAL_FILE_COLUMNS)]
     return table.astype({"sequence": "string", "frame": "int64", "track_id": "int64",
-                         "score": "float64", "category": "int64", "detected": "bool"})
+                         "score": "float64", "category": "int64", "detected": "bool",
+                         "image_matched": "bool"})
 
 
 def _write_parquet(table: pd.DataFrame, path: Path) -> None:

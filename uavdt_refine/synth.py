@@ -17,8 +17,11 @@ Both write ``OUT/truth/`` next to the dataset::
 
 Error kinds (:func:`inject_errors`): ``missing_box``, ``missing_track`` and ``gap`` rows are boxes
 of the clean truth that the published GT lacks; ``early_start``, ``late_end`` and
-``spurious_track`` rows are boxes of the published GT that the truth lacks. So, box for box,
-published = clean - (missing_box + missing_track + gap) + (early_start + late_end + spurious_track).
+``spurious_track`` rows are boxes of the published GT that the truth lacks. A ``drift`` row is the
+true box of a (frame, id) whose published box slid away from the object; its ``drifted`` twin
+(same frame and id) is the box the published GT shows instead. So, box for box,
+published = clean - (missing_box + missing_track + gap + drift)
+                + (early_start + late_end + spurious_track + drifted).
 """
 
 from __future__ import annotations
@@ -67,6 +70,10 @@ DETECTOR_NAME = "synth"
 TRUTH_FOLDER = "truth"
 REMOVED_KINDS = ("missing_box", "missing_track", "gap")
 ADDED_KINDS = ("early_start", "late_end", "spurious_track")
+MOVED_KINDS = ("drift", "drifted")
+"""A drifted annotation: ``drift`` holds the true box, ``drifted`` the published one. Neither is
+in REMOVED_KINDS / ADDED_KINDS: the box is there, only in the wrong place, so it is scored as
+its own kind and never as a missing or an extra box."""
 INJECTED_KINDS = (
     "missing_box",
     "missing_track",
@@ -74,6 +81,7 @@ INJECTED_KINDS = (
     "late_end",
     "spurious_track",
     "gap",
+    *MOVED_KINDS,
 )
 INJECTED_COLUMNS = ("sequence", "kind", "frame", "id", "left", "top", "width", "height")
 MOTION_COLUMNS = ("a00", "a01", "a02", "a10", "a11", "a12")
@@ -93,7 +101,8 @@ class InjectionConfig:
     Rates are shares of the sequence's boxes (``missing_box_rate``) or tracks (the others);
     each kind gets at least ``min_each`` events when the sequence has room for them. A track
     carries at most one track-level error (missing_track, early_start, late_end, gap), so the
-    kinds never blur into each other; missing boxes avoid tracks that lost other boxes.
+    kinds never blur into each other; missing boxes avoid tracks that lost other boxes, and drift
+    stretches take only tracks no other error touches.
     """
 
     missing_box_rate: float = 0.01
@@ -109,6 +118,15 @@ class InjectionConfig:
     spurious_length: tuple[int, int] = (10, 60)
     gap_rate: float = 0.05
     gap_length: tuple[int, int] = (5, 20)
+    drift_rate: float = 0.05
+    """Share of tracks with one drift stretch: the annotated box slides away from the object and
+    back, like a box interpolated between keyframes that lags a turning vehicle."""
+    drift_length: tuple[int, int] = (8, 40)
+    """Frames of one drift stretch. It lies inside the track, clear of its first and last three
+    boxes."""
+    drift_peak: tuple[float, float] = (0.6, 1.5)
+    """Largest offset of a drift stretch, in box widths (x) and heights (y) along a random
+    direction. From 0.6 on, the worst box overlaps the true one by IoU < 0.3."""
     min_each: int = 1
     min_track_length: int = 20
     """Tracks with fewer boxes are left alone by the track-level errors."""
@@ -123,10 +141,16 @@ class InjectionConfig:
             "late_end_rate",
             "spurious_track_rate",
             "gap_rate",
+            "drift_rate",
             "min_inside",
         ))
-        for name in ("missing_box_run", "extension", "spurious_length", "gap_length"):
+        for name in ("missing_box_run", "extension", "spurious_length", "gap_length",
+                     "drift_length"):
             _check_pair(name, getattr(self, name))
+        require(
+            len(self.drift_peak) == 2 and 0 < self.drift_peak[0] <= self.drift_peak[1],
+            f"drift_peak must be a (min, max) pair with 0 < min <= max, got {self.drift_peak!r}",
+        )
         require(
             isinstance(self.min_each, int) and self.min_each >= 0,
             f"min_each must be an integer >= 0, got {self.min_each!r}",
@@ -422,13 +446,92 @@ def inject_errors(
         added.append(_added_rows(kind, frames, next_id, boxes, _attributes_for(kind, category)))
         next_id += 1
 
+    # Drift last, from its own random stream, so the errors above stay exactly as they were.
+    moved = box_values.copy()
+    for track, rows, boxes in _drift_stretches(
+        box_values,
+        clean["frame"].to_numpy(dtype=np.int64),
+        starts,
+        lengths,
+        [t for t in range(n_tracks) if t not in used],
+        evaluable & ~spoken,
+        _sequence_rng(seed, sequence, 0xD21F7),
+        config,
+        count_for(config.drift_rate, n_tracks),
+        image_size,
+        integral,
+    ):
+        frames = clean["frame"].to_numpy()[rows]
+        record("drift", frames, int(track_ids[track]), box_values[rows])
+        record("drifted", frames, int(track_ids[track]), boxes)
+        moved[rows] = boxes
+
     injected_table = pd.concat(injected, ignore_index=True) if injected else _empty_injected()
     injected_table = _normalise_injected(injected_table)
     removed = np.concatenate(removed_rows) if removed_rows else np.zeros(0, dtype=np.int64)
     keep = np.ones(len(clean), dtype=bool)
     keep[removed] = False
-    published = pd.concat([clean[keep], *added], ignore_index=True) if added else clean[keep]
+    kept = clean.copy()
+    kept[["left", "top", "width", "height"]] = moved
+    kept = kept[keep]
+    published = pd.concat([kept, *added], ignore_index=True) if added else kept
     return sort_gt(published.reset_index(drop=True)), injected_table
+
+
+def _drift_stretches(
+    box_values: np.ndarray,
+    frames: np.ndarray,
+    starts: np.ndarray,
+    lengths: np.ndarray,
+    free: list[int],
+    usable: np.ndarray,
+    rng: np.random.Generator,
+    config: InjectionConfig,
+    count: int,
+    image_size: tuple[int, int],
+    integral: bool,
+    attempts: int = 3,
+) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """(track, rows, published boxes) of up to ``count`` drift stretches on the ``free`` tracks
+    (those without a track-level error), at most one per track.
+
+    The offset follows a raised-cosine bump, ``peak * sin^2(pi t)`` over the stretch, in a random
+    direction scaled by each box's width and height: it grows from nothing, peaks mid-stretch
+    and fades out again, the way a box interpolated between two keyframes lags an object that
+    does not move in a straight line. Stretches sit on consecutive frames of ``usable`` boxes
+    (in the evaluation file, not removed by another error) with three usable boxes either side,
+    clear of the track's first and last three boxes, and every drifted box stays fully inside the
+    image; a track gets ``attempts`` tries. Only rows whose box really changes (after pixel
+    rounding) count.
+    """
+    low, high = config.drift_length
+    made: list[tuple[int, np.ndarray, np.ndarray]] = []
+    for track in rng.permutation(np.asarray(free, dtype=np.int64)):
+        for _attempt in range(attempts):
+            if len(made) >= count:
+                return made
+            length = min(int(rng.integers(low, high + 1)), int(lengths[track]) - 6)
+            if length < low:
+                break
+            first = starts[track] + 3 + int(rng.integers(0, lengths[track] - length - 5))
+            rows = np.arange(first - 3, first + length + 3)
+            peak = rng.uniform(*config.drift_peak)
+            angle = rng.uniform(0.0, 2.0 * np.pi)
+            if not usable[rows].all() or (np.diff(frames[rows]) != 1).any():
+                continue
+            rows = rows[3:-3]
+            bump = np.sin(np.pi * np.arange(1, length + 1) / (length + 1)) ** 2
+            true = box_values[rows]
+            shifted = true.copy()
+            shifted[:, 0] += peak * bump * np.cos(angle) * true[:, 2]
+            shifted[:, 1] += peak * bump * np.sin(angle) * true[:, 3]
+            if (_inside_share(shifted, image_size) < 1.0).any():
+                continue
+            shifted = _clip_boxes(shifted, image_size, integral)
+            changed = (shifted != true).any(axis=1)
+            made.append((int(track), rows[changed], shifted[changed]))
+            break
+    return made
 
 
 def _empty_injected() -> pd.DataFrame:
@@ -540,7 +643,8 @@ def apply_injection(
 
     Removed kinds drop the (frame, id) rows they name (if present); added kinds add their boxes
     with the constant attributes of ``kind`` ('gt': 1, 1, -1; 'whole': in view, not occluded and
-    the track's category). Used to keep ``SEQ_gt.txt`` consistent with ``SEQ_gt_whole.txt``.
+    the track's category); ``drifted`` rows move the box of their (frame, id), keeping its
+    attributes. Used to keep ``SEQ_gt.txt`` consistent with ``SEQ_gt_whole.txt``.
     """
     kind = kind or _kind_of_table(clean)
     removed = injected[injected["kind"].isin(REMOVED_KINDS)]
@@ -552,6 +656,17 @@ def apply_injection(
             [removed["frame"].to_numpy(np.int64), removed["id"].to_numpy(np.int64)]
         )
     )
+    drifted = injected[injected["kind"] == "drifted"]
+    target = key.get_indexer(
+        pd.MultiIndex.from_arrays(
+            [drifted["frame"].to_numpy(np.int64), drifted["id"].to_numpy(np.int64)]
+        )
+    )
+    if (target >= 0).any():
+        clean = clean.copy()
+        columns = [clean.columns.get_loc(name) for name in ("left", "top", "width", "height")]
+        values = drifted[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
+        clean.iloc[target[target >= 0], columns] = values[target >= 0]
     parts = [clean[~drop]]
     categories = clean.groupby("id")["category"].first().to_dict() if kind == "whole" else {}
     for track_id, rows in injected[injected["kind"].isin(ADDED_KINDS)].groupby("id", sort=True):
@@ -648,8 +763,11 @@ injected.csv  (sequence, kind, frame, id, left, top, width, height)
     early_start, late_end: boxes the published GT adds before a track's true start or after its
         true end, with the track's id (its motion extrapolated; held at the image border).
     spurious_track: boxes of a track the published GT adds where there is no object (a fresh id).
-    published = clean - (missing_box + missing_track + gap)
-                      + (early_start + late_end + spurious_track),
+    drift, drifted: a stretch of 8-40 frames inside a track where the published box slides away
+        from the object and back (a lagging interpolated annotation); per frame, drift holds the
+        true box and drifted (same frame and id) the published one.
+    published = clean - (missing_box + missing_track + gap + drift)
+                      + (early_start + late_end + spurious_track + drifted),
     box for box, in SEQ_gt_whole.txt; SEQ_gt.txt holds the same change restricted to its boxes.
 
 camera_motion.csv  (sequence, frame, a00, a01, a02, a10, a11, a12)

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 import viser
 
 from uavdt_refine.flags import ADDING_KINDS
@@ -183,6 +184,37 @@ class ReviewServer:
                     except Exception as error:  # noqa: BLE001 - a closed tab must not stop play
                         print(f"review: play failed: {error}", flush=True)
 
+
+
+def gt_overlay_boxes(rows: pd.DataFrame, edits: list[dict],
+                     drifted: set[int]) -> list[OverlayBox]:
+    """The GT boxes of one frame as drawn: deleted, modified (at the new place, with a new id if
+    reassigned), added in review, moved by a drift flag (``drifted``: the ids a drift flag that
+    is not rejected would move; drawn dotted at the old place, so the box being corrected is
+    clear next to the flag's box), or as annotated."""
+    deleted = {e["payload"]["id"] for e in edits if e["action"] == "delete"}
+    modified = {e["payload"]["id"]: e["payload"] for e in edits if e["action"] == "modify"}
+    boxes = []
+    for row in rows.itertuples():
+        box = [row.left, row.top, row.width, row.height]
+        if row.id in deleted:
+            boxes.append(OverlayBox(*box, "gt_deleted", f"{row.id} deleted"))
+        elif row.id in modified:
+            change = modified[row.id]
+            box = [change.get(k, v) for k, v in zip(("left", "top", "width", "height"), box,
+                                                     strict=True)]
+            label = f"{row.id}->{change['new_id']}" if "new_id" in change else str(row.id)
+            boxes.append(OverlayBox(*box, "gt_modified", label))
+        elif row.id in drifted:
+            boxes.append(OverlayBox(*box, "gt_drifted", f"{row.id} (drift)"))
+        else:
+            boxes.append(OverlayBox(*box, "gt", str(row.id)))
+    for edit in edits:
+        if edit["action"] == "add":
+            p = edit["payload"]
+            boxes.append(OverlayBox(p["left"], p["top"], p["width"], p["height"], "gt_added",
+                                    f"+{p.get('id', 'new')}"))
+    return boxes
 
 class Session:
     """One browser tab: what it shows (sequence, frame, current flag, filters) and its controls.
@@ -456,29 +488,13 @@ class Session:
             boxes += [OverlayBox(r.left, r.top, r.width, r.height, "proposal", f"p{r.track_id}")
                       for r in proposals.itertuples()]
         edits = state.gt_edits_at(sequence, frame)
-        deleted = {e["payload"]["id"] for e in edits if e["action"] == "delete"}
-        modified = {e["payload"]["id"]: e["payload"] for e in edits if e["action"] == "modify"}
-        for row in data.gt(sequence).rows(frame).itertuples():
-            box = [row.left, row.top, row.width, row.height]
-            if row.id in deleted:
-                boxes.append(OverlayBox(*box, "gt_deleted", f"{row.id} deleted"))
-            elif row.id in modified:
-                change = modified[row.id]
-                box = [change.get(k, v) for k, v in zip(("left", "top", "width", "height"), box,
-                                                         strict=True)]
-                label = f"{row.id}->{change['new_id']}" if "new_id" in change else str(row.id)
-                boxes.append(OverlayBox(*box, "gt_modified", label))
-            else:
-                boxes.append(OverlayBox(*box, "gt", str(row.id)))
-        for edit in edits:
-            if edit["action"] == "add":
-                p = edit["payload"]
-                boxes.append(OverlayBox(p["left"], p["top"], p["width"], p["height"], "gt_added",
-                                        f"+{p.get('id', 'new')}"))
+        flagged = [data.flag(int(position)) for position in data.flags_at(sequence, frame)]
+        drifted = {int(f["gt_id"]) for f in flagged if f["kind"] == "drift" and (
+            state.effective_for(int(f["flag_id"])) or {}).get("action") != "reject"}
+        boxes += gt_overlay_boxes(data.gt(sequence).rows(frame), edits, drifted)
         current = self._flag()
         current_id = -1 if current is None else int(current["flag_id"])
-        for position in data.flags_at(sequence, frame):
-            flag = data.flag(int(position))
+        for flag in flagged:
             flag_id = int(flag["flag_id"])
             decided = state.effective_for(flag_id)
             box = flag

@@ -36,6 +36,7 @@ STYLES: dict[str, BoxStyle] = {
     "gt_added": BoxStyle("#22c55e", 2.0, "6 3", "none", "GT box added in review"),
     "gt_modified": BoxStyle("#a3e635", 2.0, None, "none", "GT box changed in review"),
     "gt_deleted": BoxStyle("#ef4444", 1.5, "3 3", "none", "GT box deleted in review"),
+    "gt_drifted": BoxStyle("#22c55e", 2.0, "1 3", "none", "GT box a drift flag moves"),
     "proposal": BoxStyle("#38bdf8", 1.2, "2 2", "none", "tracker proposal (p id)", True),
     "flag": BoxStyle("#f59e0b", 1.8, "5 3", "none", "other flag (f id)"),
     "flag_accept": BoxStyle("#f59e0b", 1.8, None, "none", "accepted flag"),
@@ -98,8 +99,8 @@ def overlay_html(frame: DisplayFrame, boxes: list[OverlayBox], caption: str = ""
 
 
 def legend_html(styles: tuple[str, ...] = ("current", "flag", "flag_accept", "flag_reject",
-                                           "gt", "gt_added", "gt_deleted", "proposal",
-                                           "ignore")) -> str:
+                                           "gt", "gt_added", "gt_deleted", "gt_drifted",
+                                           "proposal", "ignore")) -> str:
     """A one-line legend of the box colours."""
     items = []
     for name in styles:
