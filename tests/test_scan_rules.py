@@ -12,6 +12,7 @@ from sftrack.boxes import intersection_over_area, iou_matrix
 from uavdt_refine.rules import (
     RulesConfig,
     add_appearance_evidence,
+    below_annotated_out_of_view,
     best_overlap,
     crop_pair_similarities,
     find_discrepancies,
@@ -140,6 +141,29 @@ def test_proposal_that_outlives_its_gt_track_flags_the_missing_end_of_that_track
     assert set(flags["kind"]) == {"missing"} and set(flags["gt_id"]) == {4}
 
 
+def test_an_extension_the_detector_stops_backing_scores_lower_than_a_detected_one():
+    # The proposal is detected in every annotated frame; past the GT end it is backed in every
+    # frame (the object still there) or in 1 of 10 (the tracker coasting on something else).
+    full = track(4, range(1, 51), 200, 200)
+    gt = full[full["frame"] <= 40]
+    detections = as_detections(full)
+    coasting = as_proposal(full, 1)
+    coasting.loc[(coasting["frame"] > 40) & (coasting["frame"] % 10 != 0), "detected"] = False
+    scores = {}
+    for name, proposals in (("backed", as_proposal(full, 1)), ("coasting", coasting)):
+        for weight in (0.0, 4.0):
+            config = RulesConfig(min_missing_score=0.0, extension_drop_weight=weight)
+            flags = find_missing(gt, proposals, None, config, detections)
+            assert list(flags["frame"]) == list(range(41, 51)) and set(flags["gt_id"]) == {4}
+            scores[name, weight] = flags["score"].iloc[0]
+    # Only the stretch whose hit rate falls far below its proposal's (1.0 -> 0.1) pays.
+    assert scores["backed", 4.0] == pytest.approx(scores["backed", 0.0])
+    assert scores["coasting", 4.0] < scores["coasting", 0.0]
+    # The drop beyond the allowance (0.9 - 0.2) costs weight x that in logit.
+    logit = {key: np.log(value / (1 - value)) for key, value in scores.items()}
+    assert logit["coasting", 0.0] - logit["coasting", 4.0] == pytest.approx(4.0 * 0.7, abs=1e-6)
+
+
 def test_proposal_that_leaves_its_gt_track_is_not_attached_to_it():
     gt = track(4, range(1, 51), 200, 200)
     wanderer = pd.concat([gt[gt["frame"] <= 25], track(4, range(26, 51), 600, 400)])
@@ -214,6 +238,9 @@ def test_find_discrepancies_numbers_groups_uniquely_across_kinds():
     ({"clipped_extent_ratio": -0.1}, "clipped_extent_ratio"),
     ({"appearance_pivot_removal": 1.5}, "appearance_pivot_removal"),
     ({"scaled_image_pivot_removal": -1.0}, "scaled_image_pivot_removal"),
+    ({"extension_drop_weight": -1.0}, "extension_drop_weight"),
+    ({"extension_drop_allowance": 1.5}, "extension_drop_allowance"),
+    ({"keep_out_of_view_removals": 1}, "keep_out_of_view_removals"),
 ])
 def test_bad_rules_settings_fail_with_their_name(changes, name):
     with pytest.raises(ValueError, match=name):
@@ -387,6 +414,53 @@ def test_a_box_parked_at_the_image_edge_is_out_of_view_even_when_detected():
     assert len(off) == 0
 
 
+def _dragged_along_the_top_edge(shrinking: bool) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(GT, whole file) of track 6: clear of the edges in frames 1-20, leaving through the top
+    edge in frames 21-27 (marked out of view, so not in the GT file), then 20 boxes marked in
+    view at the edge, creeping right a pixel every 3 frames: 19 pixels high throughout (an
+    annotator dragging the box along the border) or still shrinking (a real object)."""
+    clear = track(6, range(1, 21), 300, 50, vx=1.0, w=20.0, h=34.0)
+    leaving = track(6, range(21, 28), 320, 0, vx=1.0, w=20.0, h=34.0)
+    leaving["height"] = np.arange(33, 19, -2, dtype=float)
+    dragged = track(6, range(28, 48), 327, 0, vx=0.0, w=19.0, h=19.0)
+    dragged["left"] += np.arange(20) // 3
+    if shrinking:
+        dragged["height"] = 19.0 - 0.75 * np.arange(20)
+    gt = pd.concat([clear, dragged], ignore_index=True)
+    whole = pd.concat([clear.assign(out_of_view=1), leaving.assign(out_of_view=3),
+                       dragged.assign(out_of_view=1)], ignore_index=True)
+    return gt, whole.assign(occlusion=1, category=1)
+
+
+def test_boxes_dragged_along_the_edge_past_boxes_marked_out_of_view_are_removed():
+    config = RulesConfig()
+    gt, whole = _dragged_along_the_top_edge(shrinking=False)
+    hit = below_annotated_out_of_view(gt.sort_values(["id", "frame"]), whole, config)
+    assert list(gt["frame"][hit]) == list(range(28, 48))
+    # Something still overlaps the dragged boxes (a neighbour leaving, the object's last pixels).
+    detections = as_detections(gt)
+    flags = find_removals(gt, detections, detections.iloc[:0], config, whole)
+    assert list(flags["frame"]) == list(range(28, 48)) and set(flags["kind"]) == {"out_of_span"}
+    assert (flags["score"] >= config.min_removal_score).all()
+    assert len(find_removals(gt, detections, detections.iloc[:0], config)) == 0
+    off = RulesConfig(out_of_view_tolerance=-1.0)
+    assert len(find_removals(gt, detections, detections.iloc[:0], off, whole)) == 0
+    # A box that keeps shrinking across the edge is a real object going out: left alone.
+    gt, whole = _dragged_along_the_top_edge(shrinking=True)
+    assert not below_annotated_out_of_view(gt, whole, config).any()
+
+
+def test_cut_boxes_before_the_marked_ones_are_not_out_of_view():
+    # A real exit: in view, cut and still marked in view (frames 21-23), marked out of view
+    # (24-27). The cut in-view boxes lie between the clear part and the marked ones.
+    _, whole = _dragged_along_the_top_edge(shrinking=False)
+    whole = whole[whole["frame"] <= 27].copy()
+    whole.loc[whole["frame"].between(21, 23), "out_of_view"] = 1
+    whole.loc[whole["frame"].between(21, 23), "height"] = 19.0  # held at one size
+    gt = whole[whole["out_of_view"] == 1][["frame", "id", "left", "top", "width", "height"]]
+    assert not below_annotated_out_of_view(gt.reset_index(drop=True), whole, RulesConfig()).any()
+
+
 def _painted_frames(car_frames: set[int], car_box: tuple[int, int, int, int]):
     """Frames of textured grey ground with a red car painted at ``car_box`` in ``car_frames``."""
     rng = np.random.default_rng(0)
@@ -401,6 +475,32 @@ def _painted_frames(car_frames: set[int], car_box: tuple[int, int, int, int]):
         return image
 
     return image_of
+
+
+def test_a_group_whose_track_is_flagged_throughout_keeps_its_score_without_a_reference():
+    # GT track 4 (frames 1-10) is flagged spurious box by box; a proposal continues it in
+    # frames 11-14 (a missing extension linked to it), and track 5 has a gap at frames 15-16.
+    # Track 4 has no unflagged box to compare with, so only track 5's gap gets appearance.
+    gt = pd.concat([track(4, range(1, 11), 400, 200, vx=0.0),
+                    track(5, [*range(1, 15), *range(17, 25)], 100, 100, vx=0.0)],
+                   ignore_index=True)
+    box = {"left": 400.0, "top": 200.0, "width": 30.0, "height": 20.0, "proposal_id": 1,
+           "category": 1, "evidence": "{}"}
+    flags = pd.DataFrame([
+        *({"frame": f, "kind": "spurious", "gt_id": 4, "group": 0, "score": 0.9, **box}
+          for f in range(1, 11)),
+        *({"frame": f, "kind": "missing", "gt_id": 4, "group": 1, "score": 0.5, **box}
+          for f in range(11, 15)),
+        *({"frame": f, "kind": "gap", "gt_id": 5, "group": 2, "score": 0.5,
+           **{**box, "left": 100.0, "top": 100.0}} for f in (15, 16))])
+    images = _painted_frames(set(range(1, 25)), (100, 100, 30, 20))
+    judged = add_appearance_evidence(flags, gt, images, RulesConfig())
+    extension = judged[judged["group"] == 1]
+    assert (extension["score"] == 0.5).all()
+    assert not extension["evidence"].str.contains("appearance_similarity").any()
+    gap = judged[judged["group"] == 2]
+    assert gap["evidence"].str.contains("template_similarity").all()
+    assert (gap["score"] > 0.5).all()
 
 
 def test_removal_appearance_is_judged_box_by_box():
@@ -422,6 +522,25 @@ def test_removal_appearance_is_judged_box_by_box():
     # One run, two verdicts: the car's boxes fall below the floor, the bare ones rise above it.
     assert (after[car] < before[car]).all() and (after[car] < 0.5).all()
     assert (after[~car] > before[~car]).all() and (after[~car] >= 0.5).all()
+
+
+def test_appearance_does_not_lower_an_out_of_view_end_box():
+    # The boxes of frames 41-50 are out of view (evidence mostly_outside_image) but still show
+    # the car's last pixels, which look like the track's object.
+    gt = track(3, range(1, 51), 400, 200, vx=0.0)
+    image_of = _painted_frames(set(range(1, 51)), (400, 200, 30, 20))
+    box = {"left": 400.0, "top": 200.0, "width": 30.0, "height": 20.0, "proposal_id": -1,
+           "category": 1, "gt_id": 3, "group": 0, "kind": "out_of_span", "score": 0.95}
+    flags = pd.DataFrame([{"frame": f, **box, "evidence": '{"mostly_outside_image":true}'}
+                          for f in range(41, 51)])
+    kept = add_appearance_evidence(flags, gt, image_of, RulesConfig())
+    assert kept["score"].to_numpy() == pytest.approx(0.95)
+    assert kept["evidence"].str.contains("appearance_similarity").all()
+    lowered = add_appearance_evidence(flags, gt, image_of,
+                                      RulesConfig(keep_out_of_view_removals=False))
+    assert (lowered["score"] < 0.9).all()
+    inside = flags.assign(evidence='{"mostly_outside_image":false}')
+    assert (add_appearance_evidence(inside, gt, image_of, RulesConfig())["score"] < 0.9).all()
 
 
 def test_crop_pair_similarities_equal_the_pairwise_cues():

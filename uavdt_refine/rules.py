@@ -84,6 +84,14 @@ class RulesConfig:
     """A proposal box overlapping GT track g at least this much links the proposal to g."""
     support_iou: float = 0.3
     """A detection or proposal box overlapping a GT box at least this much supports it."""
+    out_of_view_tolerance: float = 0.0
+    """Pixels by which a box annotated as in view may exceed, across the image edge it touches,
+    the nearest box of its track annotated as out of view and still count as out of view itself
+    (see :func:`below_annotated_out_of_view`). Negative disables the rule."""
+    keep_out_of_view_removals: bool = True
+    """With images: appearance cannot lower an out-of-span box that is out of view
+    (:func:`mostly_out_of_view`, :func:`below_annotated_out_of_view`; evidence
+    ``mostly_outside_image``): its crop still holds the vehicle's last visible pixels."""
     ignore_overlap: float = 0.5
     """Proposal boxes with at least this fraction of their area inside an ignore region are
     out of scope (UAVDT does not annotate inside ignore regions)."""
@@ -168,6 +176,18 @@ class RulesConfig:
     rate matters more than the track's length)."""
     extension_bonus: float = 1.0
     """Added to the whole-track logit of a stretch that continues a GT track past its end."""
+    extension_drop_weight: float = 4.0
+    """Logit taken off a stretch continuing a GT track per unit by which its detection hit rate
+    falls below its proposal's elsewhere, beyond ``extension_drop_allowance``. A tracker that
+    switched from the annotated vehicle onto background or a false source coasts on boxes the
+    detector rarely backs, while the same proposal was well detected on the vehicle; a real
+    continuation (even onto an unannotated vehicle, which looks unlike the GT track, so
+    appearance cannot tell) is detected about as often as the track. On the synthetic train
+    seeds with images it removes most false extensions (seed 0 extension precision) at no
+    recall cost; without images and on semi-real train it changes next to nothing."""
+    extension_drop_allowance: float = 0.2
+    """How far an extension's hit rate may fall below its proposal's before it costs score (a
+    few misses at a track's end are the detector losing a small object, not a switch)."""
     static_speed: float = 0.3
     """A stretch whose motion differs from the scene's by less than this many pixels per frame
     (over 5-frame steps) moves with the scene."""
@@ -183,10 +203,13 @@ class RulesConfig:
     template_pivot: float = 0.8
     """With images: the template match (the GT track's grey patch searched for near the flagged
     box, best normalised cross-correlation) at which it is neutral evidence for a gap."""
-    template_weight_missing: float = 4.0
+    template_weight_missing: float = 7.5
     """Logit change per unit of template match above ``template_pivot`` for gap flags. The
     colour histogram of a 12-px box is noisy; whether the track's very patch is there is a
-    second opinion (on the synthetic train seeds: real gaps median 0.93, false ones 0.77)."""
+    second opinion (on the synthetic train seeds: real gaps median 0.93, false ones 0.77). It
+    is what lifts the 1-3-box holes with no detection at all (forgotten boxes the hit-rate
+    score puts near 0.2) over the floor; 7.5 was chosen on synthetic seeds 0-2 (4 left seed
+    1's gap recall at 0.93, 8 and above let seed 0's occlusion holes in)."""
     appearance_weight_extension: float = 4.0
     """The same for a stretch continuing a GT track past its end, upwards only: one that looks
     like the track's object is likelier the object still there; one that does not may be the
@@ -247,12 +270,16 @@ class RulesConfig:
                      "min_removal_score", "prior_miss_rate", "prior_miss_persistence",
                      "prior_end_error", "prior_spurious", "end_onset_decay",
                      "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
+                     "extension_drop_allowance",
                      "scaled_image_pivot_removal", "drift_iou", "drift_agree_iou",
                      "drift_min_hit_rate",
                      "min_drift_score"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
+        if not isinstance(self.keep_out_of_view_removals, bool):
+            raise ValueError("rules setting keep_out_of_view_removals must be true or false, "
+                             f"got {self.keep_out_of_view_removals!r}")
         if self.stray_support_rate <= 0.0:
             raise ValueError("rules setting stray_support_rate must be above 0")
         if self.end_onset_decay >= 1.0:
@@ -269,6 +296,10 @@ class RulesConfig:
                              f"got {self.min_whole_track_length!r}")
         if self.prior_weight < 0 or self.static_speed < 0:
             raise ValueError("rules settings prior_weight and static_speed must be >= 0")
+        if not isinstance(self.extension_drop_weight, int | float) or (
+                self.extension_drop_weight < 0):
+            raise ValueError("rules setting extension_drop_weight must be a number >= 0, got "
+                             f"{self.extension_drop_weight!r}")
         if len(self.whole_track_weights) != len(WHOLE_TRACK_FEATURES):
             raise ValueError(f"rules setting whole_track_weights needs {len(WHOLE_TRACK_FEATURES)} "
                              f"numbers ({', '.join(WHOLE_TRACK_FEATURES)})")
@@ -685,9 +716,13 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     # a stretch continuing a GT track on one side only must also look like a real object (a
     # tracker can drift from a vehicle onto a false source), so it gets the whole-track score
     # with a bonus for the continuation.
+    # An extension the detector backs far less often than its proposal elsewhere is likelier
+    # the tracker coasting on something else after the annotated object ended.
     extension = (link_id >= 0) & ~is_gap
+    extension_drop = np.maximum(hit_rate_drop - config.extension_drop_allowance, 0.0)
+    extension_logit = config.extension_bonus - config.extension_drop_weight * extension_drop
     run_score = np.where(is_gap, _sigmoid(attached_logit),
-                         _sigmoid(whole_logit + np.where(extension, config.extension_bonus, 0.0)))
+                         _sigmoid(whole_logit + np.where(extension, extension_logit, 0.0)))
     keep_run = (run_score >= config.min_missing_score) & (
         (link_id >= 0) | (run_length >= config.min_whole_track_length))
 
@@ -784,6 +819,7 @@ def iou_matrix_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                config: RulesConfig, match: tuple[np.ndarray, np.ndarray] | None = None,
+               out_of_view: np.ndarray | None = None,
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per GT row (in ``gt``'s order): (supported, detected, best detection IoU, its score).
 
@@ -791,17 +827,100 @@ def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFra
     least ``support_iou``; supported when it is detected or an owned proposal box (including
     boxes the tracker filled between detections) overlaps it that much. Boxes that show less
     than half of their object (:func:`mostly_out_of_view`; ``gt`` sorted by id, frame) are
-    neither. ``match``: ``owned_overlap(gt, detections)`` if known.
+    neither. ``match``: ``owned_overlap(gt, detections)`` if known. ``out_of_view``: the
+    per-row mask of boxes that are neither, if known (else :func:`mostly_out_of_view`).
     """
     det_iou, det_row = match if match is not None else owned_overlap(gt, detections)
     det_score = np.where(det_row >= 0,
                          detections["score"].to_numpy(dtype=np.float64)[np.maximum(det_row, 0)]
                          if len(detections) else 0.0, 0.0)
     prop_iou, _ = owned_overlap(gt, proposals)
-    inside = ~mostly_out_of_view(gt, config)
+    inside = ~(mostly_out_of_view(gt, config) if out_of_view is None else out_of_view)
     detected = (det_iou >= config.support_iou) & inside
     supported = detected | ((prop_iou >= config.support_iou) & inside)
     return supported, detected, det_iou, det_score
+
+
+def _edge_extents(boxes: np.ndarray, config: RulesConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per box and image edge (left, top, right, bottom): whether it touches that edge (within a
+    pixel: boxes snap to the pixel grid), and its extent across it (width or height)."""
+    margin = 1.0
+    touches = np.stack([boxes[:, 0] <= margin, boxes[:, 1] <= margin,
+                        boxes[:, 0] + boxes[:, 2] >= config.image_width - margin,
+                        boxes[:, 1] + boxes[:, 3] >= config.image_height - margin], axis=1)
+    extent = boxes[:, [2, 3, 2, 3]]
+    return touches, extent
+
+
+def _nearest_marked(ident: np.ndarray, frame: np.ndarray, marked: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of a table sorted by (id, frame): the nearest ``marked`` row of the same id (-1
+    if none) and its signed frame offset (inf if none)."""
+    count = len(ident)
+    position = np.arange(count)
+    before = np.maximum.accumulate(np.where(marked, position, -1))
+    before = np.where((before >= 0) & (ident[np.maximum(before, 0)] == ident), before, -1)
+    after = np.minimum.accumulate(np.where(marked, position, count)[::-1])[::-1]
+    after = np.where((after < count) & (ident[np.minimum(after, count - 1)] == ident), after, -1)
+    gap_before = np.where(before >= 0, frame - frame[np.maximum(before, 0)], np.inf)
+    gap_after = np.where(after >= 0, frame[np.maximum(after, 0)] - frame, np.inf)
+    nearest = np.where(gap_before <= gap_after, before, after)
+    offset = np.where(gap_before <= gap_after, -gap_before, gap_after)
+    return nearest, offset
+
+
+def below_annotated_out_of_view(gt_sorted: pd.DataFrame, attributes: pd.DataFrame | None,
+                                config: RulesConfig) -> np.ndarray:
+    """Per GT row (sorted by id, frame): the box is annotated as in view, yet it lies beyond
+    boxes of its track that the same annotation marks as out of view, shows no more of the
+    object than they do, and stays that size.
+
+    Precisely: the nearest box of the track (whole file) marked out of view (``out_of_view``
+    >= 2) touches an image edge the box touches, is no more than ``out_of_view_tolerance``
+    pixels smaller across it, and lies between the box and the track's nearest box clear of
+    the edges; and the box has the same extent across the edge as the box of an adjacent frame.
+    A real vehicle leaving the view goes in view, cut, marked out of view, gone (one coming in
+    the other way round), and shrinks across the edge as it goes; an annotator who dragged the
+    box along the border after the object left (or before it came in) leaves boxes of one size
+    past the marked ones. They may creep along the edge, so they need not be held still. In the
+    real UAVDT GT (50 sequences, 763,817 boxes) 25 boxes of 8 tracks fit.
+    """
+    result = np.zeros(len(gt_sorted), dtype=bool)
+    if (attributes is None or len(attributes) == 0 or "out_of_view" not in attributes
+            or config.out_of_view_tolerance < 0 or len(gt_sorted) == 0):
+        return result
+    level = attributes["out_of_view"].to_numpy(dtype=np.int64)
+    if not (level >= 2).any():
+        return result
+    own = pd.Series(level, index=pd.MultiIndex.from_arrays([attributes["frame"],
+                                                            attributes["id"]]))
+    own = own[~own.index.duplicated()].reindex(pd.MultiIndex.from_arrays(
+        [gt_sorted["frame"], gt_sorted["id"]])).fillna(1).to_numpy()
+    columns = ["id", "frame", "left", "top", "width", "height"]
+    table = pd.concat([gt_sorted[columns].assign(row=np.arange(len(gt_sorted)), level=own),
+                       attributes[columns].assign(row=-1, level=level)], ignore_index=True)
+    table = table.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    ident = table["id"].to_numpy()
+    frame = table["frame"].to_numpy(dtype=np.int64)
+    touches, extent = _edge_extents(_boxes(table), config)
+    reference, offset = _nearest_marked(ident, frame, table["level"].to_numpy() >= 2)
+    _, clear_offset = _nearest_marked(ident, frame, ~touches.any(axis=1))
+    ref = np.maximum(reference, 0)
+    small = touches & touches[ref] & (extent <= extent[ref] + config.out_of_view_tolerance)
+    between = ((np.sign(offset) == np.sign(clear_offset))
+               & (np.abs(offset) < np.abs(clear_offset)))
+    row = table["row"].to_numpy()
+    hit = (reference >= 0) & (row >= 0) & small.any(axis=1) & between
+    # Held across the edge: the same extent across it as in an adjacent frame of the track.
+    touches_gt, extent_gt = _edge_extents(_boxes(gt_sorted), config)
+    across = np.where(touches_gt, extent_gt, np.inf).min(axis=1)
+    gt_id, gt_frame = gt_sorted["id"].to_numpy(), gt_sorted["frame"].to_numpy(dtype=np.int64)
+    same = ((gt_id[1:] == gt_id[:-1]) & (gt_frame[1:] == gt_frame[:-1] + 1)
+            & np.isfinite(across[1:]) & (across[1:] == across[:-1]))
+    held = np.r_[False, same] | np.r_[same, False]
+    hit &= held[np.maximum(row, 0)]
+    result[row[hit]] = True
+    return result & (own <= 1)
 
 
 def mostly_out_of_view(gt_sorted: pd.DataFrame, config: RulesConfig) -> np.ndarray:
@@ -1038,8 +1157,12 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         match = owned_overlap(gt_sorted, detections)
     if profile is None:
         profile = detector_profile(gt_sorted, detections, config, match=match)
+    # Boxes out of view by the annotation's own measure are unsupported, but not floored like
+    # the boxes that show half of their object or less (real UAVDT attributes are noisy).
+    out_of_view = mostly_out_of_view(gt_sorted, config)
+    outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
     supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
-                                                         match)
+                                                         match, outside)
     rate, persistence, sequence_rate, _ = miss_statistics(gt_sorted, detected, config)
     classes = visibility_class(gt_sorted, attributes)
     miss = box_miss_probability(gt_sorted, detected, classes, rate, profile, config)
@@ -1114,8 +1237,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
 
     prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
     score = np.where(spurious, prior / (prior + (1.0 - prior) * chance), end_score)
-    outside = mostly_out_of_view(gt_sorted, config)
-    score = np.where(outside & (leading | trailing), np.maximum(score, 0.95), score)
+    score = np.where(out_of_view & (leading | trailing), np.maximum(score, 0.95), score)
 
     kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
     keep = (kind != "") & ~(spurious & supported) & (score >= config.min_removal_score)
@@ -1256,6 +1378,12 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     lift += np.where(kind == "gap", config.template_weight_missing * (
         np.nan_to_num(group_template, nan=config.template_pivot) - config.template_pivot), 0.0)
     shift = np.where(removal, removal_appearance_logit(row_value, row_scaled, config), lift)
+    # An end box out of view goes by convention, whatever it shows: the crop of a box parked
+    # at the border still holds the vehicle's last visible pixels.
+    out_of_view = (kind == "out_of_span") & flags["evidence"].astype(str).str.contains(
+        '"mostly_outside_image":true', regex=False).to_numpy()
+    shift = np.where(out_of_view & config.keep_out_of_view_removals, np.maximum(shift, 0.0),
+                     shift)
     flags["score"] = np.where(has, _sigmoid(np.log(score / (1 - score)) + shift),
                               flags["score"].to_numpy())
     text = pd.Series(flags["evidence"].astype(str).to_numpy())
@@ -1264,7 +1392,8 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     scaled_text = ',"scaled_image_similarity":' + pd.Series(np.round(row_scaled, 4)).astype(str)
     template_text = ',"template_similarity":' + pd.Series(np.round(group_template, 4)).astype(str)
     appended = (appended + scaled_text.where(removal & has, "")
-                + template_text.where((kind == "gap") & ~np.isnan(group_template), "") + "}")
+                + template_text.where(np.isin(kind, ("gap", "missing")) & ~np.isnan(group_template),
+                                      "") + "}")
     flags["evidence"] = pd.Series(np.where(has, appended, text), index=flags.index,
                                   dtype="string")
     return flags
@@ -1291,7 +1420,8 @@ def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataF
                         max_groups: int) -> pd.DataFrame:
     """(key=group, frame, box, reference frame and box) for the middle box of each of the
     ``max_groups`` best-scored groups against the nearest box of its GT track outside every
-    flag linked to that track."""
+    flag linked to that track. A group whose track has no such box (e.g. the whole track is
+    flagged spurious) gets no pair, so its score stays as the rules set it."""
     if len(chosen) == 0:
         return _pair_table([], [], [], [], [], "group")
     best = chosen.groupby("group")["score"].max().sort_values(ascending=False).head(max_groups)
@@ -1300,7 +1430,8 @@ def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataF
     size = chosen.groupby("group")["frame"].transform("size").to_numpy()
     middle = chosen[position == size // 2]
     reference = _nearest_unflagged(middle, linked, gt)
-    return _pair_table(middle["group"].to_numpy(), middle["frame"].to_numpy(), _boxes(middle),
+    return _pair_table(reference["group"].to_numpy(), reference["frame"].to_numpy(),
+                       _boxes(reference),
                        reference["ref_frame"].to_numpy(), reference[["ref_left", "ref_top",
                        "ref_width", "ref_height"]].to_numpy(np.float64), "group")
 
