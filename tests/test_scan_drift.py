@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from scenes import track as straight_track
 
 from uavdt_refine.drift import find_drift
 from uavdt_refine.rules import RulesConfig, find_discrepancies, find_missing, iou_matrix_pairs
@@ -16,12 +17,10 @@ from uavdt_refine.rules import RulesConfig, find_discrepancies, find_missing, io
 BOX = ["left", "top", "width", "height"]
 
 
-def track(ident: int, frames, left0: float, top0: float, vx: float = 2.0, vy: float = 0.5,
-          w: float = 30.0, h: float = 20.0) -> pd.DataFrame:
-    frames = np.asarray(list(frames), dtype=np.int64)
-    k = frames - frames[0]
-    return pd.DataFrame({"frame": frames, "id": ident, "left": left0 + vx * k,
-                         "top": top0 + vy * k, "width": w, "height": h})
+def track(ident: int, frames, left0: float, top0: float, vx: float = 2.0,
+          vy: float = 0.5) -> pd.DataFrame:
+    """A GT track moving diagonally (the drift scenes want motion on both axes)."""
+    return straight_track(ident, frames, left0, top0, vx, vy)
 
 
 def drifted(table: pd.DataFrame, first: int, last: int, peak: float = 1.5,

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from scenes import track
 
 from sftrack.boxes import intersection_over_area, iou_matrix
 from uavdt_refine.rules import (
@@ -19,14 +20,6 @@ from uavdt_refine.rules import (
     find_missing,
     find_removals,
 )
-
-
-def track(ident: int, frames, left0: float, top0: float, vx: float = 1.0, vy: float = 0.0,
-          w: float = 30.0, h: float = 20.0) -> pd.DataFrame:
-    frames = np.asarray(list(frames), dtype=np.int64)
-    k = frames - frames[0]
-    return pd.DataFrame({"frame": frames, "id": ident, "left": left0 + vx * k,
-                         "top": top0 + vy * k, "width": w, "height": h})
 
 
 def as_proposal(table: pd.DataFrame, track_id: int, dx: float = 0.0, score: float = 0.6):
