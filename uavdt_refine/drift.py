@@ -43,22 +43,11 @@ from uavdt_refine.rules import (
     _sigmoid,
     best_overlap,
     iou_matrix_pairs,
+    marked_neighbours,
 )
 
 DRIFT_FEATURES = ("bias", "hit_rate", "log_far_boxes", "depth", "both_sides")
 _KEY = 10_000_000  # frames per track in the (track, frame) keys
-
-
-def _nearest_linked(linked: np.ndarray, ident: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per row (rows sorted by track, then frame): the nearest linked row at or before it and at
-    or after it in the same track, -1 if none."""
-    count = len(linked)
-    position = np.arange(count)
-    before = np.maximum.accumulate(np.where(linked, position, -1))
-    before = np.where((before >= 0) & (ident[np.maximum(before, 0)] == ident), before, -1)
-    after = np.minimum.accumulate(np.where(linked, position, count)[::-1])[::-1]
-    after = np.where((after < count) & (ident[np.minimum(after, count - 1)] == ident), after, -1)
-    return before, after
 
 
 def _run_length(agree: np.ndarray, partner: np.ndarray, ident: np.ndarray,
@@ -138,14 +127,14 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame,
     # Only runs of agreement anchor: a drifting box may pass over another vehicle's proposal
     # for a frame or two, which must not end the stretch. Agreement with another proposal,
     # though, rules out a one-sided stretch on its side (the GT may follow another object).
-    near_before, near_after = _nearest_linked(agree, ident)
+    near_before, near_after = marked_neighbours(agree, ident)
     other_before = np.where(near_before >= 0, partner[np.maximum(near_before, 0)], -1)
     other_after = np.where(near_after >= 0, partner[np.maximum(near_after, 0)], -1)
     agree &= _run_length(agree, partner, ident, frame) >= config.drift_min_agree_run
     if not agree.any():
         return _empty_rows()
     partner = np.where(agree, partner, -1)
-    before, after = _nearest_linked(agree, ident)
+    before, after = marked_neighbours(agree, ident)
     first, last, index = _agreement_segments(agree, partner, ident)
 
     has_before, has_after = before >= 0, after >= 0

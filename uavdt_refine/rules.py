@@ -628,14 +628,8 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     outside = outside_fraction(boxes, config.image_width, config.image_height)
     candidate = (iou < config.cover_iou) & ~in_ignore & (outside < 0.5)
 
-    # Nearest linked row before / after each row, within the same track (forward/backward fill).
-    positions = np.arange(len(props))
     linked = attached_id >= 0
-    before = np.maximum.accumulate(np.where(linked, positions, -1))
-    before = np.where((before >= 0) & (track[np.maximum(before, 0)] == track), before, -1)
-    after = np.minimum.accumulate(np.where(linked, positions, len(props))[::-1])[::-1]
-    after = np.where((after < len(props)) & (track[np.minimum(after, len(props) - 1)] == track),
-                     after, -1)
+    before, after = marked_neighbours(linked, track)
 
     rows = np.flatnonzero(candidate)
     if len(rows) == 0:
@@ -852,16 +846,23 @@ def _edge_extents(boxes: np.ndarray, config: RulesConfig) -> tuple[np.ndarray, n
     return touches, extent
 
 
-def _nearest_marked(ident: np.ndarray, frame: np.ndarray, marked: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Per row of a table sorted by (id, frame): the nearest ``marked`` row of the same id (-1
-    if none) and its signed frame offset (inf if none)."""
+def marked_neighbours(marked: np.ndarray, ident: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of a table sorted by (id, frame): the nearest ``marked`` row of the same id at or
+    before it, and at or after it (-1 if none), by a forward and a backward fill."""
     count = len(ident)
     position = np.arange(count)
     before = np.maximum.accumulate(np.where(marked, position, -1))
     before = np.where((before >= 0) & (ident[np.maximum(before, 0)] == ident), before, -1)
     after = np.minimum.accumulate(np.where(marked, position, count)[::-1])[::-1]
     after = np.where((after < count) & (ident[np.minimum(after, count - 1)] == ident), after, -1)
+    return before, after
+
+
+def _nearest_marked(ident: np.ndarray, frame: np.ndarray, marked: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of a table sorted by (id, frame): the nearest ``marked`` row of the same id (-1
+    if none) and its signed frame offset (inf if none)."""
+    before, after = marked_neighbours(marked, ident)
     gap_before = np.where(before >= 0, frame - frame[np.maximum(before, 0)], np.inf)
     gap_after = np.where(after >= 0, frame[np.maximum(after, 0)] - frame, np.inf)
     nearest = np.where(gap_before <= gap_after, before, after)
@@ -948,16 +949,8 @@ def mostly_out_of_view(gt_sorted: pd.DataFrame, config: RulesConfig) -> np.ndarr
     clear = ~(cut_x | cut_y)
     ident = gt_sorted["id"].to_numpy()
     frame = gt_sorted["frame"].to_numpy(dtype=np.int64)
-    position = np.arange(len(boxes))
-    # The nearest clear box of the same track, before and after (forward / backward fill).
-    before = np.maximum.accumulate(np.where(clear, position, -1))
-    before = np.where((before >= 0) & (ident[np.maximum(before, 0)] == ident), before, -1)
-    after = np.minimum.accumulate(np.where(clear, position, len(boxes))[::-1])[::-1]
-    after = np.where((after < len(boxes)) & (ident[np.minimum(after, len(boxes) - 1)] == ident),
-                     after, -1)
-    gap_before = np.where(before >= 0, frame - frame[np.maximum(before, 0)], np.inf)
-    gap_after = np.where(after >= 0, frame[np.maximum(after, 0)] - frame, np.inf)
-    reference = np.where(gap_before <= gap_after, before, after)
+    # The nearest clear box of the same track.
+    reference, _ = _nearest_marked(ident, frame, clear)
     known = reference >= 0
     full = boxes[np.maximum(reference, 0), 2:]
     with np.errstate(divide="ignore", invalid="ignore"):
