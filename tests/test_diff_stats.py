@@ -71,12 +71,30 @@ def test_added_removed_and_moved_boxes_are_counted_and_frames_touched():
     assert (result.tracks_before, result.tracks_after) == (2, 3)
 
 
-def test_a_box_moved_beyond_the_iou_threshold_is_removed_and_added():
+def test_a_box_moved_beyond_the_iou_threshold_within_its_track_is_moved():
     refined = list(BASE)
     refined[0] = (1, 1, 25, 10, 20, 20)                      # IoU 5/35 with the original
     result = diff_tables(gt_table(BASE), gt_table(refined))
+    assert (result.boxes_added, result.boxes_removed, result.boxes_moved) == (0, 0, 1)
+    assert result.frames_touched == 1
+
+
+def test_far_moves_pair_through_renumbered_track_correspondence_only():
+    # Track 1 is renumbered 7 and its frame-1 box moved far; track 2's frame-1 box is replaced
+    # by a far box of a brand-new track 9: that one stays removed + added.
+    refined = [(f, {1: 7, 2: 3}[i], *box) for f, i, *box in BASE]
+    refined[0] = (1, 7, 25, 10, 20, 20)
+    refined[1] = (1, 9, 200, 200, 20, 20)
+    result = diff_tables(gt_table(BASE), gt_table(refined))
+    assert (result.boxes_added, result.boxes_removed, result.boxes_moved) == (1, 1, 1)
+
+
+def test_a_far_box_of_a_track_with_no_matched_box_is_removed_and_added():
+    original = [(1, 1, 10, 10, 20, 20)]
+    refined = [(1, 1, 25, 10, 20, 20)]
+    result = diff_tables(gt_table(original), gt_table(refined))
     assert (result.boxes_added, result.boxes_removed, result.boxes_moved) == (1, 1, 0)
-    loose = diff_tables(gt_table(BASE), gt_table(refined), iou_threshold=0.1)
+    loose = diff_tables(gt_table(original), gt_table(refined), iou_threshold=0.1)
     assert (loose.boxes_added, loose.boxes_removed, loose.boxes_moved) == (0, 0, 1)
 
 

@@ -103,15 +103,15 @@ def test_accepting_exactly_the_injected_errors_restores_the_truth(synthetic, tmp
                 total.frames_touched) == (0, 0, 0, 0), kind
         assert total.tracks_before == total.tracks_after, kind
     # The published-vs-export diff is the injected errors, box for box; a drifted box counts as
-    # moved where it still overlaps its true box by IoU >= 0.5, else as removed and added.
+    # moved even where it overlaps its true box by IoU < 0.5, since it stays in its track.
     injected = read_injected(root / "truth" / "injected.csv")
-    far = int((drift_overlap(injected) < 0.5).sum())
+    assert (drift_overlap(injected) < 0.5).any()
     restored = diff_gt_dirs(root, out, kind="whole").total()
     assert restored.boxes_added == int(injected["kind"].isin(
-        ["missing_box", "missing_track", "gap"]).sum()) + far
+        ["missing_box", "missing_track", "gap"]).sum())
     assert restored.boxes_removed == int(injected["kind"].isin(
-        ["early_start", "late_end", "spurious_track"]).sum()) + far
-    assert restored.boxes_moved == int((injected["kind"] == "drift").sum()) - far > 0
+        ["early_start", "late_end", "spurious_track"]).sum())
+    assert restored.boxes_moved == int((injected["kind"] == "drift").sum())
     # Whole attributes are restored too, not just the boxes.
     for sequence, whole in truth.items():
         exported = read_gt(out / "GT" / f"{sequence}_gt_whole.txt")
@@ -215,12 +215,10 @@ def test_scan_then_accept_the_flags_that_match_injected_errors(synthetic, tmp_pa
     assert "skipped" not in result.output
     remaining = diff_gt_dirs(out, synthetic / "truth" / "GT", kind="whole").total()
     # What is left is exactly the errors not corrected: the unflagged additions and removals,
-    # and the drifted boxes without a drift flag (moved if they still overlap the truth by
-    # IoU >= 0.5, else one box added and one removed).
+    # and the drifted boxes without a drift flag (moved, however far, since they stay in their
+    # tracks).
     fixed = pd.MultiIndex.from_frame(drift_hits[["sequence", "frame", "gt_id"]])
     left = ~pd.MultiIndex.from_frame(moved[["sequence", "frame", "id"]]).isin(fixed)
-    overlap = drift_overlap(injected)
-    assert remaining.boxes_moved == int((left & (overlap >= 0.5)).sum())
-    far = int((left & (overlap < 0.5)).sum())
-    assert remaining.boxes_added == len(removed_kinds) - len(index_a) + far
-    assert remaining.boxes_removed == len(added_kinds) - len(hits) + far
+    assert remaining.boxes_moved == int(left.sum())
+    assert remaining.boxes_added == len(removed_kinds) - len(index_a)
+    assert remaining.boxes_removed == len(added_kinds) - len(hits)

@@ -1,9 +1,11 @@
 """How well the scan finds injected annotation errors: recall, precision, AP and PR curves.
 
     .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
-        [--seeds 0,1,2] [--splits train,test]
+        [--seeds 0,1,2] [--splits train,test] [--injection-seed 0]
 
-(the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``)
+(the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``; the tuning used semi-real
+injection seed 0 and synthetic seeds 0-2, so other injection seeds on the test split and
+synthetic seeds >= 3 are fresh held-out draws)
 
 Datasets (built once under --work, reused on later runs):
 
@@ -300,7 +302,8 @@ def fit_logistic(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
 
 
 def prepare(work: Path, quick: bool, gt_dir: Path, seeds: tuple[int, ...] | None = None,
-            splits: tuple[str, ...] = ("train", "test")) -> list[tuple[str, str, Path, bool]]:
+            splits: tuple[str, ...] = ("train", "test"), injection_seed: int = 0
+            ) -> list[tuple[str, str, Path, bool]]:
     """Build (or reuse) the datasets: (name, split, root, scan with images)."""
     work.mkdir(parents=True, exist_ok=True)
     datasets = []
@@ -308,11 +311,13 @@ def prepare(work: Path, quick: bool, gt_dir: Path, seeds: tuple[int, ...] | None
         names, frames = semireal_selection(gt_dir, split)
         if quick:
             names = names[:4] if split == "train" else names[:3]
-        root = work / f"semireal_{split}{'_quick' if quick else ''}"
+        seeded = f"_i{injection_seed}" if injection_seed else ""
+        root = work / f"semireal_{split}{seeded}{'_quick' if quick else ''}"
         if not root.exists():
             print(f"building {root.name} ({len(names)} sequences)", file=sys.stderr)
-            build_semireal(gt_dir, root, names, seed=0, frame_counts=frames)
-        datasets.append((f"semi-real {split}", split, root, False))
+            build_semireal(gt_dir, root, names, seed=injection_seed, frame_counts=frames)
+        label = f" (injection seed {injection_seed})" if injection_seed else ""
+        datasets.append((f"semi-real {split}{label}", split, root, False))
     if seeds is None:
         seeds = (0,) if quick else (0, 1, 2)
     for seed in seeds:
@@ -339,18 +344,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fit", action="store_true",
                         help="fit the score weights on the train datasets and print them")
     parser.add_argument("--curves", action="store_true", help="print the full PR curves")
-    parser.add_argument("--seeds", type=lambda text: tuple(int(v) for v in text.split(",")),
-                        help="synthetic seeds, comma-separated (default 0,1,2; 3 is held out)")
+    parser.add_argument("--seeds", type=lambda text: tuple(int(v) for v in text.split(",") if v),
+                        help="synthetic seeds, comma-separated (default 0,1,2; 3 is held out; "
+                        "'' none)")
     parser.add_argument("--splits", type=lambda text: tuple(text.split(",")),
                         default=("train", "test"),
                         help="semi-real splits, comma-separated (default train,test; '' none)")
+    parser.add_argument("--injection-seed", type=int, default=0,
+                        help="seed of the semi-real errors and detections (default 0, the "
+                        "tuning draw)")
     args = parser.parse_args(argv)
 
     defaults = ScanConfig()
     results = {}
     training = []
     splits = tuple(split for split in args.splits if split)
-    for name, split, root, images in prepare(args.work, args.quick, args.gt, args.seeds, splits):
+    for name, split, root, images in prepare(args.work, args.quick, args.gt, args.seeds, splits,
+                                              args.injection_seed):
         out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
         started = time.perf_counter()
         run_scan(root, out, use_images=images, jobs=args.jobs, config=scan_config(defaults),

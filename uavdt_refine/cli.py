@@ -194,10 +194,11 @@ def demo(
         typer.echo("published GT -> refined GT:")
         typer.echo(result.diff_vs_published)
         before, after = result.errors_before, result.errors_after
-        typer.echo(f"against the synthetic truth: {before['missing']} boxes missing and "
-                   f"{before['extra']} extra before the refinement; {after['missing']} missing "
-                   f"and {after['extra']} extra after it, plus {after['misplaced']} added boxes "
-                   "placed where the tracker saw them (IoU >= 0.5 with the truth, not identical)")
+        typer.echo(f"against the synthetic truth: {before['missing']} boxes missing, "
+                   f"{before['extra']} extra and {before['misplaced']} misplaced (drifted) before "
+                   f"the refinement; {after['missing']} missing, {after['extra']} extra and "
+                   f"{after['misplaced']} misplaced after it (mostly added boxes placed where the "
+                   "tracker saw them, not identical to the truth)")
         typer.echo("")
         typer.echo("review the flags in a browser:")
         typer.echo(f"  uavdt-refine review {result.dataset} --flags {result.scan / 'flags.parquet'}"
@@ -388,7 +389,8 @@ def diff(
     tracks, frames touched, per sequence and in total.
 
     Boxes are matched per frame (identical boxes first, then Hungarian on IoU), never by id, since
-    refinements renumber track ids.
+    refinements renumber track ids. A box moved further than --iou still counts as moved when it
+    stays in its track (tracks put in correspondence by their matched boxes).
     """
     with exit_on_input_error():
         from uavdt_refine.diff import diff_gt_dirs, format_diff_text

@@ -7,7 +7,12 @@ IoU is undefined); the rest are matched by IoU with the Hungarian algorithm
 (:func:`sftrack.matching.match_boxes_per_frame`, threshold 0.5). Then, per sequence:
 
 * ``boxes_added``: refined boxes without an original partner; ``boxes_removed``: the reverse;
-* ``boxes_moved``: matched pairs whose coordinates differ (IoU < 1);
+* ``boxes_moved``: matched pairs whose coordinates differ (IoU < 1). A box moved further than
+  the IoU threshold (a drift correction) is still moved, not removed and added, when it stays in
+  its track: after the IoU matching, the tracks of the two sides are put in correspondence (an
+  original track and a refined track correspond when each is where most of the other's matched
+  boxes went), and a leftover original box and a leftover refined box of corresponding tracks in
+  the same frame are paired;
 * ``tracks_before`` / ``tracks_after``: distinct ids in each file (counted per sequence and summed,
   as the Refined UAVDT release counts them);
 * ``frames_touched``: frames holding an added, removed or moved box. An id change alone does not
@@ -145,6 +150,35 @@ def match_sequence_boxes(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np
     return np.concatenate([exact_a, hungarian_a]), np.concatenate([exact_b, hungarian_b])
 
 
+def _corresponding_tracks(ids_a: np.ndarray, ids_b: np.ndarray) -> pd.Series:
+    """The refined track of each original track, from the ids of matched box pairs: the pair of
+    tracks that hold most of each other's matched boxes (mutual majority)."""
+    pairs = pd.DataFrame({"a": ids_a, "b": ids_b}).value_counts().reset_index(name="count")
+    best_b = pairs.sort_values("count", ascending=False, kind="stable").drop_duplicates("a")
+    best_a = pairs.sort_values("count", ascending=False, kind="stable").drop_duplicates("b")
+    mutual = best_b.merge(best_a[["a", "b"]], on=["a", "b"])
+    return pd.Series(mutual["b"].to_numpy(), index=mutual["a"].to_numpy())
+
+
+def _same_track_pairs(frames_a: np.ndarray, ids_a: np.ndarray, frames_b: np.ndarray,
+                      ids_b: np.ndarray, index_a: np.ndarray, index_b: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (index_a, index_b) of boxes left unmatched on both sides that belong to
+    corresponding tracks and the same frame (one partner each)."""
+    rest_a = np.setdiff1d(np.arange(len(frames_a)), index_a, assume_unique=True)
+    rest_b = np.setdiff1d(np.arange(len(frames_b)), index_b, assume_unique=True)
+    if len(index_a) == 0 or len(rest_a) == 0 or len(rest_b) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    track_of = _corresponding_tracks(ids_a[index_a], ids_b[index_b])
+    left = pd.DataFrame({"frame": frames_a[rest_a], "b": track_of.reindex(ids_a[rest_a]).to_numpy(),
+                         "index_a": rest_a}).dropna(subset=["b"])
+    right = pd.DataFrame({"frame": frames_b[rest_b], "b": ids_b[rest_b].astype(np.float64),
+                          "index_b": rest_b})
+    pairs = (left.drop_duplicates(["frame", "b"])
+             .merge(right.drop_duplicates(["frame", "b"]), on=["frame", "b"]))
+    return pairs["index_a"].to_numpy(np.int64), pairs["index_b"].to_numpy(np.int64)
+
+
 def diff_tables(original: pd.DataFrame, refined: pd.DataFrame, sequence: str = "",
                 iou_threshold: float = 0.5) -> SequenceDiff:
     """Statistics between two ground-truth tables of one sequence (any kind: only frame, id and
@@ -154,6 +188,9 @@ def diff_tables(original: pd.DataFrame, refined: pd.DataFrame, sequence: str = "
     boxes_a = original[list(BOX_COLUMNS)].to_numpy(np.float64)
     boxes_b = refined[list(BOX_COLUMNS)].to_numpy(np.float64)
     index_a, index_b = match_sequence_boxes(frames_a, boxes_a, frames_b, boxes_b, iou_threshold)
+    far_a, far_b = _same_track_pairs(frames_a, original["id"].to_numpy(np.int64), frames_b,
+                                     refined["id"].to_numpy(np.int64), index_a, index_b)
+    index_a, index_b = np.concatenate([index_a, far_a]), np.concatenate([index_b, far_b])
     moved = np.any(boxes_a[index_a] != boxes_b[index_b], axis=1)
     unmatched_a = np.ones(len(frames_a), dtype=bool)
     unmatched_a[index_a] = False
