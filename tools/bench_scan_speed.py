@@ -1,6 +1,7 @@
 """How fast the scan runs in detections-only mode, against a baseline measured in the same run.
 
-    .venv/bin/python tools/bench_scan_speed.py [--quick] [--work DIR] [--jobs 2]
+    .venv/bin/python tools/bench_scan_speed.py [--quick] [--work DIR] [--jobs 2] [--images]
+        [--memory]
 
 Builds (once, under --work) a semi-real UAVDT-layout root from the real ground truth of all 50
 sequences (``$UAVDT_SHARED_GT`` or /work/shared/data/uavdt/GT; simulated detections, no
@@ -13,6 +14,11 @@ images), then times ``uavdt-refine scan --no-images`` over it:
 Also prints where the time goes (loading, tracking, rules; summed over sequences) from the
 summary. ``--quick`` uses 6 sequences (< 1 min once built).
 
+``--memory`` also measures peak resident memory, each run in a fresh process: the largest
+worker of the ``--jobs N`` scan of every sequence against the same scan of only the largest and
+the smallest sequence (the bound "one sequence per worker" means the two are about equal), and
+the parent process, which assembles every sequence's flags and proposals for the output files.
+
 ``--images`` also times the scan with images (all cues: appearance, camera motion) on the demo's
 synthetic dataset (2 sequences x 150 frames, built once under --work), against the same scan
 with ``--no-images`` and with images but without following proposals by template matching
@@ -23,7 +29,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -64,6 +72,42 @@ def images_figures(work: Path, jobs: int) -> None:
               f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s")
 
 
+_PEAK_MEMORY_SCRIPT = """
+import json, resource, sys
+from uavdt_refine.scan import run_scan
+root, out, jobs, sequences = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4:]
+run_scan(root, out, sequences=sequences or None, use_images=False, jobs=jobs, progress=False)
+print(json.dumps({"self": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                  "children": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))
+"""
+
+
+def peak_memory(root: Path, out: Path, jobs: int, sequences: list[str]) -> dict[str, float]:
+    """Peak resident memory (MB) of a scan run in a fresh process: 'self' (the process running
+    run_scan) and 'children' (the largest of its worker processes)."""
+    result = subprocess.run([sys.executable, "-c", _PEAK_MEMORY_SCRIPT, str(root), str(out),
+                             str(jobs), *sequences], check=True, capture_output=True, text=True)
+    peaks = json.loads(result.stdout.strip().splitlines()[-1])
+    return {name: kilobytes / 1024 for name, kilobytes in peaks.items()}
+
+
+def memory_figures(root: Path, work: Path, jobs: int, names: list[str],
+                   frame_counts: dict[str, int]) -> None:
+    """Peak memory of the workers over all sequences against the largest and the smallest
+    sequence alone (one each per worker)."""
+    by_length = sorted(names, key=lambda name: frame_counts.get(name, 0))
+    pair = [by_length[-1], by_length[0]]
+    alone = peak_memory(root, work / "out_memory_pair", jobs, pair)
+    every = peak_memory(root, work / "out_memory_all", jobs, [])
+    print(f"peak memory of the largest of {jobs} workers: {alone['children']:.0f} MB scanning "
+          f"only the largest and the smallest sequence ({' and '.join(pair)}; baseline), "
+          f"{every['children']:.0f} MB scanning all {len(names)} "
+          f"({every['children'] / alone['children']:.2f}x)")
+    print(f"peak memory of the parent process, which assembles the outputs: "
+          f"{alone['self']:.0f} MB for the two sequences, {every['self']:.0f} MB for all "
+          f"{len(names)}")
+
+
 def stage_totals(summary: dict) -> dict[str, float]:
     totals = {"load": 0.0, "track": 0.0, "rules": 0.0}
     for stats in summary["per_sequence"].values():
@@ -84,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-baseline", action="store_true", help="only the measured run")
     parser.add_argument("--images", action="store_true",
                         help="also time the scan with images on the demo's synthetic dataset")
+    parser.add_argument("--memory", action="store_true",
+                        help="also measure peak memory (workers, one sequence, parent)")
     args = parser.parse_args(argv)
 
     names, frame_counts = semireal_selection(args.gt, "all")
@@ -117,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
         measured = list(results.values())[-1]
         verdict = "meets" if measured <= 20.0 else "misses"
         print(f"target: all 50 sequences <= 20 s with --jobs 2: {verdict} ({measured:.1f} s)")
+    if args.memory:
+        memory_figures(root, args.work, args.jobs, names, frame_counts)
     if args.images:
         images_figures(args.work, args.jobs)
     return 0
