@@ -11,6 +11,7 @@ from scenes import track
 
 from sftrack.boxes import intersection_over_area, iou_matrix
 from uavdt_refine.rules import (
+    WHOLE_TRACK_FEATURES,
     RulesConfig,
     add_appearance_evidence,
     below_annotated_out_of_view,
@@ -610,3 +611,56 @@ def test_a_gap_where_the_tracks_patch_is_seen_scores_higher_than_one_where_it_is
     assert (scores["seen", 4.0] > scores["seen", 0.0]).all()
     assert (scores["hidden", 4.0] < scores["hidden", 0.0]).all()
     assert (scores["seen", 4.0] > scores["hidden", 4.0]).all()
+
+
+def test_ends_in_view_counts_the_stretch_ends_no_edge_sequence_end_or_ignore_region_explains():
+    gt = pd.concat([track(i, range(1, 61), 50 + 100 * i, 50) for i in (1, 2, 3)])
+    whole_sequence = track(90, range(1, 61), 400, 300)
+    mid_view = track(91, range(20, 41), 600, 300)
+    from_the_edge = track(92, range(20, 41), 0, 400)          # enters at the left edge
+    into_ignore = track(93, range(20, 41), 200, 400)          # goes on into an ignore region
+    into_ignore = pd.concat([into_ignore, track(93, range(41, 51), 221, 400)])
+    ignore = pd.DataFrame({"frame": np.arange(41, 51), "id": 1, "left": 210.0, "top": 390.0,
+                           "width": 100.0, "height": 60.0})
+    proposals = pd.concat([as_proposal(t, t["id"].iloc[0])
+                           for t in (whole_sequence, mid_view, from_the_edge, into_ignore)],
+                          ignore_index=True)
+    flags = find_missing(gt, proposals, ignore, RulesConfig(min_missing_score=0.0))
+    ends = {int(row.proposal_id): json.loads(row.evidence)["ends_in_view"]
+            for row in flags.groupby("proposal_id").head(1).itertuples()}
+    assert ends == {90: 0.0, 91: 1.0, 92: 0.5, 93: 0.5}
+
+
+def test_a_stretch_that_appears_and_vanishes_in_mid_view_scores_lower():
+    # The same 21-frame stretch, once from the sequence's first frame and once in mid-sequence:
+    # without images, appearing out of nothing in mid-view is what a false source does.
+    gt = pd.concat([track(i, range(1, 61), 50 + 100 * i, 50) for i in (1, 2, 3)])
+    from_the_start = track(90, range(1, 22), 400, 300)
+    mid_sequence = track(91, range(20, 41), 400, 400)
+    proposals = pd.concat([as_proposal(from_the_start, 90), as_proposal(mid_sequence, 91)],
+                          ignore_index=True)
+    flags = find_missing(gt, proposals, None, RulesConfig(min_missing_score=0.0))
+    score = flags.groupby("proposal_id")["score"].first()
+    assert score[90] > score[91]
+    weights = list(RulesConfig().whole_track_weights)
+    weights[WHOLE_TRACK_FEATURES.index("ends_in_view")] = 0.0
+    neutral = RulesConfig(min_missing_score=0.0, whole_track_weights=tuple(weights))
+    score = find_missing(gt, proposals, None, neutral).groupby("proposal_id")["score"].first()
+    assert score[90] == pytest.approx(score[91])
+
+
+def test_a_still_stretch_is_less_suspect_where_the_annotated_vehicles_are_parked():
+    from uavdt_refine.proposals import scene_motion_from_steps
+
+    still_camera = scene_motion_from_steps(np.ones(62), np.zeros(62))
+    still = track(90, range(1, 61), 400, 300, vx=0.0)
+    proposals = as_proposal(still, 90)
+    scores, unlike = {}, {}
+    for name, speed in (("moving", 2.0), ("parked", 0.0)):
+        gt = pd.concat([track(i, range(1, 61), 50 + 100 * i, 50, vx=speed) for i in (1, 2, 3)])
+        flags = find_missing(gt, proposals, None, RulesConfig(min_missing_score=0.0),
+                             scene=still_camera)
+        scores[name] = flags["score"].iloc[0]
+        unlike[name] = json.loads(flags["evidence"].iloc[0])["static_unlike_annotated"]
+    assert unlike == {"moving": pytest.approx(1.0), "parked": pytest.approx(0.0)}
+    assert scores["parked"] > scores["moving"]

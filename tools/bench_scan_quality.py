@@ -1,7 +1,7 @@
 """How well the scan finds injected annotation errors: recall, precision, AP and PR curves.
 
     .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
-        [--seeds 0,1,2] [--splits train,test] [--injection-seed 0]
+        [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0]
 
 (the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``; the tuning used semi-real
 injection seed 0 and synthetic seeds 0-2, so other injection seeds on the test split and
@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import os
 import sys
@@ -301,13 +302,18 @@ def fit_logistic(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
     return beta
 
 
+def seed_list(text: str) -> tuple[int, ...]:
+    """Comma-separated seeds ('' for none)."""
+    return tuple(int(value) for value in text.split(",") if value)
+
+
 def prepare(work: Path, quick: bool, gt_dir: Path, seeds: tuple[int, ...] | None = None,
-            splits: tuple[str, ...] = ("train", "test"), injection_seed: int = 0
+            splits: tuple[str, ...] = ("train", "test"), injection_seeds: tuple[int, ...] = (0,)
             ) -> list[tuple[str, str, Path, bool]]:
     """Build (or reuse) the datasets: (name, split, root, scan with images)."""
     work.mkdir(parents=True, exist_ok=True)
     datasets = []
-    for split in splits:
+    for split, injection_seed in itertools.product(splits, injection_seeds):
         names, frames = semireal_selection(gt_dir, split)
         if quick:
             names = names[:4] if split == "train" else names[:3]
@@ -344,15 +350,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fit", action="store_true",
                         help="fit the score weights on the train datasets and print them")
     parser.add_argument("--curves", action="store_true", help="print the full PR curves")
-    parser.add_argument("--seeds", type=lambda text: tuple(int(v) for v in text.split(",") if v),
+    parser.add_argument("--seeds", type=seed_list,
                         help="synthetic seeds, comma-separated (default 0,1,2; 3 is held out; "
                         "'' none)")
     parser.add_argument("--splits", type=lambda text: tuple(text.split(",")),
                         default=("train", "test"),
                         help="semi-real splits, comma-separated (default train,test; '' none)")
-    parser.add_argument("--injection-seed", type=int, default=0,
-                        help="seed of the semi-real errors and detections (default 0, the "
-                        "tuning draw)")
+    parser.add_argument("--injection-seeds", type=seed_list, default=(0,),
+                        help="seeds of the semi-real errors and detections, comma-separated "
+                        "(default 0)")
     args = parser.parse_args(argv)
 
     defaults = ScanConfig()
@@ -360,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
     training = []
     splits = tuple(split for split in args.splits if split)
     for name, split, root, images in prepare(args.work, args.quick, args.gt, args.seeds, splits,
-                                              args.injection_seed):
+                                              args.injection_seeds):
         out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
         started = time.perf_counter()
         run_scan(root, out, use_images=images, jobs=args.jobs, config=scan_config(defaults),
@@ -370,7 +376,8 @@ def main(argv: list[str] | None = None) -> int:
         figures["seconds"] = round(seconds, 1)
         results[name] = figures
         if args.fit and split == "train":
-            training.append((group_features(root, out), group_features(root, out, "gap")))
+            training.append((images, name.split()[0], group_features(root, out),
+                             group_features(root, out, "gap")))
         m, r, d = figures["missing"], figures["removal"], figures["drift"]
         print(f"{name:32s} missing R {m['recall']:.3f} P {m['precision']:.3f} AP {m['ap']:.3f} "
               f"({m['injected_boxes']} inj, {m['flags']} flags) | removal R {r['recall']:.3f} "
@@ -393,18 +400,27 @@ def main(argv: list[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     if args.fit and training:
-        for index, (setting, names, what) in enumerate((
-                ("whole_track_weights", WHOLE_TRACK_FEATURES, "unlinked stretches"),
-                ("attached_weights", GAP_FEATURES, "gaps"))):
-            table = pd.concat([t[index] for t in training], ignore_index=True).dropna()
-            features = table[list(names)].to_numpy(dtype=np.float64)
-            labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
-            weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
-            beta = fit_logistic(features, labels, weights)
-            print(f"fitted on {len(table)} {what} ({int(labels.sum())} real):")
-            print(f"{setting} = (" + ", ".join(f"{b:.3f}" for b in beta) + ")")
-            for name, value in zip(names, beta, strict=True):
-                print(f"    {name:20s} {value:+.3f}")
+        # Scans with and without images get their own weights (the motion cue differs). Each
+        # family of datasets (semi-real, synthetic) weighs the same in the fit, however many
+        # stretches it has: the weights must serve both.
+        for images in sorted({entry[0] for entry in training}):
+            suffix = "_images" if images else ""
+            for index, (setting, names, what) in enumerate((
+                    ("whole_track_weights", WHOLE_TRACK_FEATURES, "unlinked stretches"),
+                    ("attached_weights", GAP_FEATURES, "gaps")), start=2):
+                table = pd.concat([entry[index].assign(family=entry[1]) for entry in training
+                                   if entry[0] == images], ignore_index=True).dropna()
+                features = table[list(names)].to_numpy(dtype=np.float64)
+                labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
+                weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
+                family_total = pd.Series(weights).groupby(table["family"]).transform("sum")
+                weights *= weights.sum() / family_total.to_numpy() / table["family"].nunique()
+                beta = fit_logistic(features, labels, weights)
+                print(f"fitted on {len(table)} {what} ({int(labels.sum())} real), "
+                      f"{'with' if images else 'without'} images:")
+                print(f"{setting}{suffix} = (" + ", ".join(f"{b:.3f}" for b in beta) + ")")
+                for name, value in zip(names, beta, strict=True):
+                    print(f"    {name:20s} {value:+.3f}")
     return 0
 
 

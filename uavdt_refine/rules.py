@@ -35,7 +35,8 @@ Scores (``score`` in [0, 1], how sure the rule is that this is a real error):
   the rest of the proposal's (``attached_weights``);
 - unlinked stretches and one-sided extensions: logistic in features that ask whether the
   stretch looks to the detector like the annotated vehicles do (:class:`DetectorProfile`: score
-  for its size, hit rate, jitter, moving with the scene, size; ``whole_track_weights``). This
+  for its size, hit rate, jitter, moving with the scene (unlike the annotated vehicles),
+  size, whether it appears or vanishes in mid-view; ``whole_track_weights``). This
   is what tells a persistent false detection from an unannotated car. The weights were fitted
   with ``tools/bench_scan_quality.py --fit`` on the train sets only;
 - out-of-span / spurious: the posterior share of errors given how unlikely the detector's miss
@@ -62,7 +63,8 @@ import pandas as pd
 from uavdt_refine.formats import IMAGE_HEIGHT, IMAGE_WIDTH
 
 WHOLE_TRACK_FEATURES = ("bias", "log_length", "static_fraction", "score_residual",
-                        "hit_rate_residual", "log_jitter_ratio", "size_outlier", "mean_score")
+                        "hit_rate_residual", "log_jitter_ratio", "size_outlier", "mean_score",
+                        "ends_in_view", "static_unlike_annotated")
 FLAG_ROW_COLUMNS = (
     "frame", "kind", "left", "top", "width", "height", "gt_id", "proposal_id", "group", "score",
     "category", "evidence",
@@ -149,21 +151,29 @@ class RulesConfig:
     detector may also miss a real object's last frames). Every box of the run is then scored
     with the whole run as evidence (see :func:`find_removals`); 0 puts the onset right at the
     support, values near 1 spread it evenly."""
-    whole_track_weights: tuple[float, ...] = (-2.003, 0.854, -2.993, -17.117, -1.654, 9.174, 1.176,
-                                              5.370)
+    whole_track_weights: tuple[float, ...] = (0.976, 0.412, 16.362, -16.092, 2.573, 8.956, 0.470,
+                                              2.181, -0.259, -25.554)
     """Logistic weights scoring a proposal stretch linked to no GT track (a whole missing
     track, or a persistent false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
     bias, log10(length), moves-with-the-scene fraction, |score - expected score for its size|,
     hit rate - expected recall for its size, log(jitter / annotated objects' jitter), size
-    outlier (|log area ratio| to the GT median), mean detection score. The expectations come
-    from the detections that match GT boxes in the same sequence: a false source does not look
-    to the detector like the annotated vehicles do."""
+    outlier (|log area ratio| to the GT median), mean detection score, share of its two ends
+    in mid-view (``end_in_view_margin``), and the moves-with-the-scene fraction times the share
+    of the annotated vehicles' steps that do not (a still stretch is only unlike the annotated
+    vehicles where they are rarely parked). The expectations come from the GT and the
+    detections that match it in the same sequence: a false source does not look to the
+    detector like the annotated vehicles do. Fitted (``tools/bench_scan_quality.py --fit
+    --splits train --injection-seeds 0,1,2``) on the semi-real train split's three draws and
+    the synthetic train seeds scanned without images, the two families weighing the same."""
     whole_track_weights_images: tuple[float, ...] = (1.227, 2.346, -9.196, -10.302, 5.466, 2.742,
-                                                     -0.973, -1.452)
+                                                     -0.973, -1.452, 0.0, 0.0)
     """The same weights for scans with images, where moving with the scene is measured from the
     frames (camera-motion estimate) rather than read off the GT under review, so it is a far
     stronger cue: a false source fixed in the world keeps still in the stabilised frame. Fitted
-    on the synthetic train seeds scanned with images."""
+    on the synthetic train seeds scanned with images, before the last two features existed:
+    their weights are 0. The synthetic decoys are painted for whole sequences and the
+    synthetic vehicles are almost never parked, so those seeds cannot teach either (fitted
+    there, ``ends_in_view`` came out +1.5, against physical sense)."""
     attached_weights: tuple[float, ...] = (-4.692, 5.658, 0.061, 1.679, 0.534)
     """Logistic weights for a gap (a hole inside a GT track that the proposal bridges): bias,
     hit rate in the stretch, mean detection score in it, log10(proposal length), and the drop
@@ -191,6 +201,14 @@ class RulesConfig:
     static_speed: float = 0.3
     """A stretch whose motion differs from the scene's by less than this many pixels per frame
     (over 5-frame steps) moves with the scene."""
+    end_in_view_margin: float = 0.5
+    """A stretch's first or last box counts as ending in view (the ``ends_in_view`` feature of
+    unlinked stretches) unless it lies within this many box sizes (its larger side) of the image
+    edge, within ``end_in_view_frames`` of the sequence's first or last frame, or its proposal
+    goes on into frames that are not candidates (an ignore region, boxes annotated elsewhere).
+    A vehicle enters and leaves at the edges or is there from the start to the end; a stretch
+    that appears and vanishes in mid-view is likelier a false source."""
+    end_in_view_frames: int = 3
     appearance_pivot: float = 0.75
     """With images: the colour-histogram similarity (flagged box vs. its GT track elsewhere) at
     which appearance is neutral evidence for gaps and extensions."""
@@ -296,6 +314,9 @@ class RulesConfig:
                              f"got {self.min_whole_track_length!r}")
         if self.prior_weight < 0 or self.static_speed < 0:
             raise ValueError("rules settings prior_weight and static_speed must be >= 0")
+        if self.end_in_view_margin < 0 or self.end_in_view_frames < 0:
+            raise ValueError("rules settings end_in_view_margin and end_in_view_frames must be "
+                             ">= 0")
         if not isinstance(self.extension_drop_weight, int | float) or (
                 self.extension_drop_weight < 0):
             raise ValueError("rules setting extension_drop_weight must be a number >= 0, got "
@@ -518,24 +539,26 @@ def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_le
     # Moves with the scene: compare displacements over `lag` frames with the scene's. With the
     # image-measured scene motion, 10 frames (long enough that detector jitter on a fixed false
     # source averages below static_speed); with the GT-fitted one, 5 (its weights' setting).
-    last_frame = int(frame.max()) if len(frame) else 1
+    gt_frame = gt["frame"].to_numpy(dtype=np.int64)
+    last_frame = max(int(frame.max()) if len(frame) else 1,
+                     int(gt_frame.max()) if len(gt_frame) else 1)
     if scene is None or len(scene.scale) <= last_frame:
         from uavdt_refine.proposals import scene_motion_from_gt
 
         scene = scene_motion_from_gt(gt, last_frame)
     centre = boxes[rows, 0] + boxes[rows, 2] / 2 + 1j * (boxes[rows, 1] + boxes[rows, 3] / 2)
     lag = 10 if images_used else 5
-    static = np.full(count, 0.0)
-    if len(rows) > lag:
-        same = (run[lag:] == run[:-lag]) & (row_frame[lag:] == row_frame[:-lag] + lag)
-        # Where a point fixed in the scene, seen at the earlier centre, would be now.
-        scale_then, shift_then = scene.scale[row_frame[:-lag]], scene.shift[row_frame[:-lag]]
-        scale_now, shift_now = scene.scale[row_frame[lag:]], scene.shift[row_frame[lag:]]
-        carried = scale_now * (centre[:-lag] - shift_then) / scale_then + shift_now
-        residual = np.abs(centre[lag:] - carried) / lag
-        steps = np.bincount(run[lag:][same], minlength=count)
-        still = np.bincount(run[lag:][same], residual[same] < config.static_speed, minlength=count)
-        static = np.where(steps > 0, still / np.maximum(steps, 1), 0.0)
+    steps, still = _still_steps(run, row_frame, centre, count, scene, lag, config)
+    static = np.where(steps > 0, still / np.maximum(steps, 1), 0.0)
+    # How often the annotated vehicles of this sequence keep still with the scene (parked
+    # cars): a still stretch is only unlike them where they rarely do.
+    order = np.lexsort((gt_frame, gt["id"].to_numpy()))
+    gt_centre = ((gt_boxes[order, 0] + gt_boxes[order, 2] / 2)
+                 + 1j * (gt_boxes[order, 1] + gt_boxes[order, 3] / 2))
+    gt_steps, gt_still = _still_steps(np.zeros(len(order), dtype=np.int64), gt_frame[order],
+                                      gt_centre, 1, scene, lag, config,
+                                      gt["id"].to_numpy()[order])
+    annotated_static = float(gt_still[0] / gt_steps[0]) if gt_steps[0] > 0 else 0.0
 
     jitter_ratio = np.ones(count)
     if detections is not None and len(detections) and "detection_index" in props:
@@ -548,6 +571,7 @@ def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_le
         enough = per_run["count"].fillna(0).to_numpy() >= 5
         jitter_ratio = np.where(enough, per_run["median"].to_numpy() / profile.jitter, 1.0)
 
+    ends_in_view = _ends_in_view(run, rows, frame, track, boxes, gt, config)
     gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else 0.0
     size_outlier = np.abs(np.log(run_size ** 2 / gt_area)) if gt_area > 0 else np.zeros(count)
     score_residual = np.abs(run_mean_score - profile.expected_score(run_size))
@@ -555,7 +579,52 @@ def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_le
     return np.column_stack([
         np.ones(count), np.log10(np.maximum(run_length, 1)), static, score_residual,
         hit_residual, np.log(np.clip(jitter_ratio, 0.05, 20.0)), size_outlier, run_mean_score,
+        ends_in_view, static * (1.0 - annotated_static),
     ])
+
+
+def _still_steps(group: np.ndarray, frame: np.ndarray, centre: np.ndarray, count: int, scene,
+                 lag: int, config: RulesConfig, track: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Per group, the number of ``lag``-frame steps of one track (rows sorted by track and
+    frame; ``track`` defaults to ``group``) and how many of them moved with the scene (a point
+    fixed in the scene would have moved to within ``static_speed`` px/frame of the box)."""
+    track = group if track is None else track
+    if len(frame) <= lag:
+        return np.zeros(count), np.zeros(count)
+    same = (track[lag:] == track[:-lag]) & (frame[lag:] == frame[:-lag] + lag)
+    scale_then, shift_then = scene.scale[frame[:-lag]], scene.shift[frame[:-lag]]
+    scale_now, shift_now = scene.scale[frame[lag:]], scene.shift[frame[lag:]]
+    carried = scale_now * (centre[:-lag] - shift_then) / scale_then + shift_now
+    residual = np.abs(centre[lag:] - carried) / lag
+    steps = np.bincount(group[lag:][same], minlength=count).astype(np.float64)
+    still = np.bincount(group[lag:][same], residual[same] < config.static_speed,
+                        minlength=count).astype(np.float64)
+    return steps, still
+
+
+def _ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray, track: np.ndarray,
+                  boxes: np.ndarray, gt: pd.DataFrame, config: RulesConfig) -> np.ndarray:
+    """Per run of candidate rows (``rows`` index proposal rows sorted by track and frame), the
+    share of its two ends that lie in mid-view (see ``RulesConfig.end_in_view_margin``)."""
+    count = int(run.max()) + 1 if len(run) else 0
+    if count == 0:
+        return np.zeros(0)
+    starts = np.r_[True, run[1:] != run[:-1]]
+    first, last = rows[starts], rows[np.r_[starts[1:], True]]
+    frames = np.concatenate([frame, gt["frame"].to_numpy(dtype=np.int64)])
+    sequence_first, sequence_last = int(frames.min()), int(frames.max())
+    edge = config.end_in_view_margin * np.maximum(boxes[:, 2], boxes[:, 3])
+    clear = ((boxes[:, 0] > edge) & (boxes[:, 1] > edge)
+             & (boxes[:, 0] + boxes[:, 2] < config.image_width - edge)
+             & (boxes[:, 1] + boxes[:, 3] < config.image_height - edge))
+    previous_same = np.r_[False, track[1:] == track[:-1]]
+    next_same = np.r_[track[1:] == track[:-1], False]
+    start_in_view = (clear[first] & ~previous_same[first]
+                     & (frame[first] > sequence_first + config.end_in_view_frames))
+    end_in_view = (clear[last] & ~next_same[last]
+                   & (frame[last] < sequence_last - config.end_in_view_frames))
+    return (start_in_view.astype(np.float64) + end_in_view) / 2
 
 
 def _boundary_offsets(track: np.ndarray, linked: np.ndarray, offsets: np.ndarray,
