@@ -413,7 +413,7 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
         steps = np.maximum(np.abs(frame[anchors] - frame[other]), 1)
         step = (centre[anchors] - centre[other]) / steps
         starting = pd.Series(np.arange(len(anchors))).groupby(frame[anchors]).agg(list).to_dict()
-        active: list[_Follower] = []
+        active: list[TemplateFollower] = []
         sweep = sorted(starting, reverse=direction < 0)
         at = sweep[0]
         limit = frames if direction > 0 else 1
@@ -433,8 +433,9 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
                 active = survivors
                 for k in starting.get(at, ()):
                     row = anchors[k]
-                    follower = _Follower.start(image, boxes[row], centre[row], step[k],
-                                               int(track[row]), int(category[row]), at, scene)
+                    follower = TemplateFollower.start(image, boxes[row], centre[row], step[k],
+                                                      int(track[row]), int(category[row]), at,
+                                                      scene)
                     if follower is not None:
                         active.append(follower)
             at += direction
@@ -474,8 +475,9 @@ def _runs_into(box: np.ndarray, at: int, own_track: int, by_frame: dict, boxes: 
 
 
 @dataclass
-class _Follower:
-    """One segment end being followed through the frames by template matching."""
+class TemplateFollower:
+    """One box being followed through the frames by template matching (a proposal segment's
+    end here; a GT track's box across a hole in :mod:`uavdt_refine.holes`)."""
 
     template: np.ndarray
     centre: complex        # stabilised coordinates, where the object was last found
@@ -484,10 +486,11 @@ class _Follower:
     track: int
     category: int
     steps: int = 0
+    similarity: float = float("nan")  # the last match's normalised cross-correlation
 
     @classmethod
     def start(cls, image: np.ndarray | None, box: np.ndarray, centre: complex, step: complex,
-              track: int, category: int, at: int, scene: SceneMotion) -> _Follower | None:
+              track: int, category: int, at: int, scene: SceneMotion) -> TemplateFollower | None:
         from sftrack.appearance import grey_template
 
         template = None if image is None else grey_template(image, box)
@@ -509,6 +512,7 @@ class _Follower:
         radius = config.image_extension_search * max(*self.template.shape, 8)
         found = best_template_match(image, self.template, (predicted.real, predicted.imag),
                                     radius)
+        self.similarity = float("nan") if found is None else found[0]
         if found is None or not found[0] >= config.image_extension_similarity:
             return None
         _, cx, cy = found

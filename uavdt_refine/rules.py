@@ -209,6 +209,15 @@ class RulesConfig:
     A vehicle enters and leaves at the edges or is there from the start to the end; a stretch
     that appears and vanishes in mid-view is likelier a false source."""
     end_in_view_frames: int = 3
+    hole_max_frames: int = 20
+    """With images: holes of up to this many frames inside a GT track are followed through the
+    frames by template matching, and flagged as gaps where the object stays in view
+    (:mod:`uavdt_refine.holes`). 0 disables."""
+    hole_closure_iou: float = 0.5
+    """A followed hole is flagged only if the patch lands on the track's box after the hole with
+    at least this IoU."""
+    hole_logit: float = 0.0
+    """Logit of a followed hole's score before the appearance cues of gaps move it."""
     appearance_pivot: float = 0.75
     """With images: the colour-histogram similarity (flagged box vs. its GT track elsewhere) at
     which appearance is neutral evidence for gaps and extensions."""
@@ -314,6 +323,9 @@ class RulesConfig:
                              f"got {self.min_whole_track_length!r}")
         if self.prior_weight < 0 or self.static_speed < 0:
             raise ValueError("rules settings prior_weight and static_speed must be >= 0")
+        if self.hole_max_frames < 0 or not 0 <= self.hole_closure_iou <= 1:
+            raise ValueError("rules settings hole_max_frames must be >= 0 and hole_closure_iou "
+                             "within [0, 1]")
         if self.end_in_view_margin < 0 or self.end_in_view_frames < 0:
             raise ValueError("rules settings end_in_view_margin and end_in_view_frames must be "
                              ">= 0")

@@ -244,6 +244,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                                         min_removal_score=0.0, min_drift_score=0.0)
         flags = find_discrepancies(gt, detections, proposals, ignore, unfloored,
                                    also_annotated, attributes, scene, images_used=True)
+        flags = _with_visible_holes(flags, gt, dataset, sequence, scene, config, ignore,
+                                    also_annotated)
         # Read the frames again without the camera-motion estimator (the tracker is done).
         flags = add_appearance_evidence(flags, gt, lambda frame: _read_frame(dataset, sequence,
                                                                              frame), config.rules)
@@ -272,6 +274,24 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                     "rules": round(finished - tracked, 3), "total": round(finished - started, 3)},
     }
     return SequenceResult(sequence, flags, proposals, stats)
+
+
+def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, dataset: DatasetRoot,
+                        sequence: str, scene, config: ScanConfig, ignore, also_annotated
+                        ) -> pd.DataFrame:
+    """``flags`` plus the gap flags of GT holes the frames show the object in
+    (:mod:`uavdt_refine.holes`), numbered after the existing groups."""
+    import cv2
+
+    from uavdt_refine.holes import find_visible_holes
+
+    holes = find_visible_holes(
+        gt, flags, lambda frame: _read_frame(dataset, sequence, frame, cv2.IMREAD_GRAYSCALE),
+        scene, config.rules, config.proposals, ignore, also_annotated)
+    if len(holes) == 0:
+        return flags
+    holes["group"] += int(flags["group"].max()) + 1 if len(flags) else 0
+    return pd.concat([flags, holes], ignore_index=True)
 
 
 def _worker(root: str, sequence: str, detections_path: str, config: ScanConfig,

@@ -1,0 +1,193 @@
+"""The ``gap`` flags only the frames can show: holes in a GT track where its object stays in view.
+
+A GT track that skips a few frames (a slip of the annotator, a keyframe left out) leaves a hole
+that no proposal may bridge: the detector often misses a small object for a few frames, and the
+tracker loses it there too, so the gap rule (:func:`uavdt_refine.rules.find_missing`) never
+sees the hole. The real UAVDT ground truth has almost no short holes (none of 3 frames or fewer
+in the 50 ``SEQ_gt_whole.txt`` files); where the annotation does leave a hole on purpose, the
+object is hidden.
+
+So, with images, the grey patch of the track's box before the hole is followed through the
+hole frame by frame by template matching (:class:`uavdt_refine.proposals.TemplateFollower`, in
+scene-stabilised coordinates, predicted along the line between the boxes either side). The hole
+is flagged when the patch is found in every frame of it (normalised cross-correlation >=
+``image_extension_similarity``) and the followed box lands on the track's box after the hole
+(IoU >= ``hole_closure_iou``): the object stayed in view, unhidden. The flagged box is centred
+where the patch was found, its size interpolated between the boxes either side. The flags then
+get the appearance cues of gaps (:func:`uavdt_refine.rules.add_appearance_evidence`), starting
+from ``hole_logit``.
+
+Holes that an existing missing or gap flag covers (same GT track, or a flag box on the same
+place), holes reaching into an ignore region or onto boxes annotated elsewhere, and holes whose
+boxes touch the image edge are left alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+
+from uavdt_refine.proposals import ProposalConfig, SceneMotion, TemplateFollower, _grey
+from uavdt_refine.rules import (
+    RulesConfig,
+    _boxes,
+    _empty_rows,
+    _evidence_strings,
+    _sigmoid,
+    best_overlap,
+    iou_matrix_pairs,
+)
+
+
+def gt_holes(gt: pd.DataFrame, max_frames: int) -> pd.DataFrame:
+    """Holes of 1 to ``max_frames`` frames inside GT tracks: one row per hole with the track
+    id, the frames of the boxes either side (``before``, ``after``) and the row positions of
+    those boxes in ``gt`` (``before_row``, ``after_row``)."""
+    order = np.lexsort((gt["frame"].to_numpy(), gt["id"].to_numpy()))
+    ident = gt["id"].to_numpy()[order]
+    frame = gt["frame"].to_numpy(dtype=np.int64)[order]
+    skip = np.diff(frame) - 1
+    hole = (ident[1:] == ident[:-1]) & (skip >= 1) & (skip <= max_frames)
+    at = np.flatnonzero(hole)
+    return pd.DataFrame({"id": ident[at], "before": frame[at], "after": frame[at + 1],
+                         "before_row": order[at], "after_row": order[at + 1]})
+
+
+def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
+                       read_frame: Callable[[int], np.ndarray | None], scene: SceneMotion,
+                       config: RulesConfig | None = None,
+                       proposal_config: ProposalConfig | None = None,
+                       ignore: pd.DataFrame | None = None,
+                       also_annotated: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Gap flag rows (``FLAG_ROW_COLUMNS``, groups numbered from 0) for the holes of ``gt``
+    whose object the frames show throughout (see the module docstring). ``flags``: the rows
+    already found for this sequence; ``read_frame(frame)``: the grey (or BGR) frame or None;
+    ``scene``: the camera motion measured on the frames."""
+    config = config or RulesConfig()
+    proposal_config = proposal_config or ProposalConfig()
+    holes = gt_holes(gt, config.hole_max_frames) if config.hole_max_frames > 0 else None
+    if holes is None or len(holes) == 0:
+        return _empty_rows()
+    gt_boxes = _boxes(gt)
+    covered_ids = set()
+    additions = flags[flags["kind"].isin(["missing", "gap"])] if len(flags) else flags
+    if len(additions):
+        covered_ids = set(zip(additions["gt_id"].to_numpy().tolist(),
+                              additions["frame"].to_numpy().tolist(), strict=True))
+    frames = _FrameCache(read_frame)
+    found = []
+    for hole in holes.itertuples(index=False):
+        inside = range(hole.before + 1, hole.after)
+        if any((hole.id, f) in covered_ids for f in inside):
+            continue
+        followed = _follow(gt_boxes[hole.before_row], gt_boxes[hole.after_row], hole.before,
+                           hole.after, frames, scene, proposal_config, config)
+        if followed is not None:
+            found.append((hole, *followed))
+    if not found:
+        return _empty_rows()
+    rows = pd.DataFrame({
+        "frame": np.concatenate([np.arange(h.before + 1, h.after) for h, *_ in found]),
+        "group": np.repeat(np.arange(len(found)), [h.after - h.before - 1 for h, *_ in found]),
+        "gt_id": np.repeat([h.id for h, *_ in found], [h.after - h.before - 1 for h, *_ in found]),
+    })
+    boxes = np.concatenate([b for _, b, _, _ in found])
+    similarity = np.array([s for _, _, s, _ in found])
+    closure = np.array([c for _, _, _, c in found])
+    rows[["left", "top", "width", "height"]] = boxes
+    # Leave holes that other evidence explains or that the flags already hold.
+    drop = np.zeros(len(found), dtype=bool)
+    frame = rows["frame"].to_numpy()
+    group = rows["group"].to_numpy()
+    if ignore is not None and len(ignore):
+        ioa, _ = best_overlap(frame, boxes, ignore["frame"].to_numpy(), _boxes(ignore), "ioa")
+        drop[group[ioa >= config.ignore_overlap]] = True
+    for other, threshold in ((also_annotated, config.cover_iou), (additions, 0.5)):
+        if other is not None and len(other):
+            overlap, _ = best_overlap(frame, boxes, other["frame"].to_numpy(), _boxes(other))
+            drop[group[overlap >= threshold]] = True
+    margin = config.border_margin
+    at_border = ((boxes[:, 0] <= margin) | (boxes[:, 1] <= margin)
+                 | (boxes[:, 0] + boxes[:, 2] >= config.image_width - margin)
+                 | (boxes[:, 1] + boxes[:, 3] >= config.image_height - margin))
+    drop[group[at_border]] = True
+    keep = ~drop[group]
+    rows = rows[keep].reset_index(drop=True)
+    if len(rows) == 0:
+        return _empty_rows()
+    _, rows["group"] = np.unique(rows["group"].to_numpy(), return_inverse=True)
+    kept_group = group[keep]
+    length = np.bincount(rows["group"].to_numpy())
+    rows["evidence"] = _evidence_strings({
+        "detected": np.zeros(len(rows), dtype=bool), "detection_score": np.zeros(len(rows)),
+        "iou_nearest_gt": np.zeros(len(rows)),
+        "run_length": length[rows["group"].to_numpy()].astype(np.int64),
+        "linked_gt_id": rows["gt_id"].to_numpy(dtype=np.int64),
+        "followed_in_frames": np.ones(len(rows), dtype=bool),
+        "followed_similarity": similarity[kept_group],
+        "closure_iou": closure[kept_group],
+    })
+    rows["kind"] = "gap"
+    rows["proposal_id"] = -1
+    rows["score"] = float(_sigmoid(np.array([config.hole_logit]))[0])
+    rows["category"] = -1
+    result = rows[["frame", "kind", "left", "top", "width", "height", "gt_id", "proposal_id",
+                   "group", "score", "category", "evidence"]].copy()
+    result["kind"] = result["kind"].astype("string")
+    result["evidence"] = result["evidence"].astype("string")
+    return result
+
+
+def _follow(before: np.ndarray, after: np.ndarray, first: int, last: int, frames: _FrameCache,
+            scene: SceneMotion, proposal_config: ProposalConfig, config: RulesConfig
+            ) -> tuple[np.ndarray, float, float] | None:
+    """Follow the patch of box ``before`` (frame ``first``) through frames first+1 .. last-1 and
+    into ``last``: the boxes of the hole frames, the lowest match there and the IoU of the
+    followed box with ``after`` in frame ``last``; None where the patch is lost or lands
+    elsewhere."""
+    def reference_centre(box: np.ndarray, frame: int) -> complex:
+        scale, shift = scene.at(frame)
+        return (complex(box[0] + box[2] / 2, box[1] + box[3] / 2) - shift) / scale
+
+    start, end = reference_centre(before, first), reference_centre(after, last)
+    follower = TemplateFollower.start(frames(first), before, start, (end - start) / (last - first),
+                                      -1, -1, first, scene)
+    if follower is None:
+        return None
+    boxes, lowest = [], 1.0
+    for frame in range(first + 1, last + 1):
+        box = follower.match(frames(frame), frame, scene, proposal_config)
+        if box is None:
+            return None
+        if frame == last:
+            closure = float(iou_matrix_pairs(box[None], after[None])[0])
+            if closure < config.hole_closure_iou:
+                return None
+            break
+        lowest = min(lowest, follower.similarity)
+        follower.moved_to(box, frame, scene)
+        t = (frame - first) / (last - first)
+        size = before[2:] * (1 - t) + after[2:] * t
+        centre = box[:2] + box[2:] / 2
+        boxes.append(np.r_[centre - size / 2, size])
+    return np.array(boxes), lowest, closure
+
+
+class _FrameCache:
+    """The last few frames read, as grey images (holes overlap and share frames)."""
+
+    def __init__(self, read_frame: Callable[[int], np.ndarray | None], size: int = 64):
+        self.read_frame, self.size = read_frame, size
+        self.frames: dict[int, np.ndarray | None] = {}
+
+    def __call__(self, frame: int) -> np.ndarray | None:
+        if frame not in self.frames:
+            if len(self.frames) >= self.size:
+                self.frames.pop(next(iter(self.frames)))
+            self.frames[frame] = _grey(self.read_frame(frame))
+        return self.frames[frame]
+
+
+__all__ = ["find_visible_holes", "gt_holes"]
