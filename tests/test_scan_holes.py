@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
@@ -18,6 +19,11 @@ def car_track(frames, pan: float = 0.0) -> pd.DataFrame:
     rows = [{"frame": f, "id": 1, "left": car_at(f)[0] - camera_pan(f, pan), "top": car_at(f)[1],
              "width": float(CAR[0]), "height": float(CAR[1])} for f in frames]
     return pd.DataFrame(rows)
+
+
+def in_colour(frames):
+    """The scan reads frames in colour (BGR) for the appearance cues."""
+    return lambda frame: cv2.cvtColor(frames(frame), cv2.COLOR_GRAY2BGR)
 
 
 def no_flags() -> pd.DataFrame:
@@ -81,3 +87,20 @@ def test_holes_longer_than_the_setting_and_in_ignore_regions_are_left_alone():
     ignore = pd.DataFrame({"frame": np.array(HOLE), "id": 1, "left": 0.0, "top": 0.0,
                            "width": 320.0, "height": 240.0})
     assert len(find_visible_holes(gt, no_flags(), frames, scene, ignore=ignore)) == 0
+
+
+def test_a_gap_box_off_the_car_is_moved_onto_it_where_the_tracks_patch_is_found():
+    from uavdt_refine.rules import add_appearance_evidence
+
+    gt = car_track(annotated_frames(HOLE))
+    off = car_track(HOLE).assign(left=lambda t: t["left"] + 3, top=lambda t: t["top"] - 2)
+    flags = off.assign(kind="gap", gt_id=1, proposal_id=7, group=0, score=0.6, category=1,
+                       evidence="{}")[list(FLAG_ROW_COLUMNS)]
+    placed = add_appearance_evidence(flags, gt, in_colour(render_car(range(0, FRAMES + 1))))
+    for row in placed.itertuples():
+        x, y = car_at(row.frame)
+        assert abs(row.left - x) <= 1 and abs(row.top - y) <= 1
+        assert '"placed_by_template":true' in row.evidence
+    hidden = set(range(0, FRAMES + 1)) - set(HOLE)
+    kept = add_appearance_evidence(flags, gt, in_colour(render_car(hidden)))
+    assert np.allclose(kept[["left", "top"]].to_numpy(), flags[["left", "top"]].to_numpy())

@@ -552,7 +552,7 @@ def test_crop_pair_similarities_equal_the_pairwise_cues():
                           "height": [20, 20, 30, 10], "ref_frame": [2, 3, 2, 1],
                           "ref_left": [12, 60, 0, 40], "ref_top": [8, 30, 100, 50],
                           "ref_width": [30, 25, 40, 16], "ref_height": [20, 15, 30, 12]})
-    histogram, scaled, _ = crop_pair_similarities(pairs, frames.get)
+    histogram, scaled, _, _ = crop_pair_similarities(pairs, frames.get)
     for k, row in pairs.iterrows():
         a = np.array([[row.left, row.top, row.width, row.height]], dtype=float)
         b = np.array([[row.ref_left, row.ref_top, row.ref_width, row.ref_height]], dtype=float)
@@ -562,7 +562,7 @@ def test_crop_pair_similarities_equal_the_pairwise_cues():
         sa, va = scaled_images(ia, a)
         sb, vb = scaled_images(ib, b)
         assert scaled[k] == pytest.approx(mse_similarity(sa, va, sb, vb)[0, 0], abs=1e-6)
-    missing, _, _ = crop_pair_similarities(pairs.assign(frame=9), frames.get)
+    missing, _, _, _ = crop_pair_similarities(pairs.assign(frame=9), frames.get)
     assert np.isnan(missing).all()
 
 

@@ -237,6 +237,11 @@ class RulesConfig:
     is what lifts the 1-3-box holes with no detection at all (forgotten boxes the hit-rate
     score puts near 0.2) over the floor; 7.5 was chosen on synthetic seeds 0-2 (4 left seed
     1's gap recall at 0.93, 8 and above let seed 0's occlusion holes in)."""
+    gap_placement_similarity: float = 0.8
+    """With images: a gap box is moved onto the best match of its GT track's grey patch nearby
+    (within 0.3 box sizes) where that match reaches this normalised cross-correlation: the
+    annotated patch of the very object places a small box better than the detector's box
+    plus the track's offset. Above 1 disables."""
     appearance_weight_extension: float = 4.0
     """The same for a stretch continuing a GT track past its end, upwards only: one that looks
     like the track's object is likelier the object still there; one that does not may be the
@@ -1420,13 +1425,15 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     kind = flags["kind"].to_numpy()
     linked = flags["gt_id"].to_numpy() >= 0
     removal = np.isin(kind, ("out_of_span", "spurious")) & linked
+    gap = (kind == "gap") & linked
     pairs = [_group_middle_pairs(flags[linked & ~removal], flags[linked], gt, max_groups),
-             _removal_pairs(flags, removal, gt)]
+             _box_pairs(flags, removal, gt), _box_pairs(flags, gap, gt, "place")]
     pairs = pd.concat([p for p in pairs if len(p)], ignore_index=True) if any(
         len(p) for p in pairs) else None
     if pairs is None:
         return flags
-    histogram, scaled, template = crop_pair_similarities(pairs, image_of)
+    histogram, scaled, template, template_centre = crop_pair_similarities(pairs, image_of)
+    placed = _placed_boxes(flags, pairs, template, template_centre, config)
     cues = pairs.assign(histogram=histogram, scaled=scaled,
                         template=template).dropna(subset=["histogram"])
     by_group = cues[cues["role"] == "group"].set_index("key")["histogram"]
@@ -1434,6 +1441,8 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
         cues[cues["role"] == "group"].set_index("key")["template"]).to_numpy(dtype=np.float64)
     by_row = cues[cues["role"] == "box"].set_index("key")
     flags = flags.copy()
+    moved = ~np.isnan(placed[:, 0])
+    flags.loc[moved, ["left", "top", "width", "height"]] = placed[moved]
     group_value = flags["group"].map(by_group).to_numpy(dtype=np.float64)
     row_value = pd.Series(np.arange(len(flags))).map(by_row["histogram"]).to_numpy(np.float64)
     row_scaled = pd.Series(np.arange(len(flags))).map(by_row["scaled"]).to_numpy(np.float64)
@@ -1465,7 +1474,8 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
         str)
     scaled_text = ',"scaled_image_similarity":' + pd.Series(np.round(row_scaled, 4)).astype(str)
     template_text = ',"template_similarity":' + pd.Series(np.round(group_template, 4)).astype(str)
-    appended = (appended + scaled_text.where(removal & has, "")
+    appended = (appended + pd.Series(np.where(moved, ',"placed_by_template":true', ""))
+                + scaled_text.where(removal & has, "")
                 + template_text.where(np.isin(kind, ("gap", "missing")) & ~np.isnan(group_template),
                                       "") + "}")
     flags["evidence"] = pd.Series(np.where(has, appended, text), index=flags.index,
@@ -1510,20 +1520,36 @@ def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataF
                        "ref_width", "ref_height"]].to_numpy(np.float64), "group")
 
 
-def _removal_pairs(flags: pd.DataFrame, removal: np.ndarray, gt: pd.DataFrame) -> pd.DataFrame:
-    """(key=row of ``flags``, frame, box, reference) for every out-of-span / spurious box: the
-    reference is the nearest box of its GT track that no removal flag names (a box of the
-    track's supported part, so its object is there)."""
-    rows = flags[removal]
+def _box_pairs(flags: pd.DataFrame, chosen: np.ndarray, gt: pd.DataFrame,
+               role: str = "box") -> pd.DataFrame:
+    """(key=row of ``flags``, frame, box, reference) for every ``chosen`` box (out-of-span /
+    spurious boxes; gap boxes to place): the reference is the nearest box of its GT track
+    that no chosen flag names (for removals, a box of the track's supported part, so its
+    object is there)."""
+    rows = flags[chosen]
     if len(rows) == 0:
-        return _pair_table([], [], [], [], [], "box")
-    keys = np.flatnonzero(removal)
+        return _pair_table([], [], [], [], [], role)
+    keys = np.flatnonzero(chosen)
     reference = _nearest_unflagged(rows.assign(_key=keys), rows, gt)
     return _pair_table(reference["_key"].to_numpy(), reference["frame"].to_numpy(),
                        _boxes(reference),
                        reference["ref_frame"].to_numpy(),
                        reference[["ref_left", "ref_top", "ref_width", "ref_height"]]
-                       .to_numpy(np.float64), "box")
+                       .to_numpy(np.float64), role)
+
+
+def _placed_boxes(flags: pd.DataFrame, pairs: pd.DataFrame, template: np.ndarray,
+                  template_centre: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per flag row, its box moved onto the template match of its "place" pair where that
+    match reaches ``gap_placement_similarity`` (size kept); NaN rows elsewhere."""
+    placed = np.full((len(flags), 4), np.nan)
+    place = (pairs["role"] == "place").to_numpy() & (template >= config.gap_placement_similarity)
+    rows = pairs["key"].to_numpy()[place]
+    size = flags[["width", "height"]].to_numpy(np.float64)[rows]
+    centre = template_centre[place]
+    placed[rows] = np.column_stack([centre.real - size[:, 0] / 2, centre.imag - size[:, 1] / 2,
+                                    size])
+    return placed
 
 
 def _nearest_unflagged(rows: pd.DataFrame, flagged: pd.DataFrame,
@@ -1573,6 +1599,9 @@ class PairCues(NamedTuple):
     box (within ``template_radius`` of its size): is that very object there, give or take a
     few pixels? Unlike the other two it is blind to a slightly misplaced box. NaN where the
     reference patch is flat or not wholly inside its frame."""
+    template_centre: np.ndarray
+    """Where that best placement puts the reference patch's centre in the box's frame, as
+    x + iy (NaN where ``template`` is)."""
 
 
 def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.ndarray | None],
@@ -1624,6 +1653,7 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
             windows[row] = (grey[y0:y1, x0:x1], x0, y0)
     a, b = crop_of[:count], crop_of[count:]
     template = np.full(count, np.nan)
+    template_centre = np.full(count, np.nan, dtype=np.complex128)
     for k in range(count):
         patch = templates.get(b[k])
         if patch is None or a[k] not in windows:
@@ -1634,6 +1664,7 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
                                                     box[1] + box[3] / 2 - y0), radius[a[k]])
         if found is not None:
             template[k] = found[0]
+            template_centre[k] = complex(found[1] + x0, found[2] + y0)
     ok = readable[a] & readable[b]
     # Row-wise forms of bhattacharyya_similarity and mse_similarity (pair k with pair k only).
     coefficient = np.sqrt(histograms[a] * histograms[b]).sum(axis=1)
@@ -1644,4 +1675,5 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
     difference = scaled[a].astype(np.float32) - scaled[b].astype(np.float32)
     mse = 1.0 - (difference * difference).mean(axis=1) / 255.0**2
     mse = np.where(valid[a] & valid[b], mse, 0.0)
-    return PairCues(np.where(ok, histogram, np.nan), np.where(ok, mse, np.nan), template)
+    return PairCues(np.where(ok, histogram, np.nan), np.where(ok, mse, np.nan), template,
+                    template_centre)
