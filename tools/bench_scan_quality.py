@@ -3,9 +3,10 @@
     .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
         [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0]
 
-(the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``; the tuning used semi-real
-injection seed 0 and synthetic seeds 0-2, so other injection seeds on the test split and
-synthetic seeds >= 3 are fresh held-out draws)
+(the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``. The settings were tuned on
+the train split's injection seeds 0-2 and synthetic seeds 0-2; the test split, whatever the
+injection seed, and synthetic seeds >= 3 are held out. The weights were fitted with
+``--fit --splits train --injection-seeds 0,1,2``.)
 
 Datasets (built once under --work, reused on later runs):
 

@@ -209,6 +209,7 @@ class RulesConfig:
     A vehicle enters and leaves at the edges or is there from the start to the end; a stretch
     that appears and vanishes in mid-view is likelier a false source."""
     end_in_view_frames: int = 3
+    """How near (in frames) the sequence's first or last frame an end explains itself."""
     hole_max_frames: int = 20
     """With images: holes of up to this many frames inside a GT track are followed through the
     frames by template matching, and flagged as gaps where the object stays in view
@@ -1417,7 +1418,9 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
 
     Out-of-span and spurious boxes are judged one by one (:func:`removal_appearance_logit`): an end
     run often holds real boxes the detector missed next to the over-long ones, so one
-    similarity per run would pull both the same way. Each frame is read once.
+    similarity per run would pull both the same way. Gap boxes are moved onto the best match
+    of their track's grey patch nearby where it reaches ``gap_placement_similarity``
+    (evidence ``placed_by_template``). Each frame is read once.
     """
     config = config or RulesConfig()
     if len(flags) == 0 or len(gt) == 0:
