@@ -24,6 +24,7 @@ boxes touch the image edge are left alone.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -31,6 +32,7 @@ import pandas as pd
 
 from uavdt_refine.proposals import ProposalConfig, SceneMotion, TemplateFollower, _grey
 from uavdt_refine.rules import (
+    FLAG_ROW_COLUMNS,
     RulesConfig,
     _boxes,
     _empty_rows,
@@ -76,7 +78,8 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     if len(additions):
         covered_ids = set(zip(additions["gt_id"].to_numpy().tolist(),
                               additions["frame"].to_numpy().tolist(), strict=True))
-    frames = _FrameCache(read_frame)
+    # Holes overlap and share frames: keep the last few read.
+    frames = functools.lru_cache(maxsize=64)(lambda frame: _grey(read_frame(frame)))
     found = []
     for hole in holes.itertuples(index=False):
         inside = range(hole.before + 1, hole.after)
@@ -88,10 +91,11 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
             found.append((hole, *followed))
     if not found:
         return _empty_rows()
+    lengths = [h.after - h.before - 1 for h, *_ in found]
     rows = pd.DataFrame({
         "frame": np.concatenate([np.arange(h.before + 1, h.after) for h, *_ in found]),
-        "group": np.repeat(np.arange(len(found)), [h.after - h.before - 1 for h, *_ in found]),
-        "gt_id": np.repeat([h.id for h, *_ in found], [h.after - h.before - 1 for h, *_ in found]),
+        "group": np.repeat(np.arange(len(found)), lengths),
+        "gt_id": np.repeat([h.id for h, *_ in found], lengths),
     })
     boxes = np.concatenate([b for _, b, _, _ in found])
     similarity = np.array([s for _, _, s, _ in found])
@@ -133,14 +137,13 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     rows["proposal_id"] = -1
     rows["score"] = float(_sigmoid(np.array([config.hole_logit]))[0])
     rows["category"] = -1
-    result = rows[["frame", "kind", "left", "top", "width", "height", "gt_id", "proposal_id",
-                   "group", "score", "category", "evidence"]].copy()
+    result = rows[list(FLAG_ROW_COLUMNS)].copy()
     result["kind"] = result["kind"].astype("string")
     result["evidence"] = result["evidence"].astype("string")
     return result
 
 
-def _follow(before: np.ndarray, after: np.ndarray, first: int, last: int, frames: _FrameCache,
+def _follow(before: np.ndarray, after: np.ndarray, first: int, last: int, frames: Callable,
             scene: SceneMotion, proposal_config: ProposalConfig, config: RulesConfig
             ) -> tuple[np.ndarray, float, float] | None:
     """Follow the patch of box ``before`` (frame ``first``) through frames first+1 .. last-1 and
@@ -173,21 +176,6 @@ def _follow(before: np.ndarray, after: np.ndarray, first: int, last: int, frames
         centre = box[:2] + box[2:] / 2
         boxes.append(np.r_[centre - size / 2, size])
     return np.array(boxes), lowest, closure
-
-
-class _FrameCache:
-    """The last few frames read, as grey images (holes overlap and share frames)."""
-
-    def __init__(self, read_frame: Callable[[int], np.ndarray | None], size: int = 64):
-        self.read_frame, self.size = read_frame, size
-        self.frames: dict[int, np.ndarray | None] = {}
-
-    def __call__(self, frame: int) -> np.ndarray | None:
-        if frame not in self.frames:
-            if len(self.frames) >= self.size:
-                self.frames.pop(next(iter(self.frames)))
-            self.frames[frame] = _grey(self.read_frame(frame))
-        return self.frames[frame]
 
 
 __all__ = ["find_visible_holes", "gt_holes"]
