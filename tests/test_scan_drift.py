@@ -154,13 +154,23 @@ def test_a_proposal_that_swaps_onto_another_annotated_car_is_not_drift():
 
 def test_one_sided_stretches_need_a_long_agreement_on_their_side(scene):
     truth, gt, proposals = scene
-    # The GT track ends in the middle of its drift: anchored before only.
-    ended = gt[(gt["id"] != 7) | (gt["frame"] <= 45)]
-    flags = find_drift(ended, proposals)
+    # The proposal ends in the middle of the drift: anchored before only.
+    cut = proposals[(proposals["track_id"] != 1) | (proposals["frame"] <= 45)]
+    flags = find_drift(gt, cut)
     assert set(flags["gt_id"]) == {7}
     assert {json.loads(e)["anchored"] for e in flags["evidence"]} == {"before"}
-    short = ended[(ended["id"] != 7) | (ended["frame"] >= 28)]  # 4 agreeing boxes only
-    assert len(find_drift(short, proposals)) == 0
+    short = gt[(gt["id"] != 7) | (gt["frame"] >= 28)]  # 4 agreeing boxes only
+    assert len(find_drift(short, cut)) == 0
+
+
+def test_a_one_sided_stretch_reaching_the_tracks_end_is_left_to_the_removal_rule(scene):
+    # The GT track ends in the middle of its drift: its last boxes off the proposal are as much
+    # an over-long end as a drift.
+    truth, gt, proposals = scene
+    ended = gt[(gt["id"] != 7) | (gt["frame"] <= 45)]
+    assert len(find_drift(ended, proposals)) == 0
+    started = gt[(gt["id"] != 7) | (gt["frame"] >= 38)]
+    assert len(find_drift(started, proposals)) == 0
 
 
 def test_appearance_is_evidence_only_for_drift_flags(scene):

@@ -24,7 +24,9 @@ Three things make the rule precise rather than a list of loose boxes:
 - The flagged boxes are contiguous (all below ``attach_iou``), and the proposal may not sit on
   another annotated object there (then the tracker, not the annotation, changed objects).
   One-sided stretches (the GT and the proposal agree on one side only, because the track or the
-  proposal ends) need ``drift_anchor_boxes`` agreeing boxes on that side.
+  proposal ends) need ``drift_anchor_boxes`` agreeing boxes on that side, and may not reach the
+  track's own first or last box: there a box off its proposal is as much an over-long end as a
+  drift, and the removal rule judges it (on the train sets, all 30 such boxes were false).
 
 Everything is vectorised over boxes; the boxes of a GT track are paired with its anchor proposal
 through sorted (track, frame) keys.
@@ -205,7 +207,15 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame,
                               minlength=count) / np.maximum(hits, 1))
     lowest = pd.Series(closeness).groupby(stretch).min().to_numpy()
     two = both[rows][new]
-    accepted = ((far >= config.drift_min_far) & (hit_rate >= config.drift_min_hit_rate))
+    # A one-sided stretch that reaches its track's first or last box is as much an over-long
+    # end as a drift: the removal rule judges those boxes.
+    track_first = np.r_[True, ident[1:] != ident[:-1]]
+    track_last = np.r_[ident[1:] != ident[:-1], True]
+    stretch_first = rows[new]
+    stretch_last = rows[np.r_[np.flatnonzero(new)[1:] - 1, len(rows) - 1]]
+    at_track_end = ~two & (track_first[stretch_first] | track_last[stretch_last])
+    accepted = ((far >= config.drift_min_far) & (hit_rate >= config.drift_min_hit_rate)
+                & ~at_track_end)
     features = np.column_stack([np.ones(count), hit_rate, np.log10(np.maximum(far, 1)),
                                 1.0 - lowest, two.astype(np.float64)])
     score = _sigmoid(features @ np.asarray(config.drift_weights))
