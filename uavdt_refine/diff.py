@@ -154,9 +154,9 @@ def _corresponding_tracks(ids_a: np.ndarray, ids_b: np.ndarray) -> pd.Series:
     """The refined track of each original track, from the ids of matched box pairs: the pair of
     tracks that hold most of each other's matched boxes (mutual majority)."""
     pairs = pd.DataFrame({"a": ids_a, "b": ids_b}).value_counts().reset_index(name="count")
-    best_b = pairs.sort_values("count", ascending=False, kind="stable").drop_duplicates("a")
-    best_a = pairs.sort_values("count", ascending=False, kind="stable").drop_duplicates("b")
-    mutual = best_b.merge(best_a[["a", "b"]], on=["a", "b"])
+    ranked = pairs.sort_values("count", ascending=False, kind="stable")
+    mutual = ranked.drop_duplicates("a").merge(ranked.drop_duplicates("b")[["a", "b"]],
+                                               on=["a", "b"])
     return pd.Series(mutual["b"].to_numpy(), index=mutual["a"].to_numpy())
 
 
