@@ -65,6 +65,7 @@ from sftrack.camera_motion import (
     COMPENSATION_MODES,
     CameraMotionConfig,
     CameraMotionEstimator,
+    MotionEstimate,
     compensate,
 )
 from sftrack.config import require_field
@@ -805,7 +806,9 @@ def track_detections(detections: pd.DataFrame, config: TrackerConfig | None = No
                      images: Callable[[int], np.ndarray | None] | None = None,
                      progress: Callable[[int], None] | None = None, *,
                      embedder: Embedder | None = None, last_frame: int | None = None,
-                     report_from_first_frame: bool = True) -> pd.DataFrame:
+                     report_from_first_frame: bool = True,
+                     camera_motion: Callable[[int, MotionEstimate | None], None] | None = None
+                     ) -> pd.DataFrame:
     """Track a whole sequence of detections offline; one row per (frame, confirmed track).
 
     ``detections``: columns frame, left, top, width, height, score, category (-1 unknown); any
@@ -813,6 +816,9 @@ def track_detections(detections: pd.DataFrame, config: TrackerConfig | None = No
     last (or ``last_frame``); frames without detections still age the tracks. ``images(frame)``
     returns the BGR frame or None (motion-only for that frame); without it the whole sequence is
     tracked motion-only. ``progress(n)`` is called with the number of frames just processed.
+    ``camera_motion(frame, estimate)`` is called after each frame with the tracker's camera-motion
+    estimate (``SFTrack.last_camera_motion``: None without an image or with compensation off), so
+    a caller that needs the scene's motion does not measure it a second time.
 
     ``report_from_first_frame``: an online tracker only reports a track once it is confirmed; an
     offline caller knows the future, so the frames a confirmed track spent unconfirmed are
@@ -853,6 +859,8 @@ def track_detections(detections: pd.DataFrame, config: TrackerConfig | None = No
         lo, hi = starts[position], starts[position + 1]
         image = images(frame) if images is not None else None
         result = tracker.update(boxes[lo:hi], scores[lo:hi], classes[lo:hi], image)
+        if camera_motion is not None:
+            camera_motion(frame, tracker.last_camera_motion)
         if len(result):
             outputs.append((frame, lo, result))
         if report_from_first_frame and len(tracker.last_tentative):

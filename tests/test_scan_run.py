@@ -28,9 +28,12 @@ def _gt_table(rows: list[tuple[int, int, float, float]]) -> pd.DataFrame:
     return table.sort_values(["id", "frame"], ignore_index=True)
 
 
-def make_root(base: Path, sequences=("S0001", "S0002"), images: bool = False) -> Path:
+def make_root(base: Path, sequences=("S0001", "S0002"), images: bool = False,
+              pan: int = 0) -> Path:
     """Three objects per sequence, all detected; the published GT lacks object 3 (a missing
-    track) and holds a track nothing supports (id 9, spurious)."""
+    track) and holds a track nothing supports (id 9, spurious). ``pan``: with images, the
+    camera pans right by that many pixels a frame (the ground moves left; the cars are drawn
+    where the boxes are)."""
     root = base / "root"
     gt_dir = root / "UAV-benchmark-MOTD_v1.0" / "GT"
     det_dir = root / "UAV-benchmark-MOTD_v1.0" / "RES_DET" / "det_test"
@@ -58,10 +61,11 @@ def make_root(base: Path, sequences=("S0001", "S0002"), images: bool = False) ->
             folder.mkdir(parents=True)
             # A textured, still ground: the scan measures the camera's motion from the frames
             # (on a flat background only the cars, all moving alike, would give it corners).
-            ground = cv2.resize(rng.uniform(40, 140, (54, 102, 3)).astype(np.float32),
-                                (1024, 540), interpolation=cv2.INTER_CUBIC).astype(np.uint8)
+            width = 1024 + pan * FRAMES
+            ground = cv2.resize(rng.uniform(40, 140, (54, width // 10, 3)).astype(np.float32),
+                                (width, 540), interpolation=cv2.INTER_CUBIC).astype(np.uint8)
             for frame in range(1, FRAMES + 1):
-                image = ground.copy()
+                image = ground[:, pan * (frame - 1):pan * (frame - 1) + 1024].copy()
                 for _, ident, left, top in [r for r in truth if r[0] == frame]:
                     cv2.rectangle(image, (int(left), int(top)), (int(left) + 30, int(top) + 20),
                                   (40 * ident, 200, 255 - 40 * ident), -1)
@@ -174,6 +178,35 @@ def test_report_has_thumbnails_when_frames_exist(tmp_path):
     assert summary["per_sequence"]["S0001"]["images_used"] is True
     report = (out / "report.html").read_text()
     assert report.count("data:image/jpeg;base64,") >= 2
+
+
+@pytest.mark.parametrize("compensation", ["similarity", "none"])
+def test_the_scene_motion_is_measured_once_per_frame(tmp_path, monkeypatch, compensation):
+    """The rules' scene motion comes from the tracker's own camera-motion estimates; a tracker
+    configured without compensation measures none, and then the scan measures it instead."""
+    import uavdt_refine.proposals as proposals
+    from sftrack.camera_motion import CameraMotionEstimator
+
+    root = make_root(tmp_path, sequences=("S0001",), images=True, pan=2)
+    measured, scenes = [0], []
+    estimate = CameraMotionEstimator.update
+    monkeypatch.setattr(CameraMotionEstimator, "update",
+                        lambda self, frame: measured.__setitem__(0, measured[0] + 1)
+                        or estimate(self, frame))
+    from_matrices = proposals.scene_motion_from_matrices
+    monkeypatch.setattr(proposals, "scene_motion_from_matrices",
+                        lambda matrices: scenes.append(matrices.copy()) or from_matrices(matrices))
+    default = ScanConfig().proposals
+    overrides = {**dict(default.tracker_overrides), "camera_motion": compensation}
+    config = ScanConfig(proposals=dataclasses.replace(
+        default, tracker_overrides=tuple(sorted(overrides.items()))))
+    run_scan(root, tmp_path / "out", config=config, progress=False, report=False)
+    assert measured[0] == FRAMES
+    (matrices,) = scenes
+    # Frame k's entry maps frame k-1 onto frame k: the ground moved 2 px left.
+    assert np.allclose(matrices[2:FRAMES + 1, :, :2], np.eye(2), atol=0.01)
+    assert np.allclose(matrices[2:FRAMES + 1, 0, 2], -2.0, atol=0.2)
+    assert np.allclose(matrices[2:FRAMES + 1, 1, 2], 0.0, atol=0.2)
 
 
 def test_with_frames_linked_flags_carry_appearance_evidence(tmp_path):

@@ -22,22 +22,34 @@ the parent process, which assembles every sequence's flags and proposals for the
 ``--images`` also times the scan with images (all cues: appearance, camera motion) on the demo's
 synthetic dataset (2 sequences x 150 frames, built once under --work), against the same scan
 with ``--no-images`` and with images but without following proposals by template matching
-(``image_extension_frames=0``) in the same run.
+(``image_extension_frames=0``) in the same run. The baseline for the target "with images, close
+to the tracker's own frame rate per core" is the scan's tracker alone on the same frames, with
+the same settings, reading the images as the scan does; the scans run with one worker in this
+process, so that neither side pays a fresh process's imports, and both are timed in process CPU
+time (robust when other jobs share the machine).
 """
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import json
 import os
-import subprocess
-import sys
-import time
-from pathlib import Path
 
-from uavdt_refine.scan import ScanConfig, run_scan
-from uavdt_refine.synth import build_semireal, semireal_selection
+# One BLAS thread: OpenBLAS's idle threads spin and inflate the CPU time that the images figures
+# divide by (the 50-sequence --jobs 2 wall time measured the same either way).
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from uavdt_refine.scan import ScanConfig, run_scan  # noqa: E402
+from uavdt_refine.synth import build_semireal, semireal_selection  # noqa: E402
 
 DEFAULT_GT = "/work/shared/data/uavdt/GT"
 
@@ -50,7 +62,7 @@ def timed_scan(root: Path, out: Path, jobs: int, images: bool = False,
     return time.perf_counter() - started, summary
 
 
-def images_figures(work: Path, jobs: int) -> None:
+def images_figures(work: Path) -> None:
     """The demo's dataset with and without images (see the module docstring)."""
     from uavdt_refine.synth import synthesize_dataset
 
@@ -61,15 +73,54 @@ def images_figures(work: Path, jobs: int) -> None:
     default = ScanConfig()
     no_extension = dataclasses.replace(default, proposals=dataclasses.replace(
         default.proposals, image_extension_frames=0))
+    import cv2
+
+    cv2.setNumThreads(1)  # per core, as in the scan's workers
+    tracker_seconds, frames = tracker_alone(root, default)
+    print(f"synthetic 2 x 150, the tracker alone (baseline; same frames and settings, JPEG "
+          f"decoding included): {frames / tracker_seconds:,.0f} frames/s per core")
     for name, label, images, config in (
-            ("no_images", "no images (baseline)", False, default),
+            ("no_images", "no images", False, default),
             ("no_extension", "images, no extension", True, no_extension),
             ("images", "with images", True, default)):
-        seconds, summary = timed_scan(root, work / f"out_demo_{name}", jobs, images, config)
+        cpu = time.process_time()
+        seconds, summary = timed_scan(root, work / f"out_demo_{name}", 1, images, config)
+        cpu = time.process_time() - cpu
         stages = stage_totals(summary)
-        print(f"synthetic 2 x 150, {label:20s} --jobs {jobs}: {seconds:5.1f} s "
-              f"({300 / seconds:,.0f} frames/s); per-sequence sums: load {stages['load']:.1f} s, "
-              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s")
+        print(f"synthetic 2 x 150, {label:20s} --jobs 1: {frames / cpu:,.0f} frames/s per core "
+              f"({tracker_seconds / cpu:.2f}x the tracker's; {cpu:.1f} s CPU, {seconds:.1f} s "
+              f"wall; per-sequence sums: load {stages['load']:.1f} s, "
+              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s)")
+
+
+def tracker_alone(root: Path, config: ScanConfig) -> tuple[float, int]:
+    """CPU seconds (summed over the sequences) and frames for the scan's tracker, with its settings,
+    on every frame of every sequence of ``root``, reading the images as the scan does."""
+    import cv2
+
+    from sftrack.tracker import track_detections
+    from uavdt_refine.formats import read_detections
+    from uavdt_refine.layout import open_dataset
+    from uavdt_refine.proposals import tracker_config
+    from uavdt_refine.scan import resolve_detections
+
+    dataset = open_dataset(root)
+    folder = resolve_detections(dataset, None)
+    seconds, frames = 0.0, 0
+    for sequence in dataset.sequences:
+        detections = read_detections(folder / f"{sequence}.txt")
+        count = dataset.image_frame_count(sequence)
+
+        def image(frame: int, sequence: str = sequence) -> np.ndarray | None:
+            path = dataset.image_path(sequence, frame)
+            return None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
+
+        started = time.process_time()
+        track_detections(detections, tracker_config(config.proposals), images=image,
+                         last_frame=count)
+        seconds += time.process_time() - started
+        frames += count
+    return seconds, frames
 
 
 _PEAK_MEMORY_SCRIPT = """
@@ -166,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.memory:
         memory_figures(root, args.work, args.jobs, names, frame_counts)
     if args.images:
-        images_figures(args.work, args.jobs)
+        images_figures(args.work)
     return 0
 
 

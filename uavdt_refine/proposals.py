@@ -262,12 +262,14 @@ def build_proposals(detections: pd.DataFrame, config: ProposalConfig | None = No
                     frame_rate: float = 30,
                     images: Callable[[int], np.ndarray | None] | None = None,
                     progress: Callable[[int], None] | None = None,
-                    scene: SceneMotion | None = None) -> pd.DataFrame:
+                    scene: SceneMotion | None = None,
+                    camera_motion: Callable | None = None) -> pd.DataFrame:
     """Track ``detections`` (columns frame, left, top, width, height, score, category) and turn
     the tracks into proposals. ``images(frame)`` gives BGR frames for the appearance and camera
     motion cues (None: motion only); ``progress`` is passed on to the tracker. ``scene``: track
     in scene-stabilised coordinates (only without images, where the tracker has no camera
-    motion of its own); the proposals come back in image coordinates."""
+    motion of its own); the proposals come back in image coordinates. ``camera_motion`` is
+    passed on to the tracker (``track_detections``)."""
     from sftrack.tracker import track_detections
 
     config = config or ProposalConfig()
@@ -277,7 +279,7 @@ def build_proposals(detections: pd.DataFrame, config: ProposalConfig | None = No
     if scene is not None and images is None:
         tracked_on = scene.to_reference(detections)
     tracks = track_detections(tracked_on, tracker_config(config), frame_rate=frame_rate,
-                              images=images, progress=progress)
+                              images=images, progress=progress, camera_motion=camera_motion)
     proposals = proposals_from_tracks(tracks, tracked_on, config)
     if tracked_on is not detections:
         proposals = scene.to_image(proposals)

@@ -179,6 +179,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                      detections["frame"].max() if len(detections) else 0,
                      dataset.image_frame_count(sequence) if use_images else 0))
     images = None
+    tracker_motion = None  # receives the tracker's camera-motion estimate of each frame
     with_images = bool(use_images and dataset.has_images(sequence))
     if with_images:
         import cv2
@@ -186,22 +187,30 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         from sftrack.camera_motion import CameraMotionEstimator
         from uavdt_refine.proposals import tracker_config
 
-        # The scene's motion, measured on the frames as the tracker reads them (in order): the
-        # rules test whether a proposal stays fixed in the world (a false source) with it.
-        estimator = CameraMotionEstimator(tracker_config(config.proposals).camera)
+        # The scene's motion, as the tracker measures it on the frames it reads (in order): the
+        # rules test whether a proposal stays fixed in the world (a false source) with it. A
+        # tracker configured without camera-motion compensation measures none, so then the scan
+        # measures it itself, with the same settings.
+        camera = tracker_config(config.proposals)
+        estimator = CameraMotionEstimator(camera.camera) if camera.camera_motion == "none" else None
         matrices = np.tile(np.eye(2, 3), (frames + 2, 1, 1))
-        previous = [0]
+
+        def record_motion(frame: int, estimate) -> None:
+            if estimate is not None and estimate.measured and frame < len(matrices):
+                matrices[frame] = estimate.matrix
+
+        if estimator is None:
+            tracker_motion = record_motion
 
         def images(frame: int) -> np.ndarray | None:
             path = dataset.image_path(sequence, frame)
             image = None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
-            if image is None or frame != previous[0] + 1:
-                estimator.reset()
-            if image is not None:
-                estimate = estimator.update(image)
-                if estimate.measured and frame < len(matrices):
-                    matrices[frame] = estimate.matrix
-            previous[0] = frame if image is not None else -1
+            if estimator is not None:
+                # track_detections asks for every frame in order; a missing one breaks the chain.
+                if image is None:
+                    estimator.reset()
+                else:
+                    record_motion(frame, estimator.update(image))
             return image
 
     tracker_progress = None
@@ -221,7 +230,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         scene = scene_motion_from_gt(gt, frames)
     loaded = time.perf_counter()
     proposals = build_proposals(detections, config.proposals, frame_rate=config.frame_rate,
-                                images=images, progress=tracker_progress, scene=scene)
+                                images=images, progress=tracker_progress, scene=scene,
+                                camera_motion=tracker_motion)
     if images is not None:
         from uavdt_refine.proposals import extend_with_images, scene_motion_from_matrices
 
@@ -292,6 +302,12 @@ def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, dataset: DatasetR
         return flags
     holes["group"] += int(flags["group"].max()) + 1 if len(flags) else 0
     return pd.concat([flags, holes], ignore_index=True)
+
+
+def _single_threaded_opencv() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)
 
 
 def _worker(root: str, sequence: str, detections_path: str, config: ScanConfig,
@@ -437,7 +453,10 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
         context = multiprocessing.get_context("spawn")
         with context.Manager() as manager:
             updates = manager.Queue()
-            with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            # One core per worker: OpenCV's own threads would only compete with the other workers.
+            with futures.ProcessPoolExecutor(
+                    max_workers=jobs, mp_context=context,
+                    initializer=_single_threaded_opencv if use_images else None) as pool:
                 pending = {pool.submit(_worker, str(dataset.root), sequence,
                                        str(detections_path(sequence)), config, use_images,
                                        updates): sequence for sequence in order}
