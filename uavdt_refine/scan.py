@@ -444,6 +444,7 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
     order = sorted(selected, key=size, reverse=True)
     bar = ProgressBar(selected, enabled=progress)
     results: dict[str, SequenceResult] = {}
+    inputs = None
     if jobs == 1 or len(order) == 1:
         for sequence in order:
             results[sequence] = _worker(str(dataset.root), sequence, str(detections_path(sequence)),
@@ -460,6 +461,7 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
                 pending = {pool.submit(_worker, str(dataset.root), sequence,
                                        str(detections_path(sequence)), config, use_images,
                                        updates): sequence for sequence in order}
+                inputs = summary_inputs(dataset, detections_dir, selected, config)
                 while pending:
                     done, _ = futures.wait(pending, timeout=0.25,
                                            return_when=futures.FIRST_COMPLETED)
@@ -481,7 +483,7 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
     write_flags(flags, out)
     _write_parquet(proposals, out / "proposals.parquet")
     summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
-                            jobs, time.perf_counter() - started)
+                            jobs, time.perf_counter() - started, inputs)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if report:
         from uavdt_refine.report import write_report
@@ -542,20 +544,33 @@ def _write_parquet(table: pd.DataFrame, path: Path) -> None:
     os.replace(temporary, path)
 
 
-def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
-                  results: list[SequenceResult], flags: pd.DataFrame, config: ScanConfig,
-                  use_images: bool, jobs: int, seconds: float) -> dict:
-    """The ``summary.json`` content: counts, settings, tool version, input checksums, failures."""
+def summary_inputs(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
+                   config: ScanConfig) -> dict:
+    """The parts of ``summary.json`` known before any sequence is scanned: input checksums and
+    the tracker's settings (which import the tracker: the parent process of a parallel scan
+    does this while its workers run)."""
     from uavdt_refine.proposals import tracker_config
 
     try:
         tracker = _jsonable(asdict(tracker_config(config.proposals)))
     except Exception as error:  # noqa: BLE001 - the summary must not fail on a bad preset
         tracker = {"error": str(error)}
-    counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
-    groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
     detection_files = [detections_dir / f"{s}.txt" for s in selected
                        if (detections_dir / f"{s}.txt").is_file()]
+    return {"inputs": {"gt_sha256": gt_digest(dataset.gt_dir),
+                       "detections_sha256": files_digest(detection_files)},
+            "tracker": tracker}
+
+
+def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
+                  results: list[SequenceResult], flags: pd.DataFrame, config: ScanConfig,
+                  use_images: bool, jobs: int, seconds: float, inputs: dict | None = None
+                  ) -> dict:
+    """The ``summary.json`` content: counts, settings, tool version, input checksums, failures.
+    ``inputs``: :func:`summary_inputs`, if already known."""
+    inputs = inputs or summary_inputs(dataset, detections_dir, selected, config)
+    counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
+    groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
     return {
         "tool": "uavdt-refine scan",
         "version": __version__,
@@ -572,11 +587,8 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
                    "per_sequence": {r.sequence: r.stats["flags"] for r in results
                                     if r.error is None}},
         "per_sequence": {r.sequence: r.stats for r in results if r.error is None},
-        "inputs": {
-            "gt_sha256": gt_digest(dataset.gt_dir),
-            "detections_sha256": files_digest(detection_files),
-        },
-        "settings": _jsonable({**config.as_dict(), "tracker": tracker}),
+        "inputs": inputs["inputs"],
+        "settings": _jsonable({**config.as_dict(), "tracker": inputs["tracker"]}),
         "outputs": {"flags": "flags.parquet", "flags_csv": "flags.csv",
                     "proposals": "proposals.parquet", "report": "report.html"},
     }
