@@ -7,8 +7,9 @@ Every function takes and returns stacked arrays, ``mean`` of shape (N, 8) and ``
 shape (N, 8, 8), so one call moves every track at once.
 
 Because F, H, Q and R never mix coordinates, the four (position, velocity) pairs stay
-independent until camera-motion compensation with a rotation couples cx and cy; the code keeps
-full 8x8 covariances so that coupling is represented exactly.
+independent until camera-motion compensation couples cx and cy (a shear, or rounding under a
+rotation); the code keeps full 8x8 covariances so that coupling is represented exactly, and
+``update`` takes a per-coordinate shortcut while there is none (always, without images).
 """
 
 from __future__ import annotations
@@ -63,6 +64,12 @@ def initiate(measurements: np.ndarray, config: KalmanConfig = KalmanConfig()
     return mean, covariance
 
 
+def _flat(covariance: np.ndarray) -> np.ndarray:
+    """An (N, 8, 8) C-contiguous stack as a writable (N, 64) view: strided slices of it pick
+    entries of every matrix at once, cheaper than fancy indexing for a frame's few dozen tracks."""
+    return covariance.reshape(len(covariance), STATE_SIZE * STATE_SIZE)
+
+
 def predict(mean: np.ndarray, covariance: np.ndarray, config: KalmanConfig = KalmanConfig(),
             freeze_height: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One constant-velocity step for every track.
@@ -86,7 +93,7 @@ def predict(mean: np.ndarray, covariance: np.ndarray, config: KalmanConfig = Kal
     covariance = covariance.copy()
     covariance[:, :4, :] += covariance[:, 4:, :]
     covariance[:, :, :4] += covariance[:, :, 4:]
-    covariance[:, _DIAGONAL, _DIAGONAL] += variance
+    _flat(covariance)[:, ::STATE_SIZE + 1] += variance  # the diagonals
     return mean, covariance
 
 
@@ -99,6 +106,8 @@ def update(mean: np.ndarray, covariance: np.ndarray, measurements: np.ndarray,
     noise = np.empty((len(mean), 4))
     noise[:, 0] = noise[:, 1] = noise[:, 3] = (wp * h) ** 2
     noise[:, 2] = 1e-2
+    if not _flat(covariance)[:, _COUPLING].any():
+        return _update_pairs(mean, covariance, z, noise)
     innovation_cov = covariance[:, :4, :4].copy()
     diagonal = np.arange(4)
     innovation_cov[:, diagonal, diagonal] += noise
@@ -108,4 +117,39 @@ def update(mean: np.ndarray, covariance: np.ndarray, measurements: np.ndarray,
     innovation = z - mean[:, :4]
     new_mean = mean + np.einsum("nij,nj->ni", gain, innovation)
     new_covariance = covariance - gain @ cross
+    return new_mean, new_covariance
+
+
+# Flat positions (in an 8x8 matrix) of the entries that couple different coordinates: all but
+# (i, i), (i, i + 4), (i + 4, i) and (i + 4, i + 4). Zero unless a rotation mixed cx and cy.
+_PAIRED = {(i + d, i + e) for i in range(4) for d in (0, 4) for e in (0, 4)}
+_COUPLING = np.array([r * STATE_SIZE + c for r in range(STATE_SIZE) for c in range(STATE_SIZE)
+                      if (r, c) not in _PAIRED])
+
+
+def _update_pairs(mean: np.ndarray, covariance: np.ndarray, z: np.ndarray,
+                  noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``update`` when the four (position, velocity) pairs are independent (no rotation ever
+    coupled them): S is diagonal, and the gain is a division per coordinate. The same
+    arithmetic as the general path, whose products with the zero entries add nothing."""
+    flat = _flat(covariance)
+    position = flat[:, 0:32:9]     # P[i, i]
+    shared = flat[:, 4:32:9]       # P[i, i + 4]
+    lower = flat[:, 32:64:9]       # P[i + 4, i]: equal to it, up to rounding
+    velocity = flat[:, 36:64:9]    # P[i + 4, i + 4]
+    # LAPACK (OpenBLAS here) multiplies by the pivot's reciprocal; so does this, which keeps the
+    # two paths equal to the last bit.
+    inverse = 1.0 / (position + noise)
+    gain_position = position * inverse
+    gain_velocity = shared * inverse
+    innovation = z - mean[:, :4]
+    new_mean = mean.copy()
+    new_mean[:, :4] += gain_position * innovation
+    new_mean[:, 4:] += gain_velocity * innovation
+    new_covariance = covariance.copy()
+    out = _flat(new_covariance)
+    out[:, 0:32:9] = position - gain_position * position
+    out[:, 4:32:9] = shared - gain_position * shared
+    out[:, 32:64:9] = lower - gain_velocity * position
+    out[:, 36:64:9] = velocity - gain_velocity * shared
     return new_mean, new_covariance

@@ -696,8 +696,8 @@ class _FrameOverlap:
         self.classes_separated = bool(
             class_aware and (track_classes >= 0).all() and (det_classes >= 0).all())
         if self.classes_separated:
-            self.tracks[:, [0, 2]] += (track_classes * self.SEPARATION)[:, None]
-            self.detections[:, [0, 2]] += (det_classes * self.SEPARATION)[:, None]
+            self.tracks[:, 0::2] += (track_classes * self.SEPARATION)[:, None]
+            self.detections[:, 0::2] += (det_classes * self.SEPARATION)[:, None]
         self._full: np.ndarray | None = None
 
     def __call__(self, track_rows: np.ndarray, det_rows: np.ndarray) -> np.ndarray:

@@ -57,7 +57,10 @@ def _textbook_update(mean, cov, z):
     return mean + k @ (z - h @ mean), (np.eye(8) - k @ h) @ cov
 
 
-def test_batched_update_matches_the_textbook_formula_track_by_track():
+@pytest.mark.parametrize("coupled", [False, True])
+def test_batched_update_matches_the_textbook_formula_track_by_track(coupled):
+    """Both paths of ``update``: independent coordinates (a division per coordinate), and
+    coordinates coupled by the camera's motion (the general batched solve)."""
     rng = np.random.default_rng(1)
     mean, cov = kalman.initiate(np.column_stack([rng.uniform(0, 500, (5, 2)),
                                                  rng.uniform(0.3, 3, 5),
@@ -65,6 +68,11 @@ def test_batched_update_matches_the_textbook_formula_track_by_track():
     mean[:, 4:] = rng.normal(0, 2, (5, 4))
     for _ in range(3):
         mean, cov = kalman.predict(mean, cov)
+    if coupled:
+        # A sheared camera step (BoT-SORT's full affine) mixes cx and cy.
+        mean, cov = compensate(mean, cov, np.array([[1.05, 0.1, 4.0], [0.02, 0.97, -2.0]]),
+                               "affine")
+    assert (np.abs(cov[:, 0, 1]) > 1e-3).all() == coupled
     z = mean[:, :4] + rng.normal(0, 3, (5, 4))
     new_mean, new_cov = kalman.update(mean, cov, z)
     for i in range(5):
