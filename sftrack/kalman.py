@@ -21,8 +21,6 @@ import numpy as np
 STATE_SIZE = 8
 MEASUREMENT_SIZE = 4
 
-_DIAGONAL = np.arange(STATE_SIZE)
-
 
 @dataclass(frozen=True)
 class KalmanConfig:
@@ -45,6 +43,12 @@ class KalmanConfig:
                 raise ValueError(f"KalmanConfig.{name} must be a positive number, got {value!r}")
 
 
+def _flat(covariance: np.ndarray) -> np.ndarray:
+    """An (N, 8, 8) C-contiguous stack as a writable (N, 64) view: strided slices of it pick
+    entries of every matrix at once, cheaper than fancy indexing for a frame's few dozen tracks."""
+    return covariance.reshape(len(covariance), STATE_SIZE * STATE_SIZE)
+
+
 def initiate(measurements: np.ndarray, config: KalmanConfig = KalmanConfig()
              ) -> tuple[np.ndarray, np.ndarray]:
     """Start tracks at (N, 4) xyah measurements with zero velocity and height-scaled uncertainty."""
@@ -60,14 +64,8 @@ def initiate(measurements: np.ndarray, config: KalmanConfig = KalmanConfig()
     std[:, 4] = std[:, 5] = std[:, 7] = 10 * wv * h
     std[:, 6] = 1e-5
     covariance = np.zeros((n, STATE_SIZE, STATE_SIZE))
-    covariance[:, _DIAGONAL, _DIAGONAL] = std**2
+    _flat(covariance)[:, ::STATE_SIZE + 1] = std**2
     return mean, covariance
-
-
-def _flat(covariance: np.ndarray) -> np.ndarray:
-    """An (N, 8, 8) C-contiguous stack as a writable (N, 64) view: strided slices of it pick
-    entries of every matrix at once, cheaper than fancy indexing for a frame's few dozen tracks."""
-    return covariance.reshape(len(covariance), STATE_SIZE * STATE_SIZE)
 
 
 def predict(mean: np.ndarray, covariance: np.ndarray, config: KalmanConfig = KalmanConfig(),
