@@ -62,6 +62,15 @@ def timed_scan(root: Path, out: Path, jobs: int, images: bool = False,
     return time.perf_counter() - started, summary
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and of its finished worker processes: the work done, which the
+    host's load changes far less than the wall time."""
+    import resource
+
+    return sum(usage.ru_utime + usage.ru_stime for usage in (
+        resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+
 def images_figures(work: Path) -> None:
     """The demo's dataset with and without images (see the module docstring)."""
     from uavdt_refine.synth import synthesize_dataset
@@ -198,14 +207,16 @@ def main(argv: list[str] | None = None) -> int:
     runs.append((f"measured --jobs {args.jobs}", args.jobs))
     results = {}
     for label, jobs in runs:
+        cpu = cpu_seconds()
         seconds, summary = timed_scan(root, args.work / f"out_jobs{jobs}", jobs)
+        cpu = cpu_seconds() - cpu
         results[label] = seconds
         stages = stage_totals(summary)
         failed = len(summary["failed"])
         print(f"{label:22s} {len(names)} sequences, {frames} frames: {seconds:6.1f} s "
               f"({frames / seconds:,.0f} frames/s); per-sequence sums: "
               f"load {stages['load']:.1f} s, "
-              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s"
+              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s; CPU {cpu:.1f} s"
               + (f"; {failed} FAILED" if failed else ""))
     if len(results) == 2:
         baseline, measured = results.values()
