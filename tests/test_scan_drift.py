@@ -152,6 +152,20 @@ def test_a_proposal_that_swaps_onto_another_annotated_car_is_not_drift():
     assert len(find_drift(gt, proposals)) == 0
 
 
+def test_a_proposal_that_grows_over_two_cars_is_not_drift():
+    """GT 7 is right all along; over frames 30-50 its proposal follows a detection merging it
+    with the car beside it (twice the width, twice the height): the proposed 'correction' would
+    be four times the annotated box."""
+    car = track(7, range(1, 81), 100, 100)
+    merged = car.copy()
+    during = merged["frame"].between(30, 50)
+    merged.loc[during, "width"] *= 2
+    merged.loc[during, "height"] *= 2
+    # Allowed a fourfold area, the rule would take the merged box for the true one.
+    assert len(find_drift(car, as_proposal(merged, 1), RulesConfig(drift_max_area_ratio=5.0)))
+    assert len(find_drift(car, as_proposal(merged, 1))) == 0
+
+
 def test_one_sided_stretches_need_a_long_agreement_on_their_side(scene):
     truth, gt, proposals = scene
     # The proposal ends in the middle of the drift: anchored before only.
@@ -204,6 +218,8 @@ def test_bad_drift_settings_are_refused_by_name():
         RulesConfig(drift_iou=1.5)
     with pytest.raises(ValueError, match="drift_min_far"):
         RulesConfig(drift_min_far=0)
+    with pytest.raises(ValueError, match="drift_max_area_ratio"):
+        RulesConfig(drift_max_area_ratio=0.5)
     with pytest.raises(ValueError, match="drift_weights"):
         RulesConfig(drift_weights=(1.0, 2.0))
 

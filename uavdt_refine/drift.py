@@ -22,7 +22,9 @@ Three things make the rule precise rather than a list of loose boxes:
   sets nearly every false candidate was a GT track rightly following a turn that the
   interpolation cut short, with no detection in the stretch at all.
 - The flagged boxes are contiguous (all below ``attach_iou``), and the proposal may not sit on
-  another annotated object there (then the tracker, not the annotation, changed objects).
+  another annotated object there (then the tracker, not the annotation, changed objects), nor
+  change size beyond ``drift_max_area_ratio`` (a box slides off its object at its own size; a
+  proposal that grew onto a detection of two cars side by side is no correction).
   One-sided stretches (the GT and the proposal agree on one side only, because the track or the
   proposal ends) need ``drift_anchor_boxes`` agreeing boxes on that side, and may not reach the
   track's own first or last box: there a box off its proposal is as much an over-long end as a
@@ -187,7 +189,11 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame,
     owner_iou, owner_row = best_overlap(p_frame[slot], p_boxes[slot], frame, boxes)
     elsewhere = (owner_row >= 0) & (owner_iou >= config.attach_iou) & (
         ident[np.maximum(owner_row, 0)] != ident[rows])
-    keep = (closeness < config.attach_iou) & ~elsewhere
+    area_ratio = (proposed[:, 2] * proposed[:, 3]) / np.maximum(
+        boxes[rows, 2] * boxes[rows, 3], 1e-9)
+    resized = ((area_ratio > config.drift_max_area_ratio)
+               | (area_ratio < 1 / config.drift_max_area_ratio))
+    keep = (closeness < config.attach_iou) & ~elsewhere & ~resized
     rows, slot, proposed, closeness = rows[keep], slot[keep], proposed[keep], closeness[keep]
     if len(rows) == 0:
         return _empty_rows()

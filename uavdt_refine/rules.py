@@ -284,6 +284,11 @@ class RulesConfig:
     drift_offset_boxes: int = 5
     """Agreeing boxes each side over which the proposal-to-GT offset (the annotation's style)
     is averaged."""
+    drift_max_area_ratio: float = 2.0
+    """A proposed drift correction whose area is more than this times the GT box's (or less
+    than its inverse) is no correction: a box slides off its object without changing size
+    much, while a proposal that grew onto a detection merging two cars side by side does.
+    Injected drift boxes span area ratios 0.88-1.17 on the train draws."""
     min_drift_score: float = 0.5
     """Drift flags scoring below this are not written."""
     drift_weights: tuple[float, ...] = (-2.36, 0.05, 4.73, 1.50, 1.67)
@@ -355,6 +360,9 @@ class RulesConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"rules setting {name} must be an integer >= 1, got {value!r}")
+        if not self.drift_max_area_ratio >= 1:
+            raise ValueError("rules setting drift_max_area_ratio must be >= 1, got "
+                             f"{self.drift_max_area_ratio!r}")
         if len(self.drift_weights) != 5:
             raise ValueError("rules setting drift_weights needs 5 numbers (bias, hit_rate, "
                              "log_far_boxes, depth, both_sides)")

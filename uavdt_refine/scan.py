@@ -191,8 +191,9 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         # rules test whether a proposal stays fixed in the world (a false source) with it. A
         # tracker configured without camera-motion compensation measures none, so then the scan
         # measures it itself, with the same settings.
-        camera = tracker_config(config.proposals)
-        estimator = CameraMotionEstimator(camera.camera) if camera.camera_motion == "none" else None
+        tracking = tracker_config(config.proposals)
+        estimator = (CameraMotionEstimator(tracking.camera) if tracking.camera_motion == "none"
+                     else None)
         matrices = np.tile(np.eye(2, 3), (frames + 2, 1, 1))
 
         def record_motion(frame: int, estimate) -> None:
