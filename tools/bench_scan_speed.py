@@ -46,8 +46,6 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
-
 from uavdt_refine.scan import ScanConfig, run_scan  # noqa: E402
 from uavdt_refine.synth import build_semireal, semireal_selection  # noqa: E402
 
@@ -105,13 +103,11 @@ def images_figures(work: Path) -> None:
 def tracker_alone(root: Path, config: ScanConfig) -> tuple[float, int]:
     """CPU seconds (summed over the sequences) and frames for the scan's tracker, with its settings,
     on every frame of every sequence of ``root``, reading the images as the scan does."""
-    import cv2
-
     from sftrack.tracker import track_detections
     from uavdt_refine.formats import read_detections
     from uavdt_refine.layout import open_dataset
     from uavdt_refine.proposals import tracker_config
-    from uavdt_refine.scan import resolve_detections
+    from uavdt_refine.scan import _read_frame, resolve_detections
 
     dataset = open_dataset(root)
     folder = resolve_detections(dataset, None)
@@ -120,12 +116,10 @@ def tracker_alone(root: Path, config: ScanConfig) -> tuple[float, int]:
         detections = read_detections(folder / f"{sequence}.txt")
         count = dataset.image_frame_count(sequence)
 
-        def image(frame: int, sequence: str = sequence) -> np.ndarray | None:
-            path = dataset.image_path(sequence, frame)
-            return None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
-
         started = time.process_time()
-        track_detections(detections, tracker_config(config.proposals), images=image,
+        track_detections(detections, tracker_config(config.proposals),
+                         images=lambda frame, sequence=sequence: _read_frame(dataset, sequence,
+                                                                            frame),
                          last_frame=count)
         seconds += time.process_time() - started
         frames += count

@@ -204,8 +204,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
             tracker_motion = record_motion
 
         def images(frame: int) -> np.ndarray | None:
-            path = dataset.image_path(sequence, frame)
-            image = None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
+            image = _read_frame(dataset, sequence, frame)
             if estimator is not None:
                 # track_detections asks for every frame in order; a missing one breaks the chain.
                 if image is None:
