@@ -370,9 +370,14 @@ def main(argv: list[str] | None = None) -> int:
                                               args.injection_seeds):
         out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
         started = time.perf_counter()
-        run_scan(root, out, use_images=images, jobs=args.jobs, config=scan_config(defaults),
-                 progress=False, report=False)
+        summary = run_scan(root, out, use_images=images, jobs=args.jobs,
+                           config=scan_config(defaults), progress=False, report=False)
         seconds = time.perf_counter() - started
+        if summary["failed"]:
+            # Figures over the sequences that did not fail would look like a quality drop.
+            for sequence, error in summary["failed"].items():
+                print(f"{name}: {sequence} FAILED: {error}", file=sys.stderr)
+            return 1
         figures = evaluate(root, out, defaults.rules)
         figures["seconds"] = round(seconds, 1)
         results[name] = figures
