@@ -166,23 +166,6 @@ def test_proposal_that_leaves_its_gt_track_is_not_attached_to_it():
     assert set(flags["gt_id"]) == {-1}
 
 
-def test_a_proposal_on_a_car_parked_beside_an_annotated_one_does_not_take_its_track():
-    """Car 4 (annotated until frame 40; its own proposal 1 sits 3 px left of the annotation)
-    and an unannotated car parked tight beside it, 10 px to the right: the neighbour's proposal
-    2 overlaps car 4's box by IoU 0.5, but car 4 has a better proposal, which proposal 2
-    overlaps less (0.40). Proposal 2 does not continue GT track 4 after frame 40, nor carry
-    its box offset."""
-    car = track(4, range(1, 41), 200, 200, vx=0.0)
-    neighbour = track(9, range(1, 61), 210, 200, vx=0.0)
-    proposals = pd.concat([as_proposal(car, 1, dx=-3.0), as_proposal(neighbour, 2)],
-                          ignore_index=True)
-    flags = find_missing(car, proposals, None, RulesConfig(min_missing_score=0.0))
-    late = flags[flags["frame"] > 40]
-    assert list(late["frame"]) == list(range(41, 61))
-    assert set(late["gt_id"]) == {-1} and set(late["proposal_id"]) == {2}
-    assert np.allclose(late[["left", "top"]].to_numpy(), [210.0, 200.0])
-
-
 def test_short_unlinked_proposal_stretches_are_not_flagged():
     gt = track(1, range(1, 61), 50, 50)
     blip = track(9, range(10, 14), 500, 300)

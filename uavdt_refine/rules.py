@@ -71,11 +71,6 @@ FLAG_ROW_COLUMNS = (
 )
 
 
-# Two boxes overlapping at least this much show one object (two annotations of it, or two
-# proposals on it); see owned_overlap and find_missing's links.
-SAME_OBJECT_IOU = 0.5
-
-
 @dataclass(frozen=True)
 class RulesConfig:
     """Thresholds and score weights of the discrepancy rules.
@@ -716,17 +711,6 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     iou, gt_row = best_overlap(frame, boxes, gt_frame, gt_boxes)
     attached_id = np.full(len(props), -1, dtype=np.int64)
     linked_rows = (iou >= config.attach_iou) & (gt_row >= 0)
-    # One object, one proposal: a proposal row links to a GT box only if it is that box's best
-    # proposal, or overlaps the best one as much as two boxes of one object do. A proposal on a
-    # car parked tight beside an annotated one overlaps the neighbour's box too, and would
-    # otherwise take the neighbour's track (and its box offset) into its own missing stretch.
-    if linked_rows.any():
-        _, best_prop = best_overlap(gt_frame, gt_boxes, frame, boxes)
-        rows = np.flatnonzero(linked_rows)
-        rival = best_prop[gt_row[rows]]
-        rows, rival = rows[rival != rows], rival[rival != rows]
-        twin = iou_matrix_pairs(boxes[rows], boxes[rival]) >= SAME_OBJECT_IOU
-        linked_rows[rows[~twin]] = False
     attached_id[linked_rows] = gt_ids[gt_row[linked_rows]]
     in_ignore = np.zeros(len(props), dtype=bool)
     if ignore is not None and len(ignore):
@@ -872,7 +856,7 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
 
 
 def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame,
-                  same_object_iou: float = SAME_OBJECT_IOU) -> tuple[np.ndarray, np.ndarray]:
+                  same_object_iou: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Per GT row: the largest IoU with a box of ``other`` (detections, proposals) that belongs
     to this GT box, and that box's row (-1 if none).
 
