@@ -171,6 +171,12 @@ def test_config_file_sections_override_defaults(tmp_path):
     assert ScanConfig.from_dict(config.as_dict()) == config
 
 
+@pytest.mark.parametrize("value", [-1.0, "big"])
+def test_a_bad_frame_budget_is_refused_by_name(value):
+    with pytest.raises(ValueError, match="frame_cache_mb"):
+        ScanConfig(frame_cache_mb=value)
+
+
 def test_report_has_thumbnails_when_frames_exist(tmp_path):
     root = make_root(tmp_path, sequences=("S0001",), images=True)
     out = tmp_path / "out"
@@ -252,3 +258,49 @@ def test_with_frames_an_over_long_track_on_background_scores_higher(tmp_path):
             similarity = json.loads(end["evidence"].iloc[0])["appearance_similarity"]
             assert similarity < 0.5
     assert (scores[True] > scores[False]).all()
+
+
+def test_each_frame_is_decoded_once_and_the_budget_does_not_change_the_flags(tmp_path):
+    """With images the tracker, the proposal and hole followers and the appearance cues read the
+    same frames: kept decoded, each is read from disk once; a budget too small to keep them
+    makes the scan decode again, with the same result."""
+    root = make_root(tmp_path, sequences=("S0001",), images=True)
+    outputs = {}
+    for budget in (1024.0, 0.0):
+        out = tmp_path / f"out_{budget}"
+        summary = run_scan(root, out, config=ScanConfig(frame_cache_mb=budget), progress=False,
+                           report=False)
+        stats = summary["per_sequence"]["S0001"]
+        outputs[budget] = (read_flags(out / "flags.parquet"),
+                           pd.read_parquet(out / "proposals.parquet"), stats)
+    kept, none = outputs[1024.0][2], outputs[0.0][2]
+    assert kept["frames_decoded"] == FRAMES < kept["frame_reads"]
+    assert none["frames_decoded"] == none["frame_reads"] == kept["frame_reads"]
+    pd.testing.assert_frame_equal(outputs[1024.0][0], outputs[0.0][0])
+    pd.testing.assert_frame_equal(outputs[1024.0][1], outputs[0.0][1])
+
+
+def test_kept_frames_stay_within_the_budget_and_cannot_be_changed(tmp_path):
+    import cv2
+
+    from uavdt_refine.layout import open_dataset
+    from uavdt_refine.scan import SequenceFrames
+
+    root = make_root(tmp_path, sequences=("S0001",), images=True)
+    dataset = open_dataset(root)
+    size = cv2.imread(str(dataset.image_path("S0001", 1))).nbytes
+    frames = SequenceFrames(dataset, "S0001", budget_mb=2.5 * size / 2**20)
+    first = frames.read(1)
+    with pytest.raises(ValueError, match="read-only"):
+        first[0, 0] = 0
+    frames.read(2)
+    assert frames.read(1) is first and frames.decodes == 2
+    frames.read(3)  # over the budget: frame 2, the least recently used, goes
+    assert frames.decodes == 3
+    frames.read(1)
+    assert frames.decodes == 3
+    frames.read(2)
+    assert frames.decodes == 4
+    grey = frames.read_grey(2)
+    assert np.array_equal(grey, cv2.cvtColor(frames.read(2), cv2.COLOR_BGR2GRAY))
+    assert frames.read(FRAMES + 5) is None and frames.read_grey(FRAMES + 5) is None

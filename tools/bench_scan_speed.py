@@ -21,12 +21,13 @@ the parent process, which assembles every sequence's flags and proposals for the
 
 ``--images`` also times the scan with images (all cues: appearance, camera motion) on the demo's
 synthetic dataset (2 sequences x 150 frames, built once under --work), against the same scan
-with ``--no-images`` and with images but without following proposals by template matching
-(``image_extension_frames=0``) in the same run. The baseline for the target "with images, close
-to the tracker's own frame rate per core" is the scan's tracker alone on the same frames, with
-the same settings, reading the images as the scan does; the scans run with one worker in this
-process, so that neither side pays a fresh process's imports, and both are timed in process CPU
-time (robust when other jobs share the machine).
+with ``--no-images``, with images but without following proposals by template matching
+(``image_extension_frames=0``), and with images but no decoded frames kept between the scan's
+passes (``frame_cache_mb=0``: a sequence far longer than the budget) in the same run. The
+baseline for the target "with images, close to the tracker's own frame rate per core" is the
+scan's tracker alone on the same frames, with the same settings, reading the images as the scan
+does; the scans run with one worker in this process, so that neither side pays a fresh process's
+imports, and both are timed in process CPU time (robust when other jobs share the machine).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from uavdt_refine.scan import ScanConfig, run_scan  # noqa: E402
 from uavdt_refine.synth import build_semireal, semireal_selection  # noqa: E402
 
 DEFAULT_GT = "/work/shared/data/uavdt/GT"
+REPEATS = 3
 
 
 def timed_scan(root: Path, out: Path, jobs: int, images: bool = False,
@@ -83,21 +85,34 @@ def images_figures(work: Path) -> None:
     import cv2
 
     cv2.setNumThreads(1)  # per core, as in the scan's workers
-    tracker_seconds, frames = tracker_alone(root, default)
+    no_cache = dataclasses.replace(default, frame_cache_mb=0.0)
+    variants = (("no_images", "no images", False, default),
+                ("no_extension", "images, no extension", True, no_extension),
+                ("no_frame_cache", "images, no frames kept", True, no_cache),
+                ("images", "with images", True, default))
+    # The host's load swings single runs by 20% and more: every figure is the least CPU time of
+    # REPEATS runs, interleaved so that a slow spell does not fall on one side only.
+    tracker_seconds, cpu, frames = float("inf"), {}, 0
+    for _ in range(REPEATS):
+        seconds, frames = tracker_alone(root, default)
+        tracker_seconds = min(tracker_seconds, seconds)
+        for name, _label, images, config in variants:
+            started = time.process_time()
+            _, summary = timed_scan(root, work / f"out_demo_{name}", 1, images, config)
+            spent = time.process_time() - started
+            if spent < cpu.get(name, (float("inf"),))[0]:
+                cpu[name] = (spent, summary)
     print(f"synthetic 2 x 150, the tracker alone (baseline; same frames and settings, JPEG "
-          f"decoding included): {frames / tracker_seconds:,.0f} frames/s per core")
-    for name, label, images, config in (
-            ("no_images", "no images", False, default),
-            ("no_extension", "images, no extension", True, no_extension),
-            ("images", "with images", True, default)):
-        cpu = time.process_time()
-        seconds, summary = timed_scan(root, work / f"out_demo_{name}", 1, images, config)
-        cpu = time.process_time() - cpu
+          f"decoding included): {frames / tracker_seconds:,.0f} frames/s per core "
+          f"(least CPU time of {REPEATS} runs, as below)")
+    for name, label, _images, _config in variants:
+        spent, summary = cpu[name]
         stages = stage_totals(summary)
-        print(f"synthetic 2 x 150, {label:20s} --jobs 1: {frames / cpu:,.0f} frames/s per core "
-              f"({tracker_seconds / cpu:.2f}x the tracker's; {cpu:.1f} s CPU, {seconds:.1f} s "
-              f"wall; per-sequence sums: load {stages['load']:.1f} s, "
-              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s)")
+        decoded = sum(s.get("frames_decoded", 0) for s in summary["per_sequence"].values())
+        print(f"synthetic 2 x 150, {label:22s} --jobs 1: {frames / spent:,.0f} frames/s per core "
+              f"({tracker_seconds / spent:.2f}x the tracker's; {spent:.1f} s CPU; per-sequence "
+              f"sums: load {stages['load']:.1f} s, track {stages['track']:.1f} s, "
+              f"rules {stages['rules']:.1f} s; {decoded} JPEG decodes)")
 
 
 def tracker_alone(root: Path, config: ScanConfig) -> tuple[float, int]:

@@ -34,6 +34,7 @@ import sys
 import time
 import tomllib
 import traceback
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
@@ -69,6 +70,11 @@ class ScanConfig:
     """When checking ``SEQ_gt.txt``: proposals covered by a box of ``SEQ_gt_whole.txt`` are not
     missing (the whole file annotates them; the evaluation file leaves partly out-of-view boxes
     out on purpose)."""
+    frame_cache_mb: float = 1024.0
+    """With images: decoded frames each worker keeps for the scan's later passes (the tracker
+    reads every frame; following proposals and holes, and the appearance cues, read many of
+    them again). A UAVDT frame takes 1.6 MB in colour, so the default keeps about 600 frames;
+    past the budget the least recently used go first. 0 keeps none."""
 
     def __post_init__(self) -> None:
         if self.gt_kind not in ("gt", "whole"):
@@ -77,6 +83,9 @@ class ScanConfig:
             raise ValueError(f"scan setting frame_rate must be > 0, got {self.frame_rate!r}")
         if not isinstance(self.thumbnails_per_sequence, int) or self.thumbnails_per_sequence < 0:
             raise ValueError("scan setting thumbnails_per_sequence must be an integer >= 0")
+        if not isinstance(self.frame_cache_mb, int | float) or not self.frame_cache_mb >= 0:
+            raise ValueError("scan setting frame_cache_mb must be a number >= 0, got "
+                             f"{self.frame_cache_mb!r}")
 
     def as_dict(self) -> dict:
         return {
@@ -84,7 +93,8 @@ class ScanConfig:
             "rules": asdict(self.rules),
             "scan": {"gt_kind": self.gt_kind, "frame_rate": self.frame_rate,
                      "thumbnails_per_sequence": self.thumbnails_per_sequence,
-                     "cover_with_whole": self.cover_with_whole},
+                     "cover_with_whole": self.cover_with_whole,
+                     "frame_cache_mb": self.frame_cache_mb},
         }
 
     @classmethod
@@ -140,14 +150,64 @@ def _read_ignore(dataset: DatasetRoot, sequence: str) -> pd.DataFrame | None:
     return read_gt(path, "ignore") if path.is_file() else None
 
 
-def _read_frame(dataset: DatasetRoot, sequence: str, frame: int,
-                mode: int | None = None) -> np.ndarray | None:
-    """One frame (BGR, or as ``mode`` says: a ``cv2.IMREAD_*`` flag), None if unreadable."""
+def _read_frame(dataset: DatasetRoot, sequence: str, frame: int) -> np.ndarray | None:
+    """One frame in BGR colour, None if unreadable."""
     import cv2
 
     path = dataset.image_path(sequence, frame)
-    return None if path is None else cv2.imread(
-        str(path), cv2.IMREAD_COLOR if mode is None else mode)
+    return None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
+
+
+class SequenceFrames:
+    """The frames of one sequence as the scan's passes read them: each is decoded once and kept
+    (read-only) while the kept frames fit ``budget_mb``; past it the least recently used go
+    first. Grey frames are converted from the colour ones (as the camera-motion estimator
+    converts them), so every pass sees the same pixels whatever the budget. Unreadable frames
+    read as None."""
+
+    def __init__(self, dataset: DatasetRoot, sequence: str, budget_mb: float):
+        self._dataset, self._sequence = dataset, sequence
+        self._budget = int(budget_mb * 2**20)
+        self._kept: OrderedDict[tuple[int, bool], np.ndarray] = OrderedDict()
+        self._kept_bytes = 0
+        self.reads = 0
+        self.decodes = 0
+
+    def read(self, frame: int) -> np.ndarray | None:
+        """Frame ``frame`` in BGR colour."""
+        self.reads += 1
+        image = self._recall((frame, False))
+        if image is None:
+            image = _read_frame(self._dataset, self._sequence, frame)
+            self.decodes += 1
+            self._keep((frame, False), image)
+        return image
+
+    def read_grey(self, frame: int) -> np.ndarray | None:
+        """Frame ``frame`` in grey levels."""
+        import cv2
+
+        image = self._recall((frame, True))
+        if image is None:
+            colour = self.read(frame)
+            image = None if colour is None else cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY)
+            self._keep((frame, True), image)
+        return image
+
+    def _recall(self, key: tuple[int, bool]) -> np.ndarray | None:
+        image = self._kept.get(key)
+        if image is not None:
+            self._kept.move_to_end(key)
+        return image
+
+    def _keep(self, key: tuple[int, bool], image: np.ndarray | None) -> None:
+        if image is None or image.nbytes > self._budget:
+            return
+        image.flags.writeable = False
+        self._kept[key] = image
+        self._kept_bytes += image.nbytes
+        while self._kept_bytes > self._budget:
+            self._kept_bytes -= self._kept.popitem(last=False)[1].nbytes
 
 
 def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os.PathLike,
@@ -182,7 +242,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     tracker_motion = None  # receives the tracker's camera-motion estimate of each frame
     with_images = bool(use_images and dataset.has_images(sequence))
     if with_images:
-        import cv2
+
+        source = SequenceFrames(dataset, sequence, config.frame_cache_mb)
 
         from sftrack.camera_motion import CameraMotionEstimator
         from uavdt_refine.proposals import tracker_config
@@ -204,7 +265,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
             tracker_motion = record_motion
 
         def images(frame: int) -> np.ndarray | None:
-            image = _read_frame(dataset, sequence, frame)
+            image = source.read(frame)
             if estimator is not None:
                 # track_detections asks for every frame in order; a missing one breaks the chain.
                 if image is None:
@@ -237,8 +298,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
 
         scene = scene_motion_from_matrices(matrices)
         proposals = extend_with_images(
-            proposals, lambda frame: _read_frame(dataset, sequence, frame, cv2.IMREAD_GRAYSCALE),
-            scene, frames, config.proposals)
+            proposals, source.read_grey, scene, frames, config.proposals)
     tracked = time.perf_counter()
     if images is None:
         flags = find_discrepancies(gt, detections, proposals, ignore, config.rules,
@@ -254,11 +314,9 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                                         min_removal_score=0.0, min_drift_score=0.0)
         flags = find_discrepancies(gt, detections, proposals, ignore, unfloored,
                                    also_annotated, attributes, scene, images_used=True)
-        flags = _with_visible_holes(flags, gt, dataset, sequence, scene, config, ignore,
-                                    also_annotated)
-        # Read the frames again without the camera-motion estimator (the tracker is done).
-        flags = add_appearance_evidence(flags, gt, lambda frame: _read_frame(dataset, sequence,
-                                                                             frame), config.rules)
+        flags = _with_visible_holes(flags, gt, source, scene, config, ignore, also_annotated)
+        # The frames as such, without the camera-motion estimator (the tracker is done).
+        flags = add_appearance_evidence(flags, gt, source.read, config.rules)
         kind = flags["kind"]
         floor = np.select([kind.isin(["missing", "gap"]).to_numpy(), (kind == "drift").to_numpy()],
                           [config.rules.min_missing_score, config.rules.min_drift_score],
@@ -276,6 +334,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         "detections": len(detections),
         "proposal_tracks": int(proposals["track_id"].nunique()), "proposal_boxes": len(proposals),
         "images_used": with_images,
+        "frames_decoded": source.decodes if with_images else 0,
+        "frame_reads": source.reads if with_images else 0,
         "unavailable_cues": list(dataset.unavailable_cues(sequence)) if not with_images else [],
         "flags": counts, "flag_groups": groups,
         "gt_sha256": file_sha256(gt_path),
@@ -286,18 +346,16 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     return SequenceResult(sequence, flags, proposals, stats)
 
 
-def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, dataset: DatasetRoot,
-                        sequence: str, scene, config: ScanConfig, ignore, also_annotated
-                        ) -> pd.DataFrame:
+def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, source: SequenceFrames,
+                        scene, config: ScanConfig, ignore, also_annotated) -> pd.DataFrame:
     """``flags`` plus the gap flags of GT holes the frames show the object in
     (:mod:`uavdt_refine.holes`), numbered after the existing groups."""
-    import cv2
 
     from uavdt_refine.holes import find_visible_holes
 
     holes = find_visible_holes(
-        gt, flags, lambda frame: _read_frame(dataset, sequence, frame, cv2.IMREAD_GRAYSCALE),
-        scene, config.rules, config.proposals, ignore, also_annotated)
+        gt, flags, source.read_grey, scene, config.rules, config.proposals, ignore,
+        also_annotated)
     if len(holes) == 0:
         return flags
     holes["group"] += int(flags["group"].max()) + 1 if len(flags) else 0
