@@ -12,6 +12,7 @@ from scenes import track
 from sftrack.boxes import intersection_over_area, iou_matrix
 from uavdt_refine.rules import (
     WHOLE_TRACK_FEATURES,
+    BoxPairs,
     RulesConfig,
     add_appearance_evidence,
     below_annotated_out_of_view,
@@ -20,6 +21,7 @@ from uavdt_refine.rules import (
     find_discrepancies,
     find_missing,
     find_removals,
+    owned_overlap,
 )
 
 
@@ -64,6 +66,41 @@ def test_best_overlap_equals_brute_force_per_frame(measure):
         assert value[i] == pytest.approx(overlaps.max())
         assert frames_b[index[i]] == frames_a[i]
         assert overlaps[same.tolist().index(index[i])] == pytest.approx(overlaps.max())
+
+
+def test_shared_box_pairs_give_the_best_overlap_both_ways_and_the_owned_overlap():
+    """The rules comparing GT and proposals share one set of pairs: its best box per row of
+    either side is :func:`best_overlap` of that side, ties included (boxes on a grid, so that
+    equal IoUs occur), and ownership from it is the same as from fresh pairs."""
+    rng = np.random.default_rng(5)
+
+    def table(count: int, frames: int) -> pd.DataFrame:
+        return pd.DataFrame({"frame": rng.integers(1, frames, count),
+                             "left": rng.integers(0, 40, count) * 5.0,
+                             "top": rng.integers(0, 8, count) * 5.0,
+                             "width": rng.choice([10.0, 20.0], count),
+                             "height": rng.choice([10.0, 20.0], count)})
+
+    a, b = table(400, 5), table(300, 6)
+    pairs = BoxPairs.of(a, b)
+    boxes_a, boxes_b = a[["left", "top", "width", "height"]], b[["left", "top", "width", "height"]]
+    for got, want in ((pairs.best_of_a, best_overlap(a["frame"], boxes_a, b["frame"], boxes_b)),
+                      (pairs.best_of_b, best_overlap(b["frame"], boxes_b, a["frame"], boxes_a))):
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+    assert (pairs.best_of_a[1] >= 0).sum() > 100  # the boxes do overlap
+    # Ownership, brute force: b belongs to the a box it overlaps most (the first of equals) and
+    # to any a box that overlaps that one by 0.5 or more.
+    value, row = owned_overlap(a, b, pairs=pairs)
+    ious = iou_matrix(boxes_a.to_numpy(), boxes_b.to_numpy())
+    ious[a["frame"].to_numpy()[:, None] != b["frame"].to_numpy()[None, :]] = 0.0
+    owner = np.where(ious.max(axis=0) > 0, ious.argmax(axis=0), -1)
+    twins = iou_matrix(boxes_a.to_numpy(), boxes_a.to_numpy()) >= 0.5
+    owns = (ious > 0) & (owner >= 0) & twins[:, np.maximum(owner, 0)]
+    want = np.where(owns, ious, 0.0).max(axis=1)
+    np.testing.assert_allclose(value, want)
+    assert ((row >= 0) == (want > 0)).all() and (0 < want).sum() > 100
+    np.testing.assert_allclose(ious[np.flatnonzero(row >= 0), row[row >= 0]], want[want > 0])
 
 
 def test_hole_in_a_gt_track_bridged_by_a_proposal_is_a_gap_with_the_gt_style_box():

@@ -40,12 +40,12 @@ import numpy as np
 import pandas as pd
 
 from uavdt_refine.rules import (
+    BoxPairs,
     RulesConfig,
     _boxes,
     _empty_rows,
     _evidence_strings,
     _sigmoid,
-    best_overlap,
     iou_matrix_pairs,
     marked_neighbours,
 )
@@ -95,8 +95,8 @@ def _window_median(values: np.ndarray, at: np.ndarray, first: np.ndarray, last: 
     return (picked[every, (count - 1) // 2] + picked[every, count // 2]) / 2
 
 
-def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame,
-               config: RulesConfig | None = None) -> pd.DataFrame:
+def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | None = None,
+               pairs: BoxPairs | None = None) -> pd.DataFrame:
     """Drift flag rows (``FLAG_ROW_COLUMNS`` of :mod:`uavdt_refine.rules`, groups from 0) of one
     sequence, every candidate with its score (no score floor: the caller applies
     ``min_drift_score``).
@@ -108,7 +108,8 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame,
     over the stretch, the proposal's detection hit rate and mean score in the stretch, the far
     boxes facing a detection, the offset (px, GT centre to proposed centre), the stretch length
     and which sides anchor it. The score is logistic in ``DRIFT_FEATURES``
-    (``drift_weights``).
+    (``drift_weights``). ``pairs``: ``BoxPairs.of`` the GT sorted by (id, frame) and the
+    proposals sorted by (track_id, frame), if known.
     """
     config = config or RulesConfig()
     if len(gt) == 0 or len(proposals) == 0:
@@ -125,7 +126,8 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame,
     p_score = props["score"].to_numpy(dtype=np.float64)
 
     # Where GT and a proposal agree, and the proposal-to-GT offset there.
-    iou, p_row = best_overlap(frame, boxes, p_frame, p_boxes)
+    pairs = pairs if pairs is not None else BoxPairs.of(gt, props)
+    iou, p_row = pairs.best_of_a
     agree = (iou >= config.drift_agree_iou) & (p_row >= 0)
     partner = np.where(agree, p_track[np.maximum(p_row, 0)], -1)
     # Only runs of agreement anchor: a drifting box may pass over another vehicle's proposal
@@ -186,7 +188,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame,
     closeness = iou_matrix_pairs(boxes[rows], proposed)
 
     # The proposal must still be on this object: not on another annotated one.
-    owner_iou, owner_row = best_overlap(p_frame[slot], p_boxes[slot], frame, boxes)
+    owner_iou, owner_row = (best[slot] for best in pairs.best_of_b)
     elsewhere = (owner_row >= 0) & (owner_iou >= config.attach_iou) & (
         ident[np.maximum(owner_row, 0)] != ident[rows])
     area_ratio = (proposed[:, 2] * proposed[:, 3]) / np.maximum(

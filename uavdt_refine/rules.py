@@ -55,6 +55,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -382,18 +383,20 @@ class RulesConfig:
 
 
 def _boxes(table: pd.DataFrame) -> np.ndarray:
-    return table[["left", "top", "width", "height"]].to_numpy(dtype=np.float64).reshape(-1, 4)
+    """The (N, 4) tlwh boxes of a table (column by column: a 4-column frame costs 4x more)."""
+    return np.column_stack([table[name].to_numpy(dtype=np.float64)
+                            for name in ("left", "top", "width", "height")]).reshape(-1, 4)
 
 
 def best_overlap(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np.ndarray,
                  boxes_b: np.ndarray, measure: str = "iou") -> tuple[np.ndarray, np.ndarray]:
     """For every box of ``a``, its largest overlap with a box of ``b`` in the same frame.
 
-    Returns ``(value, index)``: value 0 and index -1 where no ``b`` box of the frame overlaps.
-    ``measure`` is ``"iou"`` or ``"ioa"`` (intersection over the area of the ``a`` box).
-    ``frames`` may be any integer keys (e.g. sequence and frame combined). The same-frame pairs
-    come from :mod:`sftrack.matching` (a sweep over sorted boxes: no pair that cannot overlap
-    is ever formed).
+    Returns ``(value, index)``: value 0 and index -1 where no ``b`` box of the frame overlaps
+    (of several ``b`` boxes reaching the largest value, the first). ``measure`` is ``"iou"`` or
+    ``"ioa"`` (intersection over the area of the ``a`` box). ``frames`` may be any integer keys
+    (e.g. sequence and frame combined). The same-frame pairs come from :mod:`sftrack.matching`
+    (a sweep over sorted boxes: no pair that cannot overlap is ever formed).
     """
     from sftrack.matching import frame_pair_coverage, frame_pair_ious
 
@@ -401,17 +404,25 @@ def best_overlap(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np.ndarray
         raise ValueError(f"unknown overlap measure {measure!r}")
     frames_a = np.asarray(frames_a, dtype=np.int64)
     boxes_a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 4)
-    value = np.zeros(len(frames_a), dtype=np.float64)
-    index = np.full(len(frames_a), -1, dtype=np.int64)
     if len(frames_a) == 0 or len(frames_b) == 0:
-        return value, index
+        return _best_per_box(len(frames_a), *_NO_PAIRS)
     boxes_b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 4)
     pair = frame_pair_ious if measure == "iou" else frame_pair_coverage
-    pa, pb, overlap = pair(frames_a, boxes_a, np.asarray(frames_b, dtype=np.int64), boxes_b)
+    return _best_per_box(len(frames_a), *pair(frames_a, boxes_a,
+                                              np.asarray(frames_b, dtype=np.int64), boxes_b))
+
+
+_NO_PAIRS = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64))
+
+
+def _best_per_box(count: int, pa: np.ndarray, pb: np.ndarray, overlap: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`best_overlap` from its pairs, grouped by ``pa`` (each group ordered by ``pb``)."""
+    value = np.zeros(count, dtype=np.float64)
+    index = np.full(count, -1, dtype=np.int64)
     if len(pa) == 0:
         return value, index
-    # Pairs come grouped by a (ordered by frame, then a): the best of each group by a
-    # segmented max, then the first pair reaching it.
+    # The best of each group by a segmented max, then the first pair reaching it.
     starts = np.flatnonzero(np.r_[True, pa[1:] != pa[:-1]])
     best_value = np.maximum.reduceat(overlap, starts)
     sizes = np.diff(np.r_[starts, len(pa)])
@@ -420,6 +431,46 @@ def best_overlap(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np.ndarray
     value[pa[first]] = overlap[first]
     index[pa[first]] = pb[first]
     return value, index
+
+
+@dataclass(frozen=True, eq=False)
+class BoxPairs:
+    """Every same-frame pair of boxes of two tables that overlap (IoU > 0): row positions ``a``
+    and ``b`` and their IoU, ordered by frame, then ``a``, then ``b``
+    (:func:`sftrack.matching.frame_pair_ious`).
+
+    The rules that compare GT and proposals (drift, missing, support) share one, of the GT
+    sorted by (id, frame) and the proposals by (track_id, frame), the order each of them sorts
+    its tables in.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    iou: np.ndarray
+    size_a: int
+    size_b: int
+
+    @classmethod
+    def of(cls, table_a: pd.DataFrame, table_b: pd.DataFrame) -> BoxPairs:
+        from sftrack.matching import frame_pair_ious
+
+        pairs = _NO_PAIRS if len(table_a) == 0 or len(table_b) == 0 else frame_pair_ious(
+            table_a["frame"].to_numpy(dtype=np.int64), _boxes(table_a),
+            table_b["frame"].to_numpy(dtype=np.int64), _boxes(table_b))
+        return cls(*pairs, len(table_a), len(table_b))
+
+    @cached_property
+    def best_of_a(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per ``a`` row: :func:`best_overlap` with the ``b`` boxes (IoU, row)."""
+        return _best_per_box(self.size_a, self.a, self.b, self.iou)
+
+    @cached_property
+    def best_of_b(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per ``b`` row: :func:`best_overlap` with the ``a`` boxes (IoU, row)."""
+        from sftrack.matching import order_by
+
+        order = order_by(self.b, self.a, unique=True)
+        return _best_per_box(self.size_b, self.b[order], self.a[order], self.iou[order])
 
 
 def _run_starts(*keys: np.ndarray) -> np.ndarray:
@@ -684,14 +735,15 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
                  config: RulesConfig, detections: pd.DataFrame | None = None,
                  also_annotated: pd.DataFrame | None = None,
                  profile: DetectorProfile | None = None, scene=None,
-                 images_used: bool = False) -> pd.DataFrame:
+                 images_used: bool = False, pairs: BoxPairs | None = None) -> pd.DataFrame:
     """Missing and gap flag rows (without flag_id / sequence), groups numbered from 0.
 
     ``detections`` (the table the proposals were built from; needed for the jitter cue, via the
     proposals' ``detection_index``) and ``profile`` feed the score of unlinked stretches.
     ``also_annotated``: boxes annotated elsewhere that the checked GT leaves out on purpose
     (e.g. the partly out-of-view boxes of ``SEQ_gt_whole.txt`` that ``SEQ_gt.txt`` omits); a
-    proposal they cover is not missing.
+    proposal they cover is not missing. ``pairs``: ``BoxPairs.of(gt, proposals sorted by
+    (track_id, frame))``, if known.
     """
     if len(proposals) == 0:
         return _empty_rows()
@@ -708,7 +760,7 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     gt_ids = gt["id"].to_numpy(dtype=np.int64)
     gt_boxes = _boxes(gt)
 
-    iou, gt_row = best_overlap(frame, boxes, gt_frame, gt_boxes)
+    iou, gt_row = (pairs if pairs is not None else BoxPairs.of(gt, props)).best_of_b
     attached_id = np.full(len(props), -1, dtype=np.int64)
     linked_rows = (iou >= config.attach_iou) & (gt_row >= 0)
     attached_id[linked_rows] = gt_ids[gt_row[linked_rows]]
@@ -855,45 +907,28 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
 # Out-of-span ends and spurious tracks
 
 
-def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame,
-                  same_object_iou: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame, same_object_iou: float = 0.5,
+                  pairs: BoxPairs | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per GT row: the largest IoU with a box of ``other`` (detections, proposals) that belongs
     to this GT box, and that box's row (-1 if none).
 
     A box belongs to the GT box it overlaps most in its frame, or to any GT box that overlaps
     that one by ``same_object_iou`` (two annotations of one object). Ownership keeps one
     object's detections from vouching for a neighbour: a car driving into the place where an
-    over-long GT track of another car goes on does not support it.
+    over-long GT track of another car goes on does not support it. ``pairs``:
+    ``BoxPairs.of(gt, other)``, if known.
     """
-    from sftrack.matching import frame_pair_ious
-
-    value = np.zeros(len(gt))
-    row = np.full(len(gt), -1, dtype=np.int64)
-    if len(gt) == 0 or len(other) == 0:
-        return value, row
-    gt_boxes, other_boxes = _boxes(gt), _boxes(other)
-    gt_frames, other_frames = gt["frame"].to_numpy(), other["frame"].to_numpy()
-    pa, pb, iou = frame_pair_ious(gt_frames, gt_boxes, other_frames, other_boxes)
-    if len(pa) == 0:
-        return value, row
-    # Each other box's owner: its best-overlapping GT box (first pair of each b, by IoU).
-    by_b = np.lexsort((-iou, pb))
-    first_of_b = by_b[np.r_[True, pb[by_b][1:] != pb[by_b][:-1]]]
-    owner = np.full(len(other), -1, dtype=np.int64)
-    owner[pb[first_of_b]] = pa[first_of_b]
-    owner_of_pair = owner[pb]
+    pairs = pairs if pairs is not None else BoxPairs.of(gt, other)
+    pa, pb, iou = pairs.a, pairs.b, pairs.iou
+    # Each other box's owner: the GT box it overlaps most (every paired box has one).
+    owner_of_pair = pairs.best_of_b[1][pb]
     own = owner_of_pair == pa
-    shared = ~own & (owner_of_pair >= 0)
+    shared = ~own
     if shared.any():
+        gt_boxes = _boxes(gt)
         twin = iou_matrix_pairs(gt_boxes[pa[shared]], gt_boxes[owner_of_pair[shared]])
         own[np.flatnonzero(shared)[twin >= same_object_iou]] = True
-    keep = np.flatnonzero(own)
-    if len(keep):
-        order = keep[np.lexsort((-iou[keep], pa[keep]))]
-        first = order[np.r_[True, pa[order][1:] != pa[order][:-1]]]
-        value[pa[first]] = iou[first]
-        row[pa[first]] = pb[first]
-    return value, row
+    return _best_per_box(len(gt), pa[own], pb[own], iou[own])
 
 
 def iou_matrix_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -908,7 +943,7 @@ def iou_matrix_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                config: RulesConfig, match: tuple[np.ndarray, np.ndarray] | None = None,
-               out_of_view: np.ndarray | None = None,
+               out_of_view: np.ndarray | None = None, proposal_pairs: BoxPairs | None = None,
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per GT row (in ``gt``'s order): (supported, detected, best detection IoU, its score).
 
@@ -918,12 +953,13 @@ def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFra
     than half of their object (:func:`mostly_out_of_view`; ``gt`` sorted by id, frame) are
     neither. ``match``: ``owned_overlap(gt, detections)`` if known. ``out_of_view``: the
     per-row mask of boxes that are neither, if known (else :func:`mostly_out_of_view`).
+    ``proposal_pairs``: ``BoxPairs.of(gt, proposals)``, if known.
     """
     det_iou, det_row = match if match is not None else owned_overlap(gt, detections)
     det_score = np.where(det_row >= 0,
                          detections["score"].to_numpy(dtype=np.float64)[np.maximum(det_row, 0)]
                          if len(detections) else 0.0, 0.0)
-    prop_iou, _ = owned_overlap(gt, proposals)
+    prop_iou, _ = owned_overlap(gt, proposals, pairs=proposal_pairs)
     inside = ~(mostly_out_of_view(gt, config) if out_of_view is None else out_of_view)
     detected = (det_iou >= config.support_iou) & inside
     supported = detected | ((prop_iou >= config.support_iou) & inside)
@@ -988,29 +1024,37 @@ def below_annotated_out_of_view(gt_sorted: pd.DataFrame, attributes: pd.DataFram
     level = attributes["out_of_view"].to_numpy(dtype=np.int64)
     if not (level >= 2).any():
         return result
-    own = pd.Series(level, index=pd.MultiIndex.from_arrays([attributes["frame"],
-                                                            attributes["id"]]))
-    own = own[~own.index.duplicated()].reindex(pd.MultiIndex.from_arrays(
-        [gt_sorted["frame"], gt_sorted["id"]])).fillna(1).to_numpy()
-    columns = ["id", "frame", "left", "top", "width", "height"]
-    table = pd.concat([gt_sorted[columns].assign(row=np.arange(len(gt_sorted)), level=own),
-                       attributes[columns].assign(row=-1, level=level)], ignore_index=True)
-    table = table.sort_values(["id", "frame"], kind="stable", ignore_index=True)
-    ident = table["id"].to_numpy()
-    frame = table["frame"].to_numpy(dtype=np.int64)
-    touches, extent = _edge_extents(_boxes(table), config)
-    reference, offset = _nearest_marked(ident, frame, table["level"].to_numpy() >= 2)
+    from sftrack.matching import order_by
+
+    # Each GT box's own level (1, in view, where the whole file lacks the box).
+    gt_id = gt_sorted["id"].to_numpy(dtype=np.int64)
+    gt_frame = gt_sorted["frame"].to_numpy(dtype=np.int64)
+    attr_id = attributes["id"].to_numpy(dtype=np.int64)
+    attr_frame = attributes["frame"].to_numpy(dtype=np.int64)
+    span = int(max(gt_frame.max(), attr_frame.max())) + 1
+    keys, first = np.unique(attr_id * span + attr_frame, return_index=True)
+    gt_keys = gt_id * span + gt_frame
+    slot = np.minimum(np.searchsorted(keys, gt_keys), len(keys) - 1)
+    own = np.where(keys[slot] == gt_keys, level[first[slot]], 1)
+    # The GT boxes and the whole file's boxes of each track, in frame order (GT first on ties).
+    order = order_by(np.r_[gt_id, attr_id], np.r_[gt_frame, attr_frame])
+    ident = np.r_[gt_id, attr_id][order]
+    frame = np.r_[gt_frame, attr_frame][order]
+    gt_boxes = _boxes(gt_sorted)
+    table_boxes = np.concatenate([gt_boxes, _boxes(attributes)])[order]
+    table_level = np.r_[own, level][order]
+    row = np.r_[np.arange(len(gt_sorted)), np.full(len(attributes), -1)][order]
+    touches, extent = _edge_extents(table_boxes, config)
+    reference, offset = _nearest_marked(ident, frame, table_level >= 2)
     _, clear_offset = _nearest_marked(ident, frame, ~touches.any(axis=1))
     ref = np.maximum(reference, 0)
     small = touches & touches[ref] & (extent <= extent[ref] + config.out_of_view_tolerance)
     between = ((np.sign(offset) == np.sign(clear_offset))
                & (np.abs(offset) < np.abs(clear_offset)))
-    row = table["row"].to_numpy()
     hit = (reference >= 0) & (row >= 0) & small.any(axis=1) & between
     # Held across the edge: the same extent across it as in an adjacent frame of the track.
-    touches_gt, extent_gt = _edge_extents(_boxes(gt_sorted), config)
+    touches_gt, extent_gt = _edge_extents(gt_boxes, config)
     across = np.where(touches_gt, extent_gt, np.inf).min(axis=1)
-    gt_id, gt_frame = gt_sorted["id"].to_numpy(), gt_sorted["frame"].to_numpy(dtype=np.int64)
     same = ((gt_id[1:] == gt_id[:-1]) & (gt_frame[1:] == gt_frame[:-1] + 1)
             & np.isfinite(across[1:]) & (across[1:] == across[:-1]))
     held = np.r_[False, same] | np.r_[same, False]
@@ -1224,7 +1268,8 @@ def _end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
                   profile: DetectorProfile | None = None,
-                  match: tuple[np.ndarray, np.ndarray] | None = None) -> pd.DataFrame:
+                  match: tuple[np.ndarray, np.ndarray] | None = None,
+                  proposal_pairs: BoxPairs | None = None) -> pd.DataFrame:
     """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
 
     Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
@@ -1236,7 +1281,8 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     make likelier too, so a long run lifts its first boxes (one miss after the last detection
     is common; twenty are not). Spurious tracks: ``prior / (prior + (1 - prior) x chance)`` with
     their own prior and the chance over the whole track. ``attributes`` (frame, id, occlusion,
-    out_of_view: the whole file) let annotated occlusion explain misses.
+    out_of_view: the whole file) let annotated occlusion explain misses. ``proposal_pairs``:
+    ``BoxPairs.of`` the GT sorted by (id, frame) and ``proposals``, if known.
     """
     if len(gt) == 0:
         return _empty_rows()
@@ -1250,7 +1296,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     out_of_view = mostly_out_of_view(gt_sorted, config)
     outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
     supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
-                                                         match, outside)
+                                                         match, outside, proposal_pairs)
     rate, persistence, sequence_rate, _ = miss_statistics(gt_sorted, detected, config)
     classes = visibility_class(gt_sorted, attributes)
     miss = box_miss_probability(gt_sorted, detected, classes, rate, profile, config)
@@ -1377,16 +1423,19 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
     gt = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     match = owned_overlap(gt, detections)
     profile = detector_profile(gt, detections, config, match=match)
+    proposals = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
+    pairs = BoxPairs.of(gt, proposals)
     # Drift claims its proposal boxes first: where a GT box slid off its object, the object's
     # proposal is left uncovered, and find_missing would flag it again as a missing box. Every
     # drift candidate claims, whatever its score, so the floor does not change the other kinds.
-    drift = find_drift(gt, proposals, config)
+    drift = find_drift(gt, proposals, config, pairs)
     claimed = drift[["frame", "left", "top", "width", "height"]]
     if also_annotated is not None and len(also_annotated):
         claimed = pd.concat([also_annotated, claimed], ignore_index=True)
     missing = find_missing(gt, proposals, ignore, config, detections,
-                           claimed if len(claimed) else None, profile, scene, images_used)
-    removals = find_removals(gt, detections, proposals, config, attributes, profile, match)
+                           claimed if len(claimed) else None, profile, scene, images_used, pairs)
+    removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
+                             pairs)
     drift = drift[drift["score"].to_numpy() >= config.min_drift_score].reset_index(drop=True)
     if len(missing):
         _, missing_group = np.unique(missing["group"].to_numpy(), return_inverse=True)
