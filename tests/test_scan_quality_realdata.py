@@ -29,3 +29,20 @@ def test_scan_finds_injected_errors_in_real_ground_truth(shared_gt_dir, tmp_path
     assert figures["missing"]["precision"] >= 0.85
     assert figures["removal"]["recall"] >= 0.7
     assert figures["removal"]["precision"] >= 0.8
+
+
+def test_an_injected_error_is_a_run_of_consecutive_boxes_of_one_kind_on_one_track():
+    import pandas as pd
+    from bench_scan_quality import error_runs
+
+    truth = pd.DataFrame({
+        "sequence": ["M0101"] * 6 + ["M0202"],
+        "id": [1, 1, 1, 1, 2, 1, 1],
+        "kind": ["gap", "gap", "gap", "gap", "missing_box", "late_end", "gap"],
+        "frame": [6, 5, 8, 9, 1, 20, 5]})
+    runs = error_runs(truth)
+    # Two holes of track 1 (frames 5-6 and 8-9), its over-long end, track 2's box, and the
+    # same track id in another sequence: five errors.
+    assert len(set(runs)) == 5
+    assert runs[0] == runs[1] != runs[2] == runs[3]
+    assert len({runs[0], runs[2], runs[4], runs[5], runs[6]}) == 5

@@ -35,6 +35,12 @@ Scoring is box-level against ``truth/injected.csv``:
   a removal flag on a drifted GT box, is an error of the other kind seen from the wrong side:
   it counts neither way for missing / removals (``neutral_flags``).
 
+Error-level recall counts injected errors rather than boxes: an error is one run of consecutive
+injected boxes of one kind on one track (a dropped track, a hole, a run of dropped boxes, an
+over-long end, a spurious track, a drift stretch), found when at least half of its boxes are
+found at the default operating point. A reviewer works through errors, not boxes, and one long
+dropped track cannot swing this figure as it does the box-level one.
+
 The scan runs with the score floors at 0, so the whole precision/recall curve is known; "at the
 default operating point" means the flags scoring at least the default ``min_missing_score`` /
 ``min_removal_score``. AP is the area under the box-level precision/recall curve with flags
@@ -137,6 +143,23 @@ def match_removals(flags: pd.DataFrame, injected: pd.DataFrame) -> tuple[np.ndar
     return np.asarray(correct), found_at
 
 
+def error_runs(truth: pd.DataFrame) -> np.ndarray:
+    """Per injected box: the number of its error (a run of consecutive frames of one kind on one
+    track of one sequence)."""
+    order = np.lexsort((truth["frame"].to_numpy(), truth["kind"].astype(str).to_numpy(),
+                        truth["id"].to_numpy(), truth["sequence"].astype(str).to_numpy()))
+    ordered = truth.iloc[order]
+    keys = [ordered[c].astype(str).to_numpy() if c in ("sequence", "kind")
+            else ordered[c].to_numpy() for c in ("sequence", "id", "kind")]
+    frame = ordered["frame"].to_numpy()
+    new = np.r_[True, np.diff(frame) != 1]
+    for key in keys:
+        new[1:] |= key[1:] != key[:-1]
+    run = np.empty(len(truth), dtype=np.int64)
+    run[order] = np.cumsum(new) - 1
+    return run
+
+
 def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict:
     """Precision/recall at each threshold, and AP (flags ranked by score)."""
     total = len(found_at)
@@ -206,8 +229,11 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
         per_kind_precision = {
             str(kind): float(correct_kept[(flag_kinds == kind) & at_default].mean())
             for kind in kinds if ((flag_kinds == kind) & at_default).any()}
+        found_share = pd.Series(found_at >= threshold).groupby(error_runs(truth)).mean()
         result[name] = {
             "injected_boxes": len(truth), "flags": int(at_default.sum()),
+            "injected_errors": len(found_share),
+            "error_recall": float((found_share >= 0.5).mean()) if len(truth) else float("nan"),
             "neutral_flags": int((neutral_hit & (rows["score"].to_numpy() >= threshold)).sum()),
             "recall": float((found_at >= threshold).mean()) if len(truth) else float("nan"),
             "precision": (float(correct_kept[at_default].mean()) if at_default.any()
@@ -391,6 +417,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['flags']} flags) | drift R {d['recall']:.3f} P {d['precision']:.3f} "
               f"AP {d['ap']:.3f} ({d['injected_boxes']} inj, {d['flags']} flags) | "
               f"{seconds:.1f} s")
+        print("    errors found (>= half of their boxes): " + ", ".join(
+            f"{part} {figures[part]['error_recall']:.3f} of {figures[part]['injected_errors']}"
+            for part in ("missing", "removal", "drift")))
         for part in ("missing", "removal", "drift"):
             by_kind = figures[part]
             recall = ", ".join(f"{k} {v:.3f}"
