@@ -262,9 +262,16 @@ def test_with_frames_an_over_long_track_on_background_scores_higher(tmp_path):
 
 def test_each_frame_is_decoded_once_and_the_budget_does_not_change_the_flags(tmp_path):
     """With images the tracker, the proposal and hole followers and the appearance cues read the
-    same frames: kept decoded, each is read from disk once; a budget too small to keep them
-    makes the scan decode again, with the same result."""
+    same frames: kept decoded, each is read from disk once in colour and at most once in grey;
+    a budget too small to keep them makes the scan decode again, with the same result."""
     root = make_root(tmp_path, sequences=("S0001",), images=True)
+    gt_file = root / "UAV-benchmark-MOTD_v1.0" / "GT" / "S0001_gt.txt"
+    # A hole in GT track 1 (frames 20-24) and its last 10 boxes gone: a gap and a missing end
+    # for the later passes to look at.
+    gt_file.write_text("".join(
+        line + "\n" for line in gt_file.read_text().splitlines()
+        if not (line.split(",")[1] == "1" and (20 <= int(line.split(",")[0]) <= 24
+                                               or int(line.split(",")[0]) > FRAMES - 10))))
     outputs = {}
     for budget in (1024.0, 0.0):
         out = tmp_path / f"out_{budget}"
@@ -274,7 +281,8 @@ def test_each_frame_is_decoded_once_and_the_budget_does_not_change_the_flags(tmp
         outputs[budget] = (read_flags(out / "flags.parquet"),
                            pd.read_parquet(out / "proposals.parquet"), stats)
     kept, none = outputs[1024.0][2], outputs[0.0][2]
-    assert kept["frames_decoded"] == FRAMES < kept["frame_reads"]
+    # Every frame once in colour (the tracker's), a few again in grey; the rest are kept.
+    assert FRAMES <= kept["frames_decoded"] < kept["frame_reads"] - 5
     assert none["frames_decoded"] == none["frame_reads"] == kept["frame_reads"]
     pd.testing.assert_frame_equal(outputs[1024.0][0], outputs[0.0][0])
     pd.testing.assert_frame_equal(outputs[1024.0][1], outputs[0.0][1])
@@ -301,6 +309,9 @@ def test_kept_frames_stay_within_the_budget_and_cannot_be_changed(tmp_path):
     assert frames.decodes == 3
     frames.read(2)
     assert frames.decodes == 4
-    grey = frames.read_grey(2)
-    assert np.array_equal(grey, cv2.cvtColor(frames.read(2), cv2.COLOR_BGR2GRAY))
+    grey = frames.read_grey(2)  # a third of a colour frame: still within the budget
+    assert np.array_equal(grey, cv2.imread(str(dataset.image_path("S0001", 2)),
+                                           cv2.IMREAD_GRAYSCALE))
+    assert frames.decodes == 5 and frames.read(1) is first and frames.read(2) is not None
+    assert frames.decodes == 5
     assert frames.read(FRAMES + 5) is None and frames.read_grey(FRAMES + 5) is None

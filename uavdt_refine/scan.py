@@ -70,11 +70,12 @@ class ScanConfig:
     """When checking ``SEQ_gt.txt``: proposals covered by a box of ``SEQ_gt_whole.txt`` are not
     missing (the whole file annotates them; the evaluation file leaves partly out-of-view boxes
     out on purpose)."""
-    frame_cache_mb: float = 1024.0
+    frame_cache_mb: float = 512.0
     """With images: decoded frames each worker keeps for the scan's later passes (the tracker
-    reads every frame; following proposals and holes, and the appearance cues, read many of
-    them again). A UAVDT frame takes 1.6 MB in colour, so the default keeps about 600 frames;
-    past the budget the least recently used go first. 0 keeps none."""
+    reads every frame in colour; following proposals and holes reads many of them again in
+    grey, the appearance cues in colour). A UAVDT frame takes 1.6 MB in colour and 0.55 MB in
+    grey: the default holds the demo's 150-frame sequences whole, about 230 frames of both
+    kinds otherwise; past it the least recently used go first. 0 keeps none."""
 
     def __post_init__(self) -> None:
         if self.gt_kind not in ("gt", "whole"):
@@ -150,20 +151,22 @@ def _read_ignore(dataset: DatasetRoot, sequence: str) -> pd.DataFrame | None:
     return read_gt(path, "ignore") if path.is_file() else None
 
 
-def _read_frame(dataset: DatasetRoot, sequence: str, frame: int) -> np.ndarray | None:
-    """One frame in BGR colour, None if unreadable."""
+def _read_frame(dataset: DatasetRoot, sequence: str, frame: int,
+                grey: bool = False) -> np.ndarray | None:
+    """One frame in BGR colour (or decoded to grey levels), None if unreadable."""
     import cv2
 
     path = dataset.image_path(sequence, frame)
-    return None if path is None else cv2.imread(str(path), cv2.IMREAD_COLOR)
+    return None if path is None else cv2.imread(
+        str(path), cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR)
 
 
 class SequenceFrames:
-    """The frames of one sequence as the scan's passes read them: each is decoded once and kept
-    (read-only) while the kept frames fit ``budget_mb``; past it the least recently used go
-    first. Grey frames are converted from the colour ones (as the camera-motion estimator
-    converts them), so every pass sees the same pixels whatever the budget. Unreadable frames
-    read as None."""
+    """The frames of one sequence as the scan's passes read them, in colour (the tracker, the
+    appearance cues) or grey (following proposals and holes by template matching): each is
+    decoded once per form and kept (read-only) while the kept frames fit ``budget_mb``; past
+    it the least recently used go first. A frame read again after it went is decoded again,
+    to the same pixels, so the budget changes the speed only. Unreadable frames read as None."""
 
     def __init__(self, dataset: DatasetRoot, sequence: str, budget_mb: float):
         self._dataset, self._sequence = dataset, sequence
@@ -175,39 +178,28 @@ class SequenceFrames:
 
     def read(self, frame: int) -> np.ndarray | None:
         """Frame ``frame`` in BGR colour."""
-        self.reads += 1
-        image = self._recall((frame, False))
-        if image is None:
-            image = _read_frame(self._dataset, self._sequence, frame)
-            self.decodes += 1
-            self._keep((frame, False), image)
-        return image
+        return self._read(frame, False)
 
     def read_grey(self, frame: int) -> np.ndarray | None:
-        """Frame ``frame`` in grey levels."""
-        import cv2
+        """Frame ``frame`` in grey levels (as the JPEG decoder gives them)."""
+        return self._read(frame, True)
 
-        image = self._recall((frame, True))
-        if image is None:
-            colour = self.read(frame)
-            image = None if colour is None else cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY)
-            self._keep((frame, True), image)
-        return image
-
-    def _recall(self, key: tuple[int, bool]) -> np.ndarray | None:
+    def _read(self, frame: int, grey: bool) -> np.ndarray | None:
+        self.reads += 1
+        key = (frame, grey)
         image = self._kept.get(key)
         if image is not None:
             self._kept.move_to_end(key)
+            return image
+        image = _read_frame(self._dataset, self._sequence, frame, grey)
+        self.decodes += 1
+        if image is not None and image.nbytes <= self._budget:
+            image.flags.writeable = False
+            self._kept[key] = image
+            self._kept_bytes += image.nbytes
+            while self._kept_bytes > self._budget:
+                self._kept_bytes -= self._kept.popitem(last=False)[1].nbytes
         return image
-
-    def _keep(self, key: tuple[int, bool], image: np.ndarray | None) -> None:
-        if image is None or image.nbytes > self._budget:
-            return
-        image.flags.writeable = False
-        self._kept[key] = image
-        self._kept_bytes += image.nbytes
-        while self._kept_bytes > self._budget:
-            self._kept_bytes -= self._kept.popitem(last=False)[1].nbytes
 
 
 def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os.PathLike,
