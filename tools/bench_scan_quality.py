@@ -229,11 +229,17 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
         per_kind_precision = {
             str(kind): float(correct_kept[(flag_kinds == kind) & at_default].mean())
             for kind in kinds if ((flag_kinds == kind) & at_default).any()}
-        found_share = pd.Series(found_at >= threshold).groupby(error_runs(truth)).mean()
+        runs = error_runs(truth)
+        found_share = pd.Series(found_at >= threshold).groupby(runs).mean()
+        run_kind = pd.Series(truth_kinds).groupby(runs).first()
+        errors_by_kind = {str(kind): [int((found_share[run_kind == kind] >= 0.5).sum()),
+                                      int((run_kind == kind).sum())]
+                          for kind in sorted(set(run_kind.astype(str)))}
         result[name] = {
             "injected_boxes": len(truth), "flags": int(at_default.sum()),
             "injected_errors": len(found_share),
             "error_recall": float((found_share >= 0.5).mean()) if len(truth) else float("nan"),
+            "errors_found_by_injected_kind": errors_by_kind,
             "neutral_flags": int((neutral_hit & (rows["score"].to_numpy() >= threshold)).sum()),
             "recall": float((found_at >= threshold).mean()) if len(truth) else float("nan"),
             "precision": (float(correct_kept[at_default].mean()) if at_default.any()
@@ -417,8 +423,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['flags']} flags) | drift R {d['recall']:.3f} P {d['precision']:.3f} "
               f"AP {d['ap']:.3f} ({d['injected_boxes']} inj, {d['flags']} flags) | "
               f"{seconds:.1f} s")
-        print("    errors found (>= half of their boxes): " + ", ".join(
-            f"{part} {figures[part]['error_recall']:.3f} of {figures[part]['injected_errors']}"
+        print("    errors found (>= half of their boxes): " + "; ".join(
+            f"{part} {figures[part]['error_recall']:.3f} of {figures[part]['injected_errors']} ("
+            + ", ".join(f"{kind} {found}/{total}" for kind, (found, total)
+                        in figures[part]["errors_found_by_injected_kind"].items()) + ")"
             for part in ("missing", "removal", "drift")))
         for part in ("missing", "removal", "drift"):
             by_kind = figures[part]
