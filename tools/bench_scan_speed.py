@@ -17,7 +17,9 @@ summary. ``--quick`` uses 6 sequences (< 1 min once built).
 ``--memory`` also measures peak resident memory, each run in a fresh process: the largest
 worker of the ``--jobs N`` scan of every sequence against the same scan of only the largest and
 the smallest sequence (the bound "one sequence per worker" means the two are about equal), and
-the parent process, which assembles every sequence's flags and proposals for the output files.
+the parent process, which assembles every sequence's flags and proposals for the output files;
+and, once ``--images`` has built the demo's dataset, the largest worker of the scan with images
+keeping the default budget of decoded frames (``frame_cache_mb``) against keeping none.
 
 ``--images`` also times the scan with images (all cues: appearance, camera motion) on the demo's
 synthetic dataset (2 sequences x 150 frames, built once under --work), against the same scan
@@ -143,21 +145,42 @@ def tracker_alone(root: Path, config: ScanConfig) -> tuple[float, int]:
 
 _PEAK_MEMORY_SCRIPT = """
 import json, resource, sys
-from uavdt_refine.scan import run_scan
-root, out, jobs, sequences = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4:]
-run_scan(root, out, sequences=sequences or None, use_images=False, jobs=jobs, progress=False)
-print(json.dumps({"self": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+from uavdt_refine.scan import ScanConfig, run_scan
+
+def status(field):  # kB; VmHWM starts afresh at exec, unlike ru_maxrss
+    with open("/proc/self/status") as lines:
+        return next(int(line.split()[1]) for line in lines if line.startswith(field))
+
+root, out, jobs, budget = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+sequences = sys.argv[5:]
+config = ScanConfig() if budget == "none" else ScanConfig(frame_cache_mb=float(budget))
+at_spawn = status("VmRSS:")
+run_scan(root, out, sequences=sequences or None, use_images=budget != "none", jobs=jobs,
+         config=config, progress=False)
+print(json.dumps({"self": status("VmHWM:"), "at_spawn": at_spawn,
                   "children": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss}))
 """
 
 
-def peak_memory(root: Path, out: Path, jobs: int, sequences: list[str]) -> dict[str, float]:
+def peak_memory(root: Path, out: Path, jobs: int, sequences: list[str],
+                frame_budget: float | None = None) -> dict[str, float]:
     """Peak resident memory (MB) of a scan run in a fresh process: 'self' (the process running
-    run_scan) and 'children' (the largest of its worker processes)."""
+    run_scan) and 'children' (the largest of its worker processes). Without images, unless
+    ``frame_budget`` (MB) is given: then with images, keeping that many MB of decoded frames.
+
+    Linux keeps a process's ru_maxrss across exec, so a worker's figure is at least what its
+    parent held when it started it ('at_spawn'; the process running run_scan is measured by
+    its own VmHWM, which exec resets, as this bench process holds far more)."""
+    budget = "none" if frame_budget is None else str(frame_budget)
     result = subprocess.run([sys.executable, "-c", _PEAK_MEMORY_SCRIPT, str(root), str(out),
-                             str(jobs), *sequences], check=True, capture_output=True, text=True)
-    peaks = json.loads(result.stdout.strip().splitlines()[-1])
-    return {name: kilobytes / 1024 for name, kilobytes in peaks.items()}
+                             str(jobs), budget, *sequences], check=True, capture_output=True,
+                            text=True)
+    peaks = {name: kilobytes / 1024
+             for name, kilobytes in json.loads(result.stdout.strip().splitlines()[-1]).items()}
+    if peaks["children"] <= 1.05 * peaks["at_spawn"]:
+        print(f"note: the worker figure ({peaks['children']:.0f} MB) may be the parent's "
+              f"{peaks['at_spawn']:.0f} MB at spawn, not the worker's own peak", file=sys.stderr)
+    return peaks
 
 
 def memory_figures(root: Path, work: Path, jobs: int, names: list[str],
@@ -175,6 +198,14 @@ def memory_figures(root: Path, work: Path, jobs: int, names: list[str],
     print(f"peak memory of the parent process, which assembles the outputs: "
           f"{alone['self']:.0f} MB for the two sequences, {every['self']:.0f} MB for all "
           f"{len(names)}")
+    demo = work / "synthetic_demo"
+    if demo.exists():  # built by --images
+        default = ScanConfig().frame_cache_mb
+        kept = peak_memory(demo, work / "out_memory_images", jobs, [], default)
+        none = peak_memory(demo, work / "out_memory_images", jobs, [], 0.0)
+        print(f"peak memory of the largest of {jobs} workers scanning the demo with images: "
+              f"{kept['children']:.0f} MB keeping up to {default:.0f} MB of decoded frames, "
+              f"{none['children']:.0f} MB keeping none")
 
 
 def stage_totals(summary: dict) -> dict[str, float]:
