@@ -215,6 +215,26 @@ def test_the_scene_motion_is_measured_once_per_frame(tmp_path, monkeypatch, comp
     assert np.allclose(matrices[2:FRAMES + 1, 1, 2], 0.0, atol=0.2)
 
 
+def test_scans_with_and_without_images_apply_their_own_score_floors(tmp_path):
+    """Object 3 is a missing track: a floor of 1 hides it only in the mode it is set for."""
+    root = make_root(tmp_path, sequences=("S0001",), images=True)
+    defaults = ScanConfig()
+    missing = {}
+    for images in (True, False):
+        for setting in (None, "min_missing_score_images", "min_missing_score"):
+            rules = defaults.rules if setting is None else dataclasses.replace(
+                defaults.rules, **{setting: 1.0})
+            out = tmp_path / f"out_{images}_{setting}"
+            run_scan(root, out, use_images=images, progress=False, report=False,
+                     config=dataclasses.replace(defaults, rules=rules))
+            flags = read_flags(out / "flags.parquet")
+            missing[images, setting] = int((flags["kind"] == "missing").sum())
+    assert missing[True, None] > 0 and missing[False, None] > 0
+    assert missing[True, "min_missing_score_images"] == 0 == missing[False, "min_missing_score"]
+    assert missing[True, "min_missing_score"] == missing[True, None]
+    assert missing[False, "min_missing_score_images"] == missing[False, None]
+
+
 def test_with_frames_linked_flags_carry_appearance_evidence(tmp_path):
     root = make_root(tmp_path, sequences=("S0001",), images=True)
     gt_file = root / "UAV-benchmark-MOTD_v1.0" / "GT" / "S0001_gt.txt"
@@ -245,8 +265,8 @@ def test_with_frames_an_over_long_track_on_background_scores_higher(tmp_path):
     gt_file.write_text("\n".join(",".join(row) for row in rows) + "\n")
     scores = {}
     defaults = ScanConfig()
-    config = dataclasses.replace(defaults, rules=dataclasses.replace(defaults.rules,
-                                                                     min_removal_score=0.0))
+    config = dataclasses.replace(defaults, rules=dataclasses.replace(
+        defaults.rules, min_removal_score=0.0, min_removal_score_images=0.0))
     for images in (True, False):
         out = tmp_path / f"out_{images}"
         run_scan(root, out, use_images=images, progress=False, report=False, config=config)

@@ -43,9 +43,10 @@ dropped track cannot swing this figure as it does the box-level one.
 
 The scan runs with the score floors at 0, so the whole precision/recall curve is known; "at the
 default operating point" means the flags scoring at least the default ``min_missing_score`` /
-``min_removal_score``. AP is the area under the box-level precision/recall curve with flags
-ranked by score. ``--fit`` fits the whole-missing-track score weights by logistic regression on
-the train datasets only (semi-real train split and the synthetic seeds) and prints them.
+``min_removal_score`` (``..._images`` for the scans with images). AP is the area under the box-
+level precision/recall curve with flags ranked by score. ``--fit`` fits the whole-missing-track
+score weights by logistic regression on the train datasets only (semi-real train split and the
+synthetic seeds) and prints them.
 """
 
 from __future__ import annotations
@@ -184,8 +185,9 @@ def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict
     return {"ap": ap, "points": points}
 
 
-def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
-    """Score one scanned dataset (see the module docstring)."""
+def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False) -> dict:
+    """Score one scanned dataset (see the module docstring); ``images``: it was scanned with
+    images (the default score floors differ)."""
     flags = read_flags(out / "flags.parquet")
     injected = read_injected(root / "truth" / "injected.csv")
     sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
@@ -201,8 +203,10 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig) -> dict:
     drifted_keys = pd.MultiIndex.from_arrays([drifted["sequence"].astype(str), drifted["frame"],
                                               drifted["id"]])
     result = {}
-    parts = (("missing", ("missing", "gap"), defaults.min_missing_score),
-             ("removal", ("out_of_span", "spurious"), defaults.min_removal_score),
+    parts = (("missing", ("missing", "gap"),
+              defaults.min_missing_score_images if images else defaults.min_missing_score),
+             ("removal", ("out_of_span", "spurious"),
+              defaults.min_removal_score_images if images else defaults.min_removal_score),
              ("drift", ("drift",), defaults.min_drift_score))
     for name, kinds, threshold in parts:
         rows = flags[flags["kind"].isin(kinds)].reset_index(drop=True)
@@ -280,7 +284,8 @@ def match_drift(flags: pd.DataFrame, truth: pd.DataFrame) -> tuple[np.ndarray, n
 def scan_config(base: ScanConfig) -> ScanConfig:
     """The configuration to scan with: the defaults, score floors at 0 (for the curve)."""
     return dataclasses.replace(base, rules=dataclasses.replace(
-        base.rules, min_missing_score=0.0, min_removal_score=0.0, min_drift_score=0.0))
+        base.rules, min_missing_score=0.0, min_removal_score=0.0, min_drift_score=0.0,
+        min_missing_score_images=0.0, min_removal_score_images=0.0))
 
 
 GAP_FEATURES = ("bias", "run_hit_rate", "run_mean_score", "log_track_length", "hit_rate_drop")
@@ -410,7 +415,7 @@ def main(argv: list[str] | None = None) -> int:
             for sequence, error in summary["failed"].items():
                 print(f"{name}: {sequence} FAILED: {error}", file=sys.stderr)
             return 1
-        figures = evaluate(root, out, defaults.rules)
+        figures = evaluate(root, out, defaults.rules, images)
         figures["seconds"] = round(seconds, 1)
         results[name] = figures
         if args.fit and split == "train":

@@ -128,11 +128,23 @@ class RulesConfig:
     real object."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
-    min_missing_score: float = 0.3
-    """Missing / gap flags scoring below this are not written (the default operating point,
-    chosen on the train sets: semi-real train precision 0.99 at recall 0.98)."""
-    min_removal_score: float = 0.5
-    """Out-of-span / spurious flags scoring below this are not written."""
+    min_missing_score: float = 0.1
+    """Without images: missing / gap flags scoring below this are not written. The default
+    operating point is the lowest floor (in steps of 0.05) at which every semi-real train draw
+    (injection seeds 0-8) keeps missing precision >= 0.90, a 0.1 margin over the target
+    (0.907-0.983 there, recall 0.956-0.983; 0.05 gives 0.871). Raise it for fewer, surer
+    flags: at 0.3 the same draws keep precision 0.968-0.988 and recall 0.950-0.982."""
+    min_missing_score_images: float = 0.3
+    """The same for scans with images (there the flags' scores include the appearance cues):
+    on the synthetic train seeds 0-2, 0.3 keeps missing precision 0.911-0.958 (0.25: 0.902;
+    0.2: 0.853)."""
+    min_removal_score: float = 0.55
+    """Without images: out-of-span / spurious flags scoring below this are not written: the
+    highest floor (in steps of 0.05) at which every semi-real train draw keeps removal recall
+    >= 0.90 (0.911-0.942 there, precision 0.959-0.967; 0.6 gives 0.893)."""
+    min_removal_score_images: float = 0.5
+    """The same for scans with images (synthetic train seeds 0-2: recall 0.953-0.976 at
+    precision 0.953-0.979; 0.55 leaves seed 0 at 0.950)."""
     prior_miss_rate: float = 0.3
     """Prior for the detector's per-frame miss rate inside tracks (blended with the sequence's)."""
     prior_miss_persistence: float = 0.7
@@ -305,8 +317,9 @@ class RulesConfig:
     def __post_init__(self) -> None:
         for name in ("cover_iou", "attach_iou", "support_iou", "ignore_overlap",
                      "outside_fraction", "clipped_extent_ratio", "max_spurious_support",
-                     "stray_support_rate", "min_missing_score",
-                     "min_removal_score", "prior_miss_rate", "prior_miss_persistence",
+                     "stray_support_rate", "min_missing_score", "min_missing_score_images",
+                     "min_removal_score", "min_removal_score_images", "prior_miss_rate",
+                     "prior_miss_persistence",
                      "prior_end_error", "prior_spurious", "end_onset_decay",
                      "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
                      "extension_drop_allowance",

@@ -311,8 +311,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         flags = add_appearance_evidence(flags, gt, source.read, config.rules)
         kind = flags["kind"]
         floor = np.select([kind.isin(["missing", "gap"]).to_numpy(), (kind == "drift").to_numpy()],
-                          [config.rules.min_missing_score, config.rules.min_drift_score],
-                          config.rules.min_removal_score)
+                          [config.rules.min_missing_score_images, config.rules.min_drift_score],
+                          config.rules.min_removal_score_images)
         flags = flags[flags["score"].to_numpy() >= floor].reset_index(drop=True)
     flags.insert(0, "sequence", sequence)
     if progress is not None:
