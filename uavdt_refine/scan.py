@@ -234,11 +234,10 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     tracker_motion = None  # receives the tracker's camera-motion estimate of each frame
     with_images = bool(use_images and dataset.has_images(sequence))
     if with_images:
-
-        source = SequenceFrames(dataset, sequence, config.frame_cache_mb)
-
         from sftrack.camera_motion import CameraMotionEstimator
         from uavdt_refine.proposals import tracker_config
+
+        source = SequenceFrames(dataset, sequence, config.frame_cache_mb)
 
         # The scene's motion, as the tracker measures it on the frames it reads (in order): the
         # rules test whether a proposal stays fixed in the world (a false source) with it. A
@@ -342,7 +341,6 @@ def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, source: SequenceF
                         scene, config: ScanConfig, ignore, also_annotated) -> pd.DataFrame:
     """``flags`` plus the gap flags of GT holes the frames show the object in
     (:mod:`uavdt_refine.holes`), numbered after the existing groups."""
-
     from uavdt_refine.holes import find_visible_holes
 
     holes = find_visible_holes(
