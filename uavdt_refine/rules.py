@@ -1716,13 +1716,22 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
         histograms[rows] = colour_histograms(image, boxes)
         scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size)
         readable[rows] = True
-        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-        for row, box in zip(rows, boxes, strict=True):
+        corners = [(max(int(np.floor(box[0] - radius[row])), 0),
+                    max(int(np.floor(box[1] - radius[row])), 0),
+                    int(np.ceil(box[0] + box[2] + radius[row])),
+                    int(np.ceil(box[1] + box[3] + radius[row])))
+                   for row, box in zip(rows, boxes, strict=True)]
+        if image.ndim == 3:
+            # Grey levels only inside the search windows (each holds its box): converting the
+            # whole frame was most of this loop's time. cvtColor works pixel by pixel, so the
+            # values are those of the whole frame's conversion.
+            grey = np.zeros(image.shape[:2], dtype=np.uint8)
+            for x0, y0, x1, y1 in corners:
+                grey[y0:y1, x0:x1] = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
+        else:
+            grey = image
+        for row, box, (x0, y0, x1, y1) in zip(rows, boxes, corners, strict=True):
             templates[row] = grey_template(grey, box)
-            x0 = max(int(np.floor(box[0] - radius[row])), 0)
-            y0 = max(int(np.floor(box[1] - radius[row])), 0)
-            x1 = int(np.ceil(box[0] + box[2] + radius[row]))
-            y1 = int(np.ceil(box[1] + box[3] + radius[row]))
             windows[row] = (grey[y0:y1, x0:x1], x0, y0)
     a, b = crop_of[:count], crop_of[count:]
     template = np.full(count, np.nan)
