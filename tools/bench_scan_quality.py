@@ -147,14 +147,13 @@ def match_removals(flags: pd.DataFrame, injected: pd.DataFrame) -> tuple[np.ndar
 def error_runs(truth: pd.DataFrame) -> np.ndarray:
     """Per injected box: the number of its error (a run of consecutive frames of one kind on one
     track of one sequence)."""
-    order = np.lexsort((truth["frame"].to_numpy(), truth["kind"].astype(str).to_numpy(),
-                        truth["id"].to_numpy(), truth["sequence"].astype(str).to_numpy()))
-    ordered = truth.iloc[order]
-    keys = [ordered[c].astype(str).to_numpy() if c in ("sequence", "kind")
-            else ordered[c].to_numpy() for c in ("sequence", "id", "kind")]
-    frame = ordered["frame"].to_numpy()
-    new = np.r_[True, np.diff(frame) != 1]
-    for key in keys:
+    sequence = truth["sequence"].astype(str).to_numpy()
+    ident = truth["id"].to_numpy()
+    kind = truth["kind"].astype(str).to_numpy()
+    frame = truth["frame"].to_numpy()
+    order = np.lexsort((frame, kind, ident, sequence))
+    new = np.r_[True, np.diff(frame[order]) != 1]
+    for key in (sequence[order], ident[order], kind[order]):
         new[1:] |= key[1:] != key[:-1]
     run = np.empty(len(truth), dtype=np.int64)
     run[order] = np.cumsum(new) - 1
