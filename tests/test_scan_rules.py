@@ -210,6 +210,28 @@ def test_short_unlinked_proposal_stretches_are_not_flagged():
     assert len(find_missing(gt, as_proposal(blip, 3, score=0.9), None, config)) == 0
 
 
+
+@pytest.mark.parametrize("backed_by", [None, "detected", "image_matched"])
+def test_an_unlinked_stretch_of_predicted_boxes_alone_is_not_a_missing_track(backed_by):
+    # The tracker coasts off its (annotated) car for 20 frames and finds it again: nothing but
+    # its own prediction says there is an object where it went. One detection or one template
+    # match in the stretch is evidence again.
+    gt = track(4, range(1, 61), 200, 200)
+    excursion = gt["frame"].between(21, 40)
+    wanderer = gt.copy()
+    wanderer.loc[excursion, "top"] += 150.0
+    proposals = as_proposal(wanderer, 1)
+    proposals["image_matched"] = False
+    proposals.loc[excursion, "detected"] = False
+    if backed_by is not None:
+        proposals.loc[proposals.index[excursion][10], backed_by] = True
+    flags = find_missing(gt, proposals, None, RulesConfig(min_missing_score=0.0))
+    if backed_by is None:
+        assert len(flags) == 0
+    else:
+        assert list(flags["frame"]) == list(range(21, 41))
+        assert set(flags["gt_id"]) == {-1}
+
 def test_track_end_without_detections_is_out_of_span_and_surer_further_from_support():
     real = track(3, range(1, 61), 100, 100)
     extension = track(3, range(61, 81), 160, 100)

@@ -116,7 +116,10 @@ class RulesConfig:
     """Linked boxes whose proposal-to-GT offset is averaged to place a box to add (1: the
     boundary box alone)."""
     min_whole_track_length: int = 8
-    """Proposal stretches not linked to any GT track need at least this many boxes."""
+    """Proposal stretches not linked to any GT track need at least this many boxes, and at least
+    one of them detected or found in the frames by template matching: a stretch of predicted
+    boxes alone is the tracker coasting (typically off an annotated object it lost and found
+    again), not evidence of an object."""
     support_window: int = 2
     """Rows either side of a supported GT box in which its support must be confirmed."""
     min_support_boxes: int = 3
@@ -877,8 +880,12 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     extension_logit = config.extension_bonus - config.extension_drop_weight * extension_drop
     run_score = np.where(is_gap, _sigmoid(attached_logit),
                          _sigmoid(whole_logit + np.where(extension, extension_logit, 0.0)))
+    backed = row_detected.copy()
+    if "image_matched" in props:
+        backed |= props["image_matched"].to_numpy(dtype=bool)[rows]
+    run_evidence = np.bincount(run, backed, minlength=len(run_first))
     keep_run = (run_score >= config.min_missing_score) & (
-        (link_id >= 0) | (run_length >= config.min_whole_track_length))
+        (link_id >= 0) | ((run_length >= config.min_whole_track_length) & (run_evidence > 0)))
 
     keep_row = keep_run[run]
     if config.border_margin >= 0:
