@@ -455,8 +455,9 @@ def main(argv: list[str] | None = None) -> int:
             for index, (setting, names, what) in enumerate((
                     ("whole_track_weights", WHOLE_TRACK_FEATURES, "unlinked stretches"),
                     ("attached_weights", GAP_FEATURES, "gaps")), start=2):
+                # (A fresh index after dropna: the family weights below align on it.)
                 table = pd.concat([entry[index].assign(family=entry[1]) for entry in training
-                                   if entry[0] == images], ignore_index=True).dropna()
+                                   if entry[0] == images]).dropna(ignore_index=True)
                 features = table[list(names)].to_numpy(dtype=np.float64)
                 labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
                 weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
