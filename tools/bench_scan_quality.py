@@ -4,8 +4,9 @@
         [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0]
 
 (the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``. The settings were tuned on
-the train split's injection seeds 0-2 and synthetic seeds 0-2; the test split, whatever the
-injection seed, and synthetic seeds >= 3 are held out. The weights were fitted with
+the train split's injection seeds 0-2 and synthetic seeds 0-2, later checked on the train
+split's injection seeds 3-8 and synthetic seeds 20-25 (train side too); the test split, whatever
+the injection seed, and synthetic seeds 3-19 are held out. The weights were fitted with
 ``--fit --splits train --injection-seeds 0,1,2``.)
 
 Datasets (built once under --work, reused on later runs):
