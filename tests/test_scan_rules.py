@@ -210,7 +210,6 @@ def test_short_unlinked_proposal_stretches_are_not_flagged():
     assert len(find_missing(gt, as_proposal(blip, 3, score=0.9), None, config)) == 0
 
 
-
 @pytest.mark.parametrize("backed_by", [None, "detected", "image_matched"])
 def test_an_unlinked_stretch_of_predicted_boxes_alone_is_not_a_missing_track(backed_by):
     # The tracker coasts off its (annotated) car for 20 frames and finds it again: nothing but
@@ -231,6 +230,7 @@ def test_an_unlinked_stretch_of_predicted_boxes_alone_is_not_a_missing_track(bac
     else:
         assert list(flags["frame"]) == list(range(21, 41))
         assert set(flags["gt_id"]) == {-1}
+
 
 def test_track_end_without_detections_is_out_of_span_and_surer_further_from_support():
     real = track(3, range(1, 61), 100, 100)

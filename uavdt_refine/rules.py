@@ -13,7 +13,9 @@ the latter). The rules turn their disagreements into flag rows (see :mod:`uavdt_
     matches a GT track right before or after the stretch, and that track has no box in the
     stretch, the stretch is a missing part of that track (``gt_id`` set, the box shifted by the
     proposal-to-GT offset seen over the last ``offset_rows`` linked boxes at the boundary, so
-    that it fits the annotation style); otherwise it is (part of) a whole missing track.
+    that it fits the annotation style); otherwise it is (part of) a whole missing track, if at
+    least one of its boxes was detected or found by template matching (the tracker's predicted
+    boxes alone are no evidence of an object).
 ``gap``
     The same, for a stretch that a GT track surrounds on both sides: a hole inside the track
     that the tracker bridges. The box to add interpolates the boundary offsets.
