@@ -24,7 +24,6 @@ boxes touch the image edge are left alone.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -65,7 +64,8 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
                        also_annotated: pd.DataFrame | None = None) -> pd.DataFrame:
     """Gap flag rows (``FLAG_ROW_COLUMNS``, groups numbered from 0) for the holes of ``gt``
     whose object the frames show throughout (see the module docstring). ``flags``: the rows
-    already found for this sequence; ``read_frame(frame)``: the grey (or BGR) frame or None;
+    already found for this sequence; ``read_frame(frame)``: the grey (or BGR) frame or None
+    (holes overlap and share frames: the scan's reader keeps them, :class:`scan.SequenceFrames`);
     ``scene``: the camera motion measured on the frames."""
     config = config or RulesConfig()
     proposal_config = proposal_config or ProposalConfig()
@@ -78,8 +78,9 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     if len(additions):
         covered_ids = set(zip(additions["gt_id"].to_numpy().tolist(),
                               additions["frame"].to_numpy().tolist(), strict=True))
-    # Holes overlap and share frames: keep the last few read.
-    frames = functools.lru_cache(maxsize=64)(lambda frame: _grey(read_frame(frame)))
+    def frames(frame: int) -> np.ndarray | None:
+        return _grey(read_frame(frame))
+
     found = []
     for hole in holes.itertuples(index=False):
         inside = range(hole.before + 1, hole.after)
