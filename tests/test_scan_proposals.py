@@ -107,3 +107,20 @@ def test_scan_proposals_enable_the_persistence_options_with_images():
     config = tracker_config(ProposalConfig())
     assert config.low_init_persistence_with_images and config.low_reattach_lost_with_images
     assert config.camera_motion == "similarity"
+
+
+def test_real_tracker_follows_an_object_scored_below_bytetracks_low_threshold():
+    # A tiny car the detector reports at 0.03-0.09 (ByteTrack ignores everything <= 0.1): its
+    # persistence over frames is the evidence, so the proposals must still follow it.
+    frames = [f for f in range(1, 61) if f % 5 != 0]
+    faint = linear_detections(frames, score=0.0)
+    faint["score"] = np.random.default_rng(1).uniform(0.03, 0.09, len(faint))
+    strong = linear_detections(range(1, 61), left0=600.0, vx=-1.0, score=0.9)
+    both = pd.concat([faint, strong.assign(top=400.0)], ignore_index=True)
+    proposals = build_proposals(both, ProposalConfig())
+    weak = proposals[proposals["top"] < 300]
+    assert weak["track_id"].nunique() == 1
+    assert weak["frame"].max() - weak["frame"].min() >= 50
+    ignored = ProposalConfig(tracker_overrides=(*ProposalConfig().tracker_overrides,
+                                                ("low_threshold", 0.1)))
+    assert (build_proposals(both, ignored)["top"] < 300).sum() == 0

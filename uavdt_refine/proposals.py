@@ -52,7 +52,7 @@ class ProposalConfig:
     tracker_overrides: tuple[tuple[str, object], ...] = (
         ("camera_motion", "similarity"), ("first_match_max_cost", 0.9), ("high_threshold", 0.25),
         ("low_init_persistence_with_images", True), ("low_reattach_lost_with_images", True),
-        ("new_track_margin", 0.05),
+        ("low_threshold", 0.02), ("new_track_margin", 0.05),
         ("second_match_max_cost", 0.8))
     """(name, value) pairs replacing fields of the preset's TrackerConfig (``camera.downscale``
     style keys reach nested settings). The defaults suit evidence gathering rather than
@@ -63,7 +63,11 @@ class ProposalConfig:
     (``low_init_persistence_with_images``: on tiny-object scenes the paper's rule alone
     covered 0.19 of the GT), and continue lost tracks (``low_reattach_lost_with_images``);
     camera motion compensation keeps rotation (``similarity``: the synthetic fast camera
-    rotates). Measured on the synthetic and semi-real sets."""
+    rotates). The tracker ignores only detections scoring at most 0.02: ByteTrack's 0.1
+    drops 8-11% of the synthetic detector's detections of cars under 14 pixels, and the
+    detections around the missing boxes the scan failed to find had a median score of 0.11;
+    persistence over frames, not the score, sorts objects from random false positives.
+    Measured on the synthetic and semi-real sets."""
     stabilize_without_images: bool = True
     """Without images (no camera-motion cue), track in coordinates where the scene stands
     still, using the scene motion read off the ground truth (:func:`scene_motion_from_gt`)."""
