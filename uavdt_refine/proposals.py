@@ -65,7 +65,7 @@ class ProposalConfig:
     camera motion compensation keeps rotation (``similarity``: the synthetic fast camera
     rotates). The tracker ignores only detections scoring at most 0.02: ByteTrack's 0.1
     drops 8-11% of the synthetic detector's detections of cars under 14 pixels, and the
-    detections around the missing boxes the scan failed to find had a median score of 0.11;
+    detections around the missing boxes the scan failed to find scored 0.11-0.14 (median);
     persistence over frames, not the score, sorts objects from random false positives.
     Measured on the synthetic and semi-real sets."""
     stabilize_without_images: bool = True
