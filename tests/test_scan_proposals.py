@@ -66,15 +66,20 @@ def test_bad_proposal_settings_are_rejected(changes):
         ProposalConfig(**changes)
 
 
+def weak_object_proposals(weak: pd.DataFrame, config: ProposalConfig | None = None,
+                          frames=range(1, 81)) -> pd.DataFrame:
+    """The real tracker's proposals for ``weak`` (at top 200) beside a strong object (top 400)."""
+    strong = linear_detections(frames, left0=600.0, vx=-1.0, score=0.9).assign(top=400.0)
+    proposals = build_proposals(pd.concat([weak, strong], ignore_index=True),
+                                config or ProposalConfig())
+    return proposals[proposals["top"] < 300]
+
+
 def test_real_tracker_follows_a_low_score_object_through_misses():
     # Small objects score below the tracker's high threshold and the detector misses frames:
     # the proposals must still cover the object's whole life.
     frames = [f for f in range(1, 81) if f % 7 != 0]
-    detections = linear_detections(frames, score=0.35)
-    strong = linear_detections(range(1, 81), left0=600.0, vx=-1.0, score=0.9)
-    both = pd.concat([detections, strong.assign(top=400.0)], ignore_index=True)
-    proposals = build_proposals(both, ProposalConfig())
-    weak = proposals[proposals["top"] < 300]
+    weak = weak_object_proposals(linear_detections(frames, score=0.35))
     assert weak["track_id"].nunique() == 1
     assert weak["frame"].max() - weak["frame"].min() >= 70
     assert (~weak["detected"]).sum() >= 5
@@ -115,12 +120,9 @@ def test_real_tracker_follows_an_object_scored_below_bytetracks_low_threshold():
     frames = [f for f in range(1, 61) if f % 5 != 0]
     faint = linear_detections(frames, score=0.0)
     faint["score"] = np.random.default_rng(1).uniform(0.03, 0.09, len(faint))
-    strong = linear_detections(range(1, 61), left0=600.0, vx=-1.0, score=0.9)
-    both = pd.concat([faint, strong.assign(top=400.0)], ignore_index=True)
-    proposals = build_proposals(both, ProposalConfig())
-    weak = proposals[proposals["top"] < 300]
+    weak = weak_object_proposals(faint, frames=range(1, 61))
     assert weak["track_id"].nunique() == 1
     assert weak["frame"].max() - weak["frame"].min() >= 50
     ignored = ProposalConfig(tracker_overrides=(*ProposalConfig().tracker_overrides,
                                                 ("low_threshold", 0.1)))
-    assert (build_proposals(both, ignored)["top"] < 300).sum() == 0
+    assert len(weak_object_proposals(faint, ignored, frames=range(1, 61))) == 0
