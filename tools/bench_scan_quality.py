@@ -66,7 +66,13 @@ import pandas as pd
 
 from uavdt_refine.flags import read_flags
 from uavdt_refine.formats import read_gt
-from uavdt_refine.rules import WHOLE_TRACK_FEATURES, RulesConfig, best_overlap, iou_matrix_pairs
+from uavdt_refine.rules import (
+    WHOLE_TRACK_FEATURES,
+    RulesConfig,
+    best_overlap,
+    iou_matrix_pairs,
+    run_starts,
+)
 from uavdt_refine.scan import ScanConfig, run_scan
 from uavdt_refine.synth import (
     ADDED_KINDS,
@@ -153,9 +159,8 @@ def error_runs(truth: pd.DataFrame) -> np.ndarray:
     kind = truth["kind"].astype(str).to_numpy()
     frame = truth["frame"].to_numpy()
     order = np.lexsort((frame, kind, ident, sequence))
-    new = np.r_[True, np.diff(frame[order]) != 1]
-    for key in (sequence[order], ident[order], kind[order]):
-        new[1:] |= key[1:] != key[:-1]
+    new = (run_starts(sequence[order], ident[order], kind[order])
+           | np.r_[True, np.diff(frame[order]) != 1])
     run = np.empty(len(truth), dtype=np.int64)
     run[order] = np.cumsum(new) - 1
     return run

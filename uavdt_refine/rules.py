@@ -491,7 +491,7 @@ class BoxPairs:
         return _best_per_box(self.size_b, self.b[order], self.a[order], self.iou[order])
 
 
-def _run_starts(*keys: np.ndarray) -> np.ndarray:
+def run_starts(*keys: np.ndarray) -> np.ndarray:
     """Boolean array: True where a new run starts (any key differs from the previous row)."""
     count = len(keys[0])
     start = np.ones(count, dtype=bool)
