@@ -46,3 +46,18 @@ def test_an_injected_error_is_a_run_of_consecutive_boxes_of_one_kind_on_one_trac
     assert len(set(runs)) == 5
     assert runs[0] == runs[1] != runs[2] == runs[3]
     assert len({runs[0], runs[2], runs[4], runs[5], runs[6]}) == 5
+
+
+def test_average_precision_does_not_depend_on_the_order_of_flags_sharing_a_score():
+    import numpy as np
+    from bench_scan_quality import curve
+
+    # One group of four flags (one score), two of them right, finding two of four injected
+    # boxes; then a lower-scored right flag finding a third.
+    scores = np.array([0.9, 0.9, 0.9, 0.9, 0.5])
+    found_at = np.array([0.9, 0.9, 0.5, -1.0])
+    wrong_first = curve(scores, np.array([False, False, True, True, True]), found_at)["ap"]
+    right_first = curve(scores, np.array([True, True, False, False, True]), found_at)["ap"]
+    # The group is one step at precision 2/4, then 3/5: 0.5 * 0.5 + 0.25 * 0.6.
+    assert wrong_first == pytest.approx(0.4)
+    assert right_first == pytest.approx(0.4)

@@ -176,14 +176,17 @@ def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict
         points.append({"threshold": float(threshold), "flags": flagged,
                        "precision": float(correct[chosen].mean()) if flagged else float("nan"),
                        "recall": float((found_at >= threshold).mean()) if total else float("nan")})
+    # One step per distinct score, from the highest: the flags of a group share its score, and
+    # their order among themselves must not matter.
     order = np.argsort(-scores, kind="stable")
-    hits = np.cumsum(correct[order])
-    precision = hits / np.arange(1, len(order) + 1)
     ranked_scores = scores[order]
-    # Recall after the k-th flag: injected boxes found at a score >= that flag's score.
+    last_of_score = np.r_[ranked_scores[1:] != ranked_scores[:-1], True]
+    precision = (np.cumsum(correct[order]) / np.arange(1, len(order) + 1))[last_of_score]
+    # Recall at each score: injected boxes found at a score >= it.
     found_sorted = np.sort(found_at[found_at >= 0])
-    found_by_rank = len(found_sorted) - np.searchsorted(found_sorted, ranked_scores, side="left")
-    recall = found_by_rank / max(total, 1)
+    found_by_step = len(found_sorted) - np.searchsorted(found_sorted, ranked_scores[last_of_score],
+                                                        side="left")
+    recall = found_by_step / max(total, 1)
     recall = np.maximum.accumulate(recall) if len(recall) else recall
     previous = np.r_[0.0, recall[:-1]]
     ap = float(np.sum((recall - previous) * precision)) if len(order) else float("nan")
@@ -294,6 +297,10 @@ def scan_config(base: ScanConfig) -> ScanConfig:
 
 
 GAP_FEATURES = ("bias", "run_hit_rate", "run_mean_score", "log_track_length", "hit_rate_drop")
+HELD_AT_ZERO_WITH_IMAGES = ("ends_in_view", "static_unlike_annotated")
+"""Whole-track features the fit with images leaves at weight 0: the synthetic seeds (the only
+image sets) paint their decoys for whole sequences and almost never park a vehicle, so they
+cannot teach these (see ``RulesConfig.whole_track_weights_images``)."""
 
 
 def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame:
@@ -464,12 +471,15 @@ def main(argv: list[str] | None = None) -> int:
                 # (A fresh index after dropna: the family weights below align on it.)
                 table = pd.concat([entry[index].assign(family=entry[1]) for entry in training
                                    if entry[0] == images]).dropna(ignore_index=True)
-                features = table[list(names)].to_numpy(dtype=np.float64)
+                free = [name for name in names
+                        if not (images and name in HELD_AT_ZERO_WITH_IMAGES)]
+                features = table[free].to_numpy(dtype=np.float64)
                 labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
                 weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
                 family_total = pd.Series(weights).groupby(table["family"]).transform("sum")
                 weights *= weights.sum() / family_total.to_numpy() / table["family"].nunique()
-                beta = fit_logistic(features, labels, weights)
+                fitted = dict(zip(free, fit_logistic(features, labels, weights), strict=True))
+                beta = [fitted.get(name, 0.0) for name in names]
                 print(f"fitted on {len(table)} {what} ({int(labels.sum())} real), "
                       f"{'with' if images else 'without'} images:")
                 print(f"{setting}{suffix} = (" + ", ".join(f"{b:.3f}" for b in beta) + ")")
