@@ -147,6 +147,39 @@ def test_proposal_with_no_gt_is_a_whole_missing_track_unless_inside_an_ignore_re
     assert len(find_missing(gt, proposals, ignore, RulesConfig(), detections)) == 0
 
 
+def test_a_hole_in_a_gt_track_annotated_through_an_ignore_region_is_still_a_gap():
+    # The annotators followed this car through the region, so they did not ignore it there;
+    # the proposal going on past the track's end inside the region is another matter.
+    full = track(7, range(1, 51), 100, 100)
+    gt = full[((full["frame"] < 15) | (full["frame"] > 19)) & (full["frame"] <= 40)]
+    ignore = pd.DataFrame({"frame": np.arange(1, 51), "id": 1, "left": 50.0, "top": 50.0,
+                           "width": 300.0, "height": 150.0})
+    flags = find_missing(gt, as_proposal(full, 1), ignore, RulesConfig(min_missing_score=0.0))
+    assert list(flags["frame"]) == [15, 16, 17, 18, 19]
+    assert set(flags["kind"]) == {"gap"} and set(flags["gt_id"]) == {7}
+    outside = ignore.assign(left=500.0)
+    beyond = find_missing(gt, as_proposal(full, 1), outside, RulesConfig(min_missing_score=0.0))
+    assert list(beyond["frame"]) == [*range(15, 20), *range(41, 51)]
+
+
+def test_a_vehicle_overlapping_an_annotated_one_is_missing_but_a_duplicate_track_is_not():
+    annotated = track(3, range(1, 41), 200, 200)
+    # Alongside, 12 px over: IoU 0.43 with the annotated car, which its own proposal holds.
+    alongside = track(99, range(1, 41), 212, 200)
+    rules = RulesConfig(min_missing_score=0.0)
+    proposals = pd.concat([as_proposal(annotated, 1), as_proposal(alongside, 2)],
+                          ignore_index=True)
+    flags = find_missing(annotated, proposals, None, rules)
+    assert list(flags["frame"]) == list(range(1, 41)) and set(flags["proposal_id"]) == {2}
+    np.testing.assert_allclose(flags["left"], alongside["left"])
+    # A second track on the annotated car itself (IoU 0.6 with its proposal) is no new car.
+    duplicate = pd.concat([as_proposal(annotated, 1), as_proposal(annotated, 2, dx=7.5)],
+                          ignore_index=True)
+    assert len(find_missing(annotated, duplicate, None, rules)) == 0
+    # Nor is the car alongside missing where nobody's proposal holds the annotated box.
+    assert len(find_missing(annotated, as_proposal(alongside, 2), None, rules)) == 0
+
+
 def test_a_too_steady_unannotated_proposal_scores_low_like_a_false_source():
     # Same setting, but the unannotated boxes do not jitter and score unlike the annotated
     # objects: what a persistent false detection looks like.

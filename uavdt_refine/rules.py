@@ -8,12 +8,14 @@ between two detections or found in the frames by template matching, ``image_matc
 the latter). The rules turn their disagreements into flag rows (see :mod:`uavdt_refine.flags`):
 
 ``missing``
-    A proposal box that no GT box covers (IoU below ``cover_iou``) and that lies outside the
-    ignore regions. Contiguous uncovered boxes of one proposal form a group. When the proposal
-    matches a GT track right before or after the stretch, and that track has no box in the
-    stretch, the stretch is a missing part of that track (``gt_id`` set, the box shifted by the
-    proposal-to-GT offset seen over the last ``offset_rows`` linked boxes at the boundary, so
-    that it fits the annotation style); otherwise it is (part of) a whole missing track, if at
+    A proposal box that no GT box covers (IoU below ``cover_iou``, not counting a GT box that
+    another proposal holds at ``attach_iou``: two vehicles overlap) and that lies outside the
+    ignore regions (unless a GT track annotated through the region has a hole there).
+    Contiguous uncovered boxes of one proposal form a group. When the proposal matches a GT
+    track right before or after the stretch, and that track has no box in the stretch, the
+    stretch is a missing part of that track (``gt_id`` set, the box shifted by the proposal-to-
+    GT offset seen over the last ``offset_rows`` linked boxes at the boundary, so that it fits
+    the annotation style); otherwise it is (part of) a whole missing track, if at
     least one of its boxes was detected or found by template matching (the tracker's predicted
     boxes alone are no evidence of an object).
 ``gap``
@@ -84,7 +86,10 @@ class RulesConfig:
     """
 
     cover_iou: float = 0.3
-    """A proposal box overlapping some GT box at least this much counts as annotated."""
+    """A proposal box overlapping some GT box at least this much counts as annotated, unless
+    that GT box belongs to another proposal (overlapping it by ``attach_iou``, more than this
+    one does, and distinct from this one: IoU of the two proposal boxes below ``attach_iou``).
+    Two vehicles side by side overlap by 0.3-0.6; the unannotated one is still missing."""
     attach_iou: float = 0.5
     """A proposal box overlapping GT track g at least this much links the proposal to g."""
     support_iou: float = 0.3
@@ -778,23 +783,30 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     gt_ids = gt["id"].to_numpy(dtype=np.int64)
     gt_boxes = _boxes(gt)
 
-    iou, gt_row = (pairs if pairs is not None else BoxPairs.of(gt, props)).best_of_b
+    pairs = pairs if pairs is not None else BoxPairs.of(gt, props)
+    iou, gt_row = pairs.best_of_b
     attached_id = np.full(len(props), -1, dtype=np.int64)
     linked_rows = (iou >= config.attach_iou) & (gt_row >= 0)
     attached_id[linked_rows] = gt_ids[gt_row[linked_rows]]
+    linked = attached_id >= 0
+    before, after = marked_neighbours(linked, track)
+    # A GT track can only have lost a stretch if it has no box in any frame of the stretch.
+    gt_keys = np.unique(gt_ids * 1_000_000 + gt_frame)
     in_ignore = np.zeros(len(props), dtype=bool)
     if ignore is not None and len(ignore):
         ioa, _ = best_overlap(frame, boxes, ignore["frame"].to_numpy(), _boxes(ignore), "ioa")
-        in_ignore = ioa >= config.ignore_overlap
+        # An ignore region holds objects nobody annotated; a GT track annotated through it was
+        # not ignored, so a hole in it there is still a hole.
+        hole_id = np.where((before >= 0) & (after >= 0), attached_id[np.maximum(before, 0)], -1)
+        in_hole = ((hole_id >= 0) & (hole_id == attached_id[np.maximum(after, 0)])
+                   & ~np.isin(hole_id * 1_000_000 + frame, gt_keys))
+        in_ignore = (ioa >= config.ignore_overlap) & ~in_hole
     if also_annotated is not None and len(also_annotated):
         other, _ = best_overlap(frame, boxes, also_annotated["frame"].to_numpy(),
                                 _boxes(also_annotated))
         in_ignore |= other >= config.cover_iou
     outside = outside_fraction(boxes, config.image_width, config.image_height)
-    candidate = (iou < config.cover_iou) & ~in_ignore & (outside < 0.5)
-
-    linked = attached_id >= 0
-    before, after = marked_neighbours(linked, track)
+    candidate = ~_covered_by_gt(pairs, boxes, config) & ~in_ignore & (outside < 0.5)
 
     rows = np.flatnonzero(candidate)
     if len(rows) == 0:
@@ -809,9 +821,6 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     run_after = after[run_last]
     before_id = np.where(run_before >= 0, attached_id[np.maximum(run_before, 0)], -1)
     after_id = np.where(run_after >= 0, attached_id[np.maximum(run_after, 0)], -1)
-
-    # A GT track can only have lost a stretch if it has no box in any frame of the stretch.
-    gt_keys = np.unique(gt_ids * 1_000_000 + gt_frame)
 
     def absent_throughout(candidate_id: np.ndarray) -> np.ndarray:
         per_row = candidate_id[run]
@@ -923,6 +932,20 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     result["kind"] = result["kind"].astype("string")
     result["evidence"] = result["evidence"].astype("string")
     return result
+
+
+def _covered_by_gt(pairs: BoxPairs, boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per proposal row (``pairs.b``; ``boxes`` its boxes): whether a GT box covers it
+    (``cover_iou``) that no other, distinct proposal box holds (see ``RulesConfig.cover_iou``)."""
+    close = pairs.iou >= config.cover_iou
+    gt_row, row, iou = pairs.a[close], pairs.b[close], pairs.iou[close]
+    holder_iou, holder = pairs.best_of_a
+    holder_iou, holder = holder_iou[gt_row], holder[gt_row]
+    taken = ((holder != row) & (holder_iou >= config.attach_iou) & (holder_iou > iou)
+             & (iou_matrix_pairs(boxes[row], boxes[np.maximum(holder, 0)]) < config.attach_iou))
+    covered = np.zeros(len(boxes), dtype=bool)
+    covered[row[~taken]] = True
+    return covered
 
 
 # ---------------------------------------------------------------------------------------------
