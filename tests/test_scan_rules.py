@@ -147,19 +147,17 @@ def test_proposal_with_no_gt_is_a_whole_missing_track_unless_inside_an_ignore_re
     assert len(find_missing(gt, proposals, ignore, RulesConfig(), detections)) == 0
 
 
-def test_a_hole_in_a_gt_track_annotated_through_an_ignore_region_is_still_a_gap():
-    # The annotators followed this car through the region, so they did not ignore it there;
-    # the proposal going on past the track's end inside the region is another matter.
-    full = track(7, range(1, 51), 100, 100)
-    gt = full[((full["frame"] < 15) | (full["frame"] > 19)) & (full["frame"] <= 40)]
-    ignore = pd.DataFrame({"frame": np.arange(1, 51), "id": 1, "left": 50.0, "top": 50.0,
+def test_a_hole_of_a_gt_track_inside_an_ignore_region_is_left_alone():
+    # The real UAVDT GT leaves holes in tracks that pass through ignore regions on purpose
+    # (25 of its 117 holes); the same hole outside the region is a gap.
+    full = track(7, range(1, 41), 100, 100)
+    gt = full[(full["frame"] < 15) | (full["frame"] > 19)]
+    ignore = pd.DataFrame({"frame": np.arange(1, 41), "id": 1, "left": 50.0, "top": 50.0,
                            "width": 300.0, "height": 150.0})
-    flags = find_missing(gt, as_proposal(full, 1), ignore, RulesConfig(min_missing_score=0.0))
-    assert list(flags["frame"]) == [15, 16, 17, 18, 19]
-    assert set(flags["kind"]) == {"gap"} and set(flags["gt_id"]) == {7}
-    outside = ignore.assign(left=500.0)
-    beyond = find_missing(gt, as_proposal(full, 1), outside, RulesConfig(min_missing_score=0.0))
-    assert list(beyond["frame"]) == [*range(15, 20), *range(41, 51)]
+    rules = RulesConfig(min_missing_score=0.0)
+    assert len(find_missing(gt, as_proposal(full, 1), ignore, rules)) == 0
+    elsewhere = find_missing(gt, as_proposal(full, 1), ignore.assign(left=500.0), rules)
+    assert list(elsewhere["frame"]) == [15, 16, 17, 18, 19]
 
 
 def test_a_vehicle_overlapping_an_annotated_one_is_missing_but_a_duplicate_track_is_not():

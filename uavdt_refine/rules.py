@@ -10,12 +10,11 @@ the latter). The rules turn their disagreements into flag rows (see :mod:`uavdt_
 ``missing``
     A proposal box that no GT box covers (IoU below ``cover_iou``, not counting a GT box that
     another proposal holds at ``attach_iou``: two vehicles overlap) and that lies outside the
-    ignore regions (unless a GT track annotated through the region has a hole there).
-    Contiguous uncovered boxes of one proposal form a group. When the proposal matches a GT
-    track right before or after the stretch, and that track has no box in the stretch, the
-    stretch is a missing part of that track (``gt_id`` set, the box shifted by the proposal-to-
-    GT offset seen over the last ``offset_rows`` linked boxes at the boundary, so that it fits
-    the annotation style); otherwise it is (part of) a whole missing track, if at
+    ignore regions. Contiguous uncovered boxes of one proposal form a group. When the proposal
+    matches a GT track right before or after the stretch, and that track has no box in the
+    stretch, the stretch is a missing part of that track (``gt_id`` set, the box shifted by the
+    proposal-to-GT offset seen over the last ``offset_rows`` linked boxes at the boundary, so
+    that it fits the annotation style); otherwise it is (part of) a whole missing track, if at
     least one of its boxes was detected or found by template matching (the tracker's predicted
     boxes alone are no evidence of an object).
 ``gap``
@@ -788,25 +787,22 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     attached_id = np.full(len(props), -1, dtype=np.int64)
     linked_rows = (iou >= config.attach_iou) & (gt_row >= 0)
     attached_id[linked_rows] = gt_ids[gt_row[linked_rows]]
-    linked = attached_id >= 0
-    before, after = marked_neighbours(linked, track)
-    # A GT track can only have lost a stretch if it has no box in any frame of the stretch.
-    gt_keys = np.unique(gt_ids * 1_000_000 + gt_frame)
     in_ignore = np.zeros(len(props), dtype=bool)
     if ignore is not None and len(ignore):
+        # Inside a GT track's hole too: 25 of the 117 holes in the tracks of the real UAVDT GT
+        # pass through an ignore region (which holds 0.35% of the boxes); annotators stop
+        # there on purpose.
         ioa, _ = best_overlap(frame, boxes, ignore["frame"].to_numpy(), _boxes(ignore), "ioa")
-        # An ignore region holds objects nobody annotated; a GT track annotated through it was
-        # not ignored, so a hole in it there is still a hole.
-        hole_id = np.where((before >= 0) & (after >= 0), attached_id[np.maximum(before, 0)], -1)
-        in_hole = ((hole_id >= 0) & (hole_id == attached_id[np.maximum(after, 0)])
-                   & ~np.isin(hole_id * 1_000_000 + frame, gt_keys))
-        in_ignore = (ioa >= config.ignore_overlap) & ~in_hole
+        in_ignore = ioa >= config.ignore_overlap
     if also_annotated is not None and len(also_annotated):
         other, _ = best_overlap(frame, boxes, also_annotated["frame"].to_numpy(),
                                 _boxes(also_annotated))
         in_ignore |= other >= config.cover_iou
     outside = outside_fraction(boxes, config.image_width, config.image_height)
     candidate = ~_covered_by_gt(pairs, boxes, config) & ~in_ignore & (outside < 0.5)
+
+    linked = attached_id >= 0
+    before, after = marked_neighbours(linked, track)
 
     rows = np.flatnonzero(candidate)
     if len(rows) == 0:
@@ -821,6 +817,9 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     run_after = after[run_last]
     before_id = np.where(run_before >= 0, attached_id[np.maximum(run_before, 0)], -1)
     after_id = np.where(run_after >= 0, attached_id[np.maximum(run_after, 0)], -1)
+
+    # A GT track can only have lost a stretch if it has no box in any frame of the stretch.
+    gt_keys = np.unique(gt_ids * 1_000_000 + gt_frame)
 
     def absent_throughout(candidate_id: np.ndarray) -> np.ndarray:
         per_row = candidate_id[run]
