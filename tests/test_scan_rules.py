@@ -176,6 +176,15 @@ def test_a_vehicle_overlapping_an_annotated_one_is_missing_but_a_duplicate_track
     assert len(find_missing(annotated, duplicate, None, rules)) == 0
     # Nor is the car alongside missing where nobody's proposal holds the annotated box.
     assert len(find_missing(annotated, as_proposal(alongside, 2), None, rules)) == 0
+    # Closer still (IoU 0.54 with the annotated box, which its own proposal, 4 px the other
+    # way, holds at 0.76): the car alongside does not link to the annotated track either, so
+    # where its own annotation ends, its proposal goes on as that track's missing end.
+    beside = track(50, range(1, 41), 209, 200)
+    gt = pd.concat([annotated, beside[beside["frame"] <= 20]], ignore_index=True)
+    proposals = pd.concat([as_proposal(annotated, 1, dx=-4.0), as_proposal(beside, 2)],
+                          ignore_index=True)
+    flags = find_missing(gt, proposals, None, rules)
+    assert list(flags["frame"]) == list(range(21, 41)) and set(flags["gt_id"]) == {50}
 
 
 def test_a_too_steady_unannotated_proposal_scores_low_like_a_false_source():

@@ -90,7 +90,8 @@ class RulesConfig:
     one does, and distinct from this one: IoU of the two proposal boxes below ``attach_iou``).
     Two vehicles side by side overlap by 0.3-0.6; the unannotated one is still missing."""
     attach_iou: float = 0.5
-    """A proposal box overlapping GT track g at least this much links the proposal to g."""
+    """A proposal box overlapping GT track g at least this much links the proposal to g (unless
+    g's box there belongs to another proposal, as for ``cover_iou``)."""
     support_iou: float = 0.3
     """A detection or proposal box overlapping a GT box at least this much supports it."""
     out_of_view_tolerance: float = 0.0
@@ -786,6 +787,8 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     iou, gt_row = pairs.best_of_b
     attached_id = np.full(len(props), -1, dtype=np.int64)
     linked_rows = (iou >= config.attach_iou) & (gt_row >= 0)
+    near = np.flatnonzero(linked_rows)
+    linked_rows[near] = ~_held_by_other(pairs, gt_row[near], near, iou[near], boxes, config)
     attached_id[linked_rows] = gt_ids[gt_row[linked_rows]]
     in_ignore = np.zeros(len(props), dtype=bool)
     if ignore is not None and len(ignore):
@@ -933,17 +936,26 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     return result
 
 
-def _covered_by_gt(pairs: BoxPairs, boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
-    """Per proposal row (``pairs.b``; ``boxes`` its boxes): whether a GT box covers it
-    (``cover_iou``) that no other, distinct proposal box holds (see ``RulesConfig.cover_iou``)."""
-    close = pairs.iou >= config.cover_iou
-    gt_row, row, iou = pairs.a[close], pairs.b[close], pairs.iou[close]
+def _held_by_other(pairs: BoxPairs, gt_row: np.ndarray, row: np.ndarray, iou: np.ndarray,
+                   boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Whether GT box ``gt_row[k]`` belongs to another, distinct proposal box than ``row[k]``
+    (overlapping by ``iou[k]``): one that overlaps it by ``attach_iou`` and more, and that
+    overlaps box ``row[k]`` by less than ``attach_iou`` (see ``RulesConfig.cover_iou``).
+    ``pairs``: ``BoxPairs.of(gt, proposals)``; ``boxes``: the proposals' boxes."""
     holder_iou, holder = pairs.best_of_a
     holder_iou, holder = holder_iou[gt_row], holder[gt_row]
-    taken = ((holder != row) & (holder_iou >= config.attach_iou) & (holder_iou > iou)
-             & (iou_matrix_pairs(boxes[row], boxes[np.maximum(holder, 0)]) < config.attach_iou))
+    return ((holder != row) & (holder_iou >= config.attach_iou) & (holder_iou > iou)
+            & (iou_matrix_pairs(boxes[row], boxes[np.maximum(holder, 0)]) < config.attach_iou))
+
+
+def _covered_by_gt(pairs: BoxPairs, boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per proposal row: whether a GT box covers it (``cover_iou``) that no other, distinct
+    proposal box holds (:func:`_held_by_other`)."""
+    close = pairs.iou >= config.cover_iou
+    gt_row, row = pairs.a[close], pairs.b[close]
+    held = _held_by_other(pairs, gt_row, row, pairs.iou[close], boxes, config)
     covered = np.zeros(len(boxes), dtype=bool)
-    covered[row[~taken]] = True
+    covered[row[~held]] = True
     return covered
 
 
