@@ -786,9 +786,8 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     pairs = pairs if pairs is not None else BoxPairs.of(gt, props)
     iou, gt_row = pairs.best_of_b
     attached_id = np.full(len(props), -1, dtype=np.int64)
-    linked_rows = (iou >= config.attach_iou) & (gt_row >= 0)
-    near = np.flatnonzero(linked_rows)
-    linked_rows[near] = ~_held_by_other(pairs, gt_row[near], near, iou[near], boxes, config)
+    covered, best_held = _gt_coverage(pairs, gt_row, boxes, config)
+    linked_rows = (iou >= config.attach_iou) & (gt_row >= 0) & ~best_held
     attached_id[linked_rows] = gt_ids[gt_row[linked_rows]]
     in_ignore = np.zeros(len(props), dtype=bool)
     if ignore is not None and len(ignore):
@@ -802,7 +801,7 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
                                 _boxes(also_annotated))
         in_ignore |= other >= config.cover_iou
     outside = outside_fraction(boxes, config.image_width, config.image_height)
-    candidate = ~_covered_by_gt(pairs, boxes, config) & ~in_ignore & (outside < 0.5)
+    candidate = ~covered & ~in_ignore & (outside < 0.5)
 
     linked = attached_id >= 0
     before, after = marked_neighbours(linked, track)
@@ -936,27 +935,27 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     return result
 
 
-def _held_by_other(pairs: BoxPairs, gt_row: np.ndarray, row: np.ndarray, iou: np.ndarray,
-                   boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
-    """Whether GT box ``gt_row[k]`` belongs to another, distinct proposal box than ``row[k]``
-    (overlapping by ``iou[k]``): one that overlaps it by ``attach_iou`` and more, and that
-    overlaps box ``row[k]`` by less than ``attach_iou`` (see ``RulesConfig.cover_iou``).
-    ``pairs``: ``BoxPairs.of(gt, proposals)``; ``boxes``: the proposals' boxes."""
-    holder_iou, holder = pairs.best_of_a
-    holder_iou, holder = holder_iou[gt_row], holder[gt_row]
-    return ((holder != row) & (holder_iou >= config.attach_iou) & (holder_iou > iou)
-            & (iou_matrix_pairs(boxes[row], boxes[np.maximum(holder, 0)]) < config.attach_iou))
+def _gt_coverage(pairs: BoxPairs, gt_row: np.ndarray, boxes: np.ndarray, config: RulesConfig
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Per proposal row (``pairs``: ``BoxPairs.of(gt, proposals)``; ``gt_row``: each row's
+    best-overlapping GT row, ``pairs.best_of_b``; ``boxes``: the proposals' boxes): whether a
+    GT box covers it (``cover_iou``) that no other, distinct proposal box holds, and whether its
+    best-overlapping GT box is so held (then it may not link to that track either).
 
-
-def _covered_by_gt(pairs: BoxPairs, boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
-    """Per proposal row: whether a GT box covers it (``cover_iou``) that no other, distinct
-    proposal box holds (:func:`_held_by_other`)."""
+    A GT box is held by another proposal box when that box overlaps it by ``attach_iou`` and
+    more than this one does, and overlaps this one by less than ``attach_iou`` (see
+    ``RulesConfig.cover_iou``)."""
     close = pairs.iou >= config.cover_iou
-    gt_row, row = pairs.a[close], pairs.b[close]
-    held = _held_by_other(pairs, gt_row, row, pairs.iou[close], boxes, config)
+    gt_of, row, iou = pairs.a[close], pairs.b[close], pairs.iou[close]
+    holder_iou, holder = pairs.best_of_a
+    holder_iou, holder = holder_iou[gt_of], holder[gt_of]
+    held = ((holder != row) & (holder_iou >= config.attach_iou) & (holder_iou > iou)
+            & (iou_matrix_pairs(boxes[row], boxes[np.maximum(holder, 0)]) < config.attach_iou))
     covered = np.zeros(len(boxes), dtype=bool)
     covered[row[~held]] = True
-    return covered
+    best_held = np.zeros(len(boxes), dtype=bool)
+    best_held[row[held & (gt_of == gt_row[row])]] = True
+    return covered, best_held
 
 
 # ---------------------------------------------------------------------------------------------
