@@ -52,6 +52,18 @@ def test_a_hole_the_car_stays_visible_in_is_a_gap_placed_on_the_car():
     assert flags["score"].between(0, 1).all()
 
 
+def test_a_followed_hole_after_a_box_annotated_as_largely_occluded_scores_lower():
+    gt = car_track(annotated_frames(HOLE))
+    frames, scene = render_car(range(0, FRAMES + 1)), car_scene()
+    clear = find_visible_holes(gt, no_flags(), frames, scene,
+                               attributes=gt.assign(occlusion=1, out_of_view=1))
+    attributes = gt.assign(occlusion=np.where(gt["frame"] == HOLE.stop, 2, 1), out_of_view=1)
+    hidden = find_visible_holes(gt, no_flags(), frames, scene, attributes=attributes)
+    assert hidden["frame"].tolist() == clear["frame"].tolist() == list(HOLE)
+    assert (hidden["score"] < clear["score"]).all()
+    assert hidden["evidence"].str.contains('"hidden_border":true').all()
+
+
 def test_a_hole_where_the_car_is_hidden_is_left_alone():
     hidden = set(range(0, FRAMES + 1)) - set(HOLE)
     gt = car_track(annotated_frames(HOLE))

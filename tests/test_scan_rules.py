@@ -117,6 +117,34 @@ def test_hole_in_a_gt_track_bridged_by_a_proposal_is_a_gap_with_the_gt_style_box
     np.testing.assert_allclose(flags[["left", "top", "width", "height"]].to_numpy(), expected)
 
 
+@pytest.mark.parametrize("images_used", [False, True])
+def test_a_gap_next_to_a_box_annotated_as_largely_occluded_scores_lower(images_used):
+    """Where the annotators marked the object vanishing behind something, a hole after it is
+    likelier the object hidden than boxes forgotten."""
+    full = track(7, range(1, 41), 100, 100)
+    gt = full[(full["frame"] < 15) | (full["frame"] > 19)]
+    proposals = as_proposal(full, track_id=1)
+    config = RulesConfig(hidden_border_weight=-2.0, hidden_border_weight_images=-3.0)
+    clear = gt.assign(occlusion=1, out_of_view=1)
+    # Only the box right before the hole counts, and only the level 'large'.
+    far = clear.assign(occlusion=np.where(clear["frame"].to_numpy() == 13, 2, 1))
+    medium = clear.assign(occlusion=np.where(clear["frame"].to_numpy() == 14, 3, 1))
+    hidden = clear.assign(occlusion=np.where(clear["frame"].to_numpy() == 14, 2, 1))
+    scores = {}
+    for name, attributes in (("none", None), ("clear", clear), ("far", far), ("medium", medium),
+                             ("hidden", hidden)):
+        flags = find_missing(gt, proposals, None, config, images_used=images_used,
+                             attributes=attributes)
+        assert list(flags["frame"]) == [15, 16, 17, 18, 19] and set(flags["kind"]) == {"gap"}
+        scores[name] = flags["score"].iloc[0]
+        assert set(flags["evidence"].map(lambda e: json.loads(e)["hidden_border"])) == {
+            name == "hidden"}
+    assert scores["none"] == scores["clear"] == scores["far"] == scores["medium"]
+    logit = np.log(scores["hidden"] / (1 - scores["hidden"]))
+    expected = np.log(scores["clear"] / (1 - scores["clear"])) - (3.0 if images_used else 2.0)
+    assert logit == pytest.approx(expected)
+
+
 def jittered(table: pd.DataFrame, seed: int, share: float = 0.04) -> pd.DataFrame:
     """Detector-like noise on the box centres (a share of the box size)."""
     rng = np.random.default_rng(seed)

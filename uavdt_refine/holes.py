@@ -15,7 +15,8 @@ is flagged when the patch is found in every frame of it (normalised cross-correl
 (IoU >= ``hole_closure_iou``): the object stayed in view, unhidden. The flagged box is centred
 where the patch was found, its size interpolated between the boxes either side. The flags then
 get the appearance cues of gaps (:func:`uavdt_refine.rules.add_appearance_evidence`), starting
-from ``hole_logit``.
+from ``hole_logit`` (plus ``hidden_border_weight_images`` where the whole file marks a box either
+side largely occluded, :func:`uavdt_refine.rules.hidden_border`).
 
 Holes that an existing missing or gap flag covers (same GT track, or a flag box on the same
 place), holes reaching into an ignore region or onto boxes annotated elsewhere, and holes whose
@@ -38,6 +39,7 @@ from uavdt_refine.rules import (
     _evidence_strings,
     _sigmoid,
     best_overlap,
+    hidden_border,
     iou_matrix_pairs,
 )
 
@@ -61,12 +63,14 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
                        config: RulesConfig | None = None,
                        proposal_config: ProposalConfig | None = None,
                        ignore: pd.DataFrame | None = None,
-                       also_annotated: pd.DataFrame | None = None) -> pd.DataFrame:
+                       also_annotated: pd.DataFrame | None = None,
+                       attributes: pd.DataFrame | None = None) -> pd.DataFrame:
     """Gap flag rows (``FLAG_ROW_COLUMNS``, groups numbered from 0) for the holes of ``gt``
     whose object the frames show throughout (see the module docstring). ``flags``: the rows
     already found for this sequence; ``read_frame(frame)``: the grey (or BGR) frame or None
     (holes overlap and share frames: the scan's reader keeps them, :class:`scan.SequenceFrames`);
-    ``scene``: the camera motion measured on the frames."""
+    ``scene``: the camera motion measured on the frames; ``attributes``: the whole file's
+    occlusion levels, if known."""
     config = config or RulesConfig()
     proposal_config = proposal_config or ProposalConfig()
     holes = gt_holes(gt, config.hole_max_frames) if config.hole_max_frames > 0 else None
@@ -125,6 +129,9 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     _, rows["group"] = np.unique(rows["group"].to_numpy(), return_inverse=True)
     kept_group = group[keep]
     length = np.bincount(rows["group"].to_numpy())
+    hidden = hidden_border(attributes, np.array([h.id for h, *_ in found]),
+                           np.array([h.before for h, *_ in found]),
+                           np.array([h.after for h, *_ in found]))[kept_group]
     rows["evidence"] = _evidence_strings({
         "detected": np.zeros(len(rows), dtype=bool), "detection_score": np.zeros(len(rows)),
         "iou_nearest_gt": np.zeros(len(rows)),
@@ -132,11 +139,11 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
         "linked_gt_id": rows["gt_id"].to_numpy(dtype=np.int64),
         "followed_in_frames": np.ones(len(rows), dtype=bool),
         "followed_similarity": similarity[kept_group],
-        "closure_iou": closure[kept_group],
+        "closure_iou": closure[kept_group], "hidden_border": hidden,
     })
     rows["kind"] = "gap"
     rows["proposal_id"] = -1
-    rows["score"] = float(_sigmoid(np.array([config.hole_logit]))[0])
+    rows["score"] = _sigmoid(config.hole_logit + config.hidden_border_weight_images * hidden)
     rows["category"] = -1
     result = rows[list(FLAG_ROW_COLUMNS)].copy()
     result["kind"] = result["kind"].astype("string")

@@ -144,10 +144,11 @@ class RulesConfig:
     (injection seeds 0-8) keeps missing precision >= 0.90, a 0.1 margin over the target
     (0.907-0.983 there, recall 0.956-0.983; 0.05 gives 0.871). Raise it for fewer, surer
     flags: at 0.3 the same draws keep precision 0.968-0.988 and recall 0.950-0.982."""
-    min_missing_score_images: float = 0.3
+    min_missing_score_images: float = 0.25
     """The same for scans with images (there the flags' scores include the appearance cues):
-    on the synthetic train seeds 0-2, 0.3 keeps missing precision 0.911-0.958 (0.25: 0.902;
-    0.2: 0.853)."""
+    the lowest floor (in steps of 0.05) at which the synthetic train seeds 0-2 keep missing
+    precision >= 0.90 (0.25: 0.958-0.965; 0.2: 0.869 on seed 1). It was 0.3 before
+    ``hidden_border_weight_images`` (there 0.25 gave 0.902)."""
     min_removal_score: float = 0.55
     """Without images: out-of-span / spurious flags scoring below this are not written: the
     highest floor (in steps of 0.05) at which every semi-real train draw keeps removal recall
@@ -207,6 +208,22 @@ class RulesConfig:
     """The same for scans with images, fitted on the synthetic train seeds scanned with images
     (there the tracker bridges occlusions that the annotation leaves out, so a hole's own hit
     rate matters more than the track's length)."""
+    hidden_border_weight: float = 0.0
+    """Without images: logit added to a gap whose GT track's box on either side of the hole is
+    marked largely occluded in the whole file (UAVDT occlusion level 2, :func:`hidden_border`):
+    the annotators saw the object vanish behind something, so the hole is likelier the object
+    hidden, which the annotation rightly leaves out, than boxes forgotten. Off (0) without
+    images: there a gap's hit rate already reads the occlusion (a hidden object is rarely
+    detected), and on the semi-real train draws 0-2 a weight of -2 to -3 costs 0.003-0.010 of
+    the missing errors found for 0.001-0.005 of precision (on the synthetic seeds scanned
+    without images it would add 0.01-0.11 of precision)."""
+    hidden_border_weight_images: float = -3.0
+    """The same with images (either gap rule: a bridged hole or a followed one, before the
+    appearance cues), where the appearance of a small, partly hidden object is too noisy to tell
+    hidden from forgotten. On the synthetic train seeds (0-2, 20-25, scanned with images) 391 of
+    the 402 false gap groups have such a neighbour, and 25 of the 1,406 real ones; -3 lifts
+    their missing precision by 0.007-0.045 at floor 0.3 (recall -0.008 to +0.000), and lets the
+    floor down to 0.25 (``min_missing_score_images``). -2, -4 and -6 did no better there."""
     extension_bonus: float = 1.0
     """Added to the whole-track logit of a stretch that continues a GT track past its end."""
     extension_drop_weight: float = 4.0
@@ -758,7 +775,8 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
                  config: RulesConfig, detections: pd.DataFrame | None = None,
                  also_annotated: pd.DataFrame | None = None,
                  profile: DetectorProfile | None = None, scene=None,
-                 images_used: bool = False, pairs: BoxPairs | None = None) -> pd.DataFrame:
+                 images_used: bool = False, pairs: BoxPairs | None = None,
+                 attributes: pd.DataFrame | None = None) -> pd.DataFrame:
     """Missing and gap flag rows (without flag_id / sequence), groups numbered from 0.
 
     ``detections`` (the table the proposals were built from; needed for the jitter cue, via the
@@ -766,7 +784,8 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     ``also_annotated``: boxes annotated elsewhere that the checked GT leaves out on purpose
     (e.g. the partly out-of-view boxes of ``SEQ_gt_whole.txt`` that ``SEQ_gt.txt`` omits); a
     proposal they cover is not missing. ``pairs``: ``BoxPairs.of(gt, proposals sorted by
-    (track_id, frame))``, if known.
+    (track_id, frame))``, if known. ``attributes``: the whole file's occlusion levels
+    (:func:`hidden_border`), if known.
     """
     if len(proposals) == 0:
         return _empty_rows()
@@ -876,9 +895,13 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     hit_rate_drop = np.maximum(track_hit_rate - run_hit_rate, 0.0)
     weights = np.asarray(config.attached_weights_images if images_used
                          else config.attached_weights)
+    hidden = is_gap & hidden_border(attributes, link_id, frame[np.maximum(run_before, 0)],
+                                    frame[np.maximum(run_after, 0)])
     attached_logit = (weights[0] + weights[1] * run_hit_rate + weights[2] * run_mean_score
                       + weights[3] * np.log10(np.maximum(track_length, 1))
-                      + weights[4] * hit_rate_drop)
+                      + weights[4] * hit_rate_drop
+                      + hidden * (config.hidden_border_weight_images if images_used
+                                  else config.hidden_border_weight))
     whole_logit = features @ np.asarray(config.whole_track_weights_images if images_used
                                         else config.whole_track_weights)
     # A hole both sides of which the tracker ties to one GT track is very likely a real gap;
@@ -917,7 +940,7 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
         "run_hit_rate": run_hit_rate[kept_run], "run_mean_score": run_mean_score[kept_run],
         "track_length": track_length[kept_run].astype(np.int64),
         "track_hit_rate": track_hit_rate[kept_run],
-        "linked_gt_id": link_id[kept_run],
+        "linked_gt_id": link_id[kept_run], "hidden_border": hidden[kept_run],
         **{name: features[kept_run, column] for column, name in enumerate(WHOLE_TRACK_FEATURES)
            if name not in ("bias", "mean_score")},
     })
@@ -1210,6 +1233,25 @@ def visibility_class(gt_sorted: pd.DataFrame, attributes: pd.DataFrame | None) -
     return np.where(code == 11, 0, code)
 
 
+LARGE_OCCLUSION = 2
+"""The whole file's occlusion level 'large' (UAVDT: 1 no, 2 large, 3 medium, 4 small)."""
+
+
+def hidden_border(attributes: pd.DataFrame | None, track_id: np.ndarray, before: np.ndarray,
+                  after: np.ndarray) -> np.ndarray:
+    """Per hole of a GT track (its id; ``before`` / ``after``: the frames of its boxes either
+    side): whether the whole file's ``attributes`` mark either of those boxes largely occluded.
+    False throughout without attributes."""
+    if attributes is None or len(attributes) == 0 or "occlusion" not in attributes:
+        return np.zeros(len(track_id), dtype=bool)
+    large = attributes["occlusion"].to_numpy(dtype=np.int64) == LARGE_OCCLUSION
+    keys = np.unique(attributes["id"].to_numpy(dtype=np.int64)[large] * 1_000_000
+                     + attributes["frame"].to_numpy(dtype=np.int64)[large])
+    ident = np.asarray(track_id, dtype=np.int64) * 1_000_000
+    return (np.isin(ident + np.asarray(before, dtype=np.int64), keys)
+            | np.isin(ident + np.asarray(after, dtype=np.int64), keys))
+
+
 def box_miss_probability(gt_sorted: pd.DataFrame, detected: np.ndarray, classes: np.ndarray,
                          track_rate: np.ndarray, profile: DetectorProfile,
                          config: RulesConfig) -> np.ndarray:
@@ -1488,7 +1530,8 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
     if also_annotated is not None and len(also_annotated):
         claimed = pd.concat([also_annotated, claimed], ignore_index=True)
     missing = find_missing(gt, proposals, ignore, config, detections,
-                           claimed if len(claimed) else None, profile, scene, images_used, pairs)
+                           claimed if len(claimed) else None, profile, scene, images_used, pairs,
+                           attributes)
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
                              pairs)
     drift = drift[drift["score"].to_numpy() >= config.min_drift_score].reset_index(drop=True)

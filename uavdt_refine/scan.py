@@ -305,7 +305,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                                         min_removal_score=0.0, min_drift_score=0.0)
         flags = find_discrepancies(gt, detections, proposals, ignore, unfloored,
                                    also_annotated, attributes, scene, images_used=True)
-        flags = _with_visible_holes(flags, gt, source, scene, config, ignore, also_annotated)
+        flags = _with_visible_holes(flags, gt, source, scene, config, ignore, also_annotated,
+                                    attributes)
         # The frames as such, without the camera-motion estimator (the tracker is done).
         flags = add_appearance_evidence(flags, gt, source.read, config.rules)
         kind = flags["kind"]
@@ -338,14 +339,15 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
 
 
 def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, source: SequenceFrames,
-                        scene, config: ScanConfig, ignore, also_annotated) -> pd.DataFrame:
+                        scene, config: ScanConfig, ignore, also_annotated,
+                        attributes) -> pd.DataFrame:
     """``flags`` plus the gap flags of GT holes the frames show the object in
     (:mod:`uavdt_refine.holes`), numbered after the existing groups."""
     from uavdt_refine.holes import find_visible_holes
 
     holes = find_visible_holes(
         gt, flags, source.read_grey, scene, config.rules, config.proposals, ignore,
-        also_annotated)
+        also_annotated, attributes)
     if len(holes) == 0:
         return flags
     holes["group"] += int(flags["group"].max()) + 1 if len(flags) else 0
