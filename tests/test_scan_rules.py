@@ -360,6 +360,7 @@ def test_find_discrepancies_numbers_groups_uniquely_across_kinds():
     ({"appearance_pivot_removal": 1.5}, "appearance_pivot_removal"),
     ({"scaled_image_pivot_removal": -1.0}, "scaled_image_pivot_removal"),
     ({"extension_drop_weight": -1.0}, "extension_drop_weight"),
+    ({"detected_gap_hit_rate": -0.1}, "detected_gap_hit_rate"),
     ({"extension_drop_allowance": 1.5}, "extension_drop_allowance"),
     ({"keep_out_of_view_removals": 1}, "keep_out_of_view_removals"),
 ])
@@ -738,6 +739,32 @@ def test_a_gap_where_the_tracks_patch_is_seen_scores_higher_than_one_where_it_is
     assert (scores["seen", 4.0] > scores["seen", 0.0]).all()
     assert (scores["hidden", 4.0] < scores["hidden", 0.0]).all()
     assert (scores["seen", 4.0] > scores["hidden", 4.0]).all()
+
+
+def test_looks_do_not_count_against_a_gap_the_detector_sees_throughout():
+    # The same hole as above, filmed with the car hidden in it; once the detector backs the
+    # bridged boxes (in 3 of the 4 frames), the crops unlike the track's no longer lower it.
+    full = track(5, range(1, 41), 400, 200, vx=0.0)
+    gt = full[~full["frame"].between(19, 22)].reset_index(drop=True)
+    hidden = _painted_frames(set(range(1, 41)) - set(range(19, 23)), (400, 200, 30, 20))
+    config = RulesConfig(min_missing_score=0.0)
+    scores = {}
+    for detected_frames in ((), (19, 20, 21)):
+        proposals = as_proposal(full, 1)
+        proposals["detected"] = ~proposals["frame"].between(19, 22) | proposals["frame"].isin(
+            detected_frames)
+        flags = find_missing(gt, proposals, None, config)
+        assert set(flags["kind"]) == {"gap"} and list(flags["frame"]) == [19, 20, 21, 22]
+        for rate in (0.5, 0.8):
+            judged = add_appearance_evidence(
+                flags, gt, hidden, RulesConfig(min_missing_score=0.0, detected_gap_hit_rate=rate))
+            scores[len(detected_frames), rate] = (flags["score"].to_numpy(),
+                                                  judged["score"].to_numpy())
+    for key, (before, after) in scores.items():
+        if key == (3, 0.5):
+            np.testing.assert_array_equal(after, before)
+        else:
+            assert (after < before).all()
 
 
 def test_ends_in_view_counts_the_stretch_ends_no_edge_sequence_end_or_ignore_region_explains():

@@ -268,6 +268,13 @@ class RulesConfig:
     where the object is hidden and the annotation rightly leaves it out (the detector may still
     fire on it now and then). On the synthetic train seeds real gaps have median similarity
     0.81, false ones 0.62."""
+    detected_gap_hit_rate: float = 0.5
+    """With images: a gap bridged by a proposal that detections back in at least this share of
+    the hole's frames can only be lifted by the appearance cues, not lowered: the detector sees
+    the object there, so a crop unlike the track's (a turn, a shadow, part of it hidden) says
+    little against it. On the synthetic train-side seeds (0-2, 20-25) 16 of the 402 false gap
+    groups are detected that often, and the rule finds 104 more dropped boxes for 3 false ones
+    (seed 24's missing recall 0.944 -> 0.959); 0.6 and 0.7 find 73 and 54. Above 1 disables."""
     template_pivot: float = 0.8
     """With images: the template match (the GT track's grey patch searched for near the flagged
     box, best normalised cross-correlation) at which it is neutral evidence for a gap."""
@@ -375,6 +382,10 @@ class RulesConfig:
                              f"got {self.min_whole_track_length!r}")
         if self.prior_weight < 0 or self.static_speed < 0:
             raise ValueError("rules settings prior_weight and static_speed must be >= 0")
+        if not isinstance(self.detected_gap_hit_rate, int | float) or (
+                self.detected_gap_hit_rate < 0):
+            raise ValueError("rules setting detected_gap_hit_rate must be a number >= 0 (above 1 "
+                             f"disables), got {self.detected_gap_hit_rate!r}")
         if self.hole_max_frames < 0 or not 0 <= self.hole_closure_iou <= 1:
             raise ValueError("rules settings hole_max_frames must be >= 0 and hole_closure_iou "
                              "within [0, 1]")
@@ -1568,7 +1579,8 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     at the group's middle frame and the nearest box of the same GT track outside the group; a
     bridged hole that looks like its track is likelier real. The logit of a gap moves by
     ``appearance_weight_missing x (similarity - appearance_pivot)`` plus ``template_weight_missing
-    x (template match - template_pivot)``; that of an extension by
+    x (template match - template_pivot)`` (upwards only where detections back the hole in at
+    least ``detected_gap_hit_rate`` of its frames); that of an extension by
     ``appearance_weight_extension x (similarity - appearance_pivot)`` when positive.
 
     Out-of-span and spurious boxes are judged one by one (:func:`removal_appearance_logit`): an end
@@ -1613,11 +1625,17 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
                         0.0], config.appearance_weight_removal)
     score = np.clip(flags["score"].to_numpy(dtype=np.float64), 1e-6, 1 - 1e-6)
     lift = weight * (np.nan_to_num(value, nan=config.appearance_pivot) - config.appearance_pivot)
-    # An extension that does not look like its track's object may still be a real one: the
-    # tracker can switch from an annotated vehicle onto an unannotated one.
-    lift = np.where(kind == "missing", np.maximum(lift, 0.0), lift)
     lift += np.where(kind == "gap", config.template_weight_missing * (
         np.nan_to_num(group_template, nan=config.template_pivot) - config.template_pivot), 0.0)
+    # An extension that does not look like its track's object may still be a real one: the
+    # tracker can switch from an annotated vehicle onto an unannotated one. Nor does looks
+    # count against a gap that the detector sees throughout.
+    detected = pd.Series(flags["evidence"].astype(str).str.contains('"detected":true',
+                                                                    regex=False).to_numpy())
+    group_hit_rate = detected.groupby(flags["group"].to_numpy()).transform("mean").to_numpy()
+    upward_only = (kind == "missing") | ((kind == "gap")
+                                         & (group_hit_rate >= config.detected_gap_hit_rate))
+    lift = np.where(upward_only, np.maximum(lift, 0.0), lift)
     shift = np.where(removal, removal_appearance_logit(row_value, row_scaled, config), lift)
     # An end box out of view goes by convention, whatever it shows: the crop of a box parked
     # at the border still holds the vehicle's last visible pixels.
