@@ -741,7 +741,7 @@ def test_a_gap_where_the_tracks_patch_is_seen_scores_higher_than_one_where_it_is
     assert (scores["seen", 4.0] > scores["hidden", 4.0]).all()
 
 
-def test_looks_do_not_count_against_a_gap_the_detector_sees_throughout():
+def test_looks_do_not_count_against_a_gap_the_detector_sees_in_most_of_its_frames():
     # The same hole as above, filmed with the car hidden in it; once the detector backs the
     # bridged boxes (in 3 of the 4 frames), the crops unlike the track's no longer lower it.
     full = track(5, range(1, 41), 400, 200, vx=0.0)

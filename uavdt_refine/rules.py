@@ -1628,8 +1628,8 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     lift += np.where(kind == "gap", config.template_weight_missing * (
         np.nan_to_num(group_template, nan=config.template_pivot) - config.template_pivot), 0.0)
     # An extension that does not look like its track's object may still be a real one: the
-    # tracker can switch from an annotated vehicle onto an unannotated one. Nor does looks
-    # count against a gap that the detector sees throughout.
+    # tracker can switch from an annotated vehicle onto an unannotated one. Nor do looks count
+    # against a gap that the detector sees in most of its frames.
     detected = pd.Series(flags["evidence"].astype(str).str.contains('"detected":true',
                                                                     regex=False).to_numpy())
     group_hit_rate = detected.groupby(flags["group"].to_numpy()).transform("mean").to_numpy()
