@@ -47,7 +47,8 @@ default operating point" means the flags scoring at least the default ``min_miss
 ``min_removal_score`` (``..._images`` for the scans with images). AP is the area under the box-
 level precision/recall curve with flags ranked by score. ``--fit`` fits the whole-missing-track
 score weights by logistic regression on the train datasets only (semi-real train split and the
-synthetic seeds) and prints them.
+synthetic seeds) and prints them, and the gap weights likewise, with the hidden-border term
+(``rules.hidden_border_weight*``) kept at its set weight.
 """
 
 from __future__ import annotations
@@ -305,7 +306,9 @@ cannot teach these (see ``RulesConfig.whole_track_weights_images``)."""
 
 def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame:
     """Flag groups with their score features and label (share of correct boxes): unlinked
-    missing stretches (``kind="missing"``, WHOLE_TRACK_FEATURES) or gaps (GAP_FEATURES)."""
+    missing stretches (``kind="missing"``, WHOLE_TRACK_FEATURES) or gaps (GAP_FEATURES), and
+    ``hidden_border`` (0 or 1: the gap's logit carries ``hidden_border_weight*`` besides its
+    fitted features)."""
     flags = read_flags(out / "flags.parquet")
     injected = read_injected(root / "truth" / "injected.csv")
     sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
@@ -330,19 +333,23 @@ def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame
         table["hit_rate_drop"] = np.maximum(evidence["track_hit_rate"]
                                             - evidence["run_hit_rate"], 0.0)
     table["bias"] = 1.0
+    table["hidden_border"] = (evidence["hidden_border"].fillna(False).astype(float)
+                              if "hidden_border" in evidence else 0.0)
     table["label"] = rows.groupby("group")["correct"].mean().reindex(first["group"]).to_numpy()
     table["boxes"] = rows.groupby("group").size().reindex(first["group"]).to_numpy()
-    return table[[*names, "label", "boxes"]]
+    return table[[*names, "hidden_border", "label", "boxes"]]
 
 
 def fit_logistic(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
-                 l2: float = 1e-2, iterations: int = 50) -> np.ndarray:
-    """Weighted logistic regression by Newton's method (IRLS), small ridge on all but the bias."""
+                 l2: float = 1e-2, iterations: int = 50,
+                 offset: np.ndarray | float = 0.0) -> np.ndarray:
+    """Weighted logistic regression by Newton's method (IRLS), small ridge on all but the bias;
+    ``offset``: a fixed part of each row's logit (a term the rules add with a set weight)."""
     beta = np.zeros(features.shape[1])
     ridge = np.full(features.shape[1], l2)
     ridge[0] = 0.0
     for _ in range(iterations):
-        p = 1.0 / (1.0 + np.exp(-(features @ beta)))
+        p = 1.0 / (1.0 + np.exp(-(features @ beta + offset)))
         gradient = features.T @ (weights * (p - labels)) + ridge * beta
         hessian = (features * (weights * p * (1 - p))[:, None]).T @ features + np.diag(ridge)
         step = np.linalg.solve(hessian + 1e-9 * np.eye(len(beta)), gradient)
@@ -478,7 +485,12 @@ def main(argv: list[str] | None = None) -> int:
                 weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
                 family_total = pd.Series(weights).groupby(table["family"]).transform("sum")
                 weights *= weights.sum() / family_total.to_numpy() / table["family"].nunique()
-                fitted = dict(zip(free, fit_logistic(features, labels, weights), strict=True))
+                # The hidden-border term has a set weight, not a fitted one (rules.RulesConfig).
+                offset = table["hidden_border"].to_numpy(dtype=np.float64) * (
+                    defaults.rules.hidden_border_weight_images if images
+                    else defaults.rules.hidden_border_weight)
+                fitted = dict(zip(free, fit_logistic(features, labels, weights, offset=offset),
+                                  strict=True))
                 beta = [fitted.get(name, 0.0) for name in names]
                 print(f"fitted on {len(table)} {what} ({int(labels.sum())} real), "
                       f"{'with' if images else 'without'} images:")
