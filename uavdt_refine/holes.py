@@ -129,9 +129,8 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     _, rows["group"] = np.unique(rows["group"].to_numpy(), return_inverse=True)
     kept_group = group[keep]
     length = np.bincount(rows["group"].to_numpy())
-    hidden = hidden_border(attributes, np.array([h.id for h, *_ in found]),
-                           np.array([h.before for h, *_ in found]),
-                           np.array([h.after for h, *_ in found]))[kept_group]
+    hidden = hidden_border(gt, attributes, np.array([h.before_row for h, *_ in found]),
+                           np.array([h.after_row for h, *_ in found]))[kept_group]
     rows["evidence"] = _evidence_strings({
         "detected": np.zeros(len(rows), dtype=bool), "detection_score": np.zeros(len(rows)),
         "iou_nearest_gt": np.zeros(len(rows)),

@@ -906,8 +906,10 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     hit_rate_drop = np.maximum(track_hit_rate - run_hit_rate, 0.0)
     weights = np.asarray(config.attached_weights_images if images_used
                          else config.attached_weights)
-    hidden = is_gap & hidden_border(attributes, link_id, frame[np.maximum(run_before, 0)],
-                                    frame[np.maximum(run_after, 0)])
+    hidden = np.zeros(len(run_first), dtype=bool)
+    gaps = np.flatnonzero(is_gap)
+    hidden[gaps] = hidden_border(gt, attributes, gt_row[run_before[gaps]],
+                                 gt_row[run_after[gaps]])
     attached_logit = (weights[0] + weights[1] * run_hit_rate + weights[2] * run_mean_score
                       + weights[3] * np.log10(np.maximum(track_length, 1))
                       + weights[4] * hit_rate_drop
@@ -1248,19 +1250,15 @@ LARGE_OCCLUSION = 2
 """The whole file's occlusion level 'large' (UAVDT: 1 no, 2 large, 3 medium, 4 small)."""
 
 
-def hidden_border(attributes: pd.DataFrame | None, track_id: np.ndarray, before: np.ndarray,
-                  after: np.ndarray) -> np.ndarray:
-    """Per hole of a GT track (its id; ``before`` / ``after``: the frames of its boxes either
-    side): whether the whole file's ``attributes`` mark either of those boxes largely occluded.
-    False throughout without attributes."""
-    if attributes is None or len(attributes) == 0 or "occlusion" not in attributes:
-        return np.zeros(len(track_id), dtype=bool)
-    large = attributes["occlusion"].to_numpy(dtype=np.int64) == LARGE_OCCLUSION
-    keys = np.unique(attributes["id"].to_numpy(dtype=np.int64)[large] * 1_000_000
-                     + attributes["frame"].to_numpy(dtype=np.int64)[large])
-    ident = np.asarray(track_id, dtype=np.int64) * 1_000_000
-    return (np.isin(ident + np.asarray(before, dtype=np.int64), keys)
-            | np.isin(ident + np.asarray(after, dtype=np.int64), keys))
+def hidden_border(gt: pd.DataFrame, attributes: pd.DataFrame | None, before_row: np.ndarray,
+                  after_row: np.ndarray) -> np.ndarray:
+    """Per hole of a GT track (``before_row`` / ``after_row``: the positions in ``gt`` of its
+    boxes either side): whether the whole file's ``attributes`` mark either of those boxes
+    largely occluded (:func:`visibility_class`). False throughout without attributes."""
+    rows = np.r_[np.asarray(before_row, dtype=np.int64), np.asarray(after_row, dtype=np.int64)]
+    level = visibility_class(gt.iloc[rows], attributes) // 10
+    large = (level == LARGE_OCCLUSION).reshape(2, -1)
+    return large[0] | large[1]
 
 
 def box_miss_probability(gt_sorted: pd.DataFrame, detected: np.ndarray, classes: np.ndarray,
