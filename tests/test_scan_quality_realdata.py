@@ -61,3 +61,45 @@ def test_average_precision_does_not_depend_on_the_order_of_flags_sharing_a_score
     # The group is one step at precision 2/4, then 3/5: 0.5 * 0.5 + 0.25 * 0.6.
     assert wrong_first == pytest.approx(0.4)
     assert right_first == pytest.approx(0.4)
+
+
+def test_each_missed_box_is_put_down_to_one_cause():
+    import numpy as np
+    import pandas as pd
+    from bench_scan_quality import MISSED_CAUSES, missed_by_cause
+
+    def table(rows):
+        return pd.DataFrame(rows, columns=["sequence", "frame", "left", "top", "width", "height"])
+
+    # Five missed boxes of one sequence, frames 1-5, each 10 x 10 at (100, 100).
+    missed = table([("S1", frame, 100, 100, 10, 10) for frame in range(1, 6)])
+    found_at = np.array([0.1, -1, -1, -1, -1])  # frame 1: a flag under the floor
+    flags = table([("S1", 1, 100, 100, 10, 10),  # the under-floor flag itself
+                   ("S1", 2, 106, 100, 10, 10),  # frame 2: a flag, 6 px off (IoU 0.25)
+                   ("S1", 3, 300, 300, 10, 10)])  # elsewhere: no overlap
+    detections = table([("S1", 2, 100, 100, 10, 10), ("S1", 3, 101, 100, 10, 10),
+                        ("S1", 4, 101, 101, 10, 10),
+                        ("S1", 5, 106, 100, 10, 10)])  # frame 5: too far off to count
+    counts = missed_by_cause(missed, flags, found_at, detections, {"S1": 0})
+    assert list(counts) == list(MISSED_CAUSES)
+    assert counts == {"under_floor": 1, "box_off": 1, "detected_no_flag": 2,
+                      "undetected_no_flag": 1}
+
+
+def test_a_box_is_inside_the_ignore_regions_by_the_share_of_its_area_in_one_of_its_frame():
+    import pandas as pd
+    from bench_scan_quality import inside_ignore_regions
+
+    columns = ["sequence", "frame", "left", "top", "width", "height"]
+    boxes = pd.DataFrame([("S1", 1, 100, 100, 10, 10), ("S1", 2, 100, 100, 10, 10),
+                          ("S1", 3, 100, 100, 10, 10), ("S2", 1, 100, 100, 10, 10)],
+                         columns=columns)
+    ignore = pd.DataFrame([("S1", 1, 95, 95, 20, 20),  # wholly inside
+                           ("S1", 2, 104, 100, 50, 50),  # 60% inside
+                           ("S1", 3, 106, 100, 50, 50)],  # 40% inside; S2 has no region
+                          columns=columns)
+    codes = {"S1": 0, "S2": 1}
+    assert inside_ignore_regions(boxes, ignore, codes, 0.5).tolist() == [True, True, False,
+                                                                         False]
+    assert inside_ignore_regions(boxes, ignore, codes, 0.7).tolist() == [True, False, False,
+                                                                         False]

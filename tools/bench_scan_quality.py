@@ -25,7 +25,16 @@ Scoring is box-level against ``truth/injected.csv``:
   ``missing_track`` and ``gap`` boxes that the clean ``SEQ_gt.txt`` holds: an injected box is
   found when a flag of the same frame overlaps it with IoU >= 0.5; a flag is correct when it
   overlaps an injected box so. Flags on boxes that the clean whole file holds but the clean gt
-  file leaves out (partly out of view) count neither way.
+  file leaves out (partly out of view) count neither way. Nor do boxes dropped inside an
+  ignore region (at least ``RulesConfig.ignore_overlap`` of the box in one): UAVDT's
+  annotators stop there on purpose (in the real GT, 25 of the 117 holes in the tracks pass
+  through an ignore region, which holds 0.35% of the boxes), an evaluation drops a tracker's
+  unmatched boxes there, and the scan respects ignore regions by design, so such a drop is not
+  an error a reviewer should be sent to. The synthetic truth annotates moving cars through its
+  ignore regions, so its seeds hold 0-7.5% of their dropped boxes there;
+  ``recall_counting_ignore_regions`` keeps the figure that counts them (as misses: the scan
+  flags none). ``missed_by_cause`` says why the other missed boxes were missed
+  (``MISSED_CAUSES``).
 - removals (``out_of_span`` + ``spurious`` flags, which name GT boxes exactly) against the
   injected ``early_start``, ``late_end`` and ``spurious_track`` boxes, by (frame, id).
 - drift (``drift`` flags) against the injected ``drift`` boxes (the true boxes of drifted
@@ -152,6 +161,69 @@ def match_removals(flags: pd.DataFrame, injected: pd.DataFrame) -> tuple[np.ndar
     return np.asarray(correct), found_at
 
 
+MISSED_CAUSES = ("under_floor", "box_off", "detected_no_flag", "undetected_no_flag")
+"""Why an injected missing box was not found at the floor, in this order of precedence: a flag
+overlaps it by IoU >= 0.5 but scores under the floor; a flag overlaps it, by less (its box is
+off: a tracked box a few pixels from a tiny annotated one, or an annotation cut by the image
+border); no flag, though a detection overlaps it by IoU >= 0.5 (the tracker lost it, or its
+proposal was taken for another object); no flag and no such detection."""
+
+
+def missed_by_cause(missed: pd.DataFrame, flags: pd.DataFrame, found_at: np.ndarray,
+                    detections: pd.DataFrame, codes: dict[str, int]) -> dict[str, int]:
+    """How many of the injected missing boxes ``missed`` (found at the score ``found_at``, -1
+    when no flag overlaps them by IoU >= 0.5, all under the floor) went unfound for each of
+    MISSED_CAUSES. ``flags``: the missing and gap flags at any score; ``detections``: the
+    detections the scan read, with a ``sequence`` column."""
+    keys = frame_keys(missed["sequence"], missed["frame"], codes)
+    boxes = missed[BOX].to_numpy(dtype=np.float64)
+
+    def overlap(other: pd.DataFrame) -> np.ndarray:
+        if len(other) == 0:
+            return np.zeros(len(missed))
+        return best_overlap(keys, boxes, frame_keys(other["sequence"], other["frame"], codes),
+                            other[BOX].to_numpy(dtype=np.float64))[0]
+
+    cause = np.select([found_at >= 0, overlap(flags) > 0, overlap(detections) >= 0.5],
+                      list(MISSED_CAUSES[:-1]), MISSED_CAUSES[-1])
+    return {name: int((cause == name).sum()) for name in MISSED_CAUSES}
+
+
+def inside_ignore_regions(boxes: pd.DataFrame, ignore: pd.DataFrame, codes: dict[str, int],
+                          share: float) -> np.ndarray:
+    """Per box (with ``sequence`` and ``frame``): at least ``share`` of its area lies in an
+    ignore region of its frame (the scan's own test, ``RulesConfig.ignore_overlap``)."""
+    if len(boxes) == 0 or len(ignore) == 0:
+        return np.zeros(len(boxes), dtype=bool)
+    inside, _ = best_overlap(frame_keys(boxes["sequence"], boxes["frame"], codes),
+                             boxes[BOX].to_numpy(dtype=np.float64),
+                             frame_keys(ignore["sequence"], ignore["frame"], codes),
+                             ignore[BOX].to_numpy(dtype=np.float64), "ioa")
+    return inside >= share
+
+
+def scan_inputs(root: Path, sequences: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The ignore regions and the detections the scan read (the root's only detection set), with
+    a ``sequence`` column."""
+    from uavdt_refine.formats import read_detections
+    from uavdt_refine.layout import open_dataset
+    from uavdt_refine.scan import resolve_detections
+
+    dataset = open_dataset(root)
+    detections_dir = resolve_detections(dataset, None)
+    ignore, detections = [], []
+    for sequence in sequences:
+        path = dataset.gt_path(sequence, "ignore")
+        if path.is_file():
+            ignore.append(read_gt(path, "ignore").assign(sequence=sequence))
+        path = detections_dir / f"{sequence}.txt"
+        if path.is_file():
+            detections.append(read_detections(path).assign(sequence=sequence))
+    empty = pd.DataFrame(columns=["sequence", "frame", *BOX])
+    return (pd.concat(ignore, ignore_index=True) if ignore else empty,
+            pd.concat(detections, ignore_index=True) if detections else empty)
+
+
 def error_runs(truth: pd.DataFrame) -> np.ndarray:
     """Per injected box: the number of its error (a run of consecutive frames of one kind on one
     track of one sequence)."""
@@ -221,8 +293,18 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
         rows = flags[flags["kind"].isin(kinds)].reset_index(drop=True)
         truth = {"missing": removed, "removal": added, "drift": drifted}[name]
         truth = truth.reset_index(drop=True)
+        runs = error_runs(truth)
         if name == "missing":
-            correct, neutral_hit, found_at = match_additions(rows, truth, neutral, codes)
+            # Boxes dropped inside ignore regions are out of scope (see the module docstring):
+            # flags on them count neither way. (An error crossing one stays one error.)
+            ignore, detections = scan_inputs(root, sequences)
+            in_ignore = inside_ignore_regions(truth, ignore, codes, defaults.ignore_overlap)
+            ignored = truth[in_ignore].reset_index(drop=True)
+            truth, runs = truth[~in_ignore].reset_index(drop=True), runs[~in_ignore]
+            correct, neutral_hit, found_at = match_additions(
+                rows, truth, pd.concat([neutral, ignored[neutral.columns]], ignore_index=True),
+                codes)
+            found_ignored = match_additions(rows, ignored, neutral.iloc[:0], codes)[2]
         elif name == "removal":
             correct, found_at = match_removals(rows, truth)
             neutral_hit = ~correct & pd.MultiIndex.from_arrays(
@@ -231,6 +313,7 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
             correct, found_at = match_drift(rows, truth)
             neutral_hit = np.zeros(len(rows), dtype=bool)
             truth = truth[truth["wrong"]].reset_index(drop=True)
+            runs = error_runs(truth)  # the stretches' wrong parts
         keep = ~neutral_hit
         scores = rows["score"].to_numpy()[keep]
         correct_kept = correct[keep]
@@ -242,7 +325,6 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
         per_kind_precision = {
             str(kind): float(correct_kept[(flag_kinds == kind) & at_default].mean())
             for kind in kinds if ((flag_kinds == kind) & at_default).any()}
-        runs = error_runs(truth)
         found_share = pd.Series(found_at >= threshold).groupby(runs).mean()
         run_kind = pd.Series(truth_kinds).groupby(runs).first()
         errors_by_kind = {str(kind): [int((found_share[run_kind == kind] >= 0.5).sum()),
@@ -261,6 +343,14 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
             "precision_by_flag_kind": per_kind_precision,
             **curve(scores, correct_kept, found_at),
         }
+        if name == "missing":
+            lost = found_at < threshold
+            result[name]["missed_by_cause"] = missed_by_cause(
+                truth[lost].reset_index(drop=True), rows, found_at[lost], detections, codes)
+            result[name]["ignore_region_boxes"] = len(ignored)
+            result[name]["recall_counting_ignore_regions"] = float(
+                ((found_at >= threshold).sum() + (found_ignored >= threshold).sum())
+                / max(len(truth) + len(ignored), 1))
     return result
 
 
@@ -452,6 +542,11 @@ def main(argv: list[str] | None = None) -> int:
             + ", ".join(f"{kind} {found}/{total}" for kind, (found, total)
                         in figures[part]["errors_found_by_injected_kind"].items()) + ")"
             for part in ("missing", "removal", "drift")))
+        print("    missing boxes not found: " + ", ".join(
+            f"{cause.replace('_', ' ')} {count}"
+            for cause, count in m["missed_by_cause"].items())
+            + f"; {m['ignore_region_boxes']} dropped inside ignore regions not counted (recall "
+            f"counting them {m['recall_counting_ignore_regions']:.3f})")
         for part in ("missing", "removal", "drift"):
             by_kind = figures[part]
             recall = ", ".join(f"{k} {v:.3f}"
