@@ -145,6 +145,28 @@ def test_a_gap_next_to_a_box_annotated_as_largely_occluded_scores_lower(images_u
     assert logit == pytest.approx(expected)
 
 
+def test_with_images_a_forgotten_box_the_detector_missed_is_flagged_unless_the_object_hid():
+    """A one-box hole with no detection in it, in a track the detector sees two frames in
+    three: at the default image settings (before the appearance cues), forgotten if nothing
+    borders it as largely occluded, the object hidden if something does."""
+    full = track(7, range(1, 41), 100, 100)
+    gt = full[full["frame"] != 20]
+    proposals = as_proposal(full, track_id=1)
+    proposals["detected"] = (proposals["frame"] % 3 != 0) & (proposals["frame"] != 20)
+    proposals.loc[~proposals["detected"], "score"] = 0.0
+    # As the scan with images scores them: unfloored, the image floor applied afterwards.
+    config = RulesConfig(min_missing_score=0.0)
+    clear = gt.assign(occlusion=1, out_of_view=1)
+    hidden = clear.assign(occlusion=np.where(clear["frame"].to_numpy() == 21, 2, 1))
+    scores = {}
+    for name, attributes in (("clear", clear), ("hidden", hidden)):
+        flags = find_missing(gt, proposals, None, config, images_used=True,
+                             attributes=attributes)
+        assert list(flags["frame"]) == [20] and list(flags["kind"]) == ["gap"]
+        scores[name] = flags["score"].iloc[0]
+    assert scores["clear"] >= config.min_missing_score_images > scores["hidden"]
+
+
 def jittered(table: pd.DataFrame, seed: int, share: float = 0.04) -> pd.DataFrame:
     """Detector-like noise on the box centres (a share of the box size)."""
     rng = np.random.default_rng(seed)

@@ -56,8 +56,9 @@ default operating point" means the flags scoring at least the default ``min_miss
 ``min_removal_score`` (``..._images`` for the scans with images). AP is the area under the box-
 level precision/recall curve with flags ranked by score. ``--fit`` fits the whole-missing-track
 score weights by logistic regression on the train datasets only (semi-real train split and the
-synthetic seeds) and prints them, and the gap weights likewise, with the hidden-border term
-(``rules.hidden_border_weight*``) kept at its set weight.
+synthetic seeds) and prints them, and the gap weights likewise: with images together with the
+hidden-border term (``rules.hidden_border_weight_images``), without images with that term kept
+at its set weight (``rules.hidden_border_weight``: 0, see there).
 """
 
 from __future__ import annotations
@@ -573,23 +574,26 @@ def main(argv: list[str] | None = None) -> int:
                 # (A fresh index after dropna: the family weights below align on it.)
                 table = pd.concat([entry[index].assign(family=entry[1]) for entry in training
                                    if entry[0] == images]).dropna(ignore_index=True)
-                free = [name for name in names
+                # With images the gaps' hidden-border weight is fitted with their weights.
+                extra = ("hidden_border",) if images and what == "gaps" else ()
+                free = [name for name in (*names, *extra)
                         if not (images and name in HELD_AT_ZERO_WITH_IMAGES)]
                 features = table[free].to_numpy(dtype=np.float64)
                 labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
                 weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
                 family_total = pd.Series(weights).groupby(table["family"]).transform("sum")
                 weights *= weights.sum() / family_total.to_numpy() / table["family"].nunique()
-                # The hidden-border term has a set weight, not a fitted one (rules.RulesConfig).
-                offset = table["hidden_border"].to_numpy(dtype=np.float64) * (
-                    defaults.rules.hidden_border_weight_images if images
-                    else defaults.rules.hidden_border_weight)
+                # Without images the hidden-border term has a set weight (rules.RulesConfig).
+                offset = 0.0 if images else (table["hidden_border"].to_numpy(dtype=np.float64)
+                                             * defaults.rules.hidden_border_weight)
                 fitted = dict(zip(free, fit_logistic(features, labels, weights, offset=offset),
                                   strict=True))
                 beta = [fitted.get(name, 0.0) for name in names]
                 print(f"fitted on {len(table)} {what} ({int(labels.sum())} real), "
                       f"{'with' if images else 'without'} images:")
                 print(f"{setting}{suffix} = (" + ", ".join(f"{b:.3f}" for b in beta) + ")")
+                for name in extra:
+                    print(f"{name}_weight{suffix} = {fitted[name]:.3f}")
                 for name, value in zip(names, beta, strict=True):
                     print(f"    {name:20s} {value:+.3f}")
     return 0

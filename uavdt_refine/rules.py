@@ -147,7 +147,7 @@ class RulesConfig:
     min_missing_score_images: float = 0.25
     """The same for scans with images (there the flags' scores include the appearance cues):
     the lowest floor (in steps of 0.05) at which the synthetic train seeds 0-2 keep missing
-    precision >= 0.90 (0.25: 0.958-0.965; 0.2: 0.869 on seed 1). It was 0.3 before
+    precision >= 0.90 (0.25: 0.960-0.965; 0.2: 0.869 on seed 1). It was 0.3 before
     ``hidden_border_weight_images`` (there 0.25 gave 0.902)."""
     min_removal_score: float = 0.55
     """Without images: out-of-span / spurious flags scoring below this are not written: the
@@ -204,10 +204,13 @@ class RulesConfig:
     of the hit rate in the stretch below the proposal's hit rate elsewhere (a hole the tracker
     bridges over an occlusion, which the annotation leaves out, is detected far less often than
     the rest of the track; a box the annotators forgot is not)."""
-    attached_weights_images: tuple[float, ...] = (-0.334, 4.793, 0.015, -0.403, -0.679)
+    attached_weights_images: tuple[float, ...] = (3.180, 1.795, 0.336, 0.503, -2.493)
     """The same for scans with images, fitted on the synthetic train seeds scanned with images
-    (there the tracker bridges occlusions that the annotation leaves out, so a hole's own hit
-    rate matters more than the track's length)."""
+    (0-2, 20-25) together with ``hidden_border_weight_images``: there the tracker bridges
+    occlusions that the annotation leaves out, and nearly all of those holes border a box
+    annotated as largely occluded, so a hole that does not is very likely boxes forgotten, even
+    with no detection in it (the bias), while the drop of the hole's hit rate below the track's
+    still tells the rest."""
     hidden_border_weight: float = 0.0
     """Without images: logit added to a gap whose GT track's box on either side of the hole is
     marked largely occluded in the whole file (UAVDT occlusion level 2, :func:`hidden_border`):
@@ -217,13 +220,17 @@ class RulesConfig:
     detected), and on the semi-real train draws 0-2 a weight of -2 to -3 costs 0.003-0.010 of
     the missing errors found for 0.001-0.005 of precision (on the synthetic seeds scanned
     without images it would add 0.01-0.11 of precision)."""
-    hidden_border_weight_images: float = -3.0
+    hidden_border_weight_images: float = -6.785
     """The same with images (either gap rule: a bridged hole or a followed one, before the
     appearance cues), where the appearance of a small, partly hidden object is too noisy to tell
     hidden from forgotten. On the synthetic train seeds (0-2, 20-25, scanned with images) 391 of
-    the 402 false gap groups have such a neighbour, and 25 of the 1,406 real ones; -3 lifts
-    their missing precision by 0.007-0.045 at floor 0.3 (recall -0.008 to +0.000), and lets the
-    floor down to 0.25 (``min_missing_score_images``). -2, -4 and -6 did no better there."""
+    the 402 false gap groups have such a neighbour, and 25 of the 1,406 real ones. Fitted with
+    ``attached_weights_images`` (``tools/bench_scan_quality.py --fit``). A hand-set -3 on top of
+    the gap weights fitted without the term lifted missing precision by 0.007-0.045 at floor 0.3
+    and let the floor down to 0.25 (``min_missing_score_images``); fitting the two together
+    then found 0.000-0.012 more of the dropped boxes on eight of the nine seeds (0.014 fewer on
+    seed 23: one 23-box hole by a large occlusion fell from 0.31 to 0.23), at precision -0.001
+    to +0.008 and a higher AP on all nine."""
     extension_bonus: float = 1.0
     """Added to the whole-track logit of a stretch that continues a GT track past its end."""
     extension_drop_weight: float = 4.0
