@@ -126,3 +126,26 @@ def test_real_tracker_follows_an_object_scored_below_bytetracks_low_threshold():
     ignored = ProposalConfig(tracker_overrides=(*ProposalConfig().tracker_overrides,
                                                 ("low_threshold", 0.1)))
     assert len(weak_object_proposals(faint, ignored, frames=range(1, 61))) == 0
+
+
+def test_with_a_measured_scene_holes_follow_the_camera_not_a_straight_line_in_the_image():
+    """A parked car under an accelerating pan: in the image it moves on a parabola, in the
+    scene it keeps still, so a hole filled in the scene's coordinates lands on it."""
+    from uavdt_refine.proposals import scene_motion_from_steps
+
+    frames = np.arange(1, 41)
+    # Frame k shows reference point z at z + shift(k), shift(k) = 0.1 k^2 (to the right).
+    step_shift = np.r_[0.0, 0.1 * (2 * np.arange(1, 41) - 1)]
+    scene = scene_motion_from_steps(np.ones(41, dtype=complex), step_shift.astype(complex))
+    truth = 100.0 + 0.1 * frames.astype(float) ** 2
+    seen = (frames < 15) | (frames > 22)
+    detections = pd.DataFrame({"frame": frames[seen], "left": truth[seen], "top": 200.0,
+                               "width": 30.0, "height": 20.0, "score": 0.9, "category": 1})
+    hole = ~seen
+    # A straight line between frames 14 and 23 misses the middle by 0.1 x 4.5^2 = 2 px.
+    for measured, error in ((None, (1.5, 2.5)), (lambda: scene, (0.0, 1e-6))):
+        proposals = build_proposals(detections, measured_scene=measured)
+        assert proposals["track_id"].nunique() == 1 and len(proposals) == 40
+        filled = proposals.set_index("frame").loc[frames[hole], "left"].to_numpy()
+        worst = np.abs(filled - truth[hole]).max()
+        assert error[0] <= worst <= error[1]

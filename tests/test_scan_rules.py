@@ -164,7 +164,8 @@ def test_with_images_a_forgotten_box_the_detector_missed_is_flagged_unless_the_o
                              attributes=attributes)
         assert list(flags["frame"]) == [20] and list(flags["kind"]) == ["gap"]
         scores[name] = flags["score"].iloc[0]
-    assert scores["clear"] >= config.min_missing_score_images > scores["hidden"]
+    # In plain view the box is likelier forgotten than not; by the occlusion it is not flagged.
+    assert scores["clear"] > 0.5 and scores["hidden"] < config.min_missing_score_images
 
 
 def jittered(table: pd.DataFrame, seed: int, share: float = 0.04) -> pd.DataFrame:

@@ -267,13 +267,17 @@ def build_proposals(detections: pd.DataFrame, config: ProposalConfig | None = No
                     images: Callable[[int], np.ndarray | None] | None = None,
                     progress: Callable[[int], None] | None = None,
                     scene: SceneMotion | None = None,
-                    camera_motion: Callable | None = None) -> pd.DataFrame:
+                    camera_motion: Callable | None = None,
+                    measured_scene: Callable[[], SceneMotion] | None = None) -> pd.DataFrame:
     """Track ``detections`` (columns frame, left, top, width, height, score, category) and turn
     the tracks into proposals. ``images(frame)`` gives BGR frames for the appearance and camera
     motion cues (None: motion only); ``progress`` is passed on to the tracker. ``scene``: track
     in scene-stabilised coordinates (only without images, where the tracker has no camera
     motion of its own); the proposals come back in image coordinates. ``camera_motion`` is
-    passed on to the tracker (``track_detections``)."""
+    passed on to the tracker (``track_detections``). ``measured_scene()``, asked once the
+    tracker is done: the scene motion it measured on the frames; the holes are then filled and
+    the boxes smoothed in its stabilised coordinates (under a moving camera a straight line in
+    the image is not the object's path), as they are in ``scene``'s without images."""
     from sftrack.tracker import track_detections
 
     config = config or ProposalConfig()
@@ -284,10 +288,13 @@ def build_proposals(detections: pd.DataFrame, config: ProposalConfig | None = No
         tracked_on = scene.to_reference(detections)
     tracks = track_detections(tracked_on, tracker_config(config), frame_rate=frame_rate,
                               images=images, progress=progress, camera_motion=camera_motion)
-    proposals = proposals_from_tracks(tracks, tracked_on, config)
-    if tracked_on is not detections:
-        proposals = scene.to_image(proposals)
-    return proposals
+    # Holes are filled and boxes smoothed in stabilised coordinates where known.
+    built_on = tracked_on
+    if built_on is detections and measured_scene is not None:
+        scene = measured_scene()
+        built_on = scene.to_reference(detections)
+    proposals = proposals_from_tracks(tracks, built_on, config)
+    return proposals if built_on is detections else scene.to_image(proposals)
 
 
 def proposals_from_tracks(tracks: pd.DataFrame, detections: pd.DataFrame,

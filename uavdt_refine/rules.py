@@ -144,11 +144,13 @@ class RulesConfig:
     (injection seeds 0-8) keeps missing precision >= 0.90, a 0.1 margin over the target
     (0.907-0.983 there, recall 0.956-0.983; 0.05 gives 0.871). Raise it for fewer, surer
     flags: at 0.3 the same draws keep precision 0.968-0.988 and recall 0.950-0.982."""
-    min_missing_score_images: float = 0.25
+    min_missing_score_images: float = 0.15
     """The same for scans with images (there the flags' scores include the appearance cues):
     the lowest floor (in steps of 0.05) at which the synthetic train seeds 0-2 keep missing
-    precision >= 0.90 (0.25: 0.960-0.965; 0.2: 0.869 on seed 1). It was 0.3 before
-    ``hidden_border_weight_images`` (there 0.25 gave 0.902)."""
+    precision >= 0.90 (0.15: 0.911-0.972; 0.1: 0.898 on seed 0). It was 0.3 before
+    ``hidden_border_weight_images`` (there 0.25 gave 0.902), and 0.25 until proposals were
+    filled in stabilised coordinates with images (there 0.2 gave 0.869). Raise it for surer
+    flags: at 0.25 seeds 0-2 keep precision 0.963-0.981 at the same recall."""
     min_removal_score: float = 0.55
     """Without images: out-of-span / spurious flags scoring below this are not written: the
     highest floor (in steps of 0.05) at which every semi-real train draw keeps removal recall

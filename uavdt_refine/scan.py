@@ -26,6 +26,7 @@ only read.
 from __future__ import annotations
 
 import concurrent.futures as futures
+import functools
 import json
 import multiprocessing
 import os
@@ -281,13 +282,21 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
 
         scene = scene_motion_from_gt(gt, frames)
     loaded = time.perf_counter()
+    measured_scene = None
+    if images is not None:
+        from uavdt_refine.proposals import scene_motion_from_matrices
+
+        @functools.cache
+        def measured_scene():  # complete once the tracker has read every frame
+            return scene_motion_from_matrices(matrices)
+
     proposals = build_proposals(detections, config.proposals, frame_rate=config.frame_rate,
                                 images=images, progress=tracker_progress, scene=scene,
-                                camera_motion=tracker_motion)
+                                camera_motion=tracker_motion, measured_scene=measured_scene)
     if images is not None:
-        from uavdt_refine.proposals import extend_with_images, scene_motion_from_matrices
+        from uavdt_refine.proposals import extend_with_images
 
-        scene = scene_motion_from_matrices(matrices)
+        scene = measured_scene()
         proposals = extend_with_images(
             proposals, source.read_grey, scene, frames, config.proposals)
     tracked = time.perf_counter()
