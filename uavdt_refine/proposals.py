@@ -9,7 +9,9 @@ steps, each undoing a known weakness of using tracker output as evidence:
 2. Each track is cut where it goes more than ``max_fill_gap`` frames without a detection, and
    the shorter holes are filled by linear interpolation: bursty detector misses are what the
    tracker bridges, and the filled boxes are what lets the scan find boxes that single frames
-   cannot show.
+   cannot show. Where the scene's motion is known (measured on the frames, or read off the GT
+   without them), holes are filled, and boxes smoothed (step 4), in its stabilised
+   coordinates: under a moving camera a straight line in the image is not the object's path.
 3. Segments with fewer than ``min_detections`` detections are dropped: random false positives
    rarely chain up that long.
 4. The boxes are smoothed with a short centred moving average, which removes per-frame detector
