@@ -492,6 +492,53 @@ def test_image_measured_scene_motion_marks_a_world_fixed_source_as_static():
     assert score[1] < score[2]
 
 
+def test_with_images_a_car_creeping_through_the_scene_is_not_taken_for_a_fixed_source():
+    # The camera pans 3 px/frame and the measured motion is 0.05 px/frame short, so everything
+    # fixed in the world seems to creep by 0.05 px/frame; an unannotated car in a slow lane
+    # creeps 0.2 px/frame faster. Over 10-frame steps all of them keep still with the scene;
+    # over the whole stretch only the car travels, against the drift the fixed ones share.
+    from uavdt_refine.proposals import scene_motion_from_matrices
+
+    frames = range(1, 121)
+    step = np.tile(np.array([[1.0, 0.0, 3.0], [0.0, 1.0, 0.0]]), (121, 1, 1))
+    scene = scene_motion_from_matrices(step)
+    gt = pd.concat([track(i, frames, 50 + 100 * i, 50, vx=3.0 + i) for i in (1, 2, 3)])
+    sources = [track(90 + i, frames, 100 + 150 * i, 300, vx=3.05) for i in range(3)]
+    car = track(99, frames, 100, 420, vx=3.25)
+    proposals = pd.concat([as_proposal(table, number) for number, table
+                           in enumerate([*sources, car], start=1)], ignore_index=True)
+    detections = as_detections(pd.concat([*sources, car, gt]))
+    config = RulesConfig(min_missing_score=0.0)
+
+    def scan(config: RulesConfig) -> tuple[pd.Series, dict[int, dict]]:
+        flags = find_missing(gt, proposals, None, config, detections=detections, scene=scene,
+                             images_used=True)
+        evidence = {int(p): json.loads(e) for p, e in zip(flags["proposal_id"],
+                                                          flags["evidence"], strict=True)}
+        return flags.groupby("proposal_id")["score"].max(), evidence
+
+    score, evidence = scan(config)
+    assert all(evidence[p]["static_fraction"] == 1.0 for p in (1, 2, 3, 4))
+    assert all(evidence[p]["still_but_travels"] < 0.01 for p in (1, 2, 3))
+    assert evidence[4]["still_but_travels"] == pytest.approx(0.2 / config.static_speed, abs=0.01)
+    assert score[4] >= RulesConfig().min_missing_score_images > score[[1, 2, 3]].max()
+    weights = list(config.whole_track_weights_images)
+    weights[WHOLE_TRACK_FEATURES.index("still_but_travels")] = 0.0
+    blind, _ = scan(RulesConfig(min_missing_score=0.0, whole_track_weights_images=tuple(weights)))
+    assert blind[4] < RulesConfig().min_missing_score_images
+
+    # The tracker carries one stretch from a fixed source to another 60 px off it: one jump,
+    # no travel (a line through all its boxes would read 0.7 px/frame).
+    other = track(98, range(61, 121), 100 + 3.05 * 60 + 60, 300, vx=3.05)
+    jump = pd.concat([sources[0][sources[0]["frame"] <= 60], other])
+    proposals = pd.concat([as_proposal(table, number) for number, table
+                           in enumerate([*sources[1:], jump], start=1)], ignore_index=True)
+    detections = as_detections(pd.concat([*sources, other, gt]))
+    _, evidence = scan(config)
+    assert evidence[3]["static_fraction"] > 0.9
+    assert evidence[3]["still_but_travels"] < 0.05
+
+
 def _track_with_end(extra: int) -> tuple[pd.DataFrame, pd.DataFrame]:
     """A detected track of 60 frames plus ``extra`` undetected boxes after it, among four
     fully detected neighbours (so the sequence's miss statistics are well defined)."""

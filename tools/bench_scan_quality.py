@@ -1,13 +1,15 @@
 """How well the scan finds injected annotation errors: recall, precision, AP and PR curves.
 
     .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
-        [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0]
+        [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0] [--images-only]
 
 (the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``. The settings were tuned on
 the train split's injection seeds 0-2 and synthetic seeds 0-2, later checked on the train
-split's injection seeds 3-8 and synthetic seeds 20-25 (train side too); the test split, whatever
-the injection seed, and synthetic seeds 3-19 are held out. The weights were fitted with
-``--fit --splits train --injection-seeds 0,1,2``.)
+split's injection seeds 3-8 and synthetic seeds 20-25 and 32-43 (train side too); the test
+split, whatever the injection seed, and synthetic seeds 3-19 and 26-31 are held out. The
+weights were fitted with ``--fit --splits train --injection-seeds 0,1,2``, those for scans
+with images on the 21 train-side synthetic seeds: ``--fit --splits '' --images-only --seeds
+0,1,2,20,...,25,32,...,43``.)
 
 Datasets (built once under --work, reused on later runs):
 
@@ -393,6 +395,10 @@ HELD_AT_ZERO_WITH_IMAGES = ("ends_in_view", "static_unlike_annotated")
 """Whole-track features the fit with images leaves at weight 0: the synthetic seeds (the only
 image sets) paint their decoys for whole sequences and almost never park a vehicle, so they
 cannot teach these (see ``RulesConfig.whole_track_weights_images``)."""
+HELD_AT_ZERO_WITHOUT_IMAGES = ("still_but_travels",)
+"""Whole-track features the fit without images leaves at weight 0: the scene motion read off
+the GT under review cannot tell a stretch creeping through the scene from its own drift (see
+``RulesConfig.whole_track_weights``)."""
 
 
 def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame:
@@ -507,6 +513,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--injection-seeds", type=seed_list, default=(0,),
                         help="seeds of the semi-real errors and detections, comma-separated "
                         "(default 0)")
+    parser.add_argument("--images-only", action="store_true",
+                        help="scan the synthetic seeds with images only (not also without)")
     args = parser.parse_args(argv)
 
     defaults = ScanConfig()
@@ -515,6 +523,8 @@ def main(argv: list[str] | None = None) -> int:
     splits = tuple(split for split in args.splits if split)
     for name, split, root, images in prepare(args.work, args.quick, args.gt, args.seeds, splits,
                                               args.injection_seeds):
+        if args.images_only and name.startswith("synthetic") and not images:
+            continue
         out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
         started = time.perf_counter()
         summary = run_scan(root, out, use_images=images, jobs=args.jobs,
@@ -577,7 +587,8 @@ def main(argv: list[str] | None = None) -> int:
                 # With images the gaps' hidden-border weight is fitted with their weights.
                 extra = ("hidden_border",) if images and what == "gaps" else ()
                 free = [name for name in (*names, *extra)
-                        if not (images and name in HELD_AT_ZERO_WITH_IMAGES)]
+                        if name not in (HELD_AT_ZERO_WITH_IMAGES if images
+                                        else HELD_AT_ZERO_WITHOUT_IMAGES)]
                 features = table[free].to_numpy(dtype=np.float64)
                 labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
                 weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))

@@ -68,7 +68,7 @@ from uavdt_refine.formats import IMAGE_HEIGHT, IMAGE_WIDTH
 
 WHOLE_TRACK_FEATURES = ("bias", "log_length", "static_fraction", "score_residual",
                         "hit_rate_residual", "log_jitter_ratio", "size_outlier", "mean_score",
-                        "ends_in_view", "static_unlike_annotated")
+                        "ends_in_view", "static_unlike_annotated", "still_but_travels")
 FLAG_ROW_COLUMNS = (
     "frame", "kind", "left", "top", "width", "height", "gt_id", "proposal_id", "group", "score",
     "category", "evidence",
@@ -178,7 +178,7 @@ class RulesConfig:
     with the whole run as evidence (see :func:`find_removals`); 0 puts the onset right at the
     support, values near 1 spread it evenly."""
     whole_track_weights: tuple[float, ...] = (0.976, 0.412, 16.362, -16.092, 2.573, 8.956, 0.470,
-                                              2.181, -0.259, -25.554)
+                                              2.181, -0.259, -25.554, 0.0)
     """Logistic weights scoring a proposal stretch linked to no GT track (a whole missing
     track, or a persistent false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
     bias, log10(length), moves-with-the-scene fraction, |score - expected score for its size|,
@@ -186,20 +186,34 @@ class RulesConfig:
     outlier (|log area ratio| to the GT median), mean detection score, share of its two ends
     in mid-view (``end_in_view_margin``), and the moves-with-the-scene fraction times the share
     of the annotated vehicles' steps that do not (a still stretch is only unlike the annotated
-    vehicles where they are rarely parked). The expectations come from the GT and the
-    detections that match it in the same sequence: a false source does not look to the
-    detector like the annotated vehicles do. Fitted (``tools/bench_scan_quality.py --fit
-    --splits train --injection-seeds 0,1,2``) on the semi-real train split's three draws and
-    the synthetic train seeds scanned without images, the two families weighing the same."""
-    whole_track_weights_images: tuple[float, ...] = (1.227, 2.346, -9.196, -10.302, 5.466, 2.742,
-                                                     -0.973, -1.452, 0.0, 0.0)
+    vehicles where they are rarely parked), and the moves-with-the-scene fraction times how fast
+    the stretch creeps through the scene over its length (:func:`_scene_travel`, up to
+    ``static_speed`` px/frame: a slow vehicle whose short steps keep still). The expectations
+    come from the GT and the detections that match it in the same sequence: a false source
+    does not look to the detector like the annotated vehicles do. Fitted
+    (``tools/bench_scan_quality.py --fit --splits train --injection-seeds 0,1,2``) on the
+    semi-real train split's three draws and the synthetic train seeds scanned without images,
+    the two families weighing the same, before the last feature existed: without images its
+    weight is 0 (the fit holds it there), as the scene motion read off the GT under review
+    cannot tell a creep from its own drift."""
+    whole_track_weights_images: tuple[float, ...] = (-0.899, 3.695, -14.784, -19.099, 7.781,
+                                                     3.188, -1.954, 3.833, 0.0, 0.0, 14.830)
     """The same weights for scans with images, where moving with the scene is measured from the
     frames (camera-motion estimate) rather than read off the GT under review, so it is a far
-    stronger cue: a false source fixed in the world keeps still in the stabilised frame. Fitted
-    on the synthetic train seeds scanned with images, before the last two features existed:
-    their weights are 0. The synthetic decoys are painted for whole sequences and the
-    synthetic vehicles are almost never parked, so those seeds cannot teach either (fitted
-    there, ``ends_in_view`` came out +1.5, against physical sense)."""
+    stronger cue: a false source fixed in the world keeps still in the stabilised frame, and a
+    vehicle creeping along a slow lane still travels through it (``still_but_travels``).
+    Fitted on the 21 synthetic train-side seeds scanned with images (0-2, 20-25, 32-43),
+    holding ``ends_in_view`` and ``static_unlike_annotated`` at 0: the synthetic decoys are
+    painted for whole sequences and the synthetic vehicles are almost never parked, so those
+    seeds cannot teach either (fitted there, ``ends_in_view`` came out +1.5, against physical
+    sense). The creep feature and this refit together: missing target met on 20 of the 21
+    seeds (15 before; dropped slow-lane cars found, e.g. seed 43 recall 0.918 -> 0.990). Of the
+    boxes of real unlinked stretches there, the weights before keep 0.982 over the floor with
+    726 false boxes, these 0.995 with 324. They were fitted on an earlier form of the creep
+    feature (a line through all the boxes, which reads a stretch carried from one false source
+    to another as travel); refitted on the present form the fit went to far larger weights
+    (``static_fraction`` -23.9, ``still_but_travels`` +34.2) and kept 0.999 for 497 false
+    boxes, so these stay."""
     attached_weights: tuple[float, ...] = (-4.692, 5.658, 0.061, 1.679, 0.534)
     """Logistic weights for a gap (a hole inside a GT track that the proposal bridges): bias,
     hit rate in the stretch, mean detection score in it, log10(proposal length), and the drop
@@ -687,6 +701,7 @@ def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_le
     lag = 10 if images_used else 5
     steps, still = _still_steps(run, row_frame, centre, count, scene, lag, config)
     static = np.where(steps > 0, still / np.maximum(steps, 1), 0.0)
+    travel = _scene_travel(run, row_frame, centre, count, scene, static)
     # How often the annotated vehicles of this sequence keep still with the scene (parked
     # cars): a still stretch is only unlike them where they rarely do.
     order = np.lexsort((gt_frame, gt["id"].to_numpy()))
@@ -717,7 +732,54 @@ def _whole_track_features(run, rows, frame, track, boxes, size, detected, run_le
         np.ones(count), np.log10(np.maximum(run_length, 1)), static, score_residual,
         hit_residual, np.log(np.clip(jitter_ratio, 0.05, 20.0)), size_outlier, run_mean_score,
         ends_in_view, static * (1.0 - annotated_static),
+        static * np.minimum(travel / config.static_speed, 1.0),
     ])
+
+
+def _scene_travel(run: np.ndarray, frame: np.ndarray, centre: np.ndarray, count: int, scene,
+                  static: np.ndarray, reference_static: float = 0.8, reference_length: int = 30,
+                  window: int = 30) -> np.ndarray:
+    """Per run (rows sorted by run and frame), how fast it creeps through the scene (px per
+    frame): how fast its boxes' offsets from where a point fixed in the scene at its first box
+    would be grow, the median over the pairs of its boxes ``window`` boxes apart (a third of
+    its length apart if shorter), less the sequence's common drift (the median rate of the
+    other runs of at least ``reference_length`` boxes that keep still with the scene on at
+    least ``reference_static`` of their steps, the false sources fixed in the world). A vehicle
+    creeping along a slow lane travels over the whole stretch though its short steps keep
+    still with the scene; a source fixed in the world does not, but the measured camera motion
+    drifts by some hundredths of a pixel per frame, alike for everything in view. The median
+    of pairs, not a line through all the boxes: a stretch that the tracker carried from one
+    false source to another jumps once, which moves only the pairs across the jump."""
+    if count == 0:
+        return np.zeros(0)
+    starts = np.flatnonzero(np.r_[True, run[1:] != run[:-1]])
+    first = np.repeat(starts, np.diff(np.r_[starts, len(run)]))
+    then = frame[first]
+    carried = (scene.scale[frame] * (centre[first] - scene.shift[then]) / scene.scale[then]
+               + scene.shift[frame])
+    offset = centre - carried
+    boxes = np.bincount(run, minlength=count)
+    apart = np.minimum(window, np.maximum((boxes - 1) // 3, 1))[run]
+    early = np.flatnonzero(np.arange(len(run)) + apart < len(run))
+    early = early[run[early + apart[early]] == run[early]]
+    late = early + apart[early]
+    rate = (offset[late] - offset[early]) / (frame[late] - frame[early])
+    medians = (pd.DataFrame({"run": run[early], "x": rate.real, "y": rate.imag})
+               .groupby("run").median().reindex(range(count)))
+    paired = medians["x"].notna().to_numpy()
+    slope = medians["x"].fillna(0.0).to_numpy() + 1j * medians["y"].fillna(0.0).to_numpy()
+    reference = (static >= reference_static) & (boxes >= reference_length)
+
+    def median(values: np.ndarray) -> complex:
+        # No drift at all (the measured motion is right) counts as one more fixed source: one
+        # creeping vehicle alone does not set the drift for the rest.
+        values = np.r_[values, 0.0]
+        return complex(np.median(values.real), np.median(values.imag))
+
+    drift = np.full(count, median(slope[reference]), dtype=np.complex128)
+    for index in np.flatnonzero(reference):  # each against the others (a handful a sequence)
+        drift[index] = median(slope[reference & (np.arange(count) != index)])
+    return np.where(paired, np.abs(slope - drift), 0.0)
 
 
 def _still_steps(group: np.ndarray, frame: np.ndarray, centre: np.ndarray, count: int, scene,
