@@ -157,6 +157,13 @@ class SceneMotion:
         scale, shift = self._at(np.array([frame]))
         return complex(scale[0]), complex(shift[0])
 
+    def carry(self, points: np.ndarray, then: np.ndarray, now: np.ndarray) -> np.ndarray:
+        """Where points (complex) seen in frames ``then`` would be in frames ``now`` if they
+        were fixed in the scene."""
+        scale_then, shift_then = self._at(then)
+        scale_now, shift_now = self._at(now)
+        return scale_now * (points - shift_then) / scale_then + shift_now
+
     def to_reference(self, boxes: pd.DataFrame) -> pd.DataFrame:
         """Boxes (frame, left, top, width, height, ...) moved into reference coordinates; box
         sizes follow the zoom (boxes stay axis-aligned)."""

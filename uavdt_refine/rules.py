@@ -754,10 +754,7 @@ def _scene_travel(run: np.ndarray, frame: np.ndarray, centre: np.ndarray, count:
         return np.zeros(0)
     starts = np.flatnonzero(np.r_[True, run[1:] != run[:-1]])
     first = np.repeat(starts, np.diff(np.r_[starts, len(run)]))
-    then = frame[first]
-    carried = (scene.scale[frame] * (centre[first] - scene.shift[then]) / scene.scale[then]
-               + scene.shift[frame])
-    offset = centre - carried
+    offset = centre - scene.carry(centre[first], frame[first], frame)
     boxes = np.bincount(run, minlength=count)
     apart = np.minimum(window, np.maximum((boxes - 1) // 3, 1))[run]
     early = np.flatnonzero(np.arange(len(run)) + apart < len(run))
@@ -792,9 +789,7 @@ def _still_steps(group: np.ndarray, frame: np.ndarray, centre: np.ndarray, count
     if len(frame) <= lag:
         return np.zeros(count), np.zeros(count)
     same = (track[lag:] == track[:-lag]) & (frame[lag:] == frame[:-lag] + lag)
-    scale_then, shift_then = scene.scale[frame[:-lag]], scene.shift[frame[:-lag]]
-    scale_now, shift_now = scene.scale[frame[lag:]], scene.shift[frame[lag:]]
-    carried = scale_now * (centre[:-lag] - shift_then) / scale_then + shift_now
+    carried = scene.carry(centre[:-lag], frame[:-lag], frame[lag:])
     residual = np.abs(centre[lag:] - carried) / lag
     steps = np.bincount(group[lag:][same], minlength=count).astype(np.float64)
     still = np.bincount(group[lag:][same], residual[same] < config.static_speed,
