@@ -2,10 +2,21 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
-from scenes import CAR, FRAMES, IMAGE_SIZE, camera_pan, car_at, car_scene, render_car
+from scenes import (
+    CAR,
+    FRAMES,
+    IMAGE_SIZE,
+    camera_pan,
+    car_at,
+    car_patch,
+    car_scene,
+    render_car,
+    textured_ground,
+)
 
 from uavdt_refine.proposals import PROPOSAL_COLUMNS, ProposalConfig, extend_with_images
 
@@ -54,6 +65,40 @@ def test_extension_uses_the_scene_motion():
     assert unaware.loc[unaware["image_matched"], "frame"].max() < 29
 
 
+def _recoloured_car(visible: range, change_at: int):
+    """BGR frames of the car, reddish before ``change_at`` and bluish from it on, with the same
+    grey levels throughout: what the grey-level template sees does not change."""
+    ground = cv2.cvtColor(textured_ground(), cv2.COLOR_GRAY2BGR)
+    grey = car_patch().astype(np.float64)[..., None] * 0.5 + 60
+    # Tints that keep 0.114 B + 0.587 G + 0.299 R (cv2.COLOR_BGR2GRAY) unchanged.
+    reddish = np.clip(grey + np.array([-25.6, -25.6, 60.0]), 0, 255).astype(np.uint8)
+    bluish = np.clip(grey + np.array([60.0, -7.7, -7.7]), 0, 255).astype(np.uint8)
+
+    def frame_image(frame: int) -> np.ndarray:
+        world = ground.copy()
+        if frame in visible:
+            x, y = (int(v) for v in car_at(frame))
+            world[y:y + CAR[1], x:x + CAR[0]] = reddish if frame < change_at else bluish
+        return world
+
+    return frame_image
+
+
+def test_extension_stops_where_the_colours_are_no_longer_the_objects():
+    # From frame 28 on, the box holds something of the same grey pattern but other colours
+    # (a leaving car's patch matched on a like texture): grey correlation alone goes on.
+    images = _recoloured_car(visible=range(8, 32), change_at=28)
+    grey = cv2.cvtColor(images(30), cv2.COLOR_BGR2GRAY)
+    assert abs(int(grey[int(car_at(30)[1]) + 5, int(car_at(30)[0]) + 1]) - 177) <= 1
+    extended = extend_with_images(_segment(range(15, 25)), images, car_scene(), FRAMES)
+    assert sorted(extended.loc[extended["image_matched"], "frame"]) == (
+        list(range(8, 15)) + [25, 26, 27])
+    blind = extend_with_images(_segment(range(15, 25)), images, car_scene(), FRAMES,
+                               ProposalConfig(image_extension_colour_similarity=0.0))
+    assert sorted(blind.loc[blind["image_matched"], "frame"]) == (
+        list(range(8, 15)) + list(range(25, 32)))
+
+
 def test_extension_stops_at_the_limit_and_at_other_proposals():
     images = render_car(visible=range(0, FRAMES + 1))
     config = ProposalConfig(image_extension_frames=3)
@@ -89,7 +134,8 @@ def test_extension_can_be_switched_off_and_skips_flat_patches():
 @pytest.mark.parametrize("values", [{"image_extension_frames": -1},
                                     {"image_extension_similarity": 0.0},
                                     {"image_extension_search": 0},
-                                    {"image_extension_velocity_frames": 1}])
+                                    {"image_extension_velocity_frames": 1},
+                                    {"image_extension_colour_similarity": 1.5}])
 def test_extension_settings_are_validated(values):
     with pytest.raises(ValueError, match="image_extension"):
         ProposalConfig(**values)

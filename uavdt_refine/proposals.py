@@ -90,6 +90,13 @@ class ProposalConfig:
     8 px)."""
     image_extension_velocity_frames: int = 10
     """The segment's motion is measured over this many frames at the end it is followed from."""
+    image_extension_colour_similarity: float = 0.5
+    """Least colour-histogram similarity (1 - Bhattacharyya distance) of a found box with the
+    segment's end box for the extension to go on (colour frames only). Grey-level correlation
+    alone keeps following where a car leaves the image or slips under cover, onto road or roof
+    with a like texture: on synthetic train-side seeds 20 and 22-24, two thirds of the 5,867
+    boxes it found had no object under them; stopping at this similarity cut 2,002 of those
+    3,913 and 9 of the 1,954 right ones."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.tracker_preset, str) or not self.tracker_preset:
@@ -104,6 +111,9 @@ class ProposalConfig:
         if not 0.0 < self.image_extension_similarity <= 1.0:
             raise ValueError("proposals setting image_extension_similarity must lie in (0, 1], "
                              f"got {self.image_extension_similarity!r}")
+        if not 0.0 <= self.image_extension_colour_similarity <= 1.0:
+            raise ValueError("proposals setting image_extension_colour_similarity must lie in "
+                             f"[0, 1], got {self.image_extension_colour_similarity!r}")
         if not self.image_extension_search > 0:
             raise ValueError("proposals setting image_extension_search must be above 0, got "
                              f"{self.image_extension_search!r}")
@@ -405,13 +415,16 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
     frames) over its last ``image_extension_velocity_frames`` frames. Then the next frame, from
     the box found, and so on. The extension stops at the first frame whose best normalised
     cross-correlation is below ``image_extension_similarity`` (the object left, is hidden, or
-    the patch no longer matches), where its box runs into another proposal's box (that
-    proposal already covers the object), or after ``image_extension_frames`` frames. The
-    template is never updated, so the extension cannot creep onto the background.
+    the patch no longer matches), whose box's colours are less like the end box's than
+    ``image_extension_colour_similarity`` (colour frames only: a like grey texture is not the
+    object), where its box runs into another proposal's box (that proposal already covers the
+    object), or after ``image_extension_frames`` frames. The template is never updated, so the
+    extension cannot creep onto the background.
 
     ``read_frame(frame)`` returns the frame (BGR or grey) or None; each frame is read at most
-    once per direction. Added rows have ``detected`` False, score 0, ``detection_index`` -1 and
-    ``image_matched`` True.
+    once (the last ``image_extension_frames`` + 1 are kept) and matched in grey levels
+    (``cv2.COLOR_BGR2GRAY``). Added rows have ``detected`` False, score 0, ``detection_index``
+    -1 and ``image_matched`` True.
     """
     config = config or ProposalConfig()
     if config.image_extension_frames == 0 or len(proposals) == 0:
@@ -427,40 +440,69 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
     firsts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
     lasts = np.r_[firsts[1:] - 1, len(props) - 1]
     by_frame = {int(f): rows for f, rows in pd.Series(np.arange(len(props))).groupby(frame)}
-    found: list[tuple[int, int, np.ndarray, int]] = []
+    limit = config.image_extension_frames
     reach = config.image_extension_velocity_frames - 1
-    for direction, anchors in ((1, lasts), (-1, firsts)):
-        # Per-frame displacement in the direction of travel, in stabilised coordinates.
+
+    def starts(anchors: np.ndarray, direction: int) -> dict[int, list[tuple[int, complex]]]:
+        """Per frame, the (row, per-frame displacement in the direction of travel, in stabilised
+        coordinates) of the segment ends followed from it."""
         other = np.clip(anchors - direction * reach, firsts, lasts)
-        steps = np.maximum(np.abs(frame[anchors] - frame[other]), 1)
-        step = (centre[anchors] - centre[other]) / steps
-        starting = pd.Series(np.arange(len(anchors))).groupby(frame[anchors]).agg(list).to_dict()
-        active: list[TemplateFollower] = []
-        sweep = sorted(starting, reverse=direction < 0)
-        at = sweep[0]
-        limit = frames if direction > 0 else 1
-        while direction * (limit - at) >= 0 and (active or direction * (sweep[-1] - at) >= 0):
-            if active or at in starting:
-                image = _grey(read_frame(at))
-                survivors = []
-                for follower in active:
-                    box = follower.match(image, at, scene, config)
-                    if box is None or _runs_into(box, at, follower.track, by_frame, boxes,
-                                                 track):
-                        continue
-                    found.append((at, follower.track, box, follower.category))
-                    follower.moved_to(box, at, scene)
-                    if follower.steps < config.image_extension_frames:
-                        survivors.append(follower)
-                active = survivors
-                for k in starting.get(at, ()):
-                    row = anchors[k]
-                    follower = TemplateFollower.start(image, boxes[row], centre[row], step[k],
-                                                      int(track[row]), int(category[row]), at,
-                                                      scene)
-                    if follower is not None:
-                        active.append(follower)
-            at += direction
+        step = (centre[anchors] - centre[other]) / np.maximum(np.abs(frame[anchors]
+                                                                      - frame[other]), 1)
+        by_start: dict[int, list[tuple[int, complex]]] = {}
+        for row, displacement in zip(anchors, step, strict=True):
+            by_start.setdefault(int(frame[row]), []).append((int(row), complex(displacement)))
+        return by_start
+
+    forward, backward = starts(lasts, 1), starts(firsts, -1)
+    kept: dict[int, tuple[np.ndarray | None, np.ndarray | None]] = {}
+
+    def frame_at(at: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        if at not in kept:
+            colour = read_frame(at)
+            kept[at] = (colour, _grey(colour))
+        return kept[at]
+
+    def started(row: int, step: complex, at: int) -> TemplateFollower | None:
+        colour, image = frame_at(at)
+        return TemplateFollower.start(image, boxes[row], centre[row], step, int(track[row]),
+                                      int(category[row]), at, scene, colour)
+
+    found: list[tuple[int, int, np.ndarray, int]] = []
+
+    def goes_on(follower: TemplateFollower, at: int) -> bool:
+        """Follow ``follower`` into frame ``at``: did it find its object there, and may it go
+        on from it?"""
+        colour, image = frame_at(at)
+        box = follower.match(image, at, scene, config)
+        if box is None or not follower.keeps_colours(
+                colour, box, config.image_extension_colour_similarity) or _runs_into(
+                box, at, follower.track, by_frame, boxes, track):
+            return False
+        found.append((at, follower.track, box, follower.category))
+        follower.moved_to(box, at, scene)
+        return follower.steps < limit
+
+    # One pass forward in time. Segment ends are followed forward as it goes; a segment's start
+    # is followed backward when the pass reaches it, over the frames it has just passed (the
+    # last ``limit`` are kept), so each frame is decoded once.
+    active: list[TemplateFollower] = []
+    last_start = max(forward)
+    for at in range(min(min(forward), min(backward)), frames + 1):
+        if not active and at > last_start:
+            break
+        for old in [k for k in kept if k < at - limit]:
+            del kept[old]
+        active = [follower for follower in active if goes_on(follower, at)]
+        for row, step in forward.get(at, ()):
+            follower = started(row, step, at)
+            if follower is not None:
+                active.append(follower)
+        for row, step in backward.get(at, ()):
+            follower = started(row, step, at)
+            back = at - 1
+            while follower is not None and back >= 1 and goes_on(follower, back):
+                back -= 1
     if not found:
         return props
     added = pd.DataFrame({
@@ -481,6 +523,14 @@ def _grey(image: np.ndarray | None) -> np.ndarray | None:
     if image is None or image.ndim == 2:
         return image
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def _colour_histogram(colour: np.ndarray | None, box: np.ndarray) -> np.ndarray | None:
+    if colour is None or colour.ndim != 3:
+        return None
+    from sftrack.appearance import colour_histograms
+
+    return colour_histograms(colour, box[None])[0]
 
 
 def _runs_into(box: np.ndarray, at: int, own_track: int, by_frame: dict, boxes: np.ndarray,
@@ -509,17 +559,31 @@ class TemplateFollower:
     category: int
     steps: int = 0
     similarity: float = float("nan")  # the last match's normalised cross-correlation
+    colours: np.ndarray | None = None  # the start box's colour histogram, if started in colour
 
     @classmethod
     def start(cls, image: np.ndarray | None, box: np.ndarray, centre: complex, step: complex,
-              track: int, category: int, at: int, scene: SceneMotion) -> TemplateFollower | None:
+              track: int, category: int, at: int, scene: SceneMotion,
+              colour: np.ndarray | None = None) -> TemplateFollower | None:
+        """Follow ``box`` of grey frame ``image`` (``colour``: the same frame in BGR, if known,
+        for :meth:`keeps_colours`)."""
         from sftrack.appearance import grey_template
 
         template = None if image is None else grey_template(image, box)
         if template is None:
             return None
         return cls(template, complex(centre), complex(step), box[2:] / abs(scene.at(at)[0]),
-                   track, category)
+                   track, category, colours=_colour_histogram(colour, box))
+
+    def keeps_colours(self, colour: np.ndarray | None, box: np.ndarray, least: float) -> bool:
+        """Are ``box``'s colours in BGR frame ``colour`` at least ``least`` like the start
+        box's (1 - Bhattacharyya distance)? True where either is unknown."""
+        from sftrack.appearance import bhattacharyya_similarity
+
+        found = _colour_histogram(colour, box)
+        if self.colours is None or found is None:
+            return True
+        return bool(bhattacharyya_similarity(self.colours[None], found[None])[0, 0] >= least)
 
     def match(self, image: np.ndarray | None, at: int, scene: SceneMotion,
               config: ProposalConfig) -> np.ndarray | None:

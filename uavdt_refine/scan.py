@@ -73,10 +73,11 @@ class ScanConfig:
     out on purpose)."""
     frame_cache_mb: float = 512.0
     """With images: decoded frames each worker keeps for the scan's later passes (the tracker
-    reads every frame in colour; following proposals and holes reads many of them again in
-    grey, the appearance cues in colour). A UAVDT frame takes 1.6 MB in colour and 0.55 MB in
-    grey: the default holds the demo's 150-frame sequences whole, about 230 frames of both
-    kinds otherwise; past it the least recently used go first. 0 keeps none."""
+    reads every frame in colour; following proposals reads many of them again in colour,
+    following GT holes a few in grey, the appearance cues some in colour). A UAVDT frame
+    takes 1.6 MB in colour and 0.55 MB in grey: the default holds the demo's 150-frame
+    sequences whole, about 320 colour frames otherwise; past it the least recently used go
+    first. 0 keeps none."""
 
     def __post_init__(self) -> None:
         if self.gt_kind not in ("gt", "whole"):
@@ -163,8 +164,8 @@ def _read_frame(dataset: DatasetRoot, sequence: str, frame: int,
 
 
 class SequenceFrames:
-    """The frames of one sequence as the scan's passes read them, in colour (the tracker, the
-    appearance cues) or grey (following proposals and holes by template matching): each is
+    """The frames of one sequence as the scan's passes read them, in colour (the tracker,
+    following proposals, the appearance cues) or grey (following GT holes): each is
     decoded once per form and kept (read-only) while the kept frames fit ``budget_mb``; past
     it the least recently used go first. A frame read again after it went is decoded again,
     to the same pixels, so the budget changes the speed only. Unreadable frames read as None."""
@@ -297,8 +298,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         from uavdt_refine.proposals import extend_with_images
 
         scene = measured_scene()
-        proposals = extend_with_images(
-            proposals, source.read_grey, scene, frames, config.proposals)
+        proposals = extend_with_images(proposals, source.read, scene, frames, config.proposals)
     tracked = time.perf_counter()
     if images is None:
         flags = find_discrepancies(gt, detections, proposals, ignore, config.rules,
