@@ -22,6 +22,7 @@ from uavdt_refine.rules import (
     find_missing,
     find_removals,
     owned_overlap,
+    surroundings_similarity,
 )
 
 
@@ -735,6 +736,41 @@ def test_appearance_does_not_lower_an_out_of_view_end_box():
     assert (add_appearance_evidence(inside, gt, image_of, RulesConfig())["score"] < 0.9).all()
 
 
+def test_a_box_on_bare_ground_looks_like_its_surroundings_and_one_on_a_car_does_not():
+    image = _painted_frames({1}, (400, 200, 30, 20))(1)
+    similarity = surroundings_similarity(image, np.array([[400.0, 200, 30, 20],
+                                                          [600.0, 300, 30, 20]]))
+    assert similarity[0] < 0.3 and similarity[1] > 0.9
+    # At the image's corner two of the four neighbours are outside; the others still count.
+    assert surroundings_similarity(image, np.array([[0.0, 0, 30, 20]]))[0] > 0.85
+    assert np.isnan(surroundings_similarity(image, np.array([[2000.0, 0, 30, 20]]))[0])
+
+
+def test_a_spurious_track_with_nothing_to_compare_with_is_judged_by_its_surroundings():
+    # Two GT tracks that nothing supports, flagged spurious throughout: no box of either is
+    # left to compare with, so only the surroundings speak. The one on bare ground goes up;
+    # the one on a car is not lowered (standing out is no proof of its object).
+    gt = pd.concat([track(7, range(1, 21), 600, 300, vx=0.0),
+                    track(8, range(1, 21), 400, 200, vx=0.0)], ignore_index=True)
+    box = {"width": 30.0, "height": 20.0, "proposal_id": -1, "category": 1, "kind": "spurious",
+           "score": 0.45, "evidence": "{}"}
+    flags = pd.DataFrame([{"frame": f, "gt_id": ident, "group": ident, "left": left,
+                           "top": top, **box}
+                          for ident, left, top in ((7, 600.0, 300.0), (8, 400.0, 200.0))
+                          for f in range(1, 21)])
+    judged = add_appearance_evidence(flags, gt, _painted_frames(set(range(1, 21)),
+                                                                (400, 200, 30, 20)))
+    bare, car = judged[judged["gt_id"] == 7], judged[judged["gt_id"] == 8]
+    assert (bare["score"] > 0.5).all() and car["score"].to_numpy() == pytest.approx(0.45)
+    evidence = [json.loads(e) for e in judged["evidence"]]
+    assert all(e["surroundings_similarity"] > 0.9 for e in evidence[:20])
+    assert not any("appearance_similarity" in e for e in evidence)
+    blind = add_appearance_evidence(flags, gt, _painted_frames(set(range(1, 21)),
+                                                               (400, 200, 30, 20)),
+                                    RulesConfig(surroundings_weight_removal=0.0))
+    assert blind["score"].to_numpy() == pytest.approx(0.45)
+
+
 def test_crop_pair_similarities_equal_the_pairwise_cues():
     from sftrack.appearance import (
         bhattacharyya_similarity,
@@ -750,7 +786,7 @@ def test_crop_pair_similarities_equal_the_pairwise_cues():
                           "height": [20, 20, 30, 10], "ref_frame": [2, 3, 2, 1],
                           "ref_left": [12, 60, 0, 40], "ref_top": [8, 30, 100, 50],
                           "ref_width": [30, 25, 40, 16], "ref_height": [20, 15, 30, 12]})
-    histogram, scaled, _, _ = crop_pair_similarities(pairs, frames.get)
+    histogram, scaled, _, _, _ = crop_pair_similarities(pairs, frames.get)
     for k, row in pairs.iterrows():
         a = np.array([[row.left, row.top, row.width, row.height]], dtype=float)
         b = np.array([[row.ref_left, row.ref_top, row.ref_width, row.ref_height]], dtype=float)
@@ -760,7 +796,7 @@ def test_crop_pair_similarities_equal_the_pairwise_cues():
         sa, va = scaled_images(ia, a)
         sb, vb = scaled_images(ib, b)
         assert scaled[k] == pytest.approx(mse_similarity(sa, va, sb, vb)[0, 0], abs=1e-6)
-    missing, _, _, _ = crop_pair_similarities(pairs.assign(frame=9), frames.get)
+    missing, _, _, _, _ = crop_pair_similarities(pairs.assign(frame=9), frames.get)
     assert np.isnan(missing).all()
 
 

@@ -281,9 +281,10 @@ def test_with_frames_an_over_long_track_on_background_scores_higher(tmp_path):
 
 
 def test_each_frame_is_decoded_once_and_the_budget_does_not_change_the_flags(tmp_path):
-    """With images the tracker, the proposal and hole followers and the appearance cues read the
-    same frames: kept decoded, each is read from disk once in colour and at most once in grey;
-    a budget too small to keep them makes the scan decode again, with the same result."""
+    """With images the tracker, the proposal followers and the appearance cues read the same
+    frames in colour, the hole followers in grey: kept decoded, each is read from disk once in
+    colour and at most once in grey; a budget too small to keep them makes the scan decode
+    again, with the same result. Every flag's evidence is strict JSON (no NaN)."""
     root = make_root(tmp_path, sequences=("S0001",), images=True)
     gt_file = root / "UAV-benchmark-MOTD_v1.0" / "GT" / "S0001_gt.txt"
     # A hole in GT track 1 (frames 20-24) and its last 10 boxes gone: a gap and a missing end
@@ -306,6 +307,14 @@ def test_each_frame_is_decoded_once_and_the_budget_does_not_change_the_flags(tmp
     assert none["frames_decoded"] == none["frame_reads"] == kept["frame_reads"]
     pd.testing.assert_frame_equal(outputs[1024.0][0], outputs[0.0][0])
     pd.testing.assert_frame_equal(outputs[1024.0][1], outputs[0.0][1])
+
+    def no_constants(name: str):
+        raise AssertionError(f"evidence holds {name}")
+
+    flags = outputs[1024.0][0]
+    assert {"gap", "missing"} <= set(flags["kind"])
+    for text in flags["evidence"]:
+        assert isinstance(json.loads(text, parse_constant=no_constants), dict)
 
 
 def test_kept_frames_stay_within_the_budget_and_cannot_be_changed(tmp_path):

@@ -46,8 +46,9 @@ Scores (``score`` in [0, 1], how sure the rule is that this is a real error):
   run would be for a real object, each end run taken as a whole (:func:`find_removals`);
 - with images, :func:`add_appearance_evidence` adds the colour-histogram similarity of the
   flagged box to its GT track elsewhere, and moves gap, extension (upwards only) and removal
-  scores with it (removal boxes one by one, with the scaled-image similarity as a second cue;
-  gaps with the template match of the track's grey patch near the box as a second cue).
+  scores with it (removal boxes one by one, with the scaled-image similarity as a second cue
+  and, upwards only, the box's likeness to the ground beside it as a third; gaps with the
+  template match of the track's grey patch near the box as a second cue).
 
 Every rule is vectorised over boxes: boxes of two tables are paired frame by frame
 (:func:`best_overlap`), never in Python loops over pairs. Each flag carries an ``evidence``
@@ -330,6 +331,21 @@ class RulesConfig:
     cue spans little (median 0.94 for injected boxes, 0.99 for real ones), hence the weight."""
     scaled_image_pivot_removal: float = 0.98
     """The scaled-image similarity at which it is neutral for a removal box."""
+    surroundings_weight_removal: float = 12.0
+    """Logit change per unit of a removal box's likeness to the ground around it
+    (:func:`surroundings_similarity`) above ``surroundings_pivot_removal``, upwards only: a box
+    that looks like what lies beside it holds no object, while one that stands out may show a
+    neighbour, a marking or a shadow rather than its track's object. Unlike the two cues above
+    it needs no box of the track to compare with, so it also judges whole spurious tracks and
+    tracks whose only support is a stray detection on empty ground. Chosen on the removal
+    flags of the 21 synthetic train-side seeds (0-2, 20-25, 32-43) with the floor held at
+    ``min_removal_score_images`` (weights 4-24 and pivots 0.5-0.9 tried offline; lower pivots
+    bought a little more recall for up to 0.02 of precision). Scanned with it, the removal
+    target is met on 20 of them rather than 18: recall up on eleven (seed 32: 0.933 -> 0.961),
+    precision within 0.001 everywhere."""
+    surroundings_pivot_removal: float = 0.7
+    """The surroundings similarity above which a removal box's score rises (injected boxes on
+    no object: median 0.70; real ones: 0.38)."""
     drift_iou: float = 0.3
     """Drift (:mod:`uavdt_refine.drift`): a GT box overlapping its track's proposal (moved by
     the annotation's offset) less than this is far from it. Lower asks for grosser drift."""
@@ -380,7 +396,8 @@ class RulesConfig:
                      "prior_end_error", "prior_spurious", "end_onset_decay",
                      "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
                      "extension_drop_allowance",
-                     "scaled_image_pivot_removal", "drift_iou", "drift_agree_iou",
+                     "scaled_image_pivot_removal", "surroundings_pivot_removal", "drift_iou",
+                     "drift_agree_iou",
                      "drift_min_hit_rate",
                      "min_drift_score"):
             value = getattr(self, name)
@@ -1649,9 +1666,10 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
 
     Out-of-span and spurious boxes are judged one by one (:func:`removal_appearance_logit`): an end
     run often holds real boxes the detector missed next to the over-long ones, so one
-    similarity per run would pull both the same way. Gap boxes are moved onto the best match
-    of their track's grey patch nearby where it reaches ``gap_placement_similarity``
-    (evidence ``placed_by_template``). Each frame is read once.
+    similarity per run would pull both the same way; a removal box whose track has no box to
+    compare with (a whole spurious track) is judged by its surroundings alone. Gap boxes are
+    moved onto the best match of their track's grey patch nearby where it reaches
+    ``gap_placement_similarity`` (evidence ``placed_by_template``). Each frame is read once.
     """
     config = config or RulesConfig()
     if len(flags) == 0 or len(gt) == 0:
@@ -1661,13 +1679,18 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     removal = np.isin(kind, ("out_of_span", "spurious")) & linked
     gap = (kind == "gap") & linked
     pairs = [_group_middle_pairs(flags[linked & ~removal], flags[linked], gt, max_groups),
-             _box_pairs(flags, removal, gt), _box_pairs(flags, gap, gt, "place")]
+             _box_pairs(flags, removal, gt, keep_unreferenced=True),
+             _box_pairs(flags, gap, gt, "place")]
     pairs = pd.concat([p for p in pairs if len(p)], ignore_index=True) if any(
         len(p) for p in pairs) else None
     if pairs is None:
         return flags
-    histogram, scaled, template, template_centre = crop_pair_similarities(pairs, image_of)
+    histogram, scaled, template, template_centre, surroundings = crop_pair_similarities(
+        pairs, image_of)
     placed = _placed_boxes(flags, pairs, template, template_centre, config)
+    boxes_alone = pairs.assign(surroundings=surroundings)
+    boxes_alone = boxes_alone[boxes_alone["role"] == "box"].set_index("key")["surroundings"]
+    row_surroundings = pd.Series(np.arange(len(flags))).map(boxes_alone).to_numpy(np.float64)
     cues = pairs.assign(histogram=histogram, scaled=scaled,
                         template=template).dropna(subset=["histogram"])
     by_group = cues[cues["role"] == "group"].set_index("key")["histogram"]
@@ -1681,7 +1704,7 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     row_value = pd.Series(np.arange(len(flags))).map(by_row["histogram"]).to_numpy(np.float64)
     row_scaled = pd.Series(np.arange(len(flags))).map(by_row["scaled"]).to_numpy(np.float64)
     value = np.where(removal, row_value, group_value)
-    has = ~np.isnan(value)
+    has = ~np.isnan(value) | (removal & ~np.isnan(row_surroundings))
     # A drift flag's box is its proposal's, which looks like the track's object whether the
     # annotation drifted or not: its similarity is evidence only.
     weight = np.select([kind == "gap", kind == "missing", kind == "drift"],
@@ -1700,7 +1723,8 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     upward_only = (kind == "missing") | ((kind == "gap")
                                          & (group_hit_rate >= config.detected_gap_hit_rate))
     lift = np.where(upward_only, np.maximum(lift, 0.0), lift)
-    shift = np.where(removal, removal_appearance_logit(row_value, row_scaled, config), lift)
+    shift = np.where(removal, removal_appearance_logit(row_value, row_scaled, row_surroundings,
+                                                       config), lift)
     # An end box out of view goes by convention, whatever it shows: the crop of a box parked
     # at the border still holds the vehicle's last visible pixels.
     out_of_view = (kind == "out_of_span") & flags["evidence"].astype(str).str.contains(
@@ -1709,35 +1733,57 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
                      shift)
     flags["score"] = np.where(has, _sigmoid(np.log(score / (1 - score)) + shift),
                               flags["score"].to_numpy())
-    text = pd.Series(flags["evidence"].astype(str).to_numpy())
-    appended = text.str[:-1] + ',"appearance_similarity":' + pd.Series(np.round(value, 4)).astype(
-        str)
-    scaled_text = ',"scaled_image_similarity":' + pd.Series(np.round(row_scaled, 4)).astype(str)
-    template_text = ',"template_similarity":' + pd.Series(np.round(group_template, 4)).astype(str)
-    appended = (appended + pd.Series(np.where(moved, ',"placed_by_template":true', ""))
-                + scaled_text.where(removal & has, "")
-                + template_text.where(np.isin(kind, ("gap", "missing")) & ~np.isnan(group_template),
-                                      "") + "}")
-    flags["evidence"] = pd.Series(np.where(has, appended, text), index=flags.index,
-                                  dtype="string")
+    text = flags["evidence"].astype(str).to_numpy(dtype=object)
+    judged = np.flatnonzero(has)
+    template_kind = np.isin(kind, ("gap", "missing"))[judged]
+    removal_judged = removal[judged]
+    text[judged] = _with_fields(text[judged], [
+        _number_field("appearance_similarity", value[judged]),
+        np.where(moved[judged], ',"placed_by_template":true', ""),
+        _number_field("scaled_image_similarity",
+                      np.where(removal_judged, row_scaled[judged], np.nan)),
+        _number_field("surroundings_similarity",
+                      np.where(removal_judged, row_surroundings[judged], np.nan)),
+        _number_field("template_similarity",
+                      np.where(template_kind, group_template[judged], np.nan))])
+    flags["evidence"] = pd.Series(text, index=flags.index, dtype="string")
     return flags
 
 
-def removal_appearance_logit(histogram: np.ndarray, scaled: np.ndarray,
-                             config: RulesConfig) -> np.ndarray:
-    """Logit change of an out-of-span / spurious box from how it looks next to its track's
-    object: ``appearance_weight_removal x (histogram - appearance_pivot_removal) +
-    scaled_image_weight_removal x (scaled - scaled_image_pivot_removal)``, 0 where unknown.
+def _number_field(name: str, values: np.ndarray) -> np.ndarray:
+    """Per value, ``,"name":value`` (rounded to 4 places), or "" where it is NaN."""
+    return np.array([f',"{name}":{round(float(v), 4)}' if np.isfinite(v) else ""
+                     for v in np.asarray(values, dtype=np.float64)], dtype=object)
 
-    The two cues fail differently: the colour histogram ignores layout (a grey road patch and
-    a grey car share colours), the scaled-image MSE ignores nothing but is easily moved by a
-    slightly shifted box, so together they separate an empty box from the object better."""
-    histogram = np.nan_to_num(np.asarray(histogram, dtype=np.float64),
-                              nan=config.appearance_pivot_removal)
-    scaled = np.nan_to_num(np.asarray(scaled, dtype=np.float64),
-                           nan=config.scaled_image_pivot_removal)
-    return (config.appearance_weight_removal * (histogram - config.appearance_pivot_removal)
-            + config.scaled_image_weight_removal * (scaled - config.scaled_image_pivot_removal))
+
+def _with_fields(text: np.ndarray, fields: list[np.ndarray]) -> np.ndarray:
+    """JSON object strings ``text`` with the ``,"name":value`` fields added at their end."""
+    added = np.full(len(text), "", dtype=object)
+    for field in fields:
+        added = added + np.asarray(field, dtype=object)
+    return np.array([(body[:-1] + (extra if body != "{}" else extra[1:]) + "}") if extra
+                     else body for body, extra in zip(text, added, strict=True)], dtype=object)
+
+
+def removal_appearance_logit(histogram: np.ndarray, scaled: np.ndarray,
+                             surroundings: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Logit change of an out-of-span / spurious box from how it looks next to its track's
+    object and next to the ground around it: ``appearance_weight_removal x (histogram -
+    appearance_pivot_removal) + scaled_image_weight_removal x (scaled -
+    scaled_image_pivot_removal) + max(surroundings_weight_removal x (surroundings -
+    surroundings_pivot_removal), 0)``, each term 0 where unknown.
+
+    The first two cues fail differently: the colour histogram ignores layout (a grey road patch
+    and a grey car share colours), the scaled-image MSE ignores nothing but is easily moved by
+    a slightly shifted box, so together they separate an empty box from the object better. Both
+    trust the track's supported box to show its object; the third asks the box alone."""
+    def term(values, weight: float, pivot: float) -> np.ndarray:
+        return weight * (np.nan_to_num(np.asarray(values, dtype=np.float64), nan=pivot) - pivot)
+
+    return (term(histogram, config.appearance_weight_removal, config.appearance_pivot_removal)
+            + term(scaled, config.scaled_image_weight_removal, config.scaled_image_pivot_removal)
+            + np.maximum(term(surroundings, config.surroundings_weight_removal,
+                              config.surroundings_pivot_removal), 0.0))
 
 
 def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataFrame,
@@ -1761,16 +1807,22 @@ def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataF
 
 
 def _box_pairs(flags: pd.DataFrame, chosen: np.ndarray, gt: pd.DataFrame,
-               role: str = "box") -> pd.DataFrame:
+               role: str = "box", keep_unreferenced: bool = False) -> pd.DataFrame:
     """(key=row of ``flags``, frame, box, reference) for every ``chosen`` box (out-of-span /
     spurious boxes; gap boxes to place): the reference is the nearest box of its GT track
     that no chosen flag names (for removals, a box of the track's supported part, so its
-    object is there)."""
+    object is there). A box whose track has no such box is left out, or with
+    ``keep_unreferenced`` kept with reference frame 0 and a NaN box (its own cues only)."""
     rows = flags[chosen]
     if len(rows) == 0:
         return _pair_table([], [], [], [], [], role)
     keys = np.flatnonzero(chosen)
     reference = _nearest_unflagged(rows.assign(_key=keys), rows, gt)
+    if keep_unreferenced:
+        alone = rows.assign(_key=keys)[~np.isin(keys, reference["_key"].to_numpy())]
+        reference = pd.concat([reference, alone.assign(ref_frame=0, ref_left=np.nan,
+                                                       ref_top=np.nan, ref_width=np.nan,
+                                                       ref_height=np.nan)], ignore_index=True)
     return _pair_table(reference["_key"].to_numpy(), reference["frame"].to_numpy(),
                        _boxes(reference),
                        reference["ref_frame"].to_numpy(),
@@ -1842,15 +1894,48 @@ class PairCues(NamedTuple):
     template_centre: np.ndarray
     """Where that best placement puts the reference patch's centre in the box's frame, as
     x + iy (NaN where ``template`` is)."""
+    surroundings: np.ndarray
+    """The box's own likeness to the ground around it (:func:`surroundings_similarity`),
+    whatever its reference; measured for BGR frames only."""
+
+
+def _row_similarity(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise :func:`sftrack.appearance.bhattacharyya_similarity` (row k of ``a`` with row k
+    of ``b`` only)."""
+    coefficient = np.sqrt(a * b).sum(axis=1)
+    mass = np.sqrt(a.sum(axis=1) * b.sum(axis=1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        coefficient = np.where(mass > np.finfo(float).eps, coefficient / mass, 0.0)
+    return 1.0 - np.sqrt(np.clip(1.0 - coefficient, 0.0, None))
+
+
+def surroundings_similarity(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Per tlwh box of BGR frame ``image``: the colour-histogram similarity (1 - Bhattacharyya
+    distance) of its crop to the most alike of the four same-size crops beside it (one box
+    width to the left and right, one height up and down; the parts inside the image). Near 1
+    where the box holds what lies around it, road or roof; a vehicle stands out from the
+    ground. On the removal flags of synthetic train seeds 20, 23 and 32: median 0.70 for boxes
+    on no object, 0.38 for boxes on one. NaN where the box's crop is empty."""
+    from sftrack.appearance import colour_histograms
+
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    own = colour_histograms(image, boxes)
+    best = np.zeros(len(boxes))
+    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        beside = boxes + np.column_stack([dx * boxes[:, 2], dy * boxes[:, 3],
+                                          np.zeros((len(boxes), 2))])
+        best = np.maximum(best, _row_similarity(own, colour_histograms(image, beside)))
+    return np.where(own.sum(axis=1) > 0, best, np.nan)
 
 
 def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.ndarray | None],
                            scaled_size: int = 64, template_radius: float = 0.3) -> PairCues:
     """Per pair (``frame`` + tlwh box against ``ref_frame`` + ``ref_`` box): the colour-histogram
     and the scaled-image similarity (SFTrack's two second-association cues,
-    :mod:`sftrack.appearance`) and the template match (:class:`PairCues`); NaN where a frame
-    cannot be read. Every frame is read once and each distinct crop is measured once (a
-    track's reference box serves its whole run)."""
+    :mod:`sftrack.appearance`), the template match and the box's likeness to its surroundings
+    (:class:`PairCues`); NaN where a frame cannot be read or the reference box is NaN. Every
+    frame is read once and each distinct crop is measured once (a track's reference box serves
+    its whole run)."""
     import cv2
 
     from sftrack.appearance import (
@@ -1875,12 +1960,18 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
     radius = np.maximum(template_radius * crop_boxes[:, 2:].max(axis=1), 4.0)
     templates: dict[int, np.ndarray | None] = {}
     windows: dict[int, tuple[np.ndarray, int, int]] = {}
+    around = np.full(len(crops), np.nan)
+    is_box = np.zeros(len(crops), dtype=bool)
+    is_box[crop_of[:count]] = True
     for frame, rows in crops.groupby("frame").indices.items():
-        image = image_of(int(frame))
+        rows = rows[np.isfinite(crop_boxes[rows]).all(axis=1)]
+        image = image_of(int(frame)) if len(rows) else None
         if image is None:
             continue
         boxes = crop_boxes[rows]
         histograms[rows] = colour_histograms(image, boxes)
+        if image.ndim == 3 and is_box[rows].any():
+            around[rows[is_box[rows]]] = surroundings_similarity(image, boxes[is_box[rows]])
         scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size)
         readable[rows] = True
         corners = [(max(int(np.floor(box[0] - radius[row])), 0),
@@ -1915,14 +2006,10 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
             template[k] = found[0]
             template_centre[k] = complex(found[1] + x0, found[2] + y0)
     ok = readable[a] & readable[b]
-    # Row-wise forms of bhattacharyya_similarity and mse_similarity (pair k with pair k only).
-    coefficient = np.sqrt(histograms[a] * histograms[b]).sum(axis=1)
-    mass = np.sqrt(histograms[a].sum(axis=1) * histograms[b].sum(axis=1))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        coefficient = np.where(mass > np.finfo(float).eps, coefficient / mass, 0.0)
-    histogram = 1.0 - np.sqrt(np.clip(1.0 - coefficient, 0.0, None))
+    histogram = _row_similarity(histograms[a], histograms[b])
+    # Row-wise form of mse_similarity (pair k with pair k only).
     difference = scaled[a].astype(np.float32) - scaled[b].astype(np.float32)
     mse = 1.0 - (difference * difference).mean(axis=1) / 255.0**2
     mse = np.where(valid[a] & valid[b], mse, 0.0)
     return PairCues(np.where(ok, histogram, np.nan), np.where(ok, mse, np.nan), template,
-                    template_centre)
+                    template_centre, around[a])
