@@ -204,10 +204,13 @@ WRITER = textwrap.dedent("""
 
 def run_writer(tmp_path: Path, reviewer: str, count: int, kill: bool) -> subprocess.Popen:
     (tmp_path / "dataset").mkdir(exist_ok=True)
-    return subprocess.Popen(
-        [sys.executable, "-c", WRITER, str(tmp_path / "review.db"), str(tmp_path / "dataset"),
-         reviewer, str(count), "kill" if kill else "exit"],
-        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    # The writer's errors go to a file beside the journal, for the assertion that it exited.
+    with (tmp_path / f"{reviewer}.stderr").open("w") as errors:
+        return subprocess.Popen(
+            [sys.executable, "-c", WRITER, str(tmp_path / "review.db"), str(tmp_path / "dataset"),
+             reviewer, str(count), "kill" if kill else "exit"],
+            stdout=subprocess.PIPE, stderr=errors, text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
 def test_every_committed_decision_survives_sigkill(tmp_path):
@@ -224,7 +227,8 @@ def test_two_processes_writing_at_once_lose_nothing(tmp_path):
     writers = [run_writer(tmp_path, name, 60, kill=False) for name in ("ana", "bo")]
     printed = {name: [int(line) for line in w.stdout] for name, w in zip(("ana", "bo"), writers,
                                                                          strict=True)}
-    assert [w.wait() for w in writers] == [0, 0]
+    assert [w.wait() for w in writers] == [0, 0], "".join(
+        (tmp_path / f"{name}.stderr").read_text() for name in ("ana", "bo"))
     with Journal.open(tmp_path / "review.db", flags_path=tmp_path / "review.db.flags",
                       flags_sha256="f", gt_sha256="g", dataset_root=tmp_path / "dataset") as j:
         history = j.history()

@@ -45,6 +45,7 @@ import math
 import os
 import sqlite3
 import threading
+import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -271,23 +272,33 @@ class Journal:
             with open(path, "rb") as handle:
                 if handle.read(16) != b"SQLite format 3\x00":
                     raise JournalError(f"{path}: not a review journal (not an SQLite file)")
-        connection = sqlite3.connect(path, timeout=BUSY_TIMEOUT_MS / 1000,
-                                     isolation_level=None, check_same_thread=False)
-        try:
-            connection.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
-            mode = connection.execute("PRAGMA journal_mode = WAL").fetchone()[0]
-            if mode.lower() != "wal":
-                raise JournalError(f"{path}: cannot switch SQLite to WAL mode (got {mode})")
-            connection.execute("PRAGMA synchronous = FULL")
-            connection.execute("PRAGMA foreign_keys = ON")
-            journal = cls(path, connection)
-            journal._initialise(flags_path=Path(flags_path).expanduser().resolve(),
-                                flags_sha256=flags_sha256, gt_sha256=gt_sha256,
-                                dataset_root=root, existed=existed)
-        except BaseException:
-            connection.close()
-            raise
-        return journal
+        # Opening takes locks SQLite may refuse at once rather than wait for (switching a new
+        # file to WAL while another process does the same): such a refusal is retried until
+        # the busy timeout has passed. Once open, writes wait in SQLite's busy handler.
+        deadline = time.monotonic() + BUSY_TIMEOUT_MS / 1000
+        while True:
+            connection = sqlite3.connect(path, timeout=BUSY_TIMEOUT_MS / 1000,
+                                         isolation_level=None, check_same_thread=False)
+            try:
+                connection.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+                mode = connection.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+                if mode.lower() != "wal":
+                    raise JournalError(f"{path}: cannot switch SQLite to WAL mode (got {mode})")
+                connection.execute("PRAGMA synchronous = FULL")
+                connection.execute("PRAGMA foreign_keys = ON")
+                journal = cls(path, connection)
+                journal._initialise(flags_path=Path(flags_path).expanduser().resolve(),
+                                    flags_sha256=flags_sha256, gt_sha256=gt_sha256,
+                                    dataset_root=root, existed=existed)
+                return journal
+            except sqlite3.OperationalError as error:
+                connection.close()
+                if "locked" not in str(error) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+            except BaseException:
+                connection.close()
+                raise
 
     @classmethod
     def open_for(cls, path: str | os.PathLike, *, flags_path: str | os.PathLike,
