@@ -1919,12 +1919,13 @@ def surroundings_similarity(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     from sftrack.appearance import colour_histograms
 
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    own = colour_histograms(image, boxes)
-    best = np.zeros(len(boxes))
-    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        beside = boxes + np.column_stack([dx * boxes[:, 2], dy * boxes[:, 3],
-                                          np.zeros((len(boxes), 2))])
-        best = np.maximum(best, _row_similarity(own, colour_histograms(image, beside)))
+    steps = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+    # The box and its four neighbours, all measured in one pass over their pixels.
+    shifted = boxes[None] + np.concatenate([steps[:, None] * boxes[None, :, 2:],
+                                            np.zeros((5, len(boxes), 2))], axis=2)
+    histograms = colour_histograms(image, shifted.reshape(-1, 4)).reshape(5, len(boxes), -1)
+    own = histograms[0]
+    best = np.max([_row_similarity(own, beside) for beside in histograms[1:]], axis=0)
     return np.where(own.sum(axis=1) > 0, best, np.nan)
 
 
