@@ -1550,12 +1550,14 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     # A spurious track: how likely is so little support for a real object this detector would
     # find at the recall its boxes predict? Misses come in bursts, so the track's boxes count as
     # fewer independent trials (one per expected burst length); binomial tail.
-    from scipy.stats import binom
+    # (scipy.special's binomial CDF: scipy.stats would add half a second to every worker's start.)
+    from scipy.special import bdtr
 
     trials = np.maximum(track_length * (1.0 - persistence), 1.0)
     expected_recall = pd.Series(1.0 - miss).groupby(ident).transform("mean").to_numpy()
-    seen = np.floor(support_fraction * trials + 1e-9)
-    track_chance = binom.cdf(seen, np.round(trials), np.clip(expected_recall, 1e-6, 1.0))
+    count = np.round(trials).astype(np.int64)
+    seen = np.minimum(np.floor(support_fraction * trials + 1e-9), count)  # bdtr: NaN for k > n
+    track_chance = bdtr(seen, count, np.clip(expected_recall, 1e-6, 1.0))
     chance = np.where(spurious, track_chance, chance)
 
     prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
