@@ -103,3 +103,30 @@ def test_a_box_is_inside_the_ignore_regions_by_the_share_of_its_area_in_one_of_i
                                                                          False]
     assert inside_ignore_regions(boxes, ignore, codes, 0.7).tolist() == [True, False, False,
                                                                          False]
+
+
+def test_removal_recall_is_split_by_the_length_of_each_over_long_end():
+    import numpy as np
+    from bench_scan_quality import recall_by_run_length
+
+    # Runs 0 (5 boxes, 1 found), 1 (8 boxes, 8 found), 2 (25 boxes, 20 found) of over-long
+    # ends, and run 3, a 10-box spurious track that does not count.
+    runs = np.repeat([0, 1, 2, 3], [5, 8, 25, 10])
+    found = np.concatenate([[True] + [False] * 4, [True] * 8, [True] * 20 + [False] * 5,
+                            [True] * 10])
+    counted = runs != 3
+    assert recall_by_run_length(found, runs, counted) == {
+        "1-5": [1, 5], "6-10": [8, 8], "11-20": [0, 0], "21+": [20, 25]}
+
+
+def test_removal_precision_by_score_band_closes_the_last_band():
+    import numpy as np
+    from bench_scan_quality import precision_by_score
+
+    scores = np.array([0.2, 0.5, 0.54, 0.55, 0.97, 1.0])
+    correct = np.array([True, False, True, True, True, False])
+    bands = precision_by_score(scores, correct)
+    assert bands["0.50-0.55"] == [1, 2]  # 0.5 and 0.54; 0.2 is below every band
+    assert bands["0.55-0.60"] == [1, 1]
+    assert bands["0.95-1.00"] == [1, 2]  # 0.97 and 1.0
+    assert sum(total for _, total in bands.values()) == 5

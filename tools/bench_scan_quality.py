@@ -242,6 +242,33 @@ def error_runs(truth: pd.DataFrame) -> np.ndarray:
     return run
 
 
+RUN_LENGTHS = ((1, 5), (6, 10), (11, 20), (21, 10**9))
+SCORE_BANDS = (0.5, 0.55, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0)
+
+
+def recall_by_run_length(found: np.ndarray, runs: np.ndarray, counted: np.ndarray) -> dict:
+    """Box-level recall of the ``counted`` injected boxes (over-long ends) by the length of the
+    error they belong to: {"1-5": [found, boxes], ...}. Short over-long ends are what a
+    detector's run of misses explains as well."""
+    length = pd.Series(runs).groupby(runs).transform("size").to_numpy()
+    out = {}
+    for low, high in RUN_LENGTHS:
+        chosen = counted & (length >= low) & (length <= high)
+        label = f"{low}-{high}" if high < 10**9 else f"{low}+"
+        out[label] = [int(found[chosen].sum()), int(chosen.sum())]
+    return out
+
+
+def precision_by_score(scores: np.ndarray, correct: np.ndarray) -> dict:
+    """Share of correct flags per score band from 0.5 up ({"0.50-0.55": [correct, flags], ...},
+    the last band closed): how far a score reads as the chance that the flag is right."""
+    out = {}
+    for low, high in zip(SCORE_BANDS[:-1], SCORE_BANDS[1:], strict=True):
+        chosen = (scores >= low) & ((scores < high) if high < 1.0 else (scores <= high))
+        out[f"{low:.2f}-{high:.2f}"] = [int(correct[chosen].sum()), int(chosen.sum())]
+    return out
+
+
 def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict:
     """Precision/recall at each threshold, and AP (flags ranked by score)."""
     total = len(found_at)
@@ -346,6 +373,10 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
             "precision_by_flag_kind": per_kind_precision,
             **curve(scores, correct_kept, found_at),
         }
+        if name == "removal":
+            result[name]["recall_by_run_length"] = recall_by_run_length(
+                found_at >= threshold, runs, truth_kinds != "spurious_track")
+            result[name]["precision_by_score"] = precision_by_score(scores, correct_kept)
         if name == "missing":
             lost = found_at < threshold
             result[name]["missed_by_cause"] = missed_by_cause(
@@ -558,6 +589,12 @@ def main(argv: list[str] | None = None) -> int:
             for cause, count in m["missed_by_cause"].items())
             + f"; {m['ignore_region_boxes']} dropped inside ignore regions not counted (recall "
             f"counting them {m['recall_counting_ignore_regions']:.3f})")
+        print("    removal boxes of over-long ends found, by the length of their error: "
+              + ", ".join(f"{length} {found}/{total}"
+                          for length, (found, total) in r["recall_by_run_length"].items())
+            + "; removal flags right, by score: " + ", ".join(
+            f"{band} {right}/{total}" for band, (right, total)
+            in r["precision_by_score"].items()))
         for part in ("missing", "removal", "drift"):
             by_kind = figures[part]
             recall = ", ".join(f"{k} {v:.3f}"
