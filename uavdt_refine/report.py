@@ -62,8 +62,11 @@ def group_table(flags: pd.DataFrame) -> pd.DataFrame:
 
 def timeline_svg(flags: pd.DataFrame, frames: int, width: int = 760, lane: int = 22) -> str:
     """Inline SVG: one lane per flag kind present, bars = flagged boxes per frame bin."""
-    kinds = [k for k in FLAG_KINDS if (flags["kind"] == k).any()]
-    frames = max(int(frames), int(flags["frame"].max()) if len(flags) else 1, 1)
+    # Plain arrays: a pandas string comparison per kind cost more than drawing the lanes.
+    flag_kind = flags["kind"].to_numpy(dtype=object)
+    flag_frame = flags["frame"].to_numpy(dtype=np.int64)
+    kinds = [k for k in FLAG_KINDS if (flag_kind == k).any()]
+    frames = max(int(frames), int(flag_frame.max()) if len(flags) else 1, 1)
     if not kinds:
         return "<p>No flags.</p>"
     label = 90
@@ -73,7 +76,7 @@ def timeline_svg(flags: pd.DataFrame, frames: int, width: int = 760, lane: int =
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
              f'role="img" aria-label="flags over frames">']
     for row, kind in enumerate(kinds):
-        frame = flags.loc[flags["kind"] == kind, "frame"].to_numpy()
+        frame = flag_frame[flag_kind == kind]
         counts = np.bincount(np.clip(((frame - 1) * bins) // frames, 0, bins - 1), minlength=bins)
         top = row * lane
         parts.append(f'<text x="0" y="{top + lane * 0.65:.1f}" font-size="11">{kind}</text>')
