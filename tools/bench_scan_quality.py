@@ -250,7 +250,7 @@ def recall_by_run_length(found: np.ndarray, runs: np.ndarray, counted: np.ndarra
     """Box-level recall of the ``counted`` injected boxes (over-long ends) by the length of the
     error they belong to: {"1-5": [found, boxes], ...}. Short over-long ends are what a
     detector's run of misses explains as well."""
-    length = pd.Series(runs).groupby(runs).transform("size").to_numpy()
+    length = np.bincount(runs)[runs]
     out = {}
     for low, high in RUN_LENGTHS:
         chosen = counted & (length >= low) & (length <= high)

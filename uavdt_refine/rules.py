@@ -1688,7 +1688,7 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     if pairs is None:
         return flags
     histogram, scaled, template, template_centre, surroundings = crop_pair_similarities(
-        pairs, image_of)
+        pairs, image_of, surroundings_for=(pairs["role"] == "box").to_numpy())
     placed = _placed_boxes(flags, pairs, template, template_centre, config)
     boxes_alone = pairs.assign(surroundings=surroundings)
     boxes_alone = boxes_alone[boxes_alone["role"] == "box"].set_index("key")["surroundings"]
@@ -1898,7 +1898,7 @@ class PairCues(NamedTuple):
     x + iy (NaN where ``template`` is)."""
     surroundings: np.ndarray
     """The box's own likeness to the ground around it (:func:`surroundings_similarity`),
-    whatever its reference; measured for BGR frames only."""
+    whatever its reference; measured for BGR frames only (and only for the pairs asked)."""
 
 
 def _row_similarity(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -1932,13 +1932,15 @@ def surroundings_similarity(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 
 def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.ndarray | None],
-                           scaled_size: int = 64, template_radius: float = 0.3) -> PairCues:
+                           scaled_size: int = 64, template_radius: float = 0.3,
+                           surroundings_for: np.ndarray | None = None) -> PairCues:
     """Per pair (``frame`` + tlwh box against ``ref_frame`` + ``ref_`` box): the colour-histogram
     and the scaled-image similarity (SFTrack's two second-association cues,
     :mod:`sftrack.appearance`), the template match and the box's likeness to its surroundings
     (:class:`PairCues`); NaN where a frame cannot be read or the reference box is NaN. Every
     frame is read once and each distinct crop is measured once (a track's reference box serves
-    its whole run)."""
+    its whole run). ``surroundings_for``: the pairs whose box's surroundings are measured
+    (default all; NaN for the others)."""
     import cv2
 
     from sftrack.appearance import (
@@ -1965,7 +1967,8 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
     windows: dict[int, tuple[np.ndarray, int, int]] = {}
     around = np.full(len(crops), np.nan)
     is_box = np.zeros(len(crops), dtype=bool)
-    is_box[crop_of[:count]] = True
+    is_box[crop_of[:count] if surroundings_for is None
+           else crop_of[:count][np.asarray(surroundings_for, dtype=bool)]] = True
     for frame, rows in crops.groupby("frame").indices.items():
         rows = rows[np.isfinite(crop_boxes[rows]).all(axis=1)]
         image = image_of(int(frame)) if len(rows) else None
