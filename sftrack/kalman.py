@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sftrack.compiled import kernel
+
 STATE_SIZE = 8
 MEASUREMENT_SIZE = 4
 
@@ -43,111 +45,155 @@ class KalmanConfig:
                 raise ValueError(f"KalmanConfig.{name} must be a positive number, got {value!r}")
 
 
-def _flat(covariance: np.ndarray) -> np.ndarray:
-    """An (N, 8, 8) C-contiguous stack as a writable (N, 64) view: strided slices of it pick
-    entries of every matrix at once, cheaper than fancy indexing for a frame's few dozen tracks."""
-    return covariance.reshape(len(covariance), STATE_SIZE * STATE_SIZE)
-
-
 def initiate(measurements: np.ndarray, config: KalmanConfig = KalmanConfig()
              ) -> tuple[np.ndarray, np.ndarray]:
     """Start tracks at (N, 4) xyah measurements with zero velocity and height-scaled uncertainty."""
     z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
+    return initiate_states(z, config.position_weight, config.velocity_weight)
+
+
+@kernel
+def initiate_states(z, wp, wv):
+    """``initiate`` for kernels: xyah measurements and the two weights."""
     n = len(z)
     mean = np.zeros((n, STATE_SIZE))
-    mean[:, :4] = z
-    h = z[:, 3]
-    wp, wv = config.position_weight, config.velocity_weight
-    std = np.empty((n, STATE_SIZE))
-    std[:, 0] = std[:, 1] = std[:, 3] = 2 * wp * h
-    std[:, 2] = 1e-2
-    std[:, 4] = std[:, 5] = std[:, 7] = 10 * wv * h
-    std[:, 6] = 1e-5
     covariance = np.zeros((n, STATE_SIZE, STATE_SIZE))
-    _flat(covariance)[:, ::STATE_SIZE + 1] = std**2
+    position, velocity = 2 * wp, 10 * wv
+    for i in range(n):
+        mean[i, :4] = z[i]
+        h = z[i, 3]
+        std = np.array([position * h, position * h, 1e-2, position * h,
+                        velocity * h, velocity * h, 1e-5, velocity * h])
+        for k in range(STATE_SIZE):
+            covariance[i, k, k] = std[k] * std[k]
     return mean, covariance
 
 
 def predict(mean: np.ndarray, covariance: np.ndarray, config: KalmanConfig = KalmanConfig(),
             freeze_height: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """One constant-velocity step for every track.
+    """One constant-velocity step for every track, as new arrays (``predict_in_place``).
 
     ``freeze_height`` (bool, N): tracks whose height velocity is zeroed first (ByteTrack does this
     for lost tracks, so a box that was shrinking does not vanish while nobody sees it).
     """
-    mean = mean.copy()
-    if freeze_height is not None and freeze_height.any():
-        mean[freeze_height, 7] = 0.0
-    h = mean[:, 3]
-    wp, wv = config.position_weight, config.velocity_weight
-    variance = np.empty_like(mean)
-    variance[:, 0] = variance[:, 1] = variance[:, 3] = (wp * h) ** 2
-    variance[:, 2] = 1e-4
-    variance[:, 4] = variance[:, 5] = variance[:, 7] = (wv * h) ** 2
-    variance[:, 6] = 1e-10
-    mean[:, :4] += mean[:, 4:]
-    # F P F^T with F = [[I, I], [0, I]] is "add the velocity rows to the position rows, then the
-    # velocity columns to the position columns": two in-place block additions, no matrix product.
-    covariance = covariance.copy()
-    covariance[:, :4, :] += covariance[:, 4:, :]
-    covariance[:, :, :4] += covariance[:, :, 4:]
-    _flat(covariance)[:, ::STATE_SIZE + 1] += variance  # the diagonals
+    mean = np.array(mean, dtype=np.float64)
+    covariance = np.array(covariance, dtype=np.float64)
+    predict_in_place(mean, covariance, config, freeze_height)
     return mean, covariance
+
+
+def predict_in_place(mean: np.ndarray, covariance: np.ndarray,
+                     config: KalmanConfig = KalmanConfig(),
+                     freeze_height: np.ndarray | None = None) -> None:
+    """``predict``, writing the predicted states into ``mean`` and ``covariance``."""
+    if freeze_height is None:
+        freeze_height = np.zeros(len(mean), dtype=bool)
+    _predict(mean, covariance, freeze_height, config.position_weight, config.velocity_weight)
+
+
+@kernel
+def _predict(mean, covariance, freeze_height, wp, wv):
+    for i in range(len(mean)):
+        if freeze_height[i]:
+            mean[i, 7] = 0.0
+        h = mean[i, 3]
+        q_position, q_velocity = wp * h, wv * h
+        q_position *= q_position
+        q_velocity *= q_velocity
+        for k in range(4):
+            mean[i, k] += mean[i, k + 4]
+        # F P F^T with F = [[I, I], [0, I]] is "add the velocity rows to the position rows, then
+        # the velocity columns to the position columns", then the noise on the diagonal.
+        p = covariance[i]
+        for r in range(4):
+            for c in range(STATE_SIZE):
+                p[r, c] += p[r + 4, c]
+        for r in range(STATE_SIZE):
+            for c in range(4):
+                p[r, c] += p[r, c + 4]
+        p[0, 0] += q_position
+        p[1, 1] += q_position
+        p[2, 2] += 1e-4
+        p[3, 3] += q_position
+        p[4, 4] += q_velocity
+        p[5, 5] += q_velocity
+        p[6, 6] += 1e-10
+        p[7, 7] += q_velocity
 
 
 def update(mean: np.ndarray, covariance: np.ndarray, measurements: np.ndarray,
            config: KalmanConfig = KalmanConfig()) -> tuple[np.ndarray, np.ndarray]:
-    """Correct N predicted tracks with their N matched (N, 4) xyah measurements."""
+    """Correct N predicted tracks with their N matched (N, 4) xyah measurements, as new arrays
+    (``update_in_place``)."""
+    mean = np.array(mean, dtype=np.float64)
+    covariance = np.array(covariance, dtype=np.float64)
+    update_in_place(mean, covariance, np.arange(len(mean)), measurements, config)
+    return mean, covariance
+
+
+def update_in_place(mean: np.ndarray, covariance: np.ndarray, rows: np.ndarray,
+                    measurements: np.ndarray, config: KalmanConfig = KalmanConfig()) -> None:
+    """Correct the tracks ``rows`` of ``mean`` and ``covariance``, in place, with their (len(rows),
+    4) xyah measurements."""
     z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
-    h = mean[:, 3]
     wp = config.position_weight
-    noise = np.empty((len(mean), 4))
+    if not _coupled(covariance, rows):
+        _update_pairs(mean, covariance, rows, z, wp)
+        return
+    mean_rows, covariance_rows = mean[rows], covariance[rows]
+    h = mean_rows[:, 3]
+    noise = np.empty((len(rows), 4))
     noise[:, 0] = noise[:, 1] = noise[:, 3] = (wp * h) ** 2
     noise[:, 2] = 1e-2
-    if not _flat(covariance)[:, _COUPLING].any():
-        return _update_pairs(mean, covariance, z, noise)
-    innovation_cov = covariance[:, :4, :4].copy()
+    innovation_cov = covariance_rows[:, :4, :4].copy()
     diagonal = np.arange(4)
     innovation_cov[:, diagonal, diagonal] += noise
     # K = P H^T S^-1; S is symmetric, so K^T = S^-1 (H P) and one batched solve gives the gain.
-    cross = covariance[:, :4, :]                                   # H P, shape (N, 4, 8)
+    cross = covariance_rows[:, :4, :]                                   # H P, shape (N, 4, 8)
     gain = np.linalg.solve(innovation_cov, cross).transpose(0, 2, 1)  # (N, 8, 4)
-    innovation = z - mean[:, :4]
-    new_mean = mean + np.einsum("nij,nj->ni", gain, innovation)
-    new_covariance = covariance - gain @ cross
-    return new_mean, new_covariance
+    innovation = z - mean_rows[:, :4]
+    mean[rows] = mean_rows + np.einsum("nij,nj->ni", gain, innovation)
+    covariance[rows] = covariance_rows - gain @ cross
 
 
-# Flat positions (in an 8x8 matrix) of the entries that couple different coordinates: all but
-# (i, i), (i, i + 4), (i + 4, i) and (i + 4, i + 4). Zero unless a rotation mixed cx and cy.
-_PAIRED = {(i + d, i + e) for i in range(4) for d in (0, 4) for e in (0, 4)}
-_COUPLING = np.array([r * STATE_SIZE + c for r in range(STATE_SIZE) for c in range(STATE_SIZE)
-                      if (r, c) not in _PAIRED])
+@kernel
+def _coupled(covariance, rows):
+    """Whether any entry coupling different coordinates is non-zero in the ``rows``: all but
+    (i, i), (i, i + 4), (i + 4, i) and (i + 4, i + 4). Zero unless a rotation mixed cx and cy."""
+    for row in rows:
+        p = covariance[row]
+        for r in range(STATE_SIZE):
+            for c in range(STATE_SIZE):
+                if r % 4 != c % 4 and p[r, c] != 0.0:
+                    return True
+    return False
 
 
-def _update_pairs(mean: np.ndarray, covariance: np.ndarray, z: np.ndarray,
-                  noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``update`` when the four (position, velocity) pairs are independent (no rotation ever
-    coupled them): S is diagonal, and the gain is a division per coordinate. The same
+@kernel
+def _update_pairs(mean, covariance, rows, z, wp):
+    """``update_in_place`` when the four (position, velocity) pairs are independent (no rotation
+    ever coupled them): S is diagonal, and the gain is a division per coordinate. The same
     arithmetic as the general path, whose products with the zero entries add nothing."""
-    flat = _flat(covariance)
-    position = flat[:, 0:32:9]     # P[i, i]
-    shared = flat[:, 4:32:9]       # P[i, i + 4]
-    lower = flat[:, 32:64:9]       # P[i + 4, i]: equal to it, up to rounding
-    velocity = flat[:, 36:64:9]    # P[i + 4, i + 4]
-    # LAPACK (OpenBLAS here) multiplies by the pivot's reciprocal; so does this, which keeps the
-    # two paths equal to the last bit.
-    inverse = 1.0 / (position + noise)
-    gain_position = position * inverse
-    gain_velocity = shared * inverse
-    innovation = z - mean[:, :4]
-    new_mean = mean.copy()
-    new_mean[:, :4] += gain_position * innovation
-    new_mean[:, 4:] += gain_velocity * innovation
-    new_covariance = covariance.copy()
-    out = _flat(new_covariance)
-    out[:, 0:32:9] = position - gain_position * position
-    out[:, 4:32:9] = shared - gain_position * shared
-    out[:, 32:64:9] = lower - gain_velocity * position
-    out[:, 36:64:9] = velocity - gain_velocity * shared
-    return new_mean, new_covariance
+    for n in range(len(rows)):
+        i = rows[n]
+        r = wp * mean[i, 3]
+        r *= r
+        p = covariance[i]
+        for k in range(4):
+            noise = 1e-2 if k == 2 else r
+            position = p[k, k]
+            shared = p[k, k + 4]
+            lower = p[k + 4, k]         # equal to ``shared``, up to rounding
+            velocity = p[k + 4, k + 4]
+            # LAPACK (OpenBLAS here) multiplies by the pivot's reciprocal; so does this, which
+            # keeps the two paths equal to the last bit.
+            inverse = 1.0 / (position + noise)
+            gain_position = position * inverse
+            gain_velocity = shared * inverse
+            innovation = z[n, k] - mean[i, k]
+            mean[i, k] += gain_position * innovation
+            mean[i, k + 4] += gain_velocity * innovation
+            p[k, k] = position - gain_position * position
+            p[k, k + 4] = shared - gain_position * shared
+            p[k + 4, k] = lower - gain_velocity * position
+            p[k + 4, k + 4] = velocity - gain_velocity * shared

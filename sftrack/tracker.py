@@ -59,8 +59,7 @@ from sftrack.appearance import (
     normalise_rows,
     scaled_images,
 )
-from sftrack.association import assign, box_areas, class_compatible, iou_xyxy, mask_indices
-from sftrack.boxes import tlwh_to_xyxy, xyah_to_tlwh
+from sftrack.association import assign, class_compatible, iou_xyxy, mask_indices
 from sftrack.camera_motion import (
     COMPENSATION_MODES,
     CameraMotionConfig,
@@ -68,6 +67,7 @@ from sftrack.camera_motion import (
     MotionEstimate,
     compensate,
 )
+from sftrack.compiled import kernel
 from sftrack.config import require_field
 from sftrack.kalman import KalmanConfig
 
@@ -295,6 +295,12 @@ class _Column:
         getattr(obj, self.store)[:, self.index] = value
 
 
+# Column positions in ``_Tracks``' stores, named once for its columns and for the kernels.
+LAST_BOX, SCORE = 8, 12                                             # floats (0-7: the mean)
+KEY, PUBLIC_ID, CATEGORY, START, END, HITS, REQUIRED = range(7)     # ints
+TRACKED, ACTIVATED, HAS_EMBEDDING = range(3)                        # flags
+
+
 class _Tracks:
     """Struct-of-arrays track table: row i of every array describes one track.
 
@@ -304,23 +310,23 @@ class _Tracks:
 
     mean = _Column("floats", slice(0, 8))          # Kalman state (cx, cy, a, h, velocities)
     last_box = _Column("floats", slice(8, 12))     # tlwh after the last match
-    score = _Column("floats", 12)                  # score of the last matched detection
-    key = _Column("ints", 0)                       # internal, unique, never reused
-    public_id = _Column("ints", 1)                 # reported id; -1 until confirmed
-    category = _Column("ints", 2)
-    start = _Column("ints", 3)                     # frame of birth
-    end = _Column("ints", 4)                       # frame of the last match
-    hits = _Column("ints", 5)                      # matched frames while unconfirmed
-    required = _Column("ints", 6)                  # hits needed to confirm
-    tracked = _Column("flags", 0)                  # False: lost
-    activated = _Column("flags", 1)                # False: unconfirmed
-    has_embedding = _Column("flags", 2)
+    score = _Column("floats", SCORE)               # score of the last matched detection
+    key = _Column("ints", KEY)                     # internal, unique, never reused
+    public_id = _Column("ints", PUBLIC_ID)         # reported id; -1 until confirmed
+    category = _Column("ints", CATEGORY)
+    start = _Column("ints", START)                 # frame of birth
+    end = _Column("ints", END)                     # frame of the last match
+    hits = _Column("ints", HITS)                   # matched frames while unconfirmed
+    required = _Column("ints", REQUIRED)           # hits needed to confirm
+    tracked = _Column("flags", TRACKED)            # False: lost
+    activated = _Column("flags", ACTIVATED)        # False: unconfirmed
+    has_embedding = _Column("flags", HAS_EMBEDDING)
     STORES = ("floats", "ints", "flags", "covariance", "embedding")
 
     def __init__(self, rows: int = 0, embedding_dim: int = 0):
-        self.floats = np.zeros((rows, 13))
-        self.ints = np.zeros((rows, 7), dtype=np.int64)
-        self.flags = np.zeros((rows, 3), dtype=bool)
+        self.floats = np.zeros((rows, SCORE + 1))
+        self.ints = np.zeros((rows, REQUIRED + 1), dtype=np.int64)
+        self.flags = np.zeros((rows, HAS_EMBEDDING + 1), dtype=bool)
         self.covariance = np.zeros((rows, 8, 8))
         self.embedding = np.zeros((rows, embedding_dim))
 
@@ -328,7 +334,7 @@ class _Tracks:
         return len(self.floats)
 
     def rebuild(self, keep: np.ndarray | None, new: _Tracks | None) -> None:
-        """Drop rows where ``keep`` is False and append the rows of ``new``."""
+        """Drop rows where ``keep`` is False (None: keep all) and append the rows of ``new``."""
         if new is not None and new.embedding.shape[1] != self.embedding.shape[1]:
             # Tracks born without images have no embedding: widen to the new dimension.
             width = max(new.embedding.shape[1], self.embedding.shape[1])
@@ -408,8 +414,8 @@ class SFTrack:
 
         # Predict, then move by the camera.
         if n_tracks:
-            tracks.mean, tracks.covariance = kalman.predict(
-                tracks.mean, tracks.covariance, config.kalman, freeze_height=~tracks.tracked)
+            kalman.predict_in_place(tracks.mean, tracks.covariance, config.kalman,
+                                    freeze_height=~tracks.tracked)
         self.last_camera_motion = None
         if has_image and config.camera_motion != "none":
             estimate = self._motion.update(image)
@@ -419,32 +425,32 @@ class SFTrack:
                     tracks.mean, tracks.covariance, estimate.matrix, config.camera_motion)
         elif not has_image:
             self._motion.reset()
-        iou = _FrameOverlap(_state_corners(tracks.mean), tracks.category, boxes, classes,
-                            config.class_aware)
-        self._overlap = iou
+        overlap = _FrameOverlap(tracks.mean, tracks.category, boxes, classes, config.class_aware)
+        self._overlap = overlap
 
         # Embeddings are computed lazily, and only when a switch uses them.
         uses_embedding = config.appearance_in_first_association or config.low_confidence_init
         embeddings = _Embeddings(self, image, boxes) if has_image and uses_embedding else None
-        match_track: list[np.ndarray] = []
-        match_det: list[np.ndarray] = []
         track_free = np.ones(n_tracks, dtype=bool)
         det_free = np.ones(len(boxes), dtype=bool)
+        matches = np.empty((2, min(n_tracks, len(boxes))), dtype=np.int64)
+        matched = 0
+        mask_classes = config.class_aware and not overlap.classes_separated
 
-        def take(rows: np.ndarray, cols: np.ndarray) -> None:
-            match_track.append(rows)
-            match_det.append(cols)
-            track_free[rows] = False
-            det_free[cols] = False
+        def take(track_rows: np.ndarray, det_rows: np.ndarray, max_cost: float,
+                 factor: np.ndarray = _NO_FACTOR) -> None:
+            """Match tracks and detections by similarity IoU x ``factor``; note the pairs."""
+            nonlocal matched
+            matched = _match(overlap.full, track_rows, det_rows, factor, tracks.category, classes,
+                             mask_classes, max_cost, track_free, det_free, matches, matched)
 
         # 1. First association: confirmed tracks (tracked and lost) with high detections.
         pool = mask_indices(tracks.activated)
         if len(pool) and len(high):
-            similarity = iou(pool, high)
+            factor = _NO_FACTOR
             if embeddings is not None and config.appearance_in_first_association:
-                similarity *= embeddings.track_factor(pool, high)
-            rows, cols = self._assign(similarity, pool, high, classes, config.first_match_max_cost)
-            take(pool[rows], high[cols])
+                factor = embeddings.track_factor(pool, high)
+            take(pool, high, config.first_match_max_cost, factor)
 
         # 2. Second association: still-unmatched tracked tracks with low detections.
         if len(low):
@@ -455,68 +461,50 @@ class SFTrack:
                 alive &= tracks.tracked
             candidates = mask_indices(alive)
             if len(candidates):
-                similarity = self._second_similarity(candidates, low, boxes, image)
-                if has_image and reattach:
+                factor = self._second_factor(candidates, low, boxes, image)
+                if has_image and reattach and factor is not _NO_FACTOR:
                     # Lost tracks' crops are stale: IoU with the prediction alone for them.
-                    lost = ~tracks.tracked[candidates]
-                    if lost.any():
-                        similarity[lost] = self._overlap(candidates[lost], low)
-                rows, cols = self._assign(similarity, candidates, low, classes,
-                                          config.second_match_max_cost)
-                take(candidates[rows], low[cols])
+                    factor[~tracks.tracked[candidates]] = 1.0
+                take(candidates, low, config.second_match_max_cost, factor)
 
         # 3. Unconfirmed tracks with what is left: high detections, then (SFTrack) low ones.
         unconfirmed = mask_indices(~tracks.activated & track_free)
         if len(unconfirmed):
             high_left = high[det_free[high]]
             if len(high_left):
-                similarity = iou(unconfirmed, high_left)
+                factor = _NO_FACTOR
                 if embeddings is not None and config.appearance_in_first_association:
-                    similarity *= embeddings.track_factor(unconfirmed, high_left)
-                rows, cols = self._assign(similarity, unconfirmed, high_left, classes,
-                                          config.unconfirmed_match_max_cost)
-                take(unconfirmed[rows], high_left[cols])
+                    factor = embeddings.track_factor(unconfirmed, high_left)
+                take(unconfirmed, high_left, config.unconfirmed_match_max_cost, factor)
             if config.low_confidence_init:
                 # IoU alone: a low-born track's appearance was checked when it was born, and the
                 # histogram cues of tiny crops are too noisy to confirm it a second time.
                 waiting = unconfirmed[track_free[unconfirmed]]
                 low_left = low[det_free[low]]
                 if len(waiting) and len(low_left):
-                    similarity = self._overlap(waiting, low_left)
-                    rows, cols = self._assign(similarity, waiting, low_left, classes,
-                                              config.second_match_max_cost)
-                    take(waiting[rows], low_left[cols])
+                    take(waiting, low_left, config.second_match_max_cost)
 
         # Correct every matched track in one batched Kalman update.
-        matched_rows = np.concatenate(match_track) if match_track else np.zeros(0, dtype=np.int64)
-        matched_dets = np.concatenate(match_det) if match_det else np.zeros(0, dtype=np.int64)
+        matched_rows, matched_dets = matches[0, :matched], matches[1, :matched]
         detection_index = np.full(n_tracks, -1, dtype=np.int64)
         if len(matched_rows):
             detection_index[matched_rows] = matched_dets
-            tracks.mean[matched_rows], tracks.covariance[matched_rows] = kalman.update(
-                tracks.mean[matched_rows], tracks.covariance[matched_rows],
-                _measurements(boxes[matched_dets]), config.kalman)
-            tracks.score[matched_rows] = scores[matched_dets]
-            tracks.end[matched_rows] = frame
-            tracks.last_box[matched_rows] = xyah_to_tlwh(tracks.mean[matched_rows, :4])
-            was_unconfirmed = ~tracks.activated[matched_rows]
-            tracks.hits[matched_rows[was_unconfirmed]] += 1
-            tracks.tracked[matched_rows] = True
+            kalman.update_in_place(tracks.mean, tracks.covariance, matched_rows,
+                                   _measurements(boxes[matched_dets]), config.kalman)
+            confirmed = _record_matches(tracks.floats, tracks.ints, tracks.flags, matched_rows,
+                                        matched_dets, scores, frame)
             if embeddings is not None:
                 embeddings.update_tracks(tracks, matched_rows, matched_dets)
-            newly = matched_rows[was_unconfirmed]
-            self._confirm(newly[tracks.hits[newly] >= tracks.required[newly]])
+            self._confirm(confirmed)
 
         # Life cycle: unmatched tracked tracks become lost; unmatched unconfirmed ones die;
         # lost ones beyond the buffer die.
-        unmatched = track_free
-        tracks.tracked[unmatched & tracks.activated] = False
-        keep = ~(unmatched & ~tracks.activated)
-        keep &= tracks.tracked | (frame - tracks.end <= self.max_time_lost)
+        keep = _life_cycle(tracks.ints, tracks.flags, track_free, frame, self.max_time_lost)
 
         new = self._new_tracks(high, low, det_free, boxes, scores, classes, embeddings,
                                matched_rows, frame)
-        keep &= ~self._duplicates(_state_corners(tracks.mean), keep)
+        keep &= ~_duplicates(tracks.mean, keep, tracks.tracked, tracks.start, tracks.end,
+                             config.duplicate_iou)
         self._previous_image = image
 
         # Compact the table (dropping and appending rows in one pass), then report.
@@ -526,40 +514,26 @@ class SFTrack:
         elif not keep.all():
             tracks.rebuild(keep, None)
             detection_index = detection_index[keep]
-        box = xyah_to_tlwh(tracks.mean[:, :4])
-        tracked = tracks.tracked
-        activated = tracks.activated
-        report = tracked & activated
-        tentative = tracked & ~activated & (detection_index >= 0)
-        self.last_tentative = FrameTracks(tracks.key[tentative], box[tentative],
-                                          tracks.score[tentative], tracks.category[tentative],
-                                          detection_index[tentative])
-        return FrameTracks(tracks.public_id[report], box[report], tracks.score[report],
-                           tracks.category[report], detection_index[report])
+        reported, tentative = _frame_report(tracks.floats, tracks.ints, tracks.flags,
+                                            detection_index)
+        self.last_tentative = FrameTracks(*tentative)
+        return FrameTracks(*reported)
 
     # ------------------------------------------------------------------ steps
 
-    def _assign(self, similarity: np.ndarray, track_rows: np.ndarray, det_rows: np.ndarray,
-                classes: np.ndarray, max_cost: float) -> tuple[np.ndarray, np.ndarray]:
-        if self.config.class_aware and not self._overlap.classes_separated:
-            allowed = class_compatible(self._tracks.category[track_rows], classes[det_rows])
-            similarity = np.where(allowed, similarity, 0.0)
-        rows, cols, _ = assign(1.0 - similarity, max_cost)
-        return rows, cols
-
-    def _second_similarity(self, track_rows: np.ndarray, det_rows: np.ndarray,
-                           boxes: np.ndarray, image: np.ndarray | None) -> np.ndarray:
-        """IoU x colour-histogram x scaled-image similarity (SFTrack) or IoU alone."""
-        similarity = self._overlap(track_rows, det_rows)
+    def _second_factor(self, track_rows: np.ndarray, det_rows: np.ndarray,
+                       boxes: np.ndarray, image: np.ndarray | None) -> np.ndarray:
+        """What multiplies the IoU in the second association: colour-histogram x scaled-image
+        similarity (SFTrack), or ``_NO_FACTOR`` (IoU alone)."""
         previous = self._previous_image
         if not (self.config.traditional_second_association and image is not None
-                and previous is not None and similarity.size):
-            return similarity
+                and previous is not None and len(track_rows) and len(det_rows)):
+            return _NO_FACTOR
         # Only rows that overlap something can match; their cues are computed against every
         # low detection so that the top-k rule sees the same candidates as the reference.
-        rows = mask_indices(similarity.max(axis=1) > 0)
+        rows = mask_indices(self._overlap(track_rows, det_rows).max(axis=1) > 0)
         if len(rows) == 0:
-            return similarity
+            return _NO_FACTOR
         config = self.config
         track_boxes = self._tracks.last_box[track_rows[rows]]
         histogram = bhattacharyya_similarity(
@@ -569,8 +543,9 @@ class SFTrack:
         det_scaled, det_valid = scaled_images(image, boxes[det_rows], config.scaled_image_size)
         scaled = mse_similarity(track_scaled, track_valid, det_scaled, det_valid)
         k = config.appearance_top_k
-        similarity[rows] *= keep_top_k(histogram, k) * keep_top_k(scaled, k)
-        return similarity
+        factor = np.ones((len(track_rows), len(det_rows)))
+        factor[rows] = keep_top_k(histogram, k) * keep_top_k(scaled, k)
+        return factor
 
     def _confirm(self, rows: np.ndarray) -> None:
         if len(rows) == 0:
@@ -588,140 +563,268 @@ class SFTrack:
                     frame: int) -> tuple[_Tracks, np.ndarray] | None:
         """The tracks born this frame and the detections they were born from (None: none)."""
         config = self.config
-        born_high = high[det_free[high] & (scores[high] >= config.new_track_threshold)]
-        born_low = np.zeros(0, dtype=np.int64)
-        looks = np.zeros(0, dtype=bool)
-        if config.low_confidence_init:
-            candidates = low[det_free[low]]
-            if len(candidates):
-                # A leftover low detection on top of a track that was just matched (or a track
-                # being born now) is a duplicate detection of that object, not a new one.
-                occupied = np.concatenate([self._tracks.last_box[matched_rows], boxes[born_high]])
-                if len(occupied):
-                    overlap = _iou_tlwh(boxes[candidates], occupied).max(axis=1)
-                    candidates = candidates[overlap <= config.low_init_max_iou]
-            looks = np.ones(len(candidates), dtype=bool)
-            if len(candidates) and embeddings is not None:
-                looks = embeddings.looks_like_high(candidates, high, classes)
-                if not config.low_init_persistence_with_images:
-                    candidates, looks = candidates[looks], looks[looks]
-            born_low = candidates
+        born_high, born_low = _birth_candidates(
+            high, low, det_free, scores, boxes, self._tracks.floats, matched_rows,
+            config.new_track_threshold, config.low_confidence_init, config.low_init_max_iou)
+        # Appearance-vouched low tracks confirm like high ones; the rest (motion only, or the
+        # persistence option with images) must prove themselves over consecutive frames.
+        required_low = np.full(len(born_low), config.motion_only_init_frames, dtype=np.int64)
+        if len(born_low) and embeddings is not None:
+            looks = embeddings.looks_like_high(born_low, high, classes)
+            if not config.low_init_persistence_with_images:
+                born_low, looks = born_low[looks], looks[looks]
+            required_low = np.where(looks, 2, config.motion_only_init_frames)
         born = np.concatenate([born_high, born_low])
         if len(born) == 0:
             return None
-        n = len(born)
-        new = _Tracks(n, self._tracks.embedding.shape[1] if embeddings is None else 0)
-        new.mean, new.covariance = kalman.initiate(_measurements(boxes[born]), config.kalman)
-        from_low = np.zeros(n, dtype=bool)
-        from_low[len(born_high):] = True
-        # Appearance-vouched low tracks confirm like high ones; the rest (motion only, or the
-        # persistence option with images) must prove themselves over consecutive frames.
-        low_hits = np.full(n, config.motion_only_init_frames, dtype=np.int64)
-        if embeddings is not None:
-            low_hits[len(born_high):] = np.where(looks, 2, config.motion_only_init_frames)
-        new.required = np.where(from_low, low_hits, 2)
         # ByteTrack confirms tracks born on the very first frame at once (nothing to wait for).
-        activated = ~from_low & (self._updates == 1)
-        keys = np.arange(self._next_key, self._next_key + n)
-        self._next_key += n
-        new.key = keys
-        new.public_id = -1
-        if activated.any():
-            count = int(activated.sum())
-            public = np.arange(self._next_public, self._next_public + count)
-            self._next_public += count
-            new.public_id[activated] = public
-            self.public_ids_by_key.update(zip(keys[activated].tolist(), public.tolist(),
-                                              strict=True))
+        activated = len(born_high) if self._updates == 1 else 0
+        new = _Tracks()
+        new.floats, new.ints, new.flags, new.covariance = _born_tracks(
+            boxes, scores, classes, born, len(born_high), required_low, activated, frame,
+            self._next_key, self._next_public, config.kalman.position_weight,
+            config.kalman.velocity_weight)
+        self._next_key += len(born)
+        self._next_public += activated
+        if activated:
+            self.public_ids_by_key.update(zip(new.key[:activated].tolist(),
+                                              new.public_id[:activated].tolist(), strict=True))
         if embeddings is not None:
             new.embedding, new.has_embedding = embeddings.for_detections(born)
-        new.tracked = True
-        new.activated = activated
-        new.category = classes[born]
-        new.score = scores[born]
-        new.start = frame
-        new.end = frame
-        new.hits = 1
-        new.last_box = boxes[born]
+        else:
+            new.embedding = np.zeros((len(born), self._tracks.embedding.shape[1]))
         return new, born
 
-    def _duplicates(self, corners: np.ndarray, alive: np.ndarray) -> np.ndarray:
-        """Rows to drop: of a tracked/lost pair overlapping > duplicate_iou, the younger one.
-        ``corners``: every track's current box, xyxy."""
-        tracks = self._tracks
-        drop = np.zeros(len(tracks), dtype=bool)
-        tracked = mask_indices(alive & tracks.tracked)
-        lost = mask_indices(alive & ~tracks.tracked)
-        if len(tracked) == 0 or len(lost) == 0:
-            return drop
-        areas = box_areas(corners)
-        overlap = iou_xyxy(corners[tracked], corners[lost], areas[tracked],
-                           areas[lost]) > self.config.duplicate_iou
-        if not overlap.any():
-            return drop
-        p, q = np.nonzero(overlap)
-        age_tracked = tracks.end[tracked[p]] - tracks.start[tracked[p]]
-        age_lost = tracks.end[lost[q]] - tracks.start[lost[q]]
-        drop[lost[q[age_tracked > age_lost]]] = True
-        drop[tracked[p[age_tracked <= age_lost]]] = True
-        return drop
+
+@kernel
+def _birth_candidates(high, low, det_free, scores, boxes, floats, matched_rows,
+                      new_track_threshold, low_confidence_init, low_init_max_iou):
+    """The free high detections that score enough to start a track, and (with low-detection
+    initiation) the free low ones not on top of a track matched this frame or being born now:
+    such a detection is a duplicate detection of that object, not a new one."""
+    born_high = high[det_free[high] & (scores[high] >= new_track_threshold)]
+    candidates = low[det_free[low]]
+    if not low_confidence_init:
+        return born_high, candidates[:0]
+    occupied = np.concatenate((floats[matched_rows][:, LAST_BOX:LAST_BOX + 4].copy(),
+                               boxes[born_high]))
+    if len(candidates) == 0 or len(occupied) == 0:
+        return born_high, candidates
+    overlap = _iou_tlwh(boxes[candidates], occupied)
+    keep = np.empty(len(candidates), dtype=np.bool_)
+    for k in range(len(candidates)):
+        keep[k] = overlap[k].max() <= low_init_max_iou
+    return born_high, candidates[keep]
 
 
-def _measurements(tlwh: np.ndarray) -> np.ndarray:
+@kernel
+def _born_tracks(boxes, scores, classes, born, high_count, required_low, activated, frame,
+                 next_key, next_public, position_weight, velocity_weight):
+    """The stores (floats, ints, flags, covariance) of tracks born from detections ``born``: the
+    first ``high_count`` high ones (2 hits to confirm; the first ``activated`` of them
+    confirmed at once), then low ones (``required_low`` hits)."""
+    n = len(born)
+    mean, covariance = kalman.initiate_states(_measurements(boxes[born]), position_weight,
+                                              velocity_weight)
+    floats = np.zeros((n, SCORE + 1))
+    ints = np.zeros((n, REQUIRED + 1), dtype=np.int64)
+    flags = np.zeros((n, HAS_EMBEDDING + 1), dtype=np.bool_)
+    for k in range(n):
+        detection = born[k]
+        floats[k, :8] = mean[k]
+        floats[k, LAST_BOX:LAST_BOX + 4] = boxes[detection]
+        floats[k, SCORE] = scores[detection]
+        ints[k, KEY] = next_key + k
+        ints[k, PUBLIC_ID] = next_public + k if k < activated else -1
+        ints[k, CATEGORY] = classes[detection]
+        ints[k, START] = frame
+        ints[k, END] = frame
+        ints[k, HITS] = 1
+        ints[k, REQUIRED] = 2 if k < high_count else required_low[k - high_count]
+        flags[k, TRACKED] = True
+        flags[k, ACTIVATED] = k < activated
+    return floats, ints, flags, covariance
+
+
+@kernel
+def _frame_report(floats, ints, flags, detection_index):
+    """``FrameTracks`` fields of the confirmed tracked tracks, by public id, and of the
+    unconfirmed ones that took a detection this frame, by key."""
+    boxes = _state_boxes(floats)
+    reported = flags[:, TRACKED] & flags[:, ACTIVATED]
+    tentative = flags[:, TRACKED] & ~flags[:, ACTIVATED] & (detection_index >= 0)
+    return ((ints[reported, PUBLIC_ID], boxes[reported], floats[reported, SCORE],
+             ints[reported, CATEGORY], detection_index[reported]),
+            (ints[tentative, KEY], boxes[tentative], floats[tentative, SCORE],
+             ints[tentative, CATEGORY], detection_index[tentative]))
+
+
+@kernel
+def _record_matches(floats, ints, flags, rows, dets, scores, frame):
+    """Note the matches (track ``rows[k]`` took detection ``dets[k]``) after the Kalman update:
+    score, frame and box of the last match, hits; the rows this match confirms, in order."""
+    boxes = _state_boxes(floats[rows])
+    confirmed = np.empty(len(rows), dtype=np.int64)
+    count = 0
+    for k in range(len(rows)):
+        row = rows[k]
+        floats[row, SCORE] = scores[dets[k]]
+        ints[row, END] = frame
+        floats[row, LAST_BOX:LAST_BOX + 4] = boxes[k]
+        if not flags[row, ACTIVATED]:
+            ints[row, HITS] += 1
+            if ints[row, HITS] >= ints[row, REQUIRED]:
+                confirmed[count] = row
+                count += 1
+        flags[row, TRACKED] = True
+    return confirmed[:count]
+
+
+@kernel
+def _life_cycle(ints, flags, unmatched, frame, max_time_lost):
+    """Unmatched confirmed tracks become lost (in place); the rows to keep: not unmatched
+    unconfirmed ones, nor those lost longer than ``max_time_lost``."""
+    keep = np.empty(len(ints), dtype=np.bool_)
+    for row in range(len(ints)):
+        if unmatched[row] and flags[row, ACTIVATED]:
+            flags[row, TRACKED] = False
+        keep[row] = not (unmatched[row] and not flags[row, ACTIVATED]) and (
+            flags[row, TRACKED] or frame - ints[row, END] <= max_time_lost)
+    return keep
+
+
+@kernel
+def _measurements(tlwh):
     """tlwh -> (cx, cy, a, h) like ``sftrack.boxes.tlwh_to_xyah``, without its error-state
     bookkeeping (called several times per frame); zero-height boxes get aspect 0."""
     out = tlwh.copy()
-    out[:, :2] += tlwh[:, 2:] / 2
-    height = tlwh[:, 3]
-    out[:, 2] = tlwh[:, 2] / np.where(height > 0, height, np.inf)
+    for i in range(len(tlwh)):
+        out[i, 0] += tlwh[i, 2] / 2
+        out[i, 1] += tlwh[i, 3] / 2
+        out[i, 2] = tlwh[i, 2] / tlwh[i, 3] if tlwh[i, 3] > 0 else tlwh[i, 2] / np.inf
     return out
 
 
-def _state_corners(mean: np.ndarray) -> np.ndarray:
-    """The xyxy boxes of Kalman states (cx, cy, a, h, ...): the same float operations, so the
-    same bits, as ``tlwh_to_xyxy(xyah_to_tlwh(mean[:, :4]))``, in fewer array calls."""
-    corners = np.empty((len(mean), 4))
-    width = mean[:, 2] * mean[:, 3]
-    np.subtract(mean[:, 0], width / 2, out=corners[:, 0])
-    np.subtract(mean[:, 1], mean[:, 3] / 2, out=corners[:, 1])
-    np.add(corners[:, 0], width, out=corners[:, 2])
-    np.add(corners[:, 1], mean[:, 3], out=corners[:, 3])
+@kernel
+def _state_boxes(mean):
+    """The tlwh boxes of Kalman states (cx, cy, a, h, ...), as ``sftrack.boxes.xyah_to_tlwh``."""
+    out = np.empty((len(mean), 4))
+    for i in range(len(mean)):
+        out[i, 2] = mean[i, 2] * mean[i, 3]
+        out[i, 3] = mean[i, 3]
+        out[i, 0] = mean[i, 0] - out[i, 2] / 2
+        out[i, 1] = mean[i, 1] - out[i, 3] / 2
+    return out
+
+
+@kernel
+def _state_corners(mean):
+    """The xyxy boxes of Kalman states: the same float operations, so the same bits, as
+    ``tlwh_to_xyxy(xyah_to_tlwh(mean[:, :4]))``."""
+    corners = _state_boxes(mean)
+    for i in range(len(mean)):
+        corners[i, 2] += corners[i, 0]
+        corners[i, 3] += corners[i, 1]
     return corners
 
 
-def _iou_tlwh(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    a, b = tlwh_to_xyxy(a), tlwh_to_xyxy(b)
-    return iou_xyxy(a, b, box_areas(a), box_areas(b))
+@kernel
+def _tlwh_corners(tlwh):
+    corners = tlwh.copy()
+    for i in range(len(tlwh)):
+        corners[i, 2] += tlwh[i, 0]
+        corners[i, 3] += tlwh[i, 1]
+    return corners
+
+
+@kernel
+def _iou_tlwh(a, b):
+    return iou_xyxy(_tlwh_corners(a), _tlwh_corners(b))
+
+
+#: Under class-aware association with every class known, boxes of different classes are moved
+#: this far apart per class id, so they can never overlap and need no separate mask.
+CLASS_SEPARATION = 1e5
+
+
+@kernel
+def _frame_iou(mean, track_classes, det_tlwh, det_classes, class_aware):
+    """IoU of the predicted track boxes with the frame's detections, and whether the classes
+    were separated (``CLASS_SEPARATION``)."""
+    tracks, detections = _state_corners(mean), _tlwh_corners(det_tlwh)
+    separated = class_aware and (track_classes >= 0).all() and (det_classes >= 0).all()
+    if separated:
+        for i in range(len(tracks)):
+            tracks[i, 0::2] += track_classes[i] * CLASS_SEPARATION
+        for j in range(len(detections)):
+            detections[j, 0::2] += det_classes[j] * CLASS_SEPARATION
+    return iou_xyxy(tracks, detections), separated
+
+
+@kernel
+def _duplicates(mean, alive, tracked, start, end, duplicate_iou):
+    """Rows to drop: of a tracked/lost pair of ``alive`` tracks overlapping > duplicate_iou,
+    the younger one."""
+    drop = np.zeros(len(mean), dtype=np.bool_)
+    current = np.flatnonzero(alive & tracked)
+    lost = np.flatnonzero(alive & ~tracked)
+    if len(current) == 0 or len(lost) == 0:
+        return drop
+    corners = _state_corners(mean)
+    overlap = iou_xyxy(corners[current], corners[lost])
+    for p in range(len(current)):
+        for q in range(len(lost)):
+            if overlap[p, q] > duplicate_iou:
+                if end[current[p]] - start[current[p]] > end[lost[q]] - start[lost[q]]:
+                    drop[lost[q]] = True
+                else:
+                    drop[current[p]] = True
+    return drop
 
 
 class _FrameOverlap:
-    """IoU between this frame's predicted track boxes and its detections, on demand.
+    """IoU between this frame's predicted track boxes and its detections (``_frame_iou``)."""
 
-    The full matrix is computed once per frame, on first use. When every class is known, boxes of
-    different classes are moved 10^5 pixels apart per class id, so they can never overlap and
-    class-aware association needs no separate mask (``classes_separated``).
-    """
-
-    SEPARATION = 1e5
-
-    def __init__(self, track_xyxy: np.ndarray, track_classes: np.ndarray, det_tlwh: np.ndarray,
+    def __init__(self, track_mean: np.ndarray, track_classes: np.ndarray, det_tlwh: np.ndarray,
                  det_classes: np.ndarray, class_aware: bool):
-        self.tracks = track_xyxy
-        self.detections = tlwh_to_xyxy(det_tlwh)
-        self.classes_separated = bool(
-            class_aware and (track_classes >= 0).all() and (det_classes >= 0).all())
-        if self.classes_separated:
-            self.tracks[:, 0::2] += (track_classes * self.SEPARATION)[:, None]
-            self.detections[:, 0::2] += (det_classes * self.SEPARATION)[:, None]
-        self._full: np.ndarray | None = None
+        self.full, self.classes_separated = _frame_iou(track_mean, track_classes, det_tlwh,
+                                                       det_classes, class_aware)
 
     def __call__(self, track_rows: np.ndarray, det_rows: np.ndarray) -> np.ndarray:
-        # One (tracks x detections) matrix per frame, sliced per association step: for the few
-        # dozen boxes of a frame, numpy's per-call cost dominates, not the arithmetic.
-        if self._full is None:
-            self._full = iou_xyxy(self.tracks, self.detections, box_areas(self.tracks),
-                                  box_areas(self.detections))
-        return self._full[track_rows][:, det_rows]
+        return self.full[track_rows][:, det_rows]
+
+
+#: ``_match``'s factor when the similarity is the IoU alone.
+_NO_FACTOR = np.ones((0, 0))
+
+
+@kernel
+def _match(iou, track_rows, det_rows, factor, track_classes, det_classes, mask_classes, max_cost,
+           track_free, det_free, matches, count):
+    """One association step: match ``track_rows`` with ``det_rows`` by similarity IoU x
+    ``factor`` (0 across classes under ``mask_classes``), cost 1 - similarity at most
+    ``max_cost``. The pairs are written to ``matches[:, count:]`` and taken off the free masks;
+    returns the new count."""
+    cost = np.empty((len(track_rows), len(det_rows)))
+    for a in range(len(track_rows)):
+        for b in range(len(det_rows)):
+            similarity = iou[track_rows[a], det_rows[b]]
+            if factor.size:
+                similarity *= factor[a, b]
+            if mask_classes:
+                track_class, det_class = track_classes[track_rows[a]], det_classes[det_rows[b]]
+                if not (track_class == det_class or track_class < 0 or det_class < 0):
+                    similarity = 0.0
+            cost[a, b] = 1.0 - similarity
+    rows, cols = assign(cost, max_cost)
+    for k in range(len(rows)):
+        track, detection = track_rows[rows[k]], det_rows[cols[k]]
+        matches[0, count] = track
+        matches[1, count] = detection
+        track_free[track] = False
+        det_free[detection] = False
+        count += 1
+    return count
 
 
 class _Embeddings:
