@@ -16,6 +16,8 @@ $(STAMP): pyproject.toml
 	# TrackEval (HOTA reference for the tests) pins the GUI build of OpenCV; we use the
 	# headless one, so take TrackEval alone.
 	$(BIN)/python -m pip install -q --no-deps "trackeval==1.3.0"
+	# Compile the tracker's kernels once (numba caches them beside the source).
+	$(BIN)/python -m sftrack.compiled
 	touch $(STAMP)
 
 install: $(STAMP)

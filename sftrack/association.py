@@ -29,20 +29,29 @@ def assign(cost, max_cost):
     Among matchings it first maximises the number of admissible matches, then minimises their
     total cost.
     """
+    # Plain loops throughout: numba compiles them far faster than numpy's array API.
     n, m = cost.shape
     admissible = cost <= max_cost
-    row_degree = admissible.sum(axis=1)
-    col_degree = admissible.sum(axis=0)
-    rows = np.flatnonzero(row_degree)
-    if len(rows) == 0:
-        return rows, rows
-    if row_degree.max() == 1 and col_degree.max() == 1:
+    row_degree = np.zeros(n, dtype=np.int64)
+    col_degree = np.zeros(m, dtype=np.int64)
+    partner = np.full(n, -1, dtype=np.int64)
+    for i in range(n):
+        for j in range(m):
+            if admissible[i, j]:
+                row_degree[i] += 1
+                col_degree[j] += 1
+                if partner[i] < 0:
+                    partner[i] = j
+    rows = _positive(row_degree)
+    forced = True
+    for degree in row_degree:
+        forced &= degree <= 1
+    for degree in col_degree:
+        forced &= degree <= 1
+    if forced or len(rows) == 0:
         # Each candidate has exactly one admissible partner: the matching is forced.
-        partners = np.empty(len(rows), dtype=np.int64)
-        for k in range(len(rows)):
-            partners[k] = np.argmax(admissible[rows[k]])
-        return rows, partners
-    cols = np.flatnonzero(col_degree)
+        return rows, partner[rows]
+    cols = _positive(col_degree)
     sub_cost = np.empty((len(rows), len(cols)))
     magnitudes = np.empty(len(rows) * len(cols))
     count = 0
@@ -60,10 +69,27 @@ def assign(cost, max_cost):
             if not admissible[rows[a], cols[b]]:
                 sub_cost[a, b] = penalty
     solved_rows, solved_cols = linear_sum_assignment(sub_cost)
-    keep = np.empty(len(solved_rows), dtype=np.bool_)
+    matched_rows = np.empty(len(solved_rows), dtype=np.int64)
+    matched_cols = np.empty(len(solved_rows), dtype=np.int64)
+    count = 0
     for k in range(len(solved_rows)):
-        keep[k] = admissible[rows[solved_rows[k]], cols[solved_cols[k]]]
-    return rows[solved_rows[keep]], cols[solved_cols[keep]]
+        row, col = rows[solved_rows[k]], cols[solved_cols[k]]
+        if admissible[row, col]:
+            matched_rows[count], matched_cols[count] = row, col
+            count += 1
+    return matched_rows[:count], matched_cols[:count]
+
+
+@kernel
+def _positive(counts):
+    """Positions of the positive entries."""
+    out = np.empty(len(counts), dtype=np.int64)
+    count = 0
+    for i in range(len(counts)):
+        if counts[i] > 0:
+            out[count] = i
+            count += 1
+    return out[:count]
 
 
 @kernel
@@ -109,7 +135,13 @@ def linear_sum_assignment(cost):
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty
     transpose = m < n
-    work = cost.T.copy() if transpose else cost.copy()
+    work = np.empty((m, n) if transpose else (n, m))
+    for i in range(n):
+        for j in range(m):
+            if transpose:
+                work[j, i] = cost[i, j]
+            else:
+                work[i, j] = cost[i, j]
     if transpose:
         n, m = m, n
     u = np.zeros(n)
@@ -172,8 +204,12 @@ def linear_sum_assignment(cost):
             if i == current:
                 break
     if transpose:
-        order = np.argsort(col4row)
-        return col4row[order], order
+        # By original row: the inverse permutation of col4row (whose entries are distinct).
+        solved_cols = np.full(m, -1, dtype=np.int64)
+        for i in range(n):
+            solved_cols[col4row[i]] = i
+        solved_rows = _positive(solved_cols + 1)
+        return solved_rows, solved_cols[solved_rows]
     return np.arange(n), col4row
 
 

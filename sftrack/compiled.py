@@ -16,3 +16,26 @@ import numba
 
 #: ``@kernel`` compiles a function in nopython mode, cached, releasing the GIL.
 kernel = numba.njit(cache=True, nogil=True)
+
+
+def warm_up() -> None:
+    """Compile every kernel, or load it from the cache: a short synthetic sequence tracked
+    without and with images, and a lone box (a one-row track table is a contiguous column, a
+    type of its own to numba). ``make install`` runs this, so the first scan after installing
+    does not wait for the compiler (about half a minute)."""
+    import pandas as pd
+
+    from sftrack.synthetic import SceneConfig, render_frame, simulate_detections, simulate_scene
+    from sftrack.tracker import preset_config, track_detections
+
+    scene = simulate_scene(SceneConfig(frames=12, fast=True), seed=0)
+    detections = simulate_detections(scene.truth, seed=0, frames=12)
+    lone = pd.DataFrame({"frame": [1, 2, 3], "left": 10.0, "top": 10.0, "width": 20.0,
+                         "height": 10.0, "score": 0.9, "category": 1})
+    for images in (None, lambda frame: render_frame(scene, frame)):
+        for table in (detections, lone):
+            track_detections(table, preset_config("sftrack"), images=images)
+
+
+if __name__ == "__main__":
+    warm_up()

@@ -30,8 +30,9 @@ from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from sftrack.association import box_areas
-from sftrack.compiled import kernel
+# Candidate pairs expanded per vectorised block: bounds the temporary arrays (a few hundred MB
+# at most) whatever the number of boxes per frame.
+_PAIRS_PER_BLOCK = 4_000_000
 
 
 def frame_pair_ious(
@@ -51,7 +52,7 @@ def frame_pair_ious(
     """
     if not min_iou >= 0.0:
         raise ValueError(f"min_iou must be >= 0 (pairs are pruned by overlap), got {min_iou!r}")
-    return _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, False, min_iou)
+    return _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, _pair_iou, min_iou)
 
 
 def frame_pair_coverage(
@@ -65,103 +66,67 @@ def frame_pair_coverage(
     Returns ``(index_a, index_b, coverage)`` with coverage = area(a ∩ b) / area(a) > 0, ordered
     like :func:`frame_pair_ious`. Used for ignore regions ("is this box mostly inside one?").
     """
-    return _frame_pairs(frames_a, boxes_a, frames_b, regions_b, True, 0.0)
+    return _frame_pairs(frames_a, boxes_a, frames_b, regions_b, _pair_coverage, 0.0)
 
 
-def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, coverage, minimum):
+def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, measure, minimum):
     frames_a, xa = _frames_and_corners(frames_a, boxes_a, "a")
     frames_b, xb = _frames_and_corners(frames_b, boxes_b, "b")
-    return _sweep_frames(frames_a.astype(np.float64), xa, frames_b.astype(np.float64), xb,
-                         coverage, float(minimum))
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64))
+    if len(frames_a) == 0 or len(frames_b) == 0:
+        return empty
 
+    # Two boxes of one frame overlap horizontally iff one starts inside the other: either
+    # a.x1 <= b.x1 < a.x2, or b.x1 < a.x1 < b.x2. With both sides sorted by (frame, x1) each case
+    # is one contiguous run per box, found by binary search on a single key
+    # frame rank * span + x1 (span exceeds any x range, so frames never mix). The key's rounding
+    # is covered by a margin far smaller than the gap between frames; the exact inequalities are
+    # re-checked on the coordinates.
+    all_frames = np.unique(np.concatenate([frames_a, frames_b]))
+    low = min(xa[:, 0].min(), xb[:, 0].min())
+    high = max(xa[:, 2].max(), xb[:, 2].max())
+    span = 2.0 * (high - low) + 16.0
+    base_a = np.searchsorted(all_frames, frames_a) * span - low
+    base_b = np.searchsorted(all_frames, frames_b) * span - low
+    margin = 16 * np.finfo(np.float64).eps * (len(all_frames) + 1) * span + 1e-12
+    # Ties in the key need no particular order: the result is sorted at the end.
+    order_a = np.argsort(base_a + xa[:, 0])
+    order_b = np.argsort(base_b + xb[:, 0])
+    # Work in sorted order (binary searches with sorted queries are cache friendly), with one
+    # contiguous array per coordinate (gathers of single columns are the cheapest).
+    a = _Corners(xa[order_a])
+    b = _Corners(xb[order_b])
+    base_a, base_b = base_a[order_a], base_b[order_b]
+    start_a = base_a + a.x1
+    start_b = base_b + b.x1
 
-@kernel
-def _sweep_frames(frames_a, xa, frames_b, xb, coverage, minimum):
-    """``_frame_pairs`` on xyxy corners: per frame, both sides sorted by x1; two boxes overlap
-    horizontally iff one starts inside the other (a.x1 <= b.x1 < a.x2, or b.x1 < a.x1 < b.x2),
-    so each box's candidates are one run of the other side, found by binary search."""
-    order_a, order_b = _by_frame_then_x1(frames_a, xa), _by_frame_then_x1(frames_b, xb)
-    area_a, area_b = box_areas(xa), box_areas(xb)
-    x1_a, x1_b = xa[order_a, 0], xb[order_b, 0]
-    capacity = 16 + 2 * (len(xa) + len(xb))
-    found_a = np.empty(capacity, dtype=np.int64)
-    found_b = np.empty(capacity, dtype=np.int64)
-    value = np.empty(capacity)
-    count = 0
-    start_a = start_b = 0
-    while start_a < len(order_a) and start_b < len(order_b):
-        frame_a, frame_b = frames_a[order_a[start_a]], frames_b[order_b[start_b]]
-        end_a, end_b = start_a, start_b
-        while end_a < len(order_a) and frames_a[order_a[end_a]] == frame_a:
-            end_a += 1
-        while end_b < len(order_b) and frames_b[order_b[end_b]] == frame_b:
-            end_b += 1
-        if frame_a < frame_b:
-            start_a = end_a
-            continue
-        if frame_b < frame_a:
-            start_b = end_b
-            continue
-        first = count
-        for case in range(2):
-            # Case 0: b starts inside a. Case 1: a starts strictly inside b.
-            owners, others = (order_a, order_b) if case == 0 else (order_b, order_a)
-            x_owner, x_other = (xa, xb) if case == 0 else (xb, xa)
-            starts = x1_b if case == 0 else x1_a
-            begin, end = (start_b, end_b) if case == 0 else (start_a, end_a)
-            for k in range(start_a if case == 0 else start_b, end_a if case == 0 else end_b):
-                owner = owners[k]
-                left, right = x_owner[owner, 0], x_owner[owner, 2]
-                j = begin + (np.searchsorted(starts[begin:end], left, side="left") if case == 0
-                             else np.searchsorted(starts[begin:end], left, side="right"))
-                while j < end and starts[j] < right:
-                    i_a, i_b = (owner, others[j]) if case == 0 else (others[j], owner)
-                    width = max(min(xa[i_a, 2], xb[i_b, 2]) - max(xa[i_a, 0], xb[i_b, 0]), 0.0)
-                    height = max(min(xa[i_a, 3], xb[i_b, 3]) - max(xa[i_a, 1], xb[i_b, 1]), 0.0)
-                    intersection = width * height
-                    measured = 0.0
-                    if intersection > 0:
-                        measured = intersection / (area_a[i_a] if coverage else
-                                                   area_a[i_a] + area_b[i_b] - intersection)
-                    if measured > minimum:
-                        if count == capacity:
-                            capacity *= 2
-                            found_a = _grown(found_a, capacity)
-                            found_b = _grown(found_b, capacity)
-                            value = _grown(value, capacity)
-                        found_a[count], found_b[count], value[count] = i_a, i_b, measured
-                        count += 1
-                    j += 1
-        # This frame's pairs by index_a, then index_b.
-        keys = found_a[first:count] * len(xb) + found_b[first:count]
-        order = first + np.argsort(keys)
-        found_a[first:count] = found_a[order]
-        found_b[first:count] = found_b[order]
-        value[first:count] = value[order]
-        start_a, start_b = end_a, end_b
-    return found_a[:count].copy(), found_b[:count].copy(), value[:count].copy()
+    found_a, found_b = [], []
+    # Case 1: b starts inside a (runs over sorted b, one per a).
+    first = np.searchsorted(start_b, start_a - margin, side="left")
+    last = np.searchsorted(start_b, base_a + a.x2 + margin, side="left")
+    for rows_a, rows_b in _expand_runs(first, last):
+        x1 = b.x1[rows_b]
+        exact = (x1 >= a.x1[rows_a]) & (x1 < a.x2[rows_a])
+        found_a.append(rows_a[exact])
+        found_b.append(rows_b[exact])
+    # Case 2: a starts strictly inside b (runs over sorted a, one per b).
+    first = np.searchsorted(start_a, start_b - margin, side="left")
+    last = np.searchsorted(start_a, base_b + b.x2 + margin, side="left")
+    for rows_b, rows_a in _expand_runs(first, last):
+        x1 = a.x1[rows_a]
+        exact = (x1 > b.x1[rows_b]) & (x1 < b.x2[rows_b])
+        found_a.append(rows_a[exact])
+        found_b.append(rows_b[exact])
 
-
-@kernel
-def _grown(array, capacity):
-    out = np.empty(capacity, dtype=array.dtype)
-    out[:len(array)] = array
-    return out
-
-
-@kernel
-def _by_frame_then_x1(frames, corners):
-    """Row order by frame, then x1 (ties in any order)."""
-    order = np.argsort(frames, kind="mergesort")
-    start = 0
-    while start < len(order):
-        end = start
-        while end < len(order) and frames[order[end]] == frames[order[start]]:
-            end += 1
-        group = order[start:end]
-        order[start:end] = group[np.argsort(corners[group, 0])]
-        start = end
-    return order
+    sorted_a = np.concatenate(found_a) if found_a else np.zeros(0, np.int64)
+    sorted_b = np.concatenate(found_b) if found_b else np.zeros(0, np.int64)
+    value = measure(a, sorted_a, b, sorted_b)
+    keep = value > minimum
+    index_a = order_a[sorted_a[keep]]
+    index_b = order_b[sorted_b[keep]]
+    value = value[keep]
+    order = order_by(frames_a[index_a], index_a, index_b, unique=True)
+    return index_a[order].astype(np.int64), index_b[order].astype(np.int64), value[order]
 
 
 def order_by(*keys: np.ndarray, unique: bool = False) -> np.ndarray:
@@ -186,6 +151,64 @@ def order_by(*keys: np.ndarray, unique: bool = False) -> np.ndarray:
         packed *= span
         packed += key - low
     return np.argsort(packed)
+
+
+class _Corners:
+    """Boxes as separate contiguous x1, y1, x2, y2 arrays plus their areas."""
+
+    def __init__(self, xyxy: np.ndarray):
+        self.x1 = np.ascontiguousarray(xyxy[:, 0])
+        self.y1 = np.ascontiguousarray(xyxy[:, 1])
+        self.x2 = np.ascontiguousarray(xyxy[:, 2])
+        self.y2 = np.ascontiguousarray(xyxy[:, 3])
+        self.area = np.maximum(self.x2 - self.x1, 0.0) * np.maximum(self.y2 - self.y1, 0.0)
+
+
+def _intersection(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
+    width = np.minimum(a.x2[rows_a], b.x2[rows_b])
+    width -= np.maximum(a.x1[rows_a], b.x1[rows_b])
+    np.maximum(width, 0.0, out=width)
+    height = np.minimum(a.y2[rows_a], b.y2[rows_b])
+    height -= np.maximum(a.y1[rows_a], b.y1[rows_b])
+    np.maximum(height, 0.0, out=height)
+    width *= height
+    return width
+
+
+def _pair_iou(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
+    """IoU of box pairs, with the operation order of py-motmetrics (bit-identical values)."""
+    intersection = _intersection(a, rows_a, b, rows_b)
+    union = a.area[rows_a] + b.area[rows_b]
+    union -= intersection
+    out = np.zeros_like(intersection)
+    np.divide(intersection, union, out=out, where=intersection > 0)
+    return out
+
+
+def _pair_coverage(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
+    """Fraction of each box ``a`` covered by its paired ``b`` (0 for empty boxes)."""
+    intersection = _intersection(a, rows_a, b, rows_b)
+    out = np.zeros_like(intersection)
+    np.divide(intersection, a.area[rows_a], out=out, where=intersection > 0)
+    return out
+
+
+def _expand_runs(first: np.ndarray, last: np.ndarray):
+    """Yield (owner, position) arrays listing every position in [first[i], last[i]) for each
+    owner i, in blocks of at most ``_PAIRS_PER_BLOCK`` pairs (at least one owner per block)."""
+    counts = np.maximum(last - first, 0)
+    cumulative = np.cumsum(counts)
+    begin = 0
+    while begin < len(counts):
+        budget_end = (cumulative[begin - 1] if begin else 0) + _PAIRS_PER_BLOCK
+        end = max(int(np.searchsorted(cumulative, budget_end, side="right")), begin + 1)
+        block = counts[begin:end]
+        total = int(block.sum())
+        if total:
+            owners = np.repeat(np.arange(begin, end), block)
+            run_starts = np.repeat(np.cumsum(block) - block, block)
+            yield owners, first[owners] + (np.arange(total) - run_starts)
+        begin = end
 
 
 def match_boxes_per_frame(

@@ -602,19 +602,32 @@ def _birth_candidates(high, low, det_free, scores, boxes, floats, matched_rows,
     """The free high detections that score enough to start a track, and (with low-detection
     initiation) the free low ones not on top of a track matched this frame or being born now:
     such a detection is a duplicate detection of that object, not a new one."""
-    born_high = high[det_free[high] & (scores[high] >= new_track_threshold)]
-    candidates = low[det_free[low]]
+    born_high = np.empty(len(high), dtype=np.int64)
+    high_count = 0
+    for detection in high:
+        if det_free[detection] and scores[detection] >= new_track_threshold:
+            born_high[high_count] = detection
+            high_count += 1
+    born_high = born_high[:high_count]
+    candidates = np.empty(len(low), dtype=np.int64)
     if not low_confidence_init:
         return born_high, candidates[:0]
-    occupied = np.concatenate((floats[matched_rows][:, LAST_BOX:LAST_BOX + 4].copy(),
-                               boxes[born_high]))
-    if len(candidates) == 0 or len(occupied) == 0:
-        return born_high, candidates
-    overlap = _iou_tlwh(boxes[candidates], occupied)
-    keep = np.empty(len(candidates), dtype=np.bool_)
-    for k in range(len(candidates)):
-        keep[k] = overlap[k].max() <= low_init_max_iou
-    return born_high, candidates[keep]
+    occupied = np.empty((len(matched_rows) + high_count, 4))
+    for k in range(len(matched_rows)):
+        occupied[k] = floats[matched_rows[k], LAST_BOX:LAST_BOX + 4]
+    for k in range(high_count):
+        occupied[len(matched_rows) + k] = boxes[born_high[k]]
+    overlap = _iou_tlwh(boxes[low], occupied)
+    count = 0
+    for k in range(len(low)):
+        if det_free[low[k]]:
+            most = 0.0
+            for value in overlap[k]:
+                most = max(most, value)
+            if len(occupied) == 0 or most <= low_init_max_iou:
+                candidates[count] = low[k]
+                count += 1
+    return born_high, candidates[:count]
 
 
 @kernel
@@ -752,12 +765,20 @@ def _frame_iou(mean, track_classes, det_tlwh, det_classes, class_aware):
     """IoU of the predicted track boxes with the frame's detections, and whether the classes
     were separated (``CLASS_SEPARATION``)."""
     tracks, detections = _state_corners(mean), _tlwh_corners(det_tlwh)
-    separated = class_aware and (track_classes >= 0).all() and (det_classes >= 0).all()
+    separated = class_aware
+    for category in track_classes:
+        separated &= category >= 0
+    for category in det_classes:
+        separated &= category >= 0
     if separated:
         for i in range(len(tracks)):
-            tracks[i, 0::2] += track_classes[i] * CLASS_SEPARATION
+            shift = track_classes[i] * CLASS_SEPARATION
+            tracks[i, 0] += shift
+            tracks[i, 2] += shift
         for j in range(len(detections)):
-            detections[j, 0::2] += det_classes[j] * CLASS_SEPARATION
+            shift = det_classes[j] * CLASS_SEPARATION
+            detections[j, 0] += shift
+            detections[j, 2] += shift
     return iou_xyxy(tracks, detections), separated
 
 
