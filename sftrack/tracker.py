@@ -32,8 +32,11 @@ motion); and low detections may re-attach lost tracks (``motion_only_reattach_lo
 objects rarely score above 0.5, so this is what lets tracking from ground-truth-derived or weak
 detections work at all.
 
-All per-track state lives in a handful of arrays (one row per track), so every step is a few
-array operations over all tracks, whatever their number.
+All per-track state lives in a handful of arrays (one row per track). A frame's few dozen boxes
+made numpy's cost per call the tracker's bill, so the steps over those arrays (prediction,
+overlap, each association, the match bookkeeping, births, duplicates, the report) are compiled
+kernels (``sftrack.compiled``): the same arithmetic, the same tracks, about three times faster.
+``update`` strings them together and keeps what needs Python: the appearance cues on images.
 """
 
 from __future__ import annotations
