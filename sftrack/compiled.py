@@ -21,10 +21,11 @@ kernel = numba.njit(cache=True, nogil=True)
 def warm_up() -> None:
     """Compile every kernel, or load it from the cache: a short synthetic sequence tracked
     without and with images, and a lone box (a one-row track table is a contiguous column, a
-    type of its own to numba). ``make install`` runs this, so the first scan after installing
-    does not wait for the compiler (about half a minute)."""
+    type of its own to numba); the sequence's boxes paired by frame. ``make install`` runs this,
+    so the first scan after installing does not wait for the compiler (about half a minute)."""
     import pandas as pd
 
+    from sftrack.matching import frame_pair_coverage, frame_pair_ious
     from sftrack.synthetic import SceneConfig, render_frame, simulate_detections, simulate_scene
     from sftrack.tracker import preset_config, track_detections
 
@@ -35,6 +36,9 @@ def warm_up() -> None:
     for images in (None, lambda frame: render_frame(scene, frame)):
         for table in (detections, lone):
             track_detections(table, preset_config("sftrack"), images=images)
+    frames, boxes = detections["frame"].to_numpy(), detections[["left", "top", "width", "height"]]
+    for pairs in (frame_pair_ious, frame_pair_coverage):
+        pairs(frames, boxes.to_numpy(), frames, boxes.to_numpy())
 
 
 if __name__ == "__main__":

@@ -5,9 +5,9 @@ detections) are compared frame by frame. Doing that with one Python loop per fra
 IoU matrix per frame is slow; here every overlapping same-frame pair of the whole sequence is
 generated at once by a frame-grouped cross join: both sides are sorted by (frame, x1), and since
 two boxes overlap horizontally only if one starts inside the other, each box's partners form two
-contiguous runs found by binary search. The runs are expanded with ``np.repeat`` (no Python loop
-over boxes or pairs) and scored with one vectorised IoU; only horizontally overlapping pairs are
-ever scored (about 3 per real overlap on UAVDT).
+contiguous runs found by binary search, and a compiled kernel scores the runs' pairs (no
+temporary array of candidates); only horizontally overlapping pairs are ever scored (about 3 per
+real overlap on UAVDT).
 
 Matching is the classic CLEAR-MOT assignment: among pairs whose IoU reaches the threshold, take
 as many one-to-one matches as possible and, among those, the ones with the largest total IoU
@@ -30,9 +30,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-# Candidate pairs expanded per vectorised block: bounds the temporary arrays (a few hundred MB
-# at most) whatever the number of boxes per frame.
-_PAIRS_PER_BLOCK = 4_000_000
+from sftrack.association import box_areas
+from sftrack.compiled import kernel
 
 
 def frame_pair_ious(
@@ -52,7 +51,7 @@ def frame_pair_ious(
     """
     if not min_iou >= 0.0:
         raise ValueError(f"min_iou must be >= 0 (pairs are pruned by overlap), got {min_iou!r}")
-    return _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, _pair_iou, min_iou)
+    return _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, False, min_iou)
 
 
 def frame_pair_coverage(
@@ -66,10 +65,10 @@ def frame_pair_coverage(
     Returns ``(index_a, index_b, coverage)`` with coverage = area(a ∩ b) / area(a) > 0, ordered
     like :func:`frame_pair_ious`. Used for ignore regions ("is this box mostly inside one?").
     """
-    return _frame_pairs(frames_a, boxes_a, frames_b, regions_b, _pair_coverage, 0.0)
+    return _frame_pairs(frames_a, boxes_a, frames_b, regions_b, True, 0.0)
 
 
-def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, measure, minimum):
+def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, coverage, minimum):
     frames_a, xa = _frames_and_corners(frames_a, boxes_a, "a")
     frames_b, xb = _frames_and_corners(frames_b, boxes_b, "b")
     empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64))
@@ -92,39 +91,22 @@ def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, measure, minimum):
     # Ties in the key need no particular order: the result is sorted at the end.
     order_a = np.argsort(base_a + xa[:, 0])
     order_b = np.argsort(base_b + xb[:, 0])
-    # Work in sorted order (binary searches with sorted queries are cache friendly), with one
-    # contiguous array per coordinate (gathers of single columns are the cheapest).
-    a = _Corners(xa[order_a])
-    b = _Corners(xb[order_b])
+    # Work in sorted order (binary searches with sorted queries are cache friendly).
+    a, b = xa[order_a], xb[order_b]
     base_a, base_b = base_a[order_a], base_b[order_b]
-    start_a = base_a + a.x1
-    start_b = base_b + b.x1
+    start_a = base_a + a[:, 0]
+    start_b = base_b + b[:, 0]
 
-    found_a, found_b = [], []
-    # Case 1: b starts inside a (runs over sorted b, one per a).
-    first = np.searchsorted(start_b, start_a - margin, side="left")
-    last = np.searchsorted(start_b, base_a + a.x2 + margin, side="left")
-    for rows_a, rows_b in _expand_runs(first, last):
-        x1 = b.x1[rows_b]
-        exact = (x1 >= a.x1[rows_a]) & (x1 < a.x2[rows_a])
-        found_a.append(rows_a[exact])
-        found_b.append(rows_b[exact])
-    # Case 2: a starts strictly inside b (runs over sorted a, one per b).
-    first = np.searchsorted(start_a, start_b - margin, side="left")
-    last = np.searchsorted(start_a, base_b + b.x2 + margin, side="left")
-    for rows_b, rows_a in _expand_runs(first, last):
-        x1 = a.x1[rows_a]
-        exact = (x1 > b.x1[rows_b]) & (x1 < b.x2[rows_b])
-        found_a.append(rows_a[exact])
-        found_b.append(rows_b[exact])
-
-    sorted_a = np.concatenate(found_a) if found_a else np.zeros(0, np.int64)
-    sorted_b = np.concatenate(found_b) if found_b else np.zeros(0, np.int64)
-    value = measure(a, sorted_a, b, sorted_b)
-    keep = value > minimum
-    index_a = order_a[sorted_a[keep]]
-    index_b = order_b[sorted_b[keep]]
-    value = value[keep]
+    # Case 1: b starts inside a (runs over sorted b, one per a); case 2: a starts strictly
+    # inside b (runs over sorted a, one per b).
+    first_1 = np.searchsorted(start_b, start_a - margin, side="left")
+    last_1 = np.searchsorted(start_b, base_a + a[:, 2] + margin, side="left")
+    first_2 = np.searchsorted(start_a, start_b - margin, side="left")
+    last_2 = np.searchsorted(start_a, base_b + b[:, 2] + margin, side="left")
+    sorted_a, sorted_b, value = _scored_runs(a, b, first_1, last_1, first_2, last_2, coverage,
+                                             float(minimum))
+    index_a = order_a[sorted_a]
+    index_b = order_b[sorted_b]
     order = order_by(frames_a[index_a], index_a, index_b, unique=True)
     return index_a[order].astype(np.int64), index_b[order].astype(np.int64), value[order]
 
@@ -153,62 +135,53 @@ def order_by(*keys: np.ndarray, unique: bool = False) -> np.ndarray:
     return np.argsort(packed)
 
 
-class _Corners:
-    """Boxes as separate contiguous x1, y1, x2, y2 arrays plus their areas."""
+@kernel
+def _scored_runs(a, b, first_1, last_1, first_2, last_2, coverage, minimum):
+    """The pairs of the candidate runs (sorted xyxy boxes ``a`` and ``b``) that really overlap
+    horizontally, scored: IoU with the operation order of py-motmetrics (bit-identical values),
+    or with ``coverage`` the fraction of ``a`` that ``b`` covers; those above ``minimum``.
+    Returns (rows of a, rows of b, value)."""
+    area_a, area_b = box_areas(a), box_areas(b)
+    capacity = 16 + len(a) + len(b)
+    found_a = np.empty(capacity, dtype=np.int64)
+    found_b = np.empty(capacity, dtype=np.int64)
+    found = np.empty(capacity)
+    count = 0
+    for case in range(2):
+        owners = len(a) if case == 0 else len(b)
+        for owner in range(owners):
+            begin = first_1[owner] if case == 0 else first_2[owner]
+            end = last_1[owner] if case == 0 else last_2[owner]
+            for other in range(begin, end):
+                i, j = (owner, other) if case == 0 else (other, owner)
+                # Case 1: a.x1 <= b.x1 < a.x2. Case 2: b.x1 < a.x1 < b.x2.
+                if case == 0 and not (a[i, 0] <= b[j, 0] < a[i, 2]):
+                    continue
+                if case == 1 and not (b[j, 0] < a[i, 0] < b[j, 2]):
+                    continue
+                width = max(min(a[i, 2], b[j, 2]) - max(a[i, 0], b[j, 0]), 0.0)
+                height = max(min(a[i, 3], b[j, 3]) - max(a[i, 1], b[j, 1]), 0.0)
+                intersection = width * height
+                value = 0.0
+                if intersection > 0:
+                    value = intersection / (area_a[i] if coverage else
+                                            area_a[i] + area_b[j] - intersection)
+                if value > minimum:
+                    if count == capacity:
+                        capacity *= 2
+                        found_a, found_b, found = (_grown(found_a, capacity),
+                                                   _grown(found_b, capacity),
+                                                   _grown(found, capacity))
+                    found_a[count], found_b[count], found[count] = i, j, value
+                    count += 1
+    return found_a[:count], found_b[:count], found[:count]
 
-    def __init__(self, xyxy: np.ndarray):
-        self.x1 = np.ascontiguousarray(xyxy[:, 0])
-        self.y1 = np.ascontiguousarray(xyxy[:, 1])
-        self.x2 = np.ascontiguousarray(xyxy[:, 2])
-        self.y2 = np.ascontiguousarray(xyxy[:, 3])
-        self.area = np.maximum(self.x2 - self.x1, 0.0) * np.maximum(self.y2 - self.y1, 0.0)
 
-
-def _intersection(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
-    width = np.minimum(a.x2[rows_a], b.x2[rows_b])
-    width -= np.maximum(a.x1[rows_a], b.x1[rows_b])
-    np.maximum(width, 0.0, out=width)
-    height = np.minimum(a.y2[rows_a], b.y2[rows_b])
-    height -= np.maximum(a.y1[rows_a], b.y1[rows_b])
-    np.maximum(height, 0.0, out=height)
-    width *= height
-    return width
-
-
-def _pair_iou(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
-    """IoU of box pairs, with the operation order of py-motmetrics (bit-identical values)."""
-    intersection = _intersection(a, rows_a, b, rows_b)
-    union = a.area[rows_a] + b.area[rows_b]
-    union -= intersection
-    out = np.zeros_like(intersection)
-    np.divide(intersection, union, out=out, where=intersection > 0)
+@kernel
+def _grown(array, capacity):
+    out = np.empty(capacity, dtype=array.dtype)
+    out[:len(array)] = array
     return out
-
-
-def _pair_coverage(a: _Corners, rows_a: np.ndarray, b: _Corners, rows_b: np.ndarray) -> np.ndarray:
-    """Fraction of each box ``a`` covered by its paired ``b`` (0 for empty boxes)."""
-    intersection = _intersection(a, rows_a, b, rows_b)
-    out = np.zeros_like(intersection)
-    np.divide(intersection, a.area[rows_a], out=out, where=intersection > 0)
-    return out
-
-
-def _expand_runs(first: np.ndarray, last: np.ndarray):
-    """Yield (owner, position) arrays listing every position in [first[i], last[i]) for each
-    owner i, in blocks of at most ``_PAIRS_PER_BLOCK`` pairs (at least one owner per block)."""
-    counts = np.maximum(last - first, 0)
-    cumulative = np.cumsum(counts)
-    begin = 0
-    while begin < len(counts):
-        budget_end = (cumulative[begin - 1] if begin else 0) + _PAIRS_PER_BLOCK
-        end = max(int(np.searchsorted(cumulative, budget_end, side="right")), begin + 1)
-        block = counts[begin:end]
-        total = int(block.sum())
-        if total:
-            owners = np.repeat(np.arange(begin, end), block)
-            run_starts = np.repeat(np.cumsum(block) - block, block)
-            yield owners, first[owners] + (np.arange(total) - run_starts)
-        begin = end
 
 
 def match_boxes_per_frame(
