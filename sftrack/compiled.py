@@ -1,8 +1,9 @@
-"""The decorator for the tracker's compiled kernels (numba).
+"""The decorator for the compiled kernels (numba) of the tracker and of the box pairing.
 
 A frame of aerial traffic holds a few dozen boxes, so in the tracker numpy's cost per call, not
 the arithmetic, was the bill: about 400 array calls a frame. A kernel does one step's work in a
-single call, in plain loops.
+single call, in plain loops. ``sftrack.matching`` scores its candidate box pairs the same way,
+without expanding them into temporary arrays.
 
 Kernels use only IEEE operations, in the order of the numpy expressions they stand for, and no
 ``fastmath``, so they give the same bits (the tests check that against those expressions).
