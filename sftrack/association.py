@@ -221,12 +221,18 @@ def iou_xyxy(a, b):
     out = np.empty((len(a), len(b)))
     for i in range(len(a)):
         for j in range(len(b)):
-            width = max(min(a[i, 2], b[j, 2]) - max(a[i, 0], b[j, 0]), 0.0)
-            height = max(min(a[i, 3], b[j, 3]) - max(a[i, 1], b[j, 1]), 0.0)
-            intersection = width * height
+            intersection = intersection_area(a, i, b, j)
             union = max(area_a[i] + area_b[j] - intersection, 1e-12)
             out[i, j] = intersection / union
     return out
+
+
+@kernel
+def intersection_area(a, i, b, j):
+    """Area shared by xyxy boxes ``a[i]`` and ``b[j]``, in py-motmetrics' operation order."""
+    width = max(min(a[i, 2], b[j, 2]) - max(a[i, 0], b[j, 0]), 0.0)
+    height = max(min(a[i, 3], b[j, 3]) - max(a[i, 1], b[j, 1]), 0.0)
+    return width * height
 
 
 @kernel
@@ -237,8 +243,17 @@ def box_areas(xyxy):
     return out
 
 
-def class_compatible(track_classes: np.ndarray, detection_classes: np.ndarray) -> np.ndarray:
-    """(N, M) True where a track may take a detection: same class, or either class unknown (< 0)."""
-    t = np.asarray(track_classes)[:, None]
-    d = np.asarray(detection_classes)[None, :]
-    return (t == d) | (t < 0) | (d < 0)
+@kernel
+def class_compatible(track_classes, detection_classes):
+    """(N, M) True where a track may take a detection (``classes_compatible``)."""
+    out = np.empty((len(track_classes), len(detection_classes)), dtype=np.bool_)
+    for i in range(len(track_classes)):
+        for j in range(len(detection_classes)):
+            out[i, j] = classes_compatible(track_classes[i], detection_classes[j])
+    return out
+
+
+@kernel
+def classes_compatible(track_class, detection_class):
+    """Whether a track may take a detection: the same class, or either unknown (< 0)."""
+    return track_class == detection_class or track_class < 0 or detection_class < 0

@@ -9,12 +9,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from sftrack.compiled import kernel
+
 
 def tlwh_to_xyxy(boxes: np.ndarray) -> np.ndarray:
-    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    out = boxes.copy()
-    out[:, 2:] += boxes[:, :2]
-    return out
+    return tlwh_corners(np.ascontiguousarray(boxes, dtype=np.float64).reshape(-1, 4))
+
+
+@kernel
+def tlwh_corners(tlwh):
+    """``tlwh_to_xyxy`` for kernels: an (N, 4) float64 array."""
+    corners = tlwh.copy()
+    for i in range(len(tlwh)):
+        corners[i, 2] += tlwh[i, 0]
+        corners[i, 3] += tlwh[i, 1]
+    return corners
 
 
 def xyxy_to_tlwh(boxes: np.ndarray) -> np.ndarray:
@@ -34,11 +43,19 @@ def tlwh_to_xyah(boxes: np.ndarray) -> np.ndarray:
 
 
 def xyah_to_tlwh(states: np.ndarray) -> np.ndarray:
-    states = np.asarray(states, dtype=np.float64).reshape(-1, 4)
-    out = np.empty_like(states)
-    out[:, 2] = states[:, 2] * states[:, 3]
-    out[:, 3] = states[:, 3]
-    out[:, :2] = states[:, :2] - out[:, 2:] / 2
+    return state_boxes(np.ascontiguousarray(states, dtype=np.float64).reshape(-1, 4))
+
+
+@kernel
+def state_boxes(states):
+    """``xyah_to_tlwh`` for kernels: the first four columns of (N, >= 4) float64 states, such as
+    the Kalman filter's (cx, cy, a, h, velocities)."""
+    out = np.empty((len(states), 4))
+    for i in range(len(states)):
+        out[i, 2] = states[i, 2] * states[i, 3]
+        out[i, 3] = states[i, 3]
+        out[i, 0] = states[i, 0] - out[i, 2] / 2
+        out[i, 1] = states[i, 1] - out[i, 3] / 2
     return out
 
 

@@ -30,7 +30,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from sftrack.association import box_areas
+from sftrack.association import box_areas, intersection_area
 from sftrack.compiled import kernel
 
 
@@ -159,9 +159,7 @@ def _scored_runs(a, b, first_1, last_1, first_2, last_2, coverage, minimum):
                     continue
                 if case == 1 and not (b[j, 0] < a[i, 0] < b[j, 2]):
                     continue
-                width = max(min(a[i, 2], b[j, 2]) - max(a[i, 0], b[j, 0]), 0.0)
-                height = max(min(a[i, 3], b[j, 3]) - max(a[i, 1], b[j, 1]), 0.0)
-                intersection = width * height
+                intersection = intersection_area(a, i, b, j)
                 value = 0.0
                 if intersection > 0:
                     value = intersection / (area_a[i] if coverage else

@@ -62,7 +62,8 @@ from sftrack.appearance import (
     normalise_rows,
     scaled_images,
 )
-from sftrack.association import assign, class_compatible, iou_xyxy, mask_indices
+from sftrack.association import assign, class_compatible, classes_compatible, iou_xyxy, mask_indices
+from sftrack.boxes import state_boxes, tlwh_corners
 from sftrack.camera_motion import (
     COMPENSATION_MODES,
     CameraMotionConfig,
@@ -620,16 +621,16 @@ def _birth_candidates(high, low, det_free, scores, boxes, floats, matched_rows,
         occupied[k] = floats[matched_rows[k], LAST_BOX:LAST_BOX + 4]
     for k in range(high_count):
         occupied[len(matched_rows) + k] = boxes[born_high[k]]
-    overlap = _iou_tlwh(boxes[low], occupied)
+    free = low[det_free[low]]
+    overlap = _iou_tlwh(boxes[free], occupied)
     count = 0
-    for k in range(len(low)):
-        if det_free[low[k]]:
-            most = 0.0
-            for value in overlap[k]:
-                most = max(most, value)
-            if len(occupied) == 0 or most <= low_init_max_iou:
-                candidates[count] = low[k]
-                count += 1
+    for k in range(len(free)):
+        most = 0.0
+        for value in overlap[k]:
+            most = max(most, value)
+        if len(occupied) == 0 or most <= low_init_max_iou:
+            candidates[count] = free[k]
+            count += 1
     return born_high, candidates[:count]
 
 
@@ -666,7 +667,7 @@ def _born_tracks(boxes, scores, classes, born, high_count, required_low, activat
 def _frame_report(floats, ints, flags, detection_index):
     """``FrameTracks`` fields of the confirmed tracked tracks, by public id, and of the
     unconfirmed ones that took a detection this frame, by key."""
-    boxes = _state_boxes(floats)
+    boxes = state_boxes(floats)
     reported = flags[:, TRACKED] & flags[:, ACTIVATED]
     tentative = flags[:, TRACKED] & ~flags[:, ACTIVATED] & (detection_index >= 0)
     return ((ints[reported, PUBLIC_ID], boxes[reported], floats[reported, SCORE],
@@ -679,7 +680,7 @@ def _frame_report(floats, ints, flags, detection_index):
 def _record_matches(floats, ints, flags, rows, dets, scores, frame):
     """Note the matches (track ``rows[k]`` took detection ``dets[k]``) after the Kalman update:
     score, frame and box of the last match, hits; the rows this match confirms, in order."""
-    boxes = _state_boxes(floats[rows])
+    boxes = state_boxes(floats[rows])
     confirmed = np.empty(len(rows), dtype=np.int64)
     count = 0
     for k in range(len(rows)):
@@ -722,22 +723,9 @@ def _measurements(tlwh):
 
 
 @kernel
-def _state_boxes(mean):
-    """The tlwh boxes of Kalman states (cx, cy, a, h, ...), as ``sftrack.boxes.xyah_to_tlwh``."""
-    out = np.empty((len(mean), 4))
-    for i in range(len(mean)):
-        out[i, 2] = mean[i, 2] * mean[i, 3]
-        out[i, 3] = mean[i, 3]
-        out[i, 0] = mean[i, 0] - out[i, 2] / 2
-        out[i, 1] = mean[i, 1] - out[i, 3] / 2
-    return out
-
-
-@kernel
 def _state_corners(mean):
-    """The xyxy boxes of Kalman states: the same float operations, so the same bits, as
-    ``tlwh_to_xyxy(xyah_to_tlwh(mean[:, :4]))``."""
-    corners = _state_boxes(mean)
+    """The xyxy boxes of Kalman states: ``tlwh_to_xyxy(xyah_to_tlwh(mean[:, :4]))``."""
+    corners = state_boxes(mean)
     for i in range(len(mean)):
         corners[i, 2] += corners[i, 0]
         corners[i, 3] += corners[i, 1]
@@ -745,17 +733,8 @@ def _state_corners(mean):
 
 
 @kernel
-def _tlwh_corners(tlwh):
-    corners = tlwh.copy()
-    for i in range(len(tlwh)):
-        corners[i, 2] += tlwh[i, 0]
-        corners[i, 3] += tlwh[i, 1]
-    return corners
-
-
-@kernel
 def _iou_tlwh(a, b):
-    return iou_xyxy(_tlwh_corners(a), _tlwh_corners(b))
+    return iou_xyxy(tlwh_corners(a), tlwh_corners(b))
 
 
 #: Under class-aware association with every class known, boxes of different classes are moved
@@ -767,7 +746,7 @@ CLASS_SEPARATION = 1e5
 def _frame_iou(mean, track_classes, det_tlwh, det_classes, class_aware):
     """IoU of the predicted track boxes with the frame's detections, and whether the classes
     were separated (``CLASS_SEPARATION``)."""
-    tracks, detections = _state_corners(mean), _tlwh_corners(det_tlwh)
+    tracks, detections = _state_corners(mean), tlwh_corners(det_tlwh)
     separated = class_aware
     for category in track_classes:
         separated &= category >= 0
@@ -835,10 +814,9 @@ def _match(iou, track_rows, det_rows, factor, track_classes, det_classes, mask_c
             similarity = iou[track_rows[a], det_rows[b]]
             if factor.size:
                 similarity *= factor[a, b]
-            if mask_classes:
-                track_class, det_class = track_classes[track_rows[a]], det_classes[det_rows[b]]
-                if not (track_class == det_class or track_class < 0 or det_class < 0):
-                    similarity = 0.0
+            if mask_classes and not classes_compatible(track_classes[track_rows[a]],
+                                                       det_classes[det_rows[b]]):
+                similarity = 0.0
             cost[a, b] = 1.0 - similarity
     rows, cols = assign(cost, max_cost)
     for k in range(len(rows)):

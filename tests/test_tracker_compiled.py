@@ -13,9 +13,9 @@ from scipy.optimize import linear_sum_assignment as scipy_linear_sum_assignment
 
 from sftrack import kalman
 from sftrack.association import assign, iou_xyxy, linear_sum_assignment, numpy_sum
-from sftrack.boxes import iou_matrix_xyxy, tlwh_to_xyah, tlwh_to_xyxy, xyah_to_tlwh
+from sftrack.boxes import iou_matrix_xyxy, state_boxes, tlwh_corners, tlwh_to_xyah, tlwh_to_xyxy
 from sftrack.camera_motion import compensate
-from sftrack.tracker import _measurements, _state_boxes, _state_corners
+from sftrack.tracker import _measurements, _state_corners
 
 
 def _random_costs(rng, trial):
@@ -86,15 +86,30 @@ def test_iou_kernel_is_the_iou_matrix():
         np.testing.assert_array_equal(iou_xyxy(a, b), iou_matrix_xyxy(a, b))
 
 
-def test_box_conversions_are_the_boxes_modules():
+def _numpy_tlwh_to_xyxy(tlwh):
+    out = tlwh.copy()
+    out[:, 2:] += tlwh[:, :2]
+    return out
+
+
+def _numpy_xyah_to_tlwh(states):
+    out = np.empty_like(states)
+    out[:, 2] = states[:, 2] * states[:, 3]
+    out[:, 3] = states[:, 3]
+    out[:, :2] = states[:, :2] - out[:, 2:] / 2
+    return out
+
+
+def test_box_conversions_are_the_numpy_expressions():
     rng = np.random.default_rng(4)
     tlwh = np.column_stack([rng.uniform(-50, 500, (300, 2)), rng.uniform(0, 60, (300, 2))])
     tlwh[::7, 3] = 0.0  # zero height: aspect 0
     np.testing.assert_array_equal(_measurements(tlwh), tlwh_to_xyah(tlwh))
+    np.testing.assert_array_equal(tlwh_corners(tlwh), _numpy_tlwh_to_xyxy(tlwh))
     states = np.column_stack([tlwh_to_xyah(tlwh), rng.normal(size=(300, 4))])
-    np.testing.assert_array_equal(_state_boxes(states), xyah_to_tlwh(states[:, :4]))
+    np.testing.assert_array_equal(state_boxes(states), _numpy_xyah_to_tlwh(states[:, :4]))
     np.testing.assert_array_equal(_state_corners(states),
-                                  tlwh_to_xyxy(xyah_to_tlwh(states[:, :4])))
+                                  _numpy_tlwh_to_xyxy(_numpy_xyah_to_tlwh(states[:, :4])))
 
 
 def _states(rng, n):
