@@ -50,5 +50,21 @@ def test_demo_refuses_a_non_empty_folder(tmp_path):
     (tmp_path / "keep.txt").write_text("mine")
     result = CliRunner().invoke(app, ["demo", str(tmp_path)])
     assert result.exit_code == 2
-    assert "not empty" in result.output
+    assert "not empty" in result.output and "no earlier demo output" in result.output
     assert (tmp_path / "keep.txt").read_text() == "mine"
+
+
+def test_demo_replaces_its_own_earlier_output(tmp_path):
+    from uavdt_refine.demo import DEMO_MARKER
+
+    out = tmp_path / "demo"
+    arguments = ["demo", str(out), "--sequences", "1", "--frames", "10", "--jobs", "1"]
+    first = CliRunner().invoke(app, arguments)
+    assert first.exit_code == 0, first.output
+    assert (out / DEMO_MARKER).is_file()
+    (out / "scan" / "stale.txt").write_text("from the first run")
+    second = CliRunner().invoke(app, arguments)
+    assert second.exit_code == 0, second.output
+    assert f"replacing the earlier demo output in {out}" in second.output
+    assert not (out / "scan" / "stale.txt").exists()
+    assert (out / "refined" / "GT" / "S0101_gt.txt").is_file()

@@ -172,8 +172,8 @@ def synth(
 
 @app.command()
 def demo(
-    out: Path = typer.Argument(Path("demo-output"), help="Folder for every output (must not "
-                               "exist or be empty)."),
+    out: Path = typer.Argument(Path("demo-output"), help="Folder for every output: new, empty, "
+                               "or an earlier demo's output (replaced)."),
     sequences: int = typer.Option(2, "--sequences", "-n", min=1, help="Synthetic sequences."),
     frames: int = typer.Option(150, "--frames", "-f", min=10, help="Frames per sequence."),
     seed: int = typer.Option(0, "--seed", help="Random seed of the synthetic data."),

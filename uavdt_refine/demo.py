@@ -7,6 +7,7 @@ with the command the summary prints.
 from __future__ import annotations
 
 import os
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,9 @@ import numpy as np
 PLACEMENT_IOU = 0.7
 """A box held for a true box at a lower IoU than this is misplaced (UAVDT's detection benchmark
 counts a match from IoU 0.7)."""
+
+DEMO_MARKER = ".uavdt-refine-demo"
+"""The file that marks a folder as the demo's own output, which a later demo may replace."""
 
 
 @dataclass(frozen=True)
@@ -40,7 +44,8 @@ def run_demo(
     jobs: int = 2,
     say: Callable[[str], None] = print,
 ) -> DemoOutputs:
-    """Run every stage into ``out`` (which must not exist yet, or be empty)."""
+    """Run every stage into ``out``: a new or empty folder, or an earlier demo's output (marked
+    by ``DEMO_MARKER``), which is deleted first; any other folder is refused."""
     from uavdt_refine.diff import diff_gt_dirs, format_diff_text
     from uavdt_refine.export import export_from_journal
     from uavdt_refine.scan import run_scan
@@ -48,7 +53,15 @@ def run_demo(
 
     out = Path(out).expanduser().resolve()
     if out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out} exists and is not empty; choose a new folder for the demo")
+        if not (out / DEMO_MARKER).is_file():
+            raise ValueError(f"{out} exists, is not empty and holds no earlier demo output; "
+                             "choose a new folder for the demo")
+        say(f"replacing the earlier demo output in {out} ...")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    # Marked before the first stage, so that an interrupted run is replaced by the next one too.
+    (out / DEMO_MARKER).write_text("written by `uavdt-refine demo`; a later demo replaces this "
+                                   "folder\n")
     dataset = out / "dataset"
     scan_dir = out / "scan"
     journal = out / "review.db"
