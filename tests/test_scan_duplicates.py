@@ -14,7 +14,13 @@ from scenes import track
 from uavdt_refine.duplicates import doubled_stretches, find_duplicates
 from uavdt_refine.formats import read_gt
 from uavdt_refine.proposals import empty_proposals
-from uavdt_refine.rules import RulesConfig, find_discrepancies, owned_overlap
+from uavdt_refine.rules import (
+    BoxPairs,
+    RulesConfig,
+    find_discrepancies,
+    owned_overlap,
+    sole_detected,
+)
 
 BOX = ["left", "top", "width", "height"]
 
@@ -75,6 +81,48 @@ def test_an_end_drawn_onto_a_neighbour_is_flagged_on_the_track_it_ends():
     late.loc[late["frame"] > 50, BOX] = on_neighbour[BOX].to_numpy() + [1.0, 1.0, 0.0, 0.0]
     gt = sorted_gt(neighbour, late, frame_span())
     assert flagged(find_duplicates(gt, RulesConfig())) == {4: list(range(51, 61))}
+
+
+def test_two_cars_the_detector_sees_apart_are_not_one_object_annotated_twice():
+    # Track 12's last ten boxes lie over car 11's (IoU 0.58): by the boxes alone an end drawn
+    # onto a neighbour, one object annotated twice.
+    lead = track(11, range(1, 101), 100.0, 100.0, vx=2.0)
+    parked = track(12, range(1, 61), 300.0, 100.0, vx=0.0)
+    parked.loc[parked["frame"] > 50, "left"] = lead.loc[lead["frame"].between(51, 60),
+                                                        "left"].to_numpy() + 8.0
+    gt = sorted_gt(lead, parked, frame_span())
+    twice = flagged(find_duplicates(gt, RulesConfig()))
+    assert twice == {12: list(range(51, 61))}
+
+    def scan(detections: pd.DataFrame, config: RulesConfig | None = None) -> dict:
+        config = config or RulesConfig()
+        pairs = BoxPairs.of(gt, detections)
+        return flagged(find_duplicates(gt, config, owned_overlap(gt, detections, pairs=pairs),
+                                       sole_detected(pairs, config.support_iou)))
+
+    # The detector sees both cars (each box is the best of a detection of its own) in three of
+    # the ten frames: two objects, left alone.
+    both = detections_on(pd.concat([lead, parked[parked["frame"] <= 53]], ignore_index=True))
+    assert scan(both) == {}
+    # In two of ten (under duplicate_apart_fraction 0.25) it does not tell them apart, ...
+    assert scan(detections_on(pd.concat(
+        [lead, parked[parked["frame"] <= 52]], ignore_index=True))) == twice
+    # ... nor when it sees one object only, as it would one object annotated twice; and a
+    # fraction of 1.0 never leaves a stretch out.
+    assert scan(detections_on(lead)) == twice
+    assert scan(both, RulesConfig(duplicate_apart_fraction=1.0)) == twice
+    with pytest.raises(ValueError, match="duplicate_apart_fraction"):
+        RulesConfig(duplicate_apart_fraction=1.5)
+
+
+def test_a_detection_is_the_sole_detection_of_the_gt_box_it_overlaps_most():
+    gt = sorted_gt(track(1, [5], 100.0, 100.0), track(2, [5], 104.0, 100.0),
+                   track(3, [5], 300.0, 100.0))
+    # One detection between boxes 1 and 2 (nearer 2), one on box 3 but off by half its width.
+    detections = pd.DataFrame({"frame": [5, 5], "left": [103.0, 315.0], "top": 100.0,
+                               "width": 30.0, "height": 20.0})
+    assert sole_detected(BoxPairs.of(gt, detections), 0.5).tolist() == [False, True, False]
+    assert sole_detected(BoxPairs.of(gt, detections), 0.3).tolist() == [False, True, True]
 
 
 def test_crossings_sequence_cuts_and_short_touches_are_not_duplicates():

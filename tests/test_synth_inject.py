@@ -21,7 +21,9 @@ from uavdt_refine.synth import (
     InjectionConfig,
     apply_injection,
     build_semireal,
+    detections_of,
     inject_errors,
+    one_box_per_object,
     read_injected,
 )
 
@@ -244,6 +246,26 @@ def test_semireal_root_from_the_real_fixture(tmp_path, fixture_gt_dir):
     assert len(motion) == 300
     second = build_semireal(fixture_gt_dir, tmp_path / "again", seed=1, frame_counts={"M0208": 300})
     assert tree_digest(second) == tree_digest(out)
+
+
+def test_the_simulated_detector_sees_an_object_annotated_twice_once():
+    def box(frame, ident, left):
+        return {"frame": frame, "id": ident, "left": left, "top": 50.0, "width": 30.0,
+                "height": 20.0}
+
+    # Frame 1: tracks 1 (3 boxes long) and 2 (2 boxes) on one car (IoU 0.88), track 3 on that
+    # car too but nearer 2 than 1, and track 4 alone. Frame 2: 1 and 2 apart; frame 3: 1 alone.
+    truth = pd.DataFrame([box(1, 2, 101.0), box(1, 1, 100.0), box(1, 3, 103.0),
+                          box(1, 4, 400.0), box(2, 1, 100.0), box(2, 2, 200.0),
+                          box(3, 1, 100.0)])
+    kept = one_box_per_object(truth)
+    # The longest track keeps its box; 2 and 3 overlap it by >= 0.5 and yield, in row order.
+    assert list(zip(kept["frame"], kept["id"], strict=True)) == [(1, 1), (1, 4), (2, 1), (2, 2),
+                                                                 (3, 1)]
+    assert one_box_per_object(truth.iloc[4:]).equals(truth.iloc[4:])
+    detections = pd.DataFrame({"frame": [1, 1, 1, 1, 2], "source": [1, 2, -1, -3, 2],
+                               "score": [0.9, 0.8, 0.3, 0.2, 0.7]})
+    assert detections_of(detections, kept)["source"].tolist() == [1, -1, -3, 2]
 
 
 @pytest.mark.realdata

@@ -25,6 +25,12 @@ Which of the two tracks gives up its boxes:
 - else (a handover, or a track that doubles another entirely) the one its detections fit
   worse, however slightly, and on a tie (no detections) the shorter track.
 
+Two vehicles close together can overlap that much too (one partly behind the other, or
+parked tight). A detector reports one object once, so where it reports two, each box being the
+best GT box of a detection of its own (:func:`uavdt_refine.rules.sole_detected`), in at least
+``duplicate_apart_fraction`` of a stretch's frames, the stretch is two objects and is not
+flagged.
+
 A stretch needs ``duplicate_min_frames`` frames (0 disables the rule). Its score is the two
 tracks' mean IoU over it: the more the boxes coincide, the surer they are one object. Each
 flagged stretch is one group; its evidence names the other track (``twin_id``), so a reviewer
@@ -52,11 +58,14 @@ def twin_pairs(gt: pd.DataFrame, same_object_iou: float
 
 
 def find_duplicates(gt: pd.DataFrame, config: RulesConfig,
-                    match: tuple[np.ndarray, np.ndarray] | None = None) -> pd.DataFrame:
+                    match: tuple[np.ndarray, np.ndarray] | None = None,
+                    sole_detected: np.ndarray | None = None) -> pd.DataFrame:
     """Duplicate flag rows (without flag_id / sequence), groups from 0.
 
     ``gt`` sorted by (id, frame); ``match``: per row of it, the IoU and the row of the detection
-    the box owns (:func:`uavdt_refine.rules.owned_overlap`; None: no detections)."""
+    the box owns (:func:`uavdt_refine.rules.owned_overlap`; None: no detections);
+    ``sole_detected``: per row, whether it has a detection of its own
+    (:func:`uavdt_refine.rules.sole_detected`; None: no detections)."""
     if len(gt) < 2 or config.duplicate_min_frames == 0:
         return _empty_rows()
     ident = gt["id"].to_numpy(dtype=np.int64)
@@ -98,6 +107,11 @@ def find_duplicates(gt: pd.DataFrame, config: RulesConfig,
     clear = np.abs(mean_fit_a - mean_fit_b) > config.duplicate_fit_margin
     remove_b = np.where(clear, mean_fit_b < mean_fit_a, by_ends)
     flagged = (a_end | b_end) & (length >= config.duplicate_min_frames)
+    if sole_detected is not None:
+        # Two objects close together: the detector sees both in most of the stretch.
+        apart = np.bincount(stretch, sole_detected[a] & sole_detected[b],
+                            minlength=len(starts)) / length
+        flagged &= ~(apart >= config.duplicate_apart_fraction)
     if not flagged.any():
         return _empty_rows()
     per_pair = flagged[stretch]

@@ -391,6 +391,14 @@ class RulesConfig:
     tracks end. On the nine semi-real train draws, 0.1 (and 0.05) found 362 of the 414 injected
     over-long boxes that lie on another track's object, with 43 wrong flags; deciding by the
     track ends alone found 332, with 73."""
+    duplicate_apart_fraction: float = 0.25
+    """A stretch in at least this fraction of whose frames the detector sees two objects (each
+    box is the best GT box of a detection overlapping it by ``support_iou``,
+    :func:`sole_detected`) is two vehicles close together, not one annotated twice, and is not
+    flagged; 1.0 never leaves one out. A detector reports an object once (non-maximum
+    suppression), so one object annotated twice has one detection at most. The demo's two cars
+    at IoU 0.52-0.65 (S0102 ids 55 and 44) have one each in 4 of their 9 frames; a looser test
+    (a detection owned by each box) cost right flags on the semi-real train draws."""
     drift_weights: tuple[float, ...] = (-2.36, 0.05, 4.73, 1.50, 1.67)
     """Logistic weights of a drift stretch's score over ``DRIFT_FEATURES`` of
     :mod:`uavdt_refine.drift`: bias, the proposal's detection hit rate in the stretch,
@@ -413,7 +421,8 @@ class RulesConfig:
                      "scaled_image_pivot_removal", "surroundings_pivot_removal", "drift_iou",
                      "drift_agree_iou",
                      "drift_min_hit_rate",
-                     "min_drift_score", "duplicate_iou", "duplicate_fit_margin"):
+                     "min_drift_score", "duplicate_iou", "duplicate_fit_margin",
+                     "duplicate_apart_fraction"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
@@ -1121,6 +1130,17 @@ def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame, same_object_iou: float 
     return _best_per_box(len(gt), pa[own], pb[own], iou[own])
 
 
+def sole_detected(pairs: BoxPairs, min_iou: float) -> np.ndarray:
+    """Per ``a`` row (GT) of ``pairs`` (GT against detections): some detection overlaps it by
+    at least ``min_iou`` and overlaps no other GT box of the frame more (its best GT box is
+    this one, the first of several equal). Two boxes on one object share their detection, so
+    at most one of them is sole-detected; two objects close together each have their own."""
+    detected = np.zeros(pairs.size_a, dtype=bool)
+    value, row = pairs.best_of_b
+    detected[row[(row >= 0) & (value >= min_iou)]] = True
+    return detected
+
+
 def iou_matrix_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Elementwise IoU of two (K, 4) tlwh arrays (row k of ``a`` with row k of ``b``)."""
     width = np.minimum(a[:, 0] + a[:, 2], b[:, 0] + b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
@@ -1630,7 +1650,8 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
 
     config = config or RulesConfig()
     gt = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
-    match = owned_overlap(gt, detections)
+    detection_pairs = BoxPairs.of(gt, detections)
+    match = owned_overlap(gt, detections, pairs=detection_pairs)
     profile = detector_profile(gt, detections, config, match=match)
     proposals = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
     pairs = BoxPairs.of(gt, proposals)
@@ -1646,7 +1667,8 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
                            attributes)
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
                              pairs)
-    duplicates = find_duplicates(gt, config, match)
+    duplicates = find_duplicates(gt, config, match,
+                                 sole_detected(detection_pairs, config.support_iou))
     duplicates = duplicates[duplicates["score"].to_numpy() >= config.min_removal_score]
     if len(duplicates) and len(removals):
         removed = pd.MultiIndex.from_arrays([removals["frame"], removals["gt_id"]])

@@ -1067,6 +1067,45 @@ def detector_truth_from_whole(whole: pd.DataFrame) -> pd.DataFrame:
     ).sort_values(["frame", "id"], kind="stable", ignore_index=True)
 
 
+def one_box_per_object(truth: pd.DataFrame, same_object_iou: float = 0.5) -> pd.DataFrame:
+    """``truth`` without the boxes that annotate, in their frame, an object another box already
+    annotates (IoU >= ``same_object_iou``, as the scan's ``duplicate_iou``): what a detector
+    sees is objects, once each (its non-maximum suppression), not annotations. The real UAVDT
+    GT holds such doubles where tracks were handed over to a new id: 1,085 of the 798,795
+    boxes of the 50 ``SEQ_gt_whole.txt`` files go. Of two, the box of the longer track stays
+    (then the lower id): greedy suppression in that order, frame by frame. Row order is kept."""
+    from uavdt_refine.duplicates import twin_pairs
+
+    if len(truth) < 2:
+        return truth
+    a, b, _ = twin_pairs(truth, same_object_iou)
+    if len(a) == 0:
+        return truth
+    ident = truth["id"].to_numpy(dtype=np.int64)
+    length = pd.Series(ident).map(pd.Series(ident).value_counts()).to_numpy()
+    rank = np.empty(len(truth), dtype=np.int64)
+    rank[np.lexsort((ident, -length))] = np.arange(len(truth))
+    # Each close pair, from the side that yields (the lower priority) to the other.
+    yielding = np.where(rank[a] > rank[b], a, b)
+    keeping = np.where(rank[a] > rank[b], b, a)
+    order = np.argsort(rank[yielding], kind="stable")
+    suppressed = np.zeros(len(truth), dtype=bool)
+    for low, high in zip(yielding[order], keeping[order], strict=True):
+        if not suppressed[high]:  # ranks ascend, so ``high`` is already decided
+            suppressed[low] = True
+    return truth[~suppressed]
+
+
+def detections_of(detections: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """The simulated ``detections`` of the boxes in ``truth`` (by frame and ``source`` = true
+    id) and every false one (``source`` < 0), in their order."""
+    source = detections["source"].to_numpy(dtype=np.int64)
+    kept = pd.MultiIndex.from_arrays([detections["frame"].to_numpy(dtype=np.int64), source]).isin(
+        pd.MultiIndex.from_arrays([truth["frame"].to_numpy(dtype=np.int64),
+                                   truth["id"].to_numpy(dtype=np.int64)]))
+    return detections[kept | (source < 0)].reset_index(drop=True)
+
+
 def _find_gt_files(path: str | os.PathLike) -> tuple[Path, tuple[str, ...]]:
     """The GT folder and its sequences: a dataset root, a GT folder, or any folder of
     ``SEQ_gt.txt`` files (such as a test fixture)."""
@@ -1095,7 +1134,9 @@ def build_semireal(
     with a box or ignore region). Writes the published GT (errors injected into the whole file,
     the same change applied to the gt file, ignore regions unchanged), simulated detections in
     ``RES_DET/det_synth/`` whose persistent false sources move with the scene motion estimated
-    from the boxes, and ``OUT/truth/``. Deterministic for ``seed``.
+    from the boxes, and ``OUT/truth/``. The detector sees each object once: of the boxes that
+    annotate one object twice in a frame, one is detected (:func:`one_box_per_object`).
+    Deterministic for ``seed``.
     """
     from sftrack.synthetic import scene_motion_from_tracks, simulate_detections
 
@@ -1129,13 +1170,19 @@ def build_semireal(
             sequence_seed = int(
                 np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]).generate_state(1)[0]
             )
-            detections = simulate_detections(
-                detector_truth_from_whole(whole),
-                detection_config,
-                sequence_seed,
-                (IMAGE_WIDTH, IMAGE_HEIGHT),
-                motion,
-                frames=frame_count,
+            detector_truth = detector_truth_from_whole(whole)
+            # Simulated from every box (so the random draws are those of the whole truth),
+            # then a detector's view: each object once.
+            detections = detections_of(
+                simulate_detections(
+                    detector_truth,
+                    detection_config,
+                    sequence_seed,
+                    (IMAGE_WIDTH, IMAGE_HEIGHT),
+                    motion,
+                    frames=frame_count,
+                ),
+                one_box_per_object(detector_truth),
             )
             gt_out, truth_gt = _gt_dir(root), root / TRUTH_FOLDER / GT_FOLDER
             write_gt(published_whole, gt_out / gt_file_name(name, "whole"), "whole")
