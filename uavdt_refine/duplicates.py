@@ -108,7 +108,7 @@ def find_duplicates(gt: pd.DataFrame, config: RulesConfig,
     remove_b = np.where(clear, mean_fit_b < mean_fit_a, by_ends)
     flagged = (a_end | b_end) & (length >= config.duplicate_min_frames)
     if sole_detected is not None:
-        # Two objects close together: the detector sees both in most of the stretch.
+        # Two objects close together: the detector sees both, in enough of the stretch.
         apart = np.bincount(stretch, sole_detected[a] & sole_detected[b],
                             minlength=len(starts)) / length
         flagged &= ~(apart >= config.duplicate_apart_fraction)
