@@ -725,11 +725,7 @@ def _measurements(tlwh):
 @kernel
 def _state_corners(mean):
     """The xyxy boxes of Kalman states: ``tlwh_to_xyxy(xyah_to_tlwh(mean[:, :4]))``."""
-    corners = state_boxes(mean)
-    for i in range(len(mean)):
-        corners[i, 2] += corners[i, 0]
-        corners[i, 3] += corners[i, 1]
-    return corners
+    return tlwh_corners(state_boxes(mean))
 
 
 @kernel

@@ -1082,7 +1082,8 @@ def one_box_per_object(truth: pd.DataFrame, same_object_iou: float = 0.5) -> pd.
     if len(a) == 0:
         return truth
     ident = truth["id"].to_numpy(dtype=np.int64)
-    length = pd.Series(ident).map(pd.Series(ident).value_counts()).to_numpy()
+    _, track, boxes_of_track = np.unique(ident, return_inverse=True, return_counts=True)
+    length = boxes_of_track[track]
     rank = np.empty(len(truth), dtype=np.int64)
     rank[np.lexsort((ident, -length))] = np.arange(len(truth))
     # Each close pair, from the side that yields (the lower priority) to the other.
