@@ -344,3 +344,15 @@ def test_kept_frames_stay_within_the_budget_and_cannot_be_changed(tmp_path):
     assert frames.decodes == 5 and frames.read(1) is first and frames.read(2) is not None
     assert frames.decodes == 5
     assert frames.read(FRAMES + 5) is None and frames.read_grey(FRAMES + 5) is None
+
+
+def test_detections_are_named_with_or_without_the_det_prefix(root):
+    from uavdt_refine.layout import open_dataset
+    from uavdt_refine.scan import resolve_detections
+
+    dataset = open_dataset(root)
+    (name, folder), = dataset.detections_dirs.items()
+    assert resolve_detections(dataset, name) == folder
+    assert resolve_detections(dataset, f"det_{name}") == folder
+    with pytest.raises(ValueError, match=f"det_{name}"):
+        resolve_detections(dataset, "det_OTHER")

@@ -446,15 +446,18 @@ class ProgressBar:
 
 
 def resolve_detections(dataset: DatasetRoot, detections: str | os.PathLike | None) -> Path:
-    """The folder of ``SEQ.txt`` detection files: ``detections`` as a path, or as the NAME of a
-    ``RES_DET/det_NAME`` folder of the root; by default the root's only detection set."""
+    """The folder of ``SEQ.txt`` detection files: ``detections`` as a path, or as the NAME (or
+    ``det_NAME``) of a ``RES_DET/det_NAME`` folder of the root; by default the root's only
+    detection set."""
     if detections is not None:
         path = Path(detections).expanduser()
         if path.is_dir():
             return path.resolve()
-        if str(detections) in dataset.detections_dirs:
-            return dataset.detections_dirs[str(detections)]
-        raise InputError(path, None, "detections folder not found")
+        name = str(detections).removeprefix("det_")
+        if name in dataset.detections_dirs:
+            return dataset.detections_dirs[name]
+        known = ", ".join(f"det_{known}" for known in sorted(dataset.detections_dirs)) or "none"
+        raise InputError(path, None, f"detections folder not found (the root has: {known})")
     found = dataset.detections_dir()
     if found is None:
         raise InputError(dataset.root, None, "no detections: the root has no RES_DET/det_* "
