@@ -37,15 +37,15 @@ made numpy's cost per call the tracker's bill, so the steps over those arrays (p
 overlap, each association, the match bookkeeping, births, duplicates, the report) are compiled
 kernels (``sftrack.compiled``): the same arithmetic, the same tracks, about three times faster.
 ``update`` strings them together and keeps what needs Python: the appearance cues on images.
+The configuration lives in ``sftrack.tracker_config`` (re-exported here), the track table and
+its kernels in ``sftrack.track_table``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from functools import partial
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -63,209 +63,23 @@ from sftrack.appearance import (
     scaled_images,
 )
 from sftrack.association import assign, class_compatible, classes_compatible, iou_xyxy, mask_indices
-from sftrack.boxes import state_boxes, tlwh_corners
-from sftrack.camera_motion import (
-    COMPENSATION_MODES,
-    CameraMotionConfig,
-    CameraMotionEstimator,
-    MotionEstimate,
-    compensate,
-)
+from sftrack.boxes import tlwh_corners
+from sftrack.camera_motion import CameraMotionEstimator, MotionEstimate, compensate
 from sftrack.compiled import kernel
-from sftrack.config import require_field
-from sftrack.kalman import KalmanConfig
+from sftrack.track_table import (
+    TrackTable,
+    birth_candidates,
+    born_tracks,
+    duplicates,
+    frame_report,
+    life_cycle,
+    measurements,
+    record_matches,
+    state_corners,
+)
+from sftrack.tracker_config import PRESETS, TrackerConfig, config_with_overrides, preset_config
 
 LOG = logging.getLogger(__name__)
-
-PRESETS = ("bytetrack", "bytetrack-appearance", "botsort", "uav-mc", "uav-mc-lowinit", "sftrack")
-
-
-@dataclass(frozen=True)
-class TrackerConfig:
-    """Every knob of the tracker, defaults from the paper (SFTrack / ByteTrack / BoT-SORT).
-
-    Detection scores:
-      ``high_threshold`` (tau, 0.5): detections above it are "high" (first association, new
-      tracks); raising it trusts fewer detections and leans more on the second association.
-      ``low_threshold`` (0.1): detections at or below it are ignored entirely.
-      ``new_track_margin`` (0.1): a high detection starts a track only if its score is at least
-      tau + margin (ByteTrack), which keeps one-frame false positives from spawning tracks.
-    Association (cost = 1 - similarity; a pair above the maximum never matches):
-      ``first_match_max_cost`` (0.7), ``second_match_max_cost`` (0.5),
-      ``unconfirmed_match_max_cost`` (0.7). Raising one accepts looser matches (fewer lost
-      tracks, more identity switches).
-      ``class_aware`` (True): tracks only take detections of their own class (unknown, -1,
-      matches anything).
-    Life cycle:
-      ``track_buffer`` (30): frames a lost track is kept, at 30 fps (scaled by frame rate);
-      longer bridges longer occlusions but lets stale tracks steal new objects.
-      ``duplicate_iou`` (0.85): a tracked and a lost track overlapping more than this are
-      duplicates; the younger one is dropped (ByteTrack).
-    Ablation switches:
-      ``appearance_in_first_association``, ``camera_motion`` ("none", "affine" = BoT-SORT,
-      "uav" = SFTrack, "similarity" = this project's rotation-aware variant of "uav", see
-      ``sftrack.camera_motion``), ``low_confidence_init``, ``traditional_second_association``.
-    Initiation from low detections (when ``low_confidence_init``):
-      ``low_init_similarity`` (rho, 0.75): minimum mean appearance cosine similarity of a low
-      detection to the frame's high detections of its class; lower admits more (and more false)
-      tracks.
-      ``low_init_max_iou`` (0.5): a low detection overlapping a track matched this frame by more
-      than this is a duplicate detection, not a new object.
-      ``motion_only_init_frames`` (3): without images, consecutive matched frames a low-born
-      track needs before it is confirmed; more is safer against false-positive chains.
-      ``motion_only_reattach_lost`` (True): without images, low detections may also continue
-      lost tracks in the second association.
-      ``low_init_persistence_with_images`` (False, not in the paper; no preset sets it): with
-      images, a low detection that fails the appearance test above may still start a track,
-      confirmed like a motion-only one after ``motion_only_init_frames`` consecutive matches.
-      On tiny-object scenes there are few high detections to compare with, so the appearance
-      test alone admits almost nothing; persistence over frames is the other evidence an
-      object is real. Meant for evidence gathering (the annotation scan), not benchmarks.
-      ``low_reattach_lost_with_images`` (False, not in the paper; no preset sets it): with
-      images, low detections may also continue lost tracks in the second association (as
-      ``motion_only_reattach_lost`` does without images), matched by IoU alone since a lost
-      track's last crop is stale. Tiny objects miss the high threshold for long runs; without
-      this a track lost in a detector burst can come back only through a high detection.
-    Appearance:
-      ``embedding_momentum`` (0.9): track embeddings are an exponential moving average (BoT-SORT);
-      higher forgets slower.
-      ``appearance_top_k`` (3): in the second association each track keeps only its k most
-      similar detections per cue (the reference's rule); others get similarity 0.
-      ``histogram_bins`` (8 per channel), ``scaled_image_size`` (64).
-    """
-
-    high_threshold: float = 0.5
-    low_threshold: float = 0.1
-    new_track_margin: float = 0.1
-    first_match_max_cost: float = 0.7
-    second_match_max_cost: float = 0.5
-    unconfirmed_match_max_cost: float = 0.7
-    class_aware: bool = True
-    track_buffer: int = 30
-    duplicate_iou: float = 0.85
-    appearance_in_first_association: bool = True
-    camera_motion: str = "uav"
-    low_confidence_init: bool = True
-    traditional_second_association: bool = True
-    low_init_similarity: float = 0.75
-    low_init_max_iou: float = 0.5
-    motion_only_init_frames: int = 3
-    motion_only_reattach_lost: bool = True
-    low_init_persistence_with_images: bool = False
-    low_reattach_lost_with_images: bool = False
-    embedding_momentum: float = 0.9
-    appearance_top_k: int = 3
-    histogram_bins: int = 8
-    scaled_image_size: int = 64
-    kalman: KalmanConfig = field(default_factory=KalmanConfig)
-    camera: CameraMotionConfig = field(default_factory=CameraMotionConfig)
-
-    def __post_init__(self) -> None:
-        need = partial(require_field, self)
-        need(0 <= self.low_threshold < 1, "low_threshold", "in [0, 1)")
-        need(self.low_threshold <= self.high_threshold <= 1, "high_threshold",
-             "between low_threshold and 1")
-        need(self.new_track_margin >= 0, "new_track_margin", ">= 0")
-        for name in ("first_match_max_cost", "second_match_max_cost", "unconfirmed_match_max_cost"):
-            need(0 <= getattr(self, name) <= 1, name, "between 0 and 1")
-        need(isinstance(self.track_buffer, int) and self.track_buffer >= 0, "track_buffer",
-             "an integer >= 0")
-        need(0 < self.duplicate_iou <= 1, "duplicate_iou", "in (0, 1]")
-        need(self.camera_motion in COMPENSATION_MODES, "camera_motion",
-             f"one of {', '.join(COMPENSATION_MODES)}")
-        need(-1 <= self.low_init_similarity <= 1, "low_init_similarity", "between -1 and 1")
-        need(0 < self.low_init_max_iou <= 1, "low_init_max_iou", "in (0, 1]")
-        need(isinstance(self.motion_only_init_frames, int) and self.motion_only_init_frames >= 2,
-             "motion_only_init_frames", "an integer >= 2")
-        need(0 <= self.embedding_momentum < 1, "embedding_momentum", "in [0, 1)")
-        need(isinstance(self.appearance_top_k, int) and self.appearance_top_k >= 1,
-             "appearance_top_k", "an integer >= 1")
-        need(isinstance(self.histogram_bins, int) and self.histogram_bins >= 1
-             and 256 % self.histogram_bins == 0, "histogram_bins", "an integer dividing 256")
-        need(isinstance(self.scaled_image_size, int) and self.scaled_image_size >= 2,
-             "scaled_image_size", "an integer >= 2")
-        for name in ("class_aware", "appearance_in_first_association", "low_confidence_init",
-                     "traditional_second_association", "motion_only_reattach_lost",
-                     "low_init_persistence_with_images", "low_reattach_lost_with_images"):
-            need(isinstance(getattr(self, name), bool), name, "true or false")
-        need(isinstance(self.kalman, KalmanConfig), "kalman", "a KalmanConfig")
-        need(isinstance(self.camera, CameraMotionConfig), "camera", "a CameraMotionConfig")
-
-    @property
-    def new_track_threshold(self) -> float:
-        return self.high_threshold + self.new_track_margin
-
-    def replace(self, **changes: object) -> TrackerConfig:
-        return dataclasses.replace(self, **changes)
-
-
-def preset_config(name: str = "sftrack") -> TrackerConfig:
-    """The configuration of one ablation row: bytetrack, bytetrack-appearance, botsort, uav-mc,
-    uav-mc-lowinit or sftrack (the default, every switch on)."""
-    if name not in PRESETS:
-        raise ValueError(f"unknown tracker preset {name!r}; choose one of {', '.join(PRESETS)}")
-    row = PRESETS.index(name)
-    return TrackerConfig(
-        # ByteTrack's own association threshold (match_thresh 0.8) for the plain baseline, so the
-        # baseline row is ByteTrack as published rather than a weakened variant.
-        first_match_max_cost=0.8 if row == 0 else 0.7,
-        appearance_in_first_association=row >= 1,
-        camera_motion=("none", "none", "affine", "uav", "uav", "uav")[row],
-        low_confidence_init=row >= 4,
-        traditional_second_association=row >= 5,
-        motion_only_reattach_lost=row >= 5,
-    )
-
-
-def config_with_overrides(config: TrackerConfig, overrides: Mapping[str, object]) -> TrackerConfig:
-    """A copy of ``config`` with fields replaced; keys like ``camera.downscale`` reach nested
-    configs, and string values are parsed to the field's type ("true", "0.6", "uav")."""
-    changes: dict[str, object] = {}
-    nested: dict[str, dict[str, object]] = {}
-    for key, value in overrides.items():
-        head, _, rest = key.partition(".")
-        if rest:
-            nested.setdefault(head, {})[rest] = value
-        else:
-            changes[head] = value
-    return _replace_parsed(config, changes, nested)
-
-
-def _replace_parsed(obj, changes: dict[str, object], nested: dict[str, dict[str, object]]):
-    fields = {f.name: f for f in dataclasses.fields(obj)}
-    parsed: dict[str, object] = {}
-    for key, value in changes.items():
-        if key not in fields:
-            raise ValueError(f"unknown {type(obj).__name__} setting {key!r}; "
-                             f"known: {', '.join(fields)}")
-        parsed[key] = _parse_like(getattr(obj, key), value, key)
-    for key, sub in nested.items():
-        current = getattr(obj, key, None) if key in fields else None
-        if not dataclasses.is_dataclass(current):
-            raise ValueError(f"{type(obj).__name__} has no nested settings named {key!r}")
-        parsed[key] = _replace_parsed(current, sub, {})
-    return dataclasses.replace(obj, **parsed)
-
-
-def _parse_like(current: object, value: object, key: str) -> object:
-    if not isinstance(value, str):
-        return value
-    text = value.strip()
-    try:
-        if isinstance(current, bool):
-            if text.lower() in ("true", "1", "yes", "on"):
-                return True
-            if text.lower() in ("false", "0", "no", "off"):
-                return False
-            raise ValueError
-        if isinstance(current, int):
-            return int(text)
-        if isinstance(current, float):
-            return float(text)
-    except ValueError:
-        raise ValueError(f"setting {key}: cannot read {value!r} "
-                         f"as {type(current).__name__}") from None
-    return text
 
 
 @dataclass(frozen=True)
@@ -283,71 +97,6 @@ class FrameTracks:
 
     def __len__(self) -> int:
         return len(self.track_id)
-
-
-class _Column:
-    """A named column (or block of columns) of one of ``_Tracks``' 2-D stores, as a view."""
-
-    def __init__(self, store: str, index: int | slice):
-        self.store = store
-        self.index = index
-
-    def __get__(self, obj: _Tracks, objtype: type | None = None) -> np.ndarray:
-        return getattr(obj, self.store)[:, self.index]
-
-    def __set__(self, obj: _Tracks, value: np.ndarray) -> None:
-        getattr(obj, self.store)[:, self.index] = value
-
-
-# Column positions in ``_Tracks``' stores, named once for its columns and for the kernels.
-LAST_BOX, SCORE = 8, 12                                             # floats (0-7: the mean)
-KEY, PUBLIC_ID, CATEGORY, START, END, HITS, REQUIRED = range(7)     # ints
-TRACKED, ACTIVATED, HAS_EMBEDDING = range(3)                        # flags
-
-
-class _Tracks:
-    """Struct-of-arrays track table: row i of every array describes one track.
-
-    Columns of the same dtype share one 2-D store, so dropping and appending tracks costs a few
-    array copies per frame however many fields there are.
-    """
-
-    mean = _Column("floats", slice(0, 8))          # Kalman state (cx, cy, a, h, velocities)
-    last_box = _Column("floats", slice(8, 12))     # tlwh after the last match
-    score = _Column("floats", SCORE)               # score of the last matched detection
-    key = _Column("ints", KEY)                     # internal, unique, never reused
-    public_id = _Column("ints", PUBLIC_ID)         # reported id; -1 until confirmed
-    category = _Column("ints", CATEGORY)
-    start = _Column("ints", START)                 # frame of birth
-    end = _Column("ints", END)                     # frame of the last match
-    hits = _Column("ints", HITS)                   # matched frames while unconfirmed
-    required = _Column("ints", REQUIRED)           # hits needed to confirm
-    tracked = _Column("flags", TRACKED)            # False: lost
-    activated = _Column("flags", ACTIVATED)        # False: unconfirmed
-    has_embedding = _Column("flags", HAS_EMBEDDING)
-    STORES = ("floats", "ints", "flags", "covariance", "embedding")
-
-    def __init__(self, rows: int = 0, embedding_dim: int = 0):
-        self.floats = np.zeros((rows, SCORE + 1))
-        self.ints = np.zeros((rows, REQUIRED + 1), dtype=np.int64)
-        self.flags = np.zeros((rows, HAS_EMBEDDING + 1), dtype=bool)
-        self.covariance = np.zeros((rows, 8, 8))
-        self.embedding = np.zeros((rows, embedding_dim))
-
-    def __len__(self) -> int:
-        return len(self.floats)
-
-    def rebuild(self, keep: np.ndarray | None, new: _Tracks | None) -> None:
-        """Drop rows where ``keep`` is False (None: keep all) and append the rows of ``new``."""
-        if new is not None and new.embedding.shape[1] != self.embedding.shape[1]:
-            # Tracks born without images have no embedding: widen to the new dimension.
-            width = max(new.embedding.shape[1], self.embedding.shape[1])
-            self.embedding = _widen(self.embedding, width)
-            new.embedding = _widen(new.embedding, width)
-        for name in self.STORES:
-            current = getattr(self, name)
-            kept = current if keep is None else current[keep]
-            setattr(self, name, kept if new is None else np.concatenate([kept, getattr(new, name)]))
 
 
 class SFTrack:
@@ -368,7 +117,7 @@ class SFTrack:
         self.embedder = embedder if embedder is not None else ColourGradientEmbedder()
         self.frame_id = 0
         self._updates = 0
-        self._tracks = _Tracks()
+        self._tracks = TrackTable()
         self._next_key = 1
         self._next_public = 1
         self._motion = CameraMotionEstimator(self.config.camera)
@@ -494,21 +243,21 @@ class SFTrack:
         if len(matched_rows):
             detection_index[matched_rows] = matched_dets
             kalman.update_in_place(tracks.mean, tracks.covariance, matched_rows,
-                                   _measurements(boxes[matched_dets]), config.kalman)
-            confirmed = _record_matches(tracks.floats, tracks.ints, tracks.flags, matched_rows,
-                                        matched_dets, scores, frame)
+                                   measurements(boxes[matched_dets]), config.kalman)
+            confirmed = record_matches(tracks.floats, tracks.ints, tracks.flags, matched_rows,
+                                       matched_dets, scores, frame)
             if embeddings is not None:
                 embeddings.update_tracks(tracks, matched_rows, matched_dets)
             self._confirm(confirmed)
 
         # Life cycle: unmatched tracked tracks become lost; unmatched unconfirmed ones die;
         # lost ones beyond the buffer die.
-        keep = _life_cycle(tracks.ints, tracks.flags, track_free, frame, self.max_time_lost)
+        keep = life_cycle(tracks.ints, tracks.flags, track_free, frame, self.max_time_lost)
 
         new = self._new_tracks(high, low, det_free, boxes, scores, classes, embeddings,
                                matched_rows, frame)
-        keep &= ~_duplicates(tracks.mean, keep, tracks.tracked, tracks.start, tracks.end,
-                             config.duplicate_iou)
+        keep &= ~duplicates(tracks.mean, keep, tracks.tracked, tracks.start, tracks.end,
+                            config.duplicate_iou)
         self._previous_image = image
 
         # Compact the table (dropping and appending rows in one pass), then report.
@@ -518,8 +267,8 @@ class SFTrack:
         elif not keep.all():
             tracks.rebuild(keep, None)
             detection_index = detection_index[keep]
-        reported, tentative = _frame_report(tracks.floats, tracks.ints, tracks.flags,
-                                            detection_index)
+        reported, tentative = frame_report(tracks.floats, tracks.ints, tracks.flags,
+                                           detection_index)
         self.last_tentative = FrameTracks(*tentative)
         return FrameTracks(*reported)
 
@@ -564,10 +313,10 @@ class SFTrack:
     def _new_tracks(self, high: np.ndarray, low: np.ndarray, det_free: np.ndarray,
                     boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray,
                     embeddings: _Embeddings | None, matched_rows: np.ndarray,
-                    frame: int) -> tuple[_Tracks, np.ndarray] | None:
+                    frame: int) -> tuple[TrackTable, np.ndarray] | None:
         """The tracks born this frame and the detections they were born from (None: none)."""
         config = self.config
-        born_high, born_low = _birth_candidates(
+        born_high, born_low = birth_candidates(
             high, low, det_free, scores, boxes, self._tracks.floats, matched_rows,
             config.new_track_threshold, config.low_confidence_init, config.low_init_max_iou)
         # Appearance-vouched low tracks confirm like high ones; the rest (motion only, or the
@@ -583,8 +332,8 @@ class SFTrack:
             return None
         # ByteTrack confirms tracks born on the very first frame at once (nothing to wait for).
         activated = len(born_high) if self._updates == 1 else 0
-        new = _Tracks()
-        new.floats, new.ints, new.flags, new.covariance = _born_tracks(
+        new = TrackTable()
+        new.floats, new.ints, new.flags, new.covariance = born_tracks(
             boxes, scores, classes, born, len(born_high), required_low, activated, frame,
             self._next_key, self._next_public, config.kalman.position_weight,
             config.kalman.velocity_weight)
@@ -600,139 +349,6 @@ class SFTrack:
         return new, born
 
 
-@kernel
-def _birth_candidates(high, low, det_free, scores, boxes, floats, matched_rows,
-                      new_track_threshold, low_confidence_init, low_init_max_iou):
-    """The free high detections that score enough to start a track, and (with low-detection
-    initiation) the free low ones not on top of a track matched this frame or being born now:
-    such a detection is a duplicate detection of that object, not a new one."""
-    born_high = np.empty(len(high), dtype=np.int64)
-    high_count = 0
-    for detection in high:
-        if det_free[detection] and scores[detection] >= new_track_threshold:
-            born_high[high_count] = detection
-            high_count += 1
-    born_high = born_high[:high_count]
-    candidates = np.empty(len(low), dtype=np.int64)
-    if not low_confidence_init:
-        return born_high, candidates[:0]
-    occupied = np.empty((len(matched_rows) + high_count, 4))
-    for k in range(len(matched_rows)):
-        occupied[k] = floats[matched_rows[k], LAST_BOX:LAST_BOX + 4]
-    for k in range(high_count):
-        occupied[len(matched_rows) + k] = boxes[born_high[k]]
-    free = low[det_free[low]]
-    overlap = _iou_tlwh(boxes[free], occupied)
-    count = 0
-    for k in range(len(free)):
-        most = 0.0
-        for value in overlap[k]:
-            most = max(most, value)
-        if len(occupied) == 0 or most <= low_init_max_iou:
-            candidates[count] = free[k]
-            count += 1
-    return born_high, candidates[:count]
-
-
-@kernel
-def _born_tracks(boxes, scores, classes, born, high_count, required_low, activated, frame,
-                 next_key, next_public, position_weight, velocity_weight):
-    """The stores (floats, ints, flags, covariance) of tracks born from detections ``born``: the
-    first ``high_count`` high ones (2 hits to confirm; the first ``activated`` of them
-    confirmed at once), then low ones (``required_low`` hits)."""
-    n = len(born)
-    mean, covariance = kalman.initiate_states(_measurements(boxes[born]), position_weight,
-                                              velocity_weight)
-    floats = np.zeros((n, SCORE + 1))
-    ints = np.zeros((n, REQUIRED + 1), dtype=np.int64)
-    flags = np.zeros((n, HAS_EMBEDDING + 1), dtype=np.bool_)
-    for k in range(n):
-        detection = born[k]
-        floats[k, :8] = mean[k]
-        floats[k, LAST_BOX:LAST_BOX + 4] = boxes[detection]
-        floats[k, SCORE] = scores[detection]
-        ints[k, KEY] = next_key + k
-        ints[k, PUBLIC_ID] = next_public + k if k < activated else -1
-        ints[k, CATEGORY] = classes[detection]
-        ints[k, START] = frame
-        ints[k, END] = frame
-        ints[k, HITS] = 1
-        ints[k, REQUIRED] = 2 if k < high_count else required_low[k - high_count]
-        flags[k, TRACKED] = True
-        flags[k, ACTIVATED] = k < activated
-    return floats, ints, flags, covariance
-
-
-@kernel
-def _frame_report(floats, ints, flags, detection_index):
-    """``FrameTracks`` fields of the confirmed tracked tracks, by public id, and of the
-    unconfirmed ones that took a detection this frame, by key."""
-    boxes = state_boxes(floats)
-    reported = flags[:, TRACKED] & flags[:, ACTIVATED]
-    tentative = flags[:, TRACKED] & ~flags[:, ACTIVATED] & (detection_index >= 0)
-    return ((ints[reported, PUBLIC_ID], boxes[reported], floats[reported, SCORE],
-             ints[reported, CATEGORY], detection_index[reported]),
-            (ints[tentative, KEY], boxes[tentative], floats[tentative, SCORE],
-             ints[tentative, CATEGORY], detection_index[tentative]))
-
-
-@kernel
-def _record_matches(floats, ints, flags, rows, dets, scores, frame):
-    """Note the matches (track ``rows[k]`` took detection ``dets[k]``) after the Kalman update:
-    score, frame and box of the last match, hits; the rows this match confirms, in order."""
-    boxes = state_boxes(floats[rows])
-    confirmed = np.empty(len(rows), dtype=np.int64)
-    count = 0
-    for k in range(len(rows)):
-        row = rows[k]
-        floats[row, SCORE] = scores[dets[k]]
-        ints[row, END] = frame
-        floats[row, LAST_BOX:LAST_BOX + 4] = boxes[k]
-        if not flags[row, ACTIVATED]:
-            ints[row, HITS] += 1
-            if ints[row, HITS] >= ints[row, REQUIRED]:
-                confirmed[count] = row
-                count += 1
-        flags[row, TRACKED] = True
-    return confirmed[:count]
-
-
-@kernel
-def _life_cycle(ints, flags, unmatched, frame, max_time_lost):
-    """Unmatched confirmed tracks become lost (in place); the rows to keep: not unmatched
-    unconfirmed ones, nor those lost longer than ``max_time_lost``."""
-    keep = np.empty(len(ints), dtype=np.bool_)
-    for row in range(len(ints)):
-        if unmatched[row] and flags[row, ACTIVATED]:
-            flags[row, TRACKED] = False
-        keep[row] = not (unmatched[row] and not flags[row, ACTIVATED]) and (
-            flags[row, TRACKED] or frame - ints[row, END] <= max_time_lost)
-    return keep
-
-
-@kernel
-def _measurements(tlwh):
-    """tlwh -> (cx, cy, a, h) like ``sftrack.boxes.tlwh_to_xyah``, without its error-state
-    bookkeeping (called several times per frame); zero-height boxes get aspect 0."""
-    out = tlwh.copy()
-    for i in range(len(tlwh)):
-        out[i, 0] += tlwh[i, 2] / 2
-        out[i, 1] += tlwh[i, 3] / 2
-        out[i, 2] = tlwh[i, 2] / tlwh[i, 3] if tlwh[i, 3] > 0 else tlwh[i, 2] / np.inf
-    return out
-
-
-@kernel
-def _state_corners(mean):
-    """The xyxy boxes of Kalman states: ``tlwh_to_xyxy(xyah_to_tlwh(mean[:, :4]))``."""
-    return tlwh_corners(state_boxes(mean))
-
-
-@kernel
-def _iou_tlwh(a, b):
-    return iou_xyxy(tlwh_corners(a), tlwh_corners(b))
-
-
 #: Under class-aware association with every class known, boxes of different classes are moved
 #: this far apart per class id, so they can never overlap and need no separate mask.
 CLASS_SEPARATION = 1e5
@@ -742,7 +358,7 @@ CLASS_SEPARATION = 1e5
 def _frame_iou(mean, track_classes, det_tlwh, det_classes, class_aware):
     """IoU of the predicted track boxes with the frame's detections, and whether the classes
     were separated (``CLASS_SEPARATION``)."""
-    tracks, detections = _state_corners(mean), tlwh_corners(det_tlwh)
+    tracks, detections = state_corners(mean), tlwh_corners(det_tlwh)
     separated = class_aware
     for category in track_classes:
         separated &= category >= 0
@@ -758,27 +374,6 @@ def _frame_iou(mean, track_classes, det_tlwh, det_classes, class_aware):
             detections[j, 0] += shift
             detections[j, 2] += shift
     return iou_xyxy(tracks, detections), separated
-
-
-@kernel
-def _duplicates(mean, alive, tracked, start, end, duplicate_iou):
-    """Rows to drop: of a tracked/lost pair of ``alive`` tracks overlapping > duplicate_iou,
-    the younger one."""
-    drop = np.zeros(len(mean), dtype=np.bool_)
-    current = np.flatnonzero(alive & tracked)
-    lost = np.flatnonzero(alive & ~tracked)
-    if len(current) == 0 or len(lost) == 0:
-        return drop
-    corners = _state_corners(mean)
-    overlap = iou_xyxy(corners[current], corners[lost])
-    for p in range(len(current)):
-        for q in range(len(lost)):
-            if overlap[p, q] > duplicate_iou:
-                if end[current[p]] - start[current[p]] > end[lost[q]] - start[lost[q]]:
-                    drop[lost[q]] = True
-                else:
-                    drop[current[p]] = True
-    return drop
 
 
 class _FrameOverlap:
@@ -882,7 +477,7 @@ class _Embeddings:
         features = self.of(rows)
         return features, np.abs(features).sum(axis=1) > 0
 
-    def update_tracks(self, tracks: _Tracks, rows: np.ndarray, dets: np.ndarray) -> None:
+    def update_tracks(self, tracks: TrackTable, rows: np.ndarray, dets: np.ndarray) -> None:
         # Only detections whose embedding was already needed this frame refresh a track's
         # embedding (BoT-SORT: second-association detections carry no feature).
         available = self.done[dets]
@@ -898,14 +493,6 @@ class _Embeddings:
         blended = np.where(had, momentum * old + (1 - momentum) * fresh, fresh)
         tracks.embedding[rows] = normalise_rows(blended)
         tracks.has_embedding[rows] |= np.abs(fresh).sum(axis=1) > 0
-
-
-def _widen(features: np.ndarray, width: int) -> np.ndarray:
-    if features.shape[1] == width:
-        return features
-    if features.shape[1] == 0:
-        return np.zeros((len(features), width))
-    raise ValueError(f"embedding dimension changed from {features.shape[1]} to {width}")
 
 
 def _empty_frame_tracks() -> FrameTracks:
@@ -1029,3 +616,9 @@ def _frames_to_table(parts: list[tuple[int, int, FrameTracks]], order: np.ndarra
         "category": np.concatenate([p.category for _, _, p in parts]).astype(np.int16),
         "detection_index": detection_index,
     })
+
+
+__all__ = [
+    "PRESETS", "RESULT_COLUMNS", "FrameTracks", "SFTrack", "TrackerConfig", "config_with_overrides",
+    "preset_config", "track_detections",
+]

@@ -15,7 +15,7 @@ from sftrack import kalman
 from sftrack.association import assign, iou_xyxy, linear_sum_assignment, numpy_sum
 from sftrack.boxes import iou_matrix_xyxy, state_boxes, tlwh_corners, tlwh_to_xyah, tlwh_to_xyxy
 from sftrack.camera_motion import compensate
-from sftrack.tracker import _measurements, _state_corners
+from sftrack.track_table import measurements, state_corners
 
 
 def _random_costs(rng, trial):
@@ -104,11 +104,11 @@ def test_box_conversions_are_the_numpy_expressions():
     rng = np.random.default_rng(4)
     tlwh = np.column_stack([rng.uniform(-50, 500, (300, 2)), rng.uniform(0, 60, (300, 2))])
     tlwh[::7, 3] = 0.0  # zero height: aspect 0
-    np.testing.assert_array_equal(_measurements(tlwh), tlwh_to_xyah(tlwh))
+    np.testing.assert_array_equal(measurements(tlwh), tlwh_to_xyah(tlwh))
     np.testing.assert_array_equal(tlwh_corners(tlwh), _numpy_tlwh_to_xyxy(tlwh))
     states = np.column_stack([tlwh_to_xyah(tlwh), rng.normal(size=(300, 4))])
     np.testing.assert_array_equal(state_boxes(states), _numpy_xyah_to_tlwh(states[:, :4]))
-    np.testing.assert_array_equal(_state_corners(states),
+    np.testing.assert_array_equal(state_corners(states),
                                   _numpy_tlwh_to_xyxy(_numpy_xyah_to_tlwh(states[:, :4])))
 
 
