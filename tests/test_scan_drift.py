@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 from scenes import track as straight_track
 
-from uavdt_refine.drift import find_drift
 from uavdt_refine.rules import RulesConfig, find_discrepancies, find_missing, iou_matrix_pairs
+from uavdt_refine.rules.drift import find_drift
 
 BOX = ["left", "top", "width", "height"]
 

@@ -11,7 +11,6 @@ import pandas as pd
 import pytest
 from scenes import track
 
-from uavdt_refine.duplicates import doubled_stretches, find_duplicates
 from uavdt_refine.formats import read_gt
 from uavdt_refine.proposals import empty_proposals
 from uavdt_refine.rules import (
@@ -21,6 +20,7 @@ from uavdt_refine.rules import (
     owned_overlap,
     sole_detected,
 )
+from uavdt_refine.rules.duplicates import doubled_stretches, find_duplicates
 
 BOX = ["left", "top", "width", "height"]
 

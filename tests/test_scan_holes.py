@@ -1,4 +1,4 @@
-"""Holes in a GT track that the frames show the object in (uavdt_refine.holes)."""
+"""Holes in a GT track that the frames show the object in (uavdt_refine.rules.holes)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 from scenes import CAR, FRAMES, camera_pan, car_at, car_scene, render_car
 
-from uavdt_refine.holes import find_visible_holes, gt_holes
 from uavdt_refine.rules import FLAG_ROW_COLUMNS, RulesConfig
+from uavdt_refine.rules.holes import find_visible_holes, gt_holes
 
 HOLE = range(15, 18)
 

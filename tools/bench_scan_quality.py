@@ -80,7 +80,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.duplicates import twin_pairs
 from uavdt_refine.flags import read_flags
 from uavdt_refine.formats import read_gt
 from uavdt_refine.rules import (
@@ -90,6 +89,7 @@ from uavdt_refine.rules import (
     iou_matrix_pairs,
     run_starts,
 )
+from uavdt_refine.rules.duplicates import twin_pairs
 from uavdt_refine.scan import ScanConfig, run_scan
 from uavdt_refine.synth import (
     ADDED_KINDS,

@@ -36,9 +36,9 @@ def check(
     listed but do not fail the check.
     """
     with exit_on_input_error():
-        from uavdt_refine.duplicates import doubled_stretches
         from uavdt_refine.formats import GT_KINDS, find_data_problems, read_detections, read_gt
         from uavdt_refine.layout import open_dataset, validate_dataset
+        from uavdt_refine.rules.duplicates import doubled_stretches
 
         dataset = open_dataset(root)
         typer.echo(f"dataset root: {dataset.root}")

@@ -460,7 +460,7 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
     def frame_at(at: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         if at not in kept:
             colour = read_frame(at)
-            kept[at] = (colour, _grey(colour))
+            kept[at] = (colour, to_grey(colour))
         return kept[at]
 
     def started(row: int, step: complex, at: int) -> TemplateFollower | None:
@@ -517,7 +517,8 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
         ["track_id", "frame"], kind="stable", ignore_index=True)
 
 
-def _grey(image: np.ndarray | None) -> np.ndarray | None:
+def to_grey(image: np.ndarray | None) -> np.ndarray | None:
+    """A BGR frame in grey levels (a grey frame or None unchanged)."""
     import cv2
 
     if image is None or image.ndim == 2:
@@ -549,7 +550,7 @@ def _runs_into(box: np.ndarray, at: int, own_track: int, by_frame: dict, boxes: 
 @dataclass
 class TemplateFollower:
     """One box being followed through the frames by template matching (a proposal segment's
-    end here; a GT track's box across a hole in :mod:`uavdt_refine.holes`)."""
+    end here; a GT track's box across a hole in :mod:`uavdt_refine.rules.holes`)."""
 
     template: np.ndarray
     centre: complex        # stabilised coordinates, where the object was last found

@@ -351,8 +351,8 @@ def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, source: SequenceF
                         scene, config: ScanConfig, ignore, also_annotated,
                         attributes) -> pd.DataFrame:
     """``flags`` plus the gap flags of GT holes the frames show the object in
-    (:mod:`uavdt_refine.holes`), numbered after the existing groups."""
-    from uavdt_refine.holes import find_visible_holes
+    (:mod:`uavdt_refine.rules.holes`), numbered after the existing groups."""
+    from uavdt_refine.rules.holes import find_visible_holes
 
     holes = find_visible_holes(
         gt, flags, source.read_grey, scene, config.rules, config.proposals, ignore,

@@ -39,16 +39,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.rules import (
-    BoxPairs,
-    RulesConfig,
-    _boxes,
-    _empty_rows,
-    _evidence_strings,
-    _sigmoid,
-    iou_matrix_pairs,
-    marked_neighbours,
-)
+from uavdt_refine.rules.candidates import BoxPairs, boxes_of, iou_matrix_pairs, marked_neighbours
+from uavdt_refine.rules.config import RulesConfig
+from uavdt_refine.rules.rows import empty_rows, evidence_strings
+from uavdt_refine.rules.scoring import sigmoid
 
 DRIFT_FEATURES = ("bias", "hit_rate", "log_far_boxes", "depth", "both_sides")
 _KEY = 10_000_000  # frames per track in the (track, frame) keys
@@ -113,15 +107,15 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     """
     config = config or RulesConfig()
     if len(gt) == 0 or len(proposals) == 0:
-        return _empty_rows()
+        return empty_rows()
     gt = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     props = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
     ident = gt["id"].to_numpy(dtype=np.int64)
     frame = gt["frame"].to_numpy(dtype=np.int64)
-    boxes = _boxes(gt)
+    boxes = boxes_of(gt)
     p_frame = props["frame"].to_numpy(dtype=np.int64)
     p_track = props["track_id"].to_numpy(dtype=np.int64)
-    p_boxes = _boxes(props)
+    p_boxes = boxes_of(props)
     p_detected = props["detected"].to_numpy(dtype=bool)
     p_score = props["score"].to_numpy(dtype=np.float64)
 
@@ -138,7 +132,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     other_after = np.where(near_after >= 0, partner[np.maximum(near_after, 0)], -1)
     agree &= _run_length(agree, partner, ident, frame) >= config.drift_min_agree_run
     if not agree.any():
-        return _empty_rows()
+        return empty_rows()
     partner = np.where(agree, partner, -1)
     before, after = marked_neighbours(agree, ident)
     first, last, index = _agreement_segments(agree, partner, ident)
@@ -158,7 +152,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     candidate = ~agree & (anchor >= 0)
     rows = np.flatnonzero(candidate)
     if len(rows) == 0:
-        return _empty_rows()
+        return empty_rows()
 
     # The anchor proposal's box in each candidate frame.
     p_keys = p_track * _KEY + p_frame
@@ -167,7 +161,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     present = p_keys[slot] == wanted
     rows, slot = rows[present], slot[present]
     if len(rows) == 0:
-        return _empty_rows()
+        return empty_rows()
 
     # The style offset: median over up to drift_offset_boxes agreeing boxes next to the
     # stretch, interpolated by frame across a two-sided stretch.
@@ -198,7 +192,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     keep = (closeness < config.attach_iou) & ~elsewhere & ~resized
     rows, slot, proposed, closeness = rows[keep], slot[keep], proposed[keep], closeness[keep]
     if len(rows) == 0:
-        return _empty_rows()
+        return empty_rows()
 
     # Stretches: consecutive kept rows of one track, one anchor, consecutive frames.
     new = np.ones(len(rows), dtype=bool)
@@ -226,16 +220,16 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
                 & ~at_track_end)
     features = np.column_stack([np.ones(count), hit_rate, np.log10(np.maximum(far, 1)),
                                 1.0 - lowest, two.astype(np.float64)])
-    score = _sigmoid(features @ np.asarray(config.drift_weights))
+    score = sigmoid(features @ np.asarray(config.drift_weights))
 
     kept = np.flatnonzero(accepted[stretch])
     if len(kept) == 0:
-        return _empty_rows()
+        return empty_rows()
     _, group = np.unique(stretch[kept], return_inverse=True)
     s = stretch[kept]
     shift = (proposed[kept, :2] + proposed[kept, 2:] / 2) - (boxes[rows[kept], :2]
                                                              + boxes[rows[kept], 2:] / 2)
-    evidence = _evidence_strings({
+    evidence = evidence_strings({
         "iou_gt_proposal": closeness[kept], "lowest_iou": lowest[s],
         "detected": p_detected[slot[kept]],
         "detection_score": np.where(p_detected[slot[kept]], p_score[slot[kept]], 0.0),

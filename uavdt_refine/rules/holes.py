@@ -30,18 +30,12 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.proposals import ProposalConfig, SceneMotion, TemplateFollower, _grey
-from uavdt_refine.rules import (
-    FLAG_ROW_COLUMNS,
-    RulesConfig,
-    _boxes,
-    _empty_rows,
-    _evidence_strings,
-    _sigmoid,
-    best_overlap,
-    hidden_border,
-    iou_matrix_pairs,
-)
+from uavdt_refine.proposals import ProposalConfig, SceneMotion, TemplateFollower, to_grey
+from uavdt_refine.rules.candidates import best_overlap, boxes_of, iou_matrix_pairs
+from uavdt_refine.rules.config import RulesConfig
+from uavdt_refine.rules.features import hidden_border
+from uavdt_refine.rules.rows import FLAG_ROW_COLUMNS, empty_rows, evidence_strings
+from uavdt_refine.rules.scoring import sigmoid
 
 
 def gt_holes(gt: pd.DataFrame, max_frames: int) -> pd.DataFrame:
@@ -75,15 +69,15 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     proposal_config = proposal_config or ProposalConfig()
     holes = gt_holes(gt, config.hole_max_frames) if config.hole_max_frames > 0 else None
     if holes is None or len(holes) == 0:
-        return _empty_rows()
-    gt_boxes = _boxes(gt)
+        return empty_rows()
+    gt_boxes = boxes_of(gt)
     covered_ids = set()
     additions = flags[flags["kind"].isin(["missing", "gap"])] if len(flags) else flags
     if len(additions):
         covered_ids = set(zip(additions["gt_id"].to_numpy().tolist(),
                               additions["frame"].to_numpy().tolist(), strict=True))
     def frames(frame: int) -> np.ndarray | None:
-        return _grey(read_frame(frame))
+        return to_grey(read_frame(frame))
 
     found = []
     for hole in holes.itertuples(index=False):
@@ -95,7 +89,7 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
         if followed is not None:
             found.append((hole, *followed))
     if not found:
-        return _empty_rows()
+        return empty_rows()
     lengths = [h.after - h.before - 1 for h, *_ in found]
     rows = pd.DataFrame({
         "frame": np.concatenate([np.arange(h.before + 1, h.after) for h, *_ in found]),
@@ -111,11 +105,11 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     frame = rows["frame"].to_numpy()
     group = rows["group"].to_numpy()
     if ignore is not None and len(ignore):
-        ioa, _ = best_overlap(frame, boxes, ignore["frame"].to_numpy(), _boxes(ignore), "ioa")
+        ioa, _ = best_overlap(frame, boxes, ignore["frame"].to_numpy(), boxes_of(ignore), "ioa")
         drop[group[ioa >= config.ignore_overlap]] = True
     for other, threshold in ((also_annotated, config.cover_iou), (additions, 0.5)):
         if other is not None and len(other):
-            overlap, _ = best_overlap(frame, boxes, other["frame"].to_numpy(), _boxes(other))
+            overlap, _ = best_overlap(frame, boxes, other["frame"].to_numpy(), boxes_of(other))
             drop[group[overlap >= threshold]] = True
     margin = config.border_margin
     at_border = ((boxes[:, 0] <= margin) | (boxes[:, 1] <= margin)
@@ -125,13 +119,13 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     keep = ~drop[group]
     rows = rows[keep].reset_index(drop=True)
     if len(rows) == 0:
-        return _empty_rows()
+        return empty_rows()
     _, rows["group"] = np.unique(rows["group"].to_numpy(), return_inverse=True)
     kept_group = group[keep]
     length = np.bincount(rows["group"].to_numpy())
     hidden = hidden_border(gt, attributes, np.array([h.before_row for h, *_ in found]),
                            np.array([h.after_row for h, *_ in found]))[kept_group]
-    rows["evidence"] = _evidence_strings({
+    rows["evidence"] = evidence_strings({
         "detected": np.zeros(len(rows), dtype=bool), "detection_score": np.zeros(len(rows)),
         "iou_nearest_gt": np.zeros(len(rows)),
         "run_length": length[rows["group"].to_numpy()].astype(np.int64),
@@ -142,7 +136,7 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     })
     rows["kind"] = "gap"
     rows["proposal_id"] = -1
-    rows["score"] = _sigmoid(config.hole_logit + config.hidden_border_weight_images * hidden)
+    rows["score"] = sigmoid(config.hole_logit + config.hidden_border_weight_images * hidden)
     rows["category"] = -1
     result = rows[list(FLAG_ROW_COLUMNS)].copy()
     result["kind"] = result["kind"].astype("string")

@@ -1,0 +1,361 @@
+"""Image cues of the flags: with images, :func:`add_appearance_evidence` adds the
+colour-histogram similarity of the flagged box to its GT track elsewhere, and moves gap,
+extension (upwards only) and removal scores with it (removal boxes one by one, with the
+scaled-image similarity as a second cue and, upwards only, the box's likeness to the ground
+beside it as a third; gaps with the template match of the track's grey patch near the box as a
+second cue).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+import pandas as pd
+
+from uavdt_refine.rules.candidates import boxes_of
+from uavdt_refine.rules.config import RulesConfig
+from uavdt_refine.rules.scoring import removal_appearance_logit, sigmoid
+
+
+def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
+                            image_of: Callable[[int], np.ndarray | None],
+                            config: RulesConfig | None = None,
+                            max_groups: int = 1000) -> pd.DataFrame:
+    """With images: add ``appearance_similarity`` to the evidence of flags tied to a GT track,
+    and let it move their score.
+
+    Gap and missing groups (the ``max_groups`` best-scored ones): the colour-histogram
+    similarity (1 - Bhattacharyya distance, :mod:`sftrack.appearance`) between the flagged box
+    at the group's middle frame and the nearest box of the same GT track outside the group; a
+    bridged hole that looks like its track is likelier real. The logit of a gap moves by
+    ``appearance_weight_missing x (similarity - appearance_pivot)`` plus ``template_weight_missing
+    x (template match - template_pivot)`` (upwards only where detections back the hole in at
+    least ``detected_gap_hit_rate`` of its frames); that of an extension by
+    ``appearance_weight_extension x (similarity - appearance_pivot)`` when positive.
+
+    Out-of-span and spurious boxes are judged one by one (:func:`removal_appearance_logit`): an end
+    run often holds real boxes the detector missed next to the over-long ones, so one
+    similarity per run would pull both the same way; a removal box whose track has no box to
+    compare with (a whole spurious track) is judged by its surroundings alone. Gap boxes are
+    moved onto the best match of their track's grey patch nearby where it reaches
+    ``gap_placement_similarity`` (evidence ``placed_by_template``). Each frame is read once.
+    """
+    config = config or RulesConfig()
+    if len(flags) == 0 or len(gt) == 0:
+        return flags
+    kind = flags["kind"].to_numpy()
+    linked = flags["gt_id"].to_numpy() >= 0
+    removal = np.isin(kind, ("out_of_span", "spurious")) & linked
+    gap = (kind == "gap") & linked
+    pairs = [_group_middle_pairs(flags[linked & ~removal], flags[linked], gt, max_groups),
+             _box_pairs(flags, removal, gt, keep_unreferenced=True),
+             _box_pairs(flags, gap, gt, "place")]
+    pairs = pd.concat([p for p in pairs if len(p)], ignore_index=True) if any(
+        len(p) for p in pairs) else None
+    if pairs is None:
+        return flags
+    histogram, scaled, template, template_centre, surroundings = crop_pair_similarities(
+        pairs, image_of, surroundings_for=(pairs["role"] == "box").to_numpy())
+    placed = _placed_boxes(flags, pairs, template, template_centre, config)
+    boxes_alone = pairs.assign(surroundings=surroundings)
+    boxes_alone = boxes_alone[boxes_alone["role"] == "box"].set_index("key")["surroundings"]
+    row_surroundings = pd.Series(np.arange(len(flags))).map(boxes_alone).to_numpy(np.float64)
+    cues = pairs.assign(histogram=histogram, scaled=scaled,
+                        template=template).dropna(subset=["histogram"])
+    by_group = cues[cues["role"] == "group"].set_index("key")["histogram"]
+    group_template = flags["group"].map(
+        cues[cues["role"] == "group"].set_index("key")["template"]).to_numpy(dtype=np.float64)
+    by_row = cues[cues["role"] == "box"].set_index("key")
+    flags = flags.copy()
+    moved = ~np.isnan(placed[:, 0])
+    flags.loc[moved, ["left", "top", "width", "height"]] = placed[moved]
+    group_value = flags["group"].map(by_group).to_numpy(dtype=np.float64)
+    row_value = pd.Series(np.arange(len(flags))).map(by_row["histogram"]).to_numpy(np.float64)
+    row_scaled = pd.Series(np.arange(len(flags))).map(by_row["scaled"]).to_numpy(np.float64)
+    value = np.where(removal, row_value, group_value)
+    has = ~np.isnan(value) | (removal & ~np.isnan(row_surroundings))
+    # A drift flag's box is its proposal's, which looks like the track's object whether the
+    # annotation drifted or not: its similarity is evidence only.
+    weight = np.select([kind == "gap", kind == "missing", kind == "drift"],
+                       [config.appearance_weight_missing, config.appearance_weight_extension,
+                        0.0], config.appearance_weight_removal)
+    score = np.clip(flags["score"].to_numpy(dtype=np.float64), 1e-6, 1 - 1e-6)
+    lift = weight * (np.nan_to_num(value, nan=config.appearance_pivot) - config.appearance_pivot)
+    lift += np.where(kind == "gap", config.template_weight_missing * (
+        np.nan_to_num(group_template, nan=config.template_pivot) - config.template_pivot), 0.0)
+    # An extension that does not look like its track's object may still be a real one: the
+    # tracker can switch from an annotated vehicle onto an unannotated one. Nor do looks count
+    # against a gap that the detector sees in most of its frames.
+    detected = pd.Series(flags["evidence"].astype(str).str.contains('"detected":true',
+                                                                    regex=False).to_numpy())
+    group_hit_rate = detected.groupby(flags["group"].to_numpy()).transform("mean").to_numpy()
+    upward_only = (kind == "missing") | ((kind == "gap")
+                                         & (group_hit_rate >= config.detected_gap_hit_rate))
+    lift = np.where(upward_only, np.maximum(lift, 0.0), lift)
+    shift = np.where(removal, removal_appearance_logit(row_value, row_scaled, row_surroundings,
+                                                       config), lift)
+    # An end box out of view goes by convention, whatever it shows: the crop of a box parked
+    # at the border still holds the vehicle's last visible pixels.
+    out_of_view = (kind == "out_of_span") & flags["evidence"].astype(str).str.contains(
+        '"mostly_outside_image":true', regex=False).to_numpy()
+    shift = np.where(out_of_view & config.keep_out_of_view_removals, np.maximum(shift, 0.0),
+                     shift)
+    flags["score"] = np.where(has, sigmoid(np.log(score / (1 - score)) + shift),
+                              flags["score"].to_numpy())
+    text = flags["evidence"].astype(str).to_numpy(dtype=object)
+    judged = np.flatnonzero(has)
+    template_kind = np.isin(kind, ("gap", "missing"))[judged]
+    removal_judged = removal[judged]
+    text[judged] = _with_fields(text[judged], [
+        _number_field("appearance_similarity", value[judged]),
+        np.where(moved[judged], ',"placed_by_template":true', ""),
+        _number_field("scaled_image_similarity",
+                      np.where(removal_judged, row_scaled[judged], np.nan)),
+        _number_field("surroundings_similarity",
+                      np.where(removal_judged, row_surroundings[judged], np.nan)),
+        _number_field("template_similarity",
+                      np.where(template_kind, group_template[judged], np.nan))])
+    flags["evidence"] = pd.Series(text, index=flags.index, dtype="string")
+    return flags
+
+
+def _number_field(name: str, values: np.ndarray) -> np.ndarray:
+    """Per value, ``,"name":value`` (rounded to 4 places), or "" where it is NaN."""
+    return np.array([f',"{name}":{round(float(v), 4)}' if np.isfinite(v) else ""
+                     for v in np.asarray(values, dtype=np.float64)], dtype=object)
+
+
+def _with_fields(text: np.ndarray, fields: list[np.ndarray]) -> np.ndarray:
+    """JSON object strings ``text`` with the ``,"name":value`` fields added at their end."""
+    added = np.full(len(text), "", dtype=object)
+    for field in fields:
+        added = added + np.asarray(field, dtype=object)
+    return np.array([(body[:-1] + (extra if body != "{}" else extra[1:]) + "}") if extra
+                     else body for body, extra in zip(text, added, strict=True)], dtype=object)
+
+
+def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataFrame,
+                        max_groups: int) -> pd.DataFrame:
+    """(key=group, frame, box, reference frame and box) for the middle box of each of the
+    ``max_groups`` best-scored groups against the nearest box of its GT track outside every
+    flag linked to that track. A group whose track has no such box (e.g. the whole track is
+    flagged spurious) gets no pair, so its score stays as the rules set it."""
+    if len(chosen) == 0:
+        return _pair_table([], [], [], [], [], "group")
+    best = chosen.groupby("group")["score"].max().sort_values(ascending=False).head(max_groups)
+    chosen = chosen[chosen["group"].isin(best.index)].sort_values(["group", "frame"])
+    position = chosen.groupby("group").cumcount().to_numpy()
+    size = chosen.groupby("group")["frame"].transform("size").to_numpy()
+    middle = chosen[position == size // 2]
+    reference = _nearest_unflagged(middle, linked, gt)
+    return _pair_table(reference["group"].to_numpy(), reference["frame"].to_numpy(),
+                       boxes_of(reference),
+                       reference["ref_frame"].to_numpy(), reference[["ref_left", "ref_top",
+                       "ref_width", "ref_height"]].to_numpy(np.float64), "group")
+
+
+def _box_pairs(flags: pd.DataFrame, chosen: np.ndarray, gt: pd.DataFrame,
+               role: str = "box", keep_unreferenced: bool = False) -> pd.DataFrame:
+    """(key=row of ``flags``, frame, box, reference) for every ``chosen`` box (out-of-span /
+    spurious boxes; gap boxes to place): the reference is the nearest box of its GT track
+    that no chosen flag names (for removals, a box of the track's supported part, so its
+    object is there). A box whose track has no such box is left out, or with
+    ``keep_unreferenced`` kept with reference frame 0 and a NaN box (its own cues only)."""
+    rows = flags[chosen]
+    if len(rows) == 0:
+        return _pair_table([], [], [], [], [], role)
+    keys = np.flatnonzero(chosen)
+    reference = _nearest_unflagged(rows.assign(_key=keys), rows, gt)
+    if keep_unreferenced:
+        alone = rows.assign(_key=keys)[~np.isin(keys, reference["_key"].to_numpy())]
+        reference = pd.concat([reference, alone.assign(ref_frame=0, ref_left=np.nan,
+                                                       ref_top=np.nan, ref_width=np.nan,
+                                                       ref_height=np.nan)], ignore_index=True)
+    return _pair_table(reference["_key"].to_numpy(), reference["frame"].to_numpy(),
+                       boxes_of(reference),
+                       reference["ref_frame"].to_numpy(),
+                       reference[["ref_left", "ref_top", "ref_width", "ref_height"]]
+                       .to_numpy(np.float64), role)
+
+
+def _placed_boxes(flags: pd.DataFrame, pairs: pd.DataFrame, template: np.ndarray,
+                  template_centre: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per flag row, its box moved onto the template match of its "place" pair where that
+    match reaches ``gap_placement_similarity`` (size kept); NaN rows elsewhere."""
+    placed = np.full((len(flags), 4), np.nan)
+    place = (pairs["role"] == "place").to_numpy() & (template >= config.gap_placement_similarity)
+    rows = pairs["key"].to_numpy()[place]
+    size = flags[["width", "height"]].to_numpy(np.float64)[rows]
+    centre = template_centre[place]
+    placed[rows] = np.column_stack([centre.real - size[:, 0] / 2, centre.imag - size[:, 1] / 2,
+                                    size])
+    return placed
+
+
+def _nearest_unflagged(rows: pd.DataFrame, flagged: pd.DataFrame,
+                       gt: pd.DataFrame) -> pd.DataFrame:
+    """``rows`` (with gt_id, frame) joined with the nearest-in-time box of the same GT track
+    whose frame no row of ``flagged`` for that track names (``ref_*`` columns); rows whose
+    track has no such box are dropped."""
+    named = pd.MultiIndex.from_arrays([flagged["gt_id"].to_numpy(np.int64),
+                                       flagged["frame"].to_numpy(np.int64)])
+    clean = gt[~pd.MultiIndex.from_arrays([gt["id"].to_numpy(np.int64),
+                                           gt["frame"].to_numpy(np.int64)]).isin(named)]
+    clean = pd.DataFrame({"gt_id": clean["id"].to_numpy(np.int64),
+                          "ref_frame": clean["frame"].to_numpy(np.int64),
+                          **{f"ref_{c}": clean[c].to_numpy(np.float64)
+                             for c in ("left", "top", "width", "height")}})
+    query = rows.assign(gt_id=rows["gt_id"].to_numpy(np.int64),
+                        frame=rows["frame"].to_numpy(np.int64))
+    query = query.assign(_order=np.arange(len(query))).sort_values("frame", kind="stable")
+    joined = pd.merge_asof(query, clean.sort_values("ref_frame", kind="stable"),
+                           left_on="frame", right_on="ref_frame", by="gt_id",
+                           direction="nearest")
+    joined = joined.dropna(subset=["ref_frame"]).sort_values("_order", kind="stable")
+    return joined.astype({"ref_frame": np.int64}).drop(columns="_order").reset_index(drop=True)
+
+
+def _pair_table(key, frame, box, ref_frame, ref_box, role: str) -> pd.DataFrame:
+    box = np.asarray(box, dtype=np.float64).reshape(-1, 4)
+    ref_box = np.asarray(ref_box, dtype=np.float64).reshape(-1, 4)
+    return pd.DataFrame({"key": np.asarray(key, dtype=np.int64), "role": role,
+                         "frame": np.asarray(frame, dtype=np.int64),
+                         **{c: box[:, i] for i, c in enumerate(("left", "top", "width",
+                                                                "height"))},
+                         "ref_frame": np.asarray(ref_frame, dtype=np.int64),
+                         **{f"ref_{c}": ref_box[:, i] for i, c in enumerate(
+                             ("left", "top", "width", "height"))}})
+
+
+class PairCues(NamedTuple):
+    """Per crop pair: how alike the two crops look, by three cues (NaN where unknown)."""
+
+    histogram: np.ndarray
+    """Colour-histogram similarity (1 - Bhattacharyya distance)."""
+    scaled: np.ndarray
+    """Scaled-image similarity (1 - MSE of the 64 x 64 resized crops / 255^2)."""
+    template: np.ndarray
+    """Best normalised cross-correlation of the reference crop's grey patch placed near the
+    box (within ``template_radius`` of its size): is that very object there, give or take a
+    few pixels? Unlike the other two it is blind to a slightly misplaced box. NaN where the
+    reference patch is flat or not wholly inside its frame."""
+    template_centre: np.ndarray
+    """Where that best placement puts the reference patch's centre in the box's frame, as
+    x + iy (NaN where ``template`` is)."""
+    surroundings: np.ndarray
+    """The box's own likeness to the ground around it (:func:`surroundings_similarity`),
+    whatever its reference; measured for BGR frames only (and only for the pairs asked)."""
+
+
+def surroundings_similarity(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Per tlwh box of BGR frame ``image``: the colour-histogram similarity (1 - Bhattacharyya
+    distance) of its crop to the most alike of the four same-size crops beside it (one box
+    width to the left and right, one height up and down; the parts inside the image). Near 1
+    where the box holds what lies around it, road or roof; a vehicle stands out from the
+    ground. On the removal flags of synthetic train seeds 20, 23 and 32: median 0.70 for boxes
+    on no object, 0.38 for boxes on one. NaN where the box's crop is empty."""
+    from sftrack.appearance import colour_histograms, paired_bhattacharyya_similarity
+
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    steps = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+    # The box and its four neighbours, all measured in one pass over their pixels.
+    shifted = boxes[None] + np.concatenate([steps[:, None] * boxes[None, :, 2:],
+                                            np.zeros((5, len(boxes), 2))], axis=2)
+    histograms = colour_histograms(image, shifted.reshape(-1, 4)).reshape(5, len(boxes), -1)
+    own = histograms[0]
+    best = np.max([paired_bhattacharyya_similarity(own, beside)
+                   for beside in histograms[1:]], axis=0)
+    return np.where(own.sum(axis=1) > 0, best, np.nan)
+
+
+def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.ndarray | None],
+                           scaled_size: int = 64, template_radius: float = 0.3,
+                           surroundings_for: np.ndarray | None = None) -> PairCues:
+    """Per pair (``frame`` + tlwh box against ``ref_frame`` + ``ref_`` box): the colour-histogram
+    and the scaled-image similarity (SFTrack's two second-association cues,
+    :mod:`sftrack.appearance`), the template match and the box's likeness to its surroundings
+    (:class:`PairCues`); NaN where a frame cannot be read or the reference box is NaN. Every
+    frame is read once and each distinct crop is measured once (a track's reference box serves
+    its whole run). ``surroundings_for``: the pairs whose box's surroundings are measured
+    (default all; NaN for the others)."""
+    import cv2
+
+    from sftrack.appearance import (
+        best_template_match,
+        colour_histograms,
+        grey_template,
+        paired_bhattacharyya_similarity,
+        scaled_images,
+    )
+
+    count = len(pairs)
+    sides = pd.DataFrame({
+        "frame": np.r_[pairs["frame"].to_numpy(), pairs["ref_frame"].to_numpy()],
+        **{c: np.r_[pairs[c].to_numpy(), pairs[f"ref_{c}"].to_numpy()]
+           for c in ("left", "top", "width", "height")}})
+    crops = sides.drop_duplicates(ignore_index=True)
+    crop_of = pd.MultiIndex.from_frame(crops).get_indexer(pd.MultiIndex.from_frame(sides))
+    histograms = np.zeros((len(crops), 512))
+    scaled = np.zeros((len(crops), scaled_size * scaled_size * 3), dtype=np.uint8)
+    valid = np.zeros(len(crops), dtype=bool)
+    readable = np.zeros(len(crops), dtype=bool)
+    crop_boxes = boxes_of(crops)
+    radius = np.maximum(template_radius * crop_boxes[:, 2:].max(axis=1), 4.0)
+    templates: dict[int, np.ndarray | None] = {}
+    windows: dict[int, tuple[np.ndarray, int, int]] = {}
+    around = np.full(len(crops), np.nan)
+    is_box = np.zeros(len(crops), dtype=bool)
+    is_box[crop_of[:count] if surroundings_for is None
+           else crop_of[:count][np.asarray(surroundings_for, dtype=bool)]] = True
+    for frame, rows in crops.groupby("frame").indices.items():
+        rows = rows[np.isfinite(crop_boxes[rows]).all(axis=1)]
+        image = image_of(int(frame)) if len(rows) else None
+        if image is None:
+            continue
+        boxes = crop_boxes[rows]
+        histograms[rows] = colour_histograms(image, boxes)
+        if image.ndim == 3 and is_box[rows].any():
+            around[rows[is_box[rows]]] = surroundings_similarity(image, boxes[is_box[rows]])
+        scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size)
+        readable[rows] = True
+        corners = [(max(int(np.floor(box[0] - radius[row])), 0),
+                    max(int(np.floor(box[1] - radius[row])), 0),
+                    int(np.ceil(box[0] + box[2] + radius[row])),
+                    int(np.ceil(box[1] + box[3] + radius[row])))
+                   for row, box in zip(rows, boxes, strict=True)]
+        if image.ndim == 3:
+            # Grey levels only inside the search windows (each holds its box): converting the
+            # whole frame was most of this loop's time. cvtColor works pixel by pixel, so the
+            # values are those of the whole frame's conversion.
+            grey = np.zeros(image.shape[:2], dtype=np.uint8)
+            for x0, y0, x1, y1 in corners:
+                grey[y0:y1, x0:x1] = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
+        else:
+            grey = image
+        for row, box, (x0, y0, x1, y1) in zip(rows, boxes, corners, strict=True):
+            templates[row] = grey_template(grey, box)
+            windows[row] = (grey[y0:y1, x0:x1], x0, y0)
+    a, b = crop_of[:count], crop_of[count:]
+    template = np.full(count, np.nan)
+    template_centre = np.full(count, np.nan, dtype=np.complex128)
+    for k in range(count):
+        patch = templates.get(b[k])
+        if patch is None or a[k] not in windows:
+            continue
+        window, x0, y0 = windows[a[k]]
+        box = crop_boxes[a[k]]
+        found = best_template_match(window, patch, (box[0] + box[2] / 2 - x0,
+                                                    box[1] + box[3] / 2 - y0), radius[a[k]])
+        if found is not None:
+            template[k] = found[0]
+            template_centre[k] = complex(found[1] + x0, found[2] + y0)
+    ok = readable[a] & readable[b]
+    histogram = paired_bhattacharyya_similarity(histograms[a], histograms[b])
+    # Row-wise form of mse_similarity (pair k with pair k only).
+    difference = scaled[a].astype(np.float32) - scaled[b].astype(np.float32)
+    mse = 1.0 - (difference * difference).mean(axis=1) / 255.0**2
+    mse = np.where(valid[a] & valid[b], mse, 0.0)
+    return PairCues(np.where(ok, histogram, np.nan), np.where(ok, mse, np.nan), template,
+                    template_centre, around[a])

@@ -1,0 +1,431 @@
+"""The settings of the discrepancy rules (:class:`RulesConfig`): thresholds, priors and fitted
+weights, each attribute's docstring saying what it does and where its value came from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from uavdt_refine.formats import IMAGE_HEIGHT, IMAGE_WIDTH
+
+WHOLE_TRACK_FEATURES = ("bias", "log_length", "static_fraction", "score_residual",
+                        "hit_rate_residual", "log_jitter_ratio", "size_outlier", "mean_score",
+                        "ends_in_view", "static_unlike_annotated", "still_but_travels")
+
+
+@dataclass(frozen=True)
+class RulesConfig:
+    """Thresholds and score weights of the discrepancy rules.
+
+    Overlaps are IoU unless named otherwise. Raising ``cover_iou`` flags proposals that sit
+    loosely on a GT box as missing (more recall on sloppy boxes, more duplicates); lowering
+    ``support_iou`` lets looser detections keep a GT box alive (fewer out-of-span flags).
+    """
+
+    cover_iou: float = 0.3
+    """A proposal box overlapping some GT box at least this much counts as annotated, unless
+    that GT box belongs to another proposal (overlapping it by ``attach_iou``, more than this
+    one does, and distinct from this one: IoU of the two proposal boxes below ``attach_iou``).
+    Two vehicles side by side overlap by 0.3-0.6; the unannotated one is still missing."""
+    attach_iou: float = 0.5
+    """A proposal box overlapping GT track g at least this much links the proposal to g (unless
+    g's box there belongs to another proposal, as for ``cover_iou``)."""
+    support_iou: float = 0.3
+    """A detection or proposal box overlapping a GT box at least this much supports it."""
+    out_of_view_tolerance: float = 0.0
+    """Pixels by which a box annotated as in view may exceed, across the image edge it touches,
+    the nearest box of its track annotated as out of view and still count as out of view itself
+    (see :func:`below_annotated_out_of_view`). Negative disables the rule."""
+    keep_out_of_view_removals: bool = True
+    """With images: appearance cannot lower an out-of-span box that is out of view
+    (:func:`mostly_out_of_view`, :func:`below_annotated_out_of_view`; evidence
+    ``mostly_outside_image``): its crop still holds the vehicle's last visible pixels."""
+    ignore_overlap: float = 0.5
+    """Proposal boxes with at least this fraction of their area inside an ignore region are
+    out of scope (UAVDT does not annotate inside ignore regions)."""
+    outside_fraction: float = 0.5
+    """GT boxes with more than this fraction of their area outside the image are unsupported."""
+    clipped_extent_ratio: float = 0.55
+    """A GT box held still at the image edge whose extent across that edge is below this share
+    of its track's nearest box clear of the edges shows about half of its object or less: it
+    counts as out of view like the boxes above (unsupported; an end of such boxes is flagged;
+    see :func:`mostly_out_of_view`). 0 disables. Raising it to 0.6 finds more over-long ends on
+    the synthetic sets but costs semi-real precision (real UAVDT keeps such boxes)."""
+    border_margin: float = 1.0
+    """A stretch that continues a GT track past its end, or fills a hole inside it, is not
+    flagged in frames where its box reaches within this many pixels of the image edge (or
+    beyond): there the object is leaving (or entering, or skirting) the view, and the
+    annotation stops by convention once most of it is outside, which a clipped detection box
+    cannot show. Negative disables the rule."""
+    offset_rows: int = 5
+    """Linked boxes whose proposal-to-GT offset is averaged to place a box to add (1: the
+    boundary box alone)."""
+    min_whole_track_length: int = 8
+    """Proposal stretches not linked to any GT track need at least this many boxes, and at least
+    one of them detected or found in the frames by template matching: a stretch of predicted
+    boxes alone is the tracker coasting (typically off an annotated object it lost and found
+    again), not evidence of an object."""
+    support_window: int = 2
+    """Rows either side of a supported GT box in which its support must be confirmed."""
+    min_support_boxes: int = 3
+    """Supported boxes (itself included) needed within ``support_window`` rows either side for
+    a box to bound a track's supported part (see :func:`find_removals`); 1 disables."""
+    stray_support_rate: float = 0.05
+    """How often a box with no object behind it still gets a supporting detection (a neighbour
+    or a false positive): a supported box in an end run counts (1 - miss) / this in favour of a
+    real object."""
+    max_spurious_support: float = 0.2
+    """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
+    min_missing_score: float = 0.1
+    """Without images: missing / gap flags scoring below this are not written. The default
+    operating point is the lowest floor (in steps of 0.05) at which every semi-real train draw
+    (injection seeds 0-8) keeps missing precision >= 0.90, a 0.1 margin over the target
+    (0.907-0.983 there, recall 0.956-0.983; 0.05 gives 0.871). Raise it for fewer, surer
+    flags: at 0.3 the same draws keep precision 0.968-0.988 and recall 0.950-0.982."""
+    min_missing_score_images: float = 0.15
+    """The same for scans with images (there the flags' scores include the appearance cues):
+    the lowest floor (in steps of 0.05) at which the synthetic train seeds 0-2 keep missing
+    precision >= 0.90 (0.15: 0.911-0.972; 0.1: 0.898 on seed 0). It was 0.3 before
+    ``hidden_border_weight_images`` (there 0.25 gave 0.902), and 0.25 until proposals were
+    filled in stabilised coordinates with images (there 0.2 gave 0.869). Raise it for surer
+    flags: at 0.25 seeds 0-2 keep precision 0.963-0.981 at the same recall."""
+    min_removal_score: float = 0.6
+    """Without images: out-of-span / spurious / duplicate flags scoring below this are not
+    written: the highest floor (in steps of 0.05) at which every semi-real train draw keeps
+    removal recall >= 0.90 (0.906-0.947 there, precision 0.962-0.971; 0.65 gives 0.894). It was
+    0.55 before the duplicate rule (0.911-0.942 at 0.959-0.967; 0.6 then gave 0.893)."""
+    min_removal_score_images: float = 0.5
+    """The same for scans with images (synthetic train seeds 0-2: recall 0.953-0.976 at
+    precision 0.953-0.979; 0.55 leaves seed 0 at 0.950)."""
+    prior_miss_rate: float = 0.3
+    """Prior for the detector's per-frame miss rate inside tracks (blended with the sequence's)."""
+    prior_miss_persistence: float = 0.7
+    """Prior for P(miss at k+1 | miss at k) inside tracks: how bursty misses are."""
+    prior_weight: float = 20.0
+    """How many observed frames the two priors above are worth."""
+    prior_end_error: float = 0.05
+    """Prior share of GT track ends that go on past their object (or start before it)."""
+    prior_spurious: float = 0.06
+    """Prior share of GT tracks with no object at all."""
+    hidden_miss_probability: float = 0.9
+    """Least miss probability of a box whose whole-file attributes mark it occluded or partly
+    out of view (the annotators judged it hidden, so a detector miss there says little)."""
+    end_onset_decay: float = 0.85
+    """How an over-long end's first wrong box is spread over the unsupported run: it lies j
+    boxes beyond the last solid support with prior weight ``(1 - decay) * decay ** j`` (the
+    detector may also miss a real object's last frames). Every box of the run is then scored
+    with the whole run as evidence (see :func:`find_removals`); 0 puts the onset right at the
+    support, values near 1 spread it evenly."""
+    whole_track_weights: tuple[float, ...] = (0.976, 0.412, 16.362, -16.092, 2.573, 8.956, 0.470,
+                                              2.181, -0.259, -25.554, 0.0)
+    """Logistic weights scoring a proposal stretch linked to no GT track (a whole missing
+    track, or a persistent false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
+    bias, log10(length), moves-with-the-scene fraction, |score - expected score for its size|,
+    hit rate - expected recall for its size, log(jitter / annotated objects' jitter), size
+    outlier (|log area ratio| to the GT median), mean detection score, share of its two ends
+    in mid-view (``end_in_view_margin``), and the moves-with-the-scene fraction times the share
+    of the annotated vehicles' steps that do not (a still stretch is only unlike the annotated
+    vehicles where they are rarely parked), and the moves-with-the-scene fraction times how fast
+    the stretch creeps through the scene over its length (:func:`_scene_travel`, up to
+    ``static_speed`` px/frame: a slow vehicle whose short steps keep still). The expectations
+    come from the GT and the detections that match it in the same sequence: a false source
+    does not look to the detector like the annotated vehicles do. Fitted
+    (``tools/bench_scan_quality.py --fit --splits train --injection-seeds 0,1,2``) on the
+    semi-real train split's three draws and the synthetic train seeds scanned without images,
+    the two families weighing the same, before the last feature existed: without images its
+    weight is 0 (the fit holds it there), as the scene motion read off the GT under review
+    cannot tell a creep from its own drift."""
+    whole_track_weights_images: tuple[float, ...] = (-0.899, 3.695, -14.784, -19.099, 7.781,
+                                                     3.188, -1.954, 3.833, 0.0, 0.0, 14.830)
+    """The same weights for scans with images, where moving with the scene is measured from the
+    frames (camera-motion estimate) rather than read off the GT under review, so it is a far
+    stronger cue: a false source fixed in the world keeps still in the stabilised frame, and a
+    vehicle creeping along a slow lane still travels through it (``still_but_travels``).
+    Fitted on the 21 synthetic train-side seeds scanned with images (0-2, 20-25, 32-43),
+    holding ``ends_in_view`` and ``static_unlike_annotated`` at 0: the synthetic decoys are
+    painted for whole sequences and the synthetic vehicles are almost never parked, so those
+    seeds cannot teach either (fitted there, ``ends_in_view`` came out +1.5, against physical
+    sense). The creep feature and this refit together: missing target met on 20 of the 21
+    seeds (15 before; dropped slow-lane cars found, e.g. seed 43 recall 0.918 -> 0.990). Of the
+    boxes of real unlinked stretches there, the weights before keep 0.982 over the floor with
+    726 false boxes, these 0.995 with 324. They were fitted on an earlier form of the creep
+    feature (a line through all the boxes, which reads a stretch carried from one false source
+    to another as travel); refitted on the present form the fit went to far larger weights
+    (``static_fraction`` -23.9, ``still_but_travels`` +34.2) and kept 0.999 for 497 false
+    boxes, so these stay."""
+    attached_weights: tuple[float, ...] = (-4.692, 5.658, 0.061, 1.679, 0.534)
+    """Logistic weights for a gap (a hole inside a GT track that the proposal bridges): bias,
+    hit rate in the stretch, mean detection score in it, log10(proposal length), and the drop
+    of the hit rate in the stretch below the proposal's hit rate elsewhere (a hole the tracker
+    bridges over an occlusion, which the annotation leaves out, is detected far less often than
+    the rest of the track; a box the annotators forgot is not)."""
+    attached_weights_images: tuple[float, ...] = (3.180, 1.795, 0.336, 0.503, -2.493)
+    """The same for scans with images, fitted on the synthetic train seeds scanned with images
+    (0-2, 20-25) together with ``hidden_border_weight_images``: there the tracker bridges
+    occlusions that the annotation leaves out, and nearly all of those holes border a box
+    annotated as largely occluded, so a hole that does not is very likely boxes forgotten, even
+    with no detection in it (the bias), while the drop of the hole's hit rate below the track's
+    still tells the rest."""
+    hidden_border_weight: float = 0.0
+    """Without images: logit added to a gap whose GT track's box on either side of the hole is
+    marked largely occluded in the whole file (UAVDT occlusion level 2, :func:`hidden_border`):
+    the annotators saw the object vanish behind something, so the hole is likelier the object
+    hidden, which the annotation rightly leaves out, than boxes forgotten. Off (0) without
+    images: there a gap's hit rate already reads the occlusion (a hidden object is rarely
+    detected), and on the semi-real train draws 0-2 a weight of -2 to -3 costs 0.003-0.010 of
+    the missing errors found for 0.001-0.005 of precision (on the synthetic seeds scanned
+    without images it would add 0.01-0.11 of precision)."""
+    hidden_border_weight_images: float = -6.785
+    """The same with images (either gap rule: a bridged hole or a followed one, before the
+    appearance cues), where the appearance of a small, partly hidden object is too noisy to tell
+    hidden from forgotten. On the synthetic train seeds (0-2, 20-25, scanned with images) 391 of
+    the 402 false gap groups have such a neighbour, and 25 of the 1,406 real ones. Fitted with
+    ``attached_weights_images`` (``tools/bench_scan_quality.py --fit``). A hand-set -3 on top of
+    the gap weights fitted without the term lifted missing precision by 0.007-0.045 at floor 0.3
+    and let the floor down to 0.25 (``min_missing_score_images``); fitting the two together
+    then found 0.000-0.012 more of the dropped boxes on eight of the nine seeds (0.014 fewer on
+    seed 23: one 23-box hole by a large occlusion fell from 0.31 to 0.23), at precision -0.001
+    to +0.008 and a higher AP on all nine."""
+    extension_bonus: float = 1.0
+    """Added to the whole-track logit of a stretch that continues a GT track past its end."""
+    extension_drop_weight: float = 4.0
+    """Logit taken off a stretch continuing a GT track per unit by which its detection hit rate
+    falls below its proposal's elsewhere, beyond ``extension_drop_allowance``. A tracker that
+    switched from the annotated vehicle onto background or a false source coasts on boxes the
+    detector rarely backs, while the same proposal was well detected on the vehicle; a real
+    continuation (even onto an unannotated vehicle, which looks unlike the GT track, so
+    appearance cannot tell) is detected about as often as the track. On the synthetic train
+    seeds with images it removes most false extensions (seed 0 extension precision) at no
+    recall cost; without images and on semi-real train it changes next to nothing."""
+    extension_drop_allowance: float = 0.2
+    """How far an extension's hit rate may fall below its proposal's before it costs score (a
+    few misses at a track's end are the detector losing a small object, not a switch)."""
+    static_speed: float = 0.3
+    """A stretch whose motion differs from the scene's by less than this many pixels per frame
+    (over 5-frame steps) moves with the scene."""
+    end_in_view_margin: float = 0.5
+    """A stretch's first or last box counts as ending in view (the ``ends_in_view`` feature of
+    unlinked stretches) unless it lies within this many box sizes (its larger side) of the image
+    edge, within ``end_in_view_frames`` of the sequence's first or last frame, or its proposal
+    goes on into frames that are not candidates (an ignore region, boxes annotated elsewhere).
+    A vehicle enters and leaves at the edges or is there from the start to the end; a stretch
+    that appears and vanishes in mid-view is likelier a false source."""
+    end_in_view_frames: int = 3
+    """How near (in frames) the sequence's first or last frame an end explains itself."""
+    hole_max_frames: int = 20
+    """With images: holes of up to this many frames inside a GT track are followed through the
+    frames by template matching, and flagged as gaps where the object stays in view
+    (:mod:`uavdt_refine.rules.holes`). 0 disables."""
+    hole_closure_iou: float = 0.5
+    """A followed hole is flagged only if the patch lands on the track's box after the hole with
+    at least this IoU."""
+    hole_logit: float = 0.0
+    """Logit of a followed hole's score before the appearance cues of gaps move it."""
+    appearance_pivot: float = 0.75
+    """With images: the colour-histogram similarity (flagged box vs. its GT track elsewhere) at
+    which appearance is neutral evidence for gaps and extensions."""
+    appearance_weight_missing: float = 12.0
+    """Logit change per unit of similarity above the pivot for gap flags: a bridged hole that
+    looks like its track is likelier a forgotten box, one that does not likelier a stretch
+    where the object is hidden and the annotation rightly leaves it out (the detector may still
+    fire on it now and then). On the synthetic train seeds real gaps have median similarity
+    0.81, false ones 0.62."""
+    detected_gap_hit_rate: float = 0.5
+    """With images: a gap bridged by a proposal that detections back in at least this share of
+    the hole's frames can only be lifted by the appearance cues, not lowered: the detector sees
+    the object there, so a crop unlike the track's (a turn, a shadow, part of it hidden) says
+    little against it. On the synthetic train-side seeds (0-2, 20-25) 16 of the 402 false gap
+    groups are detected that often, and the rule finds 104 more dropped boxes for 3 false ones
+    (seed 24's missing recall 0.944 -> 0.959); 0.6 and 0.7 find 73 and 54. Above 1 disables."""
+    template_pivot: float = 0.8
+    """With images: the template match (the GT track's grey patch searched for near the flagged
+    box, best normalised cross-correlation) at which it is neutral evidence for a gap."""
+    template_weight_missing: float = 7.5
+    """Logit change per unit of template match above ``template_pivot`` for gap flags. The
+    colour histogram of a 12-px box is noisy; whether the track's very patch is there is a
+    second opinion (on the synthetic train seeds: real gaps median 0.93, false ones 0.77). It
+    is what lifts the 1-3-box holes with no detection at all (forgotten boxes the hit-rate
+    score puts near 0.2) over the floor; 7.5 was chosen on synthetic seeds 0-2 (4 left seed
+    1's gap recall at 0.93, 8 and above let seed 0's occlusion holes in)."""
+    gap_placement_similarity: float = 0.8
+    """With images: a gap box is moved onto the best match of its GT track's grey patch nearby
+    (within 0.3 box sizes) where that match reaches this normalised cross-correlation: the
+    annotated patch of the very object places a small box better than the detector's box
+    plus the track's offset. Above 1 disables."""
+    appearance_weight_extension: float = 4.0
+    """The same for a stretch continuing a GT track past its end, upwards only: one that looks
+    like the track's object is likelier the object still there; one that does not may be the
+    tracker having switched onto something else, a false source or an unannotated vehicle."""
+    appearance_weight_removal: float = -12.0
+    """The same for out-of-span / spurious boxes, each box against its track's nearest
+    supported box (a box that looks like its track's object is likelier right; one showing
+    background likelier wrong), around ``appearance_pivot_removal``. Measured on the synthetic
+    train seeds: injected out-of-span boxes have median similarity 0.13, real ones 0.76."""
+    appearance_pivot_removal: float = 0.6
+    """With images: the colour-histogram similarity at which it is neutral for a removal box."""
+    scaled_image_weight_removal: float = -120.0
+    """Logit change per unit of scaled-image similarity (1 - MSE / 255^2 of the two crops at
+    64 x 64, SFTrack's second cue) above ``scaled_image_pivot_removal`` for a removal box. The
+    cue spans little (median 0.94 for injected boxes, 0.99 for real ones), hence the weight."""
+    scaled_image_pivot_removal: float = 0.98
+    """The scaled-image similarity at which it is neutral for a removal box."""
+    surroundings_weight_removal: float = 12.0
+    """Logit change per unit of a removal box's likeness to the ground around it
+    (:func:`surroundings_similarity`) above ``surroundings_pivot_removal``, upwards only: a box
+    that looks like what lies beside it holds no object, while one that stands out may show a
+    neighbour, a marking or a shadow rather than its track's object. Unlike the two cues above
+    it needs no box of the track to compare with, so it also judges whole spurious tracks and
+    tracks whose only support is a stray detection on empty ground. Chosen on the removal
+    flags of the 21 synthetic train-side seeds (0-2, 20-25, 32-43) with the floor held at
+    ``min_removal_score_images`` (weights 4-24 and pivots 0.5-0.9 tried offline; lower pivots
+    bought a little more recall for up to 0.02 of precision). Scanned with it, the removal
+    target is met on 20 of them rather than 18: recall up on eleven (seed 32: 0.933 -> 0.961),
+    precision within 0.001 everywhere."""
+    surroundings_pivot_removal: float = 0.7
+    """The surroundings similarity above which a removal box's score rises (injected boxes on
+    no object: median 0.70; real ones: 0.38)."""
+    drift_iou: float = 0.3
+    """Drift (:mod:`uavdt_refine.rules.drift`): a GT box overlapping its track's proposal (moved by
+    the annotation's offset) less than this is far from it. Lower asks for grosser drift."""
+    drift_agree_iou: float = 0.7
+    """A GT box and a proposal box overlapping at least this much agree: they anchor a drift
+    stretch and give the annotation's offset. Below ``attach_iou`` this would take the first
+    boxes of a slow drift for agreement; near 1 only exact detections would anchor."""
+    drift_min_far: int = 2
+    """Far GT boxes facing a detected proposal box that a drift stretch needs. Fewer are
+    detector noise on small boxes, or a turn that the proposal interpolated across."""
+    drift_min_hit_rate: float = 0.25
+    """Share of the proposal's boxes in a drift stretch that detections must back (the rest are
+    interpolated); raising it trusts only well-detected proposals but loses drifts across
+    bursts of detector misses."""
+    drift_min_agree_run: int = 2
+    """Consecutive agreeing boxes needed before agreement anchors a drift stretch: a drifting
+    box that passes over another vehicle's proposal for a frame or two does not end it."""
+    drift_anchor_boxes: int = 5
+    """A stretch anchored on one side only (the GT track or the proposal ends) needs this many
+    boxes there where GT and proposal agree (and no agreement with another proposal on the
+    other side)."""
+    drift_offset_boxes: int = 5
+    """Agreeing boxes each side over which the proposal-to-GT offset (the annotation's style)
+    is averaged."""
+    drift_max_area_ratio: float = 2.0
+    """A proposed drift correction whose area is more than this times the GT box's (or less
+    than its inverse) is no correction: a box slides off its object without changing size
+    much, while a proposal that grew onto a detection merging two cars side by side does.
+    Injected drift boxes span area ratios 0.88-1.17 on the train draws."""
+    min_drift_score: float = 0.5
+    """Drift flags scoring below this are not written."""
+    duplicate_iou: float = 0.5
+    """Two GT boxes of different tracks in one frame overlapping at least this much annotate
+    one object twice (:mod:`uavdt_refine.rules.duplicates`; its score is their mean IoU over the
+    stretch, so it is also the lowest score a duplicate flag can have)."""
+    duplicate_min_frames: int = 3
+    """Frames a stretch of two tracks annotating one object must last to be flagged: a box or
+    two of overlap where two vehicles meet is no handover. 0 disables the rule."""
+    duplicate_fit_margin: float = 0.1
+    """Of two tracks annotating one object, the one that its detections fit worse (mean IoU
+    over the stretch) by more than this is the duplicate; closer fits leave it to where the
+    tracks end. On the nine semi-real train draws, 0.1 (and 0.05) found 362 of the 414 injected
+    over-long boxes that lie on another track's object, with 43 wrong flags; deciding by the
+    track ends alone found 332, with 73."""
+    duplicate_apart_fraction: float = 0.25
+    """A stretch in at least this fraction of whose frames the detector sees two objects (each
+    box is the best GT box of a detection overlapping it by ``support_iou``,
+    :func:`sole_detected`) is two vehicles close together, not one annotated twice, and is not
+    flagged; 1.0 never leaves one out. A detector reports an object once (non-maximum
+    suppression), so one object annotated twice has one detection at most. The demo's two cars
+    at IoU 0.52-0.65 (S0102 ids 55 and 44) have one each in 4 of their 9 frames; a looser test
+    (a detection owned by each box) cost right flags on the semi-real train draws."""
+    drift_weights: tuple[float, ...] = (-2.36, 0.05, 4.73, 1.50, 1.67)
+    """Logistic weights of a drift stretch's score over ``DRIFT_FEATURES`` of
+    :mod:`uavdt_refine.rules.drift`: bias, the proposal's detection hit rate in the stretch,
+    log10(far boxes facing a detection), depth (1 - the lowest IoU) and anchored on both sides.
+    Fitted (ridge 1) on the 178 candidate stretches with at least one far box facing a
+    detection in the train sets (semi-real train, synthetic seeds 0-2 with and without
+    images). Once the far boxes face detections, the hit rate adds nothing."""
+    image_width: int = IMAGE_WIDTH
+    image_height: int = IMAGE_HEIGHT
+
+    def __post_init__(self) -> None:
+        for name in ("cover_iou", "attach_iou", "support_iou", "ignore_overlap",
+                     "outside_fraction", "clipped_extent_ratio", "max_spurious_support",
+                     "stray_support_rate", "min_missing_score", "min_missing_score_images",
+                     "min_removal_score", "min_removal_score_images", "prior_miss_rate",
+                     "prior_miss_persistence",
+                     "prior_end_error", "prior_spurious", "end_onset_decay",
+                     "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
+                     "extension_drop_allowance",
+                     "scaled_image_pivot_removal", "surroundings_pivot_removal", "drift_iou",
+                     "drift_agree_iou",
+                     "drift_min_hit_rate",
+                     "min_drift_score", "duplicate_iou", "duplicate_fit_margin",
+                     "duplicate_apart_fraction"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
+                raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
+        if not isinstance(self.keep_out_of_view_removals, bool):
+            raise ValueError("rules setting keep_out_of_view_removals must be true or false, "
+                             f"got {self.keep_out_of_view_removals!r}")
+        if self.stray_support_rate <= 0.0:
+            raise ValueError("rules setting stray_support_rate must be above 0")
+        if self.end_onset_decay >= 1.0:
+            raise ValueError("rules setting end_onset_decay must be below 1")
+        if self.prior_miss_persistence >= 1.0:
+            raise ValueError("rules setting prior_miss_persistence must be below 1")
+        for name in ("support_window", "min_support_boxes", "offset_rows",
+                     "duplicate_min_frames"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < (
+                    0 if name in ("support_window", "duplicate_min_frames") else 1):
+                raise ValueError(f"rules setting {name} must be a non-negative integer "
+                                 f"(min_support_boxes, offset_rows >= 1), got {value!r}")
+        if not isinstance(self.min_whole_track_length, int) or self.min_whole_track_length < 1:
+            raise ValueError("rules setting min_whole_track_length must be an integer >= 1, "
+                             f"got {self.min_whole_track_length!r}")
+        if self.prior_weight < 0 or self.static_speed < 0:
+            raise ValueError("rules settings prior_weight and static_speed must be >= 0")
+        if not isinstance(self.detected_gap_hit_rate, int | float) or (
+                self.detected_gap_hit_rate < 0):
+            raise ValueError("rules setting detected_gap_hit_rate must be a number >= 0 (above 1 "
+                             f"disables), got {self.detected_gap_hit_rate!r}")
+        if self.hole_max_frames < 0 or not 0 <= self.hole_closure_iou <= 1:
+            raise ValueError("rules settings hole_max_frames must be >= 0 and hole_closure_iou "
+                             "within [0, 1]")
+        if self.end_in_view_margin < 0 or self.end_in_view_frames < 0:
+            raise ValueError("rules settings end_in_view_margin and end_in_view_frames must be "
+                             ">= 0")
+        if not isinstance(self.extension_drop_weight, int | float) or (
+                self.extension_drop_weight < 0):
+            raise ValueError("rules setting extension_drop_weight must be a number >= 0, got "
+                             f"{self.extension_drop_weight!r}")
+        if len(self.whole_track_weights) != len(WHOLE_TRACK_FEATURES):
+            raise ValueError(f"rules setting whole_track_weights needs {len(WHOLE_TRACK_FEATURES)} "
+                             f"numbers ({', '.join(WHOLE_TRACK_FEATURES)})")
+        if len(self.whole_track_weights_images) != len(WHOLE_TRACK_FEATURES):
+            raise ValueError("rules setting whole_track_weights_images needs "
+                             f"{len(WHOLE_TRACK_FEATURES)} numbers")
+        if len(self.attached_weights) != 5 or len(self.attached_weights_images) != 5:
+            raise ValueError("rules settings attached_weights and attached_weights_images need "
+                             "5 numbers each")
+        if self.image_width < 1 or self.image_height < 1:
+            raise ValueError("rules settings image_width and image_height must be >= 1")
+        for name in ("drift_min_far", "drift_min_agree_run", "drift_anchor_boxes",
+                     "drift_offset_boxes"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"rules setting {name} must be an integer >= 1, got {value!r}")
+        if not self.drift_max_area_ratio >= 1:
+            raise ValueError("rules setting drift_max_area_ratio must be >= 1, got "
+                             f"{self.drift_max_area_ratio!r}")
+        if len(self.drift_weights) != 5:
+            raise ValueError("rules setting drift_weights needs 5 numbers (bias, hit_rate, "
+                             "log_far_boxes, depth, both_sides)")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> RulesConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown rules settings: {', '.join(unknown)}")
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+        return cls(**values)

@@ -1,0 +1,177 @@
+"""The ``out_of_span`` and ``spurious`` rule (:func:`find_removals`): GT boxes that no detection
+or proposal supports.
+
+Scores (``score`` in [0, 1], how sure the rule is that this is a real error): the posterior
+share of errors given how unlikely the detector's miss run would be for a real object, each end
+run taken as a whole (:func:`find_removals`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from uavdt_refine.rules.candidates import BoxPairs, boxes_of, owned_overlap
+from uavdt_refine.rules.config import RulesConfig
+from uavdt_refine.rules.features import (
+    DetectorProfile,
+    below_annotated_out_of_view,
+    detector_profile,
+    gt_support,
+    miss_statistics,
+    mostly_out_of_view,
+    visibility_class,
+)
+from uavdt_refine.rules.rows import empty_rows, evidence_strings
+from uavdt_refine.rules.scoring import box_miss_probability, end_run_posterior, miss_hazard
+
+
+def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarray:
+    """Per row (rows sorted by track): how many rows of the same track within ``half`` rows
+    either side (the row included) have ``flag`` set."""
+    count = len(flag)
+    padded = np.r_[0, np.cumsum(flag.astype(np.int64))]
+    position = np.arange(count)
+    start = pd.Series(position).groupby(ident).transform("min").to_numpy()
+    stop = pd.Series(position).groupby(ident).transform("max").to_numpy()
+    lo = np.maximum(position - half, start)
+    hi = np.minimum(position + half, stop)
+    return padded[hi + 1] - padded[lo]
+
+
+def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
+                  config: RulesConfig, attributes: pd.DataFrame | None = None,
+                  profile: DetectorProfile | None = None,
+                  match: tuple[np.ndarray, np.ndarray] | None = None,
+                  proposal_pairs: BoxPairs | None = None) -> pd.DataFrame:
+    """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
+
+    Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
+    detector missed the real object k frames running. Its chance under the sequence's miss
+    model is ``C_k = q_1 q_2 ... q_k`` with ``q_1`` the box's miss probability
+    (:func:`box_miss_probability`) and later factors at least the miss persistence (misses come
+    in bursts). An end run's boxes are scored together (:func:`end_run_posterior`): box k is
+    wrong when the object really stopped before it, which the misses of the boxes beyond k
+    make likelier too, so a long run lifts its first boxes (one miss after the last detection
+    is common; twenty are not). Spurious tracks: ``prior / (prior + (1 - prior) x chance)`` with
+    their own prior and the chance over the whole track. ``attributes`` (frame, id, occlusion,
+    out_of_view: the whole file) let annotated occlusion explain misses. ``proposal_pairs``:
+    ``BoxPairs.of`` the GT sorted by (id, frame) and ``proposals``, if known.
+    """
+    if len(gt) == 0:
+        return empty_rows()
+    gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    if match is None:
+        match = owned_overlap(gt_sorted, detections)
+    if profile is None:
+        profile = detector_profile(gt_sorted, detections, config, match=match)
+    # Boxes out of view by the annotation's own measure are unsupported, but not floored like
+    # the boxes that show half of their object or less (real UAVDT attributes are noisy).
+    out_of_view = mostly_out_of_view(gt_sorted, config)
+    outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
+    supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
+                                                         match, outside, proposal_pairs)
+    rate, persistence, sequence_rate, _ = miss_statistics(gt_sorted, detected, config)
+    classes = visibility_class(gt_sorted, attributes)
+    miss = box_miss_probability(gt_sorted, detected, classes, rate, profile, config)
+    ident = gt_sorted["id"].to_numpy(dtype=np.int64)
+    frame = gt_sorted["frame"].to_numpy(dtype=np.int64)
+    boxes = boxes_of(gt_sorted)
+    position = np.arange(len(gt_sorted))
+    grouped = pd.Series(supported).groupby(ident)
+    support_fraction = grouped.transform("mean").to_numpy()
+    track_length = grouped.transform("size").to_numpy()
+    big = np.iinfo(np.int64).max
+    # A track's supported part starts (ends) at the first (last) box whose support is solid:
+    # at least ``min_support_boxes`` supported boxes among it and its neighbours within
+    # ``support_window`` rows of the same track. A stray detection of a neighbour or a false
+    # positive touching an over-long end does not end the unsupported run there.
+    solid = supported & (_windowed_count(ident, supported, config.support_window)
+                         >= config.min_support_boxes)
+    solid |= supported & ~pd.Series(solid).groupby(ident).transform("any").to_numpy()
+    first_supported = (pd.Series(np.where(solid, position, big)).groupby(ident)
+                       .transform("min").to_numpy())
+    last_supported = (pd.Series(np.where(solid, position, -1)).groupby(ident)
+                      .transform("max").to_numpy())
+
+    spurious = support_fraction <= config.max_spurious_support
+    leading = ~spurious & (position < first_supported)
+    trailing = ~spurious & (position > last_supported)
+    distance = np.where(leading, first_supported - position,
+                        np.where(trailing, position - last_supported, 0))
+    # Spurious tracks: one run over all the track's unsupported boxes, in frame order.
+    spurious_rank = (pd.Series(~supported & spurious).groupby(ident).cumsum().to_numpy())
+    distance = np.where(spurious, np.where(supported, 0, spurious_rank), distance)
+    end_code = np.where(spurious, 0, np.where(leading, 1, 2))
+    group_key = ident * 3 + end_code
+
+    # The first miss of a run is likelier right after a weak detection (the object fading out
+    # of the detector's reach): the miss hazard after the boundary detection's score, measured
+    # inside this sequence's tracks.
+    hazard = miss_hazard(ident, detected, det_score, first_supported, last_supported, config)
+    boundary = np.where(leading, first_supported, np.where(trailing, last_supported, position))
+    boundary = np.clip(boundary, 0, len(gt_sorted) - 1)
+    boundary_score = np.where(detected[boundary], det_score[boundary], 0.0)
+    first_miss = np.maximum(miss, hazard(boundary_score))
+    factor = np.where(distance == 1, np.where(spurious, miss, first_miss),
+                      np.maximum(miss, persistence))
+    # A supported box inside an end run (support too sparse to bound the track) is evidence
+    # for a real object: its likelihood ratio (1 - miss) / stray_support_rate enters the chance.
+    factor = np.where(supported & ~spurious & (leading | trailing),
+                      (1.0 - miss) / config.stray_support_rate, factor)
+    log_chance = np.zeros(len(gt_sorted))
+    end_score = np.zeros(len(gt_sorted))
+    in_run = distance > 0
+    rows = np.flatnonzero(in_run)
+    if len(rows):
+        order = rows[np.lexsort((distance[rows], group_key[rows]))]
+        logs = np.cumsum(np.log(factor[order]))
+        starts = np.r_[True, group_key[order][1:] != group_key[order][:-1]]
+        base = np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))
+        offset = np.r_[0.0, logs][base]
+        log_chance[order] = logs - offset
+        end_score[order] = end_run_posterior(log_chance[order], starts, config)
+    chance = np.exp(log_chance)
+    # A spurious track: how likely is so little support for a real object this detector would
+    # find at the recall its boxes predict? Misses come in bursts, so the track's boxes count as
+    # fewer independent trials (one per expected burst length); binomial tail.
+    # (scipy.special's binomial CDF: scipy.stats would add half a second to every worker's start.)
+    from scipy.special import bdtr
+
+    trials = np.maximum(track_length * (1.0 - persistence), 1.0)
+    expected_recall = pd.Series(1.0 - miss).groupby(ident).transform("mean").to_numpy()
+    count = np.round(trials).astype(np.int64)
+    seen = np.minimum(np.floor(support_fraction * trials + 1e-9), count)  # bdtr: NaN for k > n
+    track_chance = bdtr(seen, count, np.clip(expected_recall, 1e-6, 1.0))
+    chance = np.where(spurious, track_chance, chance)
+
+    prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
+    score = np.where(spurious, prior / (prior + (1.0 - prior) * chance), end_score)
+    score = np.where(out_of_view & (leading | trailing), np.maximum(score, 0.95), score)
+
+    kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
+    keep = (kind != "") & ~(spurious & supported) & (score >= config.min_removal_score)
+    _, group = np.unique(group_key, return_inverse=True)
+    kept = np.flatnonzero(keep)
+    evidence = evidence_strings({
+        "detection_iou": det_iou[kept], "detection_score": det_score[kept],
+        "supported": supported[kept], "track_length": track_length[kept].astype(np.int64),
+        "support_fraction": support_fraction[kept],
+        "distance_to_support": distance[kept].astype(np.int64),
+        "mostly_outside_image": outside[kept], "miss_probability": miss[kept],
+        "chance_if_real": chance[kept], "visibility_class": classes[kept],
+        "track_miss_rate": rate[kept], "miss_persistence": persistence[kept],
+        "sequence_miss_rate": np.full(len(kept), sequence_rate),
+    })
+    category = (gt_sorted["category"].to_numpy(dtype=np.int64) if "category" in gt_sorted
+                else np.full(len(gt_sorted), -1, dtype=np.int64))
+    result = pd.DataFrame({
+        "frame": frame[kept], "kind": kind[kept], "left": boxes[kept, 0], "top": boxes[kept, 1],
+        "width": boxes[kept, 2], "height": boxes[kept, 3], "gt_id": ident[kept],
+        "proposal_id": np.full(len(kept), -1, dtype=np.int64), "group": group[kept],
+        "score": np.clip(score[kept], 0.0, 1.0), "category": category[kept],
+        "evidence": evidence,
+    })
+    result["kind"] = result["kind"].astype("string")
+    result["evidence"] = result["evidence"].astype("string")
+    return result

@@ -1,0 +1,136 @@
+"""From features to scores: the logistic function, how likely the detector misses a box of a
+real object (:func:`box_miss_probability`, :func:`miss_hazard`), the posterior of each box of an
+unsupported end run (:func:`end_run_posterior`) and the logit change of a removal box from how it
+looks (:func:`removal_appearance_logit`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from uavdt_refine.rules.config import RulesConfig
+from uavdt_refine.rules.features import DetectorProfile
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    """The logistic function 1 / (1 + exp(-x)), elementwise."""
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def box_miss_probability(gt_sorted: pd.DataFrame, detected: np.ndarray, classes: np.ndarray,
+                         track_rate: np.ndarray, profile: DetectorProfile,
+                         config: RulesConfig) -> np.ndarray:
+    """Per GT row: how likely the detector misses this box if the object is really there.
+
+    The larger of the track's own miss rate and what the box's size and annotated visibility
+    predict: 1 - expected recall for the size x the recall ratio of its visibility class (e.g.
+    boxes annotated as heavily occluded are found less often, measured in this sequence).
+    """
+    size = np.sqrt(np.maximum(gt_sorted["width"].to_numpy() * gt_sorted["height"].to_numpy(), 1.0))
+    clear = classes == 0
+    if clear.any():
+        clear_recall = detected[clear].mean()
+    else:
+        clear_recall = detected.mean() if len(detected) else 1.0
+    clear_recall = max(float(clear_recall), 1e-3)
+    counts = pd.DataFrame({"c": classes, "d": detected}).groupby("c")["d"].agg(["sum", "size"])
+    weight = config.prior_weight
+    ratio = ((counts["sum"] + weight * clear_recall) / (counts["size"] + weight)) / clear_recall
+    ratio = np.minimum(ratio.reindex(classes).fillna(1.0).to_numpy(), 1.0)
+    ratio[clear] = 1.0
+    expected = profile.expected_recall(size) * ratio
+    # A box the annotators marked as occluded or partly out of view was looked at and judged
+    # hidden: its miss is no evidence against the object, whatever the class's pooled recall.
+    floor = np.where(clear, 0.0, config.hidden_miss_probability)
+    return np.clip(np.maximum.reduce([track_rate, 1.0 - expected, floor]), 1e-4, 0.999)
+
+
+def miss_hazard(ident: np.ndarray, detected: np.ndarray, det_score: np.ndarray,
+                first_supported: np.ndarray, last_supported: np.ndarray, config: RulesConfig,
+                bins: int = 6):
+    """P(the next box is missed | this box was detected with score s), as a function of s,
+    from consecutive box pairs inside the tracks of one sequence (binned by score quantiles,
+    each bin blended with the overall rate by ``prior_weight`` pairs)."""
+    position = np.arange(len(ident))
+    interior = (position >= first_supported) & (position <= last_supported)
+    pair = np.zeros(len(ident), dtype=bool)
+    pair[:-1] = detected[:-1] & interior[:-1] & interior[1:] & (ident[1:] == ident[:-1])
+    if pair.sum() < 10:
+        return lambda score: np.full(np.shape(score), config.prior_miss_rate)
+    rows = np.flatnonzero(pair)
+    scores = det_score[rows]
+    missed = ~detected[rows + 1]
+    overall = float(missed.mean())
+    edges = np.unique(np.quantile(scores, np.linspace(0, 1, bins + 1)))
+    if len(edges) < 3:
+        return lambda score: np.full(np.shape(score), overall)
+    which = np.clip(np.searchsorted(edges, scores, side="right") - 1, 0, len(edges) - 2)
+    count = np.bincount(which, minlength=len(edges) - 1)
+    misses = np.bincount(which, missed, minlength=len(edges) - 1)
+    rate = (misses + config.prior_weight * overall) / (count + config.prior_weight)
+    centres = (edges[:-1] + edges[1:]) / 2
+
+    def hazard(score: np.ndarray) -> np.ndarray:
+        return np.interp(score, centres, rate)
+
+    return hazard
+
+
+def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
+                       config: RulesConfig) -> np.ndarray:
+    """Per box of unsupported end runs (concatenated, each in order of distance from the
+    support, ``starts`` marking each run's first box; ``log_chance`` = log C_k, the likelihood
+    ratio real / wrong of the run's first k boxes): P(box k is wrong | the whole run).
+
+    Hypotheses: the object really ends j boxes into the run (0 <= j < D, prior
+    ``prior_end_error * (1 - decay) * decay ** j``; boxes beyond j are wrong), or the whole run
+    of D boxes is real and missed (prior ``1 - prior_end_error``). Their likelihood ratios are
+    C_j (C_0 = 1), so box k is wrong with probability ``sum_{j<k} pi_j C_j / sum_j pi_j C_j``.
+    Pooling the run matters: the first box beyond the support is not suspicious on its own (one
+    miss is common), but it is when twenty more misses follow it.
+    """
+    count = len(log_chance)
+    run = np.cumsum(starts) - 1
+    first = np.flatnonzero(starts)
+    index = np.arange(count) - first[run]  # k - 1
+    # log C_{k-1}: the chance of the boxes before this one (0 for the run's first box).
+    previous = np.where(starts, 0.0, np.r_[0.0, log_chance[:-1]])
+    decay = config.end_onset_decay
+    with np.errstate(divide="ignore", invalid="ignore"):  # decay 0: onsets beyond j = 0 weigh 0
+        log_decay = np.log(decay)
+    log_onset = (np.log(config.prior_end_error) + np.log1p(-decay)
+                     + np.where(index == 0, 0.0, index * log_decay))
+    log_term = np.where(index == 0, log_onset, log_onset + previous)  # pi_{k-1} C_{k-1}
+    last = np.r_[first[1:], count] - 1
+    log_all_real = np.log1p(-config.prior_end_error) + log_chance[last]
+    # Normalise per run in log space (shift by the run's largest term) to avoid underflow.
+    peak = np.maximum(pd.Series(log_term).groupby(run).transform("max").to_numpy(),
+                      log_all_real[run])
+    terms = np.exp(log_term - peak)
+    cumulative = np.cumsum(terms)
+    before = np.r_[0.0, cumulative][first][run]
+    numerator = cumulative - before
+    total = numerator[last][run] + np.exp(log_all_real[run] - peak)
+    return numerator / total
+
+
+def removal_appearance_logit(histogram: np.ndarray, scaled: np.ndarray,
+                             surroundings: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Logit change of an out-of-span / spurious box from how it looks next to its track's
+    object and next to the ground around it: ``appearance_weight_removal x (histogram -
+    appearance_pivot_removal) + scaled_image_weight_removal x (scaled -
+    scaled_image_pivot_removal) + max(surroundings_weight_removal x (surroundings -
+    surroundings_pivot_removal), 0)``, each term 0 where unknown.
+
+    The first two cues fail differently: the colour histogram ignores layout (a grey road patch
+    and a grey car share colours), the scaled-image MSE ignores nothing but is easily moved by
+    a slightly shifted box, so together they separate an empty box from the object better. Both
+    trust the track's supported box to show its object; the third asks the box alone."""
+    def term(values, weight: float, pivot: float) -> np.ndarray:
+        return weight * (np.nan_to_num(np.asarray(values, dtype=np.float64), nan=pivot) - pivot)
+
+    return (term(histogram, config.appearance_weight_removal, config.appearance_pivot_removal)
+            + term(scaled, config.scaled_image_weight_removal, config.scaled_image_pivot_removal)
+            + np.maximum(term(surroundings, config.surroundings_weight_removal,
+                              config.surroundings_pivot_removal), 0.0))
