@@ -10,7 +10,6 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from sftrack.synthetic import SceneConfig, render_frame, simulate_scene
 from uavdt_refine.cli import app
 from uavdt_refine.formats import read_attributes, read_detections, read_gt
 from uavdt_refine.layout import open_dataset, validate_dataset
@@ -18,8 +17,11 @@ from uavdt_refine.synth import (
     ADDED_KINDS,
     MOVED_KINDS,
     REMOVED_KINDS,
+    SceneConfig,
     read_camera_motion,
     read_injected,
+    render_frame,
+    simulate_scene,
     synthesize_dataset,
 )
 

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sftrack.synthetic import (
+from uavdt_refine.synth import (
     DetectionConfig,
     SceneConfig,
     camera_motion_array,

@@ -61,7 +61,7 @@ def _table_bytes(table: pd.DataFrame) -> bytes:
 
 def scene_digest(fast: bool, seed: int) -> str:
     """Truth tables, camera motion, a few rendered frames and simulated detections of a scene."""
-    from sftrack.synthetic import (
+    from uavdt_refine.synth import (
         DetectionConfig,
         SceneConfig,
         render_frame,

@@ -22,13 +22,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sftrack.synthetic import (  # noqa: E402
+from uavdt_refine.synth import (  # noqa: E402
     SceneConfig,
     render_frame,
     simulate_detections,
     simulate_scene,
+    synthesize_dataset,
 )
-from uavdt_refine.synth import synthesize_dataset  # noqa: E402
 
 
 def timed(function, *args, **kwargs):

@@ -2,7 +2,7 @@
 
 Two test beds:
 
-* **synthetic** - rendered UAV sequences (``sftrack.synthetic``; fast camera motion, tiny
+* **synthetic** - rendered UAV sequences (``uavdt_refine.synth``; fast camera motion, tiny
   objects), tracked with images, several seeds;
 * **semi-real** - the real UAVDT ground truth as truth, detections simulated from it (size-
   dependent, bursty recall and scores; no images, so the tracker runs motion-only). The 30 train
@@ -32,14 +32,14 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sftrack.metrics import EvalConfig, combine, evaluate_sequence  # noqa: E402
-from sftrack.synthetic import (  # noqa: E402
+from sftrack.tracker import PRESETS, config_with_overrides, preset_config, track_detections  # noqa: E402
+from uavdt_refine.synth import (  # noqa: E402
     SceneConfig,
     render_frame,
     scene_motion_from_tracks,
     simulate_detections,
     simulate_scene,
 )
-from sftrack.tracker import PRESETS, config_with_overrides, preset_config, track_detections  # noqa: E402
 
 TEST_SEQUENCES = ("M0203 M0205 M0208 M0209 M0403 M0601 M0602 M0606 M0701 M0801 M0802 M1001 "
                   "M1004 M1007 M1009 M1101 M1301 M1302 M1303 M1401").split()

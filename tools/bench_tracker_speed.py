@@ -36,13 +36,13 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sftrack.camera_motion import CameraMotionConfig, CameraMotionEstimator  # noqa: E402
-from sftrack.synthetic import (  # noqa: E402
+from sftrack.tracker import preset_config, track_detections  # noqa: E402
+from uavdt_refine.synth import (  # noqa: E402
     SceneConfig,
     render_frame,
     simulate_detections,
     simulate_scene,
 )
-from sftrack.tracker import preset_config, track_detections  # noqa: E402
 
 LOADS = {"M1101-like": 16.0, "M0701-like": 35.0}
 REFERENCE = {"M1101-like": (56, 70, 1600), "M0701-like": (30, 48, 600)}

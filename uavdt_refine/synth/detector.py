@@ -1,0 +1,494 @@
+"""A detector simulator: detector output for any truth table, with or without images.
+
+:func:`simulate_detections` turns any truth table (boxes with ids, categories and optionally
+visibility) into detector output: size- and visibility-dependent recall with bursty misses (a
+two-state Markov chain per track), scores that are low for small or occluded objects,
+localisation noise, random false positives and persistent false sources that stay at a fixed
+place of the scene, so they move with the camera. It works without images, which is how the
+"semi-real" sets are made from real ground truth; there the scene motion comes from the boxes
+themselves (:func:`scene_motion_from_tracks`). :func:`camera_motion_array` reads the forms a
+camera motion comes in (none, an array, a truth ``camera_motion.csv`` table).
+
+Coordinates follow :mod:`~uavdt_refine.synth.geometry`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+import pandas as pd
+
+from sftrack.config import require, require_fractions
+from uavdt_refine.synth.geometry import CATEGORIES, apply_affine, cumulative_motion
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """A simulated detector. Sizes are sqrt(width * height) of the box in pixels.
+
+    Recall: a box is found with stationary probability
+    ``recall_max * sigmoid((size - recall_size_mid) / recall_size_scale)
+    * sigmoid((visibility - recall_visibility_mid) / recall_visibility_scale)``; misses come in
+    bursts of mean length ``mean_miss_run`` (a per-track on/off Markov chain with that
+    stationary probability). Raising ``recall_size_mid`` loses more small objects.
+
+    Score: ``score_floor + (score_max - score_floor) * sigmoid((size - score_size_mid) /
+    score_size_scale)``, times ``(1 - visibility_weight + visibility_weight * visibility)``, plus
+    a per-track offset and per-frame noise. With the defaults a 12 px box scores about 0.25, a
+    22 px box 0.5 and a 35 px box about 0.85, so small or occluded objects mostly fall below 0.5.
+    """
+
+    recall_max: float = 0.97
+    recall_size_mid: float = 10.0
+    recall_size_scale: float = 2.5
+    recall_visibility_mid: float = 0.35
+    recall_visibility_scale: float = 0.1
+    mean_miss_run: float = 4.0
+    score_floor: float = 0.12
+    score_max: float = 0.95
+    score_size_mid: float = 22.0
+    score_size_scale: float = 6.0
+    visibility_weight: float = 0.6
+    score_track_sd: float = 0.08
+    score_frame_sd: float = 0.06
+    centre_noise: float = 0.04
+    """Standard deviation of the box centre error, as a share of the box size."""
+    size_noise: float = 0.06
+    """Standard deviation of the log width/height error."""
+    category_confusion: float = 0.05
+    """Chance that a detection reports a wrong category."""
+    false_positives_per_frame: float = 2.0
+    """Mean number (Poisson) of random, one-frame false positives per frame."""
+    false_positive_score: tuple[float, float] = (1.5, 6.0)
+    """Beta(a, b) parameters of random false-positive scores (mean a / (a + b))."""
+    false_sources: int = 4
+    """Persistent false sources per sequence: world-fixed places that fire for a long time."""
+    source_frames: tuple[int, int] = (100, 600)
+    """Range of each false source's life in frames (shortened only by the sequence or the view)."""
+    source_fire_rate: float = 0.8
+    source_score: tuple[float, float] = (0.2, 0.7)
+    """Range of each false source's mean score."""
+
+    def __post_init__(self) -> None:
+        require_fractions(self, (
+            "recall_max",
+            "recall_visibility_mid",
+            "score_floor",
+            "score_max",
+            "visibility_weight",
+            "category_confusion",
+            "source_fire_rate",
+        ))
+        for name in ("recall_size_scale", "recall_visibility_scale", "score_size_scale"):
+            require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in (
+            "score_track_sd",
+            "score_frame_sd",
+            "centre_noise",
+            "size_noise",
+            "false_positives_per_frame",
+        ):
+            require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)!r}")
+        require(
+            self.mean_miss_run >= 1.0,
+            f"mean_miss_run must be >= 1 frame, got {self.mean_miss_run!r}",
+        )
+        require(self.score_floor <= self.score_max, "score_floor must not exceed score_max")
+        require(min(self.false_positive_score) > 0, "false_positive_score parameters must be > 0")
+        require(
+            isinstance(self.false_sources, int) and self.false_sources >= 0,
+            "false_sources must be an integer >= 0",
+        )
+        require(
+            self.source_frames[0] >= 1 and self.source_frames[0] <= self.source_frames[1],
+            f"source_frames must be (min, max) with 1 <= min <= max, got {self.source_frames!r}",
+        )
+        require(
+            0.0 <= self.source_score[0] <= self.source_score[1] <= 1.0,
+            f"source_score must be (min, max) within [0, 1], got {self.source_score!r}",
+        )
+
+    def replace(self, **changes) -> DetectionConfig:
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(changes)
+        return DetectionConfig(**values)
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def _markov_on(
+    frames: np.ndarray,
+    tracks: np.ndarray,
+    stationary: np.ndarray,
+    mean_off: float,
+    uniforms: np.ndarray,
+) -> np.ndarray:
+    """Bursty on/off states for rows sorted by (track, frame).
+
+    Each track is a two-state Markov chain whose per-row stationary probability of being on is
+    ``stationary``: P(off -> on) = 1 / mean_off, P(on -> off) = P(off -> on) * (1 - p) / p. A
+    track's first row, and a row after a gap in its frames, start from the stationary draw.
+    """
+    on = np.zeros(len(frames), dtype=bool)
+    if len(frames) == 0:
+        return on
+    p = np.clip(stationary, 1e-6, 1.0)
+    wake = 1.0 / mean_off
+    sleep = np.minimum(wake * (1 - p) / p, 1.0)
+    restart = np.ones(len(frames), dtype=bool)
+    restart[1:] = (tracks[1:] != tracks[:-1]) | (frames[1:] != frames[:-1] + 1)
+    # Walk the rows by their step within the run, all runs at once.
+    run_start = np.maximum.accumulate(np.where(restart, np.arange(len(frames)), 0))
+    step = np.arange(len(frames)) - run_start
+    order = np.argsort(step, kind="stable")
+    boundaries = np.searchsorted(step[order], np.arange(step.max() + 2))
+    first = order[boundaries[0] : boundaries[1]]
+    on[first] = uniforms[first] < p[first]
+    for k in range(1, step.max() + 1):
+        rows = order[boundaries[k] : boundaries[k + 1]]
+        previous = on[rows - 1]
+        on[rows] = np.where(previous, uniforms[rows] >= sleep[rows], uniforms[rows] < wake)
+    return on
+
+
+def camera_motion_array(camera_motion, frames: int) -> np.ndarray:
+    """Normalise a camera motion given as None (static), an (F, 2, 3) array, or a table with
+    columns frame, a00, a01, a02, a10, a11, a12 into an array of shape (frames, 2, 3)."""
+    out = np.tile(np.array([[1.0, 0, 0], [0, 1.0, 0]]), (frames, 1, 1))
+    if camera_motion is None:
+        return out
+    if isinstance(camera_motion, pd.DataFrame):
+        table = camera_motion
+        values = (
+            table[["a00", "a01", "a02", "a10", "a11", "a12"]]
+            .to_numpy(dtype=np.float64)
+            .reshape(-1, 2, 3)
+        )
+        index = table["frame"].to_numpy(dtype=np.int64) - 1
+        ok = (index >= 0) & (index < frames)
+        out[index[ok]] = values[ok]
+        out[0] = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+        return out
+    array = np.asarray(camera_motion, dtype=np.float64)
+    if array.ndim != 3 or array.shape[1:] != (2, 3):
+        raise ValueError(f"camera_motion must have shape (frames, 2, 3), got {array.shape}")
+    count = min(len(array), frames)
+    out[:count] = array[:count]
+    return out
+
+
+def scene_motion_from_tracks(truth: pd.DataFrame, frames: int | None = None) -> np.ndarray:
+    """A translation-only camera motion (frames, 2, 3) estimated from boxes without images.
+
+    For each frame k, the median displacement of the box centres of ids present in frames k-1
+    and k. Vehicles' own motion biases it, but where traffic goes both ways or stands still the
+    median follows the scene, which is enough to move world-fixed false sources plausibly.
+    """
+    frames = int(frames if frames is not None else (truth["frame"].max() if len(truth) else 1))
+    motion = camera_motion_array(None, frames)
+    if truth.empty:
+        return motion
+    table = pd.DataFrame(
+        {
+            "frame": truth["frame"].to_numpy(dtype=np.int64),
+            "id": truth["id"].to_numpy(dtype=np.int64),
+            "cx": truth["left"].to_numpy(dtype=np.float64)
+            + truth["width"].to_numpy(dtype=np.float64) / 2,
+            "cy": truth["top"].to_numpy(dtype=np.float64)
+            + truth["height"].to_numpy(dtype=np.float64) / 2,
+        }
+    )
+    previous = table.assign(frame=table["frame"] + 1)
+    pairs = table.merge(previous, on=["frame", "id"], suffixes=("", "_prev"))
+    pairs["dx"] = pairs["cx"] - pairs["cx_prev"]
+    pairs["dy"] = pairs["cy"] - pairs["cy_prev"]
+    median = pairs.groupby("frame")[["dx", "dy"]].median()
+    index = median.index.to_numpy() - 1
+    ok = (index >= 1) & (index < frames)
+    motion[index[ok], 0, 2] = median["dx"].to_numpy()[ok]
+    motion[index[ok], 1, 2] = median["dy"].to_numpy()[ok]
+    return motion
+
+
+def simulate_detections(
+    truth: pd.DataFrame,
+    config: DetectionConfig | None = None,
+    seed: int = 0,
+    image_size: tuple[int, int] = (1024, 540),
+    camera_motion=None,
+    *,
+    frames: int | None = None,
+    false_source_boxes: pd.DataFrame | None = None,
+) -> pd.DataFrame:
+    """Simulated detector output for ``truth``.
+
+    ``truth``: columns frame, id, left, top, width, height, category and optionally visibility
+    (0..1, default 1). ``camera_motion``: see :func:`camera_motion_array`; it moves the
+    persistent false sources with the scene (None keeps them static). ``frames``: the sequence
+    length (default: the last truth frame). ``false_source_boxes`` (frame, decoy, left, top,
+    width, height), when given, are the places the false sources sit at (e.g. decoys painted in
+    rendered images) instead of places chosen here.
+
+    Returns a table frame, left, top, width, height, score, category, source sorted by frame and
+    descending score; ``source`` is the true id, -1 for a random false positive and -2, -3, ...
+    for the persistent false sources (one value per source). Boxes are clipped to the image and
+    rounded to 0.01 px, scores to 1e-4, as in the UAVDT detection files.
+    """
+    config = config or DetectionConfig()
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDE7]))
+    width, height = image_size
+    frames = int(frames if frames is not None else (truth["frame"].max() if len(truth) else 1))
+    parts = [
+        _true_detections(truth, config, rng),
+        _random_false_positives(truth, config, rng, image_size, frames),
+    ]
+    if false_source_boxes is not None:
+        parts.append(_decoy_sources(false_source_boxes, config, rng))
+    else:
+        parts.append(_scene_sources(truth, config, rng, image_size, frames, camera_motion))
+    table = (
+        pd.concat([p for p in parts if len(p)], ignore_index=True)
+        if any(len(p) for p in parts)
+        else parts[0]
+    )
+    left = np.clip(table["left"].to_numpy(), 0, width - 1)
+    top = np.clip(table["top"].to_numpy(), 0, height - 1)
+    right = np.clip(table["left"].to_numpy() + table["width"].to_numpy(), left + 1, width)
+    bottom = np.clip(table["top"].to_numpy() + table["height"].to_numpy(), top + 1, height)
+    out = pd.DataFrame(
+        {
+            "frame": table["frame"].to_numpy(dtype=np.int32),
+            "left": np.round(left, 2),
+            "top": np.round(top, 2),
+            "width": np.round(right - left, 2),
+            "height": np.round(bottom - top, 2),
+            "score": np.round(np.clip(table["score"].to_numpy(), 0.01, 0.99), 4),
+            "category": table["category"].to_numpy(dtype=np.int16),
+            "source": table["source"].to_numpy(dtype=np.int64),
+        }
+    )
+    keep = (
+        (out["frame"] >= 1) & (out["frame"] <= frames) & (out["width"] >= 1) & (out["height"] >= 1)
+    )
+    out = out[keep.to_numpy()]
+    order = np.lexsort(
+        (out["source"].to_numpy(), -out["score"].to_numpy(), out["frame"].to_numpy())
+    )
+    return out.iloc[order].reset_index(drop=True)
+
+
+def _detection_frame(frame, left, top, width, height, score, category, source) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "frame": frame,
+            "left": left,
+            "top": top,
+            "width": width,
+            "height": height,
+            "score": score,
+            "category": category,
+            "source": source,
+        }
+    )
+
+
+def _true_detections(truth, config: DetectionConfig, rng) -> pd.DataFrame:
+    table = truth.sort_values(["id", "frame"], kind="stable")
+    count = len(table)
+    uniforms = rng.random((count, 3))
+    normals = rng.standard_normal((count, 5))
+    if count == 0:
+        return _detection_frame(*([np.zeros(0)] * 8))
+    frames = table["frame"].to_numpy(dtype=np.int64)
+    ids = table["id"].to_numpy(dtype=np.int64)
+    box = table[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
+    visibility = (
+        table["visibility"].to_numpy(dtype=np.float64) if "visibility" in table else np.ones(count)
+    )
+    category = (
+        table["category"].to_numpy(dtype=np.int64)
+        if "category" in table
+        else np.ones(count, dtype=np.int64)
+    )
+    size = np.sqrt(np.maximum(box[:, 2] * box[:, 3], 0.0))
+    recall = (
+        config.recall_max
+        * _sigmoid((size - config.recall_size_mid) / config.recall_size_scale)
+        * _sigmoid((visibility - config.recall_visibility_mid) / config.recall_visibility_scale)
+    )
+    on = _markov_on(frames, ids, recall, config.mean_miss_run, uniforms[:, 0])
+
+    _, track_index = np.unique(ids, return_inverse=True)
+    track_offset = rng.standard_normal(track_index.max() + 1)[track_index] * config.score_track_sd
+    quality = config.score_floor + (config.score_max - config.score_floor) * _sigmoid(
+        (size - config.score_size_mid) / config.score_size_scale
+    )
+    quality *= 1.0 - config.visibility_weight + config.visibility_weight * visibility
+    score = quality + track_offset + normals[:, 0] * config.score_frame_sd
+
+    centre = box[:, :2] + box[:, 2:] / 2 + normals[:, 1:3] * config.centre_noise * size[:, None]
+    dims = box[:, 2:] * np.exp(normals[:, 3:5] * config.size_noise)
+    confused = uniforms[:, 1] < config.category_confusion
+    shifted = (category + (uniforms[:, 2] < 0.5)) % 3 + 1  # one of the two other categories
+    category = np.where(confused & np.isin(category, CATEGORIES), shifted, category)
+    return _centred_detections(frames, centre, dims, score, category, ids, on)
+
+
+def _centred_detections(frame, centre, dims, score, category, source, keep) -> pd.DataFrame:
+    """The detection table of the rows in ``keep``, from box centres and sizes."""
+    left_top = centre - dims / 2
+    return _detection_frame(frame[keep], left_top[keep, 0], left_top[keep, 1], dims[keep, 0],
+                            dims[keep, 1], score[keep], category[keep], source[keep])
+
+
+def _size_model(truth) -> tuple[float, float, float]:
+    """Median log size, its spread and median log aspect of the truth boxes (car-like default)."""
+    if len(truth) == 0:
+        return math.log(20.0), 0.3, 0.0
+    w = np.maximum(truth["width"].to_numpy(dtype=np.float64), 1.0)
+    h = np.maximum(truth["height"].to_numpy(dtype=np.float64), 1.0)
+    log_size = 0.5 * np.log(w * h)
+    return (
+        float(np.median(log_size)),
+        float(max(np.std(log_size), 0.1)),
+        float(np.median(np.log(w / h))),
+    )
+
+
+def _random_false_positives(
+    truth, config: DetectionConfig, rng, image_size, frames: int
+) -> pd.DataFrame:
+    width, height = image_size
+    counts = rng.poisson(config.false_positives_per_frame, frames)
+    total = int(counts.sum())
+    frame = np.repeat(np.arange(1, frames + 1), counts)
+    log_size, spread, aspect = _size_model(truth)
+    size = np.exp(log_size + spread * rng.standard_normal(total))
+    ratio = np.exp(aspect + 0.3 * rng.standard_normal(total))
+    w, h = size * np.sqrt(ratio), size / np.sqrt(ratio)
+    left = rng.uniform(0, 1, total) * np.maximum(width - w, 1)
+    top = rng.uniform(0, 1, total) * np.maximum(height - h, 1)
+    score = rng.beta(*config.false_positive_score, total)
+    category = rng.choice(CATEGORIES, total, p=[0.85, 0.1, 0.05])
+    return _detection_frame(frame, left, top, w, h, score, category, np.full(total, -1))
+
+
+def _fire_sources(frame, source, config: DetectionConfig, rng, base_boxes) -> pd.DataFrame:
+    """Bursty firing with per-source scores for source rows sorted by (source, frame)."""
+    count = len(frame)
+    on = _markov_on(frame, source, np.full(count, config.source_fire_rate), 3.0, rng.random(count))
+    sources, index = np.unique(source, return_inverse=True)
+    mean_score = rng.uniform(*config.source_score, len(sources))[index]
+    score = mean_score + 0.05 * rng.standard_normal(count)
+    size = np.sqrt(np.maximum(base_boxes[:, 2] * base_boxes[:, 3], 1.0))
+    jitter = rng.standard_normal((count, 4)) * np.array([0.02, 0.02, 0.03, 0.03])
+    centre = base_boxes[:, :2] + base_boxes[:, 2:] / 2 + jitter[:, :2] * size[:, None]
+    dims = base_boxes[:, 2:] * np.exp(jitter[:, 2:])
+    category = np.ones(count, dtype=np.int64)
+    return _centred_detections(frame, centre, dims, score, category, source, on)
+
+
+def _lifetimes(
+    run_start: np.ndarray, run_length: np.ndarray, config: DetectionConfig, rng
+) -> tuple[np.ndarray, np.ndarray]:
+    """A window of each source's in-view run: source_frames long, or the whole run if shorter."""
+    low, high = config.source_frames
+    duration = np.minimum(rng.integers(low, high + 1, len(run_length)), run_length)
+    offset = (rng.random(len(run_length)) * (run_length - duration + 1)).astype(np.int64)
+    return run_start + offset, duration
+
+
+def _longest_runs(inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start index and length of the longest run of True in each column of (frames, N)."""
+    frames, count = inside.shape
+    padded = np.vstack([np.zeros((1, count), bool), inside, np.zeros((1, count), bool)]).astype(
+        np.int8
+    )
+    change = np.diff(padded, axis=0)
+    starts_out, lengths_out = np.zeros(count, dtype=np.int64), np.zeros(count, dtype=np.int64)
+    for column in range(count):
+        starts = np.flatnonzero(change[:, column] == 1)
+        ends = np.flatnonzero(change[:, column] == -1)
+        if len(starts):
+            best = int(np.argmax(ends - starts))
+            starts_out[column], lengths_out[column] = starts[best], ends[best] - starts[best]
+    return starts_out, lengths_out
+
+
+def _scene_sources(
+    truth, config: DetectionConfig, rng, image_size, frames: int, camera_motion
+) -> pd.DataFrame:
+    if config.false_sources == 0:
+        return _detection_frame(*([np.zeros(0)] * 8))
+    width, height = image_size
+    motion = cumulative_motion(camera_motion_array(camera_motion, frames))  # frame 1 -> frame k
+    candidates = 30 * config.false_sources
+    anchor = rng.integers(0, frames, candidates)
+    points = rng.uniform(
+        [0.05 * width, 0.05 * height], [0.95 * width, 0.95 * height], (candidates, 2)
+    )
+    to_first = np.linalg.inv(motion[anchor])[:, :2, :]
+    first = apply_affine(to_first, points)
+    tracks = apply_affine(motion[:, None, :2, :], first[None])  # (frames, candidates, 2)
+    inside = (
+        (tracks[..., 0] > 10)
+        & (tracks[..., 0] < width - 10)
+        & (tracks[..., 1] > 10)
+        & (tracks[..., 1] < height - 10)
+    )
+    run_start, run_length = _longest_runs(inside)
+    chosen = np.argsort(-run_length, kind="stable")[: config.false_sources]
+    chosen = chosen[run_length[chosen] > 0]
+    start, duration = _lifetimes(run_start[chosen], run_length[chosen], config, rng)
+    log_size, spread, aspect = _size_model(truth)
+    size = np.exp(log_size + 0.5 * spread * rng.standard_normal(len(chosen)))
+    ratio = np.exp(aspect + 0.2 * rng.standard_normal(len(chosen)))
+    scale = np.sqrt(np.abs(np.linalg.det(motion[:, :2, :2])))  # zoom relative to frame 1
+    frame_parts, source_parts, box_parts = [], [], []
+    for number, (index, begin, length) in enumerate(zip(chosen, start, duration, strict=True)):
+        span = np.arange(begin, begin + length)
+        centre = tracks[span, index]
+        w = size[number] * np.sqrt(ratio[number]) * scale[span] / scale[anchor[index]]
+        h = size[number] / np.sqrt(ratio[number]) * scale[span] / scale[anchor[index]]
+        frame_parts.append(span + 1)
+        source_parts.append(np.full(length, -2 - number))
+        box_parts.append(np.stack([centre[:, 0] - w / 2, centre[:, 1] - h / 2, w, h], -1))
+    if not frame_parts:
+        return _detection_frame(*([np.zeros(0)] * 8))
+    return _fire_sources(
+        np.concatenate(frame_parts),
+        np.concatenate(source_parts),
+        config,
+        rng,
+        np.concatenate(box_parts),
+    )
+
+
+def _decoy_sources(boxes: pd.DataFrame, config: DetectionConfig, rng) -> pd.DataFrame:
+    if config.false_sources == 0 or boxes.empty:
+        return _detection_frame(*([np.zeros(0)] * 8))
+    table = boxes.sort_values(["decoy", "frame"], kind="stable")
+    frame_parts, source_parts, box_parts = [], [], []
+    for number, (_, rows) in enumerate(table.groupby("decoy", sort=True)):
+        if number >= config.false_sources:
+            break
+        frames = rows["frame"].to_numpy(dtype=np.int64)
+        inside = np.zeros((frames.max() + 2, 1), dtype=bool)
+        inside[frames, 0] = True
+        run_start, run_length = _longest_runs(inside)
+        start, duration = _lifetimes(run_start, run_length, config, rng)
+        keep = (frames >= start[0]) & (frames < start[0] + duration[0])
+        frame_parts.append(frames[keep])
+        source_parts.append(np.full(int(keep.sum()), -2 - number))
+        box_parts.append(rows[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)[keep])
+    return _fire_sources(
+        np.concatenate(frame_parts),
+        np.concatenate(source_parts),
+        config,
+        rng,
+        np.concatenate(box_parts),
+    )
