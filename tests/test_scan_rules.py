@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -303,10 +304,11 @@ def test_short_unlinked_proposal_stretches_are_not_flagged():
 
 
 @pytest.mark.parametrize("backed_by", [None, "detected", "image_matched"])
-def test_an_unlinked_stretch_of_predicted_boxes_alone_is_not_a_missing_track(backed_by):
+def test_an_unlinked_stretch_of_predicted_boxes_alone_scores_lower_than_a_backed_one(backed_by):
     # The tracker coasts off its (annotated) car for 20 frames and finds it again: nothing but
-    # its own prediction says there is an object where it went. One detection or one template
-    # match in the stretch is evidence again.
+    # its own prediction says there is an object where it went, so the stretch gets the
+    # unbacked prior factor (odds / 20). One detection or one template match in the stretch is
+    # evidence again.
     gt = track(4, range(1, 61), 200, 200)
     excursion = gt["frame"].between(21, 40)
     wanderer = gt.copy()
@@ -316,12 +318,15 @@ def test_an_unlinked_stretch_of_predicted_boxes_alone_is_not_a_missing_track(bac
     proposals.loc[excursion, "detected"] = False
     if backed_by is not None:
         proposals.loc[proposals.index[excursion][10], backed_by] = True
-    flags = find_missing(gt, proposals, None, RulesConfig(min_missing_score=0.0))
-    if backed_by is None:
-        assert len(flags) == 0
-    else:
-        assert list(flags["frame"]) == list(range(21, 41))
-        assert set(flags["gt_id"]) == {-1}
+    config = RulesConfig(min_missing_score=0.0)
+    flags = find_missing(gt, proposals, None, config)
+    assert list(flags["frame"]) == list(range(21, 41))
+    assert set(flags["gt_id"]) == {-1}
+    without = dataclasses.replace(config, unbacked_stretch_logit=0.0)
+    plain = find_missing(gt, proposals, None, without)["score"].to_numpy()
+    logit = np.log(flags["score"] / (1 - flags["score"])) - np.log(plain / (1 - plain))
+    expected = config.unbacked_stretch_logit if backed_by is None else 0.0
+    assert np.allclose(logit, expected)
 
 
 def test_track_end_without_detections_is_out_of_span_and_surer_further_from_support():
@@ -455,17 +460,25 @@ def test_a_stray_detection_on_an_over_long_start_does_not_end_the_unsupported_ru
     assert list(first_round["frame"]) == list(range(1, 8))
 
 
-def test_an_extension_leaving_through_the_image_edge_is_not_missing():
+def test_an_extension_leaving_through_the_image_edge_scores_lower_at_the_edge():
     # The proposal follows the object out of the left edge after its GT track stops: the
-    # annotation convention, not a missing box. Away from the edge the same extension is flagged.
+    # annotation convention, so its boxes at the edge get the border factor (a lower score,
+    # under the default floor, not a silent drop); mostly outside the image they are no
+    # candidates at all.
     # Left edge at frame 41: 5 px, then 0, -5, -10 (a third outside), then mostly outside.
     full = track(4, range(1, 51), 205, 200, vx=-5.0)
     gt = full[full["frame"] <= 40]
     flags = find_missing(gt, as_proposal(full, 1), None, RulesConfig(min_missing_score=0.0))
-    assert list(flags["frame"]) == [41]
+    assert list(flags["frame"]) == [41, 42, 43, 44]
+    score = flags.set_index("frame")["score"]
+    assert np.allclose(score[[42, 43, 44]], score[41] * RulesConfig().border_box_share)
+    assert (score[[42, 43, 44]] < RulesConfig().min_missing_score).all()
+    evidence = [json.loads(e) for e in flags["evidence"]]
+    assert [e["at_border"] for e in evidence] == [False, True, True, True]
     flags = find_missing(gt, as_proposal(full, 1), None,
                          RulesConfig(min_missing_score=0.0, border_margin=-1.0))
     assert list(flags["frame"]) == [41, 42, 43, 44]
+    assert flags["score"].nunique() == 1
     inside = track(4, range(1, 51), 600, 200, vx=-5.0)
     flags = find_missing(inside[inside["frame"] <= 40], as_proposal(inside, 1), None,
                          RulesConfig(min_missing_score=0.0))

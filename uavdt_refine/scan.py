@@ -12,7 +12,11 @@ process pool with ``jobs`` workers, so memory is bounded by one sequence per wor
 3. applies the rules (:mod:`uavdt_refine.rules`), with the whole file's boxes and attributes
    when checking ``SEQ_gt.txt``, the scene motion (measured from the frames when there are
    any: it tells a world-fixed false source from a vehicle) and with images adds appearance
-   evidence to the flags.
+   evidence to the flags. Missing and gap stretches are scored by a model learnt from the
+   sequence itself (positive-unlabelled, :mod:`uavdt_refine.rules.pu_scorer`), or by the prior
+   model where the sequence has too few annotated tracks (``summary.json``: ``scorer``, and
+   per sequence; a line on stderr). Every candidate is scored; the score floors alone remove
+   flags, and ``summary.json`` counts what each removed (``floored``).
 
 A sequence that fails is reported (in ``summary.json`` and on the terminal) while the others
 finish. Then it writes into ``OUT``: ``flags.parquet`` and ``flags.csv`` (the flags contract,
@@ -210,7 +214,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     """Scan one sequence. ``progress(frames_done, frames_total)`` is called now and then."""
     from uavdt_refine.formats import read_detections, read_gt
     from uavdt_refine.proposals import build_proposals
-    from uavdt_refine.rules import find_discrepancies
+    from uavdt_refine.rules import apply_floors, find_candidates
 
     started = time.perf_counter()
     check_sequence_name(sequence)
@@ -300,29 +304,19 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         scene = measured_scene()
         proposals = extend_with_images(proposals, source.read, scene, frames, config.proposals)
     tracked = time.perf_counter()
-    if images is None:
-        flags = find_discrepancies(gt, detections, proposals, ignore, config.rules,
-                                   also_annotated, attributes, scene)
-    else:
-        # Appearance can lift a flag over the score floor or drop it below: score everything
-        # first, then apply the floors.
-        import dataclasses
-
+    found = find_candidates(gt, detections, proposals, ignore, config.rules, also_annotated,
+                            attributes, scene, images_used=images is not None)
+    flags = found.flags
+    if images is not None:
         from uavdt_refine.rules import add_appearance_evidence
 
-        unfloored = dataclasses.replace(config.rules, min_missing_score=0.0,
-                                        min_removal_score=0.0, min_drift_score=0.0)
-        flags = find_discrepancies(gt, detections, proposals, ignore, unfloored,
-                                   also_annotated, attributes, scene, images_used=True)
+        # Appearance can lift a flag over the score floor or drop it below: score everything
+        # first, then apply the floors.
         flags = _with_visible_holes(flags, gt, source, scene, config, ignore, also_annotated,
                                     attributes)
         # The frames as such, without the camera-motion estimator (the tracker is done).
         flags = add_appearance_evidence(flags, gt, source.read, config.rules)
-        kind = flags["kind"]
-        floor = np.select([kind.isin(["missing", "gap"]).to_numpy(), (kind == "drift").to_numpy()],
-                          [config.rules.min_missing_score_images, config.rules.min_drift_score],
-                          config.rules.min_removal_score_images)
-        flags = flags[flags["score"].to_numpy() >= floor].reset_index(drop=True)
+    flags, floored = apply_floors(flags, config.rules, images_used=images is not None)
     flags.insert(0, "sequence", sequence)
     if progress is not None:
         progress(frames, frames)
@@ -339,6 +333,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         "frame_reads": source.reads if with_images else 0,
         "unavailable_cues": list(dataset.unavailable_cues(sequence)) if not with_images else [],
         "flags": counts, "flag_groups": groups,
+        "floored": floored,
+        "scorer": found.scorer,
         "gt_sha256": file_sha256(gt_path),
         "detections_sha256": file_sha256(detections_path),
         "seconds": {"load": round(loaded - started, 3), "track": round(tracked - loaded, 3),
@@ -540,6 +536,13 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
     bar.close()
 
     ordered = [results[s] for s in selected]
+    prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
+             if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]
+    if prior:
+        # The learnt scorer needs annotated tracks to learn from; say where it had too few.
+        print(f"scan: {len(prior)} of {len(ordered)} sequences scored by the prior model "
+              "(missing/gap stretches): " + "; ".join(f"{name} ({why})" for name, why in prior),
+              file=sys.stderr)
     flags = assemble_flags(ordered)
     proposals = assemble_proposals(ordered)
     write_flags(flags, out)
@@ -633,6 +636,11 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
     inputs = inputs or summary_inputs(dataset, detections_dir, selected, config)
     counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
     groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
+    scanned = [r for r in results if r.error is None]
+    floored = {part: {kind: sum(r.stats.get("floored", {}).get(part, {}).get(kind, 0)
+                                for r in scanned) for kind in FLAG_KINDS}
+               for part in ("boxes", "groups")}
+    scorers = {r.sequence: r.stats["scorer"] for r in scanned if "scorer" in r.stats}
     return {
         "tool": "uavdt-refine scan",
         "version": __version__,
@@ -649,6 +657,9 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
                    "per_sequence": {r.sequence: r.stats["flags"] for r in results
                                     if r.error is None}},
         "per_sequence": {r.sequence: r.stats for r in results if r.error is None},
+        "floored": floored,
+        "scorer": {"fitted": sorted(s for s, v in scorers.items() if v["scorer"] == "fitted"),
+                   "prior": sorted(s for s, v in scorers.items() if v["scorer"] != "fitted")},
         "inputs": inputs["inputs"],
         "settings": _jsonable({**config.as_dict(), "tracker": inputs["tracker"]}),
         "outputs": {"flags": "flags.parquet", "flags_csv": "flags.csv",

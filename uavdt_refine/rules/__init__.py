@@ -65,7 +65,12 @@ from uavdt_refine.rules.candidates import (
     sole_detected,
 )
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
-from uavdt_refine.rules.discrepancies import find_discrepancies
+from uavdt_refine.rules.discrepancies import (
+    Candidates,
+    apply_floors,
+    find_candidates,
+    find_discrepancies,
+)
 from uavdt_refine.rules.features import (
     LARGE_OCCLUSION,
     DetectorProfile,
@@ -78,28 +83,33 @@ from uavdt_refine.rules.features import (
     outside_fraction,
     visibility_class,
 )
-from uavdt_refine.rules.missing import find_missing
+from uavdt_refine.rules.missing import STRETCH_FEATURES, find_missing, missing_candidates
 from uavdt_refine.rules.removals import find_removals
 from uavdt_refine.rules.rows import FLAG_ROW_COLUMNS
 from uavdt_refine.rules.scoring import box_miss_probability, miss_hazard, removal_appearance_logit
 
 __all__ = [
     "FLAG_ROW_COLUMNS",
+    "STRETCH_FEATURES",
     "LARGE_OCCLUSION",
     "WHOLE_TRACK_FEATURES",
     "BoxPairs",
+    "Candidates",
     "DetectorProfile",
     "PairCues",
     "RulesConfig",
     "add_appearance_evidence",
+    "apply_floors",
     "below_annotated_out_of_view",
     "best_overlap",
     "box_miss_probability",
     "crop_pair_similarities",
     "detector_profile",
+    "find_candidates",
     "find_discrepancies",
     "find_missing",
     "find_removals",
+    "missing_candidates",
     "gt_support",
     "hidden_border",
     "iou_matrix_pairs",

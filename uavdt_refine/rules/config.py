@@ -52,19 +52,55 @@ class RulesConfig:
     see :func:`mostly_out_of_view`). 0 disables. Raising it to 0.6 finds more over-long ends on
     the synthetic sets but costs semi-real precision (real UAVDT keeps such boxes)."""
     border_margin: float = 1.0
-    """A stretch that continues a GT track past its end, or fills a hole inside it, is not
-    flagged in frames where its box reaches within this many pixels of the image edge (or
-    beyond): there the object is leaving (or entering, or skirting) the view, and the
-    annotation stops by convention once most of it is outside, which a clipped detection box
-    cannot show. Negative disables the rule."""
+    """A box of a stretch that continues a GT track past its end, or fills a hole inside it,
+    reaching within this many pixels of the image edge (or beyond) has its score multiplied
+    by ``border_box_share``: there the object is leaving (or entering, or skirting) the view,
+    and the annotation stops by convention once most of it is outside, which a clipped
+    detection box cannot show. Negative disables the factor."""
+    border_box_share: float = 0.1
+    """Prior share of a real object's boxes at the image edge (see ``border_margin``) that
+    UAVDT's convention annotates: the score of such a box is P(real) times this, so with the
+    default it stays under the default floor however sure the stretch is. 1 treats it like the
+    stretch's other boxes; 0 drops it (the rule before every candidate was scored)."""
     offset_rows: int = 5
     """Linked boxes whose proposal-to-GT offset is averaged to place a box to add (1: the
     boundary box alone)."""
     min_whole_track_length: int = 8
-    """Proposal stretches not linked to any GT track need at least this many boxes, and at least
-    one of them detected or found in the frames by template matching: a stretch of predicted
-    boxes alone is the tracker coasting (typically off an annotated object it lost and found
-    again), not evidence of an object."""
+    """With the prior scorer: an unlinked proposal stretch shorter than this gets
+    ``short_stretch_logit`` (a blip of a few boxes is likelier a false detection the tracker
+    kept for a moment than a vehicle nobody annotated). The learnt scorer reads length as a
+    feature instead."""
+    short_stretch_logit: float = -3.0
+    """Prior factor (logit added) of a short unlinked stretch with the prior scorer."""
+    unbacked_stretch_logit: float = -3.0
+    """Prior factor (logit added, either scorer) of an unlinked stretch none of whose boxes a
+    detection or a template match backs: a stretch of predicted boxes alone is typically the
+    tracker coasting off an annotated object it lost and found again, not evidence of an
+    object. Odds / 20."""
+    scorer: str = "fitted"
+    """How missing, gap and extension stretches are scored: ``fitted`` learns P(real | x)
+    from the sequence under review (positive-unlabelled, :mod:`uavdt_refine.rules.pu_scorer`),
+    falling back to the prior where it has too little to learn from; ``prior`` always uses the
+    prior model (``whole_track_weights``, ``attached_weights``)."""
+    scorer_min_gt_tracks: int = 3
+    """Fewest GT tracks a sequence needs for the learnt scorer (else the prior scores it)."""
+    scorer_min_positive_stretches: int = 8
+    """Fewest positive stretches (proposal stretches on GT tracks) the learnt scorer needs."""
+    scorer_min_candidate_stretches: int = 8
+    """Fewest candidate stretches (on at least two proposals) the learnt scorer needs: with
+    fewer it cannot learn what the unannotated stretches look like, and a stretch unlike the
+    annotated ones and the other candidates alike would get whatever the fit extrapolates."""
+    scorer_max_positive_stretches: int = 3000
+    """At most this many positive stretches per sequence (drawn at random): more cost time
+    and teach little more."""
+    scorer_folds: int = 5
+    """Cross-fitting folds over the proposal tracks: more folds fit each model on more of the
+    sequence, and cost one fit each."""
+    scorer_regularisation: float = 0.1
+    """Inverse ridge strength (scikit-learn's ``C``) of the learnt scorer's logistic
+    regression on standardised features: lower trusts the features less."""
+    scorer_random_state: int = 0
+    """Seed of the positive stretches' cuts, their draw and the folds."""
     support_window: int = 2
     """Rows either side of a supported GT box in which its support must be confirmed."""
     min_support_boxes: int = 3
@@ -76,19 +112,12 @@ class RulesConfig:
     real object."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
-    min_missing_score: float = 0.1
-    """Without images: missing / gap flags scoring below this are not written. The default
-    operating point is the lowest floor (in steps of 0.05) at which every semi-real train draw
-    (injection seeds 0-8) keeps missing precision >= 0.90, a 0.1 margin over the target
-    (0.907-0.983 there, recall 0.956-0.983; 0.05 gives 0.871). Raise it for fewer, surer
-    flags: at 0.3 the same draws keep precision 0.968-0.988 and recall 0.950-0.982."""
-    min_missing_score_images: float = 0.15
-    """The same for scans with images (there the flags' scores include the appearance cues):
-    the lowest floor (in steps of 0.05) at which the synthetic train seeds 0-2 keep missing
-    precision >= 0.90 (0.15: 0.911-0.972; 0.1: 0.898 on seed 0). It was 0.3 before
-    ``hidden_border_weight_images`` (there 0.25 gave 0.902), and 0.25 until proposals were
-    filled in stabilised coordinates with images (there 0.2 gave 0.869). Raise it for surer
-    flags: at 0.25 seeds 0-2 keep precision 0.963-0.981 at the same recall."""
+    min_missing_score: float = 0.5
+    """Without images: missing / gap flags scoring below this are not written. The score is
+    the learnt scorer's calibrated P(real | x) (see ``scorer``), so 0.5 writes the stretches
+    likelier real than not; lower sends more flags, down the queue, for more recall."""
+    min_missing_score_images: float = 0.5
+    """The same for scans with images (there the flags' scores include the appearance cues)."""
     min_removal_score: float = 0.6
     """Without images: out-of-span / spurious / duplicate flags scoring below this are not
     written: the highest floor (in steps of 0.05) at which every semi-real train draw keeps
@@ -118,8 +147,9 @@ class RulesConfig:
     support, values near 1 spread it evenly."""
     whole_track_weights: tuple[float, ...] = (0.976, 0.412, 16.362, -16.092, 2.573, 8.956, 0.470,
                                               2.181, -0.259, -25.554, 0.0)
-    """Logistic weights scoring a proposal stretch linked to no GT track (a whole missing
-    track, or a persistent false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
+    """The prior scorer (``scorer``; a sequence too small to learn from): logistic weights
+    scoring a proposal stretch linked to no GT track (a whole missing track, or a persistent
+    false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
     bias, log10(length), moves-with-the-scene fraction, |score - expected score for its size|,
     hit rate - expected recall for its size, log(jitter / annotated objects' jitter), size
     outlier (|log area ratio| to the GT median), mean detection score, share of its two ends
@@ -154,7 +184,8 @@ class RulesConfig:
     (``static_fraction`` -23.9, ``still_but_travels`` +34.2) and kept 0.999 for 497 false
     boxes, so these stay."""
     attached_weights: tuple[float, ...] = (-4.692, 5.658, 0.061, 1.679, 0.534)
-    """Logistic weights for a gap (a hole inside a GT track that the proposal bridges): bias,
+    """The prior scorer's logistic weights for a gap (a hole inside a GT track that the
+    proposal bridges): bias,
     hit rate in the stretch, mean detection score in it, log10(proposal length), and the drop
     of the hit rate in the stretch below the proposal's hit rate elsewhere (a hole the tracker
     bridges over an occlusion, which the annotation leaves out, is detected far less often than
@@ -359,7 +390,7 @@ class RulesConfig:
                      "drift_agree_iou",
                      "drift_min_hit_rate",
                      "min_drift_score", "duplicate_iou", "duplicate_fit_margin",
-                     "duplicate_apart_fraction"):
+                     "duplicate_apart_fraction", "border_box_share"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
@@ -379,6 +410,19 @@ class RulesConfig:
                     0 if name in ("support_window", "duplicate_min_frames") else 1):
                 raise ValueError(f"rules setting {name} must be a non-negative integer "
                                  f"(min_support_boxes, offset_rows >= 1), got {value!r}")
+        if self.scorer not in ("fitted", "prior"):
+            raise ValueError(f"rules setting scorer must be 'fitted' or 'prior', got "
+                             f"{self.scorer!r}")
+        for name in ("scorer_min_gt_tracks", "scorer_min_positive_stretches",
+                     "scorer_min_candidate_stretches",
+                     "scorer_max_positive_stretches", "scorer_folds", "scorer_random_state"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < (2 if name == "scorer_folds" else 0):
+                raise ValueError(f"rules setting {name} must be an integer >= "
+                                 f"{2 if name == 'scorer_folds' else 0}, got {value!r}")
+        if not self.scorer_regularisation > 0:
+            raise ValueError("rules setting scorer_regularisation must be > 0, got "
+                             f"{self.scorer_regularisation!r}")
         if not isinstance(self.min_whole_track_length, int) or self.min_whole_track_length < 1:
             raise ValueError("rules setting min_whole_track_length must be an integer >= 1, "
                              f"got {self.min_whole_track_length!r}")

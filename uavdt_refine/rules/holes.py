@@ -19,8 +19,9 @@ from ``hole_logit`` (plus ``hidden_border_weight_images`` where the whole file m
 side largely occluded, :func:`uavdt_refine.rules.hidden_border`).
 
 Holes that an existing missing or gap flag covers (same GT track, or a flag box on the same
-place), holes reaching into an ignore region or onto boxes annotated elsewhere, and holes whose
-boxes touch the image edge are left alone.
+place) and holes reaching into an ignore region or onto boxes annotated elsewhere (UAVDT's
+conventions) are left alone; a hole's boxes at the image edge have their score multiplied by
+``border_box_share``.
 """
 
 from __future__ import annotations
@@ -115,8 +116,8 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     at_border = ((boxes[:, 0] <= margin) | (boxes[:, 1] <= margin)
                  | (boxes[:, 0] + boxes[:, 2] >= config.image_width - margin)
                  | (boxes[:, 1] + boxes[:, 3] >= config.image_height - margin))
-    drop[group[at_border]] = True
     keep = ~drop[group]
+    at_border = at_border[keep]
     rows = rows[keep].reset_index(drop=True)
     if len(rows) == 0:
         return empty_rows()
@@ -132,11 +133,12 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
         "linked_gt_id": rows["gt_id"].to_numpy(dtype=np.int64),
         "followed_in_frames": np.ones(len(rows), dtype=bool),
         "followed_similarity": similarity[kept_group],
-        "closure_iou": closure[kept_group], "hidden_border": hidden,
+        "closure_iou": closure[kept_group], "hidden_border": hidden, "at_border": at_border,
     })
     rows["kind"] = "gap"
     rows["proposal_id"] = -1
-    rows["score"] = sigmoid(config.hole_logit + config.hidden_border_weight_images * hidden)
+    rows["score"] = sigmoid(config.hole_logit + config.hidden_border_weight_images * hidden) * (
+        np.where(at_border, config.border_box_share, 1.0))
     rows["category"] = -1
     result = rows[list(FLAG_ROW_COLUMNS)].copy()
     result["kind"] = result["kind"].astype("string")

@@ -1,19 +1,36 @@
-"""The ``missing`` and ``gap`` rule (:func:`find_missing`): proposal stretches that no GT box
-covers.
+"""The ``missing`` and ``gap`` rule (:func:`find_missing`, :func:`missing_candidates`):
+proposal stretches that no GT box covers.
 
-Scores (``score`` in [0, 1], how sure the rule is that this is a real error):
+Every such stretch is a candidate with a score and evidence; the only ones never considered
+are UAVDT's conventions (boxes in ignore regions, boxes mostly outside the image, boxes the
+whole file annotates). A stretch's score (``score`` in [0, 1], how sure the rule is that it is
+a real error) is P(real | its features):
 
-- gaps: logistic in the stretch's hit rate and scores, and how far its hit rate falls below
-  the rest of the proposal's (``attached_weights``);
-- unlinked stretches and one-sided extensions: logistic in features that ask whether the
-  stretch looks to the detector like the annotated vehicles do (:class:`DetectorProfile`: score
-  for its size, hit rate, jitter, moving with the scene (unlike the annotated vehicles),
-  size, whether it appears or vanishes in mid-view; ``whole_track_weights``). This
-  is what tells a persistent false detection from an unannotated car. The weights were fitted
-  with ``tools/bench_scan_quality.py --fit`` on the train sets only.
+- **fitted** (the default, ``scorer = "fitted"``): learnt from the sequence under review by
+  positive-unlabelled learning (:mod:`uavdt_refine.rules.pu_scorer`). The positives are
+  stretches of proposal rows linked to GT tracks (the annotated objects as this detector and
+  tracker see them), cut to the candidates' lengths; the candidates are unlabelled. The
+  features (``STRETCH_FEATURES``) ask whether a stretch looks to this detector like the
+  annotated objects do: score for its size, hit rate, jitter, keeping still with the scene,
+  size, appearing or vanishing in mid-view. Cross-fitted over the proposal tracks, so no
+  stretch is scored by a model that saw it.
+- **prior** (where a sequence has fewer than ``scorer_min_gt_tracks`` GT tracks or
+  ``scorer_min_positive_stretches`` positive stretches, or ``scorer = "prior"``): gaps a
+  logistic in the stretch's hit rate and scores and how far its hit rate falls below the rest
+  of the proposal's (``attached_weights``), the others a logistic over
+  ``WHOLE_TRACK_FEATURES`` (``whole_track_weights``; both fitted on our generators), a short
+  unlinked stretch lowered by ``short_stretch_logit``.
+
+Either way, documented prior factors move the logit: an unlinked stretch of the tracker's
+predictions alone (``unbacked_stretch_logit``), a gap beside a box the annotators marked
+largely occluded (``hidden_border_weight``), and, box by box, a box of a gap or extension
+reaching the image edge (``border_box_share``, a factor on the probability: a real object
+there is still no annotation error where the convention leaves it out).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -33,6 +50,7 @@ from uavdt_refine.rules.features import (
     outside_fraction,
     whole_track_features,
 )
+from uavdt_refine.rules.pu_scorer import cross_fitted_probabilities
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
 from uavdt_refine.rules.scoring import sigmoid
 
@@ -70,18 +88,37 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
                  profile: DetectorProfile | None = None, scene=None,
                  images_used: bool = False, pairs: BoxPairs | None = None,
                  attributes: pd.DataFrame | None = None) -> pd.DataFrame:
-    """Missing and gap flag rows (without flag_id / sequence), groups numbered from 0.
+    """Missing and gap flag rows (without flag_id / sequence), groups numbered from 0: the
+    rows of :func:`missing_candidates` scoring at least ``min_missing_score``."""
+    return missing_candidates(gt, proposals, ignore, config, detections, also_annotated,
+                              profile, scene, images_used, pairs, attributes)[0]
 
-    ``detections`` (the table the proposals were built from; needed for the jitter cue, via the
-    proposals' ``detection_index``) and ``profile`` feed the score of unlinked stretches.
-    ``also_annotated``: boxes annotated elsewhere that the checked GT leaves out on purpose
-    (e.g. the partly out-of-view boxes of ``SEQ_gt_whole.txt`` that ``SEQ_gt.txt`` omits); a
-    proposal they cover is not missing. ``pairs``: ``BoxPairs.of(gt, proposals sorted by
-    (track_id, frame))``, if known. ``attributes``: the whole file's occlusion levels
+
+def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame | None,
+                       config: RulesConfig, detections: pd.DataFrame | None = None,
+                       also_annotated: pd.DataFrame | None = None,
+                       profile: DetectorProfile | None = None, scene=None,
+                       images_used: bool = False, pairs: BoxPairs | None = None,
+                       attributes: pd.DataFrame | None = None) -> tuple[pd.DataFrame, dict]:
+    """Missing and gap flag rows scoring at least ``min_missing_score`` (0 keeps every
+    candidate), and which model scored them (``{"scorer": "fitted" | "prior", "gt_tracks",
+    "candidate_stretches", "positive_stretches", ...}``, with a ``reason`` for the prior).
+
+    Every proposal stretch that no GT box covers is a candidate, except by UAVDT's
+    conventions: boxes at least ``ignore_overlap`` inside an ignore region, boxes mostly
+    outside the image, and boxes that ``also_annotated`` covers. ``detections`` (the table the
+    proposals were built from; needed for the jitter cue, via the proposals'
+    ``detection_index``) and ``profile`` feed the score. ``also_annotated``: boxes annotated
+    elsewhere that the checked GT leaves out on purpose (e.g. the partly out-of-view boxes of
+    ``SEQ_gt_whole.txt`` that ``SEQ_gt.txt`` omits). ``pairs``: ``BoxPairs.of(gt, proposals
+    sorted by (track_id, frame))``, if known. ``attributes``: the whole file's occlusion levels
     (:func:`hidden_border`), if known.
     """
+    no_scorer = {"scorer": "prior", "gt_tracks": int(gt["id"].nunique()),
+                 "candidate_stretches": 0, "positive_stretches": 0,
+                 "reason": "no candidate stretches"}
     if len(proposals) == 0:
-        return empty_rows()
+        return empty_rows(), no_scorer
     if profile is None:
         profile = detector_profile(gt, detections if detections is not None else gt.iloc[:0],
                                    config)
@@ -120,7 +157,7 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
 
     rows = np.flatnonzero(candidate)
     if len(rows) == 0:
-        return empty_rows()
+        return empty_rows(), no_scorer
     # Runs of consecutive candidate rows of one track.
     new_run = np.ones(len(rows), dtype=bool)
     new_run[1:] = (rows[1:] != rows[:-1] + 1) | (track[rows[1:]] != track[rows[:-1]])
@@ -167,67 +204,74 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
     out_boxes = boxes[rows] + row_offset
     out_boxes[:, 2:] = np.maximum(out_boxes[:, 2:], 1.0)
 
-    # Per-run statistics for the score.
-    run_length = np.bincount(run).astype(np.float64)
-    row_detected = detected[rows]
-    run_hits = np.bincount(run, row_detected).astype(np.float64)
-    run_hit_rate = run_hits / run_length
-    run_mean_score = (np.bincount(run, np.where(row_detected, det_score[rows], 0.0))
-                      / np.maximum(run_hits, 1))
+    # Every candidate stretch gets a score; only the final floor removes flags.
+    backed = detected.copy()
+    if "image_matched" in props:
+        backed |= props["image_matched"].to_numpy(dtype=bool)
     size = np.sqrt(np.maximum(boxes[:, 2] * boxes[:, 3], 1.0))
-    run_size = pd.Series(size[rows]).groupby(run).median().to_numpy()
-    track_length = np.bincount(track - track.min())[track[run_first] - track.min()].astype(float)
-    features = whole_track_features(run, rows, frame, track, boxes, size, detected, run_length,
-                                     run_hit_rate, run_mean_score, run_size, gt, gt_boxes,
-                                     props, detections, profile, config, scene, images_used)
-
-    track_hits = np.bincount(track - track.min(), detected)[track[run_first] - track.min()]
-    elsewhere = track_length - run_length
-    track_hit_rate = np.where(elsewhere > 0, (track_hits - run_hits) / np.maximum(elsewhere, 1),
-                              run_hit_rate)
-    hit_rate_drop = np.maximum(track_hit_rate - run_hit_rate, 0.0)
-    weights = np.asarray(config.attached_weights_images if images_used
-                         else config.attached_weights)
+    track_length_all = np.bincount(track - track.min()).astype(np.float64)
+    track_hits_all = np.bincount(track - track.min(), detected).astype(np.float64)
+    context = _StretchContext(frame, track, boxes, size, detected, det_score, backed,
+                              track_length_all, track_hits_all, gt, gt_boxes, props, detections,
+                              profile, config, scene, images_used)
+    stats = context.stats(run, rows)
+    run_length, run_hit_rate, run_mean_score = (stats.length, stats.hit_rate,
+                                                 stats.mean_score)
+    track_length, track_hit_rate = stats.track_length, stats.track_hit_rate
+    features = stats.features
     hidden = np.zeros(len(run_first), dtype=bool)
     gaps = np.flatnonzero(is_gap)
     hidden[gaps] = hidden_border(gt, attributes, gt_row[run_before[gaps]],
                                  gt_row[run_after[gaps]])
-    attached_logit = (weights[0] + weights[1] * run_hit_rate + weights[2] * run_mean_score
-                      + weights[3] * np.log10(np.maximum(track_length, 1))
-                      + weights[4] * hit_rate_drop
-                      + hidden * (config.hidden_border_weight_images if images_used
-                                  else config.hidden_border_weight))
-    whole_logit = features @ np.asarray(config.whole_track_weights_images if images_used
-                                        else config.whole_track_weights)
-    # A hole both sides of which the tracker ties to one GT track is very likely a real gap;
-    # a stretch continuing a GT track on one side only must also look like a real object (a
-    # tracker can drift from a vehicle onto a false source), so it gets the whole-track score
-    # with a bonus for the continuation.
-    # An extension the detector backs far less often than its proposal elsewhere is likelier
-    # the tracker coasting on something else after the annotated object ended.
+    hidden_logit = hidden * (config.hidden_border_weight_images if images_used
+                             else config.hidden_border_weight)
     extension = (link_id >= 0) & ~is_gap
-    extension_drop = np.maximum(hit_rate_drop - config.extension_drop_allowance, 0.0)
-    extension_logit = config.extension_bonus - config.extension_drop_weight * extension_drop
-    run_score = np.where(is_gap, sigmoid(attached_logit),
-                         sigmoid(whole_logit + np.where(extension, extension_logit, 0.0)))
-    backed = row_detected.copy()
-    if "image_matched" in props:
-        backed |= props["image_matched"].to_numpy(dtype=bool)[rows]
-    run_evidence = np.bincount(run, backed, minlength=len(run_first))
-    keep_run = (run_score >= config.min_missing_score) & (
-        (link_id >= 0) | ((run_length >= config.min_whole_track_length) & (run_evidence > 0)))
+    unlinked = link_id < 0
+    unbacked = unlinked & (stats.backed_fraction == 0)
+    short = unlinked & (run_length < config.min_whole_track_length)
 
-    keep_row = keep_run[run]
+    positive_run, positive_rows = _positive_stretches(track, attached_id, linked, run_length,
+                                                      config)
+    scorer = _choose_scorer(config, gt_ids, int(positive_run.max(initial=-1)) + 1,
+                            len(run_first), track[run_first])
+    if scorer["scorer"] == "fitted":
+        positive = context.stats(positive_run, positive_rows)
+        try:
+            probability, fit = cross_fitted_probabilities(
+                stretch_feature_matrix(positive, images_used),
+                stretch_feature_matrix(stats, images_used),
+                track[positive_rows[np.r_[True, positive_run[1:] != positive_run[:-1]]]],
+                track[run_first], config.scorer_folds, config.scorer_regularisation,
+                config.scorer_random_state, positive.length, run_length)
+            scorer.update(folds=fit.folds, c=[round(value, 4) for value in fit.c])
+        except ValueError as error:
+            scorer.update(scorer="prior", reason=str(error))
+    if scorer["scorer"] == "fitted":
+        clipped = np.clip(probability, 1e-4, 1 - 1e-4)
+        run_logit = np.log(clipped / (1 - clipped))
+    else:
+        run_logit = _prior_logit(config, images_used, stats, features, is_gap, extension)
+        run_logit = run_logit + np.where(short, config.short_stretch_logit, 0.0)
+    # Documented prior factors, whichever model scored the stretch: an unlinked stretch of the
+    # tracker's predictions alone, and a gap beside a box the annotators marked hidden.
+    run_logit = (run_logit + np.where(unbacked, config.unbacked_stretch_logit, 0.0)
+                 + hidden_logit)
+    row_logit = run_logit[run]
+    at_border = np.zeros(len(rows), dtype=bool)
     if config.border_margin >= 0:
         margin = config.border_margin
         at_border = ((out_boxes[:, 0] <= margin) | (out_boxes[:, 1] <= margin)
                      | (out_boxes[:, 0] + out_boxes[:, 2] >= config.image_width - margin)
                      | (out_boxes[:, 1] + out_boxes[:, 3] >= config.image_height - margin))
-        keep_row &= ~(at_border & (extension | is_gap)[run])
+        at_border &= (extension | is_gap)[run]
+    # A real object's box at the edge is still no annotation error where UAVDT's convention
+    # leaves it out: the score is P(real) x the share of such boxes the convention annotates.
+    row_score = sigmoid(row_logit) * np.where(at_border, config.border_box_share, 1.0)
     kinds = np.where(is_gap, "gap", "missing")
-    kept = np.flatnonzero(keep_row)
+    kept = np.flatnonzero(row_score >= config.min_missing_score)
     kept_run = run[kept]
     kept_rows = rows[kept]
+    row_detected = detected[rows]
     evidence = evidence_strings({
         "detected": row_detected[kept],
         "detection_score": np.where(row_detected[kept], det_score[kept_rows], 0.0),
@@ -236,6 +280,8 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
         "track_length": track_length[kept_run].astype(np.int64),
         "track_hit_rate": track_hit_rate[kept_run],
         "linked_gt_id": link_id[kept_run], "hidden_border": hidden[kept_run],
+        "backed_fraction": stats.backed_fraction[kept_run], "at_border": at_border[kept],
+        "scorer": np.full(len(kept), scorer["scorer"]),
         **{name: features[kept_run, column] for column, name in enumerate(WHOLE_TRACK_FEATURES)
            if name not in ("bias", "mean_score")},
     })
@@ -244,13 +290,186 @@ def find_missing(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.DataFrame
         "left": out_boxes[kept, 0], "top": out_boxes[kept, 1],
         "width": out_boxes[kept, 2], "height": out_boxes[kept, 3],
         "gt_id": link_id[kept_run], "proposal_id": track[kept_rows], "group": kept_run,
-        "score": run_score[kept_run],
+        "score": row_score[kept],
         "category": props["category"].to_numpy(dtype=np.int64)[kept_rows],
         "evidence": evidence,
     })
     result["kind"] = result["kind"].astype("string")
     result["evidence"] = result["evidence"].astype("string")
-    return result
+    return result, scorer
+
+
+@dataclass(frozen=True)
+class StretchStats:
+    """Per stretch of proposal rows: its length, detector hit rate, mean detection score,
+    share of rows backed by a detection or a template match, its proposal's length and hit
+    rate elsewhere (and how far the stretch's falls below it), median size, mean score less
+    the score the detector gives annotated objects of that size, and the
+    ``WHOLE_TRACK_FEATURES`` matrix."""
+
+    length: np.ndarray
+    hit_rate: np.ndarray
+    mean_score: np.ndarray
+    backed_fraction: np.ndarray
+    size: np.ndarray
+    track_length: np.ndarray
+    track_hit_rate: np.ndarray
+    hit_rate_drop: np.ndarray
+    score_excess: np.ndarray
+    features: np.ndarray
+
+
+@dataclass(frozen=True)
+class _StretchContext:
+    """The per-row tables of one sequence's proposals (sorted by track, frame) from which any
+    set of stretches' :class:`StretchStats` is computed, candidates and positives alike."""
+
+    frame: np.ndarray
+    track: np.ndarray
+    boxes: np.ndarray
+    size: np.ndarray
+    detected: np.ndarray
+    det_score: np.ndarray
+    backed: np.ndarray
+    track_length: np.ndarray
+    track_hits: np.ndarray
+    gt: pd.DataFrame
+    gt_boxes: np.ndarray
+    props: pd.DataFrame
+    detections: pd.DataFrame | None
+    profile: DetectorProfile
+    config: RulesConfig
+    scene: object
+    images_used: bool
+
+    def stats(self, run: np.ndarray, rows: np.ndarray) -> StretchStats:
+        """``run``: per row of ``rows`` (proposal rows, sorted by run then frame) its stretch
+        (0 .. n-1)."""
+        length = np.bincount(run).astype(np.float64)
+        count = len(length)
+        row_detected = self.detected[rows]
+        hits = np.bincount(run, row_detected, minlength=count).astype(np.float64)
+        hit_rate = hits / np.maximum(length, 1)
+        mean_score = (np.bincount(run, np.where(row_detected, self.det_score[rows], 0.0),
+                                  minlength=count) / np.maximum(hits, 1))
+        backed_fraction = np.bincount(run, self.backed[rows], minlength=count) / np.maximum(
+            length, 1)
+        run_size = pd.Series(self.size[rows]).groupby(run).median().to_numpy()
+        first = rows[np.r_[True, run[1:] != run[:-1]]] if len(rows) else rows
+        owner = self.track[first] - self.track.min()
+        track_length = self.track_length[owner]
+        elsewhere = track_length - length
+        track_hit_rate = np.where(elsewhere > 0, (self.track_hits[owner] - hits)
+                                  / np.maximum(elsewhere, 1), hit_rate)
+        features = whole_track_features(
+            run, rows, self.frame, self.track, self.boxes, self.size, self.detected, length,
+            hit_rate, mean_score, run_size, self.gt, self.gt_boxes, self.props, self.detections,
+            self.profile, self.config, self.scene, self.images_used)
+        return StretchStats(length, hit_rate, mean_score, backed_fraction, run_size,
+                            track_length, track_hit_rate,
+                            np.maximum(track_hit_rate - hit_rate, 0.0),
+                            mean_score - self.profile.expected_score(run_size), features)
+
+
+STRETCH_FEATURES = ("log_length", "static_fraction", "score_residual", "hit_rate_residual",
+                    "log_jitter_ratio", "size_outlier", "mean_score", "ends_in_view",
+                    "still_but_travels", "hit_rate", "backed_fraction", "hit_rate_drop",
+                    "log_size", "score_excess")
+"""The features of the learnt stretch scorer: ``WHOLE_TRACK_FEATURES`` but the bias and
+``static_unlike_annotated`` (the scorer learns how often this sequence's annotated vehicles
+keep still), and the stretch's hit rate, share of backed rows, hit-rate drop below its
+proposal's elsewhere, log median size and mean score less the score the detector gives
+annotated objects of its size. ``still_but_travels`` only with images (without them the
+scene motion is read off the GT under review and cannot tell a creep from its own drift)."""
+
+
+def stretch_feature_matrix(stats: StretchStats, images_used: bool) -> np.ndarray:
+    """(stretches, len(STRETCH_FEATURES)) matrix of the learnt scorer's features."""
+    column = {name: stats.features[:, index] for index, name in enumerate(WHOLE_TRACK_FEATURES)}
+    return np.column_stack([
+        column["log_length"], column["static_fraction"], column["score_residual"],
+        column["hit_rate_residual"], column["log_jitter_ratio"], column["size_outlier"],
+        column["mean_score"], column["ends_in_view"],
+        column["still_but_travels"] if images_used else np.zeros(len(stats.length)),
+        stats.hit_rate, stats.backed_fraction, stats.hit_rate_drop,
+        np.log(np.maximum(stats.size, 1.0)), stats.score_excess,
+    ]) if len(stats.length) else np.zeros((0, len(STRETCH_FEATURES)))
+
+
+def _positive_stretches(track: np.ndarray, attached_id: np.ndarray, linked: np.ndarray,
+                        candidate_length: np.ndarray, config: RulesConfig
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The labelled stretches: runs of consecutive proposal rows linked to one GT track, cut
+    into pieces whose lengths are drawn from the candidates' lengths (so that length does not
+    tell the two apart by construction), at most ``scorer_max_positive_stretches`` of them
+    (drawn at random, ``scorer_random_state``). Returns (run per row, rows), rows sorted by
+    run then frame."""
+    rows = np.flatnonzero(linked)
+    if len(rows) == 0 or len(candidate_length) == 0:
+        return np.zeros(0, np.int64), rows
+    new_link = np.r_[True, (rows[1:] != rows[:-1] + 1) | (track[rows[1:]] != track[rows[:-1]])
+                     | (attached_id[rows[1:]] != attached_id[rows[:-1]])]
+    rng = np.random.default_rng(config.scorer_random_state)
+    lengths = rng.choice(candidate_length.astype(np.int64), size=len(rows))
+    # Cut points where the drawn lengths add up, and at every linked run's start.
+    ends = np.cumsum(lengths)
+    cut = new_link.copy()
+    cut[ends[ends < len(rows)]] = True
+    piece = np.cumsum(cut) - 1
+    count = int(piece[-1]) + 1
+    if count > config.scorer_max_positive_stretches:
+        chosen = np.zeros(count, dtype=bool)
+        chosen[rng.choice(count, config.scorer_max_positive_stretches, replace=False)] = True
+        keep = chosen[piece]
+        rows, piece = rows[keep], piece[keep]
+        _, piece = np.unique(piece, return_inverse=True)
+    return piece.astype(np.int64), rows
+
+
+def _choose_scorer(config: RulesConfig, gt_ids: np.ndarray, positives: int,
+                   candidates: int, candidate_tracks: np.ndarray) -> dict:
+    """Which model scores this sequence's stretches, and why: the learnt one unless the
+    settings ask for the prior or the sequence has too few annotated tracks to learn from."""
+    tracks = int(len(np.unique(gt_ids)))
+    report = {"scorer": "fitted", "gt_tracks": tracks, "candidate_stretches": int(candidates),
+              "positive_stretches": int(positives)}
+    if config.scorer == "prior":
+        return {**report, "scorer": "prior", "reason": "rules.scorer = prior"}
+    if tracks < config.scorer_min_gt_tracks:
+        return {**report, "scorer": "prior",
+                "reason": f"{tracks} GT tracks (< {config.scorer_min_gt_tracks})"}
+    if positives < config.scorer_min_positive_stretches:
+        return {**report, "scorer": "prior", "reason": f"{positives} positive stretches "
+                f"(< {config.scorer_min_positive_stretches})"}
+    if candidates < config.scorer_min_candidate_stretches or len(np.unique(candidate_tracks)) < 2:
+        return {**report, "scorer": "prior", "reason": f"{candidates} candidate stretches "
+                f"(< {config.scorer_min_candidate_stretches}) or all on one proposal"}
+    return report
+
+
+def _prior_logit(config: RulesConfig, images_used: bool, stats: StretchStats,
+                 features: np.ndarray, is_gap: np.ndarray, extension: np.ndarray) -> np.ndarray:
+    """The prior model's logit per stretch: gaps by ``attached_weights`` (hit rate, mean score,
+    proposal length, hit-rate drop), the rest by ``whole_track_weights`` over
+    ``WHOLE_TRACK_FEATURES``, a continuation of a GT track with ``extension_bonus`` less
+    ``extension_drop_weight`` per unit of hit-rate drop beyond ``extension_drop_allowance``
+    (the ``_images`` variants with images)."""
+    weights = np.asarray(config.attached_weights_images if images_used
+                         else config.attached_weights)
+    attached_logit = (weights[0] + weights[1] * stats.hit_rate + weights[2] * stats.mean_score
+                      + weights[3] * np.log10(np.maximum(stats.track_length, 1))
+                      + weights[4] * stats.hit_rate_drop)
+    whole_logit = features @ np.asarray(config.whole_track_weights_images if images_used
+                                        else config.whole_track_weights)
+    # A hole both sides of which the tracker ties to one GT track is very likely a real gap;
+    # a stretch continuing a GT track on one side only must also look like a real object (a
+    # tracker can drift from a vehicle onto a false source), so it gets the whole-track score
+    # with a bonus for the continuation, less where the detector backs it far less often than
+    # its proposal elsewhere (the tracker coasting on something else after the object ended).
+    extension_drop = np.maximum(stats.hit_rate_drop - config.extension_drop_allowance, 0.0)
+    extension_logit = config.extension_bonus - config.extension_drop_weight * extension_drop
+    return np.where(is_gap, attached_logit,
+                    whole_logit + np.where(extension, extension_logit, 0.0))
 
 
 def _gt_coverage(pairs: BoxPairs, gt_row: np.ndarray, boxes: np.ndarray, config: RulesConfig

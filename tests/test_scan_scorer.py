@@ -1,0 +1,194 @@
+"""The learnt stretch scorer (positive-unlabelled, cross-fitted), its fallback to the prior, and
+that every candidate is scored and only the floors remove flags."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scenes import track
+from test_scan_rules import as_proposal
+from test_scan_run import make_root
+
+from uavdt_refine.flags import read_flags
+from uavdt_refine.rules import RulesConfig, find_missing, missing_candidates
+from uavdt_refine.rules.pu_scorer import (
+    ElkanNotoClassifier,
+    cross_fitted_probabilities,
+    fold_of_groups,
+)
+from uavdt_refine.scan import run_scan
+
+
+def annotated_like_table(seed: int = 0):
+    """Labelled stretches (high hit rate, scores near 0.7) and unlabelled ones: half drawn
+    like the labelled, half unlike them (never detected, scores near 0.2)."""
+    rng = np.random.default_rng(seed)
+    labelled = np.c_[rng.normal(0.85, 0.05, 200), rng.normal(0.7, 0.05, 200)]
+    real = np.c_[rng.normal(0.85, 0.05, 40), rng.normal(0.7, 0.05, 40)]
+    false = np.c_[rng.normal(0.1, 0.05, 40), rng.normal(0.2, 0.05, 40)]
+    return labelled, np.vstack([real, false])
+
+
+def test_the_pu_scorer_ranks_a_stretch_like_the_annotated_ones_above_one_unlike_them():
+    labelled, unlabelled = annotated_like_table()
+    probability, fit = cross_fitted_probabilities(
+        labelled, unlabelled, np.arange(200), 1000 + np.arange(80), folds=5)
+    assert fit.folds == 5 and len(fit.c) == 5
+    assert probability[:40].min() > probability[40:].max()
+    assert probability[:40].mean() > 0.6 and probability[40:].max() < 0.1
+    model = ElkanNotoClassifier().fit(np.vstack([labelled, unlabelled]),
+                                      np.r_[np.ones(200, bool), np.zeros(80, bool)])
+    model.calibrate(labelled)
+    like, unlike = model.predict_proba(np.array([[0.85, 0.7], [0.1, 0.2]]))
+    assert 0 <= unlike < like <= 1
+
+
+def test_a_stretch_is_never_scored_by_a_model_that_saw_it():
+    # Cross-fitting: a copy of a stretch added to its own group lands in its fold, which the
+    # models scoring that fold never see, so the stretch's score does not move; a model
+    # fitted on everything would have seen the copy as one more unlabelled example.
+    labelled, unlabelled = annotated_like_table(1)
+    labelled_groups, unlabelled_groups = np.arange(200) // 4, 100 + np.arange(80) // 2
+    before, _ = cross_fitted_probabilities(labelled, unlabelled, labelled_groups,
+                                           unlabelled_groups)
+    for index in (3, 50):
+        doubled = np.vstack([unlabelled, unlabelled[index:index + 1].repeat(5, axis=0)])
+        groups = np.r_[unlabelled_groups, np.repeat(unlabelled_groups[index], 5)]
+        after, _ = cross_fitted_probabilities(labelled, doubled, labelled_groups, groups)
+        assert after[index] == before[index]
+        # The same copies do change the scores of stretches in other folds.
+        folds = fold_of_groups(labelled_groups, groups, 5)[1]
+        other = folds[:80] != folds[index]
+        assert not np.array_equal(after[:80][other], before[other])
+
+
+def test_folds_hold_unlabelled_examples_outside_each_fold_and_follow_the_groups():
+    labelled_fold, unlabelled_fold, k = fold_of_groups(np.r_[1, 1, 2, 7], np.r_[7, 8, 8, 9], 5)
+    assert k == 3  # three groups hold unlabelled examples
+    assert labelled_fold[0] == labelled_fold[1] and unlabelled_fold[1] == unlabelled_fold[2]
+    assert labelled_fold[3] == unlabelled_fold[0]
+    assert set(unlabelled_fold) == {0, 1, 2}
+
+
+def parked_scene(tracks: int):
+    """``tracks`` annotated cars driving right, each its proposal; one unannotated car like
+    them (a missing track) and eight short blips the tracker never saw detected."""
+    gt = pd.concat([track(i, range(1, 81), 40 + 2.0 * i, 30 + 45 * i, vx=3.0)
+                    for i in range(1, tracks + 1)], ignore_index=True)
+    proposals = [as_proposal(gt[gt["id"] == i], i) for i in range(1, tracks + 1)]
+    proposals.append(as_proposal(track(50, range(1, 81), 60, 500, vx=3.0), 50))
+    for k in range(8):
+        blip = as_proposal(track(51 + k, range(10 + 8 * k, 14 + 8 * k), 500 + 50 * k, 480), 51 + k)
+        blip["detected"] = False
+        blip["image_matched"] = False
+        proposals.append(blip)
+    props = pd.concat(proposals, ignore_index=True)
+    props["image_matched"] = props["image_matched"].fillna(False).astype(bool)
+    return gt, props
+
+
+def test_a_short_unbacked_stretch_is_a_flag_with_a_low_score_when_the_floor_is_0():
+    for tracks in (2, 10):  # the prior and the learnt scorer
+        gt, props = parked_scene(tracks)
+        flags, scorer = missing_candidates(gt, props, None, RulesConfig(min_missing_score=0.0))
+        assert scorer["scorer"] == ("prior" if tracks == 2 else "fitted")
+        score = flags.groupby("proposal_id")["score"].first()
+        assert sorted(flags.loc[flags["proposal_id"] == 51, "frame"]) == [10, 11, 12, 13]
+        assert score[51] < 0.1 < score[50]
+        assert 51 not in set(find_missing(gt, props, None, RulesConfig())["proposal_id"])
+
+
+def test_the_learnt_scorer_is_used_with_enough_annotated_tracks_and_the_prior_without():
+    gt, props = parked_scene(10)
+    _, fitted = missing_candidates(gt, props, None, RulesConfig(min_missing_score=0.0))
+    assert fitted["scorer"] == "fitted" and fitted["gt_tracks"] == 10
+    assert fitted["positive_stretches"] >= 8 and fitted["folds"] == 5
+    _, asked = missing_candidates(gt, props, None, RulesConfig(scorer="prior"))
+    assert asked["scorer"] == "prior" and "rules.scorer" in asked["reason"]
+    _, few = missing_candidates(gt, props, None, RulesConfig(scorer_min_gt_tracks=11))
+    assert few["scorer"] == "prior" and "GT tracks" in few["reason"]
+
+
+def test_too_few_tracks_fall_back_to_the_prior_in_summary_json_and_on_stderr(tmp_path: Path,
+                                                                              capsys):
+    # Two annotated cars and a spurious track: too few to learn from.
+    root = make_root(tmp_path, sequences=("S0001",))
+    summary = run_scan(root, tmp_path / "out", progress=False, report=False)
+    stats = summary["per_sequence"]["S0001"]
+    assert stats["scorer"]["scorer"] == "prior" and stats["scorer"]["gt_tracks"] == 3
+    assert "reason" in stats["scorer"] and summary["scorer"]["prior"] == ["S0001"]
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["scorer"] == summary[
+        "scorer"]
+    assert "S0001" in capsys.readouterr().err
+    assert set(summary["floored"]) == {"boxes", "groups"}
+    flags = read_flags(tmp_path / "out" / "flags.parquet")
+    unfloored = run_scan(root, tmp_path / "all", progress=False, report=False,
+                         config=_floors_at_zero())
+    for kind, count in summary["counts"]["boxes"].items():
+        assert count + summary["floored"]["boxes"][kind] == unfloored["counts"]["boxes"][kind]
+        assert unfloored["floored"]["boxes"][kind] == 0
+    assert len(flags) == sum(summary["counts"]["boxes"].values())
+
+
+def _floors_at_zero():
+    import dataclasses
+
+    from uavdt_refine.scan import ScanConfig
+
+    defaults = ScanConfig()
+    return dataclasses.replace(defaults, rules=dataclasses.replace(
+        defaults.rules, min_missing_score=0.0, min_removal_score=0.0, min_drift_score=0.0))
+
+
+def make_busy_root(base: Path, sequences=("S0001", "S0002")) -> Path:
+    """Twelve cars per sequence, detected with misses, a few false positives and two false
+    sources that stay put; the published GT lacks two of the cars and has holes of three
+    frames in six others: enough annotated tracks and candidates for the learnt scorer."""
+    from test_scan_run import _gt_table
+
+    from uavdt_refine.formats import write_detections, write_gt
+
+    root = base / "busy"
+    gt_dir = root / "UAV-benchmark-MOTD_v1.0" / "GT"
+    det_dir = root / "UAV-benchmark-MOTD_v1.0" / "RES_DET" / "det_test"
+    gt_dir.mkdir(parents=True)
+    det_dir.mkdir(parents=True)
+    rng = np.random.default_rng(5)
+    for sequence in sequences:
+        truth = [(f, i, 60.0 + 70 * (i % 6) + 1.5 * f, 40.0 + 200 * (i // 6) + 3 * (i % 3))
+                 for i in range(12) for f in range(1, 81)]
+        holed = (0, 1, 2, 3, 5, 6)
+        published = [r for r in truth if r[1] not in (4, 9)
+                     and not (r[1] in holed and r[0] % 20 in (5, 6, 7))]
+        write_gt(_gt_table(published), gt_dir / f"{sequence}_gt.txt", "gt")
+        write_gt(_gt_table([])[:0], gt_dir / f"{sequence}_gt_ignore.txt", "ignore")
+        detections = pd.DataFrame(truth, columns=["frame", "id", "left", "top"])
+        detections = detections[rng.uniform(size=len(detections)) > 0.15]
+        false = pd.DataFrame({"frame": rng.integers(1, 81, 30), "id": -1,
+                              "left": rng.uniform(0, 900, 30), "top": rng.uniform(440, 500, 30)})
+        sources = pd.DataFrame([(f, -1, 300.0 + 300 * k, 480.0) for k in range(2)
+                                for f in range(20 + 10 * k, 60 + 10 * k)],
+                               columns=["frame", "id", "left", "top"])
+        detections = pd.concat([detections, false, sources], ignore_index=True)
+        detections["left"] += rng.normal(0, 0.5, len(detections))
+        detections["width"], detections["height"] = 30.0, 20.0
+        detections["score"] = rng.uniform(0.4, 0.9, len(detections)).round(3)
+        detections["category"] = 1
+        write_detections(detections.sort_values("frame", kind="stable"),
+                         det_dir / f"{sequence}.txt")
+    return root
+
+
+def test_two_scans_give_identical_flags(tmp_path: Path):
+    root = make_busy_root(tmp_path)
+    first = run_scan(root, tmp_path / "a", progress=False, report=False, jobs=2)
+    second = run_scan(root, tmp_path / "b", progress=False, report=False)
+    assert first["scorer"]["fitted"] == ["S0001", "S0002"]
+    pd.testing.assert_frame_equal(read_flags(tmp_path / "a" / "flags.parquet"),
+                                  read_flags(tmp_path / "b" / "flags.parquet"))
+    assert first["per_sequence"]["S0001"]["scorer"] == second["per_sequence"]["S0001"]["scorer"]
+    missing = read_flags(tmp_path / "a" / "flags.parquet").query("kind == 'missing'")
+    assert len(missing) > 0

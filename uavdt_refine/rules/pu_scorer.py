@@ -1,0 +1,158 @@
+"""A scorer learnt from the dataset under review: positive-unlabelled learning over proposal
+stretches (:class:`ElkanNotoClassifier`, :func:`cross_fitted_probabilities`).
+
+The positives are proposal stretches that match GT tracks: annotated objects, as this detector
+and tracker see them. The candidates (stretches no GT track explains) are unlabelled: some are
+objects the annotators missed, some are false sources, tracker drift or hidden objects. Under
+the usual assumption that the annotated objects are a random sample of the real ones (as far
+as the features can tell), a classifier g(x) = P(labelled | x) of labelled against unlabelled
+is proportional to P(real | x): g(x) = c P(real | x), c the share of real stretches that are
+labelled, which is the mean of g over held-out positives (Elkan and Noto, 2008). So
+P(real | x) = g(x) / c, clipped to [0, 1].
+
+No stretch is scored by a model that saw it: the stretches are dealt into folds by group (the
+proposal track they come from: the pieces of one track share its features), each fold's
+stretches are scored by a model fitted on the other folds, with that model's own c from the
+fold's held-out positives (cleanlab's out-of-sample rule, see ``/work/shared/STYLE.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class ElkanNotoClassifier:
+    """P(real | x) from labelled positives and unlabelled examples, scikit-learn style.
+
+    ``fit(X, labelled, sample_weight)`` fits g(x) = P(labelled | x) (a logistic regression on
+    standardised features, ridge ``C``: lower trusts the features less and pulls g towards
+    the labelled share; ``sample_weight``: how many units each example stands for, e.g. the
+    boxes of a stretch); ``calibrate(X_positive, sample_weight)`` sets c = the (weighted) mean
+    of g over positives the fit did not see; ``predict_proba(X)`` is then clip(g / c, 0, 1).
+    Deterministic for a given ``random_state`` (the solver is deterministic; it is passed on
+    for form).
+    """
+
+    def __init__(self, C: float = 1.0, random_state: int = 0):
+        self.C = C
+        self.random_state = random_state
+
+    def fit(self, X: np.ndarray, labelled: np.ndarray,
+            sample_weight: np.ndarray | None = None) -> ElkanNotoClassifier:
+        from sklearn.linear_model import LogisticRegression
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
+
+        labelled = np.asarray(labelled, dtype=bool)
+        if labelled.all() or not labelled.any():
+            raise ValueError("ElkanNotoClassifier.fit needs labelled and unlabelled examples")
+        self.model_ = make_pipeline(StandardScaler(), LogisticRegression(
+            C=self.C, max_iter=500, random_state=self.random_state))
+        weight = np.ones(len(labelled)) if sample_weight is None else np.asarray(
+            sample_weight, dtype=np.float64)
+        self.model_.fit(np.asarray(X, dtype=np.float64), labelled,
+                        standardscaler__sample_weight=weight,
+                        logisticregression__sample_weight=weight / weight.mean())
+        self.c_ = float(np.average(labelled, weights=weight))
+        return self
+
+    def labelled_probability(self, X: np.ndarray) -> np.ndarray:
+        """g(x) = P(labelled | x)."""
+        return self.model_.predict_proba(np.asarray(X, dtype=np.float64))[:, 1]
+
+    def calibrate(self, X_positive: np.ndarray,
+                  sample_weight: np.ndarray | None = None) -> ElkanNotoClassifier:
+        if len(X_positive):
+            self.c_ = max(float(np.average(self.labelled_probability(X_positive),
+                                           weights=sample_weight)), 1e-6)
+        return self
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """P(real | x), clipped to [0, 1]."""
+        return np.clip(self.labelled_probability(X) / self.c_, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class CrossFit:
+    """What :func:`cross_fitted_probabilities` did: the folds it used and each fold's c."""
+
+    folds: int
+    c: tuple[float, ...]
+
+
+def fold_of_groups(labelled_groups: np.ndarray, unlabelled_groups: np.ndarray, folds: int,
+                   random_state: int = 0) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per labelled and unlabelled example, its fold (0 .. k-1), and k = min(``folds``, the
+    number of groups holding unlabelled examples).
+
+    Groups holding unlabelled examples are dealt round-robin first (in an order shuffled by
+    ``random_state``), then the others, so every fold's training part holds unlabelled
+    examples. A group's fold depends on the set of groups only: adding an example to an
+    existing group moves no example to another fold."""
+    unlabelled_set = np.unique(unlabelled_groups)
+    others = np.setdiff1d(np.unique(labelled_groups), unlabelled_set)
+    k = int(min(folds, len(unlabelled_set)))
+    rng = np.random.default_rng(random_state)
+    ordered = np.r_[rng.permutation(unlabelled_set), rng.permutation(others)]
+    fold = np.arange(len(ordered)) % max(k, 1)
+    order = np.argsort(ordered, kind="stable")
+    keys = ordered[order]
+
+    def lookup(groups: np.ndarray) -> np.ndarray:
+        return fold[order[np.searchsorted(keys, groups)]]
+
+    return lookup(np.asarray(labelled_groups)), lookup(np.asarray(unlabelled_groups)), k
+
+
+def cross_fitted_probabilities(labelled: np.ndarray, unlabelled: np.ndarray,
+                               labelled_groups: np.ndarray, unlabelled_groups: np.ndarray,
+                               folds: int = 5, C: float = 1.0, random_state: int = 0,
+                               labelled_weight: np.ndarray | None = None,
+                               unlabelled_weight: np.ndarray | None = None
+                               ) -> tuple[np.ndarray, CrossFit]:
+    """P(real | x) of every unlabelled example (rows of ``unlabelled``), each from an
+    :class:`ElkanNotoClassifier` fitted on the folds (:func:`fold_of_groups`) its group is not
+    in and calibrated on the labelled examples of its own fold (on all held-out labelled
+    examples where its fold holds none). ``*_weight``: how many units (boxes) each example
+    stands for (1 each by default). Needs unlabelled examples in at least two groups."""
+    labelled = np.asarray(labelled, dtype=np.float64)
+    unlabelled = np.asarray(unlabelled, dtype=np.float64)
+    labelled_weight = (np.ones(len(labelled)) if labelled_weight is None
+                       else np.asarray(labelled_weight, dtype=np.float64))
+    unlabelled_weight = (np.ones(len(unlabelled)) if unlabelled_weight is None
+                         else np.asarray(unlabelled_weight, dtype=np.float64))
+    labelled_fold, unlabelled_fold, k = fold_of_groups(labelled_groups, unlabelled_groups,
+                                                       folds, random_state)
+    if k < 2 or len(labelled) == 0:
+        raise ValueError("cross-fitting needs labelled examples and unlabelled examples in at "
+                         "least two groups")
+    models = []
+    held_out = np.zeros(len(labelled))
+    for fold in range(k):
+        train_l, train_u = labelled_fold != fold, unlabelled_fold != fold
+        if not train_l.any():
+            raise ValueError("cross-fitting needs labelled examples outside every fold")
+        model = ElkanNotoClassifier(C, random_state).fit(
+            np.vstack([labelled[train_l], unlabelled[train_u]]),
+            np.r_[np.ones(train_l.sum(), bool), np.zeros(train_u.sum(), bool)],
+            np.r_[labelled_weight[train_l], unlabelled_weight[train_u]])
+        if (~train_l).any():
+            held_out[~train_l] = model.labelled_probability(labelled[~train_l])
+        models.append(model)
+    pooled_c = max(float(np.average(held_out, weights=labelled_weight)), 1e-6)
+    probability = np.zeros(len(unlabelled))
+    constants = []
+    for fold, model in enumerate(models):
+        own = labelled_fold == fold
+        model.c_ = (max(float(np.average(held_out[own], weights=labelled_weight[own])), 1e-6)
+                    if own.any() else pooled_c)
+        constants.append(model.c_)
+        chosen = unlabelled_fold == fold
+        if chosen.any():
+            probability[chosen] = model.predict_proba(unlabelled[chosen])
+    return probability, CrossFit(k, tuple(constants))
+
+
+__all__ = ["CrossFit", "ElkanNotoClassifier", "cross_fitted_probabilities", "fold_of_groups"]
