@@ -105,7 +105,7 @@ def test_the_learnt_scorer_is_used_with_enough_annotated_tracks_and_the_prior_wi
     gt, props = parked_scene(10)
     _, fitted = missing_candidates(gt, props, None, RulesConfig(min_missing_score=0.0))
     assert fitted["scorer"] == "fitted" and fitted["gt_tracks"] == 10
-    assert fitted["positive_stretches"] >= 8 and fitted["folds"] == 5
+    assert fitted["positive_stretches"] >= 8 and fitted["folds"] == 9
     _, asked = missing_candidates(gt, props, None, RulesConfig(scorer="prior"))
     assert asked["scorer"] == "prior" and "rules.scorer" in asked["reason"]
     _, few = missing_candidates(gt, props, None, RulesConfig(scorer_min_gt_tracks=11))

@@ -59,11 +59,14 @@ dropped track cannot swing this figure as it does the box-level one.
 The scan runs with the score floors at 0, so the whole precision/recall curve is known; "at the
 default operating point" means the flags scoring at least the default ``min_missing_score`` /
 ``min_removal_score`` (``..._images`` for the scans with images). AP is the area under the box-
-level precision/recall curve with flags ranked by score. ``--fit`` fits the whole-missing-track
-score weights by logistic regression on the train datasets only (semi-real train split and the
-synthetic seeds) and prints them, and the gap weights likewise: with images together with the
-hidden-border term (``rules.hidden_border_weight_images``), without images with that term kept
-at its set weight (``rules.hidden_border_weight``: 0, see there).
+level precision/recall curve with flags ranked by score. Missing and gap stretches are scored by
+the model each scan learns from the sequence under review (``rules.scorer``); ``--fit`` fits
+the prior model's weights (the fallback for sequences with too few annotated tracks) by
+logistic regression on the train datasets only (semi-real train split and the synthetic seeds)
+and prints them, and the gap weights likewise: with images together with the hidden-border
+term (``rules.hidden_border_weight_images``), without images with that term kept at its set
+weight (``rules.hidden_border_weight``: 0, see there). Fit on scans with ``rules.scorer =
+"prior"``: the groups' features are the same, their scores are not.
 """
 
 from __future__ import annotations
@@ -603,6 +606,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['flags']} flags) | drift R {d['recall']:.3f} P {d['precision']:.3f} "
               f"AP {d['ap']:.3f} ({d['injected_boxes']} inj, {d['flags']} flags) | "
               f"{seconds:.1f} s")
+        print(f"    missing/gap scorer: fitted on {len(summary['scorer']['fitted'])} sequences, "
+              f"prior on {len(summary['scorer']['prior'])}")
         print("    errors found (>= half of their boxes): " + "; ".join(
             f"{part} {figures[part]['error_recall']:.3f} of {figures[part]['injected_errors']} ("
             + ", ".join(f"{kind} {found}/{total}" for kind, (found, total)

@@ -90,10 +90,10 @@ class RulesConfig:
     """Fewest candidate stretches (on at least two proposals) the learnt scorer needs: with
     fewer it cannot learn what the unannotated stretches look like, and a stretch unlike the
     annotated ones and the other candidates alike would get whatever the fit extrapolates."""
-    scorer_max_positive_stretches: int = 3000
+    scorer_max_positive_stretches: int = 1500
     """At most this many positive stretches per sequence (drawn at random): more cost time
     and teach little more."""
-    scorer_folds: int = 5
+    scorer_folds: int = 10
     """Cross-fitting folds over the proposal tracks: more folds fit each model on more of the
     sequence, and cost one fit each."""
     scorer_regularisation: float = 0.1

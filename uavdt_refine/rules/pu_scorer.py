@@ -42,25 +42,29 @@ class ElkanNotoClassifier:
     def fit(self, X: np.ndarray, labelled: np.ndarray,
             sample_weight: np.ndarray | None = None) -> ElkanNotoClassifier:
         from sklearn.linear_model import LogisticRegression
-        from sklearn.pipeline import make_pipeline
-        from sklearn.preprocessing import StandardScaler
 
         labelled = np.asarray(labelled, dtype=bool)
         if labelled.all() or not labelled.any():
             raise ValueError("ElkanNotoClassifier.fit needs labelled and unlabelled examples")
-        self.model_ = make_pipeline(StandardScaler(), LogisticRegression(
-            C=self.C, max_iter=500, random_state=self.random_state))
+        X = np.asarray(X, dtype=np.float64)
         weight = np.ones(len(labelled)) if sample_weight is None else np.asarray(
             sample_weight, dtype=np.float64)
-        self.model_.fit(np.asarray(X, dtype=np.float64), labelled,
-                        standardscaler__sample_weight=weight,
-                        logisticregression__sample_weight=weight / weight.mean())
+        weight = weight / weight.mean()
+        # Standardised with the weighted moments (a constant feature stays 0).
+        self.mean_ = np.average(X, axis=0, weights=weight)
+        spread = np.sqrt(np.average((X - self.mean_) ** 2, axis=0, weights=weight))
+        self.scale_ = np.where(spread > 1e-12, spread, 1.0)
+        self.model_ = LogisticRegression(C=self.C, solver="newton-cholesky", max_iter=100,
+                                         random_state=self.random_state)
+        self.model_.fit((X - self.mean_) / self.scale_, labelled, sample_weight=weight)
         self.c_ = float(np.average(labelled, weights=weight))
         return self
 
     def labelled_probability(self, X: np.ndarray) -> np.ndarray:
         """g(x) = P(labelled | x)."""
-        return self.model_.predict_proba(np.asarray(X, dtype=np.float64))[:, 1]
+        z = (np.asarray(X, dtype=np.float64) - self.mean_) / self.scale_
+        logit = z @ self.model_.coef_[0] + self.model_.intercept_[0]
+        return 1.0 / (1.0 + np.exp(-logit))
 
     def calibrate(self, X_positive: np.ndarray,
                   sample_weight: np.ndarray | None = None) -> ElkanNotoClassifier:
