@@ -8,6 +8,7 @@ image's pixels, not just on the DOM.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -19,6 +20,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from uavdt_refine.journal import Journal
@@ -358,3 +360,33 @@ def test_sigkill_mid_session_loses_no_decision_shown_as_saved(page, sample, tmp_
     # the dataset is only read: nothing was written into it
     assert sorted(p.name for p in sample.root.iterdir()) == [
         "UAV-benchmark-M", "UAV-benchmark-MOTD_v1.0"]
+
+
+def test_an_excluded_flag_has_its_own_colour_kind_filter_and_caption(page, tmp_path):
+    from uavdt_refine.flags import normalise_flags, read_flags, write_flags
+    from uavdt_refine.review.overlay import STYLES
+
+    sample = write_review_sample(tmp_path / "excluded", frames=12, images=False, proposals=False)
+    flags = read_flags(sample.flags_path)
+    evidence = json.dumps({"out_of_view": 3, "border_distance": 40.0, "support_share": 0.5,
+                           "stretch_length": 1})
+    extra = pd.DataFrame([{"flag_id": len(flags) + n, "sequence": flags["sequence"].iloc[0],
+                           "frame": 4, "kind": "excluded", "left": 40.0 + 60 * n, "top": 300.0,
+                           "width": 30.0, "height": 20.0, "gt_id": 50 + n, "proposal_id": -1,
+                           "group": int(flags["group"].max()) + 1 + n, "score": 0.99 - 0.01 * n,
+                           "category": 1, "evidence": evidence} for n in range(2)])
+    write_flags(normalise_flags(pd.concat([flags, extra], ignore_index=True)),
+                sample.flags_path.parent)
+    first, second = (int(f) for f in extra["flag_id"])
+    with review_server(sample, tmp_path / "review.db") as server:
+        open_app(page, server.url)
+        page.wait_for_selector(f'rect[data-role="current"][data-flag="{first}"]')
+        other = page.locator(f'rect[data-role="excluded"][data-flag="{second}"]')
+        assert other.get_attribute("stroke") == STYLES["excluded"].colour
+        assert "excluded" in page.inner_text(".review-frame")
+        assert "marked out of view (small)" in page.inner_text(".review-frame")
+        choose(page, "Kind", "excluded")
+        page.wait_for_selector(f'rect[data-role="current"][data-flag="{first}"]')
+        page.mouse.click(5, 990)
+        page.keyboard.press("n")
+        page.wait_for_selector(f'rect[data-role="current"][data-flag="{second}"]')

@@ -30,13 +30,17 @@ def check(
     """Validate a dataset root: layout, every GT and detection file's format, and data problems
     (duplicate (frame, id) pairs, zero-size boxes, boxes mostly outside the 1024x540 frame),
     and list the stretches where two GT tracks of SEQ_gt.txt annotate one object (the scan's
-    duplicate rule, without detections to say which track is the double).
+    duplicate rule, without detections to say which track is the double). Per sequence, count
+    the SEQ_gt_whole.txt boxes that SEQ_gt.txt leaves out: in view (more than 1 px from every
+    image edge and outside the ignore regions: what the scan flags as `excluded`), at the
+    border, in ignore regions, and in all.
 
     Exit code 2 on a malformed file (the message names file, line and value); data problems are
     listed but do not fail the check.
     """
     with exit_on_input_error():
         from uavdt_refine.duplicates import doubled_stretches
+        from uavdt_refine.excluded import excluded_counts
         from uavdt_refine.formats import GT_KINDS, find_data_problems, read_detections, read_gt
         from uavdt_refine.layout import open_dataset, validate_dataset
 
@@ -47,12 +51,14 @@ def check(
         typer.echo(f"detections: {detection_sets}")
         problems = validate_dataset(dataset)
         data_problems = doubled_count = doubled_boxes = 0
+        excluded_totals = dict.fromkeys(("in_view", "at_border", "in_ignore", "total"), 0)
         for sequence in dataset.sequences:
+            tables = {}
             for kind in GT_KINDS:
                 path = dataset.gt_path(sequence, kind)
                 if not path.is_file():
                     continue
-                table = read_gt(path, kind)
+                table = tables[kind] = read_gt(path, kind)
                 if kind != "ignore":
                     found = find_data_problems(table, path)
                     data_problems += len(found)
@@ -70,6 +76,15 @@ def check(
                         typer.echo(f"annotated twice: {path}:{row.line}: id {row.id} frames "
                                    f"{row.first}-{row.last} ({row.boxes} boxes) on the object "
                                    f"of id {row.twin_id} (mean IoU {row.mean_iou:.2f})")
+            if "gt" in tables and "whole" in tables:
+                counts = excluded_counts(tables["gt"], tables["whole"], tables.get("ignore"))
+                for name, value in counts.items():
+                    excluded_totals[name] += value
+                if counts["total"]:
+                    typer.echo(f"excluded from {sequence}_gt.txt: {counts['in_view']} in view, "
+                               f"{counts['at_border']} out of view at the border, "
+                               f"{counts['in_ignore']} in ignore regions, {counts['total']} in "
+                               f"all (boxes of {sequence}_gt_whole.txt)")
             for folder in dataset.detections_dirs.values():
                 if (folder / f"{sequence}.txt").is_file():
                     read_detections(folder / f"{sequence}.txt")
@@ -84,7 +99,9 @@ def check(
             typer.echo(f"layout: {problem}")
         typer.echo(
             f"all files well-formed; {len(problems)} layout and {data_problems} data problems; "
-            f"{doubled_count} stretches ({doubled_boxes} boxes) of one object annotated twice"
+            f"{doubled_count} stretches ({doubled_boxes} boxes) of one object annotated twice; "
+            f"{excluded_totals['total']} whole-file boxes left out of SEQ_gt.txt, "
+            f"{excluded_totals['in_view']} of them in view"
         )
 
 
@@ -253,8 +270,10 @@ def scan(
 ) -> None:
     """Find where the ground truth disagrees with the tracker and detections: missing boxes and
     tracks, gaps, track ends with no support (out_of_span), unsupported (spurious) tracks, GT
-    boxes that annotate an object another GT track already annotates there (duplicate) and GT
-    boxes that drift off the object the tracker follows (drift).
+    boxes that annotate an object another GT track already annotates there (duplicate), GT
+    boxes that drift off the object the tracker follows (drift) and, checking SEQ_gt.txt,
+    SEQ_gt_whole.txt boxes it leaves out although they lie in the image (excluded; scored by
+    how the detector sees them next to the annotated tracks; off with `[scan] excluded = false`).
 
     Writes OUT/flags.parquet and flags.csv (one row per flagged box, scored 0..1), proposals,
     summary.json and a self-contained report.html. Exit code 1 if some sequence failed (the

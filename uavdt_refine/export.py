@@ -23,6 +23,10 @@ accept out_of_span / spurious  remove the GT box (``frame``, ``gt_id``); without
 / duplicate flag               box of that frame overlapping the flag's box best (IoU >= 0.5)
 edit out_of_span / spurious    the reviewer corrected the box instead of removing it: change it
 / duplicate flag
+accept excluded flag           put the ``SEQ_gt_whole.txt`` box (``frame``, ``gt_id``) into
+                               ``SEQ_gt.txt`` under its whole-file id, in the gt row format, and
+                               set its out-of-view level to 1 (not out of view) in the whole file
+edit excluded flag             the same with the reviewer's box (and id / attributes if given)
 accept drift flag              move the GT box to the flag's proposed box
 edit drift flag                move it to the reviewer's box (and id, if given)
 reject                         nothing
@@ -222,6 +226,8 @@ class _Operation:
     attributes: dict[str, int] = field(default_factory=dict)
     new_id: int | None = None
     locate_box: tuple[float, float, float, float] | None = None
+    include: bool = False
+    """A ``change`` that also puts the box into ``SEQ_gt.txt`` (an excluded whole-file box)."""
 
 
 class _SequenceState:
@@ -350,7 +356,13 @@ def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFram
             edited_id = int(payload["id"]) if action == "edit" and "id" in payload else None
             if edited_id is not None:
                 explicit_ids.add(edited_id)
-            if kind in ADDING_KINDS:
+            if kind == "excluded":
+                # The box is in the whole file already: change it there (in view) and include it.
+                pending.append(("fixed", None, _Operation(
+                    "change", decision_id, frame, id=gt_id, box=box if action == "edit" else {},
+                    attributes={"out_of_view": 1, **attributes}, new_id=edited_id,
+                    include=True)))
+            elif kind in ADDING_KINDS:
                 category = int(flag["category"])
                 if category not in CATEGORY_NAMES:
                     category = categories.get(gt_id, config.default_category)
@@ -452,6 +464,13 @@ def _apply(state: _SequenceState, operation: _Operation, relation: str, gt_flags
     if operation.kind == "remove":
         state.set(key, None)
         return None
+    if operation.include:
+        if row["in_gt"]:
+            return f"track {key[1]} is already in the evaluation file in frame {key[0]}"
+        if not row["in_whole"]:
+            return f"track {key[1]} has no whole-file box in frame {key[0]}"
+        row.update(dict(zip(GT_FLAG_COLUMNS, gt_flags, strict=True)))
+        row["in_gt"] = True
     row.update(operation.box)
     row.update(operation.attributes)
     if relation == "in_view" and "out_of_view" in operation.attributes:

@@ -10,10 +10,12 @@ flag_id         int64       unique within the file; the journal refers to flags 
 sequence        string      e.g. ``M0101``
 frame           int64       1-based frame
 kind            string      ``missing`` | ``out_of_span`` | ``spurious`` | ``duplicate`` |
-                            ``gap`` | ``drift``
+                            ``gap`` | ``drift`` | ``excluded``
 left .. height  float64     missing/gap: the box to add; out_of_span/spurious/duplicate: the
-                            GT box to remove; drift: the proposed corrected box
-gt_id           int64       the GT track concerned (-1 if none, e.g. a whole missing track)
+                            GT box to remove; drift: the proposed corrected box; excluded: the
+                            ``SEQ_gt_whole.txt`` box that ``SEQ_gt.txt`` leaves out (to add)
+gt_id           int64       the GT track concerned (-1 if none, e.g. a whole missing track);
+                            excluded: the box's track id in ``SEQ_gt_whole.txt``
 proposal_id     int64       the tracker proposal supporting the flag (-1 if none)
 group           int64       rows that belong together (one missing stretch, one track end);
                             unique within the file, so ``group`` alone identifies a group
@@ -21,6 +23,12 @@ score           float64     0..1, how sure the scan is that this is a real error
 category        int64       UAVDT category of the box (1 car, 2 truck, 3 bus; -1 unknown)
 evidence        string      JSON object: detection score, IoU to nearest GT, track length, ...
 ==============  ==========  ================================================================
+
+The kinds that add a box (``ADDING_KINDS``): ``missing``, ``gap`` and ``excluded`` (a box of the
+whole file, out of view by its level 2 or 3, that lies in the image and outside the ignore
+regions: accepting it puts it into ``SEQ_gt.txt`` under its whole-file id and sets its
+out-of-view level to 1; see :mod:`uavdt_refine.excluded`). Flags files written before a kind
+existed hold no rows of it and load unchanged.
 """
 
 from __future__ import annotations
@@ -34,8 +42,8 @@ import pandas as pd
 
 from sftrack.io import InputError, atomic_write_text
 
-FLAG_KINDS = ("missing", "out_of_span", "spurious", "duplicate", "gap", "drift")
-ADDING_KINDS = ("missing", "gap")
+FLAG_KINDS = ("missing", "out_of_span", "spurious", "duplicate", "gap", "drift", "excluded")
+ADDING_KINDS = ("missing", "gap", "excluded")
 REMOVING_KINDS = ("out_of_span", "spurious", "duplicate")
 FLAG_DTYPES = {
     "flag_id": "int64",

@@ -1,9 +1,11 @@
 """The scan's report for people: one self-contained HTML file (no external assets).
 
 Per sequence: the flag counts, a timeline of the flagged boxes over the frames (inline SVG, one
-lane per kind), the top flag groups by score, and, when the frames exist, thumbnails of those
-groups (JPEG crops embedded as base64) with the GT boxes (green), the proposal boxes (orange)
-and the flagged box (red) drawn in.
+lane per kind), the top flag groups by score, the top ``excluded`` stretches in a table of their
+own (they can be many: whole tracks the evaluation file leaves out; they would crowd the other
+kinds out of the first), and, when the frames exist, thumbnails of those groups (JPEG crops
+embedded as base64) with the GT boxes (green), the proposal boxes (orange) and the flagged box
+(red) drawn in.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from sftrack.io import atomic_write_text
 from uavdt_refine.flags import FLAG_KINDS
 
 KIND_COLOURS = {"missing": "#d62728", "gap": "#ff7f0e", "out_of_span": "#1f77b4",
-                "spurious": "#9467bd", "duplicate": "#8c564b", "drift": "#2ca02c"}
+                "spurious": "#9467bd", "duplicate": "#8c564b", "drift": "#2ca02c",
+                "excluded": "#17becf"}
 GT_BGR = (60, 200, 60)
 PROPOSAL_BGR = (0, 160, 255)
 FLAG_BGR = (40, 40, 230)
@@ -236,6 +239,9 @@ def render_report(flags: pd.DataFrame, summary: dict, proposals: pd.DataFrame | 
             out.append("<p>Without images: " + escape("; ".join(stats["unavailable_cues"]))
                        + " unavailable.</p>")
         out.append(timeline_svg(rows, stats.get("frames", 1)))
+        is_excluded = (sequence_groups["kind"] == "excluded").to_numpy()
+        excluded_groups = sequence_groups[is_excluded]
+        sequence_groups = sequence_groups[~is_excluded]
         if len(sequence_groups):
             out.append("<table><tr><th>group</th><th class='l'>kind</th><th>frames</th>"
                        "<th>boxes</th><th>score</th><th>GT id</th><th>proposal</th></tr>")
@@ -247,13 +253,39 @@ def render_report(flags: pd.DataFrame, summary: dict, proposals: pd.DataFrame | 
                            f"<td>{group.score:.3f}</td><td>{group.gt_id}</td>"
                            f"<td>{group.proposal_id}</td></tr>")
             out.append("</table>")
+        if len(excluded_groups):
+            out.append(_excluded_table(excluded_groups, flags, top_groups))
         if dataset is not None and thumbnails_per_sequence and dataset.has_images(sequence):
-            cells = _thumbnails(sequence, sequence_groups.head(thumbnails_per_sequence), flags,
-                                proposals, dataset, gt_kind)
+            shown = sequence_groups.head(thumbnails_per_sequence)
+            shown = pd.concat([shown, excluded_groups.head(thumbnails_per_sequence - len(shown))])
+            cells = _thumbnails(sequence, shown, flags, proposals, dataset, gt_kind)
             if cells:
                 out.append("<div class='thumbs'>" + "".join(cells) + "</div>")
     out.append("</body></html>\n")
     return "\n".join(out)
+
+
+def _excluded_table(groups: pd.DataFrame, flags: pd.DataFrame, top_groups: int) -> str:
+    """The top ``excluded`` stretches of a sequence (``groups``: its rows of
+    :func:`group_table`, best first) with the whole file's attributes and the detector's
+    support, from the evidence of each stretch's middle box."""
+    out = [f"<p>Excluded from the evaluation file although in the image: "
+           f"{int(groups['boxes'].sum())} boxes in {len(groups)} stretches of "
+           f"{groups['gt_id'].nunique()} whole-file tracks (score: the share of this sequence's "
+           "annotated tracks that the detector sees less well).</p>",
+           "<table><tr><th>group</th><th>frames</th><th>boxes</th><th>score</th>"
+           "<th>whole id</th><th>out of view</th><th>support share</th>"
+           "<th>mean det. score</th><th>to border (px)</th></tr>"]
+    for group in groups.head(top_groups).itertuples():
+        evidence = json.loads(flags.at[group.middle, "evidence"] or "{}")
+        out.append(f"<tr><td>{group.group}</td><td>{group.first}–{group.last}</td>"
+                   f"<td>{group.boxes}</td><td>{group.score:.3f}</td><td>{group.gt_id}</td>"
+                   f"<td>{evidence.get('out_of_view', '')}</td>"
+                   f"<td>{evidence.get('support_share', 0):.2f}</td>"
+                   f"<td>{evidence.get('mean_detection_score', 0):.2f}</td>"
+                   f"<td>{evidence.get('border_distance', 0):.0f}</td></tr>")
+    out.append("</table>")
+    return "".join(out)
 
 
 def write_report(path: str | os.PathLike, flags: pd.DataFrame, summary: dict,

@@ -12,7 +12,11 @@ process pool with ``jobs`` workers, so memory is bounded by one sequence per wor
 3. applies the rules (:mod:`uavdt_refine.rules`), with the whole file's boxes and attributes
    when checking ``SEQ_gt.txt``, the scene motion (measured from the frames when there are
    any: it tells a world-fixed false source from a vehicle) and with images adds appearance
-   evidence to the flags.
+   evidence to the flags;
+4. when checking ``SEQ_gt.txt`` and the whole file exists, flags the whole file's boxes that
+   the evaluation file leaves out although they lie in the image (``excluded``,
+   :mod:`uavdt_refine.excluded`). They are never flagged ``missing`` as well: they count as
+   annotated for the missing rule whatever ``cover_with_whole`` says.
 
 A sequence that fails is reported (in ``summary.json`` and on the terminal) while the others
 finish. Then it writes into ``OUT``: ``flags.parquet`` and ``flags.csv`` (the flags contract,
@@ -70,7 +74,12 @@ class ScanConfig:
     cover_with_whole: bool = True
     """When checking ``SEQ_gt.txt``: proposals covered by a box of ``SEQ_gt_whole.txt`` are not
     missing (the whole file annotates them; the evaluation file leaves partly out-of-view boxes
-    out on purpose)."""
+    out on purpose). Either way the boxes flagged ``excluded`` count as annotated there, so a
+    box is never flagged both ``excluded`` and ``missing``."""
+    excluded: bool = True
+    """When checking ``SEQ_gt.txt`` and ``SEQ_gt_whole.txt`` exists: flag the whole file's boxes
+    that the evaluation file leaves out although they lie in the image, outside the ignore
+    regions (kind ``excluded``, :mod:`uavdt_refine.excluded`)."""
     frame_cache_mb: float = 512.0
     """With images: decoded frames each worker keeps for the scan's later passes (the tracker
     reads every frame in colour; following proposals reads many of them again in colour,
@@ -96,7 +105,7 @@ class ScanConfig:
             "rules": asdict(self.rules),
             "scan": {"gt_kind": self.gt_kind, "frame_rate": self.frame_rate,
                      "thumbnails_per_sequence": self.thumbnails_per_sequence,
-                     "cover_with_whole": self.cover_with_whole,
+                     "cover_with_whole": self.cover_with_whole, "excluded": self.excluded,
                      "frame_cache_mb": self.frame_cache_mb},
         }
 
@@ -300,6 +309,15 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         scene = measured_scene()
         proposals = extend_with_images(proposals, source.read, scene, frames, config.proposals)
     tracked = time.perf_counter()
+    excluded = None
+    if config.excluded and config.gt_kind == "gt" and whole_path.is_file():
+        from uavdt_refine.excluded import find_excluded
+
+        excluded = find_excluded(gt, attributes, detections, ignore, config.rules)
+        if also_annotated is None and len(excluded):
+            # Flagged as excluded, so not missing too (cover_with_whole covers them anyway).
+            also_annotated = excluded[["frame", "left", "top", "width", "height"]]
+    excluded_seconds = time.perf_counter() - tracked
     if images is None:
         flags = find_discrepancies(gt, detections, proposals, ignore, config.rules,
                                    also_annotated, attributes, scene)
@@ -323,6 +341,11 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                           [config.rules.min_missing_score_images, config.rules.min_drift_score],
                           config.rules.min_removal_score_images)
         flags = flags[flags["score"].to_numpy() >= floor].reset_index(drop=True)
+    if excluded is not None and len(excluded):
+        # Their own groups, after the others; no score floor (each is a fact of the files).
+        excluded = excluded.assign(group=excluded["group"].to_numpy()
+                                   + (int(flags["group"].max()) + 1 if len(flags) else 0))
+        flags = pd.concat([flags, excluded], ignore_index=True) if len(flags) else excluded
     flags.insert(0, "sequence", sequence)
     if progress is not None:
         progress(frames, frames)
@@ -342,7 +365,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         "gt_sha256": file_sha256(gt_path),
         "detections_sha256": file_sha256(detections_path),
         "seconds": {"load": round(loaded - started, 3), "track": round(tracked - loaded, 3),
-                    "rules": round(finished - tracked, 3), "total": round(finished - started, 3)},
+                    "rules": round(finished - tracked, 3), "excluded": round(excluded_seconds, 3),
+                    "total": round(finished - started, 3)},
     }
     return SequenceResult(sequence, flags, proposals, stats)
 

@@ -224,6 +224,14 @@ def describe_flag(flag: pd.Series, status: str) -> str:
     twin = evidence_of(flag).get("twin_id") if flag["kind"] == "duplicate" else None
     if twin is not None:
         text += f" (the object of GT id {int(twin)}, annotated twice)"
+    if flag["kind"] == "excluded":
+        evidence = evidence_of(flag)
+        level = {2: "medium", 3: "small"}.get(evidence.get("out_of_view"), "")
+        text += (f" (a box of the whole file marked out of view{f' ({level})' if level else ''}"
+                 f" but {evidence.get('border_distance', 0):.0f} px inside the image, left out "
+                 "of the evaluation file; accepting adds it there as in view; detected in "
+                 f"{100 * evidence.get('support_share', 0):.0f}% of its "
+                 f"{evidence.get('stretch_length', 0)} frames)")
     return f"{text}, {STATUS_WORDS[status]}"
 
 
@@ -511,7 +519,11 @@ class Session:
             box = flag
             if decided is not None and decided["action"] == "edit":
                 box = decided["payload"]
-            style = "flag" if decided is None else f"flag_{decided['action']}"
+            # Excluded boxes (whole-file boxes the evaluation file leaves out) in their own
+            # colour; a rejected flag of any kind is grey.
+            base = "excluded" if flag["kind"] == "excluded" else "flag"
+            style = base if decided is None else (
+                "flag_reject" if decided["action"] == "reject" else f"{base}_{decided['action']}")
             label = f"f{flag_id}"
             if flag_id == current_id:
                 style = "current"

@@ -42,6 +42,10 @@ STYLES: dict[str, BoxStyle] = {
     "flag_accept": BoxStyle("#f59e0b", 1.8, None, "none", "accepted flag"),
     "flag_edit": BoxStyle("#f59e0b", 1.8, None, "none", "edited flag"),
     "flag_reject": BoxStyle("#9ca3af", 1.2, "2 4", "none", "rejected flag"),
+    "excluded": BoxStyle("#06b6d4", 1.8, "5 3", "none",
+                         "excluded box (whole file, left out of the evaluation file)"),
+    "excluded_accept": BoxStyle("#06b6d4", 1.8, None, "none", "accepted excluded box"),
+    "excluded_edit": BoxStyle("#06b6d4", 1.8, None, "none", "edited excluded box"),
     "current": BoxStyle("#ff2bd6", 3.0, None, "none", "current flag"),
     "draft": BoxStyle("#ffffff", 2.0, "4 2", "none", "box in the edit fields"),
 }
@@ -99,8 +103,8 @@ def overlay_html(frame: DisplayFrame, boxes: list[OverlayBox], caption: str = ""
 
 
 def legend_html(styles: tuple[str, ...] = ("current", "flag", "flag_accept", "flag_reject",
-                                           "gt", "gt_added", "gt_deleted", "gt_drifted",
-                                           "proposal", "ignore")) -> str:
+                                           "excluded", "gt", "gt_added", "gt_deleted",
+                                           "gt_drifted", "proposal", "ignore")) -> str:
     """A one-line legend of the box colours."""
     items = []
     for name in styles:
