@@ -29,8 +29,15 @@ the latter). The rules turn their disagreements into flag rows (see :mod:`uavdt_
     A whole GT track that (almost) nothing supports.
 ``drift``
     A stretch of a GT track whose box slid off a detector-backed proposal that the track agrees
-    with around it (:mod:`uavdt_refine.drift`). It claims that proposal's boxes first, so they
-    are not flagged as missing too.
+    with around it (:mod:`uavdt_refine.rules.drift`). It claims that proposal's boxes first,
+    so they are not flagged as missing too.
+``duplicate``
+    GT boxes of a track that, over a stretch reaching one of its ends, annotate an object
+    another GT track already annotates there (:mod:`uavdt_refine.rules.duplicates`).
+``excluded``
+    A ``SEQ_gt_whole.txt`` box that ``SEQ_gt.txt`` leaves out as out of view although its object
+    lies inside the image (:mod:`uavdt_refine.rules.excluded`; the scan runs it beside
+    :func:`find_discrepancies`).
 
 Scores (``score`` in [0, 1], how sure the rule is that this is a real error) are set by each
 rule: :mod:`uavdt_refine.rules.missing` (gaps, unlinked stretches and one-sided extensions),
@@ -43,8 +50,8 @@ JSON object with the numbers behind its score.
 
 The package's modules follow the stages of a scan: ``config`` (:class:`RulesConfig`),
 ``candidates`` (box pairing and runs), ``features`` (per-box and per-stretch features),
-``scoring`` (logits, posteriors, hazards), the rules ``missing``, ``removals``, ``duplicates``
-and ``drift``, with images ``holes`` and ``appearance``, and ``discrepancies``
+``scoring`` (logits, posteriors, hazards), the rules ``missing``, ``removals``, ``duplicates``,
+``drift`` and ``excluded``, with images ``holes`` and ``appearance``, and ``discrepancies``
 (:func:`find_discrepancies`, all rules of one sequence); ``rows`` builds the flag rows. This
 module re-exports their public API.
 """
