@@ -63,6 +63,7 @@ import pandas as pd
 from uavdt_refine.formats import IMAGE_HEIGHT, IMAGE_WIDTH
 from uavdt_refine.rules.candidates import best_overlap, owned_overlap
 from uavdt_refine.rules.config import RulesConfig
+from uavdt_refine.rules.rows import empty_rows, evidence_strings
 
 KIND = "excluded"
 BOX = ["left", "top", "width", "height"]
@@ -150,24 +151,6 @@ def mid_rank(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return (below + at_most) / (2.0 * len(ordered))
 
 
-def _evidence_strings(columns: dict[str, np.ndarray]) -> list[str]:
-    table = pd.DataFrame(columns)
-    if len(table) == 0:
-        return []
-    return table.to_json(orient="records", lines=True, double_precision=4).rstrip("\n").split("\n")
-
-
-def empty_excluded_rows() -> pd.DataFrame:
-    """No flag rows, with the columns of :func:`find_excluded`."""
-    return pd.DataFrame({
-        "frame": np.zeros(0, np.int64), "kind": pd.Series([], dtype="string"),
-        **{name: np.zeros(0) for name in BOX},
-        "gt_id": np.zeros(0, np.int64), "proposal_id": np.zeros(0, np.int64),
-        "group": np.zeros(0, np.int64), "score": np.zeros(0),
-        "category": np.zeros(0, np.int64), "evidence": pd.Series([], dtype="string"),
-    })
-
-
 def find_excluded(gt: pd.DataFrame, whole: pd.DataFrame, detections: pd.DataFrame,
                   ignore: pd.DataFrame | None = None,
                   config: RulesConfig | None = None) -> pd.DataFrame:
@@ -178,7 +161,7 @@ def find_excluded(gt: pd.DataFrame, whole: pd.DataFrame, detections: pd.DataFram
     boxes = excluded_boxes(gt, whole, ignore, config)
     rows = boxes[boxes["candidate"].to_numpy()].reset_index(drop=True)
     if len(rows) == 0:
-        return empty_excluded_rows()
+        return empty_rows()
     annotated = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     # Ownership among every annotated box of the frame: the evaluation boxes, then all the
     # whole-file boxes they leave out (at the border too), so a detection of an annotated
@@ -221,7 +204,7 @@ def find_excluded(gt: pd.DataFrame, whole: pd.DataFrame, detections: pd.DataFram
         "group": stretch, "score": score[stretch],
         "category": np.where(np.isin(category, (1, 2, 3)), category, -1),
     })
-    result["evidence"] = pd.Series(_evidence_strings({
+    result["evidence"] = pd.Series(evidence_strings({
         "out_of_view": rows["out_of_view"].to_numpy(np.int64),
         "occlusion": rows["occlusion"].to_numpy(np.int64),
         "category": category,
