@@ -98,7 +98,7 @@ def test_frame_cache_is_bounded_and_prefetch_fills_it(sample):
         hits = source.hits
         frame = source.get("M0102", 3)
         assert source.hits == hits + 1
-        assert (frame.width, frame.height, frame.kind) == (1024, 540, "image")
+        assert (frame.width, frame.height, frame.kind) == (512, 270, "image")  # the default
         pixel = frame.rgb()[4, 4].astype(int)
         assert np.abs(pixel - frame_code_colour(3)).max() < 20
     finally:
@@ -117,11 +117,13 @@ def test_frames_are_downscaled_and_blank_without_images(tmp_path):
     no_images = write_review_sample(tmp_path / "b", sequences=("M0101",), frames=12,
                                     images=False)
     blank = FrameSource(open_dataset(no_images.root)).get("M0101", 5)
-    assert blank.kind == "blank" and (blank.width, blank.height) == (1024, 540)
+    assert blank.kind == "blank" and (blank.width, blank.height) == (512, 270)
+    assert (blank.source_width, blank.source_height) == (1024, 540)
 
 
 def test_overlay_escapes_labels_and_marks_the_current_flag(sample):
-    frame = FrameSource(open_dataset(sample.root)).get("M0101", 1)
+    frame = FrameSource(open_dataset(sample.root), FrameConfig(display_width=1024)).get(
+        "M0101", 1)
     boxes = [OverlayBox(10, 20, 30, 40, "current", "flag 3 <b>", flag_id=3),
              OverlayBox(50, 60, 10, 10, "gt", "7")]
     text = overlay_html(frame, boxes, caption="M0101 & more")

@@ -303,11 +303,11 @@ def review(
     allow_remote: bool = typer.Option(False, "--allow-remote", help="Allow a non-loopback "
                                       "--host. The app has no login: anyone who reaches it can "
                                       "see the data and write decisions."),
-    display_width: int = typer.Option(1024, "--display-width", help="Frames wider than this "
-                                      "are downscaled for the browser (smaller: faster on slow "
-                                      "links)."),
-    jpeg_quality: int = typer.Option(80, "--jpeg-quality", help="JPEG quality of the frames sent "
-                                     "to the browser, 1-100."),
+    display_width: int = typer.Option(512, "--display-width", help="Width the whole frame is "
+                                      "sent and shown at, next to the magnified flag view "
+                                      "(smaller: faster on slow links)."),
+    jpeg_quality: int = typer.Option(80, "--jpeg-quality", help="JPEG quality of the frames and "
+                                     "crops sent to the browser, 1-100."),
 ) -> None:
     """Review the scan's flags in a browser: accept, reject or edit each, add, delete or re-id GT
     boxes, with every decision committed to a crash-safe journal (resumable, shareable by several

@@ -1,9 +1,13 @@
 """The browser review app: one viser server, one :class:`Session` per browser tab.
 
-Layout: the frame with its overlay sits in a wide panel docked left (an HTML ``<img>`` + SVG
-layer: measured ~50 ms from click to pixels here, against ~150-250 ms for an image on viser's
-3D scene canvas); the controls are docked right. The scene canvas is used only while drawing a
-box, because viser's rectangle-select gesture (shift-drag) lives there.
+Layout: a wide panel docked left holds the views: the frame with its overlay (an HTML
+``<img>`` + SVG layer: measured ~50 ms from click to pixels here, against ~150-250 ms for an
+image on viser's 3D scene canvas), next to it the flag view (a magnified crop around the
+current flag), and under them the filmstrip of the flag's stretch (see
+:mod:`~uavdt_refine.review.flagview`). The controls are docked right. The app is 2D: viser's
+logo (an axis triad) and world axes are hidden and the camera is held still; the scene canvas
+is used only while drawing a box, because viser's rectangle-select gesture (shift-drag) lives
+there.
 
 State: every decision goes to the :class:`~uavdt_refine.journal.Journal` first and is shown as
 saved only after the commit returned. A poller thread watches the journal (a cheap
@@ -30,8 +34,22 @@ from uavdt_refine.flags import ADDING_KINDS, evidence_of
 from uavdt_refine.formats import CATEGORY_NAMES
 from uavdt_refine.journal import Journal, JournalError
 from uavdt_refine.layout import DatasetError, check_sequence_name
+from uavdt_refine.review.flagview import (
+    ZOOM_MAX,
+    ZOOM_MIN,
+    ZOOM_STEP,
+    CropRegion,
+    ViewConfig,
+    crop_boxes,
+    filmstrip_frames,
+    filmstrip_html,
+    filmstrip_marker,
+    fit_crop,
+    views_html,
+    zoom_step,
+)
 from uavdt_refine.review.frames import FrameConfig, FrameSource
-from uavdt_refine.review.overlay import OverlayBox, draw_boxes, legend_html, overlay_html
+from uavdt_refine.review.overlay import OverlayBox, draw_boxes, legend_html
 from uavdt_refine.review.state import STATUS_FILTERS, ReviewData, ReviewState, next_position
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -65,6 +83,7 @@ class ReviewConfig:
     prefetch_flags: how many upcoming flags' frames are prepared ahead of the reviewer.
     play_fps: frame rate of the Play button.
     frames: display size, JPEG quality and cache size of the frames.
+    view: size, fit and zoom of the flag view and the filmstrip.
     """
 
     host: str = "127.0.0.1"
@@ -75,6 +94,7 @@ class ReviewConfig:
     prefetch_flags: int = 6
     play_fps: float = 10.0
     frames: FrameConfig = field(default_factory=FrameConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
 
     def __post_init__(self) -> None:
         if self.host not in LOCAL_HOSTS and not self.allow_remote:
@@ -90,6 +110,13 @@ class ReviewConfig:
             raise ValueError(f"prefetch_flags must be 0..64, got {self.prefetch_flags}")
         if not 0.5 <= self.play_fps <= 60:
             raise ValueError(f"play_fps must be 0.5..60, got {self.play_fps}")
+
+
+HOME_CAMERA = ((0.0, 0.0, 10.0), (0.0, 0.0, 0.0))  # position, look-at: the scene is never shown
+FILMSTRIP_SLOTS = 3  # filmstrips kept in the page, so going back to a group sends nothing
+KEYS_HELP = ("Keys (click the page first; Ctrl+K lists them): A accept, R reject, E save edit, "
+             "G accept group, U undo, N / P next / previous flag, J / L previous / next frame "
+             "of the stretch, I / O zoom the flag view in / out.")
 
 
 class ReviewServer:
@@ -245,21 +272,27 @@ class Session:
         self.own_ids: set[int] = set()  # decisions made in this tab: not announced as "live"
         self.ready = False
         self.drawing = False
+        self.zoom_level = app.config.view.zoom
+        self._filmstrip_slots: list[tuple | None] = [None] * FILMSTRIP_SLOTS  # content keys
+        self._filmstrip_lru = list(range(FILMSTRIP_SLOTS))  # least recently shown first
+        self._stretches: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # --- building the page -----------------------------------------------------------------
 
     def build(self) -> None:
         gui = self.client.gui
         with self.lock:
-            gui.configure_theme(control_width="large", show_share_button=False)
+            gui.configure_theme(control_width="medium", show_share_button=False,
+                                show_logo=False)
             gui.set_panel_label("UAVDT review")
             self.frame_panel = gui.add_panel()
             with self.frame_panel.add_tab("Frame"):
-                self.frame_html = gui.add_html("")
-                gui.add_html(legend_html())
+                self._build_views()
             self.frame_panel.dock_left()
-            self.frame_panel.set_width(self.app.config.frames.display_width + 24)
+            self.frame_panel.set_width(self.app.config.frames.display_width +
+                                       self.app.config.view.crop_width + 48)
             gui.main_panel.dock_right()
+            self._hold_camera()
 
             self.saved = gui.add_markdown("Nothing saved in this tab yet.")
             self.live = gui.add_markdown("")
@@ -328,6 +361,38 @@ class Session:
             self.goto(next_position(self._mask(), None, +1))
             self.ready = True
 
+    def _build_views(self) -> None:
+        """The left panel, top to bottom: overview and flag view side by side, zoom, legend,
+        the filmstrip of the stretch and its frame buttons. Each section is built here and
+        drawn by its own ``_render_*`` method, so more sections (e.g. track edits along the
+        stretch) can be added under the filmstrip."""
+        gui = self.client.gui
+        self.frame_html = gui.add_html("")
+        self.zoom = gui.add_slider("Zoom", ZOOM_MIN, ZOOM_MAX, ZOOM_STEP, self.zoom_level,
+                                   hint="Magnification of the flag view over its automatic "
+                                   "fit (I: zoom in, O: zoom out)")
+        gui.add_html(legend_html() + legend_html(("crop_area",)) +
+                     f'<div style="font:12px sans-serif;color:#666;padding-top:3px">'
+                     f'{html.escape(KEYS_HELP)}</div>')
+        self.filmstrips = [gui.add_html("", visible=False) for _ in range(FILMSTRIP_SLOTS)]
+        self.filmstrip_mark = gui.add_html("")
+        self.stretch_frames = gui.add_button_group(
+            "Go to frame", ("-",), visible=False,
+            hint="Show this frame of the stretch (J / L: previous / next frame of it)")
+
+    def _hold_camera(self) -> None:
+        """Keep viser's 3D camera still: arrow keys and drags would otherwise orbit it (the
+        scene has no content, but drawing mode shows the canvas)."""
+        camera = self.client.camera
+        camera.position, camera.look_at = HOME_CAMERA
+
+        @camera.on_update
+        def _(handle: viser.CameraHandle) -> None:
+            position, look_at = HOME_CAMERA
+            if not (np.allclose(handle.position, position, atol=1e-3)
+                    and np.allclose(handle.look_at, look_at, atol=1e-3)):
+                handle.position, handle.look_at = position, look_at
+
     def _bind(self) -> None:
         def user(handler: Callable[[], None]) -> Callable[[viser.GuiEvent], None]:
             # viser also calls update callbacks when the server itself assigns a value; only
@@ -355,6 +420,8 @@ class Session:
         self.status_choice.on_update(user(self.filters_changed))
         self.frame_slider.on_update(user(lambda: self.show_frame(int(self.frame_slider.value))))
         self.show_proposals.on_update(user(self.render))
+        self.zoom.on_update(user(lambda: self.set_zoom(float(self.zoom.value))))
+        self.stretch_frames.on_click(user(self.stretch_frame_chosen))
         self.draw.on_update(user(self.draw_changed))
         for handle in (*self.box_fields, self.track_id):
             handle.on_update(user(self.render))
@@ -373,7 +440,11 @@ class Session:
                      ("Previous flag", "P", lambda: self.step_flag(-1)),
                      ("Save edit", "E", self.save_edit),
                      ("Accept group", "G", self.accept_group),
-                     ("Undo", "U", self.undo))
+                     ("Undo", "U", self.undo),
+                     ("Zoom in (flag view)", "I", lambda: self.step_zoom(+1)),
+                     ("Zoom out (flag view)", "O", lambda: self.step_zoom(-1)),
+                     ("Previous frame of the stretch", "J", lambda: self.step_stretch(-1)),
+                     ("Next frame of the stretch", "L", lambda: self.step_stretch(+1)))
         for label, key, handler in shortcuts:
             command = self.client.gui.add_command(label, hotkey=key)
 
@@ -434,7 +505,11 @@ class Session:
         self.frame = int(np.clip(frame, 1, self.data.frame_count(self.sequence)))
         self.render()
         count = self.data.frame_count(self.sequence)
-        ahead = [(self.sequence, f) for f in range(self.frame + 1, min(self.frame + 8, count) + 1)]
+        frames = range(self.frame + 1, min(self.frame + 8, count) + 1)
+        ahead: list[tuple] = [(self.sequence, f) for f in frames]
+        crop_size = self.app.config.view.crop_size
+        ahead += [(self.sequence, f, region.as_tuple(), crop_size) for f in frames
+                  if (region := self._crop_region(f)) is not None]
         self.app.frames.prefetch(ahead)
 
     def step_frame(self, step: int, wrap: bool = False) -> None:
@@ -477,21 +552,36 @@ class Session:
         self.frame_slider.value = self.frame
 
     def _prefetch(self) -> None:
-        wanted, mask, position = [], self._mask(), self.position
+        """Prepare the next flags' frames and flag-view crops, and the filmstrips of their
+        groups (the next flag's first, as it is the likeliest step), plus the previous flag's
+        views."""
+        mask, position, upcoming = self._mask(), self.position, []
         for _ in range(self.app.config.prefetch_flags):
             position = next_position(mask, position, +1)
             if position is None:
                 break
-            flag = self.data.flag(position)
-            wanted.append((str(flag["sequence"]), int(flag["frame"])))
+            upcoming.append(self.data.flag(position))
         previous = next_position(mask, self.position, -1) if self.position is not None else None
+        current = self._flag()
+        groups = set() if current is None else {int(current["group"])}
+        strips = []
+        for flag in upcoming:
+            if int(flag["group"]) not in groups:
+                groups.add(int(flag["group"]))
+                strips.append(self._thumb_requests(flag))
+        views = [request for flag in upcoming for request in self._view_requests(flag)]
         if previous is not None:
-            flag = self.data.flag(previous)
-            wanted.append((str(flag["sequence"]), int(flag["frame"])))
-        self.app.frames.prefetch(wanted)
+            views += self._view_requests(self.data.flag(previous))
+        wanted = views[:2] + (strips[0] if strips else []) + views[2:]
+        self.app.frames.prefetch(wanted + [r for strip in strips[1:] for r in strip])
 
-    def _boxes(self) -> list[OverlayBox]:
-        sequence, frame, data, state = self.sequence, self.frame, self.data, self.state
+    def _boxes(self, other_frame: int | None = None) -> list[OverlayBox]:
+        """The boxes of the frame shown, or of ``other_frame`` of its sequence for the
+        filmstrip: drawn without the current-flag style and the draft there, so a filmstrip
+        does not change (and is not sent again) while stepping along its stretch."""
+        thumbnail = other_frame is not None
+        sequence, data, state = self.sequence, self.data, self.state
+        frame = other_frame if thumbnail else self.frame
         boxes = [OverlayBox(r.left, r.top, r.width, r.height, "ignore")
                  for r in data.gt(sequence, "ignore").rows(frame).itertuples()]
         proposals = data.proposals_at(sequence, frame) if self.show_proposals.value else None
@@ -504,7 +594,7 @@ class Session:
             state.effective_for(int(f["flag_id"])) or {}).get("action") != "reject"}
         boxes += gt_overlay_boxes(data.gt(sequence).rows(frame), edits, drifted)
         current = self._flag()
-        current_id = -1 if current is None else int(current["flag_id"])
+        current_id = -1 if current is None or thumbnail else int(current["flag_id"])
         for flag in flagged:
             flag_id = int(flag["flag_id"])
             decided = state.effective_for(flag_id)
@@ -521,7 +611,8 @@ class Session:
             boxes.append(OverlayBox(float(box["left"]), float(box["top"]), float(box["width"]),
                                     float(box["height"]), style, label, flag_id))
         draft = [float(handle.value) for handle in self.box_fields]
-        if draft[2] > 0 and draft[3] > 0 and not self._draft_matches_flag(draft):
+        if not thumbnail and draft[2] > 0 and draft[3] > 0 and \
+                not self._draft_matches_flag(draft):
             boxes.append(OverlayBox(*draft, "draft", "draft"))
         return boxes
 
@@ -547,15 +638,175 @@ class Session:
         return text
 
     def render(self) -> None:
-        """Redraw the frame, its overlay and the texts that depend on the state."""
+        """Redraw the views (frame, flag view, filmstrip) and the texts that depend on the
+        state."""
         frame = self.app.frames.get(self.sequence, self.frame)
         boxes = self._boxes()
-        self.frame_html.content = overlay_html(frame, boxes, self._caption())
-        if self.drawing:
+        region = self._crop_region(self.frame)
+        crop, in_crop = None, []
+        if region is not None:
+            crop = self.app.frames.get(self.sequence, self.frame, region.as_tuple(),
+                                       self.app.config.view.crop_size)
+            in_crop = crop_boxes(boxes, region)
+            boxes.append(OverlayBox(*region.as_tuple(), "crop_area"))
+        self.frame_html.content = views_html(frame, boxes, self._caption(), crop, in_crop,
+                                             self.zoom_level, self._crop_title(region))
+        self._render_filmstrip()
+        if self.drawing:  # the canvas is large: send the frame at its full size there
+            whole = (0, 0, frame.source_width, frame.source_height)
+            full = self.app.frames.get(self.sequence, self.frame, whole)
             self.client.scene.set_background_image(
-                draw_boxes(frame.rgb(), boxes, frame.source_width, frame.source_height),
+                draw_boxes(full.rgb(), boxes, frame.source_width, frame.source_height),
                 format="jpeg", jpeg_quality=self.app.config.frames.jpeg_quality)
         self._render_texts()
+
+    # --- flag view and filmstrip -------------------------------------------------------------
+
+    def _stretch_of(self, flag: pd.Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A flag's stretch: the frames of its group in its sequence, with the group's flag id
+        and box on each (the first flag where a frame has several), by frame."""
+        group = int(flag["group"])
+        if group not in self._stretches:
+            rows = self.data.flags.iloc[self.data.group_positions(group)]
+            rows = rows[rows["sequence"].astype(str) == str(flag["sequence"])]
+            rows = rows.sort_values("frame", kind="stable").drop_duplicates("frame")
+            self._stretches[group] = (
+                rows["frame"].to_numpy(np.int64), rows["flag_id"].to_numpy(np.int64),
+                rows[["left", "top", "width", "height"]].to_numpy(np.float64))
+        return self._stretches[group]
+
+    def _stretch(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The current flag's stretch, when its sequence is the one shown."""
+        flag = self._flag()
+        if flag is None or str(flag["sequence"]) != self.sequence:
+            return None
+        return self._stretch_of(flag)
+
+    def _flag_box(self, flag_id: int, box: np.ndarray) -> tuple[float, ...]:
+        """A flag's box as reviewed: an edit's box once the flag is edited."""
+        decided = self.state.effective_for(int(flag_id))
+        if decided is not None and decided["action"] == "edit":
+            return tuple(float(decided["payload"][k]) for k in ("left", "top", "width", "height"))
+        return tuple(float(v) for v in box)
+
+    def _fit(self, sequence: str, box: tuple[float, ...], zoom: float) -> CropRegion:
+        view = self.app.config.view
+        return fit_crop(box, self.app.frames.source_size(sequence), aspect=view.aspect,
+                        context=view.context, min_crop=view.min_crop, zoom=zoom)
+
+    def _crop_region(self, frame: int, flag: pd.Series | None = None) -> CropRegion | None:
+        """The flag view's region on ``frame``: around the stretch's box on that frame, or
+        the flag's own box when the frame is not in the stretch; None without a flag."""
+        if flag is None:
+            flag = self._flag()
+            if flag is None or str(flag["sequence"]) != self.sequence:
+                return None
+        frames, flag_ids, boxes = self._stretch_of(flag)
+        at = int(np.searchsorted(frames, frame))
+        if at == len(frames) or frames[at] != frame:
+            at = int(np.flatnonzero(flag_ids == int(flag["flag_id"]))[0])
+        return self._fit(str(flag["sequence"]), self._flag_box(flag_ids[at], boxes[at]),
+                         self.zoom_level)
+
+    def _crop_title(self, region: CropRegion | None) -> str:
+        if region is None:
+            return ""
+        magnified = self.app.config.view.crop_width / region.width
+        return (f"Flag view: {region.width}x{region.height} px at ({region.left}, "
+                f"{region.top}), shown {magnified:.1f}x; zoom {self.zoom_level:g} (I / O)")
+
+    def _thumb_requests(self, flag: pd.Series) -> list[tuple]:
+        """The filmstrip crops of a flag's stretch, as frame-source requests."""
+        frames, flag_ids, boxes = self._stretch_of(flag)
+        sequence, size = str(flag["sequence"]), self.app.config.view.thumb_size
+        chosen = filmstrip_frames(frames, self.app.config.view.filmstrip)
+        requests = []
+        for at in np.searchsorted(frames, chosen):
+            region = self._fit(sequence, self._flag_box(flag_ids[at], boxes[at]), 1.0)
+            requests.append((sequence, int(frames[at]), region.as_tuple(), size))
+        return requests
+
+    def _view_requests(self, flag: pd.Series) -> list[tuple]:
+        """The frame and the flag-view crop of a flag, as frame-source requests."""
+        sequence, frame = str(flag["sequence"]), int(flag["frame"])
+        region = self._crop_region(frame, flag)
+        return [(sequence, frame),
+                (sequence, frame, region.as_tuple(), self.app.config.view.crop_size)]
+
+    def _filmstrip_key(self, flag: pd.Series, requests: list[tuple]) -> tuple:
+        """What a filmstrip's pixels depend on: its crops and the decisions drawn on them."""
+        def decided(frame: int) -> tuple:
+            flags = tuple((self.state.effective_for(int(self.data.flag_ids[p])) or {})
+                          .get("decision_id", -1)
+                          for p in self.data.flags_at(self.sequence, frame))
+            edits = tuple(e["decision_id"] for e in self.state.gt_edits_at(self.sequence, frame))
+            return flags, edits
+        return (int(flag["group"]), bool(self.show_proposals.value), tuple(requests),
+                tuple(decided(request[1]) for request in requests))
+
+    def _render_filmstrip(self) -> None:
+        """Show the current flag's filmstrip: one of a few filmstrip elements kept in the page
+        (re-shown, not re-sent, when the queue comes back to a group), and outline the frame
+        shown in it."""
+        stretch = self._stretch()
+        if stretch is None:
+            for handle in self.filmstrips:
+                handle.visible = False
+            self.stretch_frames.visible = False
+            self.filmstrip_mark.content = ""
+            return
+        flag = self._flag()
+        requests = self._thumb_requests(flag)
+        key = self._filmstrip_key(flag, requests)
+        if key in self._filmstrip_slots:
+            slot = self._filmstrip_slots.index(key)
+        else:
+            slot = self._filmstrip_lru[0]
+            thumbs = []
+            for request in requests:
+                thumb = self.app.frames.get(*request)
+                region = CropRegion(*thumb.view_box)
+                thumbs.append((thumb, crop_boxes(self._boxes(thumb.frame), region,
+                                                 labels=False)))
+            self.filmstrips[slot].content = filmstrip_html(int(flag["group"]), thumbs,
+                                                           len(stretch[0]))
+            self._filmstrip_slots[slot] = key
+        self._filmstrip_lru.remove(slot)
+        self._filmstrip_lru.append(slot)
+        self.filmstrips[slot].visible = True
+        for other, handle in enumerate(self.filmstrips):
+            if other != slot:
+                handle.visible = False
+        self.filmstrip_mark.content = filmstrip_marker(self.frame)
+        self.stretch_frames.options = tuple(str(request[1]) for request in requests)
+        self.stretch_frames.visible = True
+
+    def set_zoom(self, zoom: float) -> None:
+        self.zoom_level = float(np.clip(zoom, ZOOM_MIN, ZOOM_MAX))
+        self.render()
+        self._prefetch()
+
+    def step_zoom(self, direction: int) -> None:
+        self.zoom.value = zoom_step(self.zoom_level, direction)
+        self.set_zoom(float(self.zoom.value))
+
+    def step_stretch(self, step: int) -> None:
+        """The previous / next frame of the current flag's stretch (its group's frames)."""
+        stretch = self._stretch()
+        if stretch is None:
+            self._say_live("Select a flag first.")
+            return
+        frames = stretch[0]
+        ahead = frames[frames > self.frame] if step > 0 else frames[frames < self.frame][::-1]
+        if not len(ahead):
+            self._say_live(("Last" if step > 0 else "First") + " frame of the stretch.")
+            return
+        self.show_frame(int(ahead[0]))
+        self._sync_slider()
+
+    def stretch_frame_chosen(self) -> None:
+        self.show_frame(int(self.stretch_frames.value))
+        self._sync_slider()
 
     def _render_texts(self) -> None:
         mask = self._mask()

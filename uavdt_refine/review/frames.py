@@ -2,9 +2,12 @@
 
 The review app's latency budget (click -> new frame on screen) is dominated by getting a frame
 into the browser, so frames are prepared ahead: when a flag is shown, the frames of the next few
-flags in the queue are decoded, resized and JPEG-encoded on a background thread. Only the small
-encoded display JPEGs are cached (about 60-120 kB each at 1024x540), in an LRU with a fixed
-number of entries, so memory does not grow with sequence length.
+flags in the queue are decoded, resized and JPEG-encoded on a background thread. Besides whole
+frames, a request can name a region and an output size: the flag view's crops and the
+filmstrip's thumbnails are prepared, cached and prefetched the same way. Only the small encoded
+JPEGs are cached (15-30 kB for a 512 px wide frame, 5-20 kB for a crop), in an LRU with a fixed
+number of entries, so memory does not grow with sequence length; the last few decoded source
+images are kept too, so the frame, crop and thumbnail of one frame cost one decode.
 
 Without images (a GT-only dataset) every frame is a blank canvas of the dataset's image size.
 """
@@ -28,17 +31,21 @@ from uavdt_refine.layout import DatasetRoot
 class FrameConfig:
     """How frames are prepared for the browser.
 
-    display_width: frames wider than this are downscaled (aspect kept) before encoding; smaller
-        images are never upscaled. Lower it to cut transfer and decode time on slow links.
-    jpeg_quality: 1-100; lower is smaller and faster to send, with visible blocking below ~60.
-    cache_frames: how many encoded frames the LRU keeps (memory ~ cache_frames x 100 kB).
+    display_width: the width whole frames are sent at (the app's overview is laid out at this
+        width); wider frames are downscaled (aspect kept), smaller ones never upscaled. The
+        flag view shows the detail, so the overview can be small; lower it to cut transfer and
+        decode time on slow links, raise it for a sharper overview.
+    jpeg_quality: 1-100, for frames and crops; lower is smaller and faster to send, with
+        visible blocking below ~60.
+    cache_frames: how many encoded images (frames, crops, thumbnails) the LRU keeps (memory ~
+        cache_frames x 30 kB).
     prefetch_workers: background threads preparing upcoming frames (1 is plenty: a frame takes
         ~10 ms to decode, resize and encode).
     """
 
-    display_width: int = 1024
+    display_width: int = 512
     jpeg_quality: int = 80
-    cache_frames: int = 96
+    cache_frames: int = 256
     prefetch_workers: int = 1
 
     def __post_init__(self) -> None:
@@ -59,7 +66,8 @@ class DisplayFrame:
     ``data_uri`` is the JPEG as a ``data:`` URI; ``width``/``height`` the displayed size;
     ``source_width``/``source_height`` the original image size (box coordinates live there);
     ``kind`` is 'image', 'blank' (the dataset has no images) or 'missing' (this file is absent
-    or unreadable).
+    or unreadable); ``region`` the (left, top, width, height) of the source shown, None for the
+    whole image.
     """
 
     sequence: str
@@ -70,6 +78,12 @@ class DisplayFrame:
     source_width: int
     source_height: int
     kind: str
+    region: tuple[int, int, int, int] | None = None
+
+    @property
+    def view_box(self) -> tuple[int, int, int, int]:
+        """The source rectangle the image shows (left, top, width, height)."""
+        return self.region or (0, 0, self.source_width, self.source_height)
 
     def rgb(self) -> np.ndarray:
         """The displayed pixels (decoded again from the JPEG), RGB uint8."""
@@ -78,14 +92,25 @@ class DisplayFrame:
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+Region = tuple[int, int, int, int]
+Request = tuple[str, int] | tuple[str, int, Region | None, tuple[int, int] | None]
+DECODED_KEPT = 4  # source images kept decoded: one frame's overview, crop and thumbnail
+
+
 class FrameSource:
-    """Display frames of a dataset, cached and prefetched. Thread-safe."""
+    """Display frames of a dataset, and crops of them, cached and prefetched. Thread-safe.
+
+    A request is ``(sequence, frame)`` for the whole frame at the display width, or
+    ``(sequence, frame, region, size)`` for the source ``region`` (left, top, width, height)
+    resized to ``size`` (width, height).
+    """
 
     def __init__(self, dataset: DatasetRoot, config: FrameConfig | None = None):
         self.dataset = dataset
         self.config = config or FrameConfig()
-        self._cache: OrderedDict[tuple[str, int], DisplayFrame] = OrderedDict()
-        self._pending: dict[tuple[str, int], Future[DisplayFrame]] = {}
+        self._cache: OrderedDict[tuple, DisplayFrame] = OrderedDict()
+        self._pending: dict[tuple, Future[DisplayFrame]] = {}
+        self._decoded: OrderedDict[tuple[str, int], tuple[np.ndarray, str]] = OrderedDict()
         self._lock = threading.Lock()
         self._executor = ThreadPoolExecutor(self.config.prefetch_workers,
                                             thread_name_prefix="frame-prefetch")
@@ -108,9 +133,11 @@ class FrameSource:
             self._sizes[sequence] = size
         return self._sizes[sequence]
 
-    def get(self, sequence: str, frame: int) -> DisplayFrame:
-        """The display frame, from the cache, a prefetch in flight, or prepared now."""
-        key = (sequence, int(frame))
+    def get(self, sequence: str, frame: int, region: Region | None = None,
+            size: tuple[int, int] | None = None) -> DisplayFrame:
+        """The display frame (or its crop), from the cache, a prefetch in flight, or prepared
+        now."""
+        key = _key((sequence, frame, region, size))
         with self._lock:
             cached = self._cache.get(key)
             if cached is not None:
@@ -122,19 +149,20 @@ class FrameSource:
         if pending is not None:
             return pending.result()
         prepared = self.prepare(*key)
-        self._store(prepared)
+        self._store(key, prepared)
         return prepared
 
-    def cached(self, sequence: str, frame: int) -> bool:
+    def cached(self, sequence: str, frame: int, region: Region | None = None,
+               size: tuple[int, int] | None = None) -> bool:
         with self._lock:
-            return (sequence, int(frame)) in self._cache
+            return _key((sequence, frame, region, size)) in self._cache
 
-    def prefetch(self, keys: list[tuple[str, int]]) -> None:
-        """Prepare these frames in the background (most wanted first); already cached or
-        pending ones are skipped. Prefetching more frames than the cache holds is pointless,
-        so the list is cut at half the cache size."""
-        for sequence, frame in keys[: max(1, self.config.cache_frames // 2)]:
-            key = (sequence, int(frame))
+    def prefetch(self, requests: list[Request]) -> None:
+        """Prepare these frames or crops in the background (most wanted first); already cached
+        or pending ones are skipped. Prefetching more than the cache holds is pointless, so
+        the list is cut at half the cache size."""
+        for request in requests[: max(1, self.config.cache_frames // 2)]:
+            key = _key(request)
             with self._lock:
                 if key in self._cache or key in self._pending:
                     continue
@@ -142,15 +170,14 @@ class FrameSource:
                 self._pending[key] = future
             future.add_done_callback(lambda done, key=key: self._prefetched(key, done))
 
-    def _prefetched(self, key: tuple[str, int], future: Future[DisplayFrame]) -> None:
+    def _prefetched(self, key: tuple, future: Future[DisplayFrame]) -> None:
         if future.cancelled() or future.exception() is not None:
             with self._lock:
                 self._pending.pop(key, None)
             return
-        self._store(future.result())
+        self._store(key, future.result())
 
-    def _store(self, prepared: DisplayFrame) -> None:
-        key = (prepared.sequence, prepared.frame)
+    def _store(self, key: tuple, prepared: DisplayFrame) -> None:
         with self._lock:
             self._pending.pop(key, None)
             self._cache[key] = prepared
@@ -162,8 +189,40 @@ class FrameSource:
         with self._lock:
             return len(self._cache)
 
-    def prepare(self, sequence: str, frame: int) -> DisplayFrame:
-        """Decode, downscale and encode one frame now (no cache involved)."""
+    def prepare(self, sequence: str, frame: int, region: Region | None = None,
+                size: tuple[int, int] | None = None) -> DisplayFrame:
+        """Decode, crop, resize and encode one frame now (no cache of encoded images)."""
+        image, kind = self._decode(sequence, int(frame))
+        source_height, source_width = image.shape[:2]
+        if region is None:
+            width = min(self.config.display_width, source_width)
+            height = max(1, round(source_height * width / source_width))
+        else:
+            left, top, region_width, region_height = _inside(region, source_width,
+                                                             source_height)
+            region = (left, top, region_width, region_height)
+            image = image[top:top + region_height, left:left + region_width]
+            width, height = size or (region_width, region_height)
+        if (width, height) != (image.shape[1], image.shape[0]):
+            shrinking = width < image.shape[1]
+            image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA
+                               if shrinking else cv2.INTER_CUBIC)
+        ok, encoded = cv2.imencode(".jpg", image,
+                                   [int(cv2.IMWRITE_JPEG_QUALITY), self.config.jpeg_quality])
+        if not ok:  # pragma: no cover - OpenCV fails only on impossible input
+            raise RuntimeError(f"cannot encode {sequence} frame {frame} as JPEG")
+        uri = "data:image/jpeg;base64," + base64.b64encode(encoded.tobytes()).decode("ascii")
+        return DisplayFrame(sequence, int(frame), uri, width, height, source_width,
+                            source_height, kind, region)
+
+    def _decode(self, sequence: str, frame: int) -> tuple[np.ndarray, str]:
+        """The source image (BGR) and its kind, from the small decoded cache or the disk."""
+        key = (sequence, frame)
+        with self._lock:
+            kept = self._decoded.get(key)
+            if kept is not None:
+                self._decoded.move_to_end(key)
+                return kept
         source_width, source_height = self.source_size(sequence)
         path = self.dataset.image_path(sequence, frame)
         image, kind = None, "blank"
@@ -175,19 +234,35 @@ class FrameSource:
                            f"{sequence} frame {frame}: " + (
                                "no images in this dataset" if kind == "blank"
                                else "image file missing or unreadable"))
-        else:
-            source_height, source_width = image.shape[:2]
-        width = min(self.config.display_width, source_width)
-        height = max(1, round(source_height * width / source_width))
-        if width != source_width:
-            image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
-        ok, encoded = cv2.imencode(".jpg", image,
-                                   [int(cv2.IMWRITE_JPEG_QUALITY), self.config.jpeg_quality])
-        if not ok:  # pragma: no cover - OpenCV fails only on impossible input
-            raise RuntimeError(f"cannot encode {sequence} frame {frame} as JPEG")
-        uri = "data:image/jpeg;base64," + base64.b64encode(encoded.tobytes()).decode("ascii")
-        return DisplayFrame(sequence, int(frame), uri, width, height, source_width,
-                            source_height, kind)
+        with self._lock:
+            self._decoded[key] = (image, kind)
+            while len(self._decoded) > DECODED_KEPT:
+                self._decoded.popitem(last=False)
+        return image, kind
+
+
+def _key(request: Request) -> tuple:
+    """The cache key of a request: (sequence, frame, region, size), size filled in."""
+    sequence, frame, region, size = (tuple(request) + (None, None))[:4]
+    if region is None:
+        if size is not None:
+            raise ValueError("an output size needs a region (the whole frame is sent at the "
+                             "display width)")
+        return str(sequence), int(frame), None, None
+    region = tuple(int(v) for v in region)
+    size = (region[2], region[3]) if size is None else (int(size[0]), int(size[1]))
+    if min(region[2:] + size) < 1:
+        raise ValueError(f"empty crop region {region} or size {size}")
+    return str(sequence), int(frame), region, size
+
+
+def _inside(region: Region, width: int, height: int) -> Region:
+    """The part of ``region`` inside a width x height image (at least one pixel)."""
+    left = min(max(0, region[0]), width - 1)
+    top = min(max(0, region[1]), height - 1)
+    right = max(left + 1, min(width, region[0] + region[2]))
+    bottom = max(top + 1, min(height, region[1] + region[3]))
+    return left, top, right - left, bottom - top
 
 
 def _blank(width: int, height: int, text: str) -> np.ndarray:

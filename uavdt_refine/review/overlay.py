@@ -44,6 +44,7 @@ STYLES: dict[str, BoxStyle] = {
     "flag_reject": BoxStyle("#9ca3af", 1.2, "2 4", "none", "rejected flag"),
     "current": BoxStyle("#ff2bd6", 3.0, None, "none", "current flag"),
     "draft": BoxStyle("#ffffff", 2.0, "4 2", "none", "box in the edit fields"),
+    "crop_area": BoxStyle("#ffffff", 1.0, None, "none", "area in the flag view"),
 }
 
 
@@ -60,14 +61,17 @@ class OverlayBox:
     flag_id: int = -1
 
 
-def overlay_html(frame: DisplayFrame, boxes: list[OverlayBox], caption: str = "") -> str:
-    """The frame with its boxes as one HTML fragment (image + SVG layer + caption).
+def overlay_html(frame: DisplayFrame, boxes: list[OverlayBox], caption: str = "", *,
+                 label_px: float = 11.0, css_class: str = "review-frame") -> str:
+    """The frame (or the crop of it that ``frame.region`` names) with its boxes as one HTML
+    fragment (image + SVG layer + caption); labels are ``label_px`` CSS pixels high at the size
+    the image was encoded at.
 
     The outer element carries ``data-sequence``/``data-frame`` and each box ``data-role`` and
     ``data-flag``, so tests and the latency benchmark can check what is on screen.
     """
-    width, height = frame.source_width, frame.source_height
-    font = max(10.0, height / 40)
+    view_left, view_top, width, height = frame.view_box
+    font = label_px * width / frame.width
     shapes = []
     for box in boxes:
         style = STYLES[box.style]
@@ -79,21 +83,22 @@ def overlay_html(frame: DisplayFrame, boxes: list[OverlayBox], caption: str = ""
             f'y="{box.top:.1f}" width="{box.width:.1f}" height="{box.height:.1f}" '
             f'fill="{style.fill}"{stroke}{dash} vector-effect="non-scaling-stroke"/>')
         if box.label:
-            below = style.label_below or box.top <= font + 2
-            above = box.top + box.height + font if below else box.top - 3
+            below = style.label_below or box.top <= view_top + font + 2
+            above = box.top + box.height + font if below else box.top - font / 4
             shapes.append(
                 f'<text x="{box.left:.1f}" y="{above:.1f}" fill="{style.colour}" '
-                f'font-size="{font:.0f}" font-family="sans-serif" stroke="#000" '
-                f'stroke-width="3" paint-order="stroke">{html.escape(box.label)}</text>')
+                f'font-size="{font:.1f}" font-family="sans-serif" stroke="#000" '
+                f'stroke-width="{font / 4:.2f}" paint-order="stroke">'
+                f'{html.escape(box.label)}</text>')
     caption_html = (f'<div style="font:13px sans-serif;padding:4px 2px;color:#333">'
                     f'{html.escape(caption)}</div>') if caption else ""
     return (
-        f'<div class="review-frame" data-sequence="{html.escape(frame.sequence)}" '
+        f'<div class="{css_class}" data-sequence="{html.escape(frame.sequence)}" '
         f'data-frame="{frame.frame}" data-kind="{frame.kind}">'
         f'<div style="position:relative;line-height:0">'
         f'<img class="review-image" src="{frame.data_uri}" width="{frame.width}" '
         f'height="{frame.height}" style="width:100%;height:auto;display:block" alt="frame">'
-        f'<svg class="review-overlay" viewBox="0 0 {width} {height}" '
+        f'<svg class="review-overlay" viewBox="{view_left} {view_top} {width} {height}" '
         f'preserveAspectRatio="none" style="position:absolute;left:0;top:0;width:100%;'
         f'height:100%;pointer-events:none">{"".join(shapes)}</svg></div>{caption_html}</div>')
 
