@@ -196,9 +196,11 @@ def test_a_scanned_synthetic_dataset_is_reviewed_a_group_at_a_time(page, tmp_pat
         page.wait_for_function("() => { const i = document.querySelector('img.review-image');"
                                " return i && i.complete && i.naturalWidth > 0; }")
         page.wait_for_selector('rect[data-role="proposal"]', state="attached")
+        page.wait_for_selector(".review-filmstrip .review-thumb img")
+        page.set_viewport_size({"width": 1400, "height": 900})
+        page.wait_for_timeout(600)  # the docked panels settle to the new width
         dismiss_webgl_notice(page)
-        (REPO / "artifacts").mkdir(exist_ok=True)
-        page.screenshot(path=str(REPO / "artifacts" / "review-app.png"))
+        page.screenshot(path=str(REPO / "tests" / "artifacts" / "review-app.png"))
         ids = click_and_wait_saved(page, "Accept group", 0)
         history = server.journal.history()
     assert len(ids) == len(group)
@@ -358,3 +360,146 @@ def test_sigkill_mid_session_loses_no_decision_shown_as_saved(page, sample, tmp_
     # the dataset is only read: nothing was written into it
     assert sorted(p.name for p in sample.root.iterdir()) == [
         "UAV-benchmark-M", "UAV-benchmark-MOTD_v1.0"]
+
+
+CROP_STATE = """() => {
+  const crop = document.querySelector('.review-crop');
+  const img = crop && crop.querySelector('img.review-image');
+  if (!img || !img.complete || !img.naturalWidth) return null;
+  return {frame: Number(crop.dataset.frame), zoom: Number(crop.dataset.zoom),
+          region: crop.dataset.region.split(',').map(Number)};
+}"""
+
+
+def crop_state(page, **expected) -> dict:
+    """The flag view's frame, zoom and region once it shows what ``expected`` says."""
+    page.wait_for_function(
+        """([state, expected]) => { const s = eval(state)();
+           return s && Object.entries(expected).every(([k, v]) => s[k] === v); }""",
+        arg=[CROP_STATE, expected])
+    return page.evaluate(CROP_STATE)
+
+
+def magenta_near(shot, x: float, y: float, reach: int = 4) -> bool:
+    """Whether the current flag's colour (#ff2bd6) is drawn within ``reach`` px of (x, y)."""
+    import cv2
+    import numpy as np
+
+    image = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+    patch = image[max(0, round(y) - reach):round(y) + reach + 1,
+                  max(0, round(x) - reach):round(x) + reach + 1].astype(int)
+    return bool((np.abs(patch - (255, 43, 214)).max(axis=2) < 60).any())
+
+
+@pytest.mark.parametrize("viewport", [(1400, 900), (1280, 800)])
+def test_the_flag_view_magnifies_the_flag_and_the_page_is_2d_and_fits(browser, sample, tmp_path,
+                                                                     viewport):
+    data = ReviewData.load(sample.root, sample.flags_path)
+    flag = data.flag(0)
+    width, height = viewport
+    context = browser.new_context(viewport={"width": width, "height": height})
+    page = context.new_page()
+    page.set_default_timeout(TIMEOUT_MS)
+    try:
+        with review_server(sample, tmp_path / "review.db") as server:
+            open_app(page, server.url)
+            wait_for_flag(page, data, 0)
+            state = crop_state(page, frame=int(flag["frame"]), zoom=1)
+            page.wait_for_selector(".review-filmstrip .review-thumb img")
+            dismiss_webgl_notice(page)
+            page.wait_for_timeout(300)
+
+            # the crop's pixels: the flag's box drawn in the current-flag colour where the
+            # geometry says, around the magnified vehicle
+            left, top, region_width, region_height = state["region"]
+            view = page.locator(".review-crop .review-crop-view > div").first
+            box = view.bounding_box()
+            shot = view.screenshot()
+            scale = box["width"] / region_width
+            mid_y = (float(flag["top"]) + float(flag["height"]) / 2 - top) * scale
+            left_x = (float(flag["left"]) - left) * scale
+            right_x = (float(flag["left"]) + float(flag["width"]) - left) * scale
+            assert magenta_near(shot, left_x, mid_y) and magenta_near(shot, right_x, mid_y)
+            assert not magenta_near(shot, 5, 5)
+            assert scale > 2.5  # magnified: the box is several times its size on the frame
+
+            # all three views on the page without scrolling; the region outlined on the frame
+            for selector in (".review-frame img.review-image", ".review-crop img",
+                             ".review-filmstrip"):
+                shown = page.locator(selector).first.bounding_box()
+                assert shown["y"] >= 0 and shown["y"] + shown["height"] <= height, selector
+                assert shown["x"] + shown["width"] <= width, selector
+            outline = page.locator('.review-frame rect[data-role="crop_area"]')
+            assert [float(outline.get_attribute(k)) for k in ("x", "y", "width", "height")] \
+                == pytest.approx(state["region"])
+
+            # 2D: no viser logo (an axis triad) and a blank scene canvas (no world axes)
+            assert page.locator('[title="About Viser"]').count() == 0
+            uniform = page.evaluate("""() => {
+              const canvas = [...document.querySelectorAll('canvas')]
+                .sort((a, b) => b.width * b.height - a.width * a.height)[0];
+              const probe = document.createElement('canvas');
+              probe.width = 16; probe.height = 16;
+              const context = probe.getContext('2d');
+              context.drawImage(canvas, 0, 0, 16, 16);
+              const pixels = context.getImageData(0, 0, 16, 16).data;
+              let spread = 0;
+              for (let i = 0; i < pixels.length; i += 4)
+                for (let c = 0; c < 3; c++) spread = Math.max(spread,
+                                                              Math.abs(pixels[i + c] - pixels[c]));
+              return spread;
+            }""")
+            assert uniform < 8
+
+            # the zoom keys: in halves the region's width... roughly; out widens it
+            page.mouse.click(width - 5, height - 5)  # focus the page, not an input
+            page.keyboard.press("i")
+            zoomed = crop_state(page, zoom=1.5)
+            assert zoomed["region"][2] < region_width
+            page.keyboard.press("o")
+            page.keyboard.press("o")
+            wider = crop_state(page, zoom=0.75)
+            assert wider["region"][2] > region_width
+            assert server.journal.history().empty
+    finally:
+        context.close()
+
+
+def test_a_filmstrip_click_and_the_stretch_keys_move_along_the_stretch(page, sample, tmp_path):
+    data = ReviewData.load(sample.root, sample.flags_path)
+    flag = data.flag(0)
+    stretch = sorted(data.flags.loc[data.flags["group"] == flag["group"], "frame"].astype(int))
+    with review_server(sample, tmp_path / "review.db") as server:
+        open_app(page, server.url)
+        wait_for_flag(page, data, 0)
+        thumbs = page.locator(".review-filmstrip .review-thumb")
+        thumbs.first.wait_for()
+        frames = [int(t.get_attribute("data-frame")) for t in thumbs.all()]
+        assert frames[0] == stretch[0] and frames[-1] == stretch[-1]
+        assert len(frames) == min(12, len(stretch))
+        target = next(f for f in frames if f != int(flag["frame"]))
+        page.locator(f'.review-filmstrip .review-thumb[data-frame="{target}"]').click()
+        page.wait_for_function(FRAME_ON_SCREEN, arg=[target, None, list(frame_code_colour(target))])
+        crop_state(page, frame=target)
+        page.get_by_text(f"frame {target}/").first.wait_for()  # the caption
+        slider = page.locator("div.mantine-Flex-root").filter(
+            has=page.locator('label:text-is("Frame")')).locator("input").last
+        page.wait_for_function("([el, v]) => el.value === v",
+                               arg=[slider.element_handle(), str(target)])
+        # the flag stays selected: the caption says where it is
+        where = f"(the flag is on {flag['sequence']} frame {int(flag['frame'])})"
+        page.get_by_text(where).wait_for()
+
+        # L / J step through the stretch's frames
+        page.mouse.click(5, 990)
+        page.keyboard.press("l")
+        after = stretch[stretch.index(target) + 1]
+        page.wait_for_function(FRAME_ON_SCREEN, arg=[after, None, list(frame_code_colour(after))])
+        page.keyboard.press("j")
+        page.wait_for_function(FRAME_ON_SCREEN,
+                               arg=[target, None, list(frame_code_colour(target))])
+        outlined = """() => [...document.querySelectorAll('.review-filmstrip .review-thumb')]
+          .filter(t => t.offsetParent && getComputedStyle(t).outlineStyle === 'solid')
+          .map(t => Number(t.dataset.frame))"""
+        page.wait_for_function(f"() => JSON.stringify(({outlined})()) === '[{target}]'")
+        assert server.journal.history().empty

@@ -1,11 +1,16 @@
-"""Review app latency: "Next flag" click -> new frame and overlay visibly drawn, in the browser.
+"""Review app latency: "Next flag" click -> frame, flag view and filmstrip drawn in the browser.
 
-Runs the review app on a synthetic 1024x540 sample, drives headless Chromium with real mouse
-clicks (Playwright), and measures inside the page from the click event to the first animation
-frame on which the new flag's frame is on screen (the image decoded and its frame-code pixels
-read back through a 2D canvas) together with its overlay (the current flag's SVG box), plus one
-more animation frame for the paint. Reported as p50 / p95 over the measured steps, after
-warm-up steps (the first interactions after page load are slower).
+Runs the review app on a synthetic 1024x540 sample, drives headless Chromium (1400x900) with
+real mouse clicks (Playwright), and measures inside the page from the click event to the first
+animation frame on which the new flag's frame is on screen (the image decoded and its
+frame-code pixels read back through a 2D canvas) together with its overlay (the current flag's
+SVG box), the flag view's crop of that frame and the filmstrip of the flag's group (its crops
+decoded), plus one more animation frame for the paint. Reported as p50 / p95 over the measured
+steps, after warm-up steps (the first interactions after page load are slower).
+
+Bytes per step: every websocket message the server sends (viser's zstd-compressed msgpack, as
+it goes on the wire), summed from one click to the next. (viser's websocket lives in a web
+worker, which Playwright's DevTools sessions do not reach, so it is counted at the server.)
 
 Same-run comparisons:
   * the app with prefetch and cache disabled (every frame decoded and encoded on demand);
@@ -35,7 +40,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
 
 # Arms a one-shot watcher: t0 at the click event (capture phase), t1 one animation frame after
 # the predicate first holds.
-WATCH = """([frame, flag, colour]) => {
+WATCH = """([frame, flag, colour, group]) => {
   window.__result = undefined;
   let t0 = null;
   const canvas = document.createElement('canvas');
@@ -50,7 +55,16 @@ WATCH = """([frame, flag, colour]) => {
     if (!img.complete || !img.naturalWidth) return false;
     context.drawImage(img, 0, 0, 12, 12, 0, 0, 4, 4);
     const pixel = context.getImageData(2, 2, 1, 1).data;
-    return [0, 1, 2].every(i => Math.abs(pixel[i] - colour[i]) < 32);
+    if (![0, 1, 2].every(i => Math.abs(pixel[i] - colour[i]) < 32)) return false;
+    if (group === null) return true;
+    const crop = document.querySelector('.review-crop');
+    const cropImg = crop && crop.querySelector('img.review-image');
+    if (!crop || crop.dataset.frame !== String(frame) || !cropImg.complete ||
+        !cropImg.naturalWidth) return false;
+    const strip = [...document.querySelectorAll('.review-filmstrip')]
+      .find(s => s.offsetParent !== null);
+    if (!strip || strip.dataset.group !== String(group)) return false;
+    return [...strip.querySelectorAll('img')].every(i => i.complete && i.naturalWidth);
   };
   const tick = () => {
     if (t0 !== null && shown()) {
@@ -87,6 +101,28 @@ def free_port() -> int:
         return probe.getsockname()[1]
 
 
+def count_websocket_bytes() -> dict:
+    """A counter of the bytes of every websocket message the server sends (all clients)."""
+    from websockets.asyncio.connection import Connection
+
+    counter = {"bytes": 0}
+    send = Connection.send
+
+    async def counted(self, message, text=None):
+        if isinstance(message, bytes | bytearray | memoryview | str):
+            counter["bytes"] += len(message)
+        return await send(self, message, text)
+
+    Connection.send = counted
+    return counter
+
+
+def bytes_summary(name: str, sizes: list[int]) -> str:
+    values = np.array(sizes) / 1000
+    return (f"{name:<44} n={len(values):3d}  p50 {np.percentile(values, 50):6.1f} kB  "
+            f"p95 {np.percentile(values, 95):6.1f} kB  mean {values.mean():6.1f} kB")
+
+
 def summary(name: str, times: list[float]) -> str:
     values = np.array(times)
     failed = int((values < 0).sum())
@@ -96,7 +132,8 @@ def summary(name: str, times: list[float]) -> str:
             + (f"  ({failed} timed out)" if failed else ""))
 
 
-def measure_app(browser, sample, steps: int, warmup: int, prefetch: bool) -> tuple[list, dict]:
+def measure_app(browser, sample, steps: int, warmup: int, prefetch: bool,
+                received: dict) -> tuple[list, list, dict]:
     from uavdt_refine.review import FrameConfig, ReviewConfig, open_review
     from uavdt_refine.review.sample import frame_code_colour
 
@@ -107,28 +144,32 @@ def measure_app(browser, sample, steps: int, warmup: int, prefetch: bool) -> tup
         server = open_review(sample.root, sample.flags_path, Path(journal_dir) / "bench.db",
                              config).start()
         try:
-            page = browser.new_page(viewport={"width": 1700, "height": 1000})
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(server.url)
             next_button = page.get_by_role("button", name="Next", exact=True)
             next_button.wait_for()
             page.wait_for_selector('.review-frame rect[data-role="current"]')
+            page.wait_for_selector(".review-filmstrip .review-thumb img")
             data = server.data
-            times = []
+            times, sizes = [], []
             for step in range(1, warmup + steps + 1):
                 flag = data.flag(step)
                 frame = int(flag["frame"])
                 page.evaluate(WATCH, [frame, int(flag["flag_id"]),
-                                      list(frame_code_colour(frame))])
+                                      list(frame_code_colour(frame)), int(flag["group"])])
+                before = received["bytes"]
                 next_button.click()
                 page.wait_for_function("() => window.__result !== undefined", timeout=15000)
+                page.wait_for_timeout(60)  # the step's last messages (button labels, marker)
                 if step > warmup:
                     times.append(page.evaluate("window.__result"))
+                    sizes.append(received["bytes"] - before)
             stats = {"cache_entries": len(server.frames), "cache_limit": frames.cache_frames,
                      "hits": server.frames.hits, "misses": server.frames.misses}
             page.close()
         finally:
             server.stop()
-    return times, stats
+    return times, sizes, stats
 
 
 def measure_floor(browser, steps: int, warmup: int) -> list[float]:
@@ -145,7 +186,7 @@ def measure_floor(browser, steps: int, warmup: int) -> list[float]:
         text.content = f"count {counter['n']}"
 
     try:
-        page = browser.new_page(viewport={"width": 1700, "height": 1000})
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
         page.goto(f"http://127.0.0.1:{server.get_port()}")
         tick = page.get_by_role("button", name="Tick", exact=True)
         tick.wait_for()
@@ -163,29 +204,41 @@ def measure_floor(browser, steps: int, warmup: int) -> list[float]:
 
 
 def server_side(sample) -> str:
-    """Server work per step, without the browser: cold frame preparation and the overlay."""
+    """Server work per step, without the browser: cold frame and crop preparation and the
+    overlay."""
+    from uavdt_refine.review.flagview import ViewConfig, fit_crop
     from uavdt_refine.review.frames import FrameConfig, FrameSource
     from uavdt_refine.review.overlay import OverlayBox, overlay_html
     from uavdt_refine.review.state import ReviewData
 
     data = ReviewData.load(sample.root, sample.flags_path)
-    source = FrameSource(data.dataset, FrameConfig())
-    prepare, overlay = [], []
+    source, view = FrameSource(data.dataset, FrameConfig()), ViewConfig()
+    prepare, cropping, overlay, crop_bytes = [], [], [], []
     for position in range(min(40, len(data))):
         flag = data.flag(position)
+        sequence, number = str(flag["sequence"]), int(flag["frame"])
         start = time.perf_counter()
-        frame = source.prepare(str(flag["sequence"]), int(flag["frame"]))  # uncached
+        source._decoded.clear()  # uncached: decode included
+        frame = source.prepare(sequence, number)
         prepare.append(time.perf_counter() - start)
+        region = fit_crop([flag[k] for k in ("left", "top", "width", "height")],
+                          source.source_size(sequence), aspect=view.aspect)
+        start = time.perf_counter()
+        crop = source.prepare(sequence, number, region.as_tuple(), view.crop_size)
+        cropping.append(time.perf_counter() - start)
+        crop_bytes.append(len(crop.data_uri))
         boxes = [OverlayBox(r.left, r.top, r.width, r.height, "gt", str(r.id))
                  for r in data.gt(str(flag["sequence"])).rows(int(flag["frame"])).itertuples()]
         start = time.perf_counter()
         overlay_html(frame, boxes, "caption")
         overlay.append(time.perf_counter() - start)
     source.close()
-    size = len(frame.data_uri) / 1024
+    size = len(frame.data_uri) / 1000
     return (f"server side: frame decode+encode (cold) p50 {np.median(prepare) * 1000:.1f} ms, "
-            f"overlay HTML p50 {np.median(overlay) * 1000:.2f} ms, one frame {size:.0f} kB "
-            f"as data URI at {frame.width}x{frame.height}")
+            f"crop from the decoded frame p50 {np.median(cropping) * 1000:.1f} ms, "
+            f"overlay HTML p50 {np.median(overlay) * 1000:.2f} ms;\n  one frame {size:.0f} kB "
+            f"as data URI at {frame.width}x{frame.height}, one crop "
+            f"{np.median(crop_bytes) / 1000:.0f} kB at {crop.width}x{crop.height}")
 
 
 def main() -> None:
@@ -210,13 +263,15 @@ def main() -> None:
         with sync_playwright() as playwright:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True,
                                                  args=CHROMIUM_ARGS)
-            app, stats = measure_app(browser, sample, steps, warmup, prefetch=True)
-            cold, _ = measure_app(browser, sample, steps, warmup, prefetch=False)
+            received = count_websocket_bytes()
+            app, sizes, stats = measure_app(browser, sample, steps, warmup, True, received)
+            cold, _, _ = measure_app(browser, sample, steps, warmup, False, received)
             floor = measure_floor(browser, steps, warmup)
             browser.close()
-    print(summary("review app, Next -> frame+overlay on screen", app))
+    print(summary("review app, Next -> frame, crop, filmstrip", app))
     print(summary("  same, prefetch and cache off (baseline)", cold))
     print(summary("  bare viser: click -> markdown text (floor)", floor))
+    print(bytes_summary("  bytes received per Next step", sizes))
     print(f"frame cache: {stats['cache_entries']} of at most {stats['cache_limit']} entries, "
           f"{stats['hits']} hits / {stats['misses']} misses")
     target = np.percentile([t for t in app if t >= 0], 95)

@@ -24,6 +24,7 @@ import html
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +41,7 @@ from uavdt_refine.review.flagview import (
     ZOOM_STEP,
     CropRegion,
     ViewConfig,
+    crop_area_legend,
     crop_boxes,
     filmstrip_frames,
     filmstrip_html,
@@ -113,7 +115,7 @@ class ReviewConfig:
 
 
 HOME_CAMERA = ((0.0, 0.0, 10.0), (0.0, 0.0, 0.0))  # position, look-at: the scene is never shown
-FILMSTRIP_SLOTS = 3  # filmstrips kept in the page, so going back to a group sends nothing
+FILMSTRIP_SLOTS = 4  # filmstrips kept in the page, so going back to a group sends nothing
 KEYS_HELP = ("Keys (click the page first; Ctrl+K lists them): A accept, R reject, E save edit, "
              "G accept group, U undo, N / P next / previous flag, J / L previous / next frame "
              "of the stretch, I / O zoom the flag view in / out.")
@@ -129,6 +131,8 @@ class ReviewServer:
         self.config = config or ReviewConfig()
         self.state = ReviewState(data, journal)
         self.frames = FrameSource(data.dataset, self.config.frames)
+        # puts upcoming filmstrips into the tabs' pages (see Session._preload_filmstrip)
+        self.preloader = ThreadPoolExecutor(1, thread_name_prefix="filmstrip-preload")
         self.sessions: dict[int, Session] = {}
         self._sessions_lock = threading.Lock()
         self._stop = threading.Event()
@@ -162,6 +166,7 @@ class ReviewServer:
             thread.join(timeout=5)
         if self.server is not None:
             self.server.stop()
+        self.preloader.shutdown(wait=False, cancel_futures=True)
         self.frames.close()
 
     def __enter__(self) -> ReviewServer:
@@ -275,6 +280,8 @@ class Session:
         self.zoom_level = app.config.view.zoom
         self._filmstrip_slots: list[tuple | None] = [None] * FILMSTRIP_SLOTS  # content keys
         self._filmstrip_lru = list(range(FILMSTRIP_SLOTS))  # least recently shown first
+        self._filmstrip_serials = [0] * FILMSTRIP_SLOTS  # names the slots' contents in the page
+        self._filmstrip_serial = 0
         self._stretches: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # --- building the page -----------------------------------------------------------------
@@ -371,10 +378,10 @@ class Session:
         self.zoom = gui.add_slider("Zoom", ZOOM_MIN, ZOOM_MAX, ZOOM_STEP, self.zoom_level,
                                    hint="Magnification of the flag view over its automatic "
                                    "fit (I: zoom in, O: zoom out)")
-        gui.add_html(legend_html() + legend_html(("crop_area",)) +
+        gui.add_html(legend_html() + crop_area_legend() +
                      f'<div style="font:12px sans-serif;color:#666;padding-top:3px">'
                      f'{html.escape(KEYS_HELP)}</div>')
-        self.filmstrips = [gui.add_html("", visible=False) for _ in range(FILMSTRIP_SLOTS)]
+        self.filmstrips = [gui.add_html("") for _ in range(FILMSTRIP_SLOTS)]
         self.filmstrip_mark = gui.add_html("")
         self.stretch_frames = gui.add_button_group(
             "Go to frame", ("-",), visible=False,
@@ -492,6 +499,7 @@ class Session:
         self.render()
         self._sync_slider()
         self._prefetch()
+        self._preload_filmstrip()
 
     def step_flag(self, step: int) -> None:
         position = next_position(self._mask(), self.position, step)
@@ -575,13 +583,13 @@ class Session:
         wanted = views[:2] + (strips[0] if strips else []) + views[2:]
         self.app.frames.prefetch(wanted + [r for strip in strips[1:] for r in strip])
 
-    def _boxes(self, other_frame: int | None = None) -> list[OverlayBox]:
-        """The boxes of the frame shown, or of ``other_frame`` of its sequence for the
-        filmstrip: drawn without the current-flag style and the draft there, so a filmstrip
-        does not change (and is not sent again) while stepping along its stretch."""
-        thumbnail = other_frame is not None
-        sequence, data, state = self.sequence, self.data, self.state
-        frame = other_frame if thumbnail else self.frame
+    def _boxes(self, other: tuple[str, int] | None = None) -> list[OverlayBox]:
+        """The boxes of the frame shown, or of ``other`` (sequence, frame) for a filmstrip:
+        drawn without the current-flag style and the draft there, so a filmstrip does not
+        change (and is not sent again) while stepping along its stretch."""
+        thumbnail = other is not None
+        data, state = self.data, self.state
+        sequence, frame = other if thumbnail else (self.sequence, self.frame)
         boxes = [OverlayBox(r.left, r.top, r.width, r.height, "ignore")
                  for r in data.gt(sequence, "ignore").rows(frame).itertuples()]
         proposals = data.proposals_at(sequence, frame) if self.show_proposals.value else None
@@ -735,49 +743,76 @@ class Session:
 
     def _filmstrip_key(self, flag: pd.Series, requests: list[tuple]) -> tuple:
         """What a filmstrip's pixels depend on: its crops and the decisions drawn on them."""
+        sequence = str(flag["sequence"])
+
         def decided(frame: int) -> tuple:
             flags = tuple((self.state.effective_for(int(self.data.flag_ids[p])) or {})
-                          .get("decision_id", -1)
-                          for p in self.data.flags_at(self.sequence, frame))
-            edits = tuple(e["decision_id"] for e in self.state.gt_edits_at(self.sequence, frame))
+                          .get("decision_id", -1) for p in self.data.flags_at(sequence, frame))
+            edits = tuple(e["decision_id"] for e in self.state.gt_edits_at(sequence, frame))
             return flags, edits
         return (int(flag["group"]), bool(self.show_proposals.value), tuple(requests),
                 tuple(decided(request[1]) for request in requests))
 
-    def _render_filmstrip(self) -> None:
-        """Show the current flag's filmstrip: one of a few filmstrip elements kept in the page
-        (re-shown, not re-sent, when the queue comes back to a group), and outline the frame
-        shown in it."""
-        stretch = self._stretch()
-        if stretch is None:
-            for handle in self.filmstrips:
-                handle.visible = False
-            self.stretch_frames.visible = False
-            self.filmstrip_mark.content = ""
-            return
-        flag = self._flag()
+    def _filmstrip_slot(self, flag: pd.Series, keep: int | None = None) -> int:
+        """The slot holding the filmstrip of a flag's group, filled now if none does (in the
+        least recently shown slot other than ``keep``)."""
         requests = self._thumb_requests(flag)
         key = self._filmstrip_key(flag, requests)
         if key in self._filmstrip_slots:
-            slot = self._filmstrip_slots.index(key)
-        else:
-            slot = self._filmstrip_lru[0]
-            thumbs = []
+            return self._filmstrip_slots.index(key)
+        slot = next(s for s in self._filmstrip_lru if s != keep)
+        thumbs = []
+        for request in requests:
+            thumb = self.app.frames.get(*request)
+            boxes = self._boxes((thumb.sequence, thumb.frame))
+            thumbs.append((thumb, crop_boxes(boxes, CropRegion(*thumb.view_box), labels=False)))
+        self._filmstrip_serial += 1
+        frames = self._stretch_of(flag)[0]
+        self.filmstrips[slot].content = filmstrip_html(int(flag["group"]), thumbs, len(frames),
+                                                       self._filmstrip_serial)
+        self._filmstrip_slots[slot] = key
+        self._filmstrip_serials[slot] = self._filmstrip_serial
+        return slot
+
+    def _preload_filmstrip(self) -> None:
+        """Put the next flag's filmstrip in the page ahead of the step to it (hidden), once
+        its crops are prepared: off the tab's lock while they are, so clicks are not held."""
+        if self.position is None:
+            return
+        position = next_position(self._mask(), self.position, +1)
+        if position is None or self.data.groups[position] == self.data.groups[self.position]:
+            return
+        flag = self.data.flag(position)
+        requests = self._thumb_requests(flag)
+
+        def preload() -> None:
             for request in requests:
-                thumb = self.app.frames.get(*request)
-                region = CropRegion(*thumb.view_box)
-                thumbs.append((thumb, crop_boxes(self._boxes(thumb.frame), region,
-                                                 labels=False)))
-            self.filmstrips[slot].content = filmstrip_html(int(flag["group"]), thumbs,
-                                                           len(stretch[0]))
-            self._filmstrip_slots[slot] = key
+                self.app.frames.get(*request)
+            with self.lock:
+                shown = self._filmstrip_lru[-1]
+                slot = self._filmstrip_slot(flag, keep=shown)
+                if slot != shown:  # next to be shown: the last slot to be reused
+                    self._filmstrip_lru.remove(slot)
+                    self._filmstrip_lru.insert(len(self._filmstrip_lru) - 1, slot)
+
+        self.app.preloader.submit(preload)
+
+    def _render_filmstrip(self) -> None:
+        """Show the current flag's filmstrip: one of a few filmstrip elements kept in the page
+        (shown again, not sent again, when the queue comes back to a group; a style rule picks
+        the one shown), and outline the frame shown in it."""
+        stretch = self._stretch()
+        if stretch is None:
+            self.stretch_frames.visible = False
+            self.filmstrip_mark.content = filmstrip_marker(None, None)
+            return
+        flag = self._flag()
+        requests = self._thumb_requests(flag)
+        slot = self._filmstrip_slot(flag)
         self._filmstrip_lru.remove(slot)
         self._filmstrip_lru.append(slot)
-        self.filmstrips[slot].visible = True
-        for other, handle in enumerate(self.filmstrips):
-            if other != slot:
-                handle.visible = False
-        self.filmstrip_mark.content = filmstrip_marker(self.frame)
+        self.filmstrip_mark.content = filmstrip_marker(self._filmstrip_serials[slot],
+                                                      self.frame)
         self.stretch_frames.options = tuple(str(request[1]) for request in requests)
         self.stretch_frames.visible = True
 

@@ -172,13 +172,15 @@ def views_html(frame: DisplayFrame, frame_boxes: list[OverlayBox], caption: str,
 
 
 def filmstrip_html(group: int, thumbs: list[tuple[DisplayFrame, list[OverlayBox]]],
-                   total: int) -> str:
-    """The filmstrip of one group: a grid of crops, each with its frame number.
+                   total: int, strip: int) -> str:
+    """The filmstrip of one group: a grid of crops, each with its frame number; ``strip``
+    names this filmstrip for :func:`filmstrip_marker`.
 
     Clicking a crop presses the frame's button in the "Go to frame" row under the filmstrip (a
     viser HTML element cannot talk to the server; a button group can), so the server moves to
-    that frame. The current frame's crop is outlined by :func:`filmstrip_marker`, a separate
-    tiny element, so moving along the stretch does not send the crops again.
+    that frame. Which filmstrip shows and which of its crops is outlined is set by
+    :func:`filmstrip_marker`, a separate tiny element, so moving along the stretch, or back to
+    a group shown a moment ago, does not send the crops again.
     """
     items = []
     for thumb, boxes in thumbs:
@@ -198,17 +200,30 @@ def filmstrip_html(group: int, thumbs: list[tuple[DisplayFrame, list[OverlayBox]
     note = (f"all {total} frames" if shown == total else
             f"{shown} of its {total} frames, evenly spread")
     return (
-        f'<div class="review-filmstrip" data-group="{group}">'
+        f'<div class="review-filmstrip" data-group="{group}" data-strip="{strip}">'
         f'<div style="font:12px sans-serif;color:#333;padding:2px 2px 4px">'
         f'<b>Stretch</b>: group {group}, {span}: {note}. Click a crop to go to its frame.</div>'
         f'<div style="display:grid;grid-template-columns:repeat(6,minmax(0,1fr));gap:4px">'
         f'{"".join(items)}</div></div>')
 
 
-def filmstrip_marker(frame: int | None) -> str:
-    """A style rule outlining the current frame's crop in the filmstrip."""
-    if frame is None:
-        return ""
+def crop_area_legend() -> str:
+    """The legend entry of the flag view's outline on the frame (white: shown on grey)."""
+    style = STYLES["crop_area"]
+    return ('<div style="font:12px sans-serif;color:#444;padding-top:2px">'
+            '<span style="display:inline-block;width:14px;height:10px;vertical-align:middle;'
+            f'border:2px solid {style.colour};background:#6b7280;margin-right:4px"></span>'
+            f'{html.escape(style.legend)}</div>')
+
+
+def filmstrip_marker(strip: int | None, frame: int | None) -> str:
+    """Style rules showing only filmstrip ``strip`` (none if None) and outlining the crop of
+    ``frame`` in it. The other filmstrips stay in the page, hidden, ready to be shown again."""
+    if strip is None:
+        return "<style>.review-filmstrip{display:none}</style>"
     colour = STYLES["current"].colour
-    return (f'<style>.review-filmstrip .review-thumb[data-frame="{int(frame)}"]'
-            f'{{outline:3px solid {colour};outline-offset:-1px}}</style>')
+    outline = "" if frame is None else (
+        f'.review-filmstrip .review-thumb[data-frame="{int(frame)}"]'
+        f'{{outline:3px solid {colour};outline-offset:-1px}}')
+    return (f'<style>.review-filmstrip:not([data-strip="{int(strip)}"]){{display:none}}'
+            f'{outline}</style>')
