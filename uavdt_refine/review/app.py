@@ -159,14 +159,18 @@ class ReviewServer:
             self._threads.append(thread)
         return self
 
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
+        self.preloader.shutdown(wait=True, cancel_futures=True)
         for thread in self._threads:
             thread.join(timeout=5)
         if self.server is not None:
             self.server.stop()
-        self.preloader.shutdown(wait=False, cancel_futures=True)
         self.frames.close()
 
     def __enter__(self) -> ReviewServer:
@@ -789,6 +793,8 @@ class Session:
             for request in requests:
                 self.app.frames.get(*request)
             with self.lock:
+                if self.app.stopping or self.app.sessions.get(self.client.client_id) is not self:
+                    return  # the tab or the server has gone
                 shown = self._filmstrip_lru[-1]
                 slot = self._filmstrip_slot(flag, keep=shown)
                 if slot != shown:  # next to be shown: the last slot to be reused
