@@ -4,6 +4,8 @@
   mirrored from the journal;
 * :mod:`~uavdt_refine.review.frames`: display JPEGs with an LRU cache and prefetch;
 * :mod:`~uavdt_refine.review.overlay`: the SVG (browser) and raster (canvas) box overlays;
+* :mod:`~uavdt_refine.review.flagview`: the flag view (magnified crop) and the filmstrip of
+  the flag's stretch: crop geometry, frame choice, their HTML;
 * :mod:`~uavdt_refine.review.app`: the viser server, one session per browser tab;
 * :mod:`~uavdt_refine.review.sample`: a small synthetic review sample for tests and demos.
 """
