@@ -2,6 +2,16 @@
 
     .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
         [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0] [--images-only]
+    .venv/bin/python tools/bench_scan_quality.py --families default,fixed-sources,\
+        skipped-parked,tiny-noisy,synthetic [--split train|test] [--quick] [--work DIR]
+
+``--families``: the robustness table. Each family of semi-real sets
+(``uavdt_refine.synth.families``: detectors and annotators that differ in kind) is built on
+one split (injection seed 0; ``--split test`` for the held-out sequences, never tuned on),
+scanned by the scan and flagged by the plain tracker flagger (``tools/plain_flagger.py``, the
+yardstick), both scored by ``evaluate`` below; ``synthetic`` adds the rendered synthetic set
+scanned with images (seed 0 on train, the held-out seed 3 on test; the plain flagger never
+uses images). One row per family and flagger, then each flagger's worst family per column.
 
 (the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``. The settings were tuned on
 the train split's injection seeds 0-2 and synthetic seeds 0-2, later checked on the train
@@ -23,8 +33,9 @@ Datasets (built once under --work, reused on later runs):
 
 Scoring is box-level against ``truth/injected.csv``:
 
-- additions (``missing`` + ``gap`` flags) against the injected ``missing_box``,
-  ``missing_track`` and ``gap`` boxes that the clean ``SEQ_gt.txt`` holds: an injected box is
+- additions (``missing`` + ``gap`` flags, and ``excluded`` ones where the scan makes them)
+  against the injected ``missing_box``, ``missing_track``, ``gap`` and ``excluded_track``
+  boxes that the clean ``SEQ_gt.txt`` holds: an injected box is
   found when a flag of the same frame overlaps it with IoU >= 0.5; a flag is correct when it
   overlaps an injected box so. Flags on boxes that the clean whole file holds but the clean gt
   file leaves out (partly out of view) count neither way. Nor do boxes dropped inside an
@@ -93,6 +104,8 @@ from uavdt_refine.rules.duplicates import twin_pairs
 from uavdt_refine.scan import ScanConfig, run_scan
 from uavdt_refine.synth import (
     ADDED_KINDS,
+    EXCLUDED_KINDS,
+    FAMILY_NAMES,
     REMOVED_KINDS,
     build_semireal,
     read_injected,
@@ -101,6 +114,11 @@ from uavdt_refine.synth import (
 )
 
 BOX = ["left", "top", "width", "height"]
+ADDING_FLAG_KINDS = ("missing", "gap", "excluded")
+"""Flag kinds scored as additions (``excluded``: a whole-file box the gt file leaves out, where
+the scan makes such flags)."""
+TO_ADD_KINDS = (*REMOVED_KINDS, *EXCLUDED_KINDS)
+"""Injected kinds whose boxes the published gt file lacks: what additions should recover."""
 THRESHOLDS = np.round(np.arange(0.0, 1.0, 0.05), 2)
 DEFAULT_GT = "/work/shared/data/uavdt/GT"
 
@@ -303,6 +321,8 @@ def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict
                        "recall": float((found_at >= threshold).mean()) if total else float("nan")})
     # One step per distinct score, from the highest: the flags of a group share its score, and
     # their order among themselves must not matter.
+    if len(scores) == 0:
+        return {"ap": float("nan"), "points": points}
     order = np.argsort(-scores, kind="stable")
     ranked_scores = scores[order]
     last_of_score = np.r_[ranked_scores[1:] != ranked_scores[:-1], True]
@@ -326,7 +346,7 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
     sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
     codes = {name: index for index, name in enumerate(sequences)}
     in_clean_gt = clean_gt_keys(root, sequences)
-    removed = injected[injected["kind"].isin(REMOVED_KINDS)]
+    removed = injected[injected["kind"].isin(TO_ADD_KINDS)]
     removed = removed[pd.MultiIndex.from_arrays([removed["sequence"].astype(str), removed["frame"],
                                                  removed["id"]]).isin(in_clean_gt)]
     added = injected[injected["kind"].isin(ADDED_KINDS)]
@@ -336,7 +356,7 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
     drifted_keys = pd.MultiIndex.from_arrays([drifted["sequence"].astype(str), drifted["frame"],
                                               drifted["id"]])
     result = {}
-    parts = (("missing", ("missing", "gap"),
+    parts = (("missing", ADDING_FLAG_KINDS,
               defaults.min_missing_score_images if images else defaults.min_missing_score),
              ("removal", ("out_of_span", "spurious", "duplicate"),
               defaults.min_removal_score_images if images else defaults.min_removal_score),
@@ -469,7 +489,7 @@ def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame
         rows = flags[(flags["kind"] == "missing") & (flags["gt_id"] == -1)].reset_index(drop=True)
     else:
         rows = flags[flags["kind"] == "gap"].reset_index(drop=True)
-    removed = injected[injected["kind"].isin(REMOVED_KINDS)].reset_index(drop=True)
+    removed = injected[injected["kind"].isin(TO_ADD_KINDS)].reset_index(drop=True)
     correct, _, _ = match_additions(rows, removed, neutral_boxes(root, sequences), codes)
     rows["correct"] = correct
     first = rows.groupby("group").head(1)
@@ -546,6 +566,113 @@ def prepare(work: Path, quick: bool, gt_dir: Path, seeds: tuple[int, ...] | None
     return datasets
 
 
+def family_root(work: Path, family: str, split: str, quick: bool, gt_dir: Path
+                ) -> tuple[Path, bool, float]:
+    """Build (or reuse) one family's dataset: (root, scan with images, seconds spent building)."""
+    suffix = "_quick" if quick else ""
+    started = time.perf_counter()
+    if family == "synthetic":
+        seed = 0 if split == "train" else 3
+        root = work / f"synthetic_s{seed}{suffix}"
+        if not root.exists():
+            print(f"building {root.name}", file=sys.stderr)
+            synthesize_dataset(root, sequences=2 if quick else 4, frames=150 if quick else 300,
+                               seed=seed)
+        return root, True, time.perf_counter() - started
+    names, frames = semireal_selection(gt_dir, split)
+    if quick:
+        names = names[:4] if split == "train" else names[:3]
+    root = work / f"family-{family}_{split}{suffix}"
+    if not root.exists():
+        print(f"building {root.name} ({len(names)} sequences)", file=sys.stderr)
+        build_semireal(gt_dir, root, names, seed=0, frame_counts=frames, family=family)
+    return root, False, time.perf_counter() - started
+
+
+FAMILY_COLUMNS = (("missing", "recall"), ("missing", "precision"), ("missing", "ap"),
+                  ("removal", "recall"), ("removal", "precision"), ("removal", "ap"))
+
+
+def run_families(args: argparse.Namespace) -> int:
+    """The robustness table (see the module docstring)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from plain_flagger import plain_flags
+
+    from uavdt_refine.flags import write_flags
+
+    defaults = ScanConfig()
+    results: dict[str, dict] = {}
+    for family in args.families:
+        root, images, build_seconds = family_root(args.work, family, args.split, args.quick,
+                                                  args.gt)
+        out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
+        started = time.perf_counter()
+        summary = run_scan(root, out, use_images=images, jobs=args.jobs,
+                           config=scan_config(defaults), progress=False, report=False)
+        scan_seconds = time.perf_counter() - started
+        if summary["failed"]:
+            for sequence, error in summary["failed"].items():
+                print(f"{family}: {sequence} FAILED: {error}", file=sys.stderr)
+            return 1
+        plain_out = args.work / "out" / f"{root.name}_plain"
+        started = time.perf_counter()
+        write_flags(plain_flags(root), plain_out)
+        plain_seconds = time.perf_counter() - started
+        for flagger, folder, seconds in (("scan", out, scan_seconds),
+                                         ("plain flagger", plain_out, plain_seconds)):
+            figures = evaluate(root, folder, defaults.rules, images)
+            figures["seconds"] = round(seconds, 1)
+            results.setdefault(flagger, {})[family] = figures
+        print(f"{family}: built in {build_seconds:.1f} s (0 if reused), scan {scan_seconds:.1f} s,"
+              f" plain flagger {plain_seconds:.1f} s", file=sys.stderr)
+    print(f"\n{args.split} split{' (quick)' if args.quick else ''}; additions = missing + gap "
+          "+ excluded; recall / precision / AP at the scan's default operating point\n")
+    header = ("| family | flagger | add. R | add. P | add. AP | add. boxes | rem. R | rem. P | "
+              "rem. AP | rem. boxes |")
+    print(header)
+    print("|" + " --- |" * (header.count("|") - 1))
+
+    def cell(value: float) -> str:
+        return "-" if value != value else f"{value:.3f}"
+
+    for flagger, by_family in results.items():
+        for family, figures in by_family.items():
+            m, r = figures["missing"], figures["removal"]
+            print(f"| {family} | {flagger} | {cell(m['recall'])} | {cell(m['precision'])} | "
+                  f"{cell(m['ap'])} | {m['injected_boxes']} | {cell(r['recall'])} | "
+                  f"{cell(r['precision'])} | {cell(r['ap'])} | {r['injected_boxes']} |")
+    for flagger, by_family in results.items():
+        worst = []
+        for part, measure in FAMILY_COLUMNS:
+            values = {family: figures[part][measure] for family, figures in by_family.items()
+                      if figures[part][measure] == figures[part][measure]}
+            name = min(values, key=values.get) if values else None
+            worst.append(f"{cell(values[name])} ({name})" if name else "-")
+        print(f"| worst family | {flagger} | {' | '.join(worst[:3])} | | "
+              f"{' | '.join(worst[3:])} | |")
+    print()
+    for flagger, by_family in results.items():
+        for family, figures in by_family.items():
+            by_kind = figures["missing"]["recall_by_injected_kind"]
+            for kind in EXCLUDED_KINDS:
+                if kind in by_kind:
+                    print(f"{family}, {flagger}: recall of the {kind} boxes alone "
+                          f"{by_kind[kind]:.3f}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+def family_list(text: str) -> tuple[str, ...]:
+    names = tuple(name for name in text.split(",") if name)
+    unknown = [name for name in names if name not in (*FAMILY_NAMES, "synthetic")]
+    if unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown families {', '.join(unknown)}; known: {', '.join(FAMILY_NAMES)}, synthetic")
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small datasets (< 1 min once built)")
@@ -570,7 +697,14 @@ def main(argv: list[str] | None = None) -> int:
                         "(default 0)")
     parser.add_argument("--images-only", action="store_true",
                         help="scan the synthetic seeds with images only (not also without)")
+    parser.add_argument("--families", type=family_list,
+                        help="the robustness table over these families instead (comma-separated:"
+                        f" {', '.join(FAMILY_NAMES)}, synthetic)")
+    parser.add_argument("--split", choices=("train", "test"), default="train",
+                        help="with --families: the semi-real split (default train)")
     args = parser.parse_args(argv)
+    if args.families:
+        return run_families(args)
 
     defaults = ScanConfig()
     results = {}

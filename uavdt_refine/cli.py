@@ -141,6 +141,9 @@ def synth(
                                         "and --fast-fraction are then ignored)."),
     split: str = typer.Option("all", "--split", help="With --from-gt: use the UAVDT 'train' "
                               "or 'test' sequences, or 'all' sequences found in the folder."),
+    family: str = typer.Option("default", "--family", help="With --from-gt: the detector and "
+                               "annotation family (default, fixed-sources, skipped-parked, "
+                               "tiny-noisy; see uavdt_refine.synth.families)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the output folder."),
 ) -> None:
     """Write a dataset in the UAVDT layout with known, injected annotation errors.
@@ -149,7 +152,10 @@ def synth(
     GT with injected errors (missing boxes and tracks, early starts, late ends, spurious tracks,
     gaps, drifting boxes), simulated detections in RES_DET/det_synth/, attributes in M_attr/,
     and OUT/truth/ (clean GT, injected.csv, camera_motion.csv, detection_sources.csv,
-    README.txt). With --from-gt: the same from real ground truth, without images.
+    README.txt). With --from-gt: the same from real ground truth, without images; --family
+    picks a detector and annotation family other than the default one (false sources that
+    start and stop in mid-image, skipped still-standing tracks, a detector weak on tiny
+    objects with double boxes on big vehicles).
     """
     with exit_on_input_error():
         from uavdt_refine.synth import build_semireal, synthesize_dataset
@@ -158,6 +164,8 @@ def synth(
         if from_gt is None:
             if split != "all":
                 raise ValueError("--split only applies with --from-gt")
+            if family != "default":
+                raise ValueError("--family only applies with --from-gt")
             path = synthesize_dataset(out, sequences=sequences, frames=frames, seed=seed,
                                       fast_fraction=fast_fraction, images=images,
                                       jpeg_quality=jpeg_quality, progress=progress)
@@ -166,7 +174,7 @@ def synth(
 
             names, frame_counts = semireal_selection(from_gt, split)
             path = build_semireal(from_gt, out, names, seed, frame_counts=frame_counts,
-                                  progress=progress)
+                                  progress=progress, family=family)
         typer.echo(str(path))
 
 

@@ -23,6 +23,7 @@ The stages, one module each, in the order a dataset is made:
 - :mod:`~uavdt_refine.synth.inject`: annotation errors (:func:`inject_errors`).
 - :mod:`~uavdt_refine.synth.dataset`: the UAVDT layout and truth folder, the synthetic builder.
 - :mod:`~uavdt_refine.synth.semireal`: the semi-real builder.
+- :mod:`~uavdt_refine.synth.families`: named detector and annotation families for it.
 
 The world, the renderer and the detector simulator know nothing of the UAVDT files; the tracker
 library (:mod:`sftrack`) knows nothing of any of this.
@@ -42,8 +43,10 @@ from uavdt_refine.synth.detector import (
     scene_motion_from_tracks,
     simulate_detections,
 )
+from uavdt_refine.synth.families import FAMILIES, FAMILY_NAMES, Family
 from uavdt_refine.synth.inject import (
     ADDED_KINDS,
+    EXCLUDED_KINDS,
     INJECTED_COLUMNS,
     INJECTED_KINDS,
     MOVED_KINDS,
@@ -66,6 +69,9 @@ from uavdt_refine.synth.world import Scene, SceneConfig, simulate_scene
 __all__ = [
     "ADDED_KINDS",
     "DETECTOR_NAME",
+    "EXCLUDED_KINDS",
+    "FAMILIES",
+    "FAMILY_NAMES",
     "INJECTED_COLUMNS",
     "INJECTED_KINDS",
     "MOTION_COLUMNS",
@@ -73,6 +79,7 @@ __all__ = [
     "REMOVED_KINDS",
     "TRUTH_FOLDER",
     "DetectionConfig",
+    "Family",
     "InjectionConfig",
     "Scene",
     "SceneConfig",

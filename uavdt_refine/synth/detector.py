@@ -7,7 +7,9 @@ localisation noise, random false positives and persistent false sources that sta
 place of the scene, so they move with the camera. It works without images, which is how the
 "semi-real" sets are made from real ground truth; there the scene motion comes from the boxes
 themselves (:func:`scene_motion_from_tracks`). :func:`camera_motion_array` reads the forms a
-camera motion comes in (none, an array, a truth ``camera_motion.csv`` table).
+camera motion comes in (none, an array, a truth ``camera_motion.csv`` table). Optional
+behaviours, off by default, make detectors of other kinds (:mod:`~uavdt_refine.synth.families`):
+false sources that start and stop in mid-image, double boxes on big vehicles.
 
 Coordinates follow :mod:`~uavdt_refine.synth.geometry`.
 """
@@ -69,7 +71,21 @@ class DetectionConfig:
     """Range of each false source's life in frames (shortened only by the sequence or the view)."""
     source_fire_rate: float = 0.8
     source_score: tuple[float, float] = (0.2, 0.7)
-    """Range of each false source's mean score."""
+    """Range of each false source's mean score (drawn regardless of the source's size)."""
+    source_starts_in_view: bool = False
+    """False: the sources are the candidate places with the longest runs in view, each firing
+    for a window of that run (often all of it, so it appears and vanishes at the image edge).
+    True: random candidate places whose run in view outlasts the shortest life, each firing for
+    a window strictly inside its run, so it starts and stops in mid-image (a parked-car-shaped
+    patch of road, a roof vent the detector fires on for a while)."""
+    source_edge_margin: float = 10.0
+    """Pixels from the image edge a false source's centre must keep while it fires."""
+    double_box_rate: float = 0.0
+    """Stationary share of the detected frames of a big vehicle (``double_box_categories``) with
+    a second box for the same object: a part of it (a cab or a trailer) or the whole box
+    shifted, scoring lower; in bursts (see :func:`_double_boxes`)."""
+    double_box_categories: tuple[int, ...] = (2, 3)
+    """UAVDT categories that get double boxes (2 truck, 3 bus)."""
 
     def __post_init__(self) -> None:
         require_fractions(self, (
@@ -80,6 +96,7 @@ class DetectionConfig:
             "visibility_weight",
             "category_confusion",
             "source_fire_rate",
+            "double_box_rate",
         ))
         for name in ("recall_size_scale", "recall_visibility_scale", "score_size_scale"):
             require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
@@ -105,6 +122,7 @@ class DetectionConfig:
             self.source_frames[0] >= 1 and self.source_frames[0] <= self.source_frames[1],
             f"source_frames must be (min, max) with 1 <= min <= max, got {self.source_frames!r}",
         )
+        require(self.source_edge_margin >= 0, "source_edge_margin must be >= 0")
         require(
             0.0 <= self.source_score[0] <= self.source_score[1] <= 1.0,
             f"source_score must be (min, max) within [0, 1], got {self.source_score!r}",
@@ -242,14 +260,20 @@ def simulate_detections(
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xDE7]))
     width, height = image_size
     frames = int(frames if frames is not None else (truth["frame"].max() if len(truth) else 1))
+    true_detections = _true_detections(truth, config, rng)
     parts = [
-        _true_detections(truth, config, rng),
+        true_detections,
         _random_false_positives(truth, config, rng, image_size, frames),
     ]
     if false_source_boxes is not None:
         parts.append(_decoy_sources(false_source_boxes, config, rng))
     else:
         parts.append(_scene_sources(truth, config, rng, image_size, frames, camera_motion))
+    if config.double_box_rate > 0:
+        # Their own random stream: the draws above stay those of a detector without them.
+        parts.append(_double_boxes(
+            truth, true_detections, config,
+            np.random.default_rng(np.random.SeedSequence([int(seed), 0xDB1]))))
     table = (
         pd.concat([p for p in parts if len(p)], ignore_index=True)
         if any(len(p) for p in parts)
@@ -434,16 +458,23 @@ def _scene_sources(
     to_first = np.linalg.inv(motion[anchor])[:, :2, :]
     first = apply_affine(to_first, points)
     tracks = apply_affine(motion[:, None, :2, :], first[None])  # (frames, candidates, 2)
+    margin = config.source_edge_margin
     inside = (
-        (tracks[..., 0] > 10)
-        & (tracks[..., 0] < width - 10)
-        & (tracks[..., 1] > 10)
-        & (tracks[..., 1] < height - 10)
+        (tracks[..., 0] > margin)
+        & (tracks[..., 0] < width - margin)
+        & (tracks[..., 1] > margin)
+        & (tracks[..., 1] < height - margin)
     )
     run_start, run_length = _longest_runs(inside)
-    chosen = np.argsort(-run_length, kind="stable")[: config.false_sources]
-    chosen = chosen[run_length[chosen] > 0]
-    start, duration = _lifetimes(run_start[chosen], run_length[chosen], config, rng)
+    if config.source_starts_in_view:
+        # Any place in view long enough, each firing strictly inside its run in view.
+        fits = np.flatnonzero(run_length >= config.source_frames[0] + 2)
+        chosen = rng.permutation(fits)[: config.false_sources]
+        start, duration = _lifetimes(run_start[chosen] + 1, run_length[chosen] - 2, config, rng)
+    else:
+        chosen = np.argsort(-run_length, kind="stable")[: config.false_sources]
+        chosen = chosen[run_length[chosen] > 0]
+        start, duration = _lifetimes(run_start[chosen], run_length[chosen], config, rng)
     log_size, spread, aspect = _size_model(truth)
     size = np.exp(log_size + 0.5 * spread * rng.standard_normal(len(chosen)))
     ratio = np.exp(aspect + 0.2 * rng.standard_normal(len(chosen)))
@@ -466,6 +497,47 @@ def _scene_sources(
         rng,
         np.concatenate(box_parts),
     )
+
+
+def _double_boxes(truth, detections: pd.DataFrame, config: DetectionConfig, rng
+                  ) -> pd.DataFrame:
+    """Second boxes for the detected big vehicles: for a ``double_box_rate`` share of their
+    detected frames (bursts, mean 10 frames apart), either a part of the vehicle (45-70% of its
+    longer side, at one end: a cab, a trailer, half a bus) or the whole box shifted by 25-45% of
+    its size, scoring 0.6-1.0 times the detection's score. What a detector without good
+    suppression does on trucks and buses, which it saw rarely in training."""
+    category = truth.drop_duplicates("id").set_index("id")["category"] if "category" in truth \
+        else pd.Series(dtype=np.int64)
+    source = detections["source"].to_numpy(dtype=np.int64)
+    big = np.isin(category.reindex(source).fillna(-1).to_numpy(dtype=np.int64),
+                  config.double_box_categories)
+    rows = detections[big].sort_values(["source", "frame"], kind="stable")
+    count = len(rows)
+    if count == 0:
+        return _detection_frame(*([np.zeros(0)] * 8))
+    frame = rows["frame"].to_numpy(dtype=np.int64)
+    ident = rows["source"].to_numpy(dtype=np.int64)
+    on = _markov_on(frame, ident, np.full(count, config.double_box_rate), 10.0, rng.random(count))
+    box = rows[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
+    centre, dims = box[:, :2] + box[:, 2:] / 2, box[:, 2:].copy()
+    partial = rng.random(count) < 0.5
+    share = rng.uniform(0.45, 0.7, count)
+    side = np.where(rng.random(count) < 0.5, -1.0, 1.0)
+    along_x = dims[:, 0] >= dims[:, 1]
+    axis = np.where(along_x, 0, 1)
+    part = dims.copy()
+    part[np.arange(count), axis] *= share
+    part_centre = centre.copy()
+    part_centre[np.arange(count), axis] += side * (dims[np.arange(count), axis]
+                                                   - part[np.arange(count), axis]) / 2
+    angle = rng.uniform(0, 2 * np.pi, count)
+    offset = rng.uniform(0.25, 0.45, count)[:, None] * dims * np.column_stack(
+        [np.cos(angle), np.sin(angle)])
+    centre = np.where(partial[:, None], part_centre, centre + offset)
+    dims = np.where(partial[:, None], part, dims)
+    score = rows["score"].to_numpy(dtype=np.float64) * rng.uniform(0.6, 1.0, count)
+    category = rows["category"].to_numpy(dtype=np.int64)
+    return _centred_detections(frame, centre, dims, score, category, ident, on)
 
 
 def _decoy_sources(boxes: pd.DataFrame, config: DetectionConfig, rng) -> pd.DataFrame:

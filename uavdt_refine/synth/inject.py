@@ -11,6 +11,8 @@ published box slid away from the object; its ``drifted`` twin (same frame and id
 published GT shows instead. So, box for box,
 published = clean - (missing_box + missing_track + gap + drift)
                 + (early_start + late_end + spurious_track + drifted).
+``excluded_track`` rows (``EXCLUDED_KINDS``, only with ``InjectionConfig.excluded_track_share``)
+are boxes the published gt file lacks while its whole file keeps them, marked out of view.
 """
 
 from __future__ import annotations
@@ -42,7 +44,13 @@ INJECTED_KINDS = (
     "gap",
     *MOVED_KINDS,
 )
+EXCLUDED_KINDS = ("excluded_track",)
+"""A whole still-standing track the published ``SEQ_gt.txt`` leaves out while
+``SEQ_gt_whole.txt`` keeps it, marked out of view (level 2 or 3): boxes of the clean gt file to
+add back, like REMOVED_KINDS, but only the gt file lacks them (see
+``InjectionConfig.excluded_track_share``). No default injection makes them."""
 INJECTED_COLUMNS = ("sequence", "kind", "frame", "id", "left", "top", "width", "height")
+_KIND_ORDER = (*INJECTED_KINDS, *EXCLUDED_KINDS)
 
 
 def _check_pair(name: str, value: tuple[int, int], low: int = 1) -> None:
@@ -90,6 +98,18 @@ class InjectionConfig:
     """Tracks with fewer boxes are left alone by the track-level errors."""
     min_inside: float = 0.5
     """Share of an extrapolated box that must lie inside the image; beyond it the box holds."""
+    excluded_track_share: float = 0.0
+    """Share of the still-standing tracks (parked cars, waiting trucks) that the gt file skips
+    whole, as the UAVDT annotators did: the whole file keeps their boxes, marked out of view
+    (level 2 or 3, one per track), the gt file lacks them (``excluded_track`` rows). Still:
+    at least ``min_track_length`` boxes in the gt file, centres within ``excluded_max_travel``
+    median box sizes of each other once the scene motion is taken out, at least
+    ``excluded_border_share`` of the boxes more than ``excluded_border`` px inside the image,
+    and no other injected error on the track but missing boxes (which keep their kind). 0 (the
+    default) skips nothing and draws nothing."""
+    excluded_max_travel: float = 1.0
+    excluded_border: float = 10.0
+    excluded_border_share: float = 0.9
 
     def __post_init__(self) -> None:
         require_fractions(self, (
@@ -101,7 +121,11 @@ class InjectionConfig:
             "gap_rate",
             "drift_rate",
             "min_inside",
+            "excluded_track_share",
+            "excluded_border_share",
         ))
+        require(self.excluded_max_travel > 0, "excluded_max_travel must be > 0")
+        require(self.excluded_border >= 0, "excluded_border must be >= 0")
         for name in ("missing_box_run", "extension", "spurious_length", "gap_length",
                      "drift_length"):
             _check_pair(name, getattr(self, name))
@@ -433,7 +457,100 @@ def inject_errors(
     kept[["left", "top", "width", "height"]] = moved
     kept = kept[keep]
     published = pd.concat([kept, *added], ignore_index=True) if added else kept
-    return sort_gt(published.reset_index(drop=True)), injected_table
+    published = sort_gt(published.reset_index(drop=True))
+    if config.excluded_track_share > 0:
+        published, excluded = _exclude_still_tracks(
+            clean, published, injected_table, config, frame_count, image_size,
+            _sequence_rng(seed, sequence, 0xE8C1), sequence)
+        injected_table = _normalise_injected(pd.concat([injected_table, excluded],
+                                                       ignore_index=True))
+    return published, injected_table
+
+
+def still_tracks(table: pd.DataFrame, frame_count: int, max_travel: float = 1.0,
+                 min_length: int = 20, border: float = 10.0, border_share: float = 0.9,
+                 image_size: tuple[int, int] = (IMAGE_WIDTH, IMAGE_HEIGHT)) -> np.ndarray:
+    """Ids of the tracks of a gt-like ``table`` that stand still in the scene: at least
+    ``min_length`` boxes, centres within ``max_travel`` median box sizes of each other (largest
+    extent) once the scene motion (the boxes' median motion) is taken out, and at least
+    ``border_share`` of their boxes more than ``border`` px inside the image."""
+    if table.empty:
+        return np.zeros(0, dtype=np.int64)
+    width, height = image_size
+    shift = _scene_translation(table, frame_count)
+    frame = np.clip(table["frame"].to_numpy(dtype=np.int64), 0, len(shift) - 1)
+    box = table[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
+    inner = ((box[:, 0] > border) & (box[:, 1] > border) & (box[:, 0] + box[:, 2] < width - border)
+             & (box[:, 1] + box[:, 3] < height - border))
+    frame_of = pd.DataFrame({
+        "id": table["id"].to_numpy(dtype=np.int64),
+        "cx": box[:, 0] + box[:, 2] / 2 - shift[frame, 0],
+        "cy": box[:, 1] + box[:, 3] / 2 - shift[frame, 1],
+        "size": np.sqrt(np.maximum(box[:, 2] * box[:, 3], 1.0)),
+        "inner": inner,
+    }).groupby("id", sort=True)
+    stats = frame_of.agg(x_low=("cx", "min"), x_high=("cx", "max"), y_low=("cy", "min"),
+                         y_high=("cy", "max"), size=("size", "median"), boxes=("size", "size"),
+                         inner=("inner", "mean"))
+    travel = np.hypot(stats["x_high"] - stats["x_low"], stats["y_high"] - stats["y_low"])
+    still = ((travel <= max_travel * stats["size"]) & (stats["boxes"] >= min_length)
+             & (stats["inner"] >= border_share))
+    return stats.index.to_numpy(dtype=np.int64)[still.to_numpy()]
+
+
+def _exclude_still_tracks(clean: pd.DataFrame, published: pd.DataFrame, injected: pd.DataFrame,
+                          config: InjectionConfig, frame_count: int,
+                          image_size: tuple[int, int], rng: np.random.Generator, sequence: str
+                          ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``published`` with a share of the still tracks left out of the gt file (a 'gt' table:
+    rows dropped; a 'whole' table: marked out of view, level 2 or 3 per track), and their
+    ``excluded_track`` rows (the boxes of the clean gt file, i.e. in view in the clean table,
+    that no ``missing_box`` row names)."""
+    whole = _kind_of_table(clean) == "whole"
+    evaluable = clean[clean["out_of_view"] == 1] if whole else clean
+    # Short runs of missing boxes may stay on a skipped track (their boxes keep that kind);
+    # a track-level error or a drift may not.
+    dropped = injected[injected["kind"] == "missing_box"]
+    touched = set(injected.loc[injected["kind"] != "missing_box", "id"].astype(np.int64))
+    candidates = [int(t) for t in still_tracks(
+        evaluable, frame_count, config.excluded_max_travel, config.min_track_length,
+        config.excluded_border, config.excluded_border_share, image_size) if int(t) not in touched]
+    count = min(len(candidates), int(round(config.excluded_track_share * len(candidates))))
+    if candidates and config.min_each:
+        count = max(count, min(config.min_each, len(candidates)))
+    chosen = np.sort(rng.permutation(np.asarray(candidates, dtype=np.int64))[:count])
+    levels = rng.choice(np.array([2, 3], dtype=np.int16), len(chosen))
+    rows = evaluable[evaluable["id"].isin(chosen)]
+    rows = rows[~pd.MultiIndex.from_arrays([rows["frame"], rows["id"]]).isin(
+        pd.MultiIndex.from_arrays([dropped["frame"], dropped["id"]]))]
+    excluded = pd.DataFrame({
+        "sequence": sequence, "kind": "excluded_track",
+        "frame": rows["frame"].to_numpy(dtype=np.int64), "id": rows["id"].to_numpy(dtype=np.int64),
+        **{name: rows[name].to_numpy(dtype=np.float64)
+           for name in ("left", "top", "width", "height")}})
+    published = _mark_excluded(published, excluded, dict(zip(chosen.tolist(), levels.tolist(),
+                                                            strict=True)))
+    return published, excluded
+
+
+def _mark_excluded(table: pd.DataFrame, excluded: pd.DataFrame,
+                   levels: dict[int, int] | None = None) -> pd.DataFrame:
+    """``table`` with the ``excluded`` (frame, id) boxes left out of the gt file: dropped from a
+    'gt' table; in a 'whole' table marked out of view at ``levels[id]`` (default 2) where they
+    were in view."""
+    key = pd.MultiIndex.from_arrays([table["frame"].to_numpy(np.int64),
+                                     table["id"].to_numpy(np.int64)])
+    hit = key.isin(pd.MultiIndex.from_arrays([excluded["frame"].to_numpy(np.int64),
+                                              excluded["id"].to_numpy(np.int64)]))
+    if _kind_of_table(table) == "gt":
+        return table[~hit].reset_index(drop=True)
+    table = table.copy()
+    level = table["id"].map(levels or {}).fillna(2).to_numpy()
+    mark = hit & (table["out_of_view"].to_numpy() == 1)
+    values = table["out_of_view"].to_numpy().copy()
+    values[mark] = level[mark]
+    table["out_of_view"] = values.astype(table["out_of_view"].dtype)
+    return table
 
 
 def _drift_stretches(
@@ -506,7 +623,7 @@ def _normalise_injected(table: pd.DataFrame) -> pd.DataFrame:
             **{name: table[name].astype(np.float64) for name in ("left", "top", "width", "height")},
         }
     )
-    order = {kind: index for index, kind in enumerate(INJECTED_KINDS)}
+    order = {kind: index for index, kind in enumerate(_KIND_ORDER)}
     rank = out["kind"].map(order).astype(np.int64)
     return (
         out.assign(_rank=rank)
@@ -600,9 +717,13 @@ def apply_injection(
     Removed kinds drop the (frame, id) rows they name (if present); added kinds add their boxes
     with the constant attributes of ``kind`` ('gt': 1, 1, -1; 'whole': in view, not occluded and
     the track's category); ``drifted`` rows move the box of their (frame, id), keeping its
-    attributes. Used to keep ``SEQ_gt.txt`` consistent with ``SEQ_gt_whole.txt``.
+    attributes; ``excluded_track`` rows leave a 'gt' table and are marked out of view (level 2)
+    in a 'whole' one. Used to keep ``SEQ_gt.txt`` consistent with ``SEQ_gt_whole.txt``.
     """
     kind = kind or _kind_of_table(clean)
+    excluded = injected[injected["kind"].isin(EXCLUDED_KINDS)]
+    if len(excluded):
+        clean = _mark_excluded(clean, excluded)
     removed = injected[injected["kind"].isin(REMOVED_KINDS)]
     key = pd.MultiIndex.from_arrays(
         [clean["frame"].to_numpy(np.int64), clean["id"].to_numpy(np.int64)]

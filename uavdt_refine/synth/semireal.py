@@ -51,6 +51,7 @@ from uavdt_refine.synth.dataset import (
     write_truth_tables,
 )
 from uavdt_refine.synth.detector import scene_motion_from_tracks, simulate_detections
+from uavdt_refine.synth.families import family as family_named
 from uavdt_refine.synth.inject import InjectionConfig, apply_injection, inject_errors
 
 _OCCLUSION_VISIBILITY = {1: 1.0, 4: 0.85, 3: 0.5, 2: 0.2}
@@ -136,6 +137,7 @@ def build_semireal(
     detection_config=None,
     injection_config: InjectionConfig | None = None,
     progress: Callable[[str], None] | None = None,
+    family: str = "default",
 ) -> Path:
     """Write a UAVDT-layout root without images from real ground truth taken as the truth.
 
@@ -147,7 +149,15 @@ def build_semireal(
     from the boxes, and ``OUT/truth/``. The detector sees each object once: of the boxes that
     annotate one object twice in a frame, one is detected (:func:`one_box_per_object`).
     Deterministic for ``seed``.
+
+    ``family``: the detector and the errors (:mod:`~uavdt_refine.synth.families`), 'default'
+    being the sets above; ``detection_config`` / ``injection_config``, when given, replace the
+    family's.
     """
+    chosen = family_named(family)
+    if family != "default":
+        detection_config = detection_config or chosen.detection
+        injection_config = injection_config or chosen.injection
     source_dir, present = _find_gt_files(gt_dir)
     names = list(sequences) if sequences is not None else list(present)
     require(len(names) > 0, "no sequences to build")
@@ -217,7 +227,8 @@ def build_semireal(
         write_truth_tables(
             root,
             results,
-            f"a semi-real dataset: real ground truth from {source_dir} as the truth, no images",
+            f"a semi-real dataset: real ground truth from {source_dir} as the truth, no images"
+            + ("" if family == "default" else f"; family {family}: {chosen.stands_for}"),
             "Estimated, not measured: translation only, the median frame-to-frame "
             "displacement of the GT boxes (there are no images). It moves the false sources.",
             "",

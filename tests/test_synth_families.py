@@ -1,0 +1,152 @@
+"""The semi-real families (uavdt_refine.synth.families): deterministic, and each doing what it
+stands for. The default family's bytes are pinned by test_synth_digests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_synth_digests import SEMIREAL, tree_digest
+
+from uavdt_refine.formats import IMAGE_HEIGHT, IMAGE_WIDTH, read_gt
+from uavdt_refine.layout import GT_FOLDER, MOTD_FOLDER
+from uavdt_refine.synth import (
+    EXCLUDED_KINDS,
+    FAMILIES,
+    build_semireal,
+    detector_truth_from_whole,
+    read_injected,
+    simulate_detections,
+)
+
+FIXTURE = Path(__file__).parent / "fixtures" / "M0208"
+
+
+def build(out: Path, family: str, seed: int = 1) -> Path:
+    return build_semireal(FIXTURE, out, seed=seed, frame_counts={"M0208": 300}, family=family)
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES))
+def test_each_family_builds_the_same_bytes_for_a_seed(tmp_path, family):
+    first = tree_digest(build(tmp_path / "a", family), FIXTURE.resolve())
+    again = tree_digest(build(tmp_path / "b", family), FIXTURE.resolve())
+    assert first == again
+    if family == "default":
+        assert first == SEMIREAL
+    else:
+        assert first != SEMIREAL
+        assert tree_digest(build(tmp_path / "c", family, seed=2), FIXTURE.resolve()) != first
+
+
+def test_skipped_parked_moves_still_tracks_to_the_whole_file_only(tmp_path):
+    root = build(tmp_path / "semi", "skipped-parked")
+    injected = read_injected(root / "truth" / "injected.csv")
+    excluded = injected[injected["kind"].isin(EXCLUDED_KINDS)]
+    assert set(excluded["kind"]) == {"excluded_track"} and len(excluded)
+    ids = set(excluded["id"])
+    # No other injected error touches those tracks but short runs of missing boxes.
+    others = injected[~injected["kind"].isin(EXCLUDED_KINDS)]
+    assert set(others.loc[others["id"].isin(ids), "kind"]) <= {"missing_box"}
+    published = root / MOTD_FOLDER / GT_FOLDER
+    gt, whole = read_gt(published / "M0208_gt.txt", "gt"), read_gt(
+        published / "M0208_gt_whole.txt", "whole")
+    truth_gt = read_gt(root / "truth" / "GT" / "M0208_gt.txt", "gt")
+    assert not gt["id"].isin(ids).any()
+    kept = whole[whole["id"].isin(ids)]
+    assert len(kept) >= len(excluded)
+    assert set(kept["out_of_view"]) <= {2, 3}
+    # The truth's gt file holds the excluded boxes (and the missing ones of those tracks),
+    # exactly as injected.csv records them.
+    key = ["frame", "id", "left", "top", "width", "height"]
+    truth_rows = truth_gt[truth_gt["id"].isin(ids)][key].reset_index(drop=True)
+    recorded = injected[injected["id"].isin(ids)][key]
+    assert truth_rows.astype(float).equals(
+        recorded.sort_values(["id", "frame"]).reset_index(drop=True).astype(float))
+    # Inside the image, and standing still.
+    inner = ((excluded["left"] > 10) & (excluded["top"] > 10)
+             & (excluded["left"] + excluded["width"] < IMAGE_WIDTH - 10)
+             & (excluded["top"] + excluded["height"] < IMAGE_HEIGHT - 10))
+    assert inner.mean() >= 0.9
+    # Every other box of the published gt file is the default family's.
+    default = build(tmp_path / "default", "default")
+    default_gt = read_gt(default / MOTD_FOLDER / GT_FOLDER / "M0208_gt.txt", "gt")
+    assert default_gt[~default_gt["id"].isin(ids)].reset_index(drop=True).equals(gt)
+
+
+def _fixture_truth() -> pd.DataFrame:
+    return detector_truth_from_whole(read_gt(FIXTURE / "M0208_gt_whole.txt", "whole"))
+
+
+def test_fixed_sources_stay_put_in_the_world_under_camera_motion():
+    frames = 300
+    step = np.array([1.5, -0.4])  # px/frame: the scene pans left-up... then the sources follow
+    motion = np.tile(np.array([[1.0, 0, 0], [0, 1.0, 0]]), (frames, 1, 1))
+    motion[1:, :, 2] = step
+    config = FAMILIES["fixed-sources"].detection
+    detections = simulate_detections(_fixture_truth(), config, 4, (IMAGE_WIDTH, IMAGE_HEIGHT),
+                                     motion, frames=frames)
+    sources = detections[detections["source"] <= -2]
+    assert sources["source"].nunique() >= 20
+    shift = np.cumsum(motion[:, :, 2], axis=0)  # frame 1 -> frame k
+    for _, rows in sources.groupby("source"):
+        frame = rows["frame"].to_numpy()
+        centre = rows[["left", "top"]].to_numpy() + rows[["width", "height"]].to_numpy() / 2
+        world = centre - shift[frame - 1]
+        size = np.sqrt((rows["width"] * rows["height"]).median())
+        assert np.abs(world - np.median(world, axis=0)).max() < 0.15 * size + 1
+        # It moves in the image, and starts and stops away from the image edge.
+        assert np.ptp(centre[:, 0]) > 0.5 * np.ptp(frame)
+        for end in (centre[0], centre[-1]):
+            assert 30 < end[0] < IMAGE_WIDTH - 30 and 30 < end[1] < IMAGE_HEIGHT - 30
+    lives = sources.groupby("source")["frame"].agg(["min", "max"])
+    assert (lives["min"] > 1).all() and (lives["max"] < frames).all()
+    # Scores regardless of size: the small sources score as high as the large ones.
+    size = np.sqrt(sources["width"] * sources["height"])
+    assert sources.loc[size < size.median(), "score"].max() > 0.8
+
+
+def test_tiny_noisy_doubles_big_vehicles_only():
+    truth = _fixture_truth()
+    bus = truth["id"].value_counts().index[0]
+    truth.loc[truth["id"] == bus, "category"] = 3
+    config = FAMILIES["tiny-noisy"].detection
+    detections = simulate_detections(truth, config, 7, (IMAGE_WIDTH, IMAGE_HEIGHT), frames=300)
+    per_frame = detections[detections["source"] >= 0].groupby(["source", "frame"]).size()
+    doubled = per_frame[per_frame > 1]
+    assert set(doubled.index.get_level_values("source")) == {bus}
+    bus_frames = per_frame.loc[bus]
+    assert 0.1 < (bus_frames > 1).mean() < 0.6
+    # The second box is the same object: it overlaps the first, but is not the same box.
+    rows = detections[detections["source"] == bus].set_index("frame")
+    frame = doubled.loc[bus].index[0]
+    a, b = rows.loc[frame, ["left", "top", "width", "height"]].to_numpy()[:2]
+    assert not np.allclose(a, b)
+    assert max(a[0], b[0]) < min(a[0] + a[2], b[0] + b[2])
+    # Tiny objects are found less often than by the default detector.
+    default = simulate_detections(truth, None, 7, (IMAGE_WIDTH, IMAGE_HEIGHT), frames=300)
+    tiny = truth[np.sqrt(truth["width"] * truth["height"]) < 14]
+    if len(tiny):
+        found = pd.MultiIndex.from_frame(tiny[["frame", "id"]])
+
+        def recall(table: pd.DataFrame) -> float:
+            keys = pd.MultiIndex.from_arrays([table["frame"], table["source"]])
+            return found.isin(keys).mean()
+
+        assert recall(detections) < recall(default)
+
+
+def test_synth_cli_takes_a_family(tmp_path):
+    from typer.testing import CliRunner
+
+    from uavdt_refine.cli import app
+
+    result = CliRunner().invoke(app, ["synth", str(tmp_path / "out"), "--from-gt", str(FIXTURE),
+                                      "--family", "skipped-parked", "--seed", "1", "--quiet"])
+    assert result.exit_code == 0, result.output
+    injected = read_injected(tmp_path / "out" / "truth" / "injected.csv")
+    assert "excluded_track" in set(injected["kind"])
+    result = CliRunner().invoke(app, ["synth", str(tmp_path / "bad"), "--from-gt", str(FIXTURE),
+                                      "--family", "nope", "--quiet"])
+    assert result.exit_code == 2
