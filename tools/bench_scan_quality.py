@@ -366,6 +366,11 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
              ("drift", ("drift",), defaults.min_drift_score))
     for name, kinds, threshold in parts:
         rows = flags[flags["kind"].isin(kinds)].reset_index(drop=True)
+        # The scan writes every excluded flag (that kind has no floor): they count at the
+        # default operating point whatever their score, and rank no lower than the floor.
+        excluded = (rows["kind"] == "excluded").to_numpy()
+        rows["score"] = np.where(excluded, np.maximum(rows["score"].to_numpy(), threshold),
+                                 rows["score"].to_numpy())
         truth = {"missing": removed, "removal": added, "drift": drifted}[name]
         truth = truth.reset_index(drop=True)
         runs = error_runs(truth)
