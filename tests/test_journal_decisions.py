@@ -36,7 +36,7 @@ def test_decisions_persist_across_reopen_with_reviewer_and_time(tmp_path):
         assert journal.latest_decision_id() == second
         meta = journal.meta()
         assert meta["flags_sha256"] == "f" * 64 and meta["gt_sha256"] == "g" * 64
-        assert meta["schema"] == 1 and meta["created_at"]
+        assert meta["schema"] == 2 and meta["created_at"]
 
 
 def test_wal_mode_and_full_synchronous(tmp_path):

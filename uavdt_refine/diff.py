@@ -20,6 +20,10 @@ IoU is undefined); the rest are matched by IoU with the Hungarian algorithm
 
 By default the ``SEQ_gt.txt`` files (the evaluation boxes) are compared; ``kind="whole"`` compares
 ``SEQ_gt_whole.txt`` instead.
+
+Track edits (review decisions that rewrite a whole track: keyframes, merge, split, ...) show in
+the box counts as the changes they are; their number per kind comes from the export's
+``PROVENANCE.json`` (when the refined folder has one) and is reported as ``track_edits``.
 """
 
 from __future__ import annotations
@@ -69,6 +73,8 @@ class DatasetDiff:
 
     per_sequence: tuple[SequenceDiff, ...]
     kind: str = "gt"
+    track_edits: tuple[tuple[str, int], ...] = ()
+    """(kind, count) of the track edits the refinement applied, when known (from an export)."""
 
     def total(self) -> SequenceDiff:
         sums = {name: sum(getattr(item, name) for item in self.per_sequence) for name in STATISTICS}
@@ -80,11 +86,14 @@ class DatasetDiff:
 
     def to_dict(self) -> dict:
         """The JSON form: the totals, ``sequences_changed`` and ``per_sequence`` (name -> stats)."""
-        return {
+        data = {
             **self.total().statistics(),
             "sequences_changed": self.sequences_changed,
             "per_sequence": {item.sequence: item.statistics() for item in self.per_sequence},
         }
+        if self.track_edits:
+            data["track_edits"] = dict(self.track_edits)
+        return data
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2) + "\n"
@@ -92,7 +101,8 @@ class DatasetDiff:
     @classmethod
     def from_dict(cls, data: dict, kind: str = "gt") -> DatasetDiff:
         return cls(tuple(SequenceDiff(sequence=name, **stats)
-                         for name, stats in data["per_sequence"].items()), kind)
+                         for name, stats in data["per_sequence"].items()), kind,
+                   tuple(sorted(data.get("track_edits", {}).items())))
 
 
 def _exact_pairs(frames_a: np.ndarray, boxes_a: np.ndarray, frames_b: np.ndarray,
@@ -268,7 +278,23 @@ def diff_gt_dirs(original: str | os.PathLike, refined: str | os.PathLike, kind: 
         table_a = read_gt(path_a, kind) if path_a.is_file() else empty_gt(kind)
         table_b = read_gt(path_b, kind) if path_b.is_file() else empty_gt(kind)
         results.append(diff_tables(table_a, table_b, name, iou_threshold))
-    return DatasetDiff(tuple(results), kind)
+    return DatasetDiff(tuple(results), kind, _provenance_track_edits(refined))
+
+
+def _provenance_track_edits(refined: str | os.PathLike) -> tuple[tuple[str, int], ...]:
+    """The track-edit counts an export recorded in its PROVENANCE.json (none without one)."""
+    path = Path(refined) / "PROVENANCE.json"
+    if not path.is_file():
+        return ()
+    try:
+        counts = json.loads(path.read_text(encoding="utf-8")).get("track_edits", {})
+        return tuple(sorted((str(k), int(v)) for k, v in counts.get("counts", {}).items()))
+    except (ValueError, AttributeError, TypeError):
+        return ()
+
+
+def _track_edit_line(diff: DatasetDiff) -> str:
+    return "track edits: " + ", ".join(f"{kind} {count:,}" for kind, count in diff.track_edits)
 
 
 def _summary_line(item: SequenceDiff) -> str:
@@ -302,6 +328,8 @@ def format_diff_text(diff: DatasetDiff) -> str:
     lines.append(f"       {_detail(total)}")
     if changed:
         lines.append(f"       sequences changed: {' '.join(item.sequence for item in changed)}")
+    if diff.track_edits:
+        lines.append(f"       {_track_edit_line(diff)}")
     return "\n".join(lines) + "\n"
 
 
@@ -323,6 +351,7 @@ def format_diff_markdown(diff: DatasetDiff, title: str = "Refinement diff") -> s
         f"**Total: {_summary_line(total)}** ({_detail(total)}).", "",
         f"Sequences changed ({len(changed)} of {len(diff.per_sequence)}): "
         + (", ".join(changed) if changed else "none") + ".", "",
+        *([f"{_track_edit_line(diff).capitalize()}.", ""] if diff.track_edits else []),
         *rows, "",
     ])
 

@@ -31,7 +31,12 @@ accept drift flag              move the GT box to the flag's proposed box
 edit drift flag                move it to the reviewer's box (and id, if given)
 reject                         nothing
 add / delete / modify          add a box / remove a GT box / change a GT box or its id
+keyframes / merge / split /    a track edit: one decision rewriting a track (see
+reid / delete_range / extend   :mod:`uavdt_refine.track_edits`), applied whole or skipped
 =============================  ==============================================================
+
+A flag's accept / reject / edit is not applied when a later track edit decided that flag, and
+an extend adds the boxes of only those of its flags that no later decision took over.
 
 New boxes get ``gt_whole`` attributes from the reviewer's edit, else ``out_of_view`` 1 (not out of
 view), ``occlusion`` 1 (none) and the flag's category (else the track's, else 1, car).
@@ -76,15 +81,27 @@ from uavdt_refine.formats import (
     read_gt,
     sort_gt,
 )
+from uavdt_refine.refine_state import (
+    ATTRIBUTES,
+    GT_FLAG_COLUMNS,
+    GT_FLAG_DEFAULTS,
+    SequenceState,
+    row_keys,
+    unify,
+)
+from uavdt_refine.track_edits import (
+    TRACK_ACTIONS,
+    explicit_ids,
+    named_flags,
+    needs_fresh_id,
+    plan_track_edit,
+)
 
 PROVENANCE_FILE = "PROVENANCE.json"
 DIFF_JSON_FILE = "diff.json"
 DIFF_MARKDOWN_FILE = "diff.md"
 OUTPUT_GT_FOLDER = "GT"
 AUTO_ACCEPT_REVIEWER = "auto-accept"
-ATTRIBUTES = ("out_of_view", "occlusion", "category")
-GT_FLAG_COLUMNS = ("flag", "flag2", "flag3")
-GT_FLAG_DEFAULTS = (1, 1, -1)
 
 
 @dataclass(frozen=True)
@@ -125,7 +142,7 @@ def gt_relation(gt: pd.DataFrame, whole: pd.DataFrame) -> str:
     boxes with ``out_of_view == 1`` (UAVDT test sequences); 'other': anything else (then new boxes
     enter ``gt`` when not out of view, and existing memberships are kept).
     """
-    in_gt = np.isin(_row_keys(whole), _row_keys(gt))
+    in_gt = np.isin(row_keys(whole), row_keys(gt))
     if len(gt) == len(whole) and in_gt.all():
         return "all"
     if in_gt.sum() == len(gt) and np.array_equal(in_gt, whole["out_of_view"].to_numpy() == 1):
@@ -143,75 +160,12 @@ class SequenceRefinement:
     relation: str
     applied: list[dict[str, Any]] = field(default_factory=list)
     skipped: list[dict[str, Any]] = field(default_factory=list)
+    track_edits: list[dict[str, Any]] = field(default_factory=list)
+    """The track edits applied: decision, action, payload, frames and boxes changed."""
 
     @property
     def changed(self) -> bool:
         return bool(self.applied)
-
-
-def _unify(gt: pd.DataFrame, whole: pd.DataFrame, sequence: str) -> pd.DataFrame:
-    """One row per (frame, id) with the box, the whole attributes, the gt flag columns and
-    membership of each file. Identical coordinates in both files are required."""
-    for table, kind in ((gt, "gt"), (whole, "whole")):
-        duplicated = table.duplicated(["frame", "id"]).to_numpy()
-        if duplicated.any():
-            row = int(np.argmax(duplicated))
-            raise InputError(gt_file_name(sequence, kind), row + 1,
-                             "duplicate (frame, id); cannot apply decisions to it",
-                             f"frame {table['frame'].iat[row]}, id {table['id'].iat[row]}")
-    fast = _unify_nested(gt, whole)
-    if fast is not None:
-        return fast
-    merged = whole.assign(in_whole=True).merge(
-        gt.assign(in_gt=True), on=["frame", "id"], how="outer", suffixes=("", "_gt"), sort=False)
-    both = merged["in_whole"].eq(True).to_numpy() & merged["in_gt"].eq(True).to_numpy()
-    gt_only = merged["in_whole"].isna().to_numpy()
-    for name in BOX_COLUMNS:
-        differs = both & (merged[name].to_numpy() != merged[f"{name}_gt"].to_numpy())
-        if differs.any():
-            row = int(np.argmax(differs))
-            raise InputError(gt_file_name(sequence, "gt"), None,
-                             f"box differs from {gt_file_name(sequence, 'whole')} at the same "
-                             "(frame, id); cannot keep the two files consistent",
-                             f"frame {merged['frame'].iat[row]}, id {merged['id'].iat[row]}")
-        merged.loc[gt_only, name] = merged.loc[gt_only, f"{name}_gt"]
-    return pd.DataFrame({
-        "frame": merged["frame"].to_numpy(np.int64),
-        "id": merged["id"].to_numpy(np.int64),
-        **{name: merged[name].to_numpy(np.float64) for name in BOX_COLUMNS},
-        **{name: merged[name].fillna(-1).to_numpy(np.int64) for name in ATTRIBUTES},
-        **{name: merged[name].fillna(default).to_numpy(np.int64)
-           for name, default in zip(GT_FLAG_COLUMNS, GT_FLAG_DEFAULTS, strict=True)},
-        "in_whole": merged["in_whole"].eq(True).to_numpy(),
-        "in_gt": merged["in_gt"].eq(True).to_numpy(),
-    })
-
-
-def _row_keys(table: pd.DataFrame) -> np.ndarray:
-    """(frame, id) packed into one int64 per row, for fast membership tests."""
-    return (table["frame"].to_numpy(np.int64) << 32) | (table["id"].to_numpy(np.int64) & 0xFFFFFFFF)
-
-
-def _unify_nested(gt: pd.DataFrame, whole: pd.DataFrame) -> pd.DataFrame | None:
-    """The unified table without a join, when ``gt`` is an in-order subset of ``whole`` with
-    identical boxes (true of every real UAVDT sequence); None otherwise."""
-    in_gt = np.isin(_row_keys(whole), _row_keys(gt))
-    if int(in_gt.sum()) != len(gt):
-        return None
-    inside = whole.loc[in_gt]
-    for name in ("frame", "id", *BOX_COLUMNS):
-        if not np.array_equal(inside[name].to_numpy(), gt[name].to_numpy()):
-            return None
-    unified = {"frame": whole["frame"].to_numpy(np.int64), "id": whole["id"].to_numpy(np.int64),
-               **{name: whole[name].to_numpy(np.float64) for name in BOX_COLUMNS},
-               **{name: whole[name].to_numpy(np.int64) for name in ATTRIBUTES}}
-    for name, default in zip(GT_FLAG_COLUMNS, GT_FLAG_DEFAULTS, strict=True):
-        column = np.full(len(whole), default, dtype=np.int64)
-        column[in_gt] = gt[name].to_numpy(np.int64)
-        unified[name] = column
-    unified["in_whole"] = np.ones(len(whole), dtype=bool)
-    unified["in_gt"] = in_gt
-    return pd.DataFrame(unified)
 
 
 @dataclass
@@ -228,71 +182,11 @@ class _Operation:
     locate_box: tuple[float, float, float, float] | None = None
     include: bool = False
     """A ``change`` that also puts the box into ``SEQ_gt.txt`` (an excluded whole-file box)."""
-
-
-class _SequenceState:
-    """The unified table plus an overlay of the rows decisions touched.
-
-    The base table stays in NumPy arrays; only touched keys live in a dict, so applying k
-    decisions in order costs O(k) Python work and one vectorised rebuild at the end.
-    """
-
-    def __init__(self, unified: pd.DataFrame):
-        self.base = unified
-        self.columns = list(unified.columns)
-        self.arrays = {name: unified[name].to_numpy() for name in self.columns}
-        self.frames = self.arrays["frame"]
-        packed = _row_keys(unified)
-        self._order = np.argsort(packed, kind="stable")
-        self._sorted_keys = packed[self._order]
-        self._positions: dict[tuple[int, int], int | None] = {}
-        self.overlay: dict[tuple[int, int], dict[str, Any] | None] = {}
-        self._frame_rows: dict[int, np.ndarray] | None = None
-
-    def position(self, key: tuple[int, int]) -> int | None:
-        """Row of ``key`` in the base table (None if absent), looked up once and cached."""
-        if key not in self._positions:
-            packed = (key[0] << 32) | (key[1] & 0xFFFFFFFF)
-            slot = int(np.searchsorted(self._sorted_keys, packed))
-            found = slot < len(self._sorted_keys) and self._sorted_keys[slot] == packed
-            self._positions[key] = int(self._order[slot]) if found else None
-        return self._positions[key]
-
-    def get(self, key: tuple[int, int]) -> dict[str, Any] | None:
-        if key in self.overlay:
-            row = self.overlay[key]
-            return None if row is None else dict(row)
-        position = self.position(key)
-        if position is None:
-            return None
-        return {name: values[position].item() for name, values in self.arrays.items()}
-
-    def set(self, key: tuple[int, int], row: dict[str, Any] | None) -> None:
-        self.overlay[key] = row
-
-    def keys_in_frame(self, frame: int) -> list[tuple[int, int]]:
-        if self._frame_rows is None:
-            order = np.argsort(self.frames, kind="stable")
-            split = np.flatnonzero(np.diff(self.frames[order])) + 1
-            self._frame_rows = {int(self.frames[chunk[0]]): chunk
-                                for chunk in np.split(order, split) if len(chunk)}
-        ids = self.arrays["id"]
-        keys = [(frame, int(ids[i])) for i in self._frame_rows.get(frame, ())]
-        keys += [key for key in self.overlay if key[0] == frame and self.position(key) is None]
-        return [key for key in keys if self.get(key) is not None]
-
-    def table(self) -> pd.DataFrame:
-        touched = np.zeros(len(self.base), dtype=bool)
-        for key in self.overlay:
-            position = self.position(key)
-            if position is not None:
-                touched[position] = True
-        rows = [row for row in self.overlay.values() if row is not None]
-        kept = self.base.loc[~touched]
-        if not rows:
-            return kept.reset_index(drop=True)
-        added = pd.DataFrame(rows, columns=self.columns).astype(self.base.dtypes.to_dict())
-        return pd.concat([kept, added], ignore_index=True)
+    track_action: str = ""
+    """A ``track`` operation's edit (keyframes, merge, ...); its payload is ``payload``, a
+    split's or an id-less extend's fresh id is ``new_id``, an extend's boxes ``stretch``."""
+    payload: dict[str, Any] = field(default_factory=dict)
+    stretch: list[tuple[int, dict[str, float], int | None]] = field(default_factory=list)
 
 
 def _records(table: pd.DataFrame) -> list[dict[str, Any]]:
@@ -324,6 +218,23 @@ def _track_categories(whole: pd.DataFrame) -> dict[int, int]:
     return dict(zip(best["id"].astype(int), best["category"].astype(int), strict=True))
 
 
+def _owners(decisions: pd.DataFrame) -> dict[int, tuple[int, str]]:
+    """flag_id -> (decision id, action) of the latest decision naming it: its accept / reject /
+    edit, a track edit made from it, an extend covering it."""
+    owners: dict[int, tuple[int, str]] = {}
+    for decision_id, flag_id, action, payload in zip(
+            decisions["decision_id"].tolist(), decisions["flag_id"].tolist(),
+            decisions["action"].tolist(), decisions["payload"].tolist(), strict=True):
+        if action in FLAG_DECISIONS or action in TRACK_ACTIONS:
+            for flag in named_flags(str(action), int(flag_id), payload or {}):
+                if int(decision_id) > owners.get(flag, (0, ""))[0]:
+                    owners[flag] = (int(decision_id), str(action))
+    return owners
+
+
+FLAG_DECISIONS = ("accept", "reject", "edit")
+
+
 def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFrame,
                 gt: pd.DataFrame, config: ExportConfig,
                 skipped: list[dict[str, Any]]) -> list[_Operation]:
@@ -335,13 +246,33 @@ def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFram
     """
     flag_rows = {int(row["flag_id"]): row for row in _records(flags)}
     categories = _track_categories(whole)
+    owners = _owners(decisions)
     pending: list[tuple[str, Any, _Operation]] = []
-    explicit_ids: set[int] = set()
+    explicit: set[int] = set()
 
     for decision in _records(decisions):
         action, payload = str(decision["action"]), dict(decision["payload"] or {})
         decision_id, flag_id = int(decision["decision_id"]), int(decision["flag_id"])
+        owner = owners.get(flag_id, (0, ""))
+        if action in FLAG_DECISIONS and owner[0] > decision_id and owner[1] in TRACK_ACTIONS:
+            continue  # a later track edit decided this flag
         if action == "reject":
+            continue
+        if action in TRACK_ACTIONS:
+            operation = _Operation("track", decision_id, 0, track_action=action,
+                                   payload=payload)
+            explicit.update(explicit_ids(action, payload))
+            if action == "extend":
+                for flag_number in payload["flags"]:
+                    flag = flag_rows.get(int(flag_number))
+                    if flag is None or owners.get(int(flag_number), (0,))[0] != decision_id or \
+                            str(flag["kind"]) not in ADDING_KINDS:
+                        continue
+                    category = int(flag["category"])
+                    operation.stretch.append((int(flag["frame"]), _flag_box(flag),
+                                              category if category in CATEGORY_NAMES else None))
+            pending.append(("fresh" if needs_fresh_id(action, payload) else "fixed",
+                            decision_id, operation))
             continue
         if action in ("accept", "edit"):
             flag = flag_rows.get(flag_id)
@@ -355,7 +286,7 @@ def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFram
             attributes = _payload_attributes(payload) if action == "edit" else {}
             edited_id = int(payload["id"]) if action == "edit" and "id" in payload else None
             if edited_id is not None:
-                explicit_ids.add(edited_id)
+                explicit.add(edited_id)
             if kind == "excluded":
                 # The box is in the whole file already: change it there (in view) and include it.
                 pending.append(("fixed", None, _Operation(
@@ -395,7 +326,7 @@ def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFram
                                        **_payload_attributes(payload)})
             if payload.get("id") is not None:
                 operation.id = int(payload["id"])
-                explicit_ids.add(operation.id)
+                explicit.add(operation.id)
                 pending.append(("fixed", None, operation))
             else:
                 pending.append(("fresh", decision_id, operation))
@@ -405,7 +336,7 @@ def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFram
         elif action == "modify":
             new_id = int(payload["new_id"]) if "new_id" in payload else None
             if new_id is not None:
-                explicit_ids.add(new_id)
+                explicit.add(new_id)
             pending.append(("fixed", None, _Operation(
                 "change", decision_id, int(payload["frame"]), id=int(payload["id"]),
                 box=_payload_box(payload), new_id=new_id)))
@@ -414,7 +345,7 @@ def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFram
                             "reason": f"action {action!r} does not change boxes"})
 
     used = [int(whole["id"].max()) if len(whole) else 0, int(gt["id"].max()) if len(gt) else 0,
-            *explicit_ids]
+            *explicit]
     next_id = max(used) + 1
     fresh: dict[tuple[str, int], int] = {}
     for source, number, _ in sorted((p for p in pending if p[0] != "fixed"),
@@ -424,13 +355,15 @@ def _operations(flags: pd.DataFrame, decisions: pd.DataFrame, whole: pd.DataFram
             next_id += 1
     operations = []
     for source, number, operation in pending:
-        if source != "fixed":
+        if source != "fixed" and operation.kind == "track":
+            operation.new_id = fresh[(source, number)]
+        elif source != "fixed":
             operation.id = fresh[(source, number)]
         operations.append(operation)
     return operations
 
 
-def _locate(state: _SequenceState, operation: _Operation, config: ExportConfig
+def _locate(state: SequenceState, operation: _Operation, config: ExportConfig
             ) -> tuple[int, int] | None:
     if operation.id is not None:
         return (operation.frame, operation.id)
@@ -443,7 +376,34 @@ def _locate(state: _SequenceState, operation: _Operation, config: ExportConfig
     return keys[best] if overlaps[best] >= config.locate_iou else None
 
 
-def _apply(state: _SequenceState, operation: _Operation, relation: str, gt_flags: tuple,
+def _apply_track_edit(state: SequenceState, operation: _Operation, relation: str,
+                      gt_flags: tuple, config: ExportConfig, categories: dict[int, int]
+                      ) -> dict[str, Any] | str:
+    """Apply one track edit whole; its tally, or why it could not be applied (then nothing
+    changed)."""
+    def new_row(frame: int, track: int, box: Mapping[str, float], category: int | None
+                ) -> dict[str, Any]:
+        if category is None:
+            category = categories.get(track, config.default_category)
+        row = {"frame": frame, "id": track, **box, "out_of_view": config.default_out_of_view,
+               "occlusion": config.default_occlusion, "category": category,
+               **dict(zip(GT_FLAG_COLUMNS, gt_flags, strict=True)), "in_whole": True}
+        row["in_gt"] = relation == "all" or row["out_of_view"] == 1
+        return row
+
+    plan = plan_track_edit(operation.track_action, operation.payload, state, new_row=new_row,
+                           fresh_id=operation.new_id, stretch=operation.stretch)
+    if isinstance(plan, str):
+        return plan
+    for key, row in plan.changes.items():
+        state.set(key, row)
+    first, last = plan.frames()
+    operation.frame = first
+    return {"first_frame": first, "last_frame": last, **plan.tally(),
+            **({"new_id": operation.new_id} if operation.new_id is not None else {})}
+
+
+def _apply(state: SequenceState, operation: _Operation, relation: str, gt_flags: tuple,
            config: ExportConfig) -> str | None:
     """Apply one operation; return why it could not be applied, or None."""
     if operation.kind == "add":
@@ -509,29 +469,47 @@ def refine_sequence(sequence: str, gt: pd.DataFrame, whole: pd.DataFrame, flags:
     skipped: list[dict[str, Any]] = []
     if decisions.empty:
         return SequenceRefinement(sequence, gt, whole, relation)
-    flags = flags[flags["flag_id"].isin(decisions["flag_id"].to_numpy())]
+    named = set(decisions["flag_id"].tolist())
+    for action, payload in zip(decisions["action"].tolist(), decisions["payload"].tolist(),
+                               strict=True):
+        if action == "extend":
+            named.update(int(flag) for flag in (payload or {}).get("flags", ()))
+    flags = flags[flags["flag_id"].isin(list(named))]
     flags = flags[flags["sequence"] == sequence]
     flag_kinds = dict(zip(flags["flag_id"].astype(int), flags["kind"].astype(str), strict=True))
     operations = _operations(flags, decisions, whole, gt, config, skipped)
     gt_flags = tuple(int(gt[name].iat[0]) for name in GT_FLAG_COLUMNS) if len(gt) \
         else GT_FLAG_DEFAULTS
-    state = _SequenceState(_unify(gt, whole, sequence))
+    state = SequenceState(unify(gt, whole, sequence))
     by_decision = {int(row["decision_id"]): row for row in _records(decisions)}
+    categories = _track_categories(whole)
+    track_edits = []
     for operation in operations:
-        problem = _apply(state, operation, relation, gt_flags, config)
         decision = by_decision[operation.decision_id]
+        if operation.kind == "track":
+            outcome = _apply_track_edit(state, operation, relation, gt_flags, config,
+                                        categories)
+            problem = outcome if isinstance(outcome, str) else None
+        else:
+            problem = _apply(state, operation, relation, gt_flags, config)
         flag_id = int(decision["flag_id"])
         entry = {"decision_id": operation.decision_id, "action": str(decision["action"]),
                  "flag_id": flag_id, "kind": flag_kinds.get(flag_id, ""),
                  "reviewer": str(decision["reviewer"]), "frame": operation.frame}
         if problem is None:
             applied.append(entry)
+            if operation.kind == "track":
+                track_edits.append({"decision_id": operation.decision_id,
+                                    "action": operation.track_action, "flag_id": flag_id,
+                                    "reviewer": entry["reviewer"],
+                                    "payload": operation.payload, **outcome})
         else:
             skipped.append({**entry, "reason": problem})
     if not applied:
         return SequenceRefinement(sequence, gt, whole, relation, applied, skipped)
     refined_gt, refined_whole = _split(state.table(), gt, whole)
-    return SequenceRefinement(sequence, refined_gt, refined_whole, relation, applied, skipped)
+    return SequenceRefinement(sequence, refined_gt, refined_whole, relation, applied, skipped,
+                              track_edits)
 
 
 # --- the journal side -------------------------------------------------------------------------
@@ -715,7 +693,12 @@ def export_dataset(dataset_root: str | os.PathLike, out_dir: str | os.PathLike,
                 table = refinement.gt if kind == "gt" else refinement.whole
                 (gt_out / path.name).write_text(format_gt(table, kind), encoding="utf-8",
                                                 newline="")
-        diff = DatasetDiff(tuple(statistics), kind="gt")
+        edits = [edit for item in refinements.values() for edit in item.track_edits]
+        edit_counts: dict[str, int] = {}
+        for edit in edits:
+            edit_counts[edit["action"]] = edit_counts.get(edit["action"], 0) + 1
+        diff = DatasetDiff(tuple(statistics), kind="gt",
+                           track_edits=tuple(sorted(edit_counts.items())))
         (building / DIFF_JSON_FILE).write_text(diff.to_json(), encoding="utf-8")
         (building / DIFF_MARKDOWN_FILE).write_text(
             format_diff_markdown(diff, title="Refined UAVDT: changes to SEQ_gt.txt"),
@@ -736,6 +719,10 @@ def export_dataset(dataset_root: str | os.PathLike, out_dir: str | os.PathLike,
             "decisions_skipped": sum(len(item.skipped) for item in refinements.values())
             + len(skipped_globally),
             "skipped_outside_sequences": skipped_globally,
+            "track_edits": {"counts": dict(sorted(edit_counts.items())),
+                            "edits": [{"sequence": name, **edit}
+                                      for name, item in refinements.items()
+                                      for edit in item.track_edits]},
             "sequences": {
                 name: {"gt_relation": item.relation, "changed": item.changed,
                        "applied": _applied_summary(item.applied), "skipped": item.skipped,

@@ -35,7 +35,17 @@ modify      optional   frame, id and any of left, top, width, height, new_id: ch
 note        optional   text
 undo        (copied)   decision_id: that decision no longer counts (the undo row takes the
                        target's flag_id and sequence)
+keyframes,  optional   a track edit (see :mod:`uavdt_refine.track_edits`): one decision
+merge, ...             that changes a whole track and is undone as one
 ==========  =========  ===================================================================
+
+A flag's effective decision is the latest live decision naming it: its accept / reject / edit,
+or a track edit made from it (its ``flag_id``) or covering it (an extend's ``flags``). Track
+edits, like add / delete / modify, count until undone.
+
+Schema versions: 1 (the first release) and 2 (track edits: the ``flag_claims`` view and a
+``current_state`` that includes them). Opening a version-1 journal migrates it to 2 in one
+transaction; its rows are not touched, only the views and ``meta.schema`` change.
 """
 
 from __future__ import annotations
@@ -55,9 +65,10 @@ from typing import Any
 import pandas as pd
 
 from uavdt_refine.layout import check_sequence_name
+from uavdt_refine.track_edits import TRACK_ACTIONS, TrackEditError, validate_track_payload
 
-SCHEMA_VERSION = 1
-ACTIONS = ("accept", "reject", "edit", "add", "delete", "modify", "note", "undo")
+SCHEMA_VERSION = 2
+ACTIONS = ("accept", "reject", "edit", "add", "delete", "modify", "note", "undo") + TRACK_ACTIONS
 FLAG_ACTIONS = ("accept", "reject", "edit")
 GT_ACTIONS = ("add", "delete", "modify")
 BOX_KEYS = ("left", "top", "width", "height")
@@ -89,15 +100,25 @@ CREATE VIEW IF NOT EXISTS live_decisions AS
     SELECT d.* FROM decisions d
     WHERE d.action NOT IN ('undo', 'note')
       AND NOT EXISTS (SELECT 1 FROM decisions u WHERE u.undoes = d.decision_id);
+CREATE VIEW IF NOT EXISTS flag_claims AS
+    SELECT l.flag_id AS claimed, l.decision_id FROM live_decisions l
+    WHERE l.flag_id IS NOT NULL AND l.action NOT IN ('add', 'delete', 'modify')
+    UNION ALL
+    SELECT CAST(j.value AS INTEGER), l.decision_id
+    FROM live_decisions l, json_each(l.payload, '$.flags') j
+    WHERE l.action = 'extend';
 CREATE VIEW IF NOT EXISTS current_state AS
     SELECT decision_id, flag_id, sequence, action, payload, reviewer, decided_at
     FROM live_decisions l
-    WHERE l.action IN ('add', 'delete', 'modify')
-       OR l.decision_id = (SELECT max(o.decision_id) FROM live_decisions o
-                           WHERE o.flag_id = l.flag_id
-                             AND o.action IN ('accept', 'reject', 'edit'))
+    WHERE l.action NOT IN ('accept', 'reject', 'edit')
+       OR l.decision_id = (SELECT max(c.decision_id) FROM flag_claims c
+                           WHERE c.claimed = l.flag_id)
     ORDER BY decision_id;
 """
+
+# Migrations: the statements that take a journal from schema N to N + 1, run in the opening
+# transaction. Rows are never rewritten (the journal is append-only); views may change.
+_MIGRATIONS = {1: ("DROP VIEW IF EXISTS current_state",)}
 
 
 class JournalError(ValueError):
@@ -218,6 +239,11 @@ def validate_decision(action: str, *, sequence: str, flag_id: int | None = None,
         if not isinstance(payload["text"], str) or not payload["text"].strip():
             raise JournalError("note: text must be a non-empty string")
         clean = {"text": payload["text"]}
+    elif action in TRACK_ACTIONS:
+        try:
+            clean = validate_track_payload(action, payload)
+        except TrackEditError as error:
+            raise JournalError(str(error)) from None
     else:  # undo
         _check_keys(payload, action, ("decision_id",), ())
         clean = {"decision_id": _integer(payload, "decision_id", action, 1)}
@@ -318,6 +344,11 @@ class Journal:
                 "SELECT name FROM sqlite_master WHERE type = 'table'")}
             if existed and "meta" not in tables:
                 raise JournalError(f"{self.path}: an SQLite file but not a review journal")
+            if "meta" in tables:
+                # checked before migrating, so a refused journal is left as it was
+                self._check_bindings(dict(cursor.execute("SELECT key, value FROM meta")),
+                                     flags_path, flags_sha256, gt_sha256, dataset_root)
+                self._migrate(cursor)
             for statement in _SCHEMA.split(";\n"):
                 if statement.strip():
                     cursor.execute(statement)
@@ -327,10 +358,11 @@ class Journal:
                           "flags_sha256": flags_sha256, "gt_sha256": gt_sha256,
                           "dataset_root": str(dataset_root), "created_at": _now()}
                 cursor.executemany("INSERT INTO meta (key, value) VALUES (?, ?)", wanted.items())
-                return
-        if meta.get("schema") != str(SCHEMA_VERSION):
-            raise JournalError(f"{self.path}: journal schema {meta.get('schema')!r}, "
-                               f"this version reads schema {SCHEMA_VERSION}")
+
+    def _check_bindings(self, meta: dict[str, str], flags_path: Path, flags_sha256: str,
+                        gt_sha256: str, dataset_root: Path) -> None:
+        if not meta:
+            return
         if meta["flags_sha256"] != flags_sha256:
             raise JournalMismatchError(
                 f"{self.path}: this journal was made for other flags: flags checksum differs "
@@ -341,6 +373,27 @@ class Journal:
                 f"{self.path}: this journal was made for another dataset: ground-truth checksum "
                 f"differs (journal {meta['gt_sha256'][:12]}… for {meta['dataset_root']}, "
                 f"given {gt_sha256[:12]}… for {dataset_root})")
+
+    def _migrate(self, cursor: sqlite3.Cursor) -> None:
+        """Bring an older journal to :data:`SCHEMA_VERSION` inside the opening transaction (a
+        failure rolls everything back); a newer one is refused."""
+        row = cursor.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone()
+        if row is None:
+            return
+        try:
+            version = int(row[0])
+        except ValueError:
+            raise JournalError(f"{self.path}: journal schema {row[0]!r} is not a number") from None
+        if version > SCHEMA_VERSION:
+            raise JournalError(f"{self.path}: journal schema {version}, this version reads "
+                               f"schema {SCHEMA_VERSION} and older; update uavdt-refine")
+        if version == SCHEMA_VERSION:
+            return
+        while version < SCHEMA_VERSION:
+            for statement in _MIGRATIONS[version]:
+                cursor.execute(statement)
+            version += 1
+        cursor.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (str(version),))
 
     def close(self) -> None:
         with self._lock:
@@ -463,16 +516,21 @@ class Journal:
         return table
 
     def effective_decisions(self) -> pd.DataFrame:
-        """The current state: per flag the latest not-undone accept / reject / edit, plus every
-        not-undone add / delete / modify, in decision order (notes and undos excluded).
+        """The current state: per flag the latest not-undone accept / reject / edit (unless a
+        later track edit decided the flag), plus every not-undone add / delete / modify and
+        track edit, in decision order (notes and undos excluded).
         ``flag_id`` is -1 where a decision has none."""
         rows = self._query("SELECT * FROM current_state")
         return _decisions_table(rows, EFFECTIVE_COLUMNS)
 
     def flag_status(self) -> dict[int, str]:
-        """flag_id -> effective action (accept / reject / edit) for every decided flag."""
-        rows = self._query("SELECT flag_id, action FROM current_state "
-                           "WHERE action IN ('accept', 'reject', 'edit')")
+        """flag_id -> effective action for every decided flag: accept / reject / edit, or the
+        track edit (merge, extend, ...) that decided it last."""
+        rows = self._query(
+            "SELECT c.claimed, d.action FROM flag_claims c JOIN decisions d "
+            "ON d.decision_id = c.decision_id "
+            "WHERE c.decision_id = (SELECT max(o.decision_id) FROM flag_claims o "
+            "WHERE o.claimed = c.claimed)")
         return {int(flag_id): action for flag_id, action in rows}
 
 
