@@ -301,3 +301,14 @@ def test_a_journal_from_a_newer_version_is_refused(root, flags, tmp_path):
     connection.close()
     with pytest.raises(JournalError, match="journal schema 3, this version reads schema 2"):
         Journal.open_for(tmp_path / "review.db", flags_path=flags_path, dataset_root=root)
+
+
+def test_a_track_edit_decides_the_flags_it_names(root, flags, tmp_path):
+    journal, _ = journal_for(root, flags, tmp_path)
+    with journal:
+        journal.record("delete_range", reviewer="ann", sequence=SEQ, flag_id=2,
+                       payload={"id": 3, "first": 1, "last": 3, "flags": [2, 1]})
+        assert journal.flag_status() == {1: "delete_range", 2: "delete_range"}
+        with pytest.raises(JournalError, match="flags must be a non-empty list"):
+            journal.record("merge", reviewer="ann", sequence=SEQ,
+                           payload={"id": 1, "other": 2, "flags": []})

@@ -472,7 +472,7 @@ def refine_sequence(sequence: str, gt: pd.DataFrame, whole: pd.DataFrame, flags:
     named = set(decisions["flag_id"].tolist())
     for action, payload in zip(decisions["action"].tolist(), decisions["payload"].tolist(),
                                strict=True):
-        if action == "extend":
+        if action in TRACK_ACTIONS:
             named.update(int(flag) for flag in (payload or {}).get("flags", ()))
     flags = flags[flags["flag_id"].isin(list(named))]
     flags = flags[flags["sequence"] == sequence]

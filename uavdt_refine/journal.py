@@ -106,7 +106,7 @@ CREATE VIEW IF NOT EXISTS flag_claims AS
     UNION ALL
     SELECT CAST(j.value AS INTEGER), l.decision_id
     FROM live_decisions l, json_each(l.payload, '$.flags') j
-    WHERE l.action = 'extend';
+    WHERE l.action NOT IN ('accept', 'reject', 'edit', 'add', 'delete', 'modify');
 CREATE VIEW IF NOT EXISTS current_state AS
     SELECT decision_id, flag_id, sequence, action, payload, reviewer, decided_at
     FROM live_decisions l

@@ -27,6 +27,10 @@ extend        ``flags`` [``id``]: the boxes of these ``missing`` / ``gap`` flags
               stretch) join track ``id``, or one fresh track without an ``id``; on a frame
               where ``id`` already has a box, that box is kept.
 ============  ==========================================================================
+
+Every edit may also carry ``flags``: the flags it decides (the app sends the group of the flag
+it was made from, e.g. all the duplicate flags a merge resolves); for an extend they are its
+stretch.
 """
 
 from __future__ import annotations
@@ -85,11 +89,21 @@ def _keys(payload: Mapping[str, Any], action: str, required: Iterable[str],
         raise TrackEditError(f"{action}: unknown payload keys {', '.join(unknown)}")
 
 
+def _flag_list(payload: Mapping[str, Any], action: str) -> list[int]:
+    flags = payload["flags"]
+    if not isinstance(flags, list) or not flags:
+        raise TrackEditError(f"{action}: flags must be a non-empty list of flag ids")
+    return sorted({_integer({"flag": f}, "flag", action, 0) for f in flags})
+
+
 def validate_track_payload(action: str, payload: Mapping[str, Any]) -> dict[str, Any]:
     """The payload of a track edit, checked and normalised; :class:`TrackEditError` names what
     is wrong."""
     if action not in TRACK_ACTIONS:
         raise TrackEditError(f"unknown track edit {action!r}")
+    if action != "extend" and "flags" in payload:
+        rest = {key: value for key, value in payload.items() if key != "flags"}
+        return {**validate_track_payload(action, rest), "flags": _flag_list(payload, action)}
     if action == "keyframes":
         _keys(payload, action, ("id", "keyframes"))
         items = payload["keyframes"]
@@ -134,19 +148,16 @@ def validate_track_payload(action: str, payload: Mapping[str, Any]) -> dict[str,
                                  f"({clean['first']})")
         return clean
     _keys(payload, action, ("flags",), ("id",))  # extend
-    flags = payload["flags"]
-    if not isinstance(flags, list) or not flags:
-        raise TrackEditError("extend: flags must be a non-empty list of flag ids")
-    clean = {"flags": sorted({_integer({"flag": f}, "flag", action, 0) for f in flags})}
+    clean: dict[str, Any] = {"flags": _flag_list(payload, action)}
     if payload.get("id") is not None:
         clean["id"] = _integer(payload, "id", action)
     return clean
 
 
 def named_flags(action: str, flag_id: int | None, payload: Mapping[str, Any]) -> list[int]:
-    """The flags a decision decides: its own flag, and an extend's stretch."""
+    """The flags a decision decides: its own flag, and a track edit's ``flags``."""
     named = [] if flag_id is None or flag_id < 0 else [int(flag_id)]
-    if action == "extend":
+    if action in TRACK_ACTIONS:
         named += [int(f) for f in payload.get("flags", ()) if int(f) not in named]
     return named
 

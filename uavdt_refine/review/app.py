@@ -31,10 +31,10 @@ import numpy as np
 import pandas as pd
 import viser
 
-from uavdt_refine.flags import ADDING_KINDS, evidence_of
 from uavdt_refine.formats import CATEGORY_NAMES
-from uavdt_refine.journal import Journal, JournalError
+from uavdt_refine.journal import Journal
 from uavdt_refine.layout import DatasetError, check_sequence_name
+from uavdt_refine.review.decisions import DecisionCommands
 from uavdt_refine.review.flagview import (
     ZOOM_MAX,
     ZOOM_MIN,
@@ -51,18 +51,24 @@ from uavdt_refine.review.flagview import (
     zoom_step,
 )
 from uavdt_refine.review.frames import FrameConfig, FrameSource
-from uavdt_refine.review.overlay import OverlayBox, draw_boxes, legend_html
-from uavdt_refine.review.state import STATUS_FILTERS, ReviewData, ReviewState, next_position
+from uavdt_refine.review.overlay import (
+    STATUS_WORDS,
+    OverlayBox,
+    describe_flag,
+    draw_boxes,
+    gt_overlay_boxes,
+    legend_html,
+)
+from uavdt_refine.review.panel import KEYS_HELP, bind, bind_hotkeys, build_controls
+from uavdt_refine.review.state import ReviewData, ReviewState, next_position
+from uavdt_refine.review.track_edit import TrackEditor
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
-CATEGORY_CHOICES = tuple(CATEGORY_NAMES.values()) + ("unknown",)
-CATEGORY_CODES = {name: code for code, name in CATEGORY_NAMES.items()}
-MAX_REVIEWER_LENGTH = 64
-STATUS_WORDS = {"accept": "accepted", "reject": "rejected", "edit": "edited",
-                "undecided": "undecided"}
 ACTION_WORDS = {"accept": "accepted", "reject": "rejected", "edit": "edited", "add": "added a box",
                 "delete": "deleted a GT box", "modify": "changed a GT box", "note": "noted",
-                "undo": "undid"}
+                "undo": "undid", "keyframes": "set keyframes of a track", "merge": "merged tracks",
+                "split": "split a track", "reid": "renamed a track",
+                "delete_range": "deleted frames of a track", "extend": "extended a track"}
 
 
 def default_reviewer() -> str:
@@ -116,9 +122,6 @@ class ReviewConfig:
 
 HOME_CAMERA = ((0.0, 0.0, 10.0), (0.0, 0.0, 0.0))  # position, look-at: the scene is never shown
 FILMSTRIP_SLOTS = 4  # filmstrips kept in the page, so going back to a group sends nothing
-KEYS_HELP = ("Keys (click the page first; Ctrl+K lists them): A accept, R reject, E save edit, "
-             "G accept group, U undo, N / P next / previous flag, J / L previous / next frame "
-             "of the stretch, I / O zoom the flag view in / out.")
 
 
 class ReviewServer:
@@ -222,56 +225,7 @@ class ReviewServer:
 
 
 
-def gt_overlay_boxes(rows: pd.DataFrame, edits: list[dict],
-                     drifted: set[int]) -> list[OverlayBox]:
-    """The GT boxes of one frame as drawn: deleted, modified (at the new place, with a new id if
-    reassigned), added in review, moved by a drift flag (``drifted``: the ids a drift flag that
-    is not rejected would move; drawn dotted at the old place, so the box being corrected is
-    clear next to the flag's box), or as annotated."""
-    deleted = {e["payload"]["id"] for e in edits if e["action"] == "delete"}
-    modified = {e["payload"]["id"]: e["payload"] for e in edits if e["action"] == "modify"}
-    boxes = []
-    for row in rows.itertuples():
-        box = [row.left, row.top, row.width, row.height]
-        if row.id in deleted:
-            boxes.append(OverlayBox(*box, "gt_deleted", f"{row.id} deleted"))
-        elif row.id in modified:
-            change = modified[row.id]
-            box = [change.get(k, v) for k, v in zip(("left", "top", "width", "height"), box,
-                                                     strict=True)]
-            label = f"{row.id}->{change['new_id']}" if "new_id" in change else str(row.id)
-            boxes.append(OverlayBox(*box, "gt_modified", label))
-        elif row.id in drifted:
-            boxes.append(OverlayBox(*box, "gt_drifted", f"{row.id} (drift)"))
-        else:
-            boxes.append(OverlayBox(*box, "gt", str(row.id)))
-    for edit in edits:
-        if edit["action"] == "add":
-            p = edit["payload"]
-            boxes.append(OverlayBox(p["left"], p["top"], p["width"], p["height"], "gt_added",
-                                    f"+{p.get('id', 'new')}"))
-    return boxes
-
-def describe_flag(flag: pd.Series, status: str) -> str:
-    """The caption's words for a flag row: id, kind, score, group, GT id (and, for a duplicate,
-    the GT track whose object it annotates twice) and the review status."""
-    text = (f"flag {int(flag['flag_id'])}: {flag['kind']}, score {flag['score']:.2f}, "
-            f"group {int(flag['group'])}, GT id {int(flag['gt_id'])}")
-    twin = evidence_of(flag).get("twin_id") if flag["kind"] == "duplicate" else None
-    if twin is not None:
-        text += f" (the object of GT id {int(twin)}, annotated twice)"
-    if flag["kind"] == "excluded":
-        evidence = evidence_of(flag)
-        level = {2: "medium", 3: "small"}.get(evidence.get("out_of_view"), "")
-        text += (f" (a box of the whole file marked out of view{f' ({level})' if level else ''}"
-                 f" but {evidence.get('border_distance', 0):.0f} px inside the image, left out "
-                 "of the evaluation file; accepting adds it there as in view; detected in "
-                 f"{100 * evidence.get('support_share', 0):.0f}% of its "
-                 f"{evidence.get('stretch_length', 0)} frames)")
-    return f"{text}, {STATUS_WORDS[status]}"
-
-
-class Session:
+class Session(DecisionCommands):
     """One browser tab: what it shows (sequence, frame, current flag, filters) and its controls.
     Every GUI callback runs under the session's lock, so a tab's view changes one at a time."""
 
@@ -295,6 +249,7 @@ class Session:
         self._filmstrip_serials = [0] * FILMSTRIP_SLOTS  # names the slots' contents in the page
         self._filmstrip_serial = 0
         self._stretches: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.tracks = TrackEditor(self)
 
     # --- building the page -----------------------------------------------------------------
 
@@ -313,69 +268,9 @@ class Session:
             gui.main_panel.dock_right()
             self._hold_camera()
 
-            self.saved = gui.add_markdown("Nothing saved in this tab yet.")
-            self.live = gui.add_markdown("")
-            self.reviewer = gui.add_text("Reviewer", self.app.config.reviewer,
-                                         hint="Name written with every decision of this tab.")
-            with gui.add_folder("Queue"):
-                self.sequence_choice = gui.add_dropdown(
-                    "Sequence", ("all",) + self.data.sequences,
-                    hint="Review one sequence, or the queue of all of them.")
-                kinds = tuple(dict.fromkeys(self.data.kinds.tolist()))
-                self.kind_choice = gui.add_dropdown("Kind", ("all",) + kinds,
-                                                    hint="Show only flags of this kind.")
-                self.status_choice = gui.add_dropdown(
-                    "Status", STATUS_FILTERS, initial_value="undecided",
-                    hint="Show only flags with this review status.")
-                self.position_text = gui.add_markdown("")
-                self.previous_button = gui.add_button("Previous", hint="Previous flag (P)")
-                self.next_button = gui.add_button("Next", hint="Next flag in the queue (N)")
-            with gui.add_folder("Decide"):
-                self.accept_button = gui.add_button("Accept", color="green",
-                                                    hint="The flag is right (A)")
-                self.reject_button = gui.add_button("Reject", color="red",
-                                                    hint="The flag is wrong (R)")
-                self.group_button = gui.add_button(
-                    "Accept group", hint="Accept every flag of this group, e.g. a whole missing "
-                    "track, in one transaction (G)")
-                self.undo_button = gui.add_button("Undo", hint="Undo this tab's last decision, "
-                                                  "or the current flag's decision (U)")
-                self.advance = gui.add_checkbox("Advance after deciding", True)
-            with gui.add_folder("Box"):
-                self.box_fields = [gui.add_number(name, 0.0, step=0.1)
-                                   for name in ("Left", "Top", "Width", "Height")]
-                self.track_id = gui.add_number("Track id", 0, min=0, step=1,
-                                               hint="GT track id for the box; 0: a new id")
-                self.category = gui.add_dropdown("Category", CATEGORY_CHOICES)
-                self.edit_button = gui.add_button(
-                    "Save edit", hint="Accept the flag with the box and track id above (E)")
-                self.add_button = gui.add_button(
-                    "Add box", hint="Add the box above to the GT on the frame shown")
-                self.draw = gui.add_checkbox(
-                    "Draw on canvas", False,
-                    hint="Shows the frame on the scene canvas: shift-drag a rectangle there to "
-                    "fill the box fields")
-            with gui.add_folder("GT box on this frame"):
-                self.gt_choice = gui.add_dropdown("GT id", ("none",))
-                self.new_id = gui.add_number("New id", 1, min=1, step=1)
-                self.delete_button = gui.add_button("Delete GT box", color="red")
-                self.reassign_button = gui.add_button(
-                    "Reassign id", hint="Give this GT box the new id (this frame only)")
-                self.move_button = gui.add_button(
-                    "Move GT box", hint="Set this GT box to the box fields above")
-            with gui.add_folder("Note"):
-                self.note = gui.add_text("Note", "")
-                self.note_button = gui.add_button("Save note")
-            with gui.add_folder("View"):
-                self.frame_slider = gui.add_slider("Frame", 1, 2, 1, 1)
-                self.play = gui.add_checkbox("Play", False)
-                self.show_proposals = gui.add_checkbox("Show proposals", True)
-            with gui.add_folder("Progress"):
-                self.counts_text = gui.add_markdown("")
-            with gui.add_folder("History of this flag"):
-                self.history_text = gui.add_markdown("")
-            self._bind()
-            self._bind_hotkeys()
+            build_controls(self, gui)
+            bind(self)
+            bind_hotkeys(self)
             self.seen_version = self.state.version
             self.goto(next_position(self._mask(), None, +1))
             self.ready = True
@@ -411,65 +306,6 @@ class Session:
             if not (np.allclose(handle.position, position, atol=1e-3)
                     and np.allclose(handle.look_at, look_at, atol=1e-3)):
                 handle.position, handle.look_at = position, look_at
-
-    def _bind(self) -> None:
-        def user(handler: Callable[[], None]) -> Callable[[viser.GuiEvent], None]:
-            # viser also calls update callbacks when the server itself assigns a value; only
-            # a person's action (an event with a client) should do anything.
-            def callback(event: viser.GuiEvent) -> None:
-                if event.client is None:
-                    return
-                self.guarded(handler)
-            return callback
-
-        self.next_button.on_click(user(lambda: self.step_flag(+1)))
-        self.previous_button.on_click(user(lambda: self.step_flag(-1)))
-        self.accept_button.on_click(user(lambda: self.decide_flag("accept")))
-        self.reject_button.on_click(user(lambda: self.decide_flag("reject")))
-        self.edit_button.on_click(user(self.save_edit))
-        self.group_button.on_click(user(self.accept_group))
-        self.undo_button.on_click(user(self.undo))
-        self.add_button.on_click(user(self.add_box))
-        self.delete_button.on_click(user(self.delete_gt))
-        self.reassign_button.on_click(user(self.reassign_gt))
-        self.move_button.on_click(user(self.move_gt))
-        self.note_button.on_click(user(self.save_note))
-        self.sequence_choice.on_update(user(self.sequence_changed))
-        self.kind_choice.on_update(user(self.filters_changed))
-        self.status_choice.on_update(user(self.filters_changed))
-        self.frame_slider.on_update(user(lambda: self.show_frame(int(self.frame_slider.value))))
-        self.show_proposals.on_update(user(self.render))
-        self.zoom.on_update(user(lambda: self.set_zoom(float(self.zoom.value))))
-        self.stretch_frames.on_click(user(self.stretch_frame_chosen))
-        self.draw.on_update(user(self.draw_changed))
-        for handle in (*self.box_fields, self.track_id):
-            handle.on_update(user(self.render))
-
-        @self.client.scene.on_rect_select(modifier="shift")
-        def _(event: viser.SceneRectSelectEvent) -> None:
-            with self.lock:
-                if self.drawing:
-                    self.rectangle_drawn(event.screen_min, event.screen_max)
-
-    def _bind_hotkeys(self) -> None:
-        """Keyboard shortcuts through viser's command palette (Ctrl/Cmd+K lists them)."""
-        shortcuts = (("Accept flag", "A", lambda: self.decide_flag("accept")),
-                     ("Reject flag", "R", lambda: self.decide_flag("reject")),
-                     ("Next flag", "N", lambda: self.step_flag(+1)),
-                     ("Previous flag", "P", lambda: self.step_flag(-1)),
-                     ("Save edit", "E", self.save_edit),
-                     ("Accept group", "G", self.accept_group),
-                     ("Undo", "U", self.undo),
-                     ("Zoom in (flag view)", "I", lambda: self.step_zoom(+1)),
-                     ("Zoom out (flag view)", "O", lambda: self.step_zoom(-1)),
-                     ("Previous frame of the stretch", "J", lambda: self.step_stretch(-1)),
-                     ("Next frame of the stretch", "L", lambda: self.step_stretch(+1)))
-        for label, key, handler in shortcuts:
-            command = self.client.gui.add_command(label, hotkey=key)
-
-            def triggered(_event: object, handler: Callable[[], None] = handler) -> None:
-                self.guarded(handler)
-            command.on_trigger(triggered)
 
     def guarded(self, handler: Callable[[], None]) -> None:
         """Run a user action under the tab's lock; a bad value from the browser (a forged
@@ -508,6 +344,7 @@ class Session:
             track = int(box["id"]) if box is not flag and "id" in box else int(flag["gt_id"])
             self.track_id.value = max(0, track)
             self.category.value = CATEGORY_NAMES.get(int(flag["category"]), "unknown")
+            self.tracks.flag_shown(flag)
         self.render()
         self._sync_slider()
         self._prefetch()
@@ -612,7 +449,7 @@ class Session:
         flagged = [data.flag(int(position)) for position in data.flags_at(sequence, frame)]
         drifted = {int(f["gt_id"]) for f in flagged if f["kind"] == "drift" and (
             state.effective_for(int(f["flag_id"])) or {}).get("action") != "reject"}
-        boxes += gt_overlay_boxes(data.gt(sequence).rows(frame), edits, drifted)
+        boxes += gt_overlay_boxes(state.gt_rows_at(sequence, frame), edits, drifted)
         current = self._flag()
         current_id = -1 if current is None or thumbnail else int(current["flag_id"])
         for flag in flagged:
@@ -624,16 +461,22 @@ class Session:
             # Excluded boxes (whole-file boxes the evaluation file leaves out) in their own
             # colour; a rejected flag of any kind is grey.
             base = "excluded" if flag["kind"] == "excluded" else "flag"
-            style = base if decided is None else (
-                "flag_reject" if decided["action"] == "reject" else f"{base}_{decided['action']}")
+            # a flag decided by a track edit is drawn as accepted
+            status = None if decided is None else (
+                decided["action"] if decided["action"] in STATUS_WORDS else "track")
+            style = base if status is None else (
+                "flag_reject" if status == "reject" else
+                f"{base}_{'accept' if status == 'track' else status}")
             label = f"f{flag_id}"
             if flag_id == current_id:
                 style = "current"
                 label = f"flag {flag_id} {flag['kind']}"
-                if decided is not None:
-                    label += f" ({STATUS_WORDS[decided['action']]})"
+                if status is not None:
+                    label += f" ({STATUS_WORDS[status]})"
             boxes.append(OverlayBox(float(box["left"]), float(box["top"]), float(box["width"]),
                                     float(box["height"]), style, label, flag_id))
+        if not thumbnail:
+            boxes += self.tracks.draft_boxes(sequence, frame)
         draft = [float(handle.value) for handle in self.box_fields]
         if not thumbnail and draft[2] > 0 and draft[3] > 0 and \
                 not self._draft_matches_flag(draft):
@@ -767,7 +610,8 @@ class Session:
             edits = tuple(e["decision_id"] for e in self.state.gt_edits_at(sequence, frame))
             return flags, edits
         return (int(flag["group"]), bool(self.show_proposals.value), tuple(requests),
-                tuple(decided(request[1]) for request in requests))
+                tuple(decided(request[1]) for request in requests),
+                tuple(e["decision_id"] for e in self.state.track_edits_in(sequence)))
 
     def _filmstrip_slot(self, flag: pd.Series, keep: int | None = None) -> int:
         """The slot holding the filmstrip of a flag's group, filled now if none does (in the
@@ -927,160 +771,6 @@ class Session:
                            f"{target} (#{int(last['decision_id'])})"
                            + (f" and {len(others) - 1} more" if len(others) > 1 else ""))
             self.render()
-
-    # --- decisions ---------------------------------------------------------------------------
-
-    def _record(self, decisions: list[dict], what: str) -> list[int] | None:
-        """Commit decisions; report them as saved only once the journal returned."""
-        reviewer = self.reviewer.value.strip()
-        if len(reviewer) > MAX_REVIEWER_LENGTH:
-            self.saved.content = f"**Not saved**: reviewer name longer than {MAX_REVIEWER_LENGTH}"
-            return None
-        self.saved.content = "Saving..."
-        try:
-            ids = self.app.journal.record_many(decisions, reviewer=reviewer)
-        except JournalError as error:
-            self.saved.content = f"**Not saved**: {html.escape(str(error))}"
-            return None
-        self.own_ids.update(ids)
-        self.undo_stack += [(decision_id, what) for decision_id in ids]
-        self.state.refresh()
-        self._say_saved(ids, what)
-        self.app.news_arrived()
-        return ids
-
-    def _after_decision(self) -> None:
-        if self.advance.value and self.position is not None:
-            position = next_position(self._mask(), self.position, +1)
-            if position is not None:
-                self.goto(position)
-                return
-        self.render()
-
-    def decide_flag(self, action: str) -> None:
-        flag = self._flag()
-        if flag is None:
-            self._say_live("Select a flag first.")
-            return
-        flag_id = int(flag["flag_id"])
-        if self._record([{"action": action, "sequence": str(flag["sequence"]),
-                          "flag_id": flag_id}], f"{action} flag {flag_id}"):
-            self._after_decision()
-
-    def _box_payload(self) -> dict:
-        payload = dict(zip(("left", "top", "width", "height"),
-                           (float(h.value) for h in self.box_fields), strict=True))
-        if int(self.track_id.value) > 0:
-            payload["id"] = int(self.track_id.value)
-        if self.category.value in CATEGORY_CODES:
-            payload["category"] = CATEGORY_CODES[self.category.value]
-        return payload
-
-    def save_edit(self) -> None:
-        flag = self._flag()
-        if flag is None:
-            self._say_live("Select a flag first.")
-            return
-        if flag["kind"] not in ADDING_KINDS + ("drift",):
-            self.saved.content = (f"**Not saved**: a {flag['kind']} flag removes a GT box; "
-                                  "accept or reject it, or change the GT box below")
-            return
-        flag_id = int(flag["flag_id"])
-        if self._record([{"action": "edit", "sequence": str(flag["sequence"]),
-                          "flag_id": flag_id, "payload": self._box_payload()}],
-                        f"edit flag {flag_id}"):
-            self._after_decision()
-
-    def accept_group(self) -> None:
-        flag = self._flag()
-        if flag is None:
-            self._say_live("Select a flag first.")
-            return
-        positions = self.data.group_positions(int(flag["group"]))
-        todo = [int(p) for p in positions if self.state.status_of(int(p)) != "accept"]
-        if not todo:
-            self._say_live(f"Group {int(flag['group'])} is already accepted.")
-            return
-        decisions = [{"action": "accept", "sequence": str(self.data.flag(p)["sequence"]),
-                      "flag_id": int(self.data.flag_ids[p])} for p in todo]
-        if self._record(decisions, f"accept group {int(flag['group'])} ({len(todo)} flags)"):
-            self._after_decision()
-
-    def undo(self) -> None:
-        history = self.app.journal.history()
-        undone = set(history.loc[history["undone"], "decision_id"])
-        while self.undo_stack and self.undo_stack[-1][0] in undone:
-            self.undo_stack.pop()
-        target = None
-        if self.undo_stack:
-            target = self.undo_stack[-1]
-        elif self.position is not None:
-            decided = self.state.effective_for(int(self.data.flag_ids[self.position]))
-            if decided is not None:
-                target = (int(decided["decision_id"]), f"{decided['action']} flag "
-                          f"{int(decided['flag_id'])}")
-        if target is None:
-            self._say_live("Nothing to undo.")
-            return
-        row = history.loc[history["decision_id"] == target[0]].iloc[0]
-        if self._record([{"action": "undo", "sequence": str(row["sequence"]),
-                          "payload": {"decision_id": target[0]}}],
-                        f"undo #{target[0]} ({target[1]})"):
-            self.undo_stack = [item for item in self.undo_stack if item[0] != target[0]]
-            self.undo_stack.pop()  # the undo itself is not undoable from the stack
-            self.render()
-
-    def add_box(self) -> None:
-        payload = {"frame": self.frame, **self._box_payload()}
-        if self._record([{"action": "add", "sequence": self.sequence, "payload": payload}],
-                        f"add box on {self.sequence} frame {self.frame}"):
-            self.render()
-
-    def _chosen_gt(self) -> int | None:
-        choice = self.gt_choice.value
-        if choice == "none":
-            self._say_live("No GT box on this frame.")
-            return None
-        return int(choice)
-
-    def _gt_decision(self, payload: dict, what: str, action: str) -> None:
-        if self._record([{"action": action, "sequence": self.sequence,
-                          "payload": {"frame": self.frame, **payload}}], what):
-            self.render()
-
-    def delete_gt(self) -> None:
-        gt_id = self._chosen_gt()
-        if gt_id is not None:
-            self._gt_decision({"id": gt_id}, f"delete GT {gt_id} on frame {self.frame}",
-                              "delete")
-
-    def reassign_gt(self) -> None:
-        gt_id = self._chosen_gt()
-        if gt_id is not None:
-            new_id = int(self.new_id.value)
-            self._gt_decision({"id": gt_id, "new_id": new_id},
-                              f"GT {gt_id} -> id {new_id} on frame {self.frame}", "modify")
-
-    def move_gt(self) -> None:
-        gt_id = self._chosen_gt()
-        if gt_id is not None:
-            box = {k: v for k, v in self._box_payload().items()
-                   if k in ("left", "top", "width", "height")}
-            self._gt_decision({"id": gt_id, **box}, f"move GT {gt_id} on frame {self.frame}",
-                              "modify")
-
-    def save_note(self) -> None:
-        text = self.note.value.strip()
-        if not text:
-            self._say_live("Write a note first.")
-            return
-        flag = self._flag()
-        flag_id = None if flag is None else int(flag["flag_id"])
-        sequence = self.sequence if flag is None else str(flag["sequence"])
-        if self._record([{"action": "note", "sequence": sequence, "flag_id": flag_id,
-                          "payload": {"text": text}}], "note"):
-            self.note.value = ""
-            self._render_history()
 
     # --- drawing on the scene canvas ---------------------------------------------------------
 

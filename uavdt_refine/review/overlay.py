@@ -16,8 +16,13 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import pandas as pd
 
+from uavdt_refine.flags import evidence_of
 from uavdt_refine.review.frames import DisplayFrame
+
+STATUS_WORDS = {"accept": "accepted", "reject": "rejected", "edit": "edited",
+                "track": "fixed by a track edit", "undecided": "undecided"}
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,9 @@ STYLES: dict[str, BoxStyle] = {
     "excluded_edit": BoxStyle("#06b6d4", 1.8, None, "none", "edited excluded box"),
     "current": BoxStyle("#ff2bd6", 3.0, None, "none", "current flag"),
     "draft": BoxStyle("#ffffff", 2.0, "4 2", "none", "box in the edit fields"),
+    "keyframe": BoxStyle("#facc15", 2.2, None, "none", "track-edit keyframe (draft)"),
+    "interpolated": BoxStyle("#facc15", 1.6, "3 2", "none",
+                             "track-edit box interpolated between keyframes (draft)"),
     "crop_area": BoxStyle("#ffffff", 1.0, None, "none", "area in the flag view"),
 }
 
@@ -109,7 +117,8 @@ def overlay_html(frame: DisplayFrame, boxes: list[OverlayBox], caption: str = ""
 
 def legend_html(styles: tuple[str, ...] = ("current", "flag", "flag_accept", "flag_reject",
                                            "excluded", "gt", "gt_added", "gt_deleted",
-                                           "gt_drifted", "proposal", "ignore")) -> str:
+                                           "gt_drifted", "proposal", "ignore", "keyframe",
+                                           "interpolated")) -> str:
     """A one-line legend of the box colours."""
     items = []
     for name in styles:
@@ -149,3 +158,69 @@ def draw_boxes(image_rgb: np.ndarray, boxes: list[OverlayBox], source_width: int
             cv2.putText(out, box.label, (first[0], max(12, first[1] - 3)),
                         cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
     return out[:, :, ::-1]
+
+
+def gt_overlay_boxes(rows: pd.DataFrame, edits: list[dict],
+                     drifted: set[int]) -> list[OverlayBox]:
+    """The GT boxes of one frame as drawn: deleted, modified (at the new place, with a new id if
+    reassigned), added in review, moved by a drift flag (``drifted``: the ids a drift flag that
+    is not rejected would move; drawn dotted at the old place, so the box being corrected is
+    clear next to the flag's box), or as annotated. ``rows`` may carry the ``change`` and
+    ``old_id`` of track edits (:meth:`ReviewState.gt_rows_at`)."""
+    deleted = {e["payload"]["id"] for e in edits if e["action"] == "delete"}
+    modified = {e["payload"]["id"]: e["payload"] for e in edits if e["action"] == "modify"}
+    tracked = "change" in rows.columns
+    boxes = []
+    for row in rows.itertuples():
+        box = [row.left, row.top, row.width, row.height]
+        name = track_label(row.id)
+        change = row.change if tracked else ""
+        if change == "deleted":
+            boxes.append(OverlayBox(*box, "gt_deleted", f"{name} deleted"))
+        elif change == "added":
+            boxes.append(OverlayBox(*box, "gt_added", f"+{name}"))
+        elif row.id in deleted:
+            boxes.append(OverlayBox(*box, "gt_deleted", f"{name} deleted"))
+        elif row.id in modified:
+            change = modified[row.id]
+            box = [change.get(k, v) for k, v in zip(("left", "top", "width", "height"), box,
+                                                     strict=True)]
+            label = f"{name}->{change['new_id']}" if "new_id" in change else name
+            boxes.append(OverlayBox(*box, "gt_modified", label))
+        elif change == "modified":
+            label = name if row.old_id == row.id else f"{row.old_id}->{name}"
+            boxes.append(OverlayBox(*box, "gt_modified", label))
+        elif row.id in drifted:
+            boxes.append(OverlayBox(*box, "gt_drifted", f"{name} (drift)"))
+        else:
+            boxes.append(OverlayBox(*box, "gt", name))
+    for edit in edits:
+        if edit["action"] == "add":
+            p = edit["payload"]
+            boxes.append(OverlayBox(p["left"], p["top"], p["width"], p["height"], "gt_added",
+                                    f"+{p.get('id', 'new')}"))
+    return boxes
+
+
+def track_label(track: int) -> str:
+    """A track id as drawn: ids a track edit creates (placeholders above 1e6) read "new"."""
+    return "new" if track >= 1_000_000 else str(int(track))
+
+
+def describe_flag(flag: pd.Series, status: str) -> str:
+    """The caption's words for a flag row: id, kind, score, group, GT id (and, for a duplicate,
+    the GT track whose object it annotates twice) and the review status."""
+    text = (f"flag {int(flag['flag_id'])}: {flag['kind']}, score {flag['score']:.2f}, "
+            f"group {int(flag['group'])}, GT id {int(flag['gt_id'])}")
+    twin = evidence_of(flag).get("twin_id") if flag["kind"] == "duplicate" else None
+    if twin is not None:
+        text += f" (the object of GT id {int(twin)}, annotated twice)"
+    if flag["kind"] == "excluded":
+        evidence = evidence_of(flag)
+        level = {2: "medium", 3: "small"}.get(evidence.get("out_of_view"), "")
+        text += (f" (a box of the whole file marked out of view{f' ({level})' if level else ''}"
+                 f" but {evidence.get('border_distance', 0):.0f} px inside the image, left out "
+                 "of the evaluation file; accepting adds it there as in view; detected in "
+                 f"{100 * evidence.get('support_share', 0):.0f}% of its "
+                 f"{evidence.get('stretch_length', 0)} frames)")
+    return f"{text}, {STATUS_WORDS[status]}"

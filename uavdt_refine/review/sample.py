@@ -9,6 +9,11 @@ of error the scan looks for, and the flags point at them:
 * ``out_of_span``: a GT track that goes on after its vehicle left the picture;
 * ``spurious``: a GT track with no vehicle under it at all.
 
+With ``track_errors=True`` two errors that track edits fix are added: track 4's annotation stops
+halfway though its vehicle drives on (a ``missing`` stretch without a GT id: extend it onto
+track 4), and track 7 annotates vehicle 1 a second time on frames 5-14 (``duplicate`` flags with
+``twin_id`` 1: merge track 7 into 1).
+
 Every frame has a colour patch in its top-left corner that encodes the frame number
 (:func:`frame_code_colour`), so a browser test can tell from the pixels which frame is on screen.
 """
@@ -64,7 +69,7 @@ def _box(track: dict, frame: int) -> tuple[float, float, float, float]:
 def write_review_sample(out: str | os.PathLike, *, sequences: tuple[str, ...] = ("M0101", "M0102"),
                         frames: int = 30, images: bool = True, width: int = 1024,
                         height: int = 540, proposals: bool = True, detail: float = 0.0,
-                        seed: int = 0) -> ReviewSample:
+                        seed: int = 0, track_errors: bool = False) -> ReviewSample:
     """Write OUT/dataset (UAVDT layout) and OUT/scan/flags.parquet (+ proposals.parquet).
 
     ``detail`` adds per-pixel noise of that amplitude (grey levels) to the road, so the JPEGs
@@ -88,7 +93,12 @@ def write_review_sample(out: str | os.PathLike, *, sequences: tuple[str, ...] = 
         gap = range(frames // 3, frames // 3 + 3)  # track 2 absent from the GT here
         leaves = frames - 4  # track 3's vehicle is gone from this frame on; its GT goes on
         gt_rows = []
+        cut = frames // 2 if track_errors else frames + 1  # track 4's GT ends here
+        twin = range(5, 15) if track_errors else range(0)  # track 7 doubles vehicle 1
         for frame in range(1, frames + 1):
+            if frame in twin:
+                left, top, w, h = _box(tracks[0], frame)
+                gt_rows.append((frame, 7, left + 1, top + 1, w, h))
             for track in tracks:
                 box = _box(track, frame)
                 visible = track["id"] in on_screen and not (track["id"] == 3 and frame >= leaves)
@@ -99,7 +109,8 @@ def write_review_sample(out: str | os.PathLike, *, sequences: tuple[str, ...] = 
                         proposal_rows.append((sequence, frame, 100 + track["id"],
                                               *(np.array(box) + jitter * [1, 1, 0.3, 0.3]),
                                               float(rng.uniform(0.55, 0.95)), 1))
-                if track["id"] in annotated and not (track["id"] == 2 and frame in gap):
+                if track["id"] in annotated and not (track["id"] == 2 and frame in gap) \
+                        and not (track["id"] == 4 and frame > cut):
                     gt_rows.append((frame, track["id"], *box))
         gt = pd.DataFrame(gt_rows, columns=["frame", "id", "left", "top", "width", "height"])
         gt = sort_gt(gt)
@@ -117,6 +128,9 @@ def write_review_sample(out: str | os.PathLike, *, sequences: tuple[str, ...] = 
                      ("gap", 2, gap, 2, 102, 0.7),
                      ("out_of_span", 3, range(leaves, frames + 1), 3, -1, 0.6),
                      ("spurious", 5, range(1, frames // 3), 5, -1, 0.45))
+        if track_errors:
+            stretches += (("missing", 4, range(cut + 1, min(cut + 41, frames + 1)), -1, 104, 0.9),
+                          ("duplicate", 1, twin, 7, -1, 0.95))
         for kind, track_id, stretch, gt_id, proposal, base_score in stretches:
             group += 1
             for frame in stretch:
@@ -127,7 +141,8 @@ def write_review_sample(out: str | os.PathLike, *, sequences: tuple[str, ...] = 
                     "gt_id": gt_id, "proposal_id": proposal, "group": group,
                     "score": float(np.clip(base_score + rng.normal(0, 0.04), 0, 1)),
                     "category": 1,
-                    "evidence": json.dumps({"track_length": len(stretch), "rule": kind}),
+                    "evidence": json.dumps({"track_length": len(stretch), "rule": kind,
+                                            **({"twin_id": 1} if kind == "duplicate" else {})}),
                 })
         if images:
             _write_frames(root / IMAGES_FOLDER / sequence, tracks, on_screen, leaves, frames,

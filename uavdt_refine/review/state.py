@@ -18,15 +18,19 @@ import numpy as np
 import pandas as pd
 
 from sftrack.io import InputError
-from uavdt_refine.flags import read_flags
+from uavdt_refine.flags import ADDING_KINDS, read_flags
 from uavdt_refine.formats import empty_gt, read_gt
 from uavdt_refine.journal import FLAG_ACTIONS, GT_ACTIONS, Journal
 from uavdt_refine.layout import DatasetRoot, open_dataset
+from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags, plan_track_edit
 
 PROPOSAL_COLUMNS = ("sequence", "frame", "track_id", "left", "top", "width", "height", "score",
                     "category")
-STATUSES = ("undecided",) + FLAG_ACTIONS
-STATUS_FILTERS = ("all", "undecided", "decided", "accept", "reject", "edit")
+STATUSES = ("undecided",) + FLAG_ACTIONS + ("track",)
+STATUS_FILTERS = ("all", "undecided", "decided", "accept", "reject", "edit", "track")
+FRESH_ID_BASE = 1_000_000
+"""Ids drawn for tracks a track edit creates (export picks the real fresh id); shown as "new"."""
+BOX = ["left", "top", "width", "height"]
 
 
 class FrameIndex:
@@ -58,6 +62,53 @@ def read_proposals(path: str | os.PathLike) -> pd.DataFrame:
     table = table[list(PROPOSAL_COLUMNS)].copy()
     table["sequence"] = table["sequence"].astype("string")
     return table
+
+
+class TrackTable:
+    """A sequence's GT boxes as a dict by (frame, id), for drawing the effect of track edits
+    (the interface :func:`~uavdt_refine.track_edits.plan_track_edit` works on)."""
+
+    def __init__(self, table: pd.DataFrame):
+        frames, ids = table["frame"].tolist(), table["id"].tolist()
+        boxes = table[BOX].to_numpy(np.float64).tolist()
+        self.original = {(f, i): box for f, i, box in zip(frames, ids, boxes, strict=True)}
+        self.rows = {key: {"frame": key[0], "id": key[1], **dict(zip(BOX, box, strict=True)),
+                           "old_id": key[1]} for key, box in self.original.items()}
+        self.by_track: dict[int, set[int]] = {}
+        for frame, track in self.rows:
+            self.by_track.setdefault(track, set()).add(frame)
+
+    def get(self, key: tuple[int, int]) -> dict | None:
+        row = self.rows.get(key)
+        return None if row is None else dict(row)
+
+    def keys_of_track(self, track: int) -> list[tuple[int, int]]:
+        return [(frame, track) for frame in sorted(self.by_track.get(track, ()))]
+
+    def set(self, key: tuple[int, int], row: dict | None) -> None:
+        if row is None:
+            self.rows.pop(key, None)
+            self.by_track.get(key[1], set()).discard(key[0])
+        else:
+            self.rows[key] = row
+            self.by_track.setdefault(key[1], set()).add(key[0])
+
+    def drawn(self) -> pd.DataFrame:
+        """Every box with how review changed it (``change``: '', added, modified, deleted;
+        ``old_id``: the id it had)."""
+        rows, kept = [], set()
+        for row in self.rows.values():
+            origin = (row["frame"], row["old_id"])
+            before = self.original.get(origin)
+            kept.add(origin)
+            change = "added" if before is None else (
+                "modified" if row["id"] != row["old_id"] or
+                [row[k] for k in BOX] != before else "")
+            rows.append({**row, "change": change})
+        rows += [{"frame": f, "id": i, **dict(zip(BOX, box, strict=True)), "old_id": i,
+                  "change": "deleted"} for (f, i), box in self.original.items()
+                 if (f, i) not in kept]
+        return pd.DataFrame(rows, columns=["frame", "id", *BOX, "old_id", "change"])
 
 
 class ReviewData:
@@ -174,6 +225,8 @@ class ReviewState:
         self.version = 0
         self._effective_flag: dict[int, dict] = {}
         self._gt_edits: dict[tuple[str, int], list[dict]] = {}
+        self._track_edits: dict[str, list[dict]] = {}
+        self._tracked: dict[str, FrameIndex] = {}
         self._lock = threading.Lock()
         self._no_news = journal.history(since=2**62)
         self.refresh()
@@ -187,20 +240,27 @@ class ReviewState:
             news = self.journal.history(since=self.version)
             effective = self.journal.effective_decisions()
             status = np.zeros(len(self.data), dtype=np.int8)
-            effective_flag, gt_edits = {}, {}
+            effective_flag, gt_edits, track_edits = {}, {}, {}
             known = self.data._position
             for row in effective.itertuples(index=False):
                 record = {"decision_id": row.decision_id, "flag_id": row.flag_id,
                           "action": row.action, "payload": row.payload,
-                          "reviewer": row.reviewer, "decided_at": row.decided_at}
-                if row.action in FLAG_ACTIONS:
-                    if row.flag_id in known.index:
-                        status[known[row.flag_id]] = STATUSES.index(row.action)
-                        effective_flag[int(row.flag_id)] = record
+                          "reviewer": row.reviewer, "decided_at": row.decided_at,
+                          "sequence": str(row.sequence)}
+                if row.action in FLAG_ACTIONS or row.action in TRACK_ACTIONS:
+                    # in decision order, so the latest decision naming a flag is its status
+                    code = STATUSES.index(row.action if row.action in FLAG_ACTIONS else "track")
+                    for flag_id in named_flags(row.action, int(row.flag_id), row.payload):
+                        if flag_id in known.index:
+                            status[known[flag_id]] = code
+                            effective_flag[flag_id] = record
+                if row.action in TRACK_ACTIONS:
+                    track_edits.setdefault(str(row.sequence), []).append(record)
                 elif row.action in GT_ACTIONS:
                     gt_edits.setdefault((str(row.sequence), int(row.payload["frame"])),
                                         []).append(record)
             self.status, self._effective_flag, self._gt_edits = status, effective_flag, gt_edits
+            self._track_edits, self._tracked = track_edits, {}
             self.version = int(news["decision_id"].max()) if len(news) else latest
             return news
 
@@ -210,6 +270,47 @@ class ReviewState:
     def effective_for(self, flag_id: int) -> dict | None:
         """The effective accept / reject / edit of a flag (None if undecided)."""
         return self._effective_flag.get(int(flag_id))
+
+    def gt_rows_at(self, sequence: str, frame: int) -> pd.DataFrame:
+        """The GT boxes of one frame as the track edits left them: with ``change`` and
+        ``old_id`` columns when the sequence has track edits (see :meth:`TrackTable.drawn`)."""
+        with self._lock:
+            edits = self._track_edits.get(sequence)
+            if not edits:
+                return self.data.gt(sequence).rows(frame)
+            if sequence not in self._tracked:
+                self._tracked[sequence] = FrameIndex(self._apply_track_edits(sequence, edits))
+            return self._tracked[sequence].rows(frame)
+
+    def track_edits_in(self, sequence: str) -> list[dict]:
+        """Effective track edits of a sequence, in decision order."""
+        return list(self._track_edits.get(sequence, ()))
+
+    def _apply_track_edits(self, sequence: str, edits: list[dict]) -> pd.DataFrame:
+        table = TrackTable(self.data.gt(sequence).table)
+
+        def new_row(frame: int, track: int, box: dict, _category: int | None) -> dict:
+            return {"frame": frame, "id": track, **box, "old_id": -1}
+
+        for edit in edits:
+            stretch = []
+            if edit["action"] == "extend":
+                for flag_id in edit["payload"]["flags"]:
+                    owner = self._effective_flag.get(int(flag_id))
+                    if owner is None or owner["decision_id"] != edit["decision_id"] or \
+                            flag_id not in self.data._position.index:
+                        continue
+                    flag = self.data.flag(self.data.position(flag_id))
+                    if flag["kind"] in ADDING_KINDS:
+                        stretch.append((int(flag["frame"]),
+                                        {k: float(flag[k]) for k in BOX}, None))
+            plan = plan_track_edit(edit["action"], edit["payload"], table, new_row=new_row,
+                                   fresh_id=FRESH_ID_BASE + int(edit["decision_id"]),
+                                   stretch=stretch)
+            if not isinstance(plan, str):
+                for key, row in plan.changes.items():
+                    table.set(key, row)
+        return table.drawn()
 
     def gt_edits_at(self, sequence: str, frame: int) -> list[dict]:
         """Effective add / delete / modify decisions on one frame, in decision order."""
