@@ -545,3 +545,140 @@ def test_a_filmstrip_click_and_the_stretch_keys_move_along_the_stretch(page, sam
           .map(t => Number(t.dataset.frame))"""
         page.wait_for_function(f"() => JSON.stringify(({outlined})()) === '[{target}]'")
         assert server.journal.history().empty
+
+
+def number_field(page, label: str):
+    """A viser number or slider input by its exact label."""
+    return page.locator("div.mantine-Flex-root").filter(
+        has=page.locator(f'label:text-is("{label}")')).locator("input").last
+
+
+def set_number(page, label: str, value: float) -> None:
+    field = number_field(page, label)
+    field.fill(str(value))
+    field.press("Enter")
+
+
+def press_and_wait_saved(page, key: str, after: int) -> list[int]:
+    page.mouse.click(5, 990)  # focus the page, not an input
+    page.keyboard.press(key)
+    page.wait_for_function(
+        """([pattern, after]) => { const m = document.body.innerText.match(new RegExp(pattern));
+           return m && Number(m[2] || m[1]) > after; }""", arg=[SAVED_IDS, after])
+    first, last = re.search(SAVED_IDS, page.inner_text("body")).groups()
+    return list(range(int(first), int(last or first) + 1))
+
+
+def exported_rows(sample: ReviewSample, journal: Path, out: Path, sequence: str,
+                  track: int) -> list[str]:
+    from uavdt_refine.export import export_from_journal
+
+    export_from_journal(sample.root, journal, out, flags_path=sample.flags_path)
+    lines = (out / "GT" / f"{sequence}_gt_whole.txt").read_text().splitlines()
+    return [line for line in lines if line.split(",")[1] == str(track)]
+
+
+def test_a_keyframe_edit_shows_its_draft_and_lands_interpolated_in_the_export(page, sample,
+                                                                              tmp_path):
+    journal = tmp_path / "review.db"
+    sequence = ReviewData.load(sample.root, sample.flags_path).flag(0)["sequence"]
+    with review_server(sample, journal) as server:
+        open_app(page, server.url)
+        page.wait_for_selector('.review-frame rect[data-role="current"]')
+        set_number(page, "Track", 1)
+        for frame, left in ((4, 100), (8, 140)):
+            set_number(page, "Frame", frame)
+            page.wait_for_selector(f'.review-frame[data-frame="{frame}"]')
+            for label, value in (("Left", left), ("Top", 200), ("Width", 30), ("Height", 20)):
+                set_number(page, label, value)
+            page.mouse.click(5, 990)
+            page.keyboard.press("k")
+            page.wait_for_selector(f'.review-frame[data-frame="{frame}"] '
+                                   'rect[data-role="keyframe"]')
+        set_number(page, "Frame", 6)
+        draft = page.locator('.review-frame[data-frame="6"] rect[data-role="interpolated"]')
+        draft.wait_for()
+        assert float(draft.get_attribute("x")) == pytest.approx(120)
+        assert press_and_wait_saved(page, "w", 0) == [1]
+        page.wait_for_selector('.review-frame[data-frame="6"] rect[data-role="gt_modified"]')
+        history = server.journal.history()
+    assert history["action"].tolist() == ["keyframes"]
+    payload = history.iloc[0]["payload"]
+    assert payload["id"] == 1 and [k["frame"] for k in payload["keyframes"]] == [4, 8]
+    rows = exported_rows(sample, journal, tmp_path / "out", sequence, 1)
+    assert [row for row in rows if 4 <= int(row.split(",")[0]) <= 8] == [
+        f"{frame},1,{100 + 10 * (frame - 4)},200,30,20,1,1,1" for frame in range(4, 9)]
+
+
+def test_merge_a_duplicate_into_its_twin_split_and_undo_from_the_keyboard(page, tmp_path):
+    sample = write_review_sample(tmp_path / "tracks", frames=20, track_errors=True)
+    data = ReviewData.load(sample.root, sample.flags_path)
+    first = data.flag(0)
+    assert first["kind"] == "duplicate" and int(first["gt_id"]) == 7
+    journal = tmp_path / "review.db"
+    with review_server(sample, journal) as server:
+        open_app(page, server.url)
+        wait_for_flag(page, data, 0)
+        page.get_by_text("Other id choices: 0 = new, 1 = 1").wait_for()  # the twin, chosen
+        assert press_and_wait_saved(page, "m", 0) == [1]
+        # every duplicate flag of the group is decided: the queue moves past them
+        page.wait_for_function(
+            "(f) => !document.querySelector(`rect[data-role='current'][data-flag='${f}']`)",
+            arg=int(first["flag_id"]))
+        set_number(page, "Track", 2)
+        set_number(page, "Frame", 15)
+        page.wait_for_selector('.review-frame[data-frame="15"]')
+        assert press_and_wait_saved(page, "t", 1) == [2]
+        page.wait_for_selector('.review-frame[data-frame="15"] rect[data-role="gt_modified"]')
+        assert press_and_wait_saved(page, "u", 2) == [3]
+        page.wait_for_function("() => !document.querySelector('.review-frame[data-frame=\"15\"]"
+                               " rect[data-role=\"gt_modified\"]')")
+        history = server.journal.history()
+        status = server.journal.flag_status()
+    assert history["action"].tolist() == ["merge", "split", "undo"]
+    merge = history.iloc[0]
+    assert {k: merge["payload"][k] for k in ("id", "other")} == {"id": 1, "other": 7}
+    duplicates = data.flags.loc[data.flags["group"] == first["group"], "flag_id"].tolist()
+    assert sorted(merge["payload"]["flags"]) == sorted(duplicates)
+    assert {status[f] for f in duplicates} == {"merge"}
+    assert history.iloc[1]["payload"] == {"id": 2, "frame": 15}
+    rows = exported_rows(sample, journal, tmp_path / "out", str(first["sequence"]), 7)
+    assert rows == []  # merged into track 1; the undone split left track 2 whole
+    track_2 = exported_rows(sample, journal, tmp_path / "out2", str(first["sequence"]), 2)
+    assert len(track_2) == 20 - 3  # its gap of three frames
+
+
+def test_sigkill_right_after_a_track_edit_is_saved_loses_nothing(page, tmp_path):
+    sample = write_review_sample(tmp_path / "tracks", frames=20, track_errors=True)
+    data = ReviewData.load(sample.root, sample.flags_path)
+    missing = data.flags[(data.flags["kind"] == "missing") & (data.flags["proposal_id"] == 104)]
+    journal, port = tmp_path / "review.db", free_port()
+    process, url = start_subprocess_server(sample, journal, port)
+    try:
+        open_app(page, url)
+        wait_for_flag(page, data, 0)
+        assert press_and_wait_saved(page, "m", 0) == [1]  # merge the duplicate
+        choose(page, "Kind", "missing")
+        while True:  # the queue's missing flags: the stopped track's stretch comes first
+            flag = page.locator('.review-frame rect[data-role="current"]').get_attribute(
+                "data-flag")
+            if int(flag) in set(missing["flag_id"]):
+                break
+            page.get_by_role("button", name="Next", exact=True).click()
+            page.wait_for_timeout(200)
+        shown = data.flag(data.position(int(flag)))
+        stretch = missing.loc[missing["sequence"] == shown["sequence"], "flag_id"]
+        page.get_by_text("1 = 4").wait_for()  # track 4 stops right before the stretch
+        assert press_and_wait_saved(page, "x", 1) == [2]
+        os.kill(process.pid, signal.SIGKILL)
+        assert process.wait(10) == -signal.SIGKILL
+    finally:
+        process.kill()
+        process.wait(10)
+    with Journal.open_for(journal, flags_path=sample.flags_path, dataset_root=sample.root) as j:
+        history = j.history()
+    assert history["action"].tolist() == ["merge", "extend"]
+    assert history.iloc[1]["payload"] == {"id": 4, "flags": sorted(stretch)}
+    assert history.iloc[1]["flag_id"] == int(flag)
+    rows = exported_rows(sample, journal, tmp_path / "out", str(shown["sequence"]), 4)
+    assert len(rows) == 20  # frames 1-10 annotated, 11-20 extended
