@@ -7,6 +7,10 @@
 * :mod:`~uavdt_refine.review.flagview`: the flag view (magnified crop) and the filmstrip of
   the flag's stretch: crop geometry, frame choice, their HTML;
 * :mod:`~uavdt_refine.review.app`: the viser server, one session per browser tab;
+* :mod:`~uavdt_refine.review.panel`: the right panel's controls, callbacks and shortcuts;
+* :mod:`~uavdt_refine.review.decisions`: a tab's decision commands (journal first);
+* :mod:`~uavdt_refine.review.track_edit`: the Track edit section (keyframes, extend, merge,
+  split, re-id, delete frames) and its draft;
 * :mod:`~uavdt_refine.review.sample`: a small synthetic review sample for tests and demos.
 """
 
