@@ -13,7 +13,7 @@ P(real | x) = g(x) / c, clipped to [0, 1].
 No stretch is scored by a model that saw it: the stretches are dealt into folds by group (the
 proposal track they come from: the pieces of one track share its features), each fold's
 stretches are scored by a model fitted on the other folds, with that model's own c from the
-fold's held-out positives (cleanlab's out-of-sample rule, see ``/work/shared/STYLE.md``).
+fold's held-out positives (the out-of-sample rule of cleanlab's ``find_label_issues``).
 """
 
 from __future__ import annotations
