@@ -192,3 +192,78 @@ def test_two_scans_give_identical_flags(tmp_path: Path):
     assert first["per_sequence"]["S0001"]["scorer"] == second["per_sequence"]["S0001"]["scorer"]
     missing = read_flags(tmp_path / "a" / "flags.parquet").query("kind == 'missing'")
     assert len(missing) > 0
+
+
+def pooled_tables(sequences: int = 6, seed: int = 2):
+    """Per sequence: labelled and unlabelled rows like :func:`annotated_like_table`'s."""
+    tables = [annotated_like_table(seed + k) for k in range(sequences)]
+    return [t[0] for t in tables], [t[1] for t in tables]
+
+
+def test_a_pooled_sequence_is_scored_by_models_that_never_saw_its_candidates():
+    from uavdt_refine.rules.pu_scorer import pooled_probabilities
+
+    positives, candidates = pooled_tables()
+    weights = lambda blocks: [np.ones(len(b)) for b in blocks]  # noqa: E731
+    before, fit = pooled_probabilities(positives, candidates, weights(positives),
+                                       weights(candidates), folds=3)
+    assert fit.folds == 3 and len(fit.fold) == 6 and sorted(set(fit.fold)) == [0, 1, 2]
+    assert before[0][:40].min() > before[0][40:].max()
+    for index in (0, 4):
+        # More candidates in sequence ``index``, all like its false ones: its own scores do not
+        # move (the models scoring it were fitted on other folds), the other folds' do.
+        changed = list(candidates)
+        changed[index] = np.vstack([candidates[index], candidates[index][40:].repeat(3, 0)])
+        after, again = pooled_probabilities(positives, changed, weights(positives),
+                                            weights(changed), folds=3)
+        assert again.fold == fit.fold
+        np.testing.assert_array_equal(after[index][:80], before[index])
+        others = [k for k in range(6) if fit.fold[k] != fit.fold[index]]
+        assert any(not np.array_equal(after[k], before[k]) for k in others)
+    # Deterministic: the same rows give the same scores.
+    repeat, _ = pooled_probabilities(positives, candidates, weights(positives),
+                                     weights(candidates), folds=3)
+    for first, second in zip(before, repeat, strict=True):
+        np.testing.assert_array_equal(first, second)
+
+
+def test_too_few_sequences_keep_their_own_fit_in_summary_json(tmp_path: Path):
+    root = make_busy_root(tmp_path)
+    summary = run_scan(root, tmp_path / "out", progress=False, report=False)
+    assert summary["scorer"]["fitted"] == ["S0001", "S0002"] and summary["scorer"]["pooled"] == []
+    pool = summary["scorer"]["pooled_fit"]["without_images"]
+    assert pool["pooled"] is False and "(< 4)" in pool["reason"]
+
+
+def test_a_pooled_scan_is_cross_fitted_by_sequence_and_the_same_with_two_workers(
+        tmp_path: Path):
+    import dataclasses
+
+    from uavdt_refine.scan import ScanConfig
+
+    sequences = ("S0001", "S0002", "S0003", "S0004")
+    root = make_busy_root(tmp_path, sequences)
+    config = ScanConfig()
+    config = dataclasses.replace(config, rules=dataclasses.replace(
+        config.rules, scorer_pooled_folds=2))
+    first = run_scan(root, tmp_path / "a", progress=False, report=False, jobs=2, config=config)
+    second = run_scan(root, tmp_path / "b", progress=False, report=False, config=config)
+    pool = first["scorer"]["pooled_fit"]["without_images"]
+    assert first["scorer"]["pooled"] == list(sequences)
+    assert pool["pooled"] and pool["folds"] == 2 and pool["sequences_per_fold"] == [2, 2]
+    stats = first["per_sequence"]["S0001"]["scorer"]
+    assert stats["scorer"] == "pooled" and stats["folds"] == 2
+    flags = read_flags(tmp_path / "a" / "flags.parquet")
+    pd.testing.assert_frame_equal(flags, read_flags(tmp_path / "b" / "flags.parquet"))
+    assert all(first["per_sequence"][s]["scorer"] == second["per_sequence"][s]["scorer"]
+               for s in sequences)
+    missing = flags[flags["kind"].isin(["missing", "gap"])]
+    assert len(missing) and missing["evidence"].str.contains('"scorer":"pooled"').all()
+    for kind, count in first["counts"]["boxes"].items():
+        assert count == sum(s["flags"][kind] for s in first["per_sequence"].values())
+    # Per sequence, the scan's floors count what they removed from the pooled scores.
+    unfloored = run_scan(root, tmp_path / "all", progress=False, report=False,
+                         config=dataclasses.replace(_floors_at_zero(), rules=dataclasses.replace(
+                             _floors_at_zero().rules, scorer_pooled_folds=2)))
+    for kind, count in first["counts"]["boxes"].items():
+        assert count + first["floored"]["boxes"][kind] == unfloored["counts"]["boxes"][kind]

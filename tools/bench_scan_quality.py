@@ -745,7 +745,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['flags']} flags) | drift R {d['recall']:.3f} P {d['precision']:.3f} "
               f"AP {d['ap']:.3f} ({d['injected_boxes']} inj, {d['flags']} flags) | "
               f"{seconds:.1f} s")
-        print(f"    missing/gap scorer: fitted on {len(summary['scorer']['fitted'])} sequences, "
+        print(f"    missing/gap scorer: pooled on {len(summary['scorer'].get('pooled', []))} "
+              f"sequences, fitted on {len(summary['scorer']['fitted'])}, "
               f"prior on {len(summary['scorer']['prior'])}")
         print("    errors found (>= half of their boxes): " + "; ".join(
             f"{part} {figures[part]['error_recall']:.3f} of {figures[part]['injected_errors']} ("

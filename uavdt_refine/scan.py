@@ -12,11 +12,14 @@ process pool with ``jobs`` workers, so memory is bounded by one sequence per wor
 3. applies the rules (:mod:`uavdt_refine.rules`), with the whole file's boxes and attributes
    when checking ``SEQ_gt.txt``, the scene motion (measured from the frames when there are
    any: it tells a world-fixed false source from a vehicle) and with images adds appearance
-   evidence to the flags. Missing and gap stretches are scored by a model learnt from the
-   sequence itself (positive-unlabelled, :mod:`uavdt_refine.rules.pu_scorer`), or by the prior
-   model where the sequence has too few annotated tracks (``summary.json``: ``scorer``, and
-   per sequence; a line on stderr). Every candidate is scored; the score floors alone remove
-   flags, and ``summary.json`` counts what each removed (``floored``);
+   evidence to the flags. Every candidate is scored, and returned unfloored with the feature
+   rows of its missing and gap stretches. Once every sequence is done, the parent scores
+   those stretches again with a positive-unlabelled model pooled over the sequences and
+   cross-fitted by sequence (:func:`pooled_scores`, :mod:`uavdt_refine.rules.pu_scorer`);
+   with too few sequences to pool each keeps its own fit, and a sequence with too few
+   annotated tracks the prior model (``summary.json``: ``scorer``, and per sequence; a line on
+   stderr). Then the score floors, which alone remove flags (:func:`finish_sequence`;
+   ``summary.json`` counts what each removed, ``floored``);
 4. when checking ``SEQ_gt.txt`` and the whole file exists, flags the whole file's boxes that
    the evaluation file leaves out although they lie in the image (``excluded``,
    :mod:`uavdt_refine.rules.excluded`). They are never flagged ``missing`` as well: they count as
@@ -149,14 +152,32 @@ def load_config(path: str | os.PathLike) -> ScanConfig:
 
 
 @dataclass
+class PendingFlags:
+    """A sequence's scored candidates before the floors (``flags``: the rules' rows, missing
+    and gap rows first, then the holes the frames show, with the appearance cues applied),
+    its excluded flags, and what a pooled fit needs to score the missing/gap rows again: their
+    :class:`uavdt_refine.rules.missing.StretchRows` (None: too little to learn from) and, with
+    frames, the appearance logit shift per row of ``flags`` and whether it applied."""
+
+    flags: pd.DataFrame
+    excluded: pd.DataFrame | None
+    stretches: object
+    shift: np.ndarray | None
+    judged: np.ndarray | None
+    images_used: bool
+
+
+@dataclass
 class SequenceResult:
-    """What one sequence's scan produced (``error`` set and tables empty when it failed)."""
+    """What one sequence's scan produced (``error`` set and tables empty when it failed).
+    ``pending``: set while the flags wait for the floors (:func:`finish_sequence`)."""
 
     sequence: str
     flags: pd.DataFrame
     proposals: pd.DataFrame
     stats: dict
     error: str | None = None
+    pending: PendingFlags | None = None
 
 
 def _read_ignore(dataset: DatasetRoot, sequence: str) -> pd.DataFrame | None:
@@ -219,11 +240,14 @@ class SequenceFrames:
 
 def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os.PathLike,
                   config: ScanConfig, use_images: bool = True,
-                  progress=None) -> SequenceResult:
-    """Scan one sequence. ``progress(frames_done, frames_total)`` is called now and then."""
+                  progress=None, finish: bool = True) -> SequenceResult:
+    """Scan one sequence. ``progress(frames_done, frames_total)`` is called now and then.
+    ``finish=False`` leaves the scored candidates unfloored in ``pending`` (for a fit pooled
+    over the dataset, :func:`pooled_scores`); else the sequence's own fit's scores are final
+    (:func:`finish_sequence`)."""
     from uavdt_refine.formats import read_detections, read_gt
     from uavdt_refine.proposals import build_proposals
-    from uavdt_refine.rules import apply_floors, find_candidates
+    from uavdt_refine.rules import find_candidates
 
     started = time.perf_counter()
     check_sequence_name(sequence)
@@ -325,6 +349,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     found = find_candidates(gt, detections, proposals, ignore, config.rules, also_annotated,
                             attributes, scene, images_used=images is not None)
     flags = found.flags
+    shifts: dict = {}
     if images is not None:
         from uavdt_refine.rules import add_appearance_evidence
 
@@ -333,19 +358,10 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         flags = _with_visible_holes(flags, gt, source, scene, config, ignore, also_annotated,
                                     attributes)
         # The frames as such, without the camera-motion estimator (the tracker is done).
-        flags = add_appearance_evidence(flags, gt, source.read, config.rules)
-    flags, floored = apply_floors(flags, config.rules, images_used=images is not None)
-    if excluded is not None and len(excluded):
-        # Their own groups, after the others; no score floor (each is a fact of the files).
-        excluded = excluded.assign(group=excluded["group"].to_numpy()
-                                   + (int(flags["group"].max()) + 1 if len(flags) else 0))
-        flags = pd.concat([flags, excluded], ignore_index=True) if len(flags) else excluded
-    flags.insert(0, "sequence", sequence)
+        flags = add_appearance_evidence(flags, gt, source.read, config.rules, shifts=shifts)
     if progress is not None:
         progress(frames, frames)
     finished = time.perf_counter()
-    counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
-    groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
     stats = {
         "frames": frames,
         "gt_boxes": len(gt), "gt_tracks": int(gt["id"].nunique()),
@@ -355,8 +371,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         "frames_decoded": source.decodes if with_images else 0,
         "frame_reads": source.reads if with_images else 0,
         "unavailable_cues": list(dataset.unavailable_cues(sequence)) if not with_images else [],
-        "flags": counts, "flag_groups": groups,
-        "floored": floored,
+        "candidates": len(flags),
         "scorer": found.scorer,
         "gt_sha256": file_sha256(gt_path),
         "detections_sha256": file_sha256(detections_path),
@@ -364,7 +379,114 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                     "rules": round(finished - tracked, 3), "excluded": round(excluded_seconds, 3),
                     "total": round(finished - started, 3)},
     }
-    return SequenceResult(sequence, flags, proposals, stats)
+    pending = PendingFlags(flags, excluded, found.stretches, shifts.get("shift"),
+                           shifts.get("judged"), images is not None)
+    result = SequenceResult(sequence, empty_flags(), proposals, stats, pending=pending)
+    return finish_sequence(result, config) if finish else result
+
+
+def finish_sequence(result: SequenceResult, config: ScanConfig,
+                    probability: np.ndarray | None = None,
+                    scorer: dict | None = None) -> SequenceResult:
+    """The sequence's flags from its scored candidates (``result.pending``): the floors applied
+    (:func:`uavdt_refine.rules.apply_floors`), the excluded flags added after, and the counts
+    in ``result.stats``. ``probability``: P(real) per missing/gap candidate stretch from a
+    fit pooled over the dataset (:func:`pooled_scores`), which then sets those rows' scores
+    again (the prior factors and, with frames, the appearance shift the worker measured are
+    applied anew), ``scorer`` replacing ``stats["scorer"]``; None keeps the worker's scores."""
+    from uavdt_refine.rules import apply_floors
+    from uavdt_refine.rules.appearance import shifted_scores
+
+    pending = result.pending
+    if result.error is not None or pending is None:
+        return result
+    flags = pending.flags
+    if probability is not None and pending.stretches is not None:
+        rows = len(pending.stretches.row_run)
+        score = pending.stretches.row_score(probability)
+        if pending.shift is not None:
+            score = shifted_scores(score, pending.shift[:rows], pending.judged[:rows])
+        flags = flags.copy()
+        scores = flags["score"].to_numpy(dtype=np.float64, copy=True)
+        scores[:rows] = score
+        flags["score"] = scores
+        # Only the missing rule's rows (the first ``rows``) name their scorer.
+        flags["evidence"] = flags["evidence"].str.replace(
+            '"scorer":"fitted"', '"scorer":"pooled"', regex=False).str.replace(
+            '"scorer":"prior"', '"scorer":"pooled"', regex=False)
+    if scorer is not None:
+        result.stats["scorer"] = scorer
+    flags, floored = apply_floors(flags, config.rules, images_used=pending.images_used)
+    excluded = pending.excluded
+    if excluded is not None and len(excluded):
+        # Their own groups, after the others; no score floor (each is a fact of the files).
+        excluded = excluded.assign(group=excluded["group"].to_numpy()
+                                   + (int(flags["group"].max()) + 1 if len(flags) else 0))
+        flags = pd.concat([flags, excluded], ignore_index=True) if len(flags) else excluded
+    flags.insert(0, "sequence", result.sequence)
+    kinds = flags["kind"].astype(str).to_numpy()
+    groups = flags["group"].to_numpy()
+    result.stats["flags"] = {kind: int((kinds == kind).sum()) for kind in FLAG_KINDS}
+    result.stats["flag_groups"] = {kind: len(np.unique(groups[kinds == kind]))
+                                   for kind in FLAG_KINDS}
+    result.stats["floored"] = floored
+    result.flags = flags
+    result.pending = None
+    return result
+
+
+def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
+    """Score the missing/gap candidates of ``results`` (unfinished, in dataset order) with
+    one positive-unlabelled fit pooled over the sequences that have enough annotated tracks
+    and positive stretches, cross-fitted by sequence (``rules.scorer_pooled_folds`` folds:
+    a sequence's scores come from the model fitted on the other folds), then finish every
+    result (:func:`finish_sequence`). Sequences with and without frames are pooled apart
+    (their features differ). With fewer than ``rules.scorer_min_pooled_sequences`` such
+    sequences (or ``rules.scorer`` not ``pooled``) each keeps its own fit's scores. Returns
+    what was done per pool, for ``summary.json``."""
+    from uavdt_refine.rules.pu_scorer import pooled_probabilities
+
+    rules = config.rules
+    report = {}
+    for images_used in (False, True):
+        chosen = [r for r in results if r.error is None and r.pending is not None
+                  and r.pending.images_used == images_used and r.pending.stretches is not None]
+        if not chosen:
+            continue
+        name = "with_images" if images_used else "without_images"
+        if rules.scorer != "pooled":
+            continue
+        if len(chosen) < rules.scorer_min_pooled_sequences:
+            report[name] = {"pooled": False, "sequences": len(chosen),
+                            "reason": f"{len(chosen)} sequences with enough annotated tracks "
+                            f"(< {rules.scorer_min_pooled_sequences}): each scored by its own "
+                            "fit"}
+            continue
+        stretches = [r.pending.stretches for r in chosen]
+        try:
+            probabilities, fit = pooled_probabilities(
+                [s.positive for s in stretches], [s.candidate for s in stretches],
+                [s.positive_weight for s in stretches], [s.candidate_weight for s in stretches],
+                rules.scorer_pooled_folds, rules.scorer_regularisation,
+                rules.scorer_random_state)
+        except ValueError as error:
+            report[name] = {"pooled": False, "sequences": len(chosen),
+                            "reason": f"{error}: each scored by its own fit"}
+            continue
+        report[name] = {"pooled": True, "sequences": len(chosen), "folds": fit.folds,
+                        "c": [round(value, 4) for value in fit.c],
+                        "sequences_per_fold": np.bincount(fit.fold, minlength=fit.folds)
+                        .tolist()}
+        for result, probability, fold in zip(chosen, probabilities, fit.fold, strict=True):
+            own = result.stats["scorer"]
+            scorer = {"scorer": "pooled", "gt_tracks": own["gt_tracks"],
+                      "candidate_stretches": own["candidate_stretches"],
+                      "positive_stretches": own["positive_stretches"], "fold": int(fold),
+                      "folds": fit.folds, "c": round(fit.c[fold], 4)}
+            finish_sequence(result, config, probability, scorer)
+    for result in results:
+        finish_sequence(result, config)
+    return report
 
 
 def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, source: SequenceFrames,
@@ -402,7 +524,8 @@ def _worker(root: str, sequence: str, detections_path: str, config: ScanConfig,
 
     try:
         dataset = open_dataset(root)
-        return scan_sequence(dataset, sequence, detections_path, config, use_images, progress)
+        return scan_sequence(dataset, sequence, detections_path, config, use_images, progress,
+                             finish=False)
     except Exception as error:  # noqa: BLE001 - reported per sequence, the scan goes on
         message = str(error) if isinstance(error, InputError | ValueError) else (
             f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=6)}")
@@ -435,7 +558,10 @@ class ProgressBar:
         if self.tty:
             self.stream.write("\r\033[K")
         if result.error is None:
-            counts = ", ".join(f"{n} {k}" for k, n in result.stats["flags"].items() if n)
+            if "flags" in result.stats:
+                counts = ", ".join(f"{n} {k}" for k, n in result.stats["flags"].items() if n)
+            else:  # the floors come once every sequence is scored
+                counts = f"{result.stats.get('candidates', 0)} candidates"
             line = (f"{result.sequence}: {result.stats['frames']} frames, "
                     f"{counts or 'no flags'} ({result.stats['seconds']['total']:.1f} s)")
         else:
@@ -544,6 +670,8 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
                                        str(detections_path(sequence)), config, use_images,
                                        updates): sequence for sequence in order}
                 inputs = summary_inputs(dataset, detections_dir, selected, config)
+                if config.rules.scorer == "pooled":
+                    import sklearn.linear_model  # noqa: F401 - for the pooled fit, while they run
                 while pending:
                     done, _ = futures.wait(pending, timeout=0.25,
                                            return_when=futures.FIRST_COMPLETED)
@@ -560,6 +688,7 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
     bar.close()
 
     ordered = [results[s] for s in selected]
+    pooled = pooled_scores(ordered, config)
     prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
              if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]
     if prior:
@@ -572,7 +701,7 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
     write_flags(flags, out)
     _write_parquet(proposals, out / "proposals.parquet")
     summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
-                            jobs, time.perf_counter() - started, inputs)
+                            jobs, time.perf_counter() - started, inputs, pooled)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if report:
         from uavdt_refine.report import write_report
@@ -653,10 +782,11 @@ def summary_inputs(dataset: DatasetRoot, detections_dir: Path, selected: list[st
 
 def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
                   results: list[SequenceResult], flags: pd.DataFrame, config: ScanConfig,
-                  use_images: bool, jobs: int, seconds: float, inputs: dict | None = None
-                  ) -> dict:
+                  use_images: bool, jobs: int, seconds: float, inputs: dict | None = None,
+                  pooled: dict | None = None) -> dict:
     """The ``summary.json`` content: counts, settings, tool version, input checksums, failures.
-    ``inputs``: :func:`summary_inputs`, if already known."""
+    ``inputs``: :func:`summary_inputs`, if already known; ``pooled``: what
+    :func:`pooled_scores` did."""
     inputs = inputs or summary_inputs(dataset, detections_dir, selected, config)
     counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
     groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
@@ -682,8 +812,10 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
                                     if r.error is None}},
         "per_sequence": {r.sequence: r.stats for r in results if r.error is None},
         "floored": floored,
-        "scorer": {"fitted": sorted(s for s, v in scorers.items() if v["scorer"] == "fitted"),
-                   "prior": sorted(s for s, v in scorers.items() if v["scorer"] != "fitted")},
+        "scorer": {"pooled": sorted(s for s, v in scorers.items() if v["scorer"] == "pooled"),
+                   "fitted": sorted(s for s, v in scorers.items() if v["scorer"] == "fitted"),
+                   "prior": sorted(s for s, v in scorers.items() if v["scorer"] == "prior"),
+                   "pooled_fit": pooled or {}},
         "inputs": inputs["inputs"],
         "settings": _jsonable({**config.as_dict(), "tracker": inputs["tracker"]}),
         "outputs": {"flags": "flags.parquet", "flags_csv": "flags.csv",

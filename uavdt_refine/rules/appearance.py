@@ -22,7 +22,8 @@ from uavdt_refine.rules.scoring import removal_appearance_logit, sigmoid
 def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
                             image_of: Callable[[int], np.ndarray | None],
                             config: RulesConfig | None = None,
-                            max_groups: int = 1000) -> pd.DataFrame:
+                            max_groups: int = 1000,
+                            shifts: dict | None = None) -> pd.DataFrame:
     """With images: add ``appearance_similarity`` to the evidence of flags tied to a GT track,
     and let it move their score.
 
@@ -41,6 +42,11 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     compare with (a whole spurious track) is judged by its surroundings alone. Gap boxes are
     moved onto the best match of their track's grey patch nearby where it reaches
     ``gap_placement_similarity`` (evidence ``placed_by_template``). Each frame is read once.
+
+    The new score is :func:`shifted_scores` of the old one and a logit shift that depends on
+    the cues alone; ``shifts``, if given, receives both per row (``"shift"``, ``"judged"``),
+    so that a score the rules set again later can be moved again without the frames. (Which
+    groups are judged depends on the scores only through the ``max_groups`` cap.)
     """
     config = config or RulesConfig()
     if len(flags) == 0 or len(gt) == 0:
@@ -81,7 +87,6 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     weight = np.select([kind == "gap", kind == "missing", kind == "drift"],
                        [config.appearance_weight_missing, config.appearance_weight_extension,
                         0.0], config.appearance_weight_removal)
-    score = np.clip(flags["score"].to_numpy(dtype=np.float64), 1e-6, 1 - 1e-6)
     lift = weight * (np.nan_to_num(value, nan=config.appearance_pivot) - config.appearance_pivot)
     lift += np.where(kind == "gap", config.template_weight_missing * (
         np.nan_to_num(group_template, nan=config.template_pivot) - config.template_pivot), 0.0)
@@ -102,8 +107,9 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
         '"mostly_outside_image":true', regex=False).to_numpy()
     shift = np.where(out_of_view & config.keep_out_of_view_removals, np.maximum(shift, 0.0),
                      shift)
-    flags["score"] = np.where(has, sigmoid(np.log(score / (1 - score)) + shift),
-                              flags["score"].to_numpy())
+    flags["score"] = shifted_scores(flags["score"].to_numpy(dtype=np.float64), shift, has)
+    if shifts is not None:
+        shifts.update(shift=np.where(has, shift, 0.0), judged=has)
     text = flags["evidence"].astype(str).to_numpy(dtype=object)
     judged = np.flatnonzero(has)
     template_kind = np.isin(kind, ("gap", "missing"))[judged]
@@ -119,6 +125,15 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
                       np.where(template_kind, group_template[judged], np.nan))])
     flags["evidence"] = pd.Series(text, index=flags.index, dtype="string")
     return flags
+
+
+def shifted_scores(score: np.ndarray, shift: np.ndarray, judged: np.ndarray) -> np.ndarray:
+    """The scores after the appearance cues (:func:`add_appearance_evidence`): where
+    ``judged``, sigmoid(logit(score) + shift) (score clipped to [1e-6, 1 - 1e-6]); the others
+    unchanged."""
+    score = np.asarray(score, dtype=np.float64)
+    clipped = np.clip(score, 1e-6, 1 - 1e-6)
+    return np.where(judged, sigmoid(np.log(clipped / (1 - clipped)) + shift), score)
 
 
 def _number_field(name: str, values: np.ndarray) -> np.ndarray:

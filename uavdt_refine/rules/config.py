@@ -77,11 +77,21 @@ class RulesConfig:
     detection or a template match backs: a stretch of predicted boxes alone is typically the
     tracker coasting off an annotated object it lost and found again, not evidence of an
     object. Odds / 20."""
-    scorer: str = "fitted"
-    """How missing, gap and extension stretches are scored: ``fitted`` learns P(real | x)
-    from the sequence under review (positive-unlabelled, :mod:`uavdt_refine.rules.pu_scorer`),
+    scorer: str = "pooled"
+    """How missing, gap and extension stretches are scored: ``pooled`` (the scan) learns
+    P(real | x) from every sequence of the dataset that has enough annotated tracks
+    (positive-unlabelled, :mod:`uavdt_refine.rules.pu_scorer`), cross-fitted by sequence over
+    ``scorer_pooled_folds`` folds, so no sequence is scored by a model that saw it; with fewer
+    than ``scorer_min_pooled_sequences`` such sequences (and outside the scan: one sequence
+    alone) it falls back to ``fitted``; ``fitted`` learns from the sequence under review alone,
     falling back to the prior where it has too little to learn from; ``prior`` always uses the
     prior model (``whole_track_weights``, ``attached_weights``)."""
+    scorer_pooled_folds: int = 5
+    """With ``scorer = "pooled"``: cross-fitting folds over the sequences."""
+    scorer_min_pooled_sequences: int = 4
+    """With ``scorer = "pooled"``: fewest sequences with enough annotated tracks and positive
+    stretches (``scorer_min_gt_tracks``, ``scorer_min_positive_stretches``) for the pooled fit;
+    with fewer, each sequence is scored by its own fit (``fitted``)."""
     scorer_min_gt_tracks: int = 3
     """Fewest GT tracks a sequence needs for the learnt scorer (else the prior scores it)."""
     scorer_min_positive_stretches: int = 8
@@ -410,16 +420,18 @@ class RulesConfig:
                     0 if name in ("support_window", "duplicate_min_frames") else 1):
                 raise ValueError(f"rules setting {name} must be a non-negative integer "
                                  f"(min_support_boxes, offset_rows >= 1), got {value!r}")
-        if self.scorer not in ("fitted", "prior"):
-            raise ValueError(f"rules setting scorer must be 'fitted' or 'prior', got "
+        if self.scorer not in ("pooled", "fitted", "prior"):
+            raise ValueError(f"rules setting scorer must be 'pooled', 'fitted' or 'prior', got "
                              f"{self.scorer!r}")
         for name in ("scorer_min_gt_tracks", "scorer_min_positive_stretches",
                      "scorer_min_candidate_stretches",
-                     "scorer_max_positive_stretches", "scorer_folds", "scorer_random_state"):
+                     "scorer_max_positive_stretches", "scorer_folds", "scorer_random_state",
+                     "scorer_pooled_folds", "scorer_min_pooled_sequences"):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < (2 if name == "scorer_folds" else 0):
+            least = 2 if name in ("scorer_folds", "scorer_pooled_folds") else 0
+            if not isinstance(value, int) or value < least:
                 raise ValueError(f"rules setting {name} must be an integer >= "
-                                 f"{2 if name == 'scorer_folds' else 0}, got {value!r}")
+                                 f"{least}, got {value!r}")
         if not self.scorer_regularisation > 0:
             raise ValueError("rules setting scorer_regularisation must be > 0, got "
                              f"{self.scorer_regularisation!r}")

@@ -50,10 +50,13 @@ def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd
 class Candidates:
     """Every scored candidate of one sequence (``flags``: ``FLAG_ROW_COLUMNS``, no floor
     applied) and which model scored its missing and gap stretches (``scorer``, see
-    :func:`uavdt_refine.rules.missing.missing_candidates`)."""
+    :func:`uavdt_refine.rules.missing.missing_candidates`). ``stretches``: the missing and
+    gap rows' :class:`uavdt_refine.rules.missing.StretchRows` (they are the first rows of
+    ``flags``, in order), None where the sequence has too little to learn from."""
 
     flags: pd.DataFrame
     scorer: dict
+    stretches: object = None
 
 
 def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
@@ -78,9 +81,11 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
     claimed = drift[["frame", "left", "top", "width", "height"]]
     if also_annotated is not None and len(also_annotated):
         claimed = pd.concat([also_annotated, claimed], ignore_index=True)
+    pool: list = []
     missing, scorer = missing_candidates(gt, proposals, ignore, config, detections,
                                          claimed if len(claimed) else None, profile, scene,
-                                         images_used, pairs, attributes)
+                                         images_used, pairs, attributes, pool)
+    stretches = pool[0] if pool else None
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
                              pairs)
     duplicates = find_duplicates(gt, config, match,
@@ -94,10 +99,10 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
             offset += int(group.max()) + 1
             parts.append(part)
     if not parts:
-        return Candidates(empty_rows(), scorer)
+        return Candidates(empty_rows(), scorer, stretches)
     result = pd.concat(parts, ignore_index=True)
     return Candidates(result.sort_values(["group", "frame"], kind="stable", ignore_index=True),
-                      scorer)
+                      scorer, stretches)
 
 
 def floors_of(kinds: np.ndarray, config: RulesConfig, images_used: bool) -> np.ndarray:

@@ -6,7 +6,9 @@ are UAVDT's conventions (boxes in ignore regions, boxes mostly outside the image
 whole file annotates). A stretch's score (``score`` in [0, 1], how sure the rule is that it is
 a real error) is P(real | its features):
 
-- **fitted** (the default, ``scorer = "fitted"``): learnt from the sequence under review by
+- **fitted** (``scorer = "fitted"``, and ``"pooled"`` here: a fit pooled over the sequences of
+  a dataset is the scan's, :func:`uavdt_refine.scan.pooled_scores`, from the
+  :class:`StretchRows` this rule returns): learnt from the sequence under review by
   positive-unlabelled learning (:mod:`uavdt_refine.rules.pu_scorer`). The positives are
   stretches of proposal rows linked to GT tracks (the annotated objects as this detector and
   tracker see them), cut to the candidates' lengths; the candidates are unlabelled. The
@@ -99,7 +101,8 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
                        also_annotated: pd.DataFrame | None = None,
                        profile: DetectorProfile | None = None, scene=None,
                        images_used: bool = False, pairs: BoxPairs | None = None,
-                       attributes: pd.DataFrame | None = None) -> tuple[pd.DataFrame, dict]:
+                       attributes: pd.DataFrame | None = None,
+                       pool: list | None = None) -> tuple[pd.DataFrame, dict]:
     """Missing and gap flag rows scoring at least ``min_missing_score`` (0 keeps every
     candidate), and which model scored them (``{"scorer": "fitted" | "prior", "gt_tracks",
     "candidate_stretches", "positive_stretches", ...}``, with a ``reason`` for the prior).
@@ -112,7 +115,10 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     elsewhere that the checked GT leaves out on purpose (e.g. the partly out-of-view boxes of
     ``SEQ_gt_whole.txt`` that ``SEQ_gt.txt`` omits). ``pairs``: ``BoxPairs.of(gt, proposals
     sorted by (track_id, frame))``, if known. ``attributes``: the whole file's occlusion levels
-    (:func:`hidden_border`), if known.
+    (:func:`hidden_border`), if known. ``pool``: a list to which the sequence's
+    :class:`StretchRows` are appended (what a fit pooled over sequences needs to score the
+    returned rows again), where the sequence has enough annotated tracks and positive
+    stretches to learn from and ``scorer`` is not ``prior``.
     """
     no_scorer = {"scorer": "prior", "gt_tracks": int(gt["id"].nunique()),
                  "candidate_stretches": 0, "positive_stretches": 0,
@@ -234,12 +240,16 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
                                                       config)
     scorer = _choose_scorer(config, gt_ids, int(positive_run.max(initial=-1)) + 1,
                             len(run_first), track[run_first])
+    # Enough to learn from, pooled with other sequences (which need no candidates here).
+    poolable = (config.scorer != "prior" and scorer["gt_tracks"] >= config.scorer_min_gt_tracks
+                and scorer["positive_stretches"] >= config.scorer_min_positive_stretches)
+    positive = context.stats(positive_run, positive_rows) if poolable else None
+    candidate_matrix = stretch_feature_matrix(stats, images_used) if poolable else None
+    positive_matrix = stretch_feature_matrix(positive, images_used) if poolable else None
     if scorer["scorer"] == "fitted":
-        positive = context.stats(positive_run, positive_rows)
         try:
             probability, fit = cross_fitted_probabilities(
-                stretch_feature_matrix(positive, images_used),
-                stretch_feature_matrix(stats, images_used),
+                positive_matrix, candidate_matrix,
                 track[positive_rows[np.r_[True, positive_run[1:] != positive_run[:-1]]]],
                 track[run_first], config.scorer_folds, config.scorer_regularisation,
                 config.scorer_random_state, positive.length, run_length)
@@ -254,8 +264,8 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
         run_logit = run_logit + np.where(short, config.short_stretch_logit, 0.0)
     # Documented prior factors, whichever model scored the stretch: an unlinked stretch of the
     # tracker's predictions alone, and a gap beside a box the annotators marked hidden.
-    run_logit = (run_logit + np.where(unbacked, config.unbacked_stretch_logit, 0.0)
-                 + hidden_logit)
+    run_offset = np.where(unbacked, config.unbacked_stretch_logit, 0.0) + hidden_logit
+    run_logit = run_logit + run_offset
     row_logit = run_logit[run]
     at_border = np.zeros(len(rows), dtype=bool)
     if config.border_margin >= 0:
@@ -266,9 +276,13 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
         at_border &= (extension | is_gap)[run]
     # A real object's box at the edge is still no annotation error where UAVDT's convention
     # leaves it out: the score is P(real) x the share of such boxes the convention annotates.
-    row_score = sigmoid(row_logit) * np.where(at_border, config.border_box_share, 1.0)
+    row_factor = np.where(at_border, config.border_box_share, 1.0)
+    row_score = sigmoid(row_logit) * row_factor
     kinds = np.where(is_gap, "gap", "missing")
     kept = np.flatnonzero(row_score >= config.min_missing_score)
+    if poolable and pool is not None:
+        pool.append(StretchRows(positive_matrix, positive.length, candidate_matrix, run_length,
+                                run_offset, run[kept], row_factor[kept], images_used))
     kept_run = run[kept]
     kept_rows = rows[kept]
     row_detected = detected[rows]
@@ -297,6 +311,31 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     result["kind"] = result["kind"].astype("string")
     result["evidence"] = result["evidence"].astype("string")
     return result, scorer
+
+
+@dataclass(frozen=True)
+class StretchRows:
+    """What a scorer fitted over many sequences needs from one (:mod:`uavdt_refine.scan`):
+    the learnt scorer's feature rows (``STRETCH_FEATURES``) and box counts of its positive and
+    its candidate stretches, and how a candidate stretch's P(real) becomes its rows' scores:
+    the prior factors' logit per stretch (``run_offset``: unbacked, hidden border) and, per
+    returned flag row (in order), its stretch and its probability factor (``row_factor``:
+    the border share or 1). ``row_score`` is the score of :func:`missing_candidates`, given
+    a P(real) per stretch."""
+
+    positive: np.ndarray
+    positive_weight: np.ndarray
+    candidate: np.ndarray
+    candidate_weight: np.ndarray
+    run_offset: np.ndarray
+    row_run: np.ndarray
+    row_factor: np.ndarray
+    images_used: bool
+
+    def row_score(self, probability: np.ndarray) -> np.ndarray:
+        clipped = np.clip(np.asarray(probability, dtype=np.float64), 1e-4, 1 - 1e-4)
+        run_logit = np.log(clipped / (1 - clipped)) + self.run_offset
+        return sigmoid(run_logit[self.row_run]) * self.row_factor
 
 
 @dataclass(frozen=True)

@@ -159,4 +159,45 @@ def cross_fitted_probabilities(labelled: np.ndarray, unlabelled: np.ndarray,
     return probability, CrossFit(k, tuple(constants))
 
 
-__all__ = ["CrossFit", "ElkanNotoClassifier", "cross_fitted_probabilities", "fold_of_groups"]
+@dataclass(frozen=True)
+class PooledFit:
+    """What :func:`pooled_probabilities` did: per sequence its fold, the folds used and each
+    fold's c."""
+
+    fold: tuple[int, ...]
+    folds: int
+    c: tuple[float, ...]
+
+
+def pooled_probabilities(positives: list[np.ndarray], candidates: list[np.ndarray],
+                         positive_weights: list[np.ndarray], candidate_weights: list[np.ndarray],
+                         folds: int = 5, C: float = 1.0, random_state: int = 0
+                         ) -> tuple[list[np.ndarray], PooledFit]:
+    """P(real | x) of every candidate of every sequence (item i of each list: sequence i's
+    feature rows and weights), from one positive-unlabelled fit pooled over the sequences and
+    cross-fitted by sequence (:func:`cross_fitted_probabilities` with the sequence as group):
+    no sequence's candidates are scored by a model that saw any row of that sequence, so a
+    sequence's scores do not depend on its own rows. Needs candidates in at least two
+    sequences (else ``ValueError``)."""
+    width = next((len(block[0]) for block in positives + candidates if len(block)), 0)
+
+    def stacked(blocks: list[np.ndarray]) -> np.ndarray:
+        blocks = [np.asarray(block, dtype=np.float64).reshape(-1, width) for block in blocks]
+        return np.vstack(blocks) if blocks else np.zeros((0, width))
+
+    groups_l = np.repeat(np.arange(len(positives)), [len(block) for block in positives])
+    groups_u = np.repeat(np.arange(len(candidates)), [len(block) for block in candidates])
+    probability, fit = cross_fitted_probabilities(
+        stacked(positives), stacked(candidates), groups_l, groups_u, folds, C, random_state,
+        np.concatenate([np.asarray(w, np.float64) for w in positive_weights] or [np.zeros(0)]),
+        np.concatenate([np.asarray(w, np.float64) for w in candidate_weights] or [np.zeros(0)]))
+    # Every sequence holds positives, so this deals the groups as the fit did.
+    sequence_fold, _, _ = fold_of_groups(np.arange(len(positives)), np.unique(groups_u), folds,
+                                         random_state)
+    ends = np.cumsum([len(block) for block in candidates])
+    return (np.split(probability, ends[:-1]) if len(candidates) else [],
+            PooledFit(tuple(int(f) for f in sequence_fold), fit.folds, fit.c))
+
+
+__all__ = ["CrossFit", "ElkanNotoClassifier", "PooledFit", "cross_fitted_probabilities",
+           "fold_of_groups", "pooled_probabilities"]
