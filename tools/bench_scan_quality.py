@@ -601,6 +601,21 @@ FAMILY_COLUMNS = (("missing", "recall"), ("missing", "precision"), ("missing", "
                   ("removal", "recall"), ("removal", "precision"), ("removal", "ap"))
 
 
+def scan_once(args: argparse.Namespace, defaults, name: str, root: Path, images: bool
+              ) -> tuple[Path, dict, float]:
+    """Scan ``root`` into the bench's output folder: (the folder, the summary, seconds). Failed
+    sequences are named on stderr; the caller stops then, since figures over the sequences that
+    did not fail would look like a quality drop."""
+    out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
+    started = time.perf_counter()
+    summary = run_scan(root, out, use_images=images, jobs=args.jobs,
+                       config=scan_config(defaults), progress=False, report=False)
+    seconds = time.perf_counter() - started
+    for sequence, error in summary["failed"].items():
+        print(f"{name}: {sequence} FAILED: {error}", file=sys.stderr)
+    return out, summary, seconds
+
+
 def run_families(args: argparse.Namespace) -> int:
     """The robustness table (see the module docstring)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -613,14 +628,8 @@ def run_families(args: argparse.Namespace) -> int:
     for family in args.families:
         root, images, build_seconds = family_root(args.work, family, args.split, args.quick,
                                                   args.gt)
-        out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
-        started = time.perf_counter()
-        summary = run_scan(root, out, use_images=images, jobs=args.jobs,
-                           config=scan_config(defaults), progress=False, report=False)
-        scan_seconds = time.perf_counter() - started
+        out, summary, scan_seconds = scan_once(args, defaults, family, root, images)
         if summary["failed"]:
-            for sequence, error in summary["failed"].items():
-                print(f"{family}: {sequence} FAILED: {error}", file=sys.stderr)
             return 1
         plain_out = args.work / "out" / f"{root.name}_plain"
         started = time.perf_counter()
@@ -722,15 +731,8 @@ def main(argv: list[str] | None = None) -> int:
                                               args.injection_seeds):
         if args.images_only and name.startswith("synthetic") and not images:
             continue
-        out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
-        started = time.perf_counter()
-        summary = run_scan(root, out, use_images=images, jobs=args.jobs,
-                           config=scan_config(defaults), progress=False, report=False)
-        seconds = time.perf_counter() - started
+        out, summary, seconds = scan_once(args, defaults, name, root, images)
         if summary["failed"]:
-            # Figures over the sequences that did not fail would look like a quality drop.
-            for sequence, error in summary["failed"].items():
-                print(f"{name}: {sequence} FAILED: {error}", file=sys.stderr)
             return 1
         figures = evaluate(root, out, defaults.rules, images)
         figures["seconds"] = round(seconds, 1)
