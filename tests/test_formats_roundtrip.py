@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pandas as pd
 import pytest
 
 from uavdt_refine.formats import (
@@ -81,3 +82,19 @@ def test_detections_in_uavdt_and_motchallenge_forms(tmp_path):
     assert table["score"].tolist() == [0.91, 0.3]
     assert read_detections(mot)["category"].tolist() == [-1]
     assert read_detections(short)["frame"].tolist() == [3]
+
+
+def test_scan_and_tracker_read_detections_alike(tmp_path):
+    """``uavdt-refine scan`` and ``sftrack track`` parse a file the same way; the scan only reads
+    a class that is not a UAVDT category (here COCO-style 0 and 7) as unknown."""
+    from sftrack.results import read_detection_file
+
+    path = tmp_path / "mixed.txt"
+    path.write_text("1,-1,10,20,30,40,0.9,3,-1\n1,-1,50,20,30,40,0.8,7,-1\n"
+                    "2,-1,10,21,30,40,0.7,0,-1\n2,-1,50,21,30,40,0.6,-1,-1\n")
+    scan, tracker = read_detections(path), read_detection_file(path)
+    pd.testing.assert_frame_equal(scan.drop(columns="category"),
+                                  tracker.drop(columns="category"))
+    assert tracker["category"].tolist() == [3, 7, 0, -1]
+    assert scan["category"].tolist() == [3, -1, -1, -1]
+    assert scan["category"].dtype == tracker["category"].dtype

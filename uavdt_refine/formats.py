@@ -40,6 +40,7 @@ from sftrack.io import (
     format_rows,
     read_numeric_rows,
 )
+from sftrack.results import read_detection_file
 
 IMAGE_WIDTH = 1024
 IMAGE_HEIGHT = 540
@@ -151,28 +152,13 @@ def sort_gt(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def read_detections(path: str | os.PathLike) -> pd.DataFrame:
-    """Read UAVDT RES_DET or MOTChallenge detections (columns: ``DETECTION_COLUMNS``)."""
-    values = read_numeric_rows(path, 7, None)
-    frames = check_integral(path, values, 0, "frame", minimum=1)
-    check_non_negative(path, values, 4, "width")
-    check_non_negative(path, values, 5, "height")
-    scores = values[:, 6]
-    if values.shape[1] > 7:
-        raw = values[:, 7]
-        category = np.where(np.isin(raw, list(CATEGORY_NAMES)), raw, -1).astype(np.int16)
-    else:
-        category = np.full(len(values), -1, dtype=np.int16)
-    return pd.DataFrame(
-        {
-            "frame": frames.astype(np.int32),
-            "left": values[:, 2],
-            "top": values[:, 3],
-            "width": values[:, 4],
-            "height": values[:, 5],
-            "score": scores.astype(np.float64),
-            "category": category,
-        }
-    )
+    """Read UAVDT RES_DET or MOTChallenge detections (columns: ``DETECTION_COLUMNS``): the
+    tracker's reader (:func:`sftrack.results.read_detection_file`, the same parsing and
+    errors), with a class other than a UAVDT category read as unknown (-1)."""
+    table = read_detection_file(path)
+    known = np.isin(table["category"].to_numpy(), list(CATEGORY_NAMES))
+    table["category"] = np.where(known, table["category"], -1).astype(np.int16)
+    return table
 
 
 def empty_detections() -> pd.DataFrame:
