@@ -17,9 +17,13 @@ from uavdt_refine.synth import (
     FAMILIES,
     build_semireal,
     detector_truth_from_whole,
+    read_camera_motion,
     read_injected,
+    scene_motion_from_tracks,
+    scene_similarity_from_tracks,
     simulate_detections,
 )
+from uavdt_refine.synth.geometry import apply_affine, cumulative_motion
 
 FIXTURE = Path(__file__).parent / "fixtures" / "M0208"
 
@@ -150,3 +154,84 @@ def test_synth_cli_takes_a_family(tmp_path):
     result = CliRunner().invoke(app, ["synth", str(tmp_path / "bad"), "--from-gt", str(FIXTURE),
                                       "--family", "nope", "--quiet"])
     assert result.exit_code == 2
+
+
+def _still_scene(frames: int = 200) -> tuple[pd.DataFrame, np.ndarray]:
+    """A truth of parked cars under a camera that turns and zooms (0.15 deg and 0.1% a frame,
+    plus a pan), two cars driving across, and the camera motion it was made with."""
+    rng = np.random.default_rng(3)
+    turn, zoom = np.radians(0.15), 1.001
+    step = np.array([[zoom * np.cos(turn), -zoom * np.sin(turn), 1.2],
+                     [zoom * np.sin(turn), zoom * np.cos(turn), -0.5]])
+    motion = np.tile(step, (frames, 1, 1))
+    motion[0] = [[1.0, 0, 0], [0, 1.0, 0]]
+    chained = cumulative_motion(motion)
+    points = rng.uniform([250, 150], [750, 400], (12, 2))
+    rows = []
+    for k in range(frames):
+        placed = apply_affine(chained[k][:2], points)
+        size = 24 * np.sqrt(abs(np.linalg.det(chained[k][:2, :2])))
+        drivers = np.array([[300 + 3 * k, 200.0], [700 - 3 * k, 350.0]])
+        for ident, (x, y) in enumerate(np.vstack([placed, drivers])):
+            rows.append((k + 1, ident + 1, round(x - size / 2), round(y - size / 2),
+                         round(size), round(size), 1))
+    truth = pd.DataFrame(rows, columns=["frame", "id", "left", "top", "width", "height",
+                                        "category"])
+    return truth, motion
+
+
+def test_full_scene_motion_follows_the_ground_where_translation_does_not():
+    truth, motion = _still_scene()
+    frames = len(motion)
+    true_chain = cumulative_motion(motion)
+    fitted = cumulative_motion(scene_similarity_from_tracks(truth, frames))
+    shifted = cumulative_motion(scene_motion_from_tracks(truth, frames))
+    angle = np.degrees(np.arctan2(fitted[:, 1, 0], fitted[:, 0, 0]))
+    true_angle = np.degrees(np.arctan2(true_chain[:, 1, 0], true_chain[:, 0, 0]))
+    assert abs(angle[-1] - true_angle[-1]) < 0.1 * abs(true_angle[-1])
+    # A point of the ground seen in frame 1 lands where the ground went, in the last frame.
+    ground = np.array([500.0, 270.0])
+    truth_end = apply_affine(true_chain[-1][:2], ground)
+    assert np.hypot(*(apply_affine(fitted[-1][:2], ground) - truth_end)) < 5.0
+    assert np.hypot(*(apply_affine(shifted[-1][:2], ground) - truth_end)) > 20.0
+
+
+def test_fixed_sources_move_with_the_full_scene_motion(tmp_path):
+    root = build(tmp_path / "semi", "fixed-sources")
+    assert "zoom, rotation, shift" in (root / "truth" / "README.txt").read_text()
+    written = read_camera_motion(root / "truth" / "camera_motion.csv", "M0208")
+    whole = read_gt(FIXTURE / "M0208_gt_whole.txt", "whole")
+    assert np.allclose(written, scene_similarity_from_tracks(whole, 300), atol=1e-9)
+    default = read_camera_motion(build(tmp_path / "default", "default") / "truth"
+                                 / "camera_motion.csv", "M0208")
+    assert np.allclose(default, scene_motion_from_tracks(whole, 300))
+
+
+def _small_box_confidence(detections: pd.DataFrame, truth: pd.DataFrame) -> float:
+    """Share of the truth boxes under 16 px with a detection of theirs scoring >= 0.5."""
+    small = truth[np.sqrt(truth["width"] * truth["height"]) < 16]
+    confident = detections[(detections["source"] >= 0) & (detections["score"] >= 0.5)]
+    keys = pd.MultiIndex.from_arrays([confident["frame"], confident["source"]])
+    return float(pd.MultiIndex.from_frame(small[["frame", "id"]]).isin(keys).mean())
+
+
+def test_confident_small_is_confident_on_small_objects():
+    truth = _fixture_truth()
+    # The fixture's boxes, halved: a scene of small objects like much of UAVDT's.
+    for column in ("left", "top", "width", "height"):
+        truth[column] = truth[column] / 2
+    assert (np.sqrt(truth["width"] * truth["height"]) < 16).mean() > 0.3
+    size = (IMAGE_WIDTH, IMAGE_HEIGHT)
+    confident = simulate_detections(truth, FAMILIES["confident-small"].detection, 5, size,
+                                    frames=300)
+    default = simulate_detections(truth, None, 5, size, frames=300)
+    assert _small_box_confidence(confident, truth) > 0.6
+    assert _small_box_confidence(confident, truth) > 3 * _small_box_confidence(default, truth)
+    # Few persistent false sources; now and then a duplicate box of a car.
+    assert detections_sources(confident) <= 2 < detections_sources(default) + 1
+    per_frame = confident[confident["source"] >= 0].groupby(["source", "frame"]).size()
+    assert 0.005 < (per_frame > 1).mean() < 0.1
+
+
+def detections_sources(detections: pd.DataFrame) -> int:
+    return int(detections.loc[detections["source"] <= -2, "source"].nunique())

@@ -3,7 +3,8 @@
     .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
         [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0] [--images-only]
     .venv/bin/python tools/bench_scan_quality.py --families default,fixed-sources,\
-        skipped-parked,tiny-noisy,synthetic [--split train|test] [--quick] [--work DIR]
+        skipped-parked,tiny-noisy,confident-small,synthetic [--split train|test] [--quick]
+        [--work DIR]
 
 ``--families``: the robustness table. Each family of semi-real sets
 (``uavdt_refine.synth.families``: detectors and annotators that differ in kind) is built on

@@ -41,6 +41,7 @@ from uavdt_refine.synth.detector import (
     DetectionConfig,
     camera_motion_array,
     scene_motion_from_tracks,
+    scene_similarity_from_tracks,
     simulate_detections,
 )
 from uavdt_refine.synth.families import FAMILIES, FAMILY_NAMES, Family
@@ -95,6 +96,7 @@ __all__ = [
     "render_frame",
     "render_frames",
     "scene_motion_from_tracks",
+    "scene_similarity_from_tracks",
     "semireal_selection",
     "sequence_names",
     "simulate_detections",

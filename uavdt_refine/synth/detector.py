@@ -7,7 +7,9 @@ localisation noise, random false positives and persistent false sources that sta
 place of the scene, so they move with the camera. It works without images, which is how the
 "semi-real" sets are made from real ground truth; there the scene motion comes from the boxes
 themselves (:func:`scene_motion_from_tracks`). :func:`camera_motion_array` reads the forms a
-camera motion comes in (none, an array, a truth ``camera_motion.csv`` table). Optional
+camera motion comes in (none, an array, a truth ``camera_motion.csv`` table);
+:func:`scene_similarity_from_tracks` reads the full motion (zoom, rotation, shift) off the
+boxes, for the families whose false sources follow it. Optional
 behaviours, off by default, make detectors of other kinds (:mod:`~uavdt_refine.synth.families`):
 false sources that start and stop in mid-image, double boxes on big vehicles.
 
@@ -229,6 +231,162 @@ def scene_motion_from_tracks(truth: pd.DataFrame, frames: int | None = None) -> 
     ok = (index >= 1) & (index < frames)
     motion[index[ok], 0, 2] = median["dx"].to_numpy()[ok]
     motion[index[ok], 1, 2] = median["dy"].to_numpy()[ok]
+    return motion
+
+
+def scene_similarity_from_tracks(truth: pd.DataFrame, frames: int | None = None,
+                                 max_travel: float = 1.0, min_length: int = 20) -> np.ndarray:
+    """The full scene motion (frames, 2, 3) of a sequence without images: zoom, rotation and
+    shift, as the ground moves in the image.
+
+    A first fit per frame from every track (:func:`_similarity_steps`); then the tracks that
+    stand still in the scene under it (at least ``min_length`` boxes, centres within
+    ``max_travel`` median box sizes of each other once the motion is taken out: parked cars,
+    waiting trucks) are what the ground does, and the fit is redone on them alone wherever at
+    least two of them are in both frames (keeping the first fit's zoom and turn where they
+    spread too little to give their own); elsewhere the first fit's step stays. Moving
+    traffic, which biases a fit on every track (and :func:`scene_motion_from_tracks`, a
+    translation only), is left out where the scene has still objects.
+
+    On the 30 UAVDT train sequences' whole files, a box carried 100 frames along by this
+    motion lands 0.73 box sizes from the track's box there at the first quartile (median
+    1.84), against 0.84 (2.20) for the translation and 0.93 (2.04) for the scan's
+    frame-to-frame similarity (:func:`uavdt_refine.proposals.scene_motion_from_gt`).
+    """
+    frames = int(frames if frames is not None else (truth["frame"].max() if len(truth) else 1))
+    step = _similarity_steps(truth, frames)
+    if len(truth) > 1:
+        reference = cumulative_motion(_steps_as_motion(step, frames))
+        to_reference = np.linalg.inv(reference)[:, :2, :]
+        frame = np.clip(truth["frame"].to_numpy(dtype=np.int64) - 1, 0, frames - 1)
+        box = truth[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
+        centre = apply_affine(to_reference[frame], box[:, :2] + box[:, 2:] / 2)
+        per_track = pd.DataFrame({
+            "id": truth["id"].to_numpy(), "x": centre[:, 0], "y": centre[:, 1],
+            "size": np.sqrt(np.maximum(box[:, 2] * box[:, 3], 1.0)),
+        }).groupby("id").agg(x_low=("x", "min"), x_high=("x", "max"), y_low=("y", "min"),
+                             y_high=("y", "max"), size=("size", "median"), boxes=("x", "size"))
+        travel = np.hypot(per_track["x_high"] - per_track["x_low"],
+                          per_track["y_high"] - per_track["y_low"])
+        still_ids = per_track.index[(travel <= max_travel * per_track["size"])
+                                    & (per_track["boxes"] >= min_length)]
+        still = truth[truth["id"].isin(still_ids)]
+        ground = _similarity_steps(still, frames, fallback=step[0])
+        step = np.where(ground[2].real >= 2, ground, step)
+    return _steps_as_motion(step, frames)
+
+
+def _similarity_steps(truth: pd.DataFrame, frames: int, baseline: int = 15,
+                      min_spread: float = 40.0, fallback: np.ndarray | None = None,
+                      border: float = 5.0, image_size: tuple[int, int] = (1024, 540),
+                      max_zoom_step: float = 0.003) -> np.ndarray:
+    """Per-frame similarity steps, frame k - 1 -> k, from the boxes of the tracks:
+    (3, frames + 1) complex rows scale, shift and the number of pairs (index = frame k).
+
+    The zoom and turn of a step are the ``baseline``-th root of those of the tracks present
+    in frames k - baseline and k: the median ratio of their box sizes (boxes more than
+    ``border`` px inside the ``image_size``, UAVDT's) and the angle of the least-squares
+    rotation of their centres, where they spread over at least ``min_spread`` px (root mean
+    square from their mean; else ``fallback``'s, or none). Over many frames the scene moves
+    far more than the annotation jitters, which a frame-to-frame fit would chain into a
+    drift; the spread of the centres would read traffic that drives apart as a zoom. The
+    zoom is held within ``max_zoom_step`` (log) a frame, a drone climbing or sinking about
+    4 m/s at 50 m and 30 frames/s: in UAVDT's oblique views the vehicles driving towards the
+    camera grow on their own (on the train GT, unbounded, it chains to 10-25x within a
+    sequence). The shift
+    is then the mean displacement of the centres from frame k - 1 to k, once that zoom and
+    turn are out, over those within 1 px of the median one (:func:`scene_motion_from_tracks`
+    takes the median). The baseline fit is done twice, the
+    second time without the boxes that disagree most (vehicles moving on their own).
+    """
+    out = np.zeros((3, frames + 1), dtype=np.complex128)
+    out[0] = 1.0
+    if len(truth) < 2:
+        return out
+    box = truth[["left", "top", "width", "height"]].to_numpy(dtype=np.float64)
+    table = pd.DataFrame({
+        "frame": truth["frame"].to_numpy(dtype=np.int64),
+        "id": truth["id"].to_numpy(dtype=np.int64),
+        "z": box[:, 0] + box[:, 2] / 2 + 1j * (box[:, 1] + box[:, 3] / 2),
+        # log size, NaN for a box the image edge cuts (it shrinks on its own)
+        "size": np.where((box[:, 0] > border) & (box[:, 1] > border)
+                         & (box[:, 0] + box[:, 2] < image_size[0] - border)
+                         & (box[:, 1] + box[:, 3] < image_size[1] - border),
+                         0.5 * np.log(np.maximum(box[:, 2] * box[:, 3], 1.0)), np.nan),
+    })
+    table = table[table["frame"] <= frames]
+
+    def pairs(lag: int) -> pd.DataFrame:
+        return table.merge(table.assign(frame=table["frame"] + lag), on=["frame", "id"],
+                           suffixes=("", "_before"))
+
+    joined = pairs(baseline)
+    k, before, after = (joined["frame"].to_numpy(), joined["z_before"].to_numpy(),
+                        joined["z"].to_numpy())
+    growth = (joined["size"] - joined["size_before"]).to_numpy()
+    weight = np.ones(len(k))
+    linear = np.ones(frames + 1, dtype=np.complex128)
+    for _ in range(2):
+        total = np.bincount(k, weight, frames + 1)
+        safe = np.maximum(total, 1e-12)
+        mean_before = (np.bincount(k, weight * before.real, frames + 1)
+                       + 1j * np.bincount(k, weight * before.imag, frames + 1)) / safe
+        mean_after = (np.bincount(k, weight * after.real, frames + 1)
+                      + 1j * np.bincount(k, weight * after.imag, frames + 1)) / safe
+        b, a = before - mean_before[k], after - mean_after[k]
+        cross = weight * np.conj(b) * a
+        cross = np.bincount(k, cross.real, frames + 1) + 1j * np.bincount(k, cross.imag,
+                                                                          frames + 1)
+        energy_before = np.bincount(k, weight * np.abs(b) ** 2, frames + 1)
+        fit = (total >= 2) & (np.sqrt(energy_before / safe) >= min_spread)
+        sized = (weight > 0) & ~np.isnan(growth)
+        zoom = np.zeros(frames + 1)
+        if sized.any():
+            by_frame = pd.Series(growth[sized]).groupby(k[sized]).median()
+            zoom[by_frame.index.to_numpy()] = by_frame.to_numpy()
+        zoom = np.clip(zoom, -baseline * max_zoom_step, baseline * max_zoom_step)
+        linear = np.where(fit, np.exp(zoom + 1j * np.angle(cross)), 1.0 + 0j)
+        shift = mean_after - linear * mean_before
+        residual = np.abs(after - (linear[k] * before + shift[k]))
+        median = pd.Series(residual).groupby(k).median().reindex(k).to_numpy()
+        weight = (residual <= np.maximum(3.0 * median, 2.0)).astype(np.float64)
+    # The window k - baseline .. k gives the steps around its middle; steps near a window
+    # that has no fit (the sequence's first frames, a gap) take the nearest window's.
+    rooted = np.log(linear) / baseline
+    centred = pd.DataFrame({"zoom": np.where(fit, rooted.real, np.nan),
+                            "turn": np.where(fit, rooted.imag, np.nan)}).shift(-(baseline // 2))
+    centred = centred.ffill(limit=baseline).bfill(limit=baseline)
+    known = centred["zoom"].notna().to_numpy()
+    step_scale = np.where(
+        known, np.exp(centred["zoom"].fillna(0.0).to_numpy()
+                      + 1j * centred["turn"].fillna(0.0).to_numpy()),
+        1.0 + 0j if fallback is None else fallback)
+    joined = pairs(1)
+    k = joined["frame"].to_numpy()
+    moved = joined["z"].to_numpy() - step_scale[k] * joined["z_before"].to_numpy()
+    moved_by = pd.DataFrame({"k": k, "x": moved.real, "y": moved.imag}).groupby("k")
+    median = moved_by[["x", "y"]].transform("median")
+    # The mean of the displacements within 1 px of the median: boxes in whole pixels move in
+    # whole pixels, and a median of those would round a 1.2 px step to 1 px, every frame.
+    near = (np.abs(moved - (median["x"].to_numpy() + 1j * median["y"].to_numpy())) <= 1.0
+            ).astype(np.float64)
+    count = np.bincount(k, near, frames + 1)
+    mean = (np.bincount(k, near * moved.real, frames + 1)
+            + 1j * np.bincount(k, near * moved.imag, frames + 1)) / np.maximum(count, 1e-12)
+    out[0] = step_scale
+    out[1] = np.where(count > 0, mean, 0.0)
+    out[2] = np.bincount(k, minlength=frames + 1)[: frames + 1]
+    out[0, :2], out[1, :2] = 1.0, 0.0
+    return out
+
+
+def _steps_as_motion(step: np.ndarray, frames: int) -> np.ndarray:
+    """(frames, 2, 3) camera motion from :func:`_similarity_steps` rows (entry k - 1 is the
+    step of frame k; entry 0 the identity)."""
+    motion = camera_motion_array(None, frames)
+    scale, shift = step[0, 2: frames + 1], step[1, 2: frames + 1]
+    motion[1:, 0, 0], motion[1:, 0, 1], motion[1:, 0, 2] = scale.real, -scale.imag, shift.real
+    motion[1:, 1, 0], motion[1:, 1, 1], motion[1:, 1, 2] = scale.imag, scale.real, shift.imag
     return motion
 
 

@@ -12,11 +12,20 @@ on ``default`` shows up as a drop on the others. A family is presets for
 
 - ``default``: today's semi-real sets (byte-identical).
 - ``fixed-sources``: many persistent false detections fixed in the world (they move with the
-  scene), starting and stopping in mid-image, scores regardless of size.
+  scene's full motion: zoom, rotation and shift), starting and stopping in mid-image, scores
+  regardless of size.
 - ``skipped-parked``: the published gt file skips whole still-standing tracks, which the whole
   file keeps marked out of view; the default errors besides.
 - ``tiny-noisy``: a detector weak on tiny objects, with heavy score noise and double boxes on
   trucks and buses.
+- ``confident-small``: a detector fine-tuned on UAVDT: high recall and confident scores down to
+  the smallest objects, few persistent false sources, more localisation jitter, now and then a
+  duplicate box that non-maximum suppression let through.
+
+A family also says which scene motion moves its world-fixed false sources: ``translation``
+(:func:`~uavdt_refine.synth.detector.scene_motion_from_tracks`, the default family's) or
+``similarity``, the full motion of the ground
+(:func:`~uavdt_refine.synth.detector.scene_similarity_from_tracks`).
 """
 
 from __future__ import annotations
@@ -35,6 +44,16 @@ class Family:
     detection: DetectionConfig
     injection: InjectionConfig
     stands_for: str
+    scene_motion: str = "translation"
+    """How the false sources move with the scene: 'translation' or 'similarity'."""
+
+    def __post_init__(self) -> None:
+        if self.scene_motion not in SCENE_MOTIONS:
+            raise ValueError(f"family {self.name!r}: scene_motion must be one of "
+                             f"{', '.join(SCENE_MOTIONS)}, got {self.scene_motion!r}")
+
+
+SCENE_MOTIONS = ("translation", "similarity")
 
 
 DEFAULT = Family(
@@ -63,7 +82,10 @@ FIXED_SOURCES = Family(
     "image (40 px from the edges), as the lighting or the view angle changes, not because the "
     "place enters or leaves the view; their scores are drawn regardless of their size "
     "(0.3-0.9), so a small one can outscore the small real vehicles. Persistent false "
-    "detections like these cost the scan most of its missing precision on real data.",
+    "detections like these cost the scan most of its missing precision on real data. They "
+    "move in the image as the ground under them does: with the sequence's zoom, rotation and "
+    "shift, read off the tracks that stand still in the scene.",
+    scene_motion="similarity",
 )
 
 SKIPPED_PARKED = Family(
@@ -99,8 +121,48 @@ TINY_NOISY = Family(
     "bus, or the whole box shifted) that non-maximum suppression does not remove.",
 )
 
+CONFIDENT_SMALL = Family(
+    "confident-small",
+    DetectionConfig(
+        recall_max=0.98,
+        recall_size_mid=7.0,
+        recall_size_scale=1.5,
+        recall_visibility_mid=0.25,
+        mean_miss_run=2.5,
+        score_floor=0.35,
+        score_max=0.97,
+        score_size_mid=10.0,
+        score_size_scale=4.0,
+        visibility_weight=0.35,
+        score_track_sd=0.05,
+        score_frame_sd=0.05,
+        centre_noise=0.07,
+        size_noise=0.09,
+        false_positives_per_frame=1.0,
+        false_sources=2,
+        double_box_rate=0.03,
+        double_box_categories=(1, 2, 3),
+    ),
+    InjectionConfig(),
+    "A modern detector fine-tuned on UAVDT (a Faster R-CNN or a YOLO trained on its train "
+    "split), the kind the public refinement was checked with. UAVDT's objects are small (the "
+    "gt files' box sizes, sqrt(w * h): median 28.5 px, 15% under 16 px, 5% under 12.5 px, "
+    "0.5% under 10 px), and a detector trained on them finds them: recall 0.98 from 16 px, "
+    "0.95 at 12 px, 0.86 at 10 px, half of the 7 px ones (the default detector: 0.89, 0.67, "
+    "0.49, 0.23), occluded objects found more often; scores well above 0.5 on small objects "
+    "(about 0.75 at 12 px and 0.86 at 16 px, unoccluded; the default detector scores 0.25 and "
+    "0.34 there), so a tracker starts its tracks; misses "
+    "in short bursts (mean 2.5 frames). Its boxes jitter more (centre 7% of the size, log "
+    "size 0.09, against 4% and 0.06), few false detections (one random false positive a frame, "
+    "two persistent false sources a sequence), and in about 3% of a vehicle's frames a "
+    "duplicate box, a part of it or the box shifted, that non-maximum suppression did not "
+    "remove.",
+    scene_motion="similarity",
+)
+
 FAMILIES: dict[str, Family] = {
-    family.name: family for family in (DEFAULT, FIXED_SOURCES, SKIPPED_PARKED, TINY_NOISY)
+    family.name: family
+    for family in (DEFAULT, FIXED_SOURCES, SKIPPED_PARKED, TINY_NOISY, CONFIDENT_SMALL)
 }
 FAMILY_NAMES = tuple(FAMILIES)
 

@@ -50,11 +50,22 @@ from uavdt_refine.synth.dataset import (
     sources_table,
     write_truth_tables,
 )
-from uavdt_refine.synth.detector import scene_motion_from_tracks, simulate_detections
+from uavdt_refine.synth.detector import (
+    scene_motion_from_tracks,
+    scene_similarity_from_tracks,
+    simulate_detections,
+)
 from uavdt_refine.synth.families import family as family_named
 from uavdt_refine.synth.inject import InjectionConfig, apply_injection, inject_errors
 
 _OCCLUSION_VISIBILITY = {1: 1.0, 4: 0.85, 3: 0.5, 2: 0.2}
+_MOTION_NOTES = {
+    "translation": "Estimated, not measured: translation only, the median frame-to-frame "
+    "displacement of the GT boxes (there are no images). It moves the false sources.",
+    "similarity": "Estimated, not measured: the frame-to-frame similarity (zoom, rotation, "
+    "shift) of the GT boxes' centres, fitted on the tracks that stand still in the scene "
+    "where there are two or more (there are no images). It moves the false sources.",
+}
 _OUT_OF_VIEW_SHARE = {1: 1.0, 3: 0.85, 2: 0.6}
 
 
@@ -146,8 +157,9 @@ def build_semireal(
     with a box or ignore region). Writes the published GT (errors injected into the whole file,
     the same change applied to the gt file, ignore regions unchanged), simulated detections in
     ``RES_DET/det_synth/`` whose persistent false sources move with the scene motion estimated
-    from the boxes, and ``OUT/truth/``. The detector sees each object once: of the boxes that
-    annotate one object twice in a frame, one is detected (:func:`one_box_per_object`).
+    from the boxes (the family's ``scene_motion``), and ``OUT/truth/``. The detector sees each
+    object once: of the boxes that annotate one object twice in a frame, one is detected
+    (:func:`one_box_per_object`).
     Deterministic for ``seed``.
 
     ``family``: the detector and the errors (:mod:`~uavdt_refine.synth.families`), 'default'
@@ -184,7 +196,9 @@ def build_semireal(
                 whole, seed, injection_config, sequence=name, frame_count=frame_count, ignore=ignore
             )
             published_gt = apply_injection(gt, injected, "gt")
-            motion = scene_motion_from_tracks(whole, frame_count)
+            motion = (scene_similarity_from_tracks(whole, frame_count)
+                      if chosen.scene_motion == "similarity"
+                      else scene_motion_from_tracks(whole, frame_count))
             sequence_seed = int(
                 np.random.SeedSequence([int(seed), zlib.crc32(name.encode())]).generate_state(1)[0]
             )
@@ -229,8 +243,7 @@ def build_semireal(
             results,
             f"a semi-real dataset: real ground truth from {source_dir} as the truth, no images"
             + ("" if family == "default" else f"; family {family}: {chosen.stands_for}"),
-            "Estimated, not measured: translation only, the median frame-to-frame "
-            "displacement of the GT boxes (there are no images). It moves the false sources.",
+            _MOTION_NOTES[chosen.scene_motion],
             "",
         )
     return staging.out
