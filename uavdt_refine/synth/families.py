@@ -154,9 +154,9 @@ CONFIDENT_SMALL = Family(
     "0.34 there), so a tracker starts its tracks; misses "
     "in short bursts (mean 2.5 frames). Its boxes jitter more (centre 7% of the size, log "
     "size 0.09, against 4% and 0.06), few false detections (one random false positive a frame, "
-    "two persistent false sources a sequence), and in about 3% of a vehicle's frames a "
-    "duplicate box, a part of it or the box shifted, that non-maximum suppression did not "
-    "remove.",
+    "two persistent false sources a sequence), and in about 9% of a vehicle's detected "
+    "frames, one frame at a time, a duplicate box, a part of it or the box shifted, that "
+    "non-maximum suppression did not remove.",
     scene_motion="similarity",
 )
 
