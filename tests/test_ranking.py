@@ -1,0 +1,177 @@
+"""Re-ranking the queue from decisions: labels from the journal, the refitted scores."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uavdt_refine.flags import FLAG_COLUMNS, FLAG_DTYPES, normalise_flags
+from uavdt_refine.journal import Journal
+from uavdt_refine.ranking import RankConfig, labels_from_decisions, rank_flags
+
+
+def stretch_flags(groups: list[dict], frames: int = 8) -> pd.DataFrame:
+    """A flags table: one stretch of ``frames`` flags per entry (sequence, kind, x, y, score,
+    evidence), moving right by 2 px a frame."""
+    rows = []
+    for group, spec in enumerate(groups, start=1):
+        for step in range(frames):
+            rows.append({"sequence": spec.get("sequence", "M0101"),
+                         "frame": spec.get("first", 1) + step, "kind": spec["kind"],
+                         "left": spec["x"] + 2.0 * step, "top": spec["y"], "width": 20.0,
+                         "height": 12.0, "gt_id": -1 if spec["kind"] == "missing" else group,
+                         "proposal_id": group, "group": group, "score": spec["score"],
+                         "category": 1, "evidence": json.dumps(spec.get("evidence", {}))})
+    return normalise_flags(pd.DataFrame(rows))
+
+
+def group_ids(flags: pd.DataFrame, group: int) -> list[int]:
+    return flags.loc[flags["group"] == group, "flag_id"].tolist()
+
+
+def labels_for(flags: pd.DataFrame, decided: dict[int, bool]) -> pd.Series:
+    """Every flag of each decided group gets its group's label."""
+    ids, values = [], []
+    for group, real in decided.items():
+        ids += group_ids(flags, group)
+        values += [real] * len(group_ids(flags, group))
+    order = np.argsort(ids)
+    return pd.Series(np.asarray(values)[order], index=pd.Index(np.asarray(ids)[order],
+                     dtype="int64"), dtype=bool)
+
+
+def mixed_scene() -> pd.DataFrame:
+    """Missing stretches: a false source that keeps coming back at one place (x 100, y 100,
+    low detection scores), real objects elsewhere, all scored alike by the scan; and spurious
+    stretches nobody decides."""
+    rng = np.random.default_rng(3)
+    groups = []
+    for index in range(40):
+        false = index % 2 == 0
+        groups.append({"kind": "missing", "first": 1 + 20 * index,
+                       "x": 100.0 if false else float(rng.uniform(300, 900)),
+                       "y": 100.0 if false else float(rng.uniform(200, 500)),
+                       "score": float(np.round(rng.uniform(0.6, 0.7), 4)),
+                       "evidence": {"detection_score": float(np.round(
+                           rng.uniform(0.2, 0.4) if false else rng.uniform(0.3, 0.5), 4)),
+                           "track_length": int(rng.integers(8, 300))}})
+    for index in range(6):
+        groups.append({"kind": "spurious", "x": 50.0 * index, "y": 300.0,
+                       "score": 0.5 + 0.05 * index, "evidence": {"support_fraction": 0.1}})
+    return stretch_flags(groups)
+
+
+def test_no_labels_keep_the_scans_scores_and_add_prior_score_last():
+    flags = mixed_scene()
+    ranking = rank_flags(flags, pd.Series([], dtype=bool, index=pd.Index([], dtype="int64")))
+    table = ranking.table
+    assert list(table.columns) == [*FLAG_COLUMNS, "prior_score"]
+    assert {name: str(table[name].dtype) for name in FLAG_COLUMNS} == FLAG_DTYPES
+    assert table["prior_score"].dtype == np.float64
+    assert table["flag_id"].tolist() == flags["flag_id"].tolist()
+    np.testing.assert_array_equal(table["score"], flags["score"])
+    np.testing.assert_array_equal(table["prior_score"], flags["score"])
+    assert ranking.summary["labels"] == {}
+    assert ranking.summary["top"]["new_in_top"] == 0
+
+
+def test_rejecting_a_false_source_pushes_its_look_alikes_down_and_leaves_other_kinds():
+    flags = mixed_scene()
+    # The reviewer rejected four returns of the false source and accepted four real objects.
+    decided = {1: False, 3: False, 5: False, 7: False, 2: True, 4: True, 6: True, 8: True}
+    ranking = rank_flags(flags, labels_for(flags, decided))
+    table = ranking.table.set_index("flag_id")
+    per_group = table.groupby("group")[["score", "prior_score"]].mean()
+    undecided = per_group.loc[9:40]
+    false_source = undecided.index % 2 == 1
+    assert (undecided.loc[false_source, "score"].max()
+            < undecided.loc[~false_source, "score"].min())
+    # the scan had them mixed
+    assert (undecided.loc[false_source, "prior_score"].max()
+            > undecided.loc[~false_source, "prior_score"].min())
+    spurious = table["kind"] == "spurious"
+    np.testing.assert_array_equal(table.loc[spurious, "score"], table.loc[spurious,
+                                                                          "prior_score"])
+    decided_ids = labels_for(flags, decided).index
+    np.testing.assert_array_equal(table.loc[decided_ids, "score"],
+                                  table.loc[decided_ids, "prior_score"])
+    assert ranking.summary["labels"] == {"missing": {"real": 32, "not_real": 32}}
+    assert ranking.summary["undecided"] == len(flags) - 64
+
+
+def test_the_same_inputs_give_an_identical_ranking_and_other_labels_another_version():
+    flags = mixed_scene()
+    labels = labels_for(flags, {1: False, 2: True, 3: False})
+    first, second = rank_flags(flags, labels), rank_flags(flags.copy(), labels.copy())
+    pd.testing.assert_frame_equal(first.table, second.table, check_exact=True)
+    assert first.version == second.version and first.summary == second.summary
+    other = rank_flags(flags, labels_for(flags, {1: False, 2: True, 3: True}))
+    assert other.version != first.version
+    assert rank_flags(flags, labels, config=RankConfig(ridge=5.0)).version != first.version
+
+
+def test_few_labels_move_the_order_less_than_many():
+    flags = mixed_scene()
+    few = rank_flags(flags, labels_for(flags, {1: False, 2: True})).table
+    many = rank_flags(flags, labels_for(flags, {g: g % 2 == 0 for g in range(1, 17)})).table
+    later = flags["group"] > 16
+    change = {name: np.abs(np.log(t["score"] / t["prior_score"]))[later].mean()
+              for name, t in (("few", few), ("many", many))}
+    assert change["few"] < change["many"]
+
+
+def test_rank_config_refuses_bad_values():
+    with pytest.raises(ValueError, match="ridge"):
+        RankConfig(ridge=0)
+    with pytest.raises(ValueError, match="newton_steps"):
+        RankConfig(newton_steps=0)
+
+
+# --- labels from the journal -------------------------------------------------------------------
+
+
+def open_journal(tmp_path) -> Journal:
+    dataset = tmp_path / "dataset"
+    dataset.mkdir(exist_ok=True)
+    return Journal.open(tmp_path / "review.db", flags_path=tmp_path / "flags.parquet",
+                        flags_sha256="f" * 64, gt_sha256="g" * 64, dataset_root=dataset)
+
+
+def test_labels_follow_accepts_rejects_edits_groups_undo_and_the_latest_decision(tmp_path):
+    flags = stretch_flags([{"kind": "missing", "x": 10.0, "y": 10.0, "score": 0.7},
+                           {"kind": "spurious", "x": 300.0, "y": 10.0, "score": 0.6},
+                           {"kind": "missing", "x": 600.0, "y": 10.0, "score": 0.5}], frames=4)
+    first, second, third = (group_ids(flags, g) for g in (1, 2, 3))
+    with open_journal(tmp_path) as journal:
+        journal.record_many([{"action": "accept", "sequence": "M0101", "flag_id": f}
+                             for f in first], reviewer="ana")  # a group accept
+        journal.record("reject", reviewer="ana", sequence="M0101", flag_id=second[0])
+        journal.record("accept", reviewer="bo", sequence="M0101", flag_id=second[0])  # latest
+        journal.record("reject", reviewer="ana", sequence="M0101", flag_id=second[1])
+        journal.record("edit", reviewer="ana", sequence="M0101", flag_id=third[0],
+                       payload={"left": 1.0, "top": 2.0, "width": 10.0, "height": 8.0})
+        undone = journal.record("reject", reviewer="ana", sequence="M0101", flag_id=third[1])
+        journal.record("undo", reviewer="ana", sequence="M0101",
+                       payload={"decision_id": undone})
+        journal.record("extend", reviewer="ana", sequence="M0101", flag_id=third[2],
+                       payload={"flags": [third[2], third[3]]})
+        journal.record("add", reviewer="ana", sequence="M0101",
+                       payload={"frame": 1, "left": 1.0, "top": 1.0, "width": 5.0,
+                                "height": 5.0})
+        labels = labels_from_decisions(flags, journal.effective_decisions())
+    expected = {**dict.fromkeys(first, True), second[0]: True, second[1]: False,
+                third[0]: True, third[2]: True, third[3]: True}
+    assert labels.dtype == bool and labels.index.dtype == np.int64
+    assert labels.to_dict() == dict(sorted(expected.items()))
+    assert third[1] not in labels.index and second[2] not in labels.index
+
+
+def test_a_decision_on_a_flag_the_table_lacks_is_refused(tmp_path):
+    flags = stretch_flags([{"kind": "missing", "x": 10.0, "y": 10.0, "score": 0.7}], frames=2)
+    with open_journal(tmp_path) as journal:
+        decision = journal.record("accept", reviewer="ana", sequence="M0101", flag_id=99)
+        with pytest.raises(ValueError, match=f"decision {decision} .*flag 99"):
+            labels_from_decisions(flags, journal.effective_decisions())
