@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -124,21 +125,38 @@ def _logit(p: np.ndarray) -> np.ndarray:
 
 
 def _evidence_matrix(evidence: pd.Series) -> np.ndarray:
-    """The numeric (and boolean) evidence keys as columns, keys in name order; an absent key is
-    the column's mean (0 after standardising). Non-negative long-tailed keys on log1p."""
-    parsed = [json.loads(text or "{}") for text in evidence.tolist()]
-    keys = sorted({key for item in parsed for key, value in item.items()
-                   if isinstance(value, (bool, int, float))})
-    if not keys:
-        return np.zeros((len(parsed), 0))
-    matrix = np.full((len(parsed), len(keys)), np.nan)
-    column = {key: index for index, key in enumerate(keys)}
-    for row, item in enumerate(parsed):
-        for key, value in item.items():
-            if isinstance(value, (bool, int, float)):
-                matrix[row, column[key]] = float(value)
+    """The numeric (and boolean) evidence keys as columns, keys in name order (NaN where a flag
+    lacks the key); non-negative long-tailed keys on log1p."""
+    import pyarrow as pa
+    import pyarrow.json
+
+    texts = [text or "{}" for text in evidence.tolist()]
+    data = "\n".join(texts).encode()
+    try:
+        # Arrow's JSON reader is some 10x faster than json.loads per row; one block, so that
+        # every key is typed from all rows.
+        table = pyarrow.json.read_json(
+            pa.BufferReader(data), read_options=pyarrow.json.ReadOptions(
+                block_size=len(data) + 1),
+            parse_options=pyarrow.json.ParseOptions(unexpected_field_behavior="infer"))
+        columns = {name: table.column(name) for name in table.column_names
+                   if pa.types.is_integer(table.column(name).type)
+                   or pa.types.is_floating(table.column(name).type)
+                   or pa.types.is_boolean(table.column(name).type)}
+        values = {name: column.cast(pa.float64()).to_numpy(zero_copy_only=False)
+                  for name, column in columns.items()}
+    except pa.ArrowInvalid:  # a key with values of mixed types: read row by row
+        parsed = [json.loads(text) for text in texts]
+        names = {key for item in parsed for key, value in item.items()
+                 if isinstance(value, (bool, int, float))}
+        values = {name: np.array([float(item[name]) if isinstance(item.get(name), (bool, int,
+                                  float)) else np.nan for item in parsed]) for name in names}
+    if not values:
+        return np.zeros((len(texts), 0))
+    matrix = np.column_stack([values[name] for name in sorted(values)]).astype(np.float64)
     matrix[~np.isfinite(matrix)] = np.nan
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column: no rows have it
         low, high = np.nanmin(matrix, axis=0), np.nanmax(matrix, axis=0)
     long_tailed = (low >= 0) & (high > 10)
     matrix[:, long_tailed] = np.log1p(matrix[:, long_tailed])
@@ -167,22 +185,22 @@ def _indicators(values: np.ndarray) -> np.ndarray:
     return (values[:, None] == levels[None, :]).astype(np.float64)
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Groups:
-    """One family's flags gathered by group: per group the mean features and the labels."""
+    """One family's flags gathered by group (label-free): per group the mean features."""
 
-    rows: np.ndarray          # per flag of the family: its group's row
+    flag_ids: np.ndarray      # per flag of the family
+    prior: np.ndarray         # per flag: the scan's score
+    rows: np.ndarray          # per flag: its group's row
     dense: np.ndarray         # per group: standardised numeric features
     indicators: np.ndarray    # per group: kind, category, sequence indicators
     prior_logit: np.ndarray   # per group
-    real: np.ndarray          # per group: decided flags labelled real
-    not_real: np.ndarray      # per group: decided flags labelled not real
     place: np.ndarray         # per group: centre x, centre y, size, first frame, last frame
-    sequence: np.ndarray      # per group: sequence code
-    kind: np.ndarray          # per group: kind
+    sequence: np.ndarray      # per group
+    kind: np.ndarray          # per group
 
 
-def _gather(part: pd.DataFrame, labels: pd.Series) -> _Groups:
+def _gather(part: pd.DataFrame) -> _Groups:
     group_values, rows = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)
     count = np.bincount(rows).astype(np.float64)
 
@@ -204,10 +222,10 @@ def _gather(part: pd.DataFrame, labels: pd.Series) -> _Groups:
     np.minimum.at(first, rows, frame)
     np.maximum.at(last, rows, frame)
     dense = np.column_stack([mean(evidence), mean(geometry), np.log(count)])
-    column_mean = np.nanmean(np.where(np.isfinite(dense), dense, np.nan), axis=0) if len(
-        dense) else np.zeros(dense.shape[1])
-    column_mean = np.nan_to_num(column_mean)
-    dense = np.where(np.isfinite(dense), dense, column_mean)
+    finite = np.isfinite(dense)
+    seen = finite.sum(axis=0)
+    column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
+    dense = np.where(finite, dense, column_mean)
     spread = dense.std(axis=0)
     dense = np.where(spread > 1e-9, (dense - column_mean) / np.where(spread > 1e-9, spread, 1),
                      0.0)
@@ -215,30 +233,64 @@ def _gather(part: pd.DataFrame, labels: pd.Series) -> _Groups:
     kind = part["kind"].astype(str).to_numpy()[first_row]
     sequence = part["sequence"].astype(str).to_numpy()[first_row]
     category = part["category"].to_numpy(np.int64)[first_row]
-    indicators = np.column_stack([_indicators(kind), _indicators(category),
-                                  _indicators(sequence)])
-    label = labels.reindex(part["flag_id"].to_numpy(np.int64))
+    prior = part["score"].to_numpy(np.float64)
+    return _Groups(flag_ids=part["flag_id"].to_numpy(np.int64), prior=prior, rows=rows,
+                   dense=dense, indicators=np.column_stack([
+                       _indicators(kind), _indicators(category), _indicators(sequence)]),
+                   prior_logit=mean(_logit(prior))[:, 0],
+                   place=np.column_stack([mean(place), first, last]), sequence=sequence,
+                   kind=kind)
+
+
+@dataclass(frozen=True)
+class FlagFeatures:
+    """What :func:`rank_flags` derives from the flags alone (not from the labels): compute it
+    once with :func:`flag_features` to re-rank the same flags often (the review app, a
+    benchmark); :func:`rank_flags` builds it itself when not given one."""
+
+    flags: pd.DataFrame
+    digest: str
+    families: dict[str, _Groups]
+    positions: dict[str, np.ndarray]
+
+
+def flag_features(flags: pd.DataFrame) -> FlagFeatures:
+    """The label-free part of the ranking for ``flags`` (a flags table)."""
+    flags = normalise_flags(flags)
+    digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
+                            .tobytes()).hexdigest()
+    kinds = flags["kind"].astype(str).to_numpy()
+    families, positions = {}, {}
+    for name, family in KIND_FAMILIES.items():
+        chosen = np.flatnonzero(np.isin(kinds, family))
+        if len(chosen):
+            families[name] = _gather(flags.iloc[chosen])
+            positions[name] = chosen
+    return FlagFeatures(flags=flags, digest=digest, families=families, positions=positions)
+
+
+def _label_counts(groups: _Groups, labels: pd.Series) -> tuple[np.ndarray, np.ndarray,
+                                                               np.ndarray]:
+    """Per group: decided flags labelled real, not real; per flag: decided."""
+    label = labels.reindex(groups.flag_ids)
     decided = label.notna().to_numpy()
     is_real = decided & label.fillna(False).to_numpy(dtype=bool)
-    real = np.bincount(rows[is_real], minlength=len(group_values)).astype(np.float64)
-    not_real = np.bincount(rows[decided & ~is_real], minlength=len(group_values)).astype(
-        np.float64)
-    prior = mean(_logit(part["score"].to_numpy(np.float64)))[:, 0]
-    return _Groups(rows=rows, dense=dense, indicators=indicators, prior_logit=prior, real=real,
-                   not_real=not_real,
-                   place=np.column_stack([mean(place), first, last]),
-                   sequence=sequence, kind=kind)
+    size = len(groups.kind)
+    real = np.bincount(groups.rows[is_real], minlength=size).astype(np.float64)
+    not_real = np.bincount(groups.rows[decided & ~is_real], minlength=size).astype(np.float64)
+    return real, not_real, decided
 
 
-def _neighbours(groups: _Groups, config: RankConfig) -> np.ndarray:
+def _neighbours(groups: _Groups, real: np.ndarray, not_real: np.ndarray,
+                config: RankConfig) -> np.ndarray:
     """Per group: log1p of the kernel-weighted count of decided real / not-real groups of the
     same sequence nearby in the image and in time (itself excluded)."""
     out = np.zeros((len(groups.kind), 2))
-    share = groups.real + groups.not_real
+    share = real + not_real
     decided = np.flatnonzero(share > 0)
     if len(decided) == 0:
         return out
-    real_share = groups.real[decided] / share[decided]
+    real_share = real[decided] / share[decided]
     for sequence in np.unique(groups.sequence[decided]):
         mine = np.flatnonzero(groups.sequence == sequence)
         theirs = decided[groups.sequence[decided] == sequence]
@@ -289,43 +341,39 @@ def _fit(design: np.ndarray, offset: np.ndarray, positive: np.ndarray, negative:
     return beta
 
 
-def _rescore_family(part: pd.DataFrame, labels: pd.Series, config: RankConfig) -> np.ndarray:
+def _rescore_family(groups: _Groups, labels: pd.Series, config: RankConfig) -> np.ndarray:
     """New scores for one family's flags (decided flags and unlabelled kinds: the scan's)."""
-    prior = part["score"].to_numpy(np.float64)
-    groups = _gather(part, labels)
-    decided = (groups.real + groups.not_real) > 0
+    real, not_real, flag_decided = _label_counts(groups, labels)
+    share = real + not_real
+    decided = share > 0
     if not decided.any():
-        return prior
-    near = _neighbours(groups, config)
+        return groups.prior
+    near = _neighbours(groups, real, not_real, config)
     design = np.column_stack([np.ones(len(decided)), groups.dense, near, groups.indicators,
                               groups.prior_logit])
     # A decided group counts as one decision however many flags it has; its labels split it.
-    share = groups.real + groups.not_real
-    weight = np.where(decided, 1 / np.maximum(share, 1), 0.0)
-    beta = _fit(design[decided], groups.prior_logit[decided], (groups.real * weight)[decided],
-                (groups.not_real * weight)[decided], config.ridge, config.newton_steps)
-    score = 1 / (1 + np.exp(-(groups.prior_logit + design @ beta)))
-    labelled_kinds = set(groups.kind[decided])
-    moved = np.isin(groups.kind, sorted(labelled_kinds))[groups.rows]
-    label = labels.reindex(part["flag_id"].to_numpy(np.int64))
-    moved &= label.isna().to_numpy()
-    # Each flag moves by its group's change in logit, so flags of one group keep their order.
-    shift = (_logit(score) - groups.prior_logit)[groups.rows]
-    new = 1 / (1 + np.exp(-(_logit(prior) + shift)))
-    return np.where(moved, np.clip(new, 0.0, 1.0), prior)
+    weight = 1 / np.maximum(share[decided], 1)
+    beta = _fit(design[decided], groups.prior_logit[decided], real[decided] * weight,
+                not_real[decided] * weight, config.ridge, config.newton_steps)
+    labelled_kinds = sorted(set(groups.kind[decided]))
+    moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
+    # Each flag moves by its group's change in logit, so the flags of a group keep their order.
+    shift = (design @ beta)[groups.rows]
+    new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
+    return np.where(moved, new, groups.prior)
 
 
 # --- the entry point ---------------------------------------------------------------------------
 
 
-def _digest(flags: pd.DataFrame, labels: pd.Series, config: RankConfig,
-            random_state: int) -> str:
+def _version(features: FlagFeatures, labels: pd.Series, config: RankConfig,
+             random_state: int) -> str:
     digest = hashlib.sha256()
-    digest.update(f"{MODEL_NAME}/{MODEL_REVISION}/{config!r}/{random_state}\n".encode())
-    digest.update(pd.util.hash_pandas_object(flags, index=False).to_numpy().tobytes())
+    digest.update(f"{MODEL_NAME}/{MODEL_REVISION}/{config!r}/{random_state}/"
+                  f"{features.digest}\n".encode())
     digest.update(labels.index.to_numpy(np.int64).tobytes())
     digest.update(labels.to_numpy(bool).tobytes())
-    return digest.hexdigest()
+    return f"{MODEL_NAME}-{MODEL_REVISION}-{digest.hexdigest()[:12]}"
 
 
 def _queue(table: pd.DataFrame, column: str) -> np.ndarray:
@@ -336,22 +384,29 @@ def _queue(table: pd.DataFrame, column: str) -> np.ndarray:
 
 
 def rank_flags(flags: pd.DataFrame, labels: pd.Series, *, random_state: int = 0,
-               config: RankConfig | None = None) -> Ranking:
+               config: RankConfig | None = None,
+               features: FlagFeatures | None = None) -> Ranking:
     """Rescore ``flags`` (a flags table) with ``labels`` (:func:`labels_from_decisions`).
-    Deterministic: the same flags, labels and settings give an identical table and version
-    (``random_state`` is part of the version; the fit itself draws nothing at random)."""
+
+    ``features``: :func:`flag_features` of these flags, computed earlier (they are checked to
+    be for the same flags). Deterministic: the same flags, labels and settings give an
+    identical table and version (``random_state`` is part of the version; the fit itself draws
+    nothing at random)."""
     config = config or RankConfig()
-    flags = normalise_flags(flags)
+    if features is None:
+        features = flag_features(flags)
+    elif not np.array_equal(features.flags["flag_id"].to_numpy(),
+                            flags["flag_id"].to_numpy(np.int64)) or not np.array_equal(
+            features.flags["score"].to_numpy(), flags["score"].to_numpy(np.float64)):
+        raise ValueError("rank_flags: the features were computed for other flags")
+    flags = features.flags
     labels = labels[labels.index.isin(flags["flag_id"])].sort_index()
     score = flags["score"].to_numpy(np.float64).copy()
-    kinds = flags["kind"].astype(str).to_numpy()
-    for family in KIND_FAMILIES.values():
-        chosen = np.isin(kinds, family)
-        if chosen.any():
-            score[chosen] = _rescore_family(flags[chosen], labels, config)
+    for name, groups in features.families.items():
+        score[features.positions[name]] = _rescore_family(groups, labels, config)
     table = flags.assign(score=score, prior_score=flags["score"].to_numpy(np.float64))
     table = table[[*FLAG_COLUMNS, "prior_score"]]
-    version = f"{MODEL_NAME}-{MODEL_REVISION}-{_digest(flags, labels, config, random_state)[:12]}"
+    version = _version(features, labels, config, random_state)
     return Ranking(table=table, version=version, summary=_summary(table, labels, version))
 
 
