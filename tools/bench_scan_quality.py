@@ -122,6 +122,9 @@ ADDING_FLAG_KINDS = ("missing", "gap", "excluded")
 the scan makes such flags)."""
 TO_ADD_KINDS = (*REMOVED_KINDS, *EXCLUDED_KINDS)
 """Injected kinds whose boxes the published gt file lacks: what additions should recover."""
+PART_KINDS = {"missing": ADDING_FLAG_KINDS, "removal": ("out_of_span", "spurious", "duplicate"),
+              "drift": ("drift",)}
+"""The flag kinds each part of the figures scores."""
 THRESHOLDS = np.round(np.arange(0.0, 1.0, 0.05), 2)
 DEFAULT_GT = "/work/shared/data/uavdt/GT"
 
@@ -341,10 +344,13 @@ def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict
     return {"ap": ap, "points": points}
 
 
-def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False) -> dict:
-    """Score one scanned dataset (see the module docstring); ``images``: it was scanned with
-    images (the default score floors differ)."""
-    flags = read_flags(out / "flags.parquet")
+def match_parts(root: Path, flags: pd.DataFrame, defaults: RulesConfig, images: bool = False
+                ) -> dict[str, dict]:
+    """Match one scanned dataset's flags against its truth (see the module docstring), per part
+    (missing, removal, drift): ``rows`` (the part's flags; excluded ones scored no lower than
+    the floor), ``threshold`` (the default floor), ``truth`` and its error ``runs``,
+    ``correct`` and ``neutral_hit`` per flag, ``found_at`` per injected box; for missing also
+    ``ignored`` (dropped inside ignore regions), ``found_ignored``, ``detections``, ``codes``."""
     injected = read_injected(root / "truth" / "injected.csv")
     sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
     codes = {name: index for index, name in enumerate(sequences)}
@@ -358,13 +364,13 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
                          drifted[["sequence", "frame", "id", *BOX]]], ignore_index=True)
     drifted_keys = pd.MultiIndex.from_arrays([drifted["sequence"].astype(str), drifted["frame"],
                                               drifted["id"]])
-    result = {}
-    parts = (("missing", ADDING_FLAG_KINDS,
-              defaults.min_missing_score_images if images else defaults.min_missing_score),
-             ("removal", ("out_of_span", "spurious", "duplicate"),
-              defaults.min_removal_score_images if images else defaults.min_removal_score),
-             ("drift", ("drift",), defaults.min_drift_score))
-    for name, kinds, threshold in parts:
+    matched = {}
+    thresholds = {
+        "missing": defaults.min_missing_score_images if images else defaults.min_missing_score,
+        "removal": defaults.min_removal_score_images if images else defaults.min_removal_score,
+        "drift": defaults.min_drift_score}
+    for name, kinds in PART_KINDS.items():
+        threshold = thresholds[name]
         rows = flags[flags["kind"].isin(kinds)].reset_index(drop=True)
         # The scan writes every excluded flag (that kind has no floor): they count at the
         # default operating point whatever their score, and rank no lower than the floor.
@@ -374,6 +380,7 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
         truth = {"missing": removed, "removal": added, "drift": drifted}[name]
         truth = truth.reset_index(drop=True)
         runs = error_runs(truth)
+        extra: dict = {}
         if name == "missing":
             # Boxes dropped inside ignore regions are out of scope (see the module docstring):
             # flags on them count neither way. (An error crossing one stays one error.)
@@ -384,7 +391,9 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
             correct, neutral_hit, found_at = match_additions(
                 rows, truth, pd.concat([neutral, ignored[neutral.columns]], ignore_index=True),
                 codes)
-            found_ignored = match_additions(rows, ignored, neutral.iloc[:0], codes)[2]
+            extra = {"ignored": ignored, "detections": detections, "codes": codes,
+                     "found_ignored": match_additions(rows, ignored, neutral.iloc[:0],
+                                                      codes)[2]}
         elif name == "removal":
             correct, found_at = match_removals(rows, truth)
             flagged = pd.MultiIndex.from_arrays(
@@ -396,6 +405,21 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
             neutral_hit = np.zeros(len(rows), dtype=bool)
             truth = truth[truth["wrong"]].reset_index(drop=True)
             runs = error_runs(truth)  # the stretches' wrong parts
+        matched[name] = {"rows": rows, "threshold": threshold, "truth": truth, "runs": runs,
+                         "correct": np.asarray(correct), "neutral_hit": np.asarray(neutral_hit),
+                         "found_at": found_at, **extra}
+    return matched
+
+
+def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False) -> dict:
+    """Score one scanned dataset (see the module docstring); ``images``: it was scanned with
+    images (the default score floors differ)."""
+    flags = read_flags(out / "flags.parquet")
+    result = {}
+    for name, part in match_parts(root, flags, defaults, images).items():
+        rows, threshold, truth, runs = part["rows"], part["threshold"], part["truth"], part["runs"]
+        correct, neutral_hit, found_at = part["correct"], part["neutral_hit"], part["found_at"]
+        kinds = PART_KINDS[name]
         keep = ~neutral_hit
         scores = rows["score"].to_numpy()[keep]
         correct_kept = correct[keep]
@@ -432,11 +456,12 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
         if name == "missing":
             lost = found_at < threshold
             result[name]["missed_by_cause"] = missed_by_cause(
-                truth[lost].reset_index(drop=True), rows, found_at[lost], detections, codes)
-            result[name]["ignore_region_boxes"] = len(ignored)
+                truth[lost].reset_index(drop=True), rows, found_at[lost], part["detections"],
+                part["codes"])
+            result[name]["ignore_region_boxes"] = len(part["ignored"])
             result[name]["recall_counting_ignore_regions"] = float(
-                ((found_at >= threshold).sum() + (found_ignored >= threshold).sum())
-                / max(len(truth) + len(ignored), 1))
+                ((found_at >= threshold).sum() + (part["found_ignored"] >= threshold).sum())
+                / max(len(truth) + len(part["ignored"]), 1))
     return result
 
 

@@ -48,7 +48,6 @@ MODEL_NAME = "ridge-logit-offset"
 MODEL_REVISION = 1
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
-REAL_ACTIONS = ("accept", "edit") + TRACK_ACTIONS
 SCORE_CLIP = 1e-4
 TOP_OF_QUEUE = 100
 
@@ -97,23 +96,28 @@ def labels_from_decisions(flags: pd.DataFrame, decisions: pd.DataFrame) -> pd.Se
     :meth:`~uavdt_refine.journal.Journal.effective_decisions`: undone decisions are already
     gone; of the decisions naming one flag the latest counts. Undecided flags are absent.
     Raises ValueError when a decision names a flag the table does not hold."""
-    known = set(flags["flag_id"].astype("int64").tolist())
-    latest: dict[int, tuple[int, bool]] = {}
-    for row in decisions[["decision_id", "flag_id", "action", "payload"]].itertuples(
-            index=False):
-        action = str(row.action)
-        if action not in FLAG_ACTIONS and action not in TRACK_ACTIONS:
-            continue
-        real = action in REAL_ACTIONS
-        for flag_id in named_flags(action, int(row.flag_id), row.payload or {}):
-            if flag_id not in known:
-                raise ValueError(f"decision {int(row.decision_id)} ({action}) names flag "
-                                 f"{flag_id}, which the flags table does not hold")
-            if flag_id not in latest or latest[flag_id][0] < int(row.decision_id):
-                latest[flag_id] = (int(row.decision_id), real)
-    ids = sorted(latest)
-    return pd.Series([latest[i][1] for i in ids], index=pd.Index(ids, dtype="int64",
-                     name="flag_id"), dtype=bool, name="real")
+    action = decisions["action"].astype(str).to_numpy()
+    direct = np.isin(action, FLAG_ACTIONS)
+    ids = [decisions["decision_id"].to_numpy(np.int64)[direct]]
+    named = [decisions["flag_id"].to_numpy(np.int64)[direct]]
+    real = [action[direct] != "reject"]
+    edits = decisions[np.isin(action, TRACK_ACTIONS)]
+    for row in edits[["decision_id", "flag_id", "action", "payload"]].itertuples(index=False):
+        covered = named_flags(str(row.action), int(row.flag_id), row.payload or {})
+        ids.append(np.full(len(covered), int(row.decision_id), dtype=np.int64))
+        named.append(np.asarray(covered, dtype=np.int64))
+        real.append(np.ones(len(covered), dtype=bool))
+    claims = pd.DataFrame({"decision_id": np.concatenate(ids), "flag_id": np.concatenate(named),
+                           "real": np.concatenate(real)})
+    unknown = claims[~claims["flag_id"].isin(flags["flag_id"].to_numpy(np.int64))]
+    if len(unknown):
+        first = unknown.sort_values("decision_id").iloc[0]
+        raise ValueError(f"decision {int(first['decision_id'])} names flag "
+                         f"{int(first['flag_id'])}, which the flags table does not hold")
+    latest = claims.sort_values(["flag_id", "decision_id"], kind="stable").drop_duplicates(
+        "flag_id", keep="last")
+    return pd.Series(latest["real"].to_numpy(bool), index=pd.Index(
+        latest["flag_id"].to_numpy(np.int64), dtype="int64", name="flag_id"), name="real")
 
 
 # --- features ----------------------------------------------------------------------------------
@@ -335,8 +339,8 @@ def _fit(design: np.ndarray, offset: np.ndarray, positive: np.ndarray, negative:
             length /= 2
         else:
             break
-        beta, current = trial, value
-        if np.max(np.abs(length * step)) < 1e-8:
+        beta, improvement, current = trial, current - value, value
+        if improvement < 1e-6 * (1 + abs(current)):
             break
     return beta
 

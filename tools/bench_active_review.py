@@ -1,0 +1,315 @@
+"""How much sooner a review finds the real errors when the queue is re-ranked from its decisions.
+
+    .venv/bin/python tools/bench_active_review.py [--families default,fixed-sources,\
+        skipped-parked,tiny-noisy,synthetic] [--split train|test] [--quick] [--work DIR]
+    .venv/bin/python tools/bench_active_review.py --speed [--work DIR]
+
+A simulated reviewer decides the flags by the truth of the semi-real and synthetic sets
+(``tools/bench_scan_quality.py``: its datasets, its scans and its matching of flags to the
+injected errors). The queue is the scan's output at its default operating point (the score
+floors of the default settings; every excluded flag), in the review app's order. The reviewer
+works from the top, a whole group at a time as in the app (each flag of the group accepted when
+it is a real error, rejected otherwise; flags the truth counts neither way are rejected and
+left out of the figures), in batches of ``--batch`` flags. The decisions go into a real journal
+(``Journal.record_many``); after each batch the queue is re-ranked from the journal
+(``labels_from_decisions``, ``rank_flags``). The static run reviews the scan's order alone.
+
+Figures, per family, static next to re-ranked:
+
+- real errors found (flags that are real errors, decided) after N flags reviewed;
+- flags reviewed before 90% of the real errors in the queue are found;
+- the AP of the undecided remainder after ``--ap-after`` decisions, for the kinds that add a box
+  (missing, gap, excluded) and for those that remove one (out_of_span, spurious, duplicate):
+  the flags still undecided, ranked by their score at that point, against their truth.
+
+``--speed``: ``uavdt-refine journal import`` and ``uavdt-refine rank`` (the commands, in a
+subprocess each) on the default family's queue over all 50 sequences (train and test scans
+joined), against the same run's floor of reading the flags and writing them back; and whether two
+``rank`` runs give the same bytes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_scan_quality import (  # noqa: E402
+    DEFAULT_GT,
+    curve,
+    family_list,
+    family_root,
+    match_parts,
+    scan_once,
+)
+
+from uavdt_refine.flags import read_flags, write_flags  # noqa: E402
+from uavdt_refine.journal import Journal  # noqa: E402
+from uavdt_refine.ranking import flag_features, labels_from_decisions, rank_flags  # noqa: E402
+from uavdt_refine.scan import ScanConfig  # noqa: E402
+
+REVIEWER = "simulated"
+CHECKPOINTS = (500, 1000, 2000, 5000, 10000)
+ERROR_SHARE = 0.9
+
+
+def reviewer_queue(args: argparse.Namespace, family: str, split: str, flagger: str = "scan"
+                   ) -> tuple[Path, Path, pd.DataFrame]:
+    """(dataset root, the queue's flags file, per flag: ``real``, ``counted``, ``part``). The
+    scan and the plain flagger's flags are the families table's, reused when they exist."""
+    defaults = ScanConfig()
+    root, images, _ = family_root(args.work, family, split, args.quick, args.gt)
+    if flagger == "plain":
+        from plain_flagger import plain_flags
+
+        out, images = args.work / "out" / f"{root.name}_plain", False
+        if not (out / "flags.parquet").is_file():
+            write_flags(plain_flags(root), out)
+    else:
+        out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
+        if not (out / "flags.parquet").is_file():
+            out, summary, _ = scan_once(args, defaults, family, root, images)
+            if summary["failed"]:
+                raise SystemExit(1)
+    flags = read_flags(out / "flags.parquet")
+    truth = []
+    for name, part in match_parts(root, flags, defaults.rules, images).items():
+        rows = part["rows"]
+        # the raw score: excluded flags have no floor and rank by their own score in the app
+        raw = flags.set_index("flag_id").loc[rows["flag_id"], "score"].to_numpy()
+        in_queue = (raw >= part["threshold"]) | (rows["kind"] == "excluded").to_numpy()
+        truth.append(pd.DataFrame({"flag_id": rows["flag_id"].to_numpy(), "part": name,
+                                   "real": part["correct"] & ~part["neutral_hit"],
+                                   "counted": ~part["neutral_hit"]})[in_queue])
+    truth = pd.concat(truth, ignore_index=True).set_index("flag_id").sort_index()
+    queue_dir = args.work / "active" / out.name
+    queue_path, _ = write_flags(flags[flags["flag_id"].isin(truth.index)], queue_dir)
+    return root, queue_path, truth
+
+
+def queue_order(flags: pd.DataFrame, scores: np.ndarray) -> np.ndarray:
+    """Queue positions in the review app's order (score, then sequence, frame, flag id)."""
+    return np.lexsort((flags["flag_id"].to_numpy(), flags["frame"].to_numpy(),
+                       flags["sequence"].astype(str).to_numpy(), -scores))
+
+
+def remainder_ap(scores: np.ndarray, real: np.ndarray, chosen: np.ndarray) -> float:
+    """AP of the chosen flags ranked by score against their truth (each real flag found at its
+    own score)."""
+    scores, real = scores[chosen], real[chosen]
+    return curve(scores, real, scores[real])["ap"]
+
+
+def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
+             args: argparse.Namespace) -> dict:
+    """One simulated review (see the module docstring): the order flags were decided in, the
+    remainder APs after ``args.ap_after`` decisions, the re-ranking time."""
+    flags = read_flags(flags_path)
+    flag_ids = flags["flag_id"].to_numpy()
+    real = truth.loc[flag_ids, "real"].to_numpy()
+    counted = truth.loc[flag_ids, "counted"].to_numpy()
+    part = truth.loc[flag_ids, "part"].to_numpy()
+    groups = flags["group"].to_numpy()
+    sequences = flags["sequence"].astype(str).to_numpy()
+    members = pd.Series(np.arange(len(flags))).groupby(groups).apply(np.asarray).to_dict()
+    features = flag_features(flags) if rerank else None
+    scores = flags["score"].to_numpy(np.float64)
+    decided = np.zeros(len(flags), dtype=bool)
+    order: list[int] = []
+    ap: dict[str, float] = {}
+    goal = ERROR_SHARE * real.sum()
+    rank_seconds = []
+    with tempfile.TemporaryDirectory() as folder:
+        journal = Journal.open_for(Path(folder) / "review.db", flags_path=flags_path,
+                                   dataset_root=root)
+        with journal:
+            while not decided.all():
+                batch: list[int] = []
+                positions = queue_order(flags, scores)
+                for position in positions[~decided[positions]]:
+                    if len(batch) >= args.batch:
+                        break
+                    if not decided[position]:
+                        todo = [p for p in members[groups[position]] if not decided[p]]
+                        batch += todo
+                        decided[todo] = True
+                journal.record_many([{"action": "accept" if real[p] else "reject",
+                                      "sequence": sequences[p], "flag_id": int(flag_ids[p])}
+                                     for p in batch], reviewer=REVIEWER)
+                order += batch
+                if rerank:
+                    started = time.perf_counter()
+                    labels = labels_from_decisions(flags, journal.effective_decisions())
+                    scores = rank_flags(flags, labels, features=features).table[
+                        "score"].to_numpy()
+                    rank_seconds.append(time.perf_counter() - started)
+                if len(order) >= args.ap_after and not ap:
+                    for name in ("missing", "removal"):
+                        ap[name] = remainder_ap(scores, real, ~decided & counted & (part == name))
+                if ap and real[order].sum() >= goal:
+                    break
+    found = np.cumsum(real[np.asarray(order)])
+    return {"found": found, "to_goal": int(np.searchsorted(found, goal) + 1), "ap": ap,
+            "rank_seconds": rank_seconds}
+
+
+def cell(value: float) -> str:
+    return "-" if value != value else f"{value:.3f}"
+
+
+def run_families(args: argparse.Namespace) -> int:
+    rows = []
+    for family in args.families:
+        for flagger in args.flaggers:
+            root, flags_path, truth = reviewer_queue(args, family, args.split, flagger)
+            runs = {}
+            for label, rerank in (("static", False), ("re-ranked", True)):
+                started = time.perf_counter()
+                runs[label] = simulate(root, flags_path, truth, rerank, args)
+                runs[label]["seconds"] = time.perf_counter() - started
+            real = int(truth["real"].sum())
+            print(f"{family}, {flagger}: {len(truth)} flags, {real} real errors; static run "
+                  f"{runs['static']['seconds']:.1f} s, re-ranked run "
+                  f"{runs['re-ranked']['seconds']:.1f} s (re-rank median "
+                  f"{np.median(runs['re-ranked']['rank_seconds']):.3f} s)", file=sys.stderr)
+            rows.append((family, flagger, len(truth), real, runs["static"], runs["re-ranked"]))
+    print(f"\n{args.split} split{' (quick)' if args.quick else ''}; the scan's queue at its "
+          f"default operating point, the plain flagger's whole output; batches of {args.batch} "
+          f"flags; remainder AP after {args.ap_after} decisions; 'fewest': flags to 90% if "
+          "every real error came first\n")
+    print("| family | flagger | flags | real | flags to 90%: static | re-ranked | change | "
+          "fewest | add. AP: static | re-ranked | rem. AP: static | re-ranked |")
+    print("|" + " --- |" * 12)
+    for family, flagger, total, real, static, ranked in rows:
+        change = ranked["to_goal"] / static["to_goal"] - 1
+        print(f"| {family} | {flagger} | {total} | {real} | {static['to_goal']} | "
+              f"{ranked['to_goal']} | {change:+.1%} | {int(np.ceil(ERROR_SHARE * real))} | "
+              f"{cell(static['ap'].get('missing', np.nan))} | "
+              f"{cell(ranked['ap'].get('missing', np.nan))} | "
+              f"{cell(static['ap'].get('removal', np.nan))} | "
+              f"{cell(ranked['ap'].get('removal', np.nan))} |")
+    print("\nreal errors found after N flags reviewed, static / re-ranked:")
+    for family, flagger, _, _, static, ranked in rows:
+        points = [f"{n}: {static['found'][n - 1]} / {ranked['found'][n - 1]}"
+                  for n in CHECKPOINTS if n <= min(len(static["found"]), len(ranked["found"]))]
+        print(f"  {family}, {flagger}: " + ", ".join(points))
+    for flagger in args.flaggers:
+        mine = [row for row in rows if row[1] == flagger]
+        worst = max(mine, key=lambda row: row[5]["to_goal"] / row[4]["to_goal"])
+        print(f"{flagger}: worst family for flags to 90%: {worst[0]} "
+              f"({worst[5]['to_goal'] / worst[4]['to_goal'] - 1:+.1%})")
+    return 0
+
+
+# --- speed ---------------------------------------------------------------------------------------
+
+
+def joined_queue(args: argparse.Namespace, folder: Path) -> tuple[Path, Path, pd.DataFrame]:
+    """The default family's train and test queues as one dataset of 50 sequences: a GT folder
+    linking both splits' files and one flags file (flag ids and groups renumbered)."""
+    gt = folder / "GT"
+    gt.mkdir(parents=True)
+    parts, offset, group_offset = [], 0, 0
+    truths = []
+    for split in ("train", "test"):
+        root, flags_path, truth = reviewer_queue(args, "default", split)
+        for path in sorted((root / "UAV-benchmark-MOTD_v1.0" / "GT").glob("*.txt")):
+            os.symlink(path, gt / path.name)
+        flags = read_flags(flags_path)
+        truths.append(truth.set_index(truth.index + offset))
+        parts.append(flags.assign(flag_id=flags["flag_id"] + offset,
+                                  group=flags["group"] + group_offset))
+        offset = int(parts[-1]["flag_id"].max()) + 1
+        group_offset = int(parts[-1]["group"].max()) + 1
+    flags_path, _ = write_flags(pd.concat(parts, ignore_index=True), folder / "scan")
+    return gt, flags_path, pd.concat(truths)
+
+
+def run_speed(args: argparse.Namespace) -> int:
+    command = [sys.executable, "-m", "uavdt_refine.cli"]
+    with tempfile.TemporaryDirectory() as name:
+        folder = Path(name)
+        gt, flags_path, truth = joined_queue(args, folder)
+        flags = read_flags(flags_path)
+        sequences = flags["sequence"].nunique()
+        # The reviewer's first hour: the queue's top 2,000 flags decided by the truth.
+        top = flags.sort_values("score", ascending=False, kind="stable").head(2000)
+        decisions = pd.DataFrame({"flag_id": top["flag_id"],
+                                  "action": np.where(truth.loc[top["flag_id"], "real"],
+                                                     "accept", "reject"),
+                                  "reviewer": REVIEWER})
+        decisions.to_csv(folder / "decisions.csv", index=False)
+        timings = {}
+        started = time.perf_counter()
+        floor = read_flags(flags_path)
+        floor.to_parquet(folder / "copy.parquet", index=False)
+        timings["read the flags and write them back (floor)"] = time.perf_counter() - started
+        steps = (("journal import", ["journal", "import", str(gt), "--flags", str(flags_path),
+                                     "--journal", str(folder / "review.db"), "--decisions",
+                                     str(folder / "decisions.csv")]),
+                 ("rank", ["rank", str(gt), "--flags", str(flags_path), "--journal",
+                           str(folder / "review.db"), "--out", str(folder / "ranked.parquet")]),
+                 ("rank again", ["rank", str(gt), "--flags", str(flags_path), "--journal",
+                                 str(folder / "review.db"), "--out",
+                                 str(folder / "again.parquet")]))
+        for label, arguments in steps:
+            started = time.perf_counter()
+            done = subprocess.run(command + arguments, capture_output=True, text=True)
+            timings[f"uavdt-refine {label}"] = time.perf_counter() - started
+            if done.returncode:
+                print(done.stderr, file=sys.stderr)
+                return 1
+            if label == "rank":
+                print(done.stderr.strip())
+        started = time.perf_counter()
+        rank_flags(flags, labels_from_decisions(flags, pd.DataFrame(
+            {"decision_id": np.arange(len(top)), "flag_id": top["flag_id"].to_numpy(),
+             "action": decisions["action"].to_numpy(), "payload": [{}] * len(top)})))
+        timings["rank_flags in process"] = time.perf_counter() - started
+        same = (folder / "ranked.parquet").read_bytes() == (folder / "again.parquet").read_bytes()
+        shutil.copy(folder / "ranked.parquet", args.work / "ranked_50.parquet")
+    print(f"\n{len(flags)} flags over {sequences} sequences, {len(top)} decisions\n")
+    print("| step | seconds |")
+    print("| --- | --- |")
+    for label, seconds in timings.items():
+        print(f"| {label} | {seconds:.2f} |")
+    print(f"\ntwo rank runs byte-identical: {same}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--families", type=family_list,
+                        default=("default", "fixed-sources", "skipped-parked", "tiny-noisy",
+                                 "synthetic"), help="comma-separated families")
+    parser.add_argument("--flaggers", type=lambda text: tuple(text.split(",")),
+                        default=("scan", "plain"),
+                        help="whose flags to review: scan, plain (the plain tracker flagger)")
+    parser.add_argument("--split", choices=("train", "test"), default="train")
+    parser.add_argument("--quick", action="store_true", help="the families' small datasets")
+    parser.add_argument("--work", type=Path, default=Path("artifacts/bench_scan"),
+                        help="bench_scan_quality's folder (datasets and scans, reused)")
+    parser.add_argument("--gt", type=Path,
+                        default=Path(os.environ.get("UAVDT_SHARED_GT", DEFAULT_GT)),
+                        help="real UAVDT GT folder for the semi-real sets")
+    parser.add_argument("--jobs", type=int, default=2, help="scan worker processes")
+    parser.add_argument("--batch", type=int, default=100, help="flags decided per batch")
+    parser.add_argument("--ap-after", type=int, default=500,
+                        help="decisions after which the remainder's AP is measured")
+    parser.add_argument("--speed", action="store_true",
+                        help="time journal import and rank on all 50 sequences instead")
+    args = parser.parse_args(argv)
+    return run_speed(args) if args.speed else run_families(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
