@@ -18,6 +18,10 @@ manifest_app = typer.Typer(
     help="Check a UAVDT copy against the shipped manifest.", no_args_is_help=True
 )
 app.add_typer(manifest_app, name="manifest")
+journal_app = typer.Typer(
+    help="Work on a review journal without the browser.", no_args_is_help=True
+)
+app.add_typer(journal_app, name="journal")
 
 
 # --- check and manifest (issue 2) ---
@@ -356,6 +360,58 @@ def review(
         server = open_review(root, flags, journal, config).start()
         print_start(server, typer.echo)
     serve_forever(server)
+
+
+# --- batch review and re-ranking (issue 24) ---
+
+
+@journal_app.command("import")
+def journal_import(
+    root: Path = typer.Argument(..., help="Dataset root in the UAVDT layout (or a GT folder)."),
+    flags: Path = typer.Option(..., "--flags", help="The scan's flags.parquet (or flags.csv) "
+                               "the decisions are about."),
+    journal: Path = typer.Option(..., "--journal", help="Review journal (SQLite) to add to, "
+                                 "created if absent, bound to the flags and the GT as the "
+                                 "review app binds it; must be outside the dataset."),
+    decisions: Path = typer.Option(..., "--decisions", help="CSV file with the header "
+                                   "flag_id,action,reviewer[,note]; action is accept or "
+                                   "reject."),
+) -> None:
+    """Record decisions made elsewhere, or in batch, in a review journal: every row is checked
+    first (a flag of the flags file, a known action, a reviewer name; the journal made for
+    these flags and this GT), then all rows are recorded in one transaction, as if made in
+    the app. A bad row is an error naming its line and value, exit code 2, nothing written."""
+    with exit_on_input_error():
+        from uavdt_refine.batch import import_decisions
+
+        result = import_decisions(root, flags, journal, decisions)
+        notes = f" and {result.notes} notes" if result.notes else ""
+        typer.echo(f"recorded {result.decisions} decisions{notes} in "
+                   f"{'a new journal ' if result.created else ''}{result.journal}")
+
+
+@app.command()
+def rank(
+    root: Path = typer.Argument(..., help="Dataset root in the UAVDT layout (or a GT folder)."),
+    flags: Path = typer.Option(..., "--flags", help="The scan's flags.parquet (or flags.csv) "
+                               "the journal was made for."),
+    journal: Path = typer.Option(..., "--journal", help="Review journal (SQLite) whose "
+                                 "decisions are the labels; it is only read."),
+    out: Path = typer.Option(..., "--out", help="RANKED.parquet to write (atomically): the "
+                             "flags' columns with the new score, and prior_score, the scan's."),
+) -> None:
+    """Re-rank the flags from the reviewer's decisions: accepted, edited and group-accepted
+    flags count as real errors, rejected ones as not (the latest decision per flag, undo
+    applied); the scan's score is refitted with them and every undecided flag rescored. Decided
+    flags and kinds without any decision keep the scan's score. The same journal and flags give
+    the same bytes. A short summary goes to stderr: labels per kind, how far the top of the
+    undecided queue moved, the model's version."""
+    with exit_on_input_error():
+        from uavdt_refine.batch import format_rank_summary, rank_from_journal
+
+        ranking = rank_from_journal(root, flags, journal, out)
+        typer.echo(format_rank_summary(ranking.summary), err=True)
+        typer.echo(f"{len(ranking.table)} flags ranked -> {out}", err=True)
 
 
 # --- export and diff (issue 7) ---

@@ -443,22 +443,27 @@ class Journal:
     def record_many(self, decisions: Iterable[Mapping[str, Any]], *, reviewer: str) -> list[int]:
         """Append several decisions in one transaction (all or none), e.g. accepting a whole
         group. Each item has keys ``action``, ``sequence`` and optionally ``flag_id``,
-        ``payload``. Returns the decision ids in order."""
-        if not isinstance(reviewer, str) or not reviewer.strip():
-            raise JournalError("reviewer must be a non-empty name")
-        checked = []
+        ``payload`` and ``reviewer`` (who made that one, instead of ``reviewer``: a batch of
+        decisions made elsewhere). Returns the decision ids in order."""
+        checked, reviewers = [], []
         for item in decisions:
-            unknown = set(item) - {"action", "sequence", "flag_id", "payload"}
+            unknown = set(item) - {"action", "sequence", "flag_id", "payload", "reviewer"}
             if unknown:
                 raise JournalError(f"unknown decision fields: {', '.join(sorted(unknown))}")
+            name = item.get("reviewer", reviewer)
+            if not isinstance(name, str) or not name.strip():
+                raise JournalError("reviewer must be a non-empty name")
             checked.append(validate_decision(item["action"], sequence=item["sequence"],
                                              flag_id=item.get("flag_id"),
                                              payload=item.get("payload")))
+            reviewers.append(name.strip())
+        if not isinstance(reviewer, str) or not reviewer.strip():
+            raise JournalError("reviewer must be a non-empty name")
         if not checked:
             return []
         ids = []
         with self._transaction() as cursor:
-            for decision in checked:
+            for decision, name in zip(checked, reviewers, strict=True):
                 flag_id, undoes = decision.flag_id, None
                 if decision.action == "undo":
                     undoes = decision.payload["decision_id"]
@@ -479,7 +484,7 @@ class Journal:
                     "INSERT INTO decisions (flag_id, sequence, action, payload, reviewer, "
                     "decided_at, undoes) VALUES (?, ?, ?, ?, ?, ?, ?)",
                     (flag_id, decision.sequence, decision.action,
-                     json.dumps(decision.payload, sort_keys=True), reviewer.strip(), _now(),
+                     json.dumps(decision.payload, sort_keys=True), name, _now(),
                      undoes))
                 ids.append(int(cursor.lastrowid))
         return ids

@@ -31,9 +31,5 @@ def open_review(root: str | os.PathLike, flags_path: str | os.PathLike,
 
     The journal is refused if it lies inside the dataset or was made for other flags or GT.
     """
-    from uavdt_refine.journal import Journal
-
     data = ReviewData.load(root, flags_path)
-    journal = Journal.open_for(journal_path, flags_path=data.flags_path,
-                               dataset_root=data.dataset.root)
-    return ReviewServer(data, journal, config)
+    return ReviewServer(data, data.open_journal(journal_path), config)

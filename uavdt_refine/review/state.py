@@ -146,15 +146,23 @@ class ReviewData:
         self._lock = threading.Lock()
 
     @classmethod
-    def load(cls, root: str | os.PathLike, flags_path: str | os.PathLike) -> ReviewData:
+    def load(cls, root: str | os.PathLike, flags_path: str | os.PathLike, *,
+             proposals: bool = True) -> ReviewData:
         """Open the dataset and read the flags, and ``proposals.parquet`` next to the flags
-        when the scan wrote one."""
+        when the scan wrote one (unless ``proposals`` is False: tools that draw nothing)."""
         dataset = open_dataset(root)
         flags_path = Path(flags_path).expanduser().resolve()
         flags = read_flags(flags_path)
         proposals_path = flags_path.parent / "proposals.parquet"
-        proposals = read_proposals(proposals_path) if proposals_path.is_file() else None
-        return cls(dataset, flags, flags_path, proposals)
+        table = (read_proposals(proposals_path) if proposals and proposals_path.is_file()
+                 else None)
+        return cls(dataset, flags, flags_path, table)
+
+    def open_journal(self, journal_path: str | os.PathLike) -> Journal:
+        """Open (or create) the review journal for these flags and this dataset's GT: refused
+        inside the dataset, or when it was made for other flags or another GT."""
+        return Journal.open_for(journal_path, flags_path=self.flags_path,
+                                dataset_root=self.dataset.root)
 
     def __len__(self) -> int:
         return len(self.flags)

@@ -1,0 +1,155 @@
+"""`uavdt-refine journal import` and `uavdt-refine rank` on a real sample dataset and journal."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from uavdt_refine.cli import app
+from uavdt_refine.flags import FLAG_COLUMNS, FLAG_DTYPES, read_flags, write_flags
+from uavdt_refine.journal import Journal
+from uavdt_refine.review.sample import write_review_sample
+
+
+@pytest.fixture
+def sample(tmp_path):
+    return write_review_sample(tmp_path / "sample", frames=24, images=False, proposals=False)
+
+
+def run(*args: object):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def write_csv(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def import_args(sample, journal: Path, decisions: Path) -> list:
+    return ["journal", "import", sample.root, "--flags", sample.flags_path, "--journal", journal,
+            "--decisions", decisions]
+
+
+def rank_args(sample, journal: Path, out: Path) -> list:
+    return ["rank", sample.root, "--flags", sample.flags_path, "--journal", journal, "--out", out]
+
+
+def test_import_creates_the_journal_as_the_app_binds_it_and_records_every_row(sample, tmp_path):
+    flags = read_flags(sample.flags_path)
+    first, second, third = (int(i) for i in flags["flag_id"].iloc[[0, 5, 30]])
+    decisions = write_csv(tmp_path / "decisions.csv",
+                          f"flag_id,action,reviewer,note\n{first},accept,ana,\n"
+                          f"{second},reject,bo,a parked car\n{third},accept,ana,\n")
+    journal_path = tmp_path / "review.db"
+    result = run(*import_args(sample, journal_path, decisions))
+    assert result.exit_code == 0, result.output
+    assert "recorded 3 decisions and 1 notes in a new journal" in result.output
+    with Journal.open_for(journal_path, flags_path=sample.flags_path,
+                          dataset_root=sample.root) as journal:
+        history = journal.history()
+        assert journal.flag_status() == {first: "accept", second: "reject", third: "accept"}
+    assert history["action"].tolist() == ["accept", "reject", "note", "accept"]
+    assert history["reviewer"].tolist() == ["ana", "bo", "bo", "ana"]
+    assert history.loc[2, "payload"] == {"text": "a parked car"}
+    # a second import adds to it; the latest decision of a flag wins
+    again = write_csv(tmp_path / "again.csv", f"flag_id,action,reviewer\n{first},reject,cy\n")
+    assert run(*import_args(sample, journal_path, again)).exit_code == 0
+    with Journal.open_for(journal_path, flags_path=sample.flags_path,
+                          dataset_root=sample.root) as journal:
+        assert journal.flag_status()[first] == "reject"
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("flag_id,action,reviewer\n0,accept,ana\n999,accept,ana\n",
+     r"decisions.csv:3: no flag with this flag_id in the flags file \(999\)"),
+    ("flag_id,action,reviewer\n0,accept,ana\n1,maybe,ana\n",
+     r"decisions.csv:3: unknown action; expected one of accept, reject \('maybe'\)"),
+    ("flag_id,action,reviewer\nseven,accept,ana\n",
+     r"decisions.csv:2: flag_id must be an integer \('seven'\)"),
+    ("flag_id,action\n0,accept\n", r"decisions.csv:1: the header lacks the column\(s\) reviewer"),
+    ("flag_id,action,reviewer,colour\n0,accept,ana,red\n",
+     r"decisions.csv:1: unknown or repeated column\(s\) colour"),
+    ("flag_id,action,reviewer\n0,accept,ana,extra\n",
+     r"decisions.csv:2: 4 fields, the header has 3"),
+    ('flag_id,action,reviewer\n0,accept,"ana\n', r"decisions.csv:\d: malformed CSV"),
+    ("flag_id,action,reviewer\n0,accept,\n", r"decisions.csv:2: reviewer must be a name"),
+    ("flag_id,action,reviewer\n0,accept,ana\n0,reject,ana\n",
+     r"decisions.csv:3: flag 0 is decided twice in this file \(line 2 too\)"),
+    ("", r"decisions.csv: empty file"),
+])
+def test_bad_decisions_are_refused_naming_line_and_value_and_nothing_is_written(
+        sample, tmp_path, text, message):
+    decisions = write_csv(tmp_path / "decisions.csv", text)
+    journal_path = tmp_path / "review.db"
+    result = run(*import_args(sample, journal_path, decisions))
+    assert result.exit_code == 2
+    assert re.search(message, result.output), result.output
+    assert not journal_path.exists()
+
+
+def test_a_journal_of_other_flags_or_another_gt_is_refused_and_left_as_it_was(sample, tmp_path):
+    journal_path = tmp_path / "review.db"
+    good = write_csv(tmp_path / "good.csv", "flag_id,action,reviewer\n0,accept,ana\n")
+    assert run(*import_args(sample, journal_path, good)).exit_code == 0
+    other_flags = read_flags(sample.flags_path).assign(score=0.5)
+    other_path, _ = write_flags(other_flags, tmp_path / "other-scan")
+    result = run("journal", "import", sample.root, "--flags", other_path, "--journal",
+                 journal_path, "--decisions", good)
+    assert result.exit_code == 2 and "made for other flags" in result.output
+    other_root = tmp_path / "other-root"
+    shutil.copytree(sample.root, other_root)
+    gt_file = next((other_root / "UAV-benchmark-MOTD_v1.0" / "GT").glob("*_gt.txt"))
+    gt_file.write_text(gt_file.read_text() + "\n")  # another checksum
+    result = run("journal", "import", other_root, "--flags", sample.flags_path, "--journal",
+                 journal_path, "--decisions", good)
+    assert result.exit_code == 2 and "made for another dataset" in result.output
+    with Journal.open_for(journal_path, flags_path=sample.flags_path,
+                          dataset_root=sample.root) as journal:
+        assert len(journal.history()) == 1
+
+
+def test_rank_writes_the_flags_schema_with_prior_score_and_the_same_bytes_twice(sample, tmp_path):
+    flags = read_flags(sample.flags_path)
+    by_group = flags.groupby("group")["flag_id"].apply(list)
+    rows = [f"{flag_id},{'reject' if group % 4 == 0 else 'accept'},ana"
+            for group, ids in by_group.items() if group <= 6 for flag_id in ids]
+    decisions = write_csv(tmp_path / "decisions.csv",
+                          "flag_id,action,reviewer\n" + "\n".join(rows) + "\n")
+    journal_path = tmp_path / "review.db"
+    assert run(*import_args(sample, journal_path, decisions)).exit_code == 0
+    first, second = tmp_path / "out" / "ranked.parquet", tmp_path / "again.parquet"
+    result = run(*rank_args(sample, journal_path, first))
+    assert result.exit_code == 0, result.output
+    assert "model ridge-logit-offset-" in result.output
+    assert "labels used: " in result.output and "top " in result.output
+    assert run(*rank_args(sample, journal_path, second)).exit_code == 0
+    assert first.read_bytes() == second.read_bytes()
+    ranked = pd.read_parquet(first)
+    assert list(ranked.columns) == [*FLAG_COLUMNS, "prior_score"]
+    assert {name: str(ranked[name].dtype) for name in FLAG_COLUMNS if name != "sequence"} == {
+        name: dtype for name, dtype in FLAG_DTYPES.items() if name != "sequence"}
+    assert sorted(ranked["flag_id"]) == sorted(flags["flag_id"])
+    assert (np.diff(ranked["score"].to_numpy()) <= 0).all()  # in the new queue order
+    prior = flags.set_index("flag_id")["score"]
+    np.testing.assert_array_equal(ranked["prior_score"], prior.loc[ranked["flag_id"]])
+    decided = ranked["flag_id"].isin([int(row.split(",")[0]) for row in rows])
+    np.testing.assert_array_equal(ranked.loc[decided, "score"],
+                                  ranked.loc[decided, "prior_score"])
+    assert not list(tmp_path.glob("out/.ranked.parquet.*"))
+
+
+def test_rank_refuses_a_missing_journal_and_writing_over_the_flags(sample, tmp_path):
+    result = run(*rank_args(sample, tmp_path / "none.db", tmp_path / "ranked.parquet"))
+    assert result.exit_code == 2 and "journal not found" in result.output
+    good = write_csv(tmp_path / "good.csv", "flag_id,action,reviewer\n0,accept,ana\n")
+    assert run(*import_args(sample, tmp_path / "review.db", good)).exit_code == 0
+    result = run(*rank_args(sample, tmp_path / "review.db", sample.flags_path))
+    assert result.exit_code == 2 and "must not overwrite the flags file" in result.output
+    result = run(*rank_args(sample, tmp_path / "review.db", sample.root / "ranked.parquet"))
+    assert result.exit_code == 2 and "outside the source dataset" in result.output
