@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from threadpoolctl import threadpool_limits
 
 from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
 from uavdt_refine.journal import FLAG_ACTIONS
@@ -381,10 +382,12 @@ def _version(features: FlagFeatures, labels: pd.Series, config: RankConfig,
 
 
 def _queue(table: pd.DataFrame, column: str) -> np.ndarray:
-    """Flag ids in queue order by ``column`` (the review app's order)."""
-    return table.sort_values([column, "sequence", "frame", "flag_id"],
-                             ascending=[False, True, True, True],
-                             kind="stable")["flag_id"].to_numpy()
+    """Flag ids in queue order by ``column`` (the review app's order: score, then sequence,
+    frame, flag id)."""
+    sequence = pd.Categorical(table["sequence"].astype(str)).codes  # codes in name order
+    flag_id = table["flag_id"].to_numpy()
+    return flag_id[np.lexsort((flag_id, table["frame"].to_numpy(), sequence,
+                               -table[column].to_numpy()))]
 
 
 def rank_flags(flags: pd.DataFrame, labels: pd.Series, *, random_state: int = 0,
@@ -406,8 +409,11 @@ def rank_flags(flags: pd.DataFrame, labels: pd.Series, *, random_state: int = 0,
     flags = features.flags
     labels = labels[labels.index.isin(flags["flag_id"])].sort_index()
     score = flags["score"].to_numpy(np.float64).copy()
-    for name, groups in features.families.items():
-        score[features.positions[name]] = _rescore_family(groups, labels, config)
+    # One BLAS thread: the matrices are small, threads only contend with the caller's (30x
+    # slower on a busy machine), and one thread sums in the same order on every machine.
+    with threadpool_limits(limits=1, user_api="blas"):
+        for name, groups in features.families.items():
+            score[features.positions[name]] = _rescore_family(groups, labels, config)
     table = flags.assign(score=score, prior_score=flags["score"].to_numpy(np.float64))
     table = table[[*FLAG_COLUMNS, "prior_score"]]
     version = _version(features, labels, config, random_state)
