@@ -93,6 +93,7 @@ def reviewer_queue(args: argparse.Namespace, family: str, split: str, flagger: s
     truth = pd.concat(truth, ignore_index=True).set_index("flag_id").sort_index()
     queue_dir = args.work / "active" / out.name
     queue_path, _ = write_flags(flags[flags["flag_id"].isin(truth.index)], queue_dir)
+    truth.to_parquet(queue_dir / "truth.parquet")
     return root, queue_path, truth
 
 
@@ -153,8 +154,15 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
                         "score"].to_numpy()
                     rank_seconds.append(time.perf_counter() - started)
                 if len(order) >= args.ap_after and not ap:
+                    refit = scores
+                    if not rerank:
+                        # the same remainder, ranked by a model fitted on its decisions
+                        labels = labels_from_decisions(flags, journal.effective_decisions())
+                        refit = rank_flags(flags, labels).table["score"].to_numpy()
                     for name in ("missing", "removal"):
-                        ap[name] = remainder_ap(scores, real, ~decided & counted & (part == name))
+                        chosen = ~decided & counted & (part == name)
+                        ap[name] = remainder_ap(scores, real, chosen)
+                        ap[f"{name} refit"] = remainder_ap(refit, real, chosen)
                 if ap and real[order].sum() >= goal:
                     break
     found = np.cumsum(real[np.asarray(order)])
@@ -182,21 +190,31 @@ def run_families(args: argparse.Namespace) -> int:
                   f"{runs['re-ranked']['seconds']:.1f} s (re-rank median "
                   f"{np.median(runs['re-ranked']['rank_seconds']):.3f} s)", file=sys.stderr)
             rows.append((family, flagger, len(truth), real, runs["static"], runs["re-ranked"]))
+            static, ranked = runs["static"], runs["re-ranked"]
+            print(f"  flags to 90%: static {static['to_goal']}, re-ranked {ranked['to_goal']}; "
+                  "remainder AP static / refitted on the same remainder / re-ranked run: "
+                  + ", ".join(f"{name} {cell(static['ap'].get(name, np.nan))} / "
+                              f"{cell(static['ap'].get(name + ' refit', np.nan))} / "
+                              f"{cell(ranked['ap'].get(name, np.nan))}"
+                              for name in ("missing", "removal")), file=sys.stderr)
     print(f"\n{args.split} split{' (quick)' if args.quick else ''}; the scan's queue at its "
           f"default operating point, the plain flagger's whole output; batches of {args.batch} "
-          f"flags; remainder AP after {args.ap_after} decisions; 'fewest': flags to 90% if "
-          "every real error came first\n")
+          f"flags; 'fewest': flags to 90% if every real error came first; AP of the undecided "
+          f"remainder after {args.ap_after} decisions: the static run's remainder by the "
+          "scan's score ('static') and by a model fitted on its decisions ('refit'), and the "
+          "re-ranked run's own remainder\n")
     print("| family | flagger | flags | real | flags to 90%: static | re-ranked | change | "
-          "fewest | add. AP: static | re-ranked | rem. AP: static | re-ranked |")
-    print("|" + " --- |" * 12)
+          "fewest | add. AP: static | refit | re-ranked | rem. AP: static | refit | "
+          "re-ranked |")
+    print("|" + " --- |" * 14)
     for family, flagger, total, real, static, ranked in rows:
         change = ranked["to_goal"] / static["to_goal"] - 1
         print(f"| {family} | {flagger} | {total} | {real} | {static['to_goal']} | "
               f"{ranked['to_goal']} | {change:+.1%} | {int(np.ceil(ERROR_SHARE * real))} | "
-              f"{cell(static['ap'].get('missing', np.nan))} | "
-              f"{cell(ranked['ap'].get('missing', np.nan))} | "
-              f"{cell(static['ap'].get('removal', np.nan))} | "
-              f"{cell(ranked['ap'].get('removal', np.nan))} |")
+              + " | ".join(f"{cell(static['ap'].get(name, np.nan))} | "
+                           f"{cell(static['ap'].get(name + ' refit', np.nan))} | "
+                           f"{cell(ranked['ap'].get(name, np.nan))}"
+                           for name in ("missing", "removal")) + " |")
     print("\nreal errors found after N flags reviewed, static / re-ranked:")
     for family, flagger, _, _, static, ranked in rows:
         points = [f"{n}: {static['found'][n - 1]} / {ranked['found'][n - 1]}"
