@@ -128,6 +128,8 @@ def test_rank_config_refuses_bad_values():
         RankConfig(ridge=0)
     with pytest.raises(ValueError, match="newton_steps"):
         RankConfig(newton_steps=0)
+    with pytest.raises(ValueError, match="min_groups"):
+        RankConfig(min_groups=0)
 
 
 # --- labels from the journal -------------------------------------------------------------------
@@ -175,3 +177,13 @@ def test_a_decision_on_a_flag_the_table_lacks_is_refused(tmp_path):
         decision = journal.record("accept", reviewer="ana", sequence="M0101", flag_id=99)
         with pytest.raises(ValueError, match=f"decision {decision} .*flag 99"):
             labels_from_decisions(flags, journal.effective_decisions())
+
+
+def test_a_kind_with_fewer_decided_groups_than_min_groups_keeps_the_scans_scores():
+    flags = mixed_scene()
+    labels = labels_for(flags, {1: False, 3: False, 2: True})
+    kept = rank_flags(flags, labels, config=RankConfig(min_groups=4)).table
+    np.testing.assert_array_equal(kept["score"], kept["prior_score"])
+    moved = rank_flags(flags, labels, config=RankConfig(min_groups=3)).table
+    undecided = ~moved["flag_id"].isin(labels.index) & (moved["kind"] == "missing")
+    assert (moved.loc[undecided, "score"] != moved.loc[undecided, "prior_score"]).any()

@@ -59,21 +59,26 @@ class RankConfig:
 
     ``ridge``: the penalty on every coefficient, in units of one decided group; higher keeps
     the scan's order longer (more labels needed to move a flag), lower follows few labels
-    further (and their noise). ``neighbour_pixels``: how far (centre distance, in box sizes)
-    a decided group still counts as a look-alike nearby; ``neighbour_frames``: the same in
-    frames between the two stretches.
+    further (and their noise). ``min_groups``: a kind's flags move once this many of its
+    groups are decided (before, they keep the scan's score: a handful of decisions is too
+    little to tell a pattern from chance). ``neighbour_pixels``: how far (centre distance, in
+    box sizes) a decided group still counts as a look-alike nearby; ``neighbour_frames``: the
+    same in frames between the two stretches.
     """
 
     ridge: float = 2.0
     neighbour_pixels: float = 3.0
     neighbour_frames: float = 150.0
     newton_steps: int = 25
+    min_groups: int = 5
 
     def __post_init__(self) -> None:
         for name in ("ridge", "neighbour_pixels", "neighbour_frames"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"RankConfig.{name} must be a positive number, got {value!r}")
+        if self.min_groups < 1:
+            raise ValueError(f"RankConfig.min_groups must be >= 1, got {self.min_groups}")
         if self.newton_steps < 1:
             raise ValueError(f"RankConfig.newton_steps must be >= 1, got {self.newton_steps}")
 
@@ -360,7 +365,8 @@ def _rescore_family(groups: _Groups, labels: pd.Series, config: RankConfig) -> n
     weight = 1 / np.maximum(share[decided], 1)
     beta = _fit(design[decided], groups.prior_logit[decided], real[decided] * weight,
                 not_real[decided] * weight, config.ridge, config.newton_steps)
-    labelled_kinds = sorted(set(groups.kind[decided]))
+    kinds, counts = np.unique(groups.kind[decided], return_counts=True)
+    labelled_kinds = kinds[counts >= config.min_groups]
     moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
     # Each flag moves by its group's change in logit, so the flags of a group keep their order.
     shift = (design @ beta)[groups.rows]
