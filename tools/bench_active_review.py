@@ -7,7 +7,9 @@
 A simulated reviewer decides the flags by the truth of the semi-real and synthetic sets
 (``tools/bench_scan_quality.py``: its datasets, its scans and its matching of flags to the
 injected errors). The queue is the scan's output at its default operating point (the score
-floors of the default settings; every excluded flag), in the review app's order. The reviewer
+floors of the default settings; every excluded flag), in the review app's order, or
+(``--flaggers plain``) the plain tracker flagger's whole output, whose scores are all 1: a
+flagger that ranks nothing, as a stand-in for a weak ranking on data we did not make. The reviewer
 works from the top, a whole group at a time as in the app (each flag of the group accepted when
 it is a real error, rejected otherwise; flags the truth counts neither way are rejected and
 left out of the figures), in batches of ``--batch`` flags. The decisions go into a real journal
@@ -20,7 +22,10 @@ Figures, per family, static next to re-ranked:
 - flags reviewed before 90% of the real errors in the queue are found;
 - the AP of the undecided remainder after ``--ap-after`` decisions, for the kinds that add a box
   (missing, gap, excluded) and for those that remove one (out_of_span, spurious, duplicate):
-  the flags still undecided, ranked by their score at that point, against their truth.
+  the flags still undecided, ranked by their score at that point, against their truth. Three
+  figures: the static run's remainder by the scan's score and by a model refitted on the static
+  run's decisions (the same flags ranked two ways), and the re-ranked run's own remainder (other
+  flags: a re-ranking that finds the easy errors sooner leaves a harder remainder).
 
 ``--speed``: ``uavdt-refine journal import`` and ``uavdt-refine rank`` (the commands, in a
 subprocess each) on the default family's queue over all 50 sequences (train and test scans
@@ -234,7 +239,7 @@ def run_families(args: argparse.Namespace) -> int:
 def joined_queue(args: argparse.Namespace, folder: Path) -> tuple[Path, Path, pd.DataFrame]:
     """The default family's train and test queues as one dataset of 50 sequences: a GT folder
     linking both splits' files and one flags file (flag ids and groups renumbered)."""
-    gt = folder / "GT"
+    gt = folder / "dataset" / "GT"  # the journal and outputs go next to it, not inside
     gt.mkdir(parents=True)
     parts, offset, group_offset = [], 0, 0
     truths = []
