@@ -202,12 +202,14 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
 
 def format_rank_summary(summary: dict[str, Any]) -> str:
     """The stderr lines of ``uavdt-refine rank``."""
+    from uavdt_refine.ranking import RankConfig
+
     labels = "; ".join(f"{kind} {counts['real']} real, {counts['not_real']} not"
                        for kind, counts in summary["labels"].items()) or "none"
     top = summary["top"]
     return (f"model {summary['version']}\n"
             f"labels used: {labels}\n"
-            f"undecided flags rescored: {summary['undecided']} (kinds without labels keep the "
-            "scan's score)\n"
+            f"undecided flags: {summary['undecided']} (a kind with fewer than "
+            f"{RankConfig().min_groups} decided groups keeps the scan's score)\n"
             f"top {top['size']} of the undecided queue: {top['new_in_top']} new, median "
             f"{top['median_places_moved']:g} places moved")

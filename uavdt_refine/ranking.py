@@ -26,7 +26,8 @@ evidence differs. Its features:
 * the scan's logit itself, so that a score scale the labels disagree with is stretched or
   squeezed.
 
-A kind with no labels keeps the scan's scores: nothing can move it but noise.
+A kind with fewer than ``RankConfig.min_groups`` decided groups keeps the scan's scores: so
+few decisions cannot tell a pattern from chance.
 """
 
 from __future__ import annotations
