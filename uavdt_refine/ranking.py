@@ -1,0 +1,446 @@
+"""Re-rank the review queue from the reviewer's decisions: the scan's scores refitted with the
+journal's decisions as labels (pure functions, no I/O).
+
+:func:`labels_from_decisions` turns the journal's effective decisions into one label per
+decided flag (True: a real error, False: not one). :func:`rank_flags` fits a model on those
+labels and rescores the undecided flags; decided flags keep the scan's score (``score ==
+prior_score`` for them), so the ranked table differs from the scan's only where the model had
+something to say, and a decision undone later finds its flag where the scan put it.
+
+The model (:data:`MODEL_NAME`) is a ridge-penalised logistic regression with the scan's score
+as its starting point: the logit of the scan's score is an offset, so with no labels the order
+is the scan's, and the features can move a flag only as far as the labels support (the
+penalty ``RankConfig.ridge`` pulls every coefficient to 0). It is fitted on groups (the flags
+of one group, one missing stretch or one track end, are decided together and share a score),
+separately for the kinds that add a box, the kinds that remove one, and drift, since their
+evidence differs. Its features:
+
+* the flag's numeric evidence (the keys its kind writes; long-tailed counts on a log scale),
+* the box geometry: log width and height, aspect, size against the sequence's flags, image
+  position,
+* the kind, the category and the sequence (one indicator each, penalised like the rest: a
+  sequence whose flags the reviewer keeps rejecting sinks as a whole),
+* the decided look-alikes nearby: how many accepted and how many rejected groups of the same
+  sequence lie close in the image and in time (a false source the reviewer rejected once
+  tends to come back at the same place),
+* the scan's logit itself, so that a score scale the labels disagree with is stretched or
+  squeezed.
+
+A kind with fewer than ``RankConfig.min_groups`` decided groups keeps the scan's scores: so
+few decisions cannot tell a pattern from chance.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from threadpoolctl import threadpool_limits
+
+from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
+from uavdt_refine.journal import FLAG_ACTIONS
+from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
+
+MODEL_NAME = "ridge-logit-offset"
+MODEL_REVISION = 1
+"""Raised whenever the model changes what it computes, so that a version names one model."""
+KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
+SCORE_CLIP = 1e-4
+TOP_OF_QUEUE = 100
+
+
+@dataclass(frozen=True)
+class RankConfig:
+    """Settings of the re-ranking model.
+
+    ``ridge``: the penalty on every coefficient, in units of one decided group; higher keeps
+    the scan's order longer (more labels needed to move a flag), lower follows few labels
+    further (and their noise). ``min_groups``: a kind's flags move once this many of its
+    groups are decided (before, they keep the scan's score: a handful of decisions is too
+    little to tell a pattern from chance). ``neighbour_pixels``: how far (centre distance, in
+    box sizes) a decided group still counts as a look-alike nearby; ``neighbour_frames``: the
+    same in frames between the two stretches.
+    """
+
+    ridge: float = 2.0
+    neighbour_pixels: float = 3.0
+    neighbour_frames: float = 150.0
+    newton_steps: int = 25
+    min_groups: int = 5
+
+    def __post_init__(self) -> None:
+        for name in ("ridge", "neighbour_pixels", "neighbour_frames"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"RankConfig.{name} must be a positive number, got {value!r}")
+        if self.min_groups < 1:
+            raise ValueError(f"RankConfig.min_groups must be >= 1, got {self.min_groups}")
+        if self.newton_steps < 1:
+            raise ValueError(f"RankConfig.newton_steps must be >= 1, got {self.newton_steps}")
+
+
+@dataclass(frozen=True)
+class Ranking:
+    """The flags rescored. ``table``: the flags' columns in order and dtypes, ``score`` the new
+    score, then ``prior_score`` (the scan's); rows in the input's order. ``version``: names the
+    model, its settings, the flags and the labels (same inputs, same version). ``summary``:
+    labels used per kind, how far the top of the undecided queue moved, the version."""
+
+    table: pd.DataFrame
+    version: str
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def labels_from_decisions(flags: pd.DataFrame, decisions: pd.DataFrame) -> pd.Series:
+    """One bool per decided flag (index ``flag_id``, ascending): True for a real error
+    (accepted, edited, accepted with its group, or fixed by a track edit made from it or
+    covering it), False for a rejected flag. ``decisions`` is
+    :meth:`~uavdt_refine.journal.Journal.effective_decisions`: undone decisions are already
+    gone; of the decisions naming one flag the latest counts. Undecided flags are absent.
+    Raises ValueError when a decision names a flag the table does not hold."""
+    action = decisions["action"].astype(str).to_numpy()
+    direct = np.isin(action, FLAG_ACTIONS)
+    ids = [decisions["decision_id"].to_numpy(np.int64)[direct]]
+    named = [decisions["flag_id"].to_numpy(np.int64)[direct]]
+    real = [action[direct] != "reject"]
+    edits = decisions[np.isin(action, TRACK_ACTIONS)]
+    for row in edits[["decision_id", "flag_id", "action", "payload"]].itertuples(index=False):
+        covered = named_flags(str(row.action), int(row.flag_id), row.payload or {})
+        ids.append(np.full(len(covered), int(row.decision_id), dtype=np.int64))
+        named.append(np.asarray(covered, dtype=np.int64))
+        real.append(np.ones(len(covered), dtype=bool))
+    claims = pd.DataFrame({"decision_id": np.concatenate(ids), "flag_id": np.concatenate(named),
+                           "real": np.concatenate(real)})
+    unknown = claims[~claims["flag_id"].isin(flags["flag_id"].to_numpy(np.int64))]
+    if len(unknown):
+        first = unknown.sort_values("decision_id").iloc[0]
+        raise ValueError(f"decision {int(first['decision_id'])} names flag "
+                         f"{int(first['flag_id'])}, which the flags table does not hold")
+    latest = claims.sort_values(["flag_id", "decision_id"], kind="stable").drop_duplicates(
+        "flag_id", keep="last")
+    return pd.Series(latest["real"].to_numpy(bool), index=pd.Index(
+        latest["flag_id"].to_numpy(np.int64), dtype="int64", name="flag_id"), name="real")
+
+
+# --- features ----------------------------------------------------------------------------------
+
+
+def _logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(p, SCORE_CLIP, 1 - SCORE_CLIP)
+    return np.log(p / (1 - p))
+
+
+def _evidence_matrix(evidence: pd.Series) -> np.ndarray:
+    """The numeric (and boolean) evidence keys as columns, keys in name order (NaN where a flag
+    lacks the key); non-negative long-tailed keys on log1p."""
+    import pyarrow as pa
+    import pyarrow.json
+
+    texts = [text or "{}" for text in evidence.tolist()]
+    data = "\n".join(texts).encode()
+    try:
+        # Arrow's JSON reader is some 10x faster than json.loads per row; one block, so that
+        # every key is typed from all rows.
+        table = pyarrow.json.read_json(
+            pa.BufferReader(data), read_options=pyarrow.json.ReadOptions(
+                block_size=len(data) + 1),
+            parse_options=pyarrow.json.ParseOptions(unexpected_field_behavior="infer"))
+        columns = {name: table.column(name) for name in table.column_names
+                   if pa.types.is_integer(table.column(name).type)
+                   or pa.types.is_floating(table.column(name).type)
+                   or pa.types.is_boolean(table.column(name).type)}
+        values = {name: column.cast(pa.float64()).to_numpy(zero_copy_only=False)
+                  for name, column in columns.items()}
+    except pa.ArrowInvalid:  # a key with values of mixed types: read row by row
+        parsed = [json.loads(text) for text in texts]
+        names = {key for item in parsed for key, value in item.items()
+                 if isinstance(value, (bool, int, float))}
+        values = {name: np.array([float(item[name]) if isinstance(item.get(name), (bool, int,
+                                  float)) else np.nan for item in parsed]) for name in names}
+    if not values:
+        return np.zeros((len(texts), 0))
+    matrix = np.column_stack([values[name] for name in sorted(values)]).astype(np.float64)
+    matrix[~np.isfinite(matrix)] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column: no rows have it
+        low, high = np.nanmin(matrix, axis=0), np.nanmax(matrix, axis=0)
+    long_tailed = (low >= 0) & (high > 10)
+    matrix[:, long_tailed] = np.log1p(matrix[:, long_tailed])
+    return matrix
+
+
+def _geometry(part: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Per flag: (features, [centre x, centre y, size]) from its box."""
+    width = np.maximum(part["width"].to_numpy(np.float64), 1e-3)
+    height = np.maximum(part["height"].to_numpy(np.float64), 1e-3)
+    cx = part["left"].to_numpy(np.float64) + width / 2
+    cy = part["top"].to_numpy(np.float64) + height / 2
+    size = np.sqrt(width * height)
+    sequence = part["sequence"].astype(str)
+    median_size = pd.Series(size).groupby(sequence.to_numpy()).transform("median").to_numpy()
+    extent_x = pd.Series(cx + width / 2).groupby(sequence.to_numpy()).transform("max")
+    extent_y = pd.Series(cy + height / 2).groupby(sequence.to_numpy()).transform("max")
+    features = np.column_stack([
+        np.log(width), np.log(height), np.log(width / height), np.log(size / median_size),
+        cx / np.maximum(extent_x.to_numpy(), 1.0), cy / np.maximum(extent_y.to_numpy(), 1.0)])
+    return features, np.column_stack([cx, cy, size])
+
+
+def _indicators(values: np.ndarray) -> np.ndarray:
+    levels = np.unique(values)
+    return (values[:, None] == levels[None, :]).astype(np.float64)
+
+
+@dataclass(frozen=True)
+class _Groups:
+    """One family's flags gathered by group (label-free): per group the mean features."""
+
+    flag_ids: np.ndarray      # per flag of the family
+    prior: np.ndarray         # per flag: the scan's score
+    rows: np.ndarray          # per flag: its group's row
+    dense: np.ndarray         # per group: standardised numeric features
+    indicators: np.ndarray    # per group: kind, category, sequence indicators
+    prior_logit: np.ndarray   # per group
+    place: np.ndarray         # per group: centre x, centre y, size, first frame, last frame
+    sequence: np.ndarray      # per group
+    kind: np.ndarray          # per group
+
+
+def _gather(part: pd.DataFrame) -> _Groups:
+    group_values, rows = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)
+    count = np.bincount(rows).astype(np.float64)
+
+    def mean(values: np.ndarray) -> np.ndarray:
+        values = values.reshape(len(rows), -1)
+        out = np.empty((len(group_values), values.shape[1]))
+        for column in range(values.shape[1]):
+            present = np.isfinite(values[:, column])
+            total = np.bincount(rows[present], values[present, column], len(group_values))
+            seen = np.bincount(rows[present], minlength=len(group_values))
+            out[:, column] = np.where(seen > 0, total / np.maximum(seen, 1), np.nan)
+        return out
+
+    evidence = _evidence_matrix(part["evidence"])
+    geometry, place = _geometry(part)
+    frame = part["frame"].to_numpy(np.float64)
+    first = np.full(len(group_values), np.inf)
+    last = np.full(len(group_values), -np.inf)
+    np.minimum.at(first, rows, frame)
+    np.maximum.at(last, rows, frame)
+    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count)])
+    finite = np.isfinite(dense)
+    seen = finite.sum(axis=0)
+    column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
+    dense = np.where(finite, dense, column_mean)
+    spread = dense.std(axis=0)
+    dense = np.where(spread > 1e-9, (dense - column_mean) / np.where(spread > 1e-9, spread, 1),
+                     0.0)
+    first_row = np.unique(rows, return_index=True)[1]
+    kind = part["kind"].astype(str).to_numpy()[first_row]
+    sequence = part["sequence"].astype(str).to_numpy()[first_row]
+    category = part["category"].to_numpy(np.int64)[first_row]
+    prior = part["score"].to_numpy(np.float64)
+    return _Groups(flag_ids=part["flag_id"].to_numpy(np.int64), prior=prior, rows=rows,
+                   dense=dense, indicators=np.column_stack([
+                       _indicators(kind), _indicators(category), _indicators(sequence)]),
+                   prior_logit=mean(_logit(prior))[:, 0],
+                   place=np.column_stack([mean(place), first, last]), sequence=sequence,
+                   kind=kind)
+
+
+@dataclass(frozen=True)
+class FlagFeatures:
+    """What :func:`rank_flags` derives from the flags alone (not from the labels): compute it
+    once with :func:`flag_features` to re-rank the same flags often (the review app, a
+    benchmark); :func:`rank_flags` builds it itself when not given one."""
+
+    flags: pd.DataFrame
+    digest: str
+    families: dict[str, _Groups]
+    positions: dict[str, np.ndarray]
+
+
+def flag_features(flags: pd.DataFrame) -> FlagFeatures:
+    """The label-free part of the ranking for ``flags`` (a flags table)."""
+    flags = normalise_flags(flags)
+    digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
+                            .tobytes()).hexdigest()
+    kinds = flags["kind"].astype(str).to_numpy()
+    families, positions = {}, {}
+    for name, family in KIND_FAMILIES.items():
+        chosen = np.flatnonzero(np.isin(kinds, family))
+        if len(chosen):
+            families[name] = _gather(flags.iloc[chosen])
+            positions[name] = chosen
+    return FlagFeatures(flags=flags, digest=digest, families=families, positions=positions)
+
+
+def _label_counts(groups: _Groups, labels: pd.Series) -> tuple[np.ndarray, np.ndarray,
+                                                               np.ndarray]:
+    """Per group: decided flags labelled real, not real; per flag: decided."""
+    label = labels.reindex(groups.flag_ids)
+    decided = label.notna().to_numpy()
+    is_real = decided & label.fillna(False).to_numpy(dtype=bool)
+    size = len(groups.kind)
+    real = np.bincount(groups.rows[is_real], minlength=size).astype(np.float64)
+    not_real = np.bincount(groups.rows[decided & ~is_real], minlength=size).astype(np.float64)
+    return real, not_real, decided
+
+
+def _neighbours(groups: _Groups, real: np.ndarray, not_real: np.ndarray,
+                config: RankConfig) -> np.ndarray:
+    """Per group: log1p of the kernel-weighted count of decided real / not-real groups of the
+    same sequence nearby in the image and in time (itself excluded)."""
+    out = np.zeros((len(groups.kind), 2))
+    share = real + not_real
+    decided = np.flatnonzero(share > 0)
+    if len(decided) == 0:
+        return out
+    real_share = real[decided] / share[decided]
+    for sequence in np.unique(groups.sequence[decided]):
+        mine = np.flatnonzero(groups.sequence == sequence)
+        theirs = decided[groups.sequence[decided] == sequence]
+        a, b = groups.place[mine], groups.place[theirs]
+        scale = config.neighbour_pixels * (a[:, None, 2] + b[None, :, 2]) / 2
+        distance = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+        apart = np.maximum(0.0, np.maximum(a[:, None, 3] - b[None, :, 4],
+                                           b[None, :, 3] - a[:, None, 4]))
+        kernel = np.exp(-0.5 * (distance / scale) ** 2 - apart / config.neighbour_frames)
+        kernel[mine[:, None] == theirs[None, :]] = 0.0
+        weights = real_share[groups.sequence[decided] == sequence]
+        out[mine, 0] = kernel @ weights
+        out[mine, 1] = kernel @ (1 - weights)
+    return np.log1p(out)
+
+
+def _fit(design: np.ndarray, offset: np.ndarray, positive: np.ndarray, negative: np.ndarray,
+         ridge: float, steps: int) -> np.ndarray:
+    """Newton's method, with step halving, on the ridge-penalised logistic log-loss with an
+    offset; each example stands for ``positive`` real and ``negative`` not-real decisions."""
+    total = positive + negative
+
+    def loss(beta: np.ndarray) -> float:
+        z = offset + design @ beta
+        return float(np.sum(total * np.logaddexp(0, z) - positive * z)
+                     + ridge / 2 * beta @ beta)
+
+    beta = np.zeros(design.shape[1])
+    penalty = ridge * np.eye(design.shape[1])
+    current = loss(beta)
+    for _ in range(steps):
+        p = 1 / (1 + np.exp(-(offset + design @ beta)))
+        gradient = design.T @ (total * p - positive) + ridge * beta
+        hessian = (design * (total * p * (1 - p))[:, None]).T @ design + penalty
+        step = np.linalg.solve(hessian, gradient)
+        length = 1.0
+        while length > 1e-4:
+            trial = beta - length * step
+            value = loss(trial)
+            if value <= current:
+                break
+            length /= 2
+        else:
+            break
+        beta, improvement, current = trial, current - value, value
+        if improvement < 1e-6 * (1 + abs(current)):
+            break
+    return beta
+
+
+def _rescore_family(groups: _Groups, labels: pd.Series, config: RankConfig) -> np.ndarray:
+    """New scores for one family's flags (decided flags and unlabelled kinds: the scan's)."""
+    real, not_real, flag_decided = _label_counts(groups, labels)
+    share = real + not_real
+    decided = share > 0
+    if not decided.any():
+        return groups.prior
+    near = _neighbours(groups, real, not_real, config)
+    design = np.column_stack([np.ones(len(decided)), groups.dense, near, groups.indicators,
+                              groups.prior_logit])
+    # A decided group counts as one decision however many flags it has; its labels split it.
+    weight = 1 / np.maximum(share[decided], 1)
+    beta = _fit(design[decided], groups.prior_logit[decided], real[decided] * weight,
+                not_real[decided] * weight, config.ridge, config.newton_steps)
+    kinds, counts = np.unique(groups.kind[decided], return_counts=True)
+    labelled_kinds = kinds[counts >= config.min_groups]
+    moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
+    # Each flag moves by its group's change in logit, so the flags of a group keep their order.
+    shift = (design @ beta)[groups.rows]
+    new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
+    return np.where(moved, new, groups.prior)
+
+
+# --- the entry point ---------------------------------------------------------------------------
+
+
+def _version(features: FlagFeatures, labels: pd.Series, config: RankConfig,
+             random_state: int) -> str:
+    digest = hashlib.sha256()
+    digest.update(f"{MODEL_NAME}/{MODEL_REVISION}/{config!r}/{random_state}/"
+                  f"{features.digest}\n".encode())
+    digest.update(labels.index.to_numpy(np.int64).tobytes())
+    digest.update(labels.to_numpy(bool).tobytes())
+    return f"{MODEL_NAME}-{MODEL_REVISION}-{digest.hexdigest()[:12]}"
+
+
+def _queue(table: pd.DataFrame, column: str) -> np.ndarray:
+    """Flag ids in queue order by ``column`` (the review app's order: score, then sequence,
+    frame, flag id)."""
+    sequence = pd.Categorical(table["sequence"].astype(str)).codes  # codes in name order
+    flag_id = table["flag_id"].to_numpy()
+    return flag_id[np.lexsort((flag_id, table["frame"].to_numpy(), sequence,
+                               -table[column].to_numpy()))]
+
+
+def rank_flags(flags: pd.DataFrame, labels: pd.Series, *, random_state: int = 0,
+               config: RankConfig | None = None,
+               features: FlagFeatures | None = None) -> Ranking:
+    """Rescore ``flags`` (a flags table) with ``labels`` (:func:`labels_from_decisions`).
+
+    ``features``: :func:`flag_features` of these flags, computed earlier (they are checked to
+    be for the same flags). Deterministic: the same flags, labels and settings give an
+    identical table and version (``random_state`` is part of the version; the fit itself draws
+    nothing at random)."""
+    config = config or RankConfig()
+    if features is None:
+        features = flag_features(flags)
+    elif not np.array_equal(features.flags["flag_id"].to_numpy(),
+                            flags["flag_id"].to_numpy(np.int64)) or not np.array_equal(
+            features.flags["score"].to_numpy(), flags["score"].to_numpy(np.float64)):
+        raise ValueError("rank_flags: the features were computed for other flags")
+    flags = features.flags
+    labels = labels[labels.index.isin(flags["flag_id"])].sort_index()
+    score = flags["score"].to_numpy(np.float64).copy()
+    # One BLAS thread: the matrices are small, threads only contend with the caller's (30x
+    # slower on a busy machine), and one thread sums in the same order on every machine.
+    with threadpool_limits(limits=1, user_api="blas"):
+        for name, groups in features.families.items():
+            score[features.positions[name]] = _rescore_family(groups, labels, config)
+    table = flags.assign(score=score, prior_score=flags["score"].to_numpy(np.float64))
+    table = table[[*FLAG_COLUMNS, "prior_score"]]
+    version = _version(features, labels, config, random_state)
+    return Ranking(table=table, version=version, summary=_summary(table, labels, version))
+
+
+def _summary(table: pd.DataFrame, labels: pd.Series, version: str) -> dict[str, Any]:
+    kind = table.set_index("flag_id")["kind"].astype(str)
+    per_kind: dict[str, dict[str, int]] = {}
+    for flag_kind, real in zip(kind.reindex(labels.index).tolist(), labels.tolist(),
+                               strict=True):
+        entry = per_kind.setdefault(flag_kind, {"real": 0, "not_real": 0})
+        entry["real" if real else "not_real"] += 1
+    undecided = table[~table["flag_id"].isin(labels.index)]
+    before, after = _queue(undecided, "prior_score"), _queue(undecided, "score")
+    top = min(TOP_OF_QUEUE, len(undecided))
+    rank_before = pd.Series(np.arange(len(before)), index=before)
+    shift = np.abs(rank_before.reindex(after[:top]).to_numpy() - np.arange(top))
+    return {"version": version, "labels": dict(sorted(per_kind.items())),
+            "undecided": len(undecided),
+            "top": {"size": top,
+                    "new_in_top": int(top - len(np.intersect1d(before[:top], after[:top]))),
+                    "median_places_moved": float(np.median(shift)) if top else 0.0}}
