@@ -335,6 +335,9 @@ def review(
                                       "(smaller: faster on slow links)."),
     jpeg_quality: int = typer.Option(80, "--jpeg-quality", help="JPEG quality of the frames and "
                                      "crops sent to the browser, 1-100."),
+    rerank_every: int = typer.Option(25, "--rerank-every", min=0, help="Re-rank the undecided "
+                                     "queue from the decisions after every N of them, in the "
+                                     "background (0: only with the Re-rank button or Q)."),
 ) -> None:
     """Review the scan's flags in a browser: accept, reject or edit each, add, delete or re-id GT
     boxes, with every decision committed to a crash-safe journal (resumable, shareable by several
@@ -351,6 +354,7 @@ def review(
 
         config = ReviewConfig(host=host, port=port, allow_remote=allow_remote,
                               reviewer=reviewer or default_reviewer(),
+                              rerank_every=rerank_every,
                               frames=FrameConfig(display_width=display_width,
                                                  jpeg_quality=jpeg_quality))
         server = open_review(root, flags, journal, config).start()

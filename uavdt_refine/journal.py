@@ -43,9 +43,18 @@ A flag's effective decision is the latest live decision naming it: its accept / 
 or a track edit made from it (its ``flag_id``) or covering it (an extend's ``flags``). Track
 edits, like add / delete / modify, count until undone.
 
-Schema versions: 1 (the first release) and 2 (track edits: the ``flag_claims`` view and a
-``current_state`` that includes them). Opening a version-1 journal migrates it to 2 in one
-transaction; its rows are not touched, only the views and ``meta.schema`` change.
+Rankings: the review app re-ranks the undecided queue from the decisions (see
+:mod:`uavdt_refine.review.rerank`) and records each ranking in ``rankings``, append-only like
+``decisions``: the model version, the latest decision it saw, how many decided flags it learnt
+from, the reviewer of the app that ran it, when, and its scores (one float32 per flag, in
+ascending ``flag_id`` order, as one blob: a ranking of 100k flags is one 400 kB row, written
+and read in a millisecond). The latest ranking (greatest ``decision_id``, then ``ranking_id``)
+orders every app's queue, so two reviewers on one journal see the same order.
+
+Schema versions: 1 (the first release), 2 (track edits: the ``flag_claims`` view and a
+``current_state`` that includes them) and 3 (the ``rankings`` table). Opening an older journal
+migrates it in one transaction; its rows are not touched, only views and tables are added and
+``meta.schema`` changes.
 """
 
 from __future__ import annotations
@@ -62,12 +71,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from uavdt_refine.layout import check_sequence_name
 from uavdt_refine.track_edits import TRACK_ACTIONS, TrackEditError, validate_track_payload
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 ACTIONS = ("accept", "reject", "edit", "add", "delete", "modify", "note", "undo") + TRACK_ACTIONS
 FLAG_ACTIONS = ("accept", "reject", "edit")
 GT_ACTIONS = ("add", "delete", "modify")
@@ -77,6 +87,10 @@ HISTORY_COLUMNS = ("decision_id", "flag_id", "sequence", "action", "payload", "r
                    "decided_at", "undone")
 EFFECTIVE_COLUMNS = ("decision_id", "flag_id", "sequence", "action", "payload", "reviewer",
                      "decided_at")
+RANKING_COLUMNS = ("ranking_id", "version", "decision_id", "labels", "reviewer", "ranked_at",
+                   "flags")
+LABEL_ACTIONS = ACTIONS[:3] + ("undo",) + TRACK_ACTIONS
+"""Decisions that can change what a flag is labelled (notes and GT box edits cannot)."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -114,11 +128,27 @@ CREATE VIEW IF NOT EXISTS current_state AS
        OR l.decision_id = (SELECT max(c.decision_id) FROM flag_claims c
                            WHERE c.claimed = l.flag_id)
     ORDER BY decision_id;
+CREATE TABLE IF NOT EXISTS rankings (
+    ranking_id  INTEGER PRIMARY KEY AUTOINCREMENT,
+    version     TEXT NOT NULL,
+    decision_id INTEGER NOT NULL,
+    labels      INTEGER NOT NULL,
+    reviewer    TEXT NOT NULL,
+    ranked_at   TEXT NOT NULL,
+    flags       INTEGER NOT NULL,
+    scores      BLOB NOT NULL
+);
+CREATE INDEX IF NOT EXISTS rankings_latest ON rankings(decision_id, ranking_id);
+CREATE TRIGGER IF NOT EXISTS rankings_no_update BEFORE UPDATE ON rankings
+BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END;
+CREATE TRIGGER IF NOT EXISTS rankings_no_delete BEFORE DELETE ON rankings
+BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END;
 """
 
 # Migrations: the statements that take a journal from schema N to N + 1, run in the opening
 # transaction. Rows are never rewritten (the journal is append-only); views may change.
-_MIGRATIONS = {1: ("DROP VIEW IF EXISTS current_state",)}
+_MIGRATIONS: dict[int, tuple[str, ...]] = {1: ("DROP VIEW IF EXISTS current_state",),
+                                            2: ()}  # 2 -> 3: _SCHEMA adds ``rankings``
 
 
 class JournalError(ValueError):
@@ -127,6 +157,32 @@ class JournalError(ValueError):
 
 class JournalMismatchError(JournalError):
     """The journal was made for other flags or another dataset's ground truth."""
+
+
+@dataclass(frozen=True)
+class RankingRecord:
+    """One ranking of the queue as the journal holds it.
+
+    ``scores``: the ranking's score of every flag in ascending ``flag_id`` order (float32, as
+    stored); :meth:`by_flag` puts the flag ids on them."""
+
+    ranking_id: int
+    version: str
+    decision_id: int
+    labels: int
+    reviewer: str
+    ranked_at: str
+    flags: int
+    scores: np.ndarray
+
+    def by_flag(self, flag_ids: Iterable[int]) -> pd.Series:
+        """The scores indexed by flag id, given the flags' ids (those the journal is bound
+        to); a ranking of another number of flags is refused."""
+        ids = np.sort(np.asarray(list(flag_ids), dtype=np.int64))
+        if len(ids) != len(self.scores):
+            raise JournalError(f"ranking {self.ranking_id} scores {len(self.scores)} flags, "
+                               f"the flags file has {len(ids)}")
+        return pd.Series(self.scores.astype(np.float64), index=ids, name="score")
 
 
 @dataclass(frozen=True)
@@ -484,7 +540,85 @@ class Journal:
                 ids.append(int(cursor.lastrowid))
         return ids
 
+    def record_ranking(self, scores: pd.Series, *, version: str, decision_id: int,
+                       labels: int, reviewer: str) -> int | None:
+        """Record a ranking of the queue: ``scores`` indexed by ``flag_id`` (every flag once,
+        finite), made by model ``version`` from the decisions up to ``decision_id`` with
+        ``labels`` decided flags. Returns its ``ranking_id``, or None when the journal already
+        holds a ranking of the same version from that decision or a later one (another app got
+        there first: the latest wins, an older one is not recorded after it)."""
+        if not isinstance(version, str) or not version.strip():
+            raise JournalError("ranking: version must be a non-empty string")
+        if not isinstance(reviewer, str) or not reviewer.strip():
+            raise JournalError("reviewer must be a non-empty name")
+        flag_ids = scores.index.to_numpy()
+        if flag_ids.dtype.kind not in "iu" or len(np.unique(flag_ids)) != len(flag_ids):
+            raise JournalError("ranking: scores must be indexed by distinct integer flag ids")
+        values = scores.to_numpy(np.float64)
+        if not np.isfinite(values).all():
+            raise JournalError("ranking: every score must be finite")
+        blob = values[np.argsort(flag_ids, kind="stable")].astype("<f4").tobytes()
+        with self._transaction() as cursor:
+            newer = cursor.execute(
+                "SELECT 1 FROM rankings WHERE version = ? AND decision_id >= ? LIMIT 1",
+                (version, int(decision_id))).fetchone()
+            if newer is not None:
+                return None
+            cursor.execute(
+                "INSERT INTO rankings (version, decision_id, labels, reviewer, ranked_at, flags, "
+                "scores) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (version, int(decision_id), int(labels), reviewer.strip(), _now(),
+                 len(values), blob))
+            return int(cursor.lastrowid)
+
     # --- reading -----------------------------------------------------------------------------
+
+    def labels_snapshot(self) -> tuple[int, pd.DataFrame]:
+        """The latest decision id and :meth:`effective_decisions` read in one snapshot, so a
+        ranking can say exactly which decisions it learnt from."""
+        with self._lock:
+            cursor = self._connection.cursor()
+            try:
+                cursor.execute("BEGIN")
+                latest = cursor.execute(
+                    "SELECT coalesce(max(decision_id), 0) FROM decisions").fetchone()[0]
+                rows = cursor.execute("SELECT * FROM current_state").fetchall()
+                cursor.execute("COMMIT")
+            finally:
+                cursor.close()
+        return int(latest), _decisions_table(rows, EFFECTIVE_COLUMNS)
+
+    def label_decisions_since(self, decision_id: int) -> int:
+        """How many decisions after ``decision_id`` can change a flag's label (accept, reject,
+        edit, track edits and undos; not notes or GT box edits)."""
+        marks = ", ".join("?" * len(LABEL_ACTIONS))
+        return int(self._query(f"SELECT count(*) FROM decisions WHERE decision_id > ? "
+                               f"AND action IN ({marks})",
+                               (int(decision_id), *LABEL_ACTIONS))[0][0])
+
+    def latest_ranking_id(self) -> int:
+        """The newest ranking id (0 without rankings): a cheap check for a new ranking."""
+        return int(self._query("SELECT coalesce(max(ranking_id), 0) FROM rankings")[0][0])
+
+    def latest_ranking(self) -> RankingRecord | None:
+        """The ranking in force: the one from the latest decision (then the newest), with its
+        scores; None before the first ranking."""
+        rows = self._query(f"SELECT {', '.join(RANKING_COLUMNS)}, scores FROM rankings "
+                           "ORDER BY decision_id DESC, ranking_id DESC LIMIT 1")
+        if not rows:
+            return None
+        *fields, blob = rows[0]
+        scores = np.frombuffer(blob, dtype="<f4").copy()
+        if len(scores) != fields[-1]:
+            raise JournalError(f"{self.path}: ranking {fields[0]} holds {len(scores)} scores "
+                               f"for {fields[-1]} flags")
+        return RankingRecord(*fields, scores=scores)
+
+    def rankings(self) -> pd.DataFrame:
+        """Every ranking recorded, oldest first, without the scores (``RANKING_COLUMNS``)."""
+        rows = self._query(f"SELECT {', '.join(RANKING_COLUMNS)} FROM rankings "
+                           "ORDER BY ranking_id")
+        return pd.DataFrame(rows, columns=list(RANKING_COLUMNS))
 
     def _query(self, sql: str, parameters: tuple = ()) -> list[tuple]:
         with self._lock:

@@ -60,6 +60,7 @@ from uavdt_refine.review.overlay import (
     legend_html,
 )
 from uavdt_refine.review.panel import KEYS_HELP, bind, bind_hotkeys, build_controls
+from uavdt_refine.review.rerank import RankingCommands, Reranker
 from uavdt_refine.review.state import ReviewData, ReviewState, next_position
 from uavdt_refine.review.track_edit import TrackEditor
 
@@ -90,6 +91,8 @@ class ReviewConfig:
         costs one tiny query per tick.
     prefetch_flags: how many upcoming flags' frames are prepared ahead of the reviewer.
     play_fps: frame rate of the Play button.
+    rerank_every: re-rank the undecided queue in the background after this many decisions
+        (any reviewer's; 0: only when asked); see :mod:`~uavdt_refine.review.rerank`.
     frames: display size, JPEG quality and cache size of the frames.
     view: size, fit and zoom of the flag view and the filmstrip.
     """
@@ -101,6 +104,7 @@ class ReviewConfig:
     poll_interval: float = 0.3
     prefetch_flags: int = 6
     play_fps: float = 10.0
+    rerank_every: int = 25
     frames: FrameConfig = field(default_factory=FrameConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
 
@@ -118,6 +122,10 @@ class ReviewConfig:
             raise ValueError(f"prefetch_flags must be 0..64, got {self.prefetch_flags}")
         if not 0.5 <= self.play_fps <= 60:
             raise ValueError(f"play_fps must be 0.5..60, got {self.play_fps}")
+        if isinstance(self.rerank_every, bool) or not isinstance(self.rerank_every, int) or \
+                self.rerank_every < 0:
+            raise ValueError(f"rerank_every must be an integer >= 0 (0: never), got "
+                             f"{self.rerank_every!r}")
 
 
 HOME_CAMERA = ((0.0, 0.0, 10.0), (0.0, 0.0, 0.0))  # position, look-at: the scene is never shown
@@ -134,6 +142,8 @@ class ReviewServer:
         self.config = config or ReviewConfig()
         self.state = ReviewState(data, journal)
         self.frames = FrameSource(data.dataset, self.config.frames)
+        self.reranker = Reranker(data, journal, reviewer=self.config.reviewer,
+                                 every=self.config.rerank_every, on_ranked=self.news_arrived)
         # puts upcoming filmstrips into the tabs' pages (see Session._preload_filmstrip)
         self.preloader = ThreadPoolExecutor(1, thread_name_prefix="filmstrip-preload")
         self.sessions: dict[int, Session] = {}
@@ -160,6 +170,7 @@ class ReviewServer:
             thread = threading.Thread(target=target, name=name, daemon=True)
             thread.start()
             self._threads.append(thread)
+        self.reranker.start()
         return self
 
     @property
@@ -169,6 +180,7 @@ class ReviewServer:
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
+        self.reranker.stop()
         self.preloader.shutdown(wait=True, cancel_futures=True)
         for thread in self._threads:
             thread.join(timeout=5)
@@ -207,10 +219,15 @@ class ReviewServer:
             if self._stop.is_set():
                 break
             try:
-                self.state.refresh()
+                news = self.state.refresh()
+                ranked = self.reranker.refresh()
                 for session in self._all_sessions():
                     if session.ready and session.seen_version < self.state.version:
                         session.catch_up()
+                    if session.ready:
+                        session.take_ranking()
+                if len(news) or ranked:
+                    self.reranker.request_if_due()
             except Exception as error:  # noqa: BLE001 - keep polling; show what went wrong
                 print(f"review: journal poll failed: {error}", flush=True)
 
@@ -225,7 +242,7 @@ class ReviewServer:
 
 
 
-class Session(DecisionCommands):
+class Session(DecisionCommands, RankingCommands):
     """One browser tab: what it shows (sequence, frame, current flag, filters) and its controls.
     Every GUI callback runs under the session's lock, so a tab's view changes one at a time."""
 
@@ -239,6 +256,10 @@ class Session(DecisionCommands):
         self.sequence = self.data.sequences[0]
         self.frame = 1
         self.seen_version = 0
+        # this tab's queue order: the ranking in force as the tab took it (see take_ranking)
+        in_force = app.reranker.in_force
+        self.queue = in_force.order
+        self.ranking_seen = 0 if in_force.record is None else in_force.record.ranking_id
         self.undo_stack: list[tuple[int, str]] = []
         self.own_ids: set[int] = set()  # decisions made in this tab: not announced as "live"
         self.ready = False
@@ -272,7 +293,8 @@ class Session(DecisionCommands):
             bind(self)
             bind_hotkeys(self)
             self.seen_version = self.state.version
-            self.goto(next_position(self._mask(), None, +1))
+            self.goto(self._next(None, +1))
+            self.render_ranking()
             self.ready = True
 
     def _build_views(self) -> None:
@@ -326,6 +348,10 @@ class Session(DecisionCommands):
         return self.state.queue_mask(self.kind_choice.value, self.status_choice.value,
                                      self.sequence_choice.value)
 
+    def _next(self, current: int | None, step: int, mask: np.ndarray | None = None) -> int | None:
+        """The next / previous flag of the filter in this tab's queue order."""
+        return next_position(self._mask() if mask is None else mask, current, step, self.queue)
+
     def _flag(self):
         return None if self.position is None else self.data.flag(self.position)
 
@@ -351,7 +377,7 @@ class Session(DecisionCommands):
         self._preload_filmstrip()
 
     def step_flag(self, step: int) -> None:
-        position = next_position(self._mask(), self.position, step)
+        position = self._next(self.position, step)
         if position is None:
             self._say_live("No " + ("further" if step > 0 else "earlier") +
                            " flag in this filter.")
@@ -384,7 +410,7 @@ class Session(DecisionCommands):
             check_sequence_name(choice)
             if choice not in self.data.sequences:
                 raise DatasetError(f"unknown sequence {choice!r}")
-        position = next_position(self._mask(), None, +1)
+        position = self._next(None, +1)
         if position is None and choice != "all":
             self.position, self.sequence, self.frame = None, choice, 1
             self.render()
@@ -397,9 +423,9 @@ class Session(DecisionCommands):
         if self.position is not None and mask[self.position]:
             self.render()
             return
-        position = next_position(mask, self.position, +1)
+        position = self._next(self.position, +1, mask)
         if position is None:
-            position = next_position(mask, None, +1)
+            position = self._next(None, +1, mask)
         self.goto(position)
 
     def _sync_slider(self) -> None:
@@ -414,11 +440,11 @@ class Session(DecisionCommands):
         views."""
         mask, position, upcoming = self._mask(), self.position, []
         for _ in range(self.app.config.prefetch_flags):
-            position = next_position(mask, position, +1)
+            position = self._next(position, +1, mask)
             if position is None:
                 break
             upcoming.append(self.data.flag(position))
-        previous = next_position(mask, self.position, -1) if self.position is not None else None
+        previous = self._next(self.position, -1, mask) if self.position is not None else None
         current = self._flag()
         groups = set() if current is None else {int(current["group"])}
         strips = []
@@ -639,7 +665,7 @@ class Session(DecisionCommands):
         its crops are prepared: off the tab's lock while they are, so clicks are not held."""
         if self.position is None:
             return
-        position = next_position(self._mask(), self.position, +1)
+        position = self._next(self.position, +1)
         if position is None or self.data.groups[position] == self.data.groups[self.position]:
             return
         flag = self.data.flag(position)
@@ -705,17 +731,21 @@ class Session(DecisionCommands):
         self.show_frame(int(self.stretch_frames.value))
         self._sync_slider()
 
-    def _render_texts(self) -> None:
+    def _render_position(self) -> None:
+        """The line under the filters: where the current flag is in the filtered queue."""
         mask = self._mask()
         if self.position is None:
             where = "no flag selected"
         else:
             flag = self._flag()
-            rank = int(mask[: self.position + 1].sum()) if mask[self.position] else None
+            rank = self.queue.count_up_to(mask, self.position) if mask[self.position] else None
             where = (f"flag {int(flag['flag_id'])}: " +
                      (f"{rank} of {int(mask.sum())} in this filter" if rank is not None
                       else f"not in this filter ({int(mask.sum())} flags are)"))
         self.position_text.content = where
+
+    def _render_texts(self) -> None:
+        self._render_position()
         counts = self.state.counts()
         lines = [f"**Reviewed {counts.reviewed} / {counts.total}**", "",
                  "| sequence | reviewed | flags |", "|---|---|---|"]

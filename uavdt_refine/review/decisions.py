@@ -12,7 +12,6 @@ import html
 from uavdt_refine.flags import ADDING_KINDS
 from uavdt_refine.formats import CATEGORY_NAMES
 from uavdt_refine.journal import JournalError
-from uavdt_refine.review.state import next_position
 
 MAX_REVIEWER_LENGTH = 64
 CATEGORY_CODES = {name: code for code, name in CATEGORY_NAMES.items()}
@@ -43,7 +42,7 @@ class DecisionCommands:
 
     def _after_decision(self) -> None:
         if self.advance.value and self.position is not None:
-            position = next_position(self._mask(), self.position, +1)
+            position = self._next(self.position, +1)
             if position is not None:
                 self.goto(position)
                 return

@@ -19,9 +19,9 @@ from uavdt_refine.review.state import STATUS_FILTERS
 CATEGORY_CHOICES = tuple(CATEGORY_NAMES.values()) + ("unknown",)
 KEYS_HELP = ("Keys (click the page first; Ctrl+K lists them): A accept, R reject, E save edit, "
              "G accept group, U undo, N / P next / previous flag, J / L previous / next frame "
-             "of the stretch, I / O zoom the flag view in / out. Track edits: K keyframe, "
-             "W save keyframes, X extend the stretch onto the Other id, M merge into it, "
-             "T split at this frame, 0-9 choose the Other id.")
+             "of the stretch, I / O zoom the flag view in / out, Q re-rank the queue. Track "
+             "edits: K keyframe, W save keyframes, X extend the stretch onto the Other id, "
+             "M merge into it, T split at this frame, 0-9 choose the Other id.")
 
 
 def build_controls(session: Any, gui: viser.GuiApi) -> None:
@@ -43,6 +43,10 @@ def build_controls(session: Any, gui: viser.GuiApi) -> None:
         session.position_text = gui.add_markdown("")
         session.previous_button = gui.add_button("Previous", hint="Previous flag (P)")
         session.next_button = gui.add_button("Next", hint="Next flag in the queue (N)")
+        session.ranking_text = gui.add_markdown("")
+        session.rerank_button = gui.add_button(
+            "Re-rank", hint="Re-rank the undecided queue after this flag's group from the "
+            "decisions so far, in the background (Q)")
     with gui.add_folder("Decide"):
         session.accept_button = gui.add_button("Accept", color="green",
                                             hint="The flag is right (A)")
@@ -103,6 +107,7 @@ def bind(session: Any) -> None:
 
     session.next_button.on_click(user(lambda: session.step_flag(+1)))
     session.previous_button.on_click(user(lambda: session.step_flag(-1)))
+    session.rerank_button.on_click(user(session.rerank_now))
     session.accept_button.on_click(user(lambda: session.decide_flag("accept")))
     session.reject_button.on_click(user(lambda: session.decide_flag("reject")))
     session.edit_button.on_click(user(session.save_edit))
@@ -147,6 +152,7 @@ def bind_hotkeys(session: Any) -> None:
                  ("Zoom out (flag view)", "O", lambda: session.step_zoom(-1)),
                  ("Previous frame of the stretch", "J", lambda: session.step_stretch(-1)),
                  ("Next frame of the stretch", "L", lambda: session.step_stretch(+1)),
+                 ("Re-rank the queue", "Q", session.rerank_now),
                  *session.tracks.shortcuts())
     for label, key, handler in shortcuts:
         command = session.client.gui.add_command(label, hotkey=key)

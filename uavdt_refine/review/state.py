@@ -122,11 +122,9 @@ class ReviewData:
         if unknown:
             raise InputError(flags_path, None, f"flags name sequences that {dataset.gt_dir} has "
                              f"no ground truth for: {', '.join(map(str, unknown))}")
-        # Queue order: the most certain errors first, so a reviewer's first hour removes most
-        # of the damage; ties in a stable, reproducible order.
-        self.flags = flags.sort_values(["score", "sequence", "frame", "flag_id"],
-                                       ascending=[False, True, True, True], kind="stable",
-                                       ignore_index=True)
+        # Rows in the scan's queue order (see queue_sorted); a re-ranking reorders the queue
+        # through a QueueOrder over these rows, which never move.
+        self.flags = queue_sorted(flags)
         self.flag_ids = self.flags["flag_id"].to_numpy()
         self._position = pd.Series(np.arange(len(self.flags)), index=self.flag_ids)
         self.sequences = dataset.sequences
@@ -346,16 +344,85 @@ class ReviewState:
         return Counts(int(decided.sum()), len(self.data), per_sequence)
 
 
-def next_position(mask: np.ndarray, current: int | None, step: int) -> int | None:
+def queue_sorted(flags: pd.DataFrame) -> pd.DataFrame:
+    """Flags in queue order: the most certain errors first, so a reviewer's first hour removes
+    most of the damage; ties by sequence, frame, flag id (stable and reproducible)."""
+    return flags.sort_values(["score", "sequence", "frame", "flag_id"],
+                             ascending=[False, True, True, True], kind="stable",
+                             ignore_index=True)
+
+
+@dataclass(frozen=True)
+class QueueOrder:
+    """An order of the queue over :class:`ReviewData`'s rows (its "positions", which never
+    move): ``order`` lists the positions first to last, ``rank`` is its inverse."""
+
+    order: np.ndarray
+    rank: np.ndarray
+
+    @classmethod
+    def of(cls, order: np.ndarray) -> QueueOrder:
+        order = np.asarray(order, dtype=np.int64)
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        return cls(order, rank)
+
+    @classmethod
+    def scan(cls, data: ReviewData) -> QueueOrder:
+        """The scan's order: the rows as they are."""
+        return cls.of(np.arange(len(data)))
+
+    @classmethod
+    def ranked(cls, data: ReviewData, scores: pd.Series) -> QueueOrder:
+        """The order of a ranking: ``scores`` (by flag id) sorted as :func:`queue_sorted`
+        sorts the scan's."""
+        table = data.flags[["sequence", "frame", "flag_id"]].assign(
+            score=scores.reindex(data.flag_ids).to_numpy(), position=np.arange(len(data)))
+        if table["score"].isna().any():
+            raise ValueError("the ranking has no score for some flags of the queue")
+        return cls.of(queue_sorted(table)["position"].to_numpy())
+
+    def continued(self, ranked: QueueOrder, current: int | None,
+                  group: np.ndarray) -> QueueOrder:
+        """``ranked`` as a tab showing ``current`` takes it: the queue up to the current flag
+        stays, then the rest of the current flag's ``group`` (the positions of its group) in
+        this order, then every other flag in the ranked order. So the flag on screen and its
+        group stay where they are and only what comes after them is reordered."""
+        if current is None:
+            return ranked
+        here = int(self.rank[current])
+        group = np.asarray(group, dtype=np.int64)
+        rest_of_group = group[self.rank[group] > here]
+        pinned = np.concatenate([self.order[: here + 1],
+                                 rest_of_group[np.argsort(self.rank[rest_of_group])]])
+        placed = np.zeros(len(self.order), dtype=bool)
+        placed[pinned] = True
+        return QueueOrder.of(np.concatenate([pinned, ranked.order[~placed[ranked.order]]]))
+
+    def count_up_to(self, mask: np.ndarray, position: int) -> int:
+        """How many positions passing ``mask`` come before ``position`` or are it."""
+        return int(mask[self.order[: int(self.rank[position]) + 1]].sum())
+
+
+def next_position(mask: np.ndarray, current: int | None, step: int,
+                  order: QueueOrder | None = None) -> int | None:
     """The next (step=+1) or previous (step=-1) queue position passing ``mask`` after
-    ``current``; from the start (or end) when ``current`` is None; None when there is none."""
-    candidates = np.flatnonzero(mask)
+    ``current`` in ``order`` (default: the rows' own order); from the start (or end) when
+    ``current`` is None; None when there is none."""
+    if order is None:
+        candidates = np.flatnonzero(mask)
+        ranks = candidates
+        here = current
+    else:
+        candidates = order.order[mask[order.order]]
+        ranks = order.rank[candidates]
+        here = None if current is None else int(order.rank[current])
     if not len(candidates):
         return None
-    if current is None:
+    if here is None:
         return int(candidates[0] if step > 0 else candidates[-1])
     if step > 0:
-        later = candidates[candidates > current]
-        return int(later[0]) if len(later) else None
-    earlier = candidates[candidates < current]
-    return int(earlier[-1]) if len(earlier) else None
+        at = int(np.searchsorted(ranks, here, side="right"))
+        return int(candidates[at]) if at < len(candidates) else None
+    at = int(np.searchsorted(ranks, here, side="left")) - 1
+    return int(candidates[at]) if at >= 0 else None
