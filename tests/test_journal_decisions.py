@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from uavdt_refine.journal import Journal, JournalError, JournalMismatchError
+from uavdt_refine.journal import SCHEMA_VERSION, Journal, JournalError, JournalMismatchError
 
 
 def open_journal(tmp_path: Path, name: str = "review.db", *, flags_sha: str = "f" * 64,
@@ -36,7 +36,7 @@ def test_decisions_persist_across_reopen_with_reviewer_and_time(tmp_path):
         assert journal.latest_decision_id() == second
         meta = journal.meta()
         assert meta["flags_sha256"] == "f" * 64 and meta["gt_sha256"] == "g" * 64
-        assert meta["schema"] == 2 and meta["created_at"]
+        assert meta["schema"] == SCHEMA_VERSION and meta["created_at"]
 
 
 def test_wal_mode_and_full_synchronous(tmp_path):

@@ -279,7 +279,7 @@ def test_a_schema_1_journal_is_migrated_and_reads_the_same(root, flags, tmp_path
     assert [row[0] for row in before] == [2, 4]
 
     with Journal.open_for(path, flags_path=flags_path, dataset_root=root) as journal:
-        assert journal.meta()["schema"] == 2
+        assert journal.meta()["schema"] == 3
         effective = journal.effective_decisions()
         assert effective["decision_id"].tolist() == [row[0] for row in before]
         assert effective["action"].tolist() == [row[3] for row in before]
@@ -297,9 +297,9 @@ def test_a_journal_from_a_newer_version_is_refused(root, flags, tmp_path):
     journal, flags_path = journal_for(root, flags, tmp_path)
     journal.close()
     connection = sqlite3.connect(tmp_path / "review.db", isolation_level=None)
-    connection.execute("UPDATE meta SET value = '3' WHERE key = 'schema'")
+    connection.execute("UPDATE meta SET value = '4' WHERE key = 'schema'")
     connection.close()
-    with pytest.raises(JournalError, match="journal schema 3, this version reads schema 2"):
+    with pytest.raises(JournalError, match="journal schema 4, this version reads schema 3"):
         Journal.open_for(tmp_path / "review.db", flags_path=flags_path, dataset_root=root)
 
 

@@ -545,8 +545,8 @@ class Journal:
         """Record a ranking of the queue: ``scores`` indexed by ``flag_id`` (every flag once,
         finite), made by model ``version`` from the decisions up to ``decision_id`` with
         ``labels`` decided flags. Returns its ``ranking_id``, or None when the journal already
-        holds a ranking of the same version from that decision or a later one (another app got
-        there first: the latest wins, an older one is not recorded after it)."""
+        holds a ranking from that decision or a later one (another app got there first: the
+        latest wins, and an older ranking is not recorded after it)."""
         if not isinstance(version, str) or not version.strip():
             raise JournalError("ranking: version must be a non-empty string")
         if not isinstance(reviewer, str) or not reviewer.strip():
@@ -559,9 +559,8 @@ class Journal:
             raise JournalError("ranking: every score must be finite")
         blob = values[np.argsort(flag_ids, kind="stable")].astype("<f4").tobytes()
         with self._transaction() as cursor:
-            newer = cursor.execute(
-                "SELECT 1 FROM rankings WHERE version = ? AND decision_id >= ? LIMIT 1",
-                (version, int(decision_id))).fetchone()
+            newer = cursor.execute("SELECT 1 FROM rankings WHERE decision_id >= ? LIMIT 1",
+                                   (int(decision_id),)).fetchone()
             if newer is not None:
                 return None
             cursor.execute(
