@@ -75,8 +75,9 @@ class Reranker:
         self._wanted = threading.Event()
         self._stop = threading.Event()
         self._busy = False
+        self._refresh_lock = threading.Lock()
         self.last_outcome = ""
-        self.runs = 0
+        self.runs = 0  # rankings attempted by the worker (requests coalesce into fewer runs)
         self._thread = threading.Thread(target=self._work, name="reranker", daemon=True)
         self.refresh()
 
@@ -110,17 +111,19 @@ class Reranker:
     def refresh(self) -> bool:
         """Take the journal's latest ranking if it is new; True if the ranking in force
         changed."""
-        latest = self.journal.latest_ranking_id()
-        if latest == self._seen_ranking:
-            return False
-        self._seen_ranking = latest
-        record = self.journal.latest_ranking()
-        current = self.in_force.record
-        if record is None or (current is not None and record.ranking_id == current.ranking_id):
-            return False
-        order = QueueOrder.ranked(self.data, record.by_flag(self.data.flag_ids))
-        self.in_force = RankingInForce(record, order)
-        return True
+        with self._refresh_lock:
+            latest = self.journal.latest_ranking_id()
+            if latest == self._seen_ranking:
+                return False
+            self._seen_ranking = latest
+            record = self.journal.latest_ranking()
+            current = self.in_force.record
+            if record is None or (current is not None and
+                                  record.ranking_id == current.ranking_id):
+                return False
+            order = QueueOrder.ranked(self.data, record.by_flag(self.data.flag_ids))
+            self.in_force = RankingInForce(record, order)
+            return True
 
     def _work(self) -> None:
         while True:
@@ -129,6 +132,7 @@ class Reranker:
                 return
             self._busy = True
             self._wanted.clear()
+            self.runs += 1
             try:
                 self.last_outcome = self.rank_once()
             except Exception as error:  # noqa: BLE001 - keep the worker; show what went wrong
@@ -155,7 +159,7 @@ class Reranker:
         ranking_id = self.journal.record_ranking(scores, version=ranking.version,
                                                  decision_id=latest, labels=len(labels),
                                                  reviewer=self.reviewer)
-        self.runs += 1
+        self.refresh()
         if ranking_id is None:
             return "another app recorded this ranking first"
         return f"ranked the queue (#{ranking_id}) from {len(labels)} decided flags"
