@@ -306,11 +306,12 @@ def test_two_reviewers_and_two_tabs_see_each_other_and_conflicts_are_kept(browse
         assert j.flag_status() == {flag_id: "reject"}
 
 
-def start_subprocess_server(sample: ReviewSample, journal: Path, port: int) -> tuple:
+def start_subprocess_server(sample: ReviewSample, journal: Path, port: int,
+                            *options: str) -> tuple:
     process = subprocess.Popen(
         [sys.executable, "-m", "uavdt_refine.cli", "review", str(sample.root), "--flags",
          str(sample.flags_path), "--journal", str(journal), "--port", str(port),
-         "--reviewer", "kim"],
+         "--reviewer", "kim", *options],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
     found: dict[str, str] = {}

@@ -213,20 +213,23 @@ class ReviewServer:
         self._wake.set()
 
     def _poll(self) -> None:
+        checked_version = -1
         while not self._stop.is_set():
             self._wake.wait(self.config.poll_interval)
             self._wake.clear()
             if self._stop.is_set():
                 break
             try:
-                news = self.state.refresh()
+                self.state.refresh()
                 ranked = self.reranker.refresh()
                 for session in self._all_sessions():
                     if session.ready and session.seen_version < self.state.version:
                         session.catch_up()
                     if session.ready:
                         session.take_ranking()
-                if len(news) or ranked:
+                # the tabs' own decisions refresh the state too: compare versions, not news
+                if ranked or checked_version != self.state.version:
+                    checked_version = self.state.version
                     self.reranker.request_if_due()
             except Exception as error:  # noqa: BLE001 - keep polling; show what went wrong
                 print(f"review: journal poll failed: {error}", flush=True)
