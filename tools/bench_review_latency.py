@@ -14,10 +14,20 @@ worker, which Playwright's DevTools sessions do not reach, so it is counted at t
 
 Same-run comparisons:
   * the app with prefetch and cache disabled (every frame decoded and encoded on demand);
-  * the platform floor: a bare viser app whose button changes a markdown text.
+  * the platform floor: a bare viser app whose button changes a markdown text;
+  * re-ranking: the app with a queue the size of a real scan's (the sample's flags, then
+    ``--rerank-flags`` rows of a real scan's flags table put onto the sample's sequences and
+    frames, below the sample's scores; without it, copies of the sample's flags), with and
+    without the app's re-ranker (:mod:`uavdt_refine.review.rerank`) running back to back in
+    the background during the clicks: before each ranking a simulated second reviewer
+    rejects one flag at the end of the queue (so each ranking has a new decision to learn
+    from, and the tab takes each new ranking as it would). Those two runs step to whatever
+    flag the tab shows next (the order changes under them), so they are timed against each
+    other, not against the first figure.
 
     .venv/bin/python tools/bench_review_latency.py            # 120 steps
     .venv/bin/python tools/bench_review_latency.py --quick    # 50 steps, < 1 min
+    .venv/bin/python tools/bench_review_latency.py --rerank-flags SCAN/flags.parquet
 
 Timing is noisy when other work shares the machine; compare figures from one run.
 """
@@ -64,6 +74,49 @@ WATCH = """([frame, flag, colour, group]) => {
     const strip = [...document.querySelectorAll('.review-filmstrip')]
       .find(s => s.offsetParent !== null);
     if (!strip || strip.dataset.group !== String(group)) return false;
+    return [...strip.querySelectorAll('img')].every(i => i.complete && i.naturalWidth);
+  };
+  const tick = () => {
+    if (t0 !== null && shown()) {
+      requestAnimationFrame(() => { window.__result = performance.now() - t0; });
+      return;
+    }
+    if (t0 !== null && performance.now() - t0 > 10000) { window.__result = -1; return; }
+    requestAnimationFrame(tick);
+  };
+  document.addEventListener("click", () => { t0 = performance.now(); },
+                            {capture: true, once: true});
+  requestAnimationFrame(tick);
+}"""
+
+# The same for "whatever flag comes next" (the queue may be re-ranked under the clicks): the
+# current flag differs from ``before``; its frame, crop and group are read from the page and
+# window.__groups (flag id -> group).
+WATCH_NEXT = """(before) => {
+  window.__result = undefined;
+  let t0 = null;
+  const canvas = document.createElement('canvas');
+  canvas.width = 4; canvas.height = 4;
+  const context = canvas.getContext('2d', {willReadFrequently: true});
+  const code = (f) => [(f * 53) % 200 + 30, (f * 97) % 200 + 30, (f * 29) % 200 + 30];
+  const shown = () => {
+    const root = document.querySelector('.review-frame');
+    const current = root && root.querySelector('rect[data-role="current"]');
+    if (!current || Number(current.dataset.flag) === before) return false;
+    const frame = root.dataset.frame, colour = code(Number(frame));
+    const img = root.querySelector('img.review-image');
+    if (!img.complete || !img.naturalWidth) return false;
+    context.drawImage(img, 0, 0, 12, 12, 0, 0, 4, 4);
+    const pixel = context.getImageData(2, 2, 1, 1).data;
+    if (![0, 1, 2].every(i => Math.abs(pixel[i] - colour[i]) < 32)) return false;
+    const crop = document.querySelector('.review-crop');
+    const cropImg = crop && crop.querySelector('img.review-image');
+    if (!crop || crop.dataset.frame !== frame || !cropImg.complete ||
+        !cropImg.naturalWidth) return false;
+    const strip = [...document.querySelectorAll('.review-filmstrip')]
+      .find(s => s.offsetParent !== null);
+    if (!strip || strip.dataset.group !== String(window.__groups[current.dataset.flag]))
+      return false;
     return [...strip.querySelectorAll('img')].every(i => i.complete && i.naturalWidth);
   };
   const tick = () => {
@@ -172,6 +225,104 @@ def measure_app(browser, sample, steps: int, warmup: int, prefetch: bool,
     return times, sizes, stats
 
 
+def pad_flags(sample, total: int, source: Path | None) -> int:
+    """Give the sample's flags file a real scan's size: ``total`` flags, the sample's first,
+    then rows of ``source`` (else copies of the sample's flags) put onto the sample's sequences
+    and frames, with new ids and groups and scores below the sample's. Returns the count."""
+    import pandas as pd
+
+    from uavdt_refine.flags import read_flags, write_flags
+
+    base = read_flags(sample.flags_path)
+    pool = read_flags(source) if source is not None else base
+    repeats = -(-max(0, total - len(base)) // len(pool))
+    extra = pd.concat([pool] * repeats, ignore_index=True).iloc[: total - len(base)].copy()
+    copy = np.arange(len(extra)) // len(pool)
+    sequences = np.array(sorted(base["sequence"].unique()))
+    codes = pd.factorize(extra["sequence"].astype(str) + "/" + copy.astype(str))[0]
+    extra["sequence"] = sequences[codes % len(sequences)]
+    last_frame = int(base["frame"].max())
+    extra["frame"] = (extra["frame"] - 1) % last_frame + 1
+    extra["flag_id"] = int(base["flag_id"].max()) + 1 + np.arange(len(extra))
+    extra["group"] = int(base["group"].max()) + 1 + pd.factorize(
+        extra["group"].astype(str) + "/" + copy.astype(str))[0]
+    extra["score"] = extra["score"] * float(base["score"].min()) * 0.99
+    write_flags(pd.concat([base, extra], ignore_index=True), sample.flags_path.parent)
+    return len(base) + len(extra)
+
+
+def measure_reranking(browser, sample, steps: int, warmup: int,
+                      rerank: bool) -> tuple[list, dict]:
+    """Next-flag latency on the padded sample, with the re-ranker running back to back in the
+    background (``rerank``) or idle; also the rankings done and their durations."""
+    import threading
+
+    from uavdt_refine.review import ReviewConfig, open_review
+
+    config = ReviewConfig(port=free_port(), reviewer="bench", rerank_every=0)
+    with tempfile.TemporaryDirectory() as journal_dir:
+        server = open_review(sample.root, sample.flags_path, Path(journal_dir) / "bench.db",
+                             config).start()
+        data, journal, reranker = server.data, server.journal, server.reranker
+        # a second reviewer's earlier work at the end of the queue: labels to learn from
+        tail = [int(p) for p in range(len(data) - 1, -1, -1)]
+        journal.record_many([{"action": "reject" if n % 3 else "accept",
+                              "sequence": str(data.flag(p)["sequence"]),
+                              "flag_id": int(data.flag_ids[p])} for n, p in
+                             enumerate(tail[:300])], reviewer="other")
+        stop, durations = threading.Event(), []
+
+        def keep_ranking() -> None:
+            for n, position in enumerate(tail[300:]):
+                if stop.is_set():
+                    return
+                journal.record("reject", reviewer="other",
+                               sequence=str(data.flag(position)["sequence"]),
+                               flag_id=int(data.flag_ids[position]))
+                start = time.perf_counter()
+                reranker.request()
+                while reranker.busy and not stop.is_set():
+                    time.sleep(0.01)
+                durations.append(time.perf_counter() - start)
+                if n == 0:
+                    first.set()
+
+        first = threading.Event()
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(server.url)
+            next_button = page.get_by_role("button", name="Next", exact=True)
+            next_button.wait_for()
+            page.wait_for_selector('.review-frame rect[data-role="current"]')
+            page.wait_for_selector(".review-filmstrip .review-thumb img")
+            groups = dict(zip(data.flags["flag_id"].astype(int).astype(str).tolist(),
+                              data.flags["group"].astype(int).tolist(), strict=True))
+            page.evaluate("(groups) => { window.__groups = groups; }", groups)
+            loader = threading.Thread(target=keep_ranking, daemon=True)
+            if rerank:
+                loader.start()
+                first.wait(120)  # the first ranking (the first fit is the slowest)
+            times = []
+            for step in range(1, warmup + steps + 1):
+                current = int(page.locator('.review-frame rect[data-role="current"]')
+                              .get_attribute("data-flag"))
+                page.evaluate(WATCH_NEXT, current)
+                next_button.click()
+                page.wait_for_function("() => window.__result !== undefined", timeout=15000)
+                page.wait_for_timeout(60)
+                if step > warmup:
+                    times.append(page.evaluate("window.__result"))
+            stop.set()
+            if loader.is_alive():
+                loader.join(60)
+            page.close()
+            stats = {"rankings": len(journal.rankings()), "flags": len(data),
+                     "seconds": durations}
+        finally:
+            server.stop()
+    return times, stats
+
+
 def measure_floor(browser, steps: int, warmup: int) -> list[float]:
     import viser
 
@@ -245,6 +396,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="50 steps per figure (< 1 min)")
     parser.add_argument("--steps", type=int, default=None, help="measured steps per figure")
+    parser.add_argument("--rerank-flags", type=Path, default=None,
+                        help="a real scan's flags.parquet whose rows fill the re-ranking runs' "
+                        "queue (default: copies of the sample's flags)")
+    parser.add_argument("--rerank-size", type=int, default=60_000,
+                        help="flags in the re-ranking runs' queue (default 60000)")
+    parser.add_argument("--no-rerank", action="store_true", help="skip the re-ranking runs")
     args = parser.parse_args()
     steps = args.steps or (50 if args.quick else 120)
     warmup = 10
@@ -267,11 +424,26 @@ def main() -> None:
             app, sizes, stats = measure_app(browser, sample, steps, warmup, True, received)
             cold, _, _ = measure_app(browser, sample, steps, warmup, False, received)
             floor = measure_floor(browser, steps, warmup)
+            if not args.no_rerank:
+                size = pad_flags(sample, args.rerank_size, args.rerank_flags)
+                idle, _ = measure_reranking(browser, sample, steps, warmup, False)
+                busy, ranked = measure_reranking(browser, sample, steps, warmup, True)
             browser.close()
     print(summary("review app, Next -> frame, crop, filmstrip", app))
     print(summary("  same, prefetch and cache off (baseline)", cold))
     print(summary("  bare viser: click -> markdown text (floor)", floor))
     print(bytes_summary("  bytes received per Next step", sizes))
+    if not args.no_rerank:
+        source = args.rerank_flags or "copies of the sample's flags"
+        print(f"re-ranking runs: {size} flags in the queue ({source})")
+        print(summary("  Next -> any next flag, re-ranker idle (baseline)", idle))
+        print(summary("  same, re-ranking back to back meanwhile", busy))
+        seconds = np.array(ranked["seconds"] or [np.nan])
+        print(f"  rankings recorded: {ranked['rankings']}, each {np.median(seconds):.1f} s "
+              f"median (request to recorded, under the clicks)")
+        busy_p95 = np.percentile([t for t in busy if t >= 0], 95)
+        print(f"  target p95 <= 150 ms while re-ranking: "
+              f"{'met' if busy_p95 <= 150 else 'NOT met'} ({busy_p95:.0f} ms)")
     print(f"frame cache: {stats['cache_entries']} of at most {stats['cache_limit']} entries, "
           f"{stats['hits']} hits / {stats['misses']} misses")
     target = np.percentile([t for t in app if t >= 0], 95)
