@@ -101,11 +101,15 @@ def test_a_ranking_is_due_after_every_n_label_decisions(sample, tmp_path):
         reject_first(data, journal, 2)
         journal.record("note", reviewer="ana", sequence=data.sequences[0],
                        payload={"text": "not a label"})
+        reranker.decided_here([1, 2, 3])
         reranker.request_if_due()
         assert not reranker.busy
-        reject_first(data, journal, 3)  # the third label decision
+        reject_first(data, journal, 3)  # the third label decision, made in another app
         reranker.request_if_due()
         assert reranker.busy
+        idle = Reranker(data, journal, reviewer="bo", every=3, on_ranked=lambda: None)
+        idle.request_if_due()  # its tabs decided nothing: another app ranks
+        assert not idle.busy
         never = Reranker(data, journal, reviewer="ana", every=0, on_ranked=lambda: None)
         never.request_if_due()
         assert not never.busy

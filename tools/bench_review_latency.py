@@ -16,8 +16,9 @@ Same-run comparisons:
   * the app with prefetch and cache disabled (every frame decoded and encoded on demand);
   * the platform floor: a bare viser app whose button changes a markdown text;
   * re-ranking: the app with a queue the size of a real scan's (the sample's flags, then
-    ``--rerank-flags`` rows of a real scan's flags table put onto the sample's sequences and
-    frames, below the sample's scores; without it, copies of the sample's flags), with and
+    ``--rerank-flags`` rows of a real scan's flags table, below the sample's scores, on
+    GT-only sequences of their own (blank frames), so each frame holds as many flags as in
+    the scan; without it, copies of the sample's flags), with and
     without the app's re-ranker (:mod:`uavdt_refine.review.rerank`) running back to back in
     the background during the clicks: before each ranking a simulated second reviewer
     rejects one flag at the end of the queue (so each ranking has a new decision to learn
@@ -106,9 +107,11 @@ WATCH_NEXT = """(before) => {
     const frame = root.dataset.frame, colour = code(Number(frame));
     const img = root.querySelector('img.review-image');
     if (!img.complete || !img.naturalWidth) return false;
-    context.drawImage(img, 0, 0, 12, 12, 0, 0, 4, 4);
-    const pixel = context.getImageData(2, 2, 1, 1).data;
-    if (![0, 1, 2].every(i => Math.abs(pixel[i] - colour[i]) < 32)) return false;
+    if (root.dataset.kind === 'image') {  // a frame of the sample: its frame-code pixels
+      context.drawImage(img, 0, 0, 12, 12, 0, 0, 4, 4);
+      const pixel = context.getImageData(2, 2, 1, 1).data;
+      if (![0, 1, 2].every(i => Math.abs(pixel[i] - colour[i]) < 32)) return false;
+    }
     const crop = document.querySelector('.review-crop');
     const cropImg = crop && crop.querySelector('img.review-image');
     if (!crop || crop.dataset.frame !== frame || !cropImg.complete ||
@@ -227,39 +230,44 @@ def measure_app(browser, sample, steps: int, warmup: int, prefetch: bool,
 
 def pad_flags(sample, total: int, source: Path | None) -> int:
     """Give the sample's flags file a real scan's size: ``total`` flags, the sample's first,
-    then rows of ``source`` (else copies of the sample's flags) put onto the sample's sequences
-    and frames, with new ids and groups and scores below the sample's. Returns the count."""
+    then rows of ``source`` (else copies of the sample's flags), with new ids and groups and
+    scores below the sample's, each source sequence (and copy) on a GT-only sequence of its
+    own (``R`` + its name: a one-box GT file, no frames) so the flags per frame stay the
+    source's. Returns the count."""
     import pandas as pd
 
     from uavdt_refine.flags import read_flags, write_flags
+    from uavdt_refine.layout import open_dataset
 
     base = read_flags(sample.flags_path)
     pool = read_flags(source) if source is not None else base
     repeats = -(-max(0, total - len(base)) // len(pool))
     extra = pd.concat([pool] * repeats, ignore_index=True).iloc[: total - len(base)].copy()
-    copy = np.arange(len(extra)) // len(pool)
-    sequences = np.array(sorted(base["sequence"].unique()))
-    codes = pd.factorize(extra["sequence"].astype(str) + "/" + copy.astype(str))[0]
-    extra["sequence"] = sequences[codes % len(sequences)]
-    last_frame = int(base["frame"].max())
-    extra["frame"] = (extra["frame"] - 1) % last_frame + 1
+    copy = (np.arange(len(extra)) // len(pool)).astype(str)
+    extra["sequence"] = "R" + extra["sequence"].astype(str) + np.where(copy == "0", "",
+                                                                       "c" + copy)
+    gt_dir = open_dataset(sample.root).gt_dir
+    for sequence in extra["sequence"].unique():
+        (gt_dir / f"{sequence}_gt.txt").write_text("1,1,10,10,20,20,1,1,1\n")
     extra["flag_id"] = int(base["flag_id"].max()) + 1 + np.arange(len(extra))
     extra["group"] = int(base["group"].max()) + 1 + pd.factorize(
-        extra["group"].astype(str) + "/" + copy.astype(str))[0]
+        extra["group"].astype(str) + "/" + copy)[0]
     extra["score"] = extra["score"] * float(base["score"].min()) * 0.99
     write_flags(pd.concat([base, extra], ignore_index=True), sample.flags_path.parent)
     return len(base) + len(extra)
 
 
 def measure_reranking(browser, sample, steps: int, warmup: int,
-                      rerank: bool) -> tuple[list, dict]:
+                      rerank: str | None) -> tuple[list, dict]:
     """Next-flag latency on the padded sample, with the re-ranker running back to back in the
-    background (``rerank``) or idle; also the rankings done and their durations."""
+    background (``rerank``: its refit in a "process" or on a "thread") or idle (None); also
+    the rankings done and their durations."""
     import threading
 
     from uavdt_refine.review import ReviewConfig, open_review
 
-    config = ReviewConfig(port=free_port(), reviewer="bench", rerank_every=0)
+    config = ReviewConfig(port=free_port(), reviewer="bench", rerank_every=0,
+                          rerank_in_process=rerank == "process")
     with tempfile.TemporaryDirectory() as journal_dir:
         server = open_review(sample.root, sample.flags_path, Path(journal_dir) / "bench.db",
                              config).start()
@@ -402,6 +410,8 @@ def main() -> None:
     parser.add_argument("--rerank-size", type=int, default=60_000,
                         help="flags in the re-ranking runs' queue (default 60000)")
     parser.add_argument("--no-rerank", action="store_true", help="skip the re-ranking runs")
+    parser.add_argument("--rerank-only", action="store_true",
+                        help="only the re-ranking runs (idle and busy)")
     args = parser.parse_args()
     steps = args.steps or (50 if args.quick else 120)
     warmup = 10
@@ -421,33 +431,38 @@ def main() -> None:
             browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True,
                                                  args=CHROMIUM_ARGS)
             received = count_websocket_bytes()
-            app, sizes, stats = measure_app(browser, sample, steps, warmup, True, received)
-            cold, _, _ = measure_app(browser, sample, steps, warmup, False, received)
-            floor = measure_floor(browser, steps, warmup)
+            if not args.rerank_only:
+                app, sizes, stats = measure_app(browser, sample, steps, warmup, True, received)
+                cold, _, _ = measure_app(browser, sample, steps, warmup, False, received)
+                floor = measure_floor(browser, steps, warmup)
             if not args.no_rerank:
                 size = pad_flags(sample, args.rerank_size, args.rerank_flags)
-                idle, _ = measure_reranking(browser, sample, steps, warmup, False)
-                busy, ranked = measure_reranking(browser, sample, steps, warmup, True)
+                idle, _ = measure_reranking(browser, sample, steps, warmup, None)
+                busy = {mode: measure_reranking(browser, sample, steps, warmup, mode)
+                        for mode in ("process", "thread")}
             browser.close()
-    print(summary("review app, Next -> frame, crop, filmstrip", app))
-    print(summary("  same, prefetch and cache off (baseline)", cold))
-    print(summary("  bare viser: click -> markdown text (floor)", floor))
-    print(bytes_summary("  bytes received per Next step", sizes))
+    if not args.rerank_only:
+        print(summary("review app, Next -> frame, crop, filmstrip", app))
+        print(summary("  same, prefetch and cache off (baseline)", cold))
+        print(summary("  bare viser: click -> markdown text (floor)", floor))
+        print(bytes_summary("  bytes received per Next step", sizes))
     if not args.no_rerank:
         source = args.rerank_flags or "copies of the sample's flags"
         print(f"re-ranking runs: {size} flags in the queue ({source})")
         print(summary("  Next -> any next flag, re-ranker idle (baseline)", idle))
-        print(summary("  same, re-ranking back to back meanwhile", busy))
-        seconds = np.array(ranked["seconds"] or [np.nan])
-        print(f"  rankings recorded: {ranked['rankings']}, each {np.median(seconds):.1f} s "
-              f"median (request to recorded, under the clicks)")
-        busy_p95 = np.percentile([t for t in busy if t >= 0], 95)
-        print(f"  target p95 <= 150 ms while re-ranking: "
-              f"{'met' if busy_p95 <= 150 else 'NOT met'} ({busy_p95:.0f} ms)")
-    print(f"frame cache: {stats['cache_entries']} of at most {stats['cache_limit']} entries, "
-          f"{stats['hits']} hits / {stats['misses']} misses")
-    target = np.percentile([t for t in app if t >= 0], 95)
-    print(f"target p95 <= 150 ms: {'met' if target <= 150 else 'NOT met'} ({target:.0f} ms)")
+        for mode, (times, ranked) in busy.items():
+            print(summary(f"  same, re-ranking back to back ({mode})", times))
+            seconds = np.array(ranked["seconds"] or [np.nan])
+            p95 = np.percentile([t for t in times if t >= 0], 95)
+            print(f"    {ranked['rankings']} rankings recorded, each {np.median(seconds):.1f} s "
+                  f"median from request to recorded; p95 <= 150 ms: "
+                  f"{'met' if p95 <= 150 else 'NOT met'} ({p95:.0f} ms)")
+    if not args.rerank_only:
+        print(f"frame cache: {stats['cache_entries']} of at most {stats['cache_limit']} "
+              f"entries, {stats['hits']} hits / {stats['misses']} misses")
+        target = np.percentile([t for t in app if t >= 0], 95)
+        print(f"target p95 <= 150 ms: {'met' if target <= 150 else 'NOT met'} "
+              f"({target:.0f} ms)")
     sys.stdout.flush()
 
 

@@ -93,6 +93,8 @@ class ReviewConfig:
     play_fps: frame rate of the Play button.
     rerank_every: re-rank the undecided queue in the background after this many decisions
         (any reviewer's; 0: only when asked); see :mod:`~uavdt_refine.review.rerank`.
+    rerank_in_process: refit in a worker process (no GIL shared with the page's callbacks;
+        one more process) rather than on a thread.
     frames: display size, JPEG quality and cache size of the frames.
     view: size, fit and zoom of the flag view and the filmstrip.
     """
@@ -105,6 +107,7 @@ class ReviewConfig:
     prefetch_flags: int = 6
     play_fps: float = 10.0
     rerank_every: int = 25
+    rerank_in_process: bool = True
     frames: FrameConfig = field(default_factory=FrameConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
 
@@ -143,7 +146,8 @@ class ReviewServer:
         self.state = ReviewState(data, journal)
         self.frames = FrameSource(data.dataset, self.config.frames)
         self.reranker = Reranker(data, journal, reviewer=self.config.reviewer,
-                                 every=self.config.rerank_every, on_ranked=self.news_arrived)
+                                 every=self.config.rerank_every, on_ranked=self.news_arrived,
+                                 in_process=self.config.rerank_in_process)
         # puts upcoming filmstrips into the tabs' pages (see Session._preload_filmstrip)
         self.preloader = ThreadPoolExecutor(1, thread_name_prefix="filmstrip-preload")
         self.sessions: dict[int, Session] = {}

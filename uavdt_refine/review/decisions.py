@@ -34,6 +34,7 @@ class DecisionCommands:
             self.saved.content = f"**Not saved**: {html.escape(str(error))}"
             return None
         self.own_ids.update(ids)
+        self.app.reranker.decided_here(ids)
         self.undo_stack += [(decision_id, what) for decision_id in ids]
         self.state.refresh()
         self._say_saved(ids, what)

@@ -13,23 +13,53 @@ way and two reviewers see the same order. A tab takes it without moving what is 
 (:meth:`QueueOrder.continued`): the current flag and the rest of its group stay next, only
 the queue after them is reordered.
 
-The worker is a thread: the refit is NumPy / scikit-learn work that leaves the GIL to the
-server's callbacks most of the time (``tools/bench_review_latency.py`` measures the next-flag
-latency with a ranking running).
+The refit itself runs in a worker process by default (``in_process``): much of it is Python
+(parsing the flags' evidence, the optimiser's loop) that holds the GIL, and on a thread it
+slows every callback of the page while it runs; ``tools/bench_review_latency.py`` measures
+the next-flag latency both ways. The process is started at the first ranking and keeps the
+flags table, so each ranking sends it only the decisions and gets back the scores.
 """
 
 from __future__ import annotations
 
 import html
+import multiprocessing
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
+import pandas as pd
+
 from uavdt_refine.journal import Journal, RankingRecord
 from uavdt_refine.review.state import QueueOrder, ReviewData
+
+
+def rank_from_decisions(flags: pd.DataFrame,
+                        decisions: pd.DataFrame) -> tuple[pd.Series, str, int]:
+    """The scores (by flag id), the model version and the number of labels of a ranking of
+    ``flags`` from the journal's effective ``decisions``."""
+    from uavdt_refine.ranking import labels_from_decisions, rank_flags
+
+    labels = labels_from_decisions(flags, decisions)
+    ranking = rank_flags(flags, labels, random_state=0)
+    return ranking.table.set_index("flag_id")["score"], ranking.version, len(labels)
+
+
+_worker_flags: pd.DataFrame | None = None  # the flags table, in the worker process
+
+
+def _keep_flags(flags: pd.DataFrame) -> None:
+    global _worker_flags
+    _worker_flags = flags
+
+
+def _rank_in_worker(decisions: pd.DataFrame) -> tuple[pd.Series, str, int]:
+    return rank_from_decisions(_worker_flags, decisions)
 
 
 @dataclass(frozen=True)
@@ -46,9 +76,10 @@ class RankingInForce:
             return "Queue order: the scan's scores (no re-ranking yet)"
         record = self.record
         ranked = datetime.fromisoformat(record.ranked_at)
-        seconds = max(0.0, (now if now is not None else time.time()) - ranked.timestamp())
-        age = (f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min" if
-               seconds < 5400 else f"{seconds / 3600:.0f} h")
+        minutes = max(0.0, (now if now is not None else time.time()) - ranked.timestamp()) / 60
+        # whole minutes, so the line changes (and is sent to the tabs) once a minute at most
+        age = ("less than a minute" if minutes < 1 else f"{minutes:.0f} min" if minutes < 90
+               else f"{minutes / 60:.0f} h")
         return (f"Queue order: ranking #{record.ranking_id}, model {record.version}, "
                 f"{record.labels} decided flags up to decision #{record.decision_id}, by "
                 f"{record.reviewer}, {age} ago")
@@ -58,11 +89,14 @@ class Reranker:
     """The background re-ranking of one review server (see the module docstring).
 
     ``every``: re-rank once this many label decisions (accept, reject, edit, track edits,
-    undo) are in the journal after those the ranking in force learnt from; 0: only on demand.
-    ``on_ranked`` is called (on the worker thread) after a ranking was recorded."""
+    undo) are in the journal after those the ranking in force learnt from, if this app's tabs
+    made one of them (:meth:`decided_here`: so that of several apps on one journal, the one
+    whose reviewer is at work ranks, and an app nobody uses does not); 0: only on demand.
+    ``on_ranked`` is called (on the worker thread) after a ranking was recorded.
+    ``in_process``: refit in a worker process (else on the worker thread)."""
 
     def __init__(self, data: ReviewData, journal: Journal, *, reviewer: str, every: int,
-                 on_ranked: Callable[[], None]):
+                 on_ranked: Callable[[], None], in_process: bool = True):
         if every < 0:
             raise ValueError(f"rerank_every must be >= 0 (0: never), got {every}")
         self.data = data
@@ -70,8 +104,13 @@ class Reranker:
         self.reviewer = reviewer
         self.every = every
         self.on_ranked = on_ranked
+        self.in_process = in_process
+        self._pool: ProcessPoolExecutor | None = None
+        # by flag id, as a scan writes them, so the version is the one `rank` gives the file
+        self._flags = data.flags.sort_values("flag_id", kind="stable", ignore_index=True)
         self.in_force = RankingInForce(None, QueueOrder.scan(data))
         self._seen_ranking = 0
+        self._own_latest = 0  # the latest decision made in this app's tabs
         self._wanted = threading.Event()
         self._stop = threading.Event()
         self._busy = False
@@ -87,6 +126,8 @@ class Reranker:
     def stop(self) -> None:
         self._stop.set()
         self._wanted.set()
+        if self._pool is not None:  # a ranking running there is dropped, not recorded
+            self._pool.shutdown(wait=False, cancel_futures=True)
         self._thread.join(timeout=30)
 
     @property
@@ -98,14 +139,17 @@ class Reranker:
         """Ask for a ranking; one runs after the current one at most (requests coalesce)."""
         self._wanted.set()
 
+    def decided_here(self, decision_ids: list[int]) -> None:
+        """Note decisions made in this app's tabs."""
+        self._own_latest = max([self._own_latest, *decision_ids])
+
     def request_if_due(self) -> None:
         """Ask for a ranking when ``every`` label decisions arrived since the ranking in
-        force (or since the start of the review)."""
+        force (or since the start of the review), one of them from this app."""
         if self.every == 0 or self.busy:
             return
-        record = self.in_force.record
-        if self.journal.label_decisions_since(0 if record is None else record.decision_id) \
-                >= self.every:
+        since = 0 if self.in_force.record is None else self.in_force.record.decision_id
+        if self._own_latest > since and self.journal.label_decisions_since(since) >= self.every:
             self.request()
 
     def refresh(self) -> bool:
@@ -145,24 +189,33 @@ class Reranker:
     def rank_once(self) -> str:
         """Rank the queue from the journal's decisions now and record the ranking; returns
         what happened, for the panel."""
-        from uavdt_refine.ranking import labels_from_decisions, rank_flags
-
         latest, decisions = self.journal.labels_snapshot()
         record = self.in_force.record
         if latest == 0:
             return "nothing to learn from yet: no decisions"
         if record is not None and record.decision_id >= latest:
             return f"ranking #{record.ranking_id} is up to date"
-        labels = labels_from_decisions(self.data.flags, decisions)
-        ranking = rank_flags(self.data.flags, labels, random_state=0)
-        scores = ranking.table.set_index("flag_id")["score"]
-        ranking_id = self.journal.record_ranking(scores, version=ranking.version,
-                                                 decision_id=latest, labels=len(labels),
-                                                 reviewer=self.reviewer)
+        if not self.in_process:
+            scores, version, labels = rank_from_decisions(self._flags, decisions)
+        else:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    1, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_keep_flags, initargs=(self._flags,))
+            try:
+                scores, version, labels = self._pool.submit(_rank_in_worker,
+                                                            decisions).result()
+            except BrokenProcessPool:
+                self._pool = None  # the worker died: the next ranking starts another
+                raise
+        if self._stop.is_set():
+            return "stopped"
+        ranking_id = self.journal.record_ranking(scores, version=version, decision_id=latest,
+                                                 labels=labels, reviewer=self.reviewer)
         self.refresh()
         if ranking_id is None:
             return "another app recorded this ranking first"
-        return f"ranked the queue (#{ranking_id}) from {len(labels)} decided flags"
+        return f"ranked the queue (#{ranking_id}) from {labels} decided flags"
 
 
 class RankingCommands:
