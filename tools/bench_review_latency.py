@@ -19,12 +19,15 @@ Same-run comparisons:
     ``--rerank-flags`` rows of a real scan's flags table, below the sample's scores, on
     GT-only sequences of their own (blank frames), so each frame holds as many flags as in
     the scan; without it, copies of the sample's flags), with and
-    without the app's re-ranker (:mod:`uavdt_refine.review.rerank`) running back to back in
-    the background during the clicks: before each ranking a simulated second reviewer
-    rejects one flag at the end of the queue (so each ranking has a new decision to learn
-    from, and the tab takes each new ranking as it would). Those two runs step to whatever
-    flag the tab shows next (the order changes under them), so they are timed against each
-    other, not against the first figure.
+    without the app's re-ranker (:mod:`uavdt_refine.review.rerank`) at work: in one run,
+    rankings alternate with pauses as long as the ranking took, and each click counts as
+    "ranking" when a ranking ran at its start or end, else "idle", so the two figures share
+    the machine's load (before each ranking a simulated second reviewer rejects one flag at
+    the end of the queue, so each ranking has a new decision to learn from, and the tab
+    takes each new ranking as it would). One run with the refit in the worker process (the
+    default), one with it on a thread. These runs step to whatever flag the tab shows next
+    (the order changes under them), so they are timed against each other, not against the
+    first figure.
 
     .venv/bin/python tools/bench_review_latency.py            # 120 steps
     .venv/bin/python tools/bench_review_latency.py --quick    # 50 steps, < 1 min
@@ -258,10 +261,10 @@ def pad_flags(sample, total: int, source: Path | None) -> int:
 
 
 def measure_reranking(browser, sample, steps: int, warmup: int,
-                      rerank: str | None) -> tuple[list, dict]:
-    """Next-flag latency on the padded sample, with the re-ranker running back to back in the
-    background (``rerank``: its refit in a "process" or on a "thread") or idle (None); also
-    the rankings done and their durations."""
+                      rerank: str) -> tuple[list, list, dict]:
+    """Next-flag latency on the padded sample while rankings alternate with pauses (the refit
+    in a "process" or on a "thread"): the clicks during a ranking, those without, and the
+    rankings done with their durations."""
     import threading
 
     from uavdt_refine.review import ReviewConfig, open_review
@@ -294,6 +297,8 @@ def measure_reranking(browser, sample, steps: int, warmup: int,
                 durations.append(time.perf_counter() - start)
                 if n == 0:
                     first.set()
+                else:
+                    stop.wait(durations[-1])  # as long idle as it was busy
 
         first = threading.Event()
         try:
@@ -307,28 +312,29 @@ def measure_reranking(browser, sample, steps: int, warmup: int,
                               data.flags["group"].astype(int).tolist(), strict=True))
             page.evaluate("(groups) => { window.__groups = groups; }", groups)
             loader = threading.Thread(target=keep_ranking, daemon=True)
-            if rerank:
-                loader.start()
-                first.wait(120)  # the first ranking (the first fit is the slowest)
-            times = []
+            loader.start()
+            first.wait(180)  # the first ranking (the first fit, or the process start, is slow)
+            busy, idle = [], []
             for step in range(1, warmup + steps + 1):
                 current = int(page.locator('.review-frame rect[data-role="current"]')
                               .get_attribute("data-flag"))
                 page.evaluate(WATCH_NEXT, current)
+                ranking = reranker.busy
                 next_button.click()
                 page.wait_for_function("() => window.__result !== undefined", timeout=15000)
+                ranking = ranking or reranker.busy
                 page.wait_for_timeout(60)
                 if step > warmup:
-                    times.append(page.evaluate("window.__result"))
+                    (busy if ranking else idle).append(page.evaluate("window.__result"))
             stop.set()
             if loader.is_alive():
                 loader.join(60)
             page.close()
             stats = {"rankings": len(journal.rankings()), "flags": len(data),
-                     "seconds": durations}
+                     "seconds": durations[1:]}
         finally:
             server.stop()
-    return times, stats
+    return busy, idle, stats
 
 
 def measure_floor(browser, steps: int, warmup: int) -> list[float]:
@@ -437,9 +443,8 @@ def main() -> None:
                 floor = measure_floor(browser, steps, warmup)
             if not args.no_rerank:
                 size = pad_flags(sample, args.rerank_size, args.rerank_flags)
-                idle, _ = measure_reranking(browser, sample, steps, warmup, None)
-                busy = {mode: measure_reranking(browser, sample, steps, warmup, mode)
-                        for mode in ("process", "thread")}
+                reranking = {mode: measure_reranking(browser, sample, steps, warmup, mode)
+                             for mode in ("process", "thread")}
             browser.close()
     if not args.rerank_only:
         print(summary("review app, Next -> frame, crop, filmstrip", app))
@@ -449,13 +454,14 @@ def main() -> None:
     if not args.no_rerank:
         source = args.rerank_flags or "copies of the sample's flags"
         print(f"re-ranking runs: {size} flags in the queue ({source})")
-        print(summary("  Next -> any next flag, re-ranker idle (baseline)", idle))
-        for mode, (times, ranked) in busy.items():
-            print(summary(f"  same, re-ranking back to back ({mode})", times))
+        for mode, (busy, idle, ranked) in reranking.items():
+            print(f"  refit in a {mode}:")
+            print(summary("    Next -> next flag, no ranking running", idle))
+            print(summary("    Next -> next flag, a ranking running", busy))
             seconds = np.array(ranked["seconds"] or [np.nan])
-            p95 = np.percentile([t for t in times if t >= 0], 95)
+            p95 = np.percentile([t for t in busy if t >= 0], 95)
             print(f"    {ranked['rankings']} rankings recorded, each {np.median(seconds):.1f} s "
-                  f"median from request to recorded; p95 <= 150 ms: "
+                  f"median from request to recorded; p95 <= 150 ms while ranking: "
                   f"{'met' if p95 <= 150 else 'NOT met'} ({p95:.0f} ms)")
     if not args.rerank_only:
         print(f"frame cache: {stats['cache_entries']} of at most {stats['cache_limit']} "
