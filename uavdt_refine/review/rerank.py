@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import html
 import multiprocessing
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -51,11 +52,15 @@ def rank_from_decisions(flags: pd.DataFrame,
 
 
 _worker_flags: pd.DataFrame | None = None  # the flags table, in the worker process
+WORKER_NICENESS = 10
+"""Added to the worker process's niceness: on a busy machine the page's server gets the CPU
+first, and the ranking takes the time that is left."""
 
 
 def _keep_flags(flags: pd.DataFrame) -> None:
     global _worker_flags
     _worker_flags = flags
+    os.nice(WORKER_NICENESS)
 
 
 def _rank_in_worker(decisions: pd.DataFrame) -> tuple[pd.Series, str, int]:
