@@ -52,6 +52,21 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
                  "--disable-background-networking", "--disable-component-update",
                  "--disable-sync"]
 
+# The end of a watcher: t0 at the next click event (capture phase), t1 one animation frame
+# after its shown() first holds (-1 after 10 s).
+TIMED_CLICK = """  const tick = () => {
+    if (t0 !== null && shown()) {
+      requestAnimationFrame(() => { window.__result = performance.now() - t0; });
+      return;
+    }
+    if (t0 !== null && performance.now() - t0 > 10000) { window.__result = -1; return; }
+    requestAnimationFrame(tick);
+  };
+  document.addEventListener("click", () => { t0 = performance.now(); },
+                            {capture: true, once: true});
+  requestAnimationFrame(tick);
+}"""
+
 # Arms a one-shot watcher: t0 at the click event (capture phase), t1 one animation frame after
 # the predicate first holds.
 WATCH = """([frame, flag, colour, group]) => {
@@ -80,18 +95,7 @@ WATCH = """([frame, flag, colour, group]) => {
     if (!strip || strip.dataset.group !== String(group)) return false;
     return [...strip.querySelectorAll('img')].every(i => i.complete && i.naturalWidth);
   };
-  const tick = () => {
-    if (t0 !== null && shown()) {
-      requestAnimationFrame(() => { window.__result = performance.now() - t0; });
-      return;
-    }
-    if (t0 !== null && performance.now() - t0 > 10000) { window.__result = -1; return; }
-    requestAnimationFrame(tick);
-  };
-  document.addEventListener("click", () => { t0 = performance.now(); },
-                            {capture: true, once: true});
-  requestAnimationFrame(tick);
-}"""
+""" + TIMED_CLICK
 
 # The same for "whatever flag comes next" (the queue may be re-ranked under the clicks): the
 # current flag differs from ``before``; its frame, crop and group are read from the page and
@@ -125,18 +129,7 @@ WATCH_NEXT = """(before) => {
       return false;
     return [...strip.querySelectorAll('img')].every(i => i.complete && i.naturalWidth);
   };
-  const tick = () => {
-    if (t0 !== null && shown()) {
-      requestAnimationFrame(() => { window.__result = performance.now() - t0; });
-      return;
-    }
-    if (t0 !== null && performance.now() - t0 > 10000) { window.__result = -1; return; }
-    requestAnimationFrame(tick);
-  };
-  document.addEventListener("click", () => { t0 = performance.now(); },
-                            {capture: true, once: true});
-  requestAnimationFrame(tick);
-}"""
+""" + TIMED_CLICK
 
 WATCH_TEXT = """(text) => {
   window.__result = undefined;
