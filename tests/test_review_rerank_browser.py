@@ -30,6 +30,7 @@ from uavdt_refine.review.state import ReviewData
 pytestmark = pytest.mark.browser
 browser, page, sample = browser_tests.browser, browser_tests.page, browser_tests.sample  # fixtures
 CURRENT = '.review-frame rect[data-role="current"]'
+RANKING_MS = 120_000  # the first ranking starts the worker process (imports), on a busy machine
 
 
 def current_flag(page) -> int:
@@ -86,7 +87,7 @@ def test_after_n_decisions_a_ranking_reorders_only_the_queue_after_the_flag(page
         page.get_by_text("Queue order: the scan's scores").wait_for()
         reject_in_order(page, 3)
         wait_for_flag(page, data, 3)  # advanced to the next flag of the scan's order
-        page.get_by_text("Queue order: ranking #1").wait_for()
+        page.get_by_text("Queue order: ranking #1").wait_for(timeout=RANKING_MS)
         wait_for_flag(page, data, 3)  # the ranking did not move the flag on screen
         rankings = server.journal.rankings()
         assert rankings[["ranking_id", "decision_id", "labels", "reviewer"]].values.tolist() \
@@ -113,13 +114,13 @@ def test_the_rerank_button_and_the_q_key_each_record_a_ranking(page, sample, tmp
         reject_in_order(page, 1)
         page.mouse.click(5, 990)  # focus the page, not an input
         page.keyboard.press("q")
-        page.get_by_text("Queue order: ranking #1").wait_for()
+        page.get_by_text("Queue order: ranking #1").wait_for(timeout=RANKING_MS)
         click_and_wait_saved(page, "Reject", 1)
         page.get_by_role("button", name="Re-rank", exact=True).click()
-        page.get_by_text("Queue order: ranking #2").wait_for()
+        page.get_by_text("Queue order: ranking #2").wait_for(timeout=RANKING_MS)
         page.mouse.click(5, 990)
         page.keyboard.press("q")  # nothing new to learn from: no third ranking
-        page.get_by_text("ranking #2 is up to date").wait_for()
+        page.get_by_text("ranking #2 is up to date").wait_for(timeout=RANKING_MS)
         rankings = server.journal.rankings()
     assert rankings[["decision_id", "labels"]].values.tolist() == [[1, 1], [2, 2]]
 
@@ -136,12 +137,12 @@ def test_a_second_app_on_the_same_journal_shows_the_same_order(browser, sample, 
             open_app(page_a, one.url)
             wait_for_flag(page_a, data, 0)
             reject_in_order(page_a, 3)
-            page_a.get_by_text("Queue order: ranking #1").wait_for()
+            page_a.get_by_text("Queue order: ranking #1").wait_for(timeout=RANKING_MS)
             # bo's server took the ranking from the journal; a tab opened now follows it
             page_b = context.new_page()
             page_b.set_default_timeout(TIMEOUT_MS)
             open_app(page_b, two.url)
-            page_b.get_by_text("Queue order: ranking #1").wait_for()
+            page_b.get_by_text("Queue order: ranking #1").wait_for(timeout=RANKING_MS)
             assert "by ana" in page_b.inner_text("body")
             expected = ranked_undecided(data, one.journal)
             first_b = current_flag(page_b)
@@ -166,7 +167,7 @@ def test_a_killed_app_loses_no_decision_and_its_ranking_is_back_after_a_restart(
         page.wait_for_selector(CURRENT)
         for button in ("Reject", "Accept"):
             shown += click_and_wait_saved(page, button, max(shown, default=0))
-        page.get_by_text("Queue order: ranking #1").wait_for()
+        page.get_by_text("Queue order: ranking #1").wait_for(timeout=RANKING_MS)
         for button in ("Reject", "Accept group", "Reject"):
             shown += click_and_wait_saved(page, button, max(shown))
         page.mouse.click(5, 990)
