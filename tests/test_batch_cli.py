@@ -153,3 +153,30 @@ def test_rank_refuses_a_missing_journal_and_writing_over_the_flags(sample, tmp_p
     assert result.exit_code == 2 and "must not overwrite the flags file" in result.output
     result = run(*rank_args(sample, tmp_path / "review.db", sample.root / "ranked.parquet"))
     assert result.exit_code == 2 and "outside the source dataset" in result.output
+
+
+def test_min_groups_decides_when_a_kind_moves(sample, tmp_path):
+    """With one decided group, the default (5) keeps the scan's scores; --min-groups 1 moves
+    the undecided flags of its kind. The option's default is the model's."""
+    from uavdt_refine.ranking import RankConfig
+
+    flags = read_flags(sample.flags_path)
+    kind = flags["kind"].iloc[0]
+    groups = flags.loc[flags["kind"] == kind, "group"].unique()[:1]
+    rows = [f"{flag_id},reject,ana"
+            for flag_id in flags.loc[flags["group"] == groups[0], "flag_id"]]
+    decisions = write_csv(tmp_path / "decisions.csv",
+                          "flag_id,action,reviewer\n" + "\n".join(rows) + "\n")
+    journal_path = tmp_path / "review.db"
+    assert run(*import_args(sample, journal_path, decisions)).exit_code == 0
+    kept, moved = tmp_path / "kept.parquet", tmp_path / "moved.parquet"
+    result = run(*rank_args(sample, journal_path, kept))
+    assert result.exit_code == 0
+    assert f"fewer than {RankConfig().min_groups} decided" in result.output
+    result = run(*rank_args(sample, journal_path, moved), "--min-groups", 1)
+    assert result.exit_code == 0 and "fewer than 1 decided" in result.output
+    kept, moved = pd.read_parquet(kept), pd.read_parquet(moved)
+    np.testing.assert_array_equal(kept["score"], kept["prior_score"])
+    undecided = (moved["kind"] == kind) & ~moved["group"].isin(groups)
+    assert (moved.loc[undecided, "score"] != moved.loc[undecided, "prior_score"]).any()
+    assert "--min-groups" in run("rank", "--help").output

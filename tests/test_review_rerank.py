@@ -10,9 +10,12 @@ import pandas as pd
 import pytest
 
 from uavdt_refine.journal import Journal
+from uavdt_refine.ranking import RankConfig
 from uavdt_refine.review.rerank import Reranker
 from uavdt_refine.review.sample import write_review_sample
 from uavdt_refine.review.state import QueueOrder, ReviewData, next_position
+
+FEW_GROUPS = RankConfig(min_groups=1)  # the sample has two groups a kind
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +122,8 @@ def test_the_same_journal_gives_the_same_ranking_and_order(sample, tmp_path):
     data, journal = open_data_and_journal(sample, tmp_path / "one.db")
     with journal:
         reject_first(data, journal, 5)
-        first = Reranker(data, journal, reviewer="ana", every=0, on_ranked=lambda: None)
+        first = Reranker(data, journal, reviewer="ana", every=0, on_ranked=lambda: None,
+                         rank_config=FEW_GROUPS)
         assert first.rank_once().startswith("ranked the queue (#1)")
         recorded = journal.latest_ranking()
     # the same decisions in another journal, ranked by another app
@@ -127,7 +131,7 @@ def test_the_same_journal_gives_the_same_ranking_and_order(sample, tmp_path):
     with other_journal:
         reject_first(data_two, other_journal, 5)
         again = Reranker(data_two, other_journal, reviewer="bo", every=0,
-                         on_ranked=lambda: None)
+                         on_ranked=lambda: None, rank_config=FEW_GROUPS)
         again.rank_once()
         other = other_journal.latest_ranking()
     assert other.version == recorded.version

@@ -25,6 +25,7 @@ from test_review_browser import (
 )
 
 from uavdt_refine.journal import Journal
+from uavdt_refine.ranking import RankConfig
 from uavdt_refine.review.state import ReviewData
 
 pytestmark = pytest.mark.browser
@@ -81,7 +82,8 @@ def reject_in_order(page, count: int) -> None:
 def test_after_n_decisions_a_ranking_reorders_only_the_queue_after_the_flag(page, sample,
                                                                            tmp_path):
     data = ReviewData.load(sample.root, sample.flags_path)
-    with review_server(sample, tmp_path / "review.db", rerank_every=3) as server:
+    with review_server(sample, tmp_path / "review.db", rerank_every=3,
+                       rank=RankConfig(min_groups=1)) as server:
         open_app(page, server.url)
         wait_for_flag(page, data, 0)
         page.get_by_text("Queue order: the scan's scores").wait_for()

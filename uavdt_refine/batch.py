@@ -26,6 +26,7 @@ from typing import Any
 import pandas as pd
 
 from sftrack.io import InputError
+from uavdt_refine.ranking import RankConfig
 
 DECISIONS_COLUMNS = ("flag_id", "action", "reviewer")
 OPTIONAL_COLUMNS = ("note",)
@@ -168,10 +169,11 @@ def write_parquet_atomically(table: pd.DataFrame, path: Path) -> None:
 
 
 def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
-                      journal_path: str | os.PathLike, out_path: str | os.PathLike):
+                      journal_path: str | os.PathLike, out_path: str | os.PathLike,
+                      config: RankConfig | None = None):
     """The ``uavdt-refine rank`` workflow: the journal's decisions as labels, every flag
-    rescored (:func:`~uavdt_refine.ranking.rank_flags`), written to ``out_path`` in the new
-    queue order (score, then sequence, frame, flag id). Returns the
+    rescored (:func:`~uavdt_refine.ranking.rank_flags`, with ``config``), written to
+    ``out_path`` in the new queue order (score, then sequence, frame, flag id). Returns the
     :class:`~uavdt_refine.ranking.Ranking`."""
     from uavdt_refine.ranking import labels_from_decisions, rank_flags
 
@@ -192,7 +194,7 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
         labels = labels_from_decisions(data.flags, decisions)
     except ValueError as error:
         raise InputError(journal_path, None, str(error)) from None
-    ranking = rank_flags(data.flags, labels)
+    ranking = rank_flags(data.flags, labels, config=config)
     table = ranking.table.sort_values(["score", "sequence", "frame", "flag_id"],
                                       ascending=[False, True, True, True], kind="stable",
                                       ignore_index=True)
@@ -200,16 +202,15 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
     return ranking
 
 
-def format_rank_summary(summary: dict[str, Any]) -> str:
-    """The stderr lines of ``uavdt-refine rank``."""
-    from uavdt_refine.ranking import RankConfig
-
+def format_rank_summary(summary: dict[str, Any], config: RankConfig | None = None) -> str:
+    """The stderr lines of ``uavdt-refine rank`` (``config``: the settings it ranked with)."""
+    config = config or RankConfig()
     labels = "; ".join(f"{kind} {counts['real']} real, {counts['not_real']} not"
                        for kind, counts in summary["labels"].items()) or "none"
     top = summary["top"]
     return (f"model {summary['version']}\n"
             f"labels used: {labels}\n"
             f"undecided flags: {summary['undecided']} (a kind with fewer than "
-            f"{RankConfig().min_groups} decided groups keeps the scan's score)\n"
+            f"{config.min_groups} decided groups keeps the scan's score)\n"
             f"top {top['size']} of the undecided queue: {top['new_in_top']} new, median "
             f"{top['median_places_moved']:g} places moved")

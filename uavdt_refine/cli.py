@@ -343,11 +343,15 @@ def review(
     rerank_every: int = typer.Option(25, "--rerank-every", min=0, help="Re-rank the undecided "
                                      "queue from the decisions after every N of them, in the "
                                      "background (0: only with the Re-rank button or Q)."),
+    min_groups: int = typer.Option(5, "--min-groups", min=1, help="A kind's undecided flags "
+                                   "are re-scored once this many of its groups are decided (fewer:"
+                                   " they keep the scan's score)."),
 ) -> None:
     """Review the scan's flags in a browser: accept, reject or edit each, add, delete or re-id GT
     boxes, with every decision committed to a crash-safe journal (resumable, shareable by several
     tabs and reviewers). The source dataset is never written; export applies the journal."""
     with exit_on_input_error():
+        from uavdt_refine.ranking import RankConfig
         from uavdt_refine.review import (
             FrameConfig,
             ReviewConfig,
@@ -359,7 +363,7 @@ def review(
 
         config = ReviewConfig(host=host, port=port, allow_remote=allow_remote,
                               reviewer=reviewer or default_reviewer(),
-                              rerank_every=rerank_every,
+                              rerank_every=rerank_every, rank=RankConfig(min_groups=min_groups),
                               frames=FrameConfig(display_width=display_width,
                                                  jpeg_quality=jpeg_quality))
         server = open_review(root, flags, journal, config).start()
@@ -404,6 +408,9 @@ def rank(
                                  "decisions are the labels; it is only read."),
     out: Path = typer.Option(..., "--out", help="RANKED.parquet to write (atomically): the "
                              "flags' columns with the new score, and prior_score, the scan's."),
+    min_groups: int = typer.Option(5, "--min-groups", min=1, help="A kind's undecided flags "
+                                   "are re-scored once this many of its groups are decided (fewer:"
+                                   " they keep the scan's score)."),
 ) -> None:
     """Re-rank the flags from the reviewer's decisions: accepted, edited and group-accepted
     flags count as real errors, rejected ones as not (the latest decision per flag, undo
@@ -413,9 +420,11 @@ def rank(
     undecided queue moved, the model's version."""
     with exit_on_input_error():
         from uavdt_refine.batch import format_rank_summary, rank_from_journal
+        from uavdt_refine.ranking import RankConfig
 
-        ranking = rank_from_journal(root, flags, journal, out)
-        typer.echo(format_rank_summary(ranking.summary), err=True)
+        config = RankConfig(min_groups=min_groups)
+        ranking = rank_from_journal(root, flags, journal, out, config)
+        typer.echo(format_rank_summary(ranking.summary, config), err=True)
         typer.echo(f"{len(ranking.table)} flags ranked -> {out}", err=True)
 
 

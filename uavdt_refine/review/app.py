@@ -34,6 +34,7 @@ import viser
 from uavdt_refine.formats import CATEGORY_NAMES
 from uavdt_refine.journal import Journal
 from uavdt_refine.layout import DatasetError, check_sequence_name
+from uavdt_refine.ranking import RankConfig
 from uavdt_refine.review.decisions import DecisionCommands
 from uavdt_refine.review.flagview import (
     ZOOM_MAX,
@@ -95,6 +96,7 @@ class ReviewConfig:
         (any reviewer's; 0: only when asked); see :mod:`~uavdt_refine.review.rerank`.
     rerank_in_process: refit in a worker process (no GIL shared with the page's callbacks;
         one more process) rather than on a thread.
+    rank: the re-ranking model's settings (:class:`~uavdt_refine.ranking.RankConfig`).
     frames: display size, JPEG quality and cache size of the frames.
     view: size, fit and zoom of the flag view and the filmstrip.
     """
@@ -108,6 +110,7 @@ class ReviewConfig:
     play_fps: float = 10.0
     rerank_every: int = 25
     rerank_in_process: bool = True
+    rank: RankConfig = field(default_factory=RankConfig)
     frames: FrameConfig = field(default_factory=FrameConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
 
@@ -147,7 +150,8 @@ class ReviewServer:
         self.frames = FrameSource(data.dataset, self.config.frames)
         self.reranker = Reranker(data, journal, reviewer=self.config.reviewer,
                                  every=self.config.rerank_every, on_ranked=self.news_arrived,
-                                 in_process=self.config.rerank_in_process)
+                                 in_process=self.config.rerank_in_process,
+                                 rank_config=self.config.rank)
         # puts upcoming filmstrips into the tabs' pages (see Session._preload_filmstrip)
         self.preloader = ThreadPoolExecutor(1, thread_name_prefix="filmstrip-preload")
         self.sessions: dict[int, Session] = {}

@@ -37,17 +37,18 @@ from typing import Any
 import pandas as pd
 
 from uavdt_refine.journal import Journal, RankingRecord
+from uavdt_refine.ranking import RankConfig
 from uavdt_refine.review.state import QueueOrder, ReviewData
 
 
-def rank_from_decisions(flags: pd.DataFrame,
-                        decisions: pd.DataFrame) -> tuple[pd.Series, str, int]:
+def rank_from_decisions(flags: pd.DataFrame, decisions: pd.DataFrame,
+                        config: RankConfig | None = None) -> tuple[pd.Series, str, int]:
     """The scores (by flag id), the model version and the number of labels of a ranking of
-    ``flags`` from the journal's effective ``decisions``."""
+    ``flags`` from the journal's effective ``decisions`` (``config``: the model's settings)."""
     from uavdt_refine.ranking import labels_from_decisions, rank_flags
 
     labels = labels_from_decisions(flags, decisions)
-    ranking = rank_flags(flags, labels, random_state=0)
+    ranking = rank_flags(flags, labels, random_state=0, config=config)
     return ranking.table.set_index("flag_id")["score"], ranking.version, len(labels)
 
 
@@ -63,8 +64,9 @@ def _keep_flags(flags: pd.DataFrame) -> None:
     os.nice(WORKER_NICENESS)
 
 
-def _rank_in_worker(decisions: pd.DataFrame) -> tuple[pd.Series, str, int]:
-    return rank_from_decisions(_worker_flags, decisions)
+def _rank_in_worker(decisions: pd.DataFrame,
+                    config: RankConfig | None) -> tuple[pd.Series, str, int]:
+    return rank_from_decisions(_worker_flags, decisions, config)
 
 
 @dataclass(frozen=True)
@@ -98,10 +100,12 @@ class Reranker:
     made one of them (:meth:`decided_here`: so that of several apps on one journal, the one
     whose reviewer is at work ranks, and an app nobody uses does not); 0: only on demand.
     ``on_ranked`` is called (on the worker thread) after a ranking was recorded.
+    ``rank_config``: the model's settings (:class:`~uavdt_refine.ranking.RankConfig`).
     ``in_process``: refit in a worker process (else on the worker thread)."""
 
     def __init__(self, data: ReviewData, journal: Journal, *, reviewer: str, every: int,
-                 on_ranked: Callable[[], None], in_process: bool = True):
+                 on_ranked: Callable[[], None], in_process: bool = True,
+                 rank_config: RankConfig | None = None):
         if every < 0:
             raise ValueError(f"rerank_every must be >= 0 (0: never), got {every}")
         self.data = data
@@ -110,6 +114,7 @@ class Reranker:
         self.every = every
         self.on_ranked = on_ranked
         self.in_process = in_process
+        self.rank_config = rank_config
         self._pool: ProcessPoolExecutor | None = None
         # by flag id, as a scan writes them, so the version is the one `rank` gives the file
         self._flags = data.flags.sort_values("flag_id", kind="stable", ignore_index=True)
@@ -201,15 +206,16 @@ class Reranker:
         if record is not None and record.decision_id >= latest:
             return f"ranking #{record.ranking_id} is up to date"
         if not self.in_process:
-            scores, version, labels = rank_from_decisions(self._flags, decisions)
+            scores, version, labels = rank_from_decisions(self._flags, decisions,
+                                                          self.rank_config)
         else:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(
                     1, mp_context=multiprocessing.get_context("spawn"),
                     initializer=_keep_flags, initargs=(self._flags,))
             try:
-                scores, version, labels = self._pool.submit(_rank_in_worker,
-                                                            decisions).result()
+                scores, version, labels = self._pool.submit(_rank_in_worker, decisions,
+                                                            self.rank_config).result()
             except BrokenProcessPool:
                 self._pool = None  # the worker died: the next ranking starts another
                 raise
