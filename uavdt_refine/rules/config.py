@@ -116,10 +116,18 @@ class RulesConfig:
     min_support_boxes: int = 3
     """Supported boxes (itself included) needed within ``support_window`` rows either side for
     a box to bound a track's supported part (see :func:`find_removals`); 1 disables."""
-    stray_support_rate: float = 0.05
-    """How often a box with no object behind it still gets a supporting detection (a neighbour
-    or a false positive): a supported box in an end run counts (1 - miss) / this in favour of a
-    real object."""
+    stray_support_prior: float = 0.05
+    """Prior for how often a box with no object behind it still gets a supporting detection (a
+    neighbour or a false positive), worth ``prior_weight`` boxes against the rate measured on
+    the sequence's own ground (:mod:`uavdt_refine.rules.support`): a supported box in an end
+    run counts (1 - miss) / that rate in favour of a real object."""
+    stray_sample_step: int = 4
+    """Every this-many-th GT box is displaced off its object to measure the stray support rate
+    (:mod:`uavdt_refine.rules.support`): 1 measures on every box, at four probes each."""
+    stray_displacement: float = 2.0
+    """How far (in box widths / heights) a GT box is moved off its object to measure the stray
+    support rate: far enough to overlap its object no more, near enough to stand on the same
+    road among the same neighbours and false sources."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
     min_missing_score: float = 0.5
@@ -390,7 +398,7 @@ class RulesConfig:
     def __post_init__(self) -> None:
         for name in ("cover_iou", "attach_iou", "support_iou", "ignore_overlap",
                      "outside_fraction", "clipped_extent_ratio", "max_spurious_support",
-                     "stray_support_rate", "min_missing_score", "min_missing_score_images",
+                     "stray_support_prior", "min_missing_score", "min_missing_score_images",
                      "min_removal_score", "min_removal_score_images", "prior_miss_rate",
                      "prior_miss_persistence",
                      "prior_end_error", "prior_spurious", "end_onset_decay",
@@ -407,8 +415,14 @@ class RulesConfig:
         if not isinstance(self.keep_out_of_view_removals, bool):
             raise ValueError("rules setting keep_out_of_view_removals must be true or false, "
                              f"got {self.keep_out_of_view_removals!r}")
-        if self.stray_support_rate <= 0.0:
-            raise ValueError("rules setting stray_support_rate must be above 0")
+        if self.stray_support_prior <= 0.0:
+            raise ValueError("rules setting stray_support_prior must be above 0")
+        if not isinstance(self.stray_sample_step, int) or self.stray_sample_step < 1:
+            raise ValueError("rules setting stray_sample_step must be an integer >= 1, got "
+                             f"{self.stray_sample_step!r}")
+        if not self.stray_displacement >= 1.0:
+            raise ValueError("rules setting stray_displacement must be >= 1 (box sizes), got "
+                             f"{self.stray_displacement!r}")
         if self.end_onset_decay >= 1.0:
             raise ValueError("rules setting end_onset_decay must be below 1")
         if self.prior_miss_persistence >= 1.0:

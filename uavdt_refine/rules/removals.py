@@ -2,8 +2,9 @@
 or proposal supports.
 
 Scores (``score`` in [0, 1], how sure the rule is that this is a real error): the posterior
-share of errors given how unlikely the detector's miss run would be for a real object, each end
-run taken as a whole (:func:`find_removals`).
+share of errors given how unlikely the detector's miss run would be for a real object and how
+likely its support would be on empty ground, both measured in the sequence under review, each
+end run taken as a whole (:func:`find_removals`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from uavdt_refine.rules.features import (
     visibility_class,
 )
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
-from uavdt_refine.rules.scoring import box_miss_probability, end_run_posterior, miss_hazard
+from uavdt_refine.rules.scoring import box_miss_probability, end_run_posterior
+from uavdt_refine.rules.support import stray_support_rate
 
 
 def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarray:
@@ -47,16 +49,21 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
 
     Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
-    detector missed the real object k frames running. Its chance under the sequence's miss
-    model is ``C_k = q_1 q_2 ... q_k`` with ``q_1`` the box's miss probability
-    (:func:`box_miss_probability`) and later factors at least the miss persistence (misses come
-    in bursts). An end run's boxes are scored together (:func:`end_run_posterior`): box k is
-    wrong when the object really stopped before it, which the misses of the boxes beyond k
-    make likelier too, so a long run lifts its first boxes (one miss after the last detection
-    is common; twenty are not). Spurious tracks: ``prior / (prior + (1 - prior) x chance)`` with
-    their own prior and the chance over the whole track. ``attributes`` (frame, id, occlusion,
-    out_of_view: the whole file) let annotated occlusion explain misses. ``proposal_pairs``:
-    ``BoxPairs.of`` the GT sorted by (id, frame) and ``proposals``, if known.
+    detector missed the real object k frames running. Its chance under the sequence's miss model
+    is ``C_k = q_1 q_2 ... q_k``: ``q_1`` the chance that the detector's misses begin right
+    after a supported box (the onset rate of a two-state detector with the box's miss
+    probability, :func:`box_miss_probability`, and the track's miss persistence), later factors
+    at least the miss persistence (misses come in bursts), each over the chance that a box with
+    no object behind it goes unsupported; a supported box in the run counts its chance of
+    support if real over the stray support rate measured on the sequence's empty ground
+    (:func:`uavdt_refine.rules.support.stray_support_rate`). An end run's boxes are scored
+    together (:func:`end_run_posterior`): box k is wrong when the object really stopped before
+    it, which the misses of the boxes beyond k make likelier too, so a long run lifts its first
+    boxes (one miss after the last detection is common; twenty are not). Spurious tracks:
+    ``prior / (prior + (1 - prior) x chance)`` with their own prior and the chance over the
+    whole track. ``attributes`` (frame, id, occlusion, out_of_view: the whole file) let
+    annotated occlusion explain misses. ``proposal_pairs``: ``BoxPairs.of`` the GT sorted by
+    (id, frame) and ``proposals``, if known.
     """
     if len(gt) == 0:
         return empty_rows()
@@ -105,20 +112,21 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     end_code = np.where(spurious, 0, np.where(leading, 1, 2))
     group_key = ident * 3 + end_code
 
-    # The first miss of a run is likelier right after a weak detection (the object fading out
-    # of the detector's reach): the miss hazard after the boundary detection's score, measured
-    # inside this sequence's tracks.
-    hazard = miss_hazard(ident, detected, det_score, first_supported, last_supported, config)
-    boundary = np.where(leading, first_supported, np.where(trailing, last_supported, position))
-    boundary = np.clip(boundary, 0, len(gt_sorted) - 1)
-    boundary_score = np.where(detected[boundary], det_score[boundary], 0.0)
-    first_miss = np.maximum(miss, hazard(boundary_score))
+    # The first miss of a run right after a supported box: the detector's misses come in bursts
+    # (persistence p), so a box of stationary miss rate m is missed after a detected one with
+    # probability m (1 - p) / (1 - m), the onset rate of a two-state Markov detector with those
+    # figures (both measured inside this sequence's tracks, m by the box's size and visibility).
+    first_miss = np.clip(miss * (1.0 - persistence) / (1.0 - miss), 1e-4, 0.999)
     factor = np.where(distance == 1, np.where(spurious, miss, first_miss),
                       np.maximum(miss, persistence))
     # A supported box inside an end run (support too sparse to bound the track) is evidence
-    # for a real object: its likelihood ratio (1 - miss) / stray_support_rate enters the chance.
+    # for a real object: its likelihood ratio (1 - miss) / stray enters the chance, with stray
+    # the share of boxes on this sequence's empty ground near its annotated objects that get
+    # support (:func:`stray_support_rate`); an unsupported box's (miss factor) / (1 - stray).
+    stray, _, _ = stray_support_rate(gt_sorted, detections, proposals, config,
+                                                      attributes)
     factor = np.where(supported & ~spurious & (leading | trailing),
-                      (1.0 - miss) / config.stray_support_rate, factor)
+                      (1.0 - miss) / stray, factor / (1.0 - stray))
     log_chance = np.zeros(len(gt_sorted))
     end_score = np.zeros(len(gt_sorted))
     in_run = distance > 0
@@ -162,6 +170,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         "chance_if_real": chance[kept], "visibility_class": classes[kept],
         "track_miss_rate": rate[kept], "miss_persistence": persistence[kept],
         "sequence_miss_rate": np.full(len(kept), sequence_rate),
+        "stray_support_rate": stray[kept],
     })
     category = (gt_sorted["category"].to_numpy(dtype=np.int64) if "category" in gt_sorted
                 else np.full(len(gt_sorted), -1, dtype=np.int64))
