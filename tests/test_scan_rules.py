@@ -553,25 +553,32 @@ def test_with_images_a_car_creeping_through_the_scene_is_not_taken_for_a_fixed_s
     assert evidence[3]["still_but_travels"] < 0.05
 
 
-def _track_with_end(extra: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+def _track_with_end(extra: int, bursty: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
     """A detected track of 60 frames plus ``extra`` undetected boxes after it, among four
-    fully detected neighbours (so the sequence's miss statistics are well defined)."""
+    fully detected neighbours (so the sequence's miss statistics are well defined).
+    ``bursty``: the detector misses every box in frames 5-7 of every ten instead (a miss rate
+    of 0.3 in bursts of three)."""
     real = track(3, range(1, 61), 100, 100)
     end = track(3, range(61, 61 + extra), 160, 100)
     others = pd.concat([track(10 + i, range(1, 61 + extra), 300 + 60 * i, 300)
                         for i in range(4)])
     gt = pd.concat([real, end, others], ignore_index=True)
-    return gt, as_detections(pd.concat([real, others]))
+    detected = pd.concat([real, others])
+    if bursty:
+        detected = detected[~np.isin(detected["frame"] % 10, (5, 6, 7))]
+    return gt, as_detections(detected)
 
 
 def test_the_whole_unsupported_run_is_evidence_for_its_first_box():
-    # One miss right after the last detection is common for a real object; twenty-five in a
-    # row are not, and then the first box of the run is as suspect as the run itself.
+    # For a detector that misses in bursts, two misses right after the last detection are
+    # common for a real object; twenty-five in a row are not, and then the first box of the run
+    # is as suspect as the run itself.
     config = RulesConfig(min_removal_score=0.0)
     first_scores = {}
     for extra in (2, 25):
-        gt, detections = _track_with_end(extra)
+        gt, detections = _track_with_end(extra, bursty=True)
         flags = find_removals(gt, detections, detections.iloc[:0], config)
+        flags = flags[flags["gt_id"] == 3]
         assert list(flags["frame"]) == list(range(61, 61 + extra))
         first_scores[extra] = float(flags["score"].iloc[0])
         assert np.all(np.diff(flags["score"].to_numpy()) > 0)

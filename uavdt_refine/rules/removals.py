@@ -41,6 +41,21 @@ def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarra
     return padded[hi + 1] - padded[lo]
 
 
+def _track_log_ratio(ident: np.ndarray, supported: np.ndarray, miss: np.ndarray,
+                     onset: np.ndarray, persistence: np.ndarray, stray: np.ndarray) -> np.ndarray:
+    """Per row (rows sorted by track, frame): log P(its track's support pattern | a real object)
+    - log P(it | no object), the detector two-state for a real object (``miss`` for a track's
+    first box, then ``onset`` after a supported box and ``persistence`` after a missed one) and
+    supporting an empty box at the ``stray`` rate."""
+    first = np.r_[True, ident[1:] != ident[:-1]]
+    after_miss = np.r_[False, ~supported[:-1]]
+    missed = np.where(first, miss, np.where(after_miss, persistence, onset))
+    real = np.where(supported, np.log1p(-np.minimum(missed, 0.999)),
+                    np.log(np.maximum(missed, 1e-6)))
+    empty = np.where(supported, np.log(stray), np.log1p(-stray))
+    return pd.Series(real - empty).groupby(ident).transform("sum").to_numpy()
+
+
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
                   profile: DetectorProfile | None = None,
@@ -140,17 +155,12 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         log_chance[order] = logs - offset
         end_score[order] = end_run_posterior(log_chance[order], starts, config)
     chance = np.exp(log_chance)
-    # A spurious track: how likely is so little support for a real object this detector would
-    # find at the recall its boxes predict? Misses come in bursts, so the track's boxes count as
-    # fewer independent trials (one per expected burst length); binomial tail.
-    # (scipy.special's binomial CDF: scipy.stats would add half a second to every worker's start.)
-    from scipy.special import bdtr
-
-    trials = np.maximum(track_length * (1.0 - persistence), 1.0)
-    expected_recall = pd.Series(1.0 - miss).groupby(ident).transform("mean").to_numpy()
-    count = np.round(trials).astype(np.int64)
-    seen = np.minimum(np.floor(support_fraction * trials + 1e-9), count)  # bdtr: NaN for k > n
-    track_chance = bdtr(seen, count, np.clip(expected_recall, 1e-6, 1.0))
+    # A spurious track: the likelihood ratio of its whole support pattern, real against empty.
+    # Real, the detector is the two-state one of the end runs (a first box missed with its miss
+    # probability; then a miss follows a supported box at the onset rate and a miss at the
+    # persistence); empty, each box is supported at the stray rate, independently.
+    track_chance = np.exp(np.minimum(_track_log_ratio(
+        ident, supported, miss, first_miss, np.maximum(miss, persistence), stray), 50.0))
     chance = np.where(spurious, track_chance, chance)
 
     prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
