@@ -157,12 +157,6 @@ class RulesConfig:
     hidden_miss_probability: float = 0.9
     """Least miss probability of a box whose whole-file attributes mark it occluded or partly
     out of view (the annotators judged it hidden, so a detector miss there says little)."""
-    end_onset_decay: float = 0.85
-    """How an over-long end's first wrong box is spread over the unsupported run: it lies j
-    boxes beyond the last solid support with prior weight ``(1 - decay) * decay ** j`` (the
-    detector may also miss a real object's last frames). Every box of the run is then scored
-    with the whole run as evidence (see :func:`find_removals`); 0 puts the onset right at the
-    support, values near 1 spread it evenly."""
     whole_track_weights: tuple[float, ...] = (0.976, 0.412, 16.362, -16.092, 2.573, 8.956, 0.470,
                                               2.181, -0.259, -25.554, 0.0)
     """The prior scorer (``scorer``; a sequence too small to learn from): logistic weights
@@ -401,7 +395,7 @@ class RulesConfig:
                      "stray_support_prior", "min_missing_score", "min_missing_score_images",
                      "min_removal_score", "min_removal_score_images", "prior_miss_rate",
                      "prior_miss_persistence",
-                     "prior_end_error", "prior_spurious", "end_onset_decay",
+                     "prior_end_error", "prior_spurious",
                      "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
                      "extension_drop_allowance",
                      "scaled_image_pivot_removal", "surroundings_pivot_removal", "drift_iou",
@@ -423,8 +417,6 @@ class RulesConfig:
         if not self.stray_displacement >= 1.0:
             raise ValueError("rules setting stray_displacement must be >= 1 (box sizes), got "
                              f"{self.stray_displacement!r}")
-        if self.end_onset_decay >= 1.0:
-            raise ValueError("rules setting end_onset_decay must be below 1")
         if self.prior_miss_persistence >= 1.0:
             raise ValueError("rules setting prior_miss_persistence must be below 1")
         for name in ("support_window", "min_support_boxes", "offset_rows",

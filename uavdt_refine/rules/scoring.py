@@ -83,26 +83,22 @@ def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
     support, ``starts`` marking each run's first box; ``log_chance`` = log C_k, the likelihood
     ratio real / wrong of the run's first k boxes): P(box k is wrong | the whole run).
 
-    Hypotheses: the object really ends j boxes into the run (0 <= j < D, prior
-    ``prior_end_error * (1 - decay) * decay ** j``; boxes beyond j are wrong), or the whole run
-    of D boxes is real and missed (prior ``1 - prior_end_error``). Their likelihood ratios are
-    C_j (C_0 = 1), so box k is wrong with probability ``sum_{j<k} pi_j C_j / sum_j pi_j C_j``.
-    Pooling the run matters: the first box beyond the support is not suspicious on its own (one
-    miss is common), but it is when twenty more misses follow it.
+    Hypotheses: the object really ends j boxes into the run (0 <= j < D; boxes beyond j are
+    wrong), with prior ``prior_end_error / D`` each (an end drawn past its object may begin
+    anywhere in the run: the likelihoods alone say where), or the whole run of D boxes is real
+    and missed (prior ``1 - prior_end_error``). Their likelihood ratios are C_j (C_0 = 1), so
+    box k is wrong with probability ``sum_{j<k} pi_j C_j / sum_j pi_j C_j``. Pooling the run
+    matters: the first box beyond the support is not suspicious on its own (one miss is
+    common), but it is when twenty more misses follow it.
     """
     count = len(log_chance)
     run = np.cumsum(starts) - 1
     first = np.flatnonzero(starts)
-    index = np.arange(count) - first[run]  # k - 1
+    last = np.r_[first[1:], count] - 1
+    length = (last - first + 1)[run]
     # log C_{k-1}: the chance of the boxes before this one (0 for the run's first box).
     previous = np.where(starts, 0.0, np.r_[0.0, log_chance[:-1]])
-    decay = config.end_onset_decay
-    with np.errstate(divide="ignore", invalid="ignore"):  # decay 0: onsets beyond j = 0 weigh 0
-        log_decay = np.log(decay)
-    log_onset = (np.log(config.prior_end_error) + np.log1p(-decay)
-                     + np.where(index == 0, 0.0, index * log_decay))
-    log_term = np.where(index == 0, log_onset, log_onset + previous)  # pi_{k-1} C_{k-1}
-    last = np.r_[first[1:], count] - 1
+    log_term = np.log(config.prior_end_error) - np.log(length) + previous  # pi_{k-1} C_{k-1}
     log_all_real = np.log1p(-config.prior_end_error) + log_chance[last]
     # Normalise per run in log space (shift by the run's largest term) to avoid underflow.
     peak = np.maximum(pd.Series(log_term).groupby(run).transform("max").to_numpy(),
