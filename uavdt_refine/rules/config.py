@@ -121,9 +121,10 @@ class RulesConfig:
     neighbour or a false positive), worth ``prior_weight`` boxes against the rate measured on
     the sequence's own ground (:mod:`uavdt_refine.rules.support`): a supported box in an end
     run counts (1 - miss) / that rate in favour of a real object."""
-    stray_sample_step: int = 4
+    stray_sample_step: int = 8
     """Every this-many-th GT box is displaced off its object to measure the stray support rate
-    (:mod:`uavdt_refine.rules.support`): 1 measures on every box, at four probes each."""
+    (:mod:`uavdt_refine.rules.support`): lower measures on more probes (1: one per GT box) and
+    costs more time. A rate near 0.05 over some 2,000 probes a sequence is known to +-0.005."""
     stray_displacement: float = 2.0
     """How far (in box widths / heights) a GT box is moved off its object to measure the stray
     support rate: far enough to overlap its object no more, near enough to stand on the same

@@ -87,7 +87,7 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
                                          images_used, pairs, attributes, pool)
     stretches = pool[0] if pool else None
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
-                             pairs)
+                             pairs, detection_pairs)
     duplicates = find_duplicates(gt, config, match,
                                  sole_detected(detection_pairs, config.support_iou))
     offset = 0

@@ -60,7 +60,8 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
                   profile: DetectorProfile | None = None,
                   match: tuple[np.ndarray, np.ndarray] | None = None,
-                  proposal_pairs: BoxPairs | None = None) -> pd.DataFrame:
+                  proposal_pairs: BoxPairs | None = None,
+                  detection_pairs: BoxPairs | None = None) -> pd.DataFrame:
     """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
 
     Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
@@ -77,14 +78,18 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     boxes (one miss after the last detection is common; twenty are not). Spurious tracks:
     ``prior / (prior + (1 - prior) x chance)`` with their own prior and the chance over the
     whole track. ``attributes`` (frame, id, occlusion, out_of_view: the whole file) let
-    annotated occlusion explain misses. ``proposal_pairs``: ``BoxPairs.of`` the GT sorted by
-    (id, frame) and ``proposals``, if known.
+    annotated occlusion explain misses. ``proposal_pairs`` / ``detection_pairs``: ``BoxPairs.of``
+    the GT sorted by (id, frame) and ``proposals`` / ``detections``, if known.
     """
     if len(gt) == 0:
         return empty_rows()
     gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    if detection_pairs is None:
+        detection_pairs = BoxPairs.of(gt_sorted, detections)
+    if proposal_pairs is None:
+        proposal_pairs = BoxPairs.of(gt_sorted, proposals)
     if match is None:
-        match = owned_overlap(gt_sorted, detections)
+        match = owned_overlap(gt_sorted, detections, pairs=detection_pairs)
     if profile is None:
         profile = detector_profile(gt_sorted, detections, config, match=match)
     # Boxes out of view by the annotation's own measure are unsupported, but not floored like
@@ -138,8 +143,8 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     # for a real object: its likelihood ratio (1 - miss) / stray enters the chance, with stray
     # the share of boxes on this sequence's empty ground near its annotated objects that get
     # support (:func:`stray_support_rate`); an unsupported box's (miss factor) / (1 - stray).
-    stray, _, _ = stray_support_rate(gt_sorted, detections, proposals, config,
-                                                      attributes)
+    stray, _, _ = stray_support_rate(gt_sorted, detections, proposals, config, attributes,
+                                     detection_pairs, proposal_pairs)
     factor = np.where(supported & ~spurious & (leading | trailing),
                       (1.0 - miss) / stray, factor / (1.0 - stray))
     log_chance = np.zeros(len(gt_sorted))

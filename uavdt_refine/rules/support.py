@@ -6,13 +6,15 @@ A box that the annotation drew where there is no object (an over-long end, a spu
 can still be supported: a false detection, a persistent false source or a neighbour's
 detection may land on it. How often that happens depends on the detector and the scene, so it
 is measured on the sequence's own ground: every ``stray_sample_step``-th GT box is displaced
-off its object by ``stray_displacement`` box sizes in each of the four directions, the
-displaced boxes that overlap no box of the annotation (``SEQ_gt.txt``, and the whole file's
-boxes) and lie mostly inside the image are kept, and a displaced box counts as supported as a
-GT box does (:func:`uavdt_refine.rules.gt_support`: a detection or proposal box it would own,
-overlapping it by ``support_iou``). The share supported, by box size (the GT boxes' size
-quantiles), blended with the sequence's overall share by ``prior_weight`` boxes, is the stray
-support rate of a box of that size.
+off its object by ``stray_displacement`` box sizes (left, right, up and down in turn), the
+displaced boxes ("probes") that overlap no annotated box (the whole file's, else the
+evaluation file's) and lie mostly inside the image are kept, and a probe counts as supported
+as a GT box does (:func:`uavdt_refine.rules.gt_support`): a detection or proposal box that
+overlaps it by ``support_iou`` and overlaps no GT box more (the probe would own it). The share
+of probes supported, by box size (the GT boxes' size quantiles), blended with the sequence's
+overall share by ``prior_weight`` probes (and that with ``stray_support_prior``), is the stray
+support rate of a box of that size. The probes stand where an over-long end stands: on the
+same roads, beside the same neighbours and false sources, at the sizes of the objects.
 """
 
 from __future__ import annotations
@@ -20,75 +22,80 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.rules.candidates import BoxPairs, boxes_of, owned_overlap
+from uavdt_refine.rules.candidates import BoxPairs, boxes_of
 from uavdt_refine.rules.config import RulesConfig
 from uavdt_refine.rules.features import outside_fraction
 
+_DIRECTIONS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
 
-def displaced_boxes(gt: pd.DataFrame, config: RulesConfig, also_annotated=None) -> pd.DataFrame:
-    """The GT boxes (every ``stray_sample_step``-th row) moved off their objects: shifted by
-    ``stray_displacement`` times their width (height) left, right, up and down, kept where they
-    overlap no annotated box of the frame and lie mostly inside the image. Columns: frame,
-    left, top, width, height, size (sqrt of the area)."""
+
+def displaced_boxes(gt: pd.DataFrame, config: RulesConfig) -> pd.DataFrame:
+    """Every ``stray_sample_step``-th GT box moved off its object by ``stray_displacement``
+    times its width (left, right) or height (up, down), the four directions in turn, kept
+    where it lies mostly inside the image. Columns: frame, left, top, width, height."""
     sample = gt.iloc[::config.stray_sample_step]
-    boxes = boxes_of(sample)
-    frame = sample["frame"].to_numpy(dtype=np.int64)
-    shift = config.stray_displacement
-    moved = []
-    for dx, dy in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-        placed = boxes.copy()
-        placed[:, 0] += dx * shift * boxes[:, 2]
-        placed[:, 1] += dy * shift * boxes[:, 3]
-        moved.append(placed)
-    placed = np.concatenate(moved) if moved else np.zeros((0, 4))
-    table = pd.DataFrame({"frame": np.tile(frame, 4), "left": placed[:, 0], "top": placed[:, 1],
-                          "width": placed[:, 2], "height": placed[:, 3]})
-    inside = outside_fraction(placed, config.image_width, config.image_height) <= (
+    boxes = boxes_of(sample).copy()
+    direction = _DIRECTIONS[np.arange(len(boxes)) % len(_DIRECTIONS)]
+    boxes[:, :2] += direction * config.stray_displacement * boxes[:, 2:]
+    inside = outside_fraction(boxes, config.image_width, config.image_height) <= (
         config.outside_fraction)
-    annotated = gt if also_annotated is None or len(also_annotated) == 0 else pd.concat(
-        [gt[["frame", "left", "top", "width", "height"]],
-         also_annotated[["frame", "left", "top", "width", "height"]]], ignore_index=True)
-    clear = np.ones(len(table), dtype=bool)
-    pairs = BoxPairs.of(table, annotated)
-    clear[pairs.a] = False
-    table = table[inside & clear].reset_index(drop=True)
-    table["size"] = np.sqrt(np.maximum(table["width"] * table["height"], 1.0))
-    return table
+    return pd.DataFrame({"frame": sample["frame"].to_numpy(dtype=np.int64)[inside],
+                         "left": boxes[inside, 0], "top": boxes[inside, 1],
+                         "width": boxes[inside, 2], "height": boxes[inside, 3]})
 
 
 def stray_support_rate(gt_sorted: pd.DataFrame, detections: pd.DataFrame,
                        proposals: pd.DataFrame, config: RulesConfig,
-                       also_annotated: pd.DataFrame | None = None, bins: int = 6
+                       annotated: pd.DataFrame | None = None,
+                       detection_pairs: BoxPairs | None = None,
+                       proposal_pairs: BoxPairs | None = None, bins: int = 6
                        ) -> tuple[np.ndarray, float, int]:
     """Per GT row (``gt_sorted``: sorted by id, frame): how often a box of its size with no
-    object behind it is supported (see the module docstring); also the sequence's overall
-    share and how many displaced boxes it was measured on. ``also_annotated``: boxes of the
-    whole file that the evaluation file leaves out (objects too)."""
-    size = np.sqrt(np.maximum(gt_sorted["width"].to_numpy() * gt_sorted["height"].to_numpy(),
-                              1.0))
+    object behind it is supported (see the module docstring); also the sequence's overall rate
+    and how many probes it was measured on. ``annotated``: every annotated box (the whole
+    file; None: ``gt_sorted``); ``detection_pairs`` / ``proposal_pairs``: ``BoxPairs.of``
+    ``gt_sorted`` and the detections / proposals, if known."""
     prior = config.stray_support_prior
-    if len(gt_sorted) == 0:
-        return np.full(len(gt_sorted), prior), prior, 0
-    probes = displaced_boxes(gt_sorted, config, also_annotated)
+    probes = displaced_boxes(gt_sorted, config) if len(gt_sorted) else pd.DataFrame()
     if len(probes) == 0:
         return np.full(len(gt_sorted), prior), prior, 0
-    # Each probe competes with the real GT boxes for the detections (ownership), as an end-run
-    # box does.
-    table = pd.concat([gt_sorted[["frame", "left", "top", "width", "height"]],
-                       probes[["frame", "left", "top", "width", "height"]]], ignore_index=True)
-    probe = np.arange(len(table)) >= len(gt_sorted)
-    det_iou, _ = owned_overlap(table, detections)
-    prop_iou, _ = owned_overlap(table, proposals)
-    supported = ((det_iou >= config.support_iou) | (prop_iou >= config.support_iou))[probe]
+    annotated = gt_sorted if annotated is None or len(annotated) == 0 else annotated
+    columns = ["frame", "left", "top", "width", "height"]
+    # One pairing of the probes with everything they meet: annotated boxes (0), detections (1)
+    # and proposal boxes (2).
+    others = [annotated[columns], detections[columns], proposals[columns]]
+    source = np.repeat(np.arange(3), [len(table) for table in others])
+    row = np.concatenate([np.arange(len(table)) for table in others])
+    pairs = BoxPairs.of(probes, pd.concat(others, ignore_index=True))
+    kind, other_row = source[pairs.b], row[pairs.b]
+    clear = np.ones(len(probes), dtype=bool)
+    clear[pairs.a[kind == 0]] = False
+    # A detection (proposal box) supports the probe when the probe would own it: no GT box
+    # overlaps it more.
+    if detection_pairs is None:
+        detection_pairs = BoxPairs.of(gt_sorted, detections)
+    if proposal_pairs is None:
+        proposal_pairs = BoxPairs.of(gt_sorted, proposals)
+    best_gt = {1: detection_pairs.best_of_b[0], 2: proposal_pairs.best_of_b[0]}
+    supported = np.zeros(len(probes), dtype=bool)
+    for code, best in best_gt.items():
+        chosen = (kind == code) & (pairs.iou >= config.support_iou)
+        chosen[chosen] &= pairs.iou[chosen] > best[other_row[chosen]]
+        supported[pairs.a[chosen]] = True
+    supported = supported[clear]
+    size = np.sqrt(np.maximum(gt_sorted["width"].to_numpy() * gt_sorted["height"].to_numpy(),
+                              1.0))
     weight = config.prior_weight
-    overall = (supported.sum() + weight * prior) / (len(supported) + weight)
-    log_size = np.log(probes["size"].to_numpy())
+    overall = float((supported.sum() + weight * prior) / (len(supported) + weight))
     edges = np.unique(np.quantile(np.log(size), np.linspace(0, 1, bins + 1)))
-    if len(edges) < 3:
-        return np.full(len(gt_sorted), overall), float(overall), len(supported)
-    which = np.clip(np.searchsorted(edges, log_size, side="right") - 1, 0, len(edges) - 2)
+    if len(edges) < 3 or len(supported) == 0:
+        return np.full(len(gt_sorted), overall), overall, len(supported)
+    probe_size = np.sqrt(np.maximum(probes["width"].to_numpy() * probes["height"].to_numpy(),
+                                    1.0))[clear]
+    which = np.clip(np.searchsorted(edges, np.log(probe_size), side="right") - 1, 0,
+                    len(edges) - 2)
     count = np.bincount(which, minlength=len(edges) - 1)
     hits = np.bincount(which, supported, minlength=len(edges) - 1)
     rate = (hits + weight * overall) / (count + weight)
     row_bin = np.clip(np.searchsorted(edges, np.log(size), side="right") - 1, 0, len(edges) - 2)
-    return np.clip(rate[row_bin], 1e-4, 0.5), float(overall), len(supported)
+    return np.clip(rate[row_bin], 1e-4, 0.5), overall, len(supported)
