@@ -63,7 +63,9 @@ def stray_support_rate(gt_sorted: pd.DataFrame, detections: pd.DataFrame,
     columns = ["frame", "left", "top", "width", "height"]
     # One pairing of the probes with everything they meet: annotated boxes (0), detections (1)
     # and proposal boxes (2).
-    others = [annotated[columns], detections[columns], proposals[columns]]
+    empty = pd.DataFrame({name: np.zeros(0) for name in columns})
+    others = [table[columns] if len(table) else empty
+              for table in (annotated, detections, proposals)]
     source = np.repeat(np.arange(3), [len(table) for table in others])
     row = np.concatenate([np.arange(len(table)) for table in others])
     pairs = BoxPairs.of(probes, pd.concat(others, ignore_index=True))
