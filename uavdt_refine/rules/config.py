@@ -124,7 +124,8 @@ class RulesConfig:
     stray_sample_step: int = 8
     """Every this-many-th GT box is displaced off its object to measure the stray support rate
     (:mod:`uavdt_refine.rules.support`): lower measures on more probes (1: one per GT box) and
-    costs more time. A rate near 0.05 over some 2,000 probes a sequence is known to +-0.005."""
+    costs more time. The semi-real UAVDT sequences give some 750 probes each, and rates of
+    0.001-0.08 (median 0.012), known to about 0.004."""
     stray_displacement: float = 2.0
     """How far (in box widths / heights) a GT box is moved off its object to measure the stray
     support rate: far enough to overlap its object no more, near enough to stand on the same
@@ -139,12 +140,12 @@ class RulesConfig:
     """The same for scans with images (there the flags' scores include the appearance cues)."""
     min_removal_score: float = 0.6
     """Without images: out-of-span / spurious / duplicate flags scoring below this are not
-    written: the highest floor (in steps of 0.05) at which every semi-real train draw keeps
-    removal recall >= 0.90 (0.906-0.947 there, precision 0.962-0.971; 0.65 gives 0.894). It was
-    0.55 before the duplicate rule (0.911-0.942 at 0.959-0.967; 0.6 then gave 0.893)."""
+    written: the highest floor (in steps of 0.05) at which every semi-real detector family
+    (train split) keeps removal recall >= 0.90 (0.911-0.973 there, precision 0.949-0.972; 0.65
+    gives 0.899 on tiny-noisy)."""
     min_removal_score_images: float = 0.5
-    """The same for scans with images (synthetic train seeds 0-2: recall 0.953-0.976 at
-    precision 0.953-0.979; 0.55 leaves seed 0 at 0.950)."""
+    """The same for scans with images (synthetic train seeds 0-2, with the former removal rule:
+    recall 0.953-0.976 at precision 0.953-0.979; seed 0 now 0.959 at 0.974)."""
     prior_miss_rate: float = 0.3
     """Prior for the detector's per-frame miss rate inside tracks (blended with the sequence's)."""
     prior_miss_persistence: float = 0.7
