@@ -116,10 +116,20 @@ class RulesConfig:
     min_support_boxes: int = 3
     """Supported boxes (itself included) needed within ``support_window`` rows either side for
     a box to bound a track's supported part (see :func:`find_removals`); 1 disables."""
-    stray_support_rate: float = 0.05
-    """How often a box with no object behind it still gets a supporting detection (a neighbour
-    or a false positive): a supported box in an end run counts (1 - miss) / this in favour of a
-    real object."""
+    stray_support_prior: float = 0.05
+    """Prior for how often a box with no object behind it still gets a supporting detection (a
+    neighbour or a false positive), worth ``prior_weight`` boxes against the rate measured on
+    the sequence's own ground (:mod:`uavdt_refine.rules.support`): a supported box in an end
+    run counts (1 - miss) / that rate in favour of a real object."""
+    stray_sample_step: int = 8
+    """Every this-many-th GT box is displaced off its object to measure the stray support rate
+    (:mod:`uavdt_refine.rules.support`): lower measures on more probes (1: one per GT box) and
+    costs more time. The semi-real UAVDT sequences give some 750 probes each, and rates of
+    0.001-0.08 (median 0.012), known to about 0.004."""
+    stray_displacement: float = 2.0
+    """How far (in box widths / heights) a GT box is moved off its object to measure the stray
+    support rate: far enough to overlap its object no more, near enough to stand on the same
+    road among the same neighbours and false sources."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
     min_missing_score: float = 0.5
@@ -130,12 +140,12 @@ class RulesConfig:
     """The same for scans with images (there the flags' scores include the appearance cues)."""
     min_removal_score: float = 0.6
     """Without images: out-of-span / spurious / duplicate flags scoring below this are not
-    written: the highest floor (in steps of 0.05) at which every semi-real train draw keeps
-    removal recall >= 0.90 (0.906-0.947 there, precision 0.962-0.971; 0.65 gives 0.894). It was
-    0.55 before the duplicate rule (0.911-0.942 at 0.959-0.967; 0.6 then gave 0.893)."""
+    written: the highest floor (in steps of 0.05) at which every semi-real detector family
+    (train split) keeps removal recall >= 0.90 (0.911-0.973 there, precision 0.949-0.972; 0.65
+    gives 0.899 on tiny-noisy)."""
     min_removal_score_images: float = 0.5
-    """The same for scans with images (synthetic train seeds 0-2: recall 0.953-0.976 at
-    precision 0.953-0.979; 0.55 leaves seed 0 at 0.950)."""
+    """The same for scans with images (synthetic train seeds 0-2, with the former removal rule:
+    recall 0.953-0.976 at precision 0.953-0.979; seed 0 now 0.959 at 0.974)."""
     prior_miss_rate: float = 0.3
     """Prior for the detector's per-frame miss rate inside tracks (blended with the sequence's)."""
     prior_miss_persistence: float = 0.7
@@ -149,12 +159,6 @@ class RulesConfig:
     hidden_miss_probability: float = 0.9
     """Least miss probability of a box whose whole-file attributes mark it occluded or partly
     out of view (the annotators judged it hidden, so a detector miss there says little)."""
-    end_onset_decay: float = 0.85
-    """How an over-long end's first wrong box is spread over the unsupported run: it lies j
-    boxes beyond the last solid support with prior weight ``(1 - decay) * decay ** j`` (the
-    detector may also miss a real object's last frames). Every box of the run is then scored
-    with the whole run as evidence (see :func:`find_removals`); 0 puts the onset right at the
-    support, values near 1 spread it evenly."""
     whole_track_weights: tuple[float, ...] = (0.976, 0.412, 16.362, -16.092, 2.573, 8.956, 0.470,
                                               2.181, -0.259, -25.554, 0.0)
     """The prior scorer (``scorer``; a sequence too small to learn from): logistic weights
@@ -390,10 +394,10 @@ class RulesConfig:
     def __post_init__(self) -> None:
         for name in ("cover_iou", "attach_iou", "support_iou", "ignore_overlap",
                      "outside_fraction", "clipped_extent_ratio", "max_spurious_support",
-                     "stray_support_rate", "min_missing_score", "min_missing_score_images",
+                     "stray_support_prior", "min_missing_score", "min_missing_score_images",
                      "min_removal_score", "min_removal_score_images", "prior_miss_rate",
                      "prior_miss_persistence",
-                     "prior_end_error", "prior_spurious", "end_onset_decay",
+                     "prior_end_error", "prior_spurious",
                      "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
                      "extension_drop_allowance",
                      "scaled_image_pivot_removal", "surroundings_pivot_removal", "drift_iou",
@@ -407,10 +411,14 @@ class RulesConfig:
         if not isinstance(self.keep_out_of_view_removals, bool):
             raise ValueError("rules setting keep_out_of_view_removals must be true or false, "
                              f"got {self.keep_out_of_view_removals!r}")
-        if self.stray_support_rate <= 0.0:
-            raise ValueError("rules setting stray_support_rate must be above 0")
-        if self.end_onset_decay >= 1.0:
-            raise ValueError("rules setting end_onset_decay must be below 1")
+        if self.stray_support_prior <= 0.0:
+            raise ValueError("rules setting stray_support_prior must be above 0")
+        if not isinstance(self.stray_sample_step, int) or self.stray_sample_step < 1:
+            raise ValueError("rules setting stray_sample_step must be an integer >= 1, got "
+                             f"{self.stray_sample_step!r}")
+        if not self.stray_displacement >= 1.0:
+            raise ValueError("rules setting stray_displacement must be >= 1 (box sizes), got "
+                             f"{self.stray_displacement!r}")
         if self.prior_miss_persistence >= 1.0:
             raise ValueError("rules setting prior_miss_persistence must be below 1")
         for name in ("support_window", "min_support_boxes", "offset_rows",

@@ -2,8 +2,9 @@
 or proposal supports.
 
 Scores (``score`` in [0, 1], how sure the rule is that this is a real error): the posterior
-share of errors given how unlikely the detector's miss run would be for a real object, each end
-run taken as a whole (:func:`find_removals`).
+share of errors given how unlikely the detector's miss run would be for a real object and how
+likely its support would be on empty ground, both measured in the sequence under review, each
+end run taken as a whole (:func:`find_removals`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from uavdt_refine.rules.features import (
     visibility_class,
 )
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
-from uavdt_refine.rules.scoring import box_miss_probability, end_run_posterior, miss_hazard
+from uavdt_refine.rules.scoring import box_miss_probability, end_run_posterior
+from uavdt_refine.rules.support import stray_support_rate
 
 
 def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarray:
@@ -39,30 +41,55 @@ def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarra
     return padded[hi + 1] - padded[lo]
 
 
+def _track_log_ratio(ident: np.ndarray, supported: np.ndarray, miss: np.ndarray,
+                     onset: np.ndarray, persistence: np.ndarray, stray: np.ndarray) -> np.ndarray:
+    """Per row (rows sorted by track, frame): log P(its track's support pattern | a real object)
+    - log P(it | no object), the detector two-state for a real object (``miss`` for a track's
+    first box, then ``onset`` after a supported box and ``persistence`` after a missed one) and
+    supporting an empty box at the ``stray`` rate."""
+    first = np.r_[True, ident[1:] != ident[:-1]]
+    after_miss = np.r_[False, ~supported[:-1]]
+    missed = np.where(first, miss, np.where(after_miss, persistence, onset))
+    real = np.where(supported, np.log1p(-np.minimum(missed, 0.999)),
+                    np.log(np.maximum(missed, 1e-6)))
+    empty = np.where(supported, np.log(stray), np.log1p(-stray))
+    return pd.Series(real - empty).groupby(ident).transform("sum").to_numpy()
+
+
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
                   profile: DetectorProfile | None = None,
                   match: tuple[np.ndarray, np.ndarray] | None = None,
-                  proposal_pairs: BoxPairs | None = None) -> pd.DataFrame:
+                  proposal_pairs: BoxPairs | None = None,
+                  detection_pairs: BoxPairs | None = None) -> pd.DataFrame:
     """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
 
     Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
-    detector missed the real object k frames running. Its chance under the sequence's miss
-    model is ``C_k = q_1 q_2 ... q_k`` with ``q_1`` the box's miss probability
-    (:func:`box_miss_probability`) and later factors at least the miss persistence (misses come
-    in bursts). An end run's boxes are scored together (:func:`end_run_posterior`): box k is
-    wrong when the object really stopped before it, which the misses of the boxes beyond k
-    make likelier too, so a long run lifts its first boxes (one miss after the last detection
-    is common; twenty are not). Spurious tracks: ``prior / (prior + (1 - prior) x chance)`` with
-    their own prior and the chance over the whole track. ``attributes`` (frame, id, occlusion,
-    out_of_view: the whole file) let annotated occlusion explain misses. ``proposal_pairs``:
-    ``BoxPairs.of`` the GT sorted by (id, frame) and ``proposals``, if known.
+    detector missed the real object k frames running. Its chance under the sequence's miss model
+    is ``C_k = q_1 q_2 ... q_k``: ``q_1`` the chance that the detector's misses begin right
+    after a supported box (the onset rate of a two-state detector with the box's miss
+    probability, :func:`box_miss_probability`, and the track's miss persistence), later factors
+    at least the miss persistence (misses come in bursts), each over the chance that a box with
+    no object behind it goes unsupported; a supported box in the run counts its chance of
+    support if real over the stray support rate measured on the sequence's empty ground
+    (:func:`uavdt_refine.rules.support.stray_support_rate`). An end run's boxes are scored
+    together (:func:`end_run_posterior`): box k is wrong when the object really stopped before
+    it, which the misses of the boxes beyond k make likelier too, so a long run lifts its first
+    boxes (one miss after the last detection is common; twenty are not). Spurious tracks:
+    ``prior / (prior + (1 - prior) x chance)`` with their own prior and the chance over the
+    whole track. ``attributes`` (frame, id, occlusion, out_of_view: the whole file) let
+    annotated occlusion explain misses. ``proposal_pairs`` / ``detection_pairs``: ``BoxPairs.of``
+    the GT sorted by (id, frame) and ``proposals`` / ``detections``, if known.
     """
     if len(gt) == 0:
         return empty_rows()
     gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    if detection_pairs is None:
+        detection_pairs = BoxPairs.of(gt_sorted, detections)
+    if proposal_pairs is None:
+        proposal_pairs = BoxPairs.of(gt_sorted, proposals)
     if match is None:
-        match = owned_overlap(gt_sorted, detections)
+        match = owned_overlap(gt_sorted, detections, pairs=detection_pairs)
     if profile is None:
         profile = detector_profile(gt_sorted, detections, config, match=match)
     # Boxes out of view by the annotation's own measure are unsupported, but not floored like
@@ -105,20 +132,21 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     end_code = np.where(spurious, 0, np.where(leading, 1, 2))
     group_key = ident * 3 + end_code
 
-    # The first miss of a run is likelier right after a weak detection (the object fading out
-    # of the detector's reach): the miss hazard after the boundary detection's score, measured
-    # inside this sequence's tracks.
-    hazard = miss_hazard(ident, detected, det_score, first_supported, last_supported, config)
-    boundary = np.where(leading, first_supported, np.where(trailing, last_supported, position))
-    boundary = np.clip(boundary, 0, len(gt_sorted) - 1)
-    boundary_score = np.where(detected[boundary], det_score[boundary], 0.0)
-    first_miss = np.maximum(miss, hazard(boundary_score))
+    # The first miss of a run right after a supported box: the detector's misses come in bursts
+    # (persistence p), so a box of stationary miss rate m is missed after a detected one with
+    # probability m (1 - p) / (1 - m), the onset rate of a two-state Markov detector with those
+    # figures (both measured inside this sequence's tracks, m by the box's size and visibility).
+    first_miss = np.clip(miss * (1.0 - persistence) / (1.0 - miss), 1e-4, 0.999)
     factor = np.where(distance == 1, np.where(spurious, miss, first_miss),
                       np.maximum(miss, persistence))
     # A supported box inside an end run (support too sparse to bound the track) is evidence
-    # for a real object: its likelihood ratio (1 - miss) / stray_support_rate enters the chance.
+    # for a real object: its likelihood ratio (1 - miss) / stray enters the chance, with stray
+    # the share of boxes on this sequence's empty ground near its annotated objects that get
+    # support (:func:`stray_support_rate`); an unsupported box's (miss factor) / (1 - stray).
+    stray, _, _ = stray_support_rate(gt_sorted, detections, proposals, config, attributes,
+                                     detection_pairs, proposal_pairs)
     factor = np.where(supported & ~spurious & (leading | trailing),
-                      (1.0 - miss) / config.stray_support_rate, factor)
+                      (1.0 - miss) / stray, factor / (1.0 - stray))
     log_chance = np.zeros(len(gt_sorted))
     end_score = np.zeros(len(gt_sorted))
     in_run = distance > 0
@@ -132,17 +160,12 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         log_chance[order] = logs - offset
         end_score[order] = end_run_posterior(log_chance[order], starts, config)
     chance = np.exp(log_chance)
-    # A spurious track: how likely is so little support for a real object this detector would
-    # find at the recall its boxes predict? Misses come in bursts, so the track's boxes count as
-    # fewer independent trials (one per expected burst length); binomial tail.
-    # (scipy.special's binomial CDF: scipy.stats would add half a second to every worker's start.)
-    from scipy.special import bdtr
-
-    trials = np.maximum(track_length * (1.0 - persistence), 1.0)
-    expected_recall = pd.Series(1.0 - miss).groupby(ident).transform("mean").to_numpy()
-    count = np.round(trials).astype(np.int64)
-    seen = np.minimum(np.floor(support_fraction * trials + 1e-9), count)  # bdtr: NaN for k > n
-    track_chance = bdtr(seen, count, np.clip(expected_recall, 1e-6, 1.0))
+    # A spurious track: the likelihood ratio of its whole support pattern, real against empty.
+    # Real, the detector is the two-state one of the end runs (a first box missed with its miss
+    # probability; then a miss follows a supported box at the onset rate and a miss at the
+    # persistence); empty, each box is supported at the stray rate, independently.
+    track_chance = np.exp(np.minimum(_track_log_ratio(
+        ident, supported, miss, first_miss, np.maximum(miss, persistence), stray), 50.0))
     chance = np.where(spurious, track_chance, chance)
 
     prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
@@ -162,6 +185,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         "chance_if_real": chance[kept], "visibility_class": classes[kept],
         "track_miss_rate": rate[kept], "miss_persistence": persistence[kept],
         "sequence_miss_rate": np.full(len(kept), sequence_rate),
+        "stray_support_rate": stray[kept],
     })
     category = (gt_sorted["category"].to_numpy(dtype=np.int64) if "category" in gt_sorted
                 else np.full(len(gt_sorted), -1, dtype=np.int64))
