@@ -13,7 +13,7 @@ from test_scan_rules import as_proposal
 from test_scan_run import make_root
 
 from uavdt_refine.flags import read_flags
-from uavdt_refine.rules import RulesConfig, find_missing, missing_candidates
+from uavdt_refine.rules import STRETCH_FEATURES, RulesConfig, find_missing, missing_candidates
 from uavdt_refine.rules.pu_scorer import (
     ElkanNotoClassifier,
     cross_fitted_probabilities,
@@ -267,3 +267,64 @@ def test_a_pooled_scan_is_cross_fitted_by_sequence_and_the_same_with_two_workers
                              _floors_at_zero().rules, scorer_pooled_folds=2)))
     for kind, count in first["counts"]["boxes"].items():
         assert count + first["floored"]["boxes"][kind] == unfloored["counts"]["boxes"][kind]
+
+
+def test_a_second_box_inside_an_annotated_vehicle_is_marked_so_and_the_positives_are_not():
+    # A proposal on the front half of annotated car 1 (IoU 0.5 x 1 / 1 = 0.5 of its area,
+    # under cover_iou with a box of a quarter the area): inside_annotated 1. The positives
+    # are the annotated cars' own proposals: their own GT box does not count.
+    gt, props = parked_scene(10)
+    car = gt[gt["id"] == 1].copy()
+    car["width"] = car["width"] / 2
+    car["height"] = car["height"] / 2
+    second = as_proposal(car.assign(id=60), 60)
+    props = pd.concat([props, second], ignore_index=True)
+    pool: list = []
+    flags, scorer = missing_candidates(gt, props, None, RulesConfig(min_missing_score=0.0),
+                                       pool=pool)
+    assert scorer["scorer"] == "fitted" and 60 in set(flags["proposal_id"])
+    rows = pool[0]
+    inside = STRETCH_FEATURES.index("inside_annotated")
+    relative = STRETCH_FEATURES.index("relative_size")
+    groups = rows.candidate_group
+    assert rows.candidate[groups == 60, inside].min() == 1.0
+    assert rows.candidate[groups == 50, inside].max() == 0.0
+    assert rows.positive[:, inside].max() == 0.0
+    # Half as wide and high as the annotated cars of its category: log(1/2) relative size.
+    np.testing.assert_allclose(rows.candidate[groups == 60, relative], np.log(0.5), atol=0.05)
+    np.testing.assert_allclose(rows.candidate[groups == 50, relative], 0.0, atol=0.05)
+
+
+def test_the_positives_carry_their_annotated_objects_ends_and_lengths_cap_at_the_runs():
+    gt, props = parked_scene(10)
+    pool: list = []
+    missing_candidates(gt, props, None, RulesConfig(min_missing_score=0.0), pool=pool)
+    rows = pool[0]
+    ends = STRETCH_FEATURES.index("ends_in_view")
+    length = STRETCH_FEATURES.index("log_length")
+    # Every annotated car runs the whole sequence: no positive has an end in mid-view.
+    assert rows.positive[:, ends].max() == 0.0
+    # The linked runs are 80 boxes long: no stretch reads longer.
+    assert rows.candidate[:, length].max() <= np.log10(80) + 1e-9
+    assert rows.positive[:, length].max() <= np.log10(80) + 1e-9
+
+
+def test_a_worker_that_leaves_its_fit_to_the_parent_ends_with_the_same_flags(tmp_path: Path):
+    import dataclasses
+
+    from uavdt_refine.layout import open_dataset
+    from uavdt_refine.scan import ScanConfig, pooled_scores, resolve_detections, scan_sequence
+
+    root = make_busy_root(tmp_path)
+    dataset = open_dataset(root)
+    config = ScanConfig()
+    config = dataclasses.replace(config, rules=dataclasses.replace(config.rules,
+                                                                   scorer="fitted"))
+    detections = resolve_detections(dataset, None) / "S0001.txt"
+    own = scan_sequence(dataset, "S0001", detections, config, use_images=False)
+    deferred = scan_sequence(dataset, "S0001", detections, config, use_images=False,
+                             finish=False, defer_fit=True)
+    assert deferred.stats["scorer"]["deferred"] is True
+    pooled_scores([deferred], config)
+    pd.testing.assert_frame_equal(deferred.flags, own.flags)
+    assert deferred.stats["scorer"] == own.stats["scorer"]

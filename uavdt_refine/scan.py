@@ -240,11 +240,14 @@ class SequenceFrames:
 
 def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os.PathLike,
                   config: ScanConfig, use_images: bool = True,
-                  progress=None, finish: bool = True) -> SequenceResult:
+                  progress=None, finish: bool = True, defer_fit: bool = False
+                  ) -> SequenceResult:
     """Scan one sequence. ``progress(frames_done, frames_total)`` is called now and then.
     ``finish=False`` leaves the scored candidates unfloored in ``pending`` (for a fit pooled
     over the dataset, :func:`pooled_scores`); else the sequence's own fit's scores are final
-    (:func:`finish_sequence`)."""
+    (:func:`finish_sequence`). ``defer_fit`` (with ``finish=False``, without frames): skip
+    the sequence's own fit, which a fit pooled over the dataset will replace
+    (:func:`pooled_scores` fits it where it does not pool)."""
     from uavdt_refine.formats import read_detections, read_gt
     from uavdt_refine.proposals import build_proposals
     from uavdt_refine.rules import find_candidates
@@ -347,7 +350,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
             also_annotated = excluded[["frame", "left", "top", "width", "height"]]
     excluded_seconds = time.perf_counter() - tracked
     found = find_candidates(gt, detections, proposals, ignore, config.rules, also_annotated,
-                            attributes, scene, images_used=images is not None)
+                            attributes, scene, images_used=images is not None,
+                            defer_fit=defer_fit and not finish and images is None)
     flags = found.flags
     shifts: dict = {}
     if images is not None:
@@ -455,8 +459,10 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
             continue
         name = "with_images" if images_used else "without_images"
         if rules.scorer != "pooled":
+            _own_fits(chosen, config)
             continue
         if len(chosen) < rules.scorer_min_pooled_sequences:
+            _own_fits(chosen, config)
             report[name] = {"pooled": False, "sequences": len(chosen),
                             "reason": f"{len(chosen)} sequences with enough annotated tracks "
                             f"(< {rules.scorer_min_pooled_sequences}): each scored by its own "
@@ -472,6 +478,7 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
         except ValueError as error:
             report[name] = {"pooled": False, "sequences": len(chosen),
                             "reason": f"{error}: each scored by its own fit"}
+            _own_fits(chosen, config)
             continue
         report[name] = {"pooled": True, "sequences": len(chosen), "folds": fit.folds,
                         "c": [round(value, 4) for value in fit.c],
@@ -487,6 +494,29 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
     for result in results:
         finish_sequence(result, config)
     return report
+
+
+def _own_fits(results: list[SequenceResult], config: ScanConfig) -> None:
+    """Finish the unfinished ``results`` whose worker left its own fit to the parent
+    (``"deferred"`` in its scorer): each scored by its own fit
+    (:func:`uavdt_refine.rules.missing.own_fit`), by the prior model where that cannot fit."""
+    from uavdt_refine.rules.missing import own_fit
+
+    for result in results:
+        own = result.stats.get("scorer", {})
+        if result.pending is None or not own.pop("deferred", False):
+            continue
+        probability, fit = own_fit(result.pending.stretches, config.rules)
+        if fit is None:  # the worker's rows already carry the prior model's scores
+            result.stats["scorer"] = {**own, "scorer": "prior", "reason": probability}
+            finish_sequence(result, config)
+            result.flags["evidence"] = result.flags["evidence"].str.replace(
+                '"scorer":"fitted"', '"scorer":"prior"', regex=False)
+            continue
+        scorer = {**own, "folds": fit.folds, "c": [round(value, 4) for value in fit.c]}
+        finish_sequence(result, config, probability, scorer)
+        result.flags["evidence"] = result.flags["evidence"].str.replace(
+            '"scorer":"pooled"', '"scorer":"fitted"', regex=False)
 
 
 def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, source: SequenceFrames,
@@ -512,8 +542,9 @@ def _single_threaded_opencv() -> None:
 
 
 def _worker(root: str, sequence: str, detections_path: str, config: ScanConfig,
-            use_images: bool, updates) -> SequenceResult:
-    """Process-pool entry point: never raises, so one sequence's failure stays its own."""
+            use_images: bool, updates, defer_fit: bool = False) -> SequenceResult:
+    """Process-pool entry point: never raises, so one sequence's failure stays its own.
+    ``defer_fit``: see :func:`scan_sequence`."""
     last = [0.0]
 
     def progress(done: int, total: int) -> None:
@@ -525,7 +556,7 @@ def _worker(root: str, sequence: str, detections_path: str, config: ScanConfig,
     try:
         dataset = open_dataset(root)
         return scan_sequence(dataset, sequence, detections_path, config, use_images, progress,
-                             finish=False)
+                             finish=False, defer_fit=defer_fit)
     except Exception as error:  # noqa: BLE001 - reported per sequence, the scan goes on
         message = str(error) if isinstance(error, InputError | ValueError) else (
             f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=6)}")
@@ -650,13 +681,17 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
         return path.stat().st_size if path.is_file() else 0
 
     order = sorted(selected, key=size, reverse=True)
+    # Enough sequences that the pooled fit will likely replace each one's own: the workers
+    # leave their own fits (without frames) to the parent, which makes them where it must.
+    defer_fit = (config.rules.scorer == "pooled"
+                 and len(order) >= config.rules.scorer_min_pooled_sequences)
     bar = ProgressBar(selected, enabled=progress)
     results: dict[str, SequenceResult] = {}
     inputs = None
     if jobs == 1 or len(order) == 1:
         for sequence in order:
             results[sequence] = _worker(str(dataset.root), sequence, str(detections_path(sequence)),
-                                        config, use_images, None)
+                                        config, use_images, None, defer_fit)
             bar.finish_sequence(results[sequence])
     else:
         context = multiprocessing.get_context("spawn")
@@ -668,7 +703,7 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
                     initializer=_single_threaded_opencv if use_images else None) as pool:
                 pending = {pool.submit(_worker, str(dataset.root), sequence,
                                        str(detections_path(sequence)), config, use_images,
-                                       updates): sequence for sequence in order}
+                                       updates, defer_fit): sequence for sequence in order}
                 inputs = summary_inputs(dataset, detections_dir, selected, config)
                 if config.rules.scorer == "pooled":
                     import sklearn.linear_model  # noqa: F401 - for the pooled fit, while they run

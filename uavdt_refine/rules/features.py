@@ -158,7 +158,7 @@ def whole_track_features(run, rows, frame, track, boxes, size, detected, run_len
         enough = per_run["count"].fillna(0).to_numpy() >= 5
         jitter_ratio = np.where(enough, per_run["median"].to_numpy() / profile.jitter, 1.0)
 
-    ends_in_view = _ends_in_view(run, rows, frame, track, boxes, gt, config)
+    ends_in_view = stretch_ends_in_view(run, rows, frame, track, boxes, gt, config)
     gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else 0.0
     size_outlier = np.abs(np.log(run_size ** 2 / gt_area)) if gt_area > 0 else np.zeros(count)
     score_residual = np.abs(run_mean_score - profile.expected_score(run_size))
@@ -232,8 +232,9 @@ def _still_steps(group: np.ndarray, frame: np.ndarray, centre: np.ndarray, count
     return steps, still
 
 
-def _ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray, track: np.ndarray,
-                  boxes: np.ndarray, gt: pd.DataFrame, config: RulesConfig) -> np.ndarray:
+def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
+                         track: np.ndarray, boxes: np.ndarray, gt: pd.DataFrame,
+                         config: RulesConfig) -> np.ndarray:
     """Per run of candidate rows (``rows`` index proposal rows sorted by track and frame), the
     share of its two ends that lie in mid-view (see ``RulesConfig.end_in_view_margin``)."""
     count = int(run.max()) + 1 if len(run) else 0

@@ -32,6 +32,7 @@ there is still no annotation error where the convention leaves it out).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +51,7 @@ from uavdt_refine.rules.features import (
     detector_profile,
     hidden_border,
     outside_fraction,
+    stretch_ends_in_view,
     whole_track_features,
 )
 from uavdt_refine.rules.pu_scorer import cross_fitted_probabilities
@@ -102,7 +104,8 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
                        profile: DetectorProfile | None = None, scene=None,
                        images_used: bool = False, pairs: BoxPairs | None = None,
                        attributes: pd.DataFrame | None = None,
-                       pool: list | None = None) -> tuple[pd.DataFrame, dict]:
+                       pool: list | None = None, defer_fit: bool = False
+                       ) -> tuple[pd.DataFrame, dict]:
     """Missing and gap flag rows scoring at least ``min_missing_score`` (0 keeps every
     candidate), and which model scored them (``{"scorer": "fitted" | "prior", "gt_tracks",
     "candidate_stretches", "positive_stretches", ...}``, with a ``reason`` for the prior).
@@ -118,7 +121,10 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     (:func:`hidden_border`), if known. ``pool``: a list to which the sequence's
     :class:`StretchRows` are appended (what a fit pooled over sequences needs to score the
     returned rows again), where the sequence has enough annotated tracks and positive
-    stretches to learn from and ``scorer`` is not ``prior``.
+    stretches to learn from and ``scorer`` is not ``prior``. ``defer_fit`` (with ``pool``):
+    leave such a sequence's own fit to the caller, who fits pooled over the dataset (or, where
+    it cannot pool, with :func:`own_fit`); its rows carry the prior model's scores meanwhile
+    and its scorer says ``"deferred": true``.
     """
     no_scorer = {"scorer": "prior", "gt_tracks": int(gt["id"].nunique()),
                  "candidate_stretches": 0, "positive_stretches": 0,
@@ -217,9 +223,12 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     size = np.sqrt(np.maximum(boxes[:, 2] * boxes[:, 3], 1.0))
     track_length_all = np.bincount(track - track.min()).astype(np.float64)
     track_hits_all = np.bincount(track - track.min(), detected).astype(np.float64)
+    inside = _inside_other_annotation(pairs, boxes, gt_boxes, gt_ids, attached_id)
+    relative_size = _size_relative_to_annotated(size, props["category"].to_numpy(np.int64),
+                                                linked)
     context = _StretchContext(frame, track, boxes, size, detected, det_score, backed,
-                              track_length_all, track_hits_all, gt, gt_boxes, props, detections,
-                              profile, config, scene, images_used)
+                              track_length_all, track_hits_all, inside, relative_size, gt,
+                              gt_boxes, props, detections, profile, config, scene, images_used)
     stats = context.stats(run, rows)
     run_length, run_hit_rate, run_mean_score = (stats.length, stats.hit_rate,
                                                  stats.mean_score)
@@ -244,19 +253,31 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     poolable = (config.scorer != "prior" and scorer["gt_tracks"] >= config.scorer_min_gt_tracks
                 and scorer["positive_stretches"] >= config.scorer_min_positive_stretches)
     positive = context.stats(positive_run, positive_rows) if poolable else None
-    candidate_matrix = stretch_feature_matrix(stats, images_used) if poolable else None
-    positive_matrix = stretch_feature_matrix(positive, images_used) if poolable else None
-    if scorer["scorer"] == "fitted":
-        try:
-            probability, fit = cross_fitted_probabilities(
-                positive_matrix, candidate_matrix,
-                track[positive_rows[np.r_[True, positive_run[1:] != positive_run[:-1]]]],
-                track[run_first], config.scorer_folds, config.scorer_regularisation,
-                config.scorer_random_state, positive.length, run_length)
+    if poolable:
+        length_cap = _typical_linked_length(track, attached_id, linked)
+        candidate_matrix = stretch_feature_matrix(stats, images_used, length_cap)
+        positive_matrix = stretch_feature_matrix(
+            positive, images_used, length_cap,
+            _annotated_ends_in_view(gt, gt_boxes, attached_id[positive_rows[
+                np.r_[True, positive_run[1:] != positive_run[:-1]]]], config))
+    rows_out = None
+    if poolable:
+        rows_out = StretchRows(
+            positive_matrix, positive.length, candidate_matrix, run_length,
+            track[positive_rows[np.r_[True, positive_run[1:] != positive_run[:-1]]]],
+            track[run_first], np.where(unbacked, config.unbacked_stretch_logit, 0.0)
+            + hidden_logit,
+            np.zeros(0, np.int64), np.zeros(0), images_used)
+    deferred = scorer["scorer"] == "fitted" and defer_fit and pool is not None
+    if deferred:
+        scorer["deferred"] = True
+    elif scorer["scorer"] == "fitted":
+        probability, fit = own_fit(rows_out, config)
+        if fit is None:
+            scorer.update(scorer="prior", reason=probability)
+        else:
             scorer.update(folds=fit.folds, c=[round(value, 4) for value in fit.c])
-        except ValueError as error:
-            scorer.update(scorer="prior", reason=str(error))
-    if scorer["scorer"] == "fitted":
+    if scorer["scorer"] == "fitted" and not deferred:
         clipped = np.clip(probability, 1e-4, 1 - 1e-4)
         run_logit = np.log(clipped / (1 - clipped))
     else:
@@ -281,8 +302,7 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     kinds = np.where(is_gap, "gap", "missing")
     kept = np.flatnonzero(row_score >= config.min_missing_score)
     if poolable and pool is not None:
-        pool.append(StretchRows(positive_matrix, positive.length, candidate_matrix, run_length,
-                                run_offset, run[kept], row_factor[kept], images_used))
+        pool.append(dataclasses.replace(rows_out, row_run=run[kept], row_factor=row_factor[kept]))
     kept_run = run[kept]
     kept_rows = rows[kept]
     row_detected = detected[rows]
@@ -317,7 +337,9 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
 class StretchRows:
     """What a scorer fitted over many sequences needs from one (:mod:`uavdt_refine.scan`):
     the learnt scorer's feature rows (``STRETCH_FEATURES``) and box counts of its positive and
-    its candidate stretches, and how a candidate stretch's P(real) becomes its rows' scores:
+    its candidate stretches, the proposal track each comes from (``*_group``: the folds of a
+    fit over this sequence alone, :func:`own_fit`), and how a candidate stretch's P(real)
+    becomes its rows' scores:
     the prior factors' logit per stretch (``run_offset``: unbacked, hidden border) and, per
     returned flag row (in order), its stretch and its probability factor (``row_factor``:
     the border share or 1). ``row_score`` is the score of :func:`missing_candidates`, given
@@ -327,6 +349,8 @@ class StretchRows:
     positive_weight: np.ndarray
     candidate: np.ndarray
     candidate_weight: np.ndarray
+    positive_group: np.ndarray
+    candidate_group: np.ndarray
     run_offset: np.ndarray
     row_run: np.ndarray
     row_factor: np.ndarray
@@ -338,13 +362,28 @@ class StretchRows:
         return sigmoid(run_logit[self.row_run]) * self.row_factor
 
 
+def own_fit(stretches: StretchRows, config: RulesConfig):
+    """P(real) per candidate stretch of one sequence from its own positive-unlabelled fit,
+    cross-fitted over its proposal tracks (``scorer_folds`` folds), and the fit's
+    :class:`~uavdt_refine.rules.pu_scorer.CrossFit`; (the reason, None) where it cannot fit."""
+    try:
+        return cross_fitted_probabilities(
+            stretches.positive, stretches.candidate, stretches.positive_group,
+            stretches.candidate_group, config.scorer_folds, config.scorer_regularisation,
+            config.scorer_random_state, stretches.positive_weight, stretches.candidate_weight)
+    except ValueError as error:
+        return str(error), None
+
+
 @dataclass(frozen=True)
 class StretchStats:
     """Per stretch of proposal rows: its length, detector hit rate, mean detection score,
     share of rows backed by a detection or a template match, its proposal's length and hit
     rate elsewhere (and how far the stretch's falls below it), median size, mean score less
-    the score the detector gives annotated objects of that size, and the
-    ``WHOLE_TRACK_FEATURES`` matrix."""
+    the score the detector gives annotated objects of that size, the share of its boxes more
+    than half inside another GT track's box, its median log size relative to the annotated
+    objects of its category (see ``STRETCH_FEATURES``), and the ``WHOLE_TRACK_FEATURES``
+    matrix."""
 
     length: np.ndarray
     hit_rate: np.ndarray
@@ -355,6 +394,8 @@ class StretchStats:
     track_hit_rate: np.ndarray
     hit_rate_drop: np.ndarray
     score_excess: np.ndarray
+    inside_annotated: np.ndarray
+    relative_size: np.ndarray
     features: np.ndarray
 
 
@@ -372,6 +413,8 @@ class _StretchContext:
     backed: np.ndarray
     track_length: np.ndarray
     track_hits: np.ndarray
+    inside: np.ndarray
+    relative_size: np.ndarray
     gt: pd.DataFrame
     gt_boxes: np.ndarray
     props: pd.DataFrame
@@ -394,6 +437,9 @@ class _StretchContext:
         backed_fraction = np.bincount(run, self.backed[rows], minlength=count) / np.maximum(
             length, 1)
         run_size = pd.Series(self.size[rows]).groupby(run).median().to_numpy()
+        relative_size = pd.Series(self.relative_size[rows]).groupby(run).median().to_numpy()
+        inside_annotated = np.bincount(run, self.inside[rows] > 0.5, minlength=count) / (
+            np.maximum(length, 1))
         first = rows[np.r_[True, run[1:] != run[:-1]]] if len(rows) else rows
         owner = self.track[first] - self.track.min()
         track_length = self.track_length[owner]
@@ -407,32 +453,111 @@ class _StretchContext:
         return StretchStats(length, hit_rate, mean_score, backed_fraction, run_size,
                             track_length, track_hit_rate,
                             np.maximum(track_hit_rate - hit_rate, 0.0),
-                            mean_score - self.profile.expected_score(run_size), features)
+                            mean_score - self.profile.expected_score(run_size),
+                            inside_annotated, relative_size, features)
 
 
 STRETCH_FEATURES = ("log_length", "static_fraction", "score_residual", "hit_rate_residual",
                     "log_jitter_ratio", "size_outlier", "mean_score", "ends_in_view",
                     "still_but_travels", "hit_rate", "backed_fraction", "hit_rate_drop",
-                    "log_size", "score_excess")
+                    "log_size", "score_excess", "inside_annotated", "relative_size")
 """The features of the learnt stretch scorer: ``WHOLE_TRACK_FEATURES`` but the bias and
 ``static_unlike_annotated`` (the scorer learns how often this sequence's annotated vehicles
 keep still), and the stretch's hit rate, share of backed rows, hit-rate drop below its
 proposal's elsewhere, log median size and mean score less the score the detector gives
-annotated objects of its size. ``still_but_travels`` only with images (without them the
+annotated objects of its size, the share of its boxes lying more than half inside a box of
+another GT track of the frame (a second box on an annotated vehicle) and its median log size
+less that of the proposal rows on GT tracks of its category (sizes relative to this
+sequence's annotated objects, so sequences filmed from other heights pool). A stretch's
+length counts up to the typical length of its sequence's linked runs, and the positives carry
+their GT track's ends in mid-view (they are pieces of annotated objects; see
+:func:`stretch_feature_matrix`). ``still_but_travels`` only with images (without them the
 scene motion is read off the GT under review and cannot tell a creep from its own drift)."""
 
 
-def stretch_feature_matrix(stats: StretchStats, images_used: bool) -> np.ndarray:
-    """(stretches, len(STRETCH_FEATURES)) matrix of the learnt scorer's features."""
+def stretch_feature_matrix(stats: StretchStats, images_used: bool,
+                           length_cap: float = np.inf,
+                           ends_in_view: np.ndarray | None = None) -> np.ndarray:
+    """(stretches, len(STRETCH_FEATURES)) matrix of the learnt scorer's features.
+    ``length_cap``: lengths beyond it count as it (:func:`_typical_linked_length`);
+    ``ends_in_view``: the column to use instead of the stretches' own ends (for the positives,
+    :func:`_annotated_ends_in_view`)."""
     column = {name: stats.features[:, index] for index, name in enumerate(WHOLE_TRACK_FEATURES)}
     return np.column_stack([
-        column["log_length"], column["static_fraction"], column["score_residual"],
+        np.log10(np.clip(stats.length, 1, max(length_cap, 1))), column["static_fraction"],
+        column["score_residual"],
         column["hit_rate_residual"], column["log_jitter_ratio"], column["size_outlier"],
-        column["mean_score"], column["ends_in_view"],
+        column["mean_score"], column["ends_in_view"] if ends_in_view is None else ends_in_view,
         column["still_but_travels"] if images_used else np.zeros(len(stats.length)),
         stats.hit_rate, stats.backed_fraction, stats.hit_rate_drop,
-        np.log(np.maximum(stats.size, 1.0)), stats.score_excess,
+        np.log(np.maximum(stats.size, 1.0)), stats.score_excess, stats.inside_annotated,
+        stats.relative_size,
     ]) if len(stats.length) else np.zeros((0, len(STRETCH_FEATURES)))
+
+
+def _typical_linked_length(track: np.ndarray, attached_id: np.ndarray, linked: np.ndarray
+                           ) -> float:
+    """The median length of the runs of proposal rows linked to one GT track: the positives
+    are pieces of such runs, so a candidate stretch longer than that has few positives of its
+    length to be compared with, and the learnt scorer reads its length as that."""
+    rows = np.flatnonzero(linked)
+    if len(rows) == 0:
+        return np.inf
+    new_link = np.r_[True, (rows[1:] != rows[:-1] + 1) | (track[rows[1:]] != track[rows[:-1]])
+                     | (attached_id[rows[1:]] != attached_id[rows[:-1]])]
+    return float(np.median(np.diff(np.r_[np.flatnonzero(new_link), len(rows)])))
+
+
+def _annotated_ends_in_view(gt: pd.DataFrame, gt_boxes: np.ndarray, gt_id: np.ndarray,
+                            config: RulesConfig) -> np.ndarray:
+    """Per positive stretch (``gt_id``: the GT track it is a piece of), the share of that
+    track's two ends that lie in mid-view (:func:`stretch_ends_in_view` over the GT tracks):
+    a positive is a piece of an annotated object, a candidate a whole stretch with its own
+    ends, so the positives carry their object's ends, whether an annotated object appears or
+    vanishes in mid-view."""
+    order = np.lexsort((gt["frame"].to_numpy(), gt["id"].to_numpy()))
+    ids = gt["id"].to_numpy(dtype=np.int64)[order]
+    unique, track_index = np.unique(ids, return_inverse=True)
+    ends = stretch_ends_in_view(track_index, np.arange(len(order)),
+                                gt["frame"].to_numpy(dtype=np.int64)[order], ids,
+                                gt_boxes[order], gt, config)
+    position = np.clip(np.searchsorted(unique, gt_id), 0, max(len(unique) - 1, 0))
+    return np.where(unique[position] == gt_id, ends[position], 0.0) if len(unique) else (
+        np.zeros(len(gt_id)))
+
+
+def _inside_other_annotation(pairs: BoxPairs, boxes: np.ndarray, gt_boxes: np.ndarray,
+                             gt_ids: np.ndarray, attached_id: np.ndarray) -> np.ndarray:
+    """Per proposal row: the largest share of its box's area inside one GT box of its frame
+    that belongs to another track than the one the row is linked to (``attached_id``, -1: any
+    track). A second detector box on an annotated vehicle (a cab, half a bus, a shifted copy)
+    lies inside that vehicle's box; an unannotated vehicle rarely lies inside another's."""
+    inside = np.zeros(len(boxes))
+    other = gt_ids[pairs.a] != attached_id[pairs.b]
+    a, b, iou = pairs.a[other], pairs.b[other], pairs.iou[other]
+    if len(a) == 0:
+        return inside
+    area_a = gt_boxes[a, 2] * gt_boxes[a, 3]
+    area_b = boxes[b, 2] * boxes[b, 3]
+    # IoU = I / (A + B - I), so I = IoU (A + B) / (1 + IoU).
+    share = np.where(area_b > 0, iou * (area_a + area_b) / (1 + iou) / np.maximum(area_b, 1e-9),
+                     0.0)
+    np.maximum.at(inside, b, np.clip(share, 0.0, 1.0))
+    return inside
+
+
+def _size_relative_to_annotated(size: np.ndarray, category: np.ndarray, linked: np.ndarray
+                                ) -> np.ndarray:
+    """Per proposal row: log of its size less the median log size of the proposal rows linked
+    to GT tracks with its category (all linked rows where its category has none; 0 where no
+    row is linked): how big it is next to the annotated objects of its kind in this sequence."""
+    log_size = np.log(np.maximum(size, 1.0))
+    if not linked.any():
+        return np.zeros(len(size))
+    reference = np.full(len(size), np.median(log_size[linked]))
+    for value in np.unique(category[linked]):
+        reference[category == value] = np.median(log_size[linked & (category == value)])
+    return log_size - reference
 
 
 def _positive_stretches(track: np.ndarray, attached_id: np.ndarray, linked: np.ndarray,
