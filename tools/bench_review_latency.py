@@ -184,6 +184,18 @@ def summary(name: str, times: list[float]) -> str:
             + (f"  ({failed} timed out)" if failed else ""))
 
 
+def open_app_page(browser, url: str):
+    """A 1400x900 page on the review app, once its frame, flag and filmstrip are drawn; the page
+    and its Next button."""
+    page = browser.new_page(viewport={"width": 1400, "height": 900})
+    page.goto(url)
+    next_button = page.get_by_role("button", name="Next", exact=True)
+    next_button.wait_for()
+    page.wait_for_selector('.review-frame rect[data-role="current"]')
+    page.wait_for_selector(".review-filmstrip .review-thumb img")
+    return page, next_button
+
+
 def measure_app(browser, sample, steps: int, warmup: int, prefetch: bool,
                 received: dict) -> tuple[list, list, dict]:
     from uavdt_refine.review import FrameConfig, ReviewConfig, open_review
@@ -196,12 +208,7 @@ def measure_app(browser, sample, steps: int, warmup: int, prefetch: bool,
         server = open_review(sample.root, sample.flags_path, Path(journal_dir) / "bench.db",
                              config).start()
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(server.url)
-            next_button = page.get_by_role("button", name="Next", exact=True)
-            next_button.wait_for()
-            page.wait_for_selector('.review-frame rect[data-role="current"]')
-            page.wait_for_selector(".review-filmstrip .review-thumb img")
+            page, next_button = open_app_page(browser, server.url)
             data = server.data
             times, sizes = [], []
             for step in range(1, warmup + steps + 1):
@@ -295,12 +302,7 @@ def measure_reranking(browser, sample, steps: int, warmup: int,
 
         first = threading.Event()
         try:
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(server.url)
-            next_button = page.get_by_role("button", name="Next", exact=True)
-            next_button.wait_for()
-            page.wait_for_selector('.review-frame rect[data-role="current"]')
-            page.wait_for_selector(".review-filmstrip .review-thumb img")
+            page, next_button = open_app_page(browser, server.url)
             groups = dict(zip(data.flags["flag_id"].astype(int).astype(str).tolist(),
                               data.flags["group"].astype(int).tolist(), strict=True))
             page.evaluate("(groups) => { window.__groups = groups; }", groups)
