@@ -317,6 +317,12 @@ def scan(
 # --- review (issue 6) ---
 
 
+# RankConfig.min_groups, for `review` and `rank` (the summary line of `rank` prints it)
+MIN_GROUPS_OPTION = typer.Option(5, "--min-groups", min=1, help="A kind's undecided flags are "
+                                 "re-scored once this many of its groups are decided (fewer: "
+                                 "they keep the scan's score).")
+
+
 @app.command()
 def review(
     root: Path = typer.Argument(..., help="Dataset root in the UAVDT layout (frames are optional: "
@@ -343,9 +349,7 @@ def review(
     rerank_every: int = typer.Option(25, "--rerank-every", min=0, help="Re-rank the undecided "
                                      "queue from the decisions after every N of them, in the "
                                      "background (0: only with the Re-rank button or Q)."),
-    min_groups: int = typer.Option(5, "--min-groups", min=1, help="A kind's undecided flags "
-                                   "are re-scored once this many of its groups are decided (fewer:"
-                                   " they keep the scan's score)."),
+    min_groups: int = MIN_GROUPS_OPTION,
 ) -> None:
     """Review the scan's flags in a browser: accept, reject or edit each, add, delete or re-id GT
     boxes, with every decision committed to a crash-safe journal (resumable, shareable by several
@@ -408,9 +412,7 @@ def rank(
                                  "decisions are the labels; it is only read."),
     out: Path = typer.Option(..., "--out", help="RANKED.parquet to write (atomically): the "
                              "flags' columns with the new score, and prior_score, the scan's."),
-    min_groups: int = typer.Option(5, "--min-groups", min=1, help="A kind's undecided flags "
-                                   "are re-scored once this many of its groups are decided (fewer:"
-                                   " they keep the scan's score)."),
+    min_groups: int = MIN_GROUPS_OPTION,
 ) -> None:
     """Re-rank the flags from the reviewer's decisions: accepted, edited and group-accepted
     flags count as real errors, rejected ones as not (the latest decision per flag, undo

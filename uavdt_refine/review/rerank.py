@@ -37,36 +37,51 @@ from typing import Any
 import pandas as pd
 
 from uavdt_refine.journal import Journal, RankingRecord
-from uavdt_refine.ranking import RankConfig
+from uavdt_refine.ranking import (
+    FlagFeatures,
+    RankConfig,
+    flag_features,
+    labels_from_decisions,
+    rank_flags,
+)
 from uavdt_refine.review.state import QueueOrder, ReviewData
 
 
-def rank_from_decisions(flags: pd.DataFrame, decisions: pd.DataFrame,
-                        config: RankConfig | None = None) -> tuple[pd.Series, str, int]:
-    """The scores (by flag id), the model version and the number of labels of a ranking of
-    ``flags`` from the journal's effective ``decisions`` (``config``: the model's settings)."""
-    from uavdt_refine.ranking import labels_from_decisions, rank_flags
+class RankingModel:
+    """The flags to rank and their label-free features (:func:`flag_features`, computed at the
+    first ranking and kept: only the labels change between rankings)."""
 
-    labels = labels_from_decisions(flags, decisions)
-    ranking = rank_flags(flags, labels, random_state=0, config=config)
-    return ranking.table.set_index("flag_id")["score"], ranking.version, len(labels)
+    def __init__(self, flags: pd.DataFrame):
+        self.flags = flags
+        self._features: FlagFeatures | None = None
+
+    def rank(self, decisions: pd.DataFrame,
+             config: RankConfig | None = None) -> tuple[pd.Series, str, int]:
+        """The scores (by flag id), the model version and the number of labels of a ranking
+        from the journal's effective ``decisions`` (``config``: the model's settings)."""
+        if self._features is None:
+            self._features = flag_features(self.flags)
+        labels = labels_from_decisions(self.flags, decisions)
+        ranking = rank_flags(self.flags, labels, random_state=0, config=config,
+                             features=self._features)
+        return ranking.table.set_index("flag_id")["score"], ranking.version, len(labels)
 
 
-_worker_flags: pd.DataFrame | None = None  # the flags table, in the worker process
+_worker_model: RankingModel | None = None  # the flags and their features, in the worker process
 WORKER_NICENESS = 10
 """Added to the worker process's niceness: on a busy machine the page's server gets the CPU
 first, and the ranking takes the time that is left."""
 
 
 def _keep_flags(flags: pd.DataFrame) -> None:
-    global _worker_flags
-    _worker_flags = flags
+    global _worker_model
+    _worker_model = RankingModel(flags)
     os.nice(WORKER_NICENESS)
 
 
 def _rank_in_worker(decisions: pd.DataFrame,
                     config: RankConfig | None) -> tuple[pd.Series, str, int]:
-    return rank_from_decisions(_worker_flags, decisions, config)
+    return _worker_model.rank(decisions, config)
 
 
 @dataclass(frozen=True)
@@ -117,7 +132,8 @@ class Reranker:
         self.rank_config = rank_config
         self._pool: ProcessPoolExecutor | None = None
         # by flag id, as a scan writes them, so the version is the one `rank` gives the file
-        self._flags = data.flags.sort_values("flag_id", kind="stable", ignore_index=True)
+        self._model = RankingModel(
+            data.flags.sort_values("flag_id", kind="stable", ignore_index=True))
         self.in_force = RankingInForce(None, QueueOrder.scan(data))
         self._seen_ranking = 0
         self._own_latest = 0  # the latest decision made in this app's tabs
@@ -206,13 +222,12 @@ class Reranker:
         if record is not None and record.decision_id >= latest:
             return f"ranking #{record.ranking_id} is up to date"
         if not self.in_process:
-            scores, version, labels = rank_from_decisions(self._flags, decisions,
-                                                          self.rank_config)
+            scores, version, labels = self._model.rank(decisions, self.rank_config)
         else:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(
                     1, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_keep_flags, initargs=(self._flags,))
+                    initializer=_keep_flags, initargs=(self._model.flags,))
             try:
                 scores, version, labels = self._pool.submit(_rank_in_worker, decisions,
                                                             self.rank_config).result()
