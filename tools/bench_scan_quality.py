@@ -316,6 +316,21 @@ def precision_by_score(scores: np.ndarray, correct: np.ndarray) -> dict:
     return out
 
 
+def reliability(scores: np.ndarray, correct: np.ndarray, bins: int = 10) -> list[dict]:
+    """Calibration by score tenth (0-0.1, ..., 0.9-1, the last closed): per tenth with flags,
+    the flags' mean score (predicted share right), the share of them right (observed) and how
+    many there are. A calibrated score has the two equal."""
+    which = np.clip((np.asarray(scores) * bins).astype(np.int64), 0, bins - 1)
+    out = []
+    for band in range(bins):
+        chosen = which == band
+        if chosen.any():
+            out.append({"band": f"{band / bins:.1f}-{(band + 1) / bins:.1f}",
+                        "predicted": float(scores[chosen].mean()),
+                        "observed": float(correct[chosen].mean()), "flags": int(chosen.sum())})
+    return out
+
+
 def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict:
     """Precision/recall at each threshold, and AP (flags ranked by score)."""
     total = len(found_at)
@@ -454,6 +469,9 @@ def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False)
             result[name]["recall_by_run_length"] = recall_by_run_length(
                 found_at >= threshold, runs, truth_kinds != "spurious_track")
             result[name]["precision_by_score"] = precision_by_score(scores, correct_kept)
+            # The out-of-span and spurious scores are posteriors (duplicates have their own rule).
+            posterior = np.isin(flag_kinds, ("out_of_span", "spurious"))
+            result[name]["reliability"] = reliability(scores[posterior], correct_kept[posterior])
         if name == "missing":
             lost = found_at < threshold
             result[name]["missed_by_cause"] = missed_by_cause(
@@ -668,6 +686,12 @@ def run_families(args: argparse.Namespace) -> int:
             results.setdefault(flagger, {})[family] = figures
         print(f"{family}: built in {build_seconds:.1f} s (0 if reused), scan {scan_seconds:.1f} s,"
               f" plain flagger {plain_seconds:.1f} s", file=sys.stderr)
+        model = summary.get("removal_model", {})
+        if "prior_end_error" in model:
+            print(f"{family}: removal priors learnt over {model['sequences']} sequences: "
+                  f"over-long ends {model['prior_end_error']:.4f} of {model['ends']}, spurious "
+                  f"tracks {model['prior_spurious']:.4f} of {model['tracks']}; stray support "
+                  f"{model['stray_support']}", file=sys.stderr)
     print(f"\n{args.split} split{' (quick)' if args.quick else ''}; additions = missing + gap "
           "+ excluded; recall / precision / AP at the scan's default operating point\n")
     header = ("| family | flagger | add. R | add. P | add. AP | add. boxes | rem. R | rem. P | "
@@ -693,6 +717,12 @@ def run_families(args: argparse.Namespace) -> int:
             worst.append(f"{cell(values[name])} ({name})" if name else "-")
         print(f"| worst family | {flagger} | {' | '.join(worst[:3])} | | "
               f"{' | '.join(worst[3:])} | |")
+    print("\nremoval scores' calibration (out_of_span + spurious candidates, the scan): per "
+          "score tenth, mean score / share right (candidates)\n")
+    for family, figures in results.get("scan", {}).items():
+        print(f"{family}: " + ", ".join(
+            f"{row['band']} {row['predicted']:.2f} / {row['observed']:.2f} ({row['flags']})"
+            for row in figures["removal"]["reliability"]))
     print()
     for flagger, by_family in results.items():
         for family, figures in by_family.items():

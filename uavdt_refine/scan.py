@@ -157,7 +157,9 @@ class PendingFlags:
     and gap rows first, then the holes the frames show, with the appearance cues applied),
     its excluded flags, and what a pooled fit needs to score the missing/gap rows again: their
     :class:`uavdt_refine.rules.missing.StretchRows` (None: too little to learn from) and, with
-    frames, the appearance logit shift per row of ``flags`` and whether it applied."""
+    frames, the appearance logit shift per row of ``flags`` and whether it applied;
+    ``removals``: the removal rows' evidence, to score them over the dataset
+    (:func:`uavdt_refine.rules.removals.pooled_removal_scores`)."""
 
     flags: pd.DataFrame
     excluded: pd.DataFrame | None
@@ -165,6 +167,7 @@ class PendingFlags:
     shift: np.ndarray | None
     judged: np.ndarray | None
     images_used: bool
+    removals: object = None
 
 
 @dataclass
@@ -384,7 +387,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                     "total": round(finished - started, 3)},
     }
     pending = PendingFlags(flags, excluded, found.stretches, shifts.get("shift"),
-                           shifts.get("judged"), images is not None)
+                           shifts.get("judged"), images is not None, found.removals)
     result = SequenceResult(sequence, empty_flags(), proposals, stats, pending=pending)
     return finish_sequence(result, config) if finish else result
 
@@ -493,6 +496,22 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
             finish_sequence(result, config, probability, scorer)
     for result in results:
         finish_sequence(result, config)
+    return report
+
+
+def pooled_removals(results: list[SequenceResult], config: ScanConfig) -> dict:
+    """Score the removal candidates of the unfinished ``results`` again with the priors and
+    stray support rates learnt over all of them
+    (:func:`uavdt_refine.rules.removals.pooled_removal_scores`); returns what was learnt."""
+    from uavdt_refine.rules.removals import pooled_removal_scores, with_removal_scores
+
+    chosen = [r for r in results if r.error is None and r.pending is not None
+              and r.pending.removals is not None]
+    scores, report = pooled_removal_scores([r.pending.removals for r in chosen], config.rules)
+    for result, sequence_scores in zip(chosen, scores, strict=True):
+        pending = result.pending
+        pending.flags = with_removal_scores(pending.flags, sequence_scores, pending.shift,
+                                            pending.judged)
     return report
 
 
@@ -723,6 +742,7 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
     bar.close()
 
     ordered = [results[s] for s in selected]
+    removal_model = pooled_removals(ordered, config)
     pooled = pooled_scores(ordered, config)
     prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
              if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]
@@ -736,7 +756,8 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
     write_flags(flags, out)
     _write_parquet(proposals, out / "proposals.parquet")
     summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
-                            jobs, time.perf_counter() - started, inputs, pooled)
+                            jobs, time.perf_counter() - started, inputs, pooled,
+                            removal_model)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if report:
         from uavdt_refine.report import write_report
@@ -818,10 +839,10 @@ def summary_inputs(dataset: DatasetRoot, detections_dir: Path, selected: list[st
 def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
                   results: list[SequenceResult], flags: pd.DataFrame, config: ScanConfig,
                   use_images: bool, jobs: int, seconds: float, inputs: dict | None = None,
-                  pooled: dict | None = None) -> dict:
+                  pooled: dict | None = None, removal_model: dict | None = None) -> dict:
     """The ``summary.json`` content: counts, settings, tool version, input checksums, failures.
     ``inputs``: :func:`summary_inputs`, if already known; ``pooled``: what
-    :func:`pooled_scores` did."""
+    :func:`pooled_scores` did; ``removal_model``: what :func:`pooled_removals` learnt."""
     inputs = inputs or summary_inputs(dataset, detections_dir, selected, config)
     counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
     groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
@@ -851,6 +872,7 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
                    "fitted": sorted(s for s, v in scorers.items() if v["scorer"] == "fitted"),
                    "prior": sorted(s for s, v in scorers.items() if v["scorer"] == "prior"),
                    "pooled_fit": pooled or {}},
+        "removal_model": removal_model or {},
         "inputs": inputs["inputs"],
         "settings": _jsonable({**config.as_dict(), "tracker": inputs["tracker"]}),
         "outputs": {"flags": "flags.parquet", "flags_csv": "flags.csv",

@@ -138,14 +138,13 @@ class RulesConfig:
     likelier real than not; lower sends more flags, down the queue, for more recall."""
     min_missing_score_images: float = 0.5
     """The same for scans with images (there the flags' scores include the appearance cues)."""
-    min_removal_score: float = 0.6
+    min_removal_score: float = 0.5
     """Without images: out-of-span / spurious / duplicate flags scoring below this are not
-    written: the highest floor (in steps of 0.05) at which every semi-real detector family
-    (train split) keeps removal recall >= 0.90 (0.911-0.973 there, precision 0.949-0.972; 0.65
-    gives 0.899 on tiny-noisy)."""
+    written. An out-of-span or spurious score is the posterior P(wrong box) under the priors
+    and likelihoods a scan learns from its own dataset, so 0.5 writes the boxes likelier wrong
+    than right; lower sends more flags, down the queue, for more recall."""
     min_removal_score_images: float = 0.5
-    """The same for scans with images (synthetic train seeds 0-2, with the former removal rule:
-    recall 0.953-0.976 at precision 0.953-0.979; seed 0 now 0.959 at 0.974)."""
+    """The same for scans with images (there the scores include the appearance cues)."""
     prior_miss_rate: float = 0.3
     """Prior for the detector's per-frame miss rate inside tracks (blended with the sequence's)."""
     prior_miss_persistence: float = 0.7
@@ -153,9 +152,12 @@ class RulesConfig:
     prior_weight: float = 20.0
     """How many observed frames the two priors above are worth."""
     prior_end_error: float = 0.05
-    """Prior share of GT track ends that go on past their object (or start before it)."""
+    """Prior share of GT track ends that go on past their object (or start before it): a scan
+    learns the share from its dataset (:func:`uavdt_refine.rules.removals.learn_removal_priors`),
+    with this worth ``prior_weight`` ends; a sequence scored alone uses it as it is."""
     prior_spurious: float = 0.06
-    """Prior share of GT tracks with no object at all."""
+    """Prior share of GT tracks with no object at all (learnt the same way, worth
+    ``prior_weight`` tracks)."""
     hidden_miss_probability: float = 0.9
     """Least miss probability of a box whose whole-file attributes mark it occluded or partly
     out of view (the annotators judged it hidden, so a detector miss there says little)."""

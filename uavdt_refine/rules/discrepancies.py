@@ -52,11 +52,14 @@ class Candidates:
     applied) and which model scored its missing and gap stretches (``scorer``, see
     :func:`uavdt_refine.rules.missing.missing_candidates`). ``stretches``: the missing and
     gap rows' :class:`uavdt_refine.rules.missing.StretchRows` (they are the first rows of
-    ``flags``, in order), None where the sequence has too little to learn from."""
+    ``flags``, in order), None where the sequence has too little to learn from. ``removals``:
+    the out-of-span and spurious rows' :class:`uavdt_refine.rules.removals.RemovalEvidence`
+    (None: no GT), to score them again over a dataset."""
 
     flags: pd.DataFrame
     scorer: dict
     stretches: object = None
+    removals: object = None
 
 
 def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
@@ -88,8 +91,10 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
                                          claimed if len(claimed) else None, profile, scene,
                                          images_used, pairs, attributes, pool, defer_fit)
     stretches = pool[0] if pool else None
+    removal_pool: list = []
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
-                             pairs, detection_pairs)
+                             pairs, detection_pairs, removal_pool)
+    removal_evidence = removal_pool[0] if removal_pool else None
     duplicates = find_duplicates(gt, config, match,
                                  sole_detected(detection_pairs, config.support_iou))
     offset = 0
@@ -101,10 +106,10 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
             offset += int(group.max()) + 1
             parts.append(part)
     if not parts:
-        return Candidates(empty_rows(), scorer, stretches)
+        return Candidates(empty_rows(), scorer, stretches, removal_evidence)
     result = pd.concat(parts, ignore_index=True)
     return Candidates(result.sort_values(["group", "frame"], kind="stable", ignore_index=True),
-                      scorer, stretches)
+                      scorer, stretches, removal_evidence)
 
 
 def floors_of(kinds: np.ndarray, config: RulesConfig, images_used: bool) -> np.ndarray:

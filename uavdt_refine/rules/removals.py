@@ -4,10 +4,16 @@ or proposal supports.
 Scores (``score`` in [0, 1], how sure the rule is that this is a real error): the posterior
 share of errors given how unlikely the detector's miss run would be for a real object and how
 likely its support would be on empty ground, both measured in the sequence under review, each
-end run taken as a whole (:func:`find_removals`).
+end run taken as a whole (:func:`find_removals`). A scan of a dataset learns the priors (the
+shares of over-long ends and of spurious tracks) and the stray support rates over all its
+sequences and scores every sequence's candidates again with them
+(:func:`pooled_removal_scores`).
 """
 
 from __future__ import annotations
+
+import re
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -25,7 +31,7 @@ from uavdt_refine.rules.features import (
 )
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
 from uavdt_refine.rules.scoring import box_miss_probability, end_run_posterior
-from uavdt_refine.rules.support import stray_support_rate
+from uavdt_refine.rules.support import StrayProbes, pooled_stray_centre, stray_probes
 
 
 def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarray:
@@ -56,12 +62,224 @@ def _track_log_ratio(ident: np.ndarray, supported: np.ndarray, miss: np.ndarray,
     return pd.Series(real - empty).groupby(ident).transform("sum").to_numpy()
 
 
+@dataclass(frozen=True)
+class RemovalEvidence:
+    """What one sequence's removal scores are made of, per scored row (a box of an unsupported
+    end run or of a spurious candidate track, in (id, frame) order): its track, whether it is
+    supported, whether its track is a spurious candidate, its distance from the track's
+    supported part (rank among the track's unsupported boxes for a spurious one), its run
+    (``group_key``), the detector's miss probability ``miss``, the onset rate of a miss run
+    right after a supported box ``onset`` and the rate at which a miss follows a miss
+    ``burst``, its stray support size bin, and whether it lies mostly out of view; which rows
+    are flag rows (``candidate``, in the order :func:`find_removals` writes them) with their
+    frames; the sequence's probes (``stray``, :class:`StrayProbes` over the scored rows); and
+    how many GT track ends (two per track that is not a spurious candidate) and tracks it has:
+    what the priors are shares of."""
+
+    ident: np.ndarray
+    supported: np.ndarray
+    spurious: np.ndarray
+    distance: np.ndarray
+    group_key: np.ndarray
+    miss: np.ndarray
+    onset: np.ndarray
+    burst: np.ndarray
+    out_of_view: np.ndarray
+    candidate: np.ndarray
+    frame: np.ndarray
+    stray: StrayProbes
+    ends: int
+    tracks: int
+
+
+@dataclass(frozen=True)
+class RemovalPriors:
+    """The prior shares of over-long GT track ends and of spurious tracks, and what they were
+    learnt from (``ends``, ``tracks``; 0: the settings' priors as they are)."""
+
+    end_error: float
+    spurious: float
+    ends: int = 0
+    tracks: int = 0
+    iterations: int = 0
+
+
+def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray):
+    """Per scored row, what the posteriors need: the end runs' rows in run order (``order``,
+    by run and distance), log C_k along them (the likelihood ratio real / wrong of a run's
+    first k boxes) and where each run starts; and per row of a spurious candidate, the log
+    likelihood ratio real / empty of its track's whole support pattern (see
+    :func:`find_removals`)."""
+    supported, miss = evidence.supported, evidence.miss
+    spurious = evidence.spurious
+    factor = np.where(evidence.distance == 1, np.where(spurious, miss, evidence.onset),
+                      evidence.burst)
+    factor = np.where(supported & ~spurious, (1.0 - miss) / stray, factor / (1.0 - stray))
+    rows = np.flatnonzero((evidence.distance > 0) & ~spurious)
+    order = rows[np.lexsort((evidence.distance[rows], evidence.group_key[rows]))]
+    logs = np.cumsum(np.log(factor[order]))
+    starts = np.r_[True, evidence.group_key[order][1:] != evidence.group_key[order][:-1]]
+    base = np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))
+    log_chance = logs - np.r_[0.0, logs][base] if len(order) else logs
+    track_log = np.zeros(len(supported))
+    if spurious.any():
+        track_log[spurious] = np.minimum(_track_log_ratio(
+            evidence.ident[spurious], supported[spurious], miss[spurious],
+            evidence.onset[spurious], evidence.burst[spurious], stray[spurious]), 50.0)
+    return order, log_chance, starts, track_log
+
+
+def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Per scored row, its score and the chance of its support pattern if real (its end
+    run's first boxes up to it, or its whole spurious track), given per-row stray support
+    rates and the priors."""
+    order, log_chance, starts, track_log = _likelihoods(evidence, stray)
+    end_score = np.zeros(len(stray))
+    chance = np.exp(track_log)
+    if len(order):
+        end_score[order] = end_run_posterior(log_chance, starts, priors.end_error)
+        chance[order] = np.exp(log_chance)
+    prior = priors.spurious
+    score = np.where(evidence.spurious, prior / (prior + (1.0 - prior) * chance), end_score)
+    score = np.where(evidence.out_of_view & ~evidence.spurious, np.maximum(score, 0.95), score)
+    return score, chance
+
+
+def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarray],
+                         config: RulesConfig, iterations: int = 200) -> RemovalPriors:
+    """The shares of over-long GT track ends and of spurious tracks in the sequences
+    ``evidences`` (with their per-row stray support rates ``strays``), by expectation-
+    maximisation: each end's posterior of being over-long (its run's last box,
+    :func:`end_run_posterior`) and each track's of being spurious, given the shares; their
+    means over all ends (tracks) give the next shares, until they settle. ``prior_end_error``
+    and ``prior_spurious`` enter as a beta prior worth ``prior_weight`` ends (tracks), so a
+    small dataset leans on them and a large one on itself."""
+    runs, starts, tracks_log = [], [], []
+    for evidence, stray in zip(evidences, strays, strict=True):
+        _, log_chance, start, track_log = _likelihoods(evidence, stray)
+        runs.append(log_chance)
+        starts.append(start)
+        first = evidence.spurious & np.r_[True, evidence.ident[1:] != evidence.ident[:-1]]
+        tracks_log.append(track_log[first])
+    log_chance, start = np.concatenate(runs), np.concatenate(starts).astype(bool)
+    track_chance = np.exp(np.concatenate(tracks_log))
+    last = np.r_[np.flatnonzero(start)[1:], len(start)] - 1
+    ends = sum(evidence.ends for evidence in evidences)
+    tracks = sum(evidence.tracks for evidence in evidences)
+    weight = config.prior_weight
+    end_error, spurious = config.prior_end_error, config.prior_spurious
+    done, settled = 0, False
+    while done < iterations and not settled:
+        done += 1
+        over_long = (end_run_posterior(log_chance, start, end_error)[last].sum()
+                     if len(log_chance) else 0.0)
+        wrong = np.sum(spurious / (spurious + (1.0 - spurious) * track_chance))
+        new_end = (over_long + weight * config.prior_end_error) / (ends + weight)
+        new_spurious = (wrong + weight * config.prior_spurious) / (tracks + weight)
+        settled = (abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6)
+        end_error = float(np.clip(new_end, 1e-4, 0.5))
+        spurious = float(np.clip(new_spurious, 1e-4, 0.5))
+    return RemovalPriors(end_error, spurious, int(ends), int(tracks), done)
+
+
+@dataclass(frozen=True)
+class RemovalScores:
+    """A sequence's removal flag rows scored again (:func:`pooled_removal_scores`): per flag
+    row (in :func:`find_removals`' order) its frame, score, chance if real and stray support
+    rate."""
+
+    frame: np.ndarray
+    score: np.ndarray
+    chance: np.ndarray
+    stray: np.ndarray
+
+
+def pooled_removal_scores(evidences: list[RemovalEvidence], config: RulesConfig
+                          ) -> tuple[list[RemovalScores], dict]:
+    """Score the removal candidates of a dataset's sequences with what the whole dataset
+    says: each sequence's stray support rate shrunk towards the dataset's
+    (:func:`uavdt_refine.rules.support.pooled_stray_centre`; with one sequence, towards
+    ``stray_support_prior`` by ``prior_weight`` probes), then the shares of over-long ends and
+    spurious tracks learnt over all of them (:func:`learn_removal_priors`). Returns the new
+    scores per sequence and what was learnt, for ``summary.json``."""
+    report: dict = {"sequences": len(evidences)}
+    if not evidences:
+        return [], report
+    try:
+        centre, worth = pooled_stray_centre([evidence.stray for evidence in evidences])
+        report["stray_support"] = {"dataset_rate": round(centre, 5),
+                                   "worth_probes": round(worth, 1)}
+    except ValueError as error:
+        centre, worth = config.stray_support_prior, config.prior_weight
+        report["stray_support"] = {"dataset_rate": None, "reason": f"{error}: each sequence "
+                                   "blended with stray_support_prior"}
+    strays, overall = [], []
+    for evidence in evidences:
+        rate, sequence_rate = evidence.stray.rates(centre, worth, config.prior_weight)
+        strays.append(rate)
+        overall.append(sequence_rate)
+    report["stray_support"]["sequence_rates"] = [round(float(v), 5) for v in
+                                                 np.quantile(overall, [0.0, 0.5, 1.0])]
+    priors = learn_removal_priors(evidences, strays, config)
+    report.update(prior_end_error=round(priors.end_error, 5),
+                  prior_spurious=round(priors.spurious, 5), ends=priors.ends,
+                  tracks=priors.tracks, iterations=priors.iterations)
+    out = []
+    for evidence, stray in zip(evidences, strays, strict=True):
+        score, chance = _scores(evidence, stray, priors)
+        chosen = evidence.candidate
+        out.append(RemovalScores(evidence.frame[chosen], np.clip(score[chosen], 0.0, 1.0),
+                                 chance[chosen], stray[chosen]))
+    return out, report
+
+
+_REMOVAL_KINDS = ("out_of_span", "spurious")
+
+
+def with_removal_scores(flags: pd.DataFrame, scores: RemovalScores,
+                        shift: np.ndarray | None = None,
+                        judged: np.ndarray | None = None) -> pd.DataFrame:
+    """``flags`` (one sequence's candidate rows) with its out-of-span and spurious rows'
+    scores, chance and stray rate set to ``scores`` (and, with frames, the appearance logit
+    ``shift`` applied again where ``judged``). Raises ValueError if its removal rows are not
+    the rows ``scores`` was made for."""
+    from uavdt_refine.rules.appearance import shifted_scores
+
+    rows = np.flatnonzero(flags["kind"].astype(str).isin(_REMOVAL_KINDS).to_numpy())
+    if len(rows) != len(scores.score) or not np.array_equal(
+            flags["frame"].to_numpy()[rows], scores.frame):
+        raise ValueError(f"{len(rows)} removal rows, but {len(scores.score)} scores for them")
+    if len(rows) == 0:
+        return flags
+    score = scores.score
+    if shift is not None:
+        score = shifted_scores(score, shift[rows], judged[rows])
+    flags = flags.copy()
+    values = flags["score"].to_numpy(dtype=np.float64, copy=True)
+    values[rows] = np.clip(score, 0.0, 1.0)
+    flags["score"] = values
+    text = flags["evidence"].to_numpy(dtype=object, copy=True)
+    text[rows] = [_set_field(_set_field(body, "chance_if_real", chance), "stray_support_rate",
+                             stray)
+                  for body, chance, stray in zip(text[rows], scores.chance, scores.stray,
+                                                 strict=True)]
+    flags["evidence"] = pd.array(text, dtype="string")
+    return flags
+
+
+def _set_field(body: str, name: str, value: float) -> str:
+    """The JSON object ``body`` with its number field ``name`` set to ``value`` (4 places)."""
+    return re.sub(f'"{name}":[^,}}]*', f'"{name}":{float(value):.4g}', body, count=1)
+
+
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
                   profile: DetectorProfile | None = None,
                   match: tuple[np.ndarray, np.ndarray] | None = None,
                   proposal_pairs: BoxPairs | None = None,
-                  detection_pairs: BoxPairs | None = None) -> pd.DataFrame:
+                  detection_pairs: BoxPairs | None = None,
+                  evidence_pool: list | None = None) -> pd.DataFrame:
     """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
 
     Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
@@ -79,7 +297,10 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     ``prior / (prior + (1 - prior) x chance)`` with their own prior and the chance over the
     whole track. ``attributes`` (frame, id, occlusion, out_of_view: the whole file) let
     annotated occlusion explain misses. ``proposal_pairs`` / ``detection_pairs``: ``BoxPairs.of``
-    the GT sorted by (id, frame) and ``proposals`` / ``detections``, if known.
+    the GT sorted by (id, frame) and ``proposals`` / ``detections``, if known. ``evidence_pool``,
+    if given, receives the sequence's :class:`RemovalEvidence` (to score it again over a dataset,
+    :func:`pooled_removal_scores`); the scores here use the settings' priors
+    (``prior_end_error``, ``prior_spurious``) and the sequence's own stray support rates.
     """
     if len(gt) == 0:
         return empty_rows()
@@ -137,43 +358,37 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     # probability m (1 - p) / (1 - m), the onset rate of a two-state Markov detector with those
     # figures (both measured inside this sequence's tracks, m by the box's size and visibility).
     first_miss = np.clip(miss * (1.0 - persistence) / (1.0 - miss), 1e-4, 0.999)
-    factor = np.where(distance == 1, np.where(spurious, miss, first_miss),
-                      np.maximum(miss, persistence))
     # A supported box inside an end run (support too sparse to bound the track) is evidence
     # for a real object: its likelihood ratio (1 - miss) / stray enters the chance, with stray
     # the share of boxes on this sequence's empty ground near its annotated objects that get
-    # support (:func:`stray_support_rate`); an unsupported box's (miss factor) / (1 - stray).
-    stray, _, _ = stray_support_rate(gt_sorted, detections, proposals, config, attributes,
-                                     detection_pairs, proposal_pairs)
-    factor = np.where(supported & ~spurious & (leading | trailing),
-                      (1.0 - miss) / stray, factor / (1.0 - stray))
-    log_chance = np.zeros(len(gt_sorted))
-    end_score = np.zeros(len(gt_sorted))
-    in_run = distance > 0
-    rows = np.flatnonzero(in_run)
-    if len(rows):
-        order = rows[np.lexsort((distance[rows], group_key[rows]))]
-        logs = np.cumsum(np.log(factor[order]))
-        starts = np.r_[True, group_key[order][1:] != group_key[order][:-1]]
-        base = np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))
-        offset = np.r_[0.0, logs][base]
-        log_chance[order] = logs - offset
-        end_score[order] = end_run_posterior(log_chance[order], starts, config)
-    chance = np.exp(log_chance)
-    # A spurious track: the likelihood ratio of its whole support pattern, real against empty.
-    # Real, the detector is the two-state one of the end runs (a first box missed with its miss
-    # probability; then a miss follows a supported box at the onset rate and a miss at the
-    # persistence); empty, each box is supported at the stray rate, independently.
-    track_chance = np.exp(np.minimum(_track_log_ratio(
-        ident, supported, miss, first_miss, np.maximum(miss, persistence), stray), 50.0))
-    chance = np.where(spurious, track_chance, chance)
-
-    prior = np.where(spurious, config.prior_spurious, config.prior_end_error)
-    score = np.where(spurious, prior / (prior + (1.0 - prior) * chance), end_score)
-    score = np.where(out_of_view & (leading | trailing), np.maximum(score, 0.95), score)
-
+    # support (:mod:`uavdt_refine.rules.support`); an unsupported box's (miss factor) /
+    # (1 - stray).
+    probes = stray_probes(gt_sorted, detections, proposals, config, attributes,
+                          detection_pairs, proposal_pairs)
     kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
-    keep = (kind != "") & ~(spurious & supported) & (score >= config.min_removal_score)
+    scored = np.flatnonzero((distance > 0) | spurious)
+    candidate = (kind != "") & ~(spurious & supported)
+    spurious_tracks = len(np.unique(ident[spurious]))
+    tracks = len(np.unique(ident))
+    evidence_rows = RemovalEvidence(
+        ident[scored], supported[scored], spurious[scored], distance[scored],
+        group_key[scored], miss[scored], first_miss[scored],
+        np.maximum(miss, persistence)[scored], out_of_view[scored], candidate[scored],
+        frame[scored], StrayProbes(probes.row_bin[scored], probes.hits, probes.probes),
+        2 * (tracks - spurious_tracks), tracks)
+    if evidence_pool is not None:
+        evidence_pool.append(evidence_rows)
+    stray_scored, _ = evidence_rows.stray.rates(config.stray_support_prior,
+                                                config.prior_weight, config.prior_weight)
+    score_scored, chance_scored = _scores(evidence_rows, stray_scored,
+                                          RemovalPriors(config.prior_end_error,
+                                                        config.prior_spurious))
+    score = np.zeros(len(gt_sorted))
+    chance = np.ones(len(gt_sorted))
+    stray = np.full(len(gt_sorted), config.stray_support_prior)
+    score[scored], chance[scored], stray[scored] = score_scored, chance_scored, stray_scored
+
+    keep = candidate & (score >= config.min_removal_score)
     _, group = np.unique(group_key, return_inverse=True)
     kept = np.flatnonzero(keep)
     evidence = evidence_strings({

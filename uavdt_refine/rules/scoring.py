@@ -78,7 +78,7 @@ def miss_hazard(ident: np.ndarray, detected: np.ndarray, det_score: np.ndarray,
 
 
 def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
-                       config: RulesConfig) -> np.ndarray:
+                      prior_end_error: float) -> np.ndarray:
     """Per box of unsupported end runs (concatenated, each in order of distance from the
     support, ``starts`` marking each run's first box; ``log_chance`` = log C_k, the likelihood
     ratio real / wrong of the run's first k boxes): P(box k is wrong | the whole run).
@@ -86,10 +86,13 @@ def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
     Hypotheses: the object really ends j boxes into the run (0 <= j < D; boxes beyond j are
     wrong), with prior ``prior_end_error / D`` each (an end drawn past its object may begin
     anywhere in the run: the likelihoods alone say where), or the whole run of D boxes is real
-    and missed (prior ``1 - prior_end_error``). Their likelihood ratios are C_j (C_0 = 1), so
-    box k is wrong with probability ``sum_{j<k} pi_j C_j / sum_j pi_j C_j``. Pooling the run
-    matters: the first box beyond the support is not suspicious on its own (one miss is
-    common), but it is when twenty more misses follow it.
+    and missed (prior ``1 - prior_end_error``; ``prior_end_error``: the share of GT track ends
+    that go on past their object, :func:`uavdt_refine.rules.removals.learn_removal_priors`).
+    The last box's posterior is the chance that the end is over-long at all. Their likelihood
+    ratios are C_j (C_0 = 1), so box k is wrong with probability
+    ``sum_{j<k} pi_j C_j / sum_j pi_j C_j``. Pooling the run matters: the first box beyond the
+    support is not suspicious on its own (one miss is common), but it is when twenty more
+    misses follow it.
     """
     count = len(log_chance)
     run = np.cumsum(starts) - 1
@@ -98,8 +101,8 @@ def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
     length = (last - first + 1)[run]
     # log C_{k-1}: the chance of the boxes before this one (0 for the run's first box).
     previous = np.where(starts, 0.0, np.r_[0.0, log_chance[:-1]])
-    log_term = np.log(config.prior_end_error) - np.log(length) + previous  # pi_{k-1} C_{k-1}
-    log_all_real = np.log1p(-config.prior_end_error) + log_chance[last]
+    log_term = np.log(prior_end_error) - np.log(length) + previous  # pi_{k-1} C_{k-1}
+    log_all_real = np.log1p(-prior_end_error) + log_chance[last]
     # Normalise per run in log space (shift by the run's largest term) to avoid underflow.
     peak = np.maximum(pd.Series(log_term).groupby(run).transform("max").to_numpy(),
                       log_all_real[run])

@@ -19,6 +19,8 @@ same roads, beside the same neighbours and false sources, at the sizes of the ob
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
@@ -44,21 +46,42 @@ def displaced_boxes(gt: pd.DataFrame, config: RulesConfig) -> pd.DataFrame:
                          "width": boxes[inside, 2], "height": boxes[inside, 3]})
 
 
-def stray_support_rate(gt_sorted: pd.DataFrame, detections: pd.DataFrame,
-                       proposals: pd.DataFrame, config: RulesConfig,
-                       annotated: pd.DataFrame | None = None,
-                       detection_pairs: BoxPairs | None = None,
-                       proposal_pairs: BoxPairs | None = None, bins: int = 6
-                       ) -> tuple[np.ndarray, float, int]:
-    """Per GT row (``gt_sorted``: sorted by id, frame): how often a box of its size with no
-    object behind it is supported (see the module docstring); also the sequence's overall rate
-    and how many probes it was measured on. ``annotated``: every annotated box (the whole
-    file; None: ``gt_sorted``); ``detection_pairs`` / ``proposal_pairs``: ``BoxPairs.of``
-    ``gt_sorted`` and the detections / proposals, if known."""
-    prior = config.stray_support_prior
+@dataclass(frozen=True)
+class StrayProbes:
+    """One sequence's probes (see the module docstring), counted by size bin: ``hits`` and
+    ``probes`` per bin (the GT boxes' size quantiles), and ``row_bin``, the bin of each GT row
+    (``gt_sorted`` order)."""
+
+    row_bin: np.ndarray
+    hits: np.ndarray
+    probes: np.ndarray
+
+    @property
+    def total(self) -> int:
+        return int(self.probes.sum())
+
+    def rates(self, centre: float, weight: float, bin_weight: float
+              ) -> tuple[np.ndarray, float]:
+        """Per GT row, the stray support rate of its size, and the sequence's overall rate: the
+        sequence's share of supported probes blended with ``centre`` by ``weight`` probes, each
+        size bin's share blended with that by ``bin_weight`` probes."""
+        overall = float((self.hits.sum() + weight * centre) / (self.probes.sum() + weight))
+        if len(self.probes) < 2 or self.total == 0:
+            return np.full(len(self.row_bin), overall), overall
+        rate = (self.hits + bin_weight * overall) / (self.probes + bin_weight)
+        return np.clip(rate[self.row_bin], 1e-4, 0.5), overall
+
+
+def stray_probes(gt_sorted: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
+                 config: RulesConfig, annotated: pd.DataFrame | None = None,
+                 detection_pairs: BoxPairs | None = None, proposal_pairs: BoxPairs | None = None,
+                 bins: int = 6) -> StrayProbes:
+    """The probes of one sequence and which of them are supported, by size (see the module
+    docstring and :func:`stray_support_rate` for the arguments)."""
+    no_bins = StrayProbes(np.zeros(len(gt_sorted), dtype=np.int64), np.zeros(1), np.zeros(1))
     probes = displaced_boxes(gt_sorted, config) if len(gt_sorted) else pd.DataFrame()
     if len(probes) == 0:
-        return np.full(len(gt_sorted), prior), prior, 0
+        return no_bins
     annotated = gt_sorted if annotated is None or len(annotated) == 0 else annotated
     columns = ["frame", "left", "top", "width", "height"]
     # One pairing of the probes with everything they meet: annotated boxes (0), detections (1)
@@ -87,17 +110,59 @@ def stray_support_rate(gt_sorted: pd.DataFrame, detections: pd.DataFrame,
     supported = supported[clear]
     size = np.sqrt(np.maximum(gt_sorted["width"].to_numpy() * gt_sorted["height"].to_numpy(),
                               1.0))
-    weight = config.prior_weight
-    overall = float((supported.sum() + weight * prior) / (len(supported) + weight))
     edges = np.unique(np.quantile(np.log(size), np.linspace(0, 1, bins + 1)))
     if len(edges) < 3 or len(supported) == 0:
-        return np.full(len(gt_sorted), overall), overall, len(supported)
+        return StrayProbes(no_bins.row_bin, np.array([float(supported.sum())]),
+                           np.array([float(len(supported))]))
     probe_size = np.sqrt(np.maximum(probes["width"].to_numpy() * probes["height"].to_numpy(),
                                     1.0))[clear]
     which = np.clip(np.searchsorted(edges, np.log(probe_size), side="right") - 1, 0,
                     len(edges) - 2)
-    count = np.bincount(which, minlength=len(edges) - 1)
+    count = np.bincount(which, minlength=len(edges) - 1).astype(np.float64)
     hits = np.bincount(which, supported, minlength=len(edges) - 1)
-    rate = (hits + weight * overall) / (count + weight)
     row_bin = np.clip(np.searchsorted(edges, np.log(size), side="right") - 1, 0, len(edges) - 2)
-    return np.clip(rate[row_bin], 1e-4, 0.5), overall, len(supported)
+    return StrayProbes(row_bin, hits, count)
+
+
+def stray_support_rate(gt_sorted: pd.DataFrame, detections: pd.DataFrame,
+                       proposals: pd.DataFrame, config: RulesConfig,
+                       annotated: pd.DataFrame | None = None,
+                       detection_pairs: BoxPairs | None = None,
+                       proposal_pairs: BoxPairs | None = None, bins: int = 6
+                       ) -> tuple[np.ndarray, float, int]:
+    """Per GT row (``gt_sorted``: sorted by id, frame): how often a box of its size with no
+    object behind it is supported (see the module docstring); also the sequence's overall rate
+    and how many probes it was measured on. ``annotated``: every annotated box (the whole
+    file; None: ``gt_sorted``); ``detection_pairs`` / ``proposal_pairs``: ``BoxPairs.of``
+    ``gt_sorted`` and the detections / proposals, if known. The sequence alone: its share is
+    blended with ``stray_support_prior`` by ``prior_weight`` probes (a scan of several
+    sequences blends it with theirs instead, :func:`pooled_stray_centre`)."""
+    probes = stray_probes(gt_sorted, detections, proposals, config, annotated, detection_pairs,
+                          proposal_pairs, bins)
+    rate, overall = probes.rates(config.stray_support_prior, config.prior_weight,
+                                 config.prior_weight)
+    return rate, overall, probes.total
+
+
+def pooled_stray_centre(sequences: list[StrayProbes]) -> tuple[float, float]:
+    """The dataset's stray support rate and how many probes it is worth against one
+    sequence's own (a beta-binomial fit by the method of moments over the sequences): the
+    pooled share of supported probes, and ``mean (1 - mean) / between - 1`` with ``between``
+    the variance of the sequences' true rates (their shares' spread less what their probe
+    counts explain). Sequences that differ little lean on the pool, ones that differ much on
+    their own probes. Raises ValueError with fewer than two sequences with probes."""
+    hits = np.array([s.hits.sum() for s in sequences], dtype=np.float64)
+    counts = np.array([s.probes.sum() for s in sequences], dtype=np.float64)
+    hits, counts = hits[counts > 0], counts[counts > 0]
+    if len(counts) < 2:
+        raise ValueError("fewer than two sequences with stray support probes")
+    total = counts.sum()
+    mean = float(hits.sum() / total)
+    if mean <= 0.0 or mean >= 1.0:
+        return mean, float(total)
+    spread = float(np.sum(counts * (hits / counts - mean) ** 2))
+    between = (spread - (len(counts) - 1) * mean * (1.0 - mean)) / (
+        total - np.sum(counts ** 2) / total)
+    if between <= 0.0:
+        return mean, float(total)
+    return mean, float(min(max(mean * (1.0 - mean) / between - 1.0, 0.0), total))
