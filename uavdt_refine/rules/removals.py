@@ -30,7 +30,11 @@ from uavdt_refine.rules.features import (
     visibility_class,
 )
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
-from uavdt_refine.rules.scoring import box_miss_probability, end_run_posterior
+from uavdt_refine.rules.scoring import (
+    box_miss_probability,
+    end_run_onsets,
+    end_run_posterior,
+)
 from uavdt_refine.rules.support import StrayProbes, pooled_stray_centre, stray_probes
 
 
@@ -94,11 +98,14 @@ class RemovalEvidence:
 
 @dataclass(frozen=True)
 class RemovalPriors:
-    """The prior shares of over-long GT track ends and of spurious tracks, and what they were
-    learnt from (``ends``, ``tracks``; 0: the settings' priors as they are)."""
+    """The prior shares of over-long GT track ends and of spurious tracks, how long the wrong
+    part of an over-long end is (``log_length[L]`` = log P(L boxes), the last entry for longer
+    ones; None: equally likely to begin anywhere in its run, :func:`end_run_onsets`), and what
+    they were learnt from (``ends``, ``tracks``; 0: the settings' priors as they are)."""
 
     end_error: float
     spurious: float
+    log_length: np.ndarray | None = None
     ends: int = 0
     tracks: int = 0
     iterations: int = 0
@@ -138,7 +145,8 @@ def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors
     end_score = np.zeros(len(stray))
     chance = np.exp(track_log)
     if len(order):
-        end_score[order] = end_run_posterior(log_chance, starts, priors.end_error)
+        end_score[order] = end_run_posterior(log_chance, starts, priors.end_error,
+                                             priors.log_length)
         chance[order] = np.exp(log_chance)
     prior = priors.spurious
     score = np.where(evidence.spurious, prior / (prior + (1.0 - prior) * chance), end_score)
@@ -149,12 +157,14 @@ def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors
 def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarray],
                          config: RulesConfig, iterations: int = 200) -> RemovalPriors:
     """The shares of over-long GT track ends and of spurious tracks in the sequences
-    ``evidences`` (with their per-row stray support rates ``strays``), by expectation-
-    maximisation: each end's posterior of being over-long (its run's last box,
-    :func:`end_run_posterior`) and each track's of being spurious, given the shares; their
-    means over all ends (tracks) give the next shares, until they settle. ``prior_end_error``
-    and ``prior_spurious`` enter as a beta prior worth ``prior_weight`` ends (tracks), so a
-    small dataset leans on them and a large one on itself."""
+    ``evidences`` (with their per-row stray support rates ``strays``), and how long the wrong
+    part of an over-long end is, by expectation-maximisation: given them, each end run's
+    posterior of where its wrong part begins (:func:`end_run_onsets`; an end without a run is
+    not over-long) and each spurious candidate's of having no object; the posteriors' means
+    over all ends (tracks) and their sums by wrong length give the next ones, until they
+    settle. ``prior_end_error`` and ``prior_spurious`` enter as beta priors worth
+    ``prior_weight`` ends (tracks), the lengths as equally likely up to the longest run, worth
+    as many: a small dataset leans on them, a large one on itself."""
     runs, starts, tracks_log = [], [], []
     for evidence, stray in zip(evidences, strays, strict=True):
         _, log_chance, start, track_log = _likelihoods(evidence, stray)
@@ -164,23 +174,33 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
         tracks_log.append(track_log[first])
     log_chance, start = np.concatenate(runs), np.concatenate(starts).astype(bool)
     track_chance = np.exp(np.concatenate(tracks_log))
-    last = np.r_[np.flatnonzero(start)[1:], len(start)] - 1
+    run = np.cumsum(start) - 1
+    first = np.flatnonzero(start)
+    length = np.r_[first[1:], len(start)] - first
+    wrong_boxes = length[run] - (np.arange(len(start)) - first[run]) if len(start) else run
+    longest = int(length.max()) if len(length) else 1
     ends = sum(evidence.ends for evidence in evidences)
     tracks = sum(evidence.tracks for evidence in evidences)
     weight = config.prior_weight
     end_error, spurious = config.prior_end_error, config.prior_spurious
+    log_length = np.full(longest + 1, -np.log(longest))
     done, settled = 0, False
     while done < iterations and not settled:
         done += 1
-        over_long = (end_run_posterior(log_chance, start, end_error)[last].sum()
-                     if len(log_chance) else 0.0)
+        onsets = (end_run_onsets(log_chance, start, end_error, log_length) if len(start)
+                  else np.zeros(0))
         wrong = np.sum(spurious / (spurious + (1.0 - spurious) * track_chance))
-        new_end = (over_long + weight * config.prior_end_error) / (ends + weight)
-        new_spurious = (wrong + weight * config.prior_spurious) / (tracks + weight)
-        settled = (abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6)
-        end_error = float(np.clip(new_end, 1e-4, 0.5))
-        spurious = float(np.clip(new_spurious, 1e-4, 0.5))
-    return RemovalPriors(end_error, spurious, int(ends), int(tracks), done)
+        by_length = np.bincount(wrong_boxes, onsets, minlength=longest + 1)[1:]
+        share = (by_length + weight / longest) / (by_length.sum() + weight)
+        new_log_length = np.log(np.r_[share[0], share])
+        new_end = float(np.clip((onsets.sum() + weight * config.prior_end_error)
+                                / (ends + weight), 1e-4, 0.5))
+        new_spurious = float(np.clip((wrong + weight * config.prior_spurious)
+                                     / (tracks + weight), 1e-4, 0.5))
+        settled = (abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6
+                   and np.abs(np.exp(new_log_length) - np.exp(log_length)).max() < 1e-6)
+        end_error, spurious, log_length = new_end, new_spurious, new_log_length
+    return RemovalPriors(end_error, spurious, log_length, int(ends), int(tracks), done)
 
 
 @dataclass(frozen=True)
@@ -222,9 +242,15 @@ def pooled_removal_scores(evidences: list[RemovalEvidence], config: RulesConfig
     report["stray_support"]["sequence_rates"] = [round(float(v), 5) for v in
                                                  np.quantile(overall, [0.0, 0.5, 1.0])]
     priors = learn_removal_priors(evidences, strays, config)
+    # How long the wrong parts are: the learnt lengths' median and share of 1-5 boxes.
+    cumulative = np.cumsum(np.exp(priors.log_length[1:]))
+    cumulative /= cumulative[-1]
     report.update(prior_end_error=round(priors.end_error, 5),
                   prior_spurious=round(priors.spurious, 5), ends=priors.ends,
-                  tracks=priors.tracks, iterations=priors.iterations)
+                  tracks=priors.tracks, iterations=priors.iterations,
+                  wrong_part_boxes={
+                      "median": int(np.searchsorted(cumulative, 0.5)) + 1,
+                      "share_1_to_5": round(float(cumulative[min(4, len(cumulative) - 1)]), 4)})
     out = []
     for evidence, stray in zip(evidences, strays, strict=True):
         score, chance = _scores(evidence, stray, priors)

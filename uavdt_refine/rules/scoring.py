@@ -1,7 +1,7 @@
 """From features to scores: the logistic function, how likely the detector misses a box of a
 real object (:func:`box_miss_probability`, :func:`miss_hazard`), the posterior of each box of an
-unsupported end run (:func:`end_run_posterior`) and the logit change of a removal box from how it
-looks (:func:`removal_appearance_logit`).
+unsupported end run (:func:`end_run_onsets`, :func:`end_run_posterior`) and the logit change
+of a removal box from how it looks (:func:`removal_appearance_logit`).
 """
 
 from __future__ import annotations
@@ -77,22 +77,21 @@ def miss_hazard(ident: np.ndarray, detected: np.ndarray, det_score: np.ndarray,
     return hazard
 
 
-def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
-                      prior_end_error: float) -> np.ndarray:
+def end_run_onsets(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: float,
+                   log_length: np.ndarray | None = None) -> np.ndarray:
     """Per box of unsupported end runs (concatenated, each in order of distance from the
     support, ``starts`` marking each run's first box; ``log_chance`` = log C_k, the likelihood
-    ratio real / wrong of the run's first k boxes): P(box k is wrong | the whole run).
+    ratio real / wrong of the run's first k boxes): P(the end's wrong part begins at this box
+    | the whole run).
 
-    Hypotheses: the object really ends j boxes into the run (0 <= j < D; boxes beyond j are
-    wrong), with prior ``prior_end_error / D`` each (an end drawn past its object may begin
-    anywhere in the run: the likelihoods alone say where), or the whole run of D boxes is real
-    and missed (prior ``1 - prior_end_error``; ``prior_end_error``: the share of GT track ends
-    that go on past their object, :func:`uavdt_refine.rules.removals.learn_removal_priors`).
-    The last box's posterior is the chance that the end is over-long at all. Their likelihood
-    ratios are C_j (C_0 = 1), so box k is wrong with probability
-    ``sum_{j<k} pi_j C_j / sum_j pi_j C_j``. Pooling the run matters: the first box beyond the
-    support is not suspicious on its own (one miss is common), but it is when twenty more
-    misses follow it.
+    Hypotheses: the object really ends j boxes into the run (0 <= j < D; the D - j boxes
+    beyond are wrong), with prior ``prior_end_error x g(D - j)``, or the whole run of D boxes
+    is real and missed (prior ``1 - prior_end_error``); ``prior_end_error`` is the share of GT
+    track ends that go on past their object, ``g`` how long such a wrong part is
+    (``log_length[L]`` = log g(L), lengths beyond the table's at its last entry; None: 1 / D
+    for each j, the wrong part equally likely to begin anywhere in the run; both learnt by
+    :func:`uavdt_refine.rules.removals.learn_removal_priors`). Their likelihood ratios are
+    C_j (C_0 = 1).
     """
     count = len(log_chance)
     run = np.cumsum(starts) - 1
@@ -101,7 +100,13 @@ def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
     length = (last - first + 1)[run]
     # log C_{k-1}: the chance of the boxes before this one (0 for the run's first box).
     previous = np.where(starts, 0.0, np.r_[0.0, log_chance[:-1]])
-    log_term = np.log(prior_end_error) - np.log(length) + previous  # pi_{k-1} C_{k-1}
+    if log_length is None:
+        log_wrong = -np.log(length)
+    else:
+        # This box begins a wrong part of D - k + 1 boxes (k: its place in the run, from 1).
+        wrong_boxes = length - (np.arange(count) - first[run])
+        log_wrong = log_length[np.minimum(wrong_boxes, len(log_length) - 1)]
+    log_term = np.log(prior_end_error) + log_wrong + previous  # pi g(D - j) C_j, j = k - 1
     log_all_real = np.log1p(-prior_end_error) + log_chance[last]
     # Normalise per run in log space (shift by the run's largest term) to avoid underflow.
     peak = np.maximum(pd.Series(log_term).groupby(run).transform("max").to_numpy(),
@@ -109,9 +114,22 @@ def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray,
     terms = np.exp(log_term - peak)
     cumulative = np.cumsum(terms)
     before = np.r_[0.0, cumulative][first][run]
-    numerator = cumulative - before
-    total = numerator[last][run] + np.exp(log_all_real[run] - peak)
-    return numerator / total
+    total = (cumulative - before)[last][run] + np.exp(log_all_real[run] - peak)
+    return terms / total
+
+
+def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: float,
+                      log_length: np.ndarray | None = None) -> np.ndarray:
+    """Per box of unsupported end runs (see :func:`end_run_onsets`): P(box k is wrong | the
+    whole run), the posterior share of the wrong parts that begin at it or before. The last
+    box's is the chance that the end is over-long at all. Pooling the run matters: the first
+    box beyond the support is not suspicious on its own (one miss is common), but it is when
+    twenty more misses follow it."""
+    onsets = end_run_onsets(log_chance, starts, prior_end_error, log_length)
+    cumulative = np.cumsum(onsets)
+    first = np.flatnonzero(starts)
+    run = np.cumsum(starts) - 1
+    return cumulative - np.r_[0.0, cumulative][first][run]
 
 
 def removal_appearance_logit(histogram: np.ndarray, scaled: np.ndarray,

@@ -64,8 +64,10 @@ class StrayProbes:
               ) -> tuple[np.ndarray, float]:
         """Per GT row, the stray support rate of its size, and the sequence's overall rate: the
         sequence's share of supported probes blended with ``centre`` by ``weight`` probes, each
-        size bin's share blended with that by ``bin_weight`` probes."""
-        overall = float((self.hits.sum() + weight * centre) / (self.probes.sum() + weight))
+        size bin's share blended with that by ``bin_weight`` probes (kept within 0.0001-0.5:
+        no ground is known to be never or mostly supported)."""
+        overall = float(np.clip((self.hits.sum() + weight * centre)
+                                / (self.probes.sum() + weight), 1e-4, 0.5))
         if len(self.probes) < 2 or self.total == 0:
             return np.full(len(self.row_bin), overall), overall
         rate = (self.hits + bin_weight * overall) / (self.probes + bin_weight)
