@@ -58,13 +58,20 @@ def test_the_share_of_over_long_ends_is_learnt_from_the_dataset():
     # 12 of 80 ends over-long (0.15); none in the clean set. The settings' prior (0.05) is
     # worth 20 ends against them.
     expected = (12 + config.prior_weight * config.prior_end_error) / (80 + config.prior_weight)
-    assert learnt_faulty.end_error == pytest.approx(expected, abs=0.02)
-    assert learnt_clean.end_error < config.prior_end_error / 2
-    assert learnt_faulty.iterations < 200
-    # Scored with what the dataset says (the share, and that wrong parts run 15 boxes), the
-    # real boxes missed just before an over-long end's wrong part fall and its wrong boxes rise.
+    # A real end that lost its last detection or two reads partly as over-long.
+    assert expected < learnt_faulty.end_error < expected + 0.08
+    assert learnt_clean.end_error < learnt_faulty.end_error - 0.08
+    assert learnt_faulty.iterations < 300
     scores, report = pooled_removal_scores(faulty, config)
-    assert report["prior_end_error"] == pytest.approx(learnt_faulty.end_error, abs=1e-4)
+    # (Its stray rates lean on the dataset's, not on stray_support_prior: a little apart.)
+    assert report["prior_end_error"] == pytest.approx(learnt_faulty.end_error, abs=0.01)
+    assert "wrong_part_boxes" not in report
+    # Learning the lengths too (all wrong parts here run 15 boxes): the real boxes missed just
+    # before an over-long end's wrong part fall and its wrong boxes rise.
+    config = RulesConfig(min_removal_score=0.0, removal_learn_lengths=True)
+    with_lengths = learn_removal_priors(faulty, faulty_strays, config)
+    assert with_lengths.end_error == pytest.approx(expected, abs=0.02)
+    scores, report = pooled_removal_scores(faulty, config)
     assert report["wrong_part_boxes"]["median"] == 15
     gt, detections = _sequence(3, 0)
     alone = find_removals(gt, detections, detections.iloc[:0], config)

@@ -155,16 +155,17 @@ def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors
 
 
 def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarray],
-                         config: RulesConfig, iterations: int = 200) -> RemovalPriors:
+                         config: RulesConfig, iterations: int = 300) -> RemovalPriors:
     """The shares of over-long GT track ends and of spurious tracks in the sequences
-    ``evidences`` (with their per-row stray support rates ``strays``), and how long the wrong
-    part of an over-long end is, by expectation-maximisation: given them, each end run's
-    posterior of where its wrong part begins (:func:`end_run_onsets`; an end without a run is
-    not over-long) and each spurious candidate's of having no object; the posteriors' means
-    over all ends (tracks) and their sums by wrong length give the next ones, until they
-    settle. ``prior_end_error`` and ``prior_spurious`` enter as beta priors worth
-    ``prior_weight`` ends (tracks), the lengths as equally likely up to the longest run, worth
-    as many: a small dataset leans on them, a large one on itself."""
+    ``evidences`` (with their per-row stray support rates ``strays``) by expectation-
+    maximisation: given the shares, each end run's posterior of where its wrong part begins
+    (:func:`end_run_onsets`; an end without a run is not over-long) and each spurious
+    candidate's of having no object; the posteriors' means over all ends (tracks) give the
+    next shares, until they settle. ``prior_end_error`` and ``prior_spurious`` enter as beta
+    priors worth ``prior_weight`` ends (tracks): a small dataset leans on them, a large one
+    on itself. With ``removal_learn_lengths``, a second stage learns how long the wrong parts
+    are too (from the first stage's posterior mass by length, spread with ``prior_weight``
+    ends over the lengths up to the longest run)."""
     runs, starts, tracks_log = [], [], []
     for evidence, stray in zip(evidences, strays, strict=True):
         _, log_chance, start, track_log = _likelihoods(evidence, stray)
@@ -183,8 +184,11 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     tracks = sum(evidence.tracks for evidence in evidences)
     weight = config.prior_weight
     end_error, spurious = config.prior_end_error, config.prior_spurious
-    log_length = np.full(longest + 1, -np.log(longest))
-    done, settled = 0, False
+    # The wrong part equally likely to begin anywhere in its run; with lengths learnt, once
+    # the shares settle, the lengths they give start the second stage. (Lengths spread evenly
+    # from the start would call every short run real.)
+    log_length, done, settled = None, 0, False
+    learn_lengths = config.removal_learn_lengths
     while done < iterations and not settled:
         done += 1
         onsets = (end_run_onsets(log_chance, start, end_error, log_length) if len(start)
@@ -197,9 +201,15 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
                                 / (ends + weight), 1e-4, 0.5))
         new_spurious = float(np.clip((wrong + weight * config.prior_spurious)
                                      / (tracks + weight), 1e-4, 0.5))
-        settled = (abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6
-                   and np.abs(np.exp(new_log_length) - np.exp(log_length)).max() < 1e-6)
-        end_error, spurious, log_length = new_end, new_spurious, new_log_length
+        settled = abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6
+        first_stage_done = log_length is None and settled
+        if log_length is not None:
+            settled &= bool(np.abs(np.exp(new_log_length) - np.exp(log_length)).max() < 1e-6)
+        elif settled and learn_lengths:
+            settled = False
+        end_error, spurious = new_end, new_spurious
+        if learn_lengths and (log_length is not None or first_stage_done):
+            log_length = new_log_length
     return RemovalPriors(end_error, spurious, log_length, int(ends), int(tracks), done)
 
 
@@ -243,14 +253,15 @@ def pooled_removal_scores(evidences: list[RemovalEvidence], config: RulesConfig
                                                  np.quantile(overall, [0.0, 0.5, 1.0])]
     priors = learn_removal_priors(evidences, strays, config)
     # How long the wrong parts are: the learnt lengths' median and share of 1-5 boxes.
-    cumulative = np.cumsum(np.exp(priors.log_length[1:]))
-    cumulative /= cumulative[-1]
     report.update(prior_end_error=round(priors.end_error, 5),
                   prior_spurious=round(priors.spurious, 5), ends=priors.ends,
-                  tracks=priors.tracks, iterations=priors.iterations,
-                  wrong_part_boxes={
-                      "median": int(np.searchsorted(cumulative, 0.5)) + 1,
-                      "share_1_to_5": round(float(cumulative[min(4, len(cumulative) - 1)]), 4)})
+                  tracks=priors.tracks, iterations=priors.iterations)
+    if priors.log_length is not None:
+        cumulative = np.cumsum(np.exp(priors.log_length[1:]))
+        cumulative /= cumulative[-1]
+        report["wrong_part_boxes"] = {
+            "median": int(np.searchsorted(cumulative, 0.5)) + 1,
+            "share_1_to_5": round(float(cumulative[min(4, len(cumulative) - 1)]), 4)}
     out = []
     for evidence, stray in zip(evidences, strays, strict=True):
         score, chance = _scores(evidence, stray, priors)

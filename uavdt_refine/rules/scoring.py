@@ -94,6 +94,8 @@ def end_run_onsets(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: 
     C_j (C_0 = 1).
     """
     count = len(log_chance)
+    if count == 0:
+        return np.zeros(0)
     run = np.cumsum(starts) - 1
     first = np.flatnonzero(starts)
     last = np.r_[first[1:], count] - 1
@@ -109,8 +111,7 @@ def end_run_onsets(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: 
     log_term = np.log(prior_end_error) + log_wrong + previous  # pi g(D - j) C_j, j = k - 1
     log_all_real = np.log1p(-prior_end_error) + log_chance[last]
     # Normalise per run in log space (shift by the run's largest term) to avoid underflow.
-    peak = np.maximum(pd.Series(log_term).groupby(run).transform("max").to_numpy(),
-                      log_all_real[run])
+    peak = np.maximum(np.maximum.reduceat(log_term, first)[run], log_all_real[run])
     terms = np.exp(log_term - peak)
     cumulative = np.cumsum(terms)
     before = np.r_[0.0, cumulative][first][run]
