@@ -125,7 +125,8 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray):
     rows = np.flatnonzero((evidence.distance > 0) & ~spurious)
     order = rows[np.lexsort((evidence.distance[rows], evidence.group_key[rows]))]
     logs = np.cumsum(np.log(factor[order]))
-    starts = np.r_[True, evidence.group_key[order][1:] != evidence.group_key[order][:-1]]
+    starts = np.r_[True, evidence.group_key[order][1:] != evidence.group_key[order][:-1]][
+        :len(order)]
     base = np.maximum.accumulate(np.where(starts, np.arange(len(order)), 0))
     log_chance = logs - np.r_[0.0, logs][base] if len(order) else logs
     track_log = np.zeros(len(supported))
