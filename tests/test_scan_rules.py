@@ -12,7 +12,6 @@ from scenes import track
 
 from sftrack.boxes import intersection_over_area, iou_matrix
 from uavdt_refine.rules import (
-    WHOLE_TRACK_FEATURES,
     BoxPairs,
     RulesConfig,
     add_appearance_evidence,
@@ -25,6 +24,8 @@ from uavdt_refine.rules import (
     owned_overlap,
     surroundings_similarity,
 )
+from uavdt_refine.rules.missing import missing_candidates
+from uavdt_refine.rules.support import displaced_boxes, stray_support_rate
 
 
 def as_proposal(table: pd.DataFrame, track_id: int, dx: float = 0.0, score: float = 0.6):
@@ -126,7 +127,8 @@ def test_a_gap_next_to_a_box_annotated_as_largely_occluded_scores_lower(images_u
     full = track(7, range(1, 41), 100, 100)
     gt = full[(full["frame"] < 15) | (full["frame"] > 19)]
     proposals = as_proposal(full, track_id=1)
-    config = RulesConfig(hidden_border_weight=-2.0, hidden_border_weight_images=-3.0)
+    config = RulesConfig(min_missing_score=0.0, hidden_border_weight=-2.0,
+                         hidden_border_weight_images=-3.0)
     clear = gt.assign(occlusion=1, out_of_view=1)
     # Only the box right before the hole counts, and only the level 'large'.
     far = clear.assign(occlusion=np.where(clear["frame"].to_numpy() == 13, 2, 1))
@@ -166,8 +168,11 @@ def test_with_images_a_forgotten_box_the_detector_missed_is_flagged_unless_the_o
                              attributes=attributes)
         assert list(flags["frame"]) == [20] and list(flags["kind"]) == ["gap"]
         scores[name] = flags["score"].iloc[0]
-    # In plain view the box is likelier forgotten than not; by the occlusion it is not flagged.
-    assert scores["clear"] > 0.5 and scores["hidden"] < config.min_missing_score_images
+    # By the occlusion the box is likelier the object hidden: the factor moves the logit by
+    # exactly its weight, whatever scored the stretch.
+    logit = {name: np.log(value / (1 - value)) for name, value in scores.items()}
+    assert logit["clear"] - logit["hidden"] == pytest.approx(-config.hidden_border_weight_images)
+    assert scores["hidden"] < config.min_missing_score_images
 
 
 def jittered(table: pd.DataFrame, seed: int, share: float = 0.04) -> pd.DataFrame:
@@ -240,21 +245,55 @@ def test_a_vehicle_overlapping_an_annotated_one_is_missing_but_a_duplicate_track
     assert list(flags["frame"]) == list(range(21, 41)) and set(flags["gt_id"]) == {50}
 
 
-def test_a_too_steady_unannotated_proposal_scores_low_like_a_false_source():
-    # Same setting, but the unannotated boxes do not jitter and score unlike the annotated
-    # objects: what a persistent false detection looks like.
+def test_the_prior_model_scores_a_stretch_scoring_unlike_the_annotated_objects_lower():
+    # Too few annotated tracks and stretches to learn from: the prior model. The same
+    # unannotated 12-frame stretch, detected throughout, scores like the annotated objects
+    # (0.8) or unlike them (0.35, what a persistent false detection may do).
     gt = pd.concat([track(i, range(1, 61), 50 + 100 * i, 50) for i in (1, 2, 3)])
     seen = jittered(gt, seed=2)
-    steady = track(99, range(1, 61), 400, 300, vx=0.0)
-    detections = pd.concat([as_detections(seen, score=0.8), as_detections(steady, score=0.35)])
-    detections["detection_index"] = np.arange(len(detections))
-    proposals = pd.concat([as_proposal(seen, 1, score=0.8), as_proposal(steady, 2, score=0.35)],
-                          ignore_index=True)
-    proposals["detection_index"] = np.arange(len(proposals))
-    config = RulesConfig(min_missing_score=0.0)
-    flags = find_missing(gt, proposals, None, config, detections)
-    assert set(flags["proposal_id"]) == {2}
-    assert flags["score"].max() < 0.2
+    stretch = track(99, range(20, 32), 400, 300, vx=0.0)
+    scores = {}
+    for score in (0.8, 0.35):
+        detections = pd.concat([as_detections(seen, score=0.8),
+                                as_detections(stretch, score=score)])
+        proposals = pd.concat([as_proposal(seen, 1, score=0.8),
+                               as_proposal(stretch, 2, score=score)], ignore_index=True)
+        flags, scorer = missing_candidates(gt, proposals, None, RulesConfig(min_missing_score=0.0),
+                                           detections)
+        assert scorer["scorer"] == "prior" and set(flags["proposal_id"]) == {2}
+        scores[score] = flags["score"].iloc[0]
+    assert scores[0.8] > scores[0.35]
+
+
+def test_the_prior_model_is_the_support_likelihood_ratio_against_the_stray_rate():
+    # A 5-frame hole in a lone GT track, bridged by a proposal detected throughout; no
+    # detections table, so the detector's recall is the profile's neutral 0.8 and no score
+    # says anything. The stray support rate: none of the displaced probes is supported, so it
+    # is the prior 0.05 worth 20 probes against the probes measured.
+    full = track(7, range(1, 41), 100, 100)
+    gt = full[(full["frame"] < 15) | (full["frame"] > 19)]
+    proposals = as_proposal(full, track_id=1)
+    scores = {}
+    for share in (0.2, 0.5):
+        config = RulesConfig(min_missing_score=0.0, prior_real_share=share)
+        flags, scorer = missing_candidates(gt, proposals, None, config)
+        assert scorer["scorer"] == "prior" and list(flags["kind"]) == ["gap"] * 5
+        assert json.loads(flags["evidence"].iloc[0])["scorer"] == "prior"
+        scores[share] = flags["score"].iloc[0]
+    _, stray, probes = stray_support_rate(gt.sort_values(["id", "frame"], ignore_index=True),
+                                          empty_detections(), proposals, RulesConfig())
+    assert stray == pytest.approx(20 * 0.05 / (probes + 20))
+    r = RulesConfig().prior_miss_persistence
+    evidence = 5 * np.log(0.8 / stray) * (1 - r) / (1 + r)
+    for share, score in scores.items():
+        assert np.log(score / (1 - score)) == pytest.approx(np.log(share / (1 - share))
+                                                            + evidence)
+    # A sequence whose ground gets stray support more often trusts the same support less.
+    # (Detections on every other probe's place, on nothing.)
+    noisy = displaced_boxes(gt, RulesConfig()).iloc[::2].assign(score=0.6, category=1)
+    flags, _ = missing_candidates(gt, proposals, None, RulesConfig(min_missing_score=0.0),
+                                  noisy)
+    assert flags["score"].iloc[0] < scores[0.2]
 
 
 def test_proposal_that_outlives_its_gt_track_flags_the_missing_end_of_that_track():
@@ -275,17 +314,10 @@ def test_an_extension_the_detector_stops_backing_scores_lower_than_a_detected_on
     coasting.loc[(coasting["frame"] > 40) & (coasting["frame"] % 10 != 0), "detected"] = False
     scores = {}
     for name, proposals in (("backed", as_proposal(full, 1)), ("coasting", coasting)):
-        for weight in (0.0, 4.0):
-            config = RulesConfig(min_missing_score=0.0, extension_drop_weight=weight)
-            flags = find_missing(gt, proposals, None, config, detections)
-            assert list(flags["frame"]) == list(range(41, 51)) and set(flags["gt_id"]) == {4}
-            scores[name, weight] = flags["score"].iloc[0]
-    # Only the stretch whose hit rate falls far below its proposal's (1.0 -> 0.1) pays.
-    assert scores["backed", 4.0] == pytest.approx(scores["backed", 0.0])
-    assert scores["coasting", 4.0] < scores["coasting", 0.0]
-    # The drop beyond the allowance (0.9 - 0.2) costs weight x that in logit.
-    logit = {key: np.log(value / (1 - value)) for key, value in scores.items()}
-    assert logit["coasting", 0.0] - logit["coasting", 4.0] == pytest.approx(4.0 * 0.7, abs=1e-6)
+        flags = find_missing(gt, proposals, None, RulesConfig(min_missing_score=0.0), detections)
+        assert list(flags["frame"]) == list(range(41, 51)) and set(flags["gt_id"]) == {4}
+        scores[name] = flags["score"].iloc[0]
+    assert scores["backed"] > RulesConfig().min_missing_score > scores["coasting"]
 
 
 def test_proposal_that_leaves_its_gt_track_is_not_attached_to_it():
@@ -299,8 +331,10 @@ def test_proposal_that_leaves_its_gt_track_is_not_attached_to_it():
 def test_short_unlinked_proposal_stretches_are_not_flagged():
     gt = track(1, range(1, 61), 50, 50)
     blip = track(9, range(10, 14), 500, 300)
-    config = RulesConfig(min_whole_track_length=8)
-    assert len(find_missing(gt, as_proposal(blip, 3, score=0.9), None, config)) == 0
+    flags, scorer = missing_candidates(gt, as_proposal(blip, 3, score=0.9), None, RulesConfig())
+    # The prior model: two of its four detections confirmed the track; two more are not
+    # evidence worth odds of 4:1 against a stray source.
+    assert scorer["scorer"] == "prior" and len(flags) == 0
 
 
 @pytest.mark.parametrize("backed_by", [None, "detected", "image_matched"])
@@ -380,19 +414,18 @@ def test_find_discrepancies_numbers_groups_uniquely_across_kinds():
 
 @pytest.mark.parametrize("changes, name", [
     ({"cover_iou": 1.5}, "cover_iou"),
-    ({"min_whole_track_length": 0}, "min_whole_track_length"),
+    ({"prior_real_share": 0.0}, "prior_real_share"),
+    ({"prior_real_share": 1.0}, "prior_real_share"),
     ({"prior_miss_persistence": 1.0}, "prior_miss_persistence"),
     ({"stray_support_prior": 0.0}, "stray_support_prior"),
     ({"stray_sample_step": 0}, "stray_sample_step"),
     ({"stray_displacement": 0.5}, "stray_displacement"),
     ({"hidden_miss_probability": 1.5}, "hidden_miss_probability"),
-    ({"whole_track_weights": (1.0,)}, "whole_track_weights"),
+    ({"scorer_min_sequence_folds": -1}, "scorer_min_sequence_folds"),
     ({"clipped_extent_ratio": -0.1}, "clipped_extent_ratio"),
     ({"appearance_pivot_removal": 1.5}, "appearance_pivot_removal"),
     ({"scaled_image_pivot_removal": -1.0}, "scaled_image_pivot_removal"),
-    ({"extension_drop_weight": -1.0}, "extension_drop_weight"),
     ({"detected_gap_hit_rate": -0.1}, "detected_gap_hit_rate"),
-    ({"extension_drop_allowance": 1.5}, "extension_drop_allowance"),
     ({"keep_out_of_view_removals": 1}, "keep_out_of_view_removals"),
 ])
 def test_bad_rules_settings_fail_with_their_name(changes, name):
@@ -504,8 +537,6 @@ def test_image_measured_scene_motion_marks_a_world_fixed_source_as_static():
     static = {int(p): json.loads(e)["static_fraction"]
               for p, e in zip(flags["proposal_id"], flags["evidence"], strict=True)}
     assert static[1] == 1.0 and static[2] == 0.0
-    score = flags.groupby("proposal_id")["score"].max()
-    assert score[1] < score[2]
 
 
 def test_with_images_a_car_creeping_through_the_scene_is_not_taken_for_a_fixed_source():
@@ -537,11 +568,6 @@ def test_with_images_a_car_creeping_through_the_scene_is_not_taken_for_a_fixed_s
     assert all(evidence[p]["static_fraction"] == 1.0 for p in (1, 2, 3, 4))
     assert all(evidence[p]["still_but_travels"] < 0.01 for p in (1, 2, 3))
     assert evidence[4]["still_but_travels"] == pytest.approx(0.2 / config.static_speed, abs=0.01)
-    assert score[4] >= RulesConfig().min_missing_score_images > score[[1, 2, 3]].max()
-    weights = list(config.whole_track_weights_images)
-    weights[WHOLE_TRACK_FEATURES.index("still_but_travels")] = 0.0
-    blind, _ = scan(RulesConfig(min_missing_score=0.0, whole_track_weights_images=tuple(weights)))
-    assert blind[4] < RulesConfig().min_missing_score_images
 
     # The tracker carries one stretch from a fixed source to another 60 px off it: one jump,
     # no travel (a line through all its boxes would read 0.7 px/frame).
@@ -913,36 +939,16 @@ def test_ends_in_view_counts_the_stretch_ends_no_edge_sequence_end_or_ignore_reg
     assert ends == {90: 0.0, 91: 1.0, 92: 0.5, 93: 0.5}
 
 
-def test_a_stretch_that_appears_and_vanishes_in_mid_view_scores_lower():
-    # The same 21-frame stretch, once from the sequence's first frame and once in mid-sequence:
-    # without images, appearing out of nothing in mid-view is what a false source does.
-    gt = pd.concat([track(i, range(1, 61), 50 + 100 * i, 50) for i in (1, 2, 3)])
-    from_the_start = track(90, range(1, 22), 400, 300)
-    mid_sequence = track(91, range(20, 41), 400, 400)
-    proposals = pd.concat([as_proposal(from_the_start, 90), as_proposal(mid_sequence, 91)],
-                          ignore_index=True)
-    flags = find_missing(gt, proposals, None, RulesConfig(min_missing_score=0.0))
-    score = flags.groupby("proposal_id")["score"].first()
-    assert score[90] > score[91]
-    weights = list(RulesConfig().whole_track_weights)
-    weights[WHOLE_TRACK_FEATURES.index("ends_in_view")] = 0.0
-    neutral = RulesConfig(min_missing_score=0.0, whole_track_weights=tuple(weights))
-    score = find_missing(gt, proposals, None, neutral).groupby("proposal_id")["score"].first()
-    assert score[90] == pytest.approx(score[91])
-
-
-def test_a_still_stretch_is_less_suspect_where_the_annotated_vehicles_are_parked():
+def test_a_still_stretch_is_marked_unlike_the_annotated_only_where_they_move():
     from uavdt_refine.proposals import scene_motion_from_steps
 
     still_camera = scene_motion_from_steps(np.ones(62), np.zeros(62))
     still = track(90, range(1, 61), 400, 300, vx=0.0)
     proposals = as_proposal(still, 90)
-    scores, unlike = {}, {}
+    unlike = {}
     for name, speed in (("moving", 2.0), ("parked", 0.0)):
         gt = pd.concat([track(i, range(1, 61), 50 + 100 * i, 50, vx=speed) for i in (1, 2, 3)])
         flags = find_missing(gt, proposals, None, RulesConfig(min_missing_score=0.0),
                              scene=still_camera)
-        scores[name] = flags["score"].iloc[0]
         unlike[name] = json.loads(flags["evidence"].iloc[0])["static_unlike_annotated"]
     assert unlike == {"moving": pytest.approx(1.0), "parked": pytest.approx(0.0)}
-    assert scores["parked"] > scores["moving"]

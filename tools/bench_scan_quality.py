@@ -1,6 +1,6 @@
 """How well the scan finds injected annotation errors: recall, precision, AP and PR curves.
 
-    .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE] [--fit]
+    .venv/bin/python tools/bench_scan_quality.py [--quick] [--work DIR] [--json FILE]
         [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0] [--images-only]
     .venv/bin/python tools/bench_scan_quality.py --families default,fixed-sources,\
         skipped-parked,tiny-noisy,confident-small,synthetic [--split train|test] [--quick]
@@ -17,10 +17,13 @@ uses images). One row per family and flagger, then each flagger's worst family p
 (the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``. The settings were tuned on
 the train split's injection seeds 0-2 and synthetic seeds 0-2, later checked on the train
 split's injection seeds 3-8 and synthetic seeds 20-25 and 32-43 (train side too); the test
-split, whatever the injection seed, and synthetic seeds 3-19 and 26-31 are held out. The
-weights were fitted with ``--fit --splits train --injection-seeds 0,1,2``, those for scans
-with images on the 21 train-side synthetic seeds: ``--fit --splits '' --images-only --seeds
-0,1,2,20,...,25,32,...,43``.)
+split, whatever the injection seed, and synthetic seeds 3-19 and 26-31 are held out.)
+
+``--subsets 1,2,4`` (with ``--families``): small datasets, as a user may bring one. Fixed
+draws (``--draws``, seed ``SUBSET_DRAW_SEED``) of that many sequences of each semi-real family
+are each scanned alone, as a dataset of their own, and plainly flagged; one row per family,
+subset size and flagger (mean over the draws, the worst draw in brackets, and how many
+sequences the prior model scored), then the full dataset's rows.
 
 Datasets (built once under --work, reused on later runs):
 
@@ -72,13 +75,7 @@ The scan runs with the score floors at 0, so the whole precision/recall curve is
 default operating point" means the flags scoring at least the default ``min_missing_score`` /
 ``min_removal_score`` (``..._images`` for the scans with images). AP is the area under the box-
 level precision/recall curve with flags ranked by score. Missing and gap stretches are scored by
-the model each scan learns from the sequence under review (``rules.scorer``); ``--fit`` fits
-the prior model's weights (the fallback for sequences with too few annotated tracks) by
-logistic regression on the train datasets only (semi-real train split and the synthetic seeds)
-and prints them, and the gap weights likewise: with images together with the hidden-border
-term (``rules.hidden_border_weight_images``), without images with that term kept at its set
-weight (``rules.hidden_border_weight``: 0, see there). Fit on scans with ``rules.scorer =
-"prior"``: the groups' features are the same, their scores are not.
+the model each scan learns from the dataset under review (``rules.scorer``).
 """
 
 from __future__ import annotations
@@ -98,7 +95,6 @@ import pandas as pd
 from uavdt_refine.flags import read_flags
 from uavdt_refine.formats import read_gt
 from uavdt_refine.rules import (
-    WHOLE_TRACK_FEATURES,
     RulesConfig,
     best_overlap,
     iou_matrix_pairs,
@@ -345,14 +341,17 @@ def curve(scores: np.ndarray, correct: np.ndarray, found_at: np.ndarray) -> dict
     return {"ap": ap, "points": points}
 
 
-def match_parts(root: Path, flags: pd.DataFrame, defaults: RulesConfig, images: bool = False
-                ) -> dict[str, dict]:
+def match_parts(root: Path, flags: pd.DataFrame, defaults: RulesConfig, images: bool = False,
+                sequences: list[str] | None = None) -> dict[str, dict]:
     """Match one scanned dataset's flags against its truth (see the module docstring), per part
     (missing, removal, drift): ``rows`` (the part's flags; excluded ones scored no lower than
     the floor), ``threshold`` (the default floor), ``truth`` and its error ``runs``,
     ``correct`` and ``neutral_hit`` per flag, ``found_at`` per injected box; for missing also
-    ``ignored`` (dropped inside ignore regions), ``found_ignored``, ``detections``, ``codes``."""
+    ``ignored`` (dropped inside ignore regions), ``found_ignored``, ``detections``, ``codes``.
+    ``sequences``: score these sequences alone (a scan of part of the dataset)."""
     injected = read_injected(root / "truth" / "injected.csv")
+    if sequences is not None:
+        injected = injected[injected["sequence"].astype(str).isin(sequences)]
     sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
     codes = {name: index for index, name in enumerate(sequences)}
     in_clean_gt = clean_gt_keys(root, sequences)
@@ -412,12 +411,13 @@ def match_parts(root: Path, flags: pd.DataFrame, defaults: RulesConfig, images: 
     return matched
 
 
-def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False) -> dict:
+def evaluate(root: Path, out: Path, defaults: RulesConfig, images: bool = False,
+             sequences: list[str] | None = None) -> dict:
     """Score one scanned dataset (see the module docstring); ``images``: it was scanned with
-    images (the default score floors differ)."""
+    images (the default score floors differ); ``sequences``: the part of it that was scanned."""
     flags = read_flags(out / "flags.parquet")
     result = {}
-    for name, part in match_parts(root, flags, defaults, images).items():
+    for name, part in match_parts(root, flags, defaults, images, sequences).items():
         rows, threshold, truth, runs = part["rows"], part["threshold"], part["truth"], part["runs"]
         correct, neutral_hit, found_at = part["correct"], part["neutral_hit"], part["found_at"]
         kinds = PART_KINDS[name]
@@ -499,72 +499,6 @@ def scan_config(base: ScanConfig) -> ScanConfig:
         min_missing_score_images=0.0, min_removal_score_images=0.0))
 
 
-GAP_FEATURES = ("bias", "run_hit_rate", "run_mean_score", "log_track_length", "hit_rate_drop")
-HELD_AT_ZERO_WITH_IMAGES = ("ends_in_view", "static_unlike_annotated")
-"""Whole-track features the fit with images leaves at weight 0: the synthetic seeds (the only
-image sets) paint their decoys for whole sequences and almost never park a vehicle, so they
-cannot teach these (see ``RulesConfig.whole_track_weights_images``)."""
-HELD_AT_ZERO_WITHOUT_IMAGES = ("still_but_travels",)
-"""Whole-track features the fit without images leaves at weight 0: the scene motion read off
-the GT under review cannot tell a stretch creeping through the scene from its own drift (see
-``RulesConfig.whole_track_weights``)."""
-
-
-def group_features(root: Path, out: Path, kind: str = "missing") -> pd.DataFrame:
-    """Flag groups with their score features and label (share of correct boxes): unlinked
-    missing stretches (``kind="missing"``, WHOLE_TRACK_FEATURES) or gaps (GAP_FEATURES), and
-    ``hidden_border`` (0 or 1: the gap's logit carries ``hidden_border_weight*`` besides its
-    fitted features)."""
-    flags = read_flags(out / "flags.parquet")
-    injected = read_injected(root / "truth" / "injected.csv")
-    sequences = sorted(set(injected["sequence"].astype(str)) | set(flags["sequence"].astype(str)))
-    codes = {name: index for index, name in enumerate(sequences)}
-    if kind == "missing":
-        rows = flags[(flags["kind"] == "missing") & (flags["gt_id"] == -1)].reset_index(drop=True)
-    else:
-        rows = flags[flags["kind"] == "gap"].reset_index(drop=True)
-    removed = injected[injected["kind"].isin(TO_ADD_KINDS)].reset_index(drop=True)
-    correct, _, _ = match_additions(rows, removed, neutral_boxes(root, sequences), codes)
-    rows["correct"] = correct
-    first = rows.groupby("group").head(1)
-    evidence = pd.DataFrame([json.loads(e) for e in first["evidence"]], index=first.index)
-    if kind == "missing":
-        names = WHOLE_TRACK_FEATURES
-        table = pd.DataFrame({name: evidence[name] for name in names if name in evidence})
-        table["mean_score"] = evidence["run_mean_score"]
-    else:
-        names = GAP_FEATURES
-        table = evidence[["run_hit_rate", "run_mean_score"]].copy()
-        table["log_track_length"] = np.log10(np.maximum(evidence["track_length"], 1))
-        table["hit_rate_drop"] = np.maximum(evidence["track_hit_rate"]
-                                            - evidence["run_hit_rate"], 0.0)
-    table["bias"] = 1.0
-    table["hidden_border"] = (evidence["hidden_border"].fillna(False).astype(float)
-                              if "hidden_border" in evidence else 0.0)
-    table["label"] = rows.groupby("group")["correct"].mean().reindex(first["group"]).to_numpy()
-    table["boxes"] = rows.groupby("group").size().reindex(first["group"]).to_numpy()
-    return table[[*names, "hidden_border", "label", "boxes"]]
-
-
-def fit_logistic(features: np.ndarray, labels: np.ndarray, weights: np.ndarray,
-                 l2: float = 1e-2, iterations: int = 50,
-                 offset: np.ndarray | float = 0.0) -> np.ndarray:
-    """Weighted logistic regression by Newton's method (IRLS), small ridge on all but the bias;
-    ``offset``: a fixed part of each row's logit (a term the rules add with a set weight)."""
-    beta = np.zeros(features.shape[1])
-    ridge = np.full(features.shape[1], l2)
-    ridge[0] = 0.0
-    for _ in range(iterations):
-        p = 1.0 / (1.0 + np.exp(-(features @ beta + offset)))
-        gradient = features.T @ (weights * (p - labels)) + ridge * beta
-        hessian = (features * (weights * p * (1 - p))[:, None]).T @ features + np.diag(ridge)
-        step = np.linalg.solve(hessian + 1e-9 * np.eye(len(beta)), gradient)
-        beta -= step
-        if np.abs(step).max() < 1e-8:
-            break
-    return beta
-
-
 def seed_list(text: str) -> tuple[int, ...]:
     """Comma-separated seeds ('' for none)."""
     return tuple(int(value) for value in text.split(",") if value)
@@ -627,14 +561,16 @@ FAMILY_COLUMNS = (("missing", "recall"), ("missing", "precision"), ("missing", "
                   ("removal", "recall"), ("removal", "precision"), ("removal", "ap"))
 
 
-def scan_once(args: argparse.Namespace, defaults, name: str, root: Path, images: bool
+def scan_once(args: argparse.Namespace, defaults, name: str, root: Path, images: bool,
+              sequences: list[str] | None = None, label: str = ""
               ) -> tuple[Path, dict, float]:
-    """Scan ``root`` into the bench's output folder: (the folder, the summary, seconds). Failed
-    sequences are named on stderr; the caller stops then, since figures over the sequences that
-    did not fail would look like a quality drop."""
-    out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
+    """Scan ``root`` (``sequences`` of it; None: all) into the bench's output folder (named
+    with ``label``): (the folder, the summary, seconds). Failed sequences are named on stderr;
+    the caller stops then, since figures over the sequences that did not fail would look like
+    a quality drop."""
+    out = args.work / "out" / f"{root.name}{'_images' if images else ''}{label}"
     started = time.perf_counter()
-    summary = run_scan(root, out, use_images=images, jobs=args.jobs,
+    summary = run_scan(root, out, sequences=sequences, use_images=images, jobs=args.jobs,
                        config=scan_config(defaults), progress=False, report=False)
     seconds = time.perf_counter() - started
     for sequence, error in summary["failed"].items():
@@ -651,6 +587,7 @@ def run_families(args: argparse.Namespace) -> int:
 
     defaults = ScanConfig()
     results: dict[str, dict] = {}
+    subsets: dict[str, dict] = {}
     for family in args.families:
         root, images, build_seconds = family_root(args.work, family, args.split, args.quick,
                                                   args.gt)
@@ -668,6 +605,8 @@ def run_families(args: argparse.Namespace) -> int:
             results.setdefault(flagger, {})[family] = figures
         print(f"{family}: built in {build_seconds:.1f} s (0 if reused), scan {scan_seconds:.1f} s,"
               f" plain flagger {plain_seconds:.1f} s", file=sys.stderr)
+        if args.subsets and family != "synthetic":
+            subsets[family] = subset_figures(args, defaults, root, summary["sequences"])
     print(f"\n{args.split} split{' (quick)' if args.quick else ''}; additions = missing + gap "
           "+ excluded; recall / precision / AP at the scan's default operating point\n")
     header = ("| family | flagger | add. R | add. P | add. AP | add. boxes | rem. R | rem. P | "
@@ -701,10 +640,91 @@ def run_families(args: argparse.Namespace) -> int:
                 if kind in by_kind:
                     print(f"{family}, {flagger}: recall of the {kind} boxes alone "
                           f"{by_kind[kind]:.3f}")
+    if subsets:
+        print_subsets(subsets, results)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2) + "\n")
+        args.json.write_text(json.dumps({**results, "subsets": subsets} if subsets else results,
+                                        indent=2) + "\n")
     return 0
+
+
+SUBSET_DRAW_SEED = 23
+"""Seed of the subsets' draws (``--subsets``): the same sequences on every run."""
+
+
+def subset_draws(sequences: list[str], size: int, draws: int) -> list[list[str]]:
+    """``draws`` fixed draws of ``size`` of ``sequences`` (sorted), distinct where the dataset
+    holds enough sequences for that."""
+    rng = np.random.default_rng(SUBSET_DRAW_SEED + 1000 * size)
+    names = sorted(sequences)
+    chosen: list[list[str]] = []
+    for _ in range(50 * draws):
+        draw = sorted(rng.choice(names, size=min(size, len(names)), replace=False).tolist())
+        if draw not in chosen:
+            chosen.append(draw)
+        if len(chosen) == draws:
+            break
+    return chosen
+
+
+def subset_figures(args: argparse.Namespace, defaults: ScanConfig, root: Path,
+                   sequences: list[str]) -> dict:
+    """Scan and plainly flag fixed draws of ``args.subsets`` sequences of ``root`` (a small
+    dataset as a user may bring one), each scanned on its own as a dataset: per subset size
+    and flagger, the figures of each draw (``evaluate`` over the draw's sequences)."""
+    from plain_flagger import plain_flags
+
+    from uavdt_refine.flags import write_flags
+
+    figures: dict = {}
+    for size in args.subsets:
+        for index, draw in enumerate(subset_draws(sequences, size, args.draws)):
+            label = f"_sub{size}_d{index}"
+            out, summary, _ = scan_once(args, defaults, f"{root.name}{label}", root, False,
+                                        draw, label)
+            if summary["failed"]:
+                raise SystemExit(1)
+            plain_out = args.work / "out" / f"{root.name}{label}_plain"
+            write_flags(plain_flags(root, sequences=draw), plain_out)
+            for flagger, folder in (("scan", out), ("plain flagger", plain_out)):
+                result = evaluate(root, folder, defaults.rules, False, draw)
+                figures.setdefault(str(size), {}).setdefault(flagger, []).append(
+                    {"sequences": draw, **{part: {key: result[part][key] for key in (
+                        "recall", "precision", "ap", "injected_boxes")}
+                        for part in ("missing", "removal")},
+                     "scorer": summary["scorer"] if flagger == "scan" else None})
+    return figures
+
+
+def print_subsets(subsets: dict, results: dict) -> None:
+    """Per family and subset size: additions and removals recall / precision / AP, the mean
+    over the draws and the worst draw, then the full dataset's rows."""
+    print("\nsmall datasets: fixed draws of n sequences, each scanned alone; mean over draws "
+          "(worst draw)\n")
+    header = ("| family | n | flagger | add. R | add. P | add. AP | rem. R | rem. P | rem. AP "
+              "| prior-scored seqs |")
+    print(header)
+    print("|" + " --- |" * (header.count("|") - 1))
+
+    def cell(values: list[float]) -> str:
+        values = [value for value in values if value == value]
+        return f"{np.mean(values):.3f} ({min(values):.3f})" if values else "-"
+
+    for family, by_size in subsets.items():
+        for size, by_flagger in by_size.items():
+            for flagger, draws in by_flagger.items():
+                parts = [cell([draw[part][measure] for draw in draws])
+                         for part in ("missing", "removal")
+                         for measure in ("recall", "precision", "ap")]
+                prior = ("-" if flagger != "scan" else
+                         str(sum(len(draw["scorer"].get("prior", [])) for draw in draws)))
+                print(f"| {family} | {size} | {flagger} | {' | '.join(parts)} | {prior} |")
+        for flagger, by_family in results.items():
+            figures = by_family[family]
+            parts = [f"{figures[part][measure]:.3f}" for part in ("missing", "removal")
+                     for measure in ("recall", "precision", "ap")]
+            print(f"| {family} | all | {flagger} | {' | '.join(parts)} | |")
 
 
 def family_list(text: str) -> tuple[str, ...]:
@@ -726,8 +746,6 @@ def main(argv: list[str] | None = None) -> int:
                         help="real UAVDT GT folder for the semi-real sets")
     parser.add_argument("--jobs", type=int, default=2, help="scan worker processes")
     parser.add_argument("--json", type=Path, help="also write all figures to this JSON file")
-    parser.add_argument("--fit", action="store_true",
-                        help="fit the score weights on the train datasets and print them")
     parser.add_argument("--curves", action="store_true", help="print the full PR curves")
     parser.add_argument("--seeds", type=seed_list,
                         help="synthetic seeds, comma-separated (default 0,1,2; 3 is held out; "
@@ -745,15 +763,19 @@ def main(argv: list[str] | None = None) -> int:
                         f" {', '.join(FAMILY_NAMES)}, synthetic)")
     parser.add_argument("--split", choices=("train", "test"), default="train",
                         help="with --families: the semi-real split (default train)")
+    parser.add_argument("--subsets", type=seed_list, default=(),
+                        help="with --families: also scan fixed draws of this many sequences of "
+                        "each semi-real family, each draw alone (comma-separated, e.g. 1,2,4)")
+    parser.add_argument("--draws", type=int, default=3,
+                        help="with --subsets: draws per subset size (default 3)")
     args = parser.parse_args(argv)
     if args.families:
         return run_families(args)
 
     defaults = ScanConfig()
     results = {}
-    training = []
     splits = tuple(split for split in args.splits if split)
-    for name, split, root, images in prepare(args.work, args.quick, args.gt, args.seeds, splits,
+    for name, _split, root, images in prepare(args.work, args.quick, args.gt, args.seeds, splits,
                                               args.injection_seeds):
         if args.images_only and name.startswith("synthetic") and not images:
             continue
@@ -763,9 +785,6 @@ def main(argv: list[str] | None = None) -> int:
         figures = evaluate(root, out, defaults.rules, images)
         figures["seconds"] = round(seconds, 1)
         results[name] = figures
-        if args.fit and split == "train":
-            training.append((images, name.split()[0], group_features(root, out),
-                             group_features(root, out, "gap")))
         m, r, d = figures["missing"], figures["removal"], figures["drift"]
         print(f"{name:32s} missing R {m['recall']:.3f} P {m['precision']:.3f} AP {m['ap']:.3f} "
               f"({m['injected_boxes']} inj, {m['flags']} flags) | removal R {r['recall']:.3f} "
@@ -806,41 +825,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2) + "\n")
-    if args.fit and training:
-        # Scans with and without images get their own weights (the motion cue differs). Each
-        # family of datasets (semi-real, synthetic) weighs the same in the fit, however many
-        # stretches it has: the weights must serve both.
-        for images in sorted({entry[0] for entry in training}):
-            suffix = "_images" if images else ""
-            for index, (setting, names, what) in enumerate((
-                    ("whole_track_weights", WHOLE_TRACK_FEATURES, "unlinked stretches"),
-                    ("attached_weights", GAP_FEATURES, "gaps")), start=2):
-                # (A fresh index after dropna: the family weights below align on it.)
-                table = pd.concat([entry[index].assign(family=entry[1]) for entry in training
-                                   if entry[0] == images]).dropna(ignore_index=True)
-                # With images the gaps' hidden-border weight is fitted with their weights.
-                extra = ("hidden_border",) if images and what == "gaps" else ()
-                free = [name for name in (*names, *extra)
-                        if name not in (HELD_AT_ZERO_WITH_IMAGES if images
-                                        else HELD_AT_ZERO_WITHOUT_IMAGES)]
-                features = table[free].to_numpy(dtype=np.float64)
-                labels = (table["label"].to_numpy() >= 0.5).astype(np.float64)
-                weights = np.sqrt(table["boxes"].to_numpy(dtype=np.float64))
-                family_total = pd.Series(weights).groupby(table["family"]).transform("sum")
-                weights *= weights.sum() / family_total.to_numpy() / table["family"].nunique()
-                # Without images the hidden-border term has a set weight (rules.RulesConfig).
-                offset = 0.0 if images else (table["hidden_border"].to_numpy(dtype=np.float64)
-                                             * defaults.rules.hidden_border_weight)
-                fitted = dict(zip(free, fit_logistic(features, labels, weights, offset=offset),
-                                  strict=True))
-                beta = [fitted.get(name, 0.0) for name in names]
-                print(f"fitted on {len(table)} {what} ({int(labels.sum())} real), "
-                      f"{'with' if images else 'without'} images:")
-                print(f"{setting}{suffix} = (" + ", ".join(f"{b:.3f}" for b in beta) + ")")
-                for name in extra:
-                    print(f"{name}_weight{suffix} = {fitted[name]:.3f}")
-                for name, value in zip(names, beta, strict=True):
-                    print(f"    {name:20s} {value:+.3f}")
     return 0
 
 

@@ -65,13 +65,6 @@ class RulesConfig:
     offset_rows: int = 5
     """Linked boxes whose proposal-to-GT offset is averaged to place a box to add (1: the
     boundary box alone)."""
-    min_whole_track_length: int = 8
-    """With the prior scorer: an unlinked proposal stretch shorter than this gets
-    ``short_stretch_logit`` (a blip of a few boxes is likelier a false detection the tracker
-    kept for a moment than a vehicle nobody annotated). The learnt scorer reads length as a
-    feature instead."""
-    short_stretch_logit: float = -3.0
-    """Prior factor (logit added) of a short unlinked stretch with the prior scorer."""
     unbacked_stretch_logit: float = -3.0
     """Prior factor (logit added, either scorer) of an unlinked stretch none of whose boxes a
     detection or a template match backs: a stretch of predicted boxes alone is typically the
@@ -85,13 +78,20 @@ class RulesConfig:
     than ``scorer_min_pooled_sequences`` such sequences (and outside the scan: one sequence
     alone) it falls back to ``fitted``; ``fitted`` learns from the sequence under review alone,
     falling back to the prior where it has too little to learn from; ``prior`` always uses the
-    prior model (``whole_track_weights``, ``attached_weights``)."""
+    prior model (:func:`uavdt_refine.rules.missing.prior_logit`: the stretch's support
+    against the stray rate, ``prior_real_share``)."""
     scorer_pooled_folds: int = 5
     """With ``scorer = "pooled"``: cross-fitting folds over the sequences."""
-    scorer_min_pooled_sequences: int = 4
+    scorer_min_pooled_sequences: int = 2
     """With ``scorer = "pooled"``: fewest sequences with enough annotated tracks and positive
     stretches (``scorer_min_gt_tracks``, ``scorer_min_positive_stretches``) for the pooled fit;
-    with fewer, each sequence is scored by its own fit (``fitted``)."""
+    with fewer (one), it is scored by its own fit (``fitted``)."""
+    scorer_min_sequence_folds: int = 4
+    """With ``scorer = "pooled"``: fewest pooled sequences for cross-fitting by sequence (each
+    sequence scored by a model that saw none of its rows); with fewer, the pool is cross-fitted
+    by proposal track (``scorer_folds`` folds over the tracks of all pooled sequences), as a
+    sequence's own fit is: a fold of one of two or three sequences would be fitted on too
+    little."""
     scorer_min_gt_tracks: int = 3
     """Fewest GT tracks a sequence needs for the learnt scorer (else the prior scores it)."""
     scorer_min_positive_stretches: int = 8
@@ -146,6 +146,11 @@ class RulesConfig:
     min_removal_score_images: float = 0.5
     """The same for scans with images (synthetic train seeds 0-2, with the former removal rule:
     recall 0.953-0.976 at precision 0.953-0.979; seed 0 now 0.959 at 0.974)."""
+    prior_real_share: float = 0.2
+    """The prior model (``scorer``; :func:`uavdt_refine.rules.missing.prior_logit`): the share
+    of candidate stretches taken to be real objects before their support is weighed. Set by
+    hand, not measured: most stretches a tracker forms that no annotation explains are false
+    sources and blips, so a stretch must earn odds of 4:1 from its support to reach 0.5."""
     prior_miss_rate: float = 0.3
     """Prior for the detector's per-frame miss rate inside tracks (blended with the sequence's)."""
     prior_miss_persistence: float = 0.7
@@ -159,58 +164,6 @@ class RulesConfig:
     hidden_miss_probability: float = 0.9
     """Least miss probability of a box whose whole-file attributes mark it occluded or partly
     out of view (the annotators judged it hidden, so a detector miss there says little)."""
-    whole_track_weights: tuple[float, ...] = (0.976, 0.412, 16.362, -16.092, 2.573, 8.956, 0.470,
-                                              2.181, -0.259, -25.554, 0.0)
-    """The prior scorer (``scorer``; a sequence too small to learn from): logistic weights
-    scoring a proposal stretch linked to no GT track (a whole missing track, or a persistent
-    false detection that looks like one), over ``WHOLE_TRACK_FEATURES``:
-    bias, log10(length), moves-with-the-scene fraction, |score - expected score for its size|,
-    hit rate - expected recall for its size, log(jitter / annotated objects' jitter), size
-    outlier (|log area ratio| to the GT median), mean detection score, share of its two ends
-    in mid-view (``end_in_view_margin``), and the moves-with-the-scene fraction times the share
-    of the annotated vehicles' steps that do not (a still stretch is only unlike the annotated
-    vehicles where they are rarely parked), and the moves-with-the-scene fraction times how fast
-    the stretch creeps through the scene over its length (:func:`_scene_travel`, up to
-    ``static_speed`` px/frame: a slow vehicle whose short steps keep still). The expectations
-    come from the GT and the detections that match it in the same sequence: a false source
-    does not look to the detector like the annotated vehicles do. Fitted
-    (``tools/bench_scan_quality.py --fit --splits train --injection-seeds 0,1,2``) on the
-    semi-real train split's three draws and the synthetic train seeds scanned without images,
-    the two families weighing the same, before the last feature existed: without images its
-    weight is 0 (the fit holds it there), as the scene motion read off the GT under review
-    cannot tell a creep from its own drift."""
-    whole_track_weights_images: tuple[float, ...] = (-0.899, 3.695, -14.784, -19.099, 7.781,
-                                                     3.188, -1.954, 3.833, 0.0, 0.0, 14.830)
-    """The same weights for scans with images, where moving with the scene is measured from the
-    frames (camera-motion estimate) rather than read off the GT under review, so it is a far
-    stronger cue: a false source fixed in the world keeps still in the stabilised frame, and a
-    vehicle creeping along a slow lane still travels through it (``still_but_travels``).
-    Fitted on the 21 synthetic train-side seeds scanned with images (0-2, 20-25, 32-43),
-    holding ``ends_in_view`` and ``static_unlike_annotated`` at 0: the synthetic decoys are
-    painted for whole sequences and the synthetic vehicles are almost never parked, so those
-    seeds cannot teach either (fitted there, ``ends_in_view`` came out +1.5, against physical
-    sense). The creep feature and this refit together: missing target met on 20 of the 21
-    seeds (15 before; dropped slow-lane cars found, e.g. seed 43 recall 0.918 -> 0.990). Of the
-    boxes of real unlinked stretches there, the weights before keep 0.982 over the floor with
-    726 false boxes, these 0.995 with 324. They were fitted on an earlier form of the creep
-    feature (a line through all the boxes, which reads a stretch carried from one false source
-    to another as travel); refitted on the present form the fit went to far larger weights
-    (``static_fraction`` -23.9, ``still_but_travels`` +34.2) and kept 0.999 for 497 false
-    boxes, so these stay."""
-    attached_weights: tuple[float, ...] = (-4.692, 5.658, 0.061, 1.679, 0.534)
-    """The prior scorer's logistic weights for a gap (a hole inside a GT track that the
-    proposal bridges): bias,
-    hit rate in the stretch, mean detection score in it, log10(proposal length), and the drop
-    of the hit rate in the stretch below the proposal's hit rate elsewhere (a hole the tracker
-    bridges over an occlusion, which the annotation leaves out, is detected far less often than
-    the rest of the track; a box the annotators forgot is not)."""
-    attached_weights_images: tuple[float, ...] = (3.180, 1.795, 0.336, 0.503, -2.493)
-    """The same for scans with images, fitted on the synthetic train seeds scanned with images
-    (0-2, 20-25) together with ``hidden_border_weight_images``: there the tracker bridges
-    occlusions that the annotation leaves out, and nearly all of those holes border a box
-    annotated as largely occluded, so a hole that does not is very likely boxes forgotten, even
-    with no detection in it (the bias), while the drop of the hole's hit rate below the track's
-    still tells the rest."""
     hidden_border_weight: float = 0.0
     """Without images: logit added to a gap whose GT track's box on either side of the hole is
     marked largely occluded in the whole file (UAVDT occlusion level 2, :func:`hidden_border`):
@@ -224,27 +177,10 @@ class RulesConfig:
     """The same with images (either gap rule: a bridged hole or a followed one, before the
     appearance cues), where the appearance of a small, partly hidden object is too noisy to tell
     hidden from forgotten. On the synthetic train seeds (0-2, 20-25, scanned with images) 391 of
-    the 402 false gap groups have such a neighbour, and 25 of the 1,406 real ones. Fitted with
-    ``attached_weights_images`` (``tools/bench_scan_quality.py --fit``). A hand-set -3 on top of
-    the gap weights fitted without the term lifted missing precision by 0.007-0.045 at floor 0.3
-    and let the floor down to 0.25 (``min_missing_score_images``); fitting the two together
-    then found 0.000-0.012 more of the dropped boxes on eight of the nine seeds (0.014 fewer on
-    seed 23: one 23-box hole by a large occlusion fell from 0.31 to 0.23), at precision -0.001
-    to +0.008 and a higher AP on all nine."""
-    extension_bonus: float = 1.0
-    """Added to the whole-track logit of a stretch that continues a GT track past its end."""
-    extension_drop_weight: float = 4.0
-    """Logit taken off a stretch continuing a GT track per unit by which its detection hit rate
-    falls below its proposal's elsewhere, beyond ``extension_drop_allowance``. A tracker that
-    switched from the annotated vehicle onto background or a false source coasts on boxes the
-    detector rarely backs, while the same proposal was well detected on the vehicle; a real
-    continuation (even onto an unannotated vehicle, which looks unlike the GT track, so
-    appearance cannot tell) is detected about as often as the track. On the synthetic train
-    seeds with images it removes most false extensions (seed 0 extension precision) at no
-    recall cost; without images and on semi-real train it changes next to nothing."""
-    extension_drop_allowance: float = 0.2
-    """How far an extension's hit rate may fall below its proposal's before it costs score (a
-    few misses at a track's end are the detector losing a small object, not a switch)."""
+    the 402 false gap groups have such a neighbour, and 25 of the 1,406 real ones. Fitted there
+    (with the generator-fitted gap weights of the former prior model, since removed): the one
+    weight fitted on a generator that the missing rule still applies, to every scorer, with
+    images only."""
     static_speed: float = 0.3
     """A stretch whose motion differs from the scene's by less than this many pixels per frame
     (over 5-frame steps) moves with the scene."""
@@ -399,7 +335,6 @@ class RulesConfig:
                      "prior_miss_persistence",
                      "prior_end_error", "prior_spurious",
                      "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
-                     "extension_drop_allowance",
                      "scaled_image_pivot_removal", "surroundings_pivot_removal", "drift_iou",
                      "drift_agree_iou",
                      "drift_min_hit_rate",
@@ -421,6 +356,9 @@ class RulesConfig:
                              f"{self.stray_displacement!r}")
         if self.prior_miss_persistence >= 1.0:
             raise ValueError("rules setting prior_miss_persistence must be below 1")
+        if not 0.0 < self.prior_real_share < 1.0:
+            raise ValueError("rules setting prior_real_share must lie in (0, 1), got "
+                             f"{self.prior_real_share!r}")
         for name in ("support_window", "min_support_boxes", "offset_rows",
                      "duplicate_min_frames"):
             value = getattr(self, name)
@@ -434,7 +372,8 @@ class RulesConfig:
         for name in ("scorer_min_gt_tracks", "scorer_min_positive_stretches",
                      "scorer_min_candidate_stretches",
                      "scorer_max_positive_stretches", "scorer_folds", "scorer_random_state",
-                     "scorer_pooled_folds", "scorer_min_pooled_sequences"):
+                     "scorer_pooled_folds", "scorer_min_pooled_sequences",
+                     "scorer_min_sequence_folds"):
             value = getattr(self, name)
             least = 2 if name in ("scorer_folds", "scorer_pooled_folds") else 0
             if not isinstance(value, int) or value < least:
@@ -443,9 +382,6 @@ class RulesConfig:
         if not self.scorer_regularisation > 0:
             raise ValueError("rules setting scorer_regularisation must be > 0, got "
                              f"{self.scorer_regularisation!r}")
-        if not isinstance(self.min_whole_track_length, int) or self.min_whole_track_length < 1:
-            raise ValueError("rules setting min_whole_track_length must be an integer >= 1, "
-                             f"got {self.min_whole_track_length!r}")
         if self.prior_weight < 0 or self.static_speed < 0:
             raise ValueError("rules settings prior_weight and static_speed must be >= 0")
         if not isinstance(self.detected_gap_hit_rate, int | float) or (
@@ -458,19 +394,6 @@ class RulesConfig:
         if self.end_in_view_margin < 0 or self.end_in_view_frames < 0:
             raise ValueError("rules settings end_in_view_margin and end_in_view_frames must be "
                              ">= 0")
-        if not isinstance(self.extension_drop_weight, int | float) or (
-                self.extension_drop_weight < 0):
-            raise ValueError("rules setting extension_drop_weight must be a number >= 0, got "
-                             f"{self.extension_drop_weight!r}")
-        if len(self.whole_track_weights) != len(WHOLE_TRACK_FEATURES):
-            raise ValueError(f"rules setting whole_track_weights needs {len(WHOLE_TRACK_FEATURES)} "
-                             f"numbers ({', '.join(WHOLE_TRACK_FEATURES)})")
-        if len(self.whole_track_weights_images) != len(WHOLE_TRACK_FEATURES):
-            raise ValueError("rules setting whole_track_weights_images needs "
-                             f"{len(WHOLE_TRACK_FEATURES)} numbers")
-        if len(self.attached_weights) != 5 or len(self.attached_weights_images) != 5:
-            raise ValueError("rules settings attached_weights and attached_weights_images need "
-                             "5 numbers each")
         if self.image_width < 1 or self.image_height < 1:
             raise ValueError("rules settings image_width and image_height must be >= 1")
         for name in ("drift_min_far", "drift_min_agree_run", "drift_anchor_boxes",

@@ -17,11 +17,12 @@ a real error) is P(real | its features):
   size, appearing or vanishing in mid-view. Cross-fitted over the proposal tracks, so no
   stretch is scored by a model that saw it.
 - **prior** (where a sequence has fewer than ``scorer_min_gt_tracks`` GT tracks or
-  ``scorer_min_positive_stretches`` positive stretches, or ``scorer = "prior"``): gaps a
-  logistic in the stretch's hit rate and scores and how far its hit rate falls below the rest
-  of the proposal's (``attached_weights``), the others a logistic over
-  ``WHOLE_TRACK_FEATURES`` (``whole_track_weights``; both fitted on our generators), a short
-  unlinked stretch lowered by ``short_stretch_logit``.
+  ``scorer_min_positive_stretches`` positive stretches, or ``scorer = "prior"``; no weights
+  fitted anywhere): the log likelihood ratio of the stretch's support, detections and their
+  scores, under "a real object as this detector sees the annotated ones" against "no visible
+  object, only the support a box gets where no object is" (the stray rate of
+  :mod:`uavdt_refine.rules.support`), with the prior share ``prior_real_share``
+  (:func:`prior_logit`).
 
 Either way, documented prior factors move the logit: an unlinked stretch of the tracker's
 predictions alone (``unbacked_stretch_logit``), a gap beside a box the annotators marked
@@ -57,6 +58,7 @@ from uavdt_refine.rules.features import (
 from uavdt_refine.rules.pu_scorer import cross_fitted_probabilities
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
 from uavdt_refine.rules.scoring import sigmoid
+from uavdt_refine.rules.support import stray_support_rate
 
 
 def _boundary_offsets(track: np.ndarray, linked: np.ndarray, offsets: np.ndarray,
@@ -243,7 +245,6 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     extension = (link_id >= 0) & ~is_gap
     unlinked = link_id < 0
     unbacked = unlinked & (stats.backed_fraction == 0)
-    short = unlinked & (run_length < config.min_whole_track_length)
 
     positive_run, positive_rows = _positive_stretches(track, attached_id, linked, run_length,
                                                       config)
@@ -281,8 +282,22 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
         clipped = np.clip(probability, 1e-4, 1 - 1e-4)
         run_logit = np.log(clipped / (1 - clipped))
     else:
-        run_logit = _prior_logit(config, images_used, stats, features, is_gap, extension)
-        run_logit = run_logit + np.where(short, config.short_stretch_logit, 0.0)
+        gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+        no_detections = props.iloc[:0]
+        _, stray_rate, _ = stray_support_rate(
+            gt_sorted, detections if detections is not None else no_detections, props, config,
+            also_annotated)
+        evidence = ScoreEvidence.of(gt, detections, config)
+        # Per proposal track, the bins of its detected rows on no annotated box.
+        bins = len(evidence.overall)
+        nothing = detected & (iou <= 0.0)
+        track_index = track - track.min()
+        own = np.zeros((int(track_index.max()) + 1, bins))
+        np.add.at(own, (track_index[nothing], ScoreEvidence.bin_of(det_score[nothing], bins)),
+                  1.0)
+        row_score_ratio = evidence.log_ratio(det_score[rows], own[track_index[rows]])
+        run_logit = prior_logit(config, stats, run, detected[rows], row_score_ratio, unlinked,
+                                profile, stray_rate)
     # Documented prior factors, whichever model scored the stretch: an unlinked stretch of the
     # tracker's predictions alone, and a gap beside a box the annotators marked hidden.
     run_offset = np.where(unbacked, config.unbacked_stretch_logit, 0.0) + hidden_logit
@@ -611,29 +626,100 @@ def _choose_scorer(config: RulesConfig, gt_ids: np.ndarray, positives: int,
     return report
 
 
-def _prior_logit(config: RulesConfig, images_used: bool, stats: StretchStats,
-                 features: np.ndarray, is_gap: np.ndarray, extension: np.ndarray) -> np.ndarray:
-    """The prior model's logit per stretch: gaps by ``attached_weights`` (hit rate, mean score,
-    proposal length, hit-rate drop), the rest by ``whole_track_weights`` over
-    ``WHOLE_TRACK_FEATURES``, a continuation of a GT track with ``extension_bonus`` less
-    ``extension_drop_weight`` per unit of hit-rate drop beyond ``extension_drop_allowance``
-    (the ``_images`` variants with images)."""
-    weights = np.asarray(config.attached_weights_images if images_used
-                         else config.attached_weights)
-    attached_logit = (weights[0] + weights[1] * stats.hit_rate + weights[2] * stats.mean_score
-                      + weights[3] * np.log10(np.maximum(stats.track_length, 1))
-                      + weights[4] * stats.hit_rate_drop)
-    whole_logit = features @ np.asarray(config.whole_track_weights_images if images_used
-                                        else config.whole_track_weights)
-    # A hole both sides of which the tracker ties to one GT track is very likely a real gap;
-    # a stretch continuing a GT track on one side only must also look like a real object (a
-    # tracker can drift from a vehicle onto a false source), so it gets the whole-track score
-    # with a bonus for the continuation, less where the detector backs it far less often than
-    # its proposal elsewhere (the tracker coasting on something else after the object ended).
-    extension_drop = np.maximum(stats.hit_rate_drop - config.extension_drop_allowance, 0.0)
-    extension_logit = config.extension_bonus - config.extension_drop_weight * extension_drop
-    return np.where(is_gap, attached_logit,
-                    whole_logit + np.where(extension, extension_logit, 0.0))
+TRACKER_CONFIRM_HITS = 2
+"""Detections SFTrack needs to confirm a track (:mod:`sftrack.track_table`): an unlinked
+stretch has them because the tracker made it, so they are no evidence of an object."""
+
+
+def prior_logit(config: RulesConfig, stats: StretchStats, run: np.ndarray,
+                rows_detected: np.ndarray, rows_score_ratio: np.ndarray, unlinked: np.ndarray,
+                profile: DetectorProfile, stray_rate: float) -> np.ndarray:
+    """The prior model's logit per stretch (``run``: per candidate row its stretch), learnt
+    from nothing but what the scan measures on the sequence itself, no annotation errors
+    labelled anywhere: the log odds ``prior_real_share`` plus the log likelihood ratio of the
+    stretch's support under two hypotheses,
+
+    - *a real object as this detector sees the annotated ones*: each row detected with the
+      detector's recall on annotated objects of the stretch's size
+      (:meth:`DetectorProfile.expected_recall`), a detection's score as likely as among the
+      detections on annotated boxes;
+    - *no visible object* (a false source, the tracker coasting, or an object hidden behind
+      something): each row supported with the stray support rate
+      (:func:`uavdt_refine.rules.support.stray_support_rate`: how often a box where no object
+      is gets a detection on this sequence's own ground), a score as likely as among the
+      detections that overlap no annotated box;
+
+    (``rows_score_ratio``: per row the log ratio of its detection's score under the two,
+    :class:`ScoreEvidence`). Misses and scores come in bursts, so the rows are not
+    independent: the log ratio counts as (1 - r) / (1 + r) of its sum, the effective share of
+    independent rows of a chain with lag-one correlation r = ``prior_miss_persistence``. An
+    unlinked stretch's first ``TRACKER_CONFIRM_HITS`` detections are what made the tracker
+    start it, no evidence that an object is there: they are left out. Every kind of stretch
+    (gap, extension, whole track) is judged alike."""
+    recall = np.clip(profile.expected_recall(stats.size), stray_rate + 0.01, 0.99)
+    hit_ratio = np.log(recall / stray_rate)
+    miss_ratio = np.log((1 - recall) / (1 - stray_rate))
+    count = len(stats.length)
+    hits = np.bincount(run, rows_detected, minlength=count).astype(np.float64)
+    misses = stats.length - hits
+    score_sum = np.bincount(run, np.where(rows_detected, rows_score_ratio, 0.0), minlength=count)
+    confirming = np.where(unlinked, np.minimum(hits, TRACKER_CONFIRM_HITS), 0.0)
+    evidence = ((hits - confirming) * (hit_ratio + score_sum / np.maximum(hits, 1))
+                + misses * miss_ratio)
+    persistence = config.prior_miss_persistence
+    share = config.prior_real_share
+    return np.log(share / (1 - share)) + evidence * (1 - persistence) / (1 + persistence)
+
+
+@dataclass(frozen=True)
+class ScoreEvidence:
+    """How likely a detection score is on an annotated object against on nothing, measured on
+    one sequence's detections (:meth:`of`): a detection is on an annotated box where it
+    overlaps one by ``support_iou``, on nothing where it overlaps none at all; scores in
+    ``bins`` equal bins of [0, 1], each side's counts smoothed towards all detections' by
+    ``prior_weight`` detections (a side with few detections says little)."""
+
+    on_object: np.ndarray
+    on_nothing: np.ndarray
+    overall: np.ndarray
+    weight: float
+
+    @staticmethod
+    def bin_of(score: np.ndarray, bins: int) -> np.ndarray:
+        return np.clip((np.asarray(score, dtype=np.float64) * bins).astype(np.int64), 0,
+                       bins - 1)
+
+    @classmethod
+    def of(cls, gt: pd.DataFrame, detections: pd.DataFrame | None, config: RulesConfig,
+           bins: int = 10) -> ScoreEvidence:
+        if detections is None or len(detections) == 0 or len(gt) == 0:
+            empty = np.zeros(bins)
+            return cls(empty, empty, np.full(bins, 1.0 / bins), config.prior_weight)
+        scores = detections["score"].to_numpy(dtype=np.float64)
+        overlap, _ = best_overlap(detections["frame"].to_numpy(dtype=np.int64),
+                                  boxes_of(detections), gt["frame"].to_numpy(dtype=np.int64),
+                                  boxes_of(gt))
+        which = cls.bin_of(scores, bins)
+        return cls(np.bincount(which[overlap >= config.support_iou], minlength=bins),
+                   np.bincount(which[overlap <= 0.0], minlength=bins),
+                   np.bincount(which, minlength=bins) / len(scores), config.prior_weight)
+
+    def log_ratio(self, score: np.ndarray, own_nothing: np.ndarray | None = None) -> np.ndarray:
+        """Per score: log P(score | on an object) / P(score | on nothing). ``own_nothing``:
+        per score, the on-nothing counts (bins) of the detections of its own stretch's
+        proposal, left out (an unannotated object's own detections are on nothing and must not
+        make its scores look like stray ones). 0 where either side has no detection."""
+        which = self.bin_of(score, len(self.overall))
+        if self.on_object.sum() == 0 or self.on_nothing.sum() == 0:
+            return np.zeros(len(which))
+        nothing = np.broadcast_to(self.on_nothing, (len(which), len(self.overall)))
+        if own_nothing is not None:
+            nothing = np.maximum(nothing - own_nothing, 0)
+        smooth = self.weight * self.overall
+        p_object = (self.on_object[which] + smooth[which]) / (self.on_object.sum() + self.weight)
+        rows = np.arange(len(which))
+        p_nothing = (nothing[rows, which] + smooth[which]) / (nothing.sum(axis=1) + self.weight)
+        return np.log(np.maximum(p_object, 1e-9) / np.maximum(p_nothing, 1e-9))
 
 
 def _gt_coverage(pairs: BoxPairs, gt_row: np.ndarray, boxes: np.ndarray, config: RulesConfig
