@@ -186,7 +186,7 @@ def test_two_scans_give_identical_flags(tmp_path: Path):
     root = make_busy_root(tmp_path)
     first = run_scan(root, tmp_path / "a", progress=False, report=False, jobs=2)
     second = run_scan(root, tmp_path / "b", progress=False, report=False)
-    assert first["scorer"]["fitted"] == ["S0001", "S0002"]
+    assert first["scorer"]["pooled"] == ["S0001", "S0002"]
     pd.testing.assert_frame_equal(read_flags(tmp_path / "a" / "flags.parquet"),
                                   read_flags(tmp_path / "b" / "flags.parquet"))
     assert first["per_sequence"]["S0001"]["scorer"] == second["per_sequence"]["S0001"]["scorer"]
@@ -227,12 +227,45 @@ def test_a_pooled_sequence_is_scored_by_models_that_never_saw_its_candidates():
         np.testing.assert_array_equal(first, second)
 
 
-def test_too_few_sequences_keep_their_own_fit_in_summary_json(tmp_path: Path):
+def test_a_pool_of_two_sequences_is_cross_fitted_by_proposal_track():
+    from uavdt_refine.rules.pu_scorer import pooled_probabilities
+
+    positives, candidates = pooled_tables(sequences=2)
+    weights = lambda blocks: [np.ones(len(b)) for b in blocks]  # noqa: E731
+    # Rows in groups of 8 per "proposal track".
+    groups = lambda blocks: [np.arange(len(b)) // 8 for b in blocks]  # noqa: E731
+    before, fit = pooled_probabilities(positives, candidates, weights(positives),
+                                       weights(candidates), 4, 1.0, 0, groups(positives),
+                                       groups(candidates))
+    assert fit.by == "proposal track" and fit.folds == 4 and fit.fold == (-1, -1)
+    assert before[0][:40].min() > before[0][40:].max()
+    # More candidates on track 6 of sequence 0 (rows 48-55), like its false ones: that track's
+    # scores do not move (no model scoring it saw it), some other track's do.
+    changed = list(candidates)
+    extra = candidates[0][48:56]
+    changed[0] = np.vstack([candidates[0], extra, extra])
+    changed_groups = groups(candidates)
+    changed_groups[0] = np.r_[changed_groups[0], np.full(16, 6)]
+    after, _ = pooled_probabilities(positives, changed, weights(positives), weights(changed), 4,
+                                    1.0, 0, groups(positives), changed_groups)
+    np.testing.assert_array_equal(after[0][48:56], before[0][48:56])
+    assert not np.array_equal(after[1], before[1])
+
+
+def test_two_sequences_pool_by_track_and_one_keeps_its_own_fit_in_summary_json(tmp_path: Path):
     root = make_busy_root(tmp_path)
     summary = run_scan(root, tmp_path / "out", progress=False, report=False)
-    assert summary["scorer"]["fitted"] == ["S0001", "S0002"] and summary["scorer"]["pooled"] == []
+    assert summary["scorer"]["pooled"] == ["S0001", "S0002"] and summary["scorer"]["fitted"] == []
     pool = summary["scorer"]["pooled_fit"]["without_images"]
-    assert pool["pooled"] is False and "(< 4)" in pool["reason"]
+    assert pool["pooled"] and pool["cross_fitted_by"] == "proposal track"
+    stats = summary["per_sequence"]["S0001"]["scorer"]
+    assert stats["cross_fitted_by"] == "proposal track" and len(stats["c"]) == pool["folds"]
+    flags = read_flags(tmp_path / "out" / "flags.parquet")
+    missing = flags[flags["kind"].isin(["missing", "gap"])]
+    assert len(missing) and missing["evidence"].str.contains('"scorer":"pooled"').all()
+    alone = run_scan(root, tmp_path / "alone", sequences=["S0001"], progress=False,
+                     report=False)
+    assert alone["scorer"]["fitted"] == ["S0001"] and alone["scorer"]["pooled"] == []
 
 
 def test_a_pooled_scan_is_cross_fitted_by_sequence_and_the_same_with_two_workers(
@@ -251,6 +284,7 @@ def test_a_pooled_scan_is_cross_fitted_by_sequence_and_the_same_with_two_workers
     pool = first["scorer"]["pooled_fit"]["without_images"]
     assert first["scorer"]["pooled"] == list(sequences)
     assert pool["pooled"] and pool["folds"] == 2 and pool["sequences_per_fold"] == [2, 2]
+    assert pool["cross_fitted_by"] == "sequence"
     stats = first["per_sequence"]["S0001"]["scorer"]
     assert stats["scorer"] == "pooled" and stats["folds"] == 2
     flags = read_flags(tmp_path / "a" / "flags.parquet")

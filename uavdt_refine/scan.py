@@ -15,9 +15,9 @@ process pool with ``jobs`` workers, so memory is bounded by one sequence per wor
    evidence to the flags. Every candidate is scored, and returned unfloored with the feature
    rows of its missing and gap stretches. Once every sequence is done, the parent scores
    those stretches again with a positive-unlabelled model pooled over the sequences and
-   cross-fitted by sequence (:func:`pooled_scores`, :mod:`uavdt_refine.rules.pu_scorer`);
-   with too few sequences to pool each keeps its own fit, and a sequence with too few
-   annotated tracks the prior model (``summary.json``: ``scorer``, and per sequence; a line on
+   cross-fitted by sequence, by proposal track where two or three sequences pool
+   (:func:`pooled_scores`, :mod:`uavdt_refine.rules.pu_scorer`); a single sequence keeps its
+   own fit, and a sequence with too few annotated tracks the prior model (``summary.json``: ``scorer``, and per sequence; a line on
    stderr). Then the score floors, which alone remove flags (:func:`finish_sequence`;
    ``summary.json`` counts what each removed, ``floored``);
 4. when checking ``SEQ_gt.txt`` and the whole file exists, flags the whole file's boxes that
@@ -445,7 +445,9 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
     and positive stretches, cross-fitted by sequence (``rules.scorer_pooled_folds`` folds:
     a sequence's scores come from the model fitted on the other folds), then finish every
     result (:func:`finish_sequence`). Sequences with and without frames are pooled apart
-    (their features differ). With fewer than ``rules.scorer_min_pooled_sequences`` such
+    (their features differ). A pool of fewer than ``rules.scorer_min_sequence_folds``
+    sequences is cross-fitted by proposal track instead (``rules.scorer_folds`` folds over the
+    tracks of all its sequences). With fewer than ``rules.scorer_min_pooled_sequences`` such
     sequences (or ``rules.scorer`` not ``pooled``) each keeps its own fit's scores. Returns
     what was done per pool, for ``summary.json``."""
     from uavdt_refine.rules.pu_scorer import pooled_probabilities
@@ -469,27 +471,36 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
                             "fit"}
             continue
         stretches = [r.pending.stretches for r in chosen]
+        # Too few sequences to be folds of their own: folds of proposal tracks over the pool.
+        by_track = len(chosen) < rules.scorer_min_sequence_folds
         try:
             probabilities, fit = pooled_probabilities(
                 [s.positive for s in stretches], [s.candidate for s in stretches],
                 [s.positive_weight for s in stretches], [s.candidate_weight for s in stretches],
-                rules.scorer_pooled_folds, rules.scorer_regularisation,
-                rules.scorer_random_state)
+                rules.scorer_folds if by_track else rules.scorer_pooled_folds,
+                rules.scorer_regularisation, rules.scorer_random_state,
+                [s.positive_group for s in stretches] if by_track else None,
+                [s.candidate_group for s in stretches] if by_track else None)
         except ValueError as error:
             report[name] = {"pooled": False, "sequences": len(chosen),
                             "reason": f"{error}: each scored by its own fit"}
             _own_fits(chosen, config)
             continue
-        report[name] = {"pooled": True, "sequences": len(chosen), "folds": fit.folds,
-                        "c": [round(value, 4) for value in fit.c],
-                        "sequences_per_fold": np.bincount(fit.fold, minlength=fit.folds)
-                        .tolist()}
+        report[name] = {"pooled": True, "sequences": len(chosen), "cross_fitted_by": fit.by,
+                        "folds": fit.folds, "c": [round(value, 4) for value in fit.c]}
+        if not by_track:
+            report[name]["sequences_per_fold"] = np.bincount(
+                fit.fold, minlength=fit.folds).tolist()
         for result, probability, fold in zip(chosen, probabilities, fit.fold, strict=True):
             own = result.stats["scorer"]
             scorer = {"scorer": "pooled", "gt_tracks": own["gt_tracks"],
                       "candidate_stretches": own["candidate_stretches"],
-                      "positive_stretches": own["positive_stretches"], "fold": int(fold),
-                      "folds": fit.folds, "c": round(fit.c[fold], 4)}
+                      "positive_stretches": own["positive_stretches"],
+                      "cross_fitted_by": fit.by, "folds": fit.folds}
+            if by_track:
+                scorer["c"] = [round(value, 4) for value in fit.c]
+            else:
+                scorer.update(fold=int(fold), c=round(fit.c[fold], 4))
             finish_sequence(result, config, probability, scorer)
     for result in results:
         finish_sequence(result, config)

@@ -161,24 +161,31 @@ def cross_fitted_probabilities(labelled: np.ndarray, unlabelled: np.ndarray,
 
 @dataclass(frozen=True)
 class PooledFit:
-    """What :func:`pooled_probabilities` did: per sequence its fold, the folds used and each
-    fold's c."""
+    """What :func:`pooled_probabilities` did: what it cross-fitted by (``"sequence"`` or
+    ``"proposal track"``), per sequence its fold (-1 where the folds are of proposal tracks),
+    the folds used and each fold's c."""
 
     fold: tuple[int, ...]
     folds: int
     c: tuple[float, ...]
+    by: str = "sequence"
 
 
 def pooled_probabilities(positives: list[np.ndarray], candidates: list[np.ndarray],
                          positive_weights: list[np.ndarray], candidate_weights: list[np.ndarray],
-                         folds: int = 5, C: float = 1.0, random_state: int = 0
+                         folds: int = 5, C: float = 1.0, random_state: int = 0,
+                         positive_groups: list[np.ndarray] | None = None,
+                         candidate_groups: list[np.ndarray] | None = None
                          ) -> tuple[list[np.ndarray], PooledFit]:
     """P(real | x) of every candidate of every sequence (item i of each list: sequence i's
     feature rows and weights), from one positive-unlabelled fit pooled over the sequences and
-    cross-fitted by sequence (:func:`cross_fitted_probabilities` with the sequence as group):
-    no sequence's candidates are scored by a model that saw any row of that sequence, so a
-    sequence's scores do not depend on its own rows. Needs candidates in at least two
-    sequences (else ``ValueError``)."""
+    cross-fitted (:func:`cross_fitted_probabilities`). By default by sequence: no sequence's
+    candidates are scored by a model that saw any row of that sequence, so a sequence's scores
+    do not depend on its own rows. With ``*_groups`` (per sequence, the proposal track of each
+    row) by proposal track within the pool instead, ``folds`` folds over the (sequence, track)
+    pairs: for a pool of too few sequences to be folds, each stretch is scored by a model that
+    saw the other tracks of every pooled sequence, its own sequence's too, but not its own
+    track. Needs candidates in at least two groups (else ``ValueError``)."""
     width = next((len(block[0]) for block in positives + candidates if len(block)), 0)
 
     def stacked(blocks: list[np.ndarray]) -> np.ndarray:
@@ -187,16 +194,28 @@ def pooled_probabilities(positives: list[np.ndarray], candidates: list[np.ndarra
 
     groups_l = np.repeat(np.arange(len(positives)), [len(block) for block in positives])
     groups_u = np.repeat(np.arange(len(candidates)), [len(block) for block in candidates])
+    by_track = positive_groups is not None and candidate_groups is not None
+    if by_track:
+        # One group per (sequence, proposal track): the track ids, made unique across sequences.
+        span = 1 + max((int(np.max(g)) for g in [*positive_groups, *candidate_groups]
+                        if len(g)), default=0)
+        groups_l = groups_l * span + np.concatenate(
+            [np.asarray(g, np.int64) for g in positive_groups] or [np.zeros(0, np.int64)])
+        groups_u = groups_u * span + np.concatenate(
+            [np.asarray(g, np.int64) for g in candidate_groups] or [np.zeros(0, np.int64)])
     probability, fit = cross_fitted_probabilities(
         stacked(positives), stacked(candidates), groups_l, groups_u, folds, C, random_state,
         np.concatenate([np.asarray(w, np.float64) for w in positive_weights] or [np.zeros(0)]),
         np.concatenate([np.asarray(w, np.float64) for w in candidate_weights] or [np.zeros(0)]))
+    ends = np.cumsum([len(block) for block in candidates])
+    parts = np.split(probability, ends[:-1]) if len(candidates) else []
+    if by_track:
+        return parts, PooledFit(tuple(-1 for _ in positives), fit.folds, fit.c,
+                                "proposal track")
     # Every sequence holds positives, so this deals the groups as the fit did.
     sequence_fold, _, _ = fold_of_groups(np.arange(len(positives)), np.unique(groups_u), folds,
                                          random_state)
-    ends = np.cumsum([len(block) for block in candidates])
-    return (np.split(probability, ends[:-1]) if len(candidates) else [],
-            PooledFit(tuple(int(f) for f in sequence_fold), fit.folds, fit.c))
+    return parts, PooledFit(tuple(int(f) for f in sequence_fold), fit.folds, fit.c)
 
 
 __all__ = ["CrossFit", "ElkanNotoClassifier", "PooledFit", "cross_fitted_probabilities",
