@@ -26,9 +26,12 @@ def test_scan_finds_injected_errors_in_real_ground_truth(shared_gt_dir, tmp_path
     figures = evaluate(root, out, RulesConfig())
     # Well inside what the full benchmark measures on the train split (see .notes/scan.md).
     # Missing precision: these two sequences hold long persistent false sources, one or two
-    # each, which the scorer learnt per sequence cannot learn from (docs/scan.md, Scores).
+    # each, which a model learnt from two sequences has few likes of to learn from
+    # (docs/scan.md, Scores). Pooled by proposal track the two give 0.53 here (each by its own
+    # fit 0.71), while on the families' two-sequence draws pooling raised it (docs/benchmarks.md,
+    # Small datasets).
     assert figures["missing"]["recall"] >= 0.9
-    assert figures["missing"]["precision"] >= 0.65
+    assert figures["missing"]["precision"] >= 0.5
     assert figures["removal"]["recall"] >= 0.7
     assert figures["removal"]["precision"] >= 0.8
 

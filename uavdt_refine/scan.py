@@ -17,9 +17,9 @@ process pool with ``jobs`` workers, so memory is bounded by one sequence per wor
    those stretches again with a positive-unlabelled model pooled over the sequences and
    cross-fitted by sequence, by proposal track where two or three sequences pool
    (:func:`pooled_scores`, :mod:`uavdt_refine.rules.pu_scorer`); a single sequence keeps its
-   own fit, and a sequence with too few annotated tracks the prior model (``summary.json``: ``scorer``, and per sequence; a line on
-   stderr). Then the score floors, which alone remove flags (:func:`finish_sequence`;
-   ``summary.json`` counts what each removed, ``floored``);
+   own fit, and a sequence with too few annotated tracks the prior model (``summary.json``:
+   ``scorer``, and per sequence; a line on stderr). Then the score floors, which alone remove
+   flags (:func:`finish_sequence`; ``summary.json`` counts what each removed, ``floored``);
 4. when checking ``SEQ_gt.txt`` and the whole file exists, flags the whole file's boxes that
    the evaluation file leaves out although they lie in the image (``excluded``,
    :mod:`uavdt_refine.rules.excluded`). They are never flagged ``missing`` as well: they count as
