@@ -351,7 +351,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     excluded_seconds = time.perf_counter() - tracked
     found = find_candidates(gt, detections, proposals, ignore, config.rules, also_annotated,
                             attributes, scene, images_used=images is not None,
-                            defer_fit=defer_fit and not finish and images is None)
+                            defer_fit=defer_fit and not finish and images is None,
+                            image_of=source.read if images is not None else None)
     flags = found.flags
     shifts: dict = {}
     if images is not None:
@@ -361,8 +362,13 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         # first, then apply the floors.
         flags = _with_visible_holes(flags, gt, source, scene, config, ignore, also_annotated,
                                     attributes)
-        # The frames as such, without the camera-motion estimator (the tracker is done).
-        flags = add_appearance_evidence(flags, gt, source.read, config.rules, shifts=shifts)
+        # The frames as such, without the camera-motion estimator (the tracker is done). The
+        # missing rule's rows (first) that the learnt scorer scores have read the frames.
+        learnt = np.zeros(len(flags), dtype=bool)
+        if found.stretches is not None:
+            learnt[:len(found.stretches.row_run)] = True
+        flags = add_appearance_evidence(flags, gt, source.read, config.rules, shifts=shifts,
+                                        learnt=learnt)
     if progress is not None:
         progress(frames, frames)
     finished = time.perf_counter()

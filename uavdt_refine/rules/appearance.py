@@ -1,6 +1,7 @@
 """Image cues of the flags: with images, :func:`add_appearance_evidence` adds the
 colour-histogram similarity of the flagged box to its GT track elsewhere, and moves gap,
-extension (upwards only) and removal scores with it (removal boxes one by one, with the
+extension (upwards only; not those the learnt stretch scorer scores, which reads the frames
+itself) and removal scores with it (removal boxes one by one, with the
 scaled-image similarity as a second cue and, upwards only, the box's likeness to the ground
 beside it as a third; gaps with the template match of the track's grey patch near the box as a
 second cue).
@@ -23,7 +24,8 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
                             image_of: Callable[[int], np.ndarray | None],
                             config: RulesConfig | None = None,
                             max_groups: int = 1000,
-                            shifts: dict | None = None) -> pd.DataFrame:
+                            shifts: dict | None = None,
+                            learnt: np.ndarray | None = None) -> pd.DataFrame:
     """With images: add ``appearance_similarity`` to the evidence of flags tied to a GT track,
     and let it move their score.
 
@@ -42,6 +44,12 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     compare with (a whole spurious track) is judged by its surroundings alone. Gap boxes are
     moved onto the best match of their track's grey patch nearby where it reaches
     ``gap_placement_similarity`` (evidence ``placed_by_template``). Each frame is read once.
+
+    ``learnt``: per row, whether the learnt stretch scorer scores it, which reads the frames
+    itself (:data:`uavdt_refine.rules.features.IMAGE_STRETCH_FEATURES`): such an extension
+    keeps its score and only gains the evidence. A gap's shift stays: its likeness to its own
+    track on both sides of the hole is a cue the scorer's positives do not teach (they are
+    pieces of annotated tracks, alike whatever the hole holds).
 
     The new score is :func:`shifted_scores` of the old one and a logit shift that depends on
     the cues alone; ``shifts``, if given, receives both per row (``"shift"``, ``"judged"``),
@@ -107,9 +115,12 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
         '"mostly_outside_image":true', regex=False).to_numpy()
     shift = np.where(out_of_view & config.keep_out_of_view_removals, np.maximum(shift, 0.0),
                      shift)
-    flags["score"] = shifted_scores(flags["score"].to_numpy(dtype=np.float64), shift, has)
+    # An extension that the learnt scorer scores keeps its score (see ``learnt``).
+    moves = has & ~((kind == "missing") & (np.zeros(len(flags), dtype=bool) if learnt is None
+                                           else np.asarray(learnt, dtype=bool)))
+    flags["score"] = shifted_scores(flags["score"].to_numpy(dtype=np.float64), shift, moves)
     if shifts is not None:
-        shifts.update(shift=np.where(has, shift, 0.0), judged=has)
+        shifts.update(shift=np.where(moves, shift, 0.0), judged=moves)
     text = flags["evidence"].astype(str).to_numpy(dtype=object)
     judged = np.flatnonzero(has)
     template_kind = np.isin(kind, ("gap", "missing"))[judged]
@@ -287,14 +298,15 @@ def surroundings_similarity(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.ndarray | None],
                            scaled_size: int = 64, template_radius: float = 0.3,
-                           surroundings_for: np.ndarray | None = None) -> PairCues:
+                           surroundings_for: np.ndarray | None = None,
+                           match_templates: bool = True) -> PairCues:
     """Per pair (``frame`` + tlwh box against ``ref_frame`` + ``ref_`` box): the colour-histogram
     and the scaled-image similarity (SFTrack's two second-association cues,
     :mod:`sftrack.appearance`), the template match and the box's likeness to its surroundings
     (:class:`PairCues`); NaN where a frame cannot be read or the reference box is NaN. Every
     frame is read once and each distinct crop is measured once (a track's reference box serves
     its whole run). ``surroundings_for``: the pairs whose box's surroundings are measured
-    (default all; NaN for the others)."""
+    (default all; NaN for the others). ``match_templates=False`` skips the template match (NaN)."""
     import cv2
 
     from sftrack.appearance import (
@@ -335,6 +347,8 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
             around[rows[is_box[rows]]] = surroundings_similarity(image, boxes[is_box[rows]])
         scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size)
         readable[rows] = True
+        if not match_templates:
+            continue
         corners = [(max(int(np.floor(box[0] - radius[row])), 0),
                     max(int(np.floor(box[1] - radius[row])), 0),
                     int(np.ceil(box[0] + box[2] + radius[row])),
@@ -346,7 +360,8 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
             # values are those of the whole frame's conversion.
             grey = np.zeros(image.shape[:2], dtype=np.uint8)
             for x0, y0, x1, y1 in corners:
-                grey[y0:y1, x0:x1] = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
+                if image[y0:y1, x0:x1].size:  # a window wholly outside the frame is empty
+                    grey[y0:y1, x0:x1] = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
         else:
             grey = image
         for row, box, (x0, y0, x1, y1) in zip(rows, boxes, corners, strict=True):

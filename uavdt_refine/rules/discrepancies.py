@@ -63,11 +63,13 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
                     ignore: pd.DataFrame | None = None, config: RulesConfig | None = None,
                     also_annotated: pd.DataFrame | None = None,
                     attributes: pd.DataFrame | None = None, scene=None,
-                    images_used: bool = False, defer_fit: bool = False) -> Candidates:
+                    images_used: bool = False, defer_fit: bool = False,
+                    image_of=None) -> Candidates:
     """Every candidate flag of one sequence with its score, before any score floor (see
     :func:`find_discrepancies` for the arguments and the group order). ``defer_fit``: leave
     the missing rule's own fit to a caller that fits over the whole dataset
-    (:func:`uavdt_refine.rules.missing.missing_candidates`)."""
+    (:func:`uavdt_refine.rules.missing.missing_candidates`). ``image_of(frame)``: the frames,
+    for the learnt scorer's image features."""
     config = dataclasses.replace(config or RulesConfig(), min_missing_score=0.0,
                                  min_removal_score=0.0, min_drift_score=0.0)
     gt = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
@@ -86,7 +88,8 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
     pool: list = []
     missing, scorer = missing_candidates(gt, proposals, ignore, config, detections,
                                          claimed if len(claimed) else None, profile, scene,
-                                         images_used, pairs, attributes, pool, defer_fit)
+                                         images_used, pairs, attributes, pool, defer_fit,
+                                         image_of)
     stretches = pool[0] if pool else None
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
                              pairs, detection_pairs)

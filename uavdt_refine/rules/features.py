@@ -171,6 +171,80 @@ def whole_track_features(run, rows, frame, track, boxes, size, detected, run_len
     ])
 
 
+IMAGE_STRETCH_FEATURES = ("ground_contrast", "log_world_fixed_mse")
+"""The learnt scorer's image features of a stretch (:func:`stretch_image_features`)."""
+
+
+def stretch_image_features(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
+                           boxes: np.ndarray, image_of, scene=None, world_lag: int = 10
+                           ) -> np.ndarray:
+    """(stretches, len(IMAGE_STRETCH_FEATURES)) image features of the stretches ``run`` (per
+    row of ``rows``: proposal rows sorted by run then frame, stretches 0 .. n-1; ``frame``,
+    ``boxes``: the proposal rows' frames and tlwh boxes), read from ``image_of(frame)`` (BGR,
+    None where unreadable) alike for any stretch, annotated or not:
+
+    - ``ground_contrast``: 1 - the middle box's likeness to the ground beside it
+      (:func:`uavdt_refine.rules.appearance.surroundings_similarity`): a vehicle stands out
+      from the road around it;
+    - ``log_world_fixed_mse``: log10 of the mean squared difference (/ 255^2, at least 1e-5) of
+      the first box's scaled crop and the crop at the same place in the scene (carried by
+      ``scene``, :class:`uavdt_refine.proposals.SceneMotion`; none: the same pixels)
+      ``world_lag`` frames later (the stretch's last frame if sooner; the next frame, or the
+      one before at the end of the sequence, for a one-frame stretch): a source fixed in the
+      world looks the same there, a moving vehicle has left it.
+
+    Each frame is read once. NaN where a value cannot be measured (frame unreadable, crop
+    empty; see :func:`filled_image_features`)."""
+    from uavdt_refine.rules.appearance import crop_pair_similarities
+
+    count = int(run.max()) + 1 if len(run) else 0
+    if count == 0:
+        return np.zeros((0, len(IMAGE_STRETCH_FEATURES)))
+    start = np.flatnonzero(np.r_[True, run[1:] != run[:-1]])
+    end = np.r_[start[1:], len(run)] - 1
+    first, middle, last = rows[start], rows[(start + end) // 2], rows[end]
+    first_frame = frame[first]
+    later = np.minimum(first_frame + world_lag, frame[last])
+    later = np.where(later > first_frame, later,
+                     np.where(first_frame < frame.max(), first_frame + 1, first_frame - 1))
+    centre = boxes[first, 0] + boxes[first, 2] / 2 + 1j * (boxes[first, 1] + boxes[first, 3] / 2)
+    carried = scene.carry(centre, first_frame, later) if scene is not None else centre
+    fixed_box = np.column_stack([carried.real - boxes[first, 2] / 2,
+                                 carried.imag - boxes[first, 3] / 2, boxes[first, 2:]])
+    # Pairs: the middle box (its surroundings), the first box's place later vs the first box.
+    pair_boxes = np.vstack([boxes[middle], fixed_box])
+    ref_boxes = np.vstack([boxes[middle], boxes[first]])
+    pairs = pd.DataFrame({"frame": np.r_[frame[middle], later].astype(np.int64),
+                          **{c: pair_boxes[:, i] for i, c in enumerate(
+                              ("left", "top", "width", "height"))},
+                          "ref_frame": np.r_[frame[middle], first_frame].astype(np.int64),
+                          **{f"ref_{c}": ref_boxes[:, i] for i, c in enumerate(
+                              ("left", "top", "width", "height"))}})
+    cues = crop_pair_similarities(pairs, image_of, surroundings_for=np.r_[
+        np.ones(count, bool), np.zeros(count, bool)], match_templates=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        world_fixed = np.log10(np.maximum(1.0 - cues.scaled[count:], 1e-5))
+    return np.column_stack([1.0 - cues.surroundings[:count], world_fixed])
+
+
+def filled_image_features(candidate: np.ndarray, positive: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`stretch_image_features` of a sequence's candidate and positive stretches with
+    each unmeasured value (frame unreadable, crop empty) set to the positives' median of that
+    feature (0 where no positive has it): what cannot be seen counts as looking like the
+    annotated objects."""
+    positive = np.asarray(positive, dtype=np.float64)
+    finite = np.isfinite(positive)
+    fill = np.array([np.median(positive[finite[:, j], j]) if finite[:, j].any() else 0.0
+                     for j in range(positive.shape[1])]) if positive.ndim == 2 else np.zeros(0)
+
+    def filled(values: np.ndarray) -> np.ndarray:
+        values = np.asarray(values, dtype=np.float64)
+        return np.where(np.isfinite(values), values, fill[None, :]) if len(values) else values
+
+    return filled(candidate), filled(positive)
+
+
 def _scene_travel(run: np.ndarray, frame: np.ndarray, centre: np.ndarray, count: int, scene,
                   static: np.ndarray, reference_static: float = 0.8, reference_length: int = 30,
                   window: int = 30) -> np.ndarray:

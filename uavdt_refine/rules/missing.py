@@ -47,11 +47,14 @@ from uavdt_refine.rules.candidates import (
 )
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
 from uavdt_refine.rules.features import (
+    IMAGE_STRETCH_FEATURES,
     DetectorProfile,
     detector_profile,
+    filled_image_features,
     hidden_border,
     outside_fraction,
     stretch_ends_in_view,
+    stretch_image_features,
     whole_track_features,
 )
 from uavdt_refine.rules.pu_scorer import cross_fitted_probabilities
@@ -104,8 +107,8 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
                        profile: DetectorProfile | None = None, scene=None,
                        images_used: bool = False, pairs: BoxPairs | None = None,
                        attributes: pd.DataFrame | None = None,
-                       pool: list | None = None, defer_fit: bool = False
-                       ) -> tuple[pd.DataFrame, dict]:
+                       pool: list | None = None, defer_fit: bool = False,
+                       image_of=None) -> tuple[pd.DataFrame, dict]:
     """Missing and gap flag rows scoring at least ``min_missing_score`` (0 keeps every
     candidate), and which model scored them (``{"scorer": "fitted" | "prior", "gt_tracks",
     "candidate_stretches", "positive_stretches", ...}``, with a ``reason`` for the prior).
@@ -124,7 +127,8 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     stretches to learn from and ``scorer`` is not ``prior``. ``defer_fit`` (with ``pool``):
     leave such a sequence's own fit to the caller, who fits pooled over the dataset (or, where
     it cannot pool, with :func:`own_fit`); its rows carry the prior model's scores meanwhile
-    and its scorer says ``"deferred": true``.
+    and its scorer says ``"deferred": true``. ``image_of(frame)``: the sequence's frames (BGR,
+    None where unreadable), for the learnt scorer's image features (:func:`stretch_image_features`).
     """
     no_scorer = {"scorer": "prior", "gt_tracks": int(gt["id"].nunique()),
                  "candidate_stretches": 0, "positive_stretches": 0,
@@ -255,11 +259,15 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     positive = context.stats(positive_run, positive_rows) if poolable else None
     if poolable:
         length_cap = _typical_linked_length(track, attached_id, linked)
-        candidate_matrix = stretch_feature_matrix(stats, images_used, length_cap)
+        looks = (None, None) if image_of is None else filled_image_features(
+            stretch_image_features(run, rows, frame, boxes, image_of, scene),
+            stretch_image_features(positive_run, positive_rows, frame, boxes, image_of, scene))
+        candidate_matrix = stretch_feature_matrix(stats, images_used, length_cap,
+                                                  image_features=looks[0])
         positive_matrix = stretch_feature_matrix(
             positive, images_used, length_cap,
             _annotated_ends_in_view(gt, gt_boxes, attached_id[positive_rows[
-                np.r_[True, positive_run[1:] != positive_run[:-1]]]], config))
+                np.r_[True, positive_run[1:] != positive_run[:-1]]]], config), looks[1])
     rows_out = None
     if poolable:
         rows_out = StretchRows(
@@ -460,7 +468,8 @@ class _StretchContext:
 STRETCH_FEATURES = ("log_length", "static_fraction", "score_residual", "hit_rate_residual",
                     "log_jitter_ratio", "size_outlier", "mean_score", "ends_in_view",
                     "still_but_travels", "hit_rate", "backed_fraction", "hit_rate_drop",
-                    "log_size", "score_excess", "inside_annotated", "relative_size")
+                    "log_size", "score_excess", "inside_annotated", "relative_size",
+                    *IMAGE_STRETCH_FEATURES)
 """The features of the learnt stretch scorer: ``WHOLE_TRACK_FEATURES`` but the bias and
 ``static_unlike_annotated`` (the scorer learns how often this sequence's annotated vehicles
 keep still), and the stretch's hit rate, share of backed rows, hit-rate drop below its
@@ -472,16 +481,21 @@ sequence's annotated objects, so sequences filmed from other heights pool). A st
 length counts up to the typical length of its sequence's linked runs, and the positives carry
 their GT track's ends in mid-view (they are pieces of annotated objects; see
 :func:`stretch_feature_matrix`). ``still_but_travels`` only with images (without them the
-scene motion is read off the GT under review and cannot tell a creep from its own drift)."""
+scene motion is read off the GT under review and cannot tell a creep from its own drift);
+last, with frames, the stretch's ``IMAGE_STRETCH_FEATURES``
+(:func:`uavdt_refine.rules.features.stretch_image_features`, measured alike on positives and
+candidates; 0 without frames)."""
 
 
 def stretch_feature_matrix(stats: StretchStats, images_used: bool,
                            length_cap: float = np.inf,
-                           ends_in_view: np.ndarray | None = None) -> np.ndarray:
+                           ends_in_view: np.ndarray | None = None,
+                           image_features: np.ndarray | None = None) -> np.ndarray:
     """(stretches, len(STRETCH_FEATURES)) matrix of the learnt scorer's features.
     ``length_cap``: lengths beyond it count as it (:func:`_typical_linked_length`);
     ``ends_in_view``: the column to use instead of the stretches' own ends (for the positives,
-    :func:`_annotated_ends_in_view`)."""
+    :func:`_annotated_ends_in_view`); ``image_features``: the stretches'
+    :func:`stretch_image_features` (zeros if None)."""
     column = {name: stats.features[:, index] for index, name in enumerate(WHOLE_TRACK_FEATURES)}
     return np.column_stack([
         np.log10(np.clip(stats.length, 1, max(length_cap, 1))), column["static_fraction"],
@@ -492,6 +506,8 @@ def stretch_feature_matrix(stats: StretchStats, images_used: bool,
         stats.hit_rate, stats.backed_fraction, stats.hit_rate_drop,
         np.log(np.maximum(stats.size, 1.0)), stats.score_excess, stats.inside_annotated,
         stats.relative_size,
+        np.zeros((len(stats.length), len(IMAGE_STRETCH_FEATURES))) if image_features is None
+        else image_features,
     ]) if len(stats.length) else np.zeros((0, len(STRETCH_FEATURES)))
 
 
