@@ -128,7 +128,8 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     leave such a sequence's own fit to the caller, who fits pooled over the dataset (or, where
     it cannot pool, with :func:`own_fit`); its rows carry the prior model's scores meanwhile
     and its scorer says ``"deferred": true``. ``image_of(frame)``: the sequence's frames (BGR,
-    None where unreadable), for the learnt scorer's image features (:func:`stretch_image_features`).
+    None where unreadable), for the learnt scorer's image features
+    (:func:`stretch_image_features`).
     """
     no_scorer = {"scorer": "prior", "gt_tracks": int(gt["id"].nunique()),
                  "candidate_stretches": 0, "positive_stretches": 0,
