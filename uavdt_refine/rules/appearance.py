@@ -298,15 +298,14 @@ def surroundings_similarity(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.ndarray | None],
                            scaled_size: int = 64, template_radius: float = 0.3,
-                           surroundings_for: np.ndarray | None = None,
-                           match_templates: bool = True) -> PairCues:
+                           surroundings_for: np.ndarray | None = None) -> PairCues:
     """Per pair (``frame`` + tlwh box against ``ref_frame`` + ``ref_`` box): the colour-histogram
     and the scaled-image similarity (SFTrack's two second-association cues,
     :mod:`sftrack.appearance`), the template match and the box's likeness to its surroundings
     (:class:`PairCues`); NaN where a frame cannot be read or the reference box is NaN. Every
     frame is read once and each distinct crop is measured once (a track's reference box serves
     its whole run). ``surroundings_for``: the pairs whose box's surroundings are measured
-    (default all; NaN for the others). ``match_templates=False`` skips the template match (NaN)."""
+    (default all; NaN for the others)."""
     import cv2
 
     from sftrack.appearance import (
@@ -347,8 +346,6 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
             around[rows[is_box[rows]]] = surroundings_similarity(image, boxes[is_box[rows]])
         scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size)
         readable[rows] = True
-        if not match_templates:
-            continue
         corners = [(max(int(np.floor(box[0] - radius[row])), 0),
                     max(int(np.floor(box[1] - radius[row])), 0),
                     int(np.ceil(box[0] + box[2] + radius[row])),
@@ -360,8 +357,7 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
             # values are those of the whole frame's conversion.
             grey = np.zeros(image.shape[:2], dtype=np.uint8)
             for x0, y0, x1, y1 in corners:
-                if image[y0:y1, x0:x1].size:  # a window wholly outside the frame is empty
-                    grey[y0:y1, x0:x1] = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
+                grey[y0:y1, x0:x1] = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
         else:
             grey = image
         for row, box, (x0, y0, x1, y1) in zip(rows, boxes, corners, strict=True):

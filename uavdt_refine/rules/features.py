@@ -176,8 +176,8 @@ IMAGE_STRETCH_FEATURES = ("ground_contrast", "log_world_fixed_mse")
 
 
 def stretch_image_features(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
-                           boxes: np.ndarray, image_of, scene=None, world_lag: int = 10
-                           ) -> np.ndarray:
+                           boxes: np.ndarray, image_of, scene=None, world_lag: int = 10,
+                           scaled_size: int = 64) -> np.ndarray:
     """(stretches, len(IMAGE_STRETCH_FEATURES)) image features of the stretches ``run`` (per
     row of ``rows``: proposal rows sorted by run then frame, stretches 0 .. n-1; ``frame``,
     ``boxes``: the proposal rows' frames and tlwh boxes), read from ``image_of(frame)`` (BGR,
@@ -191,11 +191,12 @@ def stretch_image_features(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
       ``scene``, :class:`uavdt_refine.proposals.SceneMotion`; none: the same pixels)
       ``world_lag`` frames later (the stretch's last frame if sooner; the next frame, or the
       one before at the end of the sequence, for a one-frame stretch): a source fixed in the
-      world looks the same there, a moving vehicle has left it.
-
-    Each frame is read once. NaN where a value cannot be measured (frame unreadable, crop
-    empty; see :func:`filled_image_features`)."""
-    from uavdt_refine.rules.appearance import crop_pair_similarities
+      world looks the same there, a moving vehicle has left it (crops scaled to
+    ``scaled_size`` square, SFTrack's scaled-image cue, :mod:`sftrack.appearance`; 0 where
+    either crop is empty). Each frame is read once. NaN where a value cannot be measured
+    (frame unreadable, crop empty; see :func:`filled_image_features`)."""
+    from sftrack.appearance import scaled_images
+    from uavdt_refine.rules.appearance import surroundings_similarity
 
     count = int(run.max()) + 1 if len(run) else 0
     if count == 0:
@@ -211,20 +212,37 @@ def stretch_image_features(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
     carried = scene.carry(centre, first_frame, later) if scene is not None else centre
     fixed_box = np.column_stack([carried.real - boxes[first, 2] / 2,
                                  carried.imag - boxes[first, 3] / 2, boxes[first, 2:]])
-    # Pairs: the middle box (its surroundings), the first box's place later vs the first box.
-    pair_boxes = np.vstack([boxes[middle], fixed_box])
-    ref_boxes = np.vstack([boxes[middle], boxes[first]])
-    pairs = pd.DataFrame({"frame": np.r_[frame[middle], later].astype(np.int64),
-                          **{c: pair_boxes[:, i] for i, c in enumerate(
-                              ("left", "top", "width", "height"))},
-                          "ref_frame": np.r_[frame[middle], first_frame].astype(np.int64),
-                          **{f"ref_{c}": ref_boxes[:, i] for i, c in enumerate(
-                              ("left", "top", "width", "height"))}})
-    cues = crop_pair_similarities(pairs, image_of, surroundings_for=np.r_[
-        np.ones(count, bool), np.zeros(count, bool)], match_templates=False)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        world_fixed = np.log10(np.maximum(1.0 - cues.scaled[count:], 1e-5))
-    return np.column_stack([1.0 - cues.surroundings[:count], world_fixed])
+    # Crops asked of each frame: the middle boxes (their surroundings), the first boxes and
+    # their places later (scaled).
+    asks = [(frame[middle], boxes[middle]), (first_frame, boxes[first]), (later, fixed_box)]
+    contrast = np.full(count, np.nan)
+    scaled = np.zeros((2, count, scaled_size * scaled_size * 3), dtype=np.uint8)
+    valid = np.zeros((2, count), dtype=bool)
+    read = np.zeros((2, count), dtype=bool)
+    every = np.concatenate([when for when, _ in asks])
+    which = np.repeat(np.arange(3), count)
+    stretch = np.tile(np.arange(count), 3)
+    for when, positions in pd.Series(np.arange(len(every))).groupby(every).indices.items():
+        image = image_of(int(when))
+        if image is None:
+            continue
+        for ask in range(3):
+            chosen = stretch[positions[which[positions] == ask]]
+            if len(chosen) == 0:
+                continue
+            crops = asks[ask][1][chosen]
+            if ask == 0:
+                contrast[chosen] = 1.0 - surroundings_similarity(image, crops)
+            else:
+                scaled[ask - 1, chosen], valid[ask - 1, chosen] = scaled_images(
+                    image, crops, scaled_size)
+                read[ask - 1, chosen] = True
+    difference = scaled[0].astype(np.float32) - scaled[1].astype(np.float32)
+    mse = (difference * difference).mean(axis=1) / 255.0**2
+    # A place that has left the image holds nothing like the box: as different as can be.
+    world_fixed = np.where(read[0] & read[1], np.where(valid[0] & valid[1], np.log10(
+        np.maximum(mse, 1e-5)), 0.0), np.nan)
+    return np.column_stack([contrast, world_fixed])
 
 
 def filled_image_features(candidate: np.ndarray, positive: np.ndarray
