@@ -171,6 +171,98 @@ def whole_track_features(run, rows, frame, track, boxes, size, detected, run_len
     ])
 
 
+IMAGE_STRETCH_FEATURES = ("ground_contrast", "log_world_fixed_mse")
+"""The learnt scorer's image features of a stretch (:func:`stretch_image_features`)."""
+
+
+def stretch_image_features(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
+                           boxes: np.ndarray, image_of, scene=None, world_lag: int = 10,
+                           scaled_size: int = 64) -> np.ndarray:
+    """(stretches, len(IMAGE_STRETCH_FEATURES)) image features of the stretches ``run`` (per
+    row of ``rows``: proposal rows sorted by run then frame, stretches 0 .. n-1; ``frame``,
+    ``boxes``: the proposal rows' frames and tlwh boxes), read from ``image_of(frame)`` (BGR,
+    None where unreadable) alike for any stretch, annotated or not:
+
+    - ``ground_contrast``: 1 - the middle box's likeness to the ground beside it
+      (:func:`uavdt_refine.rules.appearance.surroundings_similarity`): a vehicle stands out
+      from the road around it;
+    - ``log_world_fixed_mse``: log10 of the mean squared difference (/ 255^2, at least 1e-5) of
+      the first box's scaled crop and the crop at the same place in the scene (carried by
+      ``scene``, :class:`uavdt_refine.proposals.SceneMotion`; none: the same pixels)
+      ``world_lag`` frames later (the stretch's last frame if sooner; the next frame, or the
+      one before at the end of the sequence, for a one-frame stretch): a source fixed in the
+      world looks the same there, a moving vehicle has left it (crops scaled to
+    ``scaled_size`` square, SFTrack's scaled-image cue, :mod:`sftrack.appearance`; 0 where
+    either crop is empty). Each frame is read once. NaN where a value cannot be measured
+    (frame unreadable, crop empty; see :func:`filled_image_features`)."""
+    from sftrack.appearance import scaled_images
+    from uavdt_refine.rules.appearance import surroundings_similarity
+
+    count = int(run.max()) + 1 if len(run) else 0
+    if count == 0:
+        return np.zeros((0, len(IMAGE_STRETCH_FEATURES)))
+    start = np.flatnonzero(np.r_[True, run[1:] != run[:-1]])
+    end = np.r_[start[1:], len(run)] - 1
+    first, middle, last = rows[start], rows[(start + end) // 2], rows[end]
+    first_frame = frame[first]
+    later = np.minimum(first_frame + world_lag, frame[last])
+    later = np.where(later > first_frame, later,
+                     np.where(first_frame < frame.max(), first_frame + 1, first_frame - 1))
+    centre = boxes[first, 0] + boxes[first, 2] / 2 + 1j * (boxes[first, 1] + boxes[first, 3] / 2)
+    carried = scene.carry(centre, first_frame, later) if scene is not None else centre
+    fixed_box = np.column_stack([carried.real - boxes[first, 2] / 2,
+                                 carried.imag - boxes[first, 3] / 2, boxes[first, 2:]])
+    # Crops asked of each frame: the middle boxes (their surroundings), the first boxes and
+    # their places later (scaled).
+    asks = [(frame[middle], boxes[middle]), (first_frame, boxes[first]), (later, fixed_box)]
+    contrast = np.full(count, np.nan)
+    scaled = np.zeros((2, count, scaled_size * scaled_size * 3), dtype=np.uint8)
+    valid = np.zeros((2, count), dtype=bool)
+    read = np.zeros((2, count), dtype=bool)
+    every = np.concatenate([when for when, _ in asks])
+    which = np.repeat(np.arange(3), count)
+    stretch = np.tile(np.arange(count), 3)
+    for when, positions in pd.Series(np.arange(len(every))).groupby(every).indices.items():
+        image = image_of(int(when))
+        if image is None:
+            continue
+        for ask in range(3):
+            chosen = stretch[positions[which[positions] == ask]]
+            if len(chosen) == 0:
+                continue
+            crops = asks[ask][1][chosen]
+            if ask == 0:
+                contrast[chosen] = 1.0 - surroundings_similarity(image, crops)
+            else:
+                scaled[ask - 1, chosen], valid[ask - 1, chosen] = scaled_images(
+                    image, crops, scaled_size)
+                read[ask - 1, chosen] = True
+    difference = scaled[0].astype(np.float32) - scaled[1].astype(np.float32)
+    mse = (difference * difference).mean(axis=1) / 255.0**2
+    # A place that has left the image holds nothing like the box: as different as can be.
+    world_fixed = np.where(read[0] & read[1], np.where(valid[0] & valid[1], np.log10(
+        np.maximum(mse, 1e-5)), 0.0), np.nan)
+    return np.column_stack([contrast, world_fixed])
+
+
+def filled_image_features(candidate: np.ndarray, positive: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`stretch_image_features` of a sequence's candidate and positive stretches with
+    each unmeasured value (frame unreadable, crop empty) set to the positives' median of that
+    feature (0 where no positive has it): what cannot be seen counts as looking like the
+    annotated objects."""
+    positive = np.asarray(positive, dtype=np.float64)
+    finite = np.isfinite(positive)
+    fill = np.array([np.median(positive[finite[:, j], j]) if finite[:, j].any() else 0.0
+                     for j in range(positive.shape[1])]) if positive.ndim == 2 else np.zeros(0)
+
+    def filled(values: np.ndarray) -> np.ndarray:
+        values = np.asarray(values, dtype=np.float64)
+        return np.where(np.isfinite(values), values, fill[None, :]) if len(values) else values
+
+    return filled(candidate), filled(positive)
+
+
 def _scene_travel(run: np.ndarray, frame: np.ndarray, centre: np.ndarray, count: int, scene,
                   static: np.ndarray, reference_static: float = 0.8, reference_length: int = 30,
                   window: int = 30) -> np.ndarray:
