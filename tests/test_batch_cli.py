@@ -97,7 +97,8 @@ def test_a_journal_of_other_flags_or_another_gt_is_refused_and_left_as_it_was(sa
     journal_path = tmp_path / "review.db"
     good = write_csv(tmp_path / "good.csv", "flag_id,action,reviewer\n0,accept,ana\n")
     assert run(*import_args(sample, journal_path, good)).exit_code == 0
-    other_flags = read_flags(sample.flags_path).assign(score=0.5)
+    other_flags = read_flags(sample.flags_path)
+    other_flags.loc[0, "top"] += 2.0  # another box: other flags (other scores would not be)
     other_path, _ = write_flags(other_flags, tmp_path / "other-scan")
     result = run("journal", "import", sample.root, "--flags", other_path, "--journal",
                  journal_path, "--decisions", good)
@@ -180,3 +181,86 @@ def test_min_groups_decides_when_a_kind_moves(sample, tmp_path):
     undecided = (moved["kind"] == kind) & ~moved["group"].isin(groups)
     assert (moved.loc[undecided, "score"] != moved.loc[undecided, "prior_score"]).any()
     assert "--min-groups" in run("rank", "--help").output
+
+
+def decide_some(sample, tmp_path) -> Path:
+    """A journal with decisions on the first groups (every fourth rejected), by import."""
+    flags = read_flags(sample.flags_path)
+    rows = [f"{flag_id},{'reject' if group % 4 == 0 else 'accept'},ana"
+            for group, ids in flags.groupby("group")["flag_id"].apply(list).items()
+            if group <= 6 for flag_id in ids]
+    decisions = write_csv(tmp_path / "decisions.csv",
+                          "flag_id,action,reviewer\n" + "\n".join(rows) + "\n")
+    journal_path = tmp_path / "review.db"
+    assert run(*import_args(sample, journal_path, decisions)).exit_code == 0
+    return journal_path
+
+
+def test_a_ranked_copy_opens_the_journal_of_its_flags_and_ranks_as_they_do(sample, tmp_path):
+    journal_path = decide_some(sample, tmp_path)
+    ranked_path = tmp_path / "ranked.parquet"
+    assert run(*rank_args(sample, journal_path, ranked_path)).exit_code == 0
+    assert ranked_path.read_bytes() != sample.flags_path.read_bytes()
+    with Journal.open_for(journal_path, flags_path=ranked_path,
+                          dataset_root=sample.root) as journal:
+        status = journal.flag_status()
+        assert journal.meta()["flags_path"] == str(sample.flags_path.resolve())
+    with Journal.open_for(journal_path, flags_path=sample.flags_path,
+                          dataset_root=sample.root) as journal:
+        assert journal.flag_status() == status and status
+    # ranking the ranked copy is ranking the scan's flags: the same bytes
+    again = tmp_path / "again.parquet"
+    result = run("rank", sample.root, "--flags", ranked_path, "--journal", journal_path,
+                 "--out", again)
+    assert result.exit_code == 0, result.output
+    assert again.read_bytes() == ranked_path.read_bytes()
+    # flags naming another box are other flags, whatever their file
+    moved = pd.read_parquet(ranked_path)
+    moved.loc[3, "left"] += 1.0
+    moved_path = tmp_path / "moved.parquet"
+    moved.to_parquet(moved_path, index=False)
+    result = run("rank", sample.root, "--flags", moved_path, "--journal", journal_path,
+                 "--out", tmp_path / "moved_ranked.parquet")
+    assert result.exit_code == 2 and "the flags' ids or boxes differ" in result.output
+    assert not (tmp_path / "moved_ranked.parquet").exists()
+
+
+def as_schema_3(journal_path: Path) -> None:
+    """Turn a journal into one as schema 3 wrote it: no flags identity, the old trigger."""
+    import sqlite3
+
+    connection = sqlite3.connect(journal_path, isolation_level=None)
+    connection.execute("DELETE FROM meta WHERE key = 'flags_identity'")
+    connection.execute("UPDATE meta SET value = '3' WHERE key = 'schema'")
+    connection.execute("DROP TRIGGER rankings_only_pruned")
+    connection.execute("CREATE TRIGGER rankings_no_update BEFORE UPDATE ON rankings "
+                       "BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END")
+    connection.close()
+
+
+def test_a_schema_3_journal_opens_with_a_ranked_copy_while_its_flags_are_in_place(sample,
+                                                                                 tmp_path):
+    journal_path = decide_some(sample, tmp_path)
+    ranked_path = tmp_path / "ranked.parquet"
+    assert run(*rank_args(sample, journal_path, ranked_path)).exit_code == 0
+    old = tmp_path / "old.db"
+    shutil.copy(journal_path, old)
+    as_schema_3(old)
+    moved_away = tmp_path / "moved_away.db"
+    shutil.copy(old, moved_away)
+    with Journal.open_for(old, flags_path=ranked_path, dataset_root=sample.root) as journal:
+        meta, status = journal.meta(), journal.flag_status()
+        assert journal.record_ranking(pd.Series(0.5, index=sorted(read_flags(
+            ranked_path)["flag_id"])), version="v", decision_id=journal.latest_decision_id(),
+            labels=len(status), reviewer="ana") == 1
+    assert meta["schema"] == 4 and len(meta["flags_identity"]) == 64 and status
+    with Journal.open_for(journal_path, flags_path=sample.flags_path,
+                          dataset_root=sample.root) as journal:
+        assert journal.meta()["flags_identity"] == meta["flags_identity"]
+    # the journal's own flags file gone: its identity cannot be known, the copy is refused
+    shutil.move(sample.flags_path, tmp_path / "elsewhere.parquet")
+    try:
+        with pytest.raises(Exception, match="flags checksum differs"):
+            Journal.open_for(moved_away, flags_path=ranked_path, dataset_root=sample.root)
+    finally:
+        shutil.move(tmp_path / "elsewhere.parquet", sample.flags_path)

@@ -111,12 +111,12 @@ def test_journal_for_other_flags_is_refused_and_nothing_is_recorded(root, flags_
     journal_path = tmp_path / "review.db"
     Journal.open_for(journal_path, flags_path=flags_path, dataset_root=root).close()
     table = pd.read_parquet(flags_path)
-    table.loc[0, "score"] = 0.95
+    table.loc[0, "left"] += 3.0  # another box (other scores alone would be the same flags)
     write_flags(table, flags_path.parent)
     result = run("export", root, "--journal", journal_path, "--out", tmp_path / "out",
                  "--auto-accept", "0.1")
     assert result.exit_code == 2
-    assert "flags checksum differs" in result.output
+    assert "the flags' ids or boxes differ" in result.output
     assert not (tmp_path / "out").exists()
 
 

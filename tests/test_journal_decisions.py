@@ -11,7 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from uavdt_refine.journal import SCHEMA_VERSION, Journal, JournalError, JournalMismatchError
+from uavdt_refine.journal import (
+    SCHEMA_VERSION,
+    Journal,
+    JournalError,
+    JournalMismatchError,
+    flags_file_identity,
+)
 
 
 def open_journal(tmp_path: Path, name: str = "review.db", *, flags_sha: str = "f" * 64,
@@ -245,9 +251,15 @@ def test_open_for_computes_the_checksums_of_real_files(tmp_path):
     gt.mkdir(parents=True)
     (gt / "M0101_gt.txt").write_text("1,1,10,10,5,5,1,1,-1\n")
     flags = tmp_path / "flags.csv"
-    flags.write_text("flag_id\n")
+    flags.write_text("flag_id,sequence,frame,kind,left,top,width,height,gt_id,proposal_id,"
+                     "group,score\n0,M0101,1,missing,10,10,5,5,-1,3,0,0.9\n")
     Journal.open_for(tmp_path / "j.db", flags_path=flags, dataset_root=root).close()
-    Journal.open_for(tmp_path / "j.db", flags_path=flags, dataset_root=root).close()
+    with Journal.open_for(tmp_path / "j.db", flags_path=flags, dataset_root=root) as journal:
+        assert journal.meta()["flags_identity"] == flags_file_identity(flags)
+    flags.write_text(flags.read_text().replace(",10,10,5,5,", ",10,11,5,5,"))
+    with pytest.raises(JournalMismatchError, match="the flags' ids or boxes differ"):
+        Journal.open_for(tmp_path / "j.db", flags_path=flags, dataset_root=root)
+    flags.write_text(flags.read_text().replace(",10,11,5,5,", ",10,10,5,5,"))
     (gt / "M0101_gt.txt").write_text("1,1,10,10,5,6,1,1,-1\n")
     with pytest.raises(JournalMismatchError, match="ground-truth checksum differs"):
         Journal.open_for(tmp_path / "j.db", flags_path=flags, dataset_root=root)

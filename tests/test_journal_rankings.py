@@ -1,5 +1,6 @@
-"""The journal's rankings (schema 3): recorded, read back, the latest wins, append-only, and
-the migration of a schema-2 journal."""
+"""The journal's rankings (schema 3, 4): recorded, read back, the latest wins, one ranking per
+version in force, the older scores pruned, append-only otherwise, and the migration of a
+schema-2 journal."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from uavdt_refine.journal import Journal, JournalError
+from uavdt_refine.journal import RANKINGS_KEPT, SCHEMA_VERSION, Journal, JournalError
 
 SEQ = "M0101"
 
@@ -81,15 +82,54 @@ def test_bad_rankings_are_refused_and_nothing_is_written(tmp_path):
         assert journal.rankings().empty
 
 
-def test_rankings_are_append_only(tmp_path):
+def test_rankings_are_append_only_but_for_emptying_scores(tmp_path):
     with open_journal(tmp_path) as journal:
         journal.record_ranking(scores([1, 2]), version="v", decision_id=0, labels=0,
                                reviewer="ana")
     connection = sqlite3.connect(tmp_path / "review.db")
-    for statement in ("UPDATE rankings SET version = 'x'", "DELETE FROM rankings"):
+    for statement in ("UPDATE rankings SET version = 'x'", "DELETE FROM rankings",
+                      "UPDATE rankings SET scores = X'00000000'",
+                      "UPDATE rankings SET scores = X'', reviewer = 'bo'"):
         with pytest.raises(sqlite3.DatabaseError, match="append-only"):
             connection.execute(statement)
+    connection.execute("UPDATE rankings SET scores = X''")
+    assert connection.execute("SELECT version, reviewer, length(scores) FROM rankings"
+                              ).fetchall() == [("v", "ana", 0)]
     connection.close()
+
+
+def test_a_ranking_of_the_version_in_force_is_not_recorded_twice(tmp_path):
+    """Two apps ranking the same labels (a note between them moved the latest decision on)."""
+    with open_journal(tmp_path) as journal:
+        first = journal.record("reject", reviewer="ana", sequence=SEQ, flag_id=1)
+        assert journal.record_ranking(scores([1, 2]), version="v-1", decision_id=first,
+                                      labels=1, reviewer="ana") == 1
+        note = journal.record("note", reviewer="bo", sequence=SEQ, payload={"text": "x"})
+        assert journal.record_ranking(scores([1, 2]), version="v-1", decision_id=note,
+                                      labels=1, reviewer="bo") is None
+        later = journal.record("accept", reviewer="bo", sequence=SEQ, flag_id=2)
+        assert journal.record_ranking(scores([1, 2], 1), version="v-2", decision_id=later,
+                                      labels=2, reviewer="bo") == 2
+        assert journal.rankings()["version"].tolist() == ["v-1", "v-2"]
+
+
+def test_only_the_latest_rankings_of_each_reviewer_keep_their_scores(tmp_path):
+    with open_journal(tmp_path) as journal:
+        reviewers = ["ana"] * (RANKINGS_KEPT + 3) + ["bo", "bo"] + ["ana"]
+        for number, reviewer in enumerate(reviewers):
+            last = journal.record("reject", reviewer=reviewer, sequence=SEQ, flag_id=number)
+            journal.record_ranking(scores(range(4), number), version=f"v-{number}",
+                                   decision_id=last, labels=number + 1, reviewer=reviewer)
+        listed = journal.rankings()
+        in_force = journal.latest_ranking()
+    assert len(listed) == len(reviewers)  # every ranking stays listed: who, when, which model
+    kept = listed[listed["scores_kept"]]
+    ana = [i + 1 for i, name in enumerate(reviewers) if name == "ana"]
+    assert kept["ranking_id"].tolist() == sorted(ana[-RANKINGS_KEPT:] + [RANKINGS_KEPT + 4,
+                                                                         RANKINGS_KEPT + 5])
+    assert in_force.ranking_id == len(reviewers) and in_force.version == f"v-{len(reviewers) - 1}"
+    np.testing.assert_array_equal(in_force.scores, scores(range(4), len(reviewers) - 1)
+                                  .to_numpy().astype(np.float32))
 
 
 def test_label_decisions_count_flag_decisions_and_undos_not_notes_or_box_edits(tmp_path):
@@ -148,7 +188,7 @@ CREATE VIEW IF NOT EXISTS current_state AS
 """
 
 
-def test_a_schema_2_journal_is_migrated_to_3_and_reads_the_same(tmp_path):
+def test_a_schema_2_journal_is_migrated_to_the_current_schema_and_reads_the_same(tmp_path):
     dataset = tmp_path / "dataset"
     dataset.mkdir()
     path = tmp_path / "review.db"
@@ -172,7 +212,7 @@ def test_a_schema_2_journal_is_migrated_to_3_and_reads_the_same(tmp_path):
     connection.close()
 
     with open_journal(tmp_path) as journal:
-        assert journal.meta()["schema"] == 3
+        assert journal.meta()["schema"] == SCHEMA_VERSION == 4
         assert journal.effective_decisions()["decision_id"].tolist() == [r[0] for r in before]
         assert journal.flag_status() == {2: "reject"}
         assert journal.latest_ranking() is None
@@ -180,7 +220,7 @@ def test_a_schema_2_journal_is_migrated_to_3_and_reads_the_same(tmp_path):
                                       reviewer="ann") == 1
     connection = sqlite3.connect(path)
     assert connection.execute("SELECT * FROM decisions").fetchall() == rows_before
-    assert connection.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone() == ("3",)
+    assert connection.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone() == ("4",)
     connection.close()
     with open_journal(tmp_path) as journal:  # reopening a migrated journal changes nothing
         assert journal.latest_ranking().version == "v"

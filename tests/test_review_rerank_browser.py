@@ -189,3 +189,40 @@ def test_a_killed_app_loses_no_decision_and_its_ranking_is_back_after_a_restart(
     finally:
         process.kill()
         process.wait(10)
+
+
+def test_the_ranked_flags_open_in_the_app_with_the_journal_of_the_scans_flags(page, sample,
+                                                                               tmp_path):
+    """`rank`'s output reviewed with the journal its decisions are in: the queue in the ranked
+    order, the decisions made there land in that journal (read back with the scan's flags),
+    and the app ranks the scan's flags (the version `rank` gives them)."""
+    from dataclasses import replace
+
+    from test_batch_cli import decide_some
+
+    from uavdt_refine.batch import rank_from_journal
+
+    journal_path = decide_some(sample, tmp_path)
+    ranked_path = tmp_path / "ranked" / "RANKED.parquet"
+    rank_from_journal(sample.root, sample.flags_path, journal_path, ranked_path)
+    ranked = ReviewData.load(sample.root, ranked_path)
+    with Journal.open_for(journal_path, flags_path=sample.flags_path,
+                          dataset_root=sample.root) as journal:
+        decided = set(journal.flag_status())
+    first = next(p for p, f in enumerate(ranked.flag_ids) if int(f) not in decided)
+    with review_server(replace(sample, flags_path=ranked_path), journal_path,
+                       rerank_every=0) as server:
+        open_app(page, server.url)
+        wait_for_flag(page, ranked, first)
+        shown = int(ranked.flag_ids[first])
+        reject_in_order(page, 2)
+        page.get_by_role("button", name="Re-rank", exact=True).click()
+        page.get_by_text("Queue order: ranking #1").wait_for(timeout=RANKING_MS)
+        version = server.journal.latest_ranking().version
+    with Journal.open_for(journal_path, flags_path=sample.flags_path,
+                          dataset_root=sample.root) as journal:
+        status = journal.flag_status()
+    assert status[shown] == "reject" and len(status) == len(decided) + 2
+    again = rank_from_journal(sample.root, sample.flags_path, journal_path,
+                              tmp_path / "again.parquet")
+    assert again.version == version

@@ -5,7 +5,9 @@
 Both open the inputs and the journal exactly as the review app does
 (:meth:`~uavdt_refine.review.state.ReviewData.load`,
 :meth:`~uavdt_refine.review.state.ReviewData.open_journal`): the same flags checks, the same
-binding of a journal to the flags file and the dataset's GT, the same refusals.
+binding of a journal to the flags and the dataset's GT, the same refusals. A ranked copy of the
+flags (``rank``'s output) opens the journal of the flags it was ranked from, and is ranked from
+its ``prior_score`` (the scan's), as the flags themselves would be.
 
 The decisions CSV (``DECISIONS_COLUMNS``): a header line, then one row per decision with
 ``flag_id`` (a flag of the flags file), ``action`` (``accept`` or ``reject``), ``reviewer``
@@ -150,6 +152,24 @@ def import_decisions(root: str | os.PathLike, flags_path: str | os.PathLike,
                         notes=notes)
 
 
+def scan_flags(flags: pd.DataFrame, flags_path: str | os.PathLike) -> pd.DataFrame:
+    """The flags to rank, by flag id, with the scan's scores: ``flags`` (read from
+    ``flags_path``) as they are, or, for a ranked copy (a file with a ``prior_score`` column),
+    with ``score`` set back to its ``prior_score``; so a ranking of the copy is the ranking of
+    the scan's flags (the same scores and version)."""
+    import pyarrow.parquet
+
+    flags = flags.sort_values("flag_id", kind="stable", ignore_index=True)
+    path = Path(flags_path)
+    if path.suffix != ".parquet" or "prior_score" not in pyarrow.parquet.read_schema(path).names:
+        return flags
+    prior = pd.read_parquet(path, columns=["flag_id", "prior_score"]).set_index("flag_id")
+    values = prior["prior_score"].reindex(flags["flag_id"]).to_numpy(dtype=float)
+    if not ((values >= 0) & (values <= 1)).all():
+        raise InputError(path, None, "prior_score must lie in [0, 1] for every flag")
+    return flags.assign(score=values)
+
+
 def write_parquet_atomically(table: pd.DataFrame, path: Path) -> None:
     """``table`` to ``path`` through a temporary file in the same folder and a rename."""
     import pyarrow as pa
@@ -190,11 +210,12 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
                          f"{data.dataset.root}")
     with data.open_journal(journal_path) as journal:
         decisions = journal.effective_decisions()
+    flags = scan_flags(data.flags, data.flags_path)
     try:
-        labels = labels_from_decisions(data.flags, decisions)
+        labels = labels_from_decisions(flags, decisions)
     except ValueError as error:
         raise InputError(journal_path, None, str(error)) from None
-    ranking = rank_flags(data.flags, labels, config=config)
+    ranking = rank_flags(flags, labels, config=config)
     table = ranking.table.sort_values(["score", "sequence", "frame", "flag_id"],
                                       ascending=[False, True, True, True], kind="stable",
                                       ignore_index=True)

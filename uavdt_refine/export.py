@@ -805,7 +805,6 @@ def export_from_journal(dataset_root: str | os.PathLike, journal_path: str | os.
     dataset's GT are the ones it was made for, optionally auto-accepts flags at or above
     ``auto_accept_score`` (journaled as reviewer "auto-accept"), and exports.
     """
-    from uavdt_refine.checksums import file_sha256, gt_digest
     from uavdt_refine.flags import read_flags
     from uavdt_refine.journal import Journal
     from uavdt_refine.layout import open_dataset
@@ -821,8 +820,7 @@ def export_from_journal(dataset_root: str | os.PathLike, journal_path: str | os.
         if not chosen.is_file():
             raise InputError(chosen, None, "the journal's flags file is missing; give --flags "
                              "with its new location")
-        journal = Journal.open(journal_path, flags_path=chosen, flags_sha256=file_sha256(chosen),
-                               gt_sha256=gt_digest(dataset.gt_dir), dataset_root=dataset.root)
+        journal = Journal.open_for(journal_path, flags_path=chosen, dataset_root=dataset.root)
     else:
         if flags_path is None:
             raise InputError(journal_path, None, "journal not found; give --flags FLAGS to "

@@ -11,9 +11,13 @@ Storage:
   reviewer, the UTC time and a JSON payload. Conflicting decisions (two reviewers deciding the
   same flag differently) are both kept; the later one is the effective one.
 * ``current_state``: a view of the effective decisions (see :meth:`Journal.effective_decisions`).
-* ``meta``: the checksums of the flags file and of the dataset's ground truth the journal was made
-  for. Reopening with other inputs is refused (:class:`JournalMismatchError`), because flag ids
-  and GT box ids would silently point at different things.
+* ``meta``: the identity of the flags the journal was made for (:func:`flags_identity`: a digest
+  over each flag's id, sequence, frame, kind, GT box id and box, in flag id order; not their
+  scores or their order in the file, so a ranked copy of the flags (``uavdt-refine rank``)
+  opens the same journal), the flags file's checksum, and the checksum of the dataset's ground
+  truth. Reopening with other flags or another ground truth is refused
+  (:class:`JournalMismatchError`), because flag ids and GT box ids would silently point at
+  different things.
 
 SQLite runs in WAL mode with ``synchronous=FULL``: a committed decision survives a killed process
 or a power cut, and readers (the other servers polling :meth:`Journal.latest_decision_id`) never
@@ -49,16 +53,24 @@ Rankings: the review app re-ranks the undecided queue from the decisions (see
 from, the reviewer of the app that ran it, when, and its scores (one float32 per flag, in
 ascending ``flag_id`` order, as one blob: a ranking of 100k flags is one 400 kB row, written
 and read in a millisecond). The latest ranking (greatest ``decision_id``, then ``ranking_id``)
-orders every app's queue, so two reviewers on one journal see the same order.
+orders every app's queue, so two reviewers on one journal see the same order. A ranking of the
+version in force is not recorded again (two apps ranking the same labels). Only the scores of
+the latest :data:`RANKINGS_KEPT` rankings of each reviewer are kept: recording a ranking empties
+the scores of that reviewer's older ones (the row, who ranked and when, stays; the triggers
+allow no other change).
 
 Schema versions: 1 (the first release), 2 (track edits: the ``flag_claims`` view and a
-``current_state`` that includes them) and 3 (the ``rankings`` table). Opening an older journal
-migrates it in one transaction; its rows are not touched, only views and tables are added and
-``meta.schema`` changes.
+``current_state`` that includes them), 3 (the ``rankings`` table) and 4 (``meta.flags_identity``;
+the rankings' scores can be emptied). Opening an older journal migrates it in one transaction;
+its decisions are not touched, only views, triggers and tables are added, ``meta.schema``
+changes and ``meta.flags_identity`` is added (from the flags it is opened with when their
+file's checksum is the journal's, else from the journal's own flags file when that is still in
+place and unchanged).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -77,7 +89,8 @@ import pandas as pd
 from uavdt_refine.layout import check_sequence_name
 from uavdt_refine.track_edits import TRACK_ACTIONS, TrackEditError, validate_track_payload
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
+RANKINGS_KEPT = 5
 ACTIONS = ("accept", "reject", "edit", "add", "delete", "modify", "note", "undo") + TRACK_ACTIONS
 FLAG_ACTIONS = ("accept", "reject", "edit")
 GT_ACTIONS = ("add", "delete", "modify")
@@ -139,16 +152,25 @@ CREATE TABLE IF NOT EXISTS rankings (
     scores      BLOB NOT NULL
 );
 CREATE INDEX IF NOT EXISTS rankings_latest ON rankings(decision_id, ranking_id);
-CREATE TRIGGER IF NOT EXISTS rankings_no_update BEFORE UPDATE ON rankings
-BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END;
+CREATE TRIGGER IF NOT EXISTS rankings_only_pruned BEFORE UPDATE ON rankings
+WHEN length(new.scores) > 0 OR new.ranking_id IS NOT old.ranking_id
+  OR new.version IS NOT old.version OR new.decision_id IS NOT old.decision_id
+  OR new.labels IS NOT old.labels OR new.reviewer IS NOT old.reviewer
+  OR new.ranked_at IS NOT old.ranked_at OR new.flags IS NOT old.flags
+BEGIN SELECT RAISE(ABORT, 'the journal is append-only (scores can only be emptied)'); END;
 CREATE TRIGGER IF NOT EXISTS rankings_no_delete BEFORE DELETE ON rankings
 BEGIN SELECT RAISE(ABORT, 'the journal is append-only'); END;
 """
 
 # Migrations: the statements that take a journal from schema N to N + 1, run in the opening
 # transaction. Rows are never rewritten (the journal is append-only); views may change.
-_MIGRATIONS: dict[int, tuple[str, ...]] = {1: ("DROP VIEW IF EXISTS current_state",),
-                                            2: ()}  # 2 -> 3: _SCHEMA adds ``rankings``
+_MIGRATIONS: dict[int, tuple[str, ...]] = {
+    1: ("DROP VIEW IF EXISTS current_state",),
+    2: (),  # 2 -> 3: _SCHEMA adds ``rankings``
+    3: ("DROP TRIGGER IF EXISTS rankings_no_update",),  # _SCHEMA adds rankings_only_pruned
+}
+IDENTITY_COLUMNS = ("flag_id", "sequence", "frame", "kind", "gt_id", "left", "top", "width",
+                    "height")
 
 
 class JournalError(ValueError):
@@ -193,6 +215,29 @@ class Decision:
     sequence: str
     flag_id: int | None
     payload: dict[str, Any]
+
+
+def flags_identity(flags: pd.DataFrame) -> str:
+    """sha256 over what each flag names (:data:`IDENTITY_COLUMNS`: id, sequence, frame, kind, GT
+    box id, box), in ascending flag id order: the same for the scan's flags file and a ranked
+    copy of it (other scores, other row order, a ``prior_score`` column), different as soon as
+    one flag names another box."""
+    table = flags[list(IDENTITY_COLUMNS)].sort_values("flag_id", kind="stable")
+    digest = hashlib.sha256(f"flags-identity/1/{len(table)}\n".encode())
+    for name in ("flag_id", "frame", "gt_id"):
+        digest.update(table[name].to_numpy(np.int64).astype("<i8").tobytes())
+    for name in ("left", "top", "width", "height"):
+        digest.update(table[name].to_numpy(np.float64).astype("<f8").tobytes())
+    for name in ("sequence", "kind"):
+        digest.update("\0".join(table[name].astype(str).tolist()).encode() + b"\n")
+    return digest.hexdigest()
+
+
+def flags_file_identity(path: str | os.PathLike) -> str:
+    """:func:`flags_identity` of a flags file."""
+    from uavdt_refine.flags import read_flags
+
+    return flags_identity(read_flags(path))
 
 
 def _now() -> str:
@@ -331,11 +376,14 @@ class Journal:
 
     @classmethod
     def open(cls, path: str | os.PathLike, *, flags_path: str | os.PathLike, flags_sha256: str,
-             gt_sha256: str, dataset_root: str | os.PathLike) -> Journal:
+             gt_sha256: str, dataset_root: str | os.PathLike,
+             flags_identity: str | None = None) -> Journal:
         """Create the journal at ``path``, or reopen it if it exists.
 
-        A new journal records the checksums; an existing one must have been made for the same
-        flags content (``flags_sha256``) and the same ground truth (``gt_sha256``), else
+        A new journal records the flags' identity (``flags_identity``, see
+        :func:`flags_identity`) and the checksums; an existing one must have been made for the
+        same flags (the same identity, or without one the same flags file content,
+        ``flags_sha256``) and the same ground truth (``gt_sha256``), else
         :class:`JournalMismatchError` says which differs. The journal must not lie inside
         ``dataset_root``: the source dataset is never written.
         """
@@ -371,7 +419,8 @@ class Journal:
                 journal = cls(path, connection)
                 journal._initialise(flags_path=Path(flags_path).expanduser().resolve(),
                                     flags_sha256=flags_sha256, gt_sha256=gt_sha256,
-                                    dataset_root=root, existed=existed)
+                                    dataset_root=root, existed=existed,
+                                    flags_identity=flags_identity)
                 return journal
             except sqlite3.OperationalError as error:
                 connection.close()
@@ -385,16 +434,18 @@ class Journal:
     @classmethod
     def open_for(cls, path: str | os.PathLike, *, flags_path: str | os.PathLike,
                  dataset_root: str | os.PathLike) -> Journal:
-        """:meth:`open`, computing the checksums of the flags file and the dataset's GT folder."""
+        """:meth:`open`, computing the flags' identity, the checksums of the flags file and of
+        the dataset's GT folder."""
         from uavdt_refine.checksums import file_sha256, gt_digest
         from uavdt_refine.layout import open_dataset
 
         dataset = open_dataset(dataset_root)
         return cls.open(path, flags_path=flags_path, flags_sha256=file_sha256(flags_path),
-                        gt_sha256=gt_digest(dataset.gt_dir), dataset_root=dataset.root)
+                        gt_sha256=gt_digest(dataset.gt_dir), dataset_root=dataset.root,
+                        flags_identity=flags_file_identity(flags_path))
 
     def _initialise(self, *, flags_path: Path, flags_sha256: str, gt_sha256: str,
-                    dataset_root: Path, existed: bool) -> None:
+                    dataset_root: Path, existed: bool, flags_identity: str | None) -> None:
         with self._transaction() as cursor:
             tables = {row[0] for row in cursor.execute(
                 "SELECT name FROM sqlite_master WHERE type = 'table'")}
@@ -402,9 +453,13 @@ class Journal:
                 raise JournalError(f"{self.path}: an SQLite file but not a review journal")
             if "meta" in tables:
                 # checked before migrating, so a refused journal is left as it was
-                self._check_bindings(dict(cursor.execute("SELECT key, value FROM meta")),
-                                     flags_path, flags_sha256, gt_sha256, dataset_root)
+                meta = dict(cursor.execute("SELECT key, value FROM meta"))
+                identity = self._check_bindings(meta, flags_path, flags_sha256, gt_sha256,
+                                                dataset_root, flags_identity)
                 self._migrate(cursor)
+                if meta and "flags_identity" not in meta and identity is not None:
+                    cursor.execute("INSERT INTO meta (key, value) VALUES ('flags_identity', ?)",
+                                   (identity,))
             for statement in _SCHEMA.split(";\n"):
                 if statement.strip():
                     cursor.execute(statement)
@@ -413,13 +468,34 @@ class Journal:
                 wanted = {"schema": str(SCHEMA_VERSION), "flags_path": str(flags_path),
                           "flags_sha256": flags_sha256, "gt_sha256": gt_sha256,
                           "dataset_root": str(dataset_root), "created_at": _now()}
+                if flags_identity is not None:
+                    wanted["flags_identity"] = flags_identity
                 cursor.executemany("INSERT INTO meta (key, value) VALUES (?, ?)", wanted.items())
 
     def _check_bindings(self, meta: dict[str, str], flags_path: Path, flags_sha256: str,
-                        gt_sha256: str, dataset_root: Path) -> None:
+                        gt_sha256: str, dataset_root: Path,
+                        flags_identity: str | None) -> str | None:
+        """Refuse other flags or another ground truth; returns the journal's flags identity
+        when it is known (to record it in an older journal that lacks it)."""
         if not meta:
-            return
-        if meta["flags_sha256"] != flags_sha256:
+            return None
+        known = meta.get("flags_identity")
+        if known is None and flags_identity is not None:
+            if meta["flags_sha256"] == flags_sha256:
+                known = flags_identity
+            else:  # an older journal opened with a ranked copy: its own flags, if in place
+                from uavdt_refine.checksums import file_sha256
+
+                original = Path(meta["flags_path"])
+                if original.is_file() and file_sha256(original) == meta["flags_sha256"]:
+                    known = flags_file_identity(original)
+        if known is not None and flags_identity is not None:
+            if known != flags_identity:
+                raise JournalMismatchError(
+                    f"{self.path}: this journal was made for other flags: the flags' ids or "
+                    f"boxes differ (journal {known[:12]}… from {meta['flags_path']}, given "
+                    f"{flags_identity[:12]}… from {flags_path})")
+        elif meta["flags_sha256"] != flags_sha256:
             raise JournalMismatchError(
                 f"{self.path}: this journal was made for other flags: flags checksum differs "
                 f"(journal {meta['flags_sha256'][:12]}… from {meta['flags_path']}, "
@@ -429,6 +505,7 @@ class Journal:
                 f"{self.path}: this journal was made for another dataset: ground-truth checksum "
                 f"differs (journal {meta['gt_sha256'][:12]}… for {meta['dataset_root']}, "
                 f"given {gt_sha256[:12]}… for {dataset_root})")
+        return known
 
     def _migrate(self, cursor: sqlite3.Cursor) -> None:
         """Bring an older journal to :data:`SCHEMA_VERSION` inside the opening transaction (a
@@ -551,7 +628,10 @@ class Journal:
         finite), made by model ``version`` from the decisions up to ``decision_id`` with
         ``labels`` decided flags. Returns its ``ranking_id``, or None when the journal already
         holds a ranking from that decision or a later one (another app got there first: the
-        latest wins, and an older ranking is not recorded after it)."""
+        latest wins, and an older ranking is not recorded after it), or the ranking in force is
+        of the same ``version`` (the same model on the same labels: nothing new). The scores
+        of this reviewer's rankings older than the latest :data:`RANKINGS_KEPT` are emptied
+        in the same transaction."""
         if not isinstance(version, str) or not version.strip():
             raise JournalError("ranking: version must be a non-empty string")
         if not isinstance(reviewer, str) or not reviewer.strip():
@@ -566,14 +646,22 @@ class Journal:
         with self._transaction() as cursor:
             newer = cursor.execute("SELECT 1 FROM rankings WHERE decision_id >= ? LIMIT 1",
                                    (int(decision_id),)).fetchone()
-            if newer is not None:
+            in_force = cursor.execute("SELECT version FROM rankings ORDER BY decision_id DESC, "
+                                      "ranking_id DESC LIMIT 1").fetchone()
+            if newer is not None or (in_force is not None and in_force[0] == version):
                 return None
             cursor.execute(
                 "INSERT INTO rankings (version, decision_id, labels, reviewer, ranked_at, flags, "
                 "scores) VALUES (?, ?, ?, ?, ?, ?, ?)",
                 (version, int(decision_id), int(labels), reviewer.strip(), _now(),
                  len(values), blob))
-            return int(cursor.lastrowid)
+            ranking_id = int(cursor.lastrowid)
+            cursor.execute(
+                "UPDATE rankings SET scores = X'' WHERE reviewer = ? AND length(scores) > 0 "
+                "AND ranking_id NOT IN (SELECT ranking_id FROM rankings WHERE reviewer = ? "
+                "ORDER BY ranking_id DESC LIMIT ?)",
+                (reviewer.strip(), reviewer.strip(), RANKINGS_KEPT))
+            return ranking_id
 
     # --- reading -----------------------------------------------------------------------------
 
@@ -619,10 +707,12 @@ class Journal:
         return RankingRecord(*fields, scores=scores)
 
     def rankings(self) -> pd.DataFrame:
-        """Every ranking recorded, oldest first, without the scores (``RANKING_COLUMNS``)."""
-        rows = self._query(f"SELECT {', '.join(RANKING_COLUMNS)} FROM rankings "
-                           "ORDER BY ranking_id")
-        return pd.DataFrame(rows, columns=list(RANKING_COLUMNS))
+        """Every ranking recorded, oldest first, without the scores (``RANKING_COLUMNS``, and
+        ``scores_kept``: False once its scores were emptied)."""
+        rows = self._query(f"SELECT {', '.join(RANKING_COLUMNS)}, length(scores) > 0 "
+                           "FROM rankings ORDER BY ranking_id")
+        table = pd.DataFrame(rows, columns=[*RANKING_COLUMNS, "scores_kept"])
+        return table.astype({"scores_kept": bool})
 
     def _query(self, sql: str, parameters: tuple = ()) -> list[tuple]:
         with self._lock:
@@ -633,7 +723,8 @@ class Journal:
         return int(self._query("SELECT coalesce(max(decision_id), 0) FROM decisions")[0][0])
 
     def meta(self) -> dict[str, Any]:
-        """flags_path, flags_sha256, gt_sha256, dataset_root, created_at, schema."""
+        """flags_path, flags_sha256, gt_sha256, dataset_root, created_at, schema and (schema 4,
+        or an older journal once opened with its flags) flags_identity."""
         meta: dict[str, Any] = dict(self._query("SELECT key, value FROM meta"))
         meta["schema"] = int(meta["schema"])
         return meta

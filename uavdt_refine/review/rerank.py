@@ -36,6 +36,7 @@ from typing import Any
 
 import pandas as pd
 
+from uavdt_refine.batch import scan_flags
 from uavdt_refine.journal import Journal, RankingRecord
 from uavdt_refine.ranking import (
     FlagFeatures,
@@ -131,9 +132,9 @@ class Reranker:
         self.in_process = in_process
         self.rank_config = rank_config
         self._pool: ProcessPoolExecutor | None = None
-        # by flag id, as a scan writes them, so the version is the one `rank` gives the file
-        self._model = RankingModel(
-            data.flags.sort_values("flag_id", kind="stable", ignore_index=True))
+        # by flag id with the scan's scores (a ranked copy's prior_score), so the version is
+        # the one `rank` gives the scan's flags
+        self._model = RankingModel(scan_flags(data.flags, data.flags_path))
         self.in_force = RankingInForce(None, QueueOrder.scan(data))
         self._seen_ranking = 0
         self._own_latest = 0  # the latest decision made in this app's tabs
@@ -240,7 +241,7 @@ class Reranker:
                                                  labels=labels, reviewer=self.reviewer)
         self.refresh()
         if ranking_id is None:
-            return "another app recorded this ranking first"
+            return "the ranking in force already learnt from these decisions"
         return f"ranked the queue (#{ranking_id}) from {labels} decided flags"
 
 
