@@ -187,3 +187,33 @@ def test_a_kind_with_fewer_decided_groups_than_min_groups_keeps_the_scans_scores
     moved = rank_flags(flags, labels, config=RankConfig(min_groups=3)).table
     undecided = ~moved["flag_id"].isin(labels.index) & (moved["kind"] == "missing")
     assert (moved.loc[undecided, "score"] != moved.loc[undecided, "prior_score"]).any()
+
+
+def test_a_family_whose_refit_orders_held_out_decisions_worse_keeps_the_scans_scores():
+    """The scan's score separates real from false (a real error scores above 0.6, a false
+    flag below 0.4) and the features are noise: no refit orders the held-out decisions better,
+    so the undecided flags keep the scan's scores; where the scan ranks nothing (mixed_scene),
+    the refit wins on held-out decisions and moves them."""
+    rng = np.random.default_rng(5)
+    groups = [{"kind": "spurious", "first": 1 + 10 * index, "x": float(rng.uniform(0, 900)),
+               "y": float(rng.uniform(0, 500)),
+               "score": float(np.round(rng.uniform(0.6, 0.9) if index % 3 else
+                                       rng.uniform(0.1, 0.4), 4)),
+               "evidence": {"support_fraction": float(np.round(rng.uniform(0, 1), 3))}}
+              for index in range(60)]
+    flags = stretch_flags(groups)
+    decided = {g: (g - 1) % 3 != 0 for g in range(1, 31)}
+    ranking = rank_flags(flags, labels_for(flags, decided))
+    check = ranking.summary["families"]["removing"]
+    assert check["groups"] == 30 and check["scan_auc"] == 1.0
+    assert not check["refit"] and check["refit_auc"] <= check["scan_auc"]
+    np.testing.assert_array_equal(ranking.table["score"], ranking.table["prior_score"])
+
+    scene = mixed_scene()
+    labels = labels_for(scene, {g: g % 2 == 0 for g in range(1, 21)})
+    helped = rank_flags(scene, labels)
+    check = helped.summary["families"]["adding"]
+    assert check["refit"] and check["refit_auc"] > check["scan_auc"]
+    undecided = ~helped.table["flag_id"].isin(labels.index) & (helped.table["kind"] == "missing")
+    assert (helped.table.loc[undecided, "score"] != helped.table.loc[undecided,
+                                                                     "prior_score"]).all()

@@ -229,7 +229,13 @@ def format_rank_summary(summary: dict[str, Any], config: RankConfig | None = Non
     labels = "; ".join(f"{kind} {counts['real']} real, {counts['not_real']} not"
                        for kind, counts in summary["labels"].items()) or "none"
     top = summary["top"]
+    checks = "; ".join(
+        f"{name} {'refit' if check['refit'] else 'scan scores kept'}"
+        + (f" (held-out AUC {check['refit_auc']:.3f} against the scan's {check['scan_auc']:.3f})"
+           if "refit_auc" in check else "")
+        for name, check in summary.get("families", {}).items() if check["groups"]) or "none"
     return (f"model {summary['version']}\n"
+            f"families: {checks}\n"
             f"labels used: {labels}\n"
             f"undecided flags: {summary['undecided']} (a kind with fewer than "
             f"{config.min_groups} decided groups keeps the scan's score)\n"

@@ -47,7 +47,7 @@ from uavdt_refine.journal import FLAG_ACTIONS
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
-MODEL_REVISION = 1
+MODEL_REVISION = 2
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
 SCORE_CLIP = 1e-4
@@ -64,7 +64,12 @@ class RankConfig:
     groups are decided (before, they keep the scan's score: a handful of decisions is too
     little to tell a pattern from chance). ``neighbour_pixels``: how far (centre distance, in
     box sizes) a decided group still counts as a look-alike nearby; ``neighbour_frames``: the
-    same in frames between the two stretches.
+    same in frames between the two stretches. ``folds``, ``min_auc_gain``: a family's refit
+    is used only when, fitted on the decided groups outside each of ``folds`` folds, it orders
+    the groups of the fold (their area under the ROC curve, all folds pooled) better than the
+    scan's score by more than ``min_auc_gain``; else the family keeps the scan's scores. The
+    check is made once the family's decided groups hold both labels and number at least two
+    a fold (before, the refit stands: rejects alone still push their look-alikes down).
     """
 
     ridge: float = 2.0
@@ -72,6 +77,8 @@ class RankConfig:
     neighbour_frames: float = 150.0
     newton_steps: int = 25
     min_groups: int = 5
+    folds: int = 5
+    min_auc_gain: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("ridge", "neighbour_pixels", "neighbour_frames"):
@@ -80,6 +87,11 @@ class RankConfig:
                 raise ValueError(f"RankConfig.{name} must be a positive number, got {value!r}")
         if self.min_groups < 1:
             raise ValueError(f"RankConfig.min_groups must be >= 1, got {self.min_groups}")
+        if self.folds < 2:
+            raise ValueError(f"RankConfig.folds must be >= 2, got {self.folds}")
+        if not 0 <= self.min_auc_gain < 1:
+            raise ValueError(f"RankConfig.min_auc_gain must lie in [0, 1), got "
+                             f"{self.min_auc_gain!r}")
         if self.newton_steps < 1:
             raise ValueError(f"RankConfig.newton_steps must be >= 1, got {self.newton_steps}")
 
@@ -352,27 +364,76 @@ def _fit(design: np.ndarray, offset: np.ndarray, positive: np.ndarray, negative:
     return beta
 
 
-def _rescore_family(groups: _Groups, labels: pd.Series, config: RankConfig) -> np.ndarray:
-    """New scores for one family's flags (decided flags and unlabelled kinds: the scan's)."""
+def _auc(scores: np.ndarray, positive: np.ndarray, negative: np.ndarray) -> float:
+    """Weighted area under the ROC curve of ``scores`` (each example stands for ``positive``
+    real and ``negative`` not-real weight; ties count half); NaN without both."""
+    order = np.argsort(scores, kind="stable")
+    scores, positive, negative = scores[order], positive[order], negative[order]
+    total_positive, total_negative = positive.sum(), negative.sum()
+    if total_positive <= 0 or total_negative <= 0:
+        return float("nan")
+    _, start = np.unique(scores, return_index=True)
+    tie_positive = np.add.reduceat(positive, start)
+    tie_negative = np.add.reduceat(negative, start)
+    below = np.concatenate([[0.0], np.cumsum(tie_negative)[:-1]])
+    return float(np.sum(tie_positive * (below + tie_negative / 2))
+                 / (total_positive * total_negative))
+
+
+def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
+                    negative: np.ndarray, config: RankConfig) -> dict[str, float]:
+    """Whether the refit orders decided groups it did not see better than the scan: the
+    decided groups in ``config.folds`` folds (by position: every k-th group), each scored by
+    a model fitted on the others; the AUC of those held-out scores against the scan's
+    (``offset``) on the same groups."""
+    held_out = np.empty(len(offset))
+    fold = np.arange(len(offset)) % config.folds
+    for k in range(config.folds):
+        test = fold == k
+        if not test.any():
+            continue
+        train = ~test
+        beta = _fit(design[train], offset[train], positive[train], negative[train],
+                    config.ridge, config.newton_steps)
+        held_out[test] = offset[test] + design[test] @ beta
+    return {"refit_auc": _auc(held_out, positive, negative),
+            "scan_auc": _auc(offset, positive, negative)}
+
+
+def _rescore_family(groups: _Groups, labels: pd.Series,
+                    config: RankConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    """New scores for one family's flags (decided flags and unlabelled kinds: the scan's), and
+    the held-out check that decided whether the refit is used (see :class:`RankConfig`)."""
     real, not_real, flag_decided = _label_counts(groups, labels)
     share = real + not_real
     decided = share > 0
     if not decided.any():
-        return groups.prior
+        return groups.prior, {"groups": 0, "refit": False}
     near = _neighbours(groups, real, not_real, config)
     design = np.column_stack([np.ones(len(decided)), groups.dense, near, groups.indicators,
                               groups.prior_logit])
     # A decided group counts as one decision however many flags it has; its labels split it.
     weight = 1 / np.maximum(share[decided], 1)
-    beta = _fit(design[decided], groups.prior_logit[decided], real[decided] * weight,
-                not_real[decided] * weight, config.ridge, config.newton_steps)
+    positive, negative = real[decided] * weight, not_real[decided] * weight
+    # The refit replaces the scan's order only where it ordered held-out decisions better;
+    # the check needs both labels and two groups a fold (else the refit stands).
+    check: dict[str, Any] = {"groups": int(decided.sum()), "refit": True}
+    if positive.sum() > 0 and negative.sum() > 0 and decided.sum() >= 2 * config.folds:
+        aucs = _held_out_check(design[decided], groups.prior_logit[decided], positive,
+                               negative, config)
+        check.update({key: round(value, 4) for key, value in aucs.items()},
+                     refit=bool(aucs["refit_auc"] > aucs["scan_auc"] + config.min_auc_gain))
+    if not check["refit"]:
+        return groups.prior, check
+    beta = _fit(design[decided], groups.prior_logit[decided], positive, negative,
+                config.ridge, config.newton_steps)
     kinds, counts = np.unique(groups.kind[decided], return_counts=True)
     labelled_kinds = kinds[counts >= config.min_groups]
     moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
     # Each flag moves by its group's change in logit, so the flags of a group keep their order.
     shift = (design @ beta)[groups.rows]
     new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
-    return np.where(moved, new, groups.prior)
+    return np.where(moved, new, groups.prior), check
 
 
 # --- the entry point ---------------------------------------------------------------------------
@@ -418,13 +479,17 @@ def rank_flags(flags: pd.DataFrame, labels: pd.Series, *, random_state: int = 0,
     score = flags["score"].to_numpy(np.float64).copy()
     # One BLAS thread: the matrices are small, threads only contend with the caller's (30x
     # slower on a busy machine), and one thread sums in the same order on every machine.
+    checks = {}
     with threadpool_limits(limits=1, user_api="blas"):
         for name, groups in features.families.items():
-            score[features.positions[name]] = _rescore_family(groups, labels, config)
+            score[features.positions[name]], checks[name] = _rescore_family(groups, labels,
+                                                                            config)
     table = flags.assign(score=score, prior_score=flags["score"].to_numpy(np.float64))
     table = table[[*FLAG_COLUMNS, "prior_score"]]
     version = _version(features, labels, config, random_state)
-    return Ranking(table=table, version=version, summary=_summary(table, labels, version))
+    summary = _summary(table, labels, version)
+    summary["families"] = checks
+    return Ranking(table=table, version=version, summary=summary)
 
 
 def _summary(table: pd.DataFrame, labels: pd.Series, version: str) -> dict[str, Any]:
