@@ -1,22 +1,35 @@
 """How much sooner a review finds the real errors when the queue is re-ranked from its decisions.
 
     .venv/bin/python tools/bench_active_review.py [--families default,fixed-sources,\
-        skipped-parked,tiny-noisy,synthetic] [--split train|test] [--quick] [--work DIR]
+        skipped-parked,tiny-noisy,confident-small,synthetic] [--queues scan,scan-all,\
+        prior-all,plain] [--split train|test] [--quick] [--work DIR]
     .venv/bin/python tools/bench_active_review.py --speed [--work DIR]
 
 A simulated reviewer decides the flags by the truth of the semi-real and synthetic sets
 (``tools/bench_scan_quality.py``: its datasets, its scans and its matching of flags to the
-injected errors). The queue is the scan's output at its default operating point (the score
-floors of the default settings; every excluded flag), in the review app's order, or
-(``--flaggers plain``) the plain tracker flagger's whole output, whose scores are all 1: a
-flagger that ranks nothing, as a stand-in for a weak ranking on data we did not make. The reviewer
-works from the top, a whole group at a time as in the app (each flag of the group accepted when
-it is a real error, rejected otherwise; flags the truth counts neither way are rejected and
-left out of the figures), in batches of ``--batch`` flags. The decisions go into a real journal
-(``Journal.record_many``); after each batch the queue is re-ranked from the journal
-(``labels_from_decisions``, ``rank_flags``). The static run reviews the scan's order alone.
+injected errors). The queues (``--queues``), each in the review app's order:
 
-Figures, per family, static next to re-ranked:
+- ``scan``: the scan's output at its default operating point (the score floors of the default
+  settings; every excluded flag): a strong ranking;
+- ``scan-all``: every candidate the scan scored, no floor (``min_missing_score`` /
+  ``min_removal_score`` 0), so the queue's tail is mostly false flags;
+- ``prior-all``: the same with ``rules.scorer = prior`` (the scan's prior model for missing
+  stretches instead of the model it learns from the dataset; a scan of its own, cached as
+  ``WORK/out/<dataset>_prior``): a weak ranking;
+- ``plain``: the plain tracker flagger's whole output, whose scores are all 1: a flagger that
+  ranks nothing.
+
+The reviewer works from the top, a whole group at a time as in the app (each flag of the group
+accepted when it is a real error, rejected otherwise; flags the truth counts neither way are
+rejected and left out of the figures), in batches of ``--batch`` flags, or ``--grow`` times the
+flags decided so far when that is more (so a queue of 100k flags is re-ranked some 60 times,
+not 1,000). After each batch the queue is re-ranked (``labels_from_decisions``, ``rank_flags``)
+from the decisions as the journal's ``effective_decisions`` would give them (built here, not
+read back from SQLite; the first batch goes into a real journal as well and its labels are
+checked to be the same; ``--journal``: every batch through a real journal). The static run
+reviews the queue's own order.
+
+Figures, per family and queue, static next to re-ranked:
 
 - real errors found (flags that are real errors, decided) after N flags reviewed;
 - flags reviewed before 90% of the real errors in the queue are found;
@@ -25,7 +38,10 @@ Figures, per family, static next to re-ranked:
   the flags still undecided, ranked by their score at that point, against their truth. Three
   figures: the static run's remainder by the scan's score and by a model refitted on the static
   run's decisions (the same flags ranked two ways), and the re-ranked run's own remainder (other
-  flags: a re-ranking that finds the easy errors sooner leaves a harder remainder).
+  flags: a re-ranking that finds the easy errors sooner leaves a harder remainder);
+- the issue's targets against them: additions remainder AP (re-ranked run) >= static + 0.05
+  ("impossible" where the static AP is above 0.95: AP cannot exceed 1), removals remainder AP
+  never lower; per queue, the worst family's change in flags to 90%.
 
 ``--speed``: ``uavdt-refine journal import`` and ``uavdt-refine rank`` (the commands, in a
 subprocess each) on the default family's queue over all 50 sequences (train and test scans
@@ -36,6 +52,7 @@ joined), against the same run's floor of reading the flags and writing them back
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -54,31 +71,44 @@ from bench_scan_quality import (  # noqa: E402
     family_list,
     family_root,
     match_parts,
+    scan_config,
     scan_once,
 )
 
 from uavdt_refine.flags import read_flags, write_flags  # noqa: E402
 from uavdt_refine.journal import Journal  # noqa: E402
 from uavdt_refine.ranking import flag_features, labels_from_decisions, rank_flags  # noqa: E402
-from uavdt_refine.scan import ScanConfig  # noqa: E402
+from uavdt_refine.scan import ScanConfig, run_scan  # noqa: E402
 
 REVIEWER = "simulated"
 CHECKPOINTS = (500, 1000, 2000, 5000, 10000)
 ERROR_SHARE = 0.9
+QUEUES = ("scan", "scan-all", "prior-all", "plain")
+TARGET_GAIN = 0.05
 
 
-def reviewer_queue(args: argparse.Namespace, family: str, split: str, flagger: str = "scan"
+def reviewer_queue(args: argparse.Namespace, family: str, split: str, queue: str = "scan"
                    ) -> tuple[Path, Path, pd.DataFrame]:
     """(dataset root, the queue's flags file, per flag: ``real``, ``counted``, ``part``). The
-    scan and the plain flagger's flags are the families table's, reused when they exist."""
+    scans and the plain flagger's flags are the families table's, reused when they exist."""
     defaults = ScanConfig()
     root, images, _ = family_root(args.work, family, split, args.quick, args.gt)
-    if flagger == "plain":
+    if queue == "plain":
         from plain_flagger import plain_flags
 
         out, images = args.work / "out" / f"{root.name}_plain", False
         if not (out / "flags.parquet").is_file():
             write_flags(plain_flags(root), out)
+    elif queue == "prior-all":
+        out = args.work / "out" / f"{root.name}_prior"
+        if not (out / "flags.parquet").is_file():
+            prior = dataclasses.replace(defaults, rules=dataclasses.replace(
+                defaults.rules, scorer="prior"))
+            summary = run_scan(root, out, use_images=images, jobs=args.jobs,
+                               config=scan_config(prior), progress=False, report=False)
+            if summary["failed"]:
+                print(f"{family}: failed sequences {summary['failed']}", file=sys.stderr)
+                raise SystemExit(1)
     else:
         out = args.work / "out" / f"{root.name}{'_images' if images else ''}"
         if not (out / "flags.parquet").is_file():
@@ -91,12 +121,13 @@ def reviewer_queue(args: argparse.Namespace, family: str, split: str, flagger: s
         rows = part["rows"]
         # the raw score: excluded flags have no floor and rank by their own score in the app
         raw = flags.set_index("flag_id").loc[rows["flag_id"], "score"].to_numpy()
-        in_queue = (raw >= part["threshold"]) | (rows["kind"] == "excluded").to_numpy()
+        in_queue = ((raw >= part["threshold"]) | (rows["kind"] == "excluded").to_numpy()
+                    | queue.endswith("-all"))
         truth.append(pd.DataFrame({"flag_id": rows["flag_id"].to_numpy(), "part": name,
                                    "real": part["correct"] & ~part["neutral_hit"],
                                    "counted": ~part["neutral_hit"]})[in_queue])
     truth = pd.concat(truth, ignore_index=True).set_index("flag_id").sort_index()
-    queue_dir = args.work / "active" / out.name
+    queue_dir = args.work / "active" / f"{out.name}_{queue}"
     queue_path, _ = write_flags(flags[flags["flag_id"].isin(truth.index)], queue_dir)
     truth.to_parquet(queue_dir / "truth.parquet")
     return root, queue_path, truth
@@ -115,6 +146,14 @@ def remainder_ap(scores: np.ndarray, real: np.ndarray, chosen: np.ndarray) -> fl
     return curve(scores, real, scores[real])["ap"]
 
 
+def direct_decisions(flag_ids: list[int], actions: list[str]) -> pd.DataFrame:
+    """The simulated decisions as ``Journal.effective_decisions`` gives them: one live decision
+    per flag (the reviewer never undoes or decides a flag twice), ids in the order made."""
+    return pd.DataFrame({"decision_id": np.arange(1, len(flag_ids) + 1, dtype=np.int64),
+                         "flag_id": np.asarray(flag_ids, dtype=np.int64),
+                         "action": actions, "payload": [None] * len(flag_ids)})
+
+
 def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
              args: argparse.Namespace) -> dict:
     """One simulated review (see the module docstring): the order flags were decided in, the
@@ -131,39 +170,57 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
     scores = flags["score"].to_numpy(np.float64)
     decided = np.zeros(len(flags), dtype=bool)
     order: list[int] = []
+    actions: list[str] = []
     ap: dict[str, float] = {}
     goal = ERROR_SHARE * real.sum()
     rank_seconds = []
+    positions = queue_order(flags, scores)
     with tempfile.TemporaryDirectory() as folder:
         journal = Journal.open_for(Path(folder) / "review.db", flags_path=flags_path,
                                    dataset_root=root)
         with journal:
+
+            def labels_now() -> pd.Series:
+                if args.journal:
+                    return labels_from_decisions(flags, journal.effective_decisions())
+                return labels_from_decisions(flags, direct_decisions(
+                    flag_ids[np.asarray(order)].tolist(), actions))
+
             while not decided.all():
+                size = max(args.batch, int(args.grow * len(order))) if rerank else args.batch
                 batch: list[int] = []
-                positions = queue_order(flags, scores)
                 for position in positions[~decided[positions]]:
-                    if len(batch) >= args.batch:
+                    if len(batch) >= size:
                         break
                     if not decided[position]:
                         todo = [p for p in members[groups[position]] if not decided[p]]
                         batch += todo
                         decided[todo] = True
-                journal.record_many([{"action": "accept" if real[p] else "reject",
-                                      "sequence": sequences[p], "flag_id": int(flag_ids[p])}
-                                     for p in batch], reviewer=REVIEWER)
+                made = ["accept" if real[p] else "reject" for p in batch]
+                if args.journal or not order:
+                    journal.record_many([{"action": action, "sequence": sequences[p],
+                                          "flag_id": int(flag_ids[p])}
+                                         for p, action in zip(batch, made, strict=True)],
+                                        reviewer=REVIEWER)
                 order += batch
+                actions += made
+                if len(order) == len(batch) and not args.journal:
+                    # the labels built here are the journal's: checked on the first batch
+                    if not labels_now().equals(labels_from_decisions(
+                            flags, journal.effective_decisions())):
+                        raise AssertionError("direct decisions give other labels than the "
+                                             "journal's")
                 if rerank:
                     started = time.perf_counter()
-                    labels = labels_from_decisions(flags, journal.effective_decisions())
-                    scores = rank_flags(flags, labels, features=features).table[
+                    scores = rank_flags(flags, labels_now(), features=features).table[
                         "score"].to_numpy()
+                    positions = queue_order(flags, scores)
                     rank_seconds.append(time.perf_counter() - started)
                 if len(order) >= args.ap_after and not ap:
                     refit = scores
                     if not rerank:
                         # the same remainder, ranked by a model fitted on its decisions
-                        labels = labels_from_decisions(flags, journal.effective_decisions())
-                        refit = rank_flags(flags, labels).table["score"].to_numpy()
+                        refit = rank_flags(flags, labels_now()).table["score"].to_numpy()
                     for name in ("missing", "removal"):
                         chosen = ~decided & counted & (part == name)
                         ap[name] = remainder_ap(scores, real, chosen)
@@ -179,57 +236,76 @@ def cell(value: float) -> str:
     return "-" if value != value else f"{value:.3f}"
 
 
+def targets(static: dict, ranked: dict) -> str:
+    """The issue's remainder-AP targets for one row: additions +0.05 (met, missed, or
+    impossible where the static AP is above 1 - 0.05), removals never lower."""
+    add, add_ranked = static["ap"].get("missing", np.nan), ranked["ap"].get("missing", np.nan)
+    rem, rem_ranked = static["ap"].get("removal", np.nan), ranked["ap"].get("removal", np.nan)
+    if add != add or add_ranked != add_ranked:
+        additions = "-"
+    elif add > 1 - TARGET_GAIN:
+        additions = "impossible"
+    else:
+        additions = "met" if add_ranked >= add + TARGET_GAIN else "missed"
+    removals = ("-" if rem != rem or rem_ranked != rem_ranked
+                else "kept" if rem_ranked >= rem else "LOWER")
+    return f"{additions} / {removals}"
+
+
 def run_families(args: argparse.Namespace) -> int:
     rows = []
     for family in args.families:
-        for flagger in args.flaggers:
-            root, flags_path, truth = reviewer_queue(args, family, args.split, flagger)
+        for queue in args.queues:
+            root, flags_path, truth = reviewer_queue(args, family, args.split, queue)
             runs = {}
             for label, rerank in (("static", False), ("re-ranked", True)):
                 started = time.perf_counter()
                 runs[label] = simulate(root, flags_path, truth, rerank, args)
                 runs[label]["seconds"] = time.perf_counter() - started
             real = int(truth["real"].sum())
-            print(f"{family}, {flagger}: {len(truth)} flags, {real} real errors; static run "
-                  f"{runs['static']['seconds']:.1f} s, re-ranked run "
-                  f"{runs['re-ranked']['seconds']:.1f} s (re-rank median "
-                  f"{np.median(runs['re-ranked']['rank_seconds']):.3f} s)", file=sys.stderr)
-            rows.append((family, flagger, len(truth), real, runs["static"], runs["re-ranked"]))
             static, ranked = runs["static"], runs["re-ranked"]
+            print(f"{family}, {queue}: {len(truth)} flags, {real} real errors; static run "
+                  f"{static['seconds']:.1f} s, re-ranked run {ranked['seconds']:.1f} s "
+                  f"({len(ranked['rank_seconds'])} rankings, median "
+                  f"{np.median(ranked['rank_seconds']):.3f} s)", file=sys.stderr)
+            rows.append((family, queue, len(truth), real, static, ranked))
             print(f"  flags to 90%: static {static['to_goal']}, re-ranked {ranked['to_goal']}; "
                   "remainder AP static / refitted on the same remainder / re-ranked run: "
                   + ", ".join(f"{name} {cell(static['ap'].get(name, np.nan))} / "
                               f"{cell(static['ap'].get(name + ' refit', np.nan))} / "
                               f"{cell(ranked['ap'].get(name, np.nan))}"
-                              for name in ("missing", "removal")), file=sys.stderr)
-    print(f"\n{args.split} split{' (quick)' if args.quick else ''}; the scan's queue at its "
-          f"default operating point, the plain flagger's whole output; batches of {args.batch} "
-          f"flags; 'fewest': flags to 90% if every real error came first; AP of the undecided "
-          f"remainder after {args.ap_after} decisions: the static run's remainder by the "
-          "scan's score ('static') and by a model fitted on its decisions ('refit'), and the "
-          "re-ranked run's own remainder\n")
-    print("| family | flagger | flags | real | flags to 90%: static | re-ranked | change | "
+                              for name in ("missing", "removal")), file=sys.stderr, flush=True)
+    print(f"\n{args.split} split{' (quick)' if args.quick else ''}; queues: "
+          f"{', '.join(args.queues)} (see the module docstring); batches of {args.batch} "
+          f"flags or {args.grow:.0%} of the "
+          f"flags decided; 'fewest': flags to 90% if every real error came first; AP of the "
+          f"undecided remainder after {args.ap_after} decisions: the static run's remainder by "
+          "the queue's score ('static') and by a model fitted on its decisions ('refit'), and "
+          "the re-ranked run's own remainder; targets: additions AP +0.05 (impossible above "
+          "0.95) / removals AP not lower, re-ranked run against static\n")
+    print("| family | queue | flags | real | flags to 90%: static | re-ranked | change | "
           "fewest | add. AP: static | refit | re-ranked | rem. AP: static | refit | "
-          "re-ranked |")
-    print("|" + " --- |" * 14)
-    for family, flagger, total, real, static, ranked in rows:
+          "re-ranked | targets |")
+    print("|" + " --- |" * 15)
+    for family, queue, total, real, static, ranked in rows:
         change = ranked["to_goal"] / static["to_goal"] - 1
-        print(f"| {family} | {flagger} | {total} | {real} | {static['to_goal']} | "
-              f"{ranked['to_goal']} | {change:+.1%} | {int(np.ceil(ERROR_SHARE * real))} | "
+        print(f"| {family} | {queue} | {total:,} | {real:,} | {static['to_goal']:,} | "
+              f"{ranked['to_goal']:,} | {change:+.1%} | {int(np.ceil(ERROR_SHARE * real)):,} | "
               + " | ".join(f"{cell(static['ap'].get(name, np.nan))} | "
                            f"{cell(static['ap'].get(name + ' refit', np.nan))} | "
                            f"{cell(ranked['ap'].get(name, np.nan))}"
-                           for name in ("missing", "removal")) + " |")
+                           for name in ("missing", "removal"))
+              + f" | {targets(static, ranked)} |")
     print("\nreal errors found after N flags reviewed, static / re-ranked:")
-    for family, flagger, _, _, static, ranked in rows:
+    for family, queue, _, _, static, ranked in rows:
         points = [f"{n}: {static['found'][n - 1]} / {ranked['found'][n - 1]}"
                   for n in CHECKPOINTS if n <= min(len(static["found"]), len(ranked["found"]))]
-        print(f"  {family}, {flagger}: " + ", ".join(points))
-    for flagger in args.flaggers:
-        mine = [row for row in rows if row[1] == flagger]
+        print(f"  {family}, {queue}: " + ", ".join(points))
+    for queue in args.queues:
+        mine = [row for row in rows if row[1] == queue]
         worst = max(mine, key=lambda row: row[5]["to_goal"] / row[4]["to_goal"])
-        print(f"{flagger}: worst family for flags to 90%: {worst[0]} "
-              f"({worst[5]['to_goal'] / worst[4]['to_goal'] - 1:+.1%})")
+        print(f"{queue}: worst family for flags to 90%: {worst[0]} "
+              f"({worst[5]['to_goal'] / worst[4]['to_goal'] - 1:+.1%}; target -25%)")
     return 0
 
 
@@ -309,14 +385,22 @@ def run_speed(args: argparse.Namespace) -> int:
     return 0
 
 
+def queue_list(text: str) -> tuple[str, ...]:
+    queues = tuple(text.split(","))
+    unknown = [name for name in queues if name not in QUEUES]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown queue {unknown[0]!r}; known: "
+                                         f"{', '.join(QUEUES)}")
+    return queues
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--families", type=family_list,
                         default=("default", "fixed-sources", "skipped-parked", "tiny-noisy",
-                                 "synthetic"), help="comma-separated families")
-    parser.add_argument("--flaggers", type=lambda text: tuple(text.split(",")),
-                        default=("scan", "plain"),
-                        help="whose flags to review: scan, plain (the plain tracker flagger)")
+                                 "confident-small", "synthetic"), help="comma-separated families")
+    parser.add_argument("--queues", type=queue_list, default=QUEUES,
+                        help=f"comma-separated queues to review: {', '.join(QUEUES)}")
     parser.add_argument("--split", choices=("train", "test"), default="train")
     parser.add_argument("--quick", action="store_true", help="the families' small datasets")
     parser.add_argument("--work", type=Path, default=Path("artifacts/bench_scan"),
@@ -326,6 +410,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="real UAVDT GT folder for the semi-real sets")
     parser.add_argument("--jobs", type=int, default=2, help="scan worker processes")
     parser.add_argument("--batch", type=int, default=100, help="flags decided per batch")
+    parser.add_argument("--grow", type=float, default=0.1,
+                        help="a batch is at least this share of the flags decided so far")
+    parser.add_argument("--journal", action="store_true",
+                        help="every batch through a real journal (slower on large queues)")
     parser.add_argument("--ap-after", type=int, default=500,
                         help="decisions after which the remainder's AP is measured")
     parser.add_argument("--speed", action="store_true",
