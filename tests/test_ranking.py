@@ -217,3 +217,13 @@ def test_a_family_whose_refit_orders_held_out_decisions_worse_keeps_the_scans_sc
     undecided = ~helped.table["flag_id"].isin(labels.index) & (helped.table["kind"] == "missing")
     assert (helped.table.loc[undecided, "score"] != helped.table.loc[undecided,
                                                                      "prior_score"]).all()
+
+
+def test_accepts_alone_keep_the_scans_scores_and_rejects_alone_move_them():
+    flags = mixed_scene()
+    accepted = rank_flags(flags, labels_for(flags, {g: True for g in range(2, 22, 2)}))
+    np.testing.assert_array_equal(accepted.table["score"], accepted.table["prior_score"])
+    assert accepted.summary["families"]["adding"] == {"groups": 10, "refit": False}
+    rejected = rank_flags(flags, labels_for(flags, {g: False for g in range(1, 21, 2)})).table
+    undecided = (rejected["group"] > 21) & (rejected["kind"] == "missing")
+    assert (rejected.loc[undecided, "score"] != rejected.loc[undecided, "prior_score"]).any()

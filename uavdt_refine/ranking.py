@@ -66,10 +66,12 @@ class RankConfig:
     box sizes) a decided group still counts as a look-alike nearby; ``neighbour_frames``: the
     same in frames between the two stretches. ``folds``, ``min_auc_gain``: a family's refit
     is used only when, fitted on the decided groups outside each of ``folds`` folds, it orders
-    the groups of the fold (their area under the ROC curve, all folds pooled) better than the
-    scan's score by more than ``min_auc_gain``; else the family keeps the scan's scores. The
+    the groups of the fold (the area under the ROC curve over the pairs within a fold) better
+    than the scan's score by more than ``min_auc_gain``; else the family keeps the scan's
+    scores. The
     check is made once the family's decided groups hold both labels and number at least two
-    a fold (before, the refit stands: rejects alone still push their look-alikes down).
+    a fold; before, the refit is used on rejects alone (their look-alikes sink), not on
+    accepts alone (they say nothing about what a false flag looks like).
     """
 
     ridge: float = 2.0
@@ -367,6 +369,7 @@ def _fit(design: np.ndarray, offset: np.ndarray, positive: np.ndarray, negative:
 def _auc(scores: np.ndarray, positive: np.ndarray, negative: np.ndarray) -> float:
     """Weighted area under the ROC curve of ``scores`` (each example stands for ``positive``
     real and ``negative`` not-real weight; ties count half); NaN without both."""
+    scores = np.round(scores, 9)  # equal scores whose means differ in the last bits tie
     order = np.argsort(scores, kind="stable")
     scores, positive, negative = scores[order], positive[order], negative[order]
     total_positive, total_negative = positive.sum(), negative.sum()
@@ -384,20 +387,27 @@ def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray
                     negative: np.ndarray, config: RankConfig) -> dict[str, float]:
     """Whether the refit orders decided groups it did not see better than the scan: the
     decided groups in ``config.folds`` folds (by position: every k-th group), each scored by
-    a model fitted on the others; the AUC of those held-out scores against the scan's
-    (``offset``) on the same groups."""
-    held_out = np.empty(len(offset))
+    a model fitted on the others; the AUC of those held-out scores over the pairs of groups
+    within a fold (a fold's model is compared with itself only: pooling the folds' scores
+    would rank each fold's intercept, which leaving labels out shifts against them), against
+    the scan's (``offset``) over the same pairs."""
     fold = np.arange(len(offset)) % config.folds
+    pairs = refit_sum = scan_sum = 0.0
     for k in range(config.folds):
         test = fold == k
-        if not test.any():
+        weight = positive[test].sum() * negative[test].sum()
+        if weight <= 0:
             continue
         train = ~test
         beta = _fit(design[train], offset[train], positive[train], negative[train],
                     config.ridge, config.newton_steps)
-        held_out[test] = offset[test] + design[test] @ beta
-    return {"refit_auc": _auc(held_out, positive, negative),
-            "scan_auc": _auc(offset, positive, negative)}
+        held_out = offset[test] + design[test] @ beta
+        refit_sum += weight * _auc(held_out, positive[test], negative[test])
+        scan_sum += weight * _auc(offset[test], positive[test], negative[test])
+        pairs += weight
+    if pairs == 0:
+        return {"refit_auc": float("nan"), "scan_auc": float("nan")}
+    return {"refit_auc": refit_sum / pairs, "scan_auc": scan_sum / pairs}
 
 
 def _rescore_family(groups: _Groups, labels: pd.Series,
@@ -416,13 +426,17 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     weight = 1 / np.maximum(share[decided], 1)
     positive, negative = real[decided] * weight, not_real[decided] * weight
     # The refit replaces the scan's order only where it ordered held-out decisions better;
-    # the check needs both labels and two groups a fold (else the refit stands).
-    check: dict[str, Any] = {"groups": int(decided.sum()), "refit": True}
+    # the check needs both labels and two groups a fold. Before, rejects alone are used (they
+    # say where false flags are: their look-alikes sink), accepts alone are not (they say
+    # nothing about what a false flag looks like).
+    check: dict[str, Any] = {"groups": int(decided.sum()),
+                             "refit": not (positive.sum() > 0 and negative.sum() == 0)}
     if positive.sum() > 0 and negative.sum() > 0 and decided.sum() >= 2 * config.folds:
         aucs = _held_out_check(design[decided], groups.prior_logit[decided], positive,
                                negative, config)
-        check.update({key: round(value, 4) for key, value in aucs.items()},
-                     refit=bool(aucs["refit_auc"] > aucs["scan_auc"] + config.min_auc_gain))
+        if aucs["refit_auc"] == aucs["refit_auc"]:  # else no fold holds both labels
+            check.update({key: round(float(value), 4) for key, value in aucs.items()},
+                         refit=bool(aucs["refit_auc"] > aucs["scan_auc"] + config.min_auc_gain))
     if not check["refit"]:
         return groups.prior, check
     beta = _fit(design[decided], groups.prior_logit[decided], positive, negative,
