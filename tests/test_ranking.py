@@ -181,7 +181,7 @@ def test_a_decision_on_a_flag_the_table_lacks_is_refused(tmp_path):
 
 def test_a_kind_with_fewer_decided_groups_than_min_groups_keeps_the_scans_scores():
     flags = mixed_scene()
-    labels = labels_for(flags, {1: False, 3: False, 2: True})
+    labels = labels_for(flags, {1: False, 3: False, 5: False})  # rejects: the refit is used
     kept = rank_flags(flags, labels, config=RankConfig(min_groups=4)).table
     np.testing.assert_array_equal(kept["score"], kept["prior_score"])
     moved = rank_flags(flags, labels, config=RankConfig(min_groups=3)).table

@@ -69,9 +69,9 @@ class RankConfig:
     the groups of the fold (the area under the ROC curve over the pairs within a fold) better
     than the scan's score by more than ``min_auc_gain``; else the family keeps the scan's
     scores. The
-    check is made once the family's decided groups hold both labels and number at least two
+    check is made once the family's decided groups hold both labels and number at least one
     a fold; before, the refit is used on rejects alone (their look-alikes sink), not on
-    accepts alone (they say nothing about what a false flag looks like).
+    accepts alone (they say nothing about what a false flag looks like) nor on both labels.
     """
 
     ridge: float = 2.0
@@ -426,12 +426,12 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     weight = 1 / np.maximum(share[decided], 1)
     positive, negative = real[decided] * weight, not_real[decided] * weight
     # The refit replaces the scan's order only where it ordered held-out decisions better;
-    # the check needs both labels and two groups a fold. Before, rejects alone are used (they
-    # say where false flags are: their look-alikes sink), accepts alone are not (they say
-    # nothing about what a false flag looks like).
+    # the check needs both labels and a group a fold. Before, rejects alone are used (they
+    # say where false flags are: their look-alikes sink); accepts alone, or both labels on too
+    # few groups to check, are not.
     check: dict[str, Any] = {"groups": int(decided.sum()),
-                             "refit": not (positive.sum() > 0 and negative.sum() == 0)}
-    if positive.sum() > 0 and negative.sum() > 0 and decided.sum() >= 2 * config.folds:
+                             "refit": bool(positive.sum() == 0 and negative.sum() > 0)}
+    if positive.sum() > 0 and negative.sum() > 0 and decided.sum() >= config.folds:
         aucs = _held_out_check(design[decided], groups.prior_logit[decided], positive,
                                negative, config)
         if aucs["refit_auc"] == aucs["refit_auc"]:  # else no fold holds both labels
