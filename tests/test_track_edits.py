@@ -13,7 +13,7 @@ import pytest
 
 from uavdt_refine.export import export_dataset, export_from_journal
 from uavdt_refine.flags import normalise_flags, write_flags
-from uavdt_refine.journal import Journal, JournalError
+from uavdt_refine.journal import SCHEMA_VERSION, Journal, JournalError
 from uavdt_refine.track_edits import interpolate_keyframes
 
 GT_SUBDIR = Path("UAV-benchmark-MOTD_v1.0/GT")
@@ -279,7 +279,7 @@ def test_a_schema_1_journal_is_migrated_and_reads_the_same(root, flags, tmp_path
     assert [row[0] for row in before] == [2, 4]
 
     with Journal.open_for(path, flags_path=flags_path, dataset_root=root) as journal:
-        assert journal.meta()["schema"] == 3
+        assert journal.meta()["schema"] == SCHEMA_VERSION
         effective = journal.effective_decisions()
         assert effective["decision_id"].tolist() == [row[0] for row in before]
         assert effective["action"].tolist() == [row[3] for row in before]
