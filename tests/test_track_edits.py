@@ -297,9 +297,11 @@ def test_a_journal_from_a_newer_version_is_refused(root, flags, tmp_path):
     journal, flags_path = journal_for(root, flags, tmp_path)
     journal.close()
     connection = sqlite3.connect(tmp_path / "review.db", isolation_level=None)
-    connection.execute("UPDATE meta SET value = '4' WHERE key = 'schema'")
+    newer = SCHEMA_VERSION + 1
+    connection.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (str(newer),))
     connection.close()
-    with pytest.raises(JournalError, match="journal schema 4, this version reads schema 3"):
+    with pytest.raises(JournalError, match=f"journal schema {newer}, this version reads schema "
+                                           f"{SCHEMA_VERSION}"):
         Journal.open_for(tmp_path / "review.db", flags_path=flags_path, dataset_root=root)
 
 
