@@ -20,6 +20,7 @@ from uavdt_refine.rules.features import detector_profile
 from uavdt_refine.rules.missing import missing_candidates
 from uavdt_refine.rules.removals import find_removals
 from uavdt_refine.rules.rows import empty_rows
+from uavdt_refine.rules.support import stray_probes
 
 
 def find_discrepancies(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
@@ -88,15 +89,18 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
     claimed = drift[["frame", "left", "top", "width", "height"]]
     if also_annotated is not None and len(also_annotated):
         claimed = pd.concat([also_annotated, claimed], ignore_index=True)
+    # How often empty ground near the annotated objects gets support: the removal rule's
+    # likelihood and the missing rule's prior model share one measurement.
+    probes = stray_probes(gt, detections, proposals, config, attributes, detection_pairs, pairs)
     pool: list = []
     missing, scorer = missing_candidates(gt, proposals, ignore, config, detections,
                                          claimed if len(claimed) else None, profile, scene,
                                          images_used, pairs, attributes, pool, defer_fit,
-                                         image_of)
+                                         image_of, probes)
     stretches = pool[0] if pool else None
     removal_pool: list = []
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
-                             pairs, detection_pairs, removal_pool)
+                             pairs, detection_pairs, removal_pool, probes)
     removal_evidence = removal_pool[0] if removal_pool else None
     duplicates = find_duplicates(gt, config, match,
                                  sole_detected(detection_pairs, config.support_iou))

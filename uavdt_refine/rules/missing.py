@@ -61,7 +61,7 @@ from uavdt_refine.rules.features import (
 from uavdt_refine.rules.pu_scorer import cross_fitted_probabilities
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
 from uavdt_refine.rules.scoring import sigmoid
-from uavdt_refine.rules.support import stray_support_rate
+from uavdt_refine.rules.support import StrayProbes, stray_probes
 
 
 def _boundary_offsets(track: np.ndarray, linked: np.ndarray, offsets: np.ndarray,
@@ -110,7 +110,8 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
                        images_used: bool = False, pairs: BoxPairs | None = None,
                        attributes: pd.DataFrame | None = None,
                        pool: list | None = None, defer_fit: bool = False,
-                       image_of=None) -> tuple[pd.DataFrame, dict]:
+                       image_of=None, probes: StrayProbes | None = None
+                       ) -> tuple[pd.DataFrame, dict]:
     """Missing and gap flag rows scoring at least ``min_missing_score`` (0 keeps every
     candidate), and which model scored them (``{"scorer": "fitted" | "prior", "gt_tracks",
     "candidate_stretches", "positive_stretches", ...}``, with a ``reason`` for the prior).
@@ -131,7 +132,9 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     it cannot pool, with :func:`own_fit`); its rows carry the prior model's scores meanwhile
     and its scorer says ``"deferred": true``. ``image_of(frame)``: the sequence's frames (BGR,
     None where unreadable), for the learnt scorer's image features
-    (:func:`stretch_image_features`).
+    (:func:`stretch_image_features`). ``probes``: the sequence's
+    :func:`uavdt_refine.rules.support.stray_probes` (the prior model's stray support rate), if
+    known.
     """
     no_scorer = {"scorer": "prior", "gt_tracks": int(gt["id"].nunique()),
                  "candidate_stretches": 0, "positive_stretches": 0,
@@ -291,11 +294,13 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
         clipped = np.clip(probability, 1e-4, 1 - 1e-4)
         run_logit = np.log(clipped / (1 - clipped))
     else:
-        gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
-        no_detections = props.iloc[:0]
-        _, stray_rate, _ = stray_support_rate(
-            gt_sorted, detections if detections is not None else no_detections, props, config,
-            also_annotated)
+        if probes is None:
+            gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+            probes = stray_probes(gt_sorted, props.iloc[:0] if detections is None
+                                  else detections, props, config, attributes,
+                                  proposal_pairs=pairs)
+        _, stray_rate = probes.rates(config.stray_support_prior, config.prior_weight,
+                                     config.prior_weight)
         evidence = ScoreEvidence.of(gt, detections, config)
         # Per proposal track, the bins of its detected rows on no annotated box.
         bins = len(evidence.overall)

@@ -317,7 +317,8 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
                   match: tuple[np.ndarray, np.ndarray] | None = None,
                   proposal_pairs: BoxPairs | None = None,
                   detection_pairs: BoxPairs | None = None,
-                  evidence_pool: list | None = None) -> pd.DataFrame:
+                  evidence_pool: list | None = None,
+                  probes: StrayProbes | None = None) -> pd.DataFrame:
     """Out-of-span and spurious flag rows (without flag_id / sequence), groups from 0.
 
     Scoring: the k-th unsupported box beyond a track's supported part is legitimate only if the
@@ -339,6 +340,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     if given, receives the sequence's :class:`RemovalEvidence` (to score it again over a dataset,
     :func:`pooled_removal_scores`); the scores here use the settings' priors
     (``prior_end_error``, ``prior_spurious``) and the sequence's own stray support rates.
+    ``probes``: the sequence's :func:`uavdt_refine.rules.support.stray_probes`, if known.
     """
     if len(gt) == 0:
         return empty_rows()
@@ -401,8 +403,9 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     # the share of boxes on this sequence's empty ground near its annotated objects that get
     # support (:mod:`uavdt_refine.rules.support`); an unsupported box's (miss factor) /
     # (1 - stray).
-    probes = stray_probes(gt_sorted, detections, proposals, config, attributes,
-                          detection_pairs, proposal_pairs)
+    if probes is None:
+        probes = stray_probes(gt_sorted, detections, proposals, config, attributes,
+                              detection_pairs, proposal_pairs)
     kind = np.where(spurious, "spurious", np.where(leading | trailing, "out_of_span", ""))
     scored = np.flatnonzero((distance > 0) | spurious)
     candidate = (kind != "") & ~(spurious & supported)
