@@ -77,7 +77,12 @@ from bench_scan_quality import (  # noqa: E402
 
 from uavdt_refine.flags import read_flags, write_flags  # noqa: E402
 from uavdt_refine.journal import Journal  # noqa: E402
-from uavdt_refine.ranking import flag_features, labels_from_decisions, rank_flags  # noqa: E402
+from uavdt_refine.ranking import (  # noqa: E402
+    FlagFeatures,
+    flag_features,
+    labels_from_decisions,
+    rank_flags,
+)
 from uavdt_refine.scan import ScanConfig, run_scan  # noqa: E402
 
 REVIEWER = "simulated"
@@ -155,9 +160,10 @@ def direct_decisions(flag_ids: list[int], actions: list[str]) -> pd.DataFrame:
 
 
 def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
-             args: argparse.Namespace) -> dict:
+             args: argparse.Namespace, features: FlagFeatures) -> dict:
     """One simulated review (see the module docstring): the order flags were decided in, the
-    remainder APs after ``args.ap_after`` decisions, the re-ranking time."""
+    remainder APs after ``args.ap_after`` decisions, the re-ranking time. ``features``:
+    :func:`flag_features` of the queue's flags, measured in ``root``."""
     flags = read_flags(flags_path)
     flag_ids = flags["flag_id"].to_numpy()
     real = truth.loc[flag_ids, "real"].to_numpy()
@@ -166,7 +172,6 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
     groups = flags["group"].to_numpy()
     sequences = flags["sequence"].astype(str).to_numpy()
     members = pd.Series(np.arange(len(flags))).groupby(groups).apply(np.asarray).to_dict()
-    features = flag_features(flags) if rerank else None
     scores = flags["score"].to_numpy(np.float64)
     decided = np.zeros(len(flags), dtype=bool)
     order: list[int] = []
@@ -220,7 +225,8 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
                     refit = scores
                     if not rerank:
                         # the same remainder, ranked by a model fitted on its decisions
-                        refit = rank_flags(flags, labels_now()).table["score"].to_numpy()
+                        refit = rank_flags(flags, labels_now(), features=features).table[
+                            "score"].to_numpy()
                     for name in ("missing", "removal"):
                         chosen = ~decided & counted & (part == name)
                         ap[name] = remainder_ap(scores, real, chosen)
@@ -258,13 +264,17 @@ def run_families(args: argparse.Namespace) -> int:
         for queue in args.queues:
             root, flags_path, truth = reviewer_queue(args, family, args.split, queue)
             runs = {}
+            started = time.perf_counter()
+            features = flag_features(read_flags(flags_path), root)
+            feature_seconds = time.perf_counter() - started
             for label, rerank in (("static", False), ("re-ranked", True)):
                 started = time.perf_counter()
-                runs[label] = simulate(root, flags_path, truth, rerank, args)
+                runs[label] = simulate(root, flags_path, truth, rerank, args, features)
                 runs[label]["seconds"] = time.perf_counter() - started
             real = int(truth["real"].sum())
             static, ranked = runs["static"], runs["re-ranked"]
-            print(f"{family}, {queue}: {len(truth)} flags, {real} real errors; static run "
+            print(f"{family}, {queue}: {len(truth)} flags, {real} real errors; features "
+                  f"{feature_seconds:.1f} s, static run "
                   f"{static['seconds']:.1f} s, re-ranked run {ranked['seconds']:.1f} s "
                   f"({len(ranked['rank_seconds'])} rankings, median "
                   f"{np.median(ranked['rank_seconds']):.3f} s)", file=sys.stderr)

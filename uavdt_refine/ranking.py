@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,6 +45,8 @@ from threadpoolctl import threadpool_limits
 
 from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
 from uavdt_refine.journal import FLAG_ACTIONS
+from uavdt_refine.layout import DatasetRoot
+from uavdt_refine.rank_features import dataset_features
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
@@ -225,7 +228,7 @@ class _Groups:
     kind: np.ndarray          # per group
 
 
-def _gather(part: pd.DataFrame) -> _Groups:
+def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
     group_values, rows = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)
     count = np.bincount(rows).astype(np.float64)
 
@@ -246,7 +249,7 @@ def _gather(part: pd.DataFrame) -> _Groups:
     last = np.full(len(group_values), -np.inf)
     np.minimum.at(first, rows, frame)
     np.maximum.at(last, rows, frame)
-    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count)])
+    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count), mean(measured)])
     finite = np.isfinite(dense)
     seen = finite.sum(axis=0)
     column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
@@ -279,19 +282,31 @@ class FlagFeatures:
     positions: dict[str, np.ndarray]
 
 
-def flag_features(flags: pd.DataFrame) -> FlagFeatures:
-    """The label-free part of the ranking for ``flags`` (a flags table)."""
+def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike | None = None,
+                  detections: str | os.PathLike | None = None) -> FlagFeatures:
+    """The label-free part of the ranking for ``flags`` (a flags table). ``dataset``: the
+    flags' dataset (root or :class:`~uavdt_refine.layout.DatasetRoot`), in which the
+    ranking measures its own features of every flag
+    (:func:`uavdt_refine.rank_features.dataset_features`; ``detections``: which detections,
+    see :func:`~uavdt_refine.rank_features.detections_folder`); None: the flags' own columns
+    only."""
     flags = normalise_flags(flags)
     digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
-                            .tobytes()).hexdigest()
+                            .tobytes())
+    if dataset is None:
+        measured = np.zeros((len(flags), 0))
+    else:
+        measured = dataset_features(dataset, flags, detections)
+        digest.update(np.ascontiguousarray(measured).tobytes())
     kinds = flags["kind"].astype(str).to_numpy()
     families, positions = {}, {}
     for name, family in KIND_FAMILIES.items():
         chosen = np.flatnonzero(np.isin(kinds, family))
         if len(chosen):
-            families[name] = _gather(flags.iloc[chosen])
+            families[name] = _gather(flags.iloc[chosen], measured[chosen])
             positions[name] = chosen
-    return FlagFeatures(flags=flags, digest=digest, families=families, positions=positions)
+    return FlagFeatures(flags=flags, digest=digest.hexdigest(), families=families,
+                        positions=positions)
 
 
 def _label_counts(groups: _Groups, labels: pd.Series) -> tuple[np.ndarray, np.ndarray,

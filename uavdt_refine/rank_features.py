@@ -1,0 +1,191 @@
+"""What the dataset says about each flag, measured by the re-ranker itself: the same evidence
+the scan's rules weigh, for flags from any tool (the scan's, or a flagger that writes
+nothing but its rule's name).
+
+:func:`dataset_features` reads each flagged sequence's ground truth (``SEQ_gt.txt``), the
+whole file (``SEQ_gt_whole.txt``: its boxes and attributes), the ignore regions and the
+detections, and measures, per flag (:data:`DATASET_FEATURES`, the group's stretch for the
+last ones):
+
+* detection support of the flag's box: the best detection IoU, whether it reaches the scan's
+  ``support_iou``, that detection's score and where it lies in the sequence's score
+  distribution (the share of the sequence's detections scored lower);
+* how often a box of that size with no object behind it is supported in this sequence (the
+  scan's stray support rate, :func:`uavdt_refine.rules.support.stray_probes`);
+* overlap with the annotation: the best IoU with a GT box of another track, with a box of the
+  whole file that the evaluation file leaves out, the share inside an ignore region, and the
+  whole file's occlusion and out-of-view levels of the flag's own GT box;
+* the stretch the flag's group draws, as the scan's missing rule sees a candidate stretch
+  (:func:`uavdt_refine.rules.features.whole_track_features`): its length, how still it keeps
+  with the scene (world-fixed against moving), its hit rate and mean score against what the
+  detector gives annotated objects of that size, its jitter, its size against the annotated
+  boxes, its ends in mid-view; and its best detection score.
+
+The code that measures them is the scan's (:mod:`uavdt_refine.rules`), imported, not copied.
+No images are read: the scene's motion is read off the GT, as the scan does without frames.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from uavdt_refine.formats import empty_detections, read_detections, read_gt
+from uavdt_refine.layout import DatasetRoot, open_dataset
+from uavdt_refine.rules.candidates import BoxPairs, best_overlap, boxes_of, owned_overlap
+from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
+from uavdt_refine.rules.features import (
+    detector_profile,
+    visibility_class,
+    whole_track_features,
+)
+from uavdt_refine.rules.support import stray_probes
+
+PER_BOX_FEATURES = ("detection_iou", "detection_hit", "detection_score",
+                    "detection_score_quantile", "stray_support_rate", "other_gt_iou",
+                    "whole_only_iou", "ignore_share", "occlusion_level", "out_of_view_level")
+STRETCH_FEATURES = (*(name for name in WHOLE_TRACK_FEATURES if name != "bias"),
+                    "max_detection_score", "hit_rate_over_stray")
+DATASET_FEATURES = (*PER_BOX_FEATURES, *STRETCH_FEATURES)
+"""The columns of :func:`dataset_features`, in order."""
+
+
+def detections_folder(dataset: DatasetRoot, detections: str | os.PathLike | None
+                      ) -> Path | None:
+    """The folder of ``SEQ.txt`` detections to measure support with: ``detections`` (a path,
+    or a ``RES_DET/det_NAME`` name, as ``scan --detections`` takes it), else the root's only
+    detection set; None when the root has none (the detection features are then left out)."""
+    from uavdt_refine.scan import resolve_detections
+
+    if detections is None and not dataset.detections_dirs:
+        return None
+    return resolve_detections(dataset, detections)
+
+
+def dataset_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame,
+                     detections: str | os.PathLike | None = None,
+                     config: RulesConfig | None = None) -> np.ndarray:
+    """(len(flags), len(DATASET_FEATURES)) features of ``flags`` (a flags table, any row
+    order) measured in ``dataset`` (see the module docstring); NaN where a value cannot be
+    measured (no detections, no whole file, no GT box of the flag's own). ``detections``: see
+    :func:`detections_folder`."""
+    if not isinstance(dataset, DatasetRoot):
+        dataset = open_dataset(dataset)
+    config = config or RulesConfig()
+    folder = detections_folder(dataset, detections)
+    out = np.full((len(flags), len(DATASET_FEATURES)), np.nan)
+    sequence = flags["sequence"].astype(str).to_numpy()
+    for name in sorted(set(sequence)):
+        chosen = np.flatnonzero(sequence == name)
+        path = folder / f"{name}.txt" if folder is not None else None
+        found = read_detections(path) if path is not None and path.is_file() else None
+        out[chosen] = _sequence_features(dataset, name, flags.iloc[chosen], found, config)
+    return out
+
+
+def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
+                       detections: pd.DataFrame | None, config: RulesConfig) -> np.ndarray:
+    gt = read_gt(dataset.gt_path(sequence, "gt"), "gt")
+    gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
+    whole_path = dataset.gt_path(sequence, "whole")
+    whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
+    ignore_path = dataset.gt_path(sequence, "ignore")
+    ignore = read_gt(ignore_path, "ignore") if ignore_path.is_file() else None
+    have_detections = detections is not None
+    detections = detections if have_detections else empty_detections()
+
+    # The flags as stretches: rows sorted by group, then frame (the order the rules use).
+    order = np.lexsort((flags["frame"].to_numpy(), flags["group"].to_numpy()))
+    table = flags.iloc[order].reset_index(drop=True)
+    frame = table["frame"].to_numpy(np.int64)
+    boxes = boxes_of(table)
+    run = np.unique(table["group"].to_numpy(np.int64), return_inverse=True)[1]
+    count = int(run.max()) + 1 if len(run) else 0
+    size = np.sqrt(np.maximum(boxes[:, 2] * boxes[:, 3], 1.0))
+    per_box = np.full((len(table), len(PER_BOX_FEATURES)), np.nan)
+    column = {name: index for index, name in enumerate(PER_BOX_FEATURES)}
+
+    det_frame = detections["frame"].to_numpy(np.int64)
+    det_iou, det_row = best_overlap(frame, boxes, det_frame, boxes_of(detections))
+    hit = det_iou >= config.support_iou
+    det_scores = detections["score"].to_numpy(np.float64)
+    score = np.where(hit, det_scores[np.maximum(det_row, 0)] if len(det_scores) else 0.0, 0.0)
+    if have_detections:
+        per_box[:, column["detection_iou"]] = det_iou
+        per_box[:, column["detection_hit"]] = hit
+        per_box[:, column["detection_score"]] = score
+        ordered_scores = np.sort(det_scores)
+        quantile = np.searchsorted(ordered_scores, score, side="left") / max(len(det_scores), 1)
+        per_box[:, column["detection_score_quantile"]] = np.where(hit, quantile, np.nan)
+
+    # The sequence's stray support rate at each flag's size (the rate of its size bin).
+    gt_size = np.sqrt(np.maximum(gt_sorted["width"].to_numpy() * gt_sorted["height"].to_numpy(),
+                                 1.0))
+    # One pairing of the GT with the detections, for the detector's profile and the probes.
+    detection_pairs = BoxPairs.of(gt_sorted, detections)
+    if have_detections and len(gt_sorted):
+        probes = stray_probes(gt_sorted, detections, empty_detections(), config,
+                              annotated=whole, detection_pairs=detection_pairs)
+        rate, _ = probes.rates(config.stray_support_prior, config.prior_weight,
+                               config.prior_weight)
+        by_size = np.argsort(np.log(gt_size), kind="stable")
+        per_box[:, column["stray_support_rate"]] = np.interp(
+            np.log(size), np.log(gt_size)[by_size], rate[by_size])
+
+    # Overlap with the annotation (another track's GT box: the flag's own is left out).
+    if len(gt_sorted):
+        pairs = BoxPairs.of(table, gt_sorted)
+        own = table["gt_id"].to_numpy(np.int64)[pairs.a] == gt_sorted["id"].to_numpy(
+            np.int64)[pairs.b]
+        other = np.zeros(len(table))
+        np.maximum.at(other, pairs.a[~own], pairs.iou[~own])
+        per_box[:, column["other_gt_iou"]] = other
+    if whole is not None:
+        in_gt = pd.MultiIndex.from_arrays([gt["frame"], gt["id"]])
+        whole_only = whole[~pd.MultiIndex.from_arrays([whole["frame"], whole["id"]]).isin(in_gt)]
+        per_box[:, column["whole_only_iou"]] = best_overlap(
+            frame, boxes, whole_only["frame"].to_numpy(np.int64), boxes_of(whole_only))[0]
+        has_own = table["gt_id"].to_numpy(np.int64) >= 0
+        if has_own.any():
+            level = visibility_class(pd.DataFrame({
+                "frame": frame[has_own], "id": table["gt_id"].to_numpy(np.int64)[has_own]}),
+                whole)
+            per_box[has_own, column["occlusion_level"]] = level // 10
+            per_box[has_own, column["out_of_view_level"]] = level % 10
+    per_box[:, column["ignore_share"]] = 0.0 if ignore is None else best_overlap(
+        frame, boxes, ignore["frame"].to_numpy(np.int64), boxes_of(ignore), "ioa")[0]
+
+    stretch = np.full((count, len(STRETCH_FEATURES)), np.nan)
+    if count:
+        length = np.bincount(run).astype(np.float64)
+        hits = np.bincount(run, hit, minlength=count).astype(np.float64)
+        hit_rate = hits / np.maximum(length, 1)
+        mean_score = np.bincount(run, score, minlength=count) / np.maximum(hits, 1)
+        run_size = pd.Series(size).groupby(run).median().to_numpy()
+        props = pd.DataFrame({"detection_index": np.where(hit, det_row, -1)})
+        whole_track = whole_track_features(
+            run, np.arange(len(table)), frame, run, boxes, size, hit, length, hit_rate,
+            mean_score, run_size, gt_sorted, boxes_of(gt_sorted), props,
+            detections if have_detections else None,
+            detector_profile(gt_sorted, detections, config, match=owned_overlap(
+                gt_sorted, detections, pairs=detection_pairs)), config)
+        stretch[:, :len(WHOLE_TRACK_FEATURES) - 1] = whole_track[:, 1:]
+        if have_detections:
+            best = np.zeros(count)
+            np.maximum.at(best, run, score)
+            stretch[:, -2] = best
+            stray = pd.Series(per_box[:, column["stray_support_rate"]]).groupby(run).mean()
+            stretch[:, -1] = hit_rate - stray.to_numpy()
+        else:
+            # without detections the detector's part of the stretch features says nothing
+            detector_part = [STRETCH_FEATURES.index(name) for name in (
+                "score_residual", "hit_rate_residual", "log_jitter_ratio", "mean_score")]
+            stretch[:, detector_part] = np.nan
+    features = np.column_stack([per_box, stretch[run]]) if count else np.zeros(
+        (0, len(DATASET_FEATURES)))
+    result = np.empty_like(features)
+    result[order] = features
+    return result
