@@ -47,12 +47,17 @@ from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, norma
 from uavdt_refine.journal import FLAG_ACTIONS
 from uavdt_refine.layout import DatasetRoot
 from uavdt_refine.rank_features import dataset_features
+from uavdt_refine.rules.candidates import run_starts
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
 MODEL_REVISION = 2
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
+UNIT_FLAGS = 30
+"""A group of more flags than this is learnt from, and rescored, in runs of this many (in frame
+order): a long stretch a tool flagged whole can be partly an error, and each run of it is one
+decision's worth of labels."""
 SCORE_CLIP = 1e-4
 TOP_OF_QUEUE = 100
 
@@ -84,6 +89,7 @@ class RankConfig:
     min_groups: int = 5
     folds: int = 5
     min_auc_gain: float = 0.0
+    max_groups_left_out: int = 12
 
     def __post_init__(self) -> None:
         for name in ("ridge", "neighbour_pixels", "neighbour_frames"):
@@ -97,6 +103,9 @@ class RankConfig:
         if not 0 <= self.min_auc_gain < 1:
             raise ValueError(f"RankConfig.min_auc_gain must lie in [0, 1), got "
                              f"{self.min_auc_gain!r}")
+        if self.max_groups_left_out < 0:
+            raise ValueError(f"RankConfig.max_groups_left_out must be >= 0, got "
+                             f"{self.max_groups_left_out}")
         if self.newton_steps < 1:
             raise ValueError(f"RankConfig.newton_steps must be >= 1, got {self.newton_steps}")
 
@@ -215,22 +224,36 @@ def _indicators(values: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _Groups:
-    """One family's flags gathered by group (label-free): per group the mean features."""
+    """One family's flags gathered in units (label-free): a unit is a group's flags, or, of a
+    longer group, each run of ``UNIT_FLAGS`` of them in frame order; per unit the mean
+    features."""
 
     flag_ids: np.ndarray      # per flag of the family
     prior: np.ndarray         # per flag: the scan's score
-    rows: np.ndarray          # per flag: its group's row
-    dense: np.ndarray         # per group: standardised numeric features
-    indicators: np.ndarray    # per group: kind, category, sequence indicators
-    prior_logit: np.ndarray   # per group
-    place: np.ndarray         # per group: centre x, centre y, size, first frame, last frame
-    sequence: np.ndarray      # per group
-    kind: np.ndarray          # per group
+    rows: np.ndarray          # per flag: its unit's row
+    dense: np.ndarray         # per unit: standardised numeric features
+    indicators: np.ndarray    # per unit: kind, category, sequence indicators
+    prior_logit: np.ndarray   # per unit
+    place: np.ndarray         # per unit: centre x, centre y, size, first frame, last frame
+    sequence: np.ndarray      # per unit
+    kind: np.ndarray          # per unit
+    group: np.ndarray         # per unit: its group's number (0 ..)
 
 
 def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
-    group_values, rows = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)
+    group_of_flag = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)[1]
+    order = np.lexsort((part["flag_id"].to_numpy(), part["frame"].to_numpy(), group_of_flag))
+    position = np.arange(len(order))
+    first_of_group = np.maximum.accumulate(np.where(run_starts(group_of_flag[order]), position,
+                                                    0))
+    segment = np.empty(len(order), dtype=np.int64)
+    segment[order] = (position - first_of_group) // UNIT_FLAGS
+    units, rows = np.unique(np.column_stack([group_of_flag, segment]), axis=0,
+                            return_inverse=True)
+    rows = rows.reshape(-1)
+    group_values = units[:, 0]
     count = np.bincount(rows).astype(np.float64)
+    group_count = np.bincount(group_of_flag).astype(np.float64)[group_values]
 
     def mean(values: np.ndarray) -> np.ndarray:
         values = values.reshape(len(rows), -1)
@@ -249,7 +272,8 @@ def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
     last = np.full(len(group_values), -np.inf)
     np.minimum.at(first, rows, frame)
     np.maximum.at(last, rows, frame)
-    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count), mean(measured)])
+    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count), np.log(group_count),
+                             mean(measured)])
     finite = np.isfinite(dense)
     seen = finite.sum(axis=0)
     column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
@@ -267,7 +291,7 @@ def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
                        _indicators(kind), _indicators(category), _indicators(sequence)]),
                    prior_logit=mean(_logit(prior))[:, 0],
                    place=np.column_stack([mean(place), first, last]), sequence=sequence,
-                   kind=kind)
+                   kind=kind, group=group_values)
 
 
 @dataclass(frozen=True)
@@ -340,7 +364,7 @@ def _neighbours(groups: _Groups, real: np.ndarray, not_real: np.ndarray,
         apart = np.maximum(0.0, np.maximum(a[:, None, 3] - b[None, :, 4],
                                            b[None, :, 3] - a[:, None, 4]))
         kernel = np.exp(-0.5 * (distance / scale) ** 2 - apart / config.neighbour_frames)
-        kernel[mine[:, None] == theirs[None, :]] = 0.0
+        kernel[groups.group[mine][:, None] == groups.group[theirs][None, :]] = 0.0
         weights = real_share[groups.sequence[decided] == sequence]
         out[mine, 0] = kernel @ weights
         out[mine, 1] = kernel @ (1 - weights)
@@ -398,15 +422,54 @@ def _auc(scores: np.ndarray, positive: np.ndarray, negative: np.ndarray) -> floa
                  / (total_positive * total_negative))
 
 
+def _groups_left_out(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
+                     negative: np.ndarray, group: np.ndarray,
+                     config: RankConfig) -> dict[str, float]:
+    """The held-out check on few decided groups: every pair of a unit with a real error and
+    one with a false flag, scored by a model fitted on the units of the other groups (neither
+    unit's group seen: leave-group-pair-out; the two scores of a pair come from one model, so
+    its order is a fair test of it); the share of pairs the refit orders right (ties half,
+    each pair weighted by its units' decisions) against the scan's (``offset``)."""
+    refit_sum = scan_sum = pairs = 0.0
+    real_units, false_units = np.flatnonzero(positive > 0), np.flatnonzero(negative > 0)
+    left_out = sorted({tuple(sorted({int(group[i]), int(group[j])}))
+                       for i in real_units for j in false_units if i != j})
+    for held in left_out:
+        test = np.isin(group, held)
+        train = ~test
+        beta = _fit(design[train], offset[train], positive[train], negative[train],
+                    config.ridge, config.newton_steps)
+        score = np.round(offset + design @ beta, 9)
+        scan = np.round(offset, 9)
+        # the pairs whose two groups are exactly the ones held out
+        i, j = np.meshgrid(real_units, false_units, indexing="ij")
+        i, j = i.ravel(), j.ravel()
+        gi, gj = group[i], group[j]
+        if len(held) == 1:
+            keep = (gi == held[0]) & (gj == held[0]) & (i != j)
+        else:
+            keep = (((gi == held[0]) & (gj == held[1])) | ((gi == held[1]) & (gj == held[0])))
+        i, j = i[keep], j[keep]
+        weight = positive[i] * negative[j]
+        refit_sum += float(np.sum(weight * ((score[i] > score[j]) + 0.5 * (score[i] == score[j]))))
+        scan_sum += float(np.sum(weight * ((scan[i] > scan[j]) + 0.5 * (scan[i] == scan[j]))))
+        pairs += float(weight.sum())
+    if pairs == 0:
+        return {"refit_auc": float("nan"), "scan_auc": float("nan")}
+    return {"refit_auc": refit_sum / pairs, "scan_auc": scan_sum / pairs}
+
+
 def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
-                    negative: np.ndarray, config: RankConfig) -> dict[str, float]:
-    """Whether the refit orders decided groups it did not see better than the scan: the
-    decided groups in ``config.folds`` folds (by position: every k-th group), each scored by
-    a model fitted on the others; the AUC of those held-out scores over the pairs of groups
-    within a fold (a fold's model is compared with itself only: pooling the folds' scores
-    would rank each fold's intercept, which leaving labels out shifts against them), against
-    the scan's (``offset``) over the same pairs."""
-    fold = np.arange(len(offset)) % config.folds
+                    negative: np.ndarray, group: np.ndarray,
+                    config: RankConfig) -> dict[str, float]:
+    """Whether the refit orders decided units it did not see better than the scan: the
+    decided groups in ``config.folds`` folds (by position: every k-th group, all units of a
+    group in one fold), each fold's units scored by a model fitted on the others; the AUC of
+    those held-out scores over the pairs of units within a fold (a fold's model is compared
+    with itself only: pooling the folds' scores would rank each fold's intercept, which
+    leaving labels out shifts against them), against the scan's (``offset``) over the same
+    pairs."""
+    fold = np.unique(group, return_inverse=True)[1].reshape(-1) % config.folds
     pairs = refit_sum = scan_sum = 0.0
     for k in range(config.folds):
         test = fold == k
@@ -437,18 +500,21 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     near = _neighbours(groups, real, not_real, config)
     design = np.column_stack([np.ones(len(decided)), groups.dense, near, groups.indicators,
                               groups.prior_logit])
-    # A decided group counts as one decision however many flags it has; its labels split it.
+    # A decided unit counts as one decision however many flags it has; its labels split it.
     weight = 1 / np.maximum(share[decided], 1)
     positive, negative = real[decided] * weight, not_real[decided] * weight
-    # The refit replaces the scan's order only where it ordered held-out decisions better;
-    # the check needs both labels and a group a fold. Before, rejects alone are used (they
-    # say where false flags are: their look-alikes sink); accepts alone, or both labels on too
-    # few groups to check, are not.
-    check: dict[str, Any] = {"groups": int(decided.sum()),
+    # The refit replaces the scan's order only where it ordered held-out decisions better
+    # (few decided groups: every pair of them left out in turn; more: folds of groups). With
+    # one label only, rejects alone are used (they say where false flags are: their
+    # look-alikes sink), accepts alone are not.
+    decided_groups = len(np.unique(groups.group[decided]))
+    check: dict[str, Any] = {"groups": decided_groups, "units": int(decided.sum()),
                              "refit": bool(positive.sum() == 0 and negative.sum() > 0)}
-    if positive.sum() > 0 and negative.sum() > 0 and decided.sum() >= config.folds:
-        aucs = _held_out_check(design[decided], groups.prior_logit[decided], positive,
-                               negative, config)
+    if positive.sum() > 0 and negative.sum() > 0:
+        check_on = (_groups_left_out if decided_groups <= config.max_groups_left_out
+                    else _held_out_check)
+        aucs = check_on(design[decided], groups.prior_logit[decided], positive, negative,
+                        groups.group[decided], config)
         if aucs["refit_auc"] == aucs["refit_auc"]:  # else no fold holds both labels
             check.update({key: round(float(value), 4) for key, value in aucs.items()},
                          refit=bool(aucs["refit_auc"] > aucs["scan_auc"] + config.min_auc_gain))
@@ -459,7 +525,7 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     kinds, counts = np.unique(groups.kind[decided], return_counts=True)
     labelled_kinds = kinds[counts >= config.min_groups]
     moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
-    # Each flag moves by its group's change in logit, so the flags of a group keep their order.
+    # Each flag moves by its unit's change in logit, so the flags of a unit keep their order.
     shift = (design @ beta)[groups.rows]
     new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
     return np.where(moved, new, groups.prior), check
