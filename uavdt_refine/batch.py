@@ -190,10 +190,13 @@ def write_parquet_atomically(table: pd.DataFrame, path: Path) -> None:
 
 def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
                       journal_path: str | os.PathLike, out_path: str | os.PathLike,
-                      config: RankConfig | None = None):
+                      config: RankConfig | None = None,
+                      detections: str | os.PathLike | None = None):
     """The ``uavdt-refine rank`` workflow: the journal's decisions as labels, every flag
-    rescored (:func:`~uavdt_refine.ranking.rank_flags`, with ``config``), written to
-    ``out_path`` in the new queue order (score, then sequence, frame, flag id). Returns the
+    rescored (:func:`~uavdt_refine.ranking.rank_flags`, with ``config``, its features
+    measured in the dataset with ``detections``: see
+    :func:`~uavdt_refine.rank_features.detections_folder`), written to ``out_path`` in the
+    new queue order (score, then sequence, frame, flag id). Returns the
     :class:`~uavdt_refine.ranking.Ranking`."""
     from uavdt_refine.ranking import labels_from_decisions, rank_flags
 
@@ -215,7 +218,8 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
         labels = labels_from_decisions(flags, decisions)
     except ValueError as error:
         raise InputError(journal_path, None, str(error)) from None
-    ranking = rank_flags(flags, labels, config=config)
+    ranking = rank_flags(flags, labels, config=config, dataset=data.dataset,
+                         detections=detections)
     table = ranking.table.sort_values(["score", "sequence", "frame", "flag_id"],
                                       ascending=[False, True, True, True], kind="stable",
                                       ignore_index=True)

@@ -413,10 +413,16 @@ def rank(
     out: Path = typer.Option(..., "--out", help="RANKED.parquet to write (atomically): the "
                              "flags' columns with the new score, and prior_score, the scan's."),
     min_groups: int = MIN_GROUPS_OPTION,
+    detections: str = typer.Option(None, "--detections", help="Detections to measure each "
+                                   "flag's support with: a folder of SEQ.txt files or the NAME "
+                                   "of RES_DET/det_NAME (default: the root's only set; a root "
+                                   "without detections: the detector's features are left "
+                                   "out)."),
 ) -> None:
     """Re-rank the flags from the reviewer's decisions: accepted, edited and group-accepted
     flags count as real errors, rejected ones as not (the latest decision per flag, undo
-    applied); the scan's score is refitted with them and every undecided flag rescored. Decided
+    applied); the scan's score is refitted with them, on the flags' evidence and what the
+    dataset's GT and detections say about each flag, and every undecided flag rescored. Decided
     flags and kinds without any decision keep the scan's score. The same journal and flags give
     the same bytes. A short summary goes to stderr: labels per kind, how far the top of the
     undecided queue moved, the model's version."""
@@ -425,7 +431,7 @@ def rank(
         from uavdt_refine.ranking import RankConfig
 
         config = RankConfig(min_groups=min_groups)
-        ranking = rank_from_journal(root, flags, journal, out, config)
+        ranking = rank_from_journal(root, flags, journal, out, config, detections)
         typer.echo(format_rank_summary(ranking.summary, config), err=True)
         typer.echo(f"{len(ranking.table)} flags ranked -> {out}", err=True)
 

@@ -51,7 +51,7 @@ from uavdt_refine.rules.candidates import run_starts
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
-MODEL_REVISION = 2
+MODEL_REVISION = 3
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
 UNIT_FLAGS = 30
@@ -554,17 +554,19 @@ def _queue(table: pd.DataFrame, column: str) -> np.ndarray:
 
 
 def rank_flags(flags: pd.DataFrame, labels: pd.Series, *, random_state: int = 0,
-               config: RankConfig | None = None,
-               features: FlagFeatures | None = None) -> Ranking:
+               config: RankConfig | None = None, features: FlagFeatures | None = None,
+               dataset: DatasetRoot | str | os.PathLike | None = None,
+               detections: str | os.PathLike | None = None) -> Ranking:
     """Rescore ``flags`` (a flags table) with ``labels`` (:func:`labels_from_decisions`).
 
     ``features``: :func:`flag_features` of these flags, computed earlier (they are checked to
-    be for the same flags). Deterministic: the same flags, labels and settings give an
-    identical table and version (``random_state`` is part of the version; the fit itself draws
-    nothing at random)."""
+    be for the same flags); else they are computed here, measured in ``dataset`` with
+    ``detections`` (see :func:`flag_features`). Deterministic: the same flags, dataset, labels
+    and settings give an identical table and version (``random_state`` is part of the version;
+    the fit itself draws nothing at random)."""
     config = config or RankConfig()
     if features is None:
-        features = flag_features(flags)
+        features = flag_features(flags, dataset, detections)
     elif not np.array_equal(features.flags["flag_id"].to_numpy(),
                             flags["flag_id"].to_numpy(np.int64)) or not np.array_equal(
             features.flags["score"].to_numpy(), flags["score"].to_numpy(np.float64)):

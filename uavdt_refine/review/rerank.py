@@ -38,6 +38,7 @@ import pandas as pd
 
 from uavdt_refine.batch import scan_flags
 from uavdt_refine.journal import Journal, RankingRecord
+from uavdt_refine.layout import DatasetRoot
 from uavdt_refine.ranking import (
     FlagFeatures,
     RankConfig,
@@ -52,8 +53,9 @@ class RankingModel:
     """The flags to rank and their label-free features (:func:`flag_features`, computed at the
     first ranking and kept: only the labels change between rankings)."""
 
-    def __init__(self, flags: pd.DataFrame):
+    def __init__(self, flags: pd.DataFrame, dataset: DatasetRoot | None = None):
         self.flags = flags
+        self.dataset = dataset
         self._features: FlagFeatures | None = None
 
     def rank(self, decisions: pd.DataFrame,
@@ -61,11 +63,17 @@ class RankingModel:
         """The scores (by flag id), the model version and the number of labels of a ranking
         from the journal's effective ``decisions`` (``config``: the model's settings)."""
         if self._features is None:
-            self._features = flag_features(self.flags)
+            self._features = flag_features(self.flags, self.dataset)
         labels = labels_from_decisions(self.flags, decisions)
         ranking = rank_flags(self.flags, labels, random_state=0, config=config,
                              features=self._features)
         return ranking.table.set_index("flag_id")["score"], ranking.version, len(labels)
+
+
+def _measurable(dataset: DatasetRoot) -> DatasetRoot | None:
+    """The dataset the ranking measures its features in: the review's, unless it holds
+    several detection sets (the app does not say which one the flags came from)."""
+    return dataset if len(dataset.detections_dirs) <= 1 else None
 
 
 _worker_model: RankingModel | None = None  # the flags and their features, in the worker process
@@ -74,9 +82,9 @@ WORKER_NICENESS = 10
 first, and the ranking takes the time that is left."""
 
 
-def _keep_flags(flags: pd.DataFrame) -> None:
+def _keep_flags(flags: pd.DataFrame, dataset: DatasetRoot | None) -> None:
     global _worker_model
-    _worker_model = RankingModel(flags)
+    _worker_model = RankingModel(flags, dataset)
     os.nice(WORKER_NICENESS)
 
 
@@ -134,7 +142,8 @@ class Reranker:
         self._pool: ProcessPoolExecutor | None = None
         # by flag id with the scan's scores (a ranked copy's prior_score), so the version is
         # the one `rank` gives the scan's flags
-        self._model = RankingModel(scan_flags(data.flags, data.flags_path))
+        self._model = RankingModel(scan_flags(data.flags, data.flags_path),
+                                   _measurable(data.dataset))
         self.in_force = RankingInForce(None, QueueOrder.scan(data))
         self._seen_ranking = 0
         self._own_latest = 0  # the latest decision made in this app's tabs
@@ -228,7 +237,8 @@ class Reranker:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(
                     1, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_keep_flags, initargs=(self._model.flags,))
+                    initializer=_keep_flags, initargs=(self._model.flags,
+                                                        self._model.dataset))
             try:
                 scores, version, labels = self._pool.submit(_rank_in_worker, decisions,
                                                             self.rank_config).result()

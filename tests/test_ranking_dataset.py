@@ -1,0 +1,135 @@
+"""The re-ranker's own features, measured in the dataset, and how it learns from few groups."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from uavdt_refine.cli import app
+from uavdt_refine.flags import normalise_flags, read_flags
+from uavdt_refine.formats import write_detections
+from uavdt_refine.journal import Journal
+from uavdt_refine.rank_features import DATASET_FEATURES, dataset_features
+from uavdt_refine.ranking import UNIT_FLAGS, flag_features, rank_flags
+from uavdt_refine.review.sample import write_review_sample
+
+DETECTION_SCORE = 0.8
+
+
+@pytest.fixture
+def sample(tmp_path):
+    """The review sample with detections on every visible vehicle (track 6, which nobody
+    annotated, included; track 5, the annotation with no vehicle, not)."""
+    made = write_review_sample(tmp_path / "sample", frames=24, images=False, proposals=False)
+    folder = made.root / "UAV-benchmark-MOTD_v1.0" / "RES_DET" / "det_test"
+    folder.mkdir(parents=True)
+    for sequence, part in made.truth.groupby("sequence"):
+        write_detections(part.assign(score=DETECTION_SCORE, category=1), folder / f"{sequence}.txt")
+    return made
+
+
+def column(features: np.ndarray, name: str) -> np.ndarray:
+    return features[:, DATASET_FEATURES.index(name)]
+
+
+def test_detection_support_is_measured_where_the_flags_lie(sample):
+    flags = read_flags(sample.flags_path)
+    features = dataset_features(sample.root, flags)
+    assert features.shape == (len(flags), len(DATASET_FEATURES))
+    kind = flags["kind"].astype(str).to_numpy()
+    hit, score = column(features, "detection_hit"), column(features, "detection_score")
+    # the unannotated vehicle is detected all along; the annotation with no vehicle never is
+    assert (hit[kind == "missing"] == 1).all()
+    np.testing.assert_allclose(score[kind == "missing"], DETECTION_SCORE)
+    assert (hit[kind == "spurious"] == 0).all() and (score[kind == "spurious"] == 0).all()
+    # the vehicle of the out-of-span stretch has left: its GT goes on undetected
+    assert (hit[kind == "out_of_span"] == 0).all()
+    # the stretch's own length, the same for every flag of a group
+    length = pd.Series(column(features, "log_length")).groupby(flags["group"].to_numpy())
+    assert (length.nunique() == 1).all()
+    np.testing.assert_allclose(length.first().to_numpy(),
+                               np.log10(flags.groupby("group").size().to_numpy()))
+    # the same inputs, the same features; any row order
+    shuffled = flags.sample(frac=1.0, random_state=1)
+    again = dataset_features(sample.root, shuffled)
+    np.testing.assert_array_equal(again, features[shuffled.index.to_numpy()])
+
+
+def test_a_root_without_detections_leaves_the_detector_features_out(sample, tmp_path):
+    flags = read_flags(sample.flags_path)
+    gt_only = tmp_path / "alone" / "GT"  # a GT folder with no detections beside it
+    shutil.copytree(sample.root / "UAV-benchmark-MOTD_v1.0" / "GT", gt_only)
+    features = dataset_features(gt_only, flags)
+    for name in ("detection_hit", "detection_score", "stray_support_rate", "mean_score",
+                 "max_detection_score"):
+        assert np.isnan(column(features, name)).all(), name
+    # what the GT alone says is still measured
+    assert np.isfinite(column(features, "other_gt_iou")).all()
+    assert np.isfinite(column(features, "static_fraction")).all()
+    # and the ranking runs on it
+    assert len(flag_features(flags, gt_only).flags) == len(flags)
+
+
+def test_rank_measures_in_the_root_and_refuses_unknown_detections(sample, tmp_path):
+    flags = read_flags(sample.flags_path)
+    journal_path = tmp_path / "review.db"
+    with Journal.open_for(journal_path, flags_path=sample.flags_path,
+                          dataset_root=sample.root) as journal:
+        for group in flags["group"].unique()[:4]:
+            real = flags.loc[flags["group"] == group, "kind"].iloc[0] != "spurious"
+            journal.record_many([{"action": "accept" if real else "reject",
+                                  "sequence": str(row.sequence), "flag_id": int(row.flag_id)}
+                                 for row in flags[flags["group"] == group].itertuples()],
+                                reviewer="ana")
+    base = ["rank", sample.root, "--flags", sample.flags_path, "--journal", journal_path]
+    outs = [tmp_path / "one.parquet", tmp_path / "two.parquet"]
+    for out in outs:
+        result = CliRunner().invoke(app, [str(a) for a in [*base, "--out", out]])
+        assert result.exit_code == 0, result.output
+        assert "model ridge-logit-offset-3-" in result.output
+    assert outs[0].read_bytes() == outs[1].read_bytes()
+    result = CliRunner().invoke(app, [str(a) for a in [*base, "--out", tmp_path / "x.parquet",
+                                                       "--detections", "nothing"]])
+    assert result.exit_code == 2
+    assert "det_test" in result.output and not (tmp_path / "x.parquet").exists()
+
+
+def long_groups(frames: int = 4 * UNIT_FLAGS, count: int = 6) -> pd.DataFrame:
+    """Missing stretches of ``frames`` flags each, all scored 1 (a tool that ranks nothing);
+    the evidence ``strength`` is high in the first half of every stretch, low after."""
+    rows = []
+    for group in range(1, count + 1):
+        for step in range(frames):
+            rows.append({"sequence": "M0101", "frame": 1 + step + 200 * group, "kind": "missing",
+                         "left": 50.0 * group + step, "top": 100.0, "width": 20.0,
+                         "height": 12.0, "gt_id": -1, "proposal_id": group, "group": group,
+                         "score": 1.0, "category": 1, "evidence": json.dumps(
+                             {"strength": 0.9 if step < frames // 2 else 0.1})})
+    return normalise_flags(pd.DataFrame(rows))
+
+
+def test_long_groups_are_learnt_from_in_units_and_checked_on_few_groups():
+    """Two decided stretches, each real in its first half only: too few groups for folds, so
+    the refit is checked by leaving the pair of groups out, and it moves the undecided
+    stretches' strong halves above their weak ones."""
+    flags = long_groups()
+    decided = flags[flags["group"] <= 2]
+    labels = pd.Series((decided["frame"] - 200 * decided["group"] <= 2 * UNIT_FLAGS)
+                       .to_numpy(), index=pd.Index(decided["flag_id"].to_numpy(), dtype="int64"))
+    ranking = rank_flags(flags, labels)
+    check = ranking.summary["families"]["adding"]
+    assert check["groups"] == 2 and check["units"] == 8
+    assert check["refit"] and check["refit_auc"] > check["scan_auc"]
+    table = ranking.table[ranking.table["group"] > 2]
+    strong = json_values(table, "strength") > 0.5
+    assert table.loc[strong, "score"].min() > table.loc[~strong, "score"].max()
+    assert rank_flags(flags, labels).table.equals(ranking.table)
+
+
+def json_values(table: pd.DataFrame, key: str) -> np.ndarray:
+    return np.array([json.loads(text)[key] for text in table["evidence"]])
