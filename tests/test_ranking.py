@@ -223,7 +223,7 @@ def test_accepts_alone_keep_the_scans_scores_and_rejects_alone_move_them():
     flags = mixed_scene()
     accepted = rank_flags(flags, labels_for(flags, {g: True for g in range(2, 22, 2)}))
     np.testing.assert_array_equal(accepted.table["score"], accepted.table["prior_score"])
-    assert accepted.summary["families"]["adding"] == {"groups": 10, "refit": False}
+    assert accepted.summary["families"]["adding"] == {"groups": 10, "units": 10, "refit": False}
     rejected = rank_flags(flags, labels_for(flags, {g: False for g in range(1, 21, 2)})).table
     undecided = (rejected["group"] > 21) & (rejected["kind"] == "missing")
     assert (rejected.loc[undecided, "score"] != rejected.loc[undecided, "prior_score"]).any()

@@ -79,6 +79,7 @@ from uavdt_refine.flags import read_flags, write_flags  # noqa: E402
 from uavdt_refine.journal import Journal  # noqa: E402
 from uavdt_refine.ranking import (  # noqa: E402
     FlagFeatures,
+    RankConfig,
     flag_features,
     labels_from_decisions,
     rank_flags,
@@ -217,7 +218,8 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
                                              "journal's")
                 if rerank:
                     started = time.perf_counter()
-                    scores = rank_flags(flags, labels_now(), features=features).table[
+                    scores = rank_flags(flags, labels_now(), features=features,
+                                        config=args.rank_config).table[
                         "score"].to_numpy()
                     positions = queue_order(flags, scores)
                     rank_seconds.append(time.perf_counter() - started)
@@ -225,7 +227,8 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
                     refit = scores
                     if not rerank:
                         # the same remainder, ranked by a model fitted on its decisions
-                        refit = rank_flags(flags, labels_now(), features=features).table[
+                        refit = rank_flags(flags, labels_now(), features=features,
+                                           config=args.rank_config).table[
                             "score"].to_numpy()
                     for name in ("missing", "removal"):
                         chosen = ~decided & counted & (part == name)
@@ -324,15 +327,20 @@ def run_families(args: argparse.Namespace) -> int:
 
 def joined_queue(args: argparse.Namespace, folder: Path) -> tuple[Path, Path, pd.DataFrame]:
     """The default family's train and test queues as one dataset of 50 sequences: a GT folder
-    linking both splits' files and one flags file (flag ids and groups renumbered)."""
+    and a detections folder beside it linking both splits' files, and one flags file (flag ids
+    and groups renumbered)."""
     gt = folder / "dataset" / "GT"  # the journal and outputs go next to it, not inside
     gt.mkdir(parents=True)
+    detections = folder / "dataset" / "RES_DET" / "det_joined"
+    detections.mkdir(parents=True)
     parts, offset, group_offset = [], 0, 0
     truths = []
     for split in ("train", "test"):
         root, flags_path, truth = reviewer_queue(args, "default", split)
         for path in sorted((root / "UAV-benchmark-MOTD_v1.0" / "GT").glob("*.txt")):
             os.symlink(path, gt / path.name)
+        for path in sorted((root / "UAV-benchmark-MOTD_v1.0" / "RES_DET").glob("det_*/*.txt")):
+            os.symlink(path, detections / path.name)
         flags = read_flags(flags_path)
         truths.append(truth.set_index(truth.index + offset))
         parts.append(flags.assign(flag_id=flags["flag_id"] + offset,
@@ -380,10 +388,14 @@ def run_speed(args: argparse.Namespace) -> int:
             if label == "rank":
                 print(done.stderr.strip())
         started = time.perf_counter()
+        features = flag_features(flags, gt)
+        timings["flag_features in process (measured in the dataset)"] = (
+            time.perf_counter() - started)
         rank_flags(flags, labels_from_decisions(flags, pd.DataFrame(
             {"decision_id": np.arange(len(top)), "flag_id": top["flag_id"].to_numpy(),
-             "action": decisions["action"].to_numpy(), "payload": [{}] * len(top)})))
-        timings["rank_flags in process"] = time.perf_counter() - started
+             "action": decisions["action"].to_numpy(), "payload": [{}] * len(top)})),
+            features=features)
+        timings["rank_flags in process (features included)"] = time.perf_counter() - started
         same = (folder / "ranked.parquet").read_bytes() == (folder / "again.parquet").read_bytes()
         shutil.copy(folder / "ranked.parquet", args.work / "ranked_50.parquet")
     print(f"\n{len(flags)} flags over {sequences} sequences, {len(top)} decisions\n")
@@ -428,7 +440,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="decisions after which the remainder's AP is measured")
     parser.add_argument("--speed", action="store_true",
                         help="time journal import and rank on all 50 sequences instead")
+    parser.add_argument("--ridge", type=float, default=RankConfig.ridge,
+                        help="the re-ranking model's ridge penalty (RankConfig.ridge)")
     args = parser.parse_args(argv)
+    args.rank_config = RankConfig(ridge=args.ridge)
     return run_speed(args) if args.speed else run_families(args)
 
 
