@@ -319,8 +319,9 @@ def scan(
 
 # RankConfig.min_groups, for `review` and `rank` (the summary line of `rank` prints it)
 MIN_GROUPS_OPTION = typer.Option(5, "--min-groups", min=1, help="A kind's undecided flags are "
-                                 "re-scored once this many of its groups are decided (fewer: "
-                                 "they keep the scan's score).")
+                                 "re-scored once this many of its groups (of a group longer "
+                                 "than 30 flags, runs of 30) are decided (fewer: they keep the "
+                                 "scan's score).")
 
 
 @app.command()

@@ -1,5 +1,6 @@
 """Re-rank the review queue from the reviewer's decisions: the scan's scores refitted with the
-journal's decisions as labels (pure functions, no I/O).
+journal's decisions as labels (no I/O but reading the flags' dataset, in
+:func:`flag_features`).
 
 :func:`labels_from_decisions` turns the journal's effective decisions into one label per
 decided flag (True: a real error, False: not one). :func:`rank_flags` fits a model on those
@@ -10,24 +11,30 @@ something to say, and a decision undone later finds its flag where the scan put 
 The model (:data:`MODEL_NAME`) is a ridge-penalised logistic regression with the scan's score
 as its starting point: the logit of the scan's score is an offset, so with no labels the order
 is the scan's, and the features can move a flag only as far as the labels support (the
-penalty ``RankConfig.ridge`` pulls every coefficient to 0). It is fitted on groups (the flags
-of one group, one missing stretch or one track end, are decided together and share a score),
-separately for the kinds that add a box, the kinds that remove one, and drift, since their
-evidence differs. Its features:
+penalty ``RankConfig.ridge`` pulls every coefficient to 0). It is fitted on units, the flags
+of a group (one missing stretch or one track end, decided together) or, of a group longer than
+:data:`UNIT_FLAGS`, each run of that many in frame order, separately for the kinds that add a
+box, the kinds that remove one, and drift, since their evidence differs. Its features, per
+unit:
 
+* what the dataset says about the flags, measured by the ranking itself in the flags' dataset
+  (:mod:`uavdt_refine.rank_features`: detection support, stray support, overlap with the
+  annotation, the stretch's motion against the scene, its ends), so that flags from any tool
+  can be ranked, not only the scan's;
 * the flag's numeric evidence (the keys its kind writes; long-tailed counts on a log scale),
 * the box geometry: log width and height, aspect, size against the sequence's flags, image
-  position,
+  position, and the unit's and its group's number of flags,
 * the kind, the category and the sequence (one indicator each, penalised like the rest: a
   sequence whose flags the reviewer keeps rejecting sinks as a whole),
-* the decided look-alikes nearby: how many accepted and how many rejected groups of the same
-  sequence lie close in the image and in time (a false source the reviewer rejected once
-  tends to come back at the same place),
+* the decided look-alikes nearby: how many accepted and how many rejected units of other
+  groups of the same sequence lie close in the image and in time (a false source the
+  reviewer rejected once tends to come back at the same place),
 * the scan's logit itself, so that a score scale the labels disagree with is stretched or
   squeezed.
 
-A kind with fewer than ``RankConfig.min_groups`` decided groups keeps the scan's scores: so
-few decisions cannot tell a pattern from chance.
+A kind with fewer than ``RankConfig.min_groups`` decided units keeps the scan's scores: so
+few decisions cannot tell a pattern from chance; and a family's refit is used only where it
+orders held-out decisions better than the scan (see :class:`RankConfig`).
 """
 
 from __future__ import annotations
@@ -66,20 +73,23 @@ TOP_OF_QUEUE = 100
 class RankConfig:
     """Settings of the re-ranking model.
 
-    ``ridge``: the penalty on every coefficient, in units of one decided group; higher keeps
-    the scan's order longer (more labels needed to move a flag), lower follows few labels
-    further (and their noise). ``min_groups``: a kind's flags move once this many of its
-    groups are decided (before, they keep the scan's score: a handful of decisions is too
-    little to tell a pattern from chance). ``neighbour_pixels``: how far (centre distance, in
-    box sizes) a decided group still counts as a look-alike nearby; ``neighbour_frames``: the
-    same in frames between the two stretches. ``folds``, ``min_auc_gain``: a family's refit
-    is used only when, fitted on the decided groups outside each of ``folds`` folds, it orders
-    the groups of the fold (the area under the ROC curve over the pairs within a fold) better
-    than the scan's score by more than ``min_auc_gain``; else the family keeps the scan's
-    scores. The
-    check is made once the family's decided groups hold both labels and number at least one
-    a fold; before, the refit is used on rejects alone (their look-alikes sink), not on
-    accepts alone (they say nothing about what a false flag looks like) nor on both labels.
+    ``ridge``: the penalty on every coefficient, in units of one decided unit (a group, or
+    ``UNIT_FLAGS`` flags of a longer one); higher keeps the scan's order longer (more labels
+    needed to move a flag), lower follows few labels further (and their noise).
+    ``min_groups``: a kind's flags move once this many of its units are decided (before, they
+    keep the scan's score: a handful of decisions is too little to tell a pattern from
+    chance). ``neighbour_pixels``: how far (centre distance, in box sizes) a decided unit of
+    another group still counts as a look-alike nearby; ``neighbour_frames``: the same in
+    frames between the two stretches. ``folds``, ``min_auc_gain``,
+    ``max_groups_left_out``: a family's refit is used only when it orders decided units it
+    did not see better than the scan's score by more than ``min_auc_gain`` (the area under
+    the ROC curve over pairs of held-out units, one real, one not); else the family keeps the
+    scan's scores. With more than ``max_groups_left_out`` decided groups, the groups are cut
+    in ``folds`` folds, the units of each fold scored by a model fitted on the others, and
+    the pairs are those within a fold; with fewer, every pair is scored by a model fitted
+    without both units' groups (leave-group-pair-out). The check is made once the family's
+    decisions hold both labels; before, the refit is used on rejects alone (their look-alikes
+    sink), not on accepts alone (they say nothing about what a false flag looks like).
     """
 
     ridge: float = 2.0
