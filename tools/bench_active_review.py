@@ -43,10 +43,14 @@ Figures, per family and queue, static next to re-ranked:
   ("impossible" where the static AP is above 0.95: AP cannot exceed 1), removals remainder AP
   never lower; per queue, the worst family's change in flags to 90%.
 
+The model's label-free features (``flag_features``, measured in the family's dataset as
+``uavdt-refine rank`` measures them) are computed once per queue, for both runs.
+
 ``--speed``: ``uavdt-refine journal import`` and ``uavdt-refine rank`` (the commands, in a
 subprocess each) on the default family's queue over all 50 sequences (train and test scans
-joined), against the same run's floor of reading the flags and writing them back; and whether two
-``rank`` runs give the same bytes.
+joined, and their detections), against the same run's floor of reading the flags and writing
+them back; the features and ``rank_flags`` in process; and whether two ``rank`` runs give the
+same bytes.
 """
 
 from __future__ import annotations
