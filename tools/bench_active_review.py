@@ -43,10 +43,14 @@ Figures, per family and queue, static next to re-ranked:
   ("impossible" where the static AP is above 0.95: AP cannot exceed 1), removals remainder AP
   never lower; per queue, the worst family's change in flags to 90%.
 
+The model's label-free features (``flag_features``, measured in the family's dataset as
+``uavdt-refine rank`` measures them) are computed once per queue, for both runs.
+
 ``--speed``: ``uavdt-refine journal import`` and ``uavdt-refine rank`` (the commands, in a
 subprocess each) on the default family's queue over all 50 sequences (train and test scans
-joined), against the same run's floor of reading the flags and writing them back; and whether two
-``rank`` runs give the same bytes.
+joined, and their detections), against the same run's floor of reading the flags and writing
+them back; the features and ``rank_flags`` in process; and whether two ``rank`` runs give the
+same bytes.
 """
 
 from __future__ import annotations
@@ -77,7 +81,13 @@ from bench_scan_quality import (  # noqa: E402
 
 from uavdt_refine.flags import read_flags, write_flags  # noqa: E402
 from uavdt_refine.journal import Journal  # noqa: E402
-from uavdt_refine.ranking import flag_features, labels_from_decisions, rank_flags  # noqa: E402
+from uavdt_refine.ranking import (  # noqa: E402
+    FlagFeatures,
+    RankConfig,
+    flag_features,
+    labels_from_decisions,
+    rank_flags,
+)
 from uavdt_refine.scan import ScanConfig, run_scan  # noqa: E402
 
 REVIEWER = "simulated"
@@ -155,9 +165,10 @@ def direct_decisions(flag_ids: list[int], actions: list[str]) -> pd.DataFrame:
 
 
 def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
-             args: argparse.Namespace) -> dict:
+             args: argparse.Namespace, features: FlagFeatures) -> dict:
     """One simulated review (see the module docstring): the order flags were decided in, the
-    remainder APs after ``args.ap_after`` decisions, the re-ranking time."""
+    remainder APs after ``args.ap_after`` decisions, the re-ranking time. ``features``:
+    :func:`flag_features` of the queue's flags, measured in ``root``."""
     flags = read_flags(flags_path)
     flag_ids = flags["flag_id"].to_numpy()
     real = truth.loc[flag_ids, "real"].to_numpy()
@@ -166,7 +177,6 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
     groups = flags["group"].to_numpy()
     sequences = flags["sequence"].astype(str).to_numpy()
     members = pd.Series(np.arange(len(flags))).groupby(groups).apply(np.asarray).to_dict()
-    features = flag_features(flags) if rerank else None
     scores = flags["score"].to_numpy(np.float64)
     decided = np.zeros(len(flags), dtype=bool)
     order: list[int] = []
@@ -212,7 +222,8 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
                                              "journal's")
                 if rerank:
                     started = time.perf_counter()
-                    scores = rank_flags(flags, labels_now(), features=features).table[
+                    scores = rank_flags(flags, labels_now(), features=features,
+                                        config=args.rank_config).table[
                         "score"].to_numpy()
                     positions = queue_order(flags, scores)
                     rank_seconds.append(time.perf_counter() - started)
@@ -220,7 +231,9 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
                     refit = scores
                     if not rerank:
                         # the same remainder, ranked by a model fitted on its decisions
-                        refit = rank_flags(flags, labels_now()).table["score"].to_numpy()
+                        refit = rank_flags(flags, labels_now(), features=features,
+                                           config=args.rank_config).table[
+                            "score"].to_numpy()
                     for name in ("missing", "removal"):
                         chosen = ~decided & counted & (part == name)
                         ap[name] = remainder_ap(scores, real, chosen)
@@ -258,13 +271,17 @@ def run_families(args: argparse.Namespace) -> int:
         for queue in args.queues:
             root, flags_path, truth = reviewer_queue(args, family, args.split, queue)
             runs = {}
+            started = time.perf_counter()
+            features = flag_features(read_flags(flags_path), root)
+            feature_seconds = time.perf_counter() - started
             for label, rerank in (("static", False), ("re-ranked", True)):
                 started = time.perf_counter()
-                runs[label] = simulate(root, flags_path, truth, rerank, args)
+                runs[label] = simulate(root, flags_path, truth, rerank, args, features)
                 runs[label]["seconds"] = time.perf_counter() - started
             real = int(truth["real"].sum())
             static, ranked = runs["static"], runs["re-ranked"]
-            print(f"{family}, {queue}: {len(truth)} flags, {real} real errors; static run "
+            print(f"{family}, {queue}: {len(truth)} flags, {real} real errors; features "
+                  f"{feature_seconds:.1f} s, static run "
                   f"{static['seconds']:.1f} s, re-ranked run {ranked['seconds']:.1f} s "
                   f"({len(ranked['rank_seconds'])} rankings, median "
                   f"{np.median(ranked['rank_seconds']):.3f} s)", file=sys.stderr)
@@ -314,15 +331,20 @@ def run_families(args: argparse.Namespace) -> int:
 
 def joined_queue(args: argparse.Namespace, folder: Path) -> tuple[Path, Path, pd.DataFrame]:
     """The default family's train and test queues as one dataset of 50 sequences: a GT folder
-    linking both splits' files and one flags file (flag ids and groups renumbered)."""
+    and a detections folder beside it linking both splits' files, and one flags file (flag ids
+    and groups renumbered)."""
     gt = folder / "dataset" / "GT"  # the journal and outputs go next to it, not inside
     gt.mkdir(parents=True)
+    detections = folder / "dataset" / "RES_DET" / "det_joined"
+    detections.mkdir(parents=True)
     parts, offset, group_offset = [], 0, 0
     truths = []
     for split in ("train", "test"):
         root, flags_path, truth = reviewer_queue(args, "default", split)
         for path in sorted((root / "UAV-benchmark-MOTD_v1.0" / "GT").glob("*.txt")):
             os.symlink(path, gt / path.name)
+        for path in sorted((root / "UAV-benchmark-MOTD_v1.0" / "RES_DET").glob("det_*/*.txt")):
+            os.symlink(path, detections / path.name)
         flags = read_flags(flags_path)
         truths.append(truth.set_index(truth.index + offset))
         parts.append(flags.assign(flag_id=flags["flag_id"] + offset,
@@ -370,10 +392,14 @@ def run_speed(args: argparse.Namespace) -> int:
             if label == "rank":
                 print(done.stderr.strip())
         started = time.perf_counter()
+        features = flag_features(flags, gt)
+        timings["flag_features in process (measured in the dataset)"] = (
+            time.perf_counter() - started)
         rank_flags(flags, labels_from_decisions(flags, pd.DataFrame(
             {"decision_id": np.arange(len(top)), "flag_id": top["flag_id"].to_numpy(),
-             "action": decisions["action"].to_numpy(), "payload": [{}] * len(top)})))
-        timings["rank_flags in process"] = time.perf_counter() - started
+             "action": decisions["action"].to_numpy(), "payload": [{}] * len(top)})),
+            features=features)
+        timings["rank_flags in process (features included)"] = time.perf_counter() - started
         same = (folder / "ranked.parquet").read_bytes() == (folder / "again.parquet").read_bytes()
         shutil.copy(folder / "ranked.parquet", args.work / "ranked_50.parquet")
     print(f"\n{len(flags)} flags over {sequences} sequences, {len(top)} decisions\n")
@@ -418,7 +444,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="decisions after which the remainder's AP is measured")
     parser.add_argument("--speed", action="store_true",
                         help="time journal import and rank on all 50 sequences instead")
+    parser.add_argument("--ridge", type=float, default=RankConfig.ridge,
+                        help="the re-ranking model's ridge penalty (RankConfig.ridge)")
     args = parser.parse_args(argv)
+    args.rank_config = RankConfig(ridge=args.ridge)
     return run_speed(args) if args.speed else run_families(args)
 
 

@@ -1,5 +1,6 @@
 """Re-rank the review queue from the reviewer's decisions: the scan's scores refitted with the
-journal's decisions as labels (pure functions, no I/O).
+journal's decisions as labels (no I/O but reading the flags' dataset, in
+:func:`flag_features`).
 
 :func:`labels_from_decisions` turns the journal's effective decisions into one label per
 decided flag (True: a real error, False: not one). :func:`rank_flags` fits a model on those
@@ -10,30 +11,37 @@ something to say, and a decision undone later finds its flag where the scan put 
 The model (:data:`MODEL_NAME`) is a ridge-penalised logistic regression with the scan's score
 as its starting point: the logit of the scan's score is an offset, so with no labels the order
 is the scan's, and the features can move a flag only as far as the labels support (the
-penalty ``RankConfig.ridge`` pulls every coefficient to 0). It is fitted on groups (the flags
-of one group, one missing stretch or one track end, are decided together and share a score),
-separately for the kinds that add a box, the kinds that remove one, and drift, since their
-evidence differs. Its features:
+penalty ``RankConfig.ridge`` pulls every coefficient to 0). It is fitted on units, the flags
+of a group (one missing stretch or one track end, decided together) or, of a group longer than
+:data:`UNIT_FLAGS`, each run of that many in frame order, separately for the kinds that add a
+box, the kinds that remove one, and drift, since their evidence differs. Its features, per
+unit:
 
+* what the dataset says about the flags, measured by the ranking itself in the flags' dataset
+  (:mod:`uavdt_refine.rank_features`: detection support, stray support, overlap with the
+  annotation, the stretch's motion against the scene, its ends), so that flags from any tool
+  can be ranked, not only the scan's;
 * the flag's numeric evidence (the keys its kind writes; long-tailed counts on a log scale),
 * the box geometry: log width and height, aspect, size against the sequence's flags, image
-  position,
+  position, and the unit's and its group's number of flags,
 * the kind, the category and the sequence (one indicator each, penalised like the rest: a
   sequence whose flags the reviewer keeps rejecting sinks as a whole),
-* the decided look-alikes nearby: how many accepted and how many rejected groups of the same
-  sequence lie close in the image and in time (a false source the reviewer rejected once
-  tends to come back at the same place),
+* the decided look-alikes nearby: how many accepted and how many rejected units of other
+  groups of the same sequence lie close in the image and in time (a false source the
+  reviewer rejected once tends to come back at the same place),
 * the scan's logit itself, so that a score scale the labels disagree with is stretched or
   squeezed.
 
-A kind with fewer than ``RankConfig.min_groups`` decided groups keeps the scan's scores: so
-few decisions cannot tell a pattern from chance.
+A kind with fewer than ``RankConfig.min_groups`` decided units keeps the scan's scores: so
+few decisions cannot tell a pattern from chance; and a family's refit is used only where it
+orders held-out decisions better than the scan (see :class:`RankConfig`).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,12 +52,19 @@ from threadpoolctl import threadpool_limits
 
 from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
 from uavdt_refine.journal import FLAG_ACTIONS
+from uavdt_refine.layout import DatasetRoot
+from uavdt_refine.rank_features import dataset_features
+from uavdt_refine.rules.candidates import run_starts
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
-MODEL_REVISION = 2
+MODEL_REVISION = 3
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
+UNIT_FLAGS = 30
+"""A group of more flags than this is learnt from, and rescored, in runs of this many (in frame
+order): a long stretch a tool flagged whole can be partly an error, and each run of it is one
+decision's worth of labels."""
 SCORE_CLIP = 1e-4
 TOP_OF_QUEUE = 100
 
@@ -58,20 +73,23 @@ TOP_OF_QUEUE = 100
 class RankConfig:
     """Settings of the re-ranking model.
 
-    ``ridge``: the penalty on every coefficient, in units of one decided group; higher keeps
-    the scan's order longer (more labels needed to move a flag), lower follows few labels
-    further (and their noise). ``min_groups``: a kind's flags move once this many of its
-    groups are decided (before, they keep the scan's score: a handful of decisions is too
-    little to tell a pattern from chance). ``neighbour_pixels``: how far (centre distance, in
-    box sizes) a decided group still counts as a look-alike nearby; ``neighbour_frames``: the
-    same in frames between the two stretches. ``folds``, ``min_auc_gain``: a family's refit
-    is used only when, fitted on the decided groups outside each of ``folds`` folds, it orders
-    the groups of the fold (the area under the ROC curve over the pairs within a fold) better
-    than the scan's score by more than ``min_auc_gain``; else the family keeps the scan's
-    scores. The
-    check is made once the family's decided groups hold both labels and number at least one
-    a fold; before, the refit is used on rejects alone (their look-alikes sink), not on
-    accepts alone (they say nothing about what a false flag looks like) nor on both labels.
+    ``ridge``: the penalty on every coefficient, in units of one decided unit (a group, or
+    ``UNIT_FLAGS`` flags of a longer one); higher keeps the scan's order longer (more labels
+    needed to move a flag), lower follows few labels further (and their noise).
+    ``min_groups``: a kind's flags move once this many of its units are decided (before, they
+    keep the scan's score: a handful of decisions is too little to tell a pattern from
+    chance). ``neighbour_pixels``: how far (centre distance, in box sizes) a decided unit of
+    another group still counts as a look-alike nearby; ``neighbour_frames``: the same in
+    frames between the two stretches. ``folds``, ``min_auc_gain``,
+    ``max_groups_left_out``: a family's refit is used only when it orders decided units it
+    did not see better than the scan's score by more than ``min_auc_gain`` (the area under
+    the ROC curve over pairs of held-out units, one real, one not); else the family keeps the
+    scan's scores. With more than ``max_groups_left_out`` decided groups, the groups are cut
+    in ``folds`` folds, the units of each fold scored by a model fitted on the others, and
+    the pairs are those within a fold; with fewer, every pair is scored by a model fitted
+    without both units' groups (leave-group-pair-out). The check is made once the family's
+    decisions hold both labels; before, the refit is used on rejects alone (their look-alikes
+    sink), not on accepts alone (they say nothing about what a false flag looks like).
     """
 
     ridge: float = 2.0
@@ -81,6 +99,7 @@ class RankConfig:
     min_groups: int = 5
     folds: int = 5
     min_auc_gain: float = 0.0
+    max_groups_left_out: int = 12
 
     def __post_init__(self) -> None:
         for name in ("ridge", "neighbour_pixels", "neighbour_frames"):
@@ -94,6 +113,9 @@ class RankConfig:
         if not 0 <= self.min_auc_gain < 1:
             raise ValueError(f"RankConfig.min_auc_gain must lie in [0, 1), got "
                              f"{self.min_auc_gain!r}")
+        if self.max_groups_left_out < 0:
+            raise ValueError(f"RankConfig.max_groups_left_out must be >= 0, got "
+                             f"{self.max_groups_left_out}")
         if self.newton_steps < 1:
             raise ValueError(f"RankConfig.newton_steps must be >= 1, got {self.newton_steps}")
 
@@ -212,22 +234,36 @@ def _indicators(values: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class _Groups:
-    """One family's flags gathered by group (label-free): per group the mean features."""
+    """One family's flags gathered in units (label-free): a unit is a group's flags, or, of a
+    longer group, each run of ``UNIT_FLAGS`` of them in frame order; per unit the mean
+    features."""
 
     flag_ids: np.ndarray      # per flag of the family
     prior: np.ndarray         # per flag: the scan's score
-    rows: np.ndarray          # per flag: its group's row
-    dense: np.ndarray         # per group: standardised numeric features
-    indicators: np.ndarray    # per group: kind, category, sequence indicators
-    prior_logit: np.ndarray   # per group
-    place: np.ndarray         # per group: centre x, centre y, size, first frame, last frame
-    sequence: np.ndarray      # per group
-    kind: np.ndarray          # per group
+    rows: np.ndarray          # per flag: its unit's row
+    dense: np.ndarray         # per unit: standardised numeric features
+    indicators: np.ndarray    # per unit: kind, category, sequence indicators
+    prior_logit: np.ndarray   # per unit
+    place: np.ndarray         # per unit: centre x, centre y, size, first frame, last frame
+    sequence: np.ndarray      # per unit
+    kind: np.ndarray          # per unit
+    group: np.ndarray         # per unit: its group's number (0 ..)
 
 
-def _gather(part: pd.DataFrame) -> _Groups:
-    group_values, rows = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)
+def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
+    group_of_flag = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)[1]
+    order = np.lexsort((part["flag_id"].to_numpy(), part["frame"].to_numpy(), group_of_flag))
+    position = np.arange(len(order))
+    first_of_group = np.maximum.accumulate(np.where(run_starts(group_of_flag[order]), position,
+                                                    0))
+    segment = np.empty(len(order), dtype=np.int64)
+    segment[order] = (position - first_of_group) // UNIT_FLAGS
+    units, rows = np.unique(np.column_stack([group_of_flag, segment]), axis=0,
+                            return_inverse=True)
+    rows = rows.reshape(-1)
+    group_values = units[:, 0]
     count = np.bincount(rows).astype(np.float64)
+    group_count = np.bincount(group_of_flag).astype(np.float64)[group_values]
 
     def mean(values: np.ndarray) -> np.ndarray:
         values = values.reshape(len(rows), -1)
@@ -246,7 +282,8 @@ def _gather(part: pd.DataFrame) -> _Groups:
     last = np.full(len(group_values), -np.inf)
     np.minimum.at(first, rows, frame)
     np.maximum.at(last, rows, frame)
-    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count)])
+    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count), np.log(group_count),
+                             mean(measured)])
     finite = np.isfinite(dense)
     seen = finite.sum(axis=0)
     column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
@@ -264,7 +301,7 @@ def _gather(part: pd.DataFrame) -> _Groups:
                        _indicators(kind), _indicators(category), _indicators(sequence)]),
                    prior_logit=mean(_logit(prior))[:, 0],
                    place=np.column_stack([mean(place), first, last]), sequence=sequence,
-                   kind=kind)
+                   kind=kind, group=group_values)
 
 
 @dataclass(frozen=True)
@@ -279,19 +316,31 @@ class FlagFeatures:
     positions: dict[str, np.ndarray]
 
 
-def flag_features(flags: pd.DataFrame) -> FlagFeatures:
-    """The label-free part of the ranking for ``flags`` (a flags table)."""
+def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike | None = None,
+                  detections: str | os.PathLike | None = None) -> FlagFeatures:
+    """The label-free part of the ranking for ``flags`` (a flags table). ``dataset``: the
+    flags' dataset (root or :class:`~uavdt_refine.layout.DatasetRoot`), in which the
+    ranking measures its own features of every flag
+    (:func:`uavdt_refine.rank_features.dataset_features`; ``detections``: which detections,
+    see :func:`~uavdt_refine.rank_features.detections_folder`); None: the flags' own columns
+    only."""
     flags = normalise_flags(flags)
     digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
-                            .tobytes()).hexdigest()
+                            .tobytes())
+    if dataset is None:
+        measured = np.zeros((len(flags), 0))
+    else:
+        measured = dataset_features(dataset, flags, detections)
+        digest.update(np.ascontiguousarray(measured).tobytes())
     kinds = flags["kind"].astype(str).to_numpy()
     families, positions = {}, {}
     for name, family in KIND_FAMILIES.items():
         chosen = np.flatnonzero(np.isin(kinds, family))
         if len(chosen):
-            families[name] = _gather(flags.iloc[chosen])
+            families[name] = _gather(flags.iloc[chosen], measured[chosen])
             positions[name] = chosen
-    return FlagFeatures(flags=flags, digest=digest, families=families, positions=positions)
+    return FlagFeatures(flags=flags, digest=digest.hexdigest(), families=families,
+                        positions=positions)
 
 
 def _label_counts(groups: _Groups, labels: pd.Series) -> tuple[np.ndarray, np.ndarray,
@@ -325,7 +374,7 @@ def _neighbours(groups: _Groups, real: np.ndarray, not_real: np.ndarray,
         apart = np.maximum(0.0, np.maximum(a[:, None, 3] - b[None, :, 4],
                                            b[None, :, 3] - a[:, None, 4]))
         kernel = np.exp(-0.5 * (distance / scale) ** 2 - apart / config.neighbour_frames)
-        kernel[mine[:, None] == theirs[None, :]] = 0.0
+        kernel[groups.group[mine][:, None] == groups.group[theirs][None, :]] = 0.0
         weights = real_share[groups.sequence[decided] == sequence]
         out[mine, 0] = kernel @ weights
         out[mine, 1] = kernel @ (1 - weights)
@@ -383,15 +432,54 @@ def _auc(scores: np.ndarray, positive: np.ndarray, negative: np.ndarray) -> floa
                  / (total_positive * total_negative))
 
 
+def _groups_left_out(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
+                     negative: np.ndarray, group: np.ndarray,
+                     config: RankConfig) -> dict[str, float]:
+    """The held-out check on few decided groups: every pair of a unit with a real error and
+    one with a false flag, scored by a model fitted on the units of the other groups (neither
+    unit's group seen: leave-group-pair-out; the two scores of a pair come from one model, so
+    its order is a fair test of it); the share of pairs the refit orders right (ties half,
+    each pair weighted by its units' decisions) against the scan's (``offset``)."""
+    refit_sum = scan_sum = pairs = 0.0
+    real_units, false_units = np.flatnonzero(positive > 0), np.flatnonzero(negative > 0)
+    left_out = sorted({tuple(sorted({int(group[i]), int(group[j])}))
+                       for i in real_units for j in false_units if i != j})
+    for held in left_out:
+        test = np.isin(group, held)
+        train = ~test
+        beta = _fit(design[train], offset[train], positive[train], negative[train],
+                    config.ridge, config.newton_steps)
+        score = np.round(offset + design @ beta, 9)
+        scan = np.round(offset, 9)
+        # the pairs whose two groups are exactly the ones held out
+        i, j = np.meshgrid(real_units, false_units, indexing="ij")
+        i, j = i.ravel(), j.ravel()
+        gi, gj = group[i], group[j]
+        if len(held) == 1:
+            keep = (gi == held[0]) & (gj == held[0]) & (i != j)
+        else:
+            keep = (((gi == held[0]) & (gj == held[1])) | ((gi == held[1]) & (gj == held[0])))
+        i, j = i[keep], j[keep]
+        weight = positive[i] * negative[j]
+        refit_sum += float(np.sum(weight * ((score[i] > score[j]) + 0.5 * (score[i] == score[j]))))
+        scan_sum += float(np.sum(weight * ((scan[i] > scan[j]) + 0.5 * (scan[i] == scan[j]))))
+        pairs += float(weight.sum())
+    if pairs == 0:
+        return {"refit_auc": float("nan"), "scan_auc": float("nan")}
+    return {"refit_auc": refit_sum / pairs, "scan_auc": scan_sum / pairs}
+
+
 def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
-                    negative: np.ndarray, config: RankConfig) -> dict[str, float]:
-    """Whether the refit orders decided groups it did not see better than the scan: the
-    decided groups in ``config.folds`` folds (by position: every k-th group), each scored by
-    a model fitted on the others; the AUC of those held-out scores over the pairs of groups
-    within a fold (a fold's model is compared with itself only: pooling the folds' scores
-    would rank each fold's intercept, which leaving labels out shifts against them), against
-    the scan's (``offset``) over the same pairs."""
-    fold = np.arange(len(offset)) % config.folds
+                    negative: np.ndarray, group: np.ndarray,
+                    config: RankConfig) -> dict[str, float]:
+    """Whether the refit orders decided units it did not see better than the scan: the
+    decided groups in ``config.folds`` folds (by position: every k-th group, all units of a
+    group in one fold), each fold's units scored by a model fitted on the others; the AUC of
+    those held-out scores over the pairs of units within a fold (a fold's model is compared
+    with itself only: pooling the folds' scores would rank each fold's intercept, which
+    leaving labels out shifts against them), against the scan's (``offset``) over the same
+    pairs."""
+    fold = np.unique(group, return_inverse=True)[1].reshape(-1) % config.folds
     pairs = refit_sum = scan_sum = 0.0
     for k in range(config.folds):
         test = fold == k
@@ -422,18 +510,21 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     near = _neighbours(groups, real, not_real, config)
     design = np.column_stack([np.ones(len(decided)), groups.dense, near, groups.indicators,
                               groups.prior_logit])
-    # A decided group counts as one decision however many flags it has; its labels split it.
+    # A decided unit counts as one decision however many flags it has; its labels split it.
     weight = 1 / np.maximum(share[decided], 1)
     positive, negative = real[decided] * weight, not_real[decided] * weight
-    # The refit replaces the scan's order only where it ordered held-out decisions better;
-    # the check needs both labels and a group a fold. Before, rejects alone are used (they
-    # say where false flags are: their look-alikes sink); accepts alone, or both labels on too
-    # few groups to check, are not.
-    check: dict[str, Any] = {"groups": int(decided.sum()),
+    # The refit replaces the scan's order only where it ordered held-out decisions better
+    # (few decided groups: every pair of them left out in turn; more: folds of groups). With
+    # one label only, rejects alone are used (they say where false flags are: their
+    # look-alikes sink), accepts alone are not.
+    decided_groups = len(np.unique(groups.group[decided]))
+    check: dict[str, Any] = {"groups": decided_groups, "units": int(decided.sum()),
                              "refit": bool(positive.sum() == 0 and negative.sum() > 0)}
-    if positive.sum() > 0 and negative.sum() > 0 and decided.sum() >= config.folds:
-        aucs = _held_out_check(design[decided], groups.prior_logit[decided], positive,
-                               negative, config)
+    if positive.sum() > 0 and negative.sum() > 0:
+        check_on = (_groups_left_out if decided_groups <= config.max_groups_left_out
+                    else _held_out_check)
+        aucs = check_on(design[decided], groups.prior_logit[decided], positive, negative,
+                        groups.group[decided], config)
         if aucs["refit_auc"] == aucs["refit_auc"]:  # else no fold holds both labels
             check.update({key: round(float(value), 4) for key, value in aucs.items()},
                          refit=bool(aucs["refit_auc"] > aucs["scan_auc"] + config.min_auc_gain))
@@ -444,7 +535,7 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     kinds, counts = np.unique(groups.kind[decided], return_counts=True)
     labelled_kinds = kinds[counts >= config.min_groups]
     moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
-    # Each flag moves by its group's change in logit, so the flags of a group keep their order.
+    # Each flag moves by its unit's change in logit, so the flags of a unit keep their order.
     shift = (design @ beta)[groups.rows]
     new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
     return np.where(moved, new, groups.prior), check
@@ -473,17 +564,19 @@ def _queue(table: pd.DataFrame, column: str) -> np.ndarray:
 
 
 def rank_flags(flags: pd.DataFrame, labels: pd.Series, *, random_state: int = 0,
-               config: RankConfig | None = None,
-               features: FlagFeatures | None = None) -> Ranking:
+               config: RankConfig | None = None, features: FlagFeatures | None = None,
+               dataset: DatasetRoot | str | os.PathLike | None = None,
+               detections: str | os.PathLike | None = None) -> Ranking:
     """Rescore ``flags`` (a flags table) with ``labels`` (:func:`labels_from_decisions`).
 
     ``features``: :func:`flag_features` of these flags, computed earlier (they are checked to
-    be for the same flags). Deterministic: the same flags, labels and settings give an
-    identical table and version (``random_state`` is part of the version; the fit itself draws
-    nothing at random)."""
+    be for the same flags); else they are computed here, measured in ``dataset`` with
+    ``detections`` (see :func:`flag_features`). Deterministic: the same flags, dataset, labels
+    and settings give an identical table and version (``random_state`` is part of the version;
+    the fit itself draws nothing at random)."""
     config = config or RankConfig()
     if features is None:
-        features = flag_features(flags)
+        features = flag_features(flags, dataset, detections)
     elif not np.array_equal(features.flags["flag_id"].to_numpy(),
                             flags["flag_id"].to_numpy(np.int64)) or not np.array_equal(
             features.flags["score"].to_numpy(), flags["score"].to_numpy(np.float64)):
