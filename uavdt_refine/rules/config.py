@@ -163,11 +163,14 @@ class RulesConfig:
     prior_spurious: float = 0.06
     """Prior share of GT tracks with no object at all (learnt the same way, worth
     ``prior_weight`` tracks)."""
-    removal_learn_lengths: bool = False
-    """A scan of a dataset also learns how long the wrong part of an over-long end is (else it
-    is equally likely to begin anywhere in its run): on our semi-real sets the scores then
-    rank alike, but read too low (of the boxes scoring 0.1-0.5 some 0.7 are wrong), so a 0.5
-    floor buys precision with recall."""
+    removal_learn_end_onset: bool = True
+    """A scan of a dataset also learns how much likelier a real GT track end's detections stop
+    early than its interior misses predict (:func:`uavdt_refine.rules.removals.
+    learn_removal_priors`); off: as likely."""
+    removal_learn_lengths: bool = True
+    """A scan of a dataset also learns how long the wrong part of an over-long end is (off:
+    equally likely to begin anywhere in its run, which reads a real end that lost its last
+    one or two detections as likely over-long)."""
     hidden_miss_probability: float = 0.9
     """Least miss probability of a box whose whole-file attributes mark it occluded or partly
     out of view (the annotators judged it hidden, so a detector miss there says little)."""
@@ -350,6 +353,9 @@ class RulesConfig:
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")
+        if not isinstance(self.removal_learn_end_onset, bool):
+            raise ValueError("rules setting removal_learn_end_onset must be true or false, "
+                             f"got {self.removal_learn_end_onset!r}")
         if not isinstance(self.removal_learn_lengths, bool):
             raise ValueError("rules setting removal_learn_lengths must be true or false, "
                              f"got {self.removal_learn_lengths!r}")

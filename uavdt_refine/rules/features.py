@@ -539,6 +539,35 @@ def miss_statistics(gt_sorted: pd.DataFrame, detected: np.ndarray,
     return row_rate, row_persistence, float(rate), float(min(persistence, 0.995))
 
 
+def interior_miss_runs(gt_sorted: pd.DataFrame, detected: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """The detector's miss runs inside the GT tracks of one sequence (rows sorted by track,
+    frame): runs of consecutive missed boxes with a detected box of the same track on both
+    sides, so real objects by construction. Returns each run's length and the row of its
+    first box (``detected``: per-row detector support, as :func:`miss_statistics` takes it)."""
+    ident = gt_sorted["id"].to_numpy()
+    count = len(ident)
+    if count == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    same = np.r_[False, ident[1:] == ident[:-1]]
+    # A run begins at a miss right after a detected box of its track and ends at a miss right
+    # before one.
+    begins = ~detected & same & np.r_[False, detected[:-1]]
+    ends = ~detected & np.r_[same[1:], False] & np.r_[detected[1:], False]
+    miss = ~detected
+    # Label the misses' consecutive stretches within a track; keep those bounded both sides.
+    stretch_start = miss & ~(np.r_[False, miss[:-1]] & same)
+    label = np.cumsum(stretch_start) - 1
+    starts = np.flatnonzero(stretch_start)
+    bounded = np.zeros(len(starts), dtype=bool)
+    bounded[label[begins]] = True
+    closed = np.zeros(len(starts), dtype=bool)
+    closed[label[ends]] = True
+    keep = bounded & closed
+    length = np.bincount(label[miss], minlength=len(starts))
+    return length[keep].astype(np.int64), starts[keep].astype(np.int64)
+
+
 def visibility_class(gt_sorted: pd.DataFrame, attributes: pd.DataFrame | None) -> np.ndarray:
     """Per GT row: 0 for a box annotated as fully in view and not occluded (or without
     attributes), else ``10 * occlusion + out_of_view`` from the whole file's attributes."""

@@ -25,12 +25,14 @@ from uavdt_refine.rules.features import (
     below_annotated_out_of_view,
     detector_profile,
     gt_support,
+    interior_miss_runs,
     miss_statistics,
     mostly_out_of_view,
     visibility_class,
 )
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
 from uavdt_refine.rules.scoring import (
+    MissRunSurvival,
     box_miss_probability,
     end_run_onsets,
     end_run_posterior,
@@ -52,18 +54,50 @@ def _windowed_count(ident: np.ndarray, flag: np.ndarray, half: int) -> np.ndarra
 
 
 def _track_log_ratio(ident: np.ndarray, supported: np.ndarray, miss: np.ndarray,
-                     onset: np.ndarray, persistence: np.ndarray, stray: np.ndarray) -> np.ndarray:
+                     onset: np.ndarray, continuation: np.ndarray, stray: np.ndarray
+                     ) -> np.ndarray:
     """Per row (rows sorted by track, frame): log P(its track's support pattern | a real object)
-    - log P(it | no object), the detector two-state for a real object (``miss`` for a track's
-    first box, then ``onset`` after a supported box and ``persistence`` after a missed one) and
-    supporting an empty box at the ``stray`` rate."""
+    - log P(it | no object): for a real object, a box is missed with probability ``miss`` if it
+    is its track's first, ``onset`` after a supported box and ``continuation`` (its miss run's
+    going on, :class:`MissRunSurvival`) after a missed one; an empty box is supported at the
+    ``stray`` rate."""
     first = np.r_[True, ident[1:] != ident[:-1]]
     after_miss = np.r_[False, ~supported[:-1]]
-    missed = np.where(first, miss, np.where(after_miss, persistence, onset))
+    missed = np.where(first, miss, np.where(after_miss, continuation, onset))
     real = np.where(supported, np.log1p(-np.minimum(missed, 0.999)),
                     np.log(np.maximum(missed, 1e-6)))
     empty = np.where(supported, np.log(stray), np.log1p(-stray))
     return pd.Series(real - empty).groupby(ident).transform("sum").to_numpy()
+
+
+def _unsupported_in_a_row(ident: np.ndarray, supported: np.ndarray) -> np.ndarray:
+    """Per row (rows grouped by track, in order): how many unsupported rows of its track end
+    at it, itself included (0 if supported)."""
+    if len(ident) == 0:
+        return np.zeros(0, dtype=np.int64)
+    # Counting restarts at a supported row (the misses after it count from 1) and at a track's
+    # first row (which counts itself if unsupported).
+    restart = supported | np.r_[True, ident[1:] != ident[:-1]]
+    position = np.arange(len(ident))
+    last_restart = np.maximum.accumulate(np.where(restart, position, 0))
+    run = position - last_restart + np.where(supported[last_restart], 0, 1)
+    return np.where(supported, 0, run).astype(np.int64)
+
+
+def _end_onset_total(ident: np.ndarray, first_supported: np.ndarray,
+                     last_supported: np.ndarray, onset: np.ndarray,
+                     spurious: np.ndarray) -> float:
+    """The onset rates of a miss run right after the support summed over the two ends of
+    every track that is not a spurious candidate (rows sorted by track; each end's rate at
+    its first box beyond the support, at its last supported box where there is none)."""
+    first = np.flatnonzero(np.r_[True, ident[1:] != ident[:-1]] & ~spurious)
+    if len(first) == 0:
+        return 0.0
+    stop = np.r_[np.flatnonzero(ident[1:] != ident[:-1]), len(ident) - 1]
+    last = stop[np.searchsorted(stop, first)]
+    lead = np.maximum(first_supported[first] - 1, first)
+    trail = np.minimum(last_supported[first] + 1, last)
+    return float(np.minimum(onset[lead], 0.999).sum() + np.minimum(onset[trail], 0.999).sum())
 
 
 @dataclass(frozen=True)
@@ -73,12 +107,15 @@ class RemovalEvidence:
     supported, whether its track is a spurious candidate, its distance from the track's
     supported part (rank among the track's unsupported boxes for a spurious one), its run
     (``group_key``), the detector's miss probability ``miss``, the onset rate of a miss run
-    right after a supported box ``onset`` and the rate at which a miss follows a miss
-    ``burst``, its stray support size bin, and whether it lies mostly out of view; which rows
-    are flag rows (``candidate``, in the order :func:`find_removals` writes them) with their
-    frames; the sequence's probes (``stray``, :class:`StrayProbes` over the scored rows); and
-    how many GT track ends (two per track that is not a spurious candidate) and tracks it has:
-    what the priors are shares of."""
+    right after a supported box ``onset``, how many unsupported boxes in a row it ends
+    (``run_index``: counted from the support for an end run, in frame order for a spurious
+    track; 0 if supported), its stray support size bin, and whether it lies mostly out of view;
+    which rows are flag rows (``candidate``, in the order :func:`find_removals` writes them)
+    with their frames; the sequence's probes (``stray``, :class:`StrayProbes` over the scored
+    rows); how many GT track ends (two per track that is not a spurious candidate) and tracks
+    it has: what the priors are shares of; and the complete miss runs inside its tracks
+    (``run_length``, ``run_miss``: the miss probability of each run's first box), what the
+    survival of a real object's miss run is learnt from (:class:`MissRunSurvival`)."""
 
     ident: np.ndarray
     supported: np.ndarray
@@ -87,13 +124,24 @@ class RemovalEvidence:
     group_key: np.ndarray
     miss: np.ndarray
     onset: np.ndarray
-    burst: np.ndarray
+    run_index: np.ndarray
     out_of_view: np.ndarray
     candidate: np.ndarray
     frame: np.ndarray
     stray: StrayProbes
     ends: int
     tracks: int
+    run_length: np.ndarray
+    run_miss: np.ndarray
+    end_onset_total: float
+
+
+def miss_run_survival(evidences: list[RemovalEvidence], config: RulesConfig
+                      ) -> MissRunSurvival:
+    """The survival of real objects' miss runs learnt from the complete miss runs inside the
+    tracks of all of ``evidences``' sequences."""
+    return MissRunSurvival.fit(np.concatenate([e.run_length for e in evidences]),
+                               np.concatenate([e.run_miss for e in evidences]), config)
 
 
 @dataclass(frozen=True)
@@ -109,18 +157,27 @@ class RemovalPriors:
     ends: int = 0
     tracks: int = 0
     iterations: int = 0
+    end_onset_scale: float = 1.0
 
 
-def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray):
+def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRunSurvival,
+                 end_onset_scale: float = 1.0):
     """Per scored row, what the posteriors need: the end runs' rows in run order (``order``,
     by run and distance), log C_k along them (the likelihood ratio real / wrong of a run's
     first k boxes) and where each run starts; and per row of a spurious candidate, the log
     likelihood ratio real / empty of its track's whole support pattern (see
-    :func:`find_removals`)."""
+    :func:`find_removals`). A miss run's k-th box (k >= 2) goes on missing with the chance
+    ``survival`` gives, at least its own miss probability; a real end's misses begin right
+    after its support at ``end_onset_scale`` times the onset rate inside tracks. Also per end
+    run row, the onset rate of its run's first box if that is unsupported (else 0)."""
     supported, miss = evidence.supported, evidence.miss
     spurious = evidence.spurious
-    factor = np.where(evidence.distance == 1, np.where(spurious, miss, evidence.onset),
-                      evidence.burst)
+    continuation = np.maximum(np.exp(survival.log_continue(evidence.run_index, miss)), miss)
+    factor = np.where((evidence.distance == 1) | (evidence.run_index <= 1),
+                      np.where(spurious, miss, evidence.onset), continuation)
+    end_onset = np.where((evidence.distance == 1) & ~supported & ~spurious,
+                         np.minimum(evidence.onset, 0.999), 0.0)
+    factor = np.where(end_onset > 0, np.minimum(end_onset * end_onset_scale, 0.999), factor)
     factor = np.where(supported & ~spurious, (1.0 - miss) / stray, factor / (1.0 - stray))
     rows = np.flatnonzero((evidence.distance > 0) & ~spurious)
     order = rows[np.lexsort((evidence.distance[rows], evidence.group_key[rows]))]
@@ -133,16 +190,17 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray):
     if spurious.any():
         track_log[spurious] = np.minimum(_track_log_ratio(
             evidence.ident[spurious], supported[spurious], miss[spurious],
-            evidence.onset[spurious], evidence.burst[spurious], stray[spurious]), 50.0)
-    return order, log_chance, starts, track_log
+            evidence.onset[spurious], continuation[spurious], stray[spurious]), 50.0)
+    return order, log_chance, starts, track_log, end_onset[order]
 
 
-def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors
-            ) -> tuple[np.ndarray, np.ndarray]:
+def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors,
+            survival: MissRunSurvival) -> tuple[np.ndarray, np.ndarray]:
     """Per scored row, its score and the chance of its support pattern if real (its end
     run's first boxes up to it, or its whole spurious track), given per-row stray support
-    rates and the priors."""
-    order, log_chance, starts, track_log = _likelihoods(evidence, stray)
+    rates, the priors and the miss runs' survival."""
+    order, log_chance, starts, track_log, _ = _likelihoods(evidence, stray, survival,
+                                                           priors.end_onset_scale)
     end_score = np.zeros(len(stray))
     chance = np.exp(track_log)
     if len(order):
@@ -156,7 +214,8 @@ def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors
 
 
 def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarray],
-                         config: RulesConfig, iterations: int = 300) -> RemovalPriors:
+                         config: RulesConfig, survival: MissRunSurvival | None = None,
+                         iterations: int = 300) -> RemovalPriors:
     """The shares of over-long GT track ends and of spurious tracks in the sequences
     ``evidences`` (with their per-row stray support rates ``strays``) by expectation-
     maximisation: given the shares, each end run's posterior of where its wrong part begins
@@ -166,21 +225,34 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     priors worth ``prior_weight`` ends (tracks): a small dataset leans on them, a large one
     on itself. With ``removal_learn_lengths``, a second stage learns how long the wrong parts
     are too (from the first stage's posterior mass by length, spread with ``prior_weight``
-    ends over the lengths up to the longest run)."""
-    runs, starts, tracks_log = [], [], []
+    ends over the lengths up to the longest run). ``survival``: how long real objects' miss
+    runs last (None: learnt from ``evidences``, :func:`miss_run_survival`)."""
+    if survival is None:
+        survival = miss_run_survival(evidences, config)
+    runs, starts, tracks_log, run_onsets = [], [], [], []
     for evidence, stray in zip(evidences, strays, strict=True):
-        _, log_chance, start, track_log = _likelihoods(evidence, stray)
+        _, log_chance, start, track_log, run_onset = _likelihoods(evidence, stray, survival)
         runs.append(log_chance)
         starts.append(start)
+        run_onsets.append(run_onset)
         first = evidence.spurious & np.r_[True, evidence.ident[1:] != evidence.ident[:-1]]
         tracks_log.append(track_log[first])
-    log_chance, start = np.concatenate(runs), np.concatenate(starts).astype(bool)
+    base_log_chance, start = np.concatenate(runs), np.concatenate(starts).astype(bool)
+    run_onset = np.concatenate(run_onsets)
     track_chance = np.exp(np.concatenate(tracks_log))
     run = np.cumsum(start) - 1
     first = np.flatnonzero(start)
     length = np.r_[first[1:], len(start)] - first
     wrong_boxes = length[run] - (np.arange(len(start)) - first[run]) if len(start) else run
     longest = int(length.max()) if len(length) else 1
+    # A real end's miss run begins right after its support at scale x the onset rate inside
+    # tracks (near their ends, objects leave, shrink and hide more often than in between):
+    # the expected real ends with a miss run over the onset rates summed over all ends.
+    opened = run_onset[first] > 0 if len(start) else np.zeros(0, dtype=bool)
+    onset_total = sum(evidence.end_onset_total for evidence in evidences)
+    opened_onset = np.where(run_onset > 0, run_onset, 1.0)
+    learn_scale = config.removal_learn_end_onset and onset_total > 0
+    scale = 1.0
     ends = sum(evidence.ends for evidence in evidences)
     tracks = sum(evidence.tracks for evidence in evidences)
     weight = config.prior_weight
@@ -192,8 +264,18 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     learn_lengths = config.removal_learn_lengths
     while done < iterations and not settled:
         done += 1
+        shift = np.where(run_onset > 0, np.log(np.minimum(opened_onset * scale, 0.999))
+                         - np.log(opened_onset), 0.0)
+        log_chance = base_log_chance + shift[first][run] if len(start) else base_log_chance
         onsets = (end_run_onsets(log_chance, start, end_error, log_length) if len(start)
                   else np.zeros(0))
+        if learn_scale:
+            real_runs = float(np.sum(1.0 - onsets[first][opened]))
+            mean_onset = onset_total / max(ends, 1)
+            new_scale = float(np.clip((real_runs + weight * mean_onset)
+                                      / (onset_total + weight * mean_onset), 0.1, 10.0))
+        else:
+            new_scale = scale
         wrong = np.sum(spurious / (spurious + (1.0 - spurious) * track_chance))
         by_length = np.bincount(wrong_boxes, onsets, minlength=longest + 1)[1:]
         share = (by_length + weight / longest) / (by_length.sum() + weight)
@@ -202,7 +284,9 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
                                 / (ends + weight), 1e-4, 0.5))
         new_spurious = float(np.clip((wrong + weight * config.prior_spurious)
                                      / (tracks + weight), 1e-4, 0.5))
-        settled = abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6
+        settled = (abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6
+                   and abs(new_scale - scale) < 1e-5)
+        scale = new_scale
         first_stage_done = log_length is None and settled
         if log_length is not None:
             settled &= bool(np.abs(np.exp(new_log_length) - np.exp(log_length)).max() < 1e-6)
@@ -211,7 +295,7 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
         end_error, spurious = new_end, new_spurious
         if learn_lengths and (log_length is not None or first_stage_done):
             log_length = new_log_length
-    return RemovalPriors(end_error, spurious, log_length, int(ends), int(tracks), done)
+    return RemovalPriors(end_error, spurious, log_length, int(ends), int(tracks), done, scale)
 
 
 @dataclass(frozen=True)
@@ -252,9 +336,12 @@ def pooled_removal_scores(evidences: list[RemovalEvidence], config: RulesConfig
         overall.append(sequence_rate)
     report["stray_support"]["sequence_rates"] = [round(float(v), 5) for v in
                                                  np.quantile(overall, [0.0, 0.5, 1.0])]
-    priors = learn_removal_priors(evidences, strays, config)
+    survival = miss_run_survival(evidences, config)
+    report["miss_runs"] = survival.summary()
+    priors = learn_removal_priors(evidences, strays, config, survival)
     # How long the wrong parts are: the learnt lengths' median and share of 1-5 boxes.
     report.update(prior_end_error=round(priors.end_error, 5),
+                  end_onset_scale=round(priors.end_onset_scale, 4),
                   prior_spurious=round(priors.spurious, 5), ends=priors.ends,
                   tracks=priors.tracks, iterations=priors.iterations)
     if priors.log_length is not None:
@@ -265,7 +352,7 @@ def pooled_removal_scores(evidences: list[RemovalEvidence], config: RulesConfig
             "share_1_to_5": round(float(cumulative[min(4, len(cumulative) - 1)]), 4)}
     out = []
     for evidence, stray in zip(evidences, strays, strict=True):
-        score, chance = _scores(evidence, stray, priors)
+        score, chance = _scores(evidence, stray, priors, survival)
         chosen = evidence.candidate
         out.append(RemovalScores(evidence.frame[chosen], np.clip(score[chosen], 0.0, 1.0),
                                  chance[chosen], stray[chosen]))
@@ -362,6 +449,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     rate, persistence, sequence_rate, _ = miss_statistics(gt_sorted, detected, config)
     classes = visibility_class(gt_sorted, attributes)
     miss = box_miss_probability(gt_sorted, detected, classes, rate, profile, config)
+    run_length, run_first = interior_miss_runs(gt_sorted, detected)
     ident = gt_sorted["id"].to_numpy(dtype=np.int64)
     frame = gt_sorted["frame"].to_numpy(dtype=np.int64)
     boxes = boxes_of(gt_sorted)
@@ -390,6 +478,11 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     # Spurious tracks: one run over all the track's unsupported boxes, in frame order.
     spurious_rank = (pd.Series(~supported & spurious).groupby(ident).cumsum().to_numpy())
     distance = np.where(spurious, np.where(supported, 0, spurious_rank), distance)
+    # How many unsupported boxes in a row each box ends, counted away from the support: in
+    # frame order, backwards for a leading run.
+    forward = _unsupported_in_a_row(ident, supported)
+    backward = _unsupported_in_a_row(ident[::-1], supported[::-1])[::-1]
+    run_index = np.where(leading, backward, forward)
     end_code = np.where(spurious, 0, np.where(leading, 1, 2))
     group_key = ident * 3 + end_code
 
@@ -413,17 +506,19 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     tracks = len(np.unique(ident))
     evidence_rows = RemovalEvidence(
         ident[scored], supported[scored], spurious[scored], distance[scored],
-        group_key[scored], miss[scored], first_miss[scored],
-        np.maximum(miss, persistence)[scored], out_of_view[scored], candidate[scored],
+        group_key[scored], miss[scored], first_miss[scored], run_index[scored],
+        out_of_view[scored], candidate[scored],
         frame[scored], StrayProbes(probes.row_bin[scored], probes.hits, probes.probes),
-        2 * (tracks - spurious_tracks), tracks)
+        2 * (tracks - spurious_tracks), tracks, run_length, miss[run_first],
+        _end_onset_total(ident, first_supported, last_supported, first_miss, spurious))
     if evidence_pool is not None:
         evidence_pool.append(evidence_rows)
     stray_scored, _ = evidence_rows.stray.rates(config.stray_support_prior,
                                                 config.prior_weight, config.prior_weight)
     score_scored, chance_scored = _scores(evidence_rows, stray_scored,
                                           RemovalPriors(config.prior_end_error,
-                                                        config.prior_spurious))
+                                                        config.prior_spurious),
+                                          miss_run_survival([evidence_rows], config))
     score = np.zeros(len(gt_sorted))
     chance = np.ones(len(gt_sorted))
     stray = np.full(len(gt_sorted), config.stray_support_prior)

@@ -1,10 +1,13 @@
 """From features to scores: the logistic function, how likely the detector misses a box of a
-real object (:func:`box_miss_probability`, :func:`miss_hazard`), the posterior of each box of an
+real object (:func:`box_miss_probability`, :func:`miss_hazard`) and how long its miss runs
+last (:class:`MissRunSurvival`), the posterior of each box of an
 unsupported end run (:func:`end_run_onsets`, :func:`end_run_posterior`) and the logit change
 of a removal box from how it looks (:func:`removal_appearance_logit`).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -75,6 +78,85 @@ def miss_hazard(ident: np.ndarray, detected: np.ndarray, det_score: np.ndarray,
         return np.interp(score, centres, rate)
 
     return hazard
+
+
+def _smoothed_hazard(length: np.ndarray, prior: np.ndarray, weight: float) -> np.ndarray:
+    """Per run length k = 1..len(prior): P(a miss run ends at its k-th box | it reached k),
+    from the complete runs ``length``, each k's figure shrunk by ``weight`` runs towards the
+    rate of the runs' ends from k on per box at risk there (a geometric tail; past the
+    lengths with ``weight`` boxes at risk the tail measured there). Where fewer than
+    ``weight`` boxes are at risk at all, ``prior`` (per k) makes up the rest."""
+    size = len(prior)
+    ended = np.bincount(np.minimum(length, size), minlength=size + 1)[1:].astype(np.float64)
+    at_risk = np.cumsum(ended[::-1])[::-1]  # runs of length >= k
+    steps = np.cumsum(at_risk[::-1])[::-1]  # boxes at risk at k or beyond
+    deep = np.flatnonzero(steps >= weight)
+    last = int(deep[-1]) if len(deep) else 0
+    tail_index = np.minimum(np.arange(size), last)
+    missing = np.maximum(weight - steps[tail_index], 0.0)
+    tail = (at_risk[tail_index] + missing * prior) / (steps[tail_index] + missing)
+    return np.clip((ended + weight * tail) / (at_risk + weight), 1e-4, 1.0 - 1e-4)
+
+
+@dataclass(frozen=True)
+class MissRunSurvival:
+    """How long the detector's miss runs on real objects last, learnt from the complete miss
+    runs inside a dataset's GT tracks (:func:`uavdt_refine.rules.features.interior_miss_runs`)
+    by the miss probability of their first box (:func:`box_miss_probability`: track miss rate,
+    size, visibility): ``log_continuation[s, k]`` = log P(run >= k | run >= k - 1) for runs of
+    stratum ``s`` (``edges``: the strata's bounds on the miss probability, quantiles of the
+    runs'), lengths past the table at its last column. Each stratum's hazards are shrunk
+    towards the pooled runs' (:func:`_smoothed_hazard`), the pooled ones towards the two-state
+    chain's constant hazard ``1 - prior_miss_persistence``: runs are heavy-tailed (a mix of
+    tracks with short and long misses), which a single persistence cannot express."""
+
+    edges: np.ndarray
+    log_continuation: np.ndarray
+    runs: int
+
+    STRATA = 4
+    """Miss-probability strata (quartiles of the runs): enough to tell tiny or occluded
+    objects' runs from clear ones', few enough for each to hold a quarter of the runs."""
+
+    @classmethod
+    def fit(cls, length: np.ndarray, first_miss: np.ndarray, config: RulesConfig
+            ) -> MissRunSurvival:
+        """From runs of ``length`` boxes whose first box has miss probability ``first_miss``."""
+        length = np.asarray(length, dtype=np.int64)
+        first_miss = np.asarray(first_miss, dtype=np.float64)
+        weight = config.prior_weight
+        size = int(length.max()) + 2 if len(length) else 2
+        prior = np.full(size, 1.0 - config.prior_miss_persistence)
+        pooled = _smoothed_hazard(length, prior, weight)
+        edges = (np.unique(np.quantile(first_miss, np.linspace(0, 1, cls.STRATA + 1))[1:-1])
+                 if len(length) else np.zeros(0))
+        stratum = np.searchsorted(edges, first_miss, side="left")
+        hazards = np.stack([_smoothed_hazard(length[stratum == s], pooled, weight)
+                            for s in range(len(edges) + 1)])
+        # Column k: continuing from k - 1 missed boxes to k (k >= 2; columns 0, 1 unused).
+        table = np.zeros((len(hazards), size + 2))
+        table[:, 2:] = np.log1p(-hazards)
+        return cls(edges, table, int(len(length)))
+
+    def summary(self) -> dict:
+        """For ``summary.json``: the runs learnt from, and per stratum (upper bound of its miss
+        probability) P(run >= 5 | run >= 1) and P(run >= 20 | run >= 1)."""
+        width = self.log_continuation.shape[1]
+
+        def at(k: int) -> list[float]:
+            columns = np.clip(np.arange(2, k + 1), 2, width - 1)
+            return [round(float(v), 4) for v in
+                    np.exp(self.log_continuation[:, columns].sum(axis=1))]
+
+        return {"runs": self.runs, "strata_below": [round(float(e), 4) for e in self.edges],
+                "survival_5": at(5), "survival_20": at(20)}
+
+    def log_continue(self, run_index: np.ndarray, miss: np.ndarray) -> np.ndarray:
+        """Per box k >= 2 into a miss run (``run_index``), with miss probability ``miss``:
+        log P(its run goes on to it | it reached the box before)."""
+        stratum = np.searchsorted(self.edges, miss, side="left")
+        column = np.clip(run_index, 2, self.log_continuation.shape[1] - 1)
+        return self.log_continuation[stratum, column]
 
 
 def end_run_onsets(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: float,

@@ -1,0 +1,116 @@
+"""Removal scores from the detector's miss runs on the annotated objects of the dataset under
+review: the complete miss runs inside GT tracks, their survival by the boxes' miss probability,
+and what a real end's unsupported run is worth against it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from scenes import track
+
+from uavdt_refine.rules import RulesConfig, find_removals
+from uavdt_refine.rules.features import interior_miss_runs
+from uavdt_refine.rules.removals import learn_removal_priors, miss_run_survival
+from uavdt_refine.rules.scoring import MissRunSurvival
+
+
+def test_interior_miss_runs_are_the_runs_with_a_detection_on_both_sides():
+    gt = pd.concat([track(1, range(1, 13), 0, 0), track(2, range(1, 7), 0, 50)],
+                   ignore_index=True)
+    # Track 1: miss, hit, 2 misses, hit, hit, 3 misses, hit, 2 misses (the ends are censored).
+    one = [0, 1, 0, 0, 1, 1, 0, 0, 0, 1, 0, 0]
+    # Track 2: hit, 1 miss, hit, then misses up to its end.
+    two = [1, 0, 1, 0, 0, 0]
+    length, first = interior_miss_runs(gt, np.array(one + two, dtype=bool))
+    np.testing.assert_array_equal(length, [2, 3, 1])
+    np.testing.assert_array_equal(first, [2, 6, 13])
+    nothing = interior_miss_runs(gt.iloc[:0], np.zeros(0, dtype=bool))
+    assert len(nothing[0]) == len(nothing[1]) == 0
+
+
+def _survival(run_lengths: np.ndarray, first_miss: np.ndarray) -> MissRunSurvival:
+    return MissRunSurvival.fit(run_lengths, first_miss, RulesConfig())
+
+
+def _log_survival(model: MissRunSurvival, k: int, miss: float) -> float:
+    steps = np.arange(2, k + 1)
+    return float(model.log_continue(steps, np.full(len(steps), miss)).sum())
+
+
+def test_the_survival_of_miss_runs_is_learnt_by_miss_probability_with_a_heavy_tail():
+    rng = np.random.default_rng(0)
+    # Clear boxes: short geometric runs (mean 1.25); tiny ones: long runs (mean 10).
+    short = rng.geometric(0.8, 2000)
+    long = rng.geometric(0.1, 400)
+    model = _survival(np.r_[short, long], np.r_[np.full(2000, 0.05), np.full(400, 0.6)])
+    assert model.runs == 2400
+    clear, tiny = np.exp(_log_survival(model, 10, 0.05)), np.exp(_log_survival(model, 10, 0.6))
+    assert clear < 0.01
+    assert tiny == pytest.approx(0.9 ** 9, rel=0.35)
+    # Pooled together, one persistence (the two-state chain's) would give every run the
+    # pooled mean's geometric tail; the learnt survival keeps the long runs' tail.
+    lengths = np.r_[short, long]
+    persistence = 1.0 - len(lengths) / lengths.sum()
+    assert tiny > 5 * persistence ** 9
+    # Past the longest run seen, runs go on at the tail's rate: never certain to end.
+    far = _log_survival(model, int(lengths.max()) + 50, 0.6)
+    assert np.isfinite(far)
+    assert far < _log_survival(model, int(lengths.max()), 0.6)
+
+
+def test_without_runs_the_survival_is_the_prior_chain():
+    config = RulesConfig()
+    model = MissRunSurvival.fit(np.zeros(0, dtype=np.int64), np.zeros(0), config)
+    continuation = np.exp(model.log_continue(np.array([2, 5, 100]), np.full(3, 0.2)))
+    np.testing.assert_allclose(continuation, config.prior_miss_persistence, rtol=1e-3)
+    assert model.summary()["runs"] == 0
+
+
+def _sequence(interior_gap: int, seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Ten vehicles in lanes of their own over 100 frames, each missed ``interior_gap``
+    frames running twice in the middle of its track (and a few single misses); the first
+    track's last 12 boxes are missed too (a real object whose detections stopped early)."""
+    rng = np.random.default_rng(seed)
+    gt, detections = [], []
+    for ident in range(10):
+        boxes = track(ident, range(1, 101), 100, 40 + 40 * ident)
+        seen = rng.random(len(boxes)) < 0.95
+        for start in (20, 55):
+            seen[start:start + interior_gap] = False
+        seen[:2] = True
+        if ident == 0:
+            seen[88:] = False
+        else:
+            seen[-2:] = True
+        gt.append(boxes)
+        detections.append(boxes[seen].drop(columns="id").assign(score=0.7, category=1))
+    return pd.concat(gt, ignore_index=True), pd.concat(detections, ignore_index=True)
+
+
+def _end_score(interior_gap: int) -> tuple[float, dict]:
+    config = RulesConfig(min_removal_score=0.0)
+    pool: list = []
+    for seed in range(3):
+        gt, detections = _sequence(interior_gap, seed)
+        flags = find_removals(gt, detections, detections.iloc[:0], config, evidence_pool=pool)
+    model = miss_run_survival(pool, config)
+    strays = [e.stray.rates(config.stray_support_prior, config.prior_weight,
+                            config.prior_weight)[0] for e in pool]
+    priors = learn_removal_priors(pool, strays, config, model)
+    end = flags[(flags["gt_id"] == 0) & (flags["frame"] > 88)]
+    assert len(end) == 12
+    return float(end["score"].max()), {"survival": model.summary(), "end": priors.end_error}
+
+
+def test_a_real_end_missed_as_long_as_the_dataset_misses_its_objects_reads_real():
+    # The same 12-box end run: where the detector misses real objects 12-15 frames running
+    # inside their tracks, it is likely real; where its interior misses are single frames,
+    # not. Learnt from each sequence's own tracks, no setting changed.
+    long_gaps, long_report = _end_score(interior_gap=14)
+    short_gaps, short_report = _end_score(interior_gap=1)
+    assert long_gaps < 0.5 < short_gaps
+    assert long_report["survival"]["survival_5"][0] > short_report["survival"]["survival_5"][0]
+    # Over the dataset too: the long-missing detector's share of over-long ends is learnt
+    # lower (one real end of twenty per sequence looks over-long to the other).
+    assert long_report["end"] < short_report["end"]
