@@ -1,5 +1,5 @@
 """Removal scores from the detector's miss runs on the annotated objects of the dataset under
-review: the complete miss runs inside GT tracks, their survival by the boxes' miss probability,
+review: the complete miss runs inside GT tracks, their survival by the tracks' miss persistence,
 and what a real end's unsupported run is worth against it."""
 
 from __future__ import annotations
@@ -29,40 +29,41 @@ def test_interior_miss_runs_are_the_runs_with_a_detection_on_both_sides():
     assert len(nothing[0]) == len(nothing[1]) == 0
 
 
-def _survival(run_lengths: np.ndarray, first_miss: np.ndarray) -> MissRunSurvival:
-    return MissRunSurvival.fit(run_lengths, first_miss, RulesConfig())
+def _survival(run_lengths: np.ndarray, persistence: np.ndarray) -> MissRunSurvival:
+    return MissRunSurvival.fit(run_lengths, persistence, RulesConfig())
 
 
-def _log_survival(model: MissRunSurvival, k: int, miss: float) -> float:
+def _log_survival(model: MissRunSurvival, k: int, persistence: float) -> float:
     steps = np.arange(2, k + 1)
-    return float(model.log_continue(steps, np.full(len(steps), miss)).sum())
+    return float(model.log_continue(steps, np.full(len(steps), persistence)).sum())
 
 
-def test_the_survival_of_miss_runs_is_learnt_by_miss_probability_with_a_heavy_tail():
+def test_the_survival_of_miss_runs_is_learnt_by_track_with_a_heavy_tail():
     rng = np.random.default_rng(0)
-    # Clear boxes: short geometric runs (mean 1.25); tiny ones: long runs (mean 10).
+    # Tracks that lose their object briefly (persistence 0.2): short geometric runs (mean
+    # 1.25); tracks that lose it long (0.9): long runs (mean 10).
     short = rng.geometric(0.8, 2000)
     long = rng.geometric(0.1, 400)
-    model = _survival(np.r_[short, long], np.r_[np.full(2000, 0.05), np.full(400, 0.6)])
+    model = _survival(np.r_[short, long], np.r_[np.full(2000, 0.2), np.full(400, 0.9)])
     assert model.runs == 2400
-    clear, tiny = np.exp(_log_survival(model, 10, 0.05)), np.exp(_log_survival(model, 10, 0.6))
-    assert clear < 0.01
-    assert tiny == pytest.approx(0.9 ** 9, rel=0.35)
+    brief, lasting = np.exp(_log_survival(model, 10, 0.2)), np.exp(_log_survival(model, 10, 0.9))
+    assert brief < 0.01
+    assert lasting == pytest.approx(0.9 ** 9, rel=0.35)
     # Pooled together, one persistence (the two-state chain's) would give every run the
     # pooled mean's geometric tail; the learnt survival keeps the long runs' tail.
     lengths = np.r_[short, long]
     persistence = 1.0 - len(lengths) / lengths.sum()
-    assert tiny > 5 * persistence ** 9
+    assert lasting > 5 * persistence ** 9
     # Past the longest run seen, runs go on at the tail's rate: never certain to end.
-    far = _log_survival(model, int(lengths.max()) + 50, 0.6)
+    far = _log_survival(model, int(lengths.max()) + 50, 0.9)
     assert np.isfinite(far)
-    assert far < _log_survival(model, int(lengths.max()), 0.6)
+    assert far < _log_survival(model, int(lengths.max()), 0.9)
 
 
 def test_without_runs_the_survival_is_the_prior_chain():
     config = RulesConfig()
     model = MissRunSurvival.fit(np.zeros(0, dtype=np.int64), np.zeros(0), config)
-    continuation = np.exp(model.log_continue(np.array([2, 5, 100]), np.full(3, 0.2)))
+    continuation = np.exp(model.log_continue(np.array([2, 5, 100]), np.full(3, 0.5)))
     np.testing.assert_allclose(continuation, config.prior_miss_persistence, rtol=1e-3)
     assert model.summary()["runs"] == 0
 
@@ -114,3 +115,47 @@ def test_a_real_end_missed_as_long_as_the_dataset_misses_its_objects_reads_real(
     # Over the dataset too: the long-missing detector's share of over-long ends is learnt
     # lower (one real end of twenty per sequence looks over-long to the other).
     assert long_report["end"] < short_report["end"]
+
+
+def _ends_dataset(lost_ends: int, miss_rate: float) -> tuple[list, list, RulesConfig]:
+    """Four sequences of ten vehicles over 80 frames, detected at ``1 - miss_rate`` (single
+    misses) but always in their first and last five frames, except that the first
+    ``lost_ends`` of them lose their last 3 detections (real objects, no over-long end)."""
+    config = RulesConfig(min_removal_score=0.0)
+    pool: list = []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        gt, detections = [], []
+        for ident in range(10):
+            boxes = track(ident, range(1, 81), 100, 40 + 40 * ident)
+            seen = rng.random(len(boxes)) >= miss_rate
+            seen[:5] = seen[-5:] = True
+            if ident < lost_ends:
+                seen[-3:] = False
+            gt.append(boxes)
+            detections.append(boxes[seen].drop(columns="id").assign(score=0.7, category=1))
+        gt, detections = pd.concat(gt, ignore_index=True), pd.concat(detections,
+                                                                       ignore_index=True)
+        find_removals(gt, detections, detections.iloc[:0], config, evidence_pool=pool)
+    strays = [e.stray.rates(config.stray_support_prior, config.prior_weight,
+                            config.prior_weight)[0] for e in pool]
+    return pool, strays, config
+
+
+def test_how_often_real_ends_lose_their_last_detections_is_learnt_from_the_ends():
+    # Ends whose detections go on to the last box, though the tracks miss one box in three
+    # inside: a real end's miss run is much rarer than the tracks' onset rate says.
+    tidy, tidy_strays, config = _ends_dataset(lost_ends=0, miss_rate=0.3)
+    learnt_tidy = learn_removal_priors(tidy, tidy_strays, config)
+    assert learnt_tidy.end_onset_scale < 0.5
+    assert learnt_tidy.end_error < 0.03
+    # Ends that lose their last 3 detections: the rate rises with them. (From support alone,
+    # 3 boxes lost at the end of many tracks also read as over-long ends of 3 boxes: the
+    # share rises too.)
+    lossy, lossy_strays, _ = _ends_dataset(lost_ends=6, miss_rate=0.3)
+    learnt_lossy = learn_removal_priors(lossy, lossy_strays, config)
+    assert learnt_lossy.end_onset_scale > learnt_tidy.end_onset_scale + 0.05
+    fixed = RulesConfig(min_removal_score=0.0, removal_learn_end_onset=False)
+    assert learn_removal_priors(tidy, tidy_strays, fixed).end_onset_scale == 1.0
+    # The tracks' onset rate as it is reads the tidy set's ends as likelier over-long.
+    assert learn_removal_priors(tidy, tidy_strays, fixed).end_error >= learnt_tidy.end_error

@@ -49,8 +49,12 @@ def _evidence(over_long: int, sequences: int = 4):
 
 
 def test_the_share_of_over_long_ends_is_learnt_from_the_dataset():
-    clean, clean_strays, config = _evidence(over_long=0)
+    clean, clean_strays, _ = _evidence(over_long=0)
     faulty, faulty_strays, _ = _evidence(over_long=3)
+    # The shares alone first (wrong parts equally likely to begin anywhere in their run, a
+    # real end's misses beginning at the tracks' onset rate).
+    config = RulesConfig(min_removal_score=0.0, removal_learn_lengths=False,
+                         removal_learn_end_onset=False)
     learnt_clean = learn_removal_priors(clean, clean_strays, config)
     learnt_faulty = learn_removal_priors(faulty, faulty_strays, config)
     assert learnt_clean.ends == learnt_faulty.ends == 4 * 10 * 2
@@ -66,9 +70,9 @@ def test_the_share_of_over_long_ends_is_learnt_from_the_dataset():
     # (Its stray rates lean on the dataset's, not on stray_support_prior: a little apart.)
     assert report["prior_end_error"] == pytest.approx(learnt_faulty.end_error, abs=0.01)
     assert "wrong_part_boxes" not in report
-    # Learning the lengths too (all wrong parts here run 15 boxes): the real boxes missed just
-    # before an over-long end's wrong part fall and its wrong boxes rise.
-    config = RulesConfig(min_removal_score=0.0, removal_learn_lengths=True)
+    # Learning the lengths too (all wrong parts here run 15 boxes), as a scan does: the real
+    # boxes missed just before an over-long end's wrong part fall and its wrong boxes rise.
+    config = RulesConfig(min_removal_score=0.0)
     with_lengths = learn_removal_priors(faulty, faulty_strays, config)
     assert with_lengths.end_error == pytest.approx(expected, abs=0.02)
     scores, report = pooled_removal_scores(faulty, config)

@@ -113,9 +113,11 @@ class RemovalEvidence:
     which rows are flag rows (``candidate``, in the order :func:`find_removals` writes them)
     with their frames; the sequence's probes (``stray``, :class:`StrayProbes` over the scored
     rows); how many GT track ends (two per track that is not a spurious candidate) and tracks
-    it has: what the priors are shares of; and the complete miss runs inside its tracks
-    (``run_length``, ``run_miss``: the miss probability of each run's first box), what the
-    survival of a real object's miss run is learnt from (:class:`MissRunSurvival`)."""
+    it has: what the priors are shares of; the complete miss runs inside its tracks
+    (``run_length``, ``run_persistence``: the miss persistence of each run's track), what the
+    survival of a real object's miss run is learnt from (:class:`MissRunSurvival`), with each
+    scored row's track's miss persistence (``persistence``); and the onset rates of a miss run
+    right after the support summed over its ends (``end_onset_total``)."""
 
     ident: np.ndarray
     supported: np.ndarray
@@ -132,7 +134,8 @@ class RemovalEvidence:
     ends: int
     tracks: int
     run_length: np.ndarray
-    run_miss: np.ndarray
+    run_persistence: np.ndarray
+    persistence: np.ndarray
     end_onset_total: float
 
 
@@ -141,7 +144,7 @@ def miss_run_survival(evidences: list[RemovalEvidence], config: RulesConfig
     """The survival of real objects' miss runs learnt from the complete miss runs inside the
     tracks of all of ``evidences``' sequences."""
     return MissRunSurvival.fit(np.concatenate([e.run_length for e in evidences]),
-                               np.concatenate([e.run_miss for e in evidences]), config)
+                               np.concatenate([e.run_persistence for e in evidences]), config)
 
 
 @dataclass(frozen=True)
@@ -172,7 +175,8 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRun
     run row, the onset rate of its run's first box if that is unsupported (else 0)."""
     supported, miss = evidence.supported, evidence.miss
     spurious = evidence.spurious
-    continuation = np.maximum(np.exp(survival.log_continue(evidence.run_index, miss)), miss)
+    continuation = np.maximum(
+        np.exp(survival.log_continue(evidence.run_index, evidence.persistence)), miss)
     factor = np.where((evidence.distance == 1) | (evidence.run_index <= 1),
                       np.where(spurious, miss, evidence.onset), continuation)
     end_onset = np.where((evidence.distance == 1) & ~supported & ~spurious,
@@ -509,7 +513,8 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         group_key[scored], miss[scored], first_miss[scored], run_index[scored],
         out_of_view[scored], candidate[scored],
         frame[scored], StrayProbes(probes.row_bin[scored], probes.hits, probes.probes),
-        2 * (tracks - spurious_tracks), tracks, run_length, miss[run_first],
+        2 * (tracks - spurious_tracks), tracks, run_length, persistence[run_first],
+        persistence[scored],
         _end_onset_total(ident, first_supported, last_supported, first_miss, spurious))
     if evidence_pool is not None:
         evidence_pool.append(evidence_rows)

@@ -102,35 +102,38 @@ def _smoothed_hazard(length: np.ndarray, prior: np.ndarray, weight: float) -> np
 class MissRunSurvival:
     """How long the detector's miss runs on real objects last, learnt from the complete miss
     runs inside a dataset's GT tracks (:func:`uavdt_refine.rules.features.interior_miss_runs`)
-    by the miss probability of their first box (:func:`box_miss_probability`: track miss rate,
-    size, visibility): ``log_continuation[s, k]`` = log P(run >= k | run >= k - 1) for runs of
-    stratum ``s`` (``edges``: the strata's bounds on the miss probability, quantiles of the
-    runs'), lengths past the table at its last column. Each stratum's hazards are shrunk
-    towards the pooled runs' (:func:`_smoothed_hazard`), the pooled ones towards the two-state
-    chain's constant hazard ``1 - prior_miss_persistence``: runs are heavy-tailed (a mix of
-    tracks with short and long misses), which a single persistence cannot express."""
+    by their track's miss persistence (:func:`uavdt_refine.rules.features.miss_statistics`):
+    ``log_continuation[s, k]`` = log P(run >= k | run >= k - 1) for runs of stratum ``s``
+    (``edges``: the strata's bounds on the persistence, quantiles of the runs'), lengths past
+    the table at its last column. Each stratum's hazards come from its own runs, where they
+    are too few from the pooled runs' (:func:`_smoothed_hazard`), and the pooled ones, where
+    too few, from the two-state chain's constant hazard ``1 - prior_miss_persistence``. Miss
+    runs are heavy-tailed, a mix of tracks that lose their object for a frame or two and
+    tracks that lose it for twenty, which one persistence per track as a geometric run
+    length cannot express."""
 
     edges: np.ndarray
     log_continuation: np.ndarray
     runs: int
 
     STRATA = 4
-    """Miss-probability strata (quartiles of the runs): enough to tell tiny or occluded
-    objects' runs from clear ones', few enough for each to hold a quarter of the runs."""
+    """Persistence strata (quartiles of the runs): enough to tell the tracks that lose their
+    object briefly from those that lose it long, few enough for each to hold a quarter of the
+    runs."""
 
     @classmethod
-    def fit(cls, length: np.ndarray, first_miss: np.ndarray, config: RulesConfig
+    def fit(cls, length: np.ndarray, persistence: np.ndarray, config: RulesConfig
             ) -> MissRunSurvival:
-        """From runs of ``length`` boxes whose first box has miss probability ``first_miss``."""
+        """From runs of ``length`` boxes in tracks of miss persistence ``persistence``."""
         length = np.asarray(length, dtype=np.int64)
-        first_miss = np.asarray(first_miss, dtype=np.float64)
+        persistence = np.asarray(persistence, dtype=np.float64)
         weight = config.prior_weight
         size = int(length.max()) + 2 if len(length) else 2
         prior = np.full(size, 1.0 - config.prior_miss_persistence)
         pooled = _smoothed_hazard(length, prior, weight)
-        edges = (np.unique(np.quantile(first_miss, np.linspace(0, 1, cls.STRATA + 1))[1:-1])
+        edges = (np.unique(np.quantile(persistence, np.linspace(0, 1, cls.STRATA + 1))[1:-1])
                  if len(length) else np.zeros(0))
-        stratum = np.searchsorted(edges, first_miss, side="left")
+        stratum = np.searchsorted(edges, persistence, side="left")
         hazards = np.stack([_smoothed_hazard(length[stratum == s], pooled, weight)
                             for s in range(len(edges) + 1)])
         # Column k: continuing from k - 1 missed boxes to k (k >= 2; columns 0, 1 unused).
@@ -139,8 +142,8 @@ class MissRunSurvival:
         return cls(edges, table, int(len(length)))
 
     def summary(self) -> dict:
-        """For ``summary.json``: the runs learnt from, and per stratum (upper bound of its miss
-        probability) P(run >= 5 | run >= 1) and P(run >= 20 | run >= 1)."""
+        """For ``summary.json``: the runs learnt from, and per stratum (upper bound of its
+        persistence) P(run >= 5 | run >= 1) and P(run >= 20 | run >= 1)."""
         width = self.log_continuation.shape[1]
 
         def at(k: int) -> list[float]:
@@ -151,10 +154,10 @@ class MissRunSurvival:
         return {"runs": self.runs, "strata_below": [round(float(e), 4) for e in self.edges],
                 "survival_5": at(5), "survival_20": at(20)}
 
-    def log_continue(self, run_index: np.ndarray, miss: np.ndarray) -> np.ndarray:
-        """Per box k >= 2 into a miss run (``run_index``), with miss probability ``miss``:
-        log P(its run goes on to it | it reached the box before)."""
-        stratum = np.searchsorted(self.edges, miss, side="left")
+    def log_continue(self, run_index: np.ndarray, persistence: np.ndarray) -> np.ndarray:
+        """Per box k >= 2 into a miss run (``run_index``) of a track of miss persistence
+        ``persistence``: log P(its run goes on to it | it reached the box before)."""
+        stratum = np.searchsorted(self.edges, persistence, side="left")
         column = np.clip(run_index, 2, self.log_continuation.shape[1] - 1)
         return self.log_continuation[stratum, column]
 
