@@ -417,8 +417,10 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     is ``C_k = q_1 q_2 ... q_k``: ``q_1`` the chance that the detector's misses begin right
     after a supported box (the onset rate of a two-state detector with the box's miss
     probability, :func:`box_miss_probability`, and the track's miss persistence), later factors
-    at least the miss persistence (misses come in bursts), each over the chance that a box with
-    no object behind it goes unsupported; a supported box in the run counts its chance of
+    the chance that a miss run of the track's persistence stratum goes on (the survival learnt
+    from the complete miss runs inside this sequence's tracks, :class:`MissRunSurvival`; at
+    least the box's miss probability), each over the chance that a box with no object behind
+    it goes unsupported; a supported box in the run counts its chance of
     support if real over the stray support rate measured on the sequence's empty ground
     (:func:`uavdt_refine.rules.support.stray_support_rate`). An end run's boxes are scored
     together (:func:`end_run_posterior`): box k is wrong when the object really stopped before
