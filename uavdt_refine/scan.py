@@ -372,7 +372,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         if found.stretches is not None:
             learnt[:len(found.stretches.row_run)] = True
         flags = add_appearance_evidence(flags, gt, source.read, config.rules, shifts=shifts,
-                                        learnt=learnt)
+                                        learnt=learnt, detections=detections,
+                                        annotated=attributes)
     if progress is not None:
         progress(frames, frames)
     finished = time.perf_counter()
@@ -387,6 +388,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         "unavailable_cues": list(dataset.unavailable_cues(sequence)) if not with_images else [],
         "candidates": len(flags),
         "scorer": found.scorer,
+        **({"image_cues": shifts["image_cues"]} if "image_cues" in shifts else {}),
         "gt_sha256": file_sha256(gt_path),
         "detections_sha256": file_sha256(detections_path),
         "seconds": {"load": round(loaded - started, 3), "track": round(tracked - loaded, 3),

@@ -42,7 +42,8 @@ the latter). The rules turn their disagreements into flag rows (see :mod:`uavdt_
 Scores (``score`` in [0, 1], how sure the rule is that this is a real error) are set by each
 rule: :mod:`uavdt_refine.rules.missing` (gaps, unlinked stretches and one-sided extensions),
 :mod:`uavdt_refine.rules.removals` (out-of-span, spurious) and, with images,
-:mod:`uavdt_refine.rules.appearance` say how.
+:mod:`uavdt_refine.rules.appearance` (the image cues' log likelihood ratio, learnt from the
+sequence by :mod:`uavdt_refine.rules.image_cues`) say how.
 
 Every rule is vectorised over boxes: boxes of two tables are paired frame by frame
 (:func:`best_overlap`), never in Python loops over pairs. Each flag carries an ``evidence``
@@ -51,7 +52,8 @@ JSON object with the numbers behind its score.
 The package's modules follow the stages of a scan: ``config`` (:class:`RulesConfig`),
 ``candidates`` (box pairing and runs), ``features`` (per-box and per-stretch features),
 ``scoring`` (logits, posteriors, hazards), the rules ``missing``, ``removals``, ``duplicates``,
-``drift`` and ``excluded``, with images ``holes`` and ``appearance``, and ``discrepancies``
+``drift`` and ``excluded``, with images ``holes``, ``appearance`` and ``image_cues`` (what
+the image cues are worth, learnt from the sequence), and ``discrepancies``
 (:func:`find_discrepancies`, all rules of one sequence); ``rows`` builds the flag rows. This
 module re-exports their public API.
 """
@@ -93,7 +95,7 @@ from uavdt_refine.rules.features import (
 from uavdt_refine.rules.missing import STRETCH_FEATURES, find_missing, missing_candidates
 from uavdt_refine.rules.removals import find_removals
 from uavdt_refine.rules.rows import FLAG_ROW_COLUMNS
-from uavdt_refine.rules.scoring import box_miss_probability, miss_hazard, removal_appearance_logit
+from uavdt_refine.rules.scoring import box_miss_probability, miss_hazard
 
 __all__ = [
     "FLAG_ROW_COLUMNS",
@@ -126,7 +128,6 @@ __all__ = [
     "mostly_out_of_view",
     "outside_fraction",
     "owned_overlap",
-    "removal_appearance_logit",
     "run_starts",
     "sole_detected",
     "surroundings_similarity",

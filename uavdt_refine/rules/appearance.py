@@ -1,10 +1,9 @@
-"""Image cues of the flags: with images, :func:`add_appearance_evidence` adds the
-colour-histogram similarity of the flagged box to its GT track elsewhere, and moves gap,
-extension (upwards only; not those the learnt stretch scorer scores, which reads the frames
-itself) and removal scores with it (removal boxes one by one, with the
-scaled-image similarity as a second cue and, upwards only, the box's likeness to the ground
-beside it as a third; gaps with the template match of the track's grey patch near the box as a
-second cue).
+"""Image cues of the flags: with images, :func:`add_appearance_evidence` measures how a flagged
+box looks next to its GT track elsewhere (colour histogram, scaled image, template match) and
+next to the ground around it (:class:`PairCues`), and moves gap, extension (upwards only; not
+those the learnt stretch scorer scores, which reads the frames itself) and removal scores by
+the log likelihood ratio of those cues learnt from the sequence itself
+(:mod:`uavdt_refine.rules.image_cues`).
 """
 
 from __future__ import annotations
@@ -17,7 +16,9 @@ import pandas as pd
 
 from uavdt_refine.rules.candidates import boxes_of
 from uavdt_refine.rules.config import RulesConfig
-from uavdt_refine.rules.scoring import removal_appearance_logit, sigmoid
+from uavdt_refine.rules.features import visibility_class
+from uavdt_refine.rules.image_cues import CUE_NAMES
+from uavdt_refine.rules.scoring import sigmoid
 
 
 def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
@@ -25,25 +26,32 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
                             config: RulesConfig | None = None,
                             max_groups: int = 1000,
                             shifts: dict | None = None,
-                            learnt: np.ndarray | None = None) -> pd.DataFrame:
-    """With images: add ``appearance_similarity`` to the evidence of flags tied to a GT track,
-    and let it move their score.
+                            learnt: np.ndarray | None = None,
+                            detections: pd.DataFrame | None = None,
+                            annotated: pd.DataFrame | None = None) -> pd.DataFrame:
+    """With images: add the image cues to the evidence of flags tied to a GT track, and let
+    the log likelihood ratio they carry move their score.
 
-    Gap and missing groups (the ``max_groups`` best-scored ones): the colour-histogram
-    similarity (1 - Bhattacharyya distance, :mod:`sftrack.appearance`) between the flagged box
-    at the group's middle frame and the nearest box of the same GT track outside the group; a
-    bridged hole that looks like its track is likelier real. The logit of a gap moves by
-    ``appearance_weight_missing x (similarity - appearance_pivot)`` plus ``template_weight_missing
-    x (template match - template_pivot)`` (upwards only where detections back the hole in at
-    least ``detected_gap_hit_rate`` of its frames); that of an extension by
-    ``appearance_weight_extension x (similarity - appearance_pivot)`` when positive.
-
-    Out-of-span and spurious boxes are judged one by one (:func:`removal_appearance_logit`): an end
-    run often holds real boxes the detector missed next to the over-long ones, so one
-    similarity per run would pull both the same way; a removal box whose track has no box to
-    compare with (a whole spurious track) is judged by its surroundings alone. Gap boxes are
-    moved onto the best match of their track's grey patch nearby where it reaches
-    ``gap_placement_similarity`` (evidence ``placed_by_template``). Each frame is read once.
+    A flag's cues (:class:`PairCues`) compare its box with the nearest box of the same GT track
+    outside every flag naming that track: for gap and missing groups (the ``max_groups``
+    best-scored ones) the box at the group's middle frame, for out-of-span and spurious flags
+    every box (an end run often holds real boxes the detector missed next to the over-long
+    ones, so one value per run would pull both the same way; a box whose track has no box to
+    compare with, a whole spurious track, has its surroundings only). What the cues are worth
+    is learnt from this sequence (:mod:`uavdt_refine.rules.image_cues`): the log ratio L of
+    their likelihood on its annotated boxes (showing their objects) to that on empty ground
+    beside them. A gap's logit moves by L (a hole that shows its track's object is likelier
+    forgotten boxes; one that does not, the object hidden, which the annotation rightly leaves
+    out); an extension's by L where positive (one that does not look like its track may be the
+    tracker switched onto another, unannotated vehicle); a removal box's by -L (a box showing
+    its object is likelier right), but never down for an out-of-view end box
+    (``keep_out_of_view_removals``: UAVDT ends a track once most of it is outside, and the crop
+    of a box parked at the border still holds the vehicle's last pixels); a drift flag's box
+    is its proposal's, which shows the object whether the annotation drifted or not: evidence
+    only. Gap boxes are moved onto the best match of their track's grey patch nearby where it
+    reaches ``gap_placement_similarity`` (evidence ``placed_by_template``). Each frame is read
+    once. ``detections`` (the sequence's) and ``annotated`` (every annotated box, the whole
+    file) choose the samples.
 
     ``learnt``: per row, whether the learnt stretch scorer scores it, which reads the frames
     itself (:data:`uavdt_refine.rules.features.IMAGE_STRETCH_FEATURES`): such an extension
@@ -53,9 +61,12 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
 
     The new score is :func:`shifted_scores` of the old one and a logit shift that depends on
     the cues alone; ``shifts``, if given, receives both per row (``"shift"``, ``"judged"``),
-    so that a score the rules set again later can be moved again without the frames. (Which
-    groups are judged depends on the scores only through the ``max_groups`` cap.)
+    so that a score the rules set again later can be moved again without the frames, and what
+    was learnt (``"image_cues"``). (Which groups are judged depends on the scores only through
+    the ``max_groups`` cap.)
     """
+    from uavdt_refine.rules.image_cues import cue_log_ratios, reference_pairs
+
     config = config or RulesConfig()
     if len(flags) == 0 or len(gt) == 0:
         return flags
@@ -63,54 +74,50 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     linked = flags["gt_id"].to_numpy() >= 0
     removal = np.isin(kind, ("out_of_span", "spurious")) & linked
     gap = (kind == "gap") & linked
-    pairs = [_group_middle_pairs(flags[linked & ~removal], flags[linked], gt, max_groups),
-             _box_pairs(flags, removal, gt, keep_unreferenced=True),
+    references = clear_references(gt, annotated)
+    pairs = [_group_middle_pairs(flags[linked & ~removal], flags[linked], references,
+                                 max_groups),
+             _box_pairs(flags, removal, references, keep_unreferenced=True),
              _box_pairs(flags, gap, gt, "place")]
     pairs = pd.concat([p for p in pairs if len(p)], ignore_index=True) if any(
         len(p) for p in pairs) else None
     if pairs is None:
         return flags
-    histogram, scaled, template, template_centre, surroundings = crop_pair_similarities(
-        pairs, image_of, surroundings_for=(pairs["role"] == "box").to_numpy())
-    placed = _placed_boxes(flags, pairs, template, template_centre, config)
-    boxes_alone = pairs.assign(surroundings=surroundings)
-    boxes_alone = boxes_alone[boxes_alone["role"] == "box"].set_index("key")["surroundings"]
-    row_surroundings = pd.Series(np.arange(len(flags))).map(boxes_alone).to_numpy(np.float64)
-    cues = pairs.assign(histogram=histogram, scaled=scaled,
-                        template=template).dropna(subset=["histogram"])
-    by_group = cues[cues["role"] == "group"].set_index("key")["histogram"]
-    group_template = flags["group"].map(
-        cues[cues["role"] == "group"].set_index("key")["template"]).to_numpy(dtype=np.float64)
-    by_row = cues[cues["role"] == "box"].set_index("key")
+    referenced = np.isfinite(pairs["ref_left"].to_numpy()) & (pairs["role"] != "place")
+    named = pd.MultiIndex.from_arrays([flags["gt_id"].to_numpy(np.int64)[linked],
+                                       flags["frame"].to_numpy(np.int64)[linked]])
+    samples = reference_pairs(references, named, np.abs(pairs["frame"] - pairs["ref_frame"])
+                              .to_numpy()[referenced], config, detections, annotated)
+    flag_pairs = len(pairs)
+    pairs = pd.concat([pairs, _pair_table(np.arange(len(samples)), samples["frame"],
+                                          boxes_of(samples), samples["ref_frame"],
+                                          samples[["ref_left", "ref_top", "ref_width",
+                                                   "ref_height"]], "sample")],
+                      ignore_index=True)
+    cues = crop_pair_similarities(pairs, image_of,
+                                  surroundings_for=(pairs["role"] != "place").to_numpy())
+    placed = _placed_boxes(flags, pairs, cues.template, cues.template_centre, config)
+    matrix = np.column_stack([cues.histogram, cues.scaled, cues.template, cues.surroundings])
+    sample_cues = matrix[flag_pairs:]
+    is_object = samples["object"].to_numpy(dtype=bool)
+    # Per flag row, its cues: a removal box's own pair, another flag its group's.
+    role = pairs["role"].to_numpy()[:flag_pairs]
+    key = pairs["key"].to_numpy()[:flag_pairs]
+    row_cues = np.full((len(flags), len(CUE_NAMES)), np.nan)
+    boxes_judged = role == "box"
+    row_cues[key[boxes_judged]] = matrix[:flag_pairs][boxes_judged]
+    groups = role == "group"
+    group_cues = pd.DataFrame(matrix[:flag_pairs][groups], index=key[groups])
+    by_group = group_cues.reindex(flags["group"].to_numpy()).to_numpy(np.float64)
+    row_cues = np.where(removal[:, None], row_cues, by_group)
+    log_ratio, learnt_cues = cue_log_ratios(sample_cues[is_object], sample_cues[~is_object],
+                                            row_cues, config)
     flags = flags.copy()
     moved = ~np.isnan(placed[:, 0])
     flags.loc[moved, ["left", "top", "width", "height"]] = placed[moved]
-    group_value = flags["group"].map(by_group).to_numpy(dtype=np.float64)
-    row_value = pd.Series(np.arange(len(flags))).map(by_row["histogram"]).to_numpy(np.float64)
-    row_scaled = pd.Series(np.arange(len(flags))).map(by_row["scaled"]).to_numpy(np.float64)
-    value = np.where(removal, row_value, group_value)
-    has = ~np.isnan(value) | (removal & ~np.isnan(row_surroundings))
-    # A drift flag's box is its proposal's, which looks like the track's object whether the
-    # annotation drifted or not: its similarity is evidence only.
-    weight = np.select([kind == "gap", kind == "missing", kind == "drift"],
-                       [config.appearance_weight_missing, config.appearance_weight_extension,
-                        0.0], config.appearance_weight_removal)
-    lift = weight * (np.nan_to_num(value, nan=config.appearance_pivot) - config.appearance_pivot)
-    lift += np.where(kind == "gap", config.template_weight_missing * (
-        np.nan_to_num(group_template, nan=config.template_pivot) - config.template_pivot), 0.0)
-    # An extension that does not look like its track's object may still be a real one: the
-    # tracker can switch from an annotated vehicle onto an unannotated one. Nor do looks count
-    # against a gap that the detector sees in most of its frames.
-    detected = pd.Series(flags["evidence"].astype(str).str.contains('"detected":true',
-                                                                    regex=False).to_numpy())
-    group_hit_rate = detected.groupby(flags["group"].to_numpy()).transform("mean").to_numpy()
-    upward_only = (kind == "missing") | ((kind == "gap")
-                                         & (group_hit_rate >= config.detected_gap_hit_rate))
-    lift = np.where(upward_only, np.maximum(lift, 0.0), lift)
-    shift = np.where(removal, removal_appearance_logit(row_value, row_scaled, row_surroundings,
-                                                       config), lift)
-    # An end box out of view goes by convention, whatever it shows: the crop of a box parked
-    # at the border still holds the vehicle's last visible pixels.
+    has = np.isfinite(row_cues).any(axis=1)
+    shift = np.select([kind == "gap", kind == "missing", removal],
+                      [log_ratio, np.maximum(log_ratio, 0.0), -log_ratio], 0.0)
     out_of_view = (kind == "out_of_span") & flags["evidence"].astype(str).str.contains(
         '"mostly_outside_image":true', regex=False).to_numpy()
     shift = np.where(out_of_view & config.keep_out_of_view_removals, np.maximum(shift, 0.0),
@@ -120,22 +127,31 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
                                            else np.asarray(learnt, dtype=bool)))
     flags["score"] = shifted_scores(flags["score"].to_numpy(dtype=np.float64), shift, moves)
     if shifts is not None:
-        shifts.update(shift=np.where(moves, shift, 0.0), judged=moves)
+        shifts.update(shift=np.where(moves, shift, 0.0), judged=moves, image_cues=learnt_cues)
     text = flags["evidence"].astype(str).to_numpy(dtype=object)
     judged = np.flatnonzero(has)
-    template_kind = np.isin(kind, ("gap", "missing"))[judged]
-    removal_judged = removal[judged]
     text[judged] = _with_fields(text[judged], [
-        _number_field("appearance_similarity", value[judged]),
+        _number_field("appearance_similarity", row_cues[judged, 0]),
         np.where(moved[judged], ',"placed_by_template":true', ""),
-        _number_field("scaled_image_similarity",
-                      np.where(removal_judged, row_scaled[judged], np.nan)),
-        _number_field("surroundings_similarity",
-                      np.where(removal_judged, row_surroundings[judged], np.nan)),
-        _number_field("template_similarity",
-                      np.where(template_kind, group_template[judged], np.nan))])
+        _number_field("scaled_image_similarity", row_cues[judged, 1]),
+        _number_field("template_similarity", row_cues[judged, 2]),
+        _number_field("surroundings_similarity", row_cues[judged, 3]),
+        _number_field("image_log_ratio", log_ratio[judged])])
     flags["evidence"] = pd.Series(text, index=flags.index, dtype="string")
     return flags
+
+
+def clear_references(gt: pd.DataFrame, annotated: pd.DataFrame | None) -> pd.DataFrame:
+    """The GT boxes a flagged box is compared with: those the whole file (``annotated``)
+    marks neither occluded nor out of view (:func:`uavdt_refine.rules.features.visibility_class`),
+    so that the reference shows its object whole; a track with no such box keeps all its boxes.
+    Without attributes, ``gt``. The box beside a hole the object is hidden in is often itself
+    largely hidden: compared with it, the hole's crop of the occluder would look like the track."""
+    if annotated is None or len(annotated) == 0 or "occlusion" not in annotated:
+        return gt
+    clear = visibility_class(gt, annotated) == 0
+    ident = gt["id"].to_numpy()
+    return gt[clear | ~np.isin(ident, ident[clear])]
 
 
 def shifted_scores(score: np.ndarray, shift: np.ndarray, judged: np.ndarray) -> np.ndarray:

@@ -175,19 +175,12 @@ class RulesConfig:
     """Without images: logit added to a gap whose GT track's box on either side of the hole is
     marked largely occluded in the whole file (UAVDT occlusion level 2, :func:`hidden_border`):
     the annotators saw the object vanish behind something, so the hole is likelier the object
-    hidden, which the annotation rightly leaves out, than boxes forgotten. Off (0) without
-    images: there a gap's hit rate already reads the occlusion (a hidden object is rarely
-    detected), and on the semi-real train draws 0-2 a weight of -2 to -3 costs 0.003-0.010 of
-    the missing errors found for 0.001-0.005 of precision (on the synthetic seeds scanned
-    without images it would add 0.01-0.11 of precision)."""
-    hidden_border_weight_images: float = -6.785
-    """The same with images (either gap rule: a bridged hole or a followed one, before the
-    appearance cues), where the appearance of a small, partly hidden object is too noisy to tell
-    hidden from forgotten. On the synthetic train seeds (0-2, 20-25, scanned with images) 391 of
-    the 402 false gap groups have such a neighbour, and 25 of the 1,406 real ones. Fitted there
-    (with the generator-fitted gap weights of the former prior model, since removed): the one
-    weight fitted on a generator that the missing rule still applies, to every scorer, with
-    images only."""
+    hidden, which the annotation rightly leaves out, than boxes forgotten. Off (0): a gap's hit
+    rate already reads the occlusion (a hidden object is rarely detected), and on the
+    semi-real train draws 0-2 a weight of -2 to -3 costs 0.003-0.010 of the missing errors
+    found for 0.001-0.005 of precision. With images the logit is learnt from the sequence's
+    own annotation instead (:func:`uavdt_refine.rules.holes.hidden_border_logit`): there the
+    image cues of a partly hidden object look like an object."""
     static_speed: float = 0.3
     """A stretch whose motion differs from the scene's by less than this many pixels per frame
     (over 5-frame steps) moves with the scene."""
@@ -208,70 +201,20 @@ class RulesConfig:
     """A followed hole is flagged only if the patch lands on the track's box after the hole with
     at least this IoU."""
     hole_logit: float = 0.0
-    """Logit of a followed hole's score before the appearance cues of gaps move it."""
-    appearance_pivot: float = 0.75
-    """With images: the colour-histogram similarity (flagged box vs. its GT track elsewhere) at
-    which appearance is neutral evidence for gaps and extensions."""
-    appearance_weight_missing: float = 12.0
-    """Logit change per unit of similarity above the pivot for gap flags: a bridged hole that
-    looks like its track is likelier a forgotten box, one that does not likelier a stretch
-    where the object is hidden and the annotation rightly leaves it out (the detector may still
-    fire on it now and then). On the synthetic train seeds real gaps have median similarity
-    0.81, false ones 0.62."""
-    detected_gap_hit_rate: float = 0.5
-    """With images: a gap bridged by a proposal that detections back in at least this share of
-    the hole's frames can only be lifted by the appearance cues, not lowered: the detector sees
-    the object there, so a crop unlike the track's (a turn, a shadow, part of it hidden) says
-    little against it. On the synthetic train-side seeds (0-2, 20-25) 16 of the 402 false gap
-    groups are detected that often, and the rule finds 104 more dropped boxes for 3 false ones
-    (seed 24's missing recall 0.944 -> 0.959); 0.6 and 0.7 find 73 and 54. Above 1 disables."""
-    template_pivot: float = 0.8
-    """With images: the template match (the GT track's grey patch searched for near the flagged
-    box, best normalised cross-correlation) at which it is neutral evidence for a gap."""
-    template_weight_missing: float = 7.5
-    """Logit change per unit of template match above ``template_pivot`` for gap flags. The
-    colour histogram of a 12-px box is noisy; whether the track's very patch is there is a
-    second opinion (on the synthetic train seeds: real gaps median 0.93, false ones 0.77). It
-    is what lifts the 1-3-box holes with no detection at all (forgotten boxes the hit-rate
-    score puts near 0.2) over the floor; 7.5 was chosen on synthetic seeds 0-2 (4 left seed
-    1's gap recall at 0.93, 8 and above let seed 0's occlusion holes in)."""
+    """Logit of a followed hole's score before its image cues move it: even odds, the cues of
+    the frames decide."""
+    image_cue_sample_frames: int = 16
+    """With images: frames of each sequence whose annotated boxes, and the empty ground beside
+    them, teach what the image cues are worth (:mod:`uavdt_refine.rules.image_cues`). More
+    learn from more samples and cost two frame reads each."""
+    image_cue_min_samples: int = 8
+    """With images: fewest object and empty-ground samples (each) from which the image cues'
+    likelihood ratio is learnt; with fewer, the cues are evidence only."""
     gap_placement_similarity: float = 0.8
     """With images: a gap box is moved onto the best match of its GT track's grey patch nearby
     (within 0.3 box sizes) where that match reaches this normalised cross-correlation: the
     annotated patch of the very object places a small box better than the detector's box
     plus the track's offset. Above 1 disables."""
-    appearance_weight_extension: float = 4.0
-    """The same for a stretch continuing a GT track past its end, upwards only: one that looks
-    like the track's object is likelier the object still there; one that does not may be the
-    tracker having switched onto something else, a false source or an unannotated vehicle."""
-    appearance_weight_removal: float = -12.0
-    """The same for out-of-span / spurious boxes, each box against its track's nearest
-    supported box (a box that looks like its track's object is likelier right; one showing
-    background likelier wrong), around ``appearance_pivot_removal``. Measured on the synthetic
-    train seeds: injected out-of-span boxes have median similarity 0.13, real ones 0.76."""
-    appearance_pivot_removal: float = 0.6
-    """With images: the colour-histogram similarity at which it is neutral for a removal box."""
-    scaled_image_weight_removal: float = -120.0
-    """Logit change per unit of scaled-image similarity (1 - MSE / 255^2 of the two crops at
-    64 x 64, SFTrack's second cue) above ``scaled_image_pivot_removal`` for a removal box. The
-    cue spans little (median 0.94 for injected boxes, 0.99 for real ones), hence the weight."""
-    scaled_image_pivot_removal: float = 0.98
-    """The scaled-image similarity at which it is neutral for a removal box."""
-    surroundings_weight_removal: float = 12.0
-    """Logit change per unit of a removal box's likeness to the ground around it
-    (:func:`surroundings_similarity`) above ``surroundings_pivot_removal``, upwards only: a box
-    that looks like what lies beside it holds no object, while one that stands out may show a
-    neighbour, a marking or a shadow rather than its track's object. Unlike the two cues above
-    it needs no box of the track to compare with, so it also judges whole spurious tracks and
-    tracks whose only support is a stray detection on empty ground. Chosen on the removal
-    flags of the 21 synthetic train-side seeds (0-2, 20-25, 32-43) with the floor held at
-    ``min_removal_score_images`` (weights 4-24 and pivots 0.5-0.9 tried offline; lower pivots
-    bought a little more recall for up to 0.02 of precision). Scanned with it, the removal
-    target is met on 20 of them rather than 18: recall up on eleven (seed 32: 0.933 -> 0.961),
-    precision within 0.001 everywhere."""
-    surroundings_pivot_removal: float = 0.7
-    """The surroundings similarity above which a removal box's score rises (injected boxes on
-    no object: median 0.70; real ones: 0.38)."""
     drift_iou: float = 0.3
     """Drift (:mod:`uavdt_refine.rules.drift`): a GT box overlapping its track's proposal (moved by
     the annotation's offset) less than this is far from it. Lower asks for grosser drift."""
@@ -341,8 +284,7 @@ class RulesConfig:
                      "min_removal_score", "min_removal_score_images", "prior_miss_rate",
                      "prior_miss_persistence",
                      "prior_end_error", "prior_spurious",
-                     "hidden_miss_probability", "appearance_pivot_removal", "template_pivot",
-                     "scaled_image_pivot_removal", "surroundings_pivot_removal", "drift_iou",
+                     "hidden_miss_probability", "drift_iou",
                      "drift_agree_iou",
                      "drift_min_hit_rate",
                      "min_drift_score", "duplicate_iou", "duplicate_fit_margin",
@@ -394,10 +336,10 @@ class RulesConfig:
                              f"{self.scorer_regularisation!r}")
         if self.prior_weight < 0 or self.static_speed < 0:
             raise ValueError("rules settings prior_weight and static_speed must be >= 0")
-        if not isinstance(self.detected_gap_hit_rate, int | float) or (
-                self.detected_gap_hit_rate < 0):
-            raise ValueError("rules setting detected_gap_hit_rate must be a number >= 0 (above 1 "
-                             f"disables), got {self.detected_gap_hit_rate!r}")
+        for name in ("image_cue_sample_frames", "image_cue_min_samples"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"rules setting {name} must be an integer >= 1, got {value!r}")
         if self.hole_max_frames < 0 or not 0 <= self.hole_closure_iou <= 1:
             raise ValueError("rules settings hole_max_frames must be >= 0 and hole_closure_iou "
                              "within [0, 1]")

@@ -14,9 +14,10 @@ is flagged when the patch is found in every frame of it (normalised cross-correl
 ``image_extension_similarity``) and the followed box lands on the track's box after the hole
 (IoU >= ``hole_closure_iou``): the object stayed in view, unhidden. The flagged box is centred
 where the patch was found, its size interpolated between the boxes either side. The flags then
-get the appearance cues of gaps (:func:`uavdt_refine.rules.add_appearance_evidence`), starting
-from ``hole_logit`` (plus ``hidden_border_weight_images`` where the whole file marks a box either
-side largely occluded, :func:`uavdt_refine.rules.hidden_border`).
+get the image cues of gaps (:func:`uavdt_refine.rules.add_appearance_evidence`), starting
+from ``hole_logit`` (plus :func:`hidden_border_logit`, learnt from the sequence's annotation,
+where the whole file marks a box either side largely occluded,
+:func:`uavdt_refine.rules.hidden_border`).
 
 Holes that an existing missing or gap flag covers (same GT track, or a flag box on the same
 place) and holes reaching into an ignore region or onto boxes annotated elsewhere (UAVDT's
@@ -51,6 +52,32 @@ def gt_holes(gt: pd.DataFrame, max_frames: int) -> pd.DataFrame:
     at = np.flatnonzero(hole)
     return pd.DataFrame({"id": ident[at], "before": frame[at], "after": frame[at + 1],
                          "before_row": order[at], "after_row": order[at + 1]})
+
+
+def hidden_border_logit(gt: pd.DataFrame, attributes: pd.DataFrame | None) -> float:
+    """With images: the logit added to a gap beside a box the whole file marks largely
+    occluded (:func:`hidden_border`), learnt from the sequence's own annotation: log of the
+    share of the holes beside such boxes that are forgotten boxes, not the object hidden.
+
+    Of the steps from one box of a GT track to its next, a hole is a step over missing frames.
+    Annotators' slips do not care whether the object is occluded, so forgotten boxes leave
+    holes after steps beside a largely occluded box as often as after clear steps, at the clear
+    steps' rate; holes beyond that rate there are the object hidden (the convention leaves it
+    out). The share forgotten is then the clear rate over the rate beside occlusion (each
+    count + 1/2 over steps + 1; at most 1: 0 where no such step or no attributes)."""
+    order = np.lexsort((gt["frame"].to_numpy(), gt["id"].to_numpy()))
+    ident = gt["id"].to_numpy()[order]
+    frame = gt["frame"].to_numpy(dtype=np.int64)[order]
+    step = np.flatnonzero(ident[1:] == ident[:-1])
+    if attributes is None or len(step) == 0:
+        return 0.0
+    hole = frame[step + 1] - frame[step] > 1
+    beside = hidden_border(gt, attributes, order[step], order[step + 1])
+    if not beside.any():
+        return 0.0
+    clear_rate = (hole[~beside].sum() + 0.5) / ((~beside).sum() + 1.0)
+    hidden_rate = (hole[beside].sum() + 0.5) / (beside.sum() + 1.0)
+    return float(min(np.log(clear_rate / hidden_rate), 0.0))
 
 
 def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
@@ -137,7 +164,7 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     })
     rows["kind"] = "gap"
     rows["proposal_id"] = -1
-    rows["score"] = sigmoid(config.hole_logit + config.hidden_border_weight_images * hidden) * (
+    rows["score"] = sigmoid(config.hole_logit + hidden_border_logit(gt, attributes) * hidden) * (
         np.where(at_border, config.border_box_share, 1.0))
     rows["category"] = -1
     result = rows[list(FLAG_ROW_COLUMNS)].copy()
@@ -181,4 +208,4 @@ def _follow(before: np.ndarray, after: np.ndarray, first: int, last: int, frames
     return np.array(boxes), lowest, closure
 
 
-__all__ = ["find_visible_holes", "gt_holes"]
+__all__ = ["find_visible_holes", "gt_holes", "hidden_border_logit"]

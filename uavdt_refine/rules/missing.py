@@ -26,9 +26,11 @@ a real error) is P(real | its features):
 
 Either way, documented prior factors move the logit: an unlinked stretch of the tracker's
 predictions alone (``unbacked_stretch_logit``), a gap beside a box the annotators marked
-largely occluded (``hidden_border_weight``), and, box by box, a box of a gap or extension
-reaching the image edge (``border_box_share``, a factor on the probability: a real object
-there is still no annotation error where the convention leaves it out).
+largely occluded (``hidden_border_weight`` without images; with images learnt from the
+sequence's annotation, :func:`uavdt_refine.rules.holes.hidden_border_logit`), and, box by
+box, a box of a gap or extension reaching the image edge (``border_box_share``, a factor on
+the probability: a real object there is still no annotation error where the convention leaves
+it out).
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ from uavdt_refine.rules.features import (
     stretch_image_features,
     whole_track_features,
 )
+from uavdt_refine.rules.holes import hidden_border_logit
 from uavdt_refine.rules.pu_scorer import cross_fitted_probabilities
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
 from uavdt_refine.rules.scoring import sigmoid
@@ -248,7 +251,7 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     gaps = np.flatnonzero(is_gap)
     hidden[gaps] = hidden_border(gt, attributes, gt_row[run_before[gaps]],
                                  gt_row[run_after[gaps]])
-    hidden_logit = hidden * (config.hidden_border_weight_images if images_used
+    hidden_logit = hidden * (hidden_border_logit(gt, attributes) if images_used
                              else config.hidden_border_weight)
     extension = (link_id >= 0) & ~is_gap
     unlinked = link_id < 0

@@ -1,7 +1,6 @@
 """From features to scores: the logistic function, how likely the detector misses a box of a
-real object (:func:`box_miss_probability`, :func:`miss_hazard`), the posterior of each box of an
-unsupported end run (:func:`end_run_onsets`, :func:`end_run_posterior`) and the logit change
-of a removal box from how it looks (:func:`removal_appearance_logit`).
+real object (:func:`box_miss_probability`, :func:`miss_hazard`), and the posterior of each box of
+an unsupported end run (:func:`end_run_onsets`, :func:`end_run_posterior`).
 """
 
 from __future__ import annotations
@@ -131,24 +130,3 @@ def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray, prior_end_erro
     first = np.flatnonzero(starts)
     run = np.cumsum(starts) - 1
     return cumulative - np.r_[0.0, cumulative][first][run]
-
-
-def removal_appearance_logit(histogram: np.ndarray, scaled: np.ndarray,
-                             surroundings: np.ndarray, config: RulesConfig) -> np.ndarray:
-    """Logit change of an out-of-span / spurious box from how it looks next to its track's
-    object and next to the ground around it: ``appearance_weight_removal x (histogram -
-    appearance_pivot_removal) + scaled_image_weight_removal x (scaled -
-    scaled_image_pivot_removal) + max(surroundings_weight_removal x (surroundings -
-    surroundings_pivot_removal), 0)``, each term 0 where unknown.
-
-    The first two cues fail differently: the colour histogram ignores layout (a grey road patch
-    and a grey car share colours), the scaled-image MSE ignores nothing but is easily moved by
-    a slightly shifted box, so together they separate an empty box from the object better. Both
-    trust the track's supported box to show its object; the third asks the box alone."""
-    def term(values, weight: float, pivot: float) -> np.ndarray:
-        return weight * (np.nan_to_num(np.asarray(values, dtype=np.float64), nan=pivot) - pivot)
-
-    return (term(histogram, config.appearance_weight_removal, config.appearance_pivot_removal)
-            + term(scaled, config.scaled_image_weight_removal, config.scaled_image_pivot_removal)
-            + np.maximum(term(surroundings, config.surroundings_weight_removal,
-                              config.surroundings_pivot_removal), 0.0))
