@@ -24,6 +24,7 @@ from uavdt_refine.rules import (
     owned_overlap,
     surroundings_similarity,
 )
+from uavdt_refine.rules.holes import hidden_border_logit
 from uavdt_refine.rules.missing import missing_candidates
 from uavdt_refine.rules.support import displaced_boxes, stray_support_rate
 
@@ -127,8 +128,7 @@ def test_a_gap_next_to_a_box_annotated_as_largely_occluded_scores_lower(images_u
     full = track(7, range(1, 41), 100, 100)
     gt = full[(full["frame"] < 15) | (full["frame"] > 19)]
     proposals = as_proposal(full, track_id=1)
-    config = RulesConfig(min_missing_score=0.0, hidden_border_weight=-2.0,
-                         hidden_border_weight_images=-3.0)
+    config = RulesConfig(min_missing_score=0.0, hidden_border_weight=-2.0)
     clear = gt.assign(occlusion=1, out_of_view=1)
     # Only the box right before the hole counts, and only the level 'large'.
     far = clear.assign(occlusion=np.where(clear["frame"].to_numpy() == 13, 2, 1))
@@ -145,7 +145,11 @@ def test_a_gap_next_to_a_box_annotated_as_largely_occluded_scores_lower(images_u
             name == "hidden"}
     assert scores["none"] == scores["clear"] == scores["far"] == scores["medium"]
     logit = np.log(scores["hidden"] / (1 - scores["hidden"]))
-    expected = np.log(scores["clear"] / (1 - scores["clear"])) - (3.0 if images_used else 2.0)
+    # With images the weight is learnt from the sequence's own annotation: its one hole is
+    # beside the occluded box, its 32 other steps hold none.
+    weight = hidden_border_logit(gt, hidden) if images_used else -2.0
+    assert weight < -3.0 or not images_used
+    expected = np.log(scores["clear"] / (1 - scores["clear"])) + weight
     assert logit == pytest.approx(expected)
 
 
@@ -169,9 +173,9 @@ def test_with_images_a_forgotten_box_the_detector_missed_is_flagged_unless_the_o
         assert list(flags["frame"]) == [20] and list(flags["kind"]) == ["gap"]
         scores[name] = flags["score"].iloc[0]
     # By the occlusion the box is likelier the object hidden: the factor moves the logit by
-    # exactly its weight, whatever scored the stretch.
+    # exactly the weight learnt from the sequence's annotation, whatever scored the stretch.
     logit = {name: np.log(value / (1 - value)) for name, value in scores.items()}
-    assert logit["clear"] - logit["hidden"] == pytest.approx(-config.hidden_border_weight_images)
+    assert logit["clear"] - logit["hidden"] == pytest.approx(-hidden_border_logit(gt, hidden))
     assert scores["hidden"] < config.min_missing_score_images
 
 
@@ -423,9 +427,8 @@ def test_find_discrepancies_numbers_groups_uniquely_across_kinds():
     ({"hidden_miss_probability": 1.5}, "hidden_miss_probability"),
     ({"scorer_min_sequence_folds": -1}, "scorer_min_sequence_folds"),
     ({"clipped_extent_ratio": -0.1}, "clipped_extent_ratio"),
-    ({"appearance_pivot_removal": 1.5}, "appearance_pivot_removal"),
-    ({"scaled_image_pivot_removal": -1.0}, "scaled_image_pivot_removal"),
-    ({"detected_gap_hit_rate": -0.1}, "detected_gap_hit_rate"),
+    ({"image_cue_sample_frames": 0}, "image_cue_sample_frames"),
+    ({"image_cue_min_samples": 2.5}, "image_cue_min_samples"),
     ({"keep_out_of_view_removals": 1}, "keep_out_of_view_removals"),
 ])
 def test_bad_rules_settings_fail_with_their_name(changes, name):
@@ -752,7 +755,8 @@ def test_removal_appearance_is_judged_box_by_box():
     detections = as_detections(gt[gt["frame"] <= 40])
     flags = find_removals(gt, detections, detections.iloc[:0], RulesConfig(min_removal_score=0.0))
     assert list(flags["frame"]) == list(range(41, 61)) and flags["group"].nunique() == 1
-    judged = add_appearance_evidence(flags, gt, image_of)
+    # The cues' worth is learnt on the track's 40 unflagged boxes and the ground beside them.
+    judged = add_appearance_evidence(flags, gt, image_of, RulesConfig(image_cue_sample_frames=40))
     evidence = [json.loads(e) for e in judged["evidence"]]
     similarity = np.array([e["appearance_similarity"] for e in evidence])
     scaled = np.array([e["scaled_image_similarity"] for e in evidence])
@@ -796,27 +800,36 @@ def test_a_box_on_bare_ground_looks_like_its_surroundings_and_one_on_a_car_does_
 
 def test_a_spurious_track_with_nothing_to_compare_with_is_judged_by_its_surroundings():
     # Two GT tracks that nothing supports, flagged spurious throughout: no box of either is
-    # left to compare with, so only the surroundings speak. The one on bare ground goes up;
-    # the one on a car is not lowered (standing out is no proof of its object).
+    # left to compare with, so only the surroundings speak, weighed as a third, unflagged
+    # track (a car) and the ground beside it teach. The one on bare ground goes up; the one on
+    # a car goes down.
     gt = pd.concat([track(7, range(1, 21), 600, 300, vx=0.0),
-                    track(8, range(1, 21), 400, 200, vx=0.0)], ignore_index=True)
+                    track(8, range(1, 21), 400, 200, vx=0.0),
+                    track(9, range(1, 21), 200, 100, vx=0.0)], ignore_index=True)
     box = {"width": 30.0, "height": 20.0, "proposal_id": -1, "category": 1, "kind": "spurious",
            "score": 0.45, "evidence": "{}"}
     flags = pd.DataFrame([{"frame": f, "gt_id": ident, "group": ident, "left": left,
                            "top": top, **box}
                           for ident, left, top in ((7, 600.0, 300.0), (8, 400.0, 200.0))
                           for f in range(1, 21)])
-    judged = add_appearance_evidence(flags, gt, _painted_frames(set(range(1, 21)),
-                                                                (400, 200, 30, 20)))
+    cars = _painted_frames(set(range(1, 21)), (400, 200, 30, 20))
+    third = _painted_frames(set(range(1, 21)), (200, 100, 30, 20))
+
+    def image_of(frame: int) -> np.ndarray:
+        image = cars(frame)
+        image[100:120, 200:230] = third(frame)[100:120, 200:230]
+        return image
+
+    judged = add_appearance_evidence(flags, gt, image_of, RulesConfig(image_cue_sample_frames=20))
     bare, car = judged[judged["gt_id"] == 7], judged[judged["gt_id"] == 8]
-    assert (bare["score"] > 0.5).all() and car["score"].to_numpy() == pytest.approx(0.45)
+    assert (bare["score"] > 0.5).all() and (car["score"] < 0.45).all()
     evidence = [json.loads(e) for e in judged["evidence"]]
     assert all(e["surroundings_similarity"] > 0.9 for e in evidence[:20])
     assert not any("appearance_similarity" in e for e in evidence)
-    blind = add_appearance_evidence(flags, gt, _painted_frames(set(range(1, 21)),
-                                                               (400, 200, 30, 20)),
-                                    RulesConfig(surroundings_weight_removal=0.0))
-    assert blind["score"].to_numpy() == pytest.approx(0.45)
+    # With nothing unflagged to learn from, the cues are evidence only.
+    alone = add_appearance_evidence(flags, gt[gt["id"] != 9], image_of)
+    assert alone["score"].to_numpy() == pytest.approx(0.45)
+    assert alone["evidence"].str.contains("surroundings_similarity").all()
 
 
 def test_crop_pair_similarities_equal_the_pairwise_cues():
@@ -882,43 +895,16 @@ def test_a_gap_where_the_tracks_patch_is_seen_scores_higher_than_one_where_it_is
     hidden = _painted_frames(set(range(1, 41)) - set(range(19, 23)), (400, 200, 30, 20))
     scores = {}
     for name, images in (("seen", seen), ("hidden", hidden)):
-        for weight in (0.0, 4.0):
-            judged = add_appearance_evidence(
-                flags, gt, images, RulesConfig(min_missing_score=0.0,
-                                               template_weight_missing=weight))
-            scores[name, weight] = judged["score"].to_numpy()
-            template = json.loads(judged["evidence"].iloc[0])["template_similarity"]
-            assert (template > 0.99) if name == "seen" else (template < 0.5)
-    # The template cue lifts the gap where the car is seen and lowers the one where it is not.
-    assert (scores["seen", 4.0] > scores["seen", 0.0]).all()
-    assert (scores["hidden", 4.0] < scores["hidden", 0.0]).all()
-    assert (scores["seen", 4.0] > scores["hidden", 4.0]).all()
-
-
-def test_looks_do_not_count_against_a_gap_the_detector_sees_in_most_of_its_frames():
-    # The same hole as above, filmed with the car hidden in it; once the detector backs the
-    # bridged boxes (in 3 of the 4 frames), the crops unlike the track's no longer lower it.
-    full = track(5, range(1, 41), 400, 200, vx=0.0)
-    gt = full[~full["frame"].between(19, 22)].reset_index(drop=True)
-    hidden = _painted_frames(set(range(1, 41)) - set(range(19, 23)), (400, 200, 30, 20))
-    config = RulesConfig(min_missing_score=0.0)
-    scores = {}
-    for detected_frames in ((), (19, 20, 21)):
-        proposals = as_proposal(full, 1)
-        proposals["detected"] = ~proposals["frame"].between(19, 22) | proposals["frame"].isin(
-            detected_frames)
-        flags = find_missing(gt, proposals, None, config)
-        assert set(flags["kind"]) == {"gap"} and list(flags["frame"]) == [19, 20, 21, 22]
-        for rate in (0.5, 0.8):
-            judged = add_appearance_evidence(
-                flags, gt, hidden, RulesConfig(min_missing_score=0.0, detected_gap_hit_rate=rate))
-            scores[len(detected_frames), rate] = (flags["score"].to_numpy(),
-                                                  judged["score"].to_numpy())
-    for key, (before, after) in scores.items():
-        if key == (3, 0.5):
-            np.testing.assert_array_equal(after, before)
-        else:
-            assert (after < before).all()
+        judged = add_appearance_evidence(flags, gt, images, config)
+        scores[name] = judged["score"].to_numpy()
+        evidence = json.loads(judged["evidence"].iloc[0])
+        template, ratio = evidence["template_similarity"], evidence["image_log_ratio"]
+        assert (template > 0.99 and ratio > 0) if name == "seen" else (
+            template < 0.5 and ratio < 0)
+    # The cues lift the gap where the car is seen and lower the one where it is not, each by
+    # the log ratio the sequence's own boxes teach.
+    before = flags["score"].to_numpy()
+    assert (scores["seen"] > before).all() and (scores["hidden"] < before).all()
 
 
 def test_ends_in_view_counts_the_stretch_ends_no_edge_sequence_end_or_ignore_region_explains():

@@ -110,8 +110,13 @@ def add_appearance_evidence(flags: pd.DataFrame, gt: pd.DataFrame,
     group_cues = pd.DataFrame(matrix[:flag_pairs][groups], index=key[groups])
     by_group = group_cues.reindex(flags["group"].to_numpy()).to_numpy(np.float64)
     row_cues = np.where(removal[:, None], row_cues, by_group)
+    # A gap or extension asks whether the box shows its track's object: a crop standing out
+    # from the ground may show what hides it (a tree, a bridge). A removal box asks whether it
+    # shows an object at all, and there the surroundings speak too.
+    asked = row_cues.copy()
+    asked[~removal, CUE_NAMES.index("surroundings")] = np.nan
     log_ratio, learnt_cues = cue_log_ratios(sample_cues[is_object], sample_cues[~is_object],
-                                            row_cues, config)
+                                            asked, config)
     flags = flags.copy()
     moved = ~np.isnan(placed[:, 0])
     flags.loc[moved, ["left", "top", "width", "height"]] = placed[moved]
