@@ -151,7 +151,8 @@ def cue_log_ratios(object_cues: np.ndarray, ground_cues: np.ndarray, cues: np.nd
         label = np.r_[np.ones(len(positives)), np.zeros(len(negatives))]
         centre, scale = samples.mean(axis=0), samples.std(axis=0)
         scale = np.where(scale > 0, scale, 1.0)
-        model = LogisticRegression(C=config.scorer_regularisation, class_weight="balanced")
+        model = LogisticRegression(C=config.scorer_regularisation, class_weight="balanced",
+                                   solver="newton-cholesky")
         model.fit((samples - centre) / scale, label)
         bound = float(np.log1p(fewest))
         ratio[rows] = np.clip(model.decision_function((cues[rows][:, pattern] - centre) / scale),
