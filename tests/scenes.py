@@ -73,3 +73,36 @@ def car_scene(pan: float = 0.0):
                      dtype=np.complex128)
     steps[0] = 0
     return scene_motion_from_steps(np.ones(FRAMES + 2, dtype=np.complex128), steps)
+
+
+# Tables shaped as the rules take them: proposals and detections built from GT boxes.
+
+def as_proposal(table: pd.DataFrame, track_id: int, dx: float = 0.0, score: float = 0.6):
+    out = table.rename(columns={"id": "track_id"}).copy()
+    out["track_id"] = track_id
+    out["left"] += dx
+    out["score"] = score
+    out["category"] = 1
+    out["detected"] = True
+    return out
+
+
+def as_detections(table: pd.DataFrame, score: float = 0.6) -> pd.DataFrame:
+    out = table.drop(columns="id").copy()
+    out["score"] = score
+    out["category"] = 1
+    return out
+
+
+def empty_detections() -> pd.DataFrame:
+    return pd.DataFrame({c: np.zeros(0) for c in ("frame", "left", "top", "width", "height",
+                                                   "score", "category")})
+
+
+def jittered(table: pd.DataFrame, seed: int, share: float = 0.04) -> pd.DataFrame:
+    """Detector-like noise on the box centres (a share of the box size)."""
+    rng = np.random.default_rng(seed)
+    out = table.copy()
+    out["left"] += rng.normal(0, share * 25, len(out))
+    out["top"] += rng.normal(0, share * 25, len(out))
+    return out
