@@ -8,8 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scenes import track
-from test_scan_rules import as_proposal
+from scenes import as_proposal, track
 from test_scan_run import make_root
 
 from uavdt_refine.flags import read_flags
