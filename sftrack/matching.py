@@ -81,13 +81,13 @@ def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, coverage, minimum):
     # frame rank * span + x1 (span exceeds any x range, so frames never mix). The key's rounding
     # is covered by a margin far smaller than the gap between frames; the exact inequalities are
     # re-checked on the coordinates.
-    all_frames = np.unique(np.concatenate([frames_a, frames_b]))
+    rank_a, rank_b, frame_count = _frame_ranks(frames_a, frames_b)
     low = min(xa[:, 0].min(), xb[:, 0].min())
     high = max(xa[:, 2].max(), xb[:, 2].max())
     span = 2.0 * (high - low) + 16.0
-    base_a = np.searchsorted(all_frames, frames_a) * span - low
-    base_b = np.searchsorted(all_frames, frames_b) * span - low
-    margin = 16 * np.finfo(np.float64).eps * (len(all_frames) + 1) * span + 1e-12
+    base_a = rank_a * span - low
+    base_b = rank_b * span - low
+    margin = 16 * np.finfo(np.float64).eps * (frame_count + 1) * span + 1e-12
     # Ties in the key need no particular order: the result is sorted at the end.
     order_a = np.argsort(base_a + xa[:, 0])
     order_b = np.argsort(base_b + xb[:, 0])
@@ -109,6 +109,25 @@ def _frame_pairs(frames_a, boxes_a, frames_b, boxes_b, coverage, minimum):
     index_b = order_b[sorted_b]
     order = order_by(frames_a[index_a], index_a, index_b, unique=True)
     return index_a[order].astype(np.int64), index_b[order].astype(np.int64), value[order]
+
+
+def _frame_ranks(frames_a: np.ndarray, frames_b: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Each frame's rank among the distinct frames of both sides (as ``np.searchsorted`` into
+    their ``np.unique``), and how many there are. Integer frames of a compact range (a
+    sequence's) are ranked through a table over the range, without sorting."""
+    if frames_a.dtype.kind in "iu" and frames_b.dtype.kind in "iu":
+        first = min(int(frames_a.min()), int(frames_b.min()))
+        extent = max(int(frames_a.max()), int(frames_b.max())) - first + 1
+        if extent <= 4 * (len(frames_a) + len(frames_b)) + 1024:
+            present = np.zeros(extent, dtype=bool)
+            present[frames_a - first] = True
+            present[frames_b - first] = True
+            rank = np.cumsum(present, dtype=np.int64) - 1
+            return rank[frames_a - first], rank[frames_b - first], int(rank[-1]) + 1
+    all_frames = np.unique(np.concatenate([frames_a, frames_b]))
+    return (np.searchsorted(all_frames, frames_a), np.searchsorted(all_frames, frames_b),
+            len(all_frames))
 
 
 def order_by(*keys: np.ndarray, unique: bool = False) -> np.ndarray:

@@ -227,8 +227,13 @@ def render_report(flags: pd.DataFrame, summary: dict, proposals: pd.DataFrame | 
     out.append("<p>Counts are flagged boxes. Scores rank flags by how sure the scan is that they "
                "are real errors; review from the top.</p>")
 
+    # Each sequence's rows by position, found once (a boolean mask over the whole table per
+    # sequence would copy every column, the evidence strings too, 50 times over).
+    lanes = flags[["kind", "frame"]]
+    rows_of = flags.groupby("sequence", sort=False, observed=True).indices if len(flags) else {}
+    no_rows = np.zeros(0, dtype=np.int64)
     for sequence, stats in per_sequence.items():
-        rows = flags[flags["sequence"] == sequence]
+        rows = lanes.iloc[rows_of.get(sequence, no_rows)]
         sequence_groups = groups[groups["sequence"] == sequence].sort_values(
             ["score", "boxes"], ascending=False, kind="stable")
         out.append(f"<h2 id='seq-{escape(sequence)}'>{escape(sequence)}</h2>")

@@ -1,7 +1,8 @@
 """The discrepancy scan over a dataset: proposals and rules per sequence, outputs for the whole.
 
 ``run_scan`` reads a UAVDT-layout root, and for every selected sequence (independently, in a
-process pool with ``jobs`` workers, so memory is bounded by one sequence per worker):
+process pool with ``jobs`` workers, :mod:`uavdt_refine.scan_pool`, so memory is bounded by one
+sequence per worker):
 
 1. reads the ground truth (``SEQ_gt.txt``, or ``SEQ_gt_whole.txt`` with ``gt_kind="whole"``),
    the ignore regions and the detections;
@@ -36,12 +37,9 @@ only read.
 
 from __future__ import annotations
 
-import concurrent.futures as futures
 import functools
 import json
-import multiprocessing
 import os
-import queue
 import sys
 import time
 import tomllib
@@ -665,39 +663,31 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
                  and len(order) >= config.rules.scorer_min_pooled_sequences)
     bar = ProgressBar(selected, enabled=progress)
     results: dict[str, SequenceResult] = {}
-    inputs = None
+    inputs, closing = None, None
     if jobs == 1 or len(order) == 1:
         for sequence in order:
             results[sequence] = _worker(str(dataset.root), sequence, str(detections_path(sequence)),
                                         config, use_images, None, defer_fit)
             bar.finish_sequence(results[sequence])
     else:
-        context = multiprocessing.get_context("spawn")
-        with context.Manager() as manager:
-            updates = manager.Queue()
-            # One core per worker: OpenCV's own threads would only compete with the other workers.
-            with futures.ProcessPoolExecutor(
-                    max_workers=jobs, mp_context=context,
-                    initializer=_single_threaded_opencv if use_images else None) as pool:
-                pending = {pool.submit(_worker, str(dataset.root), sequence,
-                                       str(detections_path(sequence)), config, use_images,
-                                       updates, defer_fit): sequence for sequence in order}
-                inputs = summary_inputs(dataset, detections_dir, selected, config)
-                if config.rules.scorer == "pooled":
-                    import sklearn.linear_model  # noqa: F401 - for the pooled fit, while they run
-                while pending:
-                    done, _ = futures.wait(pending, timeout=0.25,
-                                           return_when=futures.FIRST_COMPLETED)
-                    _drain(updates, bar)
-                    for future in done:
-                        sequence = pending.pop(future)
-                        try:
-                            results[sequence] = future.result()
-                        except Exception as error:  # noqa: BLE001 - a worker died
-                            results[sequence] = SequenceResult(
-                                sequence, empty_flags(), empty_proposals(), {},
-                                f"worker failed: {type(error).__name__}: {error}")
-                        bar.finish_sequence(results[sequence])
+        from uavdt_refine.scan_pool import scan_in_pool
+
+        inputs, closing = scan_in_pool(dataset, detections_dir, selected, order, config,
+                                        use_images, jobs, defer_fit, bar, results)
+    try:
+        return _finish_scan(dataset, detections_dir, selected, results, config, use_images, jobs,
+                            started, inputs, out, bar, report)
+    finally:
+        if closing is not None:
+            closing.join()
+
+
+def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
+                 results: dict[str, SequenceResult], config: ScanConfig, use_images: bool,
+                 jobs: int, started: float, inputs: dict | None, out: Path, bar: ProgressBar,
+                 report: bool) -> dict:
+    """The pooled steps over the scanned sequences, then the output files; returns the
+    summary (see :func:`run_scan`)."""
     bar.close()
 
     ordered = [results[s] for s in selected]
@@ -725,15 +715,6 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
                      dataset=dataset if use_images else None, gt_kind=config.gt_kind,
                      thumbnails_per_sequence=config.thumbnails_per_sequence)
     return summary
-
-
-def _drain(updates, bar: ProgressBar) -> None:
-    while True:
-        try:
-            sequence, done, total = updates.get_nowait()
-        except queue.Empty:
-            return
-        bar.update(sequence, done, total)
 
 
 def assemble_flags(results: list[SequenceResult]) -> pd.DataFrame:
