@@ -61,6 +61,15 @@ class TrackTable:
         self.covariance = np.zeros((rows, 8, 8))
         self.embedding = np.zeros((rows, embedding_dim))
 
+    @classmethod
+    def of_stores(cls, floats: np.ndarray, ints: np.ndarray, flags: np.ndarray,
+                  covariance: np.ndarray, embedding: np.ndarray) -> TrackTable:
+        """A table holding these stores (as they are, not copied)."""
+        table = cls.__new__(cls)
+        table.floats, table.ints, table.flags = floats, ints, flags
+        table.covariance, table.embedding = covariance, embedding
+        return table
+
     def __len__(self) -> int:
         return len(self.floats)
 
@@ -71,9 +80,12 @@ class TrackTable:
             width = max(new.embedding.shape[1], self.embedding.shape[1])
             self.embedding = _widen(self.embedding, width)
             new.embedding = _widen(new.embedding, width)
+        # Row positions, taken store by store: a boolean mask over a 2-D or 3-D store costs
+        # several times a take of the same rows (the tracker rebuilds most frames).
+        rows = None if keep is None else np.flatnonzero(keep)
         for name in self.STORES:
             current = getattr(self, name)
-            kept = current if keep is None else current[keep]
+            kept = current if rows is None else current.take(rows, axis=0)
             setattr(self, name, kept if new is None else np.concatenate([kept, getattr(new, name)]))
 
 

@@ -332,20 +332,23 @@ class SFTrack:
             return None
         # ByteTrack confirms tracks born on the very first frame at once (nothing to wait for).
         activated = len(born_high) if self._updates == 1 else 0
-        new = TrackTable()
-        new.floats, new.ints, new.flags, new.covariance = born_tracks(
+        floats, ints, flags, covariance = born_tracks(
             boxes, scores, classes, born, len(born_high), required_low, activated, frame,
             self._next_key, self._next_public, config.kalman.position_weight,
             config.kalman.velocity_weight)
+        has_embedding = None
+        if embeddings is not None:
+            embedding, has_embedding = embeddings.for_detections(born)
+        else:
+            embedding = np.zeros((len(born), self._tracks.embedding.shape[1]))
+        new = TrackTable.of_stores(floats, ints, flags, covariance, embedding)
+        if has_embedding is not None:
+            new.has_embedding = has_embedding
         self._next_key += len(born)
         self._next_public += activated
         if activated:
             self.public_ids_by_key.update(zip(new.key[:activated].tolist(),
                                               new.public_id[:activated].tolist(), strict=True))
-        if embeddings is not None:
-            new.embedding, new.has_embedding = embeddings.for_detections(born)
-        else:
-            new.embedding = np.zeros((len(born), self._tracks.embedding.shape[1]))
         return new, born
 
 

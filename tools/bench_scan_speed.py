@@ -64,12 +64,12 @@ def timed_scan(root: Path, out: Path, jobs: int, images: bool = False,
     return time.perf_counter() - started, summary
 
 
-def cpu_seconds() -> float:
+def cpu_seconds() -> tuple[float, float]:
     """CPU time of this process and of its finished worker processes: the work done, which the
     host's load changes far less than the wall time."""
     import resource
 
-    return sum(usage.ru_utime + usage.ru_stime for usage in (
+    return tuple(usage.ru_utime + usage.ru_stime for usage in (
         resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)))
 
 
@@ -247,16 +247,19 @@ def main(argv: list[str] | None = None) -> int:
     runs.append((f"measured --jobs {args.jobs}", args.jobs))
     results = {}
     for label, jobs in runs:
-        cpu = cpu_seconds()
+        parent, workers = cpu_seconds()
         seconds, summary = timed_scan(root, args.work / f"out_jobs{jobs}", jobs)
-        cpu = cpu_seconds() - cpu
+        parent, workers = (now - before for now, before in zip(cpu_seconds(), (parent, workers),
+                                                                strict=True))
         results[label] = seconds
         stages = stage_totals(summary)
         failed = len(summary["failed"])
         print(f"{label:22s} {len(names)} sequences, {frames} frames: {seconds:6.1f} s "
               f"({frames / seconds:,.0f} frames/s); per-sequence sums: "
               f"load {stages['load']:.1f} s, "
-              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s; CPU {cpu:.1f} s"
+              f"track {stages['track']:.1f} s, rules {stages['rules']:.1f} s; "
+              f"CPU {parent + workers:.1f} s (this process {parent:.1f} s, workers "
+              f"{workers:.1f} s)"
               + (f"; {failed} FAILED" if failed else ""))
     if len(results) == 2:
         baseline, measured = results.values()

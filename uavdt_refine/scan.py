@@ -45,6 +45,7 @@ import time
 import tomllib
 import traceback
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
@@ -691,19 +692,22 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
     bar.close()
 
     ordered = [results[s] for s in selected]
-    removal_model = pooled_removals(ordered, config)
-    pooled = pooled_scores(ordered, config)
-    prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
-             if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]
-    if prior:
-        # The learnt scorer needs annotated tracks to learn from; say where it had too few.
-        print(f"scan: {len(prior)} of {len(ordered)} sequences scored by the prior model "
-              "(missing/gap stretches): " + "; ".join(f"{name} ({why})" for name, why in prior),
-              file=sys.stderr)
-    flags = assemble_flags(ordered)
-    proposals = assemble_proposals(ordered)
-    write_flags(flags, out)
-    _write_parquet(proposals, out / "proposals.parquet")
+    # The proposals need no pooled step: assembled and written in a thread (Arrow's writer
+    # leaves the interpreter free) while the scores are pooled.
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        written = writer.submit(_write_proposals, ordered, out / "proposals.parquet")
+        removal_model = pooled_removals(ordered, config)
+        pooled = pooled_scores(ordered, config)
+        prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
+                 if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]
+        if prior:
+            # The learnt scorer needs annotated tracks to learn from; say where it had too few.
+            print(f"scan: {len(prior)} of {len(ordered)} sequences scored by the prior model "
+                  "(missing/gap stretches): "
+                  + "; ".join(f"{name} ({why})" for name, why in prior), file=sys.stderr)
+        flags = assemble_flags(ordered)
+        write_flags(flags, out)
+        proposals = written.result()
     summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
                             jobs, time.perf_counter() - started, inputs, pooled,
                             removal_model)
@@ -750,6 +754,13 @@ def assemble_proposals(results: list[SequenceResult]) -> pd.DataFrame:
     return table.astype({"sequence": "string", "frame": "int64", "track_id": "int64",
                          "score": "float64", "category": "int64", "detected": "bool",
                          "image_matched": "bool"})
+
+
+def _write_proposals(results: list[SequenceResult], path: Path) -> pd.DataFrame:
+    """Write ``proposals.parquet`` (:func:`assemble_proposals`); returns the table."""
+    proposals = assemble_proposals(results)
+    _write_parquet(proposals, path)
+    return proposals
 
 
 def _write_parquet(table: pd.DataFrame, path: Path) -> None:
