@@ -82,3 +82,19 @@ def test_pool_workers_report_progress_and_the_pool_is_shut_down(tmp_path, monkey
     pd.testing.assert_frame_equal(read_flags(tmp_path / "out" / "flags.parquet"),
                                   read_flags(tmp_path / "serial" / "flags.parquet"))
     assert serial["counts"] == summary["counts"]
+
+
+def test_the_timeline_draws_one_bar_per_busy_frame_bin():
+    flags = pd.DataFrame({"kind": ["missing", "missing", "missing", "missing", "spurious"],
+                          "frame": [1, 1, 2, 10, 5]})
+    svg = timeline_svg(flags, 10)
+    # 10 frames in 10 bins of (760 - 90) / 10 = 67 px; bars scaled to the busiest bin (18 px).
+    assert ('<rect x="90.0" y="2.0" width="67.0" height="18.0" fill="#d62728">'
+            '<title>missing: 2 boxes near frame 1</title></rect>') in svg
+    assert '<rect x="157.0" y="11.0" width="67.0" height="9.0"' in svg
+    assert '<rect x="693.0" y="11.0" width="67.0" height="9.0"' in svg
+    assert "missing: 1 boxes near frame 10</title>" in svg
+    # The second lane (spurious) starts 22 px lower; its one bar is the busiest of its lane.
+    assert ('<rect x="358.0" y="24.0" width="67.0" height="18.0"' in svg
+            and "spurious: 1 boxes near frame 5</title>" in svg)
+    assert svg.count("<rect") == 2 + 3 + 1  # two lane backgrounds, three bars and one

@@ -93,14 +93,18 @@ def timeline_svg(flags: pd.DataFrame, frames: int, width: int = 760, lane: int =
         parts.append(f'<rect x="{label}" y="{top + 1}" width="{width - label}" height="{lane - 2}" '
                      'fill="#f6f6f6"/>')
         peak = max(int(counts.max()), 1)
-        for index in np.flatnonzero(counts):
-            bar = max((lane - 4) * counts[index] / peak, 1.5)
-            x = label + index * bin_width
-            parts.append(f'<rect x="{x:.1f}" y="{top + lane - 2 - bar:.1f}" '
-                         f'width="{max(bin_width, 1):.1f}" height="{bar:.1f}" '
-                         f'fill="{KIND_COLOURS.get(kind, "#555")}">'
-                         f'<title>{kind}: {counts[index]} boxes near frame '
-                         f'{1 + index * frames // bins}</title></rect>')
+        # The bars' numbers as whole arrays, formatted from plain Python numbers.
+        index = np.flatnonzero(counts)
+        bar = np.maximum((lane - 4) * counts[index] / peak, 1.5)
+        colour = KIND_COLOURS.get(kind, "#555")
+        bar_width = f"{max(bin_width, 1):.1f}"
+        parts.extend(
+            f'<rect x="{x:.1f}" y="{y:.1f}" width="{bar_width}" height="{height:.1f}" '
+            f'fill="{colour}"><title>{kind}: {count} boxes near frame {near}</title></rect>'
+            for x, y, height, count, near in zip(
+                (label + index * bin_width).tolist(), ((top + lane - 2) - bar).tolist(),
+                bar.tolist(), counts[index].tolist(), (1 + index * frames // bins).tolist(),
+                strict=True))
     axis = lane * len(kinds) + 14
     for tick in np.linspace(1, frames, 5).astype(int):
         x = label + (tick - 1) / frames * (width - label)
