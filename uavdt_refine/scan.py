@@ -1,7 +1,8 @@
 """The discrepancy scan over a dataset: proposals and rules per sequence, outputs for the whole.
 
 ``run_scan`` reads a UAVDT-layout root, and for every selected sequence (independently, in a
-process pool with ``jobs`` workers, so memory is bounded by one sequence per worker):
+process pool with ``jobs`` workers, :mod:`uavdt_refine.scan_pool`, so memory is bounded by one
+sequence per worker):
 
 1. reads the ground truth (``SEQ_gt.txt``, or ``SEQ_gt_whole.txt`` with ``gt_kind="whole"``),
    the ignore regions and the detections;
@@ -36,17 +37,15 @@ only read.
 
 from __future__ import annotations
 
-import concurrent.futures as futures
 import functools
 import json
-import multiprocessing
 import os
-import queue
 import sys
 import time
 import tomllib
 import traceback
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
@@ -667,55 +666,50 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
                  and len(order) >= config.rules.scorer_min_pooled_sequences)
     bar = ProgressBar(selected, enabled=progress)
     results: dict[str, SequenceResult] = {}
-    inputs = None
+    inputs, closing = None, None
     if jobs == 1 or len(order) == 1:
         for sequence in order:
             results[sequence] = _worker(str(dataset.root), sequence, str(detections_path(sequence)),
                                         config, use_images, None, defer_fit)
             bar.finish_sequence(results[sequence])
     else:
-        context = multiprocessing.get_context("spawn")
-        with context.Manager() as manager:
-            updates = manager.Queue()
-            # One core per worker: OpenCV's own threads would only compete with the other workers.
-            with futures.ProcessPoolExecutor(
-                    max_workers=jobs, mp_context=context,
-                    initializer=_single_threaded_opencv if use_images else None) as pool:
-                pending = {pool.submit(_worker, str(dataset.root), sequence,
-                                       str(detections_path(sequence)), config, use_images,
-                                       updates, defer_fit): sequence for sequence in order}
-                inputs = summary_inputs(dataset, detections_dir, selected, config)
-                if config.rules.scorer == "pooled":
-                    import sklearn.linear_model  # noqa: F401 - for the pooled fit, while they run
-                while pending:
-                    done, _ = futures.wait(pending, timeout=0.25,
-                                           return_when=futures.FIRST_COMPLETED)
-                    _drain(updates, bar)
-                    for future in done:
-                        sequence = pending.pop(future)
-                        try:
-                            results[sequence] = future.result()
-                        except Exception as error:  # noqa: BLE001 - a worker died
-                            results[sequence] = SequenceResult(
-                                sequence, empty_flags(), empty_proposals(), {},
-                                f"worker failed: {type(error).__name__}: {error}")
-                        bar.finish_sequence(results[sequence])
+        from uavdt_refine.scan_pool import scan_in_pool
+
+        inputs, closing = scan_in_pool(dataset, detections_dir, selected, order, config,
+                                        use_images, jobs, defer_fit, bar, results)
+    try:
+        return _finish_scan(dataset, detections_dir, selected, results, config, use_images, jobs,
+                            started, inputs, out, bar, report)
+    finally:
+        if closing is not None:
+            closing.join()
+
+
+def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
+                 results: dict[str, SequenceResult], config: ScanConfig, use_images: bool,
+                 jobs: int, started: float, inputs: dict | None, out: Path, bar: ProgressBar,
+                 report: bool) -> dict:
+    """The pooled steps over the scanned sequences, then the output files; returns the
+    summary (see :func:`run_scan`)."""
     bar.close()
 
     ordered = [results[s] for s in selected]
-    removal_model = pooled_removals(ordered, config)
-    pooled = pooled_scores(ordered, config)
-    prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
-             if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]
-    if prior:
-        # The learnt scorer needs annotated tracks to learn from; say where it had too few.
-        print(f"scan: {len(prior)} of {len(ordered)} sequences scored by the prior model "
-              "(missing/gap stretches): " + "; ".join(f"{name} ({why})" for name, why in prior),
-              file=sys.stderr)
-    flags = assemble_flags(ordered)
-    proposals = assemble_proposals(ordered)
-    write_flags(flags, out)
-    _write_parquet(proposals, out / "proposals.parquet")
+    # The proposals need no pooled step: assembled and written in a thread (Arrow's writer
+    # leaves the interpreter free) while the scores are pooled.
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        written = writer.submit(_write_proposals, ordered, out / "proposals.parquet")
+        removal_model = pooled_removals(ordered, config)
+        pooled = pooled_scores(ordered, config)
+        prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
+                 if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]
+        if prior:
+            # The learnt scorer needs annotated tracks to learn from; say where it had too few.
+            print(f"scan: {len(prior)} of {len(ordered)} sequences scored by the prior model "
+                  "(missing/gap stretches): "
+                  + "; ".join(f"{name} ({why})" for name, why in prior), file=sys.stderr)
+        flags = assemble_flags(ordered)
+        write_flags(flags, out)
+        proposals = written.result()
     summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
                             jobs, time.perf_counter() - started, inputs, pooled,
                             removal_model)
@@ -727,15 +721,6 @@ def run_scan(root: str | os.PathLike, out: str | os.PathLike, *,
                      dataset=dataset if use_images else None, gt_kind=config.gt_kind,
                      thumbnails_per_sequence=config.thumbnails_per_sequence)
     return summary
-
-
-def _drain(updates, bar: ProgressBar) -> None:
-    while True:
-        try:
-            sequence, done, total = updates.get_nowait()
-        except queue.Empty:
-            return
-        bar.update(sequence, done, total)
 
 
 def assemble_flags(results: list[SequenceResult]) -> pd.DataFrame:
@@ -771,6 +756,13 @@ def assemble_proposals(results: list[SequenceResult]) -> pd.DataFrame:
     return table.astype({"sequence": "string", "frame": "int64", "track_id": "int64",
                          "score": "float64", "category": "int64", "detected": "bool",
                          "image_matched": "bool"})
+
+
+def _write_proposals(results: list[SequenceResult], path: Path) -> pd.DataFrame:
+    """Write ``proposals.parquet`` (:func:`assemble_proposals`); returns the table."""
+    proposals = assemble_proposals(results)
+    _write_parquet(proposals, path)
+    return proposals
 
 
 def _write_parquet(table: pd.DataFrame, path: Path) -> None:
