@@ -191,14 +191,14 @@ def write_parquet_atomically(table: pd.DataFrame, path: Path) -> None:
 def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
                       journal_path: str | os.PathLike, out_path: str | os.PathLike,
                       config: RankConfig | None = None,
-                      detections: str | os.PathLike | None = None):
+                      detections: str | os.PathLike | None = None, jobs: int = 1):
     """The ``uavdt-refine rank`` workflow: the journal's decisions as labels, every flag
     rescored (:func:`~uavdt_refine.ranking.rank_flags`, with ``config``, its features
     measured in the dataset with ``detections``: see
-    :func:`~uavdt_refine.rank_features.detections_folder`), written to ``out_path`` in the
-    new queue order (score, then sequence, frame, flag id). Returns the
-    :class:`~uavdt_refine.ranking.Ranking`."""
-    from uavdt_refine.ranking import labels_from_decisions, rank_flags
+    :func:`~uavdt_refine.rank_features.detections_folder`, in ``jobs`` worker processes),
+    written to ``out_path`` in the new queue order (score, then sequence, frame, flag id).
+    Returns the :class:`~uavdt_refine.ranking.Ranking`."""
+    from uavdt_refine.ranking import flag_features, labels_from_decisions, rank_flags
 
     data = _load(root, flags_path)
     journal_path = Path(journal_path).expanduser()
@@ -218,8 +218,8 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
         labels = labels_from_decisions(flags, decisions)
     except ValueError as error:
         raise InputError(journal_path, None, str(error)) from None
-    ranking = rank_flags(flags, labels, config=config, dataset=data.dataset,
-                         detections=detections)
+    ranking = rank_flags(flags, labels, config=config, features=flag_features(
+        flags, data.dataset, detections, jobs=jobs))
     table = ranking.table.sort_values(["score", "sequence", "frame", "flag_id"],
                                       ascending=[False, True, True, True], kind="stable",
                                       ignore_index=True)

@@ -419,6 +419,8 @@ def rank(
                                    "of RES_DET/det_NAME (default: the root's only set; a root "
                                    "without detections: the detector's features are left "
                                    "out)."),
+    jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Sequences measured in parallel "
+                             "(worker processes)."),
 ) -> None:
     """Re-rank the flags from the reviewer's decisions: accepted, edited and group-accepted
     flags count as real errors, rejected ones as not (the latest decision per flag, undo
@@ -432,7 +434,7 @@ def rank(
         from uavdt_refine.ranking import RankConfig
 
         config = RankConfig(min_groups=min_groups)
-        ranking = rank_from_journal(root, flags, journal, out, config, detections)
+        ranking = rank_from_journal(root, flags, journal, out, config, detections, jobs)
         typer.echo(format_rank_summary(ranking.summary, config), err=True)
         typer.echo(f"{len(ranking.table)} flags ranked -> {out}", err=True)
 

@@ -28,12 +28,13 @@ No images are read: the scene's motion is read off the GT, as the scan does with
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.formats import empty_detections, read_detections, read_gt
+from uavdt_refine.formats import InputError, empty_detections, read_detections, read_gt
 from uavdt_refine.layout import DatasetRoot, open_dataset
 from uavdt_refine.rules.candidates import BoxPairs, best_overlap, boxes_of, owned_overlap
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
@@ -67,23 +68,78 @@ def detections_folder(dataset: DatasetRoot, detections: str | os.PathLike | None
 
 def dataset_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame,
                      detections: str | os.PathLike | None = None,
-                     config: RulesConfig | None = None) -> np.ndarray:
+                     config: RulesConfig | None = None, jobs: int = 1) -> np.ndarray:
     """(len(flags), len(DATASET_FEATURES)) features of ``flags`` (a flags table, any row
     order) measured in ``dataset`` (see the module docstring); NaN where a value cannot be
     measured (no detections, no whole file, no GT box of the flag's own). ``detections``: see
-    :func:`detections_folder`."""
+    :func:`detections_folder`. ``jobs`` > 1 measures the sequences in that many forked worker
+    processes (where the platform forks; the same values as one process)."""
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
     if not isinstance(dataset, DatasetRoot):
         dataset = open_dataset(dataset)
     config = config or RulesConfig()
     folder = detections_folder(dataset, detections)
     out = np.full((len(flags), len(DATASET_FEATURES)), np.nan)
-    sequence = flags["sequence"].astype(str).to_numpy()
-    for name in sorted(set(sequence)):
-        chosen = np.flatnonzero(sequence == name)
-        path = folder / f"{name}.txt" if folder is not None else None
-        found = read_detections(path) if path is not None and path.is_file() else None
-        out[chosen] = _sequence_features(dataset, name, flags.iloc[chosen], found, config)
+    # Only the columns measured with, as plain arrays (cheap to slice, pickle and pair).
+    columns = pd.DataFrame({name: flags[name].to_numpy(dtype) for name, dtype in (
+        ("frame", np.int64), ("group", np.int64), ("gt_id", np.int64), ("left", np.float64),
+        ("top", np.float64), ("width", np.float64), ("height", np.float64))})
+    rows = pd.Series(np.arange(len(flags))).groupby(
+        flags["sequence"].astype(str).to_numpy()).indices
+    tasks = [(dataset, name, columns.iloc[chosen].reset_index(drop=True),
+              folder / f"{name}.txt" if folder is not None else None, config)
+             for name, chosen in sorted(rows.items())]
+    for (_, name, _, _, _), measured in zip(tasks, _measure_all(tasks, jobs), strict=True):
+        out[rows[name]] = measured
     return out
+
+
+def _measure_all(tasks: list[tuple], jobs: int) -> list[np.ndarray]:
+    """:func:`_measure_sequence` of each task, in task order (in ``jobs`` forked workers)."""
+    import multiprocessing
+    from concurrent import futures
+
+    if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return [_measure_sequence(task) for task in tasks]
+    _load_kernels()  # once, before the fork: the workers inherit them
+    with futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
+                                     mp_context=multiprocessing.get_context("fork")) as pool:
+        results = list(pool.map(_measured_or_error, tasks))
+    for result in results:
+        if isinstance(result, _Failure):
+            raise InputError(result.path, result.line, result.message, result.value)
+    return results
+
+
+@dataclass(frozen=True)
+class _Failure:
+    """A worker's InputError, carried back to be raised as it was."""
+
+    path: str
+    line: int | None
+    message: str
+    value: object
+
+
+def _measured_or_error(task: tuple) -> np.ndarray | _Failure:
+    try:
+        return _measure_sequence(task)
+    except InputError as error:
+        return _Failure(error.path, error.line, error.message, error.value)
+
+
+def _load_kernels() -> None:
+    """Import the box pairing and load its compiled kernel (one pair of boxes)."""
+    one = np.ones((1, 4))
+    best_overlap(np.ones(1, np.int64), one, np.ones(1, np.int64), one)
+
+
+def _measure_sequence(task: tuple) -> np.ndarray:
+    dataset, name, flags, detections_path, config = task
+    found = read_detections(detections_path) if detections_path is not None and (
+        detections_path.is_file()) else None
+    return _sequence_features(dataset, name, flags, found, config)
 
 
 def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
@@ -144,8 +200,7 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
         np.maximum.at(other, pairs.a[~own], pairs.iou[~own])
         per_box[:, column["other_gt_iou"]] = other
     if whole is not None:
-        in_gt = pd.MultiIndex.from_arrays([gt["frame"], gt["id"]])
-        whole_only = whole[~pd.MultiIndex.from_arrays([whole["frame"], whole["id"]]).isin(in_gt)]
+        whole_only = whole[~np.isin(_frame_id_key(whole), _frame_id_key(gt))]
         per_box[:, column["whole_only_iou"]] = best_overlap(
             frame, boxes, whole_only["frame"].to_numpy(np.int64), boxes_of(whole_only))[0]
         has_own = table["gt_id"].to_numpy(np.int64) >= 0
@@ -189,3 +244,8 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     result = np.empty_like(features)
     result[order] = features
     return result
+
+
+def _frame_id_key(table: pd.DataFrame) -> np.ndarray:
+    """One int64 per row for its (frame, id) pair (frames and ids are 32-bit)."""
+    return (table["frame"].to_numpy(np.int64) << 32) + table["id"].to_numpy(np.int64)

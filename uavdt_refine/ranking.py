@@ -317,20 +317,20 @@ class FlagFeatures:
 
 
 def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike | None = None,
-                  detections: str | os.PathLike | None = None) -> FlagFeatures:
+                  detections: str | os.PathLike | None = None, jobs: int = 1) -> FlagFeatures:
     """The label-free part of the ranking for ``flags`` (a flags table). ``dataset``: the
     flags' dataset (root or :class:`~uavdt_refine.layout.DatasetRoot`), in which the
     ranking measures its own features of every flag
     (:func:`uavdt_refine.rank_features.dataset_features`; ``detections``: which detections,
-    see :func:`~uavdt_refine.rank_features.detections_folder`); None: the flags' own columns
-    only."""
+    see :func:`~uavdt_refine.rank_features.detections_folder`; ``jobs``: worker processes
+    measuring the sequences); None: the flags' own columns only."""
     flags = normalise_flags(flags)
     digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
                             .tobytes())
     if dataset is None:
         measured = np.zeros((len(flags), 0))
     else:
-        measured = dataset_features(dataset, flags, detections)
+        measured = dataset_features(dataset, flags, detections, jobs=jobs)
         digest.update(np.ascontiguousarray(measured).tobytes())
     kinds = flags["kind"].astype(str).to_numpy()
     families, positions = {}, {}
