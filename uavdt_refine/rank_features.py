@@ -40,6 +40,7 @@ from uavdt_refine.rules.candidates import BoxPairs, best_overlap, boxes_of, owne
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
 from uavdt_refine.rules.features import (
     detector_profile,
+    group_medians,
     visibility_class,
     whole_track_features,
 )
@@ -219,7 +220,7 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
         hits = np.bincount(run, hit, minlength=count).astype(np.float64)
         hit_rate = hits / np.maximum(length, 1)
         mean_score = np.bincount(run, score, minlength=count) / np.maximum(hits, 1)
-        run_size = pd.Series(size).groupby(run).median().to_numpy()
+        run_size = group_medians(run, size, count)
         props = pd.DataFrame({"detection_index": np.where(hit, det_row, -1)})
         whole_track = whole_track_features(
             run, np.arange(len(table)), frame, run, boxes, size, hit, length, hit_rate,

@@ -26,6 +26,24 @@ def outside_fraction(boxes: np.ndarray, width: int, height: int) -> np.ndarray:
         return np.where(area > 0, 1.0 - inside_w * inside_h / area, 1.0)
 
 
+def group_medians(group: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """Per group 0 .. ``count`` - 1 the median of its ``values`` (NaN skipped, the mean of
+    the two middle ones for an even number), NaN for a group with none: pandas' groupby
+    median, by one sort instead of pandas' per-call overhead."""
+    group = np.asarray(group, dtype=np.int64)
+    values = np.asarray(values, dtype=np.float64)
+    present = ~np.isnan(values)
+    group, values = group[present], values[present]
+    ordered = values[np.lexsort((values, group))]
+    size = np.bincount(group, minlength=count)
+    start = np.cumsum(size) - size
+    out = np.full(count, np.nan)
+    has = size > 0
+    low, high = (start + (size - 1) // 2)[has], (start + size // 2)[has]
+    out[has] = (ordered[low] + ordered[high]) / 2
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # How the detector sees annotated objects
 
@@ -94,11 +112,10 @@ def detector_profile(gt: pd.DataFrame, detections: pd.DataFrame, config: RulesCo
     centres = (edges[:-1] + edges[1:]) / 2
     det_scores = detections["score"].to_numpy(dtype=np.float64)
     score_of_row = np.where(matched, det_scores[np.maximum(row, 0)], np.nan)
-    table = pd.DataFrame({"bin": which, "detected": detected, "score": score_of_row})
-    per_bin = table.groupby("bin").agg(recall=("detected", "mean"), score=("score", "median"))
-    per_bin = per_bin.reindex(np.arange(len(centres)))
-    recall = per_bin["recall"].to_numpy()
-    score = per_bin["score"].to_numpy()
+    in_bin = np.bincount(which, minlength=len(centres))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        recall = np.bincount(which, detected, minlength=len(centres)) / in_bin
+    score = group_medians(which, score_of_row, len(centres))
     known = ~np.isnan(score) & ~np.isnan(recall)
     if not known.any():
         return default
@@ -154,9 +171,8 @@ def whole_track_features(run, rows, frame, track, boxes, size, detected, run_len
         raw_centre = raw[:, :2] + raw[:, 2:] / 2
         jitter = _second_difference_jitter(run, row_frame, raw_centre, size[rows],
                                            detected[rows] & (index >= 0))
-        per_run = pd.Series(jitter).groupby(run).agg(["median", "count"]).reindex(range(count))
-        enough = per_run["count"].fillna(0).to_numpy() >= 5
-        jitter_ratio = np.where(enough, per_run["median"].to_numpy() / profile.jitter, 1.0)
+        enough = np.bincount(run[~np.isnan(jitter)], minlength=count) >= 5
+        jitter_ratio = np.where(enough, group_medians(run, jitter, count) / profile.jitter, 1.0)
 
     ends_in_view = stretch_ends_in_view(run, rows, frame, track, boxes, gt, config)
     gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else 0.0
@@ -288,10 +304,10 @@ def _scene_travel(run: np.ndarray, frame: np.ndarray, centre: np.ndarray, count:
     early = early[run[early + apart[early]] == run[early]]
     late = early + apart[early]
     rate = (offset[late] - offset[early]) / (frame[late] - frame[early])
-    medians = (pd.DataFrame({"run": run[early], "x": rate.real, "y": rate.imag})
-               .groupby("run").median().reindex(range(count)))
-    paired = medians["x"].notna().to_numpy()
-    slope = medians["x"].fillna(0.0).to_numpy() + 1j * medians["y"].fillna(0.0).to_numpy()
+    median_x = group_medians(run[early], rate.real, count)
+    median_y = group_medians(run[early], rate.imag, count)
+    paired = ~np.isnan(median_x)
+    slope = np.where(paired, median_x, 0.0) + 1j * np.where(paired, median_y, 0.0)
     reference = (static >= reference_static) & (boxes >= reference_length)
 
     def median(values: np.ndarray) -> complex:
