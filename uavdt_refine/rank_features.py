@@ -40,6 +40,7 @@ from uavdt_refine.rules.candidates import BoxPairs, best_overlap, boxes_of, owne
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
 from uavdt_refine.rules.features import (
     detector_profile,
+    frame_id_keys,
     group_medians,
     visibility_class,
     whole_track_features,
@@ -201,9 +202,10 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
         np.maximum.at(other, pairs.a[~own], pairs.iou[~own])
         per_box[:, column["other_gt_iou"]] = other
     if whole is not None:
-        whole_only = whole[~np.isin(_frame_id_key(whole), _frame_id_key(gt))]
+        whole_only = ~np.isin(frame_id_keys(whole), frame_id_keys(gt))
         per_box[:, column["whole_only_iou"]] = best_overlap(
-            frame, boxes, whole_only["frame"].to_numpy(np.int64), boxes_of(whole_only))[0]
+            frame, boxes, whole["frame"].to_numpy(np.int64)[whole_only],
+            boxes_of(whole)[whole_only])[0]
         has_own = table["gt_id"].to_numpy(np.int64) >= 0
         if has_own.any():
             level = visibility_class(pd.DataFrame({
@@ -246,7 +248,3 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     result[order] = features
     return result
 
-
-def _frame_id_key(table: pd.DataFrame) -> np.ndarray:
-    """One int64 per row for its (frame, id) pair (frames and ids are 32-bit)."""
-    return (table["frame"].to_numpy(np.int64) << 32) + table["id"].to_numpy(np.int64)

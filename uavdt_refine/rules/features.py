@@ -562,13 +562,18 @@ def visibility_class(gt_sorted: pd.DataFrame, attributes: pd.DataFrame | None) -
         return np.zeros(len(gt_sorted), dtype=np.int64)
     code = attributes["occlusion"].to_numpy(dtype=np.int64) * 10 + attributes[
         "out_of_view"].to_numpy(dtype=np.int64)
-    lookup = pd.Series(code, index=pd.MultiIndex.from_arrays(
-        [attributes["frame"].to_numpy(np.int64), attributes["id"].to_numpy(np.int64)]))
-    lookup = lookup[~lookup.index.duplicated()]
-    found = lookup.reindex(pd.MultiIndex.from_arrays([gt_sorted["frame"].to_numpy(np.int64),
-                                                      gt_sorted["id"].to_numpy(np.int64)]))
-    code = found.fillna(11).to_numpy(dtype=np.int64)
+    # The first attribute row of each (frame, id), looked up by binary search.
+    keys, first = np.unique(frame_id_keys(attributes), return_index=True)
+    wanted = frame_id_keys(gt_sorted)
+    at = np.minimum(np.searchsorted(keys, wanted), len(keys) - 1)
+    code = np.where(keys[at] == wanted, code[first[at]], 11)
     return np.where(code == 11, 0, code)
+
+
+def frame_id_keys(table: pd.DataFrame) -> np.ndarray:
+    """One int64 per row of a table with frame and id columns for its (frame, id) pair
+    (frames and ids are 32-bit)."""
+    return (table["frame"].to_numpy(np.int64) << 32) + table["id"].to_numpy(np.int64)
 
 
 LARGE_OCCLUSION = 2
