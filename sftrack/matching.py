@@ -26,9 +26,6 @@ py-motmetrics bit for bit.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from sftrack.association import box_areas, intersection_area
 from sftrack.compiled import kernel
@@ -257,6 +254,9 @@ def contested_components(nodes_a: np.ndarray, nodes_b: np.ndarray) -> list[np.nd
     Returns one array of pair positions per component, components ordered by their smallest
     pair position and positions ascending within each.
     """
+    from scipy.sparse import coo_matrix  # scipy only where boxes compete (import is slow)
+    from scipy.sparse.csgraph import connected_components
+
     _, a = np.unique(nodes_a, return_inverse=True)
     _, b = np.unique(nodes_b, return_inverse=True)
     count_a = int(a.max()) + 1
@@ -279,6 +279,8 @@ def solve_assignment(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     entries get a constant so large that using one is always worse (py-motmetrics' trick, kept
     identical so that ties resolve the same way). Returns (rows, cols) of allowed pairs only.
     """
+    from scipy.optimize import linear_sum_assignment  # scipy only when needed (slow import)
+
     costs = np.asarray(costs, dtype=np.float64)
     if costs.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)

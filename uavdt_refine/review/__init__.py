@@ -14,14 +14,29 @@
 * :mod:`~uavdt_refine.review.sample`: a small synthetic review sample for tests and demos.
 """
 
-import os
+from __future__ import annotations
 
-from uavdt_refine.review.app import ReviewConfig, ReviewServer, print_start, serve_forever
-from uavdt_refine.review.frames import FrameConfig, FrameSource
-from uavdt_refine.review.state import ReviewData, ReviewState
+import importlib
+import os
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from uavdt_refine.review.app import ReviewConfig, ReviewServer
+
+# The app's names are imported on first use: importing a submodule (the state, for
+# 'uavdt-refine rank') does not load the viser server.
+_LAZY = {"ReviewConfig": "app", "ReviewServer": "app", "print_start": "app",
+         "serve_forever": "app", "FrameConfig": "frames", "FrameSource": "frames",
+         "ReviewData": "state", "ReviewState": "state"}
 
 __all__ = ["FrameConfig", "FrameSource", "ReviewConfig", "ReviewData", "ReviewServer",
            "ReviewState", "open_review", "print_start", "serve_forever"]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"uavdt_refine.review.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def open_review(root: str | os.PathLike, flags_path: str | os.PathLike,
@@ -31,5 +46,8 @@ def open_review(root: str | os.PathLike, flags_path: str | os.PathLike,
 
     The journal is refused if it lies inside the dataset or was made for other flags or GT.
     """
+    from uavdt_refine.review.app import ReviewServer
+    from uavdt_refine.review.state import ReviewData
+
     data = ReviewData.load(root, flags_path)
     return ReviewServer(data, data.open_journal(journal_path), config)
