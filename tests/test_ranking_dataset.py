@@ -12,11 +12,12 @@ from typer.testing import CliRunner
 
 from uavdt_refine.cli import app
 from uavdt_refine.flags import normalise_flags, read_flags
-from uavdt_refine.formats import write_detections
+from uavdt_refine.formats import InputError, write_detections
 from uavdt_refine.journal import Journal
 from uavdt_refine.rank_features import DATASET_FEATURES, dataset_features
 from uavdt_refine.ranking import UNIT_FLAGS, flag_features, rank_flags
 from uavdt_refine.review.sample import write_review_sample
+from uavdt_refine.rules.features import group_medians, visibility_class
 
 DETECTION_SCORE = 0.8
 
@@ -133,3 +134,44 @@ def test_long_groups_are_learnt_from_in_units_and_checked_on_few_groups():
 
 def json_values(table: pd.DataFrame, key: str) -> np.ndarray:
     return np.array([json.loads(text)[key] for text in table["evidence"]])
+
+
+def test_workers_measure_the_same_features_and_carry_a_bad_file_back(sample, tmp_path):
+    flags = read_flags(sample.flags_path)
+    alone = dataset_features(sample.root, flags)
+    assert alone.tobytes() == dataset_features(sample.root, flags, jobs=2).tobytes()
+    # a malformed GT file read in a worker is the same error, naming its file and line
+    broken = tmp_path / "broken"
+    shutil.copytree(sample.root, broken)
+    gt_path = broken / "UAV-benchmark-MOTD_v1.0" / "GT" / "M0102_gt.txt"
+    lines = gt_path.read_text().splitlines()
+    gt_path.write_text("\n".join([*lines[:2], "1,2,x,4,5,6,1,-1,-1", *lines[3:]]) + "\n")
+    for jobs in (1, 2):
+        with pytest.raises(InputError) as error:
+            dataset_features(broken, flags, jobs=jobs)
+        assert error.value.path == str(gt_path) and error.value.line == 3
+        assert "not a number" in str(error.value) and "'x'" in str(error.value)
+    with pytest.raises(ValueError, match="jobs"):
+        dataset_features(sample.root, flags, jobs=0)
+
+
+def test_group_medians_are_pandas_groupby_medians():
+    generator = np.random.default_rng(7)
+    for _ in range(200):
+        count = int(generator.integers(1, 12))
+        size = int(generator.integers(0, 60))
+        group = generator.integers(0, count, size)
+        values = np.round(generator.normal(size=size) * 10.0 ** generator.uniform(-3, 3), 3)
+        values[generator.random(size) < 0.2] = np.nan
+        expected = pd.Series(values, dtype=np.float64).groupby(group).median().reindex(
+            range(count)).to_numpy()
+        np.testing.assert_array_equal(group_medians(group, values, count), expected)
+
+
+def test_visibility_class_reads_the_first_attribute_row_of_each_box():
+    attributes = pd.DataFrame({"frame": [1, 1, 2, 2, 3], "id": [4, 5, 4, 4, -1],
+                               "occlusion": [2, 1, 3, 4, 2], "out_of_view": [1, 1, 2, 1, 2]})
+    boxes = pd.DataFrame({"frame": [2, 1, 1, 3, 9, 3], "id": [4, 5, 4, -1, 4, 4]})
+    # (2, 4) twice: the first row counts; (1, 5) is in view, not occluded; (9, 4), (3, 4) none
+    np.testing.assert_array_equal(visibility_class(boxes, attributes), [32, 0, 21, 22, 0, 0])
+    assert (visibility_class(boxes, None) == 0).all()
