@@ -206,6 +206,8 @@ def scene_motion_from_gt(gt: pd.DataFrame, frames: int, max_zoom_step: float = 0
     the boxes that disagree most (vehicles moving on their own); frames with one track get a
     shift only, frames with none the identity. A few wrong GT tracks barely move the fit.
     """
+    from uavdt_refine.rules.features import group_medians  # the rules import this module
+
     step_scale = np.ones(frames + 1, dtype=np.complex128)
     step_shift = np.zeros(frames + 1, dtype=np.complex128)
     if len(gt) > 1:
@@ -241,7 +243,7 @@ def scene_motion_from_gt(gt: pd.DataFrame, frames: int, max_zoom_step: float = 0
                              * np.clip(magnitude, 1 - max_zoom_step, 1 + max_zoom_step), scale)
             shift = np.where(total > 0, mean_after - scale * mean_before, 0.0)
             residual = np.abs(after - (scale[k] * before + shift[k]))
-            median = pd.Series(residual).groupby(k).median().reindex(k).to_numpy()
+            median = group_medians(k, residual, frames + 1)[k]
             weight = (residual <= np.maximum(3.0 * median, 2.0)).astype(np.float64)
         step_scale, step_shift = scale, shift
         step_scale[0], step_shift[0] = 1.0, 0.0
