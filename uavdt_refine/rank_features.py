@@ -105,10 +105,15 @@ def _measure_all(tasks: list[tuple], jobs: int) -> list[np.ndarray]:
     if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
         return [_measure_sequence(task) for task in tasks]
     _load_kernels()  # once, before the fork: the workers inherit them
+    # The longest ground truth first: no worker is left alone with a long sequence at the end.
+    largest_first = sorted(range(len(tasks)), key=lambda index: -_gt_bytes(tasks[index]))
+    results: list = [None] * len(tasks)
     with futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
                                      mp_context=multiprocessing.get_context("fork")) as pool:
-        results = list(pool.map(_measured_or_error, tasks))
-    for result in results:
+        for index, result in zip(largest_first, pool.map(
+                _measured_or_error, [tasks[index] for index in largest_first]), strict=True):
+            results[index] = result
+    for result in results:  # the first bad file in sequence order, as in one process
         if isinstance(result, _Failure):
             raise InputError(result.path, result.line, result.message, result.value)
     return results
@@ -135,6 +140,11 @@ def _load_kernels() -> None:
     """Import the box pairing and load its compiled kernel (one pair of boxes)."""
     one = np.ones((1, 4))
     best_overlap(np.ones(1, np.int64), one, np.ones(1, np.int64), one)
+
+
+def _gt_bytes(task: tuple) -> int:
+    path = task[0].gt_path(task[1], "gt")
+    return path.stat().st_size if path.is_file() else 0
 
 
 def _measure_sequence(task: tuple) -> np.ndarray:
