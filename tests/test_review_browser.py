@@ -592,6 +592,10 @@ def test_a_keyframe_edit_shows_its_draft_and_lands_interpolated_in_the_export(pa
             page.wait_for_selector(f'.review-frame[data-frame="{frame}"]')
             for label, value in (("Left", left), ("Top", 200), ("Width", 30), ("Height", 20)):
                 set_number(page, label, value)
+            # the server has all four fields: viser throttles a field's updates, so a key
+            # pressed right after the last one could reach the server first
+            page.wait_for_selector(f'.review-frame[data-frame="{frame}"] rect[data-role="draft"]'
+                                   f'[x="{left:.1f}"][y="200.0"][width="30.0"][height="20.0"]')
             page.mouse.click(5, 990)
             page.keyboard.press("k")
             page.wait_for_selector(f'.review-frame[data-frame="{frame}"] '
