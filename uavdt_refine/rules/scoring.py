@@ -116,9 +116,14 @@ class MissRunSurvival:
     runs: int
 
     STRATA = 4
-    """Persistence strata (quartiles of the runs): enough to tell the tracks that lose their
-    object briefly from those that lose it long, few enough for each to hold a quarter of the
-    runs."""
+    """Persistence strata (quartiles of the runs) at most: enough to tell the tracks that lose
+    their object briefly from those that lose it long, few enough for each to hold a quarter
+    of the runs."""
+    RUNS_PER_STRATUM = 250
+    """Runs each stratum needs (fewer runs: fewer strata, down to the pooled runs alone): with
+    250 runs a share such as P(run >= 5) of about 0.2 is known to within 0.025 (one standard
+    error), well under the spread between the strata; with a few dozen a stratum's tail is
+    noise, and a real end that lost its object for five frames would read as over-long."""
 
     @classmethod
     def fit(cls, length: np.ndarray, persistence: np.ndarray, config: RulesConfig
@@ -130,7 +135,8 @@ class MissRunSurvival:
         size = int(length.max()) + 2 if len(length) else 2
         prior = np.full(size, 1.0 - config.prior_miss_persistence)
         pooled = _smoothed_hazard(length, prior, weight)
-        edges = (np.unique(np.quantile(persistence, np.linspace(0, 1, cls.STRATA + 1))[1:-1])
+        strata = int(np.clip(len(length) // cls.RUNS_PER_STRATUM, 1, cls.STRATA))
+        edges = (np.unique(np.quantile(persistence, np.linspace(0, 1, strata + 1))[1:-1])
                  if len(length) else np.zeros(0))
         stratum = np.searchsorted(edges, persistence, side="left")
         hazards = np.stack([_smoothed_hazard(length[stratum == s], pooled, weight)
