@@ -68,6 +68,22 @@ def test_without_runs_the_survival_is_the_prior_chain():
     assert model.summary()["runs"] == 0
 
 
+def test_few_runs_are_not_split_into_strata():
+    rng = np.random.default_rng(1)
+    # The same two kinds of track as above, a few dozen runs of each: too few to learn each
+    # kind's tail apart, so one survival for all (the pooled runs'), where many runs split.
+    few = MissRunSurvival.fit(np.r_[rng.geometric(0.8, 40), rng.geometric(0.1, 40)],
+                              np.r_[np.full(40, 0.2), np.full(40, 0.9)], RulesConfig())
+    assert len(few.edges) == 0 and few.log_continuation.shape[0] == 1
+    runs = MissRunSurvival.RUNS_PER_STRATUM * 2
+    two = MissRunSurvival.fit(rng.geometric(0.5, runs), rng.uniform(0.1, 0.9, runs),
+                              RulesConfig())
+    assert len(two.edges) == 1
+    many = MissRunSurvival.fit(rng.geometric(0.5, 4000), rng.uniform(0.1, 0.9, 4000),
+                               RulesConfig())
+    assert len(many.edges) == MissRunSurvival.STRATA - 1
+
+
 def _sequence(interior_gap: int, seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Ten vehicles in lanes of their own over 100 frames, each missed ``interior_gap``
     frames running twice in the middle of its track (and a few single misses); the first
