@@ -33,12 +33,10 @@ import pandas as pd
 
 from uavdt_refine.rules.candidates import best_overlap, boxes_of
 from uavdt_refine.rules.config import RulesConfig
-from uavdt_refine.rules.features import outside_fraction
+from uavdt_refine.rules.support import moved_off
 
 CUE_NAMES = ("histogram", "scaled", "template", "surroundings")
 """The columns of a cue matrix (see :class:`uavdt_refine.rules.appearance.PairCues`)."""
-
-_DIRECTIONS = ((-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0))
 
 
 def sample_frames(gt: pd.DataFrame, count: int) -> np.ndarray:
@@ -96,13 +94,8 @@ def reference_pairs(gt: pd.DataFrame, named: pd.MultiIndex, distances: np.ndarra
     joined = joined.sort_values(["frame", "gt_id"], kind="stable", ignore_index=True)
     if len(joined) == 0:
         return pd.DataFrame({name: [] for name in columns})
-    boxes = boxes_of(joined)
-    moved = boxes.copy()
-    direction = np.array(_DIRECTIONS)[np.arange(len(boxes)) % len(_DIRECTIONS)]
-    moved[:, :2] += direction * config.stray_displacement * boxes[:, 2:]
+    moved, keep = moved_off(boxes_of(joined), config)
     frame = joined["frame"].to_numpy(np.int64)
-    keep = outside_fraction(moved, config.image_width, config.image_height) <= (
-        config.outside_fraction)
     annotated = gt if annotated is None or len(annotated) == 0 else annotated
     touching, _ = best_overlap(frame, moved, annotated["frame"].to_numpy(), boxes_of(annotated))
     keep &= touching <= 0.0

@@ -31,16 +31,23 @@ from uavdt_refine.rules.features import outside_fraction
 _DIRECTIONS = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
 
 
+def moved_off(boxes: np.ndarray, config: RulesConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``boxes`` (left, top, width, height rows) moved off their objects by
+    ``stray_displacement`` times their width (left, right) or height (up, down), the four
+    directions in turn; and which of them lie mostly inside the image."""
+    moved = np.array(boxes, dtype=np.float64)
+    direction = _DIRECTIONS[np.arange(len(moved)) % len(_DIRECTIONS)]
+    moved[:, :2] += direction * config.stray_displacement * moved[:, 2:]
+    inside = outside_fraction(moved, config.image_width, config.image_height) <= (
+        config.outside_fraction)
+    return moved, inside
+
+
 def displaced_boxes(gt: pd.DataFrame, config: RulesConfig) -> pd.DataFrame:
-    """Every ``stray_sample_step``-th GT box moved off its object by ``stray_displacement``
-    times its width (left, right) or height (up, down), the four directions in turn, kept
+    """Every ``stray_sample_step``-th GT box moved off its object (:func:`moved_off`), kept
     where it lies mostly inside the image. Columns: frame, left, top, width, height."""
     sample = gt.iloc[::config.stray_sample_step]
-    boxes = boxes_of(sample).copy()
-    direction = _DIRECTIONS[np.arange(len(boxes)) % len(_DIRECTIONS)]
-    boxes[:, :2] += direction * config.stray_displacement * boxes[:, 2:]
-    inside = outside_fraction(boxes, config.image_width, config.image_height) <= (
-        config.outside_fraction)
+    boxes, inside = moved_off(boxes_of(sample), config)
     return pd.DataFrame({"frame": sample["frame"].to_numpy(dtype=np.int64)[inside],
                          "left": boxes[inside, 0], "top": boxes[inside, 1],
                          "width": boxes[inside, 2], "height": boxes[inside, 3]})
