@@ -4,11 +4,13 @@
         [--seeds 0,1,2] [--splits train,test] [--injection-seeds 0] [--images-only]
     .venv/bin/python tools/bench_scan_quality.py --families default,fixed-sources,\
         skipped-parked,tiny-noisy,confident-small,synthetic [--split train|test] [--quick]
-        [--work DIR]
+        [--work DIR] [--injection-seed N]
 
 ``--families``: the robustness table. Each family of semi-real sets
 (``uavdt_refine.synth.families``: detectors and annotators that differ in kind) is built on
-one split (injection seed 0; ``--split test`` for the held-out sequences, never tuned on),
+one split (injection seed 0, or ``--injection-seed N`` for another draw of the same family,
+``family-NAME_SPLIT_iN`` under --work; ``--split test`` for the held-out sequences, never
+tuned on),
 scanned by the scan and flagged by the plain tracker flagger (``tools/plain_flagger.py``, the
 yardstick), both scored by ``evaluate`` below; ``synthetic`` adds the rendered synthetic set
 scanned with images (seed 0 on train, the held-out seed 3 on test; the plain flagger never
@@ -552,13 +554,16 @@ def prepare(work: Path, quick: bool, gt_dir: Path, seeds: tuple[int, ...] | None
     return datasets
 
 
-def family_root(work: Path, family: str, split: str, quick: bool, gt_dir: Path
-                ) -> tuple[Path, bool, float]:
-    """Build (or reuse) one family's dataset: (root, scan with images, seconds spent building)."""
+def family_root(work: Path, family: str, split: str, quick: bool, gt_dir: Path,
+                injection_seed: int = 0) -> tuple[Path, bool, float]:
+    """Build (or reuse) one family's dataset: (root, scan with images, seconds spent building).
+    ``injection_seed``: the seed of a semi-real family's errors and detections (0: the sets
+    the settings were tuned on; another, ``_i<N>`` in the folder's name, a fresh draw of the
+    same family); for the synthetic family on train, the synthetic seed."""
     suffix = "_quick" if quick else ""
     started = time.perf_counter()
     if family == "synthetic":
-        seed = 0 if split == "train" else 3
+        seed = (injection_seed if split == "train" else 3)
         root = work / f"synthetic_s{seed}{suffix}"
         if not root.exists():
             print(f"building {root.name}", file=sys.stderr)
@@ -568,10 +573,12 @@ def family_root(work: Path, family: str, split: str, quick: bool, gt_dir: Path
     names, frames = semireal_selection(gt_dir, split)
     if quick:
         names = names[:4] if split == "train" else names[:3]
-    root = work / f"family-{family}_{split}{suffix}"
+    seeded = f"_i{injection_seed}" if injection_seed else ""
+    root = work / f"family-{family}_{split}{seeded}{suffix}"
     if not root.exists():
         print(f"building {root.name} ({len(names)} sequences)", file=sys.stderr)
-        build_semireal(gt_dir, root, names, seed=0, frame_counts=frames, family=family)
+        build_semireal(gt_dir, root, names, seed=injection_seed, frame_counts=frames,
+                       family=family)
     return root, False, time.perf_counter() - started
 
 
@@ -608,7 +615,7 @@ def run_families(args: argparse.Namespace) -> int:
     subsets: dict[str, dict] = {}
     for family in args.families:
         root, images, build_seconds = family_root(args.work, family, args.split, args.quick,
-                                                  args.gt)
+                                                  args.gt, args.injection_seed)
         out, summary, scan_seconds = scan_once(args, defaults, family, root, images)
         if summary["failed"]:
             return 1
@@ -793,6 +800,10 @@ def main(argv: list[str] | None = None) -> int:
                         f" {', '.join(FAMILY_NAMES)}, synthetic)")
     parser.add_argument("--split", choices=("train", "test"), default="train",
                         help="with --families: the semi-real split (default train)")
+    parser.add_argument("--injection-seed", type=int, default=0,
+                        help="with --families: the seed of the semi-real families' errors and "
+                        "detections (default 0, the tuned draw; on train, the synthetic seed "
+                        "too)")
     parser.add_argument("--subsets", type=seed_list, default=(),
                         help="with --families: also scan fixed draws of this many sequences of "
                         "each semi-real family, each draw alone (comma-separated, e.g. 1,2,4)")

@@ -49,8 +49,11 @@ class RulesConfig:
     """A GT box held still at the image edge whose extent across that edge is below this share
     of its track's nearest box clear of the edges shows about half of its object or less: it
     counts as out of view like the boxes above (unsupported; an end of such boxes is flagged;
-    see :func:`mostly_out_of_view`). 0 disables. Raising it to 0.6 finds more over-long ends on
-    the synthetic sets but costs semi-real precision (real UAVDT keeps such boxes)."""
+    see :func:`mostly_out_of_view`). 0 disables. The UAVDT annotators' convention, measured in
+    the real GT (50 sequences): the tracks that end at the image edge with a box that still
+    moves end at an extent ratio of 0.77 (median), 0.55 being their tenth percentile (819
+    ends); of the 6,536 boxes held still at the edge, 32 (0.5%, in 5 sequences) are cut below
+    it. Raising it keeps more of the real annotators' last boxes at the edge as out of view."""
     border_margin: float = 1.0
     """A box of a stretch that continues a GT track past its end, or fills a hole inside it,
     reaching within this many pixels of the image edge (or beyond) has its score multiplied
