@@ -563,7 +563,7 @@ def family_root(work: Path, family: str, split: str, quick: bool, gt_dir: Path,
     suffix = "_quick" if quick else ""
     started = time.perf_counter()
     if family == "synthetic":
-        seed = (injection_seed if split == "train" else 3)
+        seed = injection_seed if split == "train" else 3
         root = work / f"synthetic_s{seed}{suffix}"
         if not root.exists():
             print(f"building {root.name}", file=sys.stderr)
@@ -810,6 +810,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--draws", type=int, default=3,
                         help="with --subsets: draws per subset size (default 3)")
     args = parser.parse_args(argv)
+    if args.injection_seed and not args.families:
+        parser.error("--injection-seed goes with --families (the other datasets take "
+                     "--injection-seeds)")
     if args.families:
         return run_families(args)
 
