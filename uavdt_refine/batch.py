@@ -198,6 +198,7 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
     :func:`~uavdt_refine.rank_features.detections_folder`, in ``jobs`` worker processes),
     written to ``out_path`` in the new queue order (score, then sequence, frame, flag id).
     Returns the :class:`~uavdt_refine.ranking.Ranking`."""
+    from uavdt_refine.rank_features import MeasuredFeatures
     from uavdt_refine.ranking import flag_features, labels_from_decisions, rank_flags
 
     data = _load(root, flags_path)
@@ -211,15 +212,18 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
     if out_path.is_relative_to(data.dataset.root):
         raise InputError(out_path, None, "--out must lie outside the source dataset "
                          f"{data.dataset.root}")
-    with data.open_journal(journal_path) as journal:
-        decisions = journal.effective_decisions()
     flags = scan_flags(data.flags, data.flags_path)
-    try:
-        labels = labels_from_decisions(flags, decisions)
-    except ValueError as error:
-        raise InputError(journal_path, None, str(error)) from None
-    ranking = rank_flags(flags, labels, config=config, features=flag_features(
-        flags, data.dataset, detections, jobs=jobs))
+    # The workers measure the dataset while this process reads the journal and the flags'
+    # evidence.
+    with MeasuredFeatures.start(data.dataset, flags, detections, jobs=jobs) as measuring:
+        with data.open_journal(journal_path) as journal:
+            decisions = journal.effective_decisions()
+        try:
+            labels = labels_from_decisions(flags, decisions)
+        except ValueError as error:
+            raise InputError(journal_path, None, str(error)) from None
+        features = flag_features(flags, measuring=measuring)
+    ranking = rank_flags(flags, labels, config=config, features=features)
     table = ranking.table.sort_values(["score", "sequence", "frame", "flag_id"],
                                       ascending=[False, True, True, True], kind="stable",
                                       ignore_index=True)

@@ -76,47 +76,85 @@ def dataset_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFra
     measured (no detections, no whole file, no GT box of the flag's own). ``detections``: see
     :func:`detections_folder`. ``jobs`` > 1 measures the sequences in that many forked worker
     processes (where the platform forks; the same values as one process)."""
-    if jobs < 1:
-        raise ValueError(f"jobs must be >= 1, got {jobs}")
-    if not isinstance(dataset, DatasetRoot):
-        dataset = open_dataset(dataset)
-    config = config or RulesConfig()
-    folder = detections_folder(dataset, detections)
-    out = np.full((len(flags), len(DATASET_FEATURES)), np.nan)
-    # Only the columns measured with, as plain arrays (cheap to slice, pickle and pair).
-    columns = pd.DataFrame({name: flags[name].to_numpy(dtype) for name, dtype in (
-        ("frame", np.int64), ("group", np.int64), ("gt_id", np.int64), ("left", np.float64),
-        ("top", np.float64), ("width", np.float64), ("height", np.float64))})
-    rows = pd.Series(np.arange(len(flags))).groupby(
-        flags["sequence"].astype(str).to_numpy()).indices
-    tasks = [(dataset, name, columns.iloc[chosen].reset_index(drop=True),
-              folder / f"{name}.txt" if folder is not None else None, config)
-             for name, chosen in sorted(rows.items())]
-    for (_, name, _, _, _), measured in zip(tasks, _measure_all(tasks, jobs), strict=True):
-        out[rows[name]] = measured
-    return out
+    with MeasuredFeatures.start(dataset, flags, detections, config, jobs) as measuring:
+        return measuring.result()
 
 
-def _measure_all(tasks: list[tuple], jobs: int) -> list[np.ndarray]:
-    """:func:`_measure_sequence` of each task, in task order (in ``jobs`` forked workers)."""
-    import multiprocessing
-    from concurrent import futures
+class MeasuredFeatures:
+    """:func:`dataset_features` started in the background: :meth:`start` forks the workers and
+    hands them the sequences, the caller does other work meanwhile, :meth:`result` waits for
+    the features. With one job (or no fork) the sequences are measured in :meth:`result`.
+    Use it as a context manager: leaving the block early stops the workers."""
 
-    if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        return [_measure_sequence(task) for task in tasks]
-    _load_kernels()  # once, before the fork: the workers inherit them
-    # The longest ground truth first: no worker is left alone with a long sequence at the end.
-    largest_first = sorted(range(len(tasks)), key=lambda index: -_gt_bytes(tasks[index]))
-    results: list = [None] * len(tasks)
-    with futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
-                                     mp_context=multiprocessing.get_context("fork")) as pool:
-        for index, result in zip(largest_first, pool.map(
-                _measured_or_error, [tasks[index] for index in largest_first]), strict=True):
-            results[index] = result
-    for result in results:  # the first bad file in sequence order, as in one process
-        if isinstance(result, _Failure):
-            raise InputError(result.path, result.line, result.message, result.value)
-    return results
+    def __init__(self, tasks: list[tuple], rows: dict[str, np.ndarray], count: int,
+                 pool=None, pending: dict | None = None):
+        self._tasks, self._rows, self._count = tasks, rows, count
+        self._pool, self._pending = pool, pending or {}
+
+    @classmethod
+    def start(cls, dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame,
+              detections: str | os.PathLike | None = None, config: RulesConfig | None = None,
+              jobs: int = 1) -> MeasuredFeatures:
+        """Start measuring (arguments as :func:`dataset_features`)."""
+        import multiprocessing
+        from concurrent import futures
+
+        if jobs < 1:
+            raise ValueError(f"jobs must be >= 1, got {jobs}")
+        if not isinstance(dataset, DatasetRoot):
+            dataset = open_dataset(dataset)
+        config = config or RulesConfig()
+        folder = detections_folder(dataset, detections)
+        # Only the columns measured with, as plain arrays (cheap to slice, pickle and pair).
+        columns = pd.DataFrame({name: flags[name].to_numpy(dtype) for name, dtype in (
+            ("frame", np.int64), ("group", np.int64), ("gt_id", np.int64),
+            ("left", np.float64), ("top", np.float64), ("width", np.float64),
+            ("height", np.float64))})
+        rows = pd.Series(np.arange(len(flags))).groupby(
+            flags["sequence"].astype(str).to_numpy()).indices
+        tasks = [(dataset, name, columns.iloc[chosen].reset_index(drop=True),
+                  folder / f"{name}.txt" if folder is not None else None, config)
+                 for name, chosen in sorted(rows.items())]
+        if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+            return cls(tasks, rows, len(flags))
+        _load_kernels()  # once, before the fork: the workers inherit them
+        pool = futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
+                                           mp_context=multiprocessing.get_context("fork"))
+        # The longest ground truth first: no worker is left alone with a long sequence at the
+        # end.
+        largest_first = sorted(range(len(tasks)), key=lambda index: -_gt_bytes(tasks[index]))
+        pending = {index: pool.submit(_measured_or_error, tasks[index])
+                   for index in largest_first}
+        return cls(tasks, rows, len(flags), pool, pending)
+
+    def result(self) -> np.ndarray:
+        """The features (see :func:`dataset_features`); raises the first bad file's
+        InputError, in sequence order, as one process would."""
+        out = np.full((self._count, len(DATASET_FEATURES)), np.nan)
+        for index, task in enumerate(self._tasks):
+            if not self._pending:
+                measured = _measure_sequence(task)
+            else:
+                measured = self._pending[index].result()
+                if isinstance(measured, _Failure):
+                    self.close()
+                    raise InputError(measured.path, measured.line, measured.message,
+                                     measured.value)
+            out[self._rows[task[1]]] = measured
+        self.close()
+        return out
+
+    def close(self) -> None:
+        """Stop the workers (sequences not started are dropped)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> MeasuredFeatures:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
 
 
 @dataclass(frozen=True)

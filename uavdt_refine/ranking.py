@@ -39,6 +39,7 @@ orders held-out decisions better than the scan (see :class:`RankConfig`).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -53,7 +54,7 @@ from threadpoolctl import threadpool_limits
 from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
 from uavdt_refine.journal import FLAG_ACTIONS
 from uavdt_refine.layout import DatasetRoot
-from uavdt_refine.rank_features import dataset_features
+from uavdt_refine.rank_features import MeasuredFeatures
 from uavdt_refine.rules.candidates import run_starts
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
@@ -250,7 +251,8 @@ class _Groups:
     group: np.ndarray         # per unit: its group's number (0 ..)
 
 
-def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
+def _gather(part: pd.DataFrame, measured: np.ndarray, evidence: np.ndarray) -> _Groups:
+    """``evidence``: :func:`_evidence_matrix` of the part's evidence."""
     group_of_flag = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)[1]
     order = np.lexsort((part["flag_id"].to_numpy(), part["frame"].to_numpy(), group_of_flag))
     position = np.arange(len(order))
@@ -275,7 +277,6 @@ def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
             out[:, column] = np.where(seen > 0, total / np.maximum(seen, 1), np.nan)
         return out
 
-    evidence = _evidence_matrix(part["evidence"])
     geometry, place = _geometry(part)
     frame = part["frame"].to_numpy(np.float64)
     first = np.full(len(group_values), np.inf)
@@ -317,28 +318,35 @@ class FlagFeatures:
 
 
 def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike | None = None,
-                  detections: str | os.PathLike | None = None, jobs: int = 1) -> FlagFeatures:
+                  detections: str | os.PathLike | None = None, jobs: int = 1,
+                  measuring: MeasuredFeatures | None = None) -> FlagFeatures:
     """The label-free part of the ranking for ``flags`` (a flags table). ``dataset``: the
     flags' dataset (root or :class:`~uavdt_refine.layout.DatasetRoot`), in which the
     ranking measures its own features of every flag
     (:func:`uavdt_refine.rank_features.dataset_features`; ``detections``: which detections,
     see :func:`~uavdt_refine.rank_features.detections_folder`; ``jobs``: worker processes
-    measuring the sequences); None: the flags' own columns only."""
+    measuring the sequences); None: the flags' own columns only. ``measuring``: that
+    measurement already started on these flags (the dataset's arguments are then unused)."""
     flags = normalise_flags(flags)
-    digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
-                            .tobytes())
-    if dataset is None:
-        measured = np.zeros((len(flags), 0))
-    else:
-        measured = dataset_features(dataset, flags, detections, jobs=jobs)
-        digest.update(np.ascontiguousarray(measured).tobytes())
-    kinds = flags["kind"].astype(str).to_numpy()
-    families, positions = {}, {}
-    for name, family in KIND_FAMILIES.items():
-        chosen = np.flatnonzero(np.isin(kinds, family))
-        if len(chosen):
-            families[name] = _gather(flags.iloc[chosen], measured[chosen])
-            positions[name] = chosen
+    if measuring is None and dataset is not None:
+        measuring = MeasuredFeatures.start(dataset, flags, detections, jobs=jobs)
+    # The flags' own part first: the workers measure the dataset's meanwhile.
+    with measuring or contextlib.nullcontext():
+        digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
+                                .tobytes())
+        kinds = flags["kind"].astype(str).to_numpy()
+        chosen = {name: np.flatnonzero(np.isin(kinds, family))
+                  for name, family in KIND_FAMILIES.items()}
+        evidence = {name: _evidence_matrix(flags["evidence"].iloc[rows])
+                    for name, rows in chosen.items() if len(rows)}
+        if measuring is None:
+            measured = np.zeros((len(flags), 0))
+        else:
+            measured = measuring.result()
+            digest.update(np.ascontiguousarray(measured).tobytes())
+    families = {name: _gather(flags.iloc[chosen[name]], measured[chosen[name]], matrix)
+                for name, matrix in evidence.items()}
+    positions = {name: chosen[name] for name in evidence}
     return FlagFeatures(flags=flags, digest=digest.hexdigest(), families=families,
                         positions=positions)
 
