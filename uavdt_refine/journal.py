@@ -433,16 +433,19 @@ class Journal:
 
     @classmethod
     def open_for(cls, path: str | os.PathLike, *, flags_path: str | os.PathLike,
-                 dataset_root: str | os.PathLike) -> Journal:
+                 dataset_root: str | os.PathLike, flags: pd.DataFrame | None = None
+                 ) -> Journal:
         """:meth:`open`, computing the flags' identity, the checksums of the flags file and of
-        the dataset's GT folder."""
+        the dataset's GT folder. ``flags``: the table already read from ``flags_path`` (any
+        row order), so the identity is taken from it instead of reading the file again."""
         from uavdt_refine.checksums import file_sha256, gt_digest
         from uavdt_refine.layout import open_dataset
 
         dataset = open_dataset(dataset_root)
         return cls.open(path, flags_path=flags_path, flags_sha256=file_sha256(flags_path),
                         gt_sha256=gt_digest(dataset.gt_dir), dataset_root=dataset.root,
-                        flags_identity=flags_file_identity(flags_path))
+                        flags_identity=flags_file_identity(flags_path) if flags is None
+                        else flags_identity(flags))
 
     def _initialise(self, *, flags_path: Path, flags_sha256: str, gt_sha256: str,
                     dataset_root: Path, existed: bool, flags_identity: str | None) -> None:

@@ -132,9 +132,6 @@ class ReviewData:
                                              categories=list(self.sequences)).codes
         self.kinds = self.flags["kind"].to_numpy(dtype=object)
         self.groups = self.flags["group"].to_numpy()
-        positions = self.flags.assign(position=np.arange(len(self.flags)))
-        self._flags_by_sequence = {str(name): FrameIndex(part)
-                                   for name, part in positions.groupby("sequence", sort=False)}
         self._proposals = {}
         if proposals is not None:
             self._proposals = {str(name): FrameIndex(part)
@@ -142,6 +139,7 @@ class ReviewData:
         self._gt: dict[tuple[str, str], FrameIndex] = {}
         self._frame_counts: dict[str, int] = {}
         self._lock = threading.Lock()
+        self._by_sequence: dict[str, FrameIndex] | None = None
 
     @classmethod
     def load(cls, root: str | os.PathLike, flags_path: str | os.PathLike, *,
@@ -156,11 +154,22 @@ class ReviewData:
                  else None)
         return cls(dataset, flags, flags_path, table)
 
+    @property
+    def _flags_by_sequence(self) -> dict[str, FrameIndex]:
+        """Each sequence's flags by frame (their queue positions), built on first use: tools
+        that draw nothing (``rank``) never need it."""
+        with self._lock:
+            if self._by_sequence is None:
+                positions = self.flags.assign(position=np.arange(len(self.flags)))
+                self._by_sequence = {str(name): FrameIndex(part) for name, part in
+                                     positions.groupby("sequence", sort=False)}
+            return self._by_sequence
+
     def open_journal(self, journal_path: str | os.PathLike) -> Journal:
         """Open (or create) the review journal for these flags and this dataset's GT: refused
         inside the dataset, or when it was made for other flags or another GT."""
         return Journal.open_for(journal_path, flags_path=self.flags_path,
-                                dataset_root=self.dataset.root)
+                                dataset_root=self.dataset.root, flags=self.flags)
 
     def __len__(self) -> int:
         return len(self.flags)
