@@ -44,6 +44,7 @@ import hashlib
 import json
 import os
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -251,8 +252,11 @@ class _Groups:
     group: np.ndarray         # per unit: its group's number (0 ..)
 
 
-def _gather(part: pd.DataFrame, measured: np.ndarray, evidence: np.ndarray) -> _Groups:
-    """``evidence``: :func:`_evidence_matrix` of the part's evidence."""
+def _gather(part: pd.DataFrame, evidence: np.ndarray) -> Callable[[np.ndarray], _Groups]:
+    """The family's units from its flags and their evidence (:func:`_evidence_matrix`): all
+    but the dataset's measured features, which the returned function takes (per flag, as
+    :func:`~uavdt_refine.rank_features.dataset_features` gives them) to finish the
+    :class:`_Groups`; so the flags' part is done while the dataset is being measured."""
     group_of_flag = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)[1]
     order = np.lexsort((part["flag_id"].to_numpy(), part["frame"].to_numpy(), group_of_flag))
     position = np.arange(len(order))
@@ -283,26 +287,32 @@ def _gather(part: pd.DataFrame, measured: np.ndarray, evidence: np.ndarray) -> _
     last = np.full(len(group_values), -np.inf)
     np.minimum.at(first, rows, frame)
     np.maximum.at(last, rows, frame)
-    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count), np.log(group_count),
-                             mean(measured)])
-    finite = np.isfinite(dense)
-    seen = finite.sum(axis=0)
-    column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
-    dense = np.where(finite, dense, column_mean)
-    spread = dense.std(axis=0)
-    dense = np.where(spread > 1e-9, (dense - column_mean) / np.where(spread > 1e-9, spread, 1),
-                     0.0)
+    own = np.column_stack([mean(evidence), mean(geometry), np.log(count), np.log(group_count)])
     first_row = np.unique(rows, return_index=True)[1]
     kind = part["kind"].astype(str).to_numpy()[first_row]
     sequence = part["sequence"].astype(str).to_numpy()[first_row]
     category = part["category"].to_numpy(np.int64)[first_row]
     prior = part["score"].to_numpy(np.float64)
-    return _Groups(flag_ids=part["flag_id"].to_numpy(np.int64), prior=prior, rows=rows,
-                   dense=dense, indicators=np.column_stack([
-                       _indicators(kind), _indicators(category), _indicators(sequence)]),
-                   prior_logit=mean(_logit(prior))[:, 0],
-                   place=np.column_stack([mean(place), first, last]), sequence=sequence,
-                   kind=kind, group=group_values)
+    flag_ids = part["flag_id"].to_numpy(np.int64)
+    indicators = np.column_stack([_indicators(kind), _indicators(category),
+                                  _indicators(sequence)])
+    prior_logit = mean(_logit(prior))[:, 0]
+    unit_place = np.column_stack([mean(place), first, last])
+
+    def with_measured(measured: np.ndarray) -> _Groups:
+        dense = np.column_stack([own, mean(measured)])
+        finite = np.isfinite(dense)
+        seen = finite.sum(axis=0)
+        column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
+        dense = np.where(finite, dense, column_mean)
+        spread = dense.std(axis=0)
+        dense = np.where(spread > 1e-9, (dense - column_mean) / np.where(spread > 1e-9, spread,
+                                                                         1), 0.0)
+        return _Groups(flag_ids=flag_ids, prior=prior, rows=rows, dense=dense,
+                       indicators=indicators, prior_logit=prior_logit, place=unit_place,
+                       sequence=sequence, kind=kind, group=group_values)
+
+    return with_measured
 
 
 @dataclass(frozen=True)
@@ -337,16 +347,15 @@ def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike 
         kinds = flags["kind"].astype(str).to_numpy()
         chosen = {name: np.flatnonzero(np.isin(kinds, family))
                   for name, family in KIND_FAMILIES.items()}
-        evidence = {name: _evidence_matrix(flags["evidence"].iloc[rows])
-                    for name, rows in chosen.items() if len(rows)}
+        gathered = {name: _gather(flags.iloc[rows], _evidence_matrix(flags["evidence"].iloc[
+                    rows])) for name, rows in chosen.items() if len(rows)}
         if measuring is None:
             measured = np.zeros((len(flags), 0))
         else:
             measured = measuring.result()
             digest.update(np.ascontiguousarray(measured).tobytes())
-    families = {name: _gather(flags.iloc[chosen[name]], measured[chosen[name]], matrix)
-                for name, matrix in evidence.items()}
-    positions = {name: chosen[name] for name in evidence}
+    families = {name: finish(measured[chosen[name]]) for name, finish in gathered.items()}
+    positions = {name: chosen[name] for name in gathered}
     return FlagFeatures(flags=flags, digest=digest.hexdigest(), families=families,
                         positions=positions)
 
