@@ -40,7 +40,6 @@ from uavdt_refine.rules.candidates import BoxPairs, best_overlap, boxes_of, owne
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
 from uavdt_refine.rules.features import (
     detector_profile,
-    frame_id_keys,
     group_medians,
     visibility_class,
     whole_track_features,
@@ -201,7 +200,8 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     ignore_path = dataset.gt_path(sequence, "ignore")
     ignore = read_gt(ignore_path, "ignore") if ignore_path.is_file() else None
     have_detections = detections is not None
-    detections = detections if have_detections else empty_detections()
+    no_boxes = empty_detections()
+    detections = detections if have_detections else no_boxes
 
     # The flags as stretches: rows sorted by group, then frame (the order the rules use).
     order = np.lexsort((flags["frame"].to_numpy(), flags["group"].to_numpy()))
@@ -233,7 +233,7 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     # One pairing of the GT with the detections, for the detector's profile and the probes.
     detection_pairs = BoxPairs.of(gt_sorted, detections)
     if have_detections and len(gt_sorted):
-        probes = stray_probes(gt_sorted, detections, empty_detections(), config,
+        probes = stray_probes(gt_sorted, detections, no_boxes, config,
                               annotated=whole, detection_pairs=detection_pairs)
         rate, _ = probes.rates(config.stray_support_prior, config.prior_weight,
                                config.prior_weight)
@@ -250,7 +250,12 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
         np.maximum.at(other, pairs.a[~own], pairs.iou[~own])
         per_box[:, column["other_gt_iou"]] = other
     if whole is not None:
-        whole_only = ~np.isin(frame_id_keys(whole), frame_id_keys(gt))
+        # gt_sorted's (id, frame) keys ascend: membership by one binary search per box
+        gt_keys, whole_keys = _id_frame_keys(gt_sorted), _id_frame_keys(whole)
+        at = np.searchsorted(gt_keys, whole_keys)
+        in_gt = at < len(gt_keys)
+        in_gt[in_gt] = gt_keys[at[in_gt]] == whole_keys[in_gt]
+        whole_only = ~in_gt
         per_box[:, column["whole_only_iou"]] = best_overlap(
             frame, boxes, whole["frame"].to_numpy(np.int64)[whole_only],
             boxes_of(whole)[whole_only])[0]
@@ -296,3 +301,9 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     result[order] = features
     return result
 
+
+
+def _id_frame_keys(table: pd.DataFrame) -> np.ndarray:
+    """One int64 per row for its (id, frame) pair, ordered as the pairs are (ids and frames
+    are 32-bit, frames positive)."""
+    return (table["id"].to_numpy(np.int64) << 32) + table["frame"].to_numpy(np.int64)
