@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 from uavdt_refine.cli import app
 from uavdt_refine.flags import normalise_flags, read_flags
 from uavdt_refine.formats import InputError, write_detections
-from uavdt_refine.journal import Journal
-from uavdt_refine.rank_features import DATASET_FEATURES, dataset_features
+from uavdt_refine.journal import Journal, JournalMismatchError
+from uavdt_refine.rank_features import DATASET_FEATURES, MeasuredFeatures, dataset_features
 from uavdt_refine.ranking import UNIT_FLAGS, flag_features, rank_flags
 from uavdt_refine.review.sample import write_review_sample
 from uavdt_refine.rules.features import group_medians, visibility_class
@@ -153,6 +153,37 @@ def test_workers_measure_the_same_features_and_carry_a_bad_file_back(sample, tmp
         assert "not a number" in str(error.value) and "'x'" in str(error.value)
     with pytest.raises(ValueError, match="jobs"):
         dataset_features(sample.root, flags, jobs=0)
+
+
+def test_features_measured_in_the_background_are_those_measured_at_once(sample):
+    flags = read_flags(sample.flags_path)
+    at_once = flag_features(flags, sample.root)
+    for jobs in (1, 2):
+        with MeasuredFeatures.start(sample.root, flags, jobs=jobs) as measuring:
+            background = flag_features(flags, measuring=measuring)
+        assert background.digest == at_once.digest
+        for name, groups in at_once.families.items():
+            assert background.families[name].dense.tobytes() == groups.dense.tobytes()
+    # leaving the block before the result stops the workers; a new measurement still runs
+    with pytest.raises(KeyError), MeasuredFeatures.start(sample.root, flags, jobs=2):
+        raise KeyError("the caller failed meanwhile")
+    assert dataset_features(sample.root, flags, jobs=2).tobytes() == dataset_features(
+        sample.root, flags).tobytes()
+
+
+def test_a_journal_bound_with_the_flags_read_once_is_bound_to_the_file(sample, tmp_path):
+    flags = read_flags(sample.flags_path)
+    path = tmp_path / "review.db"
+    shuffled = flags.sample(frac=1.0, random_state=3)  # the app holds them in queue order
+    with Journal.open_for(path, flags_path=sample.flags_path, dataset_root=sample.root,
+                          flags=shuffled):
+        pass
+    with Journal.open_for(path, flags_path=sample.flags_path, dataset_root=sample.root):
+        pass  # the file's own identity: the same
+    moved = flags.assign(left=flags["left"] + (flags["flag_id"] == flags["flag_id"].min()))
+    with pytest.raises(JournalMismatchError):
+        Journal.open_for(path, flags_path=sample.flags_path, dataset_root=sample.root,
+                         flags=moved)
 
 
 def test_group_medians_are_pandas_groupby_medians():
