@@ -40,7 +40,6 @@ from uavdt_refine.rules.candidates import BoxPairs, best_overlap, boxes_of, owne
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
 from uavdt_refine.rules.features import (
     detector_profile,
-    frame_id_keys,
     group_medians,
     visibility_class,
     whole_track_features,
@@ -76,47 +75,85 @@ def dataset_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFra
     measured (no detections, no whole file, no GT box of the flag's own). ``detections``: see
     :func:`detections_folder`. ``jobs`` > 1 measures the sequences in that many forked worker
     processes (where the platform forks; the same values as one process)."""
-    if jobs < 1:
-        raise ValueError(f"jobs must be >= 1, got {jobs}")
-    if not isinstance(dataset, DatasetRoot):
-        dataset = open_dataset(dataset)
-    config = config or RulesConfig()
-    folder = detections_folder(dataset, detections)
-    out = np.full((len(flags), len(DATASET_FEATURES)), np.nan)
-    # Only the columns measured with, as plain arrays (cheap to slice, pickle and pair).
-    columns = pd.DataFrame({name: flags[name].to_numpy(dtype) for name, dtype in (
-        ("frame", np.int64), ("group", np.int64), ("gt_id", np.int64), ("left", np.float64),
-        ("top", np.float64), ("width", np.float64), ("height", np.float64))})
-    rows = pd.Series(np.arange(len(flags))).groupby(
-        flags["sequence"].astype(str).to_numpy()).indices
-    tasks = [(dataset, name, columns.iloc[chosen].reset_index(drop=True),
-              folder / f"{name}.txt" if folder is not None else None, config)
-             for name, chosen in sorted(rows.items())]
-    for (_, name, _, _, _), measured in zip(tasks, _measure_all(tasks, jobs), strict=True):
-        out[rows[name]] = measured
-    return out
+    with MeasuredFeatures.start(dataset, flags, detections, config, jobs) as measuring:
+        return measuring.result()
 
 
-def _measure_all(tasks: list[tuple], jobs: int) -> list[np.ndarray]:
-    """:func:`_measure_sequence` of each task, in task order (in ``jobs`` forked workers)."""
-    import multiprocessing
-    from concurrent import futures
+class MeasuredFeatures:
+    """:func:`dataset_features` started in the background: :meth:`start` forks the workers and
+    hands them the sequences, the caller does other work meanwhile, :meth:`result` waits for
+    the features. With one job (or no fork) the sequences are measured in :meth:`result`.
+    Use it as a context manager: leaving the block early stops the workers."""
 
-    if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        return [_measure_sequence(task) for task in tasks]
-    _load_kernels()  # once, before the fork: the workers inherit them
-    # The longest ground truth first: no worker is left alone with a long sequence at the end.
-    largest_first = sorted(range(len(tasks)), key=lambda index: -_gt_bytes(tasks[index]))
-    results: list = [None] * len(tasks)
-    with futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
-                                     mp_context=multiprocessing.get_context("fork")) as pool:
-        for index, result in zip(largest_first, pool.map(
-                _measured_or_error, [tasks[index] for index in largest_first]), strict=True):
-            results[index] = result
-    for result in results:  # the first bad file in sequence order, as in one process
-        if isinstance(result, _Failure):
-            raise InputError(result.path, result.line, result.message, result.value)
-    return results
+    def __init__(self, tasks: list[tuple], rows: dict[str, np.ndarray], count: int,
+                 pool=None, pending: dict | None = None):
+        self._tasks, self._rows, self._count = tasks, rows, count
+        self._pool, self._pending = pool, pending or {}
+
+    @classmethod
+    def start(cls, dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame,
+              detections: str | os.PathLike | None = None, config: RulesConfig | None = None,
+              jobs: int = 1) -> MeasuredFeatures:
+        """Start measuring (arguments as :func:`dataset_features`)."""
+        import multiprocessing
+        from concurrent import futures
+
+        if jobs < 1:
+            raise ValueError(f"jobs must be >= 1, got {jobs}")
+        if not isinstance(dataset, DatasetRoot):
+            dataset = open_dataset(dataset)
+        config = config or RulesConfig()
+        folder = detections_folder(dataset, detections)
+        # Only the columns measured with, as plain arrays (cheap to slice, pickle and pair).
+        columns = pd.DataFrame({name: flags[name].to_numpy(dtype) for name, dtype in (
+            ("frame", np.int64), ("group", np.int64), ("gt_id", np.int64),
+            ("left", np.float64), ("top", np.float64), ("width", np.float64),
+            ("height", np.float64))})
+        rows = pd.Series(np.arange(len(flags))).groupby(
+            flags["sequence"].astype(str).to_numpy()).indices
+        tasks = [(dataset, name, columns.iloc[chosen].reset_index(drop=True),
+                  folder / f"{name}.txt" if folder is not None else None, config)
+                 for name, chosen in sorted(rows.items())]
+        if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+            return cls(tasks, rows, len(flags))
+        _load_kernels()  # once, before the fork: the workers inherit them
+        pool = futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
+                                           mp_context=multiprocessing.get_context("fork"))
+        # The longest ground truth first: no worker is left alone with a long sequence at the
+        # end.
+        largest_first = sorted(range(len(tasks)), key=lambda index: -_gt_bytes(tasks[index]))
+        pending = {index: pool.submit(_measured_or_error, tasks[index])
+                   for index in largest_first}
+        return cls(tasks, rows, len(flags), pool, pending)
+
+    def result(self) -> np.ndarray:
+        """The features (see :func:`dataset_features`); raises the first bad file's
+        InputError, in sequence order, as one process would."""
+        out = np.full((self._count, len(DATASET_FEATURES)), np.nan)
+        for index, task in enumerate(self._tasks):
+            if not self._pending:
+                measured = _measure_sequence(task)
+            else:
+                measured = self._pending[index].result()
+                if isinstance(measured, _Failure):
+                    self.close()
+                    raise InputError(measured.path, measured.line, measured.message,
+                                     measured.value)
+            out[self._rows[task[1]]] = measured
+        self.close()
+        return out
+
+    def close(self) -> None:
+        """Stop the workers (sequences not started are dropped)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> MeasuredFeatures:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
 
 
 @dataclass(frozen=True)
@@ -163,7 +200,8 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     ignore_path = dataset.gt_path(sequence, "ignore")
     ignore = read_gt(ignore_path, "ignore") if ignore_path.is_file() else None
     have_detections = detections is not None
-    detections = detections if have_detections else empty_detections()
+    no_boxes = empty_detections()
+    detections = detections if have_detections else no_boxes
 
     # The flags as stretches: rows sorted by group, then frame (the order the rules use).
     order = np.lexsort((flags["frame"].to_numpy(), flags["group"].to_numpy()))
@@ -195,7 +233,7 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     # One pairing of the GT with the detections, for the detector's profile and the probes.
     detection_pairs = BoxPairs.of(gt_sorted, detections)
     if have_detections and len(gt_sorted):
-        probes = stray_probes(gt_sorted, detections, empty_detections(), config,
+        probes = stray_probes(gt_sorted, detections, no_boxes, config,
                               annotated=whole, detection_pairs=detection_pairs)
         rate, _ = probes.rates(config.stray_support_prior, config.prior_weight,
                                config.prior_weight)
@@ -212,7 +250,12 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
         np.maximum.at(other, pairs.a[~own], pairs.iou[~own])
         per_box[:, column["other_gt_iou"]] = other
     if whole is not None:
-        whole_only = ~np.isin(frame_id_keys(whole), frame_id_keys(gt))
+        # gt_sorted's (id, frame) keys ascend: membership by one binary search per box
+        gt_keys, whole_keys = _id_frame_keys(gt_sorted), _id_frame_keys(whole)
+        at = np.searchsorted(gt_keys, whole_keys)
+        in_gt = at < len(gt_keys)
+        in_gt[in_gt] = gt_keys[at[in_gt]] == whole_keys[in_gt]
+        whole_only = ~in_gt
         per_box[:, column["whole_only_iou"]] = best_overlap(
             frame, boxes, whole["frame"].to_numpy(np.int64)[whole_only],
             boxes_of(whole)[whole_only])[0]
@@ -258,3 +301,9 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     result[order] = features
     return result
 
+
+
+def _id_frame_keys(table: pd.DataFrame) -> np.ndarray:
+    """One int64 per row for its (id, frame) pair, ordered as the pairs are (ids and frames
+    are 32-bit, frames positive)."""
+    return (table["id"].to_numpy(np.int64) << 32) + table["frame"].to_numpy(np.int64)

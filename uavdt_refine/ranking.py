@@ -39,10 +39,12 @@ orders held-out decisions better than the scan (see :class:`RankConfig`).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -53,7 +55,7 @@ from threadpoolctl import threadpool_limits
 from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
 from uavdt_refine.journal import FLAG_ACTIONS
 from uavdt_refine.layout import DatasetRoot
-from uavdt_refine.rank_features import dataset_features
+from uavdt_refine.rank_features import MeasuredFeatures
 from uavdt_refine.rules.candidates import run_starts
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
@@ -250,7 +252,11 @@ class _Groups:
     group: np.ndarray         # per unit: its group's number (0 ..)
 
 
-def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
+def _gather(part: pd.DataFrame, evidence: np.ndarray) -> Callable[[np.ndarray], _Groups]:
+    """The family's units from its flags and their evidence (:func:`_evidence_matrix`): all
+    but the dataset's measured features, which the returned function takes (per flag, as
+    :func:`~uavdt_refine.rank_features.dataset_features` gives them) to finish the
+    :class:`_Groups`; so the flags' part is done while the dataset is being measured."""
     group_of_flag = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)[1]
     order = np.lexsort((part["flag_id"].to_numpy(), part["frame"].to_numpy(), group_of_flag))
     position = np.arange(len(order))
@@ -275,33 +281,38 @@ def _gather(part: pd.DataFrame, measured: np.ndarray) -> _Groups:
             out[:, column] = np.where(seen > 0, total / np.maximum(seen, 1), np.nan)
         return out
 
-    evidence = _evidence_matrix(part["evidence"])
     geometry, place = _geometry(part)
     frame = part["frame"].to_numpy(np.float64)
     first = np.full(len(group_values), np.inf)
     last = np.full(len(group_values), -np.inf)
     np.minimum.at(first, rows, frame)
     np.maximum.at(last, rows, frame)
-    dense = np.column_stack([mean(evidence), mean(geometry), np.log(count), np.log(group_count),
-                             mean(measured)])
-    finite = np.isfinite(dense)
-    seen = finite.sum(axis=0)
-    column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
-    dense = np.where(finite, dense, column_mean)
-    spread = dense.std(axis=0)
-    dense = np.where(spread > 1e-9, (dense - column_mean) / np.where(spread > 1e-9, spread, 1),
-                     0.0)
+    own = np.column_stack([mean(evidence), mean(geometry), np.log(count), np.log(group_count)])
     first_row = np.unique(rows, return_index=True)[1]
     kind = part["kind"].astype(str).to_numpy()[first_row]
     sequence = part["sequence"].astype(str).to_numpy()[first_row]
     category = part["category"].to_numpy(np.int64)[first_row]
     prior = part["score"].to_numpy(np.float64)
-    return _Groups(flag_ids=part["flag_id"].to_numpy(np.int64), prior=prior, rows=rows,
-                   dense=dense, indicators=np.column_stack([
-                       _indicators(kind), _indicators(category), _indicators(sequence)]),
-                   prior_logit=mean(_logit(prior))[:, 0],
-                   place=np.column_stack([mean(place), first, last]), sequence=sequence,
-                   kind=kind, group=group_values)
+    flag_ids = part["flag_id"].to_numpy(np.int64)
+    indicators = np.column_stack([_indicators(kind), _indicators(category),
+                                  _indicators(sequence)])
+    prior_logit = mean(_logit(prior))[:, 0]
+    unit_place = np.column_stack([mean(place), first, last])
+
+    def with_measured(measured: np.ndarray) -> _Groups:
+        dense = np.column_stack([own, mean(measured)])
+        finite = np.isfinite(dense)
+        seen = finite.sum(axis=0)
+        column_mean = np.where(finite, dense, 0.0).sum(axis=0) / np.maximum(seen, 1)
+        dense = np.where(finite, dense, column_mean)
+        spread = dense.std(axis=0)
+        dense = np.where(spread > 1e-9, (dense - column_mean) / np.where(spread > 1e-9, spread,
+                                                                         1), 0.0)
+        return _Groups(flag_ids=flag_ids, prior=prior, rows=rows, dense=dense,
+                       indicators=indicators, prior_logit=prior_logit, place=unit_place,
+                       sequence=sequence, kind=kind, group=group_values)
+
+    return with_measured
 
 
 @dataclass(frozen=True)
@@ -317,28 +328,34 @@ class FlagFeatures:
 
 
 def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike | None = None,
-                  detections: str | os.PathLike | None = None, jobs: int = 1) -> FlagFeatures:
+                  detections: str | os.PathLike | None = None, jobs: int = 1,
+                  measuring: MeasuredFeatures | None = None) -> FlagFeatures:
     """The label-free part of the ranking for ``flags`` (a flags table). ``dataset``: the
     flags' dataset (root or :class:`~uavdt_refine.layout.DatasetRoot`), in which the
     ranking measures its own features of every flag
     (:func:`uavdt_refine.rank_features.dataset_features`; ``detections``: which detections,
     see :func:`~uavdt_refine.rank_features.detections_folder`; ``jobs``: worker processes
-    measuring the sequences); None: the flags' own columns only."""
+    measuring the sequences); None: the flags' own columns only. ``measuring``: that
+    measurement already started on these flags (the dataset's arguments are then unused)."""
     flags = normalise_flags(flags)
-    digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
-                            .tobytes())
-    if dataset is None:
-        measured = np.zeros((len(flags), 0))
-    else:
-        measured = dataset_features(dataset, flags, detections, jobs=jobs)
-        digest.update(np.ascontiguousarray(measured).tobytes())
-    kinds = flags["kind"].astype(str).to_numpy()
-    families, positions = {}, {}
-    for name, family in KIND_FAMILIES.items():
-        chosen = np.flatnonzero(np.isin(kinds, family))
-        if len(chosen):
-            families[name] = _gather(flags.iloc[chosen], measured[chosen])
-            positions[name] = chosen
+    if measuring is None and dataset is not None:
+        measuring = MeasuredFeatures.start(dataset, flags, detections, jobs=jobs)
+    # The flags' own part first: the workers measure the dataset's meanwhile.
+    with measuring or contextlib.nullcontext():
+        digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
+                                .tobytes())
+        kinds = flags["kind"].astype(str).to_numpy()
+        chosen = {name: np.flatnonzero(np.isin(kinds, family))
+                  for name, family in KIND_FAMILIES.items()}
+        gathered = {name: _gather(flags.iloc[rows], _evidence_matrix(flags["evidence"].iloc[
+                    rows])) for name, rows in chosen.items() if len(rows)}
+        if measuring is None:
+            measured = np.zeros((len(flags), 0))
+        else:
+            measured = measuring.result()
+            digest.update(np.ascontiguousarray(measured).tobytes())
+    families = {name: finish(measured[chosen[name]]) for name, finish in gathered.items()}
+    positions = {name: chosen[name] for name in gathered}
     return FlagFeatures(flags=flags, digest=digest.hexdigest(), families=families,
                         positions=positions)
 
