@@ -227,3 +227,28 @@ def test_accepts_alone_keep_the_scans_scores_and_rejects_alone_move_them():
     rejected = rank_flags(flags, labels_for(flags, {g: False for g in range(1, 21, 2)})).table
     undecided = (rejected["group"] > 21) & (rejected["kind"] == "missing")
     assert (rejected.loc[undecided, "score"] != rejected.loc[undecided, "prior_score"]).any()
+
+
+def test_a_family_the_queue_ranks_nothing_is_refitted_unchecked_once_both_labels_are_decided():
+    """Every flag scored 1 (a flagger that ranks nothing): the refit is used as soon as the
+    decisions hold both labels, with no held-out check against the ties; a queue with an
+    order of its own is checked as before."""
+    scene = mixed_scene()
+    tied = scene.assign(score=1.0)
+    labels = labels_for(tied, {1: False, 2: True, 3: False, 4: True, 5: False})
+    ranking = rank_flags(tied, labels)
+    check = ranking.summary["families"]["adding"]
+    assert check["refit"] and check["unordered"] and "refit_auc" not in check
+    table = ranking.table
+    undecided = ~table["flag_id"].isin(labels.index) & (table["kind"] == "missing")
+    # the false source's look-alikes (even groups are real, odd ones at x 100 false) sink
+    false_source = undecided & (table["group"] % 2 == 1)
+    assert table.loc[false_source, "score"].max() < table.loc[undecided & ~false_source,
+                                                              "score"].min()
+    ordered = rank_flags(scene, labels_for(scene, {1: False, 2: True, 3: False, 4: True,
+                                                   5: False}))
+    assert "unordered" not in ordered.summary["families"]["adding"]
+    assert "refit_auc" in ordered.summary["families"]["adding"]
+    # accepts alone still say nothing about what a false flag looks like
+    accepted = rank_flags(tied, labels_for(tied, {2: True, 4: True, 6: True}))
+    np.testing.assert_array_equal(accepted.table["score"], accepted.table["prior_score"])

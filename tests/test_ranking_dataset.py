@@ -14,8 +14,19 @@ from uavdt_refine.cli import app
 from uavdt_refine.flags import normalise_flags, read_flags
 from uavdt_refine.formats import InputError, write_detections
 from uavdt_refine.journal import Journal
-from uavdt_refine.rank_features import DATASET_FEATURES, dataset_features
-from uavdt_refine.ranking import UNIT_FLAGS, flag_features, rank_flags
+from uavdt_refine.rank_features import (
+    DATASET_FEATURES,
+    IMAGE_FEATURES,
+    dataset_features,
+    image_features,
+)
+from uavdt_refine.ranking import (
+    MODEL_NAME,
+    MODEL_REVISION,
+    UNIT_FLAGS,
+    flag_features,
+    rank_flags,
+)
 from uavdt_refine.review.sample import write_review_sample
 from uavdt_refine.rules.features import group_medians, visibility_class
 
@@ -92,7 +103,7 @@ def test_rank_measures_in_the_root_and_refuses_unknown_detections(sample, tmp_pa
     for out in outs:
         result = CliRunner().invoke(app, [str(a) for a in [*base, "--out", out]])
         assert result.exit_code == 0, result.output
-        assert "model ridge-logit-offset-3-" in result.output
+        assert f"model {MODEL_NAME}-{MODEL_REVISION}-" in result.output
     assert outs[0].read_bytes() == outs[1].read_bytes()
     result = CliRunner().invoke(app, [str(a) for a in [*base, "--out", tmp_path / "x.parquet",
                                                        "--detections", "nothing"]])
@@ -101,15 +112,17 @@ def test_rank_measures_in_the_root_and_refuses_unknown_detections(sample, tmp_pa
 
 
 def long_groups(frames: int = 4 * UNIT_FLAGS, count: int = 6) -> pd.DataFrame:
-    """Missing stretches of ``frames`` flags each, all scored 1 (a tool that ranks nothing);
-    the evidence ``strength`` is high in the first half of every stretch, low after."""
+    """Missing stretches of ``frames`` flags each, scored 0.50 or 0.51 by turns (a tool that
+    ranks them, if weakly: so the refit is checked); the evidence ``strength`` is high in the
+    first half of every stretch, low after."""
     rows = []
     for group in range(1, count + 1):
         for step in range(frames):
             rows.append({"sequence": "M0101", "frame": 1 + step + 200 * group, "kind": "missing",
                          "left": 50.0 * group + step, "top": 100.0, "width": 20.0,
                          "height": 12.0, "gt_id": -1, "proposal_id": group, "group": group,
-                         "score": 1.0, "category": 1, "evidence": json.dumps(
+                         "score": 0.5 + 0.01 * (group % 2), "category": 1,
+                         "evidence": json.dumps(
                              {"strength": 0.9 if step < frames // 2 else 0.1})})
     return normalise_flags(pd.DataFrame(rows))
 
@@ -175,3 +188,35 @@ def test_visibility_class_reads_the_first_attribute_row_of_each_box():
     # (2, 4) twice: the first row counts; (1, 5) is in view, not occluded; (9, 4), (3, 4) none
     np.testing.assert_array_equal(visibility_class(boxes, attributes), [32, 0, 21, 22, 0, 0])
     assert (visibility_class(boxes, None) == 0).all()
+
+
+def test_image_cues_are_measured_in_the_frames_for_flags_tied_to_a_gt_track(tmp_path):
+    """The sample with frames: the hole of track 2 shows its vehicle (the cues learnt from the
+    sequence's own annotated boxes say object), the boxes of track 3 after its vehicle left
+    show the ground; a missing stretch has no track to compare with (NaN), and a root without
+    frames gives NaN everywhere."""
+    made = write_review_sample(tmp_path / "frames", frames=24, images=True, proposals=False)
+    flags = read_flags(made.flags_path)
+    cues = image_features(made.root, flags)
+    assert cues.shape == (len(flags), len(IMAGE_FEATURES))
+    kind = flags["kind"].astype(str).to_numpy()
+    ratio = cues[:, IMAGE_FEATURES.index("image_log_ratio")]
+    around = cues[:, IMAGE_FEATURES.index("surroundings_similarity")]
+    assert np.isnan(cues[kind == "missing"]).all()
+    assert np.isfinite(ratio[kind != "missing"]).all()
+    assert (ratio[kind == "gap"] > 0).all() and (ratio[kind == "out_of_span"] < 0).all()
+    assert around[kind == "out_of_span"].min() > around[kind == "gap"].max()
+    # the same values in any row order
+    shuffled = flags.sample(frac=1.0, random_state=2)
+    np.testing.assert_array_equal(image_features(made.root, shuffled),
+                                  cues[shuffled.index.to_numpy()])
+    # the ranking's features carry them as columns of their own
+    with_images = flag_features(flags, made.root, images=True)
+    without = flag_features(flags, made.root)
+    assert with_images.digest != without.digest
+    ranked = rank_flags(flags, pd.Series(dtype=bool, index=pd.Index([], dtype="int64")),
+                        features=with_images)
+    np.testing.assert_array_equal(ranked.table["score"], ranked.table["prior_score"])
+
+    blind = write_review_sample(tmp_path / "blind", frames=24, images=False, proposals=False)
+    assert np.isnan(image_features(blind.root, read_flags(blind.flags_path))).all()

@@ -44,7 +44,8 @@ Figures, per family and queue, static next to re-ranked:
   never lower; per queue, the worst family's change in flags to 90%.
 
 The model's label-free features (``flag_features``, measured in the family's dataset as
-``uavdt-refine rank`` measures them) are computed once per queue, for both runs.
+``uavdt-refine rank --images`` measures them: the image cues where the family has frames) are
+computed once per queue, for both runs.
 
 ``--speed``: ``uavdt-refine journal import`` and ``uavdt-refine rank`` (the commands, in a
 subprocess each) on the default family's queue over all 50 sequences (train and test scans
@@ -272,7 +273,7 @@ def run_families(args: argparse.Namespace) -> int:
             root, flags_path, truth = reviewer_queue(args, family, args.split, queue)
             runs = {}
             started = time.perf_counter()
-            features = flag_features(read_flags(flags_path), root)
+            features = flag_features(read_flags(flags_path), root, images=True)
             feature_seconds = time.perf_counter() - started
             for label, rerank in (("static", False), ("re-ranked", True)):
                 started = time.perf_counter()

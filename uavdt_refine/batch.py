@@ -191,11 +191,13 @@ def write_parquet_atomically(table: pd.DataFrame, path: Path) -> None:
 def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
                       journal_path: str | os.PathLike, out_path: str | os.PathLike,
                       config: RankConfig | None = None,
-                      detections: str | os.PathLike | None = None, jobs: int = 1):
+                      detections: str | os.PathLike | None = None, jobs: int = 1,
+                      images: bool = False):
     """The ``uavdt-refine rank`` workflow: the journal's decisions as labels, every flag
     rescored (:func:`~uavdt_refine.ranking.rank_flags`, with ``config``, its features
     measured in the dataset with ``detections``: see
-    :func:`~uavdt_refine.rank_features.detections_folder`, in ``jobs`` worker processes),
+    :func:`~uavdt_refine.rank_features.detections_folder`, in ``jobs`` worker processes;
+    ``images``: the image cues in the root's frames too),
     written to ``out_path`` in the new queue order (score, then sequence, frame, flag id).
     Returns the :class:`~uavdt_refine.ranking.Ranking`."""
     from uavdt_refine.ranking import flag_features, labels_from_decisions, rank_flags
@@ -219,7 +221,7 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
     except ValueError as error:
         raise InputError(journal_path, None, str(error)) from None
     ranking = rank_flags(flags, labels, config=config, features=flag_features(
-        flags, data.dataset, detections, jobs=jobs))
+        flags, data.dataset, detections, jobs=jobs, images=images))
     table = ranking.table.sort_values(["score", "sequence", "frame", "flag_id"],
                                       ascending=[False, True, True, True], kind="stable",
                                       ignore_index=True)
@@ -236,7 +238,8 @@ def format_rank_summary(summary: dict[str, Any], config: RankConfig | None = Non
     checks = "; ".join(
         f"{name} {'refit' if check['refit'] else 'scan scores kept'}"
         + (f" (held-out AUC {check['refit_auc']:.3f} against the scan's {check['scan_auc']:.3f})"
-           if "refit_auc" in check else "")
+           if "refit_auc" in check else " (the queue ranks nothing: unchecked)"
+           if check.get("unordered") else "")
         for name, check in summary.get("families", {}).items() if check["groups"]) or "none"
     return (f"model {summary['version']}\n"
             f"families: {checks}\n"

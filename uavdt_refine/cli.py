@@ -421,6 +421,9 @@ def rank(
                                    "out)."),
     jobs: int = typer.Option(2, "--jobs", "-j", min=1, help="Sequences measured in parallel "
                              "(worker processes)."),
+    images: bool = typer.Option(False, "--images", help="Also measure what the root's frames "
+                                "show of the flags tied to a GT track (the scan's image cues; "
+                                "each frame a flag asks for is decoded once)."),
 ) -> None:
     """Re-rank the flags from the reviewer's decisions: accepted, edited and group-accepted
     flags count as real errors, rejected ones as not (the latest decision per flag, undo
@@ -434,7 +437,8 @@ def rank(
         from uavdt_refine.ranking import RankConfig
 
         config = RankConfig(min_groups=min_groups)
-        ranking = rank_from_journal(root, flags, journal, out, config, detections, jobs)
+        ranking = rank_from_journal(root, flags, journal, out, config, detections, jobs,
+                                    images)
         typer.echo(format_rank_summary(ranking.summary, config), err=True)
         typer.echo(f"{len(ranking.table)} flags ranked -> {out}", err=True)
 

@@ -23,6 +23,13 @@ last ones):
 
 The code that measures them is the scan's (:mod:`uavdt_refine.rules`), imported, not copied.
 No images are read: the scene's motion is read off the GT, as the scan does without frames.
+
+:func:`image_features` adds, where the dataset has the frames, what they show
+(:data:`IMAGE_FEATURES`): the scan's image cues of each flag tied to a GT track
+(:func:`uavdt_refine.rules.appearance.add_appearance_evidence`: the box against its track's
+box elsewhere, and against the ground around it) and the log likelihood ratio of those cues
+on the sequence's own annotated boxes against empty ground beside them. It needs no decision:
+what the cues are worth is learnt from the dataset's annotation, as the scan learns it.
 """
 
 from __future__ import annotations
@@ -54,6 +61,10 @@ STRETCH_FEATURES = (*(name for name in WHOLE_TRACK_FEATURES if name != "bias"),
                     "max_detection_score", "hit_rate_over_stray")
 DATASET_FEATURES = (*PER_BOX_FEATURES, *STRETCH_FEATURES)
 """The columns of :func:`dataset_features`, in order."""
+IMAGE_FEATURES = ("image_log_ratio", "appearance_similarity", "scaled_image_similarity",
+                  "template_similarity", "surroundings_similarity")
+"""The columns of :func:`image_features`, in order: the evidence keys the scan's image cues
+write."""
 
 
 def detections_folder(dataset: DatasetRoot, detections: str | os.PathLike | None
@@ -258,3 +269,55 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     result[order] = features
     return result
 
+
+
+def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame,
+                   detections: str | os.PathLike | None = None,
+                   config: RulesConfig | None = None) -> np.ndarray:
+    """(len(flags), len(IMAGE_FEATURES)) image cues of ``flags`` (a flags table, any row order)
+    in the frames of ``dataset`` (see the module docstring); NaN for a flag the cues do not
+    judge (no GT track of its own, a sequence without frames) and for every flag of a root
+    without images. Each frame asked for is decoded once."""
+    from uavdt_refine.rules import add_appearance_evidence
+    from uavdt_refine.scan import SequenceFrames
+
+    if not isinstance(dataset, DatasetRoot):
+        dataset = open_dataset(dataset)
+    config = config or RulesConfig()
+    folder = detections_folder(dataset, detections)
+    out = np.full((len(flags), len(IMAGE_FEATURES)), np.nan)
+    sequence = flags["sequence"].astype(str).to_numpy()
+    linked = flags["gt_id"].to_numpy(np.int64) >= 0
+    for name in sorted(set(sequence[linked])):
+        if not dataset.has_images(name):
+            continue
+        chosen = np.flatnonzero(sequence == name)
+        gt = read_gt(dataset.gt_path(name, "gt"), "gt")
+        whole_path = dataset.gt_path(name, "whole")
+        whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
+        found = None
+        if folder is not None and (folder / f"{name}.txt").is_file():
+            found = read_detections(folder / f"{name}.txt")
+        part = flags.iloc[chosen].reset_index(drop=True)
+        # The scan's cues of every group it can judge (its cap is for the scan's own speed).
+        judged = add_appearance_evidence(part, gt, SequenceFrames(dataset, name, 512).read,
+                                         config, max_groups=len(part) + 1, detections=found,
+                                         annotated=whole)
+        out[chosen] = _evidence_numbers(judged["evidence"], IMAGE_FEATURES)
+    return out
+
+
+def _evidence_numbers(evidence: pd.Series, keys: tuple[str, ...]) -> np.ndarray:
+    """Per row of flags' evidence texts: the numeric values of ``keys`` (NaN where absent)."""
+    import json
+
+    out = np.full((len(evidence), len(keys)), np.nan)
+    for row, text in enumerate(evidence.astype(str).tolist()):
+        if not any(key in text for key in keys):
+            continue
+        item = json.loads(text or "{}")
+        for column, key in enumerate(keys):
+            value = item.get(key)
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                out[row, column] = float(value)
+    return out

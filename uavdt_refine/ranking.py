@@ -19,8 +19,9 @@ unit:
 
 * what the dataset says about the flags, measured by the ranking itself in the flags' dataset
   (:mod:`uavdt_refine.rank_features`: detection support, stray support, overlap with the
-  annotation, the stretch's motion against the scene, its ends), so that flags from any tool
-  can be ranked, not only the scan's;
+  annotation, the stretch's motion against the scene, its ends; with ``images``, what the
+  frames show of the flags tied to a GT track), so that flags from any tool can be ranked,
+  not only the scan's;
 * the flag's numeric evidence (the keys its kind writes; long-tailed counts on a log scale),
 * the box geometry: log width and height, aspect, size against the sequence's flags, image
   position, and the unit's and its group's number of flags,
@@ -53,12 +54,12 @@ from threadpoolctl import threadpool_limits
 from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
 from uavdt_refine.journal import FLAG_ACTIONS
 from uavdt_refine.layout import DatasetRoot
-from uavdt_refine.rank_features import dataset_features
+from uavdt_refine.rank_features import dataset_features, image_features
 from uavdt_refine.rules.candidates import run_starts
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
-MODEL_REVISION = 3
+MODEL_REVISION = 4
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
 UNIT_FLAGS = 30
@@ -89,7 +90,10 @@ class RankConfig:
     the pairs are those within a fold; with fewer, every pair is scored by a model fitted
     without both units' groups (leave-group-pair-out). The check is made once the family's
     decisions hold both labels; before, the refit is used on rejects alone (their look-alikes
-    sink), not on accepts alone (they say nothing about what a false flag looks like).
+    sink), not on accepts alone (they say nothing about what a false flag looks like). A
+    family whose flags all have one score (a flagger that ranks nothing) has no order to
+    keep: its refit is used once both labels are decided, unchecked (the check would compare
+    it with ties, on the few groups of the rarer label that an early review holds).
     """
 
     ridge: float = 2.0
@@ -317,13 +321,17 @@ class FlagFeatures:
 
 
 def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike | None = None,
-                  detections: str | os.PathLike | None = None, jobs: int = 1) -> FlagFeatures:
+                  detections: str | os.PathLike | None = None, jobs: int = 1,
+                  images: bool = False) -> FlagFeatures:
     """The label-free part of the ranking for ``flags`` (a flags table). ``dataset``: the
     flags' dataset (root or :class:`~uavdt_refine.layout.DatasetRoot`), in which the
     ranking measures its own features of every flag
     (:func:`uavdt_refine.rank_features.dataset_features`; ``detections``: which detections,
     see :func:`~uavdt_refine.rank_features.detections_folder`; ``jobs``: worker processes
-    measuring the sequences); None: the flags' own columns only."""
+    measuring the sequences); None: the flags' own columns only. ``images``: also the image
+    cues in the dataset's frames (:func:`~uavdt_refine.rank_features.image_features`; each
+    frame a flag asks for is decoded once, some 10 ms a frame; nothing where there are no
+    frames)."""
     flags = normalise_flags(flags)
     digest = hashlib.sha256(pd.util.hash_pandas_object(flags, index=False).to_numpy()
                             .tobytes())
@@ -331,6 +339,8 @@ def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike 
         measured = np.zeros((len(flags), 0))
     else:
         measured = dataset_features(dataset, flags, detections, jobs=jobs)
+        if images:
+            measured = np.column_stack([measured, image_features(dataset, flags, detections)])
         digest.update(np.ascontiguousarray(measured).tobytes())
     kinds = flags["kind"].astype(str).to_numpy()
     families, positions = {}, {}
@@ -514,13 +524,18 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     weight = 1 / np.maximum(share[decided], 1)
     positive, negative = real[decided] * weight, not_real[decided] * weight
     # The refit replaces the scan's order only where it ordered held-out decisions better
-    # (few decided groups: every pair of them left out in turn; more: folds of groups). With
-    # one label only, rejects alone are used (they say where false flags are: their
-    # look-alikes sink), accepts alone are not.
+    # (few decided groups: every pair of them left out in turn; more: folds of groups), or
+    # where the queue has no order. With one label only, rejects alone are used (they say
+    # where false flags are: their look-alikes sink), accepts alone are not.
     decided_groups = len(np.unique(groups.group[decided]))
     check: dict[str, Any] = {"groups": decided_groups, "units": int(decided.sum()),
                              "refit": bool(positive.sum() == 0 and negative.sum() > 0)}
-    if positive.sum() > 0 and negative.sum() > 0:
+    # A queue that gives the family's flags one score has no order the refit could spoil,
+    # and a check against it on a few groups of the rarer label is noise: not made.
+    unordered = bool(np.ptp(groups.prior) == 0)
+    if positive.sum() > 0 and negative.sum() > 0 and unordered:
+        check.update(refit=True, unordered=True)
+    elif positive.sum() > 0 and negative.sum() > 0:
         check_on = (_groups_left_out if decided_groups <= config.max_groups_left_out
                     else _held_out_check)
         aucs = check_on(design[decided], groups.prior_logit[decided], positive, negative,
