@@ -19,8 +19,9 @@ unit:
 
 * what the dataset says about the flags, measured by the ranking itself in the flags' dataset
   (:mod:`uavdt_refine.rank_features`: detection support, stray support, overlap with the
-  annotation, the stretch's motion against the scene, its ends), so that flags from any tool
-  can be ranked, not only the scan's;
+  annotation, the stretch's motion against the scene, its ends; with ``images``, what the
+  frames show of the flags tied to a GT track), so that flags from any tool can be ranked,
+  not only the scan's;
 * the flag's numeric evidence (the keys its kind writes; long-tailed counts on a log scale),
 * the box geometry: log width and height, aspect, size against the sequence's flags, image
   position, and the unit's and its group's number of flags,
@@ -55,12 +56,12 @@ from threadpoolctl import threadpool_limits
 from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
 from uavdt_refine.journal import FLAG_ACTIONS
 from uavdt_refine.layout import DatasetRoot
-from uavdt_refine.rank_features import MeasuredFeatures
+from uavdt_refine.rank_features import MeasuredFeatures, image_features
 from uavdt_refine.rules.candidates import run_starts
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
-MODEL_REVISION = 3
+MODEL_REVISION = 4
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
 UNIT_FLAGS = 30
@@ -91,7 +92,10 @@ class RankConfig:
     the pairs are those within a fold; with fewer, every pair is scored by a model fitted
     without both units' groups (leave-group-pair-out). The check is made once the family's
     decisions hold both labels; before, the refit is used on rejects alone (their look-alikes
-    sink), not on accepts alone (they say nothing about what a false flag looks like).
+    sink), not on accepts alone (they say nothing about what a false flag looks like). A
+    family whose flags all have one score (a flagger that ranks nothing) has no order to
+    keep: its refit is used once both labels are decided, unchecked (the check would compare
+    it with ties, on the few groups of the rarer label that an early review holds).
     """
 
     ridge: float = 2.0
@@ -329,14 +333,18 @@ class FlagFeatures:
 
 def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike | None = None,
                   detections: str | os.PathLike | None = None, jobs: int = 1,
+                  images: bool = False,
                   measuring: MeasuredFeatures | None = None) -> FlagFeatures:
     """The label-free part of the ranking for ``flags`` (a flags table). ``dataset``: the
     flags' dataset (root or :class:`~uavdt_refine.layout.DatasetRoot`), in which the
     ranking measures its own features of every flag
     (:func:`uavdt_refine.rank_features.dataset_features`; ``detections``: which detections,
     see :func:`~uavdt_refine.rank_features.detections_folder`; ``jobs``: worker processes
-    measuring the sequences); None: the flags' own columns only. ``measuring``: that
-    measurement already started on these flags (the dataset's arguments are then unused)."""
+    measuring the sequences); None: the flags' own columns only. ``images``: also the image
+    cues in the dataset's frames (:func:`~uavdt_refine.rank_features.image_features`; each
+    frame a flag asks for is decoded once, some 10 ms a frame; nothing where there are no
+    frames). ``measuring``: the dataset's measurement already started on these flags (the
+    dataset's arguments then serve the image cues alone)."""
     flags = normalise_flags(flags)
     if measuring is None and dataset is not None:
         measuring = MeasuredFeatures.start(dataset, flags, detections, jobs=jobs)
@@ -349,10 +357,14 @@ def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike 
                   for name, family in KIND_FAMILIES.items()}
         gathered = {name: _gather(flags.iloc[rows], _evidence_matrix(flags["evidence"].iloc[
                     rows])) for name, rows in chosen.items() if len(rows)}
+        cues = (image_features(dataset, flags, detections)
+                if images and dataset is not None else None)
         if measuring is None:
             measured = np.zeros((len(flags), 0))
         else:
             measured = measuring.result()
+            if cues is not None:
+                measured = np.column_stack([measured, cues])
             digest.update(np.ascontiguousarray(measured).tobytes())
     families = {name: finish(measured[chosen[name]]) for name, finish in gathered.items()}
     positions = {name: chosen[name] for name in gathered}
@@ -531,13 +543,18 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     weight = 1 / np.maximum(share[decided], 1)
     positive, negative = real[decided] * weight, not_real[decided] * weight
     # The refit replaces the scan's order only where it ordered held-out decisions better
-    # (few decided groups: every pair of them left out in turn; more: folds of groups). With
-    # one label only, rejects alone are used (they say where false flags are: their
-    # look-alikes sink), accepts alone are not.
+    # (few decided groups: every pair of them left out in turn; more: folds of groups), or
+    # where the queue has no order. With one label only, rejects alone are used (they say
+    # where false flags are: their look-alikes sink), accepts alone are not.
     decided_groups = len(np.unique(groups.group[decided]))
     check: dict[str, Any] = {"groups": decided_groups, "units": int(decided.sum()),
                              "refit": bool(positive.sum() == 0 and negative.sum() > 0)}
-    if positive.sum() > 0 and negative.sum() > 0:
+    # A queue that gives the family's flags one score has no order the refit could spoil,
+    # and a check against it on a few groups of the rarer label is noise: not made.
+    unordered = bool(np.ptp(groups.prior) == 0)
+    if positive.sum() > 0 and negative.sum() > 0 and unordered:
+        check.update(refit=True, unordered=True)
+    elif positive.sum() > 0 and negative.sum() > 0:
         check_on = (_groups_left_out if decided_groups <= config.max_groups_left_out
                     else _held_out_check)
         aucs = check_on(design[decided], groups.prior_logit[decided], positive, negative,
