@@ -1,12 +1,15 @@
 """The duplicate rule: a GT track annotated on top of another track's object at one of its ends
-is flagged there (the worse-fitting side of a handover, the only side reaching an end
-otherwise); vehicles crossing mid-track, stretches cut by the sequence and one-frame touches are
-not. On the real UAVDT GT it finds the tracks doubled at the seams of the annotation work."""
+is flagged there (the side the detections fit worse frame by frame, as this detector fits the
+boxes annotated once; a handover split between the starting and the ending track); vehicles
+crossing mid-track, vehicles the detector sees apart, stretches cut by the sequence and
+one-frame touches are not. On the real UAVDT GT it finds the tracks doubled at the seams of
+the annotation work."""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
 import pandas as pd
 import pytest
 from scenes import track
@@ -20,7 +23,13 @@ from uavdt_refine.rules import (
     owned_overlap,
     sole_detected,
 )
-from uavdt_refine.rules.duplicates import doubled_stretches, find_duplicates
+from uavdt_refine.rules.duplicates import (
+    FIT_BINS,
+    double_posterior,
+    doubled_stretches,
+    find_duplicates,
+    fit_log_density,
+)
 
 BOX = ["left", "top", "width", "height"]
 
@@ -42,7 +51,17 @@ def detections_on(table: pd.DataFrame, shift: float = 0.0) -> pd.DataFrame:
     return out.reset_index(drop=True)
 
 
-def flagged(flags: pd.DataFrame) -> dict[int, list[int]]:
+def with_detections(gt: pd.DataFrame, detections: pd.DataFrame,
+                    config: RulesConfig | None = None) -> pd.DataFrame:
+    """The duplicate candidates of ``gt`` as a scan finds them with ``detections``."""
+    pairs = BoxPairs.of(gt, detections)
+    return find_duplicates(gt, config or RulesConfig(), owned_overlap(gt, detections, pairs=pairs),
+                           pairs)
+
+
+def flagged(flags: pd.DataFrame, floor: float = 0.5) -> dict[int, list[int]]:
+    """The boxes likelier doubles than not (the default floor), per GT id."""
+    flags = flags[flags["score"] >= floor]
     return {int(i): sorted(part["frame"].tolist()) for i, part in flags.groupby("gt_id")}
 
 
@@ -53,23 +72,66 @@ def test_a_handover_flags_the_side_its_detections_fit_worse():
     new = track(2, range(41, 101), 100.0 + 2.0 * 40 + 4.0, 100.0, vx=2.0)
     gt = sorted_gt(old, new, frame_span())
     car = pd.concat([old, new[new["frame"] > 60]], ignore_index=True)
-    detections = detections_on(car)
-    flags = find_duplicates(gt, RulesConfig(), owned_overlap(gt, detections))
+    flags = with_detections(gt, detections_on(car))
     assert flagged(flags) == {2: list(range(41, 61))}
-    evidence = json.loads(flags["evidence"].iloc[0])
+    chosen = flags[flags["gt_id"] == 2]
+    evidence = json.loads(chosen["evidence"].iloc[0])
     assert evidence["twin_id"] == 1 and evidence["stretch_frames"] == 20
     assert evidence["detection_iou"] < evidence["twin_detection_iou"]
-    # The score is the two tracks' mean IoU over the stretch (4 px off a 30 px box).
-    assert flags["score"].to_numpy() == pytest.approx(26 * 20 / (34 * 20))
-    assert flags["group"].nunique() == 1
+    assert evidence["one_object"] > 0.95  # the detector never sees two objects there
+    # Every box of track 2 there fits the detections as the once-annotated boxes never do:
+    # track 2 is the double for all but certain, as sure as the stretch is one object.
+    assert chosen["score"].to_numpy() == pytest.approx(evidence["one_object"], abs=1e-3)
+    assert flags[flags["gt_id"] == 1]["score"].max() < 0.01
+    assert flags.groupby("gt_id")["group"].nunique().tolist() == [1, 1]
 
     # Detections that fit the new track instead make the old track's end the duplicate.
     detections = detections_on(pd.concat([old[old["frame"] <= 40], new], ignore_index=True))
-    assert flagged(find_duplicates(gt, RulesConfig(), owned_overlap(gt, detections))) == {
-        1: list(range(41, 61))}
-    # Without detections, the shorter track gives up its boxes.
-    shorter = sorted_gt(old[old["frame"] > 10], new, frame_span())
-    assert flagged(find_duplicates(shorter, RulesConfig())) == {1: list(range(41, 61))}
+    assert flagged(with_detections(gt, detections)) == {1: list(range(41, 61))}
+    # Without detections the ends alone speak: the first half is the new track's early start,
+    # the second the old one's over-long end.
+    assert flagged(find_duplicates(gt, RulesConfig())) == {2: list(range(41, 51)),
+                                                           1: list(range(51, 61))}
+
+
+def test_an_early_start_meeting_an_over_long_end_is_split_where_the_detections_change_sides():
+    # One car moves 0.5 px a frame. Track 1 annotates it until frame 50, then holds its box for
+    # ten more frames; track 2 annotates it from frame 51 on, but was begun ten frames early
+    # with the box of frame 51. Frames 41-60 hold it twice: 41-50 track 2's early start, 51-60
+    # track 1's over-long end.
+    car = track(0, range(1, 101), 100.0, 100.0, vx=0.5)
+    old = car[car["frame"] <= 60].assign(id=1)
+    old.loc[old["frame"] > 50, BOX] = car.loc[car["frame"] == 50, BOX].to_numpy()
+    new = car[car["frame"] >= 41].assign(id=2)
+    new.loc[new["frame"] < 51, BOX] = car.loc[car["frame"] == 51, BOX].to_numpy()
+    gt = sorted_gt(old, new, frame_span())
+    flags = with_detections(gt, detections_on(car))
+    assert flagged(flags) == {2: list(range(41, 51)), 1: list(range(51, 61))}
+    assert flags.groupby("gt_id")["group"].nunique().tolist() == [1, 1]
+
+
+def test_the_split_posterior_sums_the_explanations_the_track_ends_allow():
+    # A stretch only track a's end reaches is all a's, whatever the detections say.
+    assert double_posterior(np.full(5, 3.0), False, True, False, False).tolist() == [0.0] * 5
+    # No end reached: no explanation.
+    assert np.isnan(double_posterior(np.zeros(3), False, False, False, False)).all()
+    # b starts in the stretch and a ends there: without evidence the three explanations of two
+    # frames (all a, all b, b then a) are even.
+    assert double_posterior(np.zeros(2), False, True, True, False) == pytest.approx(
+        [2 / 3, 1 / 3])
+    # The detections move the split: strong odds for b in the first three frames, for a after.
+    posterior = double_posterior(np.r_[np.full(3, 4.0), np.full(3, -4.0)], False, True, True,
+                                 False)
+    assert (posterior[:3] > 0.99).all() and (posterior[3:] < 0.01).all()
+
+
+def test_the_fit_density_is_learnt_from_the_boxes_annotated_once():
+    fit = np.r_[np.full(90, 0.85), np.full(10, 0.55), np.zeros(50)]  # 50 undetected boxes
+    density = np.exp(fit_log_density(fit))
+    assert density.mean() == pytest.approx(1.0)  # a density over [0, 1]
+    assert density[int(0.85 * FIT_BINS)] == pytest.approx(91 / 120 * FIT_BINS)
+    assert density[int(0.55 * FIT_BINS)] == pytest.approx(11 / 120 * FIT_BINS)
+    assert density[0] == pytest.approx(1 / 120 * FIT_BINS)  # the misses do not count
 
 
 def test_an_end_drawn_onto_a_neighbour_is_flagged_on_the_track_it_ends():
@@ -80,7 +142,9 @@ def test_an_end_drawn_onto_a_neighbour_is_flagged_on_the_track_it_ends():
     on_neighbour = neighbour[neighbour["frame"].between(51, 60)]
     late.loc[late["frame"] > 50, BOX] = on_neighbour[BOX].to_numpy() + [1.0, 1.0, 0.0, 0.0]
     gt = sorted_gt(neighbour, late, frame_span())
-    assert flagged(find_duplicates(gt, RulesConfig())) == {4: list(range(51, 61))}
+    flags = find_duplicates(gt, RulesConfig())
+    assert flagged(flags) == {4: list(range(51, 61))}
+    assert (flags["gt_id"] == 4).all()  # the neighbour, mid-track, is never the double
 
 
 def test_two_cars_the_detector_sees_apart_are_not_one_object_annotated_twice():
@@ -94,25 +158,23 @@ def test_two_cars_the_detector_sees_apart_are_not_one_object_annotated_twice():
     twice = flagged(find_duplicates(gt, RulesConfig()))
     assert twice == {12: list(range(51, 61))}
 
-    def scan(detections: pd.DataFrame, config: RulesConfig | None = None) -> dict:
-        config = config or RulesConfig()
-        pairs = BoxPairs.of(gt, detections)
-        return flagged(find_duplicates(gt, config, owned_overlap(gt, detections, pairs=pairs),
-                                       sole_detected(pairs, config.support_iou)))
+    def one_object(flags: pd.DataFrame) -> float:
+        return json.loads(flags["evidence"].iloc[0])["one_object"]
 
     # The detector sees both cars (each box is the best of a detection of its own) in three of
-    # the ten frames: two objects, left alone.
-    both = detections_on(pd.concat([lead, parked[parked["frame"] <= 53]], ignore_index=True))
-    assert scan(both) == {}
-    # In two of ten (under duplicate_apart_fraction 0.25) it does not tell them apart, ...
-    assert scan(detections_on(pd.concat(
-        [lead, parked[parked["frame"] <= 52]], ignore_index=True))) == twice
-    # ... nor when it sees one object only, as it would one object annotated twice; and a
-    # fraction of 1.0 never leaves a stretch out.
-    assert scan(detections_on(lead)) == twice
-    assert scan(both, RulesConfig(duplicate_apart_fraction=1.0)) == twice
-    with pytest.raises(ValueError, match="duplicate_apart_fraction"):
-        RulesConfig(duplicate_apart_fraction=1.5)
+    # the ten frames, where it sees each of the cars annotated once in about half of their
+    # frames and never draws two detections on one: two objects, left alone.
+    both = with_detections(gt, detections_on(pd.concat(
+        [lead, parked[parked["frame"] <= 53]], ignore_index=True)))
+    assert flagged(both) == {} and one_object(both) < 0.01
+    # When it sees one object only, as it would one object annotated twice, the end is flagged.
+    alone = with_detections(gt, detections_on(lead))
+    assert flagged(alone) == twice and one_object(alone) > 0.5
+    # A detector that often draws two detections on one object says less by seeing two.
+    doubled = detections_on(pd.concat([lead, parked[parked["frame"] <= 53]], ignore_index=True))
+    doubled = pd.concat([doubled, detections_on(lead[lead["frame"] <= 50], shift=3.0)],
+                        ignore_index=True)
+    assert one_object(with_detections(gt, doubled)) > one_object(both)
 
 
 def test_a_detection_is_the_sole_detection_of_the_gt_box_it_overlaps_most():
@@ -143,7 +205,10 @@ def test_crossings_sequence_cuts_and_short_touches_are_not_duplicates():
     new = track(8, range(50, 101), 100.0 + 2.0 * 49, 300.0, vx=2.0)
     gt = sorted_gt(old, new, frame_span())
     assert len(find_duplicates(gt, config)) == 0
-    assert len(find_duplicates(gt, RulesConfig(duplicate_min_frames=2))) == 2
+    # At two frames, either track may be the double: b's early start, a's over-long end, or
+    # the first frame one and the second the other (without detections: even).
+    assert flagged(find_duplicates(gt, RulesConfig(duplicate_min_frames=2))) == {
+        7: [51], 8: [50]}
     with pytest.raises(ValueError, match="duplicate_min_frames"):
         RulesConfig(duplicate_min_frames=-1)
 
@@ -194,12 +259,16 @@ def test_check_lists_the_stretches_annotated_twice_with_their_lines(tmp_path):
     write_gt(gt, folder / "M0101_gt.txt", "gt")
     result = CliRunner().invoke(app, ["check", str(tmp_path)])
     assert result.exit_code == 0, result.output
-    # Without detections the shorter track (1: 60 boxes against 70) is the double.
-    line = next(text for text in result.output.splitlines() if text.startswith("annotated twice"))
-    first = 120 + 70 + 41  # the line of track 1's box in frame 41
-    assert line.endswith(f"M0101_gt.txt:{first}: id 1 frames 41-60 (20 boxes) on the object "
-                         "of id 2 (mean IoU 0.76)")
-    assert "1 stretches (20 boxes) of one object annotated twice" in result.output
+    # Without detections the ends say which track is the double: the first half of the
+    # handover is the new track's early start, the rest the old track's over-long end.
+    lines = [text for text in result.output.splitlines() if text.startswith("annotated twice")]
+    assert len(lines) == 2
+    assert lines[0].endswith("M0101_gt.txt:121: id 2 frames 41-50 (10 boxes) on the object "
+                             "of id 1 (mean IoU 0.76)")
+    first = 120 + 70 + 51  # the line of track 1's box in frame 51
+    assert lines[1].endswith(f"M0101_gt.txt:{first}: id 1 frames 51-60 (10 boxes) on the "
+                             "object of id 2 (mean IoU 0.76)")
+    assert "2 stretches (20 boxes) of one object annotated twice" in result.output
 
 
 def test_the_review_caption_names_the_track_a_duplicate_doubles():

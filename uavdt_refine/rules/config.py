@@ -140,9 +140,9 @@ class RulesConfig:
     """The same for scans with images (there the flags' scores include the appearance cues)."""
     min_removal_score: float = 0.5
     """Without images: out-of-span / spurious / duplicate flags scoring below this are not
-    written. An out-of-span or spurious score is the posterior P(wrong box) under the priors
-    and likelihoods a scan learns from its own dataset, so 0.5 writes the boxes likelier wrong
-    than right; lower sends more flags, down the queue, for more recall."""
+    written. An out-of-span, spurious or duplicate score is the posterior P(wrong box) under
+    the priors and likelihoods a scan learns from its own dataset, so 0.5 writes the boxes
+    likelier wrong than right; lower sends more flags, down the queue, for more recall."""
     min_removal_score_images: float = 0.5
     """The same for scans with images (there the scores include the appearance cues)."""
     prior_real_share: float = 0.2
@@ -251,25 +251,11 @@ class RulesConfig:
     """Drift flags scoring below this are not written."""
     duplicate_iou: float = 0.5
     """Two GT boxes of different tracks in one frame overlapping at least this much annotate
-    one object twice (:mod:`uavdt_refine.rules.duplicates`; its score is their mean IoU over the
-    stretch, so it is also the lowest score a duplicate flag can have)."""
+    one object twice (:mod:`uavdt_refine.rules.duplicates`, which learns from the sequence's
+    detections which of the two boxes is the double)."""
     duplicate_min_frames: int = 3
     """Frames a stretch of two tracks annotating one object must last to be flagged: a box or
     two of overlap where two vehicles meet is no handover. 0 disables the rule."""
-    duplicate_fit_margin: float = 0.1
-    """Of two tracks annotating one object, the one that its detections fit worse (mean IoU
-    over the stretch) by more than this is the duplicate; closer fits leave it to where the
-    tracks end. On the nine semi-real train draws, 0.1 (and 0.05) found 362 of the 414 injected
-    over-long boxes that lie on another track's object, with 43 wrong flags; deciding by the
-    track ends alone found 332, with 73."""
-    duplicate_apart_fraction: float = 0.25
-    """A stretch in at least this fraction of whose frames the detector sees two objects (each
-    box is the best GT box of a detection overlapping it by ``support_iou``,
-    :func:`sole_detected`) is two vehicles close together, not one annotated twice, and is not
-    flagged; 1.0 never leaves one out. A detector reports an object once (non-maximum
-    suppression), so one object annotated twice has one detection at most. The demo's two cars
-    at IoU 0.52-0.65 (S0102 ids 55 and 44) have one each in 4 of their 9 frames; a looser test
-    (a detection owned by each box) cost right flags on the semi-real train draws."""
     drift_weights: tuple[float, ...] = (-2.36, 0.05, 4.73, 1.50, 1.67)
     """Logistic weights of a drift stretch's score over ``DRIFT_FEATURES`` of
     :mod:`uavdt_refine.rules.drift`: bias, the proposal's detection hit rate in the stretch,
@@ -290,8 +276,7 @@ class RulesConfig:
                      "hidden_miss_probability", "drift_iou",
                      "drift_agree_iou",
                      "drift_min_hit_rate",
-                     "min_drift_score", "duplicate_iou", "duplicate_fit_margin",
-                     "duplicate_apart_fraction", "border_box_share"):
+                     "min_drift_score", "duplicate_iou", "border_box_share"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")

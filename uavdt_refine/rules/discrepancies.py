@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.rules.candidates import BoxPairs, owned_overlap, sole_detected
+from uavdt_refine.rules.candidates import BoxPairs, owned_overlap
 from uavdt_refine.rules.config import RulesConfig
 from uavdt_refine.rules.drift import find_drift
 from uavdt_refine.rules.duplicates import find_duplicates
@@ -102,8 +102,7 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
     removals = find_removals(gt, detections, proposals, config, attributes, profile, match,
                              pairs, detection_pairs, removal_pool, probes)
     removal_evidence = removal_pool[0] if removal_pool else None
-    duplicates = find_duplicates(gt, config, match,
-                                 sole_detected(detection_pairs, config.support_iou))
+    duplicates = find_duplicates(gt, config, match, detection_pairs)
     offset = 0
     parts = []
     for part in (missing, removals, duplicates, drift):
