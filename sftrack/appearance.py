@@ -102,14 +102,15 @@ def _similarity(coefficient: np.ndarray, mass: np.ndarray) -> np.ndarray:
     return 1.0 - np.sqrt(np.clip(1.0 - coefficient, 0.0, None))
 
 
-def scaled_images(image: np.ndarray, boxes_tlwh: np.ndarray, size: int = 64
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Crops resized to ``size`` x ``size`` (INTER_AREA), flattened: (N, size*size*C) float64, and
-    a validity mask (False for empty crops, whose rows are zero)."""
+def scaled_images(image: np.ndarray, boxes_tlwh: np.ndarray, size: int = 64,
+                  dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """Crops resized to ``size`` x ``size`` (INTER_AREA), flattened: (N, size*size*C) ``dtype``
+    (float64 for :func:`mse_similarity`'s matrix products; np.uint8 holds the same values in an
+    eighth of the memory), and a validity mask (False for empty crops, whose rows are zero)."""
     windows = crop_windows(boxes_tlwh, image.shape)
     crops, valid = _crops(image, windows)
     channels = 1 if image.ndim == 2 else image.shape[2]
-    out = np.zeros((len(windows), size * size * channels))
+    out = np.zeros((len(windows), size * size * channels), dtype=dtype)
     for row, (crop, ok) in enumerate(zip(crops, valid, strict=True)):
         if ok:
             out[row] = cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA).reshape(-1)

@@ -296,24 +296,31 @@ class PairCues(NamedTuple):
     whatever its reference; measured for BGR frames only (and only for the pairs asked)."""
 
 
-def surroundings_similarity(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+def surroundings_similarity(image: np.ndarray, boxes: np.ndarray,
+                            own: np.ndarray | None = None) -> np.ndarray:
     """Per tlwh box of BGR frame ``image``: the colour-histogram similarity (1 - Bhattacharyya
     distance) of its crop to the most alike of the four same-size crops beside it (one box
     width to the left and right, one height up and down; the parts inside the image). Near 1
     where the box holds what lies around it, road or roof; a vehicle stands out from the
     ground. On the removal flags of synthetic train seeds 20, 23 and 32: median 0.70 for boxes
-    on no object, 0.38 for boxes on one. NaN where the box's crop is empty."""
+    on no object, 0.38 for boxes on one. NaN where the box's crop is empty. ``own``: the
+    boxes' own histograms (:func:`sftrack.appearance.colour_histograms`), if measured already."""
     from sftrack.appearance import colour_histograms, paired_bhattacharyya_similarity
 
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     steps = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
-    # The box and its four neighbours, all measured in one pass over their pixels.
+    if own is not None:
+        steps = steps[1:]
+    # The box's neighbours (and the box itself unless ``own``), measured in one pass over
+    # their pixels.
     shifted = boxes[None] + np.concatenate([steps[:, None] * boxes[None, :, 2:],
-                                            np.zeros((5, len(boxes), 2))], axis=2)
-    histograms = colour_histograms(image, shifted.reshape(-1, 4)).reshape(5, len(boxes), -1)
-    own = histograms[0]
-    best = np.max([paired_bhattacharyya_similarity(own, beside)
-                   for beside in histograms[1:]], axis=0)
+                                            np.zeros((len(steps), len(boxes), 2))], axis=2)
+    histograms = colour_histograms(image, shifted.reshape(-1, 4)).reshape(
+        len(steps), len(boxes), -1)
+    if own is None:
+        own, histograms = histograms[0], histograms[1:]
+    best = np.max([paired_bhattacharyya_similarity(own, beside) for beside in histograms],
+                  axis=0)
     return np.where(own.sum(axis=1) > 0, best, np.nan)
 
 
@@ -344,18 +351,24 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
            for c in ("left", "top", "width", "height")}})
     crops = sides.drop_duplicates(ignore_index=True)
     crop_of = pd.MultiIndex.from_frame(crops).get_indexer(pd.MultiIndex.from_frame(sides))
+    a, b = crop_of[:count], crop_of[count:]
     histograms = np.zeros((len(crops), 512))
     scaled = np.zeros((len(crops), scaled_size * scaled_size * 3), dtype=np.uint8)
     valid = np.zeros(len(crops), dtype=bool)
     readable = np.zeros(len(crops), dtype=bool)
     crop_boxes = boxes_of(crops)
     radius = np.maximum(template_radius * crop_boxes[:, 2:].max(axis=1), 4.0)
+    # The template match places a pair's reference patch in a window around its box: patches
+    # are cut for the reference crops, windows for the box crops only.
+    is_reference = np.zeros(len(crops), dtype=bool)
+    is_reference[b] = True
+    is_searched = np.zeros(len(crops), dtype=bool)
+    is_searched[a] = True
     templates: dict[int, np.ndarray | None] = {}
     windows: dict[int, tuple[np.ndarray, int, int]] = {}
     around = np.full(len(crops), np.nan)
     is_box = np.zeros(len(crops), dtype=bool)
-    is_box[crop_of[:count] if surroundings_for is None
-           else crop_of[:count][np.asarray(surroundings_for, dtype=bool)]] = True
+    is_box[a if surroundings_for is None else a[np.asarray(surroundings_for, dtype=bool)]] = True
     for frame, rows in crops.groupby("frame").indices.items():
         rows = rows[np.isfinite(crop_boxes[rows]).all(axis=1)]
         image = image_of(int(frame)) if len(rows) else None
@@ -364,9 +377,13 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
         boxes = crop_boxes[rows]
         histograms[rows] = colour_histograms(image, boxes)
         if image.ndim == 3 and is_box[rows].any():
-            around[rows[is_box[rows]]] = surroundings_similarity(image, boxes[is_box[rows]])
-        scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size)
+            asked = is_box[rows]
+            around[rows[asked]] = surroundings_similarity(image, boxes[asked],
+                                                          histograms[rows[asked]])
+        scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size, np.uint8)
         readable[rows] = True
+        rows = rows[is_reference[rows] | is_searched[rows]]
+        boxes = crop_boxes[rows]
         corners = [(max(int(np.floor(box[0] - radius[row])), 0),
                     max(int(np.floor(box[1] - radius[row])), 0),
                     int(np.ceil(box[0] + box[2] + radius[row])),
@@ -382,12 +399,15 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
         else:
             grey = image
         for row, box, (x0, y0, x1, y1) in zip(rows, boxes, corners, strict=True):
-            templates[row] = grey_template(grey, box)
-            windows[row] = (grey[y0:y1, x0:x1], x0, y0)
-    a, b = crop_of[:count], crop_of[count:]
+            if is_reference[row]:
+                templates[row] = grey_template(grey, box)
+            if is_searched[row]:
+                windows[row] = (grey[y0:y1, x0:x1], x0, y0)
     template = np.full(count, np.nan)
     template_centre = np.full(count, np.nan, dtype=np.complex128)
-    for k in range(count):
+    # Pairs of the same two crops (a box's run against one reference) are matched once.
+    matched, first_pair = np.unique(a * len(crops) + b, return_index=True)
+    for k in first_pair:
         patch = templates.get(b[k])
         if patch is None or a[k] not in windows:
             continue
@@ -398,6 +418,8 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
         if found is not None:
             template[k] = found[0]
             template_centre[k] = complex(found[1] + x0, found[2] + y0)
+    same = np.searchsorted(matched, a * len(crops) + b)
+    template, template_centre = template[first_pair][same], template_centre[first_pair][same]
     ok = readable[a] & readable[b]
     histogram = paired_bhattacharyya_similarity(histograms[a], histograms[b])
     # Row-wise form of mse_similarity (pair k with pair k only).
