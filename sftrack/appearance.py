@@ -36,8 +36,10 @@ def crop_windows(boxes_tlwh: np.ndarray, image_shape: tuple[int, ...]) -> np.nda
     """
     height, width = image_shape[:2]
     xyxy = np.rint(tlwh_to_xyxy(boxes_tlwh))
-    xyxy[:, [0, 2]] = np.clip(xyxy[:, [0, 2]], 0, width)
-    xyxy[:, [1, 3]] = np.clip(xyxy[:, [1, 3]], 0, height)
+    # Called per frame for a few boxes: ufuncs in place, not np.clip (whose dispatch costs more
+    # than the clipping).
+    np.maximum(xyxy, 0, out=xyxy)
+    np.minimum(xyxy, np.array([width, height, width, height], dtype=np.float64), out=xyxy)
     return xyxy.astype(np.int64)
 
 
@@ -99,7 +101,7 @@ def _similarity(coefficient: np.ndarray, mass: np.ndarray) -> np.ndarray:
     """1 - Bhattacharyya distance from the summed sqrt(h1 * h2) and sqrt(sum(h1) * sum(h2))."""
     with np.errstate(divide="ignore", invalid="ignore"):
         coefficient = np.where(mass > np.finfo(float).eps, coefficient / mass, 0.0)
-    return 1.0 - np.sqrt(np.clip(1.0 - coefficient, 0.0, None))
+    return 1.0 - np.sqrt(np.maximum(1.0 - coefficient, 0.0))
 
 
 def scaled_images(image: np.ndarray, boxes_tlwh: np.ndarray, size: int = 64,
@@ -135,25 +137,25 @@ def grey_template(image: np.ndarray, box_tlwh: np.ndarray, min_side: int = 3,
                   min_contrast: float = 2.0) -> np.ndarray | None:
     """The grey patch under one box (rounded to pixels) to search for elsewhere, or None if the
     box is smaller than ``min_side`` px, not wholly inside the image, or flat (grey-level
-    standard deviation below ``min_contrast``: a flat patch matches anywhere)."""
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    standard deviation below ``min_contrast``: a flat patch matches anywhere). A BGR frame is
+    converted to grey levels (``cv2.COLOR_BGR2GRAY``) under the box only."""
     left, top = int(round(box_tlwh[0])), int(round(box_tlwh[1]))
     width, height = int(round(box_tlwh[2])), int(round(box_tlwh[3]))
     if (width < min_side or height < min_side or left < 0 or top < 0
             or left + width > image.shape[1] or top + height > image.shape[0]):
         return None
     patch = image[top:top + height, left:left + width]
-    return patch.copy() if float(patch.std()) >= min_contrast else None
+    patch = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY) if patch.ndim == 3 else patch.copy()
+    return patch if float(patch.std()) >= min_contrast else None
 
 
 def best_template_match(image: np.ndarray, template: np.ndarray, centre: tuple[float, float],
                         radius: float) -> tuple[float, float, float] | None:
     """Best normalised cross-correlation (``cv2.TM_CCOEFF_NORMED``) of ``template`` placed with
     its centre within ``radius`` px of ``centre`` (x, y) in ``image``: (score, x, y) of the
-    best placement's centre, or None where the window left inside the image is too small."""
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    best placement's centre, or None where the window left inside the image is too small. A BGR
+    ``image`` is converted to grey levels (``cv2.COLOR_BGR2GRAY``) inside that window only
+    (pixel by pixel, so to the values of the whole frame's conversion)."""
     height, width = template.shape
     x0 = max(int(np.floor(centre[0] - width / 2 - radius)), 0)
     y0 = max(int(np.floor(centre[1] - height / 2 - radius)), 0)
@@ -161,7 +163,10 @@ def best_template_match(image: np.ndarray, template: np.ndarray, centre: tuple[f
     y1 = min(int(np.ceil(centre[1] + height / 2 + radius)), image.shape[0])
     if x1 - x0 < width or y1 - y0 < height:
         return None
-    response = cv2.matchTemplate(image[y0:y1, x0:x1], template, cv2.TM_CCOEFF_NORMED)
+    window = image[y0:y1, x0:x1]
+    if window.ndim == 3:
+        window = cv2.cvtColor(window, cv2.COLOR_BGR2GRAY)
+    response = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
     _, best, _, (dx, dy) = cv2.minMaxLoc(response)
     return float(best), x0 + dx + width / 2, y0 + dy + height / 2
 

@@ -425,8 +425,8 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
 
     ``read_frame(frame)`` returns the frame (BGR or grey) or None; each frame is read at most
     once (the last ``image_extension_frames`` + 1 are kept) and matched in grey levels
-    (``cv2.COLOR_BGR2GRAY``). Added rows have ``detected`` False, score 0, ``detection_index``
-    -1 and ``image_matched`` True.
+    (``cv2.COLOR_BGR2GRAY``, converted in the search windows only). Added rows have
+    ``detected`` False, score 0, ``detection_index`` -1 and ``image_matched`` True.
     """
     config = config or ProposalConfig()
     if config.image_extension_frames == 0 or len(proposals) == 0:
@@ -457,28 +457,27 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
         return by_start
 
     forward, backward = starts(lasts, 1), starts(firsts, -1)
-    kept: dict[int, tuple[np.ndarray | None, np.ndarray | None]] = {}
+    kept: dict[int, np.ndarray | None] = {}
 
-    def frame_at(at: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def frame_at(at: int) -> np.ndarray | None:
         if at not in kept:
-            colour = read_frame(at)
-            kept[at] = (colour, to_grey(colour))
+            kept[at] = read_frame(at)
         return kept[at]
 
     def started(row: int, step: complex, at: int) -> TemplateFollower | None:
-        colour, image = frame_at(at)
+        image = frame_at(at)
         return TemplateFollower.start(image, boxes[row], centre[row], step, int(track[row]),
-                                      int(category[row]), at, scene, colour)
+                                      int(category[row]), at, scene, image)
 
     found: list[tuple[int, int, np.ndarray, int]] = []
 
     def goes_on(follower: TemplateFollower, at: int) -> bool:
         """Follow ``follower`` into frame ``at``: did it find its object there, and may it go
         on from it?"""
-        colour, image = frame_at(at)
+        image = frame_at(at)
         box = follower.match(image, at, scene, config)
         if box is None or not follower.keeps_colours(
-                colour, box, config.image_extension_colour_similarity) or _runs_into(
+                image, box, config.image_extension_colour_similarity) or _runs_into(
                 box, at, follower.track, by_frame, boxes, track):
             return False
         found.append((at, follower.track, box, follower.category))
@@ -568,8 +567,8 @@ class TemplateFollower:
     def start(cls, image: np.ndarray | None, box: np.ndarray, centre: complex, step: complex,
               track: int, category: int, at: int, scene: SceneMotion,
               colour: np.ndarray | None = None) -> TemplateFollower | None:
-        """Follow ``box`` of grey frame ``image`` (``colour``: the same frame in BGR, if known,
-        for :meth:`keeps_colours`)."""
+        """Follow ``box`` of frame ``image`` (grey or BGR; matched in grey levels) (``colour``:
+        the frame in BGR, if known, for :meth:`keeps_colours`)."""
         from sftrack.appearance import grey_template
 
         template = None if image is None else grey_template(image, box)
