@@ -14,9 +14,10 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
+from uavdt_refine.formats import BOX_COLUMNS
 from uavdt_refine.rules.candidates import boxes_of
 from uavdt_refine.rules.config import RulesConfig
-from uavdt_refine.rules.features import visibility_class
+from uavdt_refine.rules.features import frame_id_keys, visibility_class
 from uavdt_refine.rules.image_cues import CUE_NAMES
 from uavdt_refine.rules.scoring import sigmoid
 
@@ -195,7 +196,7 @@ def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataF
     chosen = chosen[chosen["group"].isin(best.index)].sort_values(["group", "frame"])
     position = chosen.groupby("group").cumcount().to_numpy()
     size = chosen.groupby("group")["frame"].transform("size").to_numpy()
-    middle = chosen[position == size // 2]
+    middle = chosen.loc[position == size // 2, ["group", "gt_id", "frame", *BOX_COLUMNS]]
     reference = _nearest_unflagged(middle, linked, gt)
     return _pair_table(reference["group"].to_numpy(), reference["frame"].to_numpy(),
                        boxes_of(reference),
@@ -210,13 +211,14 @@ def _box_pairs(flags: pd.DataFrame, chosen: np.ndarray, gt: pd.DataFrame,
     that no chosen flag names (for removals, a box of the track's supported part, so its
     object is there). A box whose track has no such box is left out, or with
     ``keep_unreferenced`` kept with reference frame 0 and a NaN box (its own cues only)."""
-    rows = flags[chosen]
+    rows = flags.loc[chosen, ["gt_id", "frame", *BOX_COLUMNS]]
     if len(rows) == 0:
         return _pair_table([], [], [], [], [], role)
     keys = np.flatnonzero(chosen)
-    reference = _nearest_unflagged(rows.assign(_key=keys), rows, gt)
+    rows = rows.assign(_key=keys)
+    reference = _nearest_unflagged(rows, rows, gt)
     if keep_unreferenced:
-        alone = rows.assign(_key=keys)[~np.isin(keys, reference["_key"].to_numpy())]
+        alone = rows[~np.isin(keys, reference["_key"].to_numpy())]
         reference = pd.concat([reference, alone.assign(ref_frame=0, ref_left=np.nan,
                                                        ref_top=np.nan, ref_width=np.nan,
                                                        ref_height=np.nan)], ignore_index=True)
@@ -246,10 +248,9 @@ def _nearest_unflagged(rows: pd.DataFrame, flagged: pd.DataFrame,
     """``rows`` (with gt_id, frame) joined with the nearest-in-time box of the same GT track
     whose frame no row of ``flagged`` for that track names (``ref_*`` columns); rows whose
     track has no such box are dropped."""
-    named = pd.MultiIndex.from_arrays([flagged["gt_id"].to_numpy(np.int64),
-                                       flagged["frame"].to_numpy(np.int64)])
-    clean = gt[~pd.MultiIndex.from_arrays([gt["id"].to_numpy(np.int64),
-                                           gt["frame"].to_numpy(np.int64)]).isin(named)]
+    named = frame_id_keys(pd.DataFrame({"frame": flagged["frame"].to_numpy(np.int64),
+                                        "id": flagged["gt_id"].to_numpy(np.int64)}))
+    clean = gt[~np.isin(frame_id_keys(gt), named)]
     clean = pd.DataFrame({"gt_id": clean["id"].to_numpy(np.int64),
                           "ref_frame": clean["frame"].to_numpy(np.int64),
                           **{f"ref_{c}": clean[c].to_numpy(np.float64)
