@@ -251,7 +251,7 @@ def stretch_image_features(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
                 contrast[chosen] = 1.0 - surroundings_similarity(image, crops)
             else:
                 scaled[ask - 1, chosen], valid[ask - 1, chosen] = scaled_images(
-                    image, crops, scaled_size)
+                    image, crops, scaled_size, np.uint8)
                 read[ask - 1, chosen] = True
     difference = scaled[0].astype(np.float32) - scaled[1].astype(np.float32)
     mse = (difference * difference).mean(axis=1) / 255.0**2
