@@ -196,6 +196,38 @@ def test_template_cue_finds_the_reference_patch_near_the_box():
     assert np.isnan(crop_pair_similarities(pairs, flat.get).template).all()
 
 
+def test_crop_pairs_sharing_their_crops_get_the_cues_of_each_pair_alone():
+    # Crops are measured once and a pair of the same two crops is matched once: every row of a
+    # table with repeated and shared crops has the cues it has on its own, in any order.
+    rng = np.random.default_rng(6)
+    frames = {f: rng.integers(0, 256, size=(120, 200, 3), dtype=np.uint8) for f in (1, 2, 3)}
+    frames[2][52:64, 93:109] = frames[1][30:42, 40:56]
+    pairs = pd.DataFrame({"frame": [2, 3, 2, 2, 3], "left": [90, 60, 90, 10, 60],
+                          "top": [50, 40, 50, 10, 40], "width": [16, 20, 16, 16, 20],
+                          "height": [12, 14, 12, 12, 14], "ref_frame": [1, 1, 1, 1, 2],
+                          "ref_left": [40, 40, 40, 40, 90], "ref_top": [30, 30, 30, 30, 50],
+                          "ref_width": [16, 16, 16, 16, 16], "ref_height": [12, 12, 12, 12, 12]})
+    together = crop_pair_similarities(pairs, frames.get)
+    for k in range(len(pairs)):
+        alone = crop_pair_similarities(pairs.iloc[[k]].reset_index(drop=True), frames.get)
+        for name in together._fields:
+            np.testing.assert_array_equal(getattr(together, name)[k], getattr(alone, name)[0])
+    reversed_order = crop_pair_similarities(pairs.iloc[::-1].reset_index(drop=True), frames.get)
+    np.testing.assert_array_equal(reversed_order.template[::-1], together.template)
+    assert together.template[0] == together.template[2] == pytest.approx(1.0, abs=1e-4)
+
+
+def test_surroundings_with_the_boxes_own_histograms_given_equal_those_measured_alone():
+    from sftrack.appearance import colour_histograms
+
+    image = _painted_frames({1}, (400, 200, 30, 20))(1)
+    boxes = np.array([[400.0, 200, 30, 20], [600.0, 300, 30, 20], [0.0, 0, 30, 20],
+                      [2000.0, 0, 30, 20]])
+    np.testing.assert_array_equal(
+        surroundings_similarity(image, boxes, colour_histograms(image, boxes)),
+        surroundings_similarity(image, boxes))
+
+
 def test_a_gap_where_the_tracks_patch_is_seen_scores_higher_than_one_where_it_is_not():
     # A still car annotated in frames 1-40 but for 19-22; the proposal bridges the hole. In one
     # film the car is there in the hole (a forgotten box), in the other it is hidden.

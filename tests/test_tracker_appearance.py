@@ -10,10 +10,12 @@ from sftrack.appearance import (
     ColourGradientEmbedder,
     Embedder,
     OnnxEmbedder,
+    best_template_match,
     bhattacharyya_similarity,
     colour_histograms,
     cosine_similarity,
     crop_windows,
+    grey_template,
     keep_top_k,
     mse_similarity,
     scaled_images,
@@ -75,6 +77,30 @@ def test_scaled_image_similarity_equals_direct_float_mse(image):
             b = cv2.resize(_direct_crop(image, box_b), (64, 64), interpolation=cv2.INTER_AREA)
             mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
             assert similarity[i, j] == pytest.approx(1 - mse / 255**2, abs=1e-9)
+
+
+def test_scaled_images_as_uint8_hold_the_float_values(image):
+    as_float, valid = scaled_images(image, BOXES, 16)
+    as_bytes, same_valid = scaled_images(image, BOXES, 16, np.uint8)
+    assert as_bytes.dtype == np.uint8
+    np.testing.assert_array_equal(as_bytes.astype(np.float64), as_float)
+    np.testing.assert_array_equal(same_valid, valid)
+
+
+def test_template_cues_on_a_colour_frame_equal_those_on_its_grey_conversion(image):
+    # Only the window searched (and the patch cut) is converted to grey: the values are the
+    # whole frame's conversion's.
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    for box in ([20, 10, 40, 30], [120.4, 70.6, 50, 30], [150, 90, 50, 30]):
+        patch = grey_template(image, np.array(box, dtype=float))
+        expected = grey_template(grey, np.array(box, dtype=float))
+        if expected is None:
+            assert patch is None
+            continue
+        np.testing.assert_array_equal(patch, expected)
+        for centre, radius in (((45.0, 30.0), 6.0), ((190.0, 110.0), 12.0), ((100.0, 60.0), 3)):
+            assert best_template_match(image, patch, centre, radius) == best_template_match(
+                grey, expected, centre, radius)
 
 
 def test_difference_is_not_wrapped_modulo_256():
