@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from sftrack.boxes import tlwh_to_xyxy
+from sftrack.compiled import kernel
 
 
 def crop_windows(boxes_tlwh: np.ndarray, image_shape: tuple[int, ...]) -> np.ndarray:
@@ -55,27 +56,30 @@ def colour_histograms(image: np.ndarray, boxes_tlwh: np.ndarray, bins: int = 8) 
     Bin index is ``(b // step) * bins**2 + (g // step) * bins + r // step`` with
     ``step = 256 // bins``,
     the layout of ``cv2.calcHist([crop], [0, 1, 2], None, [bins] * 3, [0, 256] * 3).ravel()``.
-    All crops go through one ``bincount``, so the cost is one pass over their pixels.
+    One compiled pass over the crops' pixels (:func:`joint_histograms`): a frame's crops are
+    a few dozen small windows, where array calls per crop cost more than the counting.
     """
     if 256 % bins:
         raise ValueError(f"histogram bins must divide 256, got {bins}")
     windows = crop_windows(boxes_tlwh, image.shape)
-    n = len(windows)
-    size = bins**3
-    if n == 0:
-        return np.zeros((0, size))
-    crops, valid = _crops(image, windows)
-    pixels = [crop.reshape(-1, 3) for crop, ok in zip(crops, valid, strict=True) if ok]
-    if not pixels:
-        return np.zeros((n, size))
-    counts = np.array([len(p) for p in pixels])
-    stacked = np.concatenate(pixels) if len(pixels) > 1 else pixels[0]
-    shift = int(np.log2(256 // bins))
-    levels = (stacked >> shift).astype(np.int64)
-    codes = (levels[:, 0] * bins + levels[:, 1]) * bins + levels[:, 2]
-    owners = np.flatnonzero(valid)
-    codes += np.repeat(owners * size, counts)
-    return np.bincount(codes, minlength=n * size).reshape(n, size).astype(np.float64)
+    if len(windows) == 0:
+        return np.zeros((0, bins**3))
+    return joint_histograms(image, windows, int(np.log2(256 // bins)), bins)
+
+
+@kernel
+def joint_histograms(image, windows, shift, bins):
+    """:func:`colour_histograms` of the (x1, y1, x2, y2) pixel ``windows`` (inside the BGR
+    ``image``; an empty window counts nothing), each level ``value >> shift``."""
+    counts = np.zeros((len(windows), bins * bins * bins))
+    for k in range(len(windows)):
+        for y in range(windows[k, 1], windows[k, 3]):
+            for x in range(windows[k, 0], windows[k, 2]):
+                code = (((np.int64(image[y, x, 0]) >> shift) * bins
+                         + (np.int64(image[y, x, 1]) >> shift)) * bins
+                        + (np.int64(image[y, x, 2]) >> shift))
+                counts[k, code] += 1.0
+    return counts
 
 
 def bhattacharyya_similarity(a: np.ndarray, b: np.ndarray) -> np.ndarray:
