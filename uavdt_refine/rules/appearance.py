@@ -320,8 +320,10 @@ def surroundings_similarity(image: np.ndarray, boxes: np.ndarray,
         len(steps), len(boxes), -1)
     if own is None:
         own, histograms = histograms[0], histograms[1:]
-    best = np.max([paired_bhattacharyya_similarity(own, beside) for beside in histograms],
-                  axis=0)
+    # All neighbours in one row-wise call (each row's value is that of a call of its own).
+    best = paired_bhattacharyya_similarity(
+        np.tile(own, (len(histograms), 1)), histograms.reshape(-1, own.shape[1])).reshape(
+        len(histograms), -1).max(axis=0)
     return np.where(own.sum(axis=1) > 0, best, np.nan)
 
 
@@ -390,20 +392,16 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
                     int(np.ceil(box[0] + box[2] + radius[row])),
                     int(np.ceil(box[1] + box[3] + radius[row])))
                    for row, box in zip(rows, boxes, strict=True)]
-        if image.ndim == 3:
-            # Grey levels only inside the search windows (each holds its box): converting the
-            # whole frame was most of this loop's time. cvtColor works pixel by pixel, so the
-            # values are those of the whole frame's conversion.
-            grey = np.zeros(image.shape[:2], dtype=np.uint8)
-            for x0, y0, x1, y1 in corners:
-                grey[y0:y1, x0:x1] = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
-        else:
-            grey = image
+        # Grey levels only inside the search windows and under the patches: converting the
+        # whole frame was most of this loop's time. cvtColor works pixel by pixel, so the
+        # values are those of the whole frame's conversion.
         for row, box, (x0, y0, x1, y1) in zip(rows, boxes, corners, strict=True):
             if is_reference[row]:
-                templates[row] = grey_template(grey, box)
+                templates[row] = grey_template(image, box)
             if is_searched[row]:
-                windows[row] = (grey[y0:y1, x0:x1], x0, y0)
+                window = image[y0:y1, x0:x1]
+                windows[row] = (cv2.cvtColor(window, cv2.COLOR_BGR2GRAY) if window.ndim == 3
+                                else window, x0, y0)
     template = np.full(count, np.nan)
     template_centre = np.full(count, np.nan, dtype=np.complex128)
     # Pairs of the same two crops (a box's run against one reference) are matched once.
@@ -423,9 +421,18 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
     template, template_centre = template[first_pair][same], template_centre[first_pair][same]
     ok = readable[a] & readable[b]
     histogram = paired_bhattacharyya_similarity(histograms[a], histograms[b])
-    # Row-wise form of mse_similarity (pair k with pair k only).
-    difference = scaled[a].astype(np.float32) - scaled[b].astype(np.float32)
-    mse = 1.0 - (difference * difference).mean(axis=1) / 255.0**2
+    # Row-wise form of mse_similarity (pair k with pair k only), a block of pairs at a time:
+    # the float copies of all the pairs' crops at once outgrow the caches.
+    block = 256
+    mse = np.concatenate([_scaled_image_similarity(scaled[a[start:start + block]],
+                                                   scaled[b[start:start + block]])
+                          for start in range(0, max(count, 1), block)])
     mse = np.where(valid[a] & valid[b], mse, 0.0)
     return PairCues(np.where(ok, histogram, np.nan), np.where(ok, mse, np.nan), template,
                     template_centre, around[a])
+
+
+def _scaled_image_similarity(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """1 - MSE / 255^2 of the uint8 scaled crops ``first[k]`` and ``second[k]``, per row."""
+    difference = first.astype(np.float32) - second.astype(np.float32)
+    return 1.0 - (difference * difference).mean(axis=1) / 255.0**2
