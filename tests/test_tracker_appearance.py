@@ -79,6 +79,30 @@ def test_scaled_image_similarity_equals_direct_float_mse(image):
             assert similarity[i, j] == pytest.approx(1 - mse / 255**2, abs=1e-9)
 
 
+def _bincount_histograms(image, boxes, bins):
+    """The per-crop array code the compiled histogram pass replaced (the oracle)."""
+    windows = crop_windows(boxes, image.shape)
+    pixels = [image[y1:y2, x1:x2].reshape(-1, 3) if x2 > x1 and y2 > y1 else np.zeros((0, 3),
+              np.uint8) for x1, y1, x2, y2 in windows]
+    levels = (np.concatenate(pixels) >> int(np.log2(256 // bins))).astype(np.int64)
+    codes = (levels[:, 0] * bins + levels[:, 1]) * bins + levels[:, 2]
+    codes += np.repeat(np.arange(len(windows)) * bins**3, [len(p) for p in pixels])
+    return np.bincount(codes, minlength=len(windows) * bins**3).reshape(
+        len(windows), -1).astype(np.float64)
+
+
+def test_histograms_are_the_per_crop_bincount_on_any_frame_layout():
+    rng = np.random.default_rng(5)
+    frame = rng.integers(0, 256, (90, 160, 3), dtype=np.uint8)
+    boxes = np.column_stack([rng.uniform(-40, 170, (60, 2)), rng.uniform(-3, 50, (60, 2))])
+    read_only = frame.copy()
+    read_only.flags.writeable = False
+    for image in (frame, read_only, frame[5:80, 7:150]):
+        for bins in (2, 4, 8, 16):
+            np.testing.assert_array_equal(colour_histograms(image, boxes, bins),
+                                          _bincount_histograms(image, boxes, bins))
+
+
 def test_scaled_images_as_uint8_hold_the_float_values(image):
     as_float, valid = scaled_images(image, BOXES, 16)
     as_bytes, same_valid = scaled_images(image, BOXES, 16, np.uint8)
