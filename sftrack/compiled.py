@@ -79,10 +79,12 @@ def warm_up() -> None:
     """Compile every kernel, or load it from the cache: a short made-up sequence
     (:func:`warm_up_sequence`) tracked without and with images, and a lone box (a one-row track
     table is a contiguous column, a type of its own to numba); the sequence's boxes paired by
-    frame. ``make install`` runs this, so the first scan after installing does not wait for the
+    frame; colour histograms of a read-only frame (the scan keeps its decoded frames so).
+    ``make install`` runs this, so the first scan after installing does not wait for the
     compiler (about half a minute)."""
     import pandas as pd
 
+    from sftrack.appearance import colour_histograms
     from sftrack.matching import frame_pair_coverage, frame_pair_ious
     from sftrack.tracker import preset_config, track_detections
 
@@ -95,6 +97,9 @@ def warm_up() -> None:
     frames, boxes = detections["frame"].to_numpy(), detections[["left", "top", "width", "height"]]
     for pairs in (frame_pair_ious, frame_pair_coverage):
         pairs(frames, boxes.to_numpy(), frames, boxes.to_numpy())
+    kept = frame_images(1)
+    kept.flags.writeable = False
+    colour_histograms(kept, boxes.to_numpy())
 
 
 if __name__ == "__main__":
