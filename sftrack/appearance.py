@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from sftrack.boxes import tlwh_to_xyxy
+from sftrack.compiled import kernel
 
 
 def crop_windows(boxes_tlwh: np.ndarray, image_shape: tuple[int, ...]) -> np.ndarray:
@@ -36,8 +37,10 @@ def crop_windows(boxes_tlwh: np.ndarray, image_shape: tuple[int, ...]) -> np.nda
     """
     height, width = image_shape[:2]
     xyxy = np.rint(tlwh_to_xyxy(boxes_tlwh))
-    xyxy[:, [0, 2]] = np.clip(xyxy[:, [0, 2]], 0, width)
-    xyxy[:, [1, 3]] = np.clip(xyxy[:, [1, 3]], 0, height)
+    # Called per frame for a few boxes: ufuncs in place, not np.clip (whose dispatch costs more
+    # than the clipping).
+    np.maximum(xyxy, 0, out=xyxy)
+    np.minimum(xyxy, np.array([width, height, width, height], dtype=np.float64), out=xyxy)
     return xyxy.astype(np.int64)
 
 
@@ -53,27 +56,30 @@ def colour_histograms(image: np.ndarray, boxes_tlwh: np.ndarray, bins: int = 8) 
     Bin index is ``(b // step) * bins**2 + (g // step) * bins + r // step`` with
     ``step = 256 // bins``,
     the layout of ``cv2.calcHist([crop], [0, 1, 2], None, [bins] * 3, [0, 256] * 3).ravel()``.
-    All crops go through one ``bincount``, so the cost is one pass over their pixels.
+    One compiled pass over the crops' pixels (:func:`joint_histograms`): a frame's crops are
+    a few dozen small windows, where array calls per crop cost more than the counting.
     """
     if 256 % bins:
         raise ValueError(f"histogram bins must divide 256, got {bins}")
     windows = crop_windows(boxes_tlwh, image.shape)
-    n = len(windows)
-    size = bins**3
-    if n == 0:
-        return np.zeros((0, size))
-    crops, valid = _crops(image, windows)
-    pixels = [crop.reshape(-1, 3) for crop, ok in zip(crops, valid, strict=True) if ok]
-    if not pixels:
-        return np.zeros((n, size))
-    counts = np.array([len(p) for p in pixels])
-    stacked = np.concatenate(pixels) if len(pixels) > 1 else pixels[0]
-    shift = int(np.log2(256 // bins))
-    levels = (stacked >> shift).astype(np.int64)
-    codes = (levels[:, 0] * bins + levels[:, 1]) * bins + levels[:, 2]
-    owners = np.flatnonzero(valid)
-    codes += np.repeat(owners * size, counts)
-    return np.bincount(codes, minlength=n * size).reshape(n, size).astype(np.float64)
+    if len(windows) == 0:
+        return np.zeros((0, bins**3))
+    return joint_histograms(image, windows, int(np.log2(256 // bins)), bins)
+
+
+@kernel
+def joint_histograms(image, windows, shift, bins):
+    """:func:`colour_histograms` of the (x1, y1, x2, y2) pixel ``windows`` (inside the BGR
+    ``image``; an empty window counts nothing), each level ``value >> shift``."""
+    counts = np.zeros((len(windows), bins * bins * bins))
+    for k in range(len(windows)):
+        for y in range(windows[k, 1], windows[k, 3]):
+            for x in range(windows[k, 0], windows[k, 2]):
+                code = (((np.int64(image[y, x, 0]) >> shift) * bins
+                         + (np.int64(image[y, x, 1]) >> shift)) * bins
+                        + (np.int64(image[y, x, 2]) >> shift))
+                counts[k, code] += 1.0
+    return counts
 
 
 def bhattacharyya_similarity(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -99,17 +105,18 @@ def _similarity(coefficient: np.ndarray, mass: np.ndarray) -> np.ndarray:
     """1 - Bhattacharyya distance from the summed sqrt(h1 * h2) and sqrt(sum(h1) * sum(h2))."""
     with np.errstate(divide="ignore", invalid="ignore"):
         coefficient = np.where(mass > np.finfo(float).eps, coefficient / mass, 0.0)
-    return 1.0 - np.sqrt(np.clip(1.0 - coefficient, 0.0, None))
+    return 1.0 - np.sqrt(np.maximum(1.0 - coefficient, 0.0))
 
 
-def scaled_images(image: np.ndarray, boxes_tlwh: np.ndarray, size: int = 64
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Crops resized to ``size`` x ``size`` (INTER_AREA), flattened: (N, size*size*C) float64, and
-    a validity mask (False for empty crops, whose rows are zero)."""
+def scaled_images(image: np.ndarray, boxes_tlwh: np.ndarray, size: int = 64,
+                  dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """Crops resized to ``size`` x ``size`` (INTER_AREA), flattened: (N, size*size*C) ``dtype``
+    (float64 for :func:`mse_similarity`'s matrix products; np.uint8 holds the same values in an
+    eighth of the memory), and a validity mask (False for empty crops, whose rows are zero)."""
     windows = crop_windows(boxes_tlwh, image.shape)
     crops, valid = _crops(image, windows)
     channels = 1 if image.ndim == 2 else image.shape[2]
-    out = np.zeros((len(windows), size * size * channels))
+    out = np.zeros((len(windows), size * size * channels), dtype=dtype)
     for row, (crop, ok) in enumerate(zip(crops, valid, strict=True)):
         if ok:
             out[row] = cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA).reshape(-1)
@@ -134,25 +141,25 @@ def grey_template(image: np.ndarray, box_tlwh: np.ndarray, min_side: int = 3,
                   min_contrast: float = 2.0) -> np.ndarray | None:
     """The grey patch under one box (rounded to pixels) to search for elsewhere, or None if the
     box is smaller than ``min_side`` px, not wholly inside the image, or flat (grey-level
-    standard deviation below ``min_contrast``: a flat patch matches anywhere)."""
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    standard deviation below ``min_contrast``: a flat patch matches anywhere). A BGR frame is
+    converted to grey levels (``cv2.COLOR_BGR2GRAY``) under the box only."""
     left, top = int(round(box_tlwh[0])), int(round(box_tlwh[1]))
     width, height = int(round(box_tlwh[2])), int(round(box_tlwh[3]))
     if (width < min_side or height < min_side or left < 0 or top < 0
             or left + width > image.shape[1] or top + height > image.shape[0]):
         return None
     patch = image[top:top + height, left:left + width]
-    return patch.copy() if float(patch.std()) >= min_contrast else None
+    patch = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY) if patch.ndim == 3 else patch.copy()
+    return patch if float(patch.std()) >= min_contrast else None
 
 
 def best_template_match(image: np.ndarray, template: np.ndarray, centre: tuple[float, float],
                         radius: float) -> tuple[float, float, float] | None:
     """Best normalised cross-correlation (``cv2.TM_CCOEFF_NORMED``) of ``template`` placed with
     its centre within ``radius`` px of ``centre`` (x, y) in ``image``: (score, x, y) of the
-    best placement's centre, or None where the window left inside the image is too small."""
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    best placement's centre, or None where the window left inside the image is too small. A BGR
+    ``image`` is converted to grey levels (``cv2.COLOR_BGR2GRAY``) inside that window only
+    (pixel by pixel, so to the values of the whole frame's conversion)."""
     height, width = template.shape
     x0 = max(int(np.floor(centre[0] - width / 2 - radius)), 0)
     y0 = max(int(np.floor(centre[1] - height / 2 - radius)), 0)
@@ -160,7 +167,10 @@ def best_template_match(image: np.ndarray, template: np.ndarray, centre: tuple[f
     y1 = min(int(np.ceil(centre[1] + height / 2 + radius)), image.shape[0])
     if x1 - x0 < width or y1 - y0 < height:
         return None
-    response = cv2.matchTemplate(image[y0:y1, x0:x1], template, cv2.TM_CCOEFF_NORMED)
+    window = image[y0:y1, x0:x1]
+    if window.ndim == 3:
+        window = cv2.cvtColor(window, cv2.COLOR_BGR2GRAY)
+    response = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
     _, best, _, (dx, dy) = cv2.minMaxLoc(response)
     return float(best), x0 + dx + width / 2, y0 + dy + height / 2
 

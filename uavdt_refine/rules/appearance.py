@@ -14,9 +14,10 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
+from uavdt_refine.formats import BOX_COLUMNS
 from uavdt_refine.rules.candidates import boxes_of
 from uavdt_refine.rules.config import RulesConfig
-from uavdt_refine.rules.features import visibility_class
+from uavdt_refine.rules.features import frame_id_keys, visibility_class
 from uavdt_refine.rules.image_cues import CUE_NAMES
 from uavdt_refine.rules.scoring import sigmoid
 
@@ -195,7 +196,7 @@ def _group_middle_pairs(chosen: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataF
     chosen = chosen[chosen["group"].isin(best.index)].sort_values(["group", "frame"])
     position = chosen.groupby("group").cumcount().to_numpy()
     size = chosen.groupby("group")["frame"].transform("size").to_numpy()
-    middle = chosen[position == size // 2]
+    middle = chosen.loc[position == size // 2, ["group", "gt_id", "frame", *BOX_COLUMNS]]
     reference = _nearest_unflagged(middle, linked, gt)
     return _pair_table(reference["group"].to_numpy(), reference["frame"].to_numpy(),
                        boxes_of(reference),
@@ -210,13 +211,14 @@ def _box_pairs(flags: pd.DataFrame, chosen: np.ndarray, gt: pd.DataFrame,
     that no chosen flag names (for removals, a box of the track's supported part, so its
     object is there). A box whose track has no such box is left out, or with
     ``keep_unreferenced`` kept with reference frame 0 and a NaN box (its own cues only)."""
-    rows = flags[chosen]
+    rows = flags.loc[chosen, ["gt_id", "frame", *BOX_COLUMNS]]
     if len(rows) == 0:
         return _pair_table([], [], [], [], [], role)
     keys = np.flatnonzero(chosen)
-    reference = _nearest_unflagged(rows.assign(_key=keys), rows, gt)
+    rows = rows.assign(_key=keys)
+    reference = _nearest_unflagged(rows, rows, gt)
     if keep_unreferenced:
-        alone = rows.assign(_key=keys)[~np.isin(keys, reference["_key"].to_numpy())]
+        alone = rows[~np.isin(keys, reference["_key"].to_numpy())]
         reference = pd.concat([reference, alone.assign(ref_frame=0, ref_left=np.nan,
                                                        ref_top=np.nan, ref_width=np.nan,
                                                        ref_height=np.nan)], ignore_index=True)
@@ -246,10 +248,9 @@ def _nearest_unflagged(rows: pd.DataFrame, flagged: pd.DataFrame,
     """``rows`` (with gt_id, frame) joined with the nearest-in-time box of the same GT track
     whose frame no row of ``flagged`` for that track names (``ref_*`` columns); rows whose
     track has no such box are dropped."""
-    named = pd.MultiIndex.from_arrays([flagged["gt_id"].to_numpy(np.int64),
-                                       flagged["frame"].to_numpy(np.int64)])
-    clean = gt[~pd.MultiIndex.from_arrays([gt["id"].to_numpy(np.int64),
-                                           gt["frame"].to_numpy(np.int64)]).isin(named)]
+    named = frame_id_keys(pd.DataFrame({"frame": flagged["frame"].to_numpy(np.int64),
+                                        "id": flagged["gt_id"].to_numpy(np.int64)}))
+    clean = gt[~np.isin(frame_id_keys(gt), named)]
     clean = pd.DataFrame({"gt_id": clean["id"].to_numpy(np.int64),
                           "ref_frame": clean["frame"].to_numpy(np.int64),
                           **{f"ref_{c}": clean[c].to_numpy(np.float64)
@@ -296,24 +297,33 @@ class PairCues(NamedTuple):
     whatever its reference; measured for BGR frames only (and only for the pairs asked)."""
 
 
-def surroundings_similarity(image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+def surroundings_similarity(image: np.ndarray, boxes: np.ndarray,
+                            own: np.ndarray | None = None) -> np.ndarray:
     """Per tlwh box of BGR frame ``image``: the colour-histogram similarity (1 - Bhattacharyya
     distance) of its crop to the most alike of the four same-size crops beside it (one box
     width to the left and right, one height up and down; the parts inside the image). Near 1
     where the box holds what lies around it, road or roof; a vehicle stands out from the
     ground. On the removal flags of synthetic train seeds 20, 23 and 32: median 0.70 for boxes
-    on no object, 0.38 for boxes on one. NaN where the box's crop is empty."""
+    on no object, 0.38 for boxes on one. NaN where the box's crop is empty. ``own``: the
+    boxes' own histograms (:func:`sftrack.appearance.colour_histograms`), if measured already."""
     from sftrack.appearance import colour_histograms, paired_bhattacharyya_similarity
 
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     steps = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
-    # The box and its four neighbours, all measured in one pass over their pixels.
+    if own is not None:
+        steps = steps[1:]
+    # The box's neighbours (and the box itself unless ``own``), measured in one pass over
+    # their pixels.
     shifted = boxes[None] + np.concatenate([steps[:, None] * boxes[None, :, 2:],
-                                            np.zeros((5, len(boxes), 2))], axis=2)
-    histograms = colour_histograms(image, shifted.reshape(-1, 4)).reshape(5, len(boxes), -1)
-    own = histograms[0]
-    best = np.max([paired_bhattacharyya_similarity(own, beside)
-                   for beside in histograms[1:]], axis=0)
+                                            np.zeros((len(steps), len(boxes), 2))], axis=2)
+    histograms = colour_histograms(image, shifted.reshape(-1, 4)).reshape(
+        len(steps), len(boxes), -1)
+    if own is None:
+        own, histograms = histograms[0], histograms[1:]
+    # All neighbours in one row-wise call (each row's value is that of a call of its own).
+    best = paired_bhattacharyya_similarity(
+        np.tile(own, (len(histograms), 1)), histograms.reshape(-1, own.shape[1])).reshape(
+        len(histograms), -1).max(axis=0)
     return np.where(own.sum(axis=1) > 0, best, np.nan)
 
 
@@ -344,18 +354,24 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
            for c in ("left", "top", "width", "height")}})
     crops = sides.drop_duplicates(ignore_index=True)
     crop_of = pd.MultiIndex.from_frame(crops).get_indexer(pd.MultiIndex.from_frame(sides))
+    a, b = crop_of[:count], crop_of[count:]
     histograms = np.zeros((len(crops), 512))
     scaled = np.zeros((len(crops), scaled_size * scaled_size * 3), dtype=np.uint8)
     valid = np.zeros(len(crops), dtype=bool)
     readable = np.zeros(len(crops), dtype=bool)
     crop_boxes = boxes_of(crops)
     radius = np.maximum(template_radius * crop_boxes[:, 2:].max(axis=1), 4.0)
+    # The template match places a pair's reference patch in a window around its box: patches
+    # are cut for the reference crops, windows for the box crops only.
+    is_reference = np.zeros(len(crops), dtype=bool)
+    is_reference[b] = True
+    is_searched = np.zeros(len(crops), dtype=bool)
+    is_searched[a] = True
     templates: dict[int, np.ndarray | None] = {}
     windows: dict[int, tuple[np.ndarray, int, int]] = {}
     around = np.full(len(crops), np.nan)
     is_box = np.zeros(len(crops), dtype=bool)
-    is_box[crop_of[:count] if surroundings_for is None
-           else crop_of[:count][np.asarray(surroundings_for, dtype=bool)]] = True
+    is_box[a if surroundings_for is None else a[np.asarray(surroundings_for, dtype=bool)]] = True
     for frame, rows in crops.groupby("frame").indices.items():
         rows = rows[np.isfinite(crop_boxes[rows]).all(axis=1)]
         image = image_of(int(frame)) if len(rows) else None
@@ -364,30 +380,33 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
         boxes = crop_boxes[rows]
         histograms[rows] = colour_histograms(image, boxes)
         if image.ndim == 3 and is_box[rows].any():
-            around[rows[is_box[rows]]] = surroundings_similarity(image, boxes[is_box[rows]])
-        scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size)
+            asked = is_box[rows]
+            around[rows[asked]] = surroundings_similarity(image, boxes[asked],
+                                                          histograms[rows[asked]])
+        scaled[rows], valid[rows] = scaled_images(image, boxes, scaled_size, np.uint8)
         readable[rows] = True
+        rows = rows[is_reference[rows] | is_searched[rows]]
+        boxes = crop_boxes[rows]
         corners = [(max(int(np.floor(box[0] - radius[row])), 0),
                     max(int(np.floor(box[1] - radius[row])), 0),
                     int(np.ceil(box[0] + box[2] + radius[row])),
                     int(np.ceil(box[1] + box[3] + radius[row])))
                    for row, box in zip(rows, boxes, strict=True)]
-        if image.ndim == 3:
-            # Grey levels only inside the search windows (each holds its box): converting the
-            # whole frame was most of this loop's time. cvtColor works pixel by pixel, so the
-            # values are those of the whole frame's conversion.
-            grey = np.zeros(image.shape[:2], dtype=np.uint8)
-            for x0, y0, x1, y1 in corners:
-                grey[y0:y1, x0:x1] = cv2.cvtColor(image[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY)
-        else:
-            grey = image
+        # Grey levels only inside the search windows and under the patches: converting the
+        # whole frame was most of this loop's time. cvtColor works pixel by pixel, so the
+        # values are those of the whole frame's conversion.
         for row, box, (x0, y0, x1, y1) in zip(rows, boxes, corners, strict=True):
-            templates[row] = grey_template(grey, box)
-            windows[row] = (grey[y0:y1, x0:x1], x0, y0)
-    a, b = crop_of[:count], crop_of[count:]
+            if is_reference[row]:
+                templates[row] = grey_template(image, box)
+            if is_searched[row]:
+                window = image[y0:y1, x0:x1]
+                windows[row] = (cv2.cvtColor(window, cv2.COLOR_BGR2GRAY) if window.ndim == 3
+                                else window, x0, y0)
     template = np.full(count, np.nan)
     template_centre = np.full(count, np.nan, dtype=np.complex128)
-    for k in range(count):
+    # Pairs of the same two crops (a box's run against one reference) are matched once.
+    matched, first_pair = np.unique(a * len(crops) + b, return_index=True)
+    for k in first_pair:
         patch = templates.get(b[k])
         if patch is None or a[k] not in windows:
             continue
@@ -398,11 +417,22 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
         if found is not None:
             template[k] = found[0]
             template_centre[k] = complex(found[1] + x0, found[2] + y0)
+    same = np.searchsorted(matched, a * len(crops) + b)
+    template, template_centre = template[first_pair][same], template_centre[first_pair][same]
     ok = readable[a] & readable[b]
     histogram = paired_bhattacharyya_similarity(histograms[a], histograms[b])
-    # Row-wise form of mse_similarity (pair k with pair k only).
-    difference = scaled[a].astype(np.float32) - scaled[b].astype(np.float32)
-    mse = 1.0 - (difference * difference).mean(axis=1) / 255.0**2
+    # Row-wise form of mse_similarity (pair k with pair k only), a block of pairs at a time:
+    # the float copies of all the pairs' crops at once outgrow the caches.
+    block = 256
+    mse = np.concatenate([_scaled_image_similarity(scaled[a[start:start + block]],
+                                                   scaled[b[start:start + block]])
+                          for start in range(0, max(count, 1), block)])
     mse = np.where(valid[a] & valid[b], mse, 0.0)
     return PairCues(np.where(ok, histogram, np.nan), np.where(ok, mse, np.nan), template,
                     template_centre, around[a])
+
+
+def _scaled_image_similarity(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """1 - MSE / 255^2 of the uint8 scaled crops ``first[k]`` and ``second[k]``, per row."""
+    difference = first.astype(np.float32) - second.astype(np.float32)
+    return 1.0 - (difference * difference).mean(axis=1) / 255.0**2
