@@ -220,8 +220,10 @@ def test_bad_drift_settings_are_refused_by_name():
         RulesConfig(drift_min_far=0)
     with pytest.raises(ValueError, match="drift_max_area_ratio"):
         RulesConfig(drift_max_area_ratio=0.5)
-    with pytest.raises(ValueError, match="drift_weights"):
-        RulesConfig(drift_weights=(1.0, 2.0))
+    with pytest.raises(ValueError, match="drift_min_runs"):
+        RulesConfig(drift_min_runs=1)
+    with pytest.raises(ValueError, match="drift_prior_continue"):
+        RulesConfig(drift_prior_continue=1.5)
 
 
 def test_accepting_drift_flags_of_a_real_scan_restores_the_true_boxes(tmp_path, fixture_gt_dir):
@@ -236,7 +238,13 @@ def test_accepting_drift_flags_of_a_real_scan_restores_the_true_boxes(tmp_path, 
     run_scan(root, tmp_path / "scan", use_images=False, jobs=1, progress=False, report=False)
     flags = read_flags(tmp_path / "scan" / "flags.parquet")
     drift = flags[flags["kind"] == "drift"]
-    assert len(drift) >= 5
+    assert len(drift) >= 5 and (drift["score"] >= 0.5).all()
+    # One short sequence holds too few runs off its proposals to learn from: the summary says
+    # the prior mixture scored them, and why.
+    model = json.loads((tmp_path / "scan" / "summary.json").read_text())["drift_model"]
+    assert model["learnt"] is False and model["sequences"] == 1
+    assert 0 < model["runs"] < RulesConfig().drift_min_runs
+    assert "prior mixture" in model["reason"]
     decisions = pd.DataFrame([{"decision_id": n, "flag_id": int(f), "sequence": "M0208",
                                "action": "accept", "reviewer": "ann", "payload": {},
                                "decided_at": "2026-01-01T00:00:00+00:00"}

@@ -159,7 +159,9 @@ class PendingFlags:
     :class:`uavdt_refine.rules.missing.StretchRows` (None: too little to learn from) and, with
     frames, the appearance logit shift per row of ``flags`` and whether it applied;
     ``removals``: the removal rows' evidence, to score them over the dataset
-    (:func:`uavdt_refine.rules.removals.pooled_removal_scores`)."""
+    (:func:`uavdt_refine.rules.removals.pooled_removal_scores`); ``drift_runs``: its runs off
+    the proposal, to score its drift rows with a mixture learnt over the dataset
+    (:func:`pooled_drift`)."""
 
     flags: pd.DataFrame
     excluded: pd.DataFrame | None
@@ -168,6 +170,7 @@ class PendingFlags:
     judged: np.ndarray | None
     images_used: bool
     removals: object = None
+    drift_runs: object = None
 
 
 @dataclass
@@ -395,7 +398,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                     "total": round(finished - started, 3)},
     }
     pending = PendingFlags(flags, excluded, found.stretches, shifts.get("shift"),
-                           shifts.get("judged"), images is not None, found.removals)
+                           shifts.get("judged"), images is not None, found.removals,
+                           found.drift_runs)
     result = SequenceResult(sequence, empty_flags(), proposals, stats, pending=pending)
     return finish_sequence(result, config) if finish else result
 
@@ -532,6 +536,23 @@ def pooled_removals(results: list[SequenceResult], config: ScanConfig) -> dict:
         pending.flags = with_removal_scores(pending.flags, sequence_scores, pending.shift,
                                             pending.judged)
     return report
+
+
+def pooled_drift(results: list[SequenceResult], config: ScanConfig) -> dict:
+    """Score the drift rows of the unfinished ``results`` again with the mixture learnt from the
+    runs off the proposal of all of them
+    (:func:`uavdt_refine.rules.drift_scorer.fit_drift_mixture`; the prior mixture where they
+    are too few); returns its summary."""
+    from uavdt_refine.rules.drift_scorer import DriftRuns, fit_drift_mixture, with_drift_scores
+
+    chosen = [r for r in results if r.error is None and r.pending is not None
+              and r.pending.drift_runs is not None]
+    mixture = fit_drift_mixture(DriftRuns.concat([r.pending.drift_runs for r in chosen]),
+                                config.rules)
+    for result in chosen:
+        pending = result.pending
+        pending.flags = with_drift_scores(pending.flags, pending.drift_runs, mixture)
+    return {**mixture.summary(), "sequences": len(chosen)}
 
 
 def _own_fits(results: list[SequenceResult], config: ScanConfig) -> None:
@@ -699,6 +720,10 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
     with ThreadPoolExecutor(max_workers=1) as writer:
         written = writer.submit(_write_proposals, ordered, out / "proposals.parquet")
         removal_model = pooled_removals(ordered, config)
+        drift_model = pooled_drift(ordered, config)
+        if not drift_model["learnt"]:
+            print(f"scan: drift flags scored by the prior mixture ({drift_model['reason']})",
+                  file=sys.stderr)
         pooled = pooled_scores(ordered, config)
         prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
                  if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]
@@ -712,7 +737,7 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
         proposals = written.result()
     summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
                             jobs, time.perf_counter() - started, inputs, pooled,
-                            removal_model)
+                            removal_model, drift_model)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if report:
         from uavdt_refine.report import write_report
@@ -792,10 +817,12 @@ def summary_inputs(dataset: DatasetRoot, detections_dir: Path, selected: list[st
 def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str],
                   results: list[SequenceResult], flags: pd.DataFrame, config: ScanConfig,
                   use_images: bool, jobs: int, seconds: float, inputs: dict | None = None,
-                  pooled: dict | None = None, removal_model: dict | None = None) -> dict:
+                  pooled: dict | None = None, removal_model: dict | None = None,
+                  drift_model: dict | None = None) -> dict:
     """The ``summary.json`` content: counts, settings, tool version, input checksums, failures.
     ``inputs``: :func:`summary_inputs`, if already known; ``pooled``: what
-    :func:`pooled_scores` did; ``removal_model``: what :func:`pooled_removals` learnt."""
+    :func:`pooled_scores` did; ``removal_model`` / ``drift_model``: what
+    :func:`pooled_removals` / :func:`pooled_drift` learnt."""
     inputs = inputs or summary_inputs(dataset, detections_dir, selected, config)
     counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
     groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
@@ -826,6 +853,7 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
                    "prior": sorted(s for s, v in scorers.items() if v["scorer"] == "prior"),
                    "pooled_fit": pooled or {}},
         "removal_model": removal_model or {},
+        "drift_model": drift_model or {},
         "inputs": inputs["inputs"],
         "settings": _jsonable({**config.as_dict(), "tracker": inputs["tracker"]}),
         "outputs": {"flags": "flags.parquet", "flags_csv": "flags.csv",

@@ -248,7 +248,22 @@ class RulesConfig:
     much, while a proposal that grew onto a detection merging two cars side by side does.
     Injected drift boxes span area ratios 0.88-1.17 on the train draws."""
     min_drift_score: float = 0.5
-    """Drift flags scoring below this are not written."""
+    """Drift flags scoring below this are not written. The score is P(drifted) under the
+    mixture learnt from the dataset's far runs (:mod:`uavdt_refine.rules.drift_scorer`), so
+    0.5 keeps the stretches likelier drifted than right."""
+    drift_min_runs: int = 30
+    """Fewest runs off the proposal (the stretches of :mod:`uavdt_refine.rules.drift` before
+    the ``drift_min_far`` floor) the drift mixture is learnt from; a dataset with fewer scores
+    them by the prior mixture. The mixture has 11 parameters, each smoothed by one run."""
+    drift_prior_noise_continue: float = 0.25
+    """The prior mixture (for datasets with fewer than ``drift_min_runs`` runs): a run of the
+    detector's noise reaches one more far box with this chance (a third of a far box on
+    average: noise dips rarely cross ``drift_iou``)."""
+    drift_prior_continue: float = 0.9
+    """The prior mixture: a drifted run reaches one more far box with this chance (10 far boxes
+    on average, a third of a second at 30 fps). With even odds and the noise chance above, a
+    run with ``drift_min_far`` (2) far boxes is likelier drifted, one with a single far box is
+    not."""
     duplicate_iou: float = 0.5
     """Two GT boxes of different tracks in one frame overlapping at least this much annotate
     one object twice (:mod:`uavdt_refine.rules.duplicates`; its score is their mean IoU over the
@@ -270,13 +285,6 @@ class RulesConfig:
     suppression), so one object annotated twice has one detection at most. The demo's two cars
     at IoU 0.52-0.65 (S0102 ids 55 and 44) have one each in 4 of their 9 frames; a looser test
     (a detection owned by each box) cost right flags on the semi-real train draws."""
-    drift_weights: tuple[float, ...] = (-2.36, 0.05, 4.73, 1.50, 1.67)
-    """Logistic weights of a drift stretch's score over ``DRIFT_FEATURES`` of
-    :mod:`uavdt_refine.rules.drift`: bias, the proposal's detection hit rate in the stretch,
-    log10(far boxes facing a detection), depth (1 - the lowest IoU) and anchored on both sides.
-    Fitted (ridge 1) on the 178 candidate stretches with at least one far box facing a
-    detection in the train sets (semi-real train, synthetic seeds 0-2 with and without
-    images). Once the far boxes face detections, the hit rate adds nothing."""
     image_width: int = IMAGE_WIDTH
     image_height: int = IMAGE_HEIGHT
 
@@ -290,7 +298,9 @@ class RulesConfig:
                      "hidden_miss_probability", "drift_iou",
                      "drift_agree_iou",
                      "drift_min_hit_rate",
-                     "min_drift_score", "duplicate_iou", "duplicate_fit_margin",
+                     "min_drift_score", "drift_prior_noise_continue", "drift_prior_continue",
+                     "duplicate_iou",
+                     "duplicate_fit_margin",
                      "duplicate_apart_fraction", "border_box_share"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
@@ -362,9 +372,9 @@ class RulesConfig:
         if not self.drift_max_area_ratio >= 1:
             raise ValueError("rules setting drift_max_area_ratio must be >= 1, got "
                              f"{self.drift_max_area_ratio!r}")
-        if len(self.drift_weights) != 5:
-            raise ValueError("rules setting drift_weights needs 5 numbers (bias, hit_rate, "
-                             "log_far_boxes, depth, both_sides)")
+        if not isinstance(self.drift_min_runs, int) or self.drift_min_runs < 2:
+            raise ValueError("rules setting drift_min_runs must be an integer >= 2, got "
+                             f"{self.drift_min_runs!r}")
 
     @classmethod
     def from_dict(cls, values: dict) -> RulesConfig:

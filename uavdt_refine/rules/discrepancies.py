@@ -14,7 +14,7 @@ import pandas as pd
 
 from uavdt_refine.rules.candidates import BoxPairs, owned_overlap, sole_detected
 from uavdt_refine.rules.config import RulesConfig
-from uavdt_refine.rules.drift import find_drift
+from uavdt_refine.rules.drift import drift_candidates
 from uavdt_refine.rules.duplicates import find_duplicates
 from uavdt_refine.rules.features import detector_profile
 from uavdt_refine.rules.missing import missing_candidates
@@ -55,12 +55,15 @@ class Candidates:
     gap rows' :class:`uavdt_refine.rules.missing.StretchRows` (they are the first rows of
     ``flags``, in order), None where the sequence has too little to learn from. ``removals``:
     the out-of-span and spurious rows' :class:`uavdt_refine.rules.removals.RemovalEvidence`
-    (None: no GT), to score them again over a dataset."""
+    (None: no GT), to score them again over a dataset. ``drift_runs``: the sequence's far runs
+    (:class:`uavdt_refine.rules.drift_scorer.DriftRuns`), to score its drift rows again with
+    a mixture learnt over a dataset."""
 
     flags: pd.DataFrame
     scorer: dict
     stretches: object = None
     removals: object = None
+    drift_runs: object = None
 
 
 def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
@@ -85,7 +88,7 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
     # Drift claims its proposal boxes first: where a GT box slid off its object, the object's
     # proposal is left uncovered, and find_missing would flag it again as a missing box. Every
     # drift candidate claims, whatever its score, so the floor does not change the other kinds.
-    drift = find_drift(gt, proposals, config, pairs)
+    drift, drift_runs = drift_candidates(gt, proposals, config, pairs)
     claimed = drift[["frame", "left", "top", "width", "height"]]
     if also_annotated is not None and len(also_annotated):
         claimed = pd.concat([also_annotated, claimed], ignore_index=True)
@@ -113,10 +116,10 @@ def find_candidates(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Da
             offset += int(group.max()) + 1
             parts.append(part)
     if not parts:
-        return Candidates(empty_rows(), scorer, stretches, removal_evidence)
+        return Candidates(empty_rows(), scorer, stretches, removal_evidence, drift_runs)
     result = pd.concat(parts, ignore_index=True)
     return Candidates(result.sort_values(["group", "frame"], kind="stable", ignore_index=True),
-                      scorer, stretches, removal_evidence)
+                      scorer, stretches, removal_evidence, drift_runs)
 
 
 def floors_of(kinds: np.ndarray, config: RulesConfig, images_used: bool) -> np.ndarray:

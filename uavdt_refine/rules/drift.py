@@ -41,10 +41,9 @@ import pandas as pd
 
 from uavdt_refine.rules.candidates import BoxPairs, boxes_of, iou_matrix_pairs, marked_neighbours
 from uavdt_refine.rules.config import RulesConfig
+from uavdt_refine.rules.drift_scorer import DriftMixture, DriftRuns, fit_drift_mixture
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
-from uavdt_refine.rules.scoring import sigmoid
 
-DRIFT_FEATURES = ("bias", "hit_rate", "log_far_boxes", "depth", "both_sides")
 _KEY = 10_000_000  # frames per track in the (track, frame) keys
 
 
@@ -91,6 +90,14 @@ def _window_median(values: np.ndarray, at: np.ndarray, first: np.ndarray, last: 
 
 def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | None = None,
                pairs: BoxPairs | None = None) -> pd.DataFrame:
+    """Drift flag rows of one sequence, scored by the mixture learnt from its own runs off the
+    proposal (see :func:`drift_candidates`)."""
+    return drift_candidates(gt, proposals, config, pairs)[0]
+
+
+def drift_candidates(gt: pd.DataFrame, proposals: pd.DataFrame,
+                     config: RulesConfig | None = None, pairs: BoxPairs | None = None,
+                     mixture: DriftMixture | None = None) -> tuple[pd.DataFrame, DriftRuns]:
     """Drift flag rows (``FLAG_ROW_COLUMNS`` of :mod:`uavdt_refine.rules`, groups from 0) of one
     sequence, every candidate with its score (no score floor: the caller applies
     ``min_drift_score``).
@@ -101,13 +108,15 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     anchor proposal. Evidence: IoU of the GT box to the moved proposal box, its smallest value
     over the stretch, the proposal's detection hit rate and mean score in the stretch, the far
     boxes facing a detection, the offset (px, GT centre to proposed centre), the stretch length
-    and which sides anchor it. The score is logistic in ``DRIFT_FEATURES``
-    (``drift_weights``). ``pairs``: ``BoxPairs.of`` the GT sorted by (id, frame) and the
-    proposals sorted by (track_id, frame), if known.
+    and which sides anchor it. Also the sequence's runs off the proposal (:class:`DriftRuns`:
+    the candidates' stretches and the shallower ones that teach the scorer). The score is
+    P(drifted) under ``mixture`` (:mod:`uavdt_refine.rules.drift_scorer`; None: the mixture
+    learnt from these runs, the prior one where they are too few). ``pairs``: ``BoxPairs.of``
+    the GT sorted by (id, frame) and the proposals sorted by (track_id, frame), if known.
     """
     config = config or RulesConfig()
     if len(gt) == 0 or len(proposals) == 0:
-        return empty_rows()
+        return empty_rows(), DriftRuns.empty()
     gt = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     props = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
     ident = gt["id"].to_numpy(dtype=np.int64)
@@ -132,7 +141,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     other_after = np.where(near_after >= 0, partner[np.maximum(near_after, 0)], -1)
     agree &= _run_length(agree, partner, ident, frame) >= config.drift_min_agree_run
     if not agree.any():
-        return empty_rows()
+        return empty_rows(), DriftRuns.empty()
     partner = np.where(agree, partner, -1)
     before, after = marked_neighbours(agree, ident)
     first, last, index = _agreement_segments(agree, partner, ident)
@@ -152,7 +161,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     candidate = ~agree & (anchor >= 0)
     rows = np.flatnonzero(candidate)
     if len(rows) == 0:
-        return empty_rows()
+        return empty_rows(), DriftRuns.empty()
 
     # The anchor proposal's box in each candidate frame.
     p_keys = p_track * _KEY + p_frame
@@ -161,7 +170,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     present = p_keys[slot] == wanted
     rows, slot = rows[present], slot[present]
     if len(rows) == 0:
-        return empty_rows()
+        return empty_rows(), DriftRuns.empty()
 
     # The style offset: median over up to drift_offset_boxes agreeing boxes next to the
     # stretch, interpolated by frame across a two-sided stretch.
@@ -192,7 +201,7 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     keep = (closeness < config.attach_iou) & ~elsewhere & ~resized
     rows, slot, proposed, closeness = rows[keep], slot[keep], proposed[keep], closeness[keep]
     if len(rows) == 0:
-        return empty_rows()
+        return empty_rows(), DriftRuns.empty()
 
     # Stretches: consecutive kept rows of one track, one anchor, consecutive frames.
     new = np.ones(len(rows), dtype=bool)
@@ -216,15 +225,17 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     stretch_first = rows[new]
     stretch_last = rows[np.r_[np.flatnonzero(new)[1:] - 1, len(rows) - 1]]
     at_track_end = ~two & (track_first[stretch_first] | track_last[stretch_last])
-    accepted = ((far >= config.drift_min_far) & (hit_rate >= config.drift_min_hit_rate)
-                & ~at_track_end)
-    features = np.column_stack([np.ones(count), hit_rate, np.log10(np.maximum(far, 1)),
-                                1.0 - lowest, two.astype(np.float64)])
-    score = sigmoid(features @ np.asarray(config.drift_weights))
+    # The runs that teach the scorer: every stretch off the proposal (the detector's noise dips
+    # as well as drifts); the candidates among them have drift_min_far far boxes.
+    in_runs = (hit_rate >= config.drift_min_hit_rate) & ~at_track_end
+    accepted = in_runs & (far >= config.drift_min_far)
+    runs = DriftRuns(far[in_runs].astype(np.int64), lowest[in_runs], accepted[in_runs])
+    score = np.zeros(count)
+    score[in_runs] = (mixture or fit_drift_mixture(runs, config)).probability(runs)
 
     kept = np.flatnonzero(accepted[stretch])
     if len(kept) == 0:
-        return empty_rows()
+        return empty_rows(), runs
     _, group = np.unique(stretch[kept], return_inverse=True)
     s = stretch[kept]
     shift = (proposed[kept, :2] + proposed[kept, 2:] / 2) - (boxes[rows[kept], :2]
@@ -251,4 +262,4 @@ def find_drift(gt: pd.DataFrame, proposals: pd.DataFrame, config: RulesConfig | 
     })
     result["kind"] = result["kind"].astype("string")
     result["evidence"] = result["evidence"].astype("string")
-    return result
+    return result, runs
