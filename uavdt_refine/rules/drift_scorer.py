@@ -122,7 +122,8 @@ def depth_bins(lowest: np.ndarray, depth_range: float) -> np.ndarray:
 def _posterior(log_likelihood: np.ndarray, share: float) -> np.ndarray:
     logit = (log_likelihood[:, 1] - log_likelihood[:, 0]
              + np.log(share) - np.log1p(-share))
-    return 1.0 / (1.0 + np.exp(-np.clip(logit, -500, 500)))
+    # Never certain: within [1e-6, 1 - 1e-6], as every score the image cues may move.
+    return 1.0 / (1.0 + np.exp(-np.clip(logit, -13.8, 13.8)))
 
 
 def prior_mixture(config: RulesConfig, runs: int = 0, reason: str = "") -> DriftMixture:
