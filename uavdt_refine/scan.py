@@ -722,8 +722,7 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
         removal_model = pooled_removals(ordered, config)
         drift_model = pooled_drift(ordered, config)
         if not drift_model["learnt"]:
-            print(f"scan: drift flags scored by the prior mixture ({drift_model['reason']})",
-                  file=sys.stderr)
+            print(f"scan: drift flags: {drift_model['reason']}", file=sys.stderr)
         pooled = pooled_scores(ordered, config)
         prior = [(r.sequence, r.stats["scorer"].get("reason", "")) for r in ordered
                  if r.error is None and r.stats.get("scorer", {}).get("scorer") == "prior"]

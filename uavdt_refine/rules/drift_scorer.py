@@ -140,8 +140,9 @@ def fit_drift_mixture(runs: DriftRuns, config: RulesConfig) -> DriftMixture:
     docstring); the prior mixture where they are fewer than ``drift_min_runs``.
     Deterministic: it starts from responsibilities set by the runs' lengths alone."""
     if len(runs) < config.drift_min_runs:
-        return prior_mixture(config, len(runs), f"{len(runs)} runs off the proposal (< "
-                             f"{config.drift_min_runs}): the prior mixture")
+        return prior_mixture(config, len(runs), f"{len(runs)} runs off the proposal, fewer "
+                             f"than drift_min_runs ({config.drift_min_runs}): the prior "
+                             "mixture")
     k = runs.far.astype(np.float64)
     bins = depth_bins(runs.lowest, config.drift_iou)
     onehot = np.eye(DEPTH_BINS)[bins] * (k > 0)[:, None]
