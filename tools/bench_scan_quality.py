@@ -722,8 +722,9 @@ def subset_figures(args: argparse.Namespace, defaults: ScanConfig, root: Path,
                 figures.setdefault(str(size), {}).setdefault(flagger, []).append(
                     {"sequences": draw, **{part: {key: result[part][key] for key in (
                         "recall", "precision", "ap", "injected_boxes")}
-                        for part in ("missing", "removal")},
-                     "scorer": summary["scorer"] if flagger == "scan" else None})
+                        for part in ("missing", "removal", "drift")},
+                     "scorer": summary["scorer"] if flagger == "scan" else None,
+                     "drift_model": summary.get("drift_model") if flagger == "scan" else None})
     return figures
 
 
@@ -733,7 +734,7 @@ def print_subsets(subsets: dict, results: dict) -> None:
     print("\nsmall datasets: fixed draws of n sequences, each scanned alone; mean over draws "
           "(worst draw)\n")
     header = ("| family | n | flagger | add. R | add. P | add. AP | rem. R | rem. P | rem. AP "
-              "| prior-scored seqs |")
+              "| drift R | drift P | drift AP | prior-scored seqs | drift prior draws |")
     print(header)
     print("|" + " --- |" * (header.count("|") - 1))
 
@@ -745,16 +746,19 @@ def print_subsets(subsets: dict, results: dict) -> None:
         for size, by_flagger in by_size.items():
             for flagger, draws in by_flagger.items():
                 parts = [cell([draw[part][measure] for draw in draws])
-                         for part in ("missing", "removal")
+                         for part in ("missing", "removal", "drift")
                          for measure in ("recall", "precision", "ap")]
                 prior = ("-" if flagger != "scan" else
                          str(sum(len(draw["scorer"].get("prior", [])) for draw in draws)))
-                print(f"| {family} | {size} | {flagger} | {' | '.join(parts)} | {prior} |")
+                drift_prior = ("-" if flagger != "scan" else str(sum(
+                    not (draw["drift_model"] or {}).get("learnt", True) for draw in draws)))
+                print(f"| {family} | {size} | {flagger} | {' | '.join(parts)} | {prior} | "
+                      f"{drift_prior} |")
         for flagger, by_family in results.items():
             figures = by_family[family]
-            parts = [f"{figures[part][measure]:.3f}" for part in ("missing", "removal")
+            parts = [f"{figures[part][measure]:.3f}" for part in ("missing", "removal", "drift")
                      for measure in ("recall", "precision", "ap")]
-            print(f"| {family} | all | {flagger} | {' | '.join(parts)} | |")
+            print(f"| {family} | all | {flagger} | {' | '.join(parts)} | | |")
 
 
 def family_list(text: str) -> tuple[str, ...]:
