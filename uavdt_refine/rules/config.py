@@ -226,8 +226,9 @@ class RulesConfig:
     stretch and give the annotation's offset. Below ``attach_iou`` this would take the first
     boxes of a slow drift for agreement; near 1 only exact detections would anchor."""
     drift_min_far: int = 2
-    """Far GT boxes facing a detected proposal box that a drift stretch needs. Fewer are
-    detector noise on small boxes, or a turn that the proposal interpolated across."""
+    """Far GT boxes facing a detected proposal box that a drift stretch needs (a definition: one
+    box off its proposal is a misplaced box, not a stretch that slid). The drift score
+    (:mod:`uavdt_refine.rules.drift_scorer`) learns from the shorter runs too."""
     drift_min_hit_rate: float = 0.25
     """Share of the proposal's boxes in a drift stretch that detections must back (the rest are
     interpolated); raising it trusts only well-detected proposals but loses drifts across
@@ -244,9 +245,9 @@ class RulesConfig:
     is averaged."""
     drift_max_area_ratio: float = 2.0
     """A proposed drift correction whose area is more than this times the GT box's (or less
-    than its inverse) is no correction: a box slides off its object without changing size
-    much, while a proposal that grew onto a detection merging two cars side by side does.
-    Injected drift boxes span area ratios 0.88-1.17 on the train draws."""
+    than its inverse) is no correction (a definition): a box slides off its object without
+    changing size much, while a proposal that grew onto a detection merging two cars side by
+    side does."""
     min_drift_score: float = 0.5
     """Drift flags scoring below this are not written. The score is P(drifted) under the
     mixture learnt from the dataset's far runs (:mod:`uavdt_refine.rules.drift_scorer`), so
