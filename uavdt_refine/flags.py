@@ -140,3 +140,30 @@ def read_flags(path: str | os.PathLike) -> pd.DataFrame:
 def evidence_of(row: pd.Series) -> dict:
     """The evidence of one flag row as a dict."""
     return json.loads(row["evidence"] or "{}")
+
+
+def evidence_numbers(evidence: pd.Series) -> dict[str, np.ndarray]:
+    """Every numeric (and boolean) key of a column of evidence texts, as float64 per row (NaN
+    where a row lacks the key or holds no number there)."""
+    import pyarrow as pa
+    import pyarrow.json
+
+    texts = [text or "{}" for text in evidence.tolist()]
+    data = "\n".join(texts).encode()
+    try:
+        # Arrow's JSON reader is some 10x faster than json.loads per row; one block, so that
+        # every key is typed from all rows.
+        table = pyarrow.json.read_json(
+            pa.BufferReader(data), read_options=pyarrow.json.ReadOptions(
+                block_size=len(data) + 1),
+            parse_options=pyarrow.json.ParseOptions(unexpected_field_behavior="infer"))
+        return {name: column.cast(pa.float64()).to_numpy(zero_copy_only=False)
+                for name, column in zip(table.column_names, table.columns, strict=True)
+                if pa.types.is_integer(column.type) or pa.types.is_floating(column.type)
+                or pa.types.is_boolean(column.type)}
+    except pa.ArrowInvalid:  # a key with values of mixed types: read row by row
+        parsed = [json.loads(text) for text in texts]
+        names = {key for item in parsed for key, value in item.items()
+                 if isinstance(value, (bool, int, float))}
+        return {name: np.array([float(item[name]) if isinstance(item.get(name), (bool, int,
+                float)) else np.nan for item in parsed]) for name in names}

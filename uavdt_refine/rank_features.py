@@ -41,12 +41,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from uavdt_refine.flags import evidence_numbers
 from uavdt_refine.formats import InputError, empty_detections, read_detections, read_gt
 from uavdt_refine.layout import DatasetRoot, open_dataset
 from uavdt_refine.rules.candidates import BoxPairs, best_overlap, boxes_of, owned_overlap
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
 from uavdt_refine.rules.features import (
     detector_profile,
+    frame_id_keys,
     group_medians,
     visibility_class,
     whole_track_features,
@@ -261,8 +263,8 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
         np.maximum.at(other, pairs.a[~own], pairs.iou[~own])
         per_box[:, column["other_gt_iou"]] = other
     if whole is not None:
-        # gt_sorted's (id, frame) keys ascend: membership by one binary search per box
-        gt_keys, whole_keys = _id_frame_keys(gt_sorted), _id_frame_keys(whole)
+        # membership by one binary search per box in the GT's sorted (frame, id) keys
+        gt_keys, whole_keys = np.sort(frame_id_keys(gt_sorted)), frame_id_keys(whole)
         at = np.searchsorted(gt_keys, whole_keys)
         in_gt = at < len(gt_keys)
         in_gt[in_gt] = gt_keys[at[in_gt]] == whole_keys[in_gt]
@@ -313,12 +315,6 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
     return result
 
 
-def _id_frame_keys(table: pd.DataFrame) -> np.ndarray:
-    """One int64 per row for its (id, frame) pair, ordered as the pairs are (ids and frames
-    are 32-bit, frames positive)."""
-    return (table["id"].to_numpy(np.int64) << 32) + table["frame"].to_numpy(np.int64)
-
-
 def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame,
                    detections: str | os.PathLike | None = None,
                    config: RulesConfig | None = None) -> np.ndarray:
@@ -351,21 +347,7 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
         judged = add_appearance_evidence(part, gt, SequenceFrames(dataset, name, 512).read,
                                          config, max_groups=len(part) + 1, detections=found,
                                          annotated=whole)
-        out[chosen] = _evidence_numbers(judged["evidence"], IMAGE_FEATURES)
-    return out
-
-
-def _evidence_numbers(evidence: pd.Series, keys: tuple[str, ...]) -> np.ndarray:
-    """Per row of flags' evidence texts: the numeric values of ``keys`` (NaN where absent)."""
-    import json
-
-    out = np.full((len(evidence), len(keys)), np.nan)
-    for row, text in enumerate(evidence.astype(str).tolist()):
-        if not any(key in text for key in keys):
-            continue
-        item = json.loads(text or "{}")
-        for column, key in enumerate(keys):
-            value = item.get(key)
-            if isinstance(value, (int, float)) and not isinstance(value, bool):
-                out[row, column] = float(value)
+        values = evidence_numbers(judged["evidence"])
+        out[chosen] = np.column_stack([values.get(key, np.full(len(judged), np.nan))
+                                       for key in IMAGE_FEATURES])
     return out

@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import json
 import os
 import warnings
 from collections.abc import Callable
@@ -53,7 +52,13 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from uavdt_refine.flags import ADDING_KINDS, FLAG_COLUMNS, REMOVING_KINDS, normalise_flags
+from uavdt_refine.flags import (
+    ADDING_KINDS,
+    FLAG_COLUMNS,
+    REMOVING_KINDS,
+    evidence_numbers,
+    normalise_flags,
+)
 from uavdt_refine.journal import FLAG_ACTIONS
 from uavdt_refine.layout import DatasetRoot
 from uavdt_refine.rank_features import MeasuredFeatures, image_features
@@ -180,32 +185,9 @@ def _logit(p: np.ndarray) -> np.ndarray:
 def _evidence_matrix(evidence: pd.Series) -> np.ndarray:
     """The numeric (and boolean) evidence keys as columns, keys in name order (NaN where a flag
     lacks the key); non-negative long-tailed keys on log1p."""
-    import pyarrow as pa
-    import pyarrow.json
-
-    texts = [text or "{}" for text in evidence.tolist()]
-    data = "\n".join(texts).encode()
-    try:
-        # Arrow's JSON reader is some 10x faster than json.loads per row; one block, so that
-        # every key is typed from all rows.
-        table = pyarrow.json.read_json(
-            pa.BufferReader(data), read_options=pyarrow.json.ReadOptions(
-                block_size=len(data) + 1),
-            parse_options=pyarrow.json.ParseOptions(unexpected_field_behavior="infer"))
-        columns = {name: table.column(name) for name in table.column_names
-                   if pa.types.is_integer(table.column(name).type)
-                   or pa.types.is_floating(table.column(name).type)
-                   or pa.types.is_boolean(table.column(name).type)}
-        values = {name: column.cast(pa.float64()).to_numpy(zero_copy_only=False)
-                  for name, column in columns.items()}
-    except pa.ArrowInvalid:  # a key with values of mixed types: read row by row
-        parsed = [json.loads(text) for text in texts]
-        names = {key for item in parsed for key, value in item.items()
-                 if isinstance(value, (bool, int, float))}
-        values = {name: np.array([float(item[name]) if isinstance(item.get(name), (bool, int,
-                                  float)) else np.nan for item in parsed]) for name in names}
+    values = evidence_numbers(evidence)
     if not values:
-        return np.zeros((len(texts), 0))
+        return np.zeros((len(evidence), 0))
     matrix = np.column_stack([values[name] for name in sorted(values)]).astype(np.float64)
     matrix[~np.isfinite(matrix)] = np.nan
     with warnings.catch_warnings():
