@@ -137,6 +137,12 @@ def mse_similarity(a: np.ndarray, a_valid: np.ndarray, b: np.ndarray, b_valid: n
     return np.where(a_valid[:, None] & b_valid[None, :], similarity, 0.0)
 
 
+def grey_levels(image: np.ndarray) -> np.ndarray:
+    """A BGR image in grey levels (``cv2.COLOR_BGR2GRAY``, pixel by pixel: a window's values are
+    those of the whole frame's conversion); a grey image as it is."""
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+
+
 def grey_template(image: np.ndarray, box_tlwh: np.ndarray, min_side: int = 3,
                   min_contrast: float = 2.0) -> np.ndarray | None:
     """The grey patch under one box (rounded to pixels) to search for elsewhere, or None if the
@@ -149,8 +155,8 @@ def grey_template(image: np.ndarray, box_tlwh: np.ndarray, min_side: int = 3,
             or left + width > image.shape[1] or top + height > image.shape[0]):
         return None
     patch = image[top:top + height, left:left + width]
-    patch = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY) if patch.ndim == 3 else patch.copy()
-    return patch if float(patch.std()) >= min_contrast else None
+    patch = grey_levels(patch)
+    return patch.copy() if float(patch.std()) >= min_contrast else None
 
 
 def best_template_match(image: np.ndarray, template: np.ndarray, centre: tuple[float, float],
@@ -167,10 +173,8 @@ def best_template_match(image: np.ndarray, template: np.ndarray, centre: tuple[f
     y1 = min(int(np.ceil(centre[1] + height / 2 + radius)), image.shape[0])
     if x1 - x0 < width or y1 - y0 < height:
         return None
-    window = image[y0:y1, x0:x1]
-    if window.ndim == 3:
-        window = cv2.cvtColor(window, cv2.COLOR_BGR2GRAY)
-    response = cv2.matchTemplate(window, template, cv2.TM_CCOEFF_NORMED)
+    response = cv2.matchTemplate(grey_levels(image[y0:y1, x0:x1]), template,
+                                 cv2.TM_CCOEFF_NORMED)
     _, best, _, (dx, dy) = cv2.minMaxLoc(response)
     return float(best), x0 + dx + width / 2, y0 + dy + height / 2
 

@@ -520,11 +520,9 @@ def extend_with_images(proposals: pd.DataFrame, read_frame: Callable[[int], np.n
 
 def to_grey(image: np.ndarray | None) -> np.ndarray | None:
     """A BGR frame in grey levels (a grey frame or None unchanged)."""
-    import cv2
+    from sftrack.appearance import grey_levels
 
-    if image is None or image.ndim == 2:
-        return image
-    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return None if image is None else grey_levels(image)
 
 
 def _colour_histogram(colour: np.ndarray | None, box: np.ndarray) -> np.ndarray | None:

@@ -337,11 +337,10 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
     frame is read once and each distinct crop is measured once (a track's reference box serves
     its whole run). ``surroundings_for``: the pairs whose box's surroundings are measured
     (default all; NaN for the others)."""
-    import cv2
-
     from sftrack.appearance import (
         best_template_match,
         colour_histograms,
+        grey_levels,
         grey_template,
         paired_bhattacharyya_similarity,
         scaled_images,
@@ -399,9 +398,7 @@ def crop_pair_similarities(pairs: pd.DataFrame, image_of: Callable[[int], np.nda
             if is_reference[row]:
                 templates[row] = grey_template(image, box)
             if is_searched[row]:
-                window = image[y0:y1, x0:x1]
-                windows[row] = (cv2.cvtColor(window, cv2.COLOR_BGR2GRAY) if window.ndim == 3
-                                else window, x0, y0)
+                windows[row] = (grey_levels(image[y0:y1, x0:x1]), x0, y0)
     template = np.full(count, np.nan)
     template_centre = np.full(count, np.nan, dtype=np.complex128)
     # Pairs of the same two crops (a box's run against one reference) are matched once.

@@ -184,5 +184,6 @@ def with_drift_scores(flags, runs: DriftRuns, mixture: DriftMixture):
     scores[drift] = mixture.probability(candidates)[group]
     return flags.assign(score=scores)
 
+
 __all__ = ["DEPTH_BINS", "DriftMixture", "DriftRuns", "depth_bins", "fit_drift_mixture",
            "prior_mixture", "with_drift_scores"]

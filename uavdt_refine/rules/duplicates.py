@@ -209,8 +209,7 @@ def find_duplicates(gt: pd.DataFrame, config: RulesConfig,
     if not flagged_pairs.any():
         return empty_rows()
     # Each twin pair gives two candidate boxes (either may be the double), one group per
-    # stretch and side.
-    # stretch and side); a side can give up boxes only where the stretch reaches its end.
+    # stretch and side; a side can give up boxes only where the stretch reaches its end.
     a_may = flagged_pairs & (a_start | a_end)[stretch]
     b_may = flagged_pairs & (b_start | b_end)[stretch]
     pair = np.r_[np.flatnonzero(a_may), np.flatnonzero(b_may)]
