@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/bench_active_review.py [--families default,fixed-sources,\
         skipped-parked,tiny-noisy,confident-small,synthetic] [--queues scan,scan-all,\
-        prior-all,plain] [--split train|test] [--quick] [--work DIR]
+        prior-all,plain] [--split train|test] [--quick] [--injection-seed N] [--work DIR]
     .venv/bin/python tools/bench_active_review.py --speed [--work DIR]
 
 A simulated reviewer decides the flags by the truth of the semi-real and synthetic sets
@@ -103,7 +103,8 @@ def reviewer_queue(args: argparse.Namespace, family: str, split: str, queue: str
     """(dataset root, the queue's flags file, per flag: ``real``, ``counted``, ``part``). The
     scans and the plain flagger's flags are the families table's, reused when they exist."""
     defaults = ScanConfig()
-    root, images, _ = family_root(args.work, family, split, args.quick, args.gt)
+    root, images, _ = family_root(args.work, family, split, args.quick, args.gt,
+                                  args.injection_seed)
     if queue == "plain":
         from plain_flagger import plain_flags
 
@@ -293,7 +294,8 @@ def run_families(args: argparse.Namespace) -> int:
                               f"{cell(static['ap'].get(name + ' refit', np.nan))} / "
                               f"{cell(ranked['ap'].get(name, np.nan))}"
                               for name in ("missing", "removal")), file=sys.stderr, flush=True)
-    print(f"\n{args.split} split{' (quick)' if args.quick else ''}; queues: "
+    seeded = f", injection seed {args.injection_seed}" if args.injection_seed else ""
+    print(f"\n{args.split} split{' (quick)' if args.quick else ''}{seeded}; queues: "
           f"{', '.join(args.queues)} (see the module docstring); batches of {args.batch} "
           f"flags or {args.grow:.0%} of the "
           f"flags decided; 'fewest': flags to 90% if every real error came first; AP of the "
@@ -430,6 +432,9 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"comma-separated queues to review: {', '.join(QUEUES)}")
     parser.add_argument("--split", choices=("train", "test"), default="train")
     parser.add_argument("--quick", action="store_true", help="the families' small datasets")
+    parser.add_argument("--injection-seed", type=int, default=0,
+                        help="the seed of the semi-real families' errors and detections "
+                        "(bench_scan_quality.py --injection-seed; 0: the tuned draw)")
     parser.add_argument("--work", type=Path, default=Path("artifacts/bench_scan"),
                         help="bench_scan_quality's folder (datasets and scans, reused)")
     parser.add_argument("--gt", type=Path,
