@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
@@ -17,7 +18,10 @@ from uavdt_refine.journal import Journal, JournalMismatchError
 from uavdt_refine.rank_features import (
     DATASET_FEATURES,
     IMAGE_FEATURES,
+    STRETCH_CUE_FEATURES,
+    TRACK_CUE_FEATURES,
     MeasuredFeatures,
+    PairedFrameMotion,
     dataset_features,
     image_features,
 )
@@ -234,7 +238,10 @@ def test_image_cues_are_measured_in_the_frames_for_flags_tied_to_a_gt_track(tmp_
     kind = flags["kind"].astype(str).to_numpy()
     ratio = cues[:, IMAGE_FEATURES.index("image_log_ratio")]
     around = cues[:, IMAGE_FEATURES.index("surroundings_similarity")]
-    assert np.isnan(cues[kind == "missing"]).all()
+    track_cues = [IMAGE_FEATURES.index(name) for name in TRACK_CUE_FEATURES]
+    stretch = [IMAGE_FEATURES.index(name) for name in STRETCH_CUE_FEATURES]
+    assert np.isnan(cues[kind == "missing"][:, track_cues]).all()
+    assert np.isnan(cues[kind != "missing"][:, stretch]).all()
     assert np.isfinite(ratio[kind != "missing"]).all()
     assert (ratio[kind == "gap"] > 0).all() and (ratio[kind == "out_of_span"] < 0).all()
     assert around[kind == "out_of_span"].min() > around[kind == "gap"].max()
@@ -252,3 +259,57 @@ def test_image_cues_are_measured_in_the_frames_for_flags_tied_to_a_gt_track(tmp_
 
     blind = write_review_sample(tmp_path / "blind", frames=24, images=False, proposals=False)
     assert np.isnan(image_features(blind.root, read_flags(blind.flags_path))).all()
+
+
+def test_stretches_without_a_gt_track_are_judged_by_how_they_stand_out_and_move(tmp_path):
+    """The sample's unannotated vehicle (a missing stretch) against a stretch of flags on
+    empty road that keeps still (a false source fixed in the world): the vehicle stands out
+    from the ground and moves against it, and the cues learnt from the sequence's annotated
+    boxes say object for it, ground for the road."""
+    made = write_review_sample(tmp_path / "frames", frames=24, images=True, proposals=False)
+    flags = read_flags(made.flags_path)
+    vehicle = flags[(flags["kind"] == "missing") & (flags["sequence"] == "M0101")]
+    truth = made.truth[made.truth["sequence"] == "M0101"]
+    # the first place on a grid that no vehicle ever comes near
+    width, height = vehicle["width"].median(), vehicle["height"].median()
+    road = next((left, top) for top in range(20, 500, 40) for left in range(20, 960, 40)
+                if not ((truth["left"] < left + 2 * width) & (truth["left"] + truth["width"]
+                        > left - width) & (truth["top"] < top + 2 * height)
+                        & (truth["top"] + truth["height"] > top - height)).any())
+    still = vehicle.assign(left=float(road[0]), top=float(road[1]), width=width,
+                           height=height, group=int(flags["group"].max()) + 1,
+                           flag_id=vehicle["flag_id"].to_numpy() + int(flags["flag_id"].max()) + 1)
+    both = pd.concat([flags, still], ignore_index=True)
+    cues = image_features(made.root, both)
+    on_vehicle = both["flag_id"].isin(vehicle["flag_id"]).to_numpy()
+    on_road = both["flag_id"].isin(still["flag_id"]).to_numpy()
+
+    def value(name: str, rows: np.ndarray) -> float:
+        values = cues[rows, IMAGE_FEATURES.index(name)]
+        assert np.isfinite(values).all()
+        return float(np.median(values))
+
+    assert value("stretch_image_log_ratio", on_vehicle) > 0 > value("stretch_image_log_ratio",
+                                                                    on_road)
+    assert value("ground_contrast", on_vehicle) > value("ground_contrast", on_road)
+    assert value("log_world_fixed_mse", on_vehicle) > value("log_world_fixed_mse", on_road)
+    assert value("log_scene_travel", on_vehicle) > -1 > value("log_scene_travel", on_road)
+    # the vehicle's own values do not depend on the other flags
+    alone = image_features(made.root, flags)
+    np.testing.assert_array_equal(alone[(flags["kind"] == "missing").to_numpy()
+                                        & (flags["sequence"] == "M0101").to_numpy()],
+                                  cues[on_vehicle])
+
+
+def test_paired_frame_motion_follows_a_shifted_picture():
+    generator = np.random.default_rng(3)
+    texture = generator.integers(0, 255, (60, 100, 3)).astype(np.uint8)
+    first = cv2.resize(texture, (800, 480), interpolation=cv2.INTER_CUBIC)
+    moved = np.roll(first, (7, -12), axis=(0, 1))  # 12 px left, 7 px down
+    frames = {1: first, 11: moved}
+    motion = PairedFrameMotion(frames.get)
+    carried = motion.carry(np.array([400 + 240j, 300 + 200j]), np.array([1, 1]),
+                           np.array([11, 11]))
+    np.testing.assert_allclose(carried, [388 + 247j, 288 + 207j], atol=0.5)
+    # a frame that cannot be read: the identity
+    assert motion.carry(np.array([5 + 5j]), np.array([1]), np.array([30]))[0] == 5 + 5j

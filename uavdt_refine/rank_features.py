@@ -44,12 +44,20 @@ import pandas as pd
 from uavdt_refine.flags import evidence_numbers
 from uavdt_refine.formats import InputError, empty_detections, read_detections, read_gt
 from uavdt_refine.layout import DatasetRoot, open_dataset
-from uavdt_refine.rules.candidates import BoxPairs, best_overlap, boxes_of, owned_overlap
+from uavdt_refine.rules.candidates import (
+    BoxPairs,
+    best_overlap,
+    boxes_of,
+    owned_overlap,
+    run_starts,
+)
 from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
 from uavdt_refine.rules.features import (
+    IMAGE_STRETCH_FEATURES,
     detector_profile,
     frame_id_keys,
     group_medians,
+    stretch_image_features,
     visibility_class,
     whole_track_features,
 )
@@ -62,10 +70,17 @@ STRETCH_FEATURES = (*(name for name in WHOLE_TRACK_FEATURES if name != "bias"),
                     "max_detection_score", "hit_rate_over_stray")
 DATASET_FEATURES = (*PER_BOX_FEATURES, *STRETCH_FEATURES)
 """The columns of :func:`dataset_features`, in order."""
-IMAGE_FEATURES = ("image_log_ratio", "appearance_similarity", "scaled_image_similarity",
-                  "template_similarity", "surroundings_similarity")
-"""The columns of :func:`image_features`, in order: the evidence keys the scan's image cues
-write."""
+TRACK_CUE_FEATURES = ("image_log_ratio", "appearance_similarity", "scaled_image_similarity",
+                      "template_similarity", "surroundings_similarity")
+"""The image cues of flags tied to a GT track: the evidence keys the scan's image cues write."""
+STRETCH_CUE_FEATURES = (*IMAGE_STRETCH_FEATURES, "stretch_image_log_ratio",
+                        "log_scene_travel")
+"""The image cues of a stretch of flags without a GT track (:func:`stretch_cues`)."""
+IMAGE_FEATURES = (*TRACK_CUE_FEATURES, *STRETCH_CUE_FEATURES)
+"""The columns of :func:`image_features`, in order."""
+WORLD_LAG = 10
+"""Frames between a stretch's first box and its place in the scene later (the world-fixed
+cue), for the flags' stretches and the samples alike."""
 
 
 def detections_folder(dataset: DatasetRoot, detections: str | os.PathLike | None
@@ -319,9 +334,10 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
                    detections: str | os.PathLike | None = None,
                    config: RulesConfig | None = None) -> np.ndarray:
     """(len(flags), len(IMAGE_FEATURES)) image cues of ``flags`` (a flags table, any row order)
-    in the frames of ``dataset`` (see the module docstring); NaN for a flag the cues do not
-    judge (no GT track of its own, a sequence without frames) and for every flag of a root
-    without images. Each frame asked for is decoded once."""
+    in the frames of ``dataset`` (see the module docstring): the track cues of the flags tied
+    to a GT track, the stretch cues of the others (:func:`stretch_cues`); NaN where a cue does
+    not apply (the other half of the columns, a sequence without frames) and for every flag of
+    a root without images. Each frame asked for is decoded once."""
     from uavdt_refine.rules import add_appearance_evidence
     from uavdt_refine.scan import SequenceFrames
 
@@ -332,7 +348,8 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
     out = np.full((len(flags), len(IMAGE_FEATURES)), np.nan)
     sequence = flags["sequence"].astype(str).to_numpy()
     linked = flags["gt_id"].to_numpy(np.int64) >= 0
-    for name in sorted(set(sequence[linked])):
+    track_columns = slice(0, len(TRACK_CUE_FEATURES))
+    for name in sorted(set(sequence)):
         if not dataset.has_images(name):
             continue
         chosen = np.flatnonzero(sequence == name)
@@ -343,11 +360,138 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
         if folder is not None and (folder / f"{name}.txt").is_file():
             found = read_detections(folder / f"{name}.txt")
         part = flags.iloc[chosen].reset_index(drop=True)
-        # The scan's cues of every group it can judge (its cap is for the scan's own speed).
-        judged = add_appearance_evidence(part, gt, SequenceFrames(dataset, name, 512).read,
-                                         config, max_groups=len(part) + 1, detections=found,
-                                         annotated=whole)
-        values = evidence_numbers(judged["evidence"])
-        out[chosen] = np.column_stack([values.get(key, np.full(len(judged), np.nan))
-                                       for key in IMAGE_FEATURES])
+        frames = SequenceFrames(dataset, name, 512)
+        if linked[chosen].any():
+            # The scan's cues of every group it can judge (its cap is for the scan's own
+            # speed).
+            judged = add_appearance_evidence(part, gt, frames.read, config,
+                                             max_groups=len(part) + 1, detections=found,
+                                             annotated=whole)
+            values = evidence_numbers(judged["evidence"])
+            out[chosen, track_columns] = np.column_stack([
+                values.get(key, np.full(len(judged), np.nan)) for key in TRACK_CUE_FEATURES])
+        unlinked = ~linked[chosen]
+        if unlinked.any() and len(gt):
+            out[chosen[unlinked], len(TRACK_CUE_FEATURES):] = stretch_cues(
+                part[unlinked].reset_index(drop=True), part[~unlinked], gt, frames.read,
+                config, found, whole)
     return out
+
+
+def stretch_cues(flags: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataFrame, image_of,
+                 config: RulesConfig, detections: pd.DataFrame | None = None,
+                 annotated: pd.DataFrame | None = None) -> np.ndarray:
+    """(len(flags), len(STRETCH_CUE_FEATURES)) image cues of one sequence's flags without a GT
+    track, per unit of the ranking (a group, or each run of
+    :data:`~uavdt_refine.ranking.UNIT_FLAGS` flags of a longer one, in frame order; each flag
+    gets its unit's):
+
+    * the scan's learnt scorer's image features of the unit's stretch
+      (:func:`uavdt_refine.rules.features.stretch_image_features`): its middle box against the
+      ground beside it (``ground_contrast``: an object stands out, a road patch does not), its
+      first box against the same place in the scene ``WORLD_LAG`` frames later
+      (``log_world_fixed_mse``: a vehicle has left it, a false source is still there);
+    * ``stretch_image_log_ratio``: the log likelihood ratio of those two on the sequence's
+      annotated boxes against empty ground beside them, learnt as the scan's image cues learn
+      theirs (the samples of :func:`uavdt_refine.rules.image_cues.reference_pairs`, each box
+      and its place ``WORLD_LAG`` frames later;
+      :func:`~uavdt_refine.rules.image_cues.cue_log_ratios`);
+    * ``log_scene_travel``: how far its box moves against the scene (:func:`_scene_travel`).
+
+    The scene's motion is measured in the frames (:class:`PairedFrameMotion`). ``linked``: the
+    sequence's flags tied to a GT track (the boxes they name are left out of the samples);
+    ``image_of``: frame -> BGR image or None; ``detections`` (the sequence's) and
+    ``annotated`` (the whole file) choose the samples as the scan's cues do."""
+    from uavdt_refine.ranking import UNIT_FLAGS  # the ranking imports this module
+    from uavdt_refine.rules.image_cues import cue_log_ratios, reference_pairs
+
+    order = np.lexsort((flags["flag_id"].to_numpy(), flags["frame"].to_numpy(),
+                        flags["group"].to_numpy()))
+    table = flags.iloc[order]
+    group = table["group"].to_numpy(np.int64)
+    # The ranking's units: a group, or each run of UNIT_FLAGS flags of a longer one.
+    position = np.arange(len(table))
+    piece = (position - np.maximum.accumulate(np.where(run_starts(group), position, 0))
+             ) // UNIT_FLAGS
+    run = np.unique(np.column_stack([group, piece]), axis=0, return_inverse=True)[1].reshape(-1)
+    frame = table["frame"].to_numpy(np.int64)
+    scene = PairedFrameMotion(image_of)
+    boxes = boxes_of(table)
+    looks = stretch_image_features(run, np.arange(len(table)), frame, boxes, image_of, scene,
+                                   WORLD_LAG)
+    named = pd.MultiIndex.from_arrays([linked["gt_id"].to_numpy(np.int64),
+                                       linked["frame"].to_numpy(np.int64)])
+    samples = reference_pairs(gt, named, np.full(1, WORLD_LAG), config, detections, annotated)
+    # Each sample a stretch of two boxes: its box, and the frame its place is seen again in.
+    sample_frame = samples["frame"].to_numpy(np.int64)
+    later = np.minimum(sample_frame + WORLD_LAG, int(gt["frame"].max()))
+    two = np.repeat(np.arange(len(samples)), 2)
+    sampled = stretch_image_features(
+        two, np.arange(len(two)), np.column_stack([sample_frame, later]).reshape(-1),
+        np.repeat(boxes_of(samples), 2, axis=0), image_of, scene, WORLD_LAG)
+    is_object = samples["object"].to_numpy(dtype=bool)
+    ratio, _ = cue_log_ratios(sampled[is_object], sampled[~is_object], looks, config,
+                              IMAGE_STRETCH_FEATURES)
+    ratio = np.where(np.isfinite(looks).any(axis=1), ratio, np.nan)
+    travel = _scene_travel(run, frame, boxes, scene)
+    result = np.empty((len(flags), len(STRETCH_CUE_FEATURES)))
+    result[order] = np.column_stack([looks, ratio, travel])[run]
+    return result
+
+
+def _scene_travel(run: np.ndarray, frame: np.ndarray, boxes: np.ndarray, scene
+                  ) -> np.ndarray:
+    """Per stretch (rows sorted by stretch, then frame): log10 of how far its box moves
+    against the scene (``scene.carry``) from its first frame to its last box at most
+    ``WORLD_LAG`` frames later, in box sizes per frame (at least 1e-3: a source fixed in the
+    world keeps still, a vehicle on the road does not); NaN for a stretch of one frame."""
+    starts = np.flatnonzero(run_starts(run))
+    span = int(frame.max(initial=0)) + WORLD_LAG + 2
+    key = run.astype(np.int64) * span + frame
+    later = np.searchsorted(key, key[starts] + WORLD_LAG, side="right") - 1
+    centre = boxes[:, 0] + boxes[:, 2] / 2 + 1j * (boxes[:, 1] + boxes[:, 3] / 2)
+    frames = frame[later] - frame[starts]
+    moved = later > starts
+    travel = np.full(len(starts), np.nan)
+    if moved.any():
+        first, last = starts[moved], later[moved]
+        carried = scene.carry(centre[first], frame[first], frame[last])
+        size = np.sqrt(np.maximum(boxes[first, 2] * boxes[first, 3], 1.0))
+        travel[moved] = np.log10(np.maximum(np.abs(centre[last] - carried) / size
+                                            / frames[moved], 1e-3))
+    return travel
+
+
+class PairedFrameMotion:
+    """The scene's motion between two frames, measured in them (SFTrack's camera-motion
+    estimate, :func:`sftrack.camera_motion.estimate_camera_motion`, of the one pair, not a
+    chain of consecutive frames: only the pairs asked are decoded); the identity where a frame
+    cannot be read or the estimate fails. Each pair is measured once."""
+
+    def __init__(self, image_of):
+        self._image_of = image_of
+        self._matrices: dict[tuple[int, int], np.ndarray] = {}
+
+    def carry(self, points: np.ndarray, then: np.ndarray, now: np.ndarray) -> np.ndarray:
+        """Where points (complex) seen in frames ``then`` would be in frames ``now`` if they
+        were fixed in the scene (as :meth:`uavdt_refine.proposals.SceneMotion.carry`)."""
+        points = np.asarray(points, dtype=np.complex128)
+        pairs = np.column_stack([np.broadcast_to(then, points.shape),
+                                 np.broadcast_to(now, points.shape)]).astype(np.int64)
+        carried = points.copy()
+        for index, (first, second) in enumerate(pairs):
+            matrix = self._matrix(int(first), int(second))
+            x, y = points[index].real, points[index].imag
+            carried[index] = complex(matrix[0, 0] * x + matrix[0, 1] * y + matrix[0, 2],
+                                     matrix[1, 0] * x + matrix[1, 1] * y + matrix[1, 2])
+        return carried
+
+    def _matrix(self, first: int, second: int) -> np.ndarray:
+        from sftrack.camera_motion import IDENTITY, estimate_camera_motion
+
+        key = (first, second)
+        if key not in self._matrices:
+            before, after = self._image_of(first), self._image_of(second)
+            self._matrices[key] = (IDENTITY if before is None or after is None or first == second
+                                   else estimate_camera_motion(before, after))
+        return self._matrices[key]

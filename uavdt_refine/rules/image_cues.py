@@ -111,17 +111,18 @@ def reference_pairs(gt: pd.DataFrame, named: pd.MultiIndex, distances: np.ndarra
 
 
 def cue_log_ratios(object_cues: np.ndarray, ground_cues: np.ndarray, cues: np.ndarray,
-                   config: RulesConfig) -> tuple[np.ndarray, dict]:
-    """Per row of ``cues`` (columns ``CUE_NAMES``, NaN where unknown): log p(cues | object) /
+                   config: RulesConfig, names: tuple[str, ...] = CUE_NAMES
+                   ) -> tuple[np.ndarray, dict]:
+    """Per row of ``cues`` (columns ``names``, NaN where unknown): log p(cues | object) /
     p(cues | empty ground), learnt from the samples ``object_cues`` and ``ground_cues`` on the
     cues that row has (one fit per such set of cues; see the module docstring); 0 where the
     row has no cue or the samples are too few. Also what was learnt, per set of cues, for
     ``summary.json``."""
     from sklearn.linear_model import LogisticRegression
 
-    cues = np.asarray(cues, dtype=np.float64).reshape(-1, len(CUE_NAMES))
-    object_cues = np.asarray(object_cues, dtype=np.float64).reshape(-1, len(CUE_NAMES))
-    ground_cues = np.asarray(ground_cues, dtype=np.float64).reshape(-1, len(CUE_NAMES))
+    cues = np.asarray(cues, dtype=np.float64).reshape(-1, len(names))
+    object_cues = np.asarray(object_cues, dtype=np.float64).reshape(-1, len(names))
+    ground_cues = np.asarray(ground_cues, dtype=np.float64).reshape(-1, len(names))
     ratio = np.zeros(len(cues))
     known = np.isfinite(cues)
     report: dict = {"object_samples": len(object_cues), "ground_samples": len(ground_cues),
@@ -135,9 +136,9 @@ def cue_log_ratios(object_cues: np.ndarray, ground_cues: np.ndarray, cues: np.nd
         positives = object_cues[np.isfinite(object_cues[:, pattern]).all(axis=1)][:, pattern]
         negatives = ground_cues[np.isfinite(ground_cues[:, pattern]).all(axis=1)][:, pattern]
         fewest = min(len(positives), len(negatives))
-        names = [name for name, used in zip(CUE_NAMES, pattern, strict=True) if used]
+        used_names = [name for name, used in zip(names, pattern, strict=True) if used]
         if fewest < config.image_cue_min_samples:
-            report["fits"].append({"cues": names, "object": len(positives),
+            report["fits"].append({"cues": used_names, "object": len(positives),
                                    "ground": len(negatives), "fitted": False})
             continue
         samples = np.vstack([positives, negatives])
@@ -151,7 +152,8 @@ def cue_log_ratios(object_cues: np.ndarray, ground_cues: np.ndarray, cues: np.nd
         ratio[rows] = np.clip(model.decision_function((cues[rows][:, pattern] - centre) / scale),
                               -bound, bound)
         report["fits"].append({
-            "cues": names, "object": len(positives), "ground": len(negatives), "fitted": True,
+            "cues": used_names, "object": len(positives), "ground": len(negatives),
+            "fitted": True,
             "bound": round(bound, 3),
             "weights": [round(float(w), 3) for w in model.coef_[0] / scale],
             "intercept": round(float(model.intercept_[0] - (model.coef_[0] / scale) @ centre),
