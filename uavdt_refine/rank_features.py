@@ -28,8 +28,12 @@ No images are read: the scene's motion is read off the GT, as the scan does with
 (:data:`IMAGE_FEATURES`): the scan's image cues of each flag tied to a GT track
 (:func:`uavdt_refine.rules.appearance.add_appearance_evidence`: the box against its track's
 box elsewhere, and against the ground around it) and the log likelihood ratio of those cues
-on the sequence's own annotated boxes against empty ground beside them. It needs no decision:
-what the cues are worth is learnt from the dataset's annotation, as the scan learns it.
+on the sequence's own annotated boxes against empty ground beside them; and, for the flags
+without a GT track (a flagger's missing tracks), the stretch's own cues
+(:func:`stretch_cues`: how it stands out from the ground beside it, whether it leaves its
+place in the scene, their log likelihood ratio learnt the same way, and how far it travels
+against the scene, measured in the frames). It needs no decision: what the cues are worth is
+learnt from the dataset's annotation, as the scan learns it.
 """
 
 from __future__ import annotations
