@@ -20,8 +20,8 @@ unit:
 * what the dataset says about the flags, measured by the ranking itself in the flags' dataset
   (:mod:`uavdt_refine.rank_features`: detection support, stray support, overlap with the
   annotation, the stretch's motion against the scene, its ends; with ``images``, what the
-  frames show of the flags tied to a GT track), so that flags from any tool can be ranked,
-  not only the scan's;
+  frames show of the flags tied to a GT track, and of the stretches of those without one),
+  so that flags from any tool can be ranked, not only the scan's;
 * the flag's numeric evidence (the keys its kind writes; long-tailed counts on a log scale),
 * the box geometry: log width and height, aspect, size against the sequence's flags, image
   position, and the unit's and its group's number of flags,
