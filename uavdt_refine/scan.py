@@ -87,6 +87,9 @@ class ScanConfig:
     """When checking ``SEQ_gt.txt`` and ``SEQ_gt_whole.txt`` exists: flag the whole file's boxes
     that the evaluation file leaves out although they lie in the image, outside the ignore
     regions (kind ``excluded``, :mod:`uavdt_refine.rules.excluded`)."""
+    learn_box_convention: bool = True
+    """Learn the detections' box convention against the annotation's per sequence and map them
+    into it before tracking (:mod:`uavdt_refine.box_convention`); false leaves them as read."""
     frame_cache_mb: float = 512.0
     """With images: decoded frames each worker keeps for the scan's later passes (the tracker
     reads every frame in colour; following proposals reads many of them again in colour,
@@ -113,6 +116,7 @@ class ScanConfig:
             "scan": {"gt_kind": self.gt_kind, "frame_rate": self.frame_rate,
                      "thumbnails_per_sequence": self.thumbnails_per_sequence,
                      "cover_with_whole": self.cover_with_whole, "excluded": self.excluded,
+                     "learn_box_convention": self.learn_box_convention,
                      "frame_cache_mb": self.frame_cache_mb},
         }
 
@@ -254,6 +258,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     (:func:`finish_sequence`). ``defer_fit`` (with ``finish=False``, without frames): skip
     the sequence's own fit, which a fit pooled over the dataset will replace
     (:func:`pooled_scores` fits it where it does not pool)."""
+    from uavdt_refine.box_convention import align_detections
     from uavdt_refine.formats import read_detections, read_gt
     from uavdt_refine.proposals import build_proposals
     from uavdt_refine.rules import find_candidates
@@ -274,7 +279,8 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
             in_gt = pd.MultiIndex.from_arrays([gt["frame"], gt["id"]])
             also_annotated = attributes[~pd.MultiIndex.from_arrays(
                 [attributes["frame"], attributes["id"]]).isin(in_gt)]
-    detections = read_detections(detections_path)
+    detections, convention = align_detections(read_detections(detections_path), gt,
+                                              config.learn_box_convention)
     frames = int(max(gt["frame"].max() if len(gt) else 0,
                      detections["frame"].max() if len(detections) else 0,
                      dataset.image_frame_count(sequence) if use_images else 0))
@@ -382,7 +388,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     stats = {
         "frames": frames,
         "gt_boxes": len(gt), "gt_tracks": int(gt["id"].nunique()),
-        "detections": len(detections),
+        "detections": len(detections), "box_convention": convention,
         "proposal_tracks": int(proposals["track_id"].nunique()), "proposal_boxes": len(proposals),
         "images_used": with_images,
         "frames_decoded": source.decodes if with_images else 0,
@@ -712,6 +718,8 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
                  report: bool) -> dict:
     """The pooled steps over the scanned sequences, then the output files; returns the
     summary (see :func:`run_scan`)."""
+    from uavdt_refine.box_convention import announce_box_convention
+
     bar.close()
 
     ordered = [results[s] for s in selected]
@@ -737,6 +745,7 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
     summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
                             jobs, time.perf_counter() - started, inputs, pooled,
                             removal_model, drift_model)
+    announce_box_convention(summary["box_convention"])
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if report:
         from uavdt_refine.report import write_report
@@ -822,6 +831,8 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
     ``inputs``: :func:`summary_inputs`, if already known; ``pooled``: what
     :func:`pooled_scores` did; ``removal_model`` / ``drift_model``: what
     :func:`pooled_removals` / :func:`pooled_drift` learnt."""
+    from uavdt_refine.box_convention import box_convention_summary
+
     inputs = inputs or summary_inputs(dataset, detections_dir, selected, config)
     counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
     groups = {kind: int(flags.loc[flags["kind"] == kind, "group"].nunique()) for kind in FLAG_KINDS}
@@ -853,6 +864,7 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
                    "pooled_fit": pooled or {}},
         "removal_model": removal_model or {},
         "drift_model": drift_model or {},
+        "box_convention": box_convention_summary([(r.sequence, r.stats) for r in scanned]),
         "inputs": inputs["inputs"],
         "settings": _jsonable({**config.as_dict(), "tracker": inputs["tracker"]}),
         "outputs": {"flags": "flags.parquet", "flags_csv": "flags.csv",

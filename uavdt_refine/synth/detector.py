@@ -88,6 +88,18 @@ class DetectionConfig:
     shifted, scoring lower; in bursts (see :func:`_double_boxes`)."""
     double_box_categories: tuple[int, ...] = (2, 3)
     """UAVDT categories that get double boxes (2 truck, 3 bus)."""
+    box_scale: tuple[float, float] = (1.0, 1.0)
+    """The detector's box convention against the annotation's: its boxes' width and height as
+    a multiple of the annotated ones (before ``box_padding``; 1.0: the same convention)."""
+    box_padding: float = 0.0
+    """Pixels the detector's boxes reach past the scaled annotated box on each side (a gap
+    that is larger, relative to the box, on small objects)."""
+    box_shift: tuple[float, float] = (0.0, 0.0)
+    """The detector's box centre offset from the annotated one, as a share of the annotated
+    width (right) and height (down): a detector that includes the shadow sits lower."""
+    box_category_scale: tuple[tuple[int, float, float], ...] = ()
+    """(category, width factor, height factor): a further scale of that category's boxes (a
+    detector that boxes only the roof of trucks and buses)."""
 
     def __post_init__(self) -> None:
         require_fractions(self, (
@@ -125,6 +137,10 @@ class DetectionConfig:
             f"source_frames must be (min, max) with 1 <= min <= max, got {self.source_frames!r}",
         )
         require(self.source_edge_margin >= 0, "source_edge_margin must be >= 0")
+        factors = [*self.box_scale, *(f for entry in self.box_category_scale for f in entry[1:])]
+        require(min(factors) > 0, f"box_scale and box_category_scale factors must be > 0, got "
+                f"{self.box_scale!r} and {self.box_category_scale!r}")
+        require(self.box_padding >= 0, f"box_padding must be >= 0, got {self.box_padding!r}")
         require(
             0.0 <= self.source_score[0] <= self.source_score[1] <= 1.0,
             f"source_score must be (min, max) within [0, 1], got {self.source_score!r}",
@@ -514,10 +530,30 @@ def _true_detections(truth, config: DetectionConfig, rng) -> pd.DataFrame:
 
     centre = box[:, :2] + box[:, 2:] / 2 + normals[:, 1:3] * config.centre_noise * size[:, None]
     dims = box[:, 2:] * np.exp(normals[:, 3:5] * config.size_noise)
+    if _has_box_convention(config):
+        centre, dims = _in_box_convention(centre, dims, box, category, config)
     confused = uniforms[:, 1] < config.category_confusion
     shifted = (category + (uniforms[:, 2] < 0.5)) % 3 + 1  # one of the two other categories
     category = np.where(confused & np.isin(category, CATEGORIES), shifted, category)
     return _centred_detections(frames, centre, dims, score, category, ids, on)
+
+
+def _has_box_convention(config: DetectionConfig) -> bool:
+    return (config.box_scale != (1.0, 1.0) or config.box_padding != 0.0
+            or config.box_shift != (0.0, 0.0) or bool(config.box_category_scale))
+
+
+def _in_box_convention(centre: np.ndarray, dims: np.ndarray, box: np.ndarray,
+                       category: np.ndarray, config: DetectionConfig
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Noisy detection centres and sizes moved into the detector's box convention
+    (``box_scale``, ``box_category_scale``, ``box_padding``, ``box_shift``); ``box``: the
+    annotated boxes (tlwh) and ``category`` their true categories."""
+    scale = np.tile(np.asarray(config.box_scale, dtype=np.float64), (len(dims), 1))
+    for chosen, width_factor, height_factor in config.box_category_scale:
+        scale[category == chosen] *= (width_factor, height_factor)
+    shifted = centre + np.asarray(config.box_shift, dtype=np.float64) * box[:, 2:]
+    return shifted, dims * scale + 2.0 * config.box_padding
 
 
 def _centred_detections(frame, centre, dims, score, category, source, keep) -> pd.DataFrame:

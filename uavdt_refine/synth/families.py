@@ -21,6 +21,10 @@ on ``default`` shows up as a drop on the others. A family is presets for
 - ``confident-small``: a detector fine-tuned on UAVDT: high recall and confident scores down to
   the smallest objects, few persistent false sources, more localisation jitter, now and then a
   duplicate box that non-maximum suppression let through.
+- ``loose-boxes``: a detector trained on another dataset's box convention: boxes larger than
+  the annotation, the more so on small objects, sitting lower (the shadow included), trucks
+  and buses boxed tighter; the default errors otherwise. A held-out family: nothing is tuned
+  on it.
 
 A family also says which scene motion moves its world-fixed false sources: ``translation``
 (:func:`~uavdt_refine.synth.detector.scene_motion_from_tracks`, the default family's) or
@@ -160,9 +164,29 @@ CONFIDENT_SMALL = Family(
     scene_motion="similarity",
 )
 
+LOOSE_BOXES = Family(
+    "loose-boxes",
+    DetectionConfig(
+        box_scale=(1.12, 1.08),
+        box_padding=1.5,
+        box_shift=(0.0, 0.08),
+        box_category_scale=((2, 0.9, 0.9), (3, 0.9, 0.9)),
+    ),
+    InjectionConfig(),
+    "A detector trained elsewhere (VisDrone, a COCO-style set, a video detector) whose boxes "
+    "follow its training data's convention, not UAVDT's annotators': cars boxed 1.12x as wide "
+    "and 1.08x as tall as the annotation plus 1.5 px on every side, so the gap grows on small "
+    "objects (a 12 px car's box 1.37x as wide and 1.33x as tall, a 40 px one's 1.2x and "
+    "1.16x), the centre 8% of the annotated height lower (the shadow included); trucks and "
+    "buses boxed a tenth smaller than cars relative to their size (the roof and load only, "
+    "about 1.0x their annotated width); the default detector's recall, scores, jitter and "
+    "false detections otherwise, and the default errors.",
+)
+
 FAMILIES: dict[str, Family] = {
     family.name: family
-    for family in (DEFAULT, FIXED_SOURCES, SKIPPED_PARKED, TINY_NOISY, CONFIDENT_SMALL)
+    for family in (DEFAULT, FIXED_SOURCES, SKIPPED_PARKED, TINY_NOISY, CONFIDENT_SMALL,
+                   LOOSE_BOXES)
 }
 FAMILY_NAMES = tuple(FAMILIES)
 

@@ -1,0 +1,230 @@
+"""The detector's box convention against the annotation's, learnt per sequence, and detections
+mapped into the annotation's.
+
+A detector trained elsewhere boxes objects its own way: larger (padding), smaller (the roof
+only), lower (the shadow included), the gap depending on the object's size and category. The
+scan compares annotated boxes with proposals by IoU everywhere (an annotated box's support, a
+box leaving its proposal, duplicates, over-long ends), and adds boxes where proposals go
+unannotated, so a fixed gap would read as errors all over and the added boxes would come in the
+detector's convention. The scan therefore learns the gap from the sequence under review and
+maps the detections once, where it reads them, so that tracking, rules and added boxes all see
+boxes in the dataset's convention (:func:`align_detections`).
+
+The gap is learnt from detections matched one-to-one to annotated boxes within each frame
+(:func:`sftrack.matching.match_boxes_per_frame`): first at a loose IoU (``LOOSE_IOU``), then,
+with the detections mapped by that first estimate, again at IoU 0.5 (a wrong pairing of
+neighbouring objects rarely survives both). Per pair: the centre offset in units of the
+annotated width and height, and the log ratios of width and height. Their medians (robust
+against the annotation errors the scan looks for) are taken per stratum: per detected category
+with enough pairs, and within it per size (up to ``SIZE_STRATA`` quantile bins of the
+detection's sqrt(w * h)); a category with too few pairs takes the strata of all categories. A
+detection's transform is interpolated over log size between its strata's median sizes. Where
+every stratum is within ``IDENTITY_TOLERANCE`` plus three standard errors of its median of
+the identity the detections are left as they are, as they are where the sequence has fewer
+than ``MIN_PAIRS`` pairs.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from uavdt_refine.formats import BOX_COLUMNS
+
+LOOSE_IOU = 0.3
+"""IoU of the first, loose pairing of detections with annotated boxes."""
+MATCH_IOU = 0.5
+"""IoU of the second pairing, with the detections mapped by the first estimate."""
+MIN_PAIRS = 100
+"""Pairs a stratum (and the sequence) needs for a transform of its own."""
+SIZE_STRATA = 3
+"""Size bins per category at most (fewer where the pairs do not fill them)."""
+IDENTITY_TOLERANCE = 0.02
+"""Largest centre offset (box units) and log size ratio still read as the same convention."""
+
+PARAMETERS = ("dx", "dy", "log_w", "log_h")
+STRATUM_COLUMNS = ("category", "size", "pairs", *PARAMETERS, "error")
+
+
+@dataclass(frozen=True)
+class BoxConvention:
+    """The learnt transform: per stratum (category, -1 for all), the median detection size and
+    the detector's centre offset (dx, dy: box units) and log width / height ratios against the
+    annotation. ``applied``: False where the detections are left as they are (``reason``)."""
+
+    strata: pd.DataFrame
+    pairs: int
+    applied: bool
+    reason: str = ""
+
+    def summary(self) -> dict:
+        """For ``summary.json``: the strata with their pairs, offsets and scale factors."""
+        rows = [{"category": int(row.category), "size": round(float(row.size), 1),
+                 "pairs": int(row.pairs),
+                 "centre_offset": [round(float(row.dx), 4), round(float(row.dy), 4)],
+                 "scale": [round(float(np.exp(row.log_w)), 4),
+                           round(float(np.exp(row.log_h)), 4)]}
+                for row in self.strata.itertuples()]
+        return {"applied": self.applied, "pairs": self.pairs, "strata": rows,
+                **({"reason": self.reason} if self.reason else {})}
+
+
+def _centres_and_sizes(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    box = table[list(BOX_COLUMNS)].to_numpy(dtype=np.float64).reshape(-1, 4)
+    return box[:, :2] + box[:, 2:] / 2, np.maximum(box[:, 2:], 1e-6)
+
+
+def _paired(gt: pd.DataFrame, detections: pd.DataFrame, iou: float
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """(annotated rows, detection rows) of a one-to-one pairing within each frame at ``iou``."""
+    from sftrack.matching import match_boxes_per_frame
+
+    gt_rows, det_rows, _ = match_boxes_per_frame(
+        gt["frame"].to_numpy(), gt[list(BOX_COLUMNS)].to_numpy(dtype=np.float64),
+        detections["frame"].to_numpy(), detections[list(BOX_COLUMNS)].to_numpy(dtype=np.float64),
+        iou_threshold=iou)
+    return np.asarray(gt_rows, dtype=np.int64), np.asarray(det_rows, dtype=np.int64)
+
+
+def _pair_parameters(gt: pd.DataFrame, detections: pd.DataFrame, gt_rows: np.ndarray,
+                     det_rows: np.ndarray) -> np.ndarray:
+    """(dx, dy, log_w, log_h) of each paired detection against its annotated box."""
+    gt_centre, gt_size = _centres_and_sizes(gt.iloc[gt_rows])
+    det_centre, det_size = _centres_and_sizes(detections.iloc[det_rows])
+    return np.column_stack([(det_centre - gt_centre) / gt_size, np.log(det_size / gt_size)])
+
+
+def _pair_sizes(gt: pd.DataFrame, detections: pd.DataFrame, gt_rows: np.ndarray,
+                det_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """sqrt(w * h) of the paired annotated boxes and of their detections."""
+    return tuple(np.sqrt(np.prod(_centres_and_sizes(table.iloc[rows])[1], axis=1))
+                 for table, rows in ((gt, gt_rows), (detections, det_rows)))
+
+
+def _strata(category: np.ndarray, annotated_size: np.ndarray, detected_size: np.ndarray,
+            values: np.ndarray) -> pd.DataFrame:
+    """Median parameters per (category, size bin), the categories with at least ``MIN_PAIRS``
+    pairs and all of them together (category -1). The bins split the pairs by the annotated
+    box's size, which the detector's noise does not select on; a bin's ``size`` is the median
+    size of its detections, where a detection's transform is read."""
+    rows = []
+    chosen = [(-1, np.ones(len(annotated_size), dtype=bool))] + [
+        (int(c), category == c) for c in np.unique(category)
+        if c >= 0 and (category == c).sum() >= MIN_PAIRS]
+    for name, mask in chosen:
+        bins = int(min(SIZE_STRATA, mask.sum() // MIN_PAIRS))
+        members = np.flatnonzero(mask)
+        by_size = members[np.argsort(annotated_size[members], kind="stable")]
+        for inside in np.array_split(by_size, bins):
+            median = np.median(values[inside], axis=0)
+            spread = np.median(np.abs(values[inside] - median), axis=0)
+            rows.append({"category": name, "size": float(np.median(detected_size[inside])),
+                         "pairs": len(inside), **dict(zip(PARAMETERS, median, strict=True)),
+                         # The standard error of a median: 1.2533 sigma / sqrt(n), sigma from
+                         # the median absolute deviation.
+                         "error": float(np.max(1.2533 * 1.4826 * spread)
+                                        / np.sqrt(len(inside)))})
+    return pd.DataFrame(rows, columns=STRATUM_COLUMNS)
+
+
+def _stratum_parameters(strata: pd.DataFrame, category: np.ndarray, size: np.ndarray
+                        ) -> np.ndarray:
+    """Each detection's (dx, dy, log_w, log_h): its category's strata (all categories' where
+    its own has none), interpolated over log size."""
+    out = np.zeros((len(size), len(PARAMETERS)))
+    own = set(strata["category"].to_numpy().tolist())
+    lookup = np.where(np.isin(category, list(own - {-1})), category, -1)
+    log_size = np.log(np.maximum(size, 1e-6))
+    for name in np.unique(lookup):
+        rows = strata[strata["category"] == name].sort_values("size")
+        mask = lookup == name
+        for column, parameter in enumerate(PARAMETERS):
+            out[mask, column] = np.interp(log_size[mask], np.log(rows["size"].to_numpy()),
+                                          rows[parameter].to_numpy())
+    return out
+
+
+def _mapped(detections: pd.DataFrame, strata: pd.DataFrame) -> pd.DataFrame:
+    """``detections`` in the annotation's convention: each box's learnt offset and scale
+    undone (sizes at least 1 px, rounded to 0.01 px as in the detection files)."""
+    centre, dims = _centres_and_sizes(detections)
+    size = np.sqrt(dims[:, 0] * dims[:, 1])
+    parameters = _stratum_parameters(strata, detections["category"].to_numpy(), size)
+    annotated = np.maximum(dims / np.exp(parameters[:, 2:]), 1.0)
+    centre = centre - parameters[:, :2] * annotated
+    out = detections.copy()
+    out["left"] = np.round(centre[:, 0] - annotated[:, 0] / 2, 2)
+    out["top"] = np.round(centre[:, 1] - annotated[:, 1] / 2, 2)
+    out["width"] = np.round(annotated[:, 0], 2)
+    out["height"] = np.round(annotated[:, 1], 2)
+    return out
+
+
+def learn_box_convention(gt: pd.DataFrame, detections: pd.DataFrame) -> BoxConvention:
+    """The detections' box convention against ``gt``'s (see the module docstring)."""
+    empty = pd.DataFrame(columns=STRATUM_COLUMNS)
+    if len(gt) == 0 or len(detections) == 0:
+        return BoxConvention(empty, 0, False, "no annotated boxes or no detections")
+    gt_rows, det_rows = _paired(gt, detections, LOOSE_IOU)
+    if len(det_rows) < MIN_PAIRS:
+        return BoxConvention(empty, len(det_rows), False, _too_few(len(det_rows)))
+    first = _strata(np.full(len(det_rows), -1), *_pair_sizes(gt, detections, gt_rows, det_rows),
+                    _pair_parameters(gt, detections, gt_rows, det_rows))
+    # The second pairing is made with the detections mapped by the first estimate; the
+    # parameters are measured on the detections as they are.
+    gt_rows, det_rows = _paired(gt, _mapped(detections, first), MATCH_IOU)
+    if len(det_rows) < MIN_PAIRS:
+        return BoxConvention(first, len(det_rows), False, _too_few(len(det_rows)))
+    strata = _strata(detections["category"].to_numpy()[det_rows],
+                     *_pair_sizes(gt, detections, gt_rows, det_rows),
+                     _pair_parameters(gt, detections, gt_rows, det_rows))
+    margin = IDENTITY_TOLERANCE + 3.0 * strata["error"].to_numpy()[:, None]
+    off = bool((np.abs(strata[list(PARAMETERS)].to_numpy()) > margin).any())
+    return BoxConvention(strata, len(det_rows), off, "" if off else (
+        f"every stratum within {IDENTITY_TOLERANCE} (and three standard errors) of the "
+        "annotation's convention"))
+
+
+def _too_few(pairs: int) -> str:
+    return f"{pairs} detections paired with annotated boxes, under {MIN_PAIRS}"
+
+
+def align_detections(detections: pd.DataFrame, gt: pd.DataFrame, learn: bool
+                     ) -> tuple[pd.DataFrame, dict]:
+    """``detections`` in ``gt``'s box convention, learnt from the two
+    (:func:`learn_box_convention`), and the transform's summary; ``learn=False`` (the scan
+    setting ``learn_box_convention``) leaves them as they are."""
+    if not learn:
+        return detections, {"applied": False, "reason": "off (learn_box_convention = false)"}
+    convention = learn_box_convention(gt, detections)
+    if not convention.applied:
+        return detections, convention.summary()
+    return _mapped(detections, convention.strata), convention.summary()
+
+
+def box_convention_summary(stats: list[dict]) -> dict:
+    """For ``summary.json``: the sequences whose detections were mapped, and the pairs-weighted
+    mean scale and centre offset of their strata of all categories."""
+    learnt = {name: found["box_convention"] for name, found in stats
+              if found.get("box_convention", {}).get("applied")}
+    strata = [row for found in learnt.values() for row in found["strata"]
+              if row["category"] == -1]
+    weights = np.array([row["pairs"] for row in strata], dtype=np.float64)
+    mean = {key: [round(float(np.average([row[key][axis] for row in strata], weights=weights)),
+                        3) for axis in (0, 1)] for key in ("scale", "centre_offset")
+            } if len(strata) else {}
+    return {"mapped": sorted(learnt), "sequences": len(stats), **mean}
+
+
+def announce_box_convention(summary: dict) -> None:
+    """A line on stderr when the detections of some sequence were mapped."""
+    if summary["mapped"]:
+        print(f"scan: the detections' box convention differs from the annotation's in "
+              f"{len(summary['mapped'])} of {summary['sequences']} sequences (their boxes "
+              f"{summary['scale'][0]:.2f}x as wide and {summary['scale'][1]:.2f}x as tall, "
+              f"the centre off by {summary['centre_offset'][0]:+.2f} w, "
+              f"{summary['centre_offset'][1]:+.2f} h): mapped into the annotation's "
+              "(scan setting learn_box_convention = false leaves them)", file=sys.stderr)
