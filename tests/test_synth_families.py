@@ -235,3 +235,46 @@ def test_confident_small_is_confident_on_small_objects():
 
 def detections_sources(detections: pd.DataFrame) -> int:
     return int(detections.loc[detections["source"] <= -2, "source"].nunique())
+
+
+FAMILY_DIGESTS = {
+    "confident-small": "84c51e085779626f9a2221e1dee6c747e2c459c2922aa1e4074431700e0116f1",
+    "fixed-sources": "86818d99dbeecd1119e639c64f7cb045f07ecedb7c96765db823e5e72bbce788",
+    "skipped-parked": "1ed54cd05486772a85b52f838d35b787a1cccf0a662baf6058cbf5a6eda3ece5",
+    "tiny-noisy": "9c58fe269d3bfae6803e786eb489e98e2dd154276e368a9501275c267869e11c",
+}
+"""The other families' sets of the fixture (seed 1), recorded before the detector's box
+convention settings came (they are off by default; default's digest is SEMIREAL)."""
+
+
+@pytest.mark.parametrize("family", sorted(FAMILY_DIGESTS))
+def test_families_without_a_box_convention_keep_their_bytes(tmp_path, family):
+    assert tree_digest(build(tmp_path / "a", family), FIXTURE.resolve()) == FAMILY_DIGESTS[family]
+
+
+def test_loose_boxes_draw_every_box_in_another_convention():
+    truth = _fixture_truth()
+    config = FAMILIES["loose-boxes"].detection
+    loose = simulate_detections(truth, config, 7, (IMAGE_WIDTH, IMAGE_HEIGHT), frames=300)
+    default = simulate_detections(truth, None, 7, (IMAGE_WIDTH, IMAGE_HEIGHT), frames=300)
+    # The same draws: the same boxes found, the same scores, only the boxes' convention differs.
+    assert len(loose) == len(default)
+    assert np.array_equal(np.sort(loose["score"]), np.sort(default["score"]))
+    true = loose[loose["source"] > 0].merge(truth, left_on=["frame", "source"],
+                                            right_on=["frame", "id"], suffixes=("", "_t"))
+    inside = (true["left"] > 1) & (true["top"] > 1) & (
+        true["left"] + true["width"] < IMAGE_WIDTH - 1) & (
+        true["top"] + true["height"] < IMAGE_HEIGHT - 1)
+    true = true[inside]
+    ratio = true["width"] / true["width_t"]
+    assert np.median(ratio) > 1.12 and np.median(true["height"] / true["height_t"]) > 1.08
+    lower = ((true["top"] + true["height"] / 2) - (true["top_t"] + true["height_t"] / 2)
+             ) / true["height_t"]
+    assert np.median(lower) == pytest.approx(0.08, abs=0.02)
+    small = np.sqrt(true["width_t"] * true["height_t"]) < np.median(
+        np.sqrt(true["width_t"] * true["height_t"]))
+    assert np.median(ratio[small]) > np.median(ratio[~small])  # the padding
+    # False detections are drawn in the same convention.
+    false_loose = loose[loose["source"] < 0]
+    false_default = default[default["source"] < 0]
+    assert np.median(false_loose["width"]) > 1.1 * np.median(false_default["width"])

@@ -14,7 +14,9 @@ tuned on),
 scanned by the scan and flagged by the plain tracker flagger (``tools/plain_flagger.py``, the
 yardstick), both scored by ``evaluate`` below; ``synthetic`` adds the rendered synthetic set
 scanned with images (seed 0 on train, the held-out seed 3 on test; the plain flagger never
-uses images). One row per family and flagger, then each flagger's worst family per column.
+uses images). One row per family and flagger, then each flagger's worst family per column
+over the families not held out (``HELD_OUT_FAMILIES``: ``loose-boxes``, a detector of another
+box convention, which nothing is tuned on).
 
 (the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``. The settings were tuned on
 the train split's injection seeds 0-2 and synthetic seeds 0-2, later checked on the train
@@ -582,6 +584,9 @@ def family_root(work: Path, family: str, split: str, quick: bool, gt_dir: Path,
     return root, False, time.perf_counter() - started
 
 
+HELD_OUT_FAMILIES = ("loose-boxes",)
+"""Families nothing is tuned on: reported in their rows, left out of the worst-family row."""
+
 FAMILY_COLUMNS = (("missing", "recall"), ("missing", "precision"), ("missing", "ap"),
                   ("removal", "recall"), ("removal", "precision"), ("removal", "ap"))
 
@@ -651,14 +656,17 @@ def run_families(args: argparse.Namespace) -> int:
     for flagger, by_family in results.items():
         for family, figures in by_family.items():
             m, r = figures["missing"], figures["removal"]
-            print(f"| {family} | {flagger} | {cell(m['recall'])} | {cell(m['precision'])} | "
-                  f"{cell(m['ap'])} | {m['injected_boxes']} | {cell(r['recall'])} | "
-                  f"{cell(r['precision'])} | {cell(r['ap'])} | {r['injected_boxes']} |")
+            held_out = " (held out)" if family in HELD_OUT_FAMILIES else ""
+            print(f"| {family}{held_out} | {flagger} | {cell(m['recall'])} | "
+                  f"{cell(m['precision'])} | {cell(m['ap'])} | {m['injected_boxes']} | "
+                  f"{cell(r['recall'])} | {cell(r['precision'])} | {cell(r['ap'])} | "
+                  f"{r['injected_boxes']} |")
     for flagger, by_family in results.items():
         worst = []
         for part, measure in FAMILY_COLUMNS:
             values = {family: figures[part][measure] for family, figures in by_family.items()
-                      if figures[part][measure] == figures[part][measure]}
+                      if figures[part][measure] == figures[part][measure]
+                      and family not in HELD_OUT_FAMILIES}
             name = min(values, key=values.get) if values else None
             worst.append(f"{cell(values[name])} ({name})" if name else "-")
         print(f"| worst family | {flagger} | {' | '.join(worst[:3])} | | "
@@ -672,6 +680,10 @@ def run_families(args: argparse.Namespace) -> int:
     print()
     for flagger, by_family in results.items():
         for family, figures in by_family.items():
+            d = figures["drift"]
+            print(f"{family}, {flagger}: drift (misplaced) recall / precision / AP "
+                  f"{cell(d['recall'])} / {cell(d['precision'])} / {cell(d['ap'])} "
+                  f"({d['injected_boxes']} boxes)")
             by_kind = figures["missing"]["recall_by_injected_kind"]
             for kind in EXCLUDED_KINDS:
                 if kind in by_kind:

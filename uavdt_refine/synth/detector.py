@@ -11,7 +11,8 @@ camera motion comes in (none, an array, a truth ``camera_motion.csv`` table);
 :func:`scene_similarity_from_tracks` reads the full motion (zoom, rotation, shift) off the
 boxes, for the families whose false sources follow it. Optional
 behaviours, off by default, make detectors of other kinds (:mod:`~uavdt_refine.synth.families`):
-false sources that start and stop in mid-image, double boxes on big vehicles.
+false sources that start and stop in mid-image, double boxes on big vehicles, boxes
+in another convention than the annotation's (larger, lower, by category).
 
 Coordinates follow :mod:`~uavdt_refine.synth.geometry`.
 """
@@ -95,11 +96,12 @@ class DetectionConfig:
     """Pixels the detector's boxes reach past the scaled annotated box on each side (a gap
     that is larger, relative to the box, on small objects)."""
     box_shift: tuple[float, float] = (0.0, 0.0)
-    """The detector's box centre offset from the annotated one, as a share of the annotated
-    width (right) and height (down): a detector that includes the shadow sits lower."""
+    """The detector's box centre offset from the object's, as a share of the object's width
+    (right) and height (down): a detector that includes the shadow sits lower. The convention
+    (these four settings) applies to every box the detector outputs, false ones too."""
     box_category_scale: tuple[tuple[int, float, float], ...] = ()
-    """(category, width factor, height factor): a further scale of that category's boxes (a
-    detector that boxes only the roof of trucks and buses)."""
+    """(category, width factor, height factor): a further scale of the boxes reported as that
+    category (a detector that boxes only the roof of trucks and buses)."""
 
     def __post_init__(self) -> None:
         require_fractions(self, (
@@ -453,6 +455,8 @@ def simulate_detections(
         if any(len(p) for p in parts)
         else parts[0]
     )
+    if _has_box_convention(config):
+        table = _in_box_convention(table, config)
     left = np.clip(table["left"].to_numpy(), 0, width - 1)
     top = np.clip(table["top"].to_numpy(), 0, height - 1)
     right = np.clip(table["left"].to_numpy() + table["width"].to_numpy(), left + 1, width)
@@ -530,8 +534,6 @@ def _true_detections(truth, config: DetectionConfig, rng) -> pd.DataFrame:
 
     centre = box[:, :2] + box[:, 2:] / 2 + normals[:, 1:3] * config.centre_noise * size[:, None]
     dims = box[:, 2:] * np.exp(normals[:, 3:5] * config.size_noise)
-    if _has_box_convention(config):
-        centre, dims = _in_box_convention(centre, dims, box, category, config)
     confused = uniforms[:, 1] < config.category_confusion
     shifted = (category + (uniforms[:, 2] < 0.5)) % 3 + 1  # one of the two other categories
     category = np.where(confused & np.isin(category, CATEGORIES), shifted, category)
@@ -543,17 +545,20 @@ def _has_box_convention(config: DetectionConfig) -> bool:
             or config.box_shift != (0.0, 0.0) or bool(config.box_category_scale))
 
 
-def _in_box_convention(centre: np.ndarray, dims: np.ndarray, box: np.ndarray,
-                       category: np.ndarray, config: DetectionConfig
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """Noisy detection centres and sizes moved into the detector's box convention
-    (``box_scale``, ``box_category_scale``, ``box_padding``, ``box_shift``); ``box``: the
-    annotated boxes (tlwh) and ``category`` their true categories."""
+def _in_box_convention(table: pd.DataFrame, config: DetectionConfig) -> pd.DataFrame:
+    """Every detected box (true, false or double) drawn in the detector's box convention
+    (``box_scale``, ``box_category_scale`` by the reported category, ``box_padding``,
+    ``box_shift``), about its centre."""
+    dims = table[["width", "height"]].to_numpy(dtype=np.float64)
     scale = np.tile(np.asarray(config.box_scale, dtype=np.float64), (len(dims), 1))
+    category = table["category"].to_numpy()
     for chosen, width_factor, height_factor in config.box_category_scale:
         scale[category == chosen] *= (width_factor, height_factor)
-    shifted = centre + np.asarray(config.box_shift, dtype=np.float64) * box[:, 2:]
-    return shifted, dims * scale + 2.0 * config.box_padding
+    centre = (table[["left", "top"]].to_numpy(dtype=np.float64) + dims / 2
+              + np.asarray(config.box_shift, dtype=np.float64) * dims)
+    drawn = dims * scale + 2.0 * config.box_padding
+    return table.assign(left=centre[:, 0] - drawn[:, 0] / 2, top=centre[:, 1] - drawn[:, 1] / 2,
+                        width=drawn[:, 0], height=drawn[:, 1])
 
 
 def _centred_detections(frame, centre, dims, score, category, source, keep) -> pd.DataFrame:

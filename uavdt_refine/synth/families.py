@@ -179,8 +179,9 @@ LOOSE_BOXES = Family(
     "objects (a 12 px car's box 1.37x as wide and 1.33x as tall, a 40 px one's 1.2x and "
     "1.16x), the centre 8% of the annotated height lower (the shadow included); trucks and "
     "buses boxed a tenth smaller than cars relative to their size (the roof and load only, "
-    "about 1.0x their annotated width); the default detector's recall, scores, jitter and "
-    "false detections otherwise, and the default errors.",
+    "about 1.0x their annotated width). The convention holds for every box it outputs, its "
+    "false detections too; the default detector's recall, scores, jitter and false "
+    "detections otherwise, and the default errors.",
 )
 
 FAMILIES: dict[str, Family] = {
