@@ -11,17 +11,19 @@ maps the detections once, where it reads them, so that tracking, rules and added
 boxes in the dataset's convention (:func:`align_detections`).
 
 The gap is learnt from detections matched one-to-one to annotated boxes within each frame
-(:func:`sftrack.matching.match_boxes_per_frame`): first at a loose IoU (``LOOSE_IOU``), then,
-with the detections mapped by that first estimate, again at IoU 0.5 (a wrong pairing of
-neighbouring objects rarely survives both). Per pair: the centre offset in units of the
-annotated width and height, and the log ratios of width and height. Their medians (robust
-against the annotation errors the scan looks for) are taken per stratum: per detected category
-with enough pairs, and within it per size (up to ``SIZE_STRATA`` quantile bins of the
-detection's sqrt(w * h)); a category with too few pairs takes the strata of all categories. A
-detection's transform is interpolated over log size between its strata's median sizes. Where
-every stratum is within ``IDENTITY_TOLERANCE`` plus three standard errors of its median of
-the identity the detections are left as they are, as they are where the sequence has fewer
-than ``MIN_PAIRS`` pairs.
+(:func:`sftrack.matching.match_boxes_per_frame`; every k-th frame of a sequence with more than
+``LEARNING_BOXES`` annotated boxes): first at a loose IoU (``LOOSE_IOU``), then, with the
+detections mapped by that first estimate, again at ``MATCH_IOU`` (a wrong pairing of
+neighbouring objects rarely survives both). Per pair: the detection's centre offset in units
+of the annotated width and height, and the log ratios of its width and height to the
+annotated ones. Their medians (robust against the annotation errors the scan looks for) are
+taken per stratum: per detected category with at least ``MIN_PAIRS`` pairs and for all
+categories together, and within each in up to ``SIZE_STRATA`` bins of equal count by the
+annotated box's size (which the detector's noise does not select on). A detection takes its
+category's strata (all categories' where its own has too few pairs), interpolated over log
+size between the strata's median detection sizes. Where every stratum lies within
+``IDENTITY_TOLERANCE`` (plus three standard errors of its median) of the identity, or the
+sequence has fewer than ``MIN_PAIRS`` pairs, the detections are left as they are.
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ MIN_PAIRS = 100
 """Pairs a stratum (and the sequence) needs for a transform of its own."""
 SIZE_STRATA = 3
 """Size bins per category at most (fewer where the pairs do not fill them)."""
+LEARNING_BOXES = 8000
+"""Annotated boxes learnt from at most: a longer sequence is learnt from every k-th frame."""
 IDENTITY_TOLERANCE = 0.02
 """Largest centre offset (box units) and log size ratio still read as the same convention."""
 
@@ -168,6 +172,10 @@ def learn_box_convention(gt: pd.DataFrame, detections: pd.DataFrame) -> BoxConve
     empty = pd.DataFrame(columns=STRATUM_COLUMNS)
     if len(gt) == 0 or len(detections) == 0:
         return BoxConvention(empty, 0, False, "no annotated boxes or no detections")
+    step = -(-len(gt) // LEARNING_BOXES)
+    if step > 1:  # every step-th frame: the gap is the detector's, the same in every frame
+        gt = gt[gt["frame"].to_numpy() % step == 0]
+        detections = detections[detections["frame"].to_numpy() % step == 0]
     gt_rows, det_rows = _paired(gt, detections, LOOSE_IOU)
     if len(det_rows) < MIN_PAIRS:
         return BoxConvention(empty, len(det_rows), False, _too_few(len(det_rows)))

@@ -5,7 +5,8 @@ process pool with ``jobs`` workers, :mod:`uavdt_refine.scan_pool`, so memory is 
 sequence per worker):
 
 1. reads the ground truth (``SEQ_gt.txt``, or ``SEQ_gt_whole.txt`` with ``gt_kind="whole"``),
-   the ignore regions and the detections;
+   the ignore regions and the detections, mapped into the annotation's box convention
+   where theirs differs (:mod:`uavdt_refine.box_convention`);
 2. builds proposal tracks (:mod:`uavdt_refine.proposals`), with the frames as the tracker's
    appearance and camera-motion cues when the images exist and are wanted (without them, the
    tracker works in scene-stabilised coordinates, the scene motion read off the GT); with
