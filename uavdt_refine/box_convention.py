@@ -10,20 +10,21 @@ detector's convention. The scan therefore learns the gap from the sequence under
 maps the detections once, where it reads them, so that tracking, rules and added boxes all see
 boxes in the dataset's convention (:func:`align_detections`).
 
-The gap is learnt from detections matched one-to-one to annotated boxes within each frame
-(:func:`sftrack.matching.match_boxes_per_frame`; every k-th frame of a sequence with more than
-``LEARNING_BOXES`` annotated boxes): first at a loose IoU (``LOOSE_IOU``), then, with the
-detections mapped by that first estimate, again at ``MATCH_IOU`` (a wrong pairing of
-neighbouring objects rarely survives both). Per pair: the detection's centre offset in units
-of the annotated width and height, and the log ratios of its width and height to the
-annotated ones. Their medians (robust against the annotation errors the scan looks for) are
-taken per stratum: per detected category with at least ``MIN_PAIRS`` pairs and for all
-categories together, and within each in up to ``SIZE_STRATA`` bins of equal count by the
-annotated box's size (which the detector's noise does not select on). A detection takes its
-category's strata (all categories' where its own has too few pairs), interpolated over log
-size between the strata's median detection sizes. Where every stratum lies within
-``IDENTITY_TOLERANCE`` (plus three standard errors of its median) of the identity, or the
-sequence has fewer than ``MIN_PAIRS`` pairs, the detections are left as they are.
+The gap is learnt from detections paired one-to-one with annotated boxes within each frame
+(mutual best pairs by IoU, :func:`sftrack.matching.frame_pair_ious`; every k-th frame of a
+sequence with more than ``LEARNING_BOXES`` annotated boxes): first at a loose IoU
+(``LOOSE_IOU``), then, with the detections mapped by that first estimate, again at
+``MATCH_IOU`` (a wrong pairing of neighbouring objects rarely survives both). Per pair: the
+detection's centre offset in units of the annotated width and height, and the log ratios of
+its width and height to the annotated ones. Their medians (robust against the annotation
+errors the scan looks for) are taken per stratum: per detected category with at least
+``MIN_PAIRS`` pairs and for all categories together, and within each in up to
+``SIZE_STRATA`` bins of equal count by the annotated box's size (which the detector's noise
+does not select on). A detection takes its category's strata (all categories' where its own
+has too few pairs), interpolated over log size between the strata's median detection sizes.
+Where every stratum lies within ``IDENTITY_TOLERANCE`` (plus three standard errors of its
+median) of the identity, or the sequence has fewer than ``MIN_PAIRS`` pairs, the detections
+are left as they are.
 """
 
 from __future__ import annotations
@@ -76,36 +77,38 @@ class BoxConvention:
                 **({"reason": self.reason} if self.reason else {})}
 
 
-def _centres_and_sizes(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    box = table[list(BOX_COLUMNS)].to_numpy(dtype=np.float64).reshape(-1, 4)
+def _boxes(table: pd.DataFrame) -> np.ndarray:
+    """The table's boxes, (N, 4) tlwh."""
+    return table[list(BOX_COLUMNS)].to_numpy(dtype=np.float64).reshape(-1, 4)
+
+
+def _centres_and_sizes(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return box[:, :2] + box[:, 2:] / 2, np.maximum(box[:, 2:], 1e-6)
 
 
-def _paired(gt: pd.DataFrame, detections: pd.DataFrame, iou: float
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """(annotated rows, detection rows) of a one-to-one pairing within each frame at ``iou``."""
-    from sftrack.matching import match_boxes_per_frame
+def _paired(gt_frame: np.ndarray, gt_box: np.ndarray, det_frame: np.ndarray,
+            det_box: np.ndarray, iou: float) -> tuple[np.ndarray, np.ndarray]:
+    """(annotated rows, detection rows) of the mutual best pairs within each frame with IoU of
+    at least ``iou``: each is the other's highest-IoU partner (one-to-one)."""
+    from sftrack.matching import frame_pair_ious
 
-    gt_rows, det_rows, _ = match_boxes_per_frame(
-        gt["frame"].to_numpy(), gt[list(BOX_COLUMNS)].to_numpy(dtype=np.float64),
-        detections["frame"].to_numpy(), detections[list(BOX_COLUMNS)].to_numpy(dtype=np.float64),
-        iou_threshold=iou)
-    return np.asarray(gt_rows, dtype=np.int64), np.asarray(det_rows, dtype=np.int64)
-
-
-def _pair_parameters(gt: pd.DataFrame, detections: pd.DataFrame, gt_rows: np.ndarray,
-                     det_rows: np.ndarray) -> np.ndarray:
-    """(dx, dy, log_w, log_h) of each paired detection against its annotated box."""
-    gt_centre, gt_size = _centres_and_sizes(gt.iloc[gt_rows])
-    det_centre, det_size = _centres_and_sizes(detections.iloc[det_rows])
-    return np.column_stack([(det_centre - gt_centre) / gt_size, np.log(det_size / gt_size)])
+    gt_rows, det_rows, overlap = frame_pair_ious(gt_frame, gt_box, det_frame, det_box,
+                                                 min_iou=iou * (1 - 1e-9))
+    best = np.argsort(-overlap, kind="stable")
+    _, first_of_gt = np.unique(gt_rows[best], return_index=True)
+    _, first_of_det = np.unique(det_rows[best], return_index=True)
+    mutual = np.intersect1d(best[first_of_gt], best[first_of_det])
+    return gt_rows[mutual].astype(np.int64), det_rows[mutual].astype(np.int64)
 
 
-def _pair_sizes(gt: pd.DataFrame, detections: pd.DataFrame, gt_rows: np.ndarray,
-                det_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """sqrt(w * h) of the paired annotated boxes and of their detections."""
-    return tuple(np.sqrt(np.prod(_centres_and_sizes(table.iloc[rows])[1], axis=1))
-                 for table, rows in ((gt, gt_rows), (detections, det_rows)))
+def _pair_measures(gt_box: np.ndarray, det_box: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Of paired boxes: sqrt(w * h) of the annotated ones and of the detections, and each
+    detection's (dx, dy, log_w, log_h) against its annotated box."""
+    gt_centre, gt_size = _centres_and_sizes(gt_box)
+    det_centre, det_size = _centres_and_sizes(det_box)
+    values = np.column_stack([(det_centre - gt_centre) / gt_size, np.log(det_size / gt_size)])
+    return np.sqrt(np.prod(gt_size, axis=1)), np.sqrt(np.prod(det_size, axis=1)), values
 
 
 def _strata(category: np.ndarray, annotated_size: np.ndarray, detected_size: np.ndarray,
@@ -142,29 +145,26 @@ def _stratum_parameters(strata: pd.DataFrame, category: np.ndarray, size: np.nda
     own = set(strata["category"].to_numpy().tolist())
     lookup = np.where(np.isin(category, list(own - {-1})), category, -1)
     log_size = np.log(np.maximum(size, 1e-6))
+    names = strata["category"].to_numpy()
+    sizes = np.log(strata["size"].to_numpy(dtype=np.float64))
+    values = strata[list(PARAMETERS)].to_numpy(dtype=np.float64)
     for name in np.unique(lookup):
-        rows = strata[strata["category"] == name].sort_values("size")
+        rows = np.flatnonzero(names == name)
+        rows = rows[np.argsort(sizes[rows], kind="stable")]
         mask = lookup == name
-        for column, parameter in enumerate(PARAMETERS):
-            out[mask, column] = np.interp(log_size[mask], np.log(rows["size"].to_numpy()),
-                                          rows[parameter].to_numpy())
+        for column in range(len(PARAMETERS)):
+            out[mask, column] = np.interp(log_size[mask], sizes[rows], values[rows, column])
     return out
 
 
-def _mapped(detections: pd.DataFrame, strata: pd.DataFrame) -> pd.DataFrame:
-    """``detections`` in the annotation's convention: each box's learnt offset and scale
-    undone (sizes at least 1 px, rounded to 0.01 px as in the detection files)."""
-    centre, dims = _centres_and_sizes(detections)
-    size = np.sqrt(dims[:, 0] * dims[:, 1])
-    parameters = _stratum_parameters(strata, detections["category"].to_numpy(), size)
+def _mapped_boxes(box: np.ndarray, category: np.ndarray, strata: pd.DataFrame) -> np.ndarray:
+    """Detection boxes (tlwh) in the annotation's convention: each box's learnt offset and
+    scale undone (sizes at least 1 px)."""
+    centre, dims = _centres_and_sizes(box)
+    parameters = _stratum_parameters(strata, category, np.sqrt(dims[:, 0] * dims[:, 1]))
     annotated = np.maximum(dims / np.exp(parameters[:, 2:]), 1.0)
     centre = centre - parameters[:, :2] * annotated
-    out = detections.copy()
-    out["left"] = np.round(centre[:, 0] - annotated[:, 0] / 2, 2)
-    out["top"] = np.round(centre[:, 1] - annotated[:, 1] / 2, 2)
-    out["width"] = np.round(annotated[:, 0], 2)
-    out["height"] = np.round(annotated[:, 1], 2)
-    return out
+    return np.column_stack([centre - annotated / 2, annotated])
 
 
 def learn_box_convention(gt: pd.DataFrame, detections: pd.DataFrame) -> BoxConvention:
@@ -172,23 +172,27 @@ def learn_box_convention(gt: pd.DataFrame, detections: pd.DataFrame) -> BoxConve
     empty = pd.DataFrame(columns=STRATUM_COLUMNS)
     if len(gt) == 0 or len(detections) == 0:
         return BoxConvention(empty, 0, False, "no annotated boxes or no detections")
+    gt_frame, det_frame = gt["frame"].to_numpy(), detections["frame"].to_numpy()
+    gt_box, det_box = _boxes(gt), _boxes(detections)
+    category = detections["category"].to_numpy()
     step = -(-len(gt) // LEARNING_BOXES)
     if step > 1:  # every step-th frame: the gap is the detector's, the same in every frame
-        gt = gt[gt["frame"].to_numpy() % step == 0]
-        detections = detections[detections["frame"].to_numpy() % step == 0]
-    gt_rows, det_rows = _paired(gt, detections, LOOSE_IOU)
+        kept_gt, kept_det = gt_frame % step == 0, det_frame % step == 0
+        gt_frame, gt_box = gt_frame[kept_gt], gt_box[kept_gt]
+        det_frame, det_box, category = (det_frame[kept_det], det_box[kept_det],
+                                        category[kept_det])
+    gt_rows, det_rows = _paired(gt_frame, gt_box, det_frame, det_box, LOOSE_IOU)
     if len(det_rows) < MIN_PAIRS:
         return BoxConvention(empty, len(det_rows), False, _too_few(len(det_rows)))
-    first = _strata(np.full(len(det_rows), -1), *_pair_sizes(gt, detections, gt_rows, det_rows),
-                    _pair_parameters(gt, detections, gt_rows, det_rows))
+    first = _strata(np.full(len(det_rows), -1),
+                    *_pair_measures(gt_box[gt_rows], det_box[det_rows]))
     # The second pairing is made with the detections mapped by the first estimate; the
     # parameters are measured on the detections as they are.
-    gt_rows, det_rows = _paired(gt, _mapped(detections, first), MATCH_IOU)
+    gt_rows, det_rows = _paired(gt_frame, gt_box, det_frame,
+                                _mapped_boxes(det_box, category, first), MATCH_IOU)
     if len(det_rows) < MIN_PAIRS:
         return BoxConvention(first, len(det_rows), False, _too_few(len(det_rows)))
-    strata = _strata(detections["category"].to_numpy()[det_rows],
-                     *_pair_sizes(gt, detections, gt_rows, det_rows),
-                     _pair_parameters(gt, detections, gt_rows, det_rows))
+    strata = _strata(category[det_rows], *_pair_measures(gt_box[gt_rows], det_box[det_rows]))
     margin = IDENTITY_TOLERANCE + 3.0 * strata["error"].to_numpy()[:, None]
     off = bool((np.abs(strata[list(PARAMETERS)].to_numpy()) > margin).any())
     return BoxConvention(strata, len(det_rows), off, "" if off else (
@@ -210,7 +214,12 @@ def align_detections(detections: pd.DataFrame, gt: pd.DataFrame, learn: bool
     convention = learn_box_convention(gt, detections)
     if not convention.applied:
         return detections, convention.summary()
-    return _mapped(detections, convention.strata), convention.summary()
+    box = _mapped_boxes(_boxes(detections), detections["category"].to_numpy(),
+                        convention.strata)
+    # Rounded to 0.01 px, as in the detection files.
+    mapped = detections.assign(**{name: np.round(box[:, column], 2)
+                                  for column, name in enumerate(BOX_COLUMNS)})
+    return mapped, convention.summary()
 
 
 def box_convention_summary(stats: list[dict]) -> dict:
