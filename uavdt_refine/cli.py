@@ -164,7 +164,7 @@ def synth(
                               "or 'test' sequences, or 'all' sequences found in the folder."),
     family: str = typer.Option("default", "--family", help="With --from-gt: the detector and "
                                "annotation family (default, fixed-sources, skipped-parked, "
-                               "tiny-noisy, confident-small; see "
+                               "tiny-noisy, confident-small, loose-boxes; see "
                                "uavdt_refine.synth.families)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the output folder."),
 ) -> None:
@@ -177,7 +177,7 @@ def synth(
     README.txt). With --from-gt: the same from real ground truth, without images; --family
     picks a detector and annotation family other than the default one (false sources that
     start and stop in mid-image, skipped still-standing tracks, a detector weak on tiny
-    objects with double boxes on big vehicles).
+    objects with double boxes on big vehicles, a detector boxing in another convention).
     """
     with exit_on_input_error():
         from uavdt_refine.synth import build_semireal, synthesize_dataset
