@@ -11,7 +11,8 @@ camera motion comes in (none, an array, a truth ``camera_motion.csv`` table);
 :func:`scene_similarity_from_tracks` reads the full motion (zoom, rotation, shift) off the
 boxes, for the families whose false sources follow it. Optional
 behaviours, off by default, make detectors of other kinds (:mod:`~uavdt_refine.synth.families`):
-false sources that start and stop in mid-image, double boxes on big vehicles.
+false sources that start and stop in mid-image, double boxes on big vehicles, boxes
+in another convention than the annotation's (larger, lower, by category).
 
 Coordinates follow :mod:`~uavdt_refine.synth.geometry`.
 """
@@ -88,6 +89,19 @@ class DetectionConfig:
     shifted, scoring lower; in bursts (see :func:`_double_boxes`)."""
     double_box_categories: tuple[int, ...] = (2, 3)
     """UAVDT categories that get double boxes (2 truck, 3 bus)."""
+    box_scale: tuple[float, float] = (1.0, 1.0)
+    """The detector's box convention against the annotation's: its boxes' width and height as
+    a multiple of the annotated ones (before ``box_padding``; 1.0: the same convention)."""
+    box_padding: float = 0.0
+    """Pixels the detector's boxes reach past the scaled annotated box on each side (a gap
+    that is larger, relative to the box, on small objects)."""
+    box_shift: tuple[float, float] = (0.0, 0.0)
+    """The detector's box centre offset from the object's, as a share of the object's width
+    (right) and height (down): a detector that includes the shadow sits lower. The convention
+    (these four settings) applies to every box the detector outputs, false ones too."""
+    box_category_scale: tuple[tuple[int, float, float], ...] = ()
+    """(category, width factor, height factor): a further scale of the boxes reported as that
+    category (a detector that boxes only the roof of trucks and buses)."""
 
     def __post_init__(self) -> None:
         require_fractions(self, (
@@ -125,6 +139,10 @@ class DetectionConfig:
             f"source_frames must be (min, max) with 1 <= min <= max, got {self.source_frames!r}",
         )
         require(self.source_edge_margin >= 0, "source_edge_margin must be >= 0")
+        factors = [*self.box_scale, *(f for entry in self.box_category_scale for f in entry[1:])]
+        require(min(factors) > 0, f"box_scale and box_category_scale factors must be > 0, got "
+                f"{self.box_scale!r} and {self.box_category_scale!r}")
+        require(self.box_padding >= 0, f"box_padding must be >= 0, got {self.box_padding!r}")
         require(
             0.0 <= self.source_score[0] <= self.source_score[1] <= 1.0,
             f"source_score must be (min, max) within [0, 1], got {self.source_score!r}",
@@ -437,6 +455,8 @@ def simulate_detections(
         if any(len(p) for p in parts)
         else parts[0]
     )
+    if _has_box_convention(config):
+        table = _in_box_convention(table, config)
     left = np.clip(table["left"].to_numpy(), 0, width - 1)
     top = np.clip(table["top"].to_numpy(), 0, height - 1)
     right = np.clip(table["left"].to_numpy() + table["width"].to_numpy(), left + 1, width)
@@ -518,6 +538,27 @@ def _true_detections(truth, config: DetectionConfig, rng) -> pd.DataFrame:
     shifted = (category + (uniforms[:, 2] < 0.5)) % 3 + 1  # one of the two other categories
     category = np.where(confused & np.isin(category, CATEGORIES), shifted, category)
     return _centred_detections(frames, centre, dims, score, category, ids, on)
+
+
+def _has_box_convention(config: DetectionConfig) -> bool:
+    return (config.box_scale != (1.0, 1.0) or config.box_padding != 0.0
+            or config.box_shift != (0.0, 0.0) or bool(config.box_category_scale))
+
+
+def _in_box_convention(table: pd.DataFrame, config: DetectionConfig) -> pd.DataFrame:
+    """Every detected box (true, false or double) drawn in the detector's box convention
+    (``box_scale``, ``box_category_scale`` by the reported category, ``box_padding``,
+    ``box_shift``), about its centre."""
+    dims = table[["width", "height"]].to_numpy(dtype=np.float64)
+    scale = np.tile(np.asarray(config.box_scale, dtype=np.float64), (len(dims), 1))
+    category = table["category"].to_numpy()
+    for chosen, width_factor, height_factor in config.box_category_scale:
+        scale[category == chosen] *= (width_factor, height_factor)
+    centre = (table[["left", "top"]].to_numpy(dtype=np.float64) + dims / 2
+              + np.asarray(config.box_shift, dtype=np.float64) * dims)
+    drawn = dims * scale + 2.0 * config.box_padding
+    return table.assign(left=centre[:, 0] - drawn[:, 0] / 2, top=centre[:, 1] - drawn[:, 1] / 2,
+                        width=drawn[:, 0], height=drawn[:, 1])
 
 
 def _centred_detections(frame, centre, dims, score, category, source, keep) -> pd.DataFrame:
