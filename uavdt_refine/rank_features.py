@@ -4,8 +4,9 @@ nothing but its rule's name).
 
 :func:`dataset_features` reads each flagged sequence's ground truth (``SEQ_gt.txt``), the
 whole file (``SEQ_gt_whole.txt``: its boxes and attributes), the ignore regions and the
-detections, and measures, per flag (:data:`DATASET_FEATURES`, the group's stretch for the
-last ones):
+detections (mapped into the annotation's box convention as the scan maps them,
+:func:`uavdt_refine.box_convention.align_detections`), and measures, per flag
+(:data:`DATASET_FEATURES`, the group's stretch for the last ones):
 
 * detection support of the flag's box: the best detection IoU, whether it reaches the scan's
   ``support_iou``, that detection's score and where it lies in the sequence's score
@@ -45,6 +46,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from uavdt_refine.box_convention import align_detections
 from uavdt_refine.flags import evidence_numbers
 from uavdt_refine.formats import InputError, empty_detections, read_detections, read_gt
 from uavdt_refine.layout import DatasetRoot, open_dataset
@@ -226,6 +228,8 @@ def _measure_sequence(task: tuple) -> np.ndarray:
 def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
                        detections: pd.DataFrame | None, config: RulesConfig) -> np.ndarray:
     gt = read_gt(dataset.gt_path(sequence, "gt"), "gt")
+    if detections is not None:
+        detections, _ = align_detections(detections, gt, learn=True)
     gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     whole_path = dataset.gt_path(sequence, "whole")
     whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
@@ -362,7 +366,7 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
         whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
         found = None
         if folder is not None and (folder / f"{name}.txt").is_file():
-            found = read_detections(folder / f"{name}.txt")
+            found, _ = align_detections(read_detections(folder / f"{name}.txt"), gt, learn=True)
         part = flags.iloc[chosen].reset_index(drop=True)
         frames = SequenceFrames(dataset, name, 512)
         if linked[chosen].any():
