@@ -17,7 +17,7 @@ from uavdt_refine.rules import (
     find_missing,
 )
 from uavdt_refine.rules.holes import hidden_border_logit
-from uavdt_refine.rules.missing import missing_candidates
+from uavdt_refine.rules.missing import learnt_border_share, missing_candidates
 from uavdt_refine.rules.support import displaced_boxes, stray_support_rate
 
 
@@ -292,16 +292,21 @@ def test_a_sequence_with_empty_ground_truth_flags_every_proposal_as_missing():
 
 def test_an_extension_leaving_through_the_image_edge_scores_lower_at_the_edge():
     # The proposal follows the object out of the left edge after its GT track stops: the
-    # annotation convention, so its boxes at the edge get the border factor (a lower score,
+    # annotation stops there, so its boxes at the edge get the border factor (a lower score,
     # under the default floor, not a silent drop); mostly outside the image they are no
     # candidates at all.
     # Left edge at frame 41: 5 px, then 0, -5, -10 (a third outside), then mostly outside.
     full = track(4, range(1, 51), 205, 200, vx=-5.0)
     gt = full[full["frame"] <= 40]
-    flags = find_missing(gt, as_proposal(full, 1), None, RulesConfig(min_missing_score=0.0))
+    flags, scorer = missing_candidates(gt, as_proposal(full, 1), None,
+                                       RulesConfig(min_missing_score=0.0))
     assert list(flags["frame"]) == [41, 42, 43, 44]
     score = flags.set_index("frame")["score"]
-    assert np.allclose(score[[42, 43, 44]], score[41] * RulesConfig().border_box_share)
+    # Learnt from the sequence: none of the 3 followed rows at the edge is annotated, 40 of
+    # the 41 inside are.
+    share = (0.5 / 4) / (40.5 / 42)
+    assert scorer["border_box_share"] == pytest.approx(share, abs=1e-4)
+    assert np.allclose(score[[42, 43, 44]], score[41] * share, rtol=1e-3)
     assert (score[[42, 43, 44]] < RulesConfig().min_missing_score).all()
     evidence = [json.loads(e) for e in flags["evidence"]]
     assert [e["at_border"] for e in evidence] == [False, True, True, True]
@@ -407,3 +412,35 @@ def test_a_still_stretch_is_marked_unlike_the_annotated_only_where_they_move():
                              scene=still_camera)
         unlike[name] = json.loads(flags["evidence"].iloc[0])["static_unlike_annotated"]
     assert unlike == {"moving": pytest.approx(1.0), "parked": pytest.approx(0.0)}
+
+
+def test_where_the_annotation_holds_its_objects_at_the_edge_the_border_factor_is_near_one():
+    # Five annotated cars leave through the left edge and the annotation holds their boxes
+    # there while half of the box is in view; a sixth track's annotation stops 10 frames
+    # early, at the edge: its boxes there are likely forgotten too, and score nearly as its
+    # box inside.
+    leaving = [track(ident, range(1, 51), 190 + 2 * ident, 40 + 70 * ident, vx=-5.0)
+               for ident in range(1, 6)]
+    gt = pd.concat([table[table["left"] > -15] for table in leaving], ignore_index=True)
+    last = track(6, range(1, 51), 205, 480, vx=-5.0)
+    proposals = pd.concat([as_proposal(table, ident) for ident, table in
+                           enumerate([*leaving, last], start=1)], ignore_index=True)
+    flags, scorer = missing_candidates(pd.concat([gt, last[last["frame"] <= 40]],
+                                                 ignore_index=True), proposals, None,
+                                       RulesConfig(min_missing_score=0.0))
+    assert scorer["border_box_share"] > 0.7
+    score = flags[flags["proposal_id"] == 6].set_index("frame")["score"]
+    assert list(score.index) == [41, 42, 43, 44]
+    assert np.allclose(score[[42, 43, 44]], score[41] * scorer["border_box_share"], rtol=1e-3)
+
+
+def test_the_border_factor_is_the_annotated_share_at_the_edge_over_the_share_inside():
+    edge = np.array([True] * 10 + [False] * 30)
+    annotated = np.r_[np.ones(6, bool), np.zeros(4, bool), np.ones(27, bool), np.zeros(3, bool)]
+    followed = ~annotated
+    assert learnt_border_share(edge, annotated, followed) == pytest.approx(
+        (6.5 / 11) / (27.5 / 31))
+    # Rows that follow no annotated object do not count; the factor never exceeds 1.
+    assert learnt_border_share(edge, annotated, np.zeros(40, bool)) == pytest.approx(
+        (6.5 / 7) / (27.5 / 28))
+    assert learnt_border_share(~edge, annotated, followed) == 1.0

@@ -367,7 +367,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         # Appearance can lift a flag over the score floor or drop it below: score everything
         # first, then apply the floors.
         flags = _with_visible_holes(flags, gt, source, scene, config, ignore, also_annotated,
-                                    attributes)
+                                    attributes, found.scorer.get("border_box_share", 1.0))
         # The frames as such, without the camera-motion estimator (the tracker is done). The
         # missing rule's rows (first) that the learnt scorer scores have read the frames.
         learnt = np.zeros(len(flags), dtype=bool)
@@ -512,6 +512,8 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
                       "candidate_stretches": own["candidate_stretches"],
                       "positive_stretches": own["positive_stretches"],
                       "cross_fitted_by": fit.by, "folds": fit.folds}
+            if "border_box_share" in own:
+                scorer["border_box_share"] = own["border_box_share"]
             if by_track:
                 scorer["c"] = [round(value, 4) for value in fit.c]
             else:
@@ -580,14 +582,14 @@ def _own_fits(results: list[SequenceResult], config: ScanConfig) -> None:
 
 def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, source: SequenceFrames,
                         scene, config: ScanConfig, ignore, also_annotated,
-                        attributes) -> pd.DataFrame:
+                        attributes, border_share: float) -> pd.DataFrame:
     """``flags`` plus the gap flags of GT holes the frames show the object in
     (:mod:`uavdt_refine.rules.holes`), numbered after the existing groups."""
     from uavdt_refine.rules.holes import find_visible_holes
 
     holes = find_visible_holes(
         gt, flags, source.read_grey, scene, config.rules, config.proposals, ignore,
-        also_annotated, attributes)
+        also_annotated, attributes, border_share)
     if len(holes) == 0:
         return flags
     holes["group"] += int(flags["group"].max()) + 1 if len(flags) else 0

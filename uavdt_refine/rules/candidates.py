@@ -168,3 +168,11 @@ def marked_neighbours(marked: np.ndarray, ident: np.ndarray) -> tuple[np.ndarray
     after = np.minimum.accumulate(np.where(marked, position, count)[::-1])[::-1]
     after = np.where((after < count) & (ident[np.minimum(after, count - 1)] == ident), after, -1)
     return before, after
+
+
+def at_image_edge(boxes: np.ndarray, margin: float, width: float, height: float) -> np.ndarray:
+    """Per box (left, top, width, height): it reaches within ``margin`` pixels of the edge of a
+    ``width`` x ``height`` image, or beyond."""
+    return ((boxes[:, 0] <= margin) | (boxes[:, 1] <= margin)
+            | (boxes[:, 0] + boxes[:, 2] >= width - margin)
+            | (boxes[:, 1] + boxes[:, 3] >= height - margin))

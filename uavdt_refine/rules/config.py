@@ -57,14 +57,12 @@ class RulesConfig:
     border_margin: float = 1.0
     """A box of a stretch that continues a GT track past its end, or fills a hole inside it,
     reaching within this many pixels of the image edge (or beyond) has its score multiplied
-    by ``border_box_share``: there the object is leaving (or entering, or skirting) the view,
-    and the annotation stops by convention once most of it is outside, which a clipped
-    detection box cannot show. Negative disables the factor."""
-    border_box_share: float = 0.1
-    """Prior share of a real object's boxes at the image edge (see ``border_margin``) that
-    UAVDT's convention annotates: the score of such a box is P(real) times this, so with the
-    default it stays under the default floor however sure the stretch is. 1 treats it like the
-    stretch's other boxes; 0 drops it (the rule before every candidate was scored)."""
+    by the share of such boxes the sequence's annotation holds, learnt from the sequence
+    (:func:`uavdt_refine.rules.missing.learnt_border_share`): there the object is leaving (or
+    entering, or skirting) the view, and the annotation may stop once most of it is outside,
+    which a clipped detection box cannot show. The UAVDT convention: the annotation snaps
+    boxes to the pixel grid and clamps them to the image, so a box within a pixel of an edge
+    touches it. Negative disables the factor."""
     offset_rows: int = 5
     """Linked boxes whose proposal-to-GT offset is averaged to place a box to add (1: the
     boundary box alone)."""
@@ -289,7 +287,7 @@ class RulesConfig:
                      "drift_agree_iou",
                      "drift_min_hit_rate",
                      "min_drift_score", "drift_prior_noise_continue", "drift_prior_continue",
-                     "duplicate_iou", "border_box_share"):
+                     "duplicate_iou"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise ValueError(f"rules setting {name} must lie in [0, 1], got {value!r}")

@@ -22,7 +22,8 @@ where the whole file marks a box either side largely occluded,
 Holes that an existing missing or gap flag covers (same GT track, or a flag box on the same
 place) and holes reaching into an ignore region or onto boxes annotated elsewhere (UAVDT's
 conventions) are left alone; a hole's boxes at the image edge have their score multiplied by
-``border_box_share``.
+the share of boxes at the edge the sequence's annotation holds (``border_share``, the missing
+rule's :func:`uavdt_refine.rules.missing.learnt_border_share`).
 """
 
 from __future__ import annotations
@@ -33,7 +34,12 @@ import numpy as np
 import pandas as pd
 
 from uavdt_refine.proposals import ProposalConfig, SceneMotion, TemplateFollower, to_grey
-from uavdt_refine.rules.candidates import best_overlap, boxes_of, iou_matrix_pairs
+from uavdt_refine.rules.candidates import (
+    at_image_edge,
+    best_overlap,
+    boxes_of,
+    iou_matrix_pairs,
+)
 from uavdt_refine.rules.config import RulesConfig
 from uavdt_refine.rules.features import hidden_border
 from uavdt_refine.rules.rows import FLAG_ROW_COLUMNS, empty_rows, evidence_strings
@@ -86,13 +92,16 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
                        proposal_config: ProposalConfig | None = None,
                        ignore: pd.DataFrame | None = None,
                        also_annotated: pd.DataFrame | None = None,
-                       attributes: pd.DataFrame | None = None) -> pd.DataFrame:
+                       attributes: pd.DataFrame | None = None,
+                       border_share: float = 1.0) -> pd.DataFrame:
     """Gap flag rows (``FLAG_ROW_COLUMNS``, groups numbered from 0) for the holes of ``gt``
     whose object the frames show throughout (see the module docstring). ``flags``: the rows
     already found for this sequence; ``read_frame(frame)``: the grey (or BGR) frame or None
     (holes overlap and share frames: the scan's reader keeps them, :class:`scan.SequenceFrames`);
     ``scene``: the camera motion measured on the frames; ``attributes``: the whole file's
-    occlusion levels, if known."""
+    occlusion levels, if known; ``border_share``: the factor on a box at the image edge (the
+    missing rule's, ``scorer["border_box_share"]`` of
+    :func:`uavdt_refine.rules.missing.missing_candidates`)."""
     config = config or RulesConfig()
     proposal_config = proposal_config or ProposalConfig()
     holes = gt_holes(gt, config.hole_max_frames) if config.hole_max_frames > 0 else None
@@ -139,10 +148,8 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
         if other is not None and len(other):
             overlap, _ = best_overlap(frame, boxes, other["frame"].to_numpy(), boxes_of(other))
             drop[group[overlap >= threshold]] = True
-    margin = config.border_margin
-    at_border = ((boxes[:, 0] <= margin) | (boxes[:, 1] <= margin)
-                 | (boxes[:, 0] + boxes[:, 2] >= config.image_width - margin)
-                 | (boxes[:, 1] + boxes[:, 3] >= config.image_height - margin))
+    at_border = at_image_edge(boxes, config.border_margin, config.image_width,
+                              config.image_height)
     keep = ~drop[group]
     at_border = at_border[keep]
     rows = rows[keep].reset_index(drop=True)
@@ -165,7 +172,7 @@ def find_visible_holes(gt: pd.DataFrame, flags: pd.DataFrame,
     rows["kind"] = "gap"
     rows["proposal_id"] = -1
     rows["score"] = sigmoid(config.hole_logit + hidden_border_logit(gt, attributes) * hidden) * (
-        np.where(at_border, config.border_box_share, 1.0))
+        np.where(at_border, border_share, 1.0))
     rows["category"] = -1
     result = rows[list(FLAG_ROW_COLUMNS)].copy()
     result["kind"] = result["kind"].astype("string")

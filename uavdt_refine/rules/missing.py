@@ -28,9 +28,10 @@ Either way, documented prior factors move the logit: an unlinked stretch of the 
 predictions alone (``unbacked_stretch_logit``), a gap beside a box the annotators marked
 largely occluded (``hidden_border_weight`` without images; with images learnt from the
 sequence's annotation, :func:`uavdt_refine.rules.holes.hidden_border_logit`), and, box by
-box, a box of a gap or extension reaching the image edge (``border_box_share``, a factor on
-the probability: a real object there is still no annotation error where the convention leaves
-it out).
+box, a box of a gap or extension reaching the image edge (a factor on the probability, the
+share of the tracker's rows at the edge on annotated objects that the annotation holds over
+that share inside, :func:`learnt_border_share`: a real object there is still no annotation
+error where the convention leaves it out).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ import pandas as pd
 
 from uavdt_refine.rules.candidates import (
     BoxPairs,
+    at_image_edge,
     best_overlap,
     boxes_of,
     iou_matrix_pairs,
@@ -321,15 +323,18 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     run_logit = run_logit + run_offset
     row_logit = run_logit[run]
     at_border = np.zeros(len(rows), dtype=bool)
+    border_share = 1.0
     if config.border_margin >= 0:
-        margin = config.border_margin
-        at_border = ((out_boxes[:, 0] <= margin) | (out_boxes[:, 1] <= margin)
-                     | (out_boxes[:, 0] + out_boxes[:, 2] >= config.image_width - margin)
-                     | (out_boxes[:, 1] + out_boxes[:, 3] >= config.image_height - margin))
-        at_border &= (extension | is_gap)[run]
-    # A real object's box at the edge is still no annotation error where UAVDT's convention
-    # leaves it out: the score is P(real) x the share of such boxes the convention annotates.
-    row_factor = np.where(at_border, config.border_box_share, 1.0)
+        edge = (config.border_margin, config.image_width, config.image_height)
+        followed = np.zeros(len(props), dtype=bool)
+        followed[rows[(link_id >= 0)[run]]] = True
+        border_share = learnt_border_share(
+            at_image_edge(boxes, *edge), linked & ~in_ignore & (outside < 0.5), followed)
+        at_border = at_image_edge(out_boxes, *edge) & (extension | is_gap)[run]
+    scorer["border_box_share"] = round(border_share, 4)
+    # A real object's box at the edge is still no annotation error where the convention leaves
+    # it out: the score is P(real) x the share of such boxes the annotation holds.
+    row_factor = np.where(at_border, border_share, 1.0)
     row_score = sigmoid(row_logit) * row_factor
     kinds = np.where(is_gap, "gap", "missing")
     kept = np.flatnonzero(row_score >= config.min_missing_score)
@@ -694,6 +699,23 @@ def prior_logit(config: RulesConfig, stats: StretchStats, run: np.ndarray,
     persistence = config.prior_miss_persistence
     share = config.prior_real_share
     return np.log(share / (1 - share)) + evidence * (1 - persistence) / (1 + persistence)
+
+
+def learnt_border_share(edge: np.ndarray, annotated: np.ndarray, followed: np.ndarray
+                        ) -> float:
+    """The factor on a gap's or an extension's box at the image edge, learnt from the sequence
+    under review: of the proposal rows that follow an annotated object (``annotated``: linked
+    to its GT track; ``followed``: a candidate row of a gap in it or an extension of it), the
+    share the GT annotates among those at the image edge (``edge``) over the share among the
+    others (each count + 1/2 over rows + 1), at most 1. Where the annotation stops once an
+    object is leaving the view, which a detection box clipped to the image cannot show, the
+    tracker's rows at the edge are annotated less often than its rows inside, and this says
+    how much less; the sequence's own missing boxes lower both shares alike."""
+    def share(where: np.ndarray) -> float:
+        return (float(np.sum(annotated & where)) + 0.5) / (
+            float(np.sum((annotated | followed) & where)) + 1.0)
+
+    return min(share(edge) / share(~edge), 1.0)
 
 
 @dataclass(frozen=True)
