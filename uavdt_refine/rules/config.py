@@ -174,6 +174,9 @@ class RulesConfig:
     """A scan of a dataset also learns how long the wrong part of an over-long end is (off:
     equally likely to begin anywhere in its run, which reads a real end that lost its last
     one or two detections as likely over-long)."""
+    removal_learn_end_place: bool = True
+    """A scan of a dataset also learns how often over-long and real ends lie at an image edge
+    and weighs each end run by where its annotated end lies (off: the place says nothing)."""
     hidden_miss_probability: float = 0.9
     """Least miss probability of a box whose whole-file attributes mark it occluded or partly
     out of view (the annotators judged it hidden, so a detector miss there says little)."""
@@ -299,6 +302,9 @@ class RulesConfig:
         if not isinstance(self.removal_learn_lengths, bool):
             raise ValueError("rules setting removal_learn_lengths must be true or false, "
                              f"got {self.removal_learn_lengths!r}")
+        if not isinstance(self.removal_learn_end_place, bool):
+            raise ValueError("rules setting removal_learn_end_place must be true or false, "
+                             f"got {self.removal_learn_end_place!r}")
         if not isinstance(self.keep_out_of_view_removals, bool):
             raise ValueError("rules setting keep_out_of_view_removals must be true or false, "
                              f"got {self.keep_out_of_view_removals!r}")

@@ -405,6 +405,12 @@ def _edge_extents(boxes: np.ndarray, config: RulesConfig) -> tuple[np.ndarray, n
     return touches, extent
 
 
+def touches_image_edge(boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per box (left, top, width, height): whether it touches an edge of the image (within a
+    pixel)."""
+    return _edge_extents(boxes, config)[0].any(axis=1)
+
+
 def _nearest_marked(ident: np.ndarray, frame: np.ndarray, marked: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Per row of a table sorted by (id, frame): the nearest ``marked`` row of the same id (-1

@@ -28,6 +28,7 @@ from uavdt_refine.rules.features import (
     interior_miss_runs,
     miss_statistics,
     mostly_out_of_view,
+    touches_image_edge,
     visibility_class,
 )
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
@@ -84,6 +85,25 @@ def _unsupported_in_a_row(ident: np.ndarray, supported: np.ndarray) -> np.ndarra
     return np.where(supported, 0, run).astype(np.int64)
 
 
+def _persistence_without_run(track: np.ndarray, length: np.ndarray, sequence_persistence: float,
+                             config: RulesConfig) -> np.ndarray:
+    """Per complete miss run inside a track (its track ``track``, ``length`` boxes): its
+    track's miss persistence measured without the run itself (as
+    :func:`uavdt_refine.rules.features.miss_statistics` measures it: the interior misses
+    followed by a miss over all interior misses, blended with the sequence's persistence by
+    ``prior_weight`` misses). A run's own length must not choose the persistence stratum whose
+    survival it teaches: with it, long runs pick the persistent strata, whose tails then come
+    out longer, and short runs the others."""
+    if len(length) == 0:
+        return np.zeros(0)
+    misses = pd.Series(length).groupby(track).transform("sum").to_numpy()
+    stays = misses - pd.Series(length).groupby(track).transform("size").to_numpy()
+    weight = config.prior_weight
+    persistence = ((stays - (length - 1) + weight * sequence_persistence)
+                   / (misses - length + weight))
+    return np.minimum(persistence, 0.995)
+
+
 def _end_onset_total(ident: np.ndarray, first_supported: np.ndarray,
                      last_supported: np.ndarray, onset: np.ndarray,
                      spurious: np.ndarray) -> float:
@@ -117,7 +137,10 @@ class RemovalEvidence:
     (``run_length``, ``run_persistence``: the miss persistence of each run's track), what the
     survival of a real object's miss run is learnt from (:class:`MissRunSurvival`), with each
     scored row's track's miss persistence (``persistence``); and the onset rates of a miss run
-    right after the support summed over its ends (``end_onset_total``)."""
+    right after the support summed over its ends (``end_onset_total``); per scored row
+    whether the outermost box of its end (the track's first box for a leading run, its last
+    for a trailing one) touches an image edge (``end_at_edge``), and how many of the ends
+    counted in ``ends`` do so (``edge_ends``)."""
 
     ident: np.ndarray
     supported: np.ndarray
@@ -137,6 +160,8 @@ class RemovalEvidence:
     run_persistence: np.ndarray
     persistence: np.ndarray
     end_onset_total: float
+    end_at_edge: np.ndarray | None = None
+    edge_ends: int = 0
 
 
 def miss_run_survival(evidences: list[RemovalEvidence], config: RulesConfig
@@ -152,7 +177,9 @@ class RemovalPriors:
     """The prior shares of over-long GT track ends and of spurious tracks, how long the wrong
     part of an over-long end is (``log_length[L]`` = log P(L boxes), the last entry for longer
     ones; None: equally likely to begin anywhere in its run, :func:`end_run_onsets`), and what
-    they were learnt from (``ends``, ``tracks``; 0: the settings' priors as they are)."""
+    they were learnt from (``ends``, ``tracks``; 0: the settings' priors as they are); the
+    shares of over-long ends (``edge_share_wrong``) and of real ends (``edge_share_real``)
+    whose annotated end touches an image edge (None: where an end lies says nothing)."""
 
     end_error: float
     spurious: float
@@ -161,6 +188,22 @@ class RemovalPriors:
     tracks: int = 0
     iterations: int = 0
     end_onset_scale: float = 1.0
+    edge_share_wrong: float | None = None
+    edge_share_real: float | None = None
+
+    def log_place_ratio(self, at_edge: np.ndarray | None) -> np.ndarray | None:
+        """Per end run box (``at_edge``: whether its end touches an image edge): log P(its
+        end's place | over-long) / P(it | real); None without learnt shares."""
+        if at_edge is None or self.edge_share_wrong is None or self.edge_share_real is None:
+            return None
+        return _log_place_ratio(at_edge, self.edge_share_wrong, self.edge_share_real)
+
+
+def _log_place_ratio(at_edge: np.ndarray, share_wrong: float, share_real: float) -> np.ndarray:
+    """log P(the end's place | over-long) / P(it | real), per box, from the shares of each
+    kind of end that touch an image edge."""
+    return np.where(at_edge, np.log(share_wrong / share_real),
+                    np.log((1.0 - share_wrong) / (1.0 - share_real)))
 
 
 def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRunSurvival,
@@ -172,7 +215,8 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRun
     :func:`find_removals`). A miss run's k-th box (k >= 2) goes on missing with the chance
     ``survival`` gives, at least its own miss probability; a real end's misses begin right
     after its support at ``end_onset_scale`` times the onset rate inside tracks. Also per end
-    run row, the onset rate of its run's first box if that is unsupported (else 0)."""
+    run row, the onset rate of its run's first box if that is unsupported (else 0), and
+    whether its end touches an image edge (None if the evidence does not say)."""
     supported, miss = evidence.supported, evidence.miss
     spurious = evidence.spurious
     continuation = np.maximum(
@@ -195,7 +239,8 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRun
         track_log[spurious] = np.minimum(_track_log_ratio(
             evidence.ident[spurious], supported[spurious], miss[spurious],
             evidence.onset[spurious], continuation[spurious], stray[spurious]), 50.0)
-    return order, log_chance, starts, track_log, end_onset[order]
+    at_edge = None if evidence.end_at_edge is None else evidence.end_at_edge[order]
+    return order, log_chance, starts, track_log, end_onset[order], at_edge
 
 
 def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors,
@@ -203,13 +248,14 @@ def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors,
     """Per scored row, its score and the chance of its support pattern if real (its end
     run's first boxes up to it, or its whole spurious track), given per-row stray support
     rates, the priors and the miss runs' survival."""
-    order, log_chance, starts, track_log, _ = _likelihoods(evidence, stray, survival,
-                                                           priors.end_onset_scale)
+    order, log_chance, starts, track_log, _, at_edge = _likelihoods(
+        evidence, stray, survival, priors.end_onset_scale)
     end_score = np.zeros(len(stray))
     chance = np.exp(track_log)
     if len(order):
         end_score[order] = end_run_posterior(log_chance, starts, priors.end_error,
-                                             priors.log_length)
+                                             priors.log_length,
+                                             priors.log_place_ratio(at_edge))
         chance[order] = np.exp(log_chance)
     prior = priors.spurious
     score = np.where(evidence.spurious, prior / (prior + (1.0 - prior) * chance), end_score)
@@ -229,16 +275,21 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     priors worth ``prior_weight`` ends (tracks): a small dataset leans on them, a large one
     on itself. With ``removal_learn_lengths``, a second stage learns how long the wrong parts
     are too (from the first stage's posterior mass by length, spread with ``prior_weight``
-    ends over the lengths up to the longest run). ``survival``: how long real objects' miss
-    runs last (None: learnt from ``evidences``, :func:`miss_run_survival`)."""
+    ends over the lengths up to the longest run). With ``removal_learn_end_place``, where the
+    annotated ends lie too: the share of over-long ends whose end touches an image edge (from
+    the end runs' posterior mass) and the share of real ends that do (all the other ends), each
+    beta-blended with the share over all ends by ``prior_weight`` ends. ``survival``: how long
+    real objects' miss runs last (None: learnt from ``evidences``, :func:`miss_run_survival`)."""
     if survival is None:
         survival = miss_run_survival(evidences, config)
-    runs, starts, tracks_log, run_onsets = [], [], [], []
+    runs, starts, tracks_log, run_onsets, edges = [], [], [], [], []
     for evidence, stray in zip(evidences, strays, strict=True):
-        _, log_chance, start, track_log, run_onset = _likelihoods(evidence, stray, survival)
+        _, log_chance, start, track_log, run_onset, at_edge = _likelihoods(evidence, stray,
+                                                                           survival)
         runs.append(log_chance)
         starts.append(start)
         run_onsets.append(run_onset)
+        edges.append(at_edge)
         first = evidence.spurious & np.r_[True, evidence.ident[1:] != evidence.ident[:-1]]
         tracks_log.append(track_log[first])
     base_log_chance, start = np.concatenate(runs), np.concatenate(starts).astype(bool)
@@ -261,6 +312,16 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     tracks = sum(evidence.tracks for evidence in evidences)
     weight = config.prior_weight
     end_error, spurious = config.prior_end_error, config.prior_spurious
+    # Where the annotated ends lie: the share of all ends at an image edge to start from, the
+    # place then as likely for an over-long end as for a real one.
+    learn_place = (config.removal_learn_end_place and ends > 0
+                   and all(edge is not None for edge in edges))
+    edge_ends = sum(evidence.edge_ends for evidence in evidences)
+    edge_all = float(np.clip(edge_ends / max(ends, 1), 1e-3, 1.0 - 1e-3))
+    share_wrong = share_real = edge_all
+    run_at_edge = (np.concatenate(edges)[first] if learn_place and len(start)
+                   else np.zeros(len(first), dtype=bool))
+    place = np.zeros(len(start))
     # The wrong part equally likely to begin anywhere in its run; with lengths learnt, once
     # the shares settle, the lengths they give start the second stage. (Lengths spread evenly
     # from the start would call every short run real.)
@@ -271,8 +332,20 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
         shift = np.where(run_onset > 0, np.log(np.minimum(opened_onset * scale, 0.999))
                          - np.log(opened_onset), 0.0)
         log_chance = base_log_chance + shift[first][run] if len(start) else base_log_chance
-        onsets = (end_run_onsets(log_chance, start, end_error, log_length) if len(start)
-                  else np.zeros(0))
+        onsets = (end_run_onsets(log_chance, start, end_error, log_length, place)
+                  if len(start) else np.zeros(0))
+        if learn_place and len(start):
+            over = np.bincount(run, onsets, minlength=len(first))  # P(over-long) per end
+            over_at_edge = float(over[run_at_edge].sum())
+            share_wrong = float(np.clip((over_at_edge + weight * edge_all)
+                                        / (over.sum() + weight), 1e-3, 1.0 - 1e-3))
+            share_real = float(np.clip((edge_ends - over_at_edge + weight * edge_all)
+                                       / (ends - over.sum() + weight), 1e-3, 1.0 - 1e-3))
+            new_place = _log_place_ratio(run_at_edge, share_wrong, share_real)[run]
+            place_moved = float(np.abs(new_place - place).max())
+            place = new_place
+        else:
+            place_moved = 0.0
         if learn_scale:
             real_runs = float(np.sum(1.0 - onsets[first][opened]))
             mean_onset = onset_total / max(ends, 1)
@@ -289,7 +362,7 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
         new_spurious = float(np.clip((wrong + weight * config.prior_spurious)
                                      / (tracks + weight), 1e-4, 0.5))
         settled = (abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6
-                   and abs(new_scale - scale) < 1e-5)
+                   and abs(new_scale - scale) < 1e-5 and place_moved < 1e-5)
         scale = new_scale
         first_stage_done = log_length is None and settled
         if log_length is not None:
@@ -299,7 +372,9 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
         end_error, spurious = new_end, new_spurious
         if learn_lengths and (log_length is not None or first_stage_done):
             log_length = new_log_length
-    return RemovalPriors(end_error, spurious, log_length, int(ends), int(tracks), done, scale)
+    return RemovalPriors(end_error, spurious, log_length, int(ends), int(tracks), done, scale,
+                         share_wrong if learn_place else None,
+                         share_real if learn_place else None)
 
 
 @dataclass(frozen=True)
@@ -348,6 +423,9 @@ def pooled_removal_scores(evidences: list[RemovalEvidence], config: RulesConfig
                   end_onset_scale=round(priors.end_onset_scale, 4),
                   prior_spurious=round(priors.spurious, 5), ends=priors.ends,
                   tracks=priors.tracks, iterations=priors.iterations)
+    if priors.edge_share_wrong is not None:
+        report["ends_at_image_edge"] = {"over_long": round(priors.edge_share_wrong, 4),
+                                        "real": round(priors.edge_share_real, 4)}
     if priors.log_length is not None:
         cumulative = np.cumsum(np.exp(priors.log_length[1:]))
         cumulative /= cumulative[-1]
@@ -452,7 +530,8 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
     supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
                                                          match, outside, proposal_pairs)
-    rate, persistence, sequence_rate, _ = miss_statistics(gt_sorted, detected, config)
+    rate, persistence, sequence_rate, sequence_persistence = miss_statistics(gt_sorted, detected,
+                                                                             config)
     classes = visibility_class(gt_sorted, attributes)
     miss = box_miss_probability(gt_sorted, detected, classes, rate, profile, config)
     run_length, run_first = interior_miss_runs(gt_sorted, detected)
@@ -490,6 +569,14 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     backward = _unsupported_in_a_row(ident[::-1], supported[::-1])[::-1]
     run_index = np.where(leading, backward, forward)
     end_code = np.where(spurious, 0, np.where(leading, 1, 2))
+    # Where each end lies: whether the track's first (last) box touches an image edge.
+    at_edge = touches_image_edge(boxes, config)
+    track_first = pd.Series(position).groupby(ident).transform("min").to_numpy()
+    track_last = pd.Series(position).groupby(ident).transform("max").to_numpy()
+    end_at_edge = np.where(leading, at_edge[track_first], at_edge[track_last])
+    opens = ~spurious & (position == track_first)
+    closes = ~spurious & (position == track_last)
+    edge_ends = int(at_edge[opens].sum() + at_edge[closes].sum())
     group_key = ident * 3 + end_code
 
     # The first miss of a run right after a supported box: the detector's misses come in bursts
@@ -515,9 +602,11 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         group_key[scored], miss[scored], first_miss[scored], run_index[scored],
         out_of_view[scored], candidate[scored],
         frame[scored], StrayProbes(probes.row_bin[scored], probes.hits, probes.probes),
-        2 * (tracks - spurious_tracks), tracks, run_length, persistence[run_first],
+        2 * (tracks - spurious_tracks), tracks, run_length,
+        _persistence_without_run(ident[run_first], run_length, sequence_persistence, config),
         persistence[scored],
-        _end_onset_total(ident, first_supported, last_supported, first_miss, spurious))
+        _end_onset_total(ident, first_supported, last_supported, first_miss, spurious),
+        end_at_edge[scored], edge_ends)
     if evidence_pool is not None:
         evidence_pool.append(evidence_rows)
     stray_scored, _ = evidence_rows.stray.rates(config.stray_support_prior,

@@ -168,7 +168,8 @@ class MissRunSurvival:
 
 
 def end_run_onsets(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: float,
-                   log_length: np.ndarray | None = None) -> np.ndarray:
+                   log_length: np.ndarray | None = None,
+                   log_place_ratio: np.ndarray | None = None) -> np.ndarray:
     """Per box of unsupported end runs (concatenated, each in order of distance from the
     support, ``starts`` marking each run's first box; ``log_chance`` = log C_k, the likelihood
     ratio real / wrong of the run's first k boxes): P(the end's wrong part begins at this box
@@ -181,7 +182,9 @@ def end_run_onsets(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: 
     (``log_length[L]`` = log g(L), lengths beyond the table's at its last entry; None: 1 / D
     for each j, the wrong part equally likely to begin anywhere in the run; both learnt by
     :func:`uavdt_refine.rules.removals.learn_removal_priors`). Their likelihood ratios are
-    C_j (C_0 = 1).
+    C_j (C_0 = 1). ``log_place_ratio`` (per box, the same along a run; None: 0): log P(where
+    the annotated end lies | over-long) / P(it | real), which weighs every over-long
+    hypothesis of the run alike.
     """
     count = len(log_chance)
     if count == 0:
@@ -199,6 +202,8 @@ def end_run_onsets(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: 
         wrong_boxes = length - (np.arange(count) - first[run])
         log_wrong = log_length[np.minimum(wrong_boxes, len(log_length) - 1)]
     log_term = np.log(prior_end_error) + log_wrong + previous  # pi g(D - j) C_j, j = k - 1
+    if log_place_ratio is not None:
+        log_term = log_term + log_place_ratio
     log_all_real = np.log1p(-prior_end_error) + log_chance[last]
     # Normalise per run in log space (shift by the run's largest term) to avoid underflow.
     peak = np.maximum(np.maximum.reduceat(log_term, first)[run], log_all_real[run])
@@ -210,13 +215,14 @@ def end_run_onsets(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: 
 
 
 def end_run_posterior(log_chance: np.ndarray, starts: np.ndarray, prior_end_error: float,
-                      log_length: np.ndarray | None = None) -> np.ndarray:
+                      log_length: np.ndarray | None = None,
+                      log_place_ratio: np.ndarray | None = None) -> np.ndarray:
     """Per box of unsupported end runs (see :func:`end_run_onsets`): P(box k is wrong | the
     whole run), the posterior share of the wrong parts that begin at it or before. The last
     box's is the chance that the end is over-long at all. Pooling the run matters: the first
     box beyond the support is not suspicious on its own (one miss is common), but it is when
     twenty more misses follow it."""
-    onsets = end_run_onsets(log_chance, starts, prior_end_error, log_length)
+    onsets = end_run_onsets(log_chance, starts, prior_end_error, log_length, log_place_ratio)
     cumulative = np.cumsum(onsets)
     first = np.flatnonzero(starts)
     run = np.cumsum(starts) - 1
