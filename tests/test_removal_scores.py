@@ -10,8 +10,12 @@ import pytest
 from scenes import track
 
 from uavdt_refine.rules import RulesConfig, find_removals
-from uavdt_refine.rules.features import interior_miss_runs
-from uavdt_refine.rules.removals import learn_removal_priors, miss_run_survival
+from uavdt_refine.rules.features import interior_miss_runs, miss_statistics
+from uavdt_refine.rules.removals import (
+    _persistence_without_run,
+    learn_removal_priors,
+    miss_run_survival,
+)
 from uavdt_refine.rules.scoring import MissRunSurvival
 
 
@@ -175,3 +179,51 @@ def test_how_often_real_ends_lose_their_last_detections_is_learnt_from_the_ends(
     assert learn_removal_priors(tidy, tidy_strays, fixed).end_onset_scale == 1.0
     # The tracks' onset rate as it is reads the tidy set's ends as likelier over-long.
     assert learn_removal_priors(tidy, tidy_strays, fixed).end_error >= learnt_tidy.end_error
+
+
+def test_a_miss_run_teaches_the_stratum_its_track_has_without_it():
+    # 300 tracks of one detector (a two-state chain: every miss run lasts 1 / 0.3 frames on
+    # average, P(run >= 5) = 0.7^4 = 0.24 on every track). Stratified by the tracks' miss
+    # persistence measured with the run itself, long runs would pick the persistent strata
+    # and teach them long tails; measured without it, every stratum learns the same tail.
+    rng = np.random.default_rng(0)
+    tracks, seen = [], []
+    for ident in range(300):
+        on, states = True, []
+        for _ in range(150):
+            on = (rng.random() >= 0.08) if on else (rng.random() < 0.3)
+            states.append(on)
+        states[0] = states[-1] = True
+        tracks.append(pd.DataFrame({"id": ident, "frame": np.arange(1, 151)}))
+        seen.append(np.array(states))
+    gt, detected = pd.concat(tracks, ignore_index=True), np.concatenate(seen)
+    config = RulesConfig()
+    length, first = interior_miss_runs(gt, detected)
+    _, persistence, _, sequence_persistence = miss_statistics(gt, detected, config)
+    ident = gt["id"].to_numpy()
+    without = _persistence_without_run(ident[first], length, sequence_persistence, config)
+    own = MissRunSurvival.fit(length, persistence[first], config).summary()["survival_5"]
+    fair = MissRunSurvival.fit(length, without, config).summary()["survival_5"]
+    assert len(fair) == MissRunSurvival.STRATA
+    assert max(own) > 2.5 * min(own)
+    assert max(fair) < 1.4 * min(fair)
+    assert all(abs(value - 0.7 ** 4) < 0.05 for value in fair)
+
+
+def test_a_runs_own_track_persistence_leaves_the_run_out():
+    # Without the prior blend, a run's persistence is what miss_statistics measures on its
+    # track with the run's boxes detected.
+    config = RulesConfig(prior_weight=0.0)
+    seen = np.ones(60, dtype=bool)
+    seen[[5, 6, 20, 30, 31, 32, 33]] = False
+    gt = pd.DataFrame({"id": 0, "frame": np.arange(1, 61)})
+    length, first = interior_miss_runs(gt, seen)
+    assert length.tolist() == [2, 1, 4]
+    _, _, _, sequence_persistence = miss_statistics(gt, seen, config)
+    without = _persistence_without_run(np.zeros(3, dtype=np.int64), length,
+                                       sequence_persistence, config)
+    for run in range(3):
+        filled = seen.copy()
+        filled[first[run]:first[run] + length[run]] = True
+        _, persistence, _, _ = miss_statistics(gt, filled, config)
+        assert without[run] == pytest.approx(persistence[0])

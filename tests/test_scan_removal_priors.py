@@ -132,3 +132,62 @@ def test_a_scan_says_what_it_learnt_for_the_removals_in_summary_json(tmp_path: P
     assert 0.0 < model["prior_end_error"] < 0.5 and 0.0 < model["prior_spurious"] < 0.5
     assert model["tracks"] == sum(s["gt_tracks"] for s in summary["per_sequence"].values())
     assert model["stray_support"]["dataset_rate"] is not None
+
+
+_NARROW = 400  # image width of the placed sequences
+
+
+def _placed_sequence(seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Twelve vehicles in lanes of their own over 80 frames, detected in 90% of their boxes,
+    missed twice 12 frames running inside, and always detected in their first and last three
+    boxes: the first three annotated 15 frames past their object, the box dragged on to the
+    image's right edge (no detection there); the next three ending at that edge themselves;
+    the seventh losing its last 12 detections inside the image (a real object)."""
+    rng = np.random.default_rng(seed)
+    gt, detections = [], []
+    for ident in range(12):
+        start = _NARROW - 30 - 79 if 3 <= ident < 6 else 100
+        real = track(ident, range(1, 81), start, 40 + 30 * ident)
+        seen = rng.random(len(real)) < 0.9
+        seen[20:32] = seen[50:62] = False
+        seen[:3] = seen[-3:] = True
+        if ident == 6:
+            seen[-12:] = False
+        gt.append(real)
+        if ident < 3:
+            gt.append(track(ident, range(81, 96), _NARROW - 30, 40 + 30 * ident, vx=0.0))
+        detections.append(real[seen].drop(columns="id").assign(score=0.7, category=1))
+    return pd.concat(gt, ignore_index=True), pd.concat(detections, ignore_index=True)
+
+
+def _placed_scores(learn_place: bool) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The highest score of the real end's burst and the lowest of a dragged end's boxes in
+    each of five placed sequences, scored over them together; what was learnt."""
+    config = RulesConfig(min_removal_score=0.0, image_width=_NARROW,
+                         removal_learn_end_place=learn_place)
+    pool: list = []
+    flags = []
+    for seed in range(5):
+        gt, detections = _placed_sequence(seed)
+        flags.append(find_removals(gt, detections, detections.iloc[:0], config,
+                                   evidence_pool=pool))
+    scores, report = pooled_removal_scores(pool, config)
+    burst = np.array([s.score[f["gt_id"].to_numpy() == 6].max()
+                      for f, s in zip(flags, scores, strict=True)])
+    dragged = np.array([s.score[f["gt_id"].to_numpy() == 0].min()
+                        for f, s in zip(flags, scores, strict=True)])
+    return burst, dragged, report
+
+
+def test_where_the_ends_lie_is_learnt_and_weighs_the_end_runs():
+    # Over-long ends dragged to the image edge, real ones mostly inside: the dataset says so,
+    # and a real end that lost its last 12 detections inside the image (as long as the
+    # detector misses its objects inside their tracks) falls below the removal floor.
+    burst, dragged, report = _placed_scores(learn_place=True)
+    shares = report["ends_at_image_edge"]
+    assert shares["over_long"] > 2 * shares["real"]
+    blind_burst, blind_dragged, blind_report = _placed_scores(learn_place=False)
+    assert "ends_at_image_edge" not in blind_report
+    floor = RulesConfig().min_removal_score
+    assert (blind_burst > floor).all() and (burst < floor).all()
+    assert (dragged >= blind_dragged).all() and (dragged > 0.95).all()
