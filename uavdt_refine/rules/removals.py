@@ -137,10 +137,10 @@ class RemovalEvidence:
     (``run_length``, ``run_persistence``: the miss persistence of each run's track), what the
     survival of a real object's miss run is learnt from (:class:`MissRunSurvival`), with each
     scored row's track's miss persistence (``persistence``); and the onset rates of a miss run
-    right after the support summed over its ends (``end_onset_total``); per scored row
-    whether the outermost box of its end (the track's first box for a leading run, its last
-    for a trailing one) touches an image edge (``end_at_edge``), and how many of the ends
-    counted in ``ends`` do so (``edge_ends``)."""
+    right after the support summed over its ends (``end_onset_total``); per scored row where
+    its end lies (``end_place``, :data:`END_PLACES`: the track's first box for a leading run,
+    its last for a trailing one), and how many of the ends counted in ``ends`` lie at each
+    place (``place_ends``)."""
 
     ident: np.ndarray
     supported: np.ndarray
@@ -160,8 +160,8 @@ class RemovalEvidence:
     run_persistence: np.ndarray
     persistence: np.ndarray
     end_onset_total: float
-    end_at_edge: np.ndarray | None = None
-    edge_ends: int = 0
+    end_place: np.ndarray | None = None
+    place_ends: np.ndarray | None = None
 
 
 def miss_run_survival(evidences: list[RemovalEvidence], config: RulesConfig
@@ -178,8 +178,8 @@ class RemovalPriors:
     part of an over-long end is (``log_length[L]`` = log P(L boxes), the last entry for longer
     ones; None: equally likely to begin anywhere in its run, :func:`end_run_onsets`), and what
     they were learnt from (``ends``, ``tracks``; 0: the settings' priors as they are); the
-    shares of over-long ends (``edge_share_wrong``) and of real ends (``edge_share_real``)
-    whose annotated end touches an image edge (None: where an end lies says nothing)."""
+    shares of over-long ends (``place_share_wrong``) and of real ends (``place_share_real``)
+    whose annotated end lies at each of :data:`END_PLACES` (None: the place says nothing)."""
 
     end_error: float
     spurious: float
@@ -188,22 +188,31 @@ class RemovalPriors:
     tracks: int = 0
     iterations: int = 0
     end_onset_scale: float = 1.0
-    edge_share_wrong: float | None = None
-    edge_share_real: float | None = None
+    place_share_wrong: np.ndarray | None = None
+    place_share_real: np.ndarray | None = None
 
-    def log_place_ratio(self, at_edge: np.ndarray | None) -> np.ndarray | None:
-        """Per end run box (``at_edge``: whether its end touches an image edge): log P(its
+    def log_place_ratio(self, place: np.ndarray | None) -> np.ndarray | None:
+        """Per end run box (``place``: where its end lies, :data:`END_PLACES`): log P(its
         end's place | over-long) / P(it | real); None without learnt shares."""
-        if at_edge is None or self.edge_share_wrong is None or self.edge_share_real is None:
+        if place is None or self.place_share_wrong is None or self.place_share_real is None:
             return None
-        return _log_place_ratio(at_edge, self.edge_share_wrong, self.edge_share_real)
+        return np.log(self.place_share_wrong / self.place_share_real)[place]
 
 
-def _log_place_ratio(at_edge: np.ndarray, share_wrong: float, share_real: float) -> np.ndarray:
-    """log P(the end's place | over-long) / P(it | real), per box, from the shares of each
-    kind of end that touch an image edge."""
-    return np.where(at_edge, np.log(share_wrong / share_real),
-                    np.log((1.0 - share_wrong) / (1.0 - share_real)))
+END_PLACES = ("inside", "image_edge", "sequence_bound")
+"""Where a GT track's end lies: its outermost box inside the image, touching an image edge
+(within a pixel), or in the sequence's first (last) annotated frame, where the video cuts the
+track off whatever the object does (the image edge too)."""
+
+
+def end_places(boxes: np.ndarray, frame: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per box (of a track's end): its place, the index into :data:`END_PLACES`, for boxes of
+    one sequence (``frame``: their frames; the sequence's bounds are its first and last
+    annotated frames)."""
+    place = np.where(touches_image_edge(boxes, config), 1, 0)
+    if len(frame):
+        place = np.where((frame == frame.min()) | (frame == frame.max()), 2, place)
+    return place.astype(np.int64)
 
 
 def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRunSurvival,
@@ -216,7 +225,7 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRun
     ``survival`` gives, at least its own miss probability; a real end's misses begin right
     after its support at ``end_onset_scale`` times the onset rate inside tracks. Also per end
     run row, the onset rate of its run's first box if that is unsupported (else 0), and
-    whether its end touches an image edge (None if the evidence does not say)."""
+    where its end lies (None if the evidence does not say)."""
     supported, miss = evidence.supported, evidence.miss
     spurious = evidence.spurious
     continuation = np.maximum(
@@ -239,8 +248,8 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRun
         track_log[spurious] = np.minimum(_track_log_ratio(
             evidence.ident[spurious], supported[spurious], miss[spurious],
             evidence.onset[spurious], continuation[spurious], stray[spurious]), 50.0)
-    at_edge = None if evidence.end_at_edge is None else evidence.end_at_edge[order]
-    return order, log_chance, starts, track_log, end_onset[order], at_edge
+    place = None if evidence.end_place is None else evidence.end_place[order]
+    return order, log_chance, starts, track_log, end_onset[order], place
 
 
 def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors,
@@ -248,14 +257,14 @@ def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors,
     """Per scored row, its score and the chance of its support pattern if real (its end
     run's first boxes up to it, or its whole spurious track), given per-row stray support
     rates, the priors and the miss runs' survival."""
-    order, log_chance, starts, track_log, _, at_edge = _likelihoods(
+    order, log_chance, starts, track_log, _, place = _likelihoods(
         evidence, stray, survival, priors.end_onset_scale)
     end_score = np.zeros(len(stray))
     chance = np.exp(track_log)
     if len(order):
         end_score[order] = end_run_posterior(log_chance, starts, priors.end_error,
                                              priors.log_length,
-                                             priors.log_place_ratio(at_edge))
+                                             priors.log_place_ratio(place))
         chance[order] = np.exp(log_chance)
     prior = priors.spurious
     score = np.where(evidence.spurious, prior / (prior + (1.0 - prior) * chance), end_score)
@@ -276,20 +285,21 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     on itself. With ``removal_learn_lengths``, a second stage learns how long the wrong parts
     are too (from the first stage's posterior mass by length, spread with ``prior_weight``
     ends over the lengths up to the longest run). With ``removal_learn_end_place``, where the
-    annotated ends lie too: the share of over-long ends whose end touches an image edge (from
-    the end runs' posterior mass) and the share of real ends that do (all the other ends), each
-    beta-blended with the share over all ends by ``prior_weight`` ends. ``survival``: how long
-    real objects' miss runs last (None: learnt from ``evidences``, :func:`miss_run_survival`)."""
+    annotated ends lie too (:data:`END_PLACES`): the shares of over-long ends at each place
+    (from the end runs' posterior mass) and of real ends (all the other ends), each blended
+    with the shares over all ends by ``prior_weight`` ends (a Dirichlet prior).
+    ``survival``: how long real objects' miss runs last (None: learnt from ``evidences``,
+    :func:`miss_run_survival`)."""
     if survival is None:
         survival = miss_run_survival(evidences, config)
-    runs, starts, tracks_log, run_onsets, edges = [], [], [], [], []
+    runs, starts, tracks_log, run_onsets, places = [], [], [], [], []
     for evidence, stray in zip(evidences, strays, strict=True):
-        _, log_chance, start, track_log, run_onset, at_edge = _likelihoods(evidence, stray,
-                                                                           survival)
+        _, log_chance, start, track_log, run_onset, place = _likelihoods(evidence, stray,
+                                                                         survival)
         runs.append(log_chance)
         starts.append(start)
         run_onsets.append(run_onset)
-        edges.append(at_edge)
+        places.append(place)
         first = evidence.spurious & np.r_[True, evidence.ident[1:] != evidence.ident[:-1]]
         tracks_log.append(track_log[first])
     base_log_chance, start = np.concatenate(runs), np.concatenate(starts).astype(bool)
@@ -312,15 +322,18 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     tracks = sum(evidence.tracks for evidence in evidences)
     weight = config.prior_weight
     end_error, spurious = config.prior_end_error, config.prior_spurious
-    # Where the annotated ends lie: the share of all ends at an image edge to start from, the
-    # place then as likely for an over-long end as for a real one.
+    # Where the annotated ends lie: the shares over all ends to start from, each place then
+    # as likely for an over-long end as for a real one.
     learn_place = (config.removal_learn_end_place and ends > 0
-                   and all(edge is not None for edge in edges))
-    edge_ends = sum(evidence.edge_ends for evidence in evidences)
-    edge_all = float(np.clip(edge_ends / max(ends, 1), 1e-3, 1.0 - 1e-3))
-    share_wrong = share_real = edge_all
-    run_at_edge = (np.concatenate(edges)[first] if learn_place and len(start)
-                   else np.zeros(len(first), dtype=bool))
+                   and all(place is not None for place in places)
+                   and all(evidence.place_ends is not None for evidence in evidences))
+    slots = len(END_PLACES)
+    place_ends = (sum(evidence.place_ends for evidence in evidences) if learn_place
+                  else np.zeros(slots))
+    place_all = (place_ends + 1.0) / (place_ends.sum() + slots)
+    share_wrong = share_real = place_all
+    run_place = (np.concatenate(places)[first] if learn_place and len(start)
+                 else np.zeros(len(first), dtype=np.int64))
     place = np.zeros(len(start))
     # The wrong part equally likely to begin anywhere in its run; with lengths learnt, once
     # the shares settle, the lengths they give start the second stage. (Lengths spread evenly
@@ -336,12 +349,11 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
                   if len(start) else np.zeros(0))
         if learn_place and len(start):
             over = np.bincount(run, onsets, minlength=len(first))  # P(over-long) per end
-            over_at_edge = float(over[run_at_edge].sum())
-            share_wrong = float(np.clip((over_at_edge + weight * edge_all)
-                                        / (over.sum() + weight), 1e-3, 1.0 - 1e-3))
-            share_real = float(np.clip((edge_ends - over_at_edge + weight * edge_all)
-                                       / (ends - over.sum() + weight), 1e-3, 1.0 - 1e-3))
-            new_place = _log_place_ratio(run_at_edge, share_wrong, share_real)[run]
+            over_at = np.bincount(run_place, over, minlength=slots)
+            share_wrong = (over_at + weight * place_all) / (over.sum() + weight)
+            share_real = (np.maximum(place_ends - over_at, 0.0) + weight * place_all) / (
+                max(ends - over.sum(), 0.0) + weight)
+            new_place = np.log(share_wrong / share_real)[run_place][run]
             place_moved = float(np.abs(new_place - place).max())
             place = new_place
         else:
@@ -423,9 +435,11 @@ def pooled_removal_scores(evidences: list[RemovalEvidence], config: RulesConfig
                   end_onset_scale=round(priors.end_onset_scale, 4),
                   prior_spurious=round(priors.spurious, 5), ends=priors.ends,
                   tracks=priors.tracks, iterations=priors.iterations)
-    if priors.edge_share_wrong is not None:
-        report["ends_at_image_edge"] = {"over_long": round(priors.edge_share_wrong, 4),
-                                        "real": round(priors.edge_share_real, 4)}
+    if priors.place_share_wrong is not None:
+        report["end_places"] = {
+            kind: dict(zip(END_PLACES, (round(float(v), 4) for v in shares), strict=True))
+            for kind, shares in (("over_long", priors.place_share_wrong),
+                                 ("real", priors.place_share_real))}
     if priors.log_length is not None:
         cumulative = np.cumsum(np.exp(priors.log_length[1:]))
         cumulative /= cumulative[-1]
@@ -569,14 +583,15 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     backward = _unsupported_in_a_row(ident[::-1], supported[::-1])[::-1]
     run_index = np.where(leading, backward, forward)
     end_code = np.where(spurious, 0, np.where(leading, 1, 2))
-    # Where each end lies: whether the track's first (last) box touches an image edge.
-    at_edge = touches_image_edge(boxes, config)
+    # Where each end lies: the place of the track's first (last) box.
+    place = end_places(boxes, frame, config)
     track_first = pd.Series(position).groupby(ident).transform("min").to_numpy()
     track_last = pd.Series(position).groupby(ident).transform("max").to_numpy()
-    end_at_edge = np.where(leading, at_edge[track_first], at_edge[track_last])
+    end_place = np.where(leading, place[track_first], place[track_last])
     opens = ~spurious & (position == track_first)
     closes = ~spurious & (position == track_last)
-    edge_ends = int(at_edge[opens].sum() + at_edge[closes].sum())
+    place_ends = (np.bincount(place[opens], minlength=len(END_PLACES))
+                  + np.bincount(place[closes], minlength=len(END_PLACES))).astype(np.float64)
     group_key = ident * 3 + end_code
 
     # The first miss of a run right after a supported box: the detector's misses come in bursts
@@ -606,7 +621,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         _persistence_without_run(ident[run_first], run_length, sequence_persistence, config),
         persistence[scored],
         _end_onset_total(ident, first_supported, last_supported, first_miss, spurious),
-        end_at_edge[scored], edge_ends)
+        end_place[scored], place_ends)
     if evidence_pool is not None:
         evidence_pool.append(evidence_rows)
     stray_scored, _ = evidence_rows.stray.rates(config.stray_support_prior,
