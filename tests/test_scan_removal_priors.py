@@ -135,19 +135,21 @@ def test_a_scan_says_what_it_learnt_for_the_removals_in_summary_json(tmp_path: P
 
 
 _NARROW = 400  # image width of the placed sequences
+SEQUENCES = 5
 
 
 def _placed_sequence(seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Twelve vehicles in lanes of their own over 80 frames, detected in 90% of their boxes,
+    """Twelve vehicles in lanes of their own over frames 5-84, detected in 90% of their boxes,
     missed twice 12 frames running inside, and always detected in their first and last three
     boxes: the first three annotated 15 frames past their object, the box dragged on to the
     image's right edge (no detection there); the next three ending at that edge themselves;
-    the seventh losing its last 12 detections inside the image (a real object)."""
+    the seventh losing its last 12 detections inside the image (a real object); and a parked
+    vehicle, always detected, from the sequence's first frame to its last (120)."""
     rng = np.random.default_rng(seed)
     gt, detections = [], []
     for ident in range(12):
         start = _NARROW - 30 - 79 if 3 <= ident < 6 else 100
-        real = track(ident, range(1, 81), start, 40 + 30 * ident)
+        real = track(ident, range(5, 85), start, 40 + 30 * ident)
         seen = rng.random(len(real)) < 0.9
         seen[20:32] = seen[50:62] = False
         seen[:3] = seen[-3:] = True
@@ -155,19 +157,22 @@ def _placed_sequence(seed: int) -> tuple[pd.DataFrame, pd.DataFrame]:
             seen[-12:] = False
         gt.append(real)
         if ident < 3:
-            gt.append(track(ident, range(81, 96), _NARROW - 30, 40 + 30 * ident, vx=0.0))
+            gt.append(track(ident, range(85, 100), _NARROW - 30, 40 + 30 * ident, vx=0.0))
         detections.append(real[seen].drop(columns="id").assign(score=0.7, category=1))
+    parked = track(12, range(1, 121), 200, 420, vx=0.0)
+    gt.append(parked)
+    detections.append(parked.drop(columns="id").assign(score=0.7, category=1))
     return pd.concat(gt, ignore_index=True), pd.concat(detections, ignore_index=True)
 
 
 def _placed_scores(learn_place: bool) -> tuple[np.ndarray, np.ndarray, dict]:
     """The highest score of the real end's burst and the lowest of a dragged end's boxes in
-    each of five placed sequences, scored over them together; what was learnt."""
+    each of the placed sequences, scored over them together; what was learnt."""
     config = RulesConfig(min_removal_score=0.0, image_width=_NARROW,
                          removal_learn_end_place=learn_place)
     pool: list = []
     flags = []
-    for seed in range(5):
+    for seed in range(SEQUENCES):
         gt, detections = _placed_sequence(seed)
         flags.append(find_removals(gt, detections, detections.iloc[:0], config,
                                    evidence_pool=pool))
@@ -180,14 +185,16 @@ def _placed_scores(learn_place: bool) -> tuple[np.ndarray, np.ndarray, dict]:
 
 
 def test_where_the_ends_lie_is_learnt_and_weighs_the_end_runs():
-    # Over-long ends dragged to the image edge, real ones mostly inside: the dataset says so,
-    # and a real end that lost its last 12 detections inside the image (as long as the
+    # Over-long ends dragged to the image edge, real ones mostly inside: the dataset says
+    # so, and a real end that lost its last 12 detections inside the image (as long as the
     # detector misses its objects inside their tracks) falls below the removal floor.
     burst, dragged, report = _placed_scores(learn_place=True)
-    shares = report["ends_at_image_edge"]
-    assert shares["over_long"] > 2 * shares["real"]
+    over_long, real = report["end_places"]["over_long"], report["end_places"]["real"]
+    assert sum(over_long.values()) == pytest.approx(1.0, abs=1e-3) == sum(real.values())
+    assert over_long["image_edge"] > 2 * real["image_edge"]
+    assert real["inside"] > 1.5 * over_long["inside"]
     blind_burst, blind_dragged, blind_report = _placed_scores(learn_place=False)
-    assert "ends_at_image_edge" not in blind_report
+    assert "end_places" not in blind_report
     floor = RulesConfig().min_removal_score
     assert (blind_burst > floor).all() and (burst < floor).all()
     assert (dragged >= blind_dragged).all() and (dragged > 0.95).all()
