@@ -134,10 +134,11 @@ class RemovalEvidence:
     with their frames; the sequence's probes (``stray``, :class:`StrayProbes` over the scored
     rows); how many GT track ends (two per track that is not a spurious candidate) and tracks
     it has: what the priors are shares of; the complete miss runs inside its tracks
-    (``run_length``, ``run_persistence``: the miss persistence of each run's track), what the
-    survival of a real object's miss run is learnt from (:class:`MissRunSurvival`), with each
-    scored row's track's miss persistence (``persistence``); and the onset rates of a miss run
-    right after the support summed over its ends (``end_onset_total``); per scored row where
+    (``run_length``, ``run_persistence``: the miss persistence of each run's track without the
+    run), what the survival of a real object's miss run is learnt from
+    (:class:`MissRunSurvival`), with each scored row's track's miss persistence
+    (``persistence``); and the onset rates of a miss run right after the support summed over
+    its ends (``end_onset_total``); per scored row where
     its end lies (``end_place``, :data:`END_PLACES`: the track's first box for a leading run,
     its last for a trailing one), and how many of the ends counted in ``ends`` lie at each
     place (``place_ends``)."""
