@@ -28,6 +28,7 @@ from uavdt_refine.rules.features import (
     interior_miss_runs,
     miss_statistics,
     mostly_out_of_view,
+    touches_image_edge,
     visibility_class,
 )
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
@@ -84,6 +85,25 @@ def _unsupported_in_a_row(ident: np.ndarray, supported: np.ndarray) -> np.ndarra
     return np.where(supported, 0, run).astype(np.int64)
 
 
+def _persistence_without_run(track: np.ndarray, length: np.ndarray, sequence_persistence: float,
+                             config: RulesConfig) -> np.ndarray:
+    """Per complete miss run inside a track (its track ``track``, ``length`` boxes): its
+    track's miss persistence measured without the run itself (as
+    :func:`uavdt_refine.rules.features.miss_statistics` measures it: the interior misses
+    followed by a miss over all interior misses, blended with the sequence's persistence by
+    ``prior_weight`` misses). A run's own length must not choose the persistence stratum whose
+    survival it teaches: with it, long runs pick the persistent strata, whose tails then come
+    out longer, and short runs the others."""
+    if len(length) == 0:
+        return np.zeros(0)
+    misses = pd.Series(length).groupby(track).transform("sum").to_numpy()
+    stays = misses - pd.Series(length).groupby(track).transform("size").to_numpy()
+    weight = config.prior_weight
+    persistence = ((stays - (length - 1) + weight * sequence_persistence)
+                   / (misses - length + weight))
+    return np.minimum(persistence, 0.995)
+
+
 def _end_onset_total(ident: np.ndarray, first_supported: np.ndarray,
                      last_supported: np.ndarray, onset: np.ndarray,
                      spurious: np.ndarray) -> float:
@@ -114,10 +134,14 @@ class RemovalEvidence:
     with their frames; the sequence's probes (``stray``, :class:`StrayProbes` over the scored
     rows); how many GT track ends (two per track that is not a spurious candidate) and tracks
     it has: what the priors are shares of; the complete miss runs inside its tracks
-    (``run_length``, ``run_persistence``: the miss persistence of each run's track), what the
-    survival of a real object's miss run is learnt from (:class:`MissRunSurvival`), with each
-    scored row's track's miss persistence (``persistence``); and the onset rates of a miss run
-    right after the support summed over its ends (``end_onset_total``)."""
+    (``run_length``, ``run_persistence``: the miss persistence of each run's track without the
+    run), what the survival of a real object's miss run is learnt from
+    (:class:`MissRunSurvival`), with each scored row's track's miss persistence
+    (``persistence``); and the onset rates of a miss run right after the support summed over
+    its ends (``end_onset_total``); per scored row where
+    its end lies (``end_place``, :data:`END_PLACES`: the track's first box for a leading run,
+    its last for a trailing one), and how many of the ends counted in ``ends`` lie at each
+    place (``place_ends``)."""
 
     ident: np.ndarray
     supported: np.ndarray
@@ -137,6 +161,8 @@ class RemovalEvidence:
     run_persistence: np.ndarray
     persistence: np.ndarray
     end_onset_total: float
+    end_place: np.ndarray | None = None
+    place_ends: np.ndarray | None = None
 
 
 def miss_run_survival(evidences: list[RemovalEvidence], config: RulesConfig
@@ -152,7 +178,9 @@ class RemovalPriors:
     """The prior shares of over-long GT track ends and of spurious tracks, how long the wrong
     part of an over-long end is (``log_length[L]`` = log P(L boxes), the last entry for longer
     ones; None: equally likely to begin anywhere in its run, :func:`end_run_onsets`), and what
-    they were learnt from (``ends``, ``tracks``; 0: the settings' priors as they are)."""
+    they were learnt from (``ends``, ``tracks``; 0: the settings' priors as they are); the
+    shares of over-long ends (``place_share_wrong``) and of real ends (``place_share_real``)
+    whose annotated end lies at each of :data:`END_PLACES` (None: the place says nothing)."""
 
     end_error: float
     spurious: float
@@ -161,6 +189,31 @@ class RemovalPriors:
     tracks: int = 0
     iterations: int = 0
     end_onset_scale: float = 1.0
+    place_share_wrong: np.ndarray | None = None
+    place_share_real: np.ndarray | None = None
+
+    def log_place_ratio(self, place: np.ndarray | None) -> np.ndarray | None:
+        """Per end run box (``place``: where its end lies, :data:`END_PLACES`): log P(its
+        end's place | over-long) / P(it | real); None without learnt shares."""
+        if place is None or self.place_share_wrong is None or self.place_share_real is None:
+            return None
+        return np.log(self.place_share_wrong / self.place_share_real)[place]
+
+
+END_PLACES = ("inside", "image_edge", "sequence_bound")
+"""Where a GT track's end lies: its outermost box inside the image, touching an image edge
+(within a pixel), or in the sequence's first (last) annotated frame, where the video cuts the
+track off whatever the object does (the image edge too)."""
+
+
+def end_places(boxes: np.ndarray, frame: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per box (of a track's end): its place, the index into :data:`END_PLACES`, for boxes of
+    one sequence (``frame``: their frames; the sequence's bounds are its first and last
+    annotated frames)."""
+    place = np.where(touches_image_edge(boxes, config), 1, 0)
+    if len(frame):
+        place = np.where((frame == frame.min()) | (frame == frame.max()), 2, place)
+    return place.astype(np.int64)
 
 
 def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRunSurvival,
@@ -172,7 +225,8 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRun
     :func:`find_removals`). A miss run's k-th box (k >= 2) goes on missing with the chance
     ``survival`` gives, at least its own miss probability; a real end's misses begin right
     after its support at ``end_onset_scale`` times the onset rate inside tracks. Also per end
-    run row, the onset rate of its run's first box if that is unsupported (else 0)."""
+    run row, the onset rate of its run's first box if that is unsupported (else 0), and
+    where its end lies (None if the evidence does not say)."""
     supported, miss = evidence.supported, evidence.miss
     spurious = evidence.spurious
     continuation = np.maximum(
@@ -195,7 +249,8 @@ def _likelihoods(evidence: RemovalEvidence, stray: np.ndarray, survival: MissRun
         track_log[spurious] = np.minimum(_track_log_ratio(
             evidence.ident[spurious], supported[spurious], miss[spurious],
             evidence.onset[spurious], continuation[spurious], stray[spurious]), 50.0)
-    return order, log_chance, starts, track_log, end_onset[order]
+    place = None if evidence.end_place is None else evidence.end_place[order]
+    return order, log_chance, starts, track_log, end_onset[order], place
 
 
 def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors,
@@ -203,13 +258,14 @@ def _scores(evidence: RemovalEvidence, stray: np.ndarray, priors: RemovalPriors,
     """Per scored row, its score and the chance of its support pattern if real (its end
     run's first boxes up to it, or its whole spurious track), given per-row stray support
     rates, the priors and the miss runs' survival."""
-    order, log_chance, starts, track_log, _ = _likelihoods(evidence, stray, survival,
-                                                           priors.end_onset_scale)
+    order, log_chance, starts, track_log, _, place = _likelihoods(
+        evidence, stray, survival, priors.end_onset_scale)
     end_score = np.zeros(len(stray))
     chance = np.exp(track_log)
     if len(order):
         end_score[order] = end_run_posterior(log_chance, starts, priors.end_error,
-                                             priors.log_length)
+                                             priors.log_length,
+                                             priors.log_place_ratio(place))
         chance[order] = np.exp(log_chance)
     prior = priors.spurious
     score = np.where(evidence.spurious, prior / (prior + (1.0 - prior) * chance), end_score)
@@ -229,16 +285,22 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     priors worth ``prior_weight`` ends (tracks): a small dataset leans on them, a large one
     on itself. With ``removal_learn_lengths``, a second stage learns how long the wrong parts
     are too (from the first stage's posterior mass by length, spread with ``prior_weight``
-    ends over the lengths up to the longest run). ``survival``: how long real objects' miss
-    runs last (None: learnt from ``evidences``, :func:`miss_run_survival`)."""
+    ends over the lengths up to the longest run). With ``removal_learn_end_place``, where the
+    annotated ends lie too (:data:`END_PLACES`): the shares of over-long ends at each place
+    (from the end runs' posterior mass) and of real ends (all the other ends), each blended
+    with the shares over all ends by ``prior_weight`` ends (a Dirichlet prior).
+    ``survival``: how long real objects' miss runs last (None: learnt from ``evidences``,
+    :func:`miss_run_survival`)."""
     if survival is None:
         survival = miss_run_survival(evidences, config)
-    runs, starts, tracks_log, run_onsets = [], [], [], []
+    runs, starts, tracks_log, run_onsets, places = [], [], [], [], []
     for evidence, stray in zip(evidences, strays, strict=True):
-        _, log_chance, start, track_log, run_onset = _likelihoods(evidence, stray, survival)
+        _, log_chance, start, track_log, run_onset, place = _likelihoods(evidence, stray,
+                                                                         survival)
         runs.append(log_chance)
         starts.append(start)
         run_onsets.append(run_onset)
+        places.append(place)
         first = evidence.spurious & np.r_[True, evidence.ident[1:] != evidence.ident[:-1]]
         tracks_log.append(track_log[first])
     base_log_chance, start = np.concatenate(runs), np.concatenate(starts).astype(bool)
@@ -261,6 +323,19 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
     tracks = sum(evidence.tracks for evidence in evidences)
     weight = config.prior_weight
     end_error, spurious = config.prior_end_error, config.prior_spurious
+    # Where the annotated ends lie: the shares over all ends to start from, each place then
+    # as likely for an over-long end as for a real one.
+    learn_place = (config.removal_learn_end_place and ends > 0
+                   and all(place is not None for place in places)
+                   and all(evidence.place_ends is not None for evidence in evidences))
+    slots = len(END_PLACES)
+    place_ends = (sum(evidence.place_ends for evidence in evidences) if learn_place
+                  else np.zeros(slots))
+    place_all = (place_ends + 1.0) / (place_ends.sum() + slots)
+    share_wrong = share_real = place_all
+    run_place = (np.concatenate(places)[first] if learn_place and len(start)
+                 else np.zeros(len(first), dtype=np.int64))
+    place = np.zeros(len(start))
     # The wrong part equally likely to begin anywhere in its run; with lengths learnt, once
     # the shares settle, the lengths they give start the second stage. (Lengths spread evenly
     # from the start would call every short run real.)
@@ -271,8 +346,19 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
         shift = np.where(run_onset > 0, np.log(np.minimum(opened_onset * scale, 0.999))
                          - np.log(opened_onset), 0.0)
         log_chance = base_log_chance + shift[first][run] if len(start) else base_log_chance
-        onsets = (end_run_onsets(log_chance, start, end_error, log_length) if len(start)
-                  else np.zeros(0))
+        onsets = (end_run_onsets(log_chance, start, end_error, log_length, place)
+                  if len(start) else np.zeros(0))
+        if learn_place and len(start):
+            over = np.bincount(run, onsets, minlength=len(first))  # P(over-long) per end
+            over_at = np.bincount(run_place, over, minlength=slots)
+            share_wrong = (over_at + weight * place_all) / (over.sum() + weight)
+            share_real = (np.maximum(place_ends - over_at, 0.0) + weight * place_all) / (
+                max(ends - over.sum(), 0.0) + weight)
+            new_place = np.log(share_wrong / share_real)[run_place][run]
+            place_moved = float(np.abs(new_place - place).max())
+            place = new_place
+        else:
+            place_moved = 0.0
         if learn_scale:
             real_runs = float(np.sum(1.0 - onsets[first][opened]))
             mean_onset = onset_total / max(ends, 1)
@@ -289,7 +375,7 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
         new_spurious = float(np.clip((wrong + weight * config.prior_spurious)
                                      / (tracks + weight), 1e-4, 0.5))
         settled = (abs(new_end - end_error) < 1e-6 and abs(new_spurious - spurious) < 1e-6
-                   and abs(new_scale - scale) < 1e-5)
+                   and abs(new_scale - scale) < 1e-5 and place_moved < 1e-5)
         scale = new_scale
         first_stage_done = log_length is None and settled
         if log_length is not None:
@@ -299,7 +385,9 @@ def learn_removal_priors(evidences: list[RemovalEvidence], strays: list[np.ndarr
         end_error, spurious = new_end, new_spurious
         if learn_lengths and (log_length is not None or first_stage_done):
             log_length = new_log_length
-    return RemovalPriors(end_error, spurious, log_length, int(ends), int(tracks), done, scale)
+    return RemovalPriors(end_error, spurious, log_length, int(ends), int(tracks), done, scale,
+                         share_wrong if learn_place else None,
+                         share_real if learn_place else None)
 
 
 @dataclass(frozen=True)
@@ -348,6 +436,11 @@ def pooled_removal_scores(evidences: list[RemovalEvidence], config: RulesConfig
                   end_onset_scale=round(priors.end_onset_scale, 4),
                   prior_spurious=round(priors.spurious, 5), ends=priors.ends,
                   tracks=priors.tracks, iterations=priors.iterations)
+    if priors.place_share_wrong is not None:
+        report["end_places"] = {
+            kind: dict(zip(END_PLACES, (round(float(v), 4) for v in shares), strict=True))
+            for kind, shares in (("over_long", priors.place_share_wrong),
+                                 ("real", priors.place_share_real))}
     if priors.log_length is not None:
         cumulative = np.cumsum(np.exp(priors.log_length[1:]))
         cumulative /= cumulative[-1]
@@ -452,7 +545,8 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
     supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
                                                          match, outside, proposal_pairs)
-    rate, persistence, sequence_rate, _ = miss_statistics(gt_sorted, detected, config)
+    rate, persistence, sequence_rate, sequence_persistence = miss_statistics(gt_sorted, detected,
+                                                                             config)
     classes = visibility_class(gt_sorted, attributes)
     miss = box_miss_probability(gt_sorted, detected, classes, rate, profile, config)
     run_length, run_first = interior_miss_runs(gt_sorted, detected)
@@ -490,6 +584,15 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     backward = _unsupported_in_a_row(ident[::-1], supported[::-1])[::-1]
     run_index = np.where(leading, backward, forward)
     end_code = np.where(spurious, 0, np.where(leading, 1, 2))
+    # Where each end lies: the place of the track's first (last) box.
+    place = end_places(boxes, frame, config)
+    track_first = pd.Series(position).groupby(ident).transform("min").to_numpy()
+    track_last = pd.Series(position).groupby(ident).transform("max").to_numpy()
+    end_place = np.where(leading, place[track_first], place[track_last])
+    opens = ~spurious & (position == track_first)
+    closes = ~spurious & (position == track_last)
+    place_ends = (np.bincount(place[opens], minlength=len(END_PLACES))
+                  + np.bincount(place[closes], minlength=len(END_PLACES))).astype(np.float64)
     group_key = ident * 3 + end_code
 
     # The first miss of a run right after a supported box: the detector's misses come in bursts
@@ -515,9 +618,11 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         group_key[scored], miss[scored], first_miss[scored], run_index[scored],
         out_of_view[scored], candidate[scored],
         frame[scored], StrayProbes(probes.row_bin[scored], probes.hits, probes.probes),
-        2 * (tracks - spurious_tracks), tracks, run_length, persistence[run_first],
+        2 * (tracks - spurious_tracks), tracks, run_length,
+        _persistence_without_run(ident[run_first], run_length, sequence_persistence, config),
         persistence[scored],
-        _end_onset_total(ident, first_supported, last_supported, first_miss, spurious))
+        _end_onset_total(ident, first_supported, last_supported, first_miss, spurious),
+        end_place[scored], place_ends)
     if evidence_pool is not None:
         evidence_pool.append(evidence_rows)
     stray_scored, _ = evidence_rows.stray.rates(config.stray_support_prior,
