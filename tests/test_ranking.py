@@ -10,7 +10,7 @@ import pytest
 
 from uavdt_refine.flags import FLAG_COLUMNS, FLAG_DTYPES, normalise_flags
 from uavdt_refine.journal import Journal
-from uavdt_refine.ranking import RankConfig, labels_from_decisions, rank_flags
+from uavdt_refine.ranking import REFIT_WEIGHTS, RankConfig, labels_from_decisions, rank_flags
 
 
 def stretch_flags(groups: list[dict], frames: int = 8) -> pd.DataFrame:
@@ -80,12 +80,12 @@ def test_no_labels_keep_the_scans_scores_and_add_prior_score_last():
 
 def test_rejecting_a_false_source_pushes_its_look_alikes_down_and_leaves_other_kinds():
     flags = mixed_scene()
-    # The reviewer rejected four returns of the false source and accepted four real objects.
-    decided = {1: False, 3: False, 5: False, 7: False, 2: True, 4: True, 6: True, 8: True}
+    # The reviewer rejected ten returns of the false source and accepted ten real objects.
+    decided = {group: group % 2 == 0 for group in range(1, 21)}
     ranking = rank_flags(flags, labels_for(flags, decided))
     table = ranking.table.set_index("flag_id")
     per_group = table.groupby("group")[["score", "prior_score"]].mean()
-    undecided = per_group.loc[9:40]
+    undecided = per_group.loc[21:40]
     false_source = undecided.index % 2 == 1
     assert (undecided.loc[false_source, "score"].max()
             < undecided.loc[~false_source, "score"].min())
@@ -98,8 +98,8 @@ def test_rejecting_a_false_source_pushes_its_look_alikes_down_and_leaves_other_k
     decided_ids = labels_for(flags, decided).index
     np.testing.assert_array_equal(table.loc[decided_ids, "score"],
                                   table.loc[decided_ids, "prior_score"])
-    assert ranking.summary["labels"] == {"missing": {"real": 32, "not_real": 32}}
-    assert ranking.summary["undecided"] == len(flags) - 64
+    assert ranking.summary["labels"] == {"missing": {"real": 80, "not_real": 80}}
+    assert ranking.summary["undecided"] == len(flags) - 160
 
 
 def test_the_same_inputs_give_an_identical_ranking_and_other_labels_another_version():
@@ -116,8 +116,8 @@ def test_the_same_inputs_give_an_identical_ranking_and_other_labels_another_vers
 def test_few_labels_move_the_order_less_than_many():
     flags = mixed_scene()
     few = rank_flags(flags, labels_for(flags, {1: False, 2: True})).table
-    many = rank_flags(flags, labels_for(flags, {g: g % 2 == 0 for g in range(1, 17)})).table
-    later = flags["group"] > 16
+    many = rank_flags(flags, labels_for(flags, {g: g % 2 == 0 for g in range(1, 21)})).table
+    later = flags["group"] > 20
     change = {name: np.abs(np.log(t["score"] / t["prior_score"]))[later].mean()
               for name, t in (("few", few), ("many", many))}
     assert change["few"] < change["many"]
@@ -223,32 +223,46 @@ def test_accepts_alone_keep_the_scans_scores_and_rejects_alone_move_them():
     flags = mixed_scene()
     accepted = rank_flags(flags, labels_for(flags, {g: True for g in range(2, 22, 2)}))
     np.testing.assert_array_equal(accepted.table["score"], accepted.table["prior_score"])
-    assert accepted.summary["families"]["adding"] == {"groups": 10, "units": 10, "refit": False}
+    assert accepted.summary["families"]["adding"] == {"groups": 10, "units": 10, "refit": False,
+                                                      "weight": 0.0}
     rejected = rank_flags(flags, labels_for(flags, {g: False for g in range(1, 21, 2)})).table
     undecided = (rejected["group"] > 21) & (rejected["kind"] == "missing")
     assert (rejected.loc[undecided, "score"] != rejected.loc[undecided, "prior_score"]).any()
 
 
-def test_a_family_the_queue_ranks_nothing_is_refitted_unchecked_once_both_labels_are_decided():
-    """Every flag scored 1 (a flagger that ranks nothing): the refit is used as soon as the
-    decisions hold both labels, with no held-out check against the ties; a queue with an
-    order of its own is checked as before."""
-    scene = mixed_scene()
-    tied = scene.assign(score=1.0)
-    labels = labels_for(tied, {1: False, 2: True, 3: False, 4: True, 5: False})
+def test_a_family_the_queue_ranks_nothing_moves_once_held_out_groups_beat_ties_beyond_chance():
+    """Every flag scored 1 (a flagger that ranks nothing): the refit must order held-out
+    decisions better than ties by more than chance explains. Six false groups and six real
+    ones, all ordered right, carry it; two false groups among nineteen real ones do not,
+    however well the refit orders them (each is half the evidence)."""
+    tied = mixed_scene().assign(score=1.0)
+    labels = labels_for(tied, {group: group % 2 == 0 for group in range(1, 13)})
     ranking = rank_flags(tied, labels)
     check = ranking.summary["families"]["adding"]
-    assert check["refit"] and check["unordered"] and "refit_auc" not in check
+    assert check["refit"] and check["scan_auc"] == 0.5
+    assert check["refit_auc"] - check["scan_auc"] > check["needed_gain"] > 0
     table = ranking.table
     undecided = ~table["flag_id"].isin(labels.index) & (table["kind"] == "missing")
     # the false source's look-alikes (even groups are real, odd ones at x 100 false) sink
     false_source = undecided & (table["group"] % 2 == 1)
     assert table.loc[false_source, "score"].max() < table.loc[undecided & ~false_source,
                                                               "score"].min()
-    ordered = rank_flags(scene, labels_for(scene, {1: False, 2: True, 3: False, 4: True,
-                                                   5: False}))
-    assert "unordered" not in ordered.summary["families"]["adding"]
-    assert "refit_auc" in ordered.summary["families"]["adding"]
+    two_false = labels_for(tied, {1: False, 3: False, **{g: True for g in range(2, 40, 2)}})
+    kept = rank_flags(tied, two_false)
+    check = kept.summary["families"]["adding"]
+    assert not check["refit"] and check["refit_auc"] - check["scan_auc"] <= check["needed_gain"]
+    np.testing.assert_array_equal(kept.table["score"], kept.table["prior_score"])
     # accepts alone still say nothing about what a false flag looks like
     accepted = rank_flags(tied, labels_for(tied, {2: True, 4: True, 6: True}))
     np.testing.assert_array_equal(accepted.table["score"], accepted.table["prior_score"])
+
+
+def test_the_refit_weight_is_a_share_of_the_refit_chosen_on_held_out_groups():
+    """Where the scan's order is mostly right, the held-out groups pick how far the refit may
+    move it (a share of its change in logit, one of REFIT_WEIGHTS), or keep it (weight 0)."""
+    flags = mixed_scene()
+    for decided in ({group: group % 2 == 0 for group in range(1, 21)},
+                    {group: group % 2 == 0 for group in range(1, 9)}):
+        check = rank_flags(flags, labels_for(flags, decided)).summary["families"]["adding"]
+        assert check["weight"] in (0.0, *REFIT_WEIGHTS)
+        assert check["refit"] == (check["weight"] > 0)

@@ -129,21 +129,30 @@ def long_groups(frames: int = 4 * UNIT_FLAGS, count: int = 6) -> pd.DataFrame:
 
 
 def test_long_groups_are_learnt_from_in_units_and_checked_on_few_groups():
-    """Two decided stretches, each real in its first half only: too few groups for folds, so
-    the refit is checked by leaving the pair of groups out, and it moves the undecided
-    stretches' strong halves above their weak ones."""
-    flags = long_groups()
-    decided = flags[flags["group"] <= 2]
-    labels = pd.Series((decided["frame"] - 200 * decided["group"] <= 2 * UNIT_FLAGS)
-                       .to_numpy(), index=pd.Index(decided["flag_id"].to_numpy(), dtype="int64"))
+    """Six decided stretches, each real in its first half only: too few groups for folds, so
+    the refit is checked by leaving the pairs of groups out, and it moves the undecided
+    stretches' strong halves above their weak ones; two decided stretches are too few groups
+    to carry it (each real and false once)."""
+    flags = long_groups(count=10)
+
+    def labels_of_first(groups: int) -> pd.Series:
+        decided = flags[flags["group"] <= groups]
+        return pd.Series((decided["frame"] - 200 * decided["group"] <= 2 * UNIT_FLAGS)
+                         .to_numpy(), index=pd.Index(decided["flag_id"].to_numpy(),
+                                                     dtype="int64"))
+
+    labels = labels_of_first(6)
     ranking = rank_flags(flags, labels)
     check = ranking.summary["families"]["adding"]
-    assert check["groups"] == 2 and check["units"] == 8
+    assert check["groups"] == 6 and check["units"] == 24
     assert check["refit"] and check["refit_auc"] > check["scan_auc"]
-    table = ranking.table[ranking.table["group"] > 2]
+    table = ranking.table[ranking.table["group"] > 6]
     strong = json_values(table, "strength") > 0.5
     assert table.loc[strong, "score"].min() > table.loc[~strong, "score"].max()
     assert rank_flags(flags, labels).table.equals(ranking.table)
+    few = rank_flags(flags, labels_of_first(2))
+    assert not few.summary["families"]["adding"]["refit"]
+    np.testing.assert_array_equal(few.table["score"], few.table["prior_score"])
 
 
 def json_values(table: pd.DataFrame, key: str) -> np.ndarray:

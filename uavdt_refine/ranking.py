@@ -35,17 +35,20 @@ unit:
 
 A kind with fewer than ``RankConfig.min_groups`` decided units keeps the scan's scores: so
 few decisions cannot tell a pattern from chance; and a family's refit is used only where it
-orders held-out decisions better than the scan (see :class:`RankConfig`).
+orders held-out decisions better than the scan by more than chance explains, and only as far
+as they support it (a share of its change in logit; see :class:`RankConfig`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import math
 import os
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -66,7 +69,7 @@ from uavdt_refine.rules.candidates import run_starts
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
-MODEL_REVISION = 4
+MODEL_REVISION = 5
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
 UNIT_FLAGS = 30
@@ -75,6 +78,9 @@ order): a long stretch a tool flagged whole can be partly an error, and each run
 decision's worth of labels."""
 SCORE_CLIP = 1e-4
 TOP_OF_QUEUE = 100
+REFIT_WEIGHTS = (0.125, 0.25, 0.5, 1.0)
+"""The shares of the refit's change in logit a family's flags may take (the rest: the scan's
+logit kept); the held-out decisions choose one, or none (see :class:`RankConfig`)."""
 
 
 @dataclass(frozen=True)
@@ -88,19 +94,24 @@ class RankConfig:
     keep the scan's score: a handful of decisions is too little to tell a pattern from
     chance). ``neighbour_pixels``: how far (centre distance, in box sizes) a decided unit of
     another group still counts as a look-alike nearby; ``neighbour_frames``: the same in
-    frames between the two stretches. ``folds``, ``min_auc_gain``,
-    ``max_groups_left_out``: a family's refit is used only when it orders decided units it
-    did not see better than the scan's score by more than ``min_auc_gain`` (the area under
-    the ROC curve over pairs of held-out units, one real, one not); else the family keeps the
-    scan's scores. With more than ``max_groups_left_out`` decided groups, the groups are cut
-    in ``folds`` folds, the units of each fold scored by a model fitted on the others, and
-    the pairs are those within a fold; with fewer, every pair is scored by a model fitted
-    without both units' groups (leave-group-pair-out). The check is made once the family's
-    decisions hold both labels; before, the refit is used on rejects alone (their look-alikes
-    sink), not on accepts alone (they say nothing about what a false flag looks like). A
-    family whose flags all have one score (a flagger that ranks nothing) has no order to
-    keep: its refit is used once both labels are decided, unchecked (the check would compare
-    it with ties, on the few groups of the rarer label that an early review holds).
+    frames between the two stretches.
+
+    ``confidence``, ``folds``, ``max_groups_left_out``: whether, and how far, a family's flags
+    move is decided on decided units the refit did not see. Each is scored by a model fitted
+    without its group: with more than ``max_groups_left_out`` decided groups, the groups are
+    cut in ``folds`` folds and the pairs (one unit with a real error, one with a false flag)
+    are those within a fold; with fewer, every pair is scored by a model fitted without both
+    units' groups (leave-group-pair-out). Of the shares :data:`REFIT_WEIGHTS` of the refit's
+    change, the one that orders the held-out pairs best is used if it orders them better than
+    the scan's score by more than chance explains: its gain in the area under the ROC curve
+    must exceed the one-sided ``confidence`` quantile of Student's t (degrees of freedom: the
+    decided groups of the rarer label, less one) times the gain's standard error, the decided
+    groups taken as the independent draws. Else the family keeps the scan's order. Where the
+    queue ranks nothing the refit must beat ties. With one label there are no pairs to check
+    on: rejects alone move the flags (their look-alikes sink), accepts alone do not (they say
+    nothing about what a false flag looks like). Higher ``confidence`` keeps the scan's order until the decisions show the
+    refit better more clearly (more decisions before the queue moves); lower follows a refit
+    that is better on fewer groups, and more often one that is worse.
     """
 
     ridge: float = 2.0
@@ -108,8 +119,8 @@ class RankConfig:
     neighbour_frames: float = 150.0
     newton_steps: int = 25
     min_groups: int = 5
+    confidence: float = 0.9
     folds: int = 5
-    min_auc_gain: float = 0.0
     max_groups_left_out: int = 12
 
     def __post_init__(self) -> None:
@@ -121,9 +132,9 @@ class RankConfig:
             raise ValueError(f"RankConfig.min_groups must be >= 1, got {self.min_groups}")
         if self.folds < 2:
             raise ValueError(f"RankConfig.folds must be >= 2, got {self.folds}")
-        if not 0 <= self.min_auc_gain < 1:
-            raise ValueError(f"RankConfig.min_auc_gain must lie in [0, 1), got "
-                             f"{self.min_auc_gain!r}")
+        if not 0.5 <= self.confidence < 1:
+            raise ValueError(f"RankConfig.confidence must lie in [0.5, 1), got "
+                             f"{self.confidence!r}")
         if self.max_groups_left_out < 0:
             raise ValueError(f"RankConfig.max_groups_left_out must be >= 0, got "
                              f"{self.max_groups_left_out}")
@@ -426,87 +437,151 @@ def _fit(design: np.ndarray, offset: np.ndarray, positive: np.ndarray, negative:
     return beta
 
 
-def _auc(scores: np.ndarray, positive: np.ndarray, negative: np.ndarray) -> float:
-    """Weighted area under the ROC curve of ``scores`` (each example stands for ``positive``
-    real and ``negative`` not-real weight; ties count half); NaN without both."""
+def _t_quantile(level: float, df: int) -> float:
+    """Student's t quantile: exact for 1 and 2 degrees of freedom, else the Cornish-Fisher
+    expansion about the normal quantile (within 0.1% from 3 on; no SciPy import in the
+    ranking's path)."""
+    if df == 1:
+        return math.tan(math.pi * (level - 0.5))
+    if df == 2:
+        return (2 * level - 1) / math.sqrt(2 * level * (1 - level))
+    z = NormalDist().inv_cdf(level)
+    return (z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2)
+            + (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / (384 * df ** 3)
+            + (79 * z ** 9 + 776 * z ** 7 + 1482 * z ** 5 - 1920 * z ** 3 - 945 * z)
+            / (92160 * df ** 4))
+
+
+def _pair_wins(scores: np.ndarray, positive: np.ndarray,
+               negative: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per unit, the weight of the pairs (one real unit, one not) it is ordered right in, ties
+    half: as a real one, against the not-real weight scored below it; as a not-real one,
+    against the real weight scored above it (each pair weighted by both units' decisions)."""
     scores = np.round(scores, 9)  # equal scores whose means differ in the last bits tie
-    order = np.argsort(scores, kind="stable")
-    scores, positive, negative = scores[order], positive[order], negative[order]
-    total_positive, total_negative = positive.sum(), negative.sum()
-    if total_positive <= 0 or total_negative <= 0:
-        return float("nan")
-    _, start = np.unique(scores, return_index=True)
-    tie_positive = np.add.reduceat(positive, start)
-    tie_negative = np.add.reduceat(negative, start)
-    below = np.concatenate([[0.0], np.cumsum(tie_negative)[:-1]])
-    return float(np.sum(tie_positive * (below + tie_negative / 2))
-                 / (total_positive * total_negative))
+    levels, at = np.unique(scores, return_inverse=True)
+    at = at.reshape(-1)
+    negative_at = np.bincount(at, negative, len(levels))
+    positive_at = np.bincount(at, positive, len(levels))
+    negative_below = np.cumsum(negative_at) - negative_at
+    positive_above = positive_at.sum() - np.cumsum(positive_at)
+    return (positive * (negative_below + negative_at / 2)[at],
+            negative * (positive_above + positive_at / 2)[at])
+
+
+@dataclass(frozen=True)
+class _HeldOut:
+    """Held-out pairs of decided units: per unit and per refit weight (0 first: the scan's
+    order), the pairs' weight it is ordered right in, as a real unit (``wins_real``) and as a
+    not-real one (``wins_false``); per unit the pairs' weight it takes part in (``pairs_real``,
+    ``pairs_false``)."""
+
+    wins_real: np.ndarray    # (weights, units)
+    wins_false: np.ndarray
+    pairs_real: np.ndarray   # (units,)
+    pairs_false: np.ndarray
 
 
 def _groups_left_out(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
-                     negative: np.ndarray, group: np.ndarray,
-                     config: RankConfig) -> dict[str, float]:
-    """The held-out check on few decided groups: every pair of a unit with a real error and
+                     negative: np.ndarray, group: np.ndarray, config: RankConfig) -> _HeldOut:
+    """The held-out pairs on few decided groups: every pair of a unit with a real error and
     one with a false flag, scored by a model fitted on the units of the other groups (neither
     unit's group seen: leave-group-pair-out; the two scores of a pair come from one model, so
-    its order is a fair test of it); the share of pairs the refit orders right (ties half,
-    each pair weighted by its units' decisions) against the scan's (``offset``)."""
-    refit_sum = scan_sum = pairs = 0.0
+    its order is a fair test of it)."""
+    weights = np.array((0.0, *REFIT_WEIGHTS))
+    wins_real = np.zeros((len(weights), len(offset)))
+    wins_false = np.zeros((len(weights), len(offset)))
+    pairs_real, pairs_false = np.zeros(len(offset)), np.zeros(len(offset))
     real_units, false_units = np.flatnonzero(positive > 0), np.flatnonzero(negative > 0)
-    left_out = sorted({tuple(sorted({int(group[i]), int(group[j])}))
-                       for i in real_units for j in false_units if i != j})
-    for held in left_out:
-        test = np.isin(group, held)
-        train = ~test
+    i, j = np.meshgrid(real_units, false_units, indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    keep = i != j
+    i, j = i[keep], j[keep]
+    held_of_pair = np.stack([np.minimum(group[i], group[j]), np.maximum(group[i], group[j])],
+                            axis=1)
+    left_out, pair_set = np.unique(held_of_pair, axis=0, return_inverse=True)
+    pair_set = pair_set.reshape(-1)
+    for number, held in enumerate(left_out):
+        train = ~np.isin(group, held)
         beta = _fit(design[train], offset[train], positive[train], negative[train],
                     config.ridge, config.newton_steps)
-        score = np.round(offset + design @ beta, 9)
-        scan = np.round(offset, 9)
-        # the pairs whose two groups are exactly the ones held out
-        i, j = np.meshgrid(real_units, false_units, indexing="ij")
-        i, j = i.ravel(), j.ravel()
-        gi, gj = group[i], group[j]
-        if len(held) == 1:
-            keep = (gi == held[0]) & (gj == held[0]) & (i != j)
-        else:
-            keep = (((gi == held[0]) & (gj == held[1])) | ((gi == held[1]) & (gj == held[0])))
-        i, j = i[keep], j[keep]
-        weight = positive[i] * negative[j]
-        refit_sum += float(np.sum(weight * ((score[i] > score[j]) + 0.5 * (score[i] == score[j]))))
-        scan_sum += float(np.sum(weight * ((scan[i] > scan[j]) + 0.5 * (scan[i] == scan[j]))))
-        pairs += float(weight.sum())
-    if pairs == 0:
-        return {"refit_auc": float("nan"), "scan_auc": float("nan")}
-    return {"refit_auc": refit_sum / pairs, "scan_auc": scan_sum / pairs}
+        shift = design @ beta
+        mine = pair_set == number
+        a, b = i[mine], j[mine]
+        weight = positive[a] * negative[b]
+        np.add.at(pairs_real, a, weight)
+        np.add.at(pairs_false, b, weight)
+        for row, share in enumerate(weights):
+            score = np.round(offset + share * shift, 9)
+            right = weight * ((score[a] > score[b]) + 0.5 * (score[a] == score[b]))
+            np.add.at(wins_real[row], a, right)
+            np.add.at(wins_false[row], b, right)
+    return _HeldOut(wins_real, wins_false, pairs_real, pairs_false)
 
 
 def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
-                    negative: np.ndarray, group: np.ndarray,
-                    config: RankConfig) -> dict[str, float]:
-    """Whether the refit orders decided units it did not see better than the scan: the
-    decided groups in ``config.folds`` folds (by position: every k-th group, all units of a
-    group in one fold), each fold's units scored by a model fitted on the others; the AUC of
-    those held-out scores over the pairs of units within a fold (a fold's model is compared
-    with itself only: pooling the folds' scores would rank each fold's intercept, which
-    leaving labels out shifts against them), against the scan's (``offset``) over the same
-    pairs."""
+                    negative: np.ndarray, group: np.ndarray, config: RankConfig) -> _HeldOut:
+    """The held-out pairs on many decided groups: the groups in ``config.folds`` folds (by
+    position: every k-th group, all units of a group in one fold), each fold's units scored by
+    a model fitted on the others; the pairs are those of units within a fold (a fold's model
+    is compared with itself only: pooling the folds' scores would rank each fold's
+    intercept, which leaving labels out shifts against them)."""
+    weights = np.array((0.0, *REFIT_WEIGHTS))
+    wins_real = np.zeros((len(weights), len(offset)))
+    wins_false = np.zeros((len(weights), len(offset)))
+    pairs_real, pairs_false = np.zeros(len(offset)), np.zeros(len(offset))
     fold = np.unique(group, return_inverse=True)[1].reshape(-1) % config.folds
-    pairs = refit_sum = scan_sum = 0.0
     for k in range(config.folds):
         test = fold == k
-        weight = positive[test].sum() * negative[test].sum()
-        if weight <= 0:
+        if positive[test].sum() <= 0 or negative[test].sum() <= 0:
             continue
         train = ~test
         beta = _fit(design[train], offset[train], positive[train], negative[train],
                     config.ridge, config.newton_steps)
-        held_out = offset[test] + design[test] @ beta
-        refit_sum += weight * _auc(held_out, positive[test], negative[test])
-        scan_sum += weight * _auc(offset[test], positive[test], negative[test])
-        pairs += weight
-    if pairs == 0:
-        return {"refit_auc": float("nan"), "scan_auc": float("nan")}
-    return {"refit_auc": refit_sum / pairs, "scan_auc": scan_sum / pairs}
+        shift = design[test] @ beta
+        pairs_real[test] = positive[test] * negative[test].sum()
+        pairs_false[test] = negative[test] * positive[test].sum()
+        for row, share in enumerate(weights):
+            wins_real[row, test], wins_false[row, test] = _pair_wins(
+                offset[test] + share * shift, positive[test], negative[test])
+    return _HeldOut(wins_real, wins_false, pairs_real, pairs_false)
+
+
+def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
+                  group: np.ndarray, config: RankConfig) -> dict[str, Any]:
+    """How far the refit moves the family's flags: the weight of :data:`REFIT_WEIGHTS` whose
+    held-out pairs it orders best (the largest of equals), if its gain over the scan's order
+    (in the area under the ROC curve over the held-out pairs) is more than chance explains;
+    else 0 (the scan's order). Chance: the decided groups are the independent draws, each
+    group's part of the gain (the pairs of its units, on the side of their label: DeLong's
+    projection, a group's units together) as likely to be a loss had the refit been no
+    better; the gain must exceed the one-sided ``config.confidence`` quantile of Student's t
+    (degrees of freedom: the rarer label's groups) times the root of those parts' sum of
+    squares. So a few groups of one label cannot carry the refit however well it orders
+    them: two false groups give each half the gain."""
+    total = held.pairs_real.sum()
+    if total <= 0:
+        return {"refit": False, "weight": 0.0}
+    accuracy = held.wins_real.sum(axis=1) / total
+    gains = accuracy[1:] - accuracy[0]
+    best = int(np.flatnonzero(gains == gains.max())[-1])
+    gain = float(gains[best])
+    spread = 0.0
+    real_groups = np.unique(group[positive > 0])
+    false_groups = np.unique(group[negative > 0])
+    for groups_of_label, wins, pairs in ((real_groups, held.wins_real, held.pairs_real),
+                                         (false_groups, held.wins_false, held.pairs_false)):
+        taking_part = pairs > 0
+        per_group = np.bincount(np.searchsorted(groups_of_label, group[taking_part]),
+                                (wins[best + 1] - wins[0])[taking_part], len(groups_of_label))
+        spread += float(per_group @ per_group)
+    error = math.sqrt(spread) / total
+    freedom = min(len(real_groups), len(false_groups))
+    needed = _t_quantile(config.confidence, freedom) * error
+    used = bool(gain > needed)
+    return {"refit": used, "weight": REFIT_WEIGHTS[best] if used else 0.0,
+            "scan_auc": round(float(accuracy[0]), 4),
+            "refit_auc": round(float(accuracy[best + 1]), 4),
+            "needed_gain": round(float(needed), 4)}
 
 
 def _rescore_family(groups: _Groups, labels: pd.Series,
@@ -524,26 +599,20 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     # A decided unit counts as one decision however many flags it has; its labels split it.
     weight = 1 / np.maximum(share[decided], 1)
     positive, negative = real[decided] * weight, not_real[decided] * weight
-    # The refit replaces the scan's order only where it ordered held-out decisions better
-    # (few decided groups: every pair of them left out in turn; more: folds of groups), or
-    # where the queue has no order. With one label only, rejects alone are used (they say
-    # where false flags are: their look-alikes sink), accepts alone are not.
     decided_groups = len(np.unique(groups.group[decided]))
+    # With one label there are no pairs to check on: rejects alone are used (they say where
+    # false flags are: their look-alikes sink), accepts alone are not (they say nothing about
+    # what a false flag looks like).
+    rejects_alone = bool(positive.sum() == 0 and negative.sum() > 0)
     check: dict[str, Any] = {"groups": decided_groups, "units": int(decided.sum()),
-                             "refit": bool(positive.sum() == 0 and negative.sum() > 0)}
-    # A queue that gives the family's flags one score has no order the refit could spoil,
-    # and a check against it on a few groups of the rarer label is noise: not made.
-    unordered = bool(np.ptp(groups.prior) == 0)
-    if positive.sum() > 0 and negative.sum() > 0 and unordered:
-        check.update(refit=True, unordered=True)
-    elif positive.sum() > 0 and negative.sum() > 0:
-        check_on = (_groups_left_out if decided_groups <= config.max_groups_left_out
+                             "refit": rejects_alone, "weight": float(rejects_alone)}
+    if positive.sum() > 0 and negative.sum() > 0:
+        held_out = (_groups_left_out if decided_groups <= config.max_groups_left_out
                     else _held_out_check)
-        aucs = check_on(design[decided], groups.prior_logit[decided], positive, negative,
-                        groups.group[decided], config)
-        if aucs["refit_auc"] == aucs["refit_auc"]:  # else no fold holds both labels
-            check.update({key: round(float(value), 4) for key, value in aucs.items()},
-                         refit=bool(aucs["refit_auc"] > aucs["scan_auc"] + config.min_auc_gain))
+        check.update(_refit_weight(
+            held_out(design[decided], groups.prior_logit[decided], positive, negative,
+                     groups.group[decided], config),
+            positive, negative, groups.group[decided], config))
     if not check["refit"]:
         return groups.prior, check
     beta = _fit(design[decided], groups.prior_logit[decided], positive, negative,
@@ -552,7 +621,7 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     labelled_kinds = kinds[counts >= config.min_groups]
     moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
     # Each flag moves by its unit's change in logit, so the flags of a unit keep their order.
-    shift = (design @ beta)[groups.rows]
+    shift = check["weight"] * (design @ beta)[groups.rows]
     new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
     return np.where(moved, new, groups.prior), check
 
