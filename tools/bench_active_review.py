@@ -39,9 +39,12 @@ Figures, per family and queue, static next to re-ranked:
   figures: the static run's remainder by the scan's score and by a model refitted on the static
   run's decisions (the same flags ranked two ways), and the re-ranked run's own remainder (other
   flags: a re-ranking that finds the easy errors sooner leaves a harder remainder);
+- the ceiling of the re-ranked run's remainder: its AP in the best order that gives a group's
+  flags one score (the groups by their share of real errors; 1 where no group mixes real
+  errors and false flags);
 - the issue's targets against them: additions remainder AP (re-ranked run) >= static + 0.05
-  ("impossible" where the static AP is above 0.95: AP cannot exceed 1), removals remainder AP
-  never lower; per queue, the worst family's change in flags to 90%.
+  ("impossible" where the ceiling is below that), removals remainder AP never lower; per
+  queue, the worst family's change in flags to 90%.
 
 The model's label-free features (``flag_features``, measured in the family's dataset as
 ``uavdt-refine rank --images`` measures them: the image cues where the family has frames) are
@@ -158,6 +161,16 @@ def remainder_ap(scores: np.ndarray, real: np.ndarray, chosen: np.ndarray) -> fl
     return curve(scores, real, scores[real])["ap"]
 
 
+def ceiling_ap(groups: np.ndarray, real: np.ndarray, chosen: np.ndarray) -> float:
+    """The AP of the best order of the chosen flags that gives a group's flags one score (the
+    app shows and decides a group together): the groups by their share of real errors. Below
+    1 where groups mix real errors and false flags; 1 where none does."""
+    scores = np.zeros(len(real))
+    scores[chosen] = pd.Series(real[chosen].astype(np.float64)).groupby(
+        groups[chosen]).transform("mean").to_numpy()
+    return remainder_ap(scores, real, chosen)
+
+
 def direct_decisions(flag_ids: list[int], actions: list[str]) -> pd.DataFrame:
     """The simulated decisions as ``Journal.effective_decisions`` gives them: one live decision
     per flag (the reviewer never undoes or decides a flag twice), ids in the order made."""
@@ -240,6 +253,7 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
                         chosen = ~decided & counted & (part == name)
                         ap[name] = remainder_ap(scores, real, chosen)
                         ap[f"{name} refit"] = remainder_ap(refit, real, chosen)
+                        ap[f"{name} ceiling"] = ceiling_ap(groups, real, chosen)
                 if ap and real[order].sum() >= goal:
                     break
     found = np.cumsum(real[np.asarray(order)])
@@ -253,18 +267,29 @@ def cell(value: float) -> str:
 
 def targets(static: dict, ranked: dict) -> str:
     """The issue's remainder-AP targets for one row: additions +0.05 (met, missed, or
-    impossible where the static AP is above 1 - 0.05), removals never lower."""
+    impossible where the ceiling of the re-ranked run's remainder is below the static AP +
+    0.05), removals never lower."""
     add, add_ranked = static["ap"].get("missing", np.nan), ranked["ap"].get("missing", np.nan)
     rem, rem_ranked = static["ap"].get("removal", np.nan), ranked["ap"].get("removal", np.nan)
     if add != add or add_ranked != add_ranked:
         additions = "-"
-    elif add > 1 - TARGET_GAIN:
+    elif add_ranked >= add + TARGET_GAIN:
+        additions = "met"
+    elif ranked["ap"]["missing ceiling"] < add + TARGET_GAIN:
         additions = "impossible"
     else:
-        additions = "met" if add_ranked >= add + TARGET_GAIN else "missed"
+        additions = "missed"
     removals = ("-" if rem != rem or rem_ranked != rem_ranked
                 else "kept" if rem_ranked >= rem else "LOWER")
     return f"{additions} / {removals}"
+
+
+def ap_cells(static: dict, ranked: dict, name: str) -> list[str]:
+    """Static / refit / re-ranked remainder AP and the ceiling of the re-ranked run's
+    remainder, for one part."""
+    return [cell(static["ap"].get(name, np.nan)), cell(static["ap"].get(f"{name} refit", np.nan)),
+            cell(ranked["ap"].get(name, np.nan)), cell(ranked["ap"].get(f"{name} ceiling",
+                                                                         np.nan))]
 
 
 def run_families(args: argparse.Namespace) -> int:
@@ -289,11 +314,10 @@ def run_families(args: argparse.Namespace) -> int:
                   f"{np.median(ranked['rank_seconds']):.3f} s)", file=sys.stderr)
             rows.append((family, queue, len(truth), real, static, ranked))
             print(f"  flags to 90%: static {static['to_goal']}, re-ranked {ranked['to_goal']}; "
-                  "remainder AP static / refitted on the same remainder / re-ranked run: "
-                  + ", ".join(f"{name} {cell(static['ap'].get(name, np.nan))} / "
-                              f"{cell(static['ap'].get(name + ' refit', np.nan))} / "
-                              f"{cell(ranked['ap'].get(name, np.nan))}"
-                              for name in ("missing", "removal")), file=sys.stderr, flush=True)
+                  "remainder AP static / refitted on the same remainder / re-ranked run / "
+                  "its ceiling: " + ", ".join(f"{name} {' / '.join(ap_cells(static, ranked, name))}"
+                                              for name in ("missing", "removal")),
+                  file=sys.stderr, flush=True)
     seeded = f", injection seed {args.injection_seed}" if args.injection_seed else ""
     print(f"\n{args.split} split{' (quick)' if args.quick else ''}{seeded}; queues: "
           f"{', '.join(args.queues)} (see the module docstring); batches of {args.batch} "
@@ -301,19 +325,19 @@ def run_families(args: argparse.Namespace) -> int:
           f"flags decided; 'fewest': flags to 90% if every real error came first; AP of the "
           f"undecided remainder after {args.ap_after} decisions: the static run's remainder by "
           "the queue's score ('static') and by a model fitted on its decisions ('refit'), and "
-          "the re-ranked run's own remainder; targets: additions AP +0.05 (impossible above "
-          "0.95) / removals AP not lower, re-ranked run against static\n")
+          "the re-ranked run's own remainder, and the ceiling of that remainder (its groups "
+          "in the best order: by their share of real errors); targets: additions AP +0.05 "
+          "(impossible where the ceiling is below it) / removals AP not lower, re-ranked run "
+          "against static\n")
     print("| family | queue | flags | real | flags to 90%: static | re-ranked | change | "
-          "fewest | add. AP: static | refit | re-ranked | rem. AP: static | refit | "
-          "re-ranked | targets |")
-    print("|" + " --- |" * 15)
+          "fewest | add. AP: static | refit | re-ranked | ceiling | rem. AP: static | refit | "
+          "re-ranked | ceiling | targets |")
+    print("|" + " --- |" * 17)
     for family, queue, total, real, static, ranked in rows:
         change = ranked["to_goal"] / static["to_goal"] - 1
         print(f"| {family} | {queue} | {total:,} | {real:,} | {static['to_goal']:,} | "
               f"{ranked['to_goal']:,} | {change:+.1%} | {int(np.ceil(ERROR_SHARE * real)):,} | "
-              + " | ".join(f"{cell(static['ap'].get(name, np.nan))} | "
-                           f"{cell(static['ap'].get(name + ' refit', np.nan))} | "
-                           f"{cell(ranked['ap'].get(name, np.nan))}"
+              + " | ".join(" | ".join(ap_cells(static, ranked, name))
                            for name in ("missing", "removal"))
               + f" | {targets(static, ranked)} |")
     print("\nreal errors found after N flags reviewed, static / re-ranked:")

@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import multiprocessing
+import multiprocessing.spawn
 import queue
 import threading
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from uavdt_refine.flags import empty_flags
@@ -72,7 +74,9 @@ def scan_in_pool(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
                 except Exception as error:  # noqa: BLE001 - a worker died
                     results[sequence] = SequenceResult(
                         sequence, empty_flags(), empty_proposals(), {},
-                        f"worker failed: {type(error).__name__}: {error}")
+                        f"worker failed: {type(error).__name__}: {error}"
+                        + (_broken_pool_hint() if isinstance(error, BrokenProcessPool)
+                           else ""))
                 bar.finish_sequence(results[sequence])
     except BaseException:
         pool.shutdown(wait=True, cancel_futures=True)
@@ -85,6 +89,18 @@ def scan_in_pool(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
     closing = threading.Thread(target=close, name="scan-pool-shutdown", daemon=True)
     closing.start()
     return inputs, closing
+
+
+def _broken_pool_hint() -> str:
+    """Why the workers may have died, where the calling script is the likely cause: spawned
+    workers import the main script again, and one without a ``__main__`` guard starts the
+    scan anew in each worker, which Python refuses (the worker dies as it starts)."""
+    script = multiprocessing.spawn.get_preparation_data("scan").get("init_main_from_path")
+    if script is None:
+        return ""
+    return (f" (the scan's workers are spawned and each imports {script} again: a script "
+            "that scans with jobs > 1 must make the call under `if __name__ == "
+            "\"__main__\":`, or scan with jobs=1)")
 
 
 def _drain(updates, bar: ProgressBar) -> None:
