@@ -241,10 +241,11 @@ def format_rank_summary(summary: dict[str, Any], config: RankConfig | None = Non
                        for kind, counts in summary["labels"].items()) or "none"
     top = summary["top"]
     checks = "; ".join(
-        f"{name} {'refit' if check['refit'] else 'scan scores kept'}"
-        + (f" (held-out AUC {check['refit_auc']:.3f} against the scan's {check['scan_auc']:.3f})"
-           if "refit_auc" in check else " (the queue ranks nothing: unchecked)"
-           if check.get("unordered") else "")
+        f"{name} " + (f"refit, {check['weight']:g} of its change" if check["refit"]
+                      else "scan scores kept")
+        + (f" (held-out AUC {check['refit_auc']:.3f} against the scan's {check['scan_auc']:.3f}, "
+           f"gain needed {check['needed_gain']:.3f})" if "refit_auc" in check
+           else " (rejects alone)" if check["refit"] else "")
         for name, check in summary.get("families", {}).items() if check["groups"]) or "none"
     return (f"model {summary['version']}\n"
             f"families: {checks}\n"

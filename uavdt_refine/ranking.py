@@ -105,13 +105,16 @@ class RankConfig:
     change, the one that orders the held-out pairs best is used if it orders them better than
     the scan's score by more than chance explains: its gain in the area under the ROC curve
     must exceed the one-sided ``confidence`` quantile of Student's t (degrees of freedom: the
-    decided groups of the rarer label, less one) times the gain's standard error, the decided
-    groups taken as the independent draws. Else the family keeps the scan's order. Where the
-    queue ranks nothing the refit must beat ties. With one label there are no pairs to check
+    decided groups of the rarer label) times the gain's standard error had the refit been no
+    better, the decided groups taken as the independent draws. Else the family keeps the
+    scan's order. Where the queue ranks nothing (the family's flags all have one score) there
+    is no order to keep: the refit is used once the held-out pairs hold two groups of each
+    label and it orders them no worse than ties. With one label there are no pairs to check
     on: rejects alone move the flags (their look-alikes sink), accepts alone do not (they say
-    nothing about what a false flag looks like). Higher ``confidence`` keeps the scan's order until the decisions show the
-    refit better more clearly (more decisions before the queue moves); lower follows a refit
-    that is better on fewer groups, and more often one that is worse.
+    nothing about what a false flag looks like). Higher ``confidence`` keeps the scan's order
+    until the decisions show the refit better more clearly (more decisions before the queue
+    moves); lower follows a refit that is better on fewer groups, and more often one that is
+    worse.
     """
 
     ridge: float = 2.0
@@ -547,7 +550,7 @@ def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray
 
 
 def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
-                  group: np.ndarray, config: RankConfig) -> dict[str, Any]:
+                  group: np.ndarray, unordered: bool, config: RankConfig) -> dict[str, Any]:
     """How far the refit moves the family's flags: the weight of :data:`REFIT_WEIGHTS` whose
     held-out pairs it orders best (the largest of equals), if its gain over the scan's order
     (in the area under the ROC curve over the held-out pairs) is more than chance explains;
@@ -557,7 +560,10 @@ def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
     better; the gain must exceed the one-sided ``config.confidence`` quantile of Student's t
     (degrees of freedom: the rarer label's groups) times the root of those parts' sum of
     squares. So a few groups of one label cannot carry the refit however well it orders
-    them: two false groups give each half the gain."""
+    them: two false groups give each half the gain. ``unordered``: the family's flags all
+    have one score (the queue ranks nothing): there is no order to keep, and the refit is
+    used unless it orders the held-out pairs worse than ties, once they hold two groups of
+    each label (a model fitted without one group then still sees both)."""
     total = held.pairs_real.sum()
     if total <= 0:
         return {"refit": False, "weight": 0.0}
@@ -576,8 +582,12 @@ def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
         spread += float(per_group @ per_group)
     error = math.sqrt(spread) / total
     freedom = min(len(real_groups), len(false_groups))
-    needed = _t_quantile(config.confidence, freedom) * error
-    used = bool(gain > needed)
+    if unordered:
+        needed = 0.0
+        used = bool(freedom >= 2 and gain >= needed)
+    else:
+        needed = _t_quantile(config.confidence, freedom) * error
+        used = bool(gain > needed)
     return {"refit": used, "weight": REFIT_WEIGHTS[best] if used else 0.0,
             "scan_auc": round(float(accuracy[0]), 4),
             "refit_auc": round(float(accuracy[best + 1]), 4),
@@ -612,7 +622,8 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
         check.update(_refit_weight(
             held_out(design[decided], groups.prior_logit[decided], positive, negative,
                      groups.group[decided], config),
-            positive, negative, groups.group[decided], config))
+            positive, negative, groups.group[decided], bool(np.ptp(groups.prior) == 0),
+            config))
     if not check["refit"]:
         return groups.prior, check
     beta = _fit(design[decided], groups.prior_logit[decided], positive, negative,
