@@ -230,31 +230,36 @@ def test_accepts_alone_keep_the_scans_scores_and_rejects_alone_move_them():
     assert (rejected.loc[undecided, "score"] != rejected.loc[undecided, "prior_score"]).any()
 
 
-def test_a_family_the_queue_ranks_nothing_moves_once_held_out_groups_beat_ties_beyond_chance():
-    """Every flag scored 1 (a flagger that ranks nothing): the refit must order held-out
-    decisions better than ties by more than chance explains. Six false groups and six real
-    ones, all ordered right, carry it; two false groups among nineteen real ones do not,
-    however well the refit orders them (each is half the evidence)."""
+def test_a_family_the_queue_ranks_nothing_moves_once_two_groups_of_each_label_are_decided():
+    """Every flag scored 1 (a flagger that ranks nothing): no order to keep, so the refit is
+    used once held-out pairs hold two groups of each label and it orders them no worse than
+    ties; one false group (a few false flags at the end of an accepted stretch) is not yet
+    enough. Where the scan's score orders the flags, two false groups among nineteen real
+    ones do not carry the refit however well it orders them (each is half the evidence)."""
     tied = mixed_scene().assign(score=1.0)
-    labels = labels_for(tied, {group: group % 2 == 0 for group in range(1, 13)})
+    labels = labels_for(tied, {1: False, 3: False, 2: True, 4: True, 6: True})
     ranking = rank_flags(tied, labels)
     check = ranking.summary["families"]["adding"]
-    assert check["refit"] and check["scan_auc"] == 0.5
-    assert check["refit_auc"] - check["scan_auc"] > check["needed_gain"] > 0
+    assert check["refit"] and check["scan_auc"] == 0.5 and check["refit_auc"] >= 0.5
     table = ranking.table
     undecided = ~table["flag_id"].isin(labels.index) & (table["kind"] == "missing")
     # the false source's look-alikes (even groups are real, odd ones at x 100 false) sink
     false_source = undecided & (table["group"] % 2 == 1)
     assert table.loc[false_source, "score"].max() < table.loc[undecided & ~false_source,
                                                               "score"].min()
-    two_false = labels_for(tied, {1: False, 3: False, **{g: True for g in range(2, 40, 2)}})
-    kept = rank_flags(tied, two_false)
-    check = kept.summary["families"]["adding"]
-    assert not check["refit"] and check["refit_auc"] - check["scan_auc"] <= check["needed_gain"]
-    np.testing.assert_array_equal(kept.table["score"], kept.table["prior_score"])
+    one_false = rank_flags(tied, labels_for(tied, {1: False, 2: True, 4: True, 6: True}))
+    assert not one_false.summary["families"]["adding"]["refit"]
+    np.testing.assert_array_equal(one_false.table["score"], one_false.table["prior_score"])
     # accepts alone still say nothing about what a false flag looks like
     accepted = rank_flags(tied, labels_for(tied, {2: True, 4: True, 6: True}))
     np.testing.assert_array_equal(accepted.table["score"], accepted.table["prior_score"])
+
+    scene = mixed_scene()
+    two_false = labels_for(scene, {1: False, 3: False, **{g: True for g in range(2, 40, 2)}})
+    kept = rank_flags(scene, two_false)
+    check = kept.summary["families"]["adding"]
+    assert not check["refit"] and check["refit_auc"] - check["scan_auc"] <= check["needed_gain"]
+    np.testing.assert_array_equal(kept.table["score"], kept.table["prior_score"])
 
 
 def test_the_refit_weight_is_a_share_of_the_refit_chosen_on_held_out_groups():
@@ -266,3 +271,14 @@ def test_the_refit_weight_is_a_share_of_the_refit_chosen_on_held_out_groups():
         check = rank_flags(flags, labels_for(flags, decided)).summary["families"]["adding"]
         assert check["weight"] in (0.0, *REFIT_WEIGHTS)
         assert check["refit"] == (check["weight"] > 0)
+
+
+def test_the_t_quantile_matches_the_printed_tables():
+    from uavdt_refine.ranking import _t_quantile
+
+    # Student's t, one-sided: (level, degrees of freedom, value from the standard tables)
+    for level, freedom, value in ((0.9, 1, 3.078), (0.95, 1, 6.314), (0.9, 2, 1.886),
+                                  (0.95, 2, 2.920), (0.9, 3, 1.638), (0.95, 3, 2.353),
+                                  (0.9, 5, 1.476), (0.95, 10, 1.812), (0.9, 30, 1.310),
+                                  (0.95, 120, 1.658)):
+        assert abs(_t_quantile(level, freedom) - value) < 2e-3 * value
