@@ -230,17 +230,19 @@ def test_accepts_alone_keep_the_scans_scores_and_rejects_alone_move_them():
     assert (rejected.loc[undecided, "score"] != rejected.loc[undecided, "prior_score"]).any()
 
 
-def test_a_family_the_queue_ranks_nothing_moves_once_two_groups_of_each_label_are_decided():
-    """Every flag scored 1 (a flagger that ranks nothing): no order to keep, so the refit is
-    used once held-out pairs hold two groups of each label and it orders them no worse than
-    ties; one false group (a few false flags at the end of an accepted stretch) is not yet
-    enough. Where the scan's score orders the flags, two false groups among nineteen real
-    ones do not carry the refit however well it orders them (each is half the evidence)."""
+def test_a_family_the_queue_ranks_nothing_moves_on_a_false_group_but_not_on_a_few_false_flags():
+    """Every flag scored 1 (a flagger that ranks nothing): no order to keep. With two groups
+    of each label the refit is used when it orders held-out pairs no worse than ties; with
+    one false group among accepted ones (nothing to check on) when that group is at least a
+    unit's worth, not when the false flags are a few inside an accepted stretch. Where the
+    scan's score orders the flags, two false groups among nineteen real ones do not carry the
+    refit however well it orders them (each is half the evidence)."""
     tied = mixed_scene().assign(score=1.0)
     labels = labels_for(tied, {1: False, 3: False, 2: True, 4: True, 6: True})
     ranking = rank_flags(tied, labels)
     check = ranking.summary["families"]["adding"]
     assert check["refit"] and check["scan_auc"] == 0.5 and check["refit_auc"] >= 0.5
+    assert check["rarer_label_groups"] == 2
     table = ranking.table
     undecided = ~table["flag_id"].isin(labels.index) & (table["kind"] == "missing")
     # the false source's look-alikes (even groups are real, odd ones at x 100 false) sink
@@ -248,8 +250,13 @@ def test_a_family_the_queue_ranks_nothing_moves_once_two_groups_of_each_label_ar
     assert table.loc[false_source, "score"].max() < table.loc[undecided & ~false_source,
                                                               "score"].min()
     one_false = rank_flags(tied, labels_for(tied, {1: False, 2: True, 4: True, 6: True}))
-    assert not one_false.summary["families"]["adding"]["refit"]
-    np.testing.assert_array_equal(one_false.table["score"], one_false.table["prior_score"])
+    assert one_false.summary["families"]["adding"]["refit"]
+    # the last two flags of an accepted stretch rejected: a quarter of a unit
+    few_false = labels_for(tied, {2: True, 4: True, 6: True})
+    few_false[group_ids(tied, 2)[-2:]] = False
+    kept = rank_flags(tied, few_false)
+    assert not kept.summary["families"]["adding"]["refit"]
+    np.testing.assert_array_equal(kept.table["score"], kept.table["prior_score"])
     # accepts alone still say nothing about what a false flag looks like
     accepted = rank_flags(tied, labels_for(tied, {2: True, 4: True, 6: True}))
     np.testing.assert_array_equal(accepted.table["score"], accepted.table["prior_score"])
