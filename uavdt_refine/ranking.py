@@ -109,9 +109,9 @@ class RankConfig:
     better, the decided groups taken as the independent draws. Else the family keeps the
     scan's order. Where the queue ranks nothing (the family's flags all have one score) there
     is no order to keep: the refit is used once the held-out pairs hold two groups of each
-    label and it orders them no worse than ties, and before that on one false group of at
-    least a unit's worth among accepted ones (nothing to check on, as with rejects alone; a
-    few false flags inside an accepted stretch are not enough). With one label there are no
+    label and it orders them no worse than ties, and before that (nothing to check on) on
+    false flags of at least a unit's worth, as with rejects alone (a few false flags inside
+    an accepted stretch are not enough). With one label there are no
     pairs to check on: rejects alone move the flags (their look-alikes sink), accepts alone do
     not (they say nothing about what a false flag looks like). Higher ``confidence`` keeps the
     scan's order until the decisions show the refit better more clearly (more decisions
@@ -565,8 +565,8 @@ def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
     them: two false groups give each half the gain. ``unordered``: the family's flags all
     have one score (the queue ranks nothing): there is no order to keep, and the refit is
     used unless it orders the held-out pairs worse than ties, once they hold two groups of
-    each label (a model fitted without one group then still sees both); before, on one false
-    group of at least a unit's worth among accepted groups (as rejects alone are)."""
+    each label (a model fitted without one group then still sees both); before, on false
+    flags of at least a unit's worth (as rejects alone are)."""
     total = held.pairs_real.sum()
     if total <= 0:
         return {"refit": False, "weight": 0.0}
@@ -587,13 +587,11 @@ def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
     freedom = min(len(real_groups), len(false_groups))
     if unordered:
         needed = 0.0
-        # One false group among accepted ones leaves nothing to check on (a model fitted
-        # without it has never seen a false flag): as with rejects alone, its look-alikes
-        # sink, once it is a decision's worth (a unit; a few false flags inside an accepted
+        # One group of a label leaves nothing to check on (a model fitted without it has
+        # never seen that label): as with rejects alone, the false flags' look-alikes sink,
+        # once they are a decision's worth (a unit; a few false flags inside an accepted
         # stretch are not).
-        one_false_group = (len(false_groups) == 1 < len(real_groups)
-                           and negative.sum() >= 1)
-        used = bool(gain >= needed if freedom >= 2 else one_false_group)
+        used = bool(gain >= needed if freedom >= 2 else negative.sum() >= 1)
     else:
         needed = _t_quantile(config.confidence, freedom) * error
         used = bool(gain > needed)
