@@ -170,9 +170,20 @@ def marked_neighbours(marked: np.ndarray, ident: np.ndarray) -> tuple[np.ndarray
     return before, after
 
 
+EDGE_PIXEL = 1.0
+"""A box within this many pixels of an image edge touches it: UAVDT's boxes snap to the pixel
+grid and are clamped to the image."""
+
+
+def image_edges_touched(boxes: np.ndarray, margin: float, width: float, height: float
+                        ) -> np.ndarray:
+    """Per box (left, top, width, height) and edge of a ``width`` x ``height`` image (left,
+    top, right, bottom): the box reaches within ``margin`` pixels of that edge, or beyond."""
+    return np.stack([boxes[:, 0] <= margin, boxes[:, 1] <= margin,
+                     boxes[:, 0] + boxes[:, 2] >= width - margin,
+                     boxes[:, 1] + boxes[:, 3] >= height - margin], axis=1)
+
+
 def at_image_edge(boxes: np.ndarray, margin: float, width: float, height: float) -> np.ndarray:
-    """Per box (left, top, width, height): it reaches within ``margin`` pixels of the edge of a
-    ``width`` x ``height`` image, or beyond."""
-    return ((boxes[:, 0] <= margin) | (boxes[:, 1] <= margin)
-            | (boxes[:, 0] + boxes[:, 2] >= width - margin)
-            | (boxes[:, 1] + boxes[:, 3] >= height - margin))
+    """Per box: it reaches within ``margin`` pixels of some edge of the image, or beyond."""
+    return image_edges_touched(boxes, margin, width, height).any(axis=1)

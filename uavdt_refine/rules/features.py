@@ -12,7 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.rules.candidates import BoxPairs, boxes_of, marked_neighbours, owned_overlap
+from uavdt_refine.rules.candidates import (
+    EDGE_PIXEL,
+    BoxPairs,
+    boxes_of,
+    image_edges_touched,
+    marked_neighbours,
+    owned_overlap,
+)
 from uavdt_refine.rules.config import RulesConfig
 
 
@@ -395,20 +402,10 @@ def gt_support(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFra
 
 
 def _edge_extents(boxes: np.ndarray, config: RulesConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Per box and image edge (left, top, right, bottom): whether it touches that edge (within a
-    pixel: boxes snap to the pixel grid), and its extent across it (width or height)."""
-    margin = 1.0
-    touches = np.stack([boxes[:, 0] <= margin, boxes[:, 1] <= margin,
-                        boxes[:, 0] + boxes[:, 2] >= config.image_width - margin,
-                        boxes[:, 1] + boxes[:, 3] >= config.image_height - margin], axis=1)
-    extent = boxes[:, [2, 3, 2, 3]]
-    return touches, extent
-
-
-def touches_image_edge(boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
-    """Per box (left, top, width, height): whether it touches an edge of the image (within a
-    pixel)."""
-    return _edge_extents(boxes, config)[0].any(axis=1)
+    """Per box and image edge (left, top, right, bottom): whether it touches that edge (within
+    ``EDGE_PIXEL``), and its extent across it (width or height)."""
+    touches = image_edges_touched(boxes, EDGE_PIXEL, config.image_width, config.image_height)
+    return touches, boxes[:, [2, 3, 2, 3]]
 
 
 def _nearest_marked(ident: np.ndarray, frame: np.ndarray, marked: np.ndarray
@@ -504,9 +501,8 @@ def mostly_out_of_view(gt_sorted: pd.DataFrame, config: RulesConfig) -> np.ndarr
     outside = outside_fraction(boxes, width, height) > config.outside_fraction
     if config.clipped_extent_ratio <= 0 or len(gt_sorted) == 0:
         return outside
-    margin = 1.0  # a box within a pixel of the edge touches it (boxes snap to the pixel grid)
-    cut_x = (boxes[:, 0] <= margin) | (boxes[:, 0] + boxes[:, 2] >= width - margin)
-    cut_y = (boxes[:, 1] <= margin) | (boxes[:, 1] + boxes[:, 3] >= height - margin)
+    touched = image_edges_touched(boxes, EDGE_PIXEL, width, height)
+    cut_x, cut_y = touched[:, [0, 2]].any(axis=1), touched[:, [1, 3]].any(axis=1)
     clear = ~(cut_x | cut_y)
     ident = gt_sorted["id"].to_numpy()
     frame = gt_sorted["frame"].to_numpy(dtype=np.int64)

@@ -18,7 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.rules.candidates import BoxPairs, boxes_of, owned_overlap
+from uavdt_refine.rules.candidates import (
+    EDGE_PIXEL,
+    BoxPairs,
+    at_image_edge,
+    boxes_of,
+    owned_overlap,
+)
 from uavdt_refine.rules.config import RulesConfig
 from uavdt_refine.rules.features import (
     DetectorProfile,
@@ -28,7 +34,6 @@ from uavdt_refine.rules.features import (
     interior_miss_runs,
     miss_statistics,
     mostly_out_of_view,
-    touches_image_edge,
     visibility_class,
 )
 from uavdt_refine.rules.rows import empty_rows, evidence_strings
@@ -210,7 +215,8 @@ def end_places(boxes: np.ndarray, frame: np.ndarray, config: RulesConfig) -> np.
     """Per box (of a track's end): its place, the index into :data:`END_PLACES`, for boxes of
     one sequence (``frame``: their frames; the sequence's bounds are its first and last
     annotated frames)."""
-    place = np.where(touches_image_edge(boxes, config), 1, 0)
+    edge = at_image_edge(boxes, EDGE_PIXEL, config.image_width, config.image_height)
+    place = np.where(edge, 1, 0)
     if len(frame):
         place = np.where((frame == frame.min()) | (frame == frame.max()), 2, place)
     return place.astype(np.int64)
