@@ -84,6 +84,10 @@ STRETCH_CUE_FEATURES = (*IMAGE_STRETCH_FEATURES, "stretch_image_log_ratio",
 """The image cues of a stretch of flags without a GT track (:func:`stretch_cues`)."""
 IMAGE_FEATURES = (*TRACK_CUE_FEATURES, *STRETCH_CUE_FEATURES)
 """The columns of :func:`image_features`, in order."""
+UNIT_FLAGS = 30
+"""A group of more flags than this is learnt from, and rescored, in runs of this many (in frame
+order): a long stretch a tool flagged whole can be partly an error, and each run of it is one
+decision's worth of labels."""
 WORLD_LAG = 10
 """Frames between a stretch's first box and its place in the scene later (the world-fixed
 cue), for the flags' stretches and the samples alike."""
@@ -386,13 +390,28 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
     return out
 
 
+def flag_units(flags: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ranking's units of ``flags`` (any row order): a group, or each run of
+    :data:`UNIT_FLAGS` flags of a longer one in frame order. Per flag its group's index (of the
+    sorted groups), per unit its group's index, and per flag its unit's index (units sorted by
+    group, then frame)."""
+    group_of_flag = np.unique(flags["group"].to_numpy(np.int64), return_inverse=True)[1]
+    order = np.lexsort((flags["flag_id"].to_numpy(), flags["frame"].to_numpy(), group_of_flag))
+    position = np.arange(len(order))
+    first_of_group = np.maximum.accumulate(np.where(run_starts(group_of_flag[order]), position,
+                                                    0))
+    piece = np.empty(len(order), dtype=np.int64)
+    piece[order] = (position - first_of_group) // UNIT_FLAGS
+    units, unit_of_flag = np.unique(np.column_stack([group_of_flag, piece]), axis=0,
+                                    return_inverse=True)
+    return group_of_flag, units[:, 0], unit_of_flag.reshape(-1)
+
+
 def stretch_cues(flags: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataFrame, image_of,
                  config: RulesConfig, detections: pd.DataFrame | None = None,
                  annotated: pd.DataFrame | None = None) -> np.ndarray:
     """(len(flags), len(STRETCH_CUE_FEATURES)) image cues of one sequence's flags without a GT
-    track, per unit of the ranking (a group, or each run of
-    :data:`~uavdt_refine.ranking.UNIT_FLAGS` flags of a longer one, in frame order; each flag
-    gets its unit's):
+    track, per unit of the ranking (:func:`flag_units`; each flag gets its unit's):
 
     * the scan's learnt scorer's image features of the unit's stretch
       (:func:`uavdt_refine.rules.features.stretch_image_features`): its middle box against the
@@ -410,18 +429,12 @@ def stretch_cues(flags: pd.DataFrame, linked: pd.DataFrame, gt: pd.DataFrame, im
     sequence's flags tied to a GT track (the boxes they name are left out of the samples);
     ``image_of``: frame -> BGR image or None; ``detections`` (the sequence's) and
     ``annotated`` (the whole file) choose the samples as the scan's cues do."""
-    from uavdt_refine.ranking import UNIT_FLAGS  # the ranking imports this module
     from uavdt_refine.rules.image_cues import cue_log_ratios, reference_pairs
 
     order = np.lexsort((flags["flag_id"].to_numpy(), flags["frame"].to_numpy(),
                         flags["group"].to_numpy()))
     table = flags.iloc[order]
-    group = table["group"].to_numpy(np.int64)
-    # The ranking's units: a group, or each run of UNIT_FLAGS flags of a longer one.
-    position = np.arange(len(table))
-    piece = (position - np.maximum.accumulate(np.where(run_starts(group), position, 0))
-             ) // UNIT_FLAGS
-    run = np.unique(np.column_stack([group, piece]), axis=0, return_inverse=True)[1].reshape(-1)
+    run = flag_units(flags)[2][order]  # sorted by unit, then frame
     frame = table["frame"].to_numpy(np.int64)
     scene = PairedFrameMotion(image_of)
     boxes = boxes_of(table)

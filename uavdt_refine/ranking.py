@@ -64,18 +64,18 @@ from uavdt_refine.flags import (
 )
 from uavdt_refine.journal import FLAG_ACTIONS
 from uavdt_refine.layout import DatasetRoot
-from uavdt_refine.rank_features import MeasuredFeatures, image_features
-from uavdt_refine.rules.candidates import run_starts
+from uavdt_refine.rank_features import (  # UNIT_FLAGS: the units' size, named here too
+    UNIT_FLAGS,  # noqa: F401
+    MeasuredFeatures,
+    flag_units,
+    image_features,
+)
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
 MODEL_REVISION = 5
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
-UNIT_FLAGS = 30
-"""A group of more flags than this is learnt from, and rescored, in runs of this many (in frame
-order): a long stretch a tool flagged whole can be partly an error, and each run of it is one
-decision's worth of labels."""
 SCORE_CLIP = 1e-4
 TOP_OF_QUEUE = 100
 REFIT_WEIGHTS = (0.125, 0.25, 0.5, 1.0)
@@ -259,17 +259,7 @@ def _gather(part: pd.DataFrame, evidence: np.ndarray) -> Callable[[np.ndarray], 
     but the dataset's measured features, which the returned function takes (per flag, as
     :func:`~uavdt_refine.rank_features.dataset_features` gives them) to finish the
     :class:`_Groups`; so the flags' part is done while the dataset is being measured."""
-    group_of_flag = np.unique(part["group"].to_numpy(np.int64), return_inverse=True)[1]
-    order = np.lexsort((part["flag_id"].to_numpy(), part["frame"].to_numpy(), group_of_flag))
-    position = np.arange(len(order))
-    first_of_group = np.maximum.accumulate(np.where(run_starts(group_of_flag[order]), position,
-                                                    0))
-    segment = np.empty(len(order), dtype=np.int64)
-    segment[order] = (position - first_of_group) // UNIT_FLAGS
-    units, rows = np.unique(np.column_stack([group_of_flag, segment]), axis=0,
-                            return_inverse=True)
-    rows = rows.reshape(-1)
-    group_values = units[:, 0]
+    group_of_flag, group_values, rows = flag_units(part)
     count = np.bincount(rows).astype(np.float64)
     group_count = np.bincount(group_of_flag).astype(np.float64)[group_values]
 
