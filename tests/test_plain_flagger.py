@@ -80,7 +80,7 @@ def test_plain_flagger_finds_a_dropped_and_a_spurious_track(tmp_path):
 
 
 def test_the_bench_scores_plain_flags_and_counts_skipped_tracks_as_additions(tmp_path):
-    from bench_scan_quality import evaluate
+    from scan_truth import evaluate
 
     from uavdt_refine.flags import write_flags
     from uavdt_refine.rules import RulesConfig

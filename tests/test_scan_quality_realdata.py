@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 @pytest.mark.realdata
 def test_scan_finds_injected_errors_in_real_ground_truth(shared_gt_dir, tmp_path):
-    from bench_scan_quality import evaluate
+    from scan_truth import evaluate
 
     root = build_semireal(shared_gt_dir, tmp_path / "semi", ["M0101", "M1005"], seed=3)
     out = tmp_path / "out"
@@ -38,7 +38,7 @@ def test_scan_finds_injected_errors_in_real_ground_truth(shared_gt_dir, tmp_path
 
 def test_an_injected_error_is_a_run_of_consecutive_boxes_of_one_kind_on_one_track():
     import pandas as pd
-    from bench_scan_quality import error_runs
+    from scan_truth import error_runs
 
     truth = pd.DataFrame({
         "sequence": ["M0101"] * 6 + ["M0202"],
@@ -55,7 +55,7 @@ def test_an_injected_error_is_a_run_of_consecutive_boxes_of_one_kind_on_one_trac
 
 def test_average_precision_does_not_depend_on_the_order_of_flags_sharing_a_score():
     import numpy as np
-    from bench_scan_quality import curve
+    from scan_truth import curve
 
     # One group of four flags (one score), two of them right, finding two of four injected
     # boxes; then a lower-scored right flag finding a third.
@@ -71,7 +71,7 @@ def test_average_precision_does_not_depend_on_the_order_of_flags_sharing_a_score
 def test_each_missed_box_is_put_down_to_one_cause():
     import numpy as np
     import pandas as pd
-    from bench_scan_quality import MISSED_CAUSES, missed_by_cause
+    from scan_truth import MISSED_CAUSES, missed_by_cause
 
     def table(rows):
         return pd.DataFrame(rows, columns=["sequence", "frame", "left", "top", "width", "height"])
@@ -93,7 +93,7 @@ def test_each_missed_box_is_put_down_to_one_cause():
 
 def test_a_box_is_inside_the_ignore_regions_by_the_share_of_its_area_in_one_of_its_frame():
     import pandas as pd
-    from bench_scan_quality import inside_ignore_regions
+    from scan_truth import inside_ignore_regions
 
     columns = ["sequence", "frame", "left", "top", "width", "height"]
     boxes = pd.DataFrame([("S1", 1, 100, 100, 10, 10), ("S1", 2, 100, 100, 10, 10),
@@ -112,7 +112,7 @@ def test_a_box_is_inside_the_ignore_regions_by_the_share_of_its_area_in_one_of_i
 
 def test_removal_recall_is_split_by_the_length_of_each_over_long_end():
     import numpy as np
-    from bench_scan_quality import recall_by_run_length
+    from scan_truth import recall_by_run_length
 
     # Runs 0 (5 boxes, 1 found), 1 (8 boxes, 8 found), 2 (25 boxes, 20 found) of over-long
     # ends, and run 3, a 10-box spurious track that does not count.
@@ -126,7 +126,7 @@ def test_removal_recall_is_split_by_the_length_of_each_over_long_end():
 
 def test_removal_precision_by_score_band_closes_the_last_band():
     import numpy as np
-    from bench_scan_quality import precision_by_score
+    from scan_truth import precision_by_score
 
     scores = np.array([0.2, 0.5, 0.54, 0.55, 0.97, 1.0])
     correct = np.array([True, False, True, True, True, False])

@@ -74,14 +74,12 @@ import pandas as pd
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_scan_quality import (  # noqa: E402
-    DEFAULT_GT,
-    curve,
     family_list,
     family_root,
-    match_parts,
     scan_config,
     scan_once,
 )
+from scan_truth import DEFAULT_GT, curve, match_parts  # noqa: E402
 
 from uavdt_refine.flags import read_flags, write_flags  # noqa: E402
 from uavdt_refine.journal import Journal  # noqa: E402
