@@ -34,6 +34,21 @@ def test_scan_finds_injected_errors_in_real_ground_truth(shared_gt_dir, tmp_path
     assert figures["missing"]["precision"] >= 0.5
     assert figures["removal"]["recall"] >= 0.7
     assert figures["removal"]["precision"] >= 0.8
+    # The study of the missed over-long ends counts what the benchmark counts, and splits it
+    # into bands that add up.
+    from study_removal_misses import study
+
+    missed = study(root, out, RulesConfig())
+    removal = figures["removal"]
+    for kind, row in missed["over_long"].items():
+        assert row["boxes"] > 0
+        assert row["found"] == pytest.approx(
+            removal["recall_by_injected_kind"][kind] * row["boxes"], abs=1e-6)
+        for split in ("by_length", "by_place", "by_miss"):
+            assert sum(found for found, _ in row[split].values()) == row["found"]
+            assert sum(boxes for _, boxes in row[split].values()) == row["boxes"]
+    for side in ("start", "end"):
+        assert 0 <= missed["real_runs"][side]["flagged"] <= missed["real_runs"][side]["boxes"]
 
 
 def test_an_injected_error_is_a_run_of_consecutive_boxes_of_one_kind_on_one_track():
