@@ -269,6 +269,36 @@ def test_a_family_the_queue_ranks_nothing_moves_on_a_false_group_but_not_on_a_fe
     np.testing.assert_array_equal(kept.table["score"], kept.table["prior_score"])
 
 
+def test_a_moved_kind_keeps_the_scans_order_against_a_kind_too_few_decisions_move():
+    """Rejected returns of a false source (spurious, at x 100) sink their undecided
+    look-alikes, but not past the out_of_span flags nobody decided (too few decisions to move
+    that kind, so no held-out pair checked the refit against it): each look-alike stays
+    between the out_of_span scores next to its own, except past those of its own score (the
+    scan ordered those by nothing)."""
+    rng = np.random.default_rng(11)
+    groups = [{"kind": "spurious", "first": 1 + 10 * index, "x": 100.0, "y": 100.0,
+               "score": 0.9, "evidence": {"support_fraction": 0.1}} for index in range(30)]
+    groups += [{"kind": "out_of_span", "first": 1 + 10 * index,
+                "x": float(rng.uniform(300, 900)), "y": float(rng.uniform(200, 500)),
+                "score": score, "evidence": {"support_fraction": 0.5}}
+               for index, score in enumerate((0.5, 0.6, 0.7, 0.8, 0.85, 0.95, 0.97))]
+    flags = stretch_flags(groups)
+    labels = labels_for(flags, {group: False for group in range(1, 21)})
+    table = rank_flags(flags, labels).table
+    undecided = ~table["flag_id"].isin(labels.index)
+    moved = undecided & (table["kind"] == "spurious")
+    fixed = undecided & (table["kind"] == "out_of_span")
+    np.testing.assert_array_equal(table.loc[fixed, "score"], table.loc[fixed, "prior_score"])
+    assert (table.loc[moved, "score"] < table.loc[moved, "prior_score"]).all()
+    assert (table.loc[moved, "score"] > 0.85).all()
+    # the same scene with out_of_span flags at the look-alikes' own score: they may pass those
+    tied = stretch_flags([*groups, *({**spec, "score": 0.9, "first": 500 + 10 * index}
+                                     for index, spec in enumerate(groups[30:33]))])
+    table = rank_flags(tied, labels_for(tied, {group: False for group in range(1, 21)})).table
+    moved = ~table["flag_id"].isin(labels.index) & (table["kind"] == "spurious")
+    assert (table.loc[moved, "score"] < 0.9).all() and (table.loc[moved, "score"] > 0.85).all()
+
+
 def test_the_refit_weight_is_a_share_of_the_refit_chosen_on_held_out_groups():
     """Where the scan's order is mostly right, the held-out groups pick how far the refit may
     move it (a share of its change in logit, one of REFIT_WEIGHTS), or keep it (weight 0)."""

@@ -256,7 +256,7 @@ def simulate(root: Path, flags_path: Path, truth: pd.DataFrame, rerank: bool,
                     break
     found = np.cumsum(real[np.asarray(order)])
     return {"found": found, "to_goal": int(np.searchsorted(found, goal) + 1), "ap": ap,
-            "rank_seconds": rank_seconds}
+            "rank_seconds": rank_seconds, "order": np.asarray(order)}
 
 
 def cell(value: float) -> str:

@@ -73,7 +73,7 @@ from uavdt_refine.rank_features import (  # UNIT_FLAGS: the units' size, named h
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
-MODEL_REVISION = 5
+MODEL_REVISION = 6
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
 SCORE_CLIP = 1e-4
@@ -628,10 +628,28 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     kinds, counts = np.unique(groups.kind[decided], return_counts=True)
     labelled_kinds = kinds[counts >= config.min_groups]
     moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
-    # Each flag moves by its unit's change in logit, so the flags of a unit keep their order.
     shift = check["weight"] * (design @ beta)[groups.rows]
     new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
-    return np.where(moved, new, groups.prior), check
+    return np.where(moved, _kept_between(new, groups.prior, moved, ~moved & ~flag_decided),
+                    groups.prior), check
+
+
+def _kept_between(new: np.ndarray, prior: np.ndarray, moved: np.ndarray,
+                  fixed: np.ndarray) -> np.ndarray:
+    """The moved flags' new scores held strictly between the scores of the undecided flags the
+    refit leaves (``fixed``: kinds with too few decisions) next above and below their own:
+    no held-out pair checked the refit against those kinds, so it keeps the scan's order
+    against them, except against fixed flags of a moved flag's own score (the scan ordered
+    those by nothing). Where the queue ranks nothing this changes nothing."""
+    levels = np.unique(prior[fixed])
+    if not len(levels):
+        return new
+    below = np.searchsorted(levels, prior, "left") - 1
+    above = np.searchsorted(levels, prior, "right")
+    low = np.where(below >= 0, np.nextafter(levels[np.maximum(below, 0)], np.inf), -np.inf)
+    high = np.where(above < len(levels),
+                    np.nextafter(levels[np.minimum(above, len(levels) - 1)], -np.inf), np.inf)
+    return np.where(moved, np.clip(new, low, high), new)
 
 
 # --- the entry point ---------------------------------------------------------------------------
