@@ -97,6 +97,7 @@ CHECKPOINTS = (500, 1000, 2000, 5000, 10000)
 ERROR_SHARE = 0.9
 QUEUES = ("scan", "scan-all", "prior-all", "plain")
 TARGET_GAIN = 0.05
+AP_DIGITS = 9
 
 
 def reviewer_queue(args: argparse.Namespace, family: str, split: str, queue: str = "scan"
@@ -267,8 +268,11 @@ def targets(static: dict, ranked: dict) -> str:
     """The issue's remainder-AP targets for one row: additions +0.05 (met, missed, or
     impossible where the ceiling of the re-ranked run's remainder is below the static AP +
     0.05), removals never lower."""
-    add, add_ranked = static["ap"].get("missing", np.nan), ranked["ap"].get("missing", np.nan)
-    rem, rem_ranked = static["ap"].get("removal", np.nan), ranked["ap"].get("removal", np.nan)
+    # The same AP summed in another order (equal-scored flags of another tie order) differs
+    # in the last bits: compared at AP_DIGITS decimals.
+    add, add_ranked, rem, rem_ranked = (round(run["ap"].get(name, np.nan), AP_DIGITS)
+                                        for name in ("missing", "removal")
+                                        for run in (static, ranked))
     if add != add or add_ranked != add_ranked:
         additions = "-"
     elif add_ranked >= add + TARGET_GAIN:

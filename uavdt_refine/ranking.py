@@ -34,9 +34,11 @@ unit:
   squeezed.
 
 A kind with fewer than ``RankConfig.min_groups`` decided units keeps the scan's scores: so
-few decisions cannot tell a pattern from chance; and a family's refit is used only where it
-orders held-out decisions better than the scan by more than chance explains, and only as far
-as they support it (a share of its change in logit; see :class:`RankConfig`).
+few decisions cannot tell a pattern from chance (and the flags that move keep the scan's
+order against that kind's undecided flags: no held-out pair checked the refit against them);
+and a family's refit is used only where it orders held-out decisions better than the scan by
+more than chance explains, and only as far as they support it (a share of its change in
+logit; see :class:`RankConfig`).
 """
 
 from __future__ import annotations
