@@ -10,7 +10,15 @@ import pytest
 
 from uavdt_refine.flags import FLAG_COLUMNS, FLAG_DTYPES, normalise_flags
 from uavdt_refine.journal import Journal
-from uavdt_refine.ranking import REFIT_WEIGHTS, RankConfig, labels_from_decisions, rank_flags
+from uavdt_refine.ranking import (
+    MIRRORED_TEST_GROUPS,
+    REFIT_WEIGHTS,
+    RankConfig,
+    _HeldOut,
+    _refit_weight,
+    labels_from_decisions,
+    rank_flags,
+)
 
 
 def stretch_flags(groups: list[dict], frames: int = 8) -> pd.DataFrame:
@@ -308,6 +316,39 @@ def test_the_refit_weight_is_a_share_of_the_refit_chosen_on_held_out_groups():
         check = rank_flags(flags, labels_for(flags, decided)).summary["families"]["adding"]
         assert check["weight"] in (0.0, *REFIT_WEIGHTS)
         assert check["refit"] == (check["weight"] > 0)
+
+
+def inverted_pairs(groups: int, wrong_real_units: int) -> tuple[_HeldOut, np.ndarray,
+                                                                np.ndarray, np.ndarray]:
+    """Held-out pairs of ``groups`` real and as many false units (a group each), all tied by
+    the queue's score; the refit orders every pair of the first ``wrong_real_units`` real
+    units wrong and the other pairs right."""
+    positive = np.r_[np.ones(groups), np.zeros(groups)]
+    negative = 1 - positive
+    pairs = np.full(2 * groups, float(groups))
+    right = np.r_[np.where(np.arange(groups) < wrong_real_units, 0.0, groups),
+                  np.full(groups, float(groups - wrong_real_units))]
+    rows = 1 + len(REFIT_WEIGHTS)
+    wins = np.vstack([pairs / 2, *[right] * (rows - 1)])
+    held = _HeldOut(wins_real=wins * positive, wins_false=wins * negative,
+                    pairs_real=pairs * positive, pairs_false=pairs * negative)
+    return held, positive, negative, np.arange(2 * groups)
+
+
+def test_where_the_queue_ranks_nothing_a_refit_worse_than_ties_goes_only_beyond_chance():
+    config = RankConfig()
+    few = MIRRORED_TEST_GROUPS
+    # a few groups of each label, every held-out pair inverted: within chance, kept
+    check = _refit_weight(*inverted_pairs(few, few), unordered=True, config=config)
+    assert check["refit"] and check["refit_auc"] == 0.0 and check["needed_gain"] < -0.5
+    # many groups, every pair inverted: beyond chance, dropped; one group in three: kept
+    assert not _refit_weight(*inverted_pairs(8, 8), unordered=True, config=config)["refit"]
+    assert _refit_weight(*inverted_pairs(9, 3), unordered=True, config=config)["refit"]
+    # two groups of each label: no worse than ties, as before the mirrored test
+    assert not _refit_weight(*inverted_pairs(2, 2), unordered=True, config=config)["refit"]
+    assert _refit_weight(*inverted_pairs(2, 0), unordered=True, config=config)["refit"]
+    # where the queue has an order to keep, the same losses never move it
+    assert not _refit_weight(*inverted_pairs(few, 1), unordered=False, config=config)["refit"]
 
 
 def test_the_t_quantile_matches_the_printed_tables():

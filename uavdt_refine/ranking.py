@@ -80,6 +80,9 @@ MODEL_REVISION = 6
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
 SCORE_CLIP = 1e-4
 TOP_OF_QUEUE = 100
+MIRRORED_TEST_GROUPS = 3
+"""Where the queue ranks nothing, the decided groups of each label from which a refit that
+orders held-out pairs worse than ties is kept unless the loss is more than chance explains."""
 REFIT_WEIGHTS = (0.125, 0.25, 0.5, 1.0)
 """The shares of the refit's change in logit a family's flags may take (the rest: the scan's
 logit kept); the held-out decisions choose one, or none (see :class:`RankConfig`)."""
@@ -111,7 +114,8 @@ class RankConfig:
     better, the decided groups taken as the independent draws. Else the family keeps the
     scan's order. Where the queue ranks nothing (the family's flags all have one score) there
     is no order to keep: the refit is used once the held-out pairs hold two groups of each
-    label and it orders them no worse than ties, and before that (nothing to check on) on
+    label and it orders them no worse than ties (from three of each: no worse by more than
+    chance explains, the same t test mirrored), and before that (nothing to check on) on
     false flags of at least a unit's worth, as with rejects alone (a few false flags inside
     an accepted stretch are not enough). With one label there are no
     pairs to check on: rejects alone move the flags (their look-alikes sink), accepts alone do
@@ -557,8 +561,10 @@ def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
     them: two false groups give each half the gain. ``unordered``: the family's flags all
     have one score (the queue ranks nothing): there is no order to keep, and the refit is
     used unless it orders the held-out pairs worse than ties, once they hold two groups of
-    each label (a model fitted without one group then still sees both); before, on false
-    flags of at least a unit's worth (as rejects alone are)."""
+    each label (a model fitted without one group then still sees both), and from
+    :data:`MIRRORED_TEST_GROUPS` of each unless worse by more than chance explains (the same
+    t test, mirrored); before, on false flags of at least a unit's worth (as rejects alone
+    are)."""
     total = held.pairs_real.sum()
     if total <= 0:
         return {"refit": False, "weight": 0.0}
@@ -578,11 +584,15 @@ def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
     error = math.sqrt(spread) / total
     freedom = min(len(real_groups), len(false_groups))
     if unordered:
-        needed = 0.0
-        # One group of a label leaves nothing to check on (a model fitted without it has
-        # never seen that label): as with rejects alone, the false flags' look-alikes sink,
-        # once they are a decision's worth (a unit; a few false flags inside an accepted
-        # stretch are not).
+        # Ties are no order to fall back on: the refit is dropped only where it orders the
+        # held-out pairs worse than ties by more than chance explains (the mirror of the
+        # test below), from MIRRORED_TEST_GROUPS groups of each label; with two, no worse
+        # than ties (any loss is within chance there). One group of a label leaves nothing
+        # to check on (a model fitted without it has never seen that label): as with rejects
+        # alone, the false flags' look-alikes sink, once they are a decision's worth (a unit;
+        # a few false flags inside an accepted stretch are not).
+        needed = (-_t_quantile(config.confidence, freedom) * error
+                  if freedom >= MIRRORED_TEST_GROUPS else 0.0)
         used = bool(gain >= needed if freedom >= 2 else negative.sum() >= 1)
     else:
         needed = _t_quantile(config.confidence, freedom) * error
