@@ -640,6 +640,7 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     kinds, counts = np.unique(groups.kind[decided], return_counts=True)
     labelled_kinds = kinds[counts >= config.min_groups]
     moved = np.isin(groups.kind, labelled_kinds)[groups.rows] & ~flag_decided
+    # Each flag moves by its unit's change in logit, so the flags of a unit keep their order.
     shift = check["weight"] * (design @ beta)[groups.rows]
     new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
     return np.where(moved, _kept_between(new, groups.prior, moved, ~moved & ~flag_decided),
