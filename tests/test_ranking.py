@@ -10,7 +10,15 @@ import pytest
 
 from uavdt_refine.flags import FLAG_COLUMNS, FLAG_DTYPES, normalise_flags
 from uavdt_refine.journal import Journal
-from uavdt_refine.ranking import REFIT_WEIGHTS, RankConfig, labels_from_decisions, rank_flags
+from uavdt_refine.ranking import (
+    MIRRORED_TEST_GROUPS,
+    REFIT_WEIGHTS,
+    RankConfig,
+    _HeldOut,
+    _refit_weight,
+    labels_from_decisions,
+    rank_flags,
+)
 
 
 def stretch_flags(groups: list[dict], frames: int = 8) -> pd.DataFrame:
@@ -269,6 +277,36 @@ def test_a_family_the_queue_ranks_nothing_moves_on_a_false_group_but_not_on_a_fe
     np.testing.assert_array_equal(kept.table["score"], kept.table["prior_score"])
 
 
+def test_a_moved_kind_keeps_the_scans_order_against_a_kind_too_few_decisions_move():
+    """Rejected returns of a false source (spurious, at x 100) sink their undecided
+    look-alikes, but not past the out_of_span flags nobody decided (too few decisions to move
+    that kind, so no held-out pair checked the refit against it): each look-alike stays
+    between the out_of_span scores next to its own, except past those of its own score (the
+    scan ordered those by nothing)."""
+    rng = np.random.default_rng(11)
+    groups = [{"kind": "spurious", "first": 1 + 10 * index, "x": 100.0, "y": 100.0,
+               "score": 0.9, "evidence": {"support_fraction": 0.1}} for index in range(30)]
+    groups += [{"kind": "out_of_span", "first": 1 + 10 * index,
+                "x": float(rng.uniform(300, 900)), "y": float(rng.uniform(200, 500)),
+                "score": score, "evidence": {"support_fraction": 0.5}}
+               for index, score in enumerate((0.5, 0.6, 0.7, 0.8, 0.85, 0.95, 0.97))]
+    flags = stretch_flags(groups)
+    labels = labels_for(flags, {group: False for group in range(1, 21)})
+    table = rank_flags(flags, labels).table
+    undecided = ~table["flag_id"].isin(labels.index)
+    moved = undecided & (table["kind"] == "spurious")
+    fixed = undecided & (table["kind"] == "out_of_span")
+    np.testing.assert_array_equal(table.loc[fixed, "score"], table.loc[fixed, "prior_score"])
+    assert (table.loc[moved, "score"] < table.loc[moved, "prior_score"]).all()
+    assert (table.loc[moved, "score"] > 0.85).all()
+    # the same scene with out_of_span flags at the look-alikes' own score: they may pass those
+    tied = stretch_flags([*groups, *({**spec, "score": 0.9, "first": 500 + 10 * index}
+                                     for index, spec in enumerate(groups[30:33]))])
+    table = rank_flags(tied, labels_for(tied, {group: False for group in range(1, 21)})).table
+    moved = ~table["flag_id"].isin(labels.index) & (table["kind"] == "spurious")
+    assert (table.loc[moved, "score"] < 0.9).all() and (table.loc[moved, "score"] > 0.85).all()
+
+
 def test_the_refit_weight_is_a_share_of_the_refit_chosen_on_held_out_groups():
     """Where the scan's order is mostly right, the held-out groups pick how far the refit may
     move it (a share of its change in logit, one of REFIT_WEIGHTS), or keep it (weight 0)."""
@@ -278,6 +316,39 @@ def test_the_refit_weight_is_a_share_of_the_refit_chosen_on_held_out_groups():
         check = rank_flags(flags, labels_for(flags, decided)).summary["families"]["adding"]
         assert check["weight"] in (0.0, *REFIT_WEIGHTS)
         assert check["refit"] == (check["weight"] > 0)
+
+
+def inverted_pairs(groups: int, wrong_real_units: int) -> tuple[_HeldOut, np.ndarray,
+                                                                np.ndarray, np.ndarray]:
+    """Held-out pairs of ``groups`` real and as many false units (a group each), all tied by
+    the queue's score; the refit orders every pair of the first ``wrong_real_units`` real
+    units wrong and the other pairs right."""
+    positive = np.r_[np.ones(groups), np.zeros(groups)]
+    negative = 1 - positive
+    pairs = np.full(2 * groups, float(groups))
+    right = np.r_[np.where(np.arange(groups) < wrong_real_units, 0.0, groups),
+                  np.full(groups, float(groups - wrong_real_units))]
+    rows = 1 + len(REFIT_WEIGHTS)
+    wins = np.vstack([pairs / 2, *[right] * (rows - 1)])
+    held = _HeldOut(wins_real=wins * positive, wins_false=wins * negative,
+                    pairs_real=pairs * positive, pairs_false=pairs * negative)
+    return held, positive, negative, np.arange(2 * groups)
+
+
+def test_where_the_queue_ranks_nothing_a_refit_worse_than_ties_goes_only_beyond_chance():
+    config = RankConfig()
+    few = MIRRORED_TEST_GROUPS
+    # a few groups of each label, every held-out pair inverted: within chance, kept
+    check = _refit_weight(*inverted_pairs(few, few), unordered=True, config=config)
+    assert check["refit"] and check["refit_auc"] == 0.0 and check["needed_gain"] < -0.5
+    # many groups, every pair inverted: beyond chance, dropped; one group in three: kept
+    assert not _refit_weight(*inverted_pairs(8, 8), unordered=True, config=config)["refit"]
+    assert _refit_weight(*inverted_pairs(9, 3), unordered=True, config=config)["refit"]
+    # two groups of each label: no worse than ties, as before the mirrored test
+    assert not _refit_weight(*inverted_pairs(2, 2), unordered=True, config=config)["refit"]
+    assert _refit_weight(*inverted_pairs(2, 0), unordered=True, config=config)["refit"]
+    # where the queue has an order to keep, the same losses never move it
+    assert not _refit_weight(*inverted_pairs(few, 1), unordered=False, config=config)["refit"]
 
 
 def test_the_t_quantile_matches_the_printed_tables():

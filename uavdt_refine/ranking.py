@@ -34,9 +34,11 @@ unit:
   squeezed.
 
 A kind with fewer than ``RankConfig.min_groups`` decided units keeps the scan's scores: so
-few decisions cannot tell a pattern from chance; and a family's refit is used only where it
-orders held-out decisions better than the scan by more than chance explains, and only as far
-as they support it (a share of its change in logit; see :class:`RankConfig`).
+few decisions cannot tell a pattern from chance (and the flags that move keep the scan's
+order against that kind's undecided flags: no held-out pair checked the refit against them);
+and a family's refit is used only where it orders held-out decisions better than the scan by
+more than chance explains, and only as far as they support it (a share of its change in
+logit; see :class:`RankConfig`).
 """
 
 from __future__ import annotations
@@ -73,11 +75,14 @@ from uavdt_refine.rank_features import (  # UNIT_FLAGS: the units' size, named h
 from uavdt_refine.track_edits import TRACK_ACTIONS, named_flags
 
 MODEL_NAME = "ridge-logit-offset"
-MODEL_REVISION = 5
+MODEL_REVISION = 6
 """Raised whenever the model changes what it computes, so that a version names one model."""
 KIND_FAMILIES = {"adding": ADDING_KINDS, "removing": REMOVING_KINDS, "drift": ("drift",)}
 SCORE_CLIP = 1e-4
 TOP_OF_QUEUE = 100
+MIRRORED_TEST_GROUPS = 3
+"""Where the queue ranks nothing, the decided groups of each label from which a refit that
+orders held-out pairs worse than ties is kept unless the loss is more than chance explains."""
 REFIT_WEIGHTS = (0.125, 0.25, 0.5, 1.0)
 """The shares of the refit's change in logit a family's flags may take (the rest: the scan's
 logit kept); the held-out decisions choose one, or none (see :class:`RankConfig`)."""
@@ -109,7 +114,8 @@ class RankConfig:
     better, the decided groups taken as the independent draws. Else the family keeps the
     scan's order. Where the queue ranks nothing (the family's flags all have one score) there
     is no order to keep: the refit is used once the held-out pairs hold two groups of each
-    label and it orders them no worse than ties, and before that (nothing to check on) on
+    label and it orders them no worse than ties (from three of each: no worse by more than
+    chance explains, the same t test mirrored), and before that (nothing to check on) on
     false flags of at least a unit's worth, as with rejects alone (a few false flags inside
     an accepted stretch are not enough). With one label there are no
     pairs to check on: rejects alone move the flags (their look-alikes sink), accepts alone do
@@ -555,8 +561,10 @@ def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
     them: two false groups give each half the gain. ``unordered``: the family's flags all
     have one score (the queue ranks nothing): there is no order to keep, and the refit is
     used unless it orders the held-out pairs worse than ties, once they hold two groups of
-    each label (a model fitted without one group then still sees both); before, on false
-    flags of at least a unit's worth (as rejects alone are)."""
+    each label (a model fitted without one group then still sees both), and from
+    :data:`MIRRORED_TEST_GROUPS` of each unless worse by more than chance explains (the same
+    t test, mirrored); before, on false flags of at least a unit's worth (as rejects alone
+    are)."""
     total = held.pairs_real.sum()
     if total <= 0:
         return {"refit": False, "weight": 0.0}
@@ -576,11 +584,15 @@ def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
     error = math.sqrt(spread) / total
     freedom = min(len(real_groups), len(false_groups))
     if unordered:
-        needed = 0.0
-        # One group of a label leaves nothing to check on (a model fitted without it has
-        # never seen that label): as with rejects alone, the false flags' look-alikes sink,
-        # once they are a decision's worth (a unit; a few false flags inside an accepted
-        # stretch are not).
+        # Ties are no order to fall back on: the refit is dropped only where it orders the
+        # held-out pairs worse than ties by more than chance explains (the mirror of the
+        # test below), from MIRRORED_TEST_GROUPS groups of each label; with two, no worse
+        # than ties (any loss is within chance there). One group of a label leaves nothing
+        # to check on (a model fitted without it has never seen that label): as with rejects
+        # alone, the false flags' look-alikes sink, once they are a decision's worth (a unit;
+        # a few false flags inside an accepted stretch are not).
+        needed = (-_t_quantile(config.confidence, freedom) * error
+                  if freedom >= MIRRORED_TEST_GROUPS else 0.0)
         used = bool(gain >= needed if freedom >= 2 else negative.sum() >= 1)
     else:
         needed = _t_quantile(config.confidence, freedom) * error
@@ -631,7 +643,26 @@ def _rescore_family(groups: _Groups, labels: pd.Series,
     # Each flag moves by its unit's change in logit, so the flags of a unit keep their order.
     shift = check["weight"] * (design @ beta)[groups.rows]
     new = 1 / (1 + np.exp(-(_logit(groups.prior) + shift)))
-    return np.where(moved, new, groups.prior), check
+    return np.where(moved, _kept_between(new, groups.prior, moved, ~moved & ~flag_decided),
+                    groups.prior), check
+
+
+def _kept_between(new: np.ndarray, prior: np.ndarray, moved: np.ndarray,
+                  fixed: np.ndarray) -> np.ndarray:
+    """The moved flags' new scores held strictly between the scores of the undecided flags the
+    refit leaves (``fixed``: kinds with too few decisions) next above and below their own:
+    no held-out pair checked the refit against those kinds, so it keeps the scan's order
+    against them, except against fixed flags of a moved flag's own score (the scan ordered
+    those by nothing). Where the queue ranks nothing this changes nothing."""
+    levels = np.unique(prior[fixed])
+    if not len(levels):
+        return new
+    below = np.searchsorted(levels, prior, "left") - 1
+    above = np.searchsorted(levels, prior, "right")
+    low = np.where(below >= 0, np.nextafter(levels[np.maximum(below, 0)], np.inf), -np.inf)
+    high = np.where(above < len(levels),
+                    np.nextafter(levels[np.minimum(above, len(levels) - 1)], -np.inf), np.inf)
+    return np.where(moved, np.clip(new, low, high), new)
 
 
 # --- the entry point ---------------------------------------------------------------------------
