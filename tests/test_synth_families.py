@@ -240,15 +240,17 @@ def detections_sources(detections: pd.DataFrame) -> int:
 FAMILY_DIGESTS = {
     "confident-small": "84c51e085779626f9a2221e1dee6c747e2c459c2922aa1e4074431700e0116f1",
     "fixed-sources": "86818d99dbeecd1119e639c64f7cb045f07ecedb7c96765db823e5e72bbce788",
+    "loose-boxes": "ae2ea5643195c08f17466e5a597078532dd9b0fc91935a6751d3359b3d1744eb",
     "skipped-parked": "1ed54cd05486772a85b52f838d35b787a1cccf0a662baf6058cbf5a6eda3ece5",
     "tiny-noisy": "9c58fe269d3bfae6803e786eb489e98e2dd154276e368a9501275c267869e11c",
 }
 """The other families' sets of the fixture (seed 1), recorded before the detector's box
-convention settings came (they are off by default; default's digest is SEMIREAL)."""
+convention settings came (loose-boxes': before its score scale setting; they are off by
+default; default's digest is SEMIREAL)."""
 
 
 @pytest.mark.parametrize("family", sorted(FAMILY_DIGESTS))
-def test_families_without_a_box_convention_keep_their_bytes(tmp_path, family):
+def test_families_without_a_box_convention_or_score_scale_keep_their_bytes(tmp_path, family):
     assert tree_digest(build(tmp_path / "a", family), FIXTURE.resolve()) == FAMILY_DIGESTS[family]
 
 
@@ -278,3 +280,24 @@ def test_loose_boxes_draw_every_box_in_another_convention():
     false_loose = loose[loose["source"] < 0]
     false_default = default[default["source"] < 0]
     assert np.median(false_loose["width"]) > 1.1 * np.median(false_default["width"])
+
+
+def test_low_scores_squash_every_score_and_keep_the_ranking():
+    truth = _fixture_truth()
+    config = FAMILIES["low-scores"].detection
+    low = simulate_detections(truth, config, 7, (IMAGE_WIDTH, IMAGE_HEIGHT), frames=300)
+    default = simulate_detections(truth, None, 7, (IMAGE_WIDTH, IMAGE_HEIGHT), frames=300)
+    # The same draws: the same boxes, each score squashed as 0.4 * s ** 2.
+    key = ["frame", "source", "left", "top", "width", "height"]
+    paired = default.merge(low, on=key, suffixes=("", "_low"))
+    assert len(paired) == len(default) == len(low)
+    expected = np.maximum(0.4 * paired["score"] ** 2, 1e-4)
+    assert np.abs(paired["score_low"] - expected).max() <= 1e-4
+    assert (paired["score_low"] <= paired["score"]).all()
+    # The ranking is kept (ties only where four decimals cannot tell the scores apart).
+    order = np.lexsort((paired["score_low"].to_numpy(), paired["score"].to_numpy()))
+    assert (np.diff(paired["score_low"].to_numpy()[order]) >= 0).all()
+    # Most true detections now fall below the tracker's high threshold, false ones too.
+    assert (low.loc[low["source"] > 0, "score"] < 0.25).mean() > 0.8
+    assert (default.loc[default["source"] > 0, "score"] < 0.25).mean() < 0.5
+    assert low.loc[low["source"] < 0, "score"].max() < 0.4

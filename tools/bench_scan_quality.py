@@ -16,7 +16,7 @@ yardstick), both scored by ``evaluate`` below; ``synthetic`` adds the rendered s
 scanned with images (seed 0 on train, the held-out seed 3 on test; the plain flagger never
 uses images). One row per family and flagger, then each flagger's worst family per column
 over the families not held out (``HELD_OUT_FAMILIES``: ``loose-boxes``, a detector of another
-box convention, which nothing is tuned on).
+box convention, and ``low-scores``, one of another score scale, which nothing is tuned on).
 
 (the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``. The settings were tuned on
 the train split's injection seeds 0-2 and synthetic seeds 0-2, later checked on the train
@@ -141,7 +141,7 @@ def family_root(work: Path, family: str, split: str, quick: bool, gt_dir: Path,
     return root, False, time.perf_counter() - started
 
 
-HELD_OUT_FAMILIES = ("loose-boxes",)
+HELD_OUT_FAMILIES = ("loose-boxes", "low-scores")
 """Families nothing is tuned on: reported in their rows, left out of the worst-family row."""
 
 FAMILY_COLUMNS = (("missing", "recall"), ("missing", "precision"), ("missing", "ap"),

@@ -164,7 +164,7 @@ def synth(
                               "or 'test' sequences, or 'all' sequences found in the folder."),
     family: str = typer.Option("default", "--family", help="With --from-gt: the detector and "
                                "annotation family (default, fixed-sources, skipped-parked, "
-                               "tiny-noisy, confident-small, loose-boxes; see "
+                               "tiny-noisy, confident-small, loose-boxes, low-scores; see "
                                "uavdt_refine.synth.families)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the output folder."),
 ) -> None:

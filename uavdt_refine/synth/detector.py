@@ -12,7 +12,8 @@ camera motion comes in (none, an array, a truth ``camera_motion.csv`` table);
 boxes, for the families whose false sources follow it. Optional
 behaviours, off by default, make detectors of other kinds (:mod:`~uavdt_refine.synth.families`):
 false sources that start and stop in mid-image, double boxes on big vehicles, boxes
-in another convention than the annotation's (larger, lower, by category).
+in another convention than the annotation's (larger, lower, by category), scores on another
+scale (squashed, their ranking kept).
 
 Coordinates follow :mod:`~uavdt_refine.synth.geometry`.
 """
@@ -102,6 +103,11 @@ class DetectionConfig:
     box_category_scale: tuple[tuple[int, float, float], ...] = ()
     """(category, width factor, height factor): a further scale of the boxes reported as that
     category (a detector that boxes only the roof of trucks and buses)."""
+    score_squash: tuple[float, float] = (1.0, 1.0)
+    """(factor, power): every output score ``s`` (false and double detections too, after the
+    clip to 0.01-0.99) is reported as ``factor * s ** power``, at least 1e-4 (the detection
+    files keep four decimals): a detector of another score scale, its ranking kept. (1, 1):
+    the scores as drawn."""
 
     def __post_init__(self) -> None:
         require_fractions(self, (
@@ -142,6 +148,10 @@ class DetectionConfig:
         factors = [*self.box_scale, *(f for entry in self.box_category_scale for f in entry[1:])]
         require(min(factors) > 0, f"box_scale and box_category_scale factors must be > 0, got "
                 f"{self.box_scale!r} and {self.box_category_scale!r}")
+        require(self.score_squash[0] > 0 and self.score_squash[1] > 0
+                and self.score_squash[0] <= 1.0,
+                f"score_squash must be (factor, power) with 0 < factor <= 1 and power > 0, "
+                f"got {self.score_squash!r}")
         require(self.box_padding >= 0, f"box_padding must be >= 0, got {self.box_padding!r}")
         require(
             0.0 <= self.source_score[0] <= self.source_score[1] <= 1.0,
@@ -468,7 +478,7 @@ def simulate_detections(
             "top": np.round(top, 2),
             "width": np.round(right - left, 2),
             "height": np.round(bottom - top, 2),
-            "score": np.round(np.clip(table["score"].to_numpy(), 0.01, 0.99), 4),
+            "score": _reported_scores(table["score"].to_numpy(), config),
             "category": table["category"].to_numpy(dtype=np.int16),
             "source": table["source"].to_numpy(dtype=np.int64),
         }
@@ -481,6 +491,16 @@ def simulate_detections(
         (out["source"].to_numpy(), -out["score"].to_numpy(), out["frame"].to_numpy())
     )
     return out.iloc[order].reset_index(drop=True)
+
+
+def _reported_scores(score: np.ndarray, config: DetectionConfig) -> np.ndarray:
+    """Scores as the detection files hold them: clipped to 0.01-0.99, squashed onto the
+    detector's scale (``score_squash``), rounded to 1e-4."""
+    score = np.clip(score, 0.01, 0.99)
+    if config.score_squash != (1.0, 1.0):
+        factor, power = config.score_squash
+        score = np.maximum(factor * score ** power, 1e-4)
+    return np.round(score, 4)
 
 
 def _detection_frame(frame, left, top, width, height, score, category, source) -> pd.DataFrame:

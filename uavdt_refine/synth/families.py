@@ -25,6 +25,9 @@ on ``default`` shows up as a drop on the others. A family is presets for
   the annotation, the more so on small objects, sitting lower (the shadow included), trucks
   and buses boxed tighter; the default errors otherwise. A held-out family: nothing is tuned
   on it.
+- ``low-scores``: a detector of another score scale: every score squashed (``0.4 * s ** 2``),
+  the ranking kept; the default detector and errors otherwise. A held-out family: nothing is
+  tuned on it.
 
 A family also says which scene motion moves its world-fixed false sources: ``translation``
 (:func:`~uavdt_refine.synth.detector.scene_motion_from_tracks`, the default family's) or
@@ -184,10 +187,24 @@ LOOSE_BOXES = Family(
     "detections otherwise, and the default errors.",
 )
 
+LOW_SCORES = Family(
+    "low-scores",
+    DetectionConfig(score_squash=(0.4, 2.0)),
+    InjectionConfig(),
+    "A detector whose scores live on another scale than the one the tracker's thresholds "
+    "were set for: a COCO-style model spreading its confidence over many classes, a "
+    "calibrated detector whose small objects score 0.05-0.4, one of the four UAVDT detectors "
+    "(Faster R-CNN, R-FCN, SSD, RON) whose scales differ. Every score it outputs, false "
+    "detections too, is the default detector's squashed as 0.4 * s ** 2 (at least 1e-4, the "
+    "four decimals of the detection files): the ranking of its detections is kept, the scale "
+    "is not (a 0.3 detection reports 0.036, a 0.05 one 0.001, a 0.9 one 0.32). The default "
+    "detector's recall, boxes and false detections otherwise, and the default errors.",
+)
+
 FAMILIES: dict[str, Family] = {
     family.name: family
     for family in (DEFAULT, FIXED_SOURCES, SKIPPED_PARKED, TINY_NOISY, CONFIDENT_SMALL,
-                   LOOSE_BOXES)
+                   LOOSE_BOXES, LOW_SCORES)
 }
 FAMILY_NAMES = tuple(FAMILIES)
 
