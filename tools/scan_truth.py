@@ -144,7 +144,8 @@ def match_additions(flags: pd.DataFrame, injected: pd.DataFrame, neutral: pd.Dat
     # For the curve: each injected box is found at the score of its best-overlapping flag.
     back, row = best_overlap(injected_keys, injected[BOX].to_numpy(np.float64), flag_keys,
                              flag_boxes)
-    found_at = np.where(back >= 0.5, flags["score"].to_numpy()[np.maximum(row, 0)], -1.0)
+    scores = np.append(flags["score"].to_numpy(dtype=np.float64), -1.0)  # last: no flag
+    found_at = np.where(back >= 0.5, scores[np.where(row >= 0, row, -1)], -1.0)
     return correct, neutral_hit, found_at
 
 

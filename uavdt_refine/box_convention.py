@@ -86,7 +86,16 @@ def _centres_and_sizes(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return box[:, :2] + box[:, 2:] / 2, np.maximum(box[:, 2:], 1e-6)
 
 
-def _paired(gt_frame: np.ndarray, gt_box: np.ndarray, det_frame: np.ndarray,
+def learning_frames(gt_frame: np.ndarray, det_frame: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Masks of the annotated boxes and detections a sequence's detector is learnt from: every
+    k-th frame of a sequence with more than ``LEARNING_BOXES`` annotated boxes (the detector
+    is the same in every frame), else all."""
+    step = max(-(-len(gt_frame) // LEARNING_BOXES), 1)
+    return gt_frame % step == 0, det_frame % step == 0
+
+
+def mutual_pairs(gt_frame: np.ndarray, gt_box: np.ndarray, det_frame: np.ndarray,
             det_box: np.ndarray, iou: float) -> tuple[np.ndarray, np.ndarray]:
     """(annotated rows, detection rows) of the mutual best pairs within each frame with IoU of
     at least ``iou``: each is the other's highest-IoU partner (one-to-one)."""
@@ -175,20 +184,19 @@ def learn_box_convention(gt: pd.DataFrame, detections: pd.DataFrame) -> BoxConve
     gt_frame, det_frame = gt["frame"].to_numpy(), detections["frame"].to_numpy()
     gt_box, det_box = _boxes(gt), _boxes(detections)
     category = detections["category"].to_numpy()
-    step = -(-len(gt) // LEARNING_BOXES)
-    if step > 1:  # every step-th frame: the gap is the detector's, the same in every frame
-        kept_gt, kept_det = gt_frame % step == 0, det_frame % step == 0
+    kept_gt, kept_det = learning_frames(gt_frame, det_frame)
+    if not kept_gt.all() or not kept_det.all():
         gt_frame, gt_box = gt_frame[kept_gt], gt_box[kept_gt]
         det_frame, det_box, category = (det_frame[kept_det], det_box[kept_det],
                                         category[kept_det])
-    gt_rows, det_rows = _paired(gt_frame, gt_box, det_frame, det_box, LOOSE_IOU)
+    gt_rows, det_rows = mutual_pairs(gt_frame, gt_box, det_frame, det_box, LOOSE_IOU)
     if len(det_rows) < MIN_PAIRS:
         return BoxConvention(empty, len(det_rows), False, _too_few(len(det_rows)))
     first = _strata(np.full(len(det_rows), -1),
                     *_pair_measures(gt_box[gt_rows], det_box[det_rows]))
     # The second pairing is made with the detections mapped by the first estimate; the
     # parameters are measured on the detections as they are.
-    gt_rows, det_rows = _paired(gt_frame, gt_box, det_frame,
+    gt_rows, det_rows = mutual_pairs(gt_frame, gt_box, det_frame,
                                 _mapped_boxes(det_box, category, first), MATCH_IOU)
     if len(det_rows) < MIN_PAIRS:
         return BoxConvention(first, len(det_rows), False, _too_few(len(det_rows)))

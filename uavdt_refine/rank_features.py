@@ -4,8 +4,8 @@ nothing but its rule's name).
 
 :func:`dataset_features` reads each flagged sequence's ground truth (``SEQ_gt.txt``), the
 whole file (``SEQ_gt_whole.txt``: its boxes and attributes), the ignore regions and the
-detections (mapped into the annotation's box convention as the scan maps them,
-:func:`uavdt_refine.box_convention.align_detections`), and measures, per flag
+detections (in the annotation's box convention and on the tracker's score scale, as the scan
+maps them, :func:`uavdt_refine.score_convention.conform_detections`), and measures, per flag
 (:data:`DATASET_FEATURES`, the group's stretch for the last ones):
 
 * detection support of the flag's box: the best detection IoU, whether it reaches the scan's
@@ -46,7 +46,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from uavdt_refine.box_convention import align_detections
 from uavdt_refine.flags import evidence_numbers
 from uavdt_refine.formats import InputError, empty_detections, read_detections, read_gt
 from uavdt_refine.layout import DatasetRoot, open_dataset
@@ -68,6 +67,7 @@ from uavdt_refine.rules.features import (
     whole_track_features,
 )
 from uavdt_refine.rules.support import stray_probes
+from uavdt_refine.score_convention import conform_detections
 
 PER_BOX_FEATURES = ("detection_iou", "detection_hit", "detection_score",
                     "detection_score_quantile", "stray_support_rate", "other_gt_iou",
@@ -233,7 +233,7 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
                        detections: pd.DataFrame | None, config: RulesConfig) -> np.ndarray:
     gt = read_gt(dataset.gt_path(sequence, "gt"), "gt")
     if detections is not None:
-        detections, _ = align_detections(detections, gt, learn=True)
+        detections, _ = conform_detections(detections, gt)
     gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     whole_path = dataset.gt_path(sequence, "whole")
     whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
@@ -370,7 +370,7 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
         whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
         found = None
         if folder is not None and (folder / f"{name}.txt").is_file():
-            found, _ = align_detections(read_detections(folder / f"{name}.txt"), gt, learn=True)
+            found, _ = conform_detections(read_detections(folder / f"{name}.txt"), gt)
         part = flags.iloc[chosen].reset_index(drop=True)
         frames = SequenceFrames(dataset, name, 512)
         if linked[chosen].any():

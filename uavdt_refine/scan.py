@@ -91,6 +91,9 @@ class ScanConfig:
     learn_box_convention: bool = True
     """Learn the detections' box convention against the annotation's per sequence and map them
     into it before tracking (:mod:`uavdt_refine.box_convention`); false leaves them as read."""
+    learn_score_scale: bool = True
+    """Learn the detections' score scale per sequence and lift a lower one onto the scale the
+    tracker's thresholds assume (:mod:`uavdt_refine.score_convention`); false leaves them."""
     frame_cache_mb: float = 512.0
     """With images: decoded frames each worker keeps for the scan's later passes (the tracker
     reads every frame in colour; following proposals reads many of them again in colour,
@@ -118,6 +121,7 @@ class ScanConfig:
                      "thumbnails_per_sequence": self.thumbnails_per_sequence,
                      "cover_with_whole": self.cover_with_whole, "excluded": self.excluded,
                      "learn_box_convention": self.learn_box_convention,
+                     "learn_score_scale": self.learn_score_scale,
                      "frame_cache_mb": self.frame_cache_mb},
         }
 
@@ -259,10 +263,10 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     (:func:`finish_sequence`). ``defer_fit`` (with ``finish=False``, without frames): skip
     the sequence's own fit, which a fit pooled over the dataset will replace
     (:func:`pooled_scores` fits it where it does not pool)."""
-    from uavdt_refine.box_convention import align_detections
     from uavdt_refine.formats import read_detections, read_gt
     from uavdt_refine.proposals import build_proposals
     from uavdt_refine.rules import find_candidates
+    from uavdt_refine.score_convention import conform_detections
 
     started = time.perf_counter()
     check_sequence_name(sequence)
@@ -280,8 +284,9 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
             in_gt = pd.MultiIndex.from_arrays([gt["frame"], gt["id"]])
             also_annotated = attributes[~pd.MultiIndex.from_arrays(
                 [attributes["frame"], attributes["id"]]).isin(in_gt)]
-    detections, convention = align_detections(read_detections(detections_path), gt,
-                                              config.learn_box_convention)
+    detections, conventions = conform_detections(read_detections(detections_path), gt,
+                                                 config.learn_box_convention,
+                                                 config.learn_score_scale)
     frames = int(max(gt["frame"].max() if len(gt) else 0,
                      detections["frame"].max() if len(detections) else 0,
                      dataset.image_frame_count(sequence) if use_images else 0))
@@ -389,7 +394,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     stats = {
         "frames": frames,
         "gt_boxes": len(gt), "gt_tracks": int(gt["id"].nunique()),
-        "detections": len(detections), "box_convention": convention,
+        "detections": len(detections), **conventions,
         "proposal_tracks": int(proposals["track_id"].nunique()), "proposal_boxes": len(proposals),
         "images_used": with_images,
         "frames_decoded": source.decodes if with_images else 0,
@@ -721,7 +726,7 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
                  report: bool) -> dict:
     """The pooled steps over the scanned sequences, then the output files; returns the
     summary (see :func:`run_scan`)."""
-    from uavdt_refine.box_convention import announce_box_convention
+    from uavdt_refine.score_convention import announce_conventions
 
     bar.close()
 
@@ -748,7 +753,7 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
     summary = build_summary(dataset, detections_dir, selected, ordered, flags, config, use_images,
                             jobs, time.perf_counter() - started, inputs, pooled,
                             removal_model, drift_model)
-    announce_box_convention(summary["box_convention"])
+    announce_conventions(summary)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     if report:
         from uavdt_refine.report import write_report
@@ -835,6 +840,7 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
     :func:`pooled_scores` did; ``removal_model`` / ``drift_model``: what
     :func:`pooled_removals` / :func:`pooled_drift` learnt."""
     from uavdt_refine.box_convention import box_convention_summary
+    from uavdt_refine.score_convention import score_scale_summary
 
     inputs = inputs or summary_inputs(dataset, detections_dir, selected, config)
     counts = {kind: int((flags["kind"] == kind).sum()) for kind in FLAG_KINDS}
@@ -868,6 +874,7 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
         "removal_model": removal_model or {},
         "drift_model": drift_model or {},
         "box_convention": box_convention_summary([(r.sequence, r.stats) for r in scanned]),
+        "score_scale": score_scale_summary([(r.sequence, r.stats) for r in scanned]),
         "inputs": inputs["inputs"],
         "settings": _jsonable({**config.as_dict(), "tracker": inputs["tracker"]}),
         "outputs": {"flags": "flags.parquet", "flags_csv": "flags.csv",
