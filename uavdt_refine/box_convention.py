@@ -86,12 +86,12 @@ def _centres_and_sizes(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return box[:, :2] + box[:, 2:] / 2, np.maximum(box[:, 2:], 1e-6)
 
 
-def learning_frames(gt_frame: np.ndarray, det_frame: np.ndarray
+def learning_frames(gt_frame: np.ndarray, det_frame: np.ndarray, boxes: int = LEARNING_BOXES
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Masks of the annotated boxes and detections a sequence's detector is learnt from: every
-    k-th frame of a sequence with more than ``LEARNING_BOXES`` annotated boxes (the detector
-    is the same in every frame), else all."""
-    step = max(-(-len(gt_frame) // LEARNING_BOXES), 1)
+    k-th frame of a sequence with more than ``boxes`` annotated boxes (the detector is the same
+    in every frame), else all."""
+    step = max(-(-len(gt_frame) // boxes), 1)
     return gt_frame % step == 0, det_frame % step == 0
 
 

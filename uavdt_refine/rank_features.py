@@ -67,7 +67,7 @@ from uavdt_refine.rules.features import (
     whole_track_features,
 )
 from uavdt_refine.rules.support import stray_probes
-from uavdt_refine.score_convention import conform_detections
+from uavdt_refine.score_convention import OFF, ScoreScale, conform_detections, dataset_score_scale
 
 PER_BOX_FEATURES = ("detection_iou", "detection_hit", "detection_score",
                     "detection_score_quantile", "stray_support_rate", "other_gt_iou",
@@ -155,6 +155,8 @@ class MeasuredFeatures:
         if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
             return cls(tasks, rows, len(flags))
         _load_kernels()  # once, before the fork: the workers inherit them
+        if folder is not None:  # and the detections' score scale, learnt over the dataset
+            dataset_score_scale(dataset, folder)
         pool = futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
                                            mp_context=multiprocessing.get_context("fork"))
         # The longest ground truth first: no worker is left alone with a long sequence at the
@@ -226,14 +228,16 @@ def _measure_sequence(task: tuple) -> np.ndarray:
     dataset, name, flags, detections_path, config = task
     found = read_detections(detections_path) if detections_path is not None and (
         detections_path.is_file()) else None
-    return _sequence_features(dataset, name, flags, found, config)
+    scale = dataset_score_scale(dataset, detections_path.parent) if found is not None else OFF
+    return _sequence_features(dataset, name, flags, found, config, scale)
 
 
 def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
-                       detections: pd.DataFrame | None, config: RulesConfig) -> np.ndarray:
+                       detections: pd.DataFrame | None, config: RulesConfig,
+                       score_scale: ScoreScale = OFF) -> np.ndarray:
     gt = read_gt(dataset.gt_path(sequence, "gt"), "gt")
     if detections is not None:
-        detections, _ = conform_detections(detections, gt)
+        detections, _ = conform_detections(detections, gt, score_scale=score_scale)
     gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     whole_path = dataset.gt_path(sequence, "whole")
     whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
@@ -370,7 +374,8 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
         whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
         found = None
         if folder is not None and (folder / f"{name}.txt").is_file():
-            found, _ = conform_detections(read_detections(folder / f"{name}.txt"), gt)
+            found, _ = conform_detections(read_detections(folder / f"{name}.txt"), gt,
+                                          score_scale=dataset_score_scale(dataset, folder))
         part = flags.iloc[chosen].reset_index(drop=True)
         frames = SequenceFrames(dataset, name, 512)
         if linked[chosen].any():

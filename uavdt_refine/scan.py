@@ -92,8 +92,8 @@ class ScanConfig:
     """Learn the detections' box convention against the annotation's per sequence and map them
     into it before tracking (:mod:`uavdt_refine.box_convention`); false leaves them as read."""
     learn_score_scale: bool = True
-    """Learn the detections' score scale per sequence and lift a lower one onto the scale the
-    tracker's thresholds assume (:mod:`uavdt_refine.score_convention`); false leaves them."""
+    """Learn the detections' score scale over the dataset and lift a lower one onto the scale
+    the tracker's thresholds assume (:mod:`uavdt_refine.score_convention`); false leaves it."""
     frame_cache_mb: float = 512.0
     """With images: decoded frames each worker keeps for the scan's later passes (the tracker
     reads every frame in colour; following proposals reads many of them again in colour,
@@ -266,7 +266,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
     from uavdt_refine.formats import read_detections, read_gt
     from uavdt_refine.proposals import build_proposals
     from uavdt_refine.rules import find_candidates
-    from uavdt_refine.score_convention import conform_detections
+    from uavdt_refine.score_convention import conform_detections, dataset_score_scale
 
     started = time.perf_counter()
     check_sequence_name(sequence)
@@ -284,9 +284,9 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
             in_gt = pd.MultiIndex.from_arrays([gt["frame"], gt["id"]])
             also_annotated = attributes[~pd.MultiIndex.from_arrays(
                 [attributes["frame"], attributes["id"]]).isin(in_gt)]
-    detections, conventions = conform_detections(read_detections(detections_path), gt,
-                                                 config.learn_box_convention,
-                                                 config.learn_score_scale)
+    detections, conventions = conform_detections(
+        read_detections(detections_path), gt, config.learn_box_convention,
+        dataset_score_scale(dataset, Path(detections_path).parent, config.learn_score_scale))
     frames = int(max(gt["frame"].max() if len(gt) else 0,
                      detections["frame"].max() if len(detections) else 0,
                      dataset.image_frame_count(sequence) if use_images else 0))

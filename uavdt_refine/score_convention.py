@@ -1,6 +1,7 @@
-"""The detector's score scale against the one the tracker's thresholds assume, learnt per
-sequence, and the scores mapped onto it; with the box convention
-(:mod:`uavdt_refine.box_convention`), the one place where detections are made the scan's.
+"""The detector's score scale against the one the tracker's thresholds assume, learnt over the
+dataset, and the scores mapped onto it; with the box convention
+(:mod:`uavdt_refine.box_convention`), the one place where detections are made the scan's
+(:func:`conform_detections`, for the scan and for ``rank``).
 
 The tracker's thresholds are absolute (``ProposalConfig.tracker_overrides``: detections above
 0.25 take part in the first association, above 0.30 start tracks, at most 0.02 are dropped),
@@ -12,40 +13,46 @@ many classes, a calibrated one that scores small objects 0.05-0.4, detectors of 
 whose scales differ. On a lower scale the tracker would start few tracks and drop the small
 objects' detections as junk, and every score the rules read would mean less than they assume.
 
-The scale is learnt from the sequence's detections paired one-to-one with annotated boxes
-(mutual best pairs at IoU ``MATCH_IOU``, :func:`~uavdt_refine.box_convention.mutual_pairs`,
-after the box convention is mapped; every k-th frame of a long sequence,
-:func:`~uavdt_refine.box_convention.learning_frames`): the scores at the quantiles
-``SCORE_LEVELS`` of these pairs (those of the annotated objects the detector finds). Where the
-upper one (the best-seen twentieth) reaches ``SCALE_TOP`` (0.5) and the median
-``SCALE_MEDIAN`` (0.2), or fewer than ``MIN_PAIRS`` detections pair, the scores are left as
-they are: the map lifts a lower scale, it never lowers a higher one (the thresholds were set
-low, for evidence gathering, so a confident detector loses nothing by them; a sequence of tiny
-objects scores low on any detector, hence the bounds well below the reference). Else every
-score ``s`` of the sequence (false detections too) becomes ``max(s, min(SCORE_CEILING,
-factor * s ** power))``: monotone, so the detections keep their ranking, with ``power`` and
-``factor`` the log-linear map taking the lowest and the upper quantile onto
+The scale is the detector's, the same in every sequence, so it is learnt once over the
+dataset (:func:`dataset_score_scale`: every sequence with a detections file, each on about
+``LEARNING_BOXES`` annotated boxes, so that each counts about alike and a sequence of a few
+tracks or of tiny objects alone does not set it) from the detections paired one-to-one with
+annotated boxes (mutual best pairs at IoU ``LOOSE_IOU``,
+:func:`~uavdt_refine.box_convention.mutual_pairs`, loose enough for a detector of another box
+convention): the scores at the quantiles ``SCORE_LEVELS`` of these pairs (those of the
+annotated objects the detector finds). Where the upper one (the best-seen twentieth) reaches
+``SCALE_TOP`` (0.5) and the median ``SCALE_MEDIAN`` (0.2), or fewer than ``MIN_PAIRS``
+detections pair, the scores are left as they are: the map lifts a lower scale, it never lowers
+a higher one (the thresholds were set low, for evidence gathering, so a confident detector
+loses nothing by them; a dataset of tiny objects scores low on any detector, hence the bounds
+well below the reference). Else every score ``s`` (false detections too) becomes ``max(s,
+min(SCORE_CEILING, factor * s ** power))``: monotone, so the detections keep their ranking,
+with ``power`` and ``factor`` the log-linear map taking the lowest and the upper quantile onto
 ``REFERENCE_SCORES`` (``power`` at most 1: where the pairs' scores spread less than the
 reference, the map is the scale factor of the upper quantile alone).
 """
 
 from __future__ import annotations
 
+import os
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from uavdt_refine.box_convention import (
-    MATCH_IOU,
+    LOOSE_IOU,
     MIN_PAIRS,
     align_detections,
     announce_box_convention,
     learning_frames,
     mutual_pairs,
 )
-from uavdt_refine.formats import BOX_COLUMNS
+from uavdt_refine.formats import BOX_COLUMNS, InputError, read_detections, read_gt
+from uavdt_refine.layout import DatasetRoot
 
 SCORE_LEVELS = (0.10, 0.50, 0.95)
 """Quantiles of the paired detections' scores the scale is read at."""
@@ -57,6 +64,8 @@ SCALE_TOP = 0.5
 """Least score at the upper quantile of a scale left as it is."""
 SCORE_CEILING = 0.99
 """Highest mapped score (the top of the detection files' scores)."""
+LEARNING_BOXES = 2000
+"""Annotated boxes of a sequence learnt from at most (every k-th frame of a longer one)."""
 
 
 @dataclass(frozen=True)
@@ -71,12 +80,15 @@ class ScoreScale:
     power: float = 1.0
     applied: bool = False
     reason: str = ""
+    sequences: int = 0
+    """Sequences learnt from."""
 
     def summary(self) -> dict:
         """For ``summary.json``: the pairs, the quantiles read and the map."""
-        return {"applied": self.applied, "pairs": self.pairs,
-                "quantiles": {f"{level:g}": round(value, 4) for level, value
-                              in zip(SCORE_LEVELS, self.quantiles, strict=True)},
+        return {"applied": self.applied, "sequences": self.sequences, "pairs": self.pairs,
+                "quantiles": {f"{level:g}": round(value, 4) if np.isfinite(value) else None
+                              for level, value in zip(SCORE_LEVELS, self.quantiles,
+                                                      strict=True)},
                 **({"factor": round(self.factor, 4), "power": round(self.power, 4)}
                    if self.applied else {"reason": self.reason})}
 
@@ -90,72 +102,113 @@ class ScoreScale:
         return np.round(np.maximum(score, lifted), 4)
 
 
-def learn_score_scale(gt: pd.DataFrame, detections: pd.DataFrame) -> ScoreScale:
-    """The detections' score scale against the reference (see the module docstring);
-    ``detections`` in ``gt``'s box convention."""
-    if len(gt) == 0 or len(detections) == 0:
-        return ScoreScale(0, (float("nan"),) * 3, reason="no annotated boxes or no detections")
+OFF = ScoreScale(0, (float("nan"),) * len(SCORE_LEVELS),
+                 reason="off (learn_score_scale = false)")
+"""The scale of the scan setting ``learn_score_scale = false``: scores as read."""
+
+
+def paired_scores(gt: pd.DataFrame, detections: pd.DataFrame) -> np.ndarray:
+    """The scores of the detections paired with annotated boxes of one sequence (mutual best
+    pairs at ``LOOSE_IOU`` in every k-th frame, about ``LEARNING_BOXES`` annotated boxes)."""
     gt_frame, det_frame = gt["frame"].to_numpy(), detections["frame"].to_numpy()
-    kept_gt, kept_det = learning_frames(gt_frame, det_frame)
-    boxes = [table[list(BOX_COLUMNS)].to_numpy(dtype=np.float64).reshape(-1, 4)
-             for table in (gt, detections)]
-    _, det_rows = mutual_pairs(gt_frame[kept_gt], boxes[0][kept_gt], det_frame[kept_det],
-                               boxes[1][kept_det], MATCH_IOU)
-    if len(det_rows) < MIN_PAIRS:
-        return ScoreScale(len(det_rows), (float("nan"),) * 3, reason=(
-            f"{len(det_rows)} detections paired with annotated boxes, under {MIN_PAIRS}"))
-    scores = detections["score"].to_numpy(dtype=np.float64)[kept_det][det_rows]
+    kept_gt, kept_det = learning_frames(gt_frame, det_frame, LEARNING_BOXES)
+    gt_box, det_box = (table[list(BOX_COLUMNS)].to_numpy(dtype=np.float64).reshape(-1, 4)
+                       for table in (gt, detections))
+    _, det_rows = mutual_pairs(gt_frame[kept_gt], gt_box[kept_gt], det_frame[kept_det],
+                               det_box[kept_det], LOOSE_IOU)
+    return detections["score"].to_numpy(dtype=np.float64)[kept_det][det_rows]
+
+
+def learn_score_scale(sequences: Iterable[tuple[pd.DataFrame, pd.DataFrame]]) -> ScoreScale:
+    """The score scale of the detections of ``sequences`` ((annotated boxes, detections) per
+    sequence) against the reference (see the module docstring)."""
+    parts = [paired_scores(gt, detections) for gt, detections in sequences
+             if len(gt) and len(detections)]
+    scores = np.concatenate(parts) if parts else np.zeros(0)
+    if len(scores) < MIN_PAIRS:
+        return ScoreScale(len(scores), (float("nan"),) * len(SCORE_LEVELS), sequences=len(parts),
+                          reason=f"{len(scores)} detections paired with annotated boxes, "
+                                 f"under {MIN_PAIRS}")
     low, median, top = (float(value) for value in np.quantile(scores, SCORE_LEVELS))
     if top >= SCALE_TOP and median >= SCALE_MEDIAN:
-        return ScoreScale(len(det_rows), (low, median, top), reason=(
+        return ScoreScale(len(scores), (low, median, top), sequences=len(parts), reason=(
             f"the paired detections' scores reach {SCALE_MEDIAN} at the median and "
             f"{SCALE_TOP} at the {SCORE_LEVELS[2]:g} quantile"))
     reference_low, reference_top = REFERENCE_SCORES
     spread = np.log(top / low) if low > 0 else np.inf
     power = float(min(1.0, np.log(reference_top / reference_low) / spread))
-    factor = float(reference_top / top ** power)
-    return ScoreScale(len(det_rows), (low, median, top), factor, power, applied=True)
+    return ScoreScale(len(scores), (low, median, top), float(reference_top / top ** power),
+                      power, applied=True, sequences=len(parts))
+
+
+_LEARNT: dict[tuple, ScoreScale] = {}
+"""The scales :func:`dataset_score_scale` learnt in this process, by the files learnt from."""
+
+
+def dataset_score_scale(dataset: DatasetRoot, detections_dir: str | os.PathLike,
+                        learn: bool = True) -> ScoreScale:
+    """The score scale of the detections in ``detections_dir`` (``SEQ.txt`` files) against
+    the reference, learnt over every sequence of ``dataset`` with a detections file and an
+    annotation (``SEQ_gt.txt``, else ``SEQ_gt_whole.txt``); a sequence whose files do not read
+    is left out (its own scan reports them). Learnt once per process for the same files.
+    ``learn=False`` (the scan setting ``learn_score_scale``): :data:`OFF`."""
+    if not learn:
+        return OFF
+    files = []
+    for sequence in dataset.sequences:
+        detections = Path(detections_dir) / f"{sequence}.txt"
+        annotated = next((path for path in (dataset.gt_path(sequence, kind)
+                                            for kind in ("gt", "whole")) if path.is_file()),
+                         None)
+        if detections.is_file() and annotated is not None:
+            files.append((annotated, detections))
+    key = tuple((str(path), path.stat().st_size, path.stat().st_mtime_ns)
+                for pair in files for path in pair)
+    if key not in _LEARNT:
+        _LEARNT[key] = learn_score_scale(_readable(files))
+    return _LEARNT[key]
+
+
+def _readable(files: list[tuple[Path, Path]]) -> Iterable[tuple[pd.DataFrame, pd.DataFrame]]:
+    for annotated, detections in files:
+        try:
+            kind = "whole" if annotated.name.endswith("_gt_whole.txt") else "gt"
+            yield read_gt(annotated, kind), read_detections(detections)
+        except (InputError, ValueError):
+            continue
 
 
 def conform_detections(detections: pd.DataFrame, gt: pd.DataFrame, learn_boxes: bool = True,
-                       learn_scores: bool = True) -> tuple[pd.DataFrame, dict]:
+                       score_scale: ScoreScale = OFF) -> tuple[pd.DataFrame, dict]:
     """``detections`` made the scan's: in ``gt``'s box convention
-    (:func:`~uavdt_refine.box_convention.align_detections`), then their scores on the
-    reference scale (:func:`learn_score_scale`); and what was learnt (``box_convention`` and
-    ``score_scale`` summaries). ``learn_boxes`` / ``learn_scores`` False (the scan settings
-    ``learn_box_convention`` / ``learn_score_scale``) leave boxes / scores as read."""
+    (:func:`~uavdt_refine.box_convention.align_detections`; ``learn_boxes`` False, the scan
+    setting ``learn_box_convention``, leaves the boxes), their scores on the reference scale
+    by ``score_scale`` (:func:`dataset_score_scale`); and what was learnt (the
+    ``box_convention`` and ``score_scale`` summaries)."""
     detections, boxes = align_detections(detections, gt, learn_boxes)
-    if not learn_scores:
-        return detections, {"box_convention": boxes, "score_scale": {
-            "applied": False, "reason": "off (learn_score_scale = false)"}}
-    scale = learn_score_scale(gt, detections)
-    if scale.applied:
-        detections = detections.assign(score=scale.mapped(detections["score"].to_numpy()))
-    return detections, {"box_convention": boxes, "score_scale": scale.summary()}
+    if score_scale.applied:
+        detections = detections.assign(score=score_scale.mapped(detections["score"].to_numpy()))
+    return detections, {"box_convention": boxes, "score_scale": score_scale.summary()}
 
 
 def score_scale_summary(stats: list[tuple[str, dict]]) -> dict:
-    """For ``summary.json``: the sequences whose scores were mapped and the median of their
-    maps' factors and powers and of their paired scores' upper quantiles."""
-    learnt = {name: found["score_scale"] for name, found in stats
-              if found.get("score_scale", {}).get("applied")}
-    median = {key: round(float(np.median([found[key] for found in learnt.values()])), 4)
-              for key in ("factor", "power")} if learnt else {}
-    if learnt:
-        median["upper_quantile"] = round(float(np.median(
-            [found["quantiles"][f"{SCORE_LEVELS[2]:g}"] for found in learnt.values()])), 4)
-    return {"mapped": sorted(learnt), "sequences": len(stats), **median}
+    """For ``summary.json``: the scale learnt over the dataset (as each sequence's stats hold
+    it) and the sequences whose scores were mapped."""
+    learnt = next((found["score_scale"] for _, found in stats if "score_scale" in found), {})
+    mapped = sorted(name for name, found in stats
+                    if found.get("score_scale", {}).get("applied"))
+    return {**learnt, "mapped": mapped}
 
 
 def announce_conventions(summary: dict) -> None:
-    """Lines on stderr where the detections of some sequence were mapped: their boxes
+    """Lines on stderr where the detections were mapped: their boxes
     (:func:`~uavdt_refine.box_convention.announce_box_convention`), their scores."""
     announce_box_convention(summary["box_convention"])
     scale = summary["score_scale"]
-    if scale["mapped"]:
+    if scale.get("mapped"):
         print(f"scan: the detections' scores sit on a lower scale than the tracker's thresholds "
-              f"assume in {len(scale['mapped'])} of {scale['sequences']} sequences (the best-"
-              f"seen twentieth of the annotated objects' detections scoring "
-              f"{scale['upper_quantile']:.3f}, median over them): lifted onto it as "
-              f"{scale['factor']:.2f} * s ** {scale['power']:.2f} (median; scan setting "
-              "learn_score_scale = false leaves them)", file=sys.stderr)
+              f"assume (learnt over {scale['sequences']} sequences: the annotated objects' "
+              f"detections score {scale['quantiles']['0.5']:.3f} at the median, "
+              f"{scale['quantiles']['0.95']:.3f} at the 0.95 quantile): lifted onto it as "
+              f"{scale['factor']:.2f} * s ** {scale['power']:.2f} in {len(scale['mapped'])} "
+              "sequences (scan setting learn_score_scale = false leaves them)", file=sys.stderr)
