@@ -127,17 +127,29 @@ def test_too_few_pairs_or_the_setting_off_leave_the_detections():
         is False
 
 
-def test_the_scan_maps_a_loose_detector_into_the_annotation_convention(tmp_path, capsys):
+def scans_learning_and_not(tmp_path: Path, family: str, setting: str
+                           ) -> tuple[dict[bool, dict], dict[bool, pd.DataFrame]]:
+    """The fixture's set of ``family`` scanned without frames with the scan setting
+    ``setting`` true and false: the summaries and the proposals, by the setting's value
+    (``summary.json`` checked to hold the summary's ``box_convention`` and ``score_scale``)."""
     root = build_semireal(FIXTURE, tmp_path / "semi", seed=1, frame_counts={"M0208": 300},
-                          family="loose-boxes")
+                          family=family)
     summaries, proposals = {}, {}
     for learn in (True, False):
         out = tmp_path / f"scan_{learn}"
         summaries[learn] = run_scan(root, out, use_images=False, progress=False, report=False,
-                                    config=ScanConfig(learn_box_convention=learn))
+                                    config=ScanConfig(**{setting: learn}))
         proposals[learn] = pd.read_parquet(out / "proposals.parquet")
         stored = json.loads((out / "summary.json").read_text())
-        assert stored["box_convention"] == summaries[learn]["box_convention"]
+        for part in ("box_convention", "score_scale"):
+            assert stored[part] == summaries[learn][part]
+    return summaries, proposals
+
+
+def test_the_scan_maps_a_loose_detector_into_the_annotation_convention(tmp_path, capsys):
+    summaries, proposals = scans_learning_and_not(tmp_path, "loose-boxes",
+                                                  "learn_box_convention")
+    root = tmp_path / "semi"
     err = capsys.readouterr().err
     assert err.count("box convention differs") == 1
     mapped = summaries[True]["box_convention"]

@@ -5,14 +5,13 @@ learnt over a dataset's sequences, and the scan and rank mapping a low-scores se
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from test_box_convention import detect, grid_truth
+from test_box_convention import detect, grid_truth, scans_learning_and_not
 
 from uavdt_refine.layout import open_dataset
 from uavdt_refine.rank_features import DATASET_FEATURES, dataset_features
@@ -114,16 +113,7 @@ def test_the_scale_is_learnt_over_the_readable_sequences_of_the_dataset(tmp_path
 
 
 def test_the_scan_lifts_a_low_scores_detector_onto_the_reference_scale(tmp_path, capsys):
-    root = build_semireal(FIXTURE, tmp_path / "semi", seed=1, frame_counts={"M0208": 300},
-                          family="low-scores")
-    summaries, proposals = {}, {}
-    for learn in (True, False):
-        out = tmp_path / f"scan_{learn}"
-        summaries[learn] = run_scan(root, out, use_images=False, progress=False, report=False,
-                                    config=ScanConfig(learn_score_scale=learn))
-        proposals[learn] = pd.read_parquet(out / "proposals.parquet")
-        stored = json.loads((out / "summary.json").read_text())
-        assert stored["score_scale"] == summaries[learn]["score_scale"]
+    summaries, proposals = scans_learning_and_not(tmp_path, "low-scores", "learn_score_scale")
     err = capsys.readouterr().err
     assert err.count("lower scale than the tracker's thresholds") == 1
     mapped = summaries[True]["score_scale"]
