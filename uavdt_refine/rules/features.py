@@ -140,10 +140,12 @@ def detector_profile(gt: pd.DataFrame, detections: pd.DataFrame, config: RulesCo
 def whole_track_features(run, rows, frame, track, boxes, size, detected, run_length,
                           run_hit_rate, run_mean_score, run_size, gt, gt_boxes, props,
                           detections, profile: DetectorProfile, config: RulesConfig,
-                          scene=None, images_used: bool = False) -> np.ndarray:
+                          scene=None, images_used: bool = False,
+                          end_lag: TrackerEndLag | None = None) -> np.ndarray:
     """(runs, len(WHOLE_TRACK_FEATURES)) feature matrix of candidate stretches. ``scene``: the
     scene motion (:class:`uavdt_refine.proposals.SceneMotion`; measured from the images when
-    there are any), else it is read off the GT."""
+    there are any), else it is read off the GT. ``end_lag``: the sequence's
+    :class:`TrackerEndLag` (for ``ends_in_view``, :func:`stretch_ends_in_view`)."""
     count = len(run_length)
     row_frame = frame[rows]
     # Moves with the scene: compare displacements over `lag` frames with the scene's. With the
@@ -181,7 +183,7 @@ def whole_track_features(run, rows, frame, track, boxes, size, detected, run_len
         enough = np.bincount(run[~np.isnan(jitter)], minlength=count) >= 5
         jitter_ratio = np.where(enough, group_medians(run, jitter, count) / profile.jitter, 1.0)
 
-    ends_in_view = stretch_ends_in_view(run, rows, frame, track, boxes, gt, config)
+    ends_in_view = stretch_ends_in_view(run, rows, frame, track, boxes, gt, config, end_lag)
     gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else 0.0
     size_outlier = np.abs(np.log(run_size ** 2 / gt_area)) if gt_area > 0 else np.zeros(count)
     score_residual = np.abs(run_mean_score - profile.expected_score(run_size))
@@ -347,29 +349,128 @@ def _still_steps(group: np.ndarray, frame: np.ndarray, centre: np.ndarray, count
     return steps, still
 
 
+def _clear_of_edges(boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per tlwh box: it lies more than ``end_in_view_margin`` box sizes (its larger side) inside
+    every image edge."""
+    edge = config.end_in_view_margin * np.maximum(boxes[:, 2], boxes[:, 3])
+    return ((boxes[:, 0] > edge) & (boxes[:, 1] > edge)
+            & (boxes[:, 0] + boxes[:, 2] < config.image_width - edge)
+            & (boxes[:, 1] + boxes[:, 3] < config.image_height - edge))
+
+
+@dataclass(frozen=True)
+class TrackerEndLag:
+    """How many frames the tracker's proposals begin after and end before the annotated
+    objects they follow, learnt from one sequence (:func:`tracker_end_lag`): a track is born
+    only once the detector has fired on the object a few times, and a small object leaving the
+    view is lost before its last frame, so a proposal on a vehicle that entered at the image
+    edge can begin, and one on a vehicle leaving it end, some frames inside the image."""
+
+    start: float = 0.0
+    end: float = 0.0
+
+
+TRACKER_END_LAG_STEP_ROWS = 5
+"""Rows of a proposal over which its velocity at an end is measured (fewer if shorter)."""
+
+
+def tracker_end_lag(frame: np.ndarray, track: np.ndarray, attached_id: np.ndarray,
+                    gt: pd.DataFrame, gt_boxes: np.ndarray, config: RulesConfig
+                    ) -> TrackerEndLag:
+    """The :class:`TrackerEndLag` of one sequence: over the annotated objects that enter or
+    leave at the image edge (the GT track's first or last box not clear of the edges,
+    ``end_in_view_margin``, away from the sequence's bounds), the median number of frames
+    between the GT track's end and the end of the proposal that follows it there (a proposal
+    whose first, or last, row is linked to that track: ``attached_id`` per proposal row,
+    rows sorted by track and frame; per object the nearest such proposal). 0 where no such
+    object is followed."""
+    if len(gt) == 0 or len(frame) == 0 or not (attached_id >= 0).any():
+        return TrackerEndLag()
+    gt_id = gt["id"].to_numpy(dtype=np.int64)
+    gt_frame = gt["frame"].to_numpy(dtype=np.int64)
+    order = np.lexsort((gt_frame, gt_id))
+    ids, frames = gt_id[order], gt_frame[order]
+    starts = np.r_[True, ids[1:] != ids[:-1]]
+    first, last = order[starts], order[np.r_[starts[1:], True]]
+    unique = ids[starts]
+    clear = _clear_of_edges(gt_boxes, config)
+    bound_first = int(min(frames.min(), frame.min())) + config.end_in_view_frames
+    bound_last = int(max(frames.max(), frame.max())) - config.end_in_view_frames
+
+    def lags(proposal_row: np.ndarray, gt_row: np.ndarray, sign: int, bound_ok: np.ndarray
+             ) -> float:
+        linked = attached_id[proposal_row]
+        at = np.clip(np.searchsorted(unique, linked), 0, len(unique) - 1)
+        known = (linked >= 0) & (unique[at] == linked)
+        at_edge = known & ~clear[np.where(known, gt_row[at], 0)] & bound_ok[at]
+        gap = sign * (frame[proposal_row] - gt_frame[gt_row[at]])
+        chosen = at_edge & (gap >= 0)
+        if not chosen.any():
+            return 0.0
+        # Per object the proposal nearest its end: later pieces began where the tracker broke.
+        nearest = np.full(len(unique), np.iinfo(np.int64).max)
+        np.minimum.at(nearest, at[chosen], gap[chosen])
+        return float(np.median(nearest[nearest < np.iinfo(np.int64).max]))
+
+    track_start = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
+    track_end = np.r_[track_start[1:], len(track)] - 1
+    return TrackerEndLag(
+        lags(track_start, first, 1, gt_frame[first] > bound_first),
+        lags(track_end, last, -1, gt_frame[last] < bound_last))
+
+
 def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
                          track: np.ndarray, boxes: np.ndarray, gt: pd.DataFrame,
-                         config: RulesConfig) -> np.ndarray:
+                         config: RulesConfig, lag: TrackerEndLag | None = None) -> np.ndarray:
     """Per run of candidate rows (``rows`` index proposal rows sorted by track and frame), the
-    share of its two ends that lie in mid-view (see ``RulesConfig.end_in_view_margin``)."""
+    share of its two ends that lie in mid-view (see ``RulesConfig.end_in_view_margin``).
+    ``lag``: the sequence's :class:`TrackerEndLag`; an end counts as in mid-view only if the
+    box carried that many frames beyond it at the proposal's velocity there (measured over
+    ``TRACKER_END_LAG_STEP_ROWS`` rows) is still clear of the edges and those frames stay
+    inside the sequence, so a proposal born late on a vehicle that came in at the edge (or lost
+    early on one leaving) is not taken for an object appearing in mid-view."""
     count = int(run.max()) + 1 if len(run) else 0
     if count == 0:
         return np.zeros(0)
+    lag = lag or TrackerEndLag()
     starts = np.r_[True, run[1:] != run[:-1]]
     first, last = rows[starts], rows[np.r_[starts[1:], True]]
     frames = np.concatenate([frame, gt["frame"].to_numpy(dtype=np.int64)])
     sequence_first, sequence_last = int(frames.min()), int(frames.max())
-    edge = config.end_in_view_margin * np.maximum(boxes[:, 2], boxes[:, 3])
-    clear = ((boxes[:, 0] > edge) & (boxes[:, 1] > edge)
-             & (boxes[:, 0] + boxes[:, 2] < config.image_width - edge)
-             & (boxes[:, 1] + boxes[:, 3] < config.image_height - edge))
+    clear = _clear_of_edges(boxes, config)
     previous_same = np.r_[False, track[1:] == track[:-1]]
     next_same = np.r_[track[1:] == track[:-1], False]
     start_in_view = (clear[first] & ~previous_same[first]
-                     & (frame[first] > sequence_first + config.end_in_view_frames))
+                     & (frame[first] > sequence_first + config.end_in_view_frames + lag.start))
     end_in_view = (clear[last] & ~next_same[last]
-                   & (frame[last] < sequence_last - config.end_in_view_frames))
+                   & (frame[last] < sequence_last - config.end_in_view_frames - lag.end))
+    if lag.start > 0:
+        start_in_view &= _clear_of_edges(_carried_along(first, 1, lag.start, frame, track,
+                                                        boxes), config)
+    if lag.end > 0:
+        end_in_view &= _clear_of_edges(_carried_along(last, -1, lag.end, frame, track, boxes),
+                                       config)
     return (start_in_view.astype(np.float64) + end_in_view) / 2
+
+
+def _carried_along(row: np.ndarray, inward: int, frames: float, frame: np.ndarray,
+                   track: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """The tlwh boxes of proposal rows ``row`` (each a first, ``inward`` = 1, or last, -1, row
+    of its track; rows sorted by track and frame) moved ``frames`` frames outward, beyond that
+    end, at the track's velocity over up to ``TRACKER_END_LAG_STEP_ROWS`` rows from it."""
+    other = np.clip(row + inward * TRACKER_END_LAG_STEP_ROWS, 0, len(track) - 1)
+    # Step back towards the end row until the other row is of the same track.
+    for _ in range(TRACKER_END_LAG_STEP_ROWS):
+        off = track[other] != track[row]
+        if not off.any():
+            break
+        other = np.where(off, other - inward, other)
+    centre = boxes[:, :2] + boxes[:, 2:] / 2
+    span = np.maximum(np.abs(frame[other] - frame[row]), 1)
+    velocity = (centre[row] - centre[other]) / span[:, None]
+    moved = boxes[row].copy()
+    moved[:, :2] += velocity * frames
+    return moved
 
 
 # ---------------------------------------------------------------------------------------------
