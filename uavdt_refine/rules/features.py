@@ -370,6 +370,9 @@ class TrackerEndLag:
     end: float = 0.0
 
 
+TRACKER_END_LAG_SHARE = 0.75
+"""The share of the followed objects whose proposals begin (end) within the learnt lag."""
+
 TRACKER_END_LAG_STEP_ROWS = 5
 """Rows of a proposal over which its velocity at an end is measured (fewer if shorter)."""
 
@@ -377,13 +380,14 @@ TRACKER_END_LAG_STEP_ROWS = 5
 def tracker_end_lag(frame: np.ndarray, track: np.ndarray, attached_id: np.ndarray,
                     gt: pd.DataFrame, gt_boxes: np.ndarray, config: RulesConfig
                     ) -> TrackerEndLag:
-    """The :class:`TrackerEndLag` of one sequence: over the annotated objects that enter or
+    """The :class:`TrackerEndLag` of one sequence, from the annotated objects that enter or
     leave at the image edge (the GT track's first or last box not clear of the edges,
-    ``end_in_view_margin``, away from the sequence's bounds), the median number of frames
-    between the GT track's end and the end of the proposal that follows it there (a proposal
-    whose first, or last, row is linked to that track: ``attached_id`` per proposal row,
-    rows sorted by track and frame; per object the nearest such proposal). 0 where no such
-    object is followed."""
+    ``end_in_view_margin``, away from the sequence's bounds): per object, the frames from the
+    GT track's first frame to the first frame of the nearest proposal that begins on it (its
+    first row linked to that track: ``attached_id`` per proposal row, rows sorted by track and
+    frame), and from the last frame of the nearest one that ends on it to the GT track's last
+    frame; the lag is the number of frames within which ``TRACKER_END_LAG_SHARE`` of the
+    objects have it. 0 where no such object is followed."""
     if len(gt) == 0 or len(frame) == 0 or not (attached_id >= 0).any():
         return TrackerEndLag()
     gt_id = gt["id"].to_numpy(dtype=np.int64)
@@ -410,7 +414,8 @@ def tracker_end_lag(frame: np.ndarray, track: np.ndarray, attached_id: np.ndarra
         # Per object the proposal nearest its end: later pieces began where the tracker broke.
         nearest = np.full(len(unique), np.iinfo(np.int64).max)
         np.minimum.at(nearest, at[chosen], gap[chosen])
-        return float(np.median(nearest[nearest < np.iinfo(np.int64).max]))
+        return float(np.quantile(nearest[nearest < np.iinfo(np.int64).max],
+                                 TRACKER_END_LAG_SHARE))
 
     track_start = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
     track_end = np.r_[track_start[1:], len(track)] - 1
