@@ -383,45 +383,48 @@ def tracker_end_lag(frame: np.ndarray, track: np.ndarray, attached_id: np.ndarra
     """The :class:`TrackerEndLag` of one sequence, from the annotated objects that enter or
     leave at the image edge (the GT track's first or last box not clear of the edges,
     ``end_in_view_margin``, away from the sequence's bounds): per object, the frames from the
-    GT track's first frame to the first frame of the nearest proposal that begins on it (its
-    first row linked to that track: ``attached_id`` per proposal row, rows sorted by track and
-    frame), and from the last frame of the nearest one that ends on it to the GT track's last
-    frame; the lag is the number of frames within which ``TRACKER_END_LAG_SHARE`` of the
-    objects have it. 0 where no such object is followed."""
-    if len(gt) == 0 or len(frame) == 0 or not (attached_id >= 0).any():
+    GT track's first frame to the first frame of the proposal that holds the track's first
+    linked row (``attached_id`` per proposal row, rows sorted by track and frame), and from the
+    last frame of the proposal holding its last linked row to the GT track's last frame (0
+    where that proposal begins before, or ends after, the GT track); the lag is the number of
+    frames within which ``TRACKER_END_LAG_SHARE`` of the objects have it. 0 where no such
+    object is followed."""
+    linked = np.flatnonzero(attached_id >= 0)
+    if len(gt) == 0 or len(linked) == 0:
         return TrackerEndLag()
     gt_id = gt["id"].to_numpy(dtype=np.int64)
     gt_frame = gt["frame"].to_numpy(dtype=np.int64)
     order = np.lexsort((gt_frame, gt_id))
-    ids, frames = gt_id[order], gt_frame[order]
+    ids = gt_id[order]
     starts = np.r_[True, ids[1:] != ids[:-1]]
     first, last = order[starts], order[np.r_[starts[1:], True]]
     unique = ids[starts]
+    bound_first = int(min(gt_frame.min(), frame.min())) + config.end_in_view_frames
+    bound_last = int(max(gt_frame.max(), frame.max())) - config.end_in_view_frames
     clear = _clear_of_edges(gt_boxes, config)
-    bound_first = int(min(frames.min(), frame.min())) + config.end_in_view_frames
-    bound_last = int(max(frames.max(), frame.max())) - config.end_in_view_frames
-
-    def lags(proposal_row: np.ndarray, gt_row: np.ndarray, sign: int, bound_ok: np.ndarray
-             ) -> float:
-        linked = attached_id[proposal_row]
-        at = np.clip(np.searchsorted(unique, linked), 0, len(unique) - 1)
-        known = (linked >= 0) & (unique[at] == linked)
-        at_edge = known & ~clear[np.where(known, gt_row[at], 0)] & bound_ok[at]
-        gap = sign * (frame[proposal_row] - gt_frame[gt_row[at]])
-        chosen = at_edge & (gap >= 0)
-        if not chosen.any():
-            return 0.0
-        # Per object the proposal nearest its end: later pieces began where the tracker broke.
-        nearest = np.full(len(unique), np.iinfo(np.int64).max)
-        np.minimum.at(nearest, at[chosen], gap[chosen])
-        return float(np.quantile(nearest[nearest < np.iinfo(np.int64).max],
-                                 TRACKER_END_LAG_SHARE))
-
     track_start = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
-    track_end = np.r_[track_start[1:], len(track)] - 1
+    owner = np.repeat(np.arange(len(track_start)), np.diff(np.r_[track_start, len(track)]))
+    track_first = frame[track_start]
+    track_last = frame[np.r_[track_start[1:], len(track)] - 1]
+    # Per GT track, its first and last linked proposal rows.
+    at = np.clip(np.searchsorted(unique, attached_id[linked]), 0, len(unique) - 1)
+    known = unique[at] == attached_id[linked]
+    linked, at = linked[known], at[known]
+    by_frame = np.lexsort((frame[linked], at))
+    group_start = np.r_[True, at[by_frame][1:] != at[by_frame][:-1]]
+    held = at[by_frame][group_start]
+    earliest = linked[by_frame][group_start]
+    latest = linked[by_frame][np.r_[group_start[1:], True]]
+    start_gap = np.maximum(track_first[owner[earliest]] - gt_frame[first[held]], 0)
+    end_gap = np.maximum(gt_frame[last[held]] - track_last[owner[latest]], 0)
+
+    def lag(gap: np.ndarray, at_edge: np.ndarray) -> float:
+        chosen = gap[at_edge]
+        return float(np.quantile(chosen, TRACKER_END_LAG_SHARE)) if len(chosen) else 0.0
+
     return TrackerEndLag(
-        lags(track_start, first, 1, gt_frame[first] > bound_first),
-        lags(track_end, last, -1, gt_frame[last] < bound_last))
+        lag(start_gap, ~clear[first[held]] & (gt_frame[first[held]] > bound_first)),
+        lag(end_gap, ~clear[last[held]] & (gt_frame[last[held]] < bound_last)))
 
 
 def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
@@ -429,15 +432,18 @@ def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
                          config: RulesConfig, lag: TrackerEndLag | None = None) -> np.ndarray:
     """Per run of candidate rows (``rows`` index proposal rows sorted by track and frame), the
     share of its two ends that lie in mid-view (see ``RulesConfig.end_in_view_margin``).
-    ``lag``: the sequence's :class:`TrackerEndLag`; an end counts as in mid-view only if the
-    box carried that many frames beyond it at the proposal's velocity there (measured over
-    ``TRACKER_END_LAG_STEP_ROWS`` rows) is still clear of the edges and those frames stay
-    inside the sequence, so a proposal born late on a vehicle that came in at the edge (or lost
-    early on one leaving) is not taken for an object appearing in mid-view."""
+    ``lag``: the sequence's :class:`TrackerEndLag`, for the ends of proposal stretches (None:
+    ends judged where they are, as for the GT tracks' own ends): an end then counts as in
+    mid-view only if the box carried ``end_in_view_frames`` plus that many frames beyond it,
+    at the proposal's velocity there (measured over ``TRACKER_END_LAG_STEP_ROWS`` rows), is
+    still clear of the edges and those frames stay inside the sequence. A tracker sees an
+    object some frames after it came in at the edge (it needs detections to start a track, a
+    small object cut by the edge is missed) and loses it some frames before it leaves; a fast
+    object crosses the margin in a frame or two. Such an end is no object appearing or
+    vanishing in mid-view."""
     count = int(run.max()) + 1 if len(run) else 0
     if count == 0:
         return np.zeros(0)
-    lag = lag or TrackerEndLag()
     starts = np.r_[True, run[1:] != run[:-1]]
     first, last = rows[starts], rows[np.r_[starts[1:], True]]
     frames = np.concatenate([frame, gt["frame"].to_numpy(dtype=np.int64)])
@@ -445,16 +451,17 @@ def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
     clear = _clear_of_edges(boxes, config)
     previous_same = np.r_[False, track[1:] == track[:-1]]
     next_same = np.r_[track[1:] == track[:-1], False]
+    start_lag = 0.0 if lag is None else lag.start
+    end_lag = 0.0 if lag is None else lag.end
     start_in_view = (clear[first] & ~previous_same[first]
-                     & (frame[first] > sequence_first + config.end_in_view_frames + lag.start))
+                     & (frame[first] > sequence_first + config.end_in_view_frames + start_lag))
     end_in_view = (clear[last] & ~next_same[last]
-                   & (frame[last] < sequence_last - config.end_in_view_frames - lag.end))
-    if lag.start > 0:
-        start_in_view &= _clear_of_edges(_carried_along(first, 1, lag.start, frame, track,
-                                                        boxes), config)
-    if lag.end > 0:
-        end_in_view &= _clear_of_edges(_carried_along(last, -1, lag.end, frame, track, boxes),
-                                       config)
+                   & (frame[last] < sequence_last - config.end_in_view_frames - end_lag))
+    if lag is not None:
+        start_in_view &= _clear_of_edges(_carried_along(
+            first, 1, config.end_in_view_frames + start_lag, frame, track, boxes), config)
+        end_in_view &= _clear_of_edges(_carried_along(
+            last, -1, config.end_in_view_frames + end_lag, frame, track, boxes), config)
     return (start_in_view.astype(np.float64) + end_in_view) / 2
 
 
