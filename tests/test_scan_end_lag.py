@@ -102,8 +102,10 @@ def test_a_start_beyond_the_learnt_lag_of_the_edge_stays_in_mid_view():
     assert stretch_ends(proposals, TrackerEndLag(start=9.0))[0] == 0.5
 
 
-def test_an_end_within_the_lag_of_the_sequence_bounds_explains_itself():
+def test_the_lag_learnt_at_the_edges_leaves_the_sequence_bounds_alone():
     frames = np.arange(8, 40)
-    proposals = table([(1, frames, moving_boxes(frames, 300.0, 0.0))], "track_id")
-    assert stretch_ends(proposals, TrackerEndLag())[0] == 1.0
-    assert stretch_ends(proposals, TrackerEndLag(start=5.0))[0] == 0.5
+    still = table([(1, frames, moving_boxes(frames, 300.0, 0.0))], "track_id")
+    assert stretch_ends(still, TrackerEndLag(start=5.0, end=70.0))[0] == 1.0
+    frames = np.arange(2, 40)
+    assert stretch_ends(table([(1, frames, moving_boxes(frames, 300.0, 0.0))], "track_id"),
+                        TrackerEndLag())[0] == 0.5

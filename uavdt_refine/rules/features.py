@@ -436,7 +436,8 @@ def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
     ends judged where they are, as for the GT tracks' own ends): an end then counts as in
     mid-view only if the box carried ``end_in_view_frames`` plus that many frames beyond it,
     at the proposal's velocity there (measured over ``TRACKER_END_LAG_STEP_ROWS`` rows), is
-    still clear of the edges and those frames stay inside the sequence. A tracker sees an
+    still clear of the edges (the lag is learnt at the edges: the sequence's bounds keep
+    ``end_in_view_frames`` alone). A tracker sees an
     object some frames after it came in at the edge (it needs detections to start a track, a
     small object cut by the edge is missed) and loses it some frames before it leaves; a fast
     object crosses the margin in a frame or two. Such an end is no object appearing or
@@ -451,17 +452,15 @@ def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
     clear = _clear_of_edges(boxes, config)
     previous_same = np.r_[False, track[1:] == track[:-1]]
     next_same = np.r_[track[1:] == track[:-1], False]
-    start_lag = 0.0 if lag is None else lag.start
-    end_lag = 0.0 if lag is None else lag.end
     start_in_view = (clear[first] & ~previous_same[first]
-                     & (frame[first] > sequence_first + config.end_in_view_frames + start_lag))
+                     & (frame[first] > sequence_first + config.end_in_view_frames))
     end_in_view = (clear[last] & ~next_same[last]
-                   & (frame[last] < sequence_last - config.end_in_view_frames - end_lag))
+                   & (frame[last] < sequence_last - config.end_in_view_frames))
     if lag is not None:
         start_in_view &= _clear_of_edges(_carried_along(
-            first, 1, config.end_in_view_frames + start_lag, frame, track, boxes), config)
+            first, 1, config.end_in_view_frames + lag.start, frame, track, boxes), config)
         end_in_view &= _clear_of_edges(_carried_along(
-            last, -1, config.end_in_view_frames + end_lag, frame, track, boxes), config)
+            last, -1, config.end_in_view_frames + lag.end, frame, track, boxes), config)
     return (start_in_view.astype(np.float64) + end_in_view) / 2
 
 
