@@ -141,11 +141,11 @@ def whole_track_features(run, rows, frame, track, boxes, size, detected, run_len
                           run_hit_rate, run_mean_score, run_size, gt, gt_boxes, props,
                           detections, profile: DetectorProfile, config: RulesConfig,
                           scene=None, images_used: bool = False,
-                          end_lag: TrackerEndLag | None = None) -> np.ndarray:
+                          ends_in_motion: bool = False) -> np.ndarray:
     """(runs, len(WHOLE_TRACK_FEATURES)) feature matrix of candidate stretches. ``scene``: the
     scene motion (:class:`uavdt_refine.proposals.SceneMotion`; measured from the images when
-    there are any), else it is read off the GT. ``end_lag``: the sequence's
-    :class:`TrackerEndLag` (for ``ends_in_view``, :func:`stretch_ends_in_view`)."""
+    there are any), else it is read off the GT. ``ends_in_motion``: ``ends_in_view`` judged
+    at the stretches' velocities (:func:`stretch_ends_in_view`)."""
     count = len(run_length)
     row_frame = frame[rows]
     # Moves with the scene: compare displacements over `lag` frames with the scene's. With the
@@ -183,7 +183,8 @@ def whole_track_features(run, rows, frame, track, boxes, size, detected, run_len
         enough = np.bincount(run[~np.isnan(jitter)], minlength=count) >= 5
         jitter_ratio = np.where(enough, group_medians(run, jitter, count) / profile.jitter, 1.0)
 
-    ends_in_view = stretch_ends_in_view(run, rows, frame, track, boxes, gt, config, end_lag)
+    ends_in_view = stretch_ends_in_view(run, rows, frame, track, boxes, gt, config,
+                                        ends_in_motion)
     gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else 0.0
     size_outlier = np.abs(np.log(run_size ** 2 / gt_area)) if gt_area > 0 else np.zeros(count)
     score_residual = np.abs(run_mean_score - profile.expected_score(run_size))
@@ -358,90 +359,22 @@ def _clear_of_edges(boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
             & (boxes[:, 1] + boxes[:, 3] < config.image_height - edge))
 
 
-@dataclass(frozen=True)
-class TrackerEndLag:
-    """How many frames the tracker's proposals begin after and end before the annotated
-    objects they follow, learnt from one sequence (:func:`tracker_end_lag`): a track is born
-    only once the detector has fired on the object a few times, and a small object leaving the
-    view is lost before its last frame, so a proposal on a vehicle that entered at the image
-    edge can begin, and one on a vehicle leaving it end, some frames inside the image."""
-
-    start: float = 0.0
-    end: float = 0.0
-
-
-TRACKER_END_LAG_SHARE = 0.75
-"""The share of the followed objects whose proposals begin (end) within the learnt lag."""
-
-TRACKER_END_LAG_STEP_ROWS = 5
+ENDS_IN_MOTION_STEP_ROWS = 5
 """Rows of a proposal over which its velocity at an end is measured (fewer if shorter)."""
-
-
-def tracker_end_lag(frame: np.ndarray, track: np.ndarray, attached_id: np.ndarray,
-                    gt: pd.DataFrame, gt_boxes: np.ndarray, config: RulesConfig
-                    ) -> TrackerEndLag:
-    """The :class:`TrackerEndLag` of one sequence, from the annotated objects that enter or
-    leave at the image edge (the GT track's first or last box not clear of the edges,
-    ``end_in_view_margin``, away from the sequence's bounds): per object, the frames from the
-    GT track's first frame to the first frame of the proposal that holds the track's first
-    linked row (``attached_id`` per proposal row, rows sorted by track and frame), and from the
-    last frame of the proposal holding its last linked row to the GT track's last frame (0
-    where that proposal begins before, or ends after, the GT track); the lag is the number of
-    frames within which ``TRACKER_END_LAG_SHARE`` of the objects have it. 0 where no such
-    object is followed."""
-    linked = np.flatnonzero(attached_id >= 0)
-    if len(gt) == 0 or len(linked) == 0:
-        return TrackerEndLag()
-    gt_id = gt["id"].to_numpy(dtype=np.int64)
-    gt_frame = gt["frame"].to_numpy(dtype=np.int64)
-    order = np.lexsort((gt_frame, gt_id))
-    ids = gt_id[order]
-    starts = np.r_[True, ids[1:] != ids[:-1]]
-    first, last = order[starts], order[np.r_[starts[1:], True]]
-    unique = ids[starts]
-    bound_first = int(min(gt_frame.min(), frame.min())) + config.end_in_view_frames
-    bound_last = int(max(gt_frame.max(), frame.max())) - config.end_in_view_frames
-    clear = _clear_of_edges(gt_boxes, config)
-    track_start = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
-    owner = np.repeat(np.arange(len(track_start)), np.diff(np.r_[track_start, len(track)]))
-    track_first = frame[track_start]
-    track_last = frame[np.r_[track_start[1:], len(track)] - 1]
-    # Per GT track, its first and last linked proposal rows.
-    at = np.clip(np.searchsorted(unique, attached_id[linked]), 0, len(unique) - 1)
-    known = unique[at] == attached_id[linked]
-    linked, at = linked[known], at[known]
-    by_frame = np.lexsort((frame[linked], at))
-    group_start = np.r_[True, at[by_frame][1:] != at[by_frame][:-1]]
-    held = at[by_frame][group_start]
-    earliest = linked[by_frame][group_start]
-    latest = linked[by_frame][np.r_[group_start[1:], True]]
-    start_gap = np.maximum(track_first[owner[earliest]] - gt_frame[first[held]], 0)
-    end_gap = np.maximum(gt_frame[last[held]] - track_last[owner[latest]], 0)
-
-    def lag(gap: np.ndarray, at_edge: np.ndarray) -> float:
-        chosen = gap[at_edge]
-        return float(np.quantile(chosen, TRACKER_END_LAG_SHARE)) if len(chosen) else 0.0
-
-    return TrackerEndLag(
-        lag(start_gap, ~clear[first[held]] & (gt_frame[first[held]] > bound_first)),
-        lag(end_gap, ~clear[last[held]] & (gt_frame[last[held]] < bound_last)))
 
 
 def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
                          track: np.ndarray, boxes: np.ndarray, gt: pd.DataFrame,
-                         config: RulesConfig, lag: TrackerEndLag | None = None) -> np.ndarray:
+                         config: RulesConfig, in_motion: bool = False) -> np.ndarray:
     """Per run of candidate rows (``rows`` index proposal rows sorted by track and frame), the
     share of its two ends that lie in mid-view (see ``RulesConfig.end_in_view_margin``).
-    ``lag``: the sequence's :class:`TrackerEndLag`, for the ends of proposal stretches (None:
-    ends judged where they are, as for the GT tracks' own ends): an end then counts as in
-    mid-view only if the box carried ``end_in_view_frames`` plus that many frames beyond it,
-    at the proposal's velocity there (measured over ``TRACKER_END_LAG_STEP_ROWS`` rows), is
-    still clear of the edges (the lag is learnt at the edges: the sequence's bounds keep
-    ``end_in_view_frames`` alone). A tracker sees an
-    object some frames after it came in at the edge (it needs detections to start a track, a
-    small object cut by the edge is missed) and loses it some frames before it leaves; a fast
-    object crosses the margin in a frame or two. Such an end is no object appearing or
-    vanishing in mid-view."""
+    ``in_motion`` (for the ends of proposal stretches; off: ends judged where they are, as for
+    the GT tracks' own ends): an end then counts as in mid-view only if its box, carried
+    ``end_in_view_frames`` frames beyond it at the proposal's velocity there (measured over
+    ``ENDS_IN_MOTION_STEP_ROWS`` rows), is still clear of the edges, as an end that near the
+    sequence's first or last frame explains itself. A tracker starts a track only after some
+    detections and a fast vehicle crosses the edge margin in a frame or two, so a proposal on
+    a vehicle that came in at the edge can begin (and one leaving end) a little inside it."""
     count = int(run.max()) + 1 if len(run) else 0
     if count == 0:
         return np.zeros(0)
@@ -456,11 +389,11 @@ def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
                      & (frame[first] > sequence_first + config.end_in_view_frames))
     end_in_view = (clear[last] & ~next_same[last]
                    & (frame[last] < sequence_last - config.end_in_view_frames))
-    if lag is not None:
+    if in_motion:
         start_in_view &= _clear_of_edges(_carried_along(
-            first, 1, config.end_in_view_frames + lag.start, frame, track, boxes), config)
+            first, 1, config.end_in_view_frames, frame, track, boxes), config)
         end_in_view &= _clear_of_edges(_carried_along(
-            last, -1, config.end_in_view_frames + lag.end, frame, track, boxes), config)
+            last, -1, config.end_in_view_frames, frame, track, boxes), config)
     return (start_in_view.astype(np.float64) + end_in_view) / 2
 
 
@@ -468,10 +401,10 @@ def _carried_along(row: np.ndarray, inward: int, frames: float, frame: np.ndarra
                    track: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     """The tlwh boxes of proposal rows ``row`` (each a first, ``inward`` = 1, or last, -1, row
     of its track; rows sorted by track and frame) moved ``frames`` frames outward, beyond that
-    end, at the track's velocity over up to ``TRACKER_END_LAG_STEP_ROWS`` rows from it."""
-    other = np.clip(row + inward * TRACKER_END_LAG_STEP_ROWS, 0, len(track) - 1)
+    end, at the track's velocity over up to ``ENDS_IN_MOTION_STEP_ROWS`` rows from it."""
+    other = np.clip(row + inward * ENDS_IN_MOTION_STEP_ROWS, 0, len(track) - 1)
     # Step back towards the end row until the other row is of the same track.
-    for _ in range(TRACKER_END_LAG_STEP_ROWS):
+    for _ in range(ENDS_IN_MOTION_STEP_ROWS):
         off = track[other] != track[row]
         if not off.any():
             break

@@ -54,14 +54,12 @@ from uavdt_refine.rules.config import WHOLE_TRACK_FEATURES, RulesConfig
 from uavdt_refine.rules.features import (
     IMAGE_STRETCH_FEATURES,
     DetectorProfile,
-    TrackerEndLag,
     detector_profile,
     filled_image_features,
     hidden_border,
     outside_fraction,
     stretch_ends_in_view,
     stretch_image_features,
-    tracker_end_lag,
     whole_track_features,
 )
 from uavdt_refine.rules.holes import hidden_border_logit
@@ -245,8 +243,7 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
                                                 linked)
     context = _StretchContext(frame, track, boxes, size, detected, det_score, backed,
                               track_length_all, track_hits_all, inside, relative_size, gt,
-                              gt_boxes, props, detections, profile, config, scene, images_used,
-                              tracker_end_lag(frame, track, attached_id, gt, gt_boxes, config))
+                              gt_boxes, props, detections, profile, config, scene, images_used)
     stats = context.stats(run, rows)
     run_length, run_hit_rate, run_mean_score = (stats.length, stats.hit_rate,
                                                  stats.mean_score)
@@ -463,7 +460,6 @@ class _StretchContext:
     config: RulesConfig
     scene: object
     images_used: bool
-    end_lag: TrackerEndLag
 
     def stats(self, run: np.ndarray, rows: np.ndarray) -> StretchStats:
         """``run``: per row of ``rows`` (proposal rows, sorted by run then frame) its stretch
@@ -490,7 +486,7 @@ class _StretchContext:
         features = whole_track_features(
             run, rows, self.frame, self.track, self.boxes, self.size, self.detected, length,
             hit_rate, mean_score, run_size, self.gt, self.gt_boxes, self.props, self.detections,
-            self.profile, self.config, self.scene, self.images_used, self.end_lag)
+            self.profile, self.config, self.scene, self.images_used, ends_in_motion=True)
         return StretchStats(length, hit_rate, mean_score, backed_fraction, run_size,
                             track_length, track_hit_rate,
                             np.maximum(track_hit_rate - hit_rate, 0.0),
