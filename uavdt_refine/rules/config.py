@@ -199,9 +199,8 @@ class RulesConfig:
     A vehicle enters and leaves at the edges or is there from the start to the end; a stretch
     that appears and vanishes in mid-view is likelier a false source."""
     end_in_view_frames: int = 3
-    """How near (in frames) the sequence's first or last frame, or the image edge at the
-    stretch's own velocity, an end explains itself (plus the tracker's lag learnt per sequence,
-    :class:`uavdt_refine.rules.features.TrackerEndLag`, for proposal stretches)."""
+    """How near (in frames) the sequence's first or last frame an end explains itself, and, for
+    a proposal stretch, the image edge at the stretch's own velocity."""
     hole_max_frames: int = 20
     """With images: holes of up to this many frames inside a GT track are followed through the
     frames by template matching, and flagged as gaps where the object stays in view
