@@ -140,10 +140,12 @@ def detector_profile(gt: pd.DataFrame, detections: pd.DataFrame, config: RulesCo
 def whole_track_features(run, rows, frame, track, boxes, size, detected, run_length,
                           run_hit_rate, run_mean_score, run_size, gt, gt_boxes, props,
                           detections, profile: DetectorProfile, config: RulesConfig,
-                          scene=None, images_used: bool = False) -> np.ndarray:
+                          scene=None, images_used: bool = False,
+                          ends_in_motion: bool = False) -> np.ndarray:
     """(runs, len(WHOLE_TRACK_FEATURES)) feature matrix of candidate stretches. ``scene``: the
     scene motion (:class:`uavdt_refine.proposals.SceneMotion`; measured from the images when
-    there are any), else it is read off the GT."""
+    there are any), else it is read off the GT. ``ends_in_motion``: ``ends_in_view`` judged
+    at the stretches' velocities (:func:`stretch_ends_in_view`)."""
     count = len(run_length)
     row_frame = frame[rows]
     # Moves with the scene: compare displacements over `lag` frames with the scene's. With the
@@ -181,7 +183,8 @@ def whole_track_features(run, rows, frame, track, boxes, size, detected, run_len
         enough = np.bincount(run[~np.isnan(jitter)], minlength=count) >= 5
         jitter_ratio = np.where(enough, group_medians(run, jitter, count) / profile.jitter, 1.0)
 
-    ends_in_view = stretch_ends_in_view(run, rows, frame, track, boxes, gt, config)
+    ends_in_view = stretch_ends_in_view(run, rows, frame, track, boxes, gt, config,
+                                        ends_in_motion)
     gt_area = float(np.median(gt_boxes[:, 2] * gt_boxes[:, 3])) if len(gt_boxes) else 0.0
     size_outlier = np.abs(np.log(run_size ** 2 / gt_area)) if gt_area > 0 else np.zeros(count)
     score_residual = np.abs(run_mean_score - profile.expected_score(run_size))
@@ -347,11 +350,31 @@ def _still_steps(group: np.ndarray, frame: np.ndarray, centre: np.ndarray, count
     return steps, still
 
 
+def _clear_of_edges(boxes: np.ndarray, config: RulesConfig) -> np.ndarray:
+    """Per tlwh box: it lies more than ``end_in_view_margin`` box sizes (its larger side) inside
+    every image edge."""
+    edge = config.end_in_view_margin * np.maximum(boxes[:, 2], boxes[:, 3])
+    return ((boxes[:, 0] > edge) & (boxes[:, 1] > edge)
+            & (boxes[:, 0] + boxes[:, 2] < config.image_width - edge)
+            & (boxes[:, 1] + boxes[:, 3] < config.image_height - edge))
+
+
+ENDS_IN_MOTION_STEP_ROWS = 5
+"""Rows of a proposal over which its velocity at an end is measured (fewer if shorter)."""
+
+
 def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
                          track: np.ndarray, boxes: np.ndarray, gt: pd.DataFrame,
-                         config: RulesConfig) -> np.ndarray:
+                         config: RulesConfig, in_motion: bool = False) -> np.ndarray:
     """Per run of candidate rows (``rows`` index proposal rows sorted by track and frame), the
-    share of its two ends that lie in mid-view (see ``RulesConfig.end_in_view_margin``)."""
+    share of its two ends that lie in mid-view (see ``RulesConfig.end_in_view_margin``).
+    ``in_motion`` (for the ends of proposal stretches; off: ends judged where they are, as for
+    the GT tracks' own ends): an end then counts as in mid-view only if its box, carried
+    ``end_in_view_frames`` frames beyond it at the proposal's velocity there (measured over
+    ``ENDS_IN_MOTION_STEP_ROWS`` rows), is still clear of the edges, as an end that near the
+    sequence's first or last frame explains itself. A tracker starts a track only after some
+    detections and a fast vehicle crosses the edge margin in a frame or two, so a proposal on
+    a vehicle that came in at the edge can begin (and one leaving end) a little inside it."""
     count = int(run.max()) + 1 if len(run) else 0
     if count == 0:
         return np.zeros(0)
@@ -359,17 +382,39 @@ def stretch_ends_in_view(run: np.ndarray, rows: np.ndarray, frame: np.ndarray,
     first, last = rows[starts], rows[np.r_[starts[1:], True]]
     frames = np.concatenate([frame, gt["frame"].to_numpy(dtype=np.int64)])
     sequence_first, sequence_last = int(frames.min()), int(frames.max())
-    edge = config.end_in_view_margin * np.maximum(boxes[:, 2], boxes[:, 3])
-    clear = ((boxes[:, 0] > edge) & (boxes[:, 1] > edge)
-             & (boxes[:, 0] + boxes[:, 2] < config.image_width - edge)
-             & (boxes[:, 1] + boxes[:, 3] < config.image_height - edge))
+    clear = _clear_of_edges(boxes, config)
     previous_same = np.r_[False, track[1:] == track[:-1]]
     next_same = np.r_[track[1:] == track[:-1], False]
     start_in_view = (clear[first] & ~previous_same[first]
                      & (frame[first] > sequence_first + config.end_in_view_frames))
     end_in_view = (clear[last] & ~next_same[last]
                    & (frame[last] < sequence_last - config.end_in_view_frames))
+    if in_motion:
+        start_in_view &= _clear_of_edges(_carried_along(
+            first, 1, config.end_in_view_frames, frame, track, boxes), config)
+        end_in_view &= _clear_of_edges(_carried_along(
+            last, -1, config.end_in_view_frames, frame, track, boxes), config)
     return (start_in_view.astype(np.float64) + end_in_view) / 2
+
+
+def _carried_along(row: np.ndarray, inward: int, frames: float, frame: np.ndarray,
+                   track: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """The tlwh boxes of proposal rows ``row`` (each a first, ``inward`` = 1, or last, -1, row
+    of its track; rows sorted by track and frame) moved ``frames`` frames outward, beyond that
+    end, at the track's velocity over up to ``ENDS_IN_MOTION_STEP_ROWS`` rows from it."""
+    other = np.clip(row + inward * ENDS_IN_MOTION_STEP_ROWS, 0, len(track) - 1)
+    # Step back towards the end row until the other row is of the same track.
+    for _ in range(ENDS_IN_MOTION_STEP_ROWS):
+        off = track[other] != track[row]
+        if not off.any():
+            break
+        other = np.where(off, other - inward, other)
+    centre = boxes[:, :2] + boxes[:, 2:] / 2
+    span = np.maximum(np.abs(frame[other] - frame[row]), 1)
+    velocity = (centre[row] - centre[other]) / span[:, None]
+    moved = boxes[row].copy()
+    moved[:, :2] += velocity * frames
+    return moved
 
 
 # ---------------------------------------------------------------------------------------------

@@ -486,7 +486,7 @@ class _StretchContext:
         features = whole_track_features(
             run, rows, self.frame, self.track, self.boxes, self.size, self.detected, length,
             hit_rate, mean_score, run_size, self.gt, self.gt_boxes, self.props, self.detections,
-            self.profile, self.config, self.scene, self.images_used)
+            self.profile, self.config, self.scene, self.images_used, ends_in_motion=True)
         return StretchStats(length, hit_rate, mean_score, backed_fraction, run_size,
                             track_length, track_hit_rate,
                             np.maximum(track_hit_rate - hit_rate, 0.0),
