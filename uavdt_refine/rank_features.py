@@ -150,15 +150,17 @@ class MeasuredFeatures:
         rows = pd.Series(np.arange(len(flags))).groupby(
             flags["sequence"].astype(str).to_numpy()).indices
         tasks = [(dataset, name, columns.iloc[chosen].reset_index(drop=True),
-                  folder / f"{name}.txt" if folder is not None else None, config)
+                  folder / f"{name}.txt" if folder is not None else None, config, None)
                  for name, chosen in sorted(rows.items())]
         if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
             return cls(tasks, rows, len(flags))
         _load_kernels()  # once, before the fork: the workers inherit them
-        if folder is not None:  # and the detections' score scale, learnt over the dataset
-            dataset_score_scale(dataset, folder)
         pool = futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
                                            mp_context=multiprocessing.get_context("fork"))
+        if folder is not None:  # the detections' score scale, learnt over the dataset by the
+            # workers, handed to each sequence's task
+            scale = dataset_score_scale(dataset, folder, mapper=pool.map)
+            tasks = [(*task[:-1], scale) for task in tasks]
         # The longest ground truth first: no worker is left alone with a long sequence at the
         # end.
         largest_first = sorted(range(len(tasks)), key=lambda index: -_gt_bytes(tasks[index]))
@@ -225,10 +227,13 @@ def _gt_bytes(task: tuple) -> int:
 
 
 def _measure_sequence(task: tuple) -> np.ndarray:
-    dataset, name, flags, detections_path, config = task
+    dataset, name, flags, detections_path, config, scale = task
     found = read_detections(detections_path) if detections_path is not None and (
         detections_path.is_file()) else None
-    scale = dataset_score_scale(dataset, detections_path.parent) if found is not None else OFF
+    if found is None:
+        scale = OFF
+    elif scale is None:  # learnt here (once per process): no pool learnt it
+        scale = dataset_score_scale(dataset, detections_path.parent)
     return _sequence_features(dataset, name, flags, found, config, scale)
 
 

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,8 +122,13 @@ def paired_scores(gt: pd.DataFrame, detections: pd.DataFrame) -> np.ndarray:
 def learn_score_scale(sequences: Iterable[tuple[pd.DataFrame, pd.DataFrame]]) -> ScoreScale:
     """The score scale of the detections of ``sequences`` ((annotated boxes, detections) per
     sequence) against the reference (see the module docstring)."""
-    parts = [paired_scores(gt, detections) for gt, detections in sequences
-             if len(gt) and len(detections)]
+    return scale_of_paired([paired_scores(gt, detections) for gt, detections in sequences
+                            if len(gt) and len(detections)])
+
+
+def scale_of_paired(parts: list[np.ndarray]) -> ScoreScale:
+    """The score scale from the paired detections' scores of each sequence learnt from
+    (:func:`paired_scores`)."""
     scores = np.concatenate(parts) if parts else np.zeros(0)
     if len(scores) < MIN_PAIRS:
         return ScoreScale(len(scores), (float("nan"),) * len(SCORE_LEVELS), sequences=len(parts),
@@ -146,12 +151,14 @@ _LEARNT: dict[tuple, ScoreScale] = {}
 
 
 def dataset_score_scale(dataset: DatasetRoot, detections_dir: str | os.PathLike,
-                        learn: bool = True) -> ScoreScale:
+                        learn: bool = True, mapper: Callable = map) -> ScoreScale:
     """The score scale of the detections in ``detections_dir`` (``SEQ.txt`` files) against
     the reference, learnt over every sequence of ``dataset`` with a detections file and an
     annotation (``SEQ_gt.txt``, else ``SEQ_gt_whole.txt``); a sequence whose files do not read
-    is left out (its own scan reports them). Learnt once per process for the same files.
-    ``learn=False`` (the scan setting ``learn_score_scale``): :data:`OFF`."""
+    is left out (its own scan reports them). Learnt once per process for the same files;
+    ``mapper``: how the sequences' files are read and paired (``map``, or a process pool's
+    ``map`` to read them in parallel). ``learn=False`` (the scan setting
+    ``learn_score_scale``): :data:`OFF`."""
     if not learn:
         return OFF
     files = []
@@ -165,17 +172,21 @@ def dataset_score_scale(dataset: DatasetRoot, detections_dir: str | os.PathLike,
     key = tuple((str(path), path.stat().st_size, path.stat().st_mtime_ns)
                 for pair in files for path in pair)
     if key not in _LEARNT:
-        _LEARNT[key] = learn_score_scale(_readable(files))
+        parts = [part for part in mapper(_file_paired_scores, files) if part is not None]
+        _LEARNT[key] = scale_of_paired(parts)
     return _LEARNT[key]
 
 
-def _readable(files: list[tuple[Path, Path]]) -> Iterable[tuple[pd.DataFrame, pd.DataFrame]]:
-    for annotated, detections in files:
-        try:
-            kind = "whole" if annotated.name.endswith("_gt_whole.txt") else "gt"
-            yield read_gt(annotated, kind), read_detections(detections)
-        except (InputError, ValueError):
-            continue
+def _file_paired_scores(files: tuple[Path, Path]) -> np.ndarray | None:
+    """:func:`paired_scores` of one sequence's (annotation, detections) files; None where they
+    do not read or either is empty."""
+    annotated, detections = files
+    try:
+        kind = "whole" if annotated.name.endswith("_gt_whole.txt") else "gt"
+        gt, found = read_gt(annotated, kind), read_detections(detections)
+    except (InputError, ValueError):
+        return None
+    return paired_scores(gt, found) if len(gt) and len(found) else None
 
 
 def conform_detections(detections: pd.DataFrame, gt: pd.DataFrame, learn_boxes: bool = True,
