@@ -86,6 +86,8 @@ orders held-out pairs worse than ties is kept unless the loss is more than chanc
 REFIT_WEIGHTS = (0.125, 0.25, 0.5, 1.0)
 """The shares of the refit's change in logit a family's flags may take (the rest: the scan's
 logit kept); the held-out decisions choose one, or none (see :class:`RankConfig`)."""
+HELD_OUT_WEIGHTS = (0.0, *REFIT_WEIGHTS)
+"""The weights the held-out pairs are scored at: the scan's order (0), then each refit weight."""
 
 
 @dataclass(frozen=True)
@@ -481,6 +483,12 @@ class _HeldOut:
     pairs_real: np.ndarray   # (units,)
     pairs_false: np.ndarray
 
+    @classmethod
+    def empty(cls, units: int) -> _HeldOut:
+        """No pairs yet, for ``units`` units and the weights of :data:`HELD_OUT_WEIGHTS`."""
+        return cls(np.zeros((len(HELD_OUT_WEIGHTS), units)),
+                   np.zeros((len(HELD_OUT_WEIGHTS), units)), np.zeros(units), np.zeros(units))
+
 
 def _groups_left_out(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
                      negative: np.ndarray, group: np.ndarray, config: RankConfig) -> _HeldOut:
@@ -488,10 +496,9 @@ def _groups_left_out(design: np.ndarray, offset: np.ndarray, positive: np.ndarra
     one with a false flag, scored by a model fitted on the units of the other groups (neither
     unit's group seen: leave-group-pair-out; the two scores of a pair come from one model, so
     its order is a fair test of it)."""
-    weights = np.array((0.0, *REFIT_WEIGHTS))
-    wins_real = np.zeros((len(weights), len(offset)))
-    wins_false = np.zeros((len(weights), len(offset)))
-    pairs_real, pairs_false = np.zeros(len(offset)), np.zeros(len(offset))
+    held_out = _HeldOut.empty(len(offset))
+    wins_real, wins_false = held_out.wins_real, held_out.wins_false
+    pairs_real, pairs_false = held_out.pairs_real, held_out.pairs_false
     real_units, false_units = np.flatnonzero(positive > 0), np.flatnonzero(negative > 0)
     i, j = np.meshgrid(real_units, false_units, indexing="ij")
     i, j = i.ravel(), j.ravel()
@@ -511,12 +518,12 @@ def _groups_left_out(design: np.ndarray, offset: np.ndarray, positive: np.ndarra
         weight = positive[a] * negative[b]
         np.add.at(pairs_real, a, weight)
         np.add.at(pairs_false, b, weight)
-        for row, share in enumerate(weights):
+        for row, share in enumerate(HELD_OUT_WEIGHTS):
             score = np.round(offset + share * shift, 9)
             right = weight * ((score[a] > score[b]) + 0.5 * (score[a] == score[b]))
             np.add.at(wins_real[row], a, right)
             np.add.at(wins_false[row], b, right)
-    return _HeldOut(wins_real, wins_false, pairs_real, pairs_false)
+    return held_out
 
 
 def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray,
@@ -526,10 +533,9 @@ def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray
     a model fitted on the others; the pairs are those of units within a fold (a fold's model
     is compared with itself only: pooling the folds' scores would rank each fold's
     intercept, which leaving labels out shifts against them)."""
-    weights = np.array((0.0, *REFIT_WEIGHTS))
-    wins_real = np.zeros((len(weights), len(offset)))
-    wins_false = np.zeros((len(weights), len(offset)))
-    pairs_real, pairs_false = np.zeros(len(offset)), np.zeros(len(offset))
+    held_out = _HeldOut.empty(len(offset))
+    wins_real, wins_false = held_out.wins_real, held_out.wins_false
+    pairs_real, pairs_false = held_out.pairs_real, held_out.pairs_false
     fold = np.unique(group, return_inverse=True)[1].reshape(-1) % config.folds
     for k in range(config.folds):
         test = fold == k
@@ -541,10 +547,10 @@ def _held_out_check(design: np.ndarray, offset: np.ndarray, positive: np.ndarray
         shift = design[test] @ beta
         pairs_real[test] = positive[test] * negative[test].sum()
         pairs_false[test] = negative[test] * positive[test].sum()
-        for row, share in enumerate(weights):
+        for row, share in enumerate(HELD_OUT_WEIGHTS):
             wins_real[row, test], wins_false[row, test] = _pair_wins(
                 offset[test] + share * shift, positive[test], negative[test])
-    return _HeldOut(wins_real, wins_false, pairs_real, pairs_false)
+    return held_out
 
 
 def _refit_weight(held: _HeldOut, positive: np.ndarray, negative: np.ndarray,
