@@ -141,7 +141,7 @@ def family_root(work: Path, family: str, split: str, quick: bool, gt_dir: Path,
     return root, False, time.perf_counter() - started
 
 
-HELD_OUT_FAMILIES = ("loose-boxes", "low-scores")
+HELD_OUT_FAMILIES = ("loose-boxes", "low-scores", "camera-blur")
 """Families nothing is tuned on: reported in their rows, left out of the worst-family row."""
 
 FAMILY_COLUMNS = (("missing", "recall"), ("missing", "precision"), ("missing", "ap"),

@@ -13,7 +13,8 @@ boxes, for the families whose false sources follow it. Optional
 behaviours, off by default, make detectors of other kinds (:mod:`~uavdt_refine.synth.families`):
 false sources that start and stop in mid-image, double boxes on big vehicles, boxes
 in another convention than the annotation's (larger, lower, by category), scores on another
-scale (squashed, their ranking kept).
+scale (squashed, their ranking kept), frame-level blur episodes that follow the scene's
+motion (:mod:`~uavdt_refine.synth.blur`).
 
 Coordinates follow :mod:`~uavdt_refine.synth.geometry`.
 """
@@ -27,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from sftrack.config import require, require_fractions
+from uavdt_refine.synth.blur import blur_episodes, blurred_detections
 from uavdt_refine.synth.geometry import CATEGORIES, apply_affine, cumulative_motion
 
 
@@ -108,6 +110,26 @@ class DetectionConfig:
     clip to 0.01-0.99) is reported as ``factor * s ** power``, at least 1e-4 (the detection
     files keep four decimals): a detector of another score scale, its ranking kept. (1, 1):
     the scores as drawn."""
+    blur_episode_rate: tuple[float, float] = (0.0, 0.0)
+    """(camera still, camera fast): the chance a frame-level blur episode starts in a frame
+    (:mod:`~uavdt_refine.synth.blur`: most objects of the frame undetected together, the
+    survivors stretched along the motion and scoring lower). (0, 0): never."""
+    blur_speed: float = 4.0
+    """Scene speed (px a frame, the mean displacement of image points) halfway between a
+    still and a fast camera for the blur episodes' rate and length."""
+    blur_speed_scale: float = 1.0
+    """Spread (px a frame) of the sigmoid from a still to a fast camera."""
+    blur_frames: tuple[float, float] = (3.0, 15.0)
+    """(camera still, camera fast): mean length in frames of a blur episode."""
+    blur_keep: float = 0.6
+    """Chance a large object is still detected in a blurred frame (times a sigmoid of its
+    size about ``blur_size_mid`` px, spread ``blur_size_scale``: small objects are lost)."""
+    blur_size_mid: float = 32.0
+    blur_size_scale: float = 8.0
+    blur_streak: float = 1.0
+    """Frames of the scene's motion a blurred box is stretched by along that motion."""
+    blur_score: float = 0.7
+    """Factor on the score of a box detected in a blurred frame."""
 
     def __post_init__(self) -> None:
         require_fractions(self, (
@@ -119,7 +141,16 @@ class DetectionConfig:
             "category_confusion",
             "source_fire_rate",
             "double_box_rate",
+            "blur_keep",
+            "blur_score",
         ))
+        require(all(0.0 <= rate <= 1.0 for rate in self.blur_episode_rate),
+                f"blur_episode_rate must be two chances in [0, 1], got {self.blur_episode_rate!r}")
+        require(min(self.blur_frames) >= 1.0,
+                f"blur_frames must be mean lengths >= 1 frame, got {self.blur_frames!r}")
+        for name in ("blur_speed_scale", "blur_size_scale"):
+            require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
+        require(self.blur_streak >= 0, f"blur_streak must be >= 0, got {self.blur_streak!r}")
         for name in ("recall_size_scale", "recall_visibility_scale", "score_size_scale"):
             require(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
         for name in (
@@ -455,6 +486,11 @@ def simulate_detections(
         parts.append(_decoy_sources(false_source_boxes, config, rng))
     else:
         parts.append(_scene_sources(truth, config, rng, image_size, frames, camera_motion))
+    if any(config.blur_episode_rate):
+        # Their own random stream: the draws above stay those of a detector without blur.
+        true_detections, parts[2] = _with_blur(true_detections, parts[2], config, seed,
+                                               image_size, frames, camera_motion)
+        parts[0] = true_detections
     if config.double_box_rate > 0:
         # Their own random stream: the draws above stay those of a detector without them.
         parts.append(_double_boxes(
@@ -491,6 +527,17 @@ def simulate_detections(
         (out["source"].to_numpy(), -out["score"].to_numpy(), out["frame"].to_numpy())
     )
     return out.iloc[order].reset_index(drop=True)
+
+
+def _with_blur(true_detections, sources, config: DetectionConfig, seed: int, image_size,
+               frames: int, camera_motion) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The true detections and the persistent false sources (things in the scene, which
+    blur with it) through the blur episodes of :mod:`~uavdt_refine.synth.blur`."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xB1A]))
+    motion = camera_motion_array(camera_motion, frames)
+    blurred = blur_episodes(motion, config, image_size, rng)
+    return (blurred_detections(true_detections, blurred, motion, config, rng),
+            blurred_detections(sources, blurred, motion, config, rng))
 
 
 def _reported_scores(score: np.ndarray, config: DetectionConfig) -> np.ndarray:

@@ -28,6 +28,11 @@ on ``default`` shows up as a drop on the others. A family is presets for
 - ``low-scores``: a detector of another score scale: every score squashed (``0.4 * s ** 2``),
   the ranking kept; the default detector and errors otherwise. A held-out family: nothing is
   tuned on it.
+- ``camera-blur``: frame-level failures (motion blur, compression bursts, exposure changes):
+  episodes whose rate and length follow the scene's motion, in which most objects go
+  undetected together (the small ones most) and the survivors' boxes stretch along the
+  motion and score lower; the default detector and errors otherwise. A held-out family:
+  nothing is tuned on it.
 
 A family also says which scene motion moves its world-fixed false sources: ``translation``
 (:func:`~uavdt_refine.synth.detector.scene_motion_from_tracks`, the default family's) or
@@ -201,10 +206,29 @@ LOW_SCORES = Family(
     "detector's recall, boxes and false detections otherwise, and the default errors.",
 )
 
+CAMERA_BLUR = Family(
+    "camera-blur",
+    DetectionConfig(blur_episode_rate=(0.002, 0.04)),
+    InjectionConfig(),
+    "Detection failures that hit the whole frame at once, not one track: motion blur when "
+    "the drone turns or speeds up, a video compression burst, an exposure change. Episodes "
+    "start in 0.2% of the frames while the scene stands still in the image (a few frames "
+    "long, mean 3) and in 4% of them while it moves fast (about 15 frames long): the "
+    "sequence's scene motion (zoom, rotation and shift, read off the tracks that stand still "
+    "in the scene) moving image points by more than about 4 px a frame, as in the fastest "
+    "5% of UAVDT's train frames. In a blurred frame an object is found with chance "
+    "0.6 * sigmoid((size - 32) / 8) (a 50 px bus 0.54, a 28 px car 0.23, a 16 px one 0.07), "
+    "its box stretched along the motion by one frame's travel of the scene there and its "
+    "score cut to 0.7 times, the persistent false sources too; so the tracker must coast "
+    "every track through the camera's fastest motion at once. The default detector and "
+    "errors otherwise. A held-out family: nothing is tuned on it.",
+    scene_motion="similarity",
+)
+
 FAMILIES: dict[str, Family] = {
     family.name: family
     for family in (DEFAULT, FIXED_SOURCES, SKIPPED_PARKED, TINY_NOISY, CONFIDENT_SMALL,
-                   LOOSE_BOXES, LOW_SCORES)
+                   LOOSE_BOXES, LOW_SCORES, CAMERA_BLUR)
 }
 FAMILY_NAMES = tuple(FAMILIES)
 
