@@ -245,12 +245,12 @@ FAMILY_DIGESTS = {
     "tiny-noisy": "9c58fe269d3bfae6803e786eb489e98e2dd154276e368a9501275c267869e11c",
 }
 """The other families' sets of the fixture (seed 1), recorded before the detector's box
-convention settings came (loose-boxes': before its score scale setting; they are off by
-default; default's digest is SEMIREAL)."""
+convention settings came (loose-boxes': before its score scale setting; the blur episodes
+came later still; all are off by default; default's digest is SEMIREAL)."""
 
 
 @pytest.mark.parametrize("family", sorted(FAMILY_DIGESTS))
-def test_families_without_a_box_convention_or_score_scale_keep_their_bytes(tmp_path, family):
+def test_families_without_a_box_convention_score_scale_or_blur_keep_their_bytes(tmp_path, family):
     assert tree_digest(build(tmp_path / "a", family), FIXTURE.resolve()) == FAMILY_DIGESTS[family]
 
 
@@ -301,3 +301,54 @@ def test_low_scores_squash_every_score_and_keep_the_ranking():
     assert (low.loc[low["source"] > 0, "score"] < 0.25).mean() > 0.8
     assert (default.loc[default["source"] > 0, "score"] < 0.25).mean() < 0.5
     assert low.loc[low["source"] < 0, "score"].max() < 0.4
+
+
+def test_camera_blur_cuts_whole_frames_where_the_camera_moves_fast():
+    truth = _fixture_truth()
+    frames = 300
+    # The camera stands still for 150 frames, then pans 9 px a frame while turning.
+    motion = np.tile(np.array([[1.0, 0, 0], [0, 1.0, 0]]), (frames, 1, 1))
+    turn = np.radians(0.2)
+    motion[150:] = [[np.cos(turn), -np.sin(turn), 9.0], [np.sin(turn), np.cos(turn), 0.0]]
+    size = (IMAGE_WIDTH, IMAGE_HEIGHT)
+    config = FAMILIES["camera-blur"].detection
+    blurred = simulate_detections(truth, config, 7, size, motion, frames=frames)
+    default = simulate_detections(truth, None, 7, size, motion, frames=frames)
+    key = ["frame", "source"]
+    found = default[default["source"] > 0].merge(
+        blurred[blurred["source"] > 0], on=key, how="left", suffixes=("", "_blur"),
+        indicator=True)
+    kept = found["_merge"] == "both"
+    changed = ~kept | ~np.isclose(found["width"], found["width_blur"]) | ~np.isclose(
+        found["score"], found["score_blur"])
+    cut = np.unique(found.loc[changed, "frame"])
+    hit = found[found["frame"].isin(cut)]
+    # Whole frames lose most of their detections together, mostly while the camera moves,
+    # and every box that survives there scores lower: the frame blurs, not a track.
+    assert len(cut) >= 15 and (cut > 150).mean() > 0.8
+    assert kept[hit.index].mean() < 0.5
+    assert (hit.loc[kept[hit.index], "score_blur"] < hit.loc[kept[hit.index], "score"]).all()
+    assert 0.02 < len(cut) / frames < 0.5
+    # The small objects are lost most, and the survivors are the smear's: wider along the
+    # pan (9 px a frame), not taller.
+    size = np.sqrt(hit["width"] * hit["height"])
+    small = size < np.median(size)
+    assert kept[hit.index][small].mean() < kept[hit.index][~small].mean()
+    survivors = hit[kept[hit.index] & (hit["frame"] > 150)]
+    assert len(survivors)
+    assert np.median(survivors["width_blur"] - survivors["width"]) > 6
+    assert np.median(np.abs(survivors["height_blur"] - survivors["height"])) < 3
+    # The random false positives are no things in the scene: the blur leaves them be.
+    columns = ["frame", "left", "top", "width", "height", "score"]
+    assert blurred.loc[blurred["source"] == -1, columns].reset_index(drop=True).equals(
+        default.loc[default["source"] == -1, columns].reset_index(drop=True))
+
+
+@pytest.mark.parametrize("setting", [{"blur_episode_rate": (0.0, 1.5)},
+                                     {"blur_frames": (0.5, 10.0)}, {"blur_keep": 1.2},
+                                     {"blur_speed_scale": 0.0}, {"blur_streak": -1.0}])
+def test_blur_settings_out_of_range_are_refused(setting):
+    from uavdt_refine.synth import DetectionConfig
+
+    with pytest.raises(ValueError, match=next(iter(setting))):
+        DetectionConfig(**setting)

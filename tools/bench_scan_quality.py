@@ -16,7 +16,8 @@ yardstick), both scored by ``evaluate`` below; ``synthetic`` adds the rendered s
 scanned with images (seed 0 on train, the held-out seed 3 on test; the plain flagger never
 uses images). One row per family and flagger, then each flagger's worst family per column
 over the families not held out (``HELD_OUT_FAMILIES``: ``loose-boxes``, a detector of another
-box convention, and ``low-scores``, one of another score scale, which nothing is tuned on).
+box convention, ``low-scores``, one of another score scale, and ``camera-blur``, frame-level
+blur episodes that follow the scene's motion, which nothing is tuned on).
 
 (the held-out synthetic seed 3 alone: ``--seeds 3 --splits ''``. The settings were tuned on
 the train split's injection seeds 0-2 and synthetic seeds 0-2, later checked on the train

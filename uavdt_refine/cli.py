@@ -164,8 +164,8 @@ def synth(
                               "or 'test' sequences, or 'all' sequences found in the folder."),
     family: str = typer.Option("default", "--family", help="With --from-gt: the detector and "
                                "annotation family (default, fixed-sources, skipped-parked, "
-                               "tiny-noisy, confident-small, loose-boxes, low-scores; see "
-                               "uavdt_refine.synth.families)."),
+                               "tiny-noisy, confident-small, loose-boxes, low-scores, "
+                               "camera-blur; see uavdt_refine.synth.families)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only the output folder."),
 ) -> None:
     """Write a dataset in the UAVDT layout with known, injected annotation errors.
