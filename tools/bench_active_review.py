@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import shutil
 import subprocess
@@ -381,7 +382,34 @@ def joined_queue(args: argparse.Namespace, folder: Path) -> tuple[Path, Path, pd
         offset = int(parts[-1]["flag_id"].max()) + 1
         group_offset = int(parts[-1]["group"].max()) + 1
     flags_path, _ = write_flags(pd.concat(parts, ignore_index=True), folder / "scan")
+    write_joined_summary(gt, detections, flags_path.parent / "summary.json")
     return gt, flags_path, pd.concat(truths)
+
+
+def write_joined_summary(gt: Path, detections: Path, path: Path) -> None:
+    """The joined queue's ``summary.json``, as a scan of its 50 sequences writes what ``rank``
+    reads of it: the input digests and the detections' conventions (the score scale learnt
+    over the 50, each sequence's box convention), learnt here as the scan learns them (each
+    split's scan learnt its scale over its own 25 sequences)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from uavdt_refine.checksums import files_digest, gt_digest
+    from uavdt_refine.layout import open_dataset
+    from uavdt_refine.score_convention import learn_conventions
+
+    dataset = open_dataset(gt)
+    with ProcessPoolExecutor(2) as pool:
+        conventions = learn_conventions(dataset, detections, dataset.sequences,
+                                        mapper=pool.map)
+    scan = ScanConfig()
+    summary = {
+        "tool": "uavdt-refine scan", "gt_kind": scan.gt_kind,
+        "inputs": {"gt_sha256": gt_digest(dataset.gt_dir), "detections_sha256": files_digest(
+            sorted(detections.glob("*.txt")))},
+        "settings": scan.as_dict(), "score_scale": conventions.score_scale.summary(),
+        "per_sequence": {name: {"box_convention": convention.summary()}
+                         for name, convention in conventions.boxes.items()}}
+    path.write_text(json.dumps(summary, indent=2) + "\n")
 
 
 def run_speed(args: argparse.Namespace) -> int:
@@ -398,7 +426,7 @@ def run_speed(args: argparse.Namespace) -> int:
                                                      "accept", "reject"),
                                   "reviewer": REVIEWER})
         decisions.to_csv(folder / "decisions.csv", index=False)
-        timings = {}
+        timings, cpu_seconds = {}, {}
         started = time.perf_counter()
         floor = read_flags(flags_path)
         floor.to_parquet(folder / "copy.parquet", index=False)
@@ -410,11 +438,19 @@ def run_speed(args: argparse.Namespace) -> int:
                            str(folder / "review.db"), "--out", str(folder / "ranked.parquet")]),
                  ("rank again", ["rank", str(gt), "--flags", str(flags_path), "--journal",
                                  str(folder / "review.db"), "--out",
-                                 str(folder / "again.parquet")]))
+                                 str(folder / "again.parquet")]),
+                 ("rank without the scan's summary (conventions learnt)",
+                  ["rank", str(gt), "--flags", str(flags_path), "--journal",
+                   str(folder / "review.db"), "--out", str(folder / "learnt.parquet")]))
         for label, arguments in steps:
+            if label.startswith("rank without"):
+                (flags_path.parent / "summary.json").rename(folder / "summary.json")
             started = time.perf_counter()
+            cpu = os.times()
             done = subprocess.run(command + arguments, capture_output=True, text=True)
             timings[f"uavdt-refine {label}"] = time.perf_counter() - started
+            cpu_seconds[f"uavdt-refine {label}"] = sum(
+                after - before for after, before in zip(os.times()[2:4], cpu[2:4], strict=True))
             if done.returncode:
                 print(done.stderr, file=sys.stderr)
                 return 1
@@ -429,14 +465,18 @@ def run_speed(args: argparse.Namespace) -> int:
              "action": decisions["action"].to_numpy(), "payload": [{}] * len(top)})),
             features=features)
         timings["rank_flags in process (features included)"] = time.perf_counter() - started
-        same = (folder / "ranked.parquet").read_bytes() == (folder / "again.parquet").read_bytes()
+        ranked = (folder / "ranked.parquet").read_bytes()
+        same = ranked == (folder / "again.parquet").read_bytes()
+        same_learnt = ranked == (folder / "learnt.parquet").read_bytes()
         shutil.copy(folder / "ranked.parquet", args.work / "ranked_50.parquet")
     print(f"\n{len(flags)} flags over {sequences} sequences, {len(top)} decisions\n")
-    print("| step | seconds |")
-    print("| --- | --- |")
+    print("| step | seconds | CPU seconds |")
+    print("| --- | --- | --- |")
     for label, seconds in timings.items():
-        print(f"| {label} | {seconds:.2f} |")
-    print(f"\ntwo rank runs byte-identical: {same}")
+        cpu = f"{cpu_seconds[label]:.2f}" if label in cpu_seconds else "-"
+        print(f"| {label} | {seconds:.2f} | {cpu} |")
+    print(f"\ntwo rank runs byte-identical: {same}; with the scan's summary and without it "
+          f"(conventions learnt): {same_learnt}")
     return 0
 
 

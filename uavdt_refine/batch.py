@@ -217,7 +217,9 @@ def rank_from_journal(root: str | os.PathLike, flags_path: str | os.PathLike,
     flags = scan_flags(data.flags, data.flags_path)
     # The workers measure the dataset while this process reads the journal and the flags'
     # evidence.
-    with MeasuredFeatures.start(data.dataset, flags, detections, jobs=jobs) as measuring:
+    with MeasuredFeatures.start(data.dataset, flags, detections, jobs=jobs,
+                                scan_summary=data.flags_path.parent / "summary.json"
+                                ) as measuring:
         with data.open_journal(journal_path) as journal:
             decisions = journal.effective_decisions()
         try:

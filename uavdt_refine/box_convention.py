@@ -52,6 +52,8 @@ IDENTITY_TOLERANCE = 0.02
 
 PARAMETERS = ("dx", "dy", "log_w", "log_h")
 STRATUM_COLUMNS = ("category", "size", "pairs", *PARAMETERS, "error")
+EXACT_COLUMNS = ("category", "size", *PARAMETERS)
+"""A stratum's values that map detections (a summary's ``exact`` rows)."""
 
 
 @dataclass(frozen=True)
@@ -66,15 +68,43 @@ class BoxConvention:
     reason: str = ""
 
     def summary(self) -> dict:
-        """For ``summary.json``: the strata with their pairs, offsets and scale factors."""
+        """For ``summary.json``: the strata with their pairs, offsets and scale factors; where
+        applied, ``exact``: per stratum (category, size, dx, dy, log_w, log_h) at full
+        precision, the transform as it maps the detections (:meth:`from_summary`)."""
         rows = [{"category": int(row.category), "size": round(float(row.size), 1),
                  "pairs": int(row.pairs),
                  "centre_offset": [round(float(row.dx), 4), round(float(row.dy), 4)],
                  "scale": [round(float(np.exp(row.log_w)), 4),
                            round(float(np.exp(row.log_h)), 4)]}
                 for row in self.strata.itertuples()]
+        exact = [[int(row.category), *(float(getattr(row, name)) for name in EXACT_COLUMNS[1:])]
+                 for row in self.strata.itertuples()] if self.applied else []
         return {"applied": self.applied, "pairs": self.pairs, "strata": rows,
+                **({"exact": exact} if self.applied else {}),
                 **({"reason": self.reason} if self.reason else {})}
+
+    @classmethod
+    def from_summary(cls, summary: dict) -> BoxConvention:
+        """The convention a :meth:`summary` describes, mapping detections as the learnt one
+        did; ValueError where it lacks the ``exact`` transform of an applied convention."""
+        if not summary.get("applied"):
+            return cls(pd.DataFrame(columns=STRATUM_COLUMNS), int(summary.get("pairs", 0)),
+                       False, str(summary.get("reason", "")))
+        exact = summary.get("exact")
+        if not exact or any(len(row) != len(EXACT_COLUMNS) for row in exact):
+            raise ValueError("an applied box convention without its exact transform")
+        strata = pd.DataFrame(exact, columns=list(EXACT_COLUMNS)).astype(
+            {name: np.int64 if name == "category" else np.float64 for name in EXACT_COLUMNS})
+        return cls(strata, int(summary["pairs"]), True)
+
+    def mapped(self, detections: pd.DataFrame) -> pd.DataFrame:
+        """``detections`` in the annotation's convention (as they are where not applied)."""
+        if not self.applied:
+            return detections
+        box = _mapped_boxes(_boxes(detections), detections["category"].to_numpy(), self.strata)
+        # Rounded to 0.01 px, as in the detection files.
+        return detections.assign(**{name: np.round(box[:, column], 2)
+                                    for column, name in enumerate(BOX_COLUMNS)})
 
 
 def _boxes(table: pd.DataFrame) -> np.ndarray:
@@ -212,22 +242,16 @@ def _too_few(pairs: int) -> str:
     return f"{pairs} detections paired with annotated boxes, under {MIN_PAIRS}"
 
 
-def align_detections(detections: pd.DataFrame, gt: pd.DataFrame, learn: bool
-                     ) -> tuple[pd.DataFrame, dict]:
+def align_detections(detections: pd.DataFrame, gt: pd.DataFrame, learn: bool,
+                     convention: BoxConvention | None = None) -> tuple[pd.DataFrame, dict]:
     """``detections`` in ``gt``'s box convention, learnt from the two
-    (:func:`learn_box_convention`), and the transform's summary; ``learn=False`` (the scan
-    setting ``learn_box_convention``) leaves them as they are."""
+    (:func:`learn_box_convention`; ``convention``: the one already learnt from them), and the
+    transform's summary; ``learn=False`` (the scan setting ``learn_box_convention``) leaves
+    them as they are."""
     if not learn:
         return detections, {"applied": False, "reason": "off (learn_box_convention = false)"}
-    convention = learn_box_convention(gt, detections)
-    if not convention.applied:
-        return detections, convention.summary()
-    box = _mapped_boxes(_boxes(detections), detections["category"].to_numpy(),
-                        convention.strata)
-    # Rounded to 0.01 px, as in the detection files.
-    mapped = detections.assign(**{name: np.round(box[:, column], 2)
-                                  for column, name in enumerate(BOX_COLUMNS)})
-    return mapped, convention.summary()
+    convention = convention or learn_box_convention(gt, detections)
+    return convention.mapped(detections), convention.summary()
 
 
 def box_convention_summary(stats: list[dict]) -> dict:

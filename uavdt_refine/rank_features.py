@@ -40,12 +40,14 @@ learnt from the dataset's annotation, as the scan learns it.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from uavdt_refine.box_convention import BoxConvention
 from uavdt_refine.flags import evidence_numbers
 from uavdt_refine.formats import InputError, empty_detections, read_detections, read_gt
 from uavdt_refine.layout import DatasetRoot, open_dataset
@@ -67,7 +69,14 @@ from uavdt_refine.rules.features import (
     whole_track_features,
 )
 from uavdt_refine.rules.support import stray_probes
-from uavdt_refine.score_convention import OFF, ScoreScale, conform_detections, dataset_score_scale
+from uavdt_refine.score_convention import (
+    OFF,
+    Conventions,
+    ScoreScale,
+    conform_detections,
+    learn_conventions,
+    scan_conventions,
+)
 
 PER_BOX_FEATURES = ("detection_iou", "detection_hit", "detection_score",
                     "detection_score_quantile", "stray_support_rate", "other_gt_iou",
@@ -124,15 +133,22 @@ class MeasuredFeatures:
     Use it as a context manager: leaving the block early stops the workers."""
 
     def __init__(self, tasks: list[tuple], rows: dict[str, np.ndarray], count: int,
-                 pool=None, pending: dict | None = None):
+                 pool=None, pending: dict | None = None, conventions: Conventions | None = None):
         self._tasks, self._rows, self._count = tasks, rows, count
         self._pool, self._pending = pool, pending or {}
+        self.conventions = conventions
+        """The detections' conventions the sequences are measured in (None: no detections)."""
 
     @classmethod
     def start(cls, dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame,
               detections: str | os.PathLike | None = None, config: RulesConfig | None = None,
-              jobs: int = 1) -> MeasuredFeatures:
-        """Start measuring (arguments as :func:`dataset_features`)."""
+              jobs: int = 1, scan_summary: str | os.PathLike | None = None
+              ) -> MeasuredFeatures:
+        """Start measuring (arguments as :func:`dataset_features`). ``scan_summary``: the
+        ``summary.json`` of the scan that wrote the flags, whose learnt score scale and box
+        conventions are taken where it is the scan of these files
+        (:func:`~uavdt_refine.score_convention.scan_conventions`; else they are learnt, with
+        a line on stderr saying why): the same values, without learning them again."""
         import multiprocessing
         from concurrent import futures
 
@@ -142,6 +158,12 @@ class MeasuredFeatures:
             dataset = open_dataset(dataset)
         config = config or RulesConfig()
         folder = detections_folder(dataset, detections)
+        conventions = None
+        if folder is not None and scan_summary is not None:
+            conventions, why = scan_conventions(scan_summary, dataset, folder)
+            if conventions is None:
+                print(f"rank: the detections' score scale and box conventions learnt anew: {why}",
+                      file=sys.stderr)
         # Only the columns measured with, as plain arrays (cheap to slice, pickle and pair).
         columns = pd.DataFrame({name: flags[name].to_numpy(dtype) for name, dtype in (
             ("frame", np.int64), ("group", np.int64), ("gt_id", np.int64),
@@ -149,24 +171,30 @@ class MeasuredFeatures:
             ("height", np.float64))})
         rows = pd.Series(np.arange(len(flags))).groupby(
             flags["sequence"].astype(str).to_numpy()).indices
-        tasks = [(dataset, name, columns.iloc[chosen].reset_index(drop=True),
-                  folder / f"{name}.txt" if folder is not None else None, config, None)
-                 for name, chosen in sorted(rows.items())]
-        if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-            return cls(tasks, rows, len(flags))
-        _load_kernels()  # once, before the fork: the workers inherit them
-        pool = futures.ProcessPoolExecutor(max_workers=min(jobs, len(tasks)),
-                                           mp_context=multiprocessing.get_context("fork"))
-        if folder is not None:  # the detections' score scale, learnt over the dataset by the
-            # workers, handed to each sequence's task
-            scale = dataset_score_scale(dataset, folder, mapper=pool.map)
-            tasks = [(*task[:-1], scale) for task in tasks]
+        names = sorted(rows)
+        pool = None
+        if jobs > 1 and len(names) > 1 and "fork" in multiprocessing.get_all_start_methods():
+            _load_kernels()  # once, before the fork: the workers inherit them
+            pool = futures.ProcessPoolExecutor(max_workers=min(jobs, len(names)),
+                                               mp_context=multiprocessing.get_context("fork"))
+        if folder is not None and conventions is None:
+            # learnt over the dataset (by the workers where there are), handed to each
+            # sequence's task
+            conventions = learn_conventions(dataset, folder, names,
+                                            mapper=map if pool is None else pool.map)
+        tasks = [(dataset, name, columns.iloc[rows[name]].reset_index(drop=True),
+                  folder / f"{name}.txt" if folder is not None else None, config,
+                  conventions.score_scale if conventions else OFF,
+                  conventions.boxes.get(name) if conventions else None)
+                 for name in names]
+        if pool is None:
+            return cls(tasks, rows, len(flags), conventions=conventions)
         # The longest ground truth first: no worker is left alone with a long sequence at the
         # end.
         largest_first = sorted(range(len(tasks)), key=lambda index: -_gt_bytes(tasks[index]))
         pending = {index: pool.submit(_measured_or_error, tasks[index])
                    for index in largest_first}
-        return cls(tasks, rows, len(flags), pool, pending)
+        return cls(tasks, rows, len(flags), pool, pending, conventions)
 
     def result(self) -> np.ndarray:
         """The features (see :func:`dataset_features`); raises the first bad file's
@@ -227,22 +255,20 @@ def _gt_bytes(task: tuple) -> int:
 
 
 def _measure_sequence(task: tuple) -> np.ndarray:
-    dataset, name, flags, detections_path, config, scale = task
+    dataset, name, flags, detections_path, config, scale, boxes = task
     found = read_detections(detections_path) if detections_path is not None and (
         detections_path.is_file()) else None
-    if found is None:
-        scale = OFF
-    elif scale is None:  # learnt here (once per process): no pool learnt it
-        scale = dataset_score_scale(dataset, detections_path.parent)
-    return _sequence_features(dataset, name, flags, found, config, scale)
+    return _sequence_features(dataset, name, flags, found, config, scale, boxes)
 
 
 def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
                        detections: pd.DataFrame | None, config: RulesConfig,
-                       score_scale: ScoreScale = OFF) -> np.ndarray:
+                       score_scale: ScoreScale = OFF, boxes: BoxConvention | None = None
+                       ) -> np.ndarray:
     gt = read_gt(dataset.gt_path(sequence, "gt"), "gt")
     if detections is not None:
-        detections, _ = conform_detections(detections, gt, score_scale=score_scale)
+        detections, _ = conform_detections(detections, gt, score_scale=score_scale,
+                                           box_convention=boxes)
     gt_sorted = gt.sort_values(["id", "frame"], kind="stable", ignore_index=True)
     whole_path = dataset.gt_path(sequence, "whole")
     whole = read_gt(whole_path, "whole") if whole_path.is_file() else None
@@ -353,12 +379,14 @@ def _sequence_features(dataset: DatasetRoot, sequence: str, flags: pd.DataFrame,
 
 def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame,
                    detections: str | os.PathLike | None = None,
-                   config: RulesConfig | None = None) -> np.ndarray:
+                   config: RulesConfig | None = None, conventions: Conventions | None = None
+                   ) -> np.ndarray:
     """(len(flags), len(IMAGE_FEATURES)) image cues of ``flags`` (a flags table, any row order)
     in the frames of ``dataset`` (see the module docstring): the track cues of the flags tied
     to a GT track, the stretch cues of the others (:func:`stretch_cues`); NaN where a cue does
     not apply (the other half of the columns, a sequence without frames) and for every flag of
-    a root without images. Each frame asked for is decoded once."""
+    a root without images. Each frame asked for is decoded once. ``conventions``: the
+    detections' (:attr:`MeasuredFeatures.conventions`; None: learnt here)."""
     from uavdt_refine.rules import add_appearance_evidence
     from uavdt_refine.scan import SequenceFrames
 
@@ -370,9 +398,10 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
     sequence = flags["sequence"].astype(str).to_numpy()
     linked = flags["gt_id"].to_numpy(np.int64) >= 0
     track_columns = slice(0, len(TRACK_CUE_FEATURES))
-    for name in sorted(set(sequence)):
-        if not dataset.has_images(name):
-            continue
+    with_images = [name for name in sorted(set(sequence)) if dataset.has_images(name)]
+    if folder is not None and conventions is None and with_images:
+        conventions = learn_conventions(dataset, folder, with_images)
+    for name in with_images:
         chosen = np.flatnonzero(sequence == name)
         gt = read_gt(dataset.gt_path(name, "gt"), "gt")
         whole_path = dataset.gt_path(name, "whole")
@@ -380,7 +409,8 @@ def image_features(dataset: DatasetRoot | str | os.PathLike, flags: pd.DataFrame
         found = None
         if folder is not None and (folder / f"{name}.txt").is_file():
             found, _ = conform_detections(read_detections(folder / f"{name}.txt"), gt,
-                                          score_scale=dataset_score_scale(dataset, folder))
+                                          score_scale=conventions.score_scale,
+                                          box_convention=conventions.boxes.get(name))
         part = flags.iloc[chosen].reset_index(drop=True)
         frames = SequenceFrames(dataset, name, 512)
         if linked[chosen].any():

@@ -353,7 +353,8 @@ def flag_features(flags: pd.DataFrame, dataset: DatasetRoot | str | os.PathLike 
                   for name, family in KIND_FAMILIES.items()}
         gathered = {name: _gather(flags.iloc[rows], _evidence_matrix(flags["evidence"].iloc[
                     rows])) for name, rows in chosen.items() if len(rows)}
-        cues = (image_features(dataset, flags, detections)
+        cues = (image_features(dataset, flags, detections, conventions=(
+                    measuring.conventions if measuring is not None else None))
                 if images and dataset is not None else None)
         if measuring is None:
             measured = np.zeros((len(flags), 0))

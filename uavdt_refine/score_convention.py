@@ -34,6 +34,7 @@ reference, the map is the scale factor of the upper quantile alone).
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from collections.abc import Callable, Iterable
@@ -46,8 +47,10 @@ import pandas as pd
 from uavdt_refine.box_convention import (
     LOOSE_IOU,
     MIN_PAIRS,
+    BoxConvention,
     align_detections,
     announce_box_convention,
+    learn_box_convention,
     learning_frames,
     mutual_pairs,
 )
@@ -84,13 +87,30 @@ class ScoreScale:
     """Sequences learnt from."""
 
     def summary(self) -> dict:
-        """For ``summary.json``: the pairs, the quantiles read and the map."""
+        """For ``summary.json``: the pairs, the quantiles read and the map (where applied,
+        ``exact``: its factor and power at full precision, :meth:`from_summary`)."""
         return {"applied": self.applied, "sequences": self.sequences, "pairs": self.pairs,
                 "quantiles": {f"{level:g}": round(value, 4) if np.isfinite(value) else None
                               for level, value in zip(SCORE_LEVELS, self.quantiles,
                                                       strict=True)},
-                **({"factor": round(self.factor, 4), "power": round(self.power, 4)}
+                **({"factor": round(self.factor, 4), "power": round(self.power, 4),
+                    "exact": [self.factor, self.power]}
                    if self.applied else {"reason": self.reason})}
+
+    @classmethod
+    def from_summary(cls, summary: dict) -> ScoreScale:
+        """The scale a :meth:`summary` describes, mapping scores as the learnt one did;
+        ValueError where it lacks the ``exact`` map of an applied scale."""
+        quantiles = tuple(float("nan") if value is None else float(value)
+                          for value in summary["quantiles"].values())
+        common = {"pairs": int(summary["pairs"]), "quantiles": quantiles,
+                  "sequences": int(summary["sequences"])}
+        if not summary["applied"]:
+            return cls(**common, reason=str(summary.get("reason", "")))
+        exact = summary.get("exact")
+        if not isinstance(exact, list) or len(exact) != 2:
+            raise ValueError("an applied score scale without its exact map")
+        return cls(**common, factor=float(exact[0]), power=float(exact[1]), applied=True)
 
     def mapped(self, score: np.ndarray) -> np.ndarray:
         """Scores on the reference scale (as they are where the map is not applied), rounded
@@ -161,14 +181,7 @@ def dataset_score_scale(dataset: DatasetRoot, detections_dir: str | os.PathLike,
     ``learn_score_scale``): :data:`OFF`."""
     if not learn:
         return OFF
-    files = []
-    for sequence in dataset.sequences:
-        detections = Path(detections_dir) / f"{sequence}.txt"
-        annotated = next((path for path in (dataset.gt_path(sequence, kind)
-                                            for kind in ("gt", "whole")) if path.is_file()),
-                         None)
-        if detections.is_file() and annotated is not None:
-            files.append((annotated, detections))
+    files = _learning_files(dataset, detections_dir)
     key = tuple((str(path), path.stat().st_size, path.stat().st_mtime_ns)
                 for pair in files for path in pair)
     if key not in _LEARNT:
@@ -177,26 +190,132 @@ def dataset_score_scale(dataset: DatasetRoot, detections_dir: str | os.PathLike,
     return _LEARNT[key]
 
 
-def _file_paired_scores(files: tuple[Path, Path]) -> np.ndarray | None:
-    """:func:`paired_scores` of one sequence's (annotation, detections) files; None where they
-    do not read or either is empty."""
+def _learning_files(dataset: DatasetRoot, detections_dir: str | os.PathLike
+                    ) -> list[tuple[Path, Path]]:
+    """(annotation, detections) files of every sequence the score scale is learnt from."""
+    files = []
+    for sequence in dataset.sequences:
+        detections = Path(detections_dir) / f"{sequence}.txt"
+        annotated = next((path for path in (dataset.gt_path(sequence, kind)
+                                            for kind in ("gt", "whole")) if path.is_file()),
+                         None)
+        if detections.is_file() and annotated is not None:
+            files.append((annotated, detections))
+    return files
+
+
+def _read_pair(files: tuple[Path, Path]) -> tuple[pd.DataFrame, pd.DataFrame] | None:
+    """One sequence's (annotation, detections) files read; None where they do not read."""
     annotated, detections = files
     try:
         kind = "whole" if annotated.name.endswith("_gt_whole.txt") else "gt"
-        gt, found = read_gt(annotated, kind), read_detections(detections)
+        return read_gt(annotated, kind), read_detections(detections)
     except (InputError, ValueError):
         return None
-    return paired_scores(gt, found) if len(gt) and len(found) else None
+
+
+def _file_paired_scores(files: tuple[Path, Path]) -> np.ndarray | None:
+    """:func:`paired_scores` of one sequence's (annotation, detections) files; None where they
+    do not read or either is empty."""
+    tables = _read_pair(files)
+    if tables is None or not len(tables[0]) or not len(tables[1]):
+        return None
+    return paired_scores(*tables)
+
+
+@dataclass(frozen=True)
+class Conventions:
+    """What makes a dataset's detections the scan's: the score scale, learnt over the dataset,
+    and the box convention of each sequence (where known: a sequence without one learns its
+    own where its detections are read)."""
+
+    score_scale: ScoreScale
+    boxes: dict[str, BoxConvention]
+
+
+def learn_conventions(dataset: DatasetRoot, detections_dir: str | os.PathLike,
+                      sequences: Iterable[str], mapper: Callable = map) -> Conventions:
+    """The conventions of the detections in ``detections_dir``, learnt as the scan learns
+    them: the score scale over the dataset (:func:`dataset_score_scale`) and, in the same read
+    of each file, the box convention of each of ``sequences``
+    (:func:`~uavdt_refine.box_convention.learn_box_convention`, against ``SEQ_gt.txt``).
+    ``mapper``: as :func:`dataset_score_scale`'s."""
+    wanted = set(sequences)
+    files = _learning_files(dataset, detections_dir)
+    tasks = [(*pair, pair[1].stem in wanted and pair[0].name.endswith("_gt.txt"))
+             for pair in files]
+    parts, boxes = [], {}
+    for (_, detections, _), (paired, convention) in zip(tasks, mapper(_file_conventions, tasks),
+                                                        strict=True):
+        if paired is not None:
+            parts.append(paired)
+        if convention is not None:
+            boxes[detections.stem] = convention
+    return Conventions(scale_of_paired(parts), boxes)
+
+
+def _file_conventions(task: tuple[Path, Path, bool]
+                      ) -> tuple[np.ndarray | None, BoxConvention | None]:
+    """One sequence's paired scores (:func:`_file_paired_scores`) and, where asked, its box
+    convention; None for either where the files do not read."""
+    annotated, detections, with_boxes = task
+    tables = _read_pair((annotated, detections))
+    if tables is None:
+        return None, None
+    gt, found = tables
+    paired = paired_scores(gt, found) if len(gt) and len(found) else None
+    return paired, learn_box_convention(gt, found) if with_boxes else None
+
+
+def scan_conventions(summary_path: str | os.PathLike, dataset: DatasetRoot,
+                     detections_dir: str | os.PathLike) -> tuple[Conventions | None, str]:
+    """The conventions a scan learnt, read from its ``summary.json`` where it is the scan of
+    this dataset's ground truth and these detections (its ``inputs`` digests: the GT folder,
+    and the detection files of every sequence, which the score scale is learnt over) with
+    the conventions learnt (its settings): (the conventions, "") or (None, why not). The box
+    conventions are kept where the scan learnt them against ``SEQ_gt.txt`` (its
+    ``gt_kind``), as the features read them."""
+    from uavdt_refine.checksums import files_digest, gt_digest
+
+    path = Path(summary_path)
+    if not path.is_file():
+        return None, f"no {path.name} beside the flags"
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+        settings = summary["settings"]["scan"]
+        inputs = summary["inputs"]
+        if summary.get("tool") != "uavdt-refine scan":
+            return None, f"{path} is not a scan's summary"
+        if not settings.get("learn_score_scale", False):
+            return None, f"the scan of {path} did not learn the score scale"
+        files = [Path(detections_dir) / f"{name}.txt" for name in dataset.sequences]
+        if inputs["gt_sha256"] != gt_digest(dataset.gt_dir) or inputs[
+                "detections_sha256"] != files_digest(file for file in files if file.is_file()):
+            return None, (f"{path} is the scan of other ground truth or detections (or of "
+                          "some sequences only)")
+        scale = ScoreScale.from_summary(summary["score_scale"])
+        boxes = {}
+        if settings.get("learn_box_convention", False) and summary.get("gt_kind") == "gt":
+            boxes = {name: BoxConvention.from_summary(stats["box_convention"])
+                     for name, stats in summary.get("per_sequence", {}).items()
+                     if "box_convention" in stats}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError,
+            AttributeError, ValueError) as error:
+        return None, f"{path} does not hold the learnt conventions ({error})"
+    return Conventions(scale, boxes), ""
 
 
 def conform_detections(detections: pd.DataFrame, gt: pd.DataFrame, learn_boxes: bool = True,
-                       score_scale: ScoreScale = OFF) -> tuple[pd.DataFrame, dict]:
+                       score_scale: ScoreScale = OFF,
+                       box_convention: BoxConvention | None = None
+                       ) -> tuple[pd.DataFrame, dict]:
     """``detections`` made the scan's: in ``gt``'s box convention
-    (:func:`~uavdt_refine.box_convention.align_detections`; ``learn_boxes`` False, the scan
-    setting ``learn_box_convention``, leaves the boxes), their scores on the reference scale
-    by ``score_scale`` (:func:`dataset_score_scale`); and what was learnt (the
-    ``box_convention`` and ``score_scale`` summaries)."""
-    detections, boxes = align_detections(detections, gt, learn_boxes)
+    (:func:`~uavdt_refine.box_convention.align_detections`, learnt from the two unless
+    ``box_convention`` is given; ``learn_boxes`` False, the scan setting
+    ``learn_box_convention``, leaves the boxes), their scores on the reference scale by
+    ``score_scale`` (:func:`dataset_score_scale`); and what was learnt (the ``box_convention``
+    and ``score_scale`` summaries)."""
+    detections, boxes = align_detections(detections, gt, learn_boxes, box_convention)
     if score_scale.applied:
         detections = detections.assign(score=score_scale.mapped(detections["score"].to_numpy()))
     return detections, {"box_convention": boxes, "score_scale": score_scale.summary()}
