@@ -95,6 +95,8 @@ class BoxConvention:
             raise ValueError("an applied box convention without its exact transform")
         strata = pd.DataFrame(exact, columns=list(EXACT_COLUMNS)).astype(
             {name: np.int64 if name == "category" else np.float64 for name in EXACT_COLUMNS})
+        strata = strata.assign(pairs=[int(row["pairs"]) for row in summary["strata"]],
+                               error=np.nan)[list(STRATUM_COLUMNS)]
         return cls(strata, int(summary["pairs"]), True)
 
     def mapped(self, detections: pd.DataFrame) -> pd.DataFrame:
