@@ -20,7 +20,8 @@ from uavdt_refine.flags import read_flags
 from uavdt_refine.formats import read_detections, write_detections
 from uavdt_refine.journal import Journal
 from uavdt_refine.layout import open_dataset
-from uavdt_refine.rank_features import MeasuredFeatures
+from uavdt_refine.rank_features import MeasuredFeatures, image_features
+from uavdt_refine.review.sample import write_review_sample
 from uavdt_refine.scan import run_scan
 from uavdt_refine.score_convention import ScoreScale, learn_conventions, scan_conventions
 from uavdt_refine.synth import build_semireal
@@ -184,3 +185,43 @@ def test_a_convention_read_back_from_its_summary_summarises_and_maps_as_learnt(s
     assert np.array_equal(scale.mapped(scores), learnt.score_scale.mapped(scores))
     with pytest.raises(ValueError, match="exact"):
         BoxConvention.from_summary({**convention.summary(), "exact": []})
+
+
+def test_rank_with_images_takes_the_same_conventions_for_the_image_cues(tmp_path):
+    """The review sample with frames and a detector boxing 25 % wide and scoring low, scanned:
+    the image cues measured with the summary's conventions are those measured with learnt
+    ones, and ``rank --images`` gives the same bytes with the summary and without."""
+    made = write_review_sample(tmp_path / "frames", frames=60, images=True, proposals=False)
+    folder = made.root / "UAV-benchmark-MOTD_v1.0" / "RES_DET" / "det_test"
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(3)
+    for sequence, part in made.truth.groupby("sequence"):
+        write_detections(part.assign(left=part["left"] - part["width"] * 0.125,
+                                     width=part["width"] * 1.25,
+                                     score=np.round(rng.uniform(0.1, 0.3, len(part)), 4),
+                                     category=1), folder / f"{sequence}.txt")
+    out = tmp_path / "scan"
+    run_scan(made.root, out, use_images=False, progress=False, report=False)
+    dataset = open_dataset(made.root)
+    read, why = scan_conventions(out / "summary.json", dataset, folder)
+    assert why == "" and read.score_scale.applied
+    assert all(read.boxes[name].applied for name in ("M0101", "M0102"))
+    flags = read_flags(out / "flags.parquet")
+    np.testing.assert_array_equal(image_features(dataset, flags, conventions=read),
+                                  image_features(dataset, flags))
+    journal = tmp_path / "review.db"
+    with Journal.open_for(journal, flags_path=out / "flags.parquet",
+                          dataset_root=made.root) as opened:
+        opened.record_many([{"action": "accept" if row.kind != "spurious" else "reject",
+                             "sequence": str(row.sequence), "flag_id": int(row.flag_id)}
+                            for row in flags.head(40).itertuples()], reviewer="ana")
+    without = flags_copy(out, tmp_path / "alone", None)
+    outputs = []
+    for flags_dir in (out, without):
+        outputs.append(tmp_path / f"{flags_dir.name}.parquet")
+        result = CliRunner().invoke(app, [str(a) for a in [
+            "rank", made.root, "--flags", flags_dir / "flags.parquet", "--journal", journal,
+            "--out", outputs[-1], "--images"]])
+        assert result.exit_code == 0, result.output
+        assert (LEARNT_ANEW in result.output) == (flags_dir == without)
+    assert outputs[0].read_bytes() == outputs[1].read_bytes()
