@@ -51,10 +51,12 @@ The model's label-free features (``flag_features``, measured in the family's dat
 computed once per queue, for both runs.
 
 ``--speed``: ``uavdt-refine journal import`` and ``uavdt-refine rank`` (the commands, in a
-subprocess each) on the default family's queue over all 50 sequences (train and test scans
-joined, and their detections), against the same run's floor of reading the flags and writing
-them back; the features and ``rank_flags`` in process; and whether two ``rank`` runs give the
-same bytes.
+subprocess each; wall and CPU seconds, the workers' included) on the default family's queue
+over all 50 sequences (train and test scans joined, and their detections, with the
+``summary.json`` a scan of the 50 writes of the detections' conventions beside the flags),
+``rank`` once more without that summary (the conventions learnt again), against the same run's
+floor of reading the flags and writing them back; the features and ``rank_flags`` in process;
+and whether the ``rank`` runs give the same bytes.
 """
 
 from __future__ import annotations
