@@ -5,7 +5,9 @@ nothing but its rule's name).
 :func:`dataset_features` reads each flagged sequence's ground truth (``SEQ_gt.txt``), the
 whole file (``SEQ_gt_whole.txt``: its boxes and attributes), the ignore regions and the
 detections (in the annotation's box convention and on the tracker's score scale, as the scan
-maps them, :func:`uavdt_refine.score_convention.conform_detections`), and measures, per flag
+maps them, :func:`uavdt_refine.score_convention.conform_detections`: the scan's learnt
+conventions where its ``summary.json`` is given and binds, else learnt again), and measures,
+per flag
 (:data:`DATASET_FEATURES`, the group's stretch for the last ones):
 
 * detection support of the flag's box: the best detection IoU, whether it reaches the scan's

@@ -30,6 +30,10 @@ min(SCORE_CEILING, factor * s ** power))``: monotone, so the detections keep the
 with ``power`` and ``factor`` the log-linear map taking the lowest and the upper quantile onto
 ``REFERENCE_SCORES`` (``power`` at most 1: where the pairs' scores spread less than the
 reference, the map is the scale factor of the upper quantile alone).
+
+``rank`` reads the detections as the scan did: with the scale and the box conventions the
+scan's ``summary.json`` holds (their ``exact`` maps, :func:`scan_conventions`) where it is the
+scan of the same files, else learnt in one read of each file (:func:`learn_conventions`).
 """
 
 from __future__ import annotations
