@@ -7,8 +7,7 @@ whole file (``SEQ_gt_whole.txt``: its boxes and attributes), the ignore regions 
 detections (in the annotation's box convention and on the tracker's score scale, as the scan
 maps them, :func:`uavdt_refine.score_convention.conform_detections`: the scan's learnt
 conventions where its ``summary.json`` is given and binds, else learnt again), and measures,
-per flag
-(:data:`DATASET_FEATURES`, the group's stretch for the last ones):
+per flag (:data:`DATASET_FEATURES`, the group's stretch for the last ones):
 
 * detection support of the flag's box: the best detection IoU, whether it reaches the scan's
   ``support_iou``, that detection's score and where it lies in the sequence's score
