@@ -142,10 +142,12 @@ def _floors_at_zero():
         defaults.rules, min_missing_score=0.0, min_removal_score=0.0, min_drift_score=0.0))
 
 
-def make_busy_root(base: Path, sequences=("S0001", "S0002")) -> Path:
+def make_busy_root(base: Path, sequences=("S0001", "S0002"), sparse=()) -> Path:
     """Twelve cars per sequence, detected with misses, a few false positives and two false
     sources that stay put; the published GT lacks two of the cars and has holes of three
-    frames in six others: enough annotated tracks and candidates for the learnt scorer."""
+    frames in six others: enough annotated tracks and candidates for the learnt scorer.
+    In the ``sparse`` sequences the published GT holds two of the cars alone: too few
+    annotated tracks to learn from."""
     from test_scan_run import _gt_table
 
     from uavdt_refine.formats import write_detections, write_gt
@@ -162,6 +164,8 @@ def make_busy_root(base: Path, sequences=("S0001", "S0002")) -> Path:
         holed = (0, 1, 2, 3, 5, 6)
         published = [r for r in truth if r[1] not in (4, 9)
                      and not (r[1] in holed and r[0] % 20 in (5, 6, 7))]
+        if sequence in sparse:
+            published = [r for r in published if r[1] in (0, 1)]
         write_gt(_gt_table(published), gt_dir / f"{sequence}_gt.txt", "gt")
         write_gt(_gt_table([])[:0], gt_dir / f"{sequence}_gt_ignore.txt", "ignore")
         detections = pd.DataFrame(truth, columns=["frame", "id", "left", "top"])
@@ -346,7 +350,8 @@ def test_a_worker_that_leaves_its_fit_to_the_parent_ends_with_the_same_flags(tmp
     import dataclasses
 
     from uavdt_refine.layout import open_dataset
-    from uavdt_refine.scan import ScanConfig, pooled_scores, resolve_detections, scan_sequence
+    from uavdt_refine.scan import ScanConfig, resolve_detections, scan_sequence
+    from uavdt_refine.scan_scoring import pooled_scores
 
     root = make_busy_root(tmp_path)
     dataset = open_dataset(root)
@@ -361,3 +366,42 @@ def test_a_worker_that_leaves_its_fit_to_the_parent_ends_with_the_same_flags(tmp
     pooled_scores([deferred], config)
     pd.testing.assert_frame_equal(deferred.flags, own.flags)
     assert deferred.stats["scorer"] == own.stats["scorer"]
+
+
+def test_a_sequence_too_sparse_to_learn_from_is_scored_by_the_model_of_the_others(
+        tmp_path: Path, capsys):
+    # S0003 publishes two cars of twelve: too few annotated tracks for a fit of its own. In a
+    # dataset with sequences that can learn, the models fitted on them score its stretches
+    # (none saw them); alone, the prior model does.
+    root = make_busy_root(tmp_path, ("S0001", "S0002", "S0003"), sparse=("S0003",))
+    summary = run_scan(root, tmp_path / "out", progress=False, report=False,
+                       config=_floors_at_zero())
+    sparse = summary["per_sequence"]["S0003"]["scorer"]
+    assert sparse["scorer"] == "pooled" and sparse["gt_tracks"] == 2
+    assert "GT tracks" in sparse["outside_pool"] and sparse["learnt_on_sequences"] == 2
+    assert summary["scorer"]["outside_pool"] == ["S0003"] and summary["scorer"]["prior"] == []
+    assert summary["scorer"]["pooled_fit"]["without_images"]["outside_pool"] == ["S0003"]
+    assert summary["scorer"]["pooled_fit"]["without_images"]["sequences"] == 2
+    assert "S0003 (2 GT tracks" in capsys.readouterr().err
+    flags = read_flags(tmp_path / "out" / "flags.parquet")
+    own = flags[(flags["sequence"] == "S0003") & flags["kind"].isin(["missing", "gap"])]
+    assert len(own) and own["evidence"].str.contains('"scorer":"pooled"').all()
+    # What the others learnt tells its two false sources (the rows along y = 480) from its
+    # unannotated cars, which the prior model scores alike.
+    source = own["top"].to_numpy() > 400
+    assert source.any() and own["score"][source].max() < own["score"][~source].quantile(0.1)
+    # The pooled sequences' missing and gap flags are those of a scan without S0003: it
+    # joins no fit of theirs (the removal and drift models learn from every sequence).
+    others = run_scan(root, tmp_path / "others", sequences=["S0001", "S0002"], progress=False,
+                      report=False, config=_floors_at_zero())
+    assert others["scorer"]["outside_pool"] == []
+    alike = read_flags(tmp_path / "others" / "flags.parquet")
+    pd.testing.assert_frame_equal(
+        flags[(flags["sequence"] != "S0003") & flags["kind"].isin(["missing", "gap"])
+              ].reset_index(drop=True),
+        alike[alike["kind"].isin(["missing", "gap"])].reset_index(drop=True))
+    # Alone, nothing in the dataset can learn: the prior model scores it.
+    alone = run_scan(root, tmp_path / "alone", sequences=["S0003"], progress=False,
+                     report=False)
+    assert alone["scorer"]["prior"] == ["S0003"] and alone["scorer"]["outside_pool"] == []
+    assert "GT tracks" in alone["per_sequence"]["S0003"]["scorer"]["reason"]

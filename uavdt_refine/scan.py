@@ -18,10 +18,12 @@ sequence per worker):
    rows of its missing and gap stretches. Once every sequence is done, the parent scores
    those stretches again with a positive-unlabelled model pooled over the sequences and
    cross-fitted by sequence, by proposal track where two or three sequences pool
-   (:func:`pooled_scores`, :mod:`uavdt_refine.rules.pu_scorer`); a single sequence keeps its
-   own fit, and a sequence with too few annotated tracks the prior model (``summary.json``:
-   ``scorer``, and per sequence; a line on stderr). Then the score floors, which alone remove
-   flags (:func:`finish_sequence`; ``summary.json`` counts what each removed, ``floored``);
+   (:func:`uavdt_refine.scan_scoring.pooled_scores`, :mod:`uavdt_refine.rules.pu_scorer`); a
+   single sequence keeps its own fit, a sequence with too few annotated tracks to learn from
+   is scored by the models learnt on the others, and by the prior model only where no
+   sequence could fit (``summary.json``: ``scorer``, and per sequence; a line on stderr). Then
+   the score floors, which alone remove flags (:func:`finish_sequence`; ``summary.json``
+   counts what each removed, ``floored``);
 4. when checking ``SEQ_gt.txt`` and the whole file exists, flags the whole file's boxes that
    the evaluation file leaves out although they lie in the image (``excluded``,
    :mod:`uavdt_refine.rules.excluded`). They are never flagged ``missing`` as well: they count as
@@ -259,10 +261,11 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
                   ) -> SequenceResult:
     """Scan one sequence. ``progress(frames_done, frames_total)`` is called now and then.
     ``finish=False`` leaves the scored candidates unfloored in ``pending`` (for a fit pooled
-    over the dataset, :func:`pooled_scores`); else the sequence's own fit's scores are final
-    (:func:`finish_sequence`). ``defer_fit`` (with ``finish=False``, without frames): skip
-    the sequence's own fit, which a fit pooled over the dataset will replace
-    (:func:`pooled_scores` fits it where it does not pool)."""
+    over the dataset, :func:`uavdt_refine.scan_scoring.pooled_scores`); else the sequence's
+    own fit's scores are final (:func:`finish_sequence`). ``defer_fit`` (with
+    ``finish=False``, without frames): skip the sequence's own fit, which a fit pooled over
+    the dataset will replace
+    (:func:`uavdt_refine.scan_scoring.pooled_scores` fits it where it does not pool)."""
     from uavdt_refine.formats import read_detections, read_gt
     from uavdt_refine.proposals import build_proposals
     from uavdt_refine.rules import find_candidates
@@ -383,7 +386,7 @@ def scan_sequence(dataset: DatasetRoot, sequence: str, detections_path: str | os
         # The frames as such, without the camera-motion estimator (the tracker is done). The
         # missing rule's rows (first) that the learnt scorer scores have read the frames.
         learnt = np.zeros(len(flags), dtype=bool)
-        if found.stretches is not None:
+        if found.stretches is not None and found.stretches.poolable:
             learnt[:len(found.stretches.row_run)] = True
         flags = add_appearance_evidence(flags, gt, source.read, config.rules, shifts=shifts,
                                         learnt=learnt, detections=detections,
@@ -422,9 +425,10 @@ def finish_sequence(result: SequenceResult, config: ScanConfig,
     """The sequence's flags from its scored candidates (``result.pending``): the floors applied
     (:func:`uavdt_refine.rules.apply_floors`), the excluded flags added after, and the counts
     in ``result.stats``. ``probability``: P(real) per missing/gap candidate stretch from a
-    fit pooled over the dataset (:func:`pooled_scores`), which then sets those rows' scores
-    again (the prior factors and, with frames, the appearance shift the worker measured are
-    applied anew), ``scorer`` replacing ``stats["scorer"]``; None keeps the worker's scores."""
+    fit pooled over the dataset (:func:`uavdt_refine.scan_scoring.pooled_scores`), which then
+    sets those rows' scores again (the prior factors and, with frames, the appearance shift
+    the worker measured are applied anew), ``scorer`` replacing ``stats["scorer"]``; None
+    keeps the worker's scores."""
     from uavdt_refine.rules import apply_floors
     from uavdt_refine.rules.appearance import shifted_scores
 
@@ -436,7 +440,10 @@ def finish_sequence(result: SequenceResult, config: ScanConfig,
         rows = len(pending.stretches.row_run)
         score = pending.stretches.row_score(probability)
         if pending.shift is not None:
-            score = shifted_scores(score, pending.shift[:rows], pending.judged[:rows])
+            # The learnt scorer read the frames: an extension keeps its score (the worker
+            # moved those of a sequence it scored by the prior model).
+            judged = pending.judged[:rows] & (flags["kind"].to_numpy()[:rows] != "missing")
+            score = shifted_scores(score, pending.shift[:rows], judged)
         flags = flags.copy()
         scores = flags["score"].to_numpy(dtype=np.float64, copy=True)
         scores[:rows] = score
@@ -464,76 +471,6 @@ def finish_sequence(result: SequenceResult, config: ScanConfig,
     result.flags = flags
     result.pending = None
     return result
-
-
-def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
-    """Score the missing/gap candidates of ``results`` (unfinished, in dataset order) with
-    one positive-unlabelled fit pooled over the sequences that have enough annotated tracks
-    and positive stretches, cross-fitted by sequence (``rules.scorer_pooled_folds`` folds:
-    a sequence's scores come from the model fitted on the other folds), then finish every
-    result (:func:`finish_sequence`). Sequences with and without frames are pooled apart
-    (their features differ). A pool of fewer than ``rules.scorer_min_sequence_folds``
-    sequences is cross-fitted by proposal track instead (``rules.scorer_folds`` folds over the
-    tracks of all its sequences). With fewer than ``rules.scorer_min_pooled_sequences`` such
-    sequences (or ``rules.scorer`` not ``pooled``) each keeps its own fit's scores. Returns
-    what was done per pool, for ``summary.json``."""
-    from uavdt_refine.rules.pu_scorer import pooled_probabilities
-
-    rules = config.rules
-    report = {}
-    for images_used in (False, True):
-        chosen = [r for r in results if r.error is None and r.pending is not None
-                  and r.pending.images_used == images_used and r.pending.stretches is not None]
-        if not chosen:
-            continue
-        name = "with_images" if images_used else "without_images"
-        if rules.scorer != "pooled":
-            _own_fits(chosen, config)
-            continue
-        if len(chosen) < rules.scorer_min_pooled_sequences:
-            _own_fits(chosen, config)
-            report[name] = {"pooled": False, "sequences": len(chosen),
-                            "reason": f"{len(chosen)} sequences with enough annotated tracks "
-                            f"(< {rules.scorer_min_pooled_sequences}): each scored by its own "
-                            "fit"}
-            continue
-        stretches = [r.pending.stretches for r in chosen]
-        # Too few sequences to be folds of their own: folds of proposal tracks over the pool.
-        by_track = len(chosen) < rules.scorer_min_sequence_folds
-        try:
-            probabilities, fit = pooled_probabilities(
-                [s.positive for s in stretches], [s.candidate for s in stretches],
-                [s.positive_weight for s in stretches], [s.candidate_weight for s in stretches],
-                rules.scorer_folds if by_track else rules.scorer_pooled_folds,
-                rules.scorer_regularisation, rules.scorer_random_state,
-                [s.positive_group for s in stretches] if by_track else None,
-                [s.candidate_group for s in stretches] if by_track else None)
-        except ValueError as error:
-            report[name] = {"pooled": False, "sequences": len(chosen),
-                            "reason": f"{error}: each scored by its own fit"}
-            _own_fits(chosen, config)
-            continue
-        report[name] = {"pooled": True, "sequences": len(chosen), "cross_fitted_by": fit.by,
-                        "folds": fit.folds, "c": [round(value, 4) for value in fit.c]}
-        if not by_track:
-            report[name]["sequences_per_fold"] = np.bincount(
-                fit.fold, minlength=fit.folds).tolist()
-        for result, probability, fold in zip(chosen, probabilities, fit.fold, strict=True):
-            own = result.stats["scorer"]
-            scorer = {"scorer": "pooled", "gt_tracks": own["gt_tracks"],
-                      "candidate_stretches": own["candidate_stretches"],
-                      "positive_stretches": own["positive_stretches"],
-                      "cross_fitted_by": fit.by, "folds": fit.folds}
-            if "border_box_share" in own:
-                scorer["border_box_share"] = own["border_box_share"]
-            if by_track:
-                scorer["c"] = [round(value, 4) for value in fit.c]
-            else:
-                scorer.update(fold=int(fold), c=round(fit.c[fold], 4))
-            finish_sequence(result, config, probability, scorer)
-    for result in results:
-        finish_sequence(result, config)
-    return report
 
 
 def pooled_removals(results: list[SequenceResult], config: ScanConfig) -> dict:
@@ -567,29 +504,6 @@ def pooled_drift(results: list[SequenceResult], config: ScanConfig) -> dict:
         pending = result.pending
         pending.flags = with_drift_scores(pending.flags, pending.drift_runs, mixture)
     return {**mixture.summary(), "sequences": len(chosen)}
-
-
-def _own_fits(results: list[SequenceResult], config: ScanConfig) -> None:
-    """Finish the unfinished ``results`` whose worker left its own fit to the parent
-    (``"deferred"`` in its scorer): each scored by its own fit
-    (:func:`uavdt_refine.rules.missing.own_fit`), by the prior model where that cannot fit."""
-    from uavdt_refine.rules.missing import own_fit
-
-    for result in results:
-        own = result.stats.get("scorer", {})
-        if result.pending is None or not own.pop("deferred", False):
-            continue
-        probability, fit = own_fit(result.pending.stretches, config.rules)
-        if fit is None:  # the worker's rows already carry the prior model's scores
-            result.stats["scorer"] = {**own, "scorer": "prior", "reason": probability}
-            finish_sequence(result, config)
-            result.flags["evidence"] = result.flags["evidence"].str.replace(
-                '"scorer":"fitted"', '"scorer":"prior"', regex=False)
-            continue
-        scorer = {**own, "folds": fit.folds, "c": [round(value, 4) for value in fit.c]}
-        finish_sequence(result, config, probability, scorer)
-        result.flags["evidence"] = result.flags["evidence"].str.replace(
-            '"scorer":"pooled"', '"scorer":"fitted"', regex=False)
 
 
 def _with_visible_holes(flags: pd.DataFrame, gt: pd.DataFrame, source: SequenceFrames,
@@ -726,6 +640,7 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
                  report: bool) -> dict:
     """The pooled steps over the scanned sequences, then the output files; returns the
     summary (see :func:`run_scan`)."""
+    from uavdt_refine.scan_scoring import pooled_scores
     from uavdt_refine.score_convention import announce_conventions
 
     bar.close()
@@ -747,6 +662,14 @@ def _finish_scan(dataset: DatasetRoot, detections_dir: Path, selected: list[str]
             print(f"scan: {len(prior)} of {len(ordered)} sequences scored by the prior model "
                   "(missing/gap stretches): "
                   + "; ".join(f"{name} ({why})" for name, why in prior), file=sys.stderr)
+        outside = [(r.sequence, r.stats["scorer"]) for r in ordered if r.error is None
+                   and "outside_pool" in r.stats.get("scorer", {})]
+        if outside:
+            print(f"scan: {len(outside)} of {len(ordered)} sequences with too little to learn "
+                  "from scored by the model learnt on the others (missing/gap stretches): "
+                  + "; ".join(f"{name} ({why['outside_pool']}; {why['models']} fold models of "
+                              f"{why['learnt_on_sequences']} sequences)"
+                              for name, why in outside), file=sys.stderr)
         flags = assemble_flags(ordered)
         write_flags(flags, out)
         proposals = written.result()
@@ -837,7 +760,7 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
                   drift_model: dict | None = None) -> dict:
     """The ``summary.json`` content: counts, settings, tool version, input checksums, failures.
     ``inputs``: :func:`summary_inputs`, if already known; ``pooled``: what
-    :func:`pooled_scores` did; ``removal_model`` / ``drift_model``: what
+    :func:`uavdt_refine.scan_scoring.pooled_scores` did; ``removal_model`` / ``drift_model``: what
     :func:`pooled_removals` / :func:`pooled_drift` learnt."""
     from uavdt_refine.box_convention import box_convention_summary
     from uavdt_refine.score_convention import score_scale_summary
@@ -870,6 +793,7 @@ def build_summary(dataset: DatasetRoot, detections_dir: Path, selected: list[str
         "scorer": {"pooled": sorted(s for s, v in scorers.items() if v["scorer"] == "pooled"),
                    "fitted": sorted(s for s, v in scorers.items() if v["scorer"] == "fitted"),
                    "prior": sorted(s for s, v in scorers.items() if v["scorer"] == "prior"),
+                   "outside_pool": sorted(s for s, v in scorers.items() if "outside_pool" in v),
                    "pooled_fit": pooled or {}},
         "removal_model": removal_model or {},
         "drift_model": drift_model or {},

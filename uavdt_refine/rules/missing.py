@@ -266,8 +266,10 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     # Enough to learn from, pooled with other sequences (which need no candidates here).
     poolable = (config.scorer != "prior" and scorer["gt_tracks"] >= config.scorer_min_gt_tracks
                 and scorer["positive_stretches"] >= config.scorer_min_positive_stretches)
-    positive = context.stats(positive_run, positive_rows) if poolable else None
-    if poolable:
+    # Too little to learn from: its stretches, for the model learnt on the rest of a dataset.
+    featured = poolable or (config.scorer == "pooled" and pool is not None)
+    positive = context.stats(positive_run, positive_rows) if featured else None
+    if featured:
         length_cap = _typical_linked_length(track, attached_id, linked)
         looks = (None, None) if image_of is None else filled_image_features(
             stretch_image_features(run, rows, frame, boxes, image_of, scene),
@@ -279,13 +281,13 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
             _annotated_ends_in_view(gt, gt_boxes, attached_id[positive_rows[
                 np.r_[True, positive_run[1:] != positive_run[:-1]]]], config), looks[1])
     rows_out = None
-    if poolable:
+    if featured:
         rows_out = StretchRows(
             positive_matrix, positive.length, candidate_matrix, run_length,
             track[positive_rows[np.r_[True, positive_run[1:] != positive_run[:-1]]]],
             track[run_first], np.where(unbacked, config.unbacked_stretch_logit, 0.0)
             + hidden_logit,
-            np.zeros(0, np.int64), np.zeros(0), images_used)
+            np.zeros(0, np.int64), np.zeros(0), images_used, poolable)
     deferred = scorer["scorer"] == "fitted" and defer_fit and pool is not None
     if deferred:
         scorer["deferred"] = True
@@ -338,7 +340,7 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     row_score = sigmoid(row_logit) * row_factor
     kinds = np.where(is_gap, "gap", "missing")
     kept = np.flatnonzero(row_score >= config.min_missing_score)
-    if poolable and pool is not None:
+    if rows_out is not None and pool is not None:
         pool.append(dataclasses.replace(rows_out, row_run=run[kept], row_factor=row_factor[kept]))
     kept_run = run[kept]
     kept_rows = rows[kept]
@@ -380,7 +382,9 @@ class StretchRows:
     the prior factors' logit per stretch (``run_offset``: unbacked, hidden border) and, per
     returned flag row (in order), its stretch and its probability factor (``row_factor``:
     the border share or 1). ``row_score`` is the score of :func:`missing_candidates`, given
-    a P(real) per stretch."""
+    a P(real) per stretch. ``poolable``: the sequence has enough annotated tracks and positive
+    stretches to learn from (else its candidates are scored by a model learnt on other
+    sequences, which its positives do not join)."""
 
     positive: np.ndarray
     positive_weight: np.ndarray
@@ -392,6 +396,7 @@ class StretchRows:
     row_run: np.ndarray
     row_factor: np.ndarray
     images_used: bool
+    poolable: bool = True
 
     def row_score(self, probability: np.ndarray) -> np.ndarray:
         clipped = np.clip(np.asarray(probability, dtype=np.float64), 1e-4, 1 - 1e-4)

@@ -18,7 +18,7 @@ fold's held-out positives (the out-of-sample rule of cleanlab's ``find_label_iss
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -80,10 +80,23 @@ class ElkanNotoClassifier:
 
 @dataclass(frozen=True)
 class CrossFit:
-    """What :func:`cross_fitted_probabilities` did: the folds it used and each fold's c."""
+    """What :func:`cross_fitted_probabilities` did: the folds it used, each fold's c and each
+    fold's calibrated model (for :func:`unseen_probabilities`)."""
 
     folds: int
     c: tuple[float, ...]
+    models: tuple[ElkanNotoClassifier, ...] = field(default=(), compare=False, repr=False)
+
+
+def unseen_probabilities(models: tuple[ElkanNotoClassifier, ...], X: np.ndarray) -> np.ndarray:
+    """P(real | x) of examples no fold's fit saw (e.g. the stretches of a sequence outside a
+    pooled fit): the mean over the cross-fit's fold models (``CrossFit.models``), each
+    calibrated on positives it did not see, so the scores are out-of-sample as the folds'
+    own are. Needs at least one model (else ``ValueError``)."""
+    if not models:
+        raise ValueError("unseen_probabilities needs the fold models of a fit")
+    X = np.asarray(X, dtype=np.float64)
+    return np.mean([model.predict_proba(X) for model in models], axis=0)
 
 
 def fold_of_groups(labelled_groups: np.ndarray, unlabelled_groups: np.ndarray, folds: int,
@@ -156,19 +169,21 @@ def cross_fitted_probabilities(labelled: np.ndarray, unlabelled: np.ndarray,
         chosen = unlabelled_fold == fold
         if chosen.any():
             probability[chosen] = model.predict_proba(unlabelled[chosen])
-    return probability, CrossFit(k, tuple(constants))
+    return probability, CrossFit(k, tuple(constants), tuple(models))
 
 
 @dataclass(frozen=True)
 class PooledFit:
     """What :func:`pooled_probabilities` did: what it cross-fitted by (``"sequence"`` or
     ``"proposal track"``), per sequence its fold (-1 where the folds are of proposal tracks),
-    the folds used and each fold's c."""
+    the folds used, each fold's c and each fold's calibrated model (for
+    :func:`unseen_probabilities`)."""
 
     fold: tuple[int, ...]
     folds: int
     c: tuple[float, ...]
     by: str = "sequence"
+    models: tuple[ElkanNotoClassifier, ...] = field(default=(), compare=False, repr=False)
 
 
 def pooled_probabilities(positives: list[np.ndarray], candidates: list[np.ndarray],
@@ -211,12 +226,13 @@ def pooled_probabilities(positives: list[np.ndarray], candidates: list[np.ndarra
     parts = np.split(probability, ends[:-1]) if len(candidates) else []
     if by_track:
         return parts, PooledFit(tuple(-1 for _ in positives), fit.folds, fit.c,
-                                "proposal track")
+                                "proposal track", fit.models)
     # Every sequence holds positives, so this deals the groups as the fit did.
     sequence_fold, _, _ = fold_of_groups(np.arange(len(positives)), np.unique(groups_u), folds,
                                          random_state)
-    return parts, PooledFit(tuple(int(f) for f in sequence_fold), fit.folds, fit.c)
+    return parts, PooledFit(tuple(int(f) for f in sequence_fold), fit.folds, fit.c,
+                            models=fit.models)
 
 
 __all__ = ["CrossFit", "ElkanNotoClassifier", "PooledFit", "cross_fitted_probabilities",
-           "fold_of_groups", "pooled_probabilities"]
+           "fold_of_groups", "pooled_probabilities", "unseen_probabilities"]
