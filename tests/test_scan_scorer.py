@@ -405,3 +405,21 @@ def test_a_sequence_too_sparse_to_learn_from_is_scored_by_the_model_of_the_other
                      report=False)
     assert alone["scorer"]["prior"] == ["S0003"] and alone["scorer"]["outside_pool"] == []
     assert "GT tracks" in alone["per_sequence"]["S0003"]["scorer"]["reason"]
+
+
+def test_a_sequence_with_too_few_tracks_hands_over_its_stretches_for_the_others_model():
+    # Two annotated cars, or none at all: no fit of its own, but its candidate stretches (and
+    # what positives it has, which join no pool) for a model learnt on other sequences.
+    for tracks in (2, 0):
+        gt, props = parked_scene(max(tracks, 1))
+        gt = gt if tracks else gt.iloc[:0]
+        pool: list = []
+        rows, scorer = missing_candidates(gt, props, None, RulesConfig(min_missing_score=0.0),
+                                          pool=pool)
+        assert scorer["scorer"] == "prior" and "GT tracks" in scorer["reason"]
+        stretches = pool[0]
+        assert not stretches.poolable and len(stretches.row_run) == len(rows)
+        assert stretches.candidate.shape == (scorer["candidate_stretches"], len(STRETCH_FEATURES))
+        assert len(stretches.positive) == scorer["positive_stretches"]
+    _, fitted = missing_candidates(*parked_scene(10), None, RulesConfig(), pool=(pool := []))
+    assert fitted["scorer"] == "fitted" and pool[0].poolable

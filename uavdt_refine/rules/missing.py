@@ -269,7 +269,11 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
     # Too little to learn from: its stretches, for the model learnt on the rest of a dataset.
     featured = poolable or (config.scorer == "pooled" and pool is not None)
     positive = context.stats(positive_run, positive_rows) if featured else None
+    rows_out = None
     if featured:
+        # Each positive stretch's first row (none where the sequence has no positives).
+        positive_first = positive_rows[np.r_[True, positive_run[1:] != positive_run[:-1]][
+            :len(positive_rows)]]
         length_cap = _typical_linked_length(track, attached_id, linked)
         looks = (None, None) if image_of is None else filled_image_features(
             stretch_image_features(run, rows, frame, boxes, image_of, scene),
@@ -278,15 +282,11 @@ def missing_candidates(gt: pd.DataFrame, proposals: pd.DataFrame, ignore: pd.Dat
                                                   image_features=looks[0])
         positive_matrix = stretch_feature_matrix(
             positive, images_used, length_cap,
-            _annotated_ends_in_view(gt, gt_boxes, attached_id[positive_rows[
-                np.r_[True, positive_run[1:] != positive_run[:-1]]]], config), looks[1])
-    rows_out = None
-    if featured:
+            _annotated_ends_in_view(gt, gt_boxes, attached_id[positive_first], config), looks[1])
         rows_out = StretchRows(
             positive_matrix, positive.length, candidate_matrix, run_length,
-            track[positive_rows[np.r_[True, positive_run[1:] != positive_run[:-1]]]],
-            track[run_first], np.where(unbacked, config.unbacked_stretch_logit, 0.0)
-            + hidden_logit,
+            track[positive_first], track[run_first],
+            np.where(unbacked, config.unbacked_stretch_logit, 0.0) + hidden_logit,
             np.zeros(0, np.int64), np.zeros(0), images_used, poolable)
     deferred = scorer["scorer"] == "fitted" and defer_fit and pool is not None
     if deferred:
