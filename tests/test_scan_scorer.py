@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 from scenes import as_proposal, track
 from test_scan_run import make_root
 
@@ -228,6 +229,24 @@ def test_a_pooled_sequence_is_scored_by_models_that_never_saw_its_candidates():
                                      weights(candidates), folds=3)
     for first, second in zip(before, repeat, strict=True):
         np.testing.assert_array_equal(first, second)
+
+
+def test_a_sequence_outside_the_pool_is_scored_by_the_mean_of_the_fold_models():
+    from uavdt_refine.rules.pu_scorer import pooled_probabilities, unseen_probabilities
+
+    positives, candidates = pooled_tables(7)
+    weights = lambda blocks: [np.ones(len(b)) for b in blocks]  # noqa: E731
+    _, fit = pooled_probabilities(positives[:6], candidates[:6], weights(positives[:6]),
+                                  weights(candidates[:6]), folds=3)
+    assert len(fit.models) == fit.folds == 3
+    # The seventh sequence joined no fit: each fold model is out-of-sample for it.
+    outside = unseen_probabilities(fit.models, candidates[6])
+    np.testing.assert_allclose(outside, np.mean(
+        [model.predict_proba(candidates[6]) for model in fit.models], axis=0))
+    assert outside[:40].min() > outside[40:].max() and (0 <= outside).all() and (
+        outside <= 1).all()
+    with pytest.raises(ValueError, match="fold models"):
+        unseen_probabilities((), candidates[6])
 
 
 def test_a_pool_of_two_sequences_is_cross_fitted_by_proposal_track():
