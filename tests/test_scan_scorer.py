@@ -419,6 +419,11 @@ def test_a_sequence_too_sparse_to_learn_from_is_scored_by_the_model_of_the_other
         flags[(flags["sequence"] != "S0003") & flags["kind"].isin(["missing", "gap"])
               ].reset_index(drop=True),
         alike[alike["kind"].isin(["missing", "gap"])].reset_index(drop=True))
+    # With one sequence that can learn (its own fit), that fit's fold models score it.
+    pair = run_scan(root, tmp_path / "pair", sequences=["S0001", "S0003"], progress=False,
+                    report=False)
+    assert pair["scorer"]["fitted"] == ["S0001"] and pair["scorer"]["outside_pool"] == ["S0003"]
+    assert pair["per_sequence"]["S0003"]["scorer"]["learnt_on_sequences"] == 1
     # Alone, nothing in the dataset can learn: the prior model scores it.
     alone = run_scan(root, tmp_path / "alone", sequences=["S0003"], progress=False,
                      report=False)

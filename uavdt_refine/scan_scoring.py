@@ -88,7 +88,7 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
 
 
 def score_outside_pool(results: list[SequenceResult], models: tuple, pooled: int,
-                        config: ScanConfig) -> dict:
+                       config: ScanConfig) -> dict:
     """Finish the unfinished ``results`` (sequences with too few annotated tracks or positive
     stretches to learn from) with P(real) per candidate stretch from the mean of ``models``,
     the calibrated fold models learnt on the ``pooled`` other sequences
@@ -114,7 +114,7 @@ def score_outside_pool(results: list[SequenceResult], models: tuple, pooled: int
 
 
 def own_fits(results: list[SequenceResult], config: ScanConfig,
-              want_models: bool = False) -> tuple:
+             want_models: bool = False) -> tuple:
     """Finish the unfinished ``results`` whose worker left its own fit to the parent
     (``"deferred"`` in its scorer): each scored by its own fit
     (:func:`uavdt_refine.rules.missing.own_fit`), by the prior model where that cannot fit.
