@@ -90,6 +90,24 @@ def _unsupported_in_a_row(ident: np.ndarray, supported: np.ndarray) -> np.ndarra
     return np.where(supported, 0, run).astype(np.int64)
 
 
+def supported_part(ident: np.ndarray, supported: np.ndarray, config: RulesConfig
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Per row (rows sorted by track, frame): the row positions where its track's supported
+    part starts and ends (a track without support: past its end, -1). The part starts (ends)
+    at the first (last) box whose support is solid: at least ``min_support_boxes`` supported
+    boxes among it and its neighbours within ``support_window`` rows of the same track (a track
+    with no solid box: its supported boxes). A stray detection of a neighbour or a false
+    positive touching an over-long end does not end the unsupported run there."""
+    position = np.arange(len(ident))
+    solid = supported & (_windowed_count(ident, supported, config.support_window)
+                         >= config.min_support_boxes)
+    solid |= supported & ~pd.Series(solid).groupby(ident).transform("any").to_numpy()
+    first = (pd.Series(np.where(solid, position, np.iinfo(np.int64).max)).groupby(ident)
+             .transform("min").to_numpy())
+    last = pd.Series(np.where(solid, position, -1)).groupby(ident).transform("max").to_numpy()
+    return first, last
+
+
 def _persistence_without_run(track: np.ndarray, length: np.ndarray, sequence_persistence: float,
                              config: RulesConfig) -> np.ndarray:
     """Per complete miss run inside a track (its track ``track``, ``length`` boxes): its
@@ -501,6 +519,52 @@ def _set_field(body: str, name: str, value: float) -> str:
     return re.sub(f'"{name}":[^,}}]*', f'"{name}":{float(value):.4g}', body, count=1)
 
 
+@dataclass(frozen=True)
+class RemovalSupport:
+    """What supports each GT box of one sequence (rows sorted by id, frame), as the removal
+    rule sees it: ``supported`` and ``detected`` (:func:`uavdt_refine.rules.gt_support`), the
+    owned detection's IoU, score and row (-1: none), the owned proposal box's IoU and row, the
+    boxes out of view by the annotation's measure (``out_of_view``: mostly outside the image;
+    ``outside``: that or beyond boxes marked out of view), and where each track's supported
+    part starts and ends (:func:`supported_part`)."""
+
+    supported: np.ndarray
+    detected: np.ndarray
+    detection_iou: np.ndarray
+    detection_score: np.ndarray
+    detection_row: np.ndarray
+    proposal_iou: np.ndarray
+    proposal_row: np.ndarray
+    out_of_view: np.ndarray
+    outside: np.ndarray
+    first_supported: np.ndarray
+    last_supported: np.ndarray
+
+
+def removal_support(gt_sorted: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
+                    config: RulesConfig, attributes: pd.DataFrame | None = None,
+                    match: tuple[np.ndarray, np.ndarray] | None = None,
+                    proposal_pairs: BoxPairs | None = None) -> RemovalSupport:
+    """The support of ``gt_sorted``'s boxes (sorted by id, frame) by ``detections`` and
+    ``proposals`` (see :class:`RemovalSupport`; ``match``: ``owned_overlap(gt_sorted,
+    detections)`` and ``proposal_pairs``: ``BoxPairs.of(gt_sorted, proposals)``, if known)."""
+    if match is None:
+        match = owned_overlap(gt_sorted, detections)
+    if proposal_pairs is None:
+        proposal_pairs = BoxPairs.of(gt_sorted, proposals)
+    # Boxes out of view by the annotation's own measure are unsupported, but not floored like
+    # the boxes that show half of their object or less (real UAVDT attributes are noisy).
+    out_of_view = mostly_out_of_view(gt_sorted, config)
+    outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
+    supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
+                                                         match, outside, proposal_pairs)
+    proposal_iou, proposal_row = owned_overlap(gt_sorted, proposals, pairs=proposal_pairs)
+    ident = gt_sorted["id"].to_numpy(dtype=np.int64)
+    first, last = supported_part(ident, supported, config)
+    return RemovalSupport(supported, detected, det_iou, det_score, match[1], proposal_iou,
+                          proposal_row, out_of_view, outside, first, last)
+
+
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                   config: RulesConfig, attributes: pd.DataFrame | None = None,
                   profile: DetectorProfile | None = None,
@@ -545,12 +609,11 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
         match = owned_overlap(gt_sorted, detections, pairs=detection_pairs)
     if profile is None:
         profile = detector_profile(gt_sorted, detections, config, match=match)
-    # Boxes out of view by the annotation's own measure are unsupported, but not floored like
-    # the boxes that show half of their object or less (real UAVDT attributes are noisy).
-    out_of_view = mostly_out_of_view(gt_sorted, config)
-    outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
-    supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
-                                                         match, outside, proposal_pairs)
+    support = removal_support(gt_sorted, detections, proposals, config, attributes, match,
+                              proposal_pairs)
+    supported, detected = support.supported, support.detected
+    det_iou, det_score = support.detection_iou, support.detection_score
+    out_of_view, outside = support.out_of_view, support.outside
     rate, persistence, sequence_rate, sequence_persistence = miss_statistics(gt_sorted, detected,
                                                                              config)
     classes = visibility_class(gt_sorted, attributes)
@@ -563,18 +626,7 @@ def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.Data
     grouped = pd.Series(supported).groupby(ident)
     support_fraction = grouped.transform("mean").to_numpy()
     track_length = grouped.transform("size").to_numpy()
-    big = np.iinfo(np.int64).max
-    # A track's supported part starts (ends) at the first (last) box whose support is solid:
-    # at least ``min_support_boxes`` supported boxes among it and its neighbours within
-    # ``support_window`` rows of the same track. A stray detection of a neighbour or a false
-    # positive touching an over-long end does not end the unsupported run there.
-    solid = supported & (_windowed_count(ident, supported, config.support_window)
-                         >= config.min_support_boxes)
-    solid |= supported & ~pd.Series(solid).groupby(ident).transform("any").to_numpy()
-    first_supported = (pd.Series(np.where(solid, position, big)).groupby(ident)
-                       .transform("min").to_numpy())
-    last_supported = (pd.Series(np.where(solid, position, -1)).groupby(ident)
-                      .transform("max").to_numpy())
+    first_supported, last_supported = support.first_supported, support.last_supported
 
     spurious = support_fraction <= config.max_spurious_support
     leading = ~spurious & (position < first_supported)
