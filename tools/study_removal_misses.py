@@ -12,6 +12,17 @@ candidate row, the box lies in the track's supported part or was scored by anoth
 the real end runs (out-of-span candidate runs without an injected box): how many per side, how
 long, and the share of their boxes at or over the floor (false flags). Matching is
 ``tools/scan_truth.py``'s.
+
+``--candidates``: also split the injected removal boxes (over-long ends and spurious tracks)
+missed at the floor into those an out-of-span or spurious candidate row covers, scoring under
+the floor, and those no candidate row covers (the track's supported part reaches over them,
+:func:`uavdt_refine.rules.removals.removal_support`); for the latter, what supports the box
+that bounds the supported part on their side (the box itself for a spurious track's): its own
+detection, of another GT track, a false source or a random false positive
+(``truth/detection_sources.csv``), or a proposal box alone, by the proposal track's detections'
+most common source; by that support's IoU, by how many boxes lie between the missed box and the
+bound, and by the track's box size. The support is recomputed from the dataset and the scan's
+``proposals.parquet``.
 """
 
 from __future__ import annotations
@@ -24,16 +35,20 @@ import numpy as np
 import pandas as pd
 
 from uavdt_refine.flags import evidence_numbers, read_flags
-from uavdt_refine.formats import read_gt
+from uavdt_refine.formats import read_detections, read_gt
 from uavdt_refine.layout import open_dataset
 from uavdt_refine.rules import RulesConfig
-from uavdt_refine.rules.candidates import boxes_of
-from uavdt_refine.rules.removals import END_PLACES, end_places
+from uavdt_refine.rules.candidates import BoxPairs, boxes_of
+from uavdt_refine.rules.removals import END_PLACES, end_places, removal_support
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scan_truth import match_parts  # noqa: E402
 
 SIDES = {"early_start": "start", "late_end": "end"}
+REMOVAL_KINDS = ("early_start", "late_end", "spurious_track")
+IOU_BANDS = (0.0, 0.5, 0.7, 1.0)
+GAP_BANDS = (-1, 0, 5, 10**9)
+SIZE_BANDS = (0.0, 16.0, 32.0, 10**9)
 MISS_BANDS = (0.0, 0.2, 0.4, 0.6, 1.0)
 RUN_BANDS = (0, 10, 20, 10**9)
 
@@ -130,10 +145,143 @@ def study(root: Path, scan_out: Path, config: RulesConfig) -> dict:
     return figures
 
 
+def _source_name(source: int, own: int) -> str:
+    """A detection's source (``truth/detection_sources.csv``) seen from the GT track ``own``."""
+    if source == own:
+        return "own object"
+    return ("other GT track" if source > 0 else "random FP" if source == -1
+            else "false source" if source <= -2 else "unknown")
+
+
+def _sequence_supports(dataset, sequence: str, gt: pd.DataFrame, proposals: pd.DataFrame,
+                       sources: np.ndarray | None, config: RulesConfig
+                       ) -> tuple[pd.DataFrame, object]:
+    """One sequence's published GT (sorted by id, frame) with, per box, its support's kind
+    (``detection``, ``proposal`` or ``none``), source (:func:`_source_name`; a proposal box's:
+    its proposal track's most common detection source) and IoU; and its
+    :class:`RemovalSupport`."""
+    from uavdt_refine.scan import resolve_detections
+    from uavdt_refine.score_convention import conform_detections
+
+    whole = dataset.gt_path(sequence, "whole")
+    attributes = read_gt(whole, "whole") if whole.is_file() else None
+    path = resolve_detections(dataset, None) / f"{sequence}.txt"
+    raw = read_detections(path)
+    detections, _ = conform_detections(raw, gt)
+    if sources is None or len(sources) != len(detections):
+        sources = np.zeros(len(detections), dtype=np.int64)
+    proposals = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
+    support = removal_support(gt, detections, proposals, config, attributes)
+    # Each proposal track's most common source among the detections its detected boxes took.
+    taken = proposals[proposals["detected"].to_numpy(dtype=bool)]
+    pairs = BoxPairs.of(taken, detections)
+    iou, row = pairs.best_of_a
+    took = pd.DataFrame({"track_id": taken["track_id"].to_numpy(),
+                         "source": np.where((row >= 0) & (iou >= 0.5),
+                                            sources[np.maximum(row, 0)], 0)})
+    took = took[took["source"] != 0]
+    track_source = (took.groupby("track_id")["source"].agg(lambda v: v.value_counts().index[0])
+                    if len(took) else pd.Series(dtype=np.int64))
+    own = gt["id"].to_numpy(dtype=np.int64)
+    detected = support.detected
+    kind = np.where(detected, "detection", np.where(support.supported, "proposal", "none"))
+    det_source = np.where(support.detection_row >= 0,
+                          sources[np.maximum(support.detection_row, 0)] if len(sources) else 0, 0)
+    prop_track = np.where(support.proposal_row >= 0,
+                          proposals["track_id"].to_numpy()[np.maximum(support.proposal_row, 0)]
+                          if len(proposals) else -1, -1)
+    prop_source = track_source.reindex(prop_track).fillna(0).to_numpy(dtype=np.int64)
+    source = np.where(detected, det_source, prop_source)
+    names = [_source_name(int(s), int(o)) if k != "none" else "none"
+             for s, o, k in zip(source, own, kind, strict=True)]
+    table = gt.assign(support=kind, source=names,
+                      support_iou=np.where(detected, support.detection_iou,
+                                           support.proposal_iou))
+    return table, support
+
+
+def candidate_misses(root: Path, scan_out: Path, config: RulesConfig) -> dict:
+    """The ``--candidates`` figures (see the module docstring): per injected removal kind,
+    ``missed`` boxes, ``below_floor`` (a candidate row scores them under the floor) and
+    ``no_candidate``, and for the latter the shares ``by_source`` (``detection: SOURCE`` or
+    ``proposal: SOURCE``, the bound's support), ``by_iou``, ``by_gap`` and ``by_size``."""
+    floor = config.min_removal_score
+    flags = read_flags(scan_out / "flags.parquet")
+    part = match_parts(root, flags, config)["removal"]
+    truth = part["truth"].assign(found_at=part["found_at"])
+    truth["sequence"] = truth["sequence"].astype(str)
+    truth["kind"] = truth["kind"].astype(str)
+    missed = truth[truth["kind"].isin(REMOVAL_KINDS) & (truth["found_at"] < floor)]
+    rows = flags[flags["kind"].astype(str).isin(["out_of_span", "spurious"])]
+    covered = pd.MultiIndex.from_arrays([rows["sequence"].astype(str), rows["frame"],
+                                         rows["gt_id"]])
+    has_row = pd.MultiIndex.from_frame(missed[["sequence", "frame", "id"]]).isin(covered)
+    missed = missed.assign(has_row=has_row)
+    dataset = open_dataset(root)
+    proposals = pd.read_parquet(scan_out / "proposals.parquet")
+    proposals["sequence"] = proposals["sequence"].astype(str)
+    source_path = root / "truth" / "detection_sources.csv"
+    sources = (pd.read_csv(source_path, dtype={"sequence": str}) if source_path.is_file()
+               else None)
+    described = []
+    for sequence, boxes in missed[~missed["has_row"]].groupby("sequence"):
+        gt = read_gt(dataset.gt_path(sequence, "gt"), "gt").sort_values(
+            ["id", "frame"], kind="stable", ignore_index=True)
+        own = None
+        if sources is not None:
+            chosen = sources[sources["sequence"] == sequence].sort_values("line")
+            own = chosen["source"].to_numpy(dtype=np.int64)
+        table, support = _sequence_supports(
+            dataset, sequence, gt, proposals[proposals["sequence"] == sequence], own, config)
+        position = pd.Series(np.arange(len(gt)), index=pd.MultiIndex.from_frame(
+            gt[["frame", "id"]]))
+        at = position.reindex(pd.MultiIndex.from_frame(boxes[["frame", "id"]])).to_numpy()
+        boxes = boxes[~np.isnan(at)].copy()
+        at = at[~np.isnan(at)].astype(np.int64)
+        ident = gt["id"].to_numpy(dtype=np.int64)
+        supported = support.supported
+        # The bound: the supported part's first box for an early start, its last for a late
+        # end; for a spurious track's box, the box itself or its track's nearest supported box.
+        bound = np.where(boxes["kind"].to_numpy() == "early_start", support.first_supported[at],
+                         support.last_supported[at])
+        spurious = boxes["kind"].to_numpy() == "spurious_track"
+        for index in np.flatnonzero(spurious):
+            rows_of = np.flatnonzero((ident == ident[at[index]]) & supported)
+            bound[index] = (rows_of[np.argmin(np.abs(rows_of - at[index]))] if len(rows_of)
+                            else at[index])
+        bound = np.clip(bound, 0, len(gt) - 1)
+        size = np.sqrt(gt["width"].to_numpy() * gt["height"].to_numpy())
+        boxes["bound_support"] = [f"{k}: {s}" for k, s in zip(
+            table["support"].to_numpy()[bound], table["source"].to_numpy()[bound], strict=True)]
+        boxes["bound_iou"] = table["support_iou"].to_numpy()[bound]
+        boxes["gap"] = np.abs(at - bound).astype(float)
+        boxes["size"] = size[at]
+        described.append(boxes)
+    figures: dict = {"floor": floor}
+    described = pd.concat(described, ignore_index=True) if described else None
+    for kind in REMOVAL_KINDS:
+        chosen = missed[missed["kind"] == kind]
+        row = {"missed": len(chosen), "below_floor": int(chosen["has_row"].sum()),
+               "no_candidate": int((~chosen["has_row"]).sum())}
+        if described is not None:
+            mine = described[described["kind"] == kind].assign(found=True)
+            mine["iou_band"] = banded(mine["bound_iou"], IOU_BANDS)
+            mine["gap_band"] = banded(mine["gap"], GAP_BANDS, whole=True)
+            mine["size_band"] = banded(mine["size"], SIZE_BANDS)
+            row.update({name: {key: boxes for key, (_, boxes) in shares(mine, column).items()}
+                        for name, column in (("by_source", "bound_support"),
+                                             ("by_iou", "iou_band"), ("by_gap", "gap_band"),
+                                             ("by_size", "size_band"))})
+        figures[kind] = row
+    return figures
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("root", type=Path)
     parser.add_argument("scan_out", type=Path)
+    parser.add_argument("--candidates", action="store_true",
+                        help="also split the missed removal boxes by candidate row and support")
     args = parser.parse_args(argv)
     figures = study(args.root, args.scan_out, RulesConfig())
 
@@ -150,6 +298,19 @@ def main(argv: list[str] | None = None) -> int:
     for side, row in figures["real_runs"].items():
         print(f"- {side}: {row['runs']} runs, {row['median']:g} / {row['p90']:g} boxes, "
               f"{row['flagged']} of {row['boxes']} boxes flagged")
+    if args.candidates:
+        misses = candidate_misses(args.root, args.scan_out, RulesConfig())
+        print("injected removal boxes missed at the floor: under the floor in a candidate row / "
+              "in no candidate row (what supports the bound, its IoU, boxes to the bound, size)")
+        for kind in REMOVAL_KINDS:
+            row = misses[kind]
+            text = (f"- {kind}: {row['missed']} missed, {row['below_floor']} under the floor, "
+                    f"{row['no_candidate']} no candidate")
+            for name in ("by_source", "by_iou", "by_gap", "by_size"):
+                if name in row:
+                    text += f"; {name[3:]}: " + ", ".join(
+                        f"{key} {count}" for key, count in row[name].items())
+            print(text)
     return 0
 
 
