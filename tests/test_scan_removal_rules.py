@@ -212,3 +212,55 @@ def test_cut_boxes_before_the_marked_ones_are_not_out_of_view():
     whole.loc[whole["frame"].between(21, 23), "height"] = 19.0  # held at one size
     gt = whole[whole["out_of_view"] == 1][["frame", "id", "left", "top", "width", "height"]]
     assert not below_annotated_out_of_view(gt.reset_index(drop=True), whole, RulesConfig()).any()
+
+
+def _proposal_track(table: pd.DataFrame, track_id: int) -> pd.DataFrame:
+    """A proposal track of the tracker over the boxes of ``table`` (every box detected)."""
+    out = table.drop(columns="id").assign(track_id=track_id, score=0.6, category=1,
+                                          detected=True, detection_index=-1,
+                                          image_matched=False)
+    return out.reset_index(drop=True)
+
+
+def _tracked(*objects: tuple[pd.DataFrame, int]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Detections of every box of the ``objects`` (table, proposal track id) and their
+    proposal tracks."""
+    detections = pd.concat([as_detections(table) for table, _ in objects], ignore_index=True)
+    proposals = pd.concat([_proposal_track(table, ident) for table, ident in objects],
+                          ignore_index=True)
+    return detections, proposals.sort_values(["track_id", "frame"], ignore_index=True)
+
+
+def test_an_annotation_on_part_of_a_false_source_is_not_supported_by_it():
+    # A false source the detector keeps firing on at one place (frames 1-200, no object); GT
+    # track 9 sits on it for frames 81-120. Its track lies on no GT box most of its life, so it
+    # does not vouch for track 9, which is spurious; the real vehicle keeps its support.
+    source = track(0, range(1, 201), 400, 300, vx=0.0)
+    real = track(3, range(1, 201), 100, 100)
+    spurious = track(9, range(81, 121), 400, 300, vx=0.0)
+    gt = pd.concat([real, spurious], ignore_index=True)
+    detections, proposals = _tracked((source, 1), (real, 2))
+    flags = find_removals(gt, detections, proposals, RulesConfig(min_removal_score=0.0))
+    assert set(flags["gt_id"]) == {9} and set(flags["kind"]) == {"spurious"}
+    assert list(flags["frame"]) == list(range(81, 121))
+    plain = find_removals(gt, detections, proposals,
+                          RulesConfig(min_removal_score=0.0, removal_support_by_track=False))
+    assert len(plain) == 0
+
+
+def test_an_unannotated_object_crossing_an_over_long_start_does_not_bound_it():
+    # Track 3 is real from frame 41; frames 1-40 are an over-long start. An object nobody
+    # annotated drives along the extrapolated boxes for frames 10-22 and elsewhere for the
+    # rest of its 100 frames: its track lies on no GT box, so the run reaches back to frame 1.
+    real = track(3, range(41, 101), 140, 100)
+    early = track(3, range(1, 41), 100, 100)
+    gt = pd.concat([early, real], ignore_index=True)
+    crossing = track(0, range(1, 101), 600, 400)
+    on_early = crossing["frame"].between(10, 22).to_numpy()
+    crossing.loc[on_early, ["left", "top"]] = early.loc[on_early[:40], ["left", "top"]].to_numpy()
+    detections, proposals = _tracked((real, 1), (crossing, 2))
+    flags = find_removals(gt, detections, proposals, RulesConfig(min_removal_score=0.0))
+    assert list(flags["frame"]) == list(range(1, 41))
+    plain = find_removals(gt, detections, proposals,
+                          RulesConfig(min_removal_score=0.0, removal_support_by_track=False))
+    assert list(plain["frame"]) == list(range(1, 10))
