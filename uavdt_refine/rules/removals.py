@@ -524,20 +524,19 @@ def proposal_track_support(gt_sorted: pd.DataFrame, proposals: pd.DataFrame, pai
                            config: RulesConfig) -> tuple[np.ndarray, np.ndarray]:
     """Per GT row (sorted by id, frame), support judged by the proposal track it comes from: a
     proposal track lies on the GT track (or on no GT box) that most of its boxes overlap best
-    (at any IoU: a loose box on a small object still lies on it). Returns whether a proposal
-    box of a track that lies on this row's GT track supports the row (owns it, overlaps it by
-    ``support_iou``), and whether the row's overlap with detected proposal boxes is all of
-    tracks that lie elsewhere: the detection there was taken by another object's or a false
-    source's track, so it does not vouch for this box. A neighbour's track crossing an
-    over-long end, or a false source's track that an annotation happens to sit on for part of
-    its life, lie elsewhere."""
+    by ``support_iou``. Returns whether a proposal box of a track that lies on this row's GT
+    track supports the row (owns it, overlaps it by ``support_iou``), and whether the row's
+    overlap with detected proposal boxes is all of tracks that lie elsewhere: the detection
+    there was taken by another object's or a false source's track, so it does not vouch for
+    this box. A neighbour's track crossing an over-long end, or a false source's track that an
+    annotation happens to sit on for part of its life, lie elsewhere."""
     ident = gt_sorted["id"].to_numpy(dtype=np.int64)
     track = proposals["track_id"].to_numpy(dtype=np.int64)
     _, track_code = np.unique(track, return_inverse=True)
     _, gt_code = np.unique(ident, return_inverse=True)
     codes = int(gt_code.max()) + 2 if len(gt_code) else 1
-    best_row = pairs.best_of_b[1]
-    lies = np.where(best_row >= 0, gt_code[np.maximum(best_row, 0)] + 1, 0)
+    best_iou, best_row = pairs.best_of_b
+    lies = np.where(best_iou >= config.support_iou, gt_code[np.maximum(best_row, 0)] + 1, 0)
     keys, counts = np.unique(track_code * codes + lies, return_counts=True)
     most = np.zeros(int(track_code.max()) + 1 if len(track_code) else 0, dtype=np.int64)
     np.maximum.at(most, keys // codes, counts)
