@@ -125,14 +125,7 @@ def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame, same_object_iou: float 
     ``BoxPairs.of(gt, other)``, if known.
     """
     pairs = pairs if pairs is not None else BoxPairs.of(gt, other)
-    own = owned_pairs(gt, pairs, same_object_iou)
-    return _best_per_box(len(gt), pairs.a[own], pairs.b[own], pairs.iou[own])
-
-
-def owned_pairs(gt: pd.DataFrame, pairs: BoxPairs, same_object_iou: float = 0.5) -> np.ndarray:
-    """Per pair of ``pairs`` (``BoxPairs.of(gt, other)``): whether its ``other`` box belongs to
-    its GT box (see :func:`owned_overlap`)."""
-    pa, pb = pairs.a, pairs.b
+    pa, pb, iou = pairs.a, pairs.b, pairs.iou
     # Each other box's owner: the GT box it overlaps most (every paired box has one).
     owner_of_pair = pairs.best_of_b[1][pb]
     own = owner_of_pair == pa
@@ -141,7 +134,7 @@ def owned_pairs(gt: pd.DataFrame, pairs: BoxPairs, same_object_iou: float = 0.5)
         gt_boxes = boxes_of(gt)
         twin = iou_matrix_pairs(gt_boxes[pa[shared]], gt_boxes[owner_of_pair[shared]])
         own[np.flatnonzero(shared)[twin >= same_object_iou]] = True
-    return own
+    return _best_per_box(len(gt), pa[own], pb[own], iou[own])
 
 
 def sole_detected(pairs: BoxPairs, min_iou: float) -> np.ndarray:

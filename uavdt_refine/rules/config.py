@@ -131,10 +131,6 @@ class RulesConfig:
     """How far (in box widths / heights) a GT box is moved off its object to measure the stray
     support rate: far enough to overlap its object no more, near enough to stand on the same
     road among the same neighbours and false sources."""
-    removal_support_by_track: bool = True
-    """The removal rule judges a proposal box's or a taken detection's support by the proposal
-    track it belongs to: only a track that lies on the GT track most supports it
-    (:func:`uavdt_refine.rules.removals.proposal_track_support`); off: any owned box does."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
     min_missing_score: float = 0.5
@@ -305,9 +301,6 @@ class RulesConfig:
         if not isinstance(self.removal_learn_lengths, bool):
             raise ValueError("rules setting removal_learn_lengths must be true or false, "
                              f"got {self.removal_learn_lengths!r}")
-        if not isinstance(self.removal_support_by_track, bool):
-            raise ValueError("rules setting removal_support_by_track must be true or false, "
-                             f"got {self.removal_support_by_track!r}")
         if not isinstance(self.removal_learn_end_place, bool):
             raise ValueError("rules setting removal_learn_end_place must be true or false, "
                              f"got {self.removal_learn_end_place!r}")

@@ -24,7 +24,6 @@ from uavdt_refine.rules.candidates import (
     at_image_edge,
     boxes_of,
     owned_overlap,
-    owned_pairs,
 )
 from uavdt_refine.rules.config import RulesConfig
 from uavdt_refine.rules.features import (
@@ -520,41 +519,6 @@ def _set_field(body: str, name: str, value: float) -> str:
     return re.sub(f'"{name}":[^,}}]*', f'"{name}":{float(value):.4g}', body, count=1)
 
 
-def proposal_track_support(gt_sorted: pd.DataFrame, proposals: pd.DataFrame, pairs: BoxPairs,
-                           config: RulesConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Per GT row (sorted by id, frame), support judged by the proposal track it comes from: a
-    proposal track lies on the GT track (or on no GT box) that most of its boxes overlap best
-    by ``support_iou``. Returns whether a proposal box of a track that lies on this row's GT
-    track supports the row (owns it, overlaps it by ``support_iou``), and whether the row's
-    overlap with detected proposal boxes is all of tracks that lie elsewhere: the detection
-    there was taken by another object's or a false source's track, so it does not vouch for
-    this box. A neighbour's track crossing an over-long end, or a false source's track that an
-    annotation happens to sit on for part of its life, lie elsewhere."""
-    ident = gt_sorted["id"].to_numpy(dtype=np.int64)
-    track = proposals["track_id"].to_numpy(dtype=np.int64)
-    _, track_code = np.unique(track, return_inverse=True)
-    _, gt_code = np.unique(ident, return_inverse=True)
-    codes = int(gt_code.max()) + 2 if len(gt_code) else 1
-    best_iou, best_row = pairs.best_of_b
-    lies = np.where(best_iou >= config.support_iou, gt_code[np.maximum(best_row, 0)] + 1, 0)
-    keys, counts = np.unique(track_code * codes + lies, return_counts=True)
-    most = np.zeros(int(track_code.max()) + 1 if len(track_code) else 0, dtype=np.int64)
-    np.maximum.at(most, keys // codes, counts)
-    chosen = (pairs.iou >= config.support_iou) & owned_pairs(gt_sorted, pairs)
-    a, b = pairs.a[chosen], pairs.b[chosen]
-    key = track_code[b] * codes + gt_code[a] + 1
-    slot = np.minimum(np.searchsorted(keys, key), len(keys) - 1)
-    on_track = (keys[slot] == key) & (counts[slot] == most[track_code[b]])
-    own = np.zeros(len(gt_sorted), dtype=bool)
-    own[a[on_track]] = True
-    taken = proposals["detected"].to_numpy(dtype=bool)[b]
-    taken_elsewhere = np.zeros(len(gt_sorted), dtype=bool)
-    taken_elsewhere[a[taken & ~on_track]] = True
-    taken_here = np.zeros(len(gt_sorted), dtype=bool)
-    taken_here[a[taken & on_track]] = True
-    return own, taken_elsewhere & ~taken_here
-
-
 @dataclass(frozen=True)
 class RemovalSupport:
     """What supports each GT box of one sequence (rows sorted by id, frame), as the removal
@@ -596,9 +560,6 @@ def removal_support(gt_sorted: pd.DataFrame, detections: pd.DataFrame, proposals
                                                          match, outside, proposal_pairs)
     proposal_iou, proposal_row = owned_overlap(gt_sorted, proposals, pairs=proposal_pairs)
     ident = gt_sorted["id"].to_numpy(dtype=np.int64)
-    if config.removal_support_by_track and len(proposals):
-        own, foreign_taken = proposal_track_support(gt_sorted, proposals, proposal_pairs, config)
-        supported = ((detected & ~foreign_taken) | own) & ~outside
     first, last = supported_part(ident, supported, config)
     return RemovalSupport(supported, detected, det_iou, det_score, match[1], proposal_iou,
                           proposal_row, out_of_view, outside, first, last)
