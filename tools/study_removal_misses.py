@@ -23,6 +23,11 @@ detection, of another GT track, a false source or a random false positive
 most common source; by that support's IoU, by how many boxes lie between the missed box and the
 bound, and by the track's box size. The support is recomputed from the dataset and the scan's
 ``proposals.parquet``.
+
+``--support-variants``: what judging support by the proposal track it comes from would do
+(:func:`support_variants`, a study, not a rule): per variant, the published GT boxes that would
+fall outside their track's supported part (into a candidate end run or a spurious track),
+real boxes (false candidates) apart from injected removal boxes (recall there is to gain).
 """
 
 from __future__ import annotations
@@ -38,8 +43,8 @@ from uavdt_refine.flags import evidence_numbers, read_flags
 from uavdt_refine.formats import read_detections, read_gt
 from uavdt_refine.layout import open_dataset
 from uavdt_refine.rules import RulesConfig
-from uavdt_refine.rules.candidates import BoxPairs, boxes_of
-from uavdt_refine.rules.removals import END_PLACES, end_places, removal_support
+from uavdt_refine.rules.candidates import BoxPairs, boxes_of, owned_pairs
+from uavdt_refine.rules.removals import END_PLACES, end_places, removal_support, supported_part
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scan_truth import match_parts  # noqa: E402
@@ -276,12 +281,109 @@ def candidate_misses(root: Path, scan_out: Path, config: RulesConfig) -> dict:
     return figures
 
 
+VARIANTS = ("track home", "neighbour's track", "brief visitor", "detected boxes only")
+
+
+def support_variants(gt: pd.DataFrame, proposals: pd.DataFrame, support, config: RulesConfig
+                     ) -> dict[str, np.ndarray]:
+    """Per variant of :data:`VARIANTS`, the supported mask of ``gt``'s rows (sorted by id,
+    frame; ``support``: their :class:`RemovalSupport` by ``proposals``, sorted by track, frame)
+    when a proposal box, and a detection a detected proposal box over the row stands for, counts
+    only if: its proposal track's home (the GT track most of its boxes overlap best, at any
+    IoU; none if most overlap no GT box) is the row's track (``track home``); unless its home
+    is another GT track whose box of the frame it overlaps too (``neighbour's track``); unless
+    its home is elsewhere and it covers under half of the row's track (``brief visitor``);
+    and, apart, a filled proposal box (neither detected nor image matched) supports nothing
+    (``detected boxes only``)."""
+    ident = gt["id"].to_numpy(dtype=np.int64)
+    pairs = BoxPairs.of(gt, proposals)
+    _, track_code = np.unique(proposals["track_id"].to_numpy(dtype=np.int64),
+                              return_inverse=True)
+    _, gt_code = np.unique(ident, return_inverse=True)
+    codes = int(gt_code.max()) + 2
+    best_row = pairs.best_of_b[1]
+    lies = np.where(best_row >= 0, gt_code[np.maximum(best_row, 0)] + 1, 0)
+    keys, counts = np.unique(track_code * codes + lies, return_counts=True)
+    order = np.lexsort((-counts, keys // codes))
+    first = order[np.r_[True, (keys // codes)[order][1:] != (keys // codes)[order][:-1]]]
+    most = np.zeros(int(track_code.max()) + 1, dtype=np.int64)
+    home = np.zeros_like(most)
+    most[keys[first] // codes], home[keys[first] // codes] = counts[first], keys[first] % codes
+    at_home = np.zeros(len(proposals), dtype=bool)
+    at_home[pairs.b[gt_code[pairs.a] + 1 == home[track_code[pairs.b]]]] = True
+    chosen = (pairs.iou >= config.support_iou) & owned_pairs(gt, pairs)
+    a, b = pairs.a[chosen], pairs.b[chosen]
+    key = track_code[b] * codes + gt_code[a] + 1
+    slot = np.minimum(np.searchsorted(keys, key), len(keys) - 1)
+    here = np.where(keys[slot] == key, counts[slot], 0)
+    home_b = home[track_code[b]]
+    away = (home_b != gt_code[a] + 1) & (here < most[track_code[b]])
+    taken = proposals["detected"].to_numpy(dtype=bool)[b]
+    evidence = taken | proposals["image_matched"].to_numpy(dtype=bool)[b]
+    inside = ~support.outside
+    out = {}
+    for name, elsewhere in (
+            ("track home", away), ("neighbour's track", away & (home_b > 0) & at_home[b]),
+            ("brief visitor", away & (2 * here < np.bincount(gt_code)[gt_code[a]]))):
+        own = np.zeros(len(gt), dtype=bool)
+        own[a[~elsewhere]] = True
+        vetoed = np.zeros(len(gt), dtype=bool)
+        vetoed[a[taken & elsewhere]] = True
+        kept = np.zeros(len(gt), dtype=bool)
+        kept[a[taken & ~elsewhere]] = True
+        out[name] = ((support.detected & ~(vetoed & ~kept)) | own) & inside
+    own = np.zeros(len(gt), dtype=bool)
+    own[a[evidence]] = True
+    out["detected boxes only"] = (support.detected | own) & inside
+    return out
+
+
+def variant_figures(root: Path, scan_out: Path, config: RulesConfig) -> dict:
+    """The ``--support-variants`` figures: per variant, ``real`` and ``injected`` boxes (of the
+    early-start, late-end and spurious-track kinds) that fall outside their track's supported
+    part under it and lie inside it as the scan judges support, of ``real_boxes`` and
+    ``injected_boxes`` in all."""
+    dataset = open_dataset(root)
+    injected = read_injected_removals(root)
+    proposals = pd.read_parquet(scan_out / "proposals.parquet")
+    proposals["sequence"] = proposals["sequence"].astype(str)
+    figures = {name: {"real": 0, "injected": 0} for name in VARIANTS}
+    real_boxes = injected_boxes = 0
+    for sequence in sorted(set(proposals["sequence"])):
+        gt = read_gt(dataset.gt_path(sequence, "gt"), "gt").sort_values(
+            ["id", "frame"], kind="stable", ignore_index=True)
+        mine = proposals[proposals["sequence"] == sequence]
+        _, support = _sequence_supports(dataset, sequence, gt, mine, None, config)
+        wrong = pd.MultiIndex.from_frame(gt[["frame", "id"]]).isin(pd.MultiIndex.from_frame(
+            injected.loc[injected["sequence"] == sequence, ["frame", "id"]]))
+        position = np.arange(len(gt))
+        ident = gt["id"].to_numpy(dtype=np.int64)
+        inside = (position >= support.first_supported) & (position <= support.last_supported)
+        real_boxes += int((~wrong).sum())
+        injected_boxes += int(wrong.sum())
+        sorted_mine = mine.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
+        for name, supported in support_variants(gt, sorted_mine, support, config).items():
+            first, last = supported_part(ident, supported, config)
+            leaves = inside & ~((position >= first) & (position <= last))
+            figures[name]["real"] += int((leaves & ~wrong).sum())
+            figures[name]["injected"] += int((leaves & wrong).sum())
+    return {"variants": figures, "real_boxes": real_boxes, "injected_boxes": injected_boxes}
+
+
+def read_injected_removals(root: Path) -> pd.DataFrame:
+    """The injected boxes of ``REMOVAL_KINDS`` (``truth/injected.csv``)."""
+    injected = pd.read_csv(root / "truth" / "injected.csv", dtype={"sequence": str})
+    return injected[injected["kind"].isin(REMOVAL_KINDS)]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("root", type=Path)
     parser.add_argument("scan_out", type=Path)
     parser.add_argument("--candidates", action="store_true",
                         help="also split the missed removal boxes by candidate row and support")
+    parser.add_argument("--support-variants", action="store_true",
+                        help="also count what judging support by proposal track would change")
     args = parser.parse_args(argv)
     figures = study(args.root, args.scan_out, RulesConfig())
 
@@ -311,6 +413,12 @@ def main(argv: list[str] | None = None) -> int:
                     text += f"; {name[3:]}: " + ", ".join(
                         f"{key} {count}" for key, count in row[name].items())
             print(text)
+    if args.support_variants:
+        found = variant_figures(args.root, args.scan_out, RulesConfig())
+        print(f"support judged by proposal track: boxes leaving the supported part, real (of "
+              f"{found['real_boxes']}) / injected removal boxes (of {found['injected_boxes']})")
+        for name, row in found["variants"].items():
+            print(f"- {name}: {row['real']} / {row['injected']}")
     return 0
 
 

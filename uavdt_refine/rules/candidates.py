@@ -125,7 +125,14 @@ def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame, same_object_iou: float 
     ``BoxPairs.of(gt, other)``, if known.
     """
     pairs = pairs if pairs is not None else BoxPairs.of(gt, other)
-    pa, pb, iou = pairs.a, pairs.b, pairs.iou
+    own = owned_pairs(gt, pairs, same_object_iou)
+    return _best_per_box(len(gt), pairs.a[own], pairs.b[own], pairs.iou[own])
+
+
+def owned_pairs(gt: pd.DataFrame, pairs: BoxPairs, same_object_iou: float = 0.5) -> np.ndarray:
+    """Per pair of ``pairs`` (``BoxPairs.of(gt, other)``): whether its ``other`` box belongs to
+    its GT box (see :func:`owned_overlap`)."""
+    pa, pb = pairs.a, pairs.b
     # Each other box's owner: the GT box it overlaps most (every paired box has one).
     owner_of_pair = pairs.best_of_b[1][pb]
     own = owner_of_pair == pa
@@ -134,7 +141,7 @@ def owned_overlap(gt: pd.DataFrame, other: pd.DataFrame, same_object_iou: float 
         gt_boxes = boxes_of(gt)
         twin = iou_matrix_pairs(gt_boxes[pa[shared]], gt_boxes[owner_of_pair[shared]])
         own[np.flatnonzero(shared)[twin >= same_object_iou]] = True
-    return _best_per_box(len(gt), pa[own], pb[own], iou[own])
+    return own
 
 
 def sole_detected(pairs: BoxPairs, min_iou: float) -> np.ndarray:
