@@ -49,6 +49,24 @@ def test_scan_finds_injected_errors_in_real_ground_truth(shared_gt_dir, tmp_path
             assert sum(boxes for _, boxes in row[split].values()) == row["boxes"]
     for side in ("start", "end"):
         assert 0 <= missed["real_runs"][side]["flagged"] <= missed["real_runs"][side]["boxes"]
+    # The missed removal boxes split into under the floor and no candidate row, the latter by
+    # what bounds them, in splits that add up; the support variants count boxes that exist.
+    from study_removal_misses import REMOVAL_KINDS, VARIANTS, candidate_misses, variant_figures
+
+    split = candidate_misses(root, out, RulesConfig())
+    for kind in REMOVAL_KINDS:
+        row = split[kind]
+        if row["boxes"]:
+            assert row["missed"] == pytest.approx(
+                (1.0 - removal["recall_by_injected_kind"][kind]) * row["boxes"], abs=1e-6)
+        assert row["below_floor"] + row["no_candidate"] == row["missed"]
+        for name in ("by_source", "by_iou", "by_gap", "by_size"):
+            assert sum(row.get(name, {}).values()) == (row["no_candidate"] if name in row else 0)
+    variants = variant_figures(root, out, RulesConfig())
+    assert variants["injected_boxes"] == sum(split[kind]["boxes"] for kind in REMOVAL_KINDS)
+    for name in VARIANTS:
+        assert 0 <= variants["variants"][name]["real"] <= variants["real_boxes"]
+        assert 0 <= variants["variants"][name]["injected"] <= variants["injected_boxes"]
 
 
 def test_an_injected_error_is_a_run_of_consecutive_boxes_of_one_kind_on_one_track():

@@ -206,16 +206,18 @@ def _sequence_supports(dataset, sequence: str, gt: pd.DataFrame, proposals: pd.D
 
 
 def candidate_misses(root: Path, scan_out: Path, config: RulesConfig) -> dict:
-    """The ``--candidates`` figures (see the module docstring): per injected removal kind,
-    ``missed`` boxes, ``below_floor`` (a candidate row scores them under the floor) and
-    ``no_candidate``, and for the latter the shares ``by_source`` (``detection: SOURCE`` or
-    ``proposal: SOURCE``, the bound's support), ``by_iou``, ``by_gap`` and ``by_size``."""
+    """The ``--candidates`` figures (see the module docstring): per injected removal kind, its
+    ``boxes``, the ``missed`` ones, ``below_floor`` (a candidate row scores them under the
+    floor) and ``no_candidate``, and for the latter the counts ``by_source`` (``detection:
+    SOURCE`` or ``proposal: SOURCE``, the bound's support), ``by_iou``, ``by_gap`` and
+    ``by_size``."""
     floor = config.min_removal_score
     flags = read_flags(scan_out / "flags.parquet")
     part = match_parts(root, flags, config)["removal"]
     truth = part["truth"].assign(found_at=part["found_at"])
     truth["sequence"] = truth["sequence"].astype(str)
     truth["kind"] = truth["kind"].astype(str)
+    boxes_of_kind = truth["kind"].value_counts()
     missed = truth[truth["kind"].isin(REMOVAL_KINDS) & (truth["found_at"] < floor)]
     rows = flags[flags["kind"].astype(str).isin(["out_of_span", "spurious"])]
     covered = pd.MultiIndex.from_arrays([rows["sequence"].astype(str), rows["frame"],
@@ -266,7 +268,8 @@ def candidate_misses(root: Path, scan_out: Path, config: RulesConfig) -> dict:
     described = pd.concat(described, ignore_index=True) if described else None
     for kind in REMOVAL_KINDS:
         chosen = missed[missed["kind"] == kind]
-        row = {"missed": len(chosen), "below_floor": int(chosen["has_row"].sum()),
+        row = {"boxes": int(boxes_of_kind.get(kind, 0)), "missed": len(chosen),
+               "below_floor": int(chosen["has_row"].sum()),
                "no_candidate": int((~chosen["has_row"]).sum())}
         if described is not None:
             mine = described[described["kind"] == kind].assign(found=True)
@@ -406,8 +409,8 @@ def main(argv: list[str] | None = None) -> int:
               "in no candidate row (what supports the bound, its IoU, boxes to the bound, size)")
         for kind in REMOVAL_KINDS:
             row = misses[kind]
-            text = (f"- {kind}: {row['missed']} missed, {row['below_floor']} under the floor, "
-                    f"{row['no_candidate']} no candidate")
+            text = (f"- {kind}: {row['missed']} of {row['boxes']} missed, "
+                    f"{row['below_floor']} under the floor, {row['no_candidate']} no candidate")
             for name in ("by_source", "by_iou", "by_gap", "by_size"):
                 if name in row:
                     text += f"; {name[3:]}: " + ", ".join(
