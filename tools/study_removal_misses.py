@@ -43,7 +43,7 @@ from uavdt_refine.flags import evidence_numbers, read_flags
 from uavdt_refine.formats import read_detections, read_gt
 from uavdt_refine.layout import open_dataset
 from uavdt_refine.rules import RulesConfig
-from uavdt_refine.rules.candidates import BoxPairs, boxes_of, owned_pairs
+from uavdt_refine.rules.candidates import BoxPairs, boxes_of, owned_overlap, owned_pairs
 from uavdt_refine.rules.removals import END_PLACES, end_places, removal_support, supported_part
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -177,6 +177,7 @@ def _sequence_supports(dataset, sequence: str, gt: pd.DataFrame, proposals: pd.D
         sources = np.zeros(len(detections), dtype=np.int64)
     proposals = proposals.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
     support = removal_support(gt, detections, proposals, config, attributes)
+    proposal_iou, proposal_row = owned_overlap(gt, proposals)
     # Each proposal track's most common source among the detections its detected boxes took.
     taken = proposals[proposals["detected"].to_numpy(dtype=bool)]
     pairs = BoxPairs.of(taken, detections)
@@ -192,8 +193,8 @@ def _sequence_supports(dataset, sequence: str, gt: pd.DataFrame, proposals: pd.D
     kind = np.where(detected, "detection", np.where(support.supported, "proposal", "none"))
     det_source = np.where(support.detection_row >= 0,
                           sources[np.maximum(support.detection_row, 0)] if len(sources) else 0, 0)
-    prop_track = np.where(support.proposal_row >= 0,
-                          proposals["track_id"].to_numpy()[np.maximum(support.proposal_row, 0)]
+    prop_track = np.where(proposal_row >= 0,
+                          proposals["track_id"].to_numpy()[np.maximum(proposal_row, 0)]
                           if len(proposals) else -1, -1)
     prop_source = track_source.reindex(prop_track).fillna(0).to_numpy(dtype=np.int64)
     source = np.where(detected, det_source, prop_source)
@@ -201,7 +202,7 @@ def _sequence_supports(dataset, sequence: str, gt: pd.DataFrame, proposals: pd.D
              for s, o, k in zip(source, own, kind, strict=True)]
     table = gt.assign(support=kind, source=names,
                       support_iou=np.where(detected, support.detection_iou,
-                                           support.proposal_iou))
+                                           proposal_iou))
     return table, support
 
 

@@ -523,18 +523,16 @@ def _set_field(body: str, name: str, value: float) -> str:
 class RemovalSupport:
     """What supports each GT box of one sequence (rows sorted by id, frame), as the removal
     rule sees it: ``supported`` and ``detected`` (:func:`uavdt_refine.rules.gt_support`), the
-    owned detection's IoU, score and row (-1: none), the owned proposal box's IoU and row, the
-    boxes out of view by the annotation's measure (``out_of_view``: mostly outside the image;
-    ``outside``: that or beyond boxes marked out of view), and where each track's supported
-    part starts and ends (:func:`supported_part`)."""
+    owned detection's IoU, score and row (-1: none), the boxes out of view by the annotation's
+    measure (``out_of_view``: mostly outside the image; ``outside``: that or beyond boxes
+    marked out of view), and where each track's supported part starts and ends
+    (:func:`supported_part`)."""
 
     supported: np.ndarray
     detected: np.ndarray
     detection_iou: np.ndarray
     detection_score: np.ndarray
     detection_row: np.ndarray
-    proposal_iou: np.ndarray
-    proposal_row: np.ndarray
     out_of_view: np.ndarray
     outside: np.ndarray
     first_supported: np.ndarray
@@ -558,11 +556,10 @@ def removal_support(gt_sorted: pd.DataFrame, detections: pd.DataFrame, proposals
     outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
     supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
                                                          match, outside, proposal_pairs)
-    proposal_iou, proposal_row = owned_overlap(gt_sorted, proposals, pairs=proposal_pairs)
     ident = gt_sorted["id"].to_numpy(dtype=np.int64)
     first, last = supported_part(ident, supported, config)
-    return RemovalSupport(supported, detected, det_iou, det_score, match[1], proposal_iou,
-                          proposal_row, out_of_view, outside, first, last)
+    return RemovalSupport(supported, detected, det_iou, det_score, match[1], out_of_view,
+                          outside, first, last)
 
 
 def find_removals(gt: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
