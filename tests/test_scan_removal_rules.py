@@ -212,3 +212,22 @@ def test_cut_boxes_before_the_marked_ones_are_not_out_of_view():
     whole.loc[whole["frame"].between(21, 23), "height"] = 19.0  # held at one size
     gt = whole[whole["out_of_view"] == 1][["frame", "id", "left", "top", "width", "height"]]
     assert not below_annotated_out_of_view(gt.reset_index(drop=True), whole, RulesConfig()).any()
+
+
+def test_an_over_long_start_drawn_onto_a_neighbour_takes_its_detections_only_as_a_twin():
+    # Track 3 is real from frame 41; its over-long start (frames 1-40) was drawn onto track 7,
+    # a vehicle annotated there, shifted by a few pixels (IoU about 0.7 with it): as twins the
+    # two boxes share track 7's detections, which keep the start supported; without twins
+    # those detections are track 7's alone and the run reaches back to frame 1.
+    real = track(3, range(41, 101), 140, 100)
+    early = track(3, range(1, 41), 104, 100)
+    neighbour = track(7, range(1, 41), 100, 100)
+    gt = pd.concat([early, real, neighbour], ignore_index=True)
+    detections = as_detections(pd.concat([real, neighbour], ignore_index=True))
+    none = pd.DataFrame(columns=["frame"] + list("ab"))
+    twins = find_removals(gt, detections, none, RulesConfig(min_removal_score=0.0))
+    assert 3 not in set(twins["gt_id"])
+    alone = find_removals(gt, detections, none,
+                          RulesConfig(min_removal_score=0.0, removal_twin_support=False))
+    assert list(alone.loc[alone["gt_id"] == 3, "frame"]) == list(range(1, 41))
+    assert 7 not in set(alone["gt_id"])

@@ -131,6 +131,11 @@ class RulesConfig:
     """How far (in box widths / heights) a GT box is moved off its object to measure the stray
     support rate: far enough to overlap its object no more, near enough to stand on the same
     road among the same neighbours and false sources."""
+    removal_twin_support: bool = True
+    """The removal rule lets a GT box share the detections of a GT box it overlaps by
+    ``same_object_iou`` (two annotations of one object); off: a box is supported only by
+    detections and proposal boxes that overlap no GT box of the frame more (an over-long end
+    extrapolated onto a neighbour does not take the neighbour's detections)."""
     max_spurious_support: float = 0.2
     """A GT track with at most this fraction of supported boxes is flagged spurious as a whole."""
     min_missing_score: float = 0.5
@@ -301,6 +306,9 @@ class RulesConfig:
         if not isinstance(self.removal_learn_lengths, bool):
             raise ValueError("rules setting removal_learn_lengths must be true or false, "
                              f"got {self.removal_learn_lengths!r}")
+        if not isinstance(self.removal_twin_support, bool):
+            raise ValueError("rules setting removal_twin_support must be true or false, "
+                             f"got {self.removal_twin_support!r}")
         if not isinstance(self.removal_learn_end_place, bool):
             raise ValueError("rules setting removal_learn_end_place must be true or false, "
                              f"got {self.removal_learn_end_place!r}")

@@ -539,6 +539,18 @@ class RemovalSupport:
     last_supported: np.ndarray
 
 
+def _own_best_iou(gt_sorted: pd.DataFrame, other: pd.DataFrame,
+                  pairs: BoxPairs | None = None) -> np.ndarray:
+    """Per GT row: the largest IoU with a box of ``other`` that overlaps no GT box of its frame
+    more (without :func:`owned_overlap`'s twins: a box overlapping this one by
+    ``same_object_iou`` does not share its detections with it)."""
+    pairs = pairs if pairs is not None else BoxPairs.of(gt_sorted, other)
+    own = pairs.best_of_b[1][pairs.b] == pairs.a
+    iou = np.zeros(len(gt_sorted))
+    np.maximum.at(iou, pairs.a[own], pairs.iou[own])
+    return iou
+
+
 def removal_support(gt_sorted: pd.DataFrame, detections: pd.DataFrame, proposals: pd.DataFrame,
                     config: RulesConfig, attributes: pd.DataFrame | None = None,
                     match: tuple[np.ndarray, np.ndarray] | None = None,
@@ -556,6 +568,10 @@ def removal_support(gt_sorted: pd.DataFrame, detections: pd.DataFrame, proposals
     outside = out_of_view | below_annotated_out_of_view(gt_sorted, attributes, config)
     supported, detected, det_iou, det_score = gt_support(gt_sorted, detections, proposals, config,
                                                          match, outside, proposal_pairs)
+    if not config.removal_twin_support:
+        supported = ((_own_best_iou(gt_sorted, detections) >= config.support_iou)
+                     | (_own_best_iou(gt_sorted, proposals, proposal_pairs)
+                        >= config.support_iou)) & ~outside
     ident = gt_sorted["id"].to_numpy(dtype=np.int64)
     first, last = supported_part(ident, supported, config)
     return RemovalSupport(supported, detected, det_iou, det_score, match[1], out_of_view,
