@@ -25,7 +25,8 @@ bound, and by the track's box size. The support is recomputed from the dataset a
 ``proposals.parquet``.
 
 ``--support-variants``: what judging support by the proposal track it comes from would do
-(:func:`support_variants`, a study, not a rule): per variant, the published GT boxes that would
+(:func:`support_variants`, a study, not a rule), and the rule with ``removal_twin_support``
+off: per variant, the published GT boxes that would
 fall outside their track's supported part (into a candidate end run or a spurious track),
 real boxes (false candidates) apart from injected removal boxes (recall there is to gain).
 """
@@ -33,6 +34,7 @@ real boxes (false candidates) apart from injected removal boxes (recall there is
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -285,7 +287,8 @@ def candidate_misses(root: Path, scan_out: Path, config: RulesConfig) -> dict:
     return figures
 
 
-VARIANTS = ("track home", "neighbour's track", "brief visitor", "detected boxes only")
+VARIANTS = ("track home", "neighbour's track", "brief visitor", "detected boxes only",
+            "no twins")
 
 
 def support_variants(gt: pd.DataFrame, proposals: pd.DataFrame, support, config: RulesConfig
@@ -298,7 +301,8 @@ def support_variants(gt: pd.DataFrame, proposals: pd.DataFrame, support, config:
     is another GT track whose box of the frame it overlaps too (``neighbour's track``); unless
     its home is elsewhere and it covers under half of the row's track (``brief visitor``);
     and, apart, a filled proposal box (neither detected nor image matched) supports nothing
-    (``detected boxes only``)."""
+    (``detected boxes only``). (``no twins``, the rule's own ``removal_twin_support`` off, is
+    :func:`variant_figures`'.)"""
     ident = gt["id"].to_numpy(dtype=np.int64)
     pairs = BoxPairs.of(gt, proposals)
     _, track_code = np.unique(proposals["track_id"].to_numpy(dtype=np.int64),
@@ -366,7 +370,11 @@ def variant_figures(root: Path, scan_out: Path, config: RulesConfig) -> dict:
         real_boxes += int((~wrong).sum())
         injected_boxes += int(wrong.sum())
         sorted_mine = mine.sort_values(["track_id", "frame"], kind="stable", ignore_index=True)
-        for name, supported in support_variants(gt, sorted_mine, support, config).items():
+        variants = support_variants(gt, sorted_mine, support, config)
+        variants["no twins"] = _sequence_supports(
+            dataset, sequence, gt, mine, None,
+            dataclasses.replace(config, removal_twin_support=False))[1].supported
+        for name, supported in variants.items():
             first, last = supported_part(ident, supported, config)
             leaves = inside & ~((position >= first) & (position <= last))
             figures[name]["real"] += int((leaves & ~wrong).sum())
