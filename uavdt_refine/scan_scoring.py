@@ -69,13 +69,8 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
             report[name]["sequences_per_fold"] = np.bincount(
                 fit.fold, minlength=fit.folds).tolist()
         for result, probability, fold in zip(chosen, probabilities, fit.fold, strict=True):
-            own = result.stats["scorer"]
-            scorer = {"scorer": "pooled", "gt_tracks": own["gt_tracks"],
-                      "candidate_stretches": own["candidate_stretches"],
-                      "positive_stretches": own["positive_stretches"],
-                      "cross_fitted_by": fit.by, "folds": fit.folds}
-            if "border_box_share" in own:
-                scorer["border_box_share"] = own["border_box_share"]
+            scorer = _pooled_scorer(result.stats["scorer"], cross_fitted_by=fit.by,
+                                    folds=fit.folds)
             if by_track:
                 scorer["c"] = [round(value, 4) for value in fit.c]
             else:
@@ -101,16 +96,22 @@ def score_outside_pool(results: list[SequenceResult], models: tuple, pooled: int
         return {}
     for result in results:
         own = result.stats["scorer"]
-        scorer = {"scorer": "pooled", "gt_tracks": own["gt_tracks"],
-                  "candidate_stretches": own["candidate_stretches"],
-                  "positive_stretches": own["positive_stretches"],
-                  "outside_pool": own.get("reason", ""), "models": len(models),
-                  "learnt_on_sequences": pooled}
-        if "border_box_share" in own:
-            scorer["border_box_share"] = own["border_box_share"]
+        scorer = _pooled_scorer(own, outside_pool=own.get("reason", ""), models=len(models),
+                                learnt_on_sequences=pooled)
         finish_sequence(result, config,
                         unseen_probabilities(models, result.pending.stretches.candidate), scorer)
     return {"outside_pool": [r.sequence for r in results]}
+
+
+def _pooled_scorer(own: dict, **fields) -> dict:
+    """The ``scorer`` entry of a sequence scored by models learnt over the pool: what its own
+    rows counted (``own``, the worker's entry), then ``fields``."""
+    scorer = {"scorer": "pooled", "gt_tracks": own["gt_tracks"],
+              "candidate_stretches": own["candidate_stretches"],
+              "positive_stretches": own["positive_stretches"], **fields}
+    if "border_box_share" in own:
+        scorer["border_box_share"] = own["border_box_share"]
+    return scorer
 
 
 def own_fits(results: list[SequenceResult], config: ScanConfig,
