@@ -40,11 +40,9 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
             own_fits(chosen, config)
             continue
         if len(chosen) < rules.scorer_min_pooled_sequences:
-            models = own_fits(chosen, config, bool(outside))
-            report[name] = {"pooled": False, "sequences": len(chosen),
-                            "reason": f"{len(chosen)} sequences with enough annotated tracks "
-                            f"(< {rules.scorer_min_pooled_sequences}): each scored by its own "
-                            "fit", **score_outside_pool(outside, models, len(chosen), config)}
+            report[name] = _unpooled(chosen, outside, config,
+                                     f"{len(chosen)} sequences with enough annotated tracks "
+                                     f"(< {rules.scorer_min_pooled_sequences})")
             continue
         stretches = [r.pending.stretches for r in chosen]
         # Too few sequences to be folds of their own: folds of proposal tracks over the pool.
@@ -58,10 +56,7 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
                 [s.positive_group for s in stretches] if by_track else None,
                 [s.candidate_group for s in stretches] if by_track else None)
         except ValueError as error:
-            models = own_fits(chosen, config, bool(outside))
-            report[name] = {"pooled": False, "sequences": len(chosen),
-                            "reason": f"{error}: each scored by its own fit",
-                            **score_outside_pool(outside, models, len(chosen), config)}
+            report[name] = _unpooled(chosen, outside, config, str(error))
             continue
         report[name] = {"pooled": True, "sequences": len(chosen), "cross_fitted_by": fit.by,
                         "folds": fit.folds, "c": [round(value, 4) for value in fit.c]}
@@ -80,6 +75,16 @@ def pooled_scores(results: list[SequenceResult], config: ScanConfig) -> dict:
     for result in results:
         finish_sequence(result, config)
     return report
+
+
+def _unpooled(chosen: list[SequenceResult], outside: list[SequenceResult], config: ScanConfig,
+              why: str) -> dict:
+    """Finish ``chosen`` by their own fits (they do not pool: ``why``) and ``outside`` by those
+    fits' fold models; the pool's entry in ``summary.json``."""
+    models = own_fits(chosen, config, bool(outside))
+    return {"pooled": False, "sequences": len(chosen),
+            "reason": f"{why}: each scored by its own fit",
+            **score_outside_pool(outside, models, len(chosen), config)}
 
 
 def score_outside_pool(results: list[SequenceResult], models: tuple, pooled: int,

@@ -478,19 +478,14 @@ def simulate_detections(
     width, height = image_size
     frames = int(frames if frames is not None else (truth["frame"].max() if len(truth) else 1))
     true_detections = _true_detections(truth, config, rng)
-    parts = [
-        true_detections,
-        _random_false_positives(truth, config, rng, image_size, frames),
-    ]
-    if false_source_boxes is not None:
-        parts.append(_decoy_sources(false_source_boxes, config, rng))
-    else:
-        parts.append(_scene_sources(truth, config, rng, image_size, frames, camera_motion))
+    random_false = _random_false_positives(truth, config, rng, image_size, frames)
+    sources = (_decoy_sources(false_source_boxes, config, rng) if false_source_boxes is not None
+               else _scene_sources(truth, config, rng, image_size, frames, camera_motion))
     if any(config.blur_episode_rate):
         # Their own random stream: the draws above stay those of a detector without blur.
-        true_detections, parts[2] = _with_blur(true_detections, parts[2], config, seed,
-                                               image_size, frames, camera_motion)
-        parts[0] = true_detections
+        true_detections, sources = _with_blur(true_detections, sources, config, seed,
+                                              image_size, frames, camera_motion)
+    parts = [true_detections, random_false, sources]
     if config.double_box_rate > 0:
         # Their own random stream: the draws above stay those of a detector without them.
         parts.append(_double_boxes(
